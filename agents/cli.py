@@ -1,0 +1,213 @@
+"""The geomav command line: world, agent, swarm."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import msgspec
+
+from agents import __version__
+from agents.algorithms import Algorithm
+from geomav_bus.keys import check_run_id
+from geomav_bus.recording import RecordingError
+from worldgen import LAYOUTS, World, WorldError, default_indicators, generate, load_world, save_world
+
+EXIT_USAGE = 2
+DEFAULTS = {"n": 10, "k": 6, "m": 5, "algorithm": 2, "seed": 1}
+
+
+class UsageError(Exception):
+    """Bad flags or input: a one-line message and exit code 2."""
+
+
+class Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, not argparse's usage dump
+        raise UsageError(f"{message} (see {self.prog} --help)")
+
+
+def _ids(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+def _world_args(p: argparse.ArgumentParser, defaults: bool) -> None:
+    d = DEFAULTS if defaults else {}
+    p.add_argument("--seed", type=int, default=d.get("seed", 1), help="seed of the world (and of the run)")
+    p.add_argument("--n", "--mavs", dest="n", type=int, default=d.get("n"), help="number of MAVs (>= 3)")
+    p.add_argument("--k", "--waypoints", dest="k", type=int, default=d.get("k"), help="number of waypoints (>= 2)")
+    p.add_argument("--m", "--indicators", dest="m", type=int, default=d.get("m"), help="number of indicators (>= 1)")
+    p.add_argument("--decoys", default="coherent", help=f"decoy layout: {', '.join(LAYOUTS)}")
+    p.add_argument("--p", type=float, default=None, help="homogeneous error probability of every indicator")
+    p.add_argument("--q", type=float, default=None, help="reply probability of every indicator")
+    p.add_argument("--sigma", type=float, default=2.0, help="GPS noise, metres (per axis)")
+
+
+def _algorithm_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--algorithm", type=int, default=DEFAULTS["algorithm"], choices=(1, 2, 3, 4),
+                   help="1 single indicator, 2 hierarchical, 3 flat, 4 threshold")
+    p.add_argument("--indicator", type=int, default=0, help="algorithm 1: the indicator used")
+    p.add_argument("--threshold", "--t", dest="threshold", type=int, default=None,
+                   help="algorithm 4: a MAV with more than t replies votes (default floor(m/2))")
+    p.add_argument("--members", type=_ids, default=None, help="algorithm 3: the MAVs N' that share (default all)")
+    p.add_argument("--subset", type=_ids, default=None, help="algorithm 3: the indicators I' used (default all)")
+    p.add_argument("--deadline", type=_positive, default=3.0, help="seconds a round waits at most")
+    p.add_argument("--startup-timeout", type=_positive, default=60.0, help="seconds to wait for all agents")
+
+
+def _zenoh_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="extra Zenoh endpoint to connect to (repeatable), e.g. tcp/10.0.0.2:7447")
+    p.add_argument("--zenoh-config", default=None, metavar="FILE", help="a Zenoh config file, taken as it is")
+
+
+def build_parser() -> Parser:
+    parser = Parser(prog="geomav", description=__doc__)
+    parser.add_argument("--version", action="version", version=f"geomav {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
+
+    w = sub.add_parser("world", help="generate a seeded world file", description="Generate a seeded world as JSON.")
+    _world_args(w, defaults=True)
+    w.add_argument("-o", "--out", default="world.json", help="output file")
+
+    a = sub.add_parser("agent", help="run one MAV (normally spawned by swarm)",
+                       description="Run one MAV agent process over Zenoh.")
+    a.add_argument("--world", required=True, help="world file")
+    a.add_argument("--id", type=int, required=True, help="this MAV's id, 0..n-1")
+    a.add_argument("--run", required=True, help="run id shared by the swarm")
+    a.add_argument("--seed", type=int, default=None, help="run seed (default: the world's)")
+    a.add_argument("--record", default=None, help="this agent's MCAP file (default recordings/<run>.mav<id>.mcap)")
+    a.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                   help="Zenoh endpoint to listen on (default tcp/127.0.0.1:0)")
+    _algorithm_args(a)
+    _zenoh_args(a)
+
+    s = sub.add_parser("swarm", help="spawn a swarm of agent processes and fly a mission",
+                       description="Spawn one process per MAV, fly the mission over Zenoh, record it to MCAP.")
+    _world_args(s, defaults=False)
+    s.add_argument("--world", default=None, help="world file (instead of generating one)")
+    _algorithm_args(s)
+    _zenoh_args(s)
+    s.add_argument("--run", default=None, help="run id (default: time, seed and algorithm)")
+    s.add_argument("--out", default=None, help="recording path (default recordings/<run>.mcap)")
+    s.add_argument("--timeout", type=_positive, default=None, help="overall seconds before the run is stopped")
+    s.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    return parser
+
+
+def _probability(name: str, value: float | None) -> None:
+    if value is not None and not 0.0 <= value <= 1.0:
+        raise UsageError(f"--{name} must lie in [0, 1], got {value}")
+
+
+def world_from(args: argparse.Namespace) -> World:
+    """The world named by --world, or one generated from the flags (defaults: the embedded one)."""
+    _probability("p", args.p)
+    _probability("q", args.q)
+    if getattr(args, "world", None):
+        given = [f"--{f}" for f in ("n", "k", "m") if getattr(args, f) is not None]
+        if given:
+            raise UsageError(f"{', '.join(given)} cannot be combined with --world")
+        return load_world(args.world)
+    n, k, m = (getattr(args, f) if getattr(args, f) is not None else DEFAULTS[f] for f in ("n", "k", "m"))
+    return generate(args.seed, n, k, default_indicators(m, args.p, args.q), args.decoys, args.sigma)
+
+
+def algorithm_from(args: argparse.Namespace, world: World) -> Algorithm:
+    threshold = world.m // 2 if args.threshold is None else args.threshold
+    alg = Algorithm(args.algorithm, args.indicator, threshold, args.members, args.subset)
+    try:
+        return alg.check(world.n, world.m)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def cmd_world(args: argparse.Namespace) -> int:
+    world = world_from(args)
+    save_world(world, args.out)
+    print(f"wrote {args.out}: n={world.n} MAVs, k={world.k} waypoints, m={world.m} indicators, {world.layout} decoys")
+    return 0
+
+
+def cmd_agent(args: argparse.Namespace) -> int:
+    from agents.mav import AgentOptions, run
+
+    world = load_world(args.world)
+    if not 0 <= args.id < world.n:
+        raise UsageError(f"--id must be in 0..{world.n - 1}, got {args.id}")
+    run_id = check_run_id(args.run)
+    opts = AgentOptions(
+        agent=args.id, run=run_id, seed=world.seed if args.seed is None else args.seed,
+        algorithm=algorithm_from(args, world), deadline=args.deadline, startup_timeout=args.startup_timeout,
+        record=args.record or f"recordings/{run_id}.mav{args.id}.mcap",
+        listen=args.listen, connect=args.connect, zenoh_config=args.zenoh_config,
+    )
+    return run(world, opts)
+
+
+def cmd_swarm(args: argparse.Namespace) -> int:
+    from agents.report import print_result
+    from agents.swarm import SwarmFailed, SwarmOptions, run_swarm
+
+    world = world_from(args)
+    alg = algorithm_from(args, world)
+    run_id = check_run_id(args.run or f"{time.strftime('%Y%m%d-%H%M%S')}-s{args.seed}-a{alg.number}")
+    steps = len(world.steps)
+    timeout = args.timeout or args.startup_timeout + steps * (2 * args.deadline + 5) + args.deadline + 30
+    opts = SwarmOptions(
+        run=run_id, seed=args.seed, algorithm=alg, deadline=args.deadline, startup_timeout=args.startup_timeout,
+        timeout=timeout, out=args.out or f"recordings/{run_id}.mcap", connect=args.connect,
+        zenoh_config=args.zenoh_config,
+    )
+    try:
+        if args.json:
+            result = run_swarm(world, opts)
+        else:
+            from rich.progress import Progress
+
+            with Progress(transient=True) as bar:
+                task = bar.add_task(f"{world.n} MAVs, algorithm {alg.number}", total=world.n * steps)
+                result = run_swarm(world, opts, lambda done, total: bar.update(task, completed=done))
+    except SwarmFailed as exc:
+        print(f"geomav swarm: run failed: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(msgspec.to_builtins(result)))
+    else:
+        print_result(result)
+    return 0
+
+
+COMMANDS = {"world": cmd_world, "agent": cmd_agent, "swarm": cmd_swarm}
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        return COMMANDS[args.command](args)
+    except (UsageError, WorldError, RecordingError, ValueError) as exc:
+        print(f"geomav: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("geomav: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

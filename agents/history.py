@@ -1,0 +1,55 @@
+"""A recording read back as history: the run's parameters, its world and every typed record."""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from pathlib import Path
+
+import msgspec
+
+from geomav_bus import recording
+from geomav_bus.records import Decision, Lifecycle, LocationFix, Received, Sent
+from worldgen import World, WorldError
+from worldgen.model import decode_world
+
+
+class History(msgspec.Struct):
+    path: str
+    params: dict[str, object]
+    world: World
+    sent: list[tuple[int, Sent]]
+    received: list[tuple[int, Received]]
+    decisions: list[tuple[int, Decision]]
+    lifecycle: list[tuple[int, Lifecycle]]
+    fixes: dict[int, list[tuple[int, LocationFix]]]
+    topics: dict[str, int]
+    warning: str | None = None
+
+
+def load(path: str | Path) -> History:
+    """Read a geomav recording; RecordingError (one line) if it is not one."""
+    contents = recording.read(path)
+    meta = recording.run_metadata(contents, path)
+    world_json = contents.attachments.get(recording.WORLD_ATTACHMENT)
+    if world_json is None:
+        raise recording.RecordingError(f"{path} holds no {recording.WORLD_ATTACHMENT} attachment")
+    try:
+        world = decode_world(world_json)
+        params = {k: json.loads(v) for k, v in meta.items()}
+    except (WorldError, ValueError) as exc:
+        raise recording.RecordingError(f"{path}: bad run description: {exc}") from None
+    out = History(str(path), params, world, [], [], [], [], defaultdict(list), defaultdict(int), contents.warning)
+    lists: dict[type, list] = {Sent: out.sent, Received: out.received, Decision: out.decisions, Lifecycle: out.lifecycle}
+    for raw in contents.records:
+        out.topics[raw.topic] += 1
+        try:
+            record = recording.decode(raw)
+        except msgspec.DecodeError as exc:
+            raise recording.RecordingError(f"{path}: undecodable {raw.schema} record on {raw.topic}: {exc}") from None
+        if isinstance(record, LocationFix):
+            out.fixes[int(raw.topic.split("/")[2])].append((raw.log_time, record))
+        elif record is not None:
+            lists[type(record)].append((raw.log_time, record))
+    out.fixes, out.topics = dict(out.fixes), dict(out.topics)
+    return out

@@ -1,0 +1,78 @@
+"""The rounds protocol state of one MAV: which messages count, for which step, and who was heard.
+
+No I/O: the agent loop offers every arriving message and asks whether a round is complete.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+
+from geomav_bus.messages import Abstain, Message, RefPoint, Vote
+
+DELIVERED = "delivered"
+IGNORED = "ignored"
+
+
+class Inbox:
+    """Messages for the current step and later ones (early messages wait for their step).
+
+    Ignored, with the reason recorded: another run, an unknown sender or step, a step already
+    finished, a share message after the share round ended, a duplicate (sender, seq).
+    """
+
+    def __init__(self, run: str, n: int, steps: int) -> None:
+        self.run, self.n, self.steps = run, n, steps
+        self.step, self.voting = 1, False
+        self._seen: set[tuple[int, int]] = set()
+        self._points: dict[int, dict[int, dict[int, RefPoint]]] = defaultdict(lambda: defaultdict(dict))
+        self._abstains: dict[int, dict[int, Abstain]] = defaultdict(dict)
+        self._votes: dict[int, dict[int, Vote]] = defaultdict(dict)
+
+    def offer(self, msg: Message) -> tuple[str, str]:
+        """Keep msg if it counts; (fate, reason) either way."""
+        if msg.run != self.run:
+            return IGNORED, f"another run ({msg.run})"
+        if not 0 <= msg.sender < self.n:
+            return IGNORED, f"unknown sender {msg.sender}"
+        if not 1 <= msg.step <= self.steps:
+            return IGNORED, f"no step {msg.step}"
+        if msg.step < self.step:
+            return IGNORED, f"step {msg.step} is finished"
+        if msg.step == self.step and self.voting and not isinstance(msg, Vote):
+            return IGNORED, f"share round of step {msg.step} is over"
+        ident = (msg.sender, msg.seq)
+        if ident in self._seen:
+            return IGNORED, "duplicate"
+        self._seen.add(ident)
+        if isinstance(msg, RefPoint):
+            self._points[msg.step][msg.sender][msg.index] = msg
+        elif isinstance(msg, Abstain):
+            self._abstains[msg.step][msg.sender] = msg
+        else:
+            self._votes[msg.step][msg.sender] = msg
+        return DELIVERED, ""
+
+    def has_shared(self, sender: int) -> bool:
+        if sender in self._abstains[self.step]:
+            return True
+        points = self._points[self.step].get(sender)
+        return bool(points) and len(points) == next(iter(points.values())).count
+
+    def share_complete(self, members: frozenset[int]) -> bool:
+        return all(self.has_shared(s) for s in members)
+
+    def votes_complete(self, members: frozenset[int]) -> bool:
+        return members <= self._votes[self.step].keys()
+
+    def points(self) -> list[RefPoint]:
+        """The current step's points, by sender then index; ends the share round."""
+        self.voting = True
+        return [p for s in sorted(self._points[self.step]) for _, p in sorted(self._points[self.step][s].items())]
+
+    def votes(self) -> dict[int, Vote]:
+        return dict(sorted(self._votes[self.step].items()))
+
+    def next_step(self) -> None:
+        for store in (self._points, self._abstains, self._votes):
+            store.pop(self.step, None)
+        self.step, self.voting = self.step + 1, False

@@ -1,0 +1,224 @@
+"""One MAV as one process: the imperative shell around sense, share, decide, vote and move.
+
+The shell owns the world file (for the recognition simulator, the only reader of the truth), the
+bus and the recorder; the decision functions get only the clues and what arrived on the bus.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import signal
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import msgspec
+
+from agents.algorithms import Algorithm, Decision, decide, queried, share
+from agents.inbox import DELIVERED, Inbox
+from agents.recognition import sense
+from agents.voting import adopt
+from geomav_bus import keys
+from geomav_bus.messages import Abstain, Estimate, MalformedMessage, Message, RefPoint, Vote, decode, encode, kind_of
+from geomav_bus.recording import Recorder
+from geomav_bus.records import (
+    TOPIC_DECISION, TOPIC_LIFECYCLE, TOPIC_RECEIVED, TOPIC_SENT, Decision as DecisionRecord, Lifecycle,
+    LocationFix, Received, Sent, Time, fix_topic,
+)
+from geomav_bus.topology import session_config
+from geomav_bus.zenoh_bus import MEMBERSHIP, Arrival, ZenohBus
+from worldgen import Clues, Vec, World
+from worldgen.frame import to_geo, to_local
+
+EXIT_STARTUP = 3
+EXIT_INTERRUPTED = 130
+
+
+class AgentOptions(msgspec.Struct, frozen=True):
+    agent: int
+    run: str
+    seed: int
+    algorithm: Algorithm
+    deadline: float
+    startup_timeout: float
+    record: str
+    listen: list[str] = []
+    connect: list[str] = []
+    zenoh_config: str | None = None
+
+
+class Interrupted(Exception):
+    pass
+
+
+class StartupTimeout(Exception):
+    pass
+
+
+def _raise_interrupted(signum: int, frame: object) -> None:
+    raise Interrupted(signal.Signals(signum).name)
+
+
+def _say(**event: object) -> None:
+    """A progress line for the spawner on stdout."""
+    print(json.dumps(event), flush=True)
+
+
+def estimate_of(decision: Decision | None, origin: tuple[float, float]) -> Estimate | None:
+    if decision is None:
+        return None
+    lat, lon = to_geo(origin, decision.waypoint)
+    clat, clon = to_geo(origin, decision.circle.centre)
+    return Estimate(lat, lon, clat, clon, decision.circle.radius, decision.support)
+
+
+def vote_waypoint(vote: Vote, origin: tuple[float, float]) -> Vec | None:
+    return None if vote.estimate is None else to_local(origin, (vote.estimate.lat, vote.estimate.lon))
+
+
+class Mav:
+    def __init__(self, world: World, opts: AgentOptions, bus: ZenohBus, recorder: Recorder) -> None:
+        self.world, self.opts, self.bus, self.recorder = world, opts, bus, recorder
+        self.clues: Clues = world.clues()
+        self.me = opts.agent
+        self.inbox = Inbox(opts.run, world.n, len(world.steps))
+        self.seq = 0
+        self.path: list[Vec | None] = []
+        self.position: Vec = world.waypoints[0]
+
+    # -- the bus, recorded --------------------------------------------------------------------
+    def _publish(self, make: Callable[..., Message], step: int, **fields: object) -> Message:
+        self.seq += 1
+        msg = make(run=self.opts.run, step=step, sender=self.me, seq=self.seq, **fields)
+        key = keys.message(self.opts.run, kind_of(msg), step, self.me)
+        data = encode(msg)
+        self.recorder.write(TOPIC_SENT, Sent(self.me, key, len(data), msg), time.time_ns())
+        self.bus.publish(key, data)
+        self.inbox.offer(msg)
+        return msg
+
+    def _receive(self, arrival: Arrival) -> None:
+        try:
+            msg = decode(arrival.data)
+        except MalformedMessage as exc:
+            raw = arrival.data[:200].decode("utf-8", "replace")
+            record = Received(self.me, arrival.key, len(arrival.data), "malformed", str(exc), raw=raw)
+        else:
+            if keys.message(msg.run, kind_of(msg), msg.step, msg.sender) != arrival.key:
+                record = Received(self.me, arrival.key, len(arrival.data), "malformed", "key does not match payload", msg)
+            else:
+                fate, reason = self.inbox.offer(msg)
+                record = Received(self.me, arrival.key, len(arrival.data), fate, reason, msg)
+        self.recorder.write(TOPIC_RECEIVED, record, arrival.time_ns)
+
+    def _wait(self, done: Callable[[], bool], deadline: float) -> str:
+        """Handle arrivals until done() or the deadline (monotonic); how the wait ended."""
+        while not done():
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return "deadline"
+            try:
+                event = self.bus.events.get(timeout=remaining)
+            except queue.Empty:
+                continue
+            if event != MEMBERSHIP:
+                self._receive(event)
+        return "complete"
+
+    def _lifecycle(self, event: str, detail: str = "") -> None:
+        self.recorder.write(TOPIC_LIFECYCLE, Lifecycle(self.me, event, detail), time.time_ns())
+        self.recorder.flush()
+
+    def _fix(self) -> None:
+        lat, lon = to_geo(self.clues.origin, self.position)
+        now = time.time_ns()
+        sigma2 = self.clues.sigma ** 2
+        fix = LocationFix(Time.of(now), f"mav{self.me}", lat, lon, 0.0, [sigma2, 0, 0, 0, sigma2, 0, 0, 0, 0], 2)
+        self.recorder.write(fix_topic(self.me), fix, now)
+
+    # -- the mission --------------------------------------------------------------------------
+    def start(self) -> None:
+        self._lifecycle("started")
+        everyone = frozenset(range(self.world.n))
+        deadline = time.monotonic() + self.opts.startup_timeout
+        if self._wait(lambda: self.bus.alive >= everyone, deadline) != "complete":
+            missing = sorted(everyone - self.bus.alive)
+            raise StartupTimeout(f"{len(missing)} of {self.world.n} agents not present after {self.opts.startup_timeout:g} s: {missing[:10]}")
+        self._lifecycle("ready")
+        self._fix()
+        _say(agent=self.me, event="ready")
+
+    def step(self, step: int) -> None:
+        alg, clues = self.opts.algorithm, self.clues
+        replies = sense(self.world, self.opts.seed, step, self.me, queried(alg, self.world.m), self.path)
+        shared = share(alg, self.me, replies, clues.sigma)
+        for index, reply in enumerate(shared.points):
+            lat, lon = to_geo(clues.origin, reply.point)
+            self._publish(RefPoint, step, lat=lat, lon=lon, indicator=reply.indicator, index=index, count=len(shared.points))
+        if not shared.points:
+            self._publish(Abstain, step, reason=shared.reason)
+        share_end = self._wait(lambda: self.inbox.share_complete(self.bus.alive), time.monotonic() + self.opts.deadline)
+        points = self.inbox.points()
+        decision = decide([to_local(clues.origin, (p.lat, p.lon)) for p in points], clues.v[step], clues.sigma)
+        self._publish(Vote, step, estimate=estimate_of(decision, clues.origin))
+        vote_end = self._wait(lambda: self.inbox.votes_complete(self.bus.alive), time.monotonic() + self.opts.deadline)
+        votes = self.inbox.votes()
+        adoption = adopt({s: vote_waypoint(v, clues.origin) for s, v in votes.items()}, clues.tolerance)
+        self.path.append(adoption.waypoint)
+        if adoption.waypoint is not None:
+            self.position = adoption.waypoint
+        self.recorder.write(TOPIC_DECISION, DecisionRecord(
+            agent=self.me, step=step, points=[(p.sender, p.seq) for p in points],
+            estimate=estimate_of(decision, clues.origin), tied=decision is not None and decision.tied,
+            votes=[(v.sender, v.seq) for v in votes.values()],
+            adopted=None if adoption.waypoint is None else to_geo(clues.origin, adoption.waypoint),
+            adopted_support=adoption.support, members=len(self.bus.alive), share_end=share_end, vote_end=vote_end,
+        ), time.time_ns())
+        self._fix()
+        self.recorder.flush()
+        self.inbox.next_step()
+        _say(agent=self.me, event="step", step=step)
+
+    def finish(self) -> None:
+        """Stay (bounded) until every live member is done, so nobody leaves while others still relay."""
+        self.bus.declare_done()
+        self._wait(lambda: self.bus.done >= self.bus.alive, time.monotonic() + self.opts.deadline)
+        self._lifecycle("finished")
+        _say(agent=self.me, event="finished")
+
+
+def run(world: World, opts: AgentOptions) -> int:
+    """Fly the whole mission; the exit code: 0 done, 3 startup timed out, 130 interrupted, 1 failed."""
+    signal.signal(signal.SIGTERM, _raise_interrupted)
+    signal.signal(signal.SIGINT, _raise_interrupted)
+    Path(opts.record).parent.mkdir(parents=True, exist_ok=True)
+    recorder = Recorder(opts.record)
+    bus = None
+    code = 0
+    try:
+        bus = ZenohBus(session_config(opts.listen, opts.connect, opts.zenoh_config), opts.run, opts.agent)
+        mav = Mav(world, opts, bus, recorder)
+        mav.start()
+        for step in range(1, len(world.steps) + 1):
+            mav.step(step)
+        mav.finish()
+    except Interrupted as exc:
+        code = EXIT_INTERRUPTED
+        recorder.write(TOPIC_LIFECYCLE, Lifecycle(opts.agent, "interrupted", str(exc)), time.time_ns())
+    except StartupTimeout as exc:
+        code = EXIT_STARTUP
+        recorder.write(TOPIC_LIFECYCLE, Lifecycle(opts.agent, "failed", str(exc)), time.time_ns())
+        print(f"geomav agent {opts.agent}: {exc}", file=sys.stderr)
+    except Exception as exc:  # the recording must survive whatever went wrong; report it in one line
+        code = 1
+        recorder.write(TOPIC_LIFECYCLE, Lifecycle(opts.agent, "failed", f"{type(exc).__name__}: {exc}"), time.time_ns())
+        print(f"geomav agent {opts.agent}: {type(exc).__name__}: {exc}", file=sys.stderr)
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        recorder.close()
+        if bus is not None:
+            bus.close()
+    return code

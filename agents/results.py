@@ -1,0 +1,124 @@
+"""What a run achieved, computed from its history against the world's truth."""
+
+from __future__ import annotations
+
+import math
+from collections import Counter, defaultdict
+
+import msgspec
+
+from agents.geometry import largest_cluster
+from agents.history import History
+from worldgen import Vec
+from worldgen.frame import to_geo, to_local
+
+
+class Choice(msgspec.Struct, frozen=True):
+    """A group of agents that adopted the same waypoint, labelled true / decoy / other / none."""
+
+    label: str
+    agents: int
+    lat: float | None = None
+    lon: float | None = None
+
+
+class StepResult(msgspec.Struct, frozen=True):
+    step: int
+    true_lat: float
+    true_lon: float
+    correct: int
+    agreement: float
+    choices: list[Choice]
+    tied: int
+    deadlines: int
+    sent: int
+    received: int
+    ignored: int
+    bytes_sent: int
+
+
+class RunResult(msgspec.Struct, frozen=True):
+    run: str
+    algorithm: int
+    n: int
+    m: int
+    k: int
+    seed: int
+    layout: str
+    recording: str
+    steps: list[StepResult]
+    reached: int
+    success: bool
+    messages: int
+    agents_finished: int
+    wall_s: float | None = None
+    warning: str | None = None
+
+
+def _label(point: Vec | None, truth: Vec, decoy: Vec | None, tolerance: float) -> str:
+    if point is None:
+        return "none"
+    if math.dist(point, truth) <= tolerance:
+        return "true"
+    if decoy is not None and math.dist(point, decoy) <= tolerance:
+        return "decoy"
+    return "other"
+
+
+def groups(chosen: dict[int, Vec | None], tolerance: float) -> list[tuple[Vec | None, list[int]]]:
+    """Agents grouped by adopted waypoint, largest group first; the undecided (None) last."""
+    decided = sorted((a, p) for a, p in chosen.items() if p is not None)
+    out: list[tuple[Vec | None, list[int]]] = []
+    while decided:
+        group = set(largest_cluster([p for _, p in decided], tolerance))
+        out.append((decided[min(group)][1], [a for j, (a, _) in enumerate(decided) if j in group]))
+        decided = [x for j, x in enumerate(decided) if j not in group]
+    undecided = sorted(a for a, p in chosen.items() if p is None)
+    return out + ([(None, undecided)] if undecided else [])
+
+
+def summarize(history: History, wall_s: float | None = None) -> RunResult:
+    world, origin = history.world, history.world.origin
+    tol = world.tolerance
+    adopted: dict[int, dict[int, Vec | None]] = defaultdict(dict)
+    tied, deadlines = Counter(), Counter()
+    for _, d in history.decisions:
+        adopted[d.step][d.agent] = None if d.adopted is None else to_local(origin, d.adopted)
+        tied[d.step] += d.tied
+        deadlines[d.step] += (d.share_end == "deadline") + (d.vote_end == "deadline")
+    sent, bytes_sent, received, ignored = Counter(), Counter(), Counter(), Counter()
+    for _, s in history.sent:
+        sent[s.message.step] += 1
+        bytes_sent[s.message.step] += s.size
+    for _, r in history.received:
+        if r.message is not None:
+            (received if r.fate == "delivered" else ignored)[r.message.step] += 1
+    steps = []
+    on_course = set(range(world.n))
+    for step in world.steps:
+        i = step.index
+        truth = world.waypoints[i]
+        dc = step.decoy_circle
+        decoy = None if dc is None else (dc.centre[0] + dc.radius * step.v[0], dc.centre[1] + dc.radius * step.v[1])
+        chosen = adopted.get(i, {})
+        correct = {a for a, p in chosen.items() if _label(p, truth, decoy, tol) == "true"}
+        on_course &= correct
+        choices = []
+        for point, agents in groups(chosen, tol):
+            lat, lon = (None, None) if point is None else to_geo(origin, point)
+            choices.append(Choice(_label(point, truth, decoy, tol), len(agents), lat, lon))
+        lat, lon = to_geo(origin, truth)
+        decided = max((c.agents for c in choices if c.label != "none"), default=0)
+        steps.append(StepResult(
+            step=i, true_lat=lat, true_lon=lon, correct=len(correct),
+            agreement=decided / len(chosen) if chosen else 0.0, choices=choices, tied=tied[i],
+            deadlines=deadlines[i], sent=sent[i], received=received[i], ignored=ignored[i], bytes_sent=bytes_sent[i],
+        ))
+    finished = sum(1 for _, e in history.lifecycle if e.event == "finished")
+    p = history.params
+    return RunResult(
+        run=str(p.get("run")), algorithm=int(p.get("algorithm", 0)), n=world.n, m=world.m, k=world.k,
+        seed=int(p.get("seed", 0)), layout=world.layout, recording=history.path, steps=steps,
+        reached=len(on_course), success=len(on_course) > world.n / 2, messages=sum(history.topics.values()),
+        agents_finished=finished, wall_s=wall_s, warning=history.warning,
+    )

@@ -1,0 +1,1 @@
+"""The message bus: message Structs, key expressions, Zenoh sessions and MCAP recordings."""

@@ -1,0 +1,37 @@
+"""The key-expression scheme.
+
+    geomav/<run>/<kind>/<step>/<sender>   a message (kind: refpoint, abstain, vote)
+    geomav/<run>/alive/<sender>           liveliness token: the MAV is in the swarm
+    geomav/<run>/done/<sender>            liveliness token: the MAV has finished its mission
+
+Agents subscribe to geomav/** so that messages of other runs are seen, and recorded as ignored.
+"""
+
+from __future__ import annotations
+
+ROOT = "geomav"
+ALL = f"{ROOT}/**"
+
+
+def message(run: str, kind: str, step: int, sender: int) -> str:
+    return f"{ROOT}/{run}/{kind}/{step}/{sender}"
+
+
+def alive(run: str, sender: int | None = None) -> str:
+    return f"{ROOT}/{run}/alive/{'*' if sender is None else sender}"
+
+
+def done(run: str, sender: int | None = None) -> str:
+    return f"{ROOT}/{run}/done/{'*' if sender is None else sender}"
+
+
+def sender_of(key: str) -> int:
+    """The sender id at the end of a liveliness or message key."""
+    return int(key.rsplit("/", 1)[1])
+
+
+def check_run_id(run: str) -> str:
+    """Run ids become key chunks: no '/', no wildcards, no '$'."""
+    if not run or any(ch in run for ch in "/*$?#") or run != run.strip():
+        raise ValueError(f"run id {run!r} may not be empty or contain / * $ ? # or spaces at its ends")
+    return run

@@ -1,0 +1,90 @@
+"""The bus messages: the single source of truth for what travels between MAVs.
+
+Each message is a tagged msgspec Struct (tag field "kind") carrying the schema version, the run id,
+the step, the sender and the sender's sequence number; (sender, seq) identifies a message in a run.
+"""
+
+from __future__ import annotations
+
+import msgspec
+
+SCHEMA_VERSION = 1
+
+
+class MalformedMessage(ValueError):
+    """Bytes on the bus that are not a geomav message of a version this build reads."""
+
+
+class BusMessage(msgspec.Struct, tag_field="kind", kw_only=True, frozen=True):
+    version: int = SCHEMA_VERSION
+    run: str
+    step: int
+    sender: int
+    seq: int
+
+
+class RefPoint(BusMessage, tag="refpoint", frozen=True):
+    """One GPS reference point; index of count points the sender shares this step.
+
+    indicator is the indicator that replied, or -1 for the sender's own indicator majority.
+    """
+
+    lat: float
+    lon: float
+    indicator: int
+    index: int
+    count: int
+
+
+class Abstain(BusMessage, tag="abstain", frozen=True):
+    """The sender shares no point this step (nothing found, not a voter, ...), so nobody waits for it."""
+
+    reason: str
+
+
+class Estimate(msgspec.Struct, frozen=True):
+    """A decided circle and its waypoint, in GPS coordinates."""
+
+    lat: float
+    lon: float
+    centre_lat: float
+    centre_lon: float
+    radius: float
+    support: int
+
+
+class Vote(BusMessage, tag="vote", frozen=True):
+    """The sender's own decision for the step; None when it could find no circle."""
+
+    estimate: Estimate | None
+
+
+Message = RefPoint | Abstain | Vote
+KINDS: dict[str, type[BusMessage]] = {"refpoint": RefPoint, "abstain": Abstain, "vote": Vote}
+
+_encoder = msgspec.json.Encoder()
+_decoder = msgspec.json.Decoder(Message)
+_version = msgspec.json.Decoder(dict[str, object])
+
+
+def kind_of(message: BusMessage) -> str:
+    """The message's tag: its kind in keys and recordings."""
+    return type(message).__struct_config__.tag
+
+
+def encode(message: Message) -> bytes:
+    return _encoder.encode(message)
+
+
+def decode(data: bytes) -> Message:
+    """Decode bytes from the bus; MalformedMessage (one line) for anything else, versions named."""
+    try:
+        return _decoder.decode(data)
+    except msgspec.DecodeError as exc:
+        try:
+            version = _version.decode(data).get("version")
+        except msgspec.DecodeError:
+            version = None
+        if version is not None and version != SCHEMA_VERSION:
+            raise MalformedMessage(f"schema version {version!r}, this build reads version {SCHEMA_VERSION}") from None
+        raise MalformedMessage(str(exc)) from None

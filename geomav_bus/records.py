@@ -1,0 +1,110 @@
+"""What a recording holds besides the messages themselves: the history of every exchange.
+
+Each record is a msgspec Struct; its JSON Schema, generated from the Struct, is the MCAP schema.
+"""
+
+from __future__ import annotations
+
+import msgspec
+
+from geomav_bus.messages import Estimate, Message
+
+MsgId = tuple[int, int]  # (sender, seq)
+
+
+class Sent(msgspec.Struct, frozen=True):
+    """A message as its sender published it (log time: send time)."""
+
+    agent: int
+    key: str
+    size: int
+    message: Message
+
+
+class Received(msgspec.Struct, frozen=True):
+    """A message as one receiver got it (log time: receive time) and what became of it.
+
+    fate: delivered (kept for its step), ignored (reason: another run, a finished step, a duplicate),
+    or malformed (raw holds what arrived, cut to 200 characters).
+    """
+
+    agent: int
+    key: str
+    size: int
+    fate: str
+    reason: str = ""
+    message: Message | None = None
+    raw: str | None = None
+
+
+class Decision(msgspec.Struct, frozen=True):
+    """One MAV's step: the messages it used, its own decision, the votes it counted, what it adopted.
+
+    share_end and vote_end say how each round ended: "complete" (every live member was heard) or
+    "deadline". adopted is (lat, lon) or None when no vote decided anything.
+    """
+
+    agent: int
+    step: int
+    points: list[MsgId]
+    estimate: Estimate | None
+    tied: bool
+    votes: list[MsgId]
+    adopted: tuple[float, float] | None
+    adopted_support: int
+    members: int
+    share_end: str
+    vote_end: str
+
+
+class Lifecycle(msgspec.Struct, frozen=True):
+    """An agent's milestones: started, ready (all members present), finished, interrupted, failed."""
+
+    agent: int
+    event: str
+    detail: str = ""
+
+
+class Time(msgspec.Struct, frozen=True):
+    sec: int
+    nsec: int
+
+    @classmethod
+    def of(cls, ns: int) -> "Time":
+        return cls(ns // 1_000_000_000, ns % 1_000_000_000)
+
+
+class LocationFix(msgspec.Struct, frozen=True):
+    """foxglove.LocationFix, field for field, so Foxglove's Map panel shows the swarm."""
+
+    timestamp: Time
+    frame_id: str
+    latitude: float
+    longitude: float
+    altitude: float = 0.0
+    position_covariance: list[float] = msgspec.field(default_factory=lambda: [0.0] * 9)
+    position_covariance_type: int = 0
+
+
+# MCAP schema name of every record type; the topics they are written on.
+SCHEMA_NAMES: dict[type, str] = {
+    Sent: "geomav.Sent",
+    Received: "geomav.Received",
+    Decision: "geomav.Decision",
+    Lifecycle: "geomav.Lifecycle",
+    LocationFix: "foxglove.LocationFix",
+}
+TYPES_BY_SCHEMA = {name: t for t, name in SCHEMA_NAMES.items()}
+
+TOPIC_SENT = "/geomav/sent"
+TOPIC_RECEIVED = "/geomav/received"
+TOPIC_DECISION = "/geomav/decision"
+TOPIC_LIFECYCLE = "/geomav/lifecycle"
+
+
+def fix_topic(agent: int) -> str:
+    return f"/mav/{agent}/fix"
+
+
+def schema_of(record_type: type) -> bytes:
+    return msgspec.json.encode(msgspec.json.schema(record_type))

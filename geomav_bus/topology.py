@@ -1,0 +1,68 @@
+"""How the agents' Zenoh sessions find each other, loopback only unless told otherwise.
+
+Each agent is a Zenoh router listening on its own tcp/127.0.0.1 port and connecting to two earlier
+agents, i-1 and i//2 (i-2 where those coincide): a chain with chords, diameter O(log n), that still
+holds together when any one agent dies. Multicast scouting and gossip are off: on these machines a
+90-peer gossip mesh did not converge in 25 s; this topology starts 90 agents in about 6 s.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+from pathlib import Path
+
+import zenoh
+
+LOOPBACK = "127.0.0.1"
+
+
+def endpoint(port: int, host: str = LOOPBACK) -> str:
+    return f"tcp/{host}:{port}"
+
+
+def free_ports(count: int) -> list[int]:
+    """count distinct free loopback ports (held open together, so none is handed out twice)."""
+    socks = []
+    try:
+        for _ in range(count):
+            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            s.bind((LOOPBACK, 0))
+            socks.append(s)
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+def ring_links(agent: int) -> list[int]:
+    """The earlier agents that agent connects to."""
+    if agent == 0:
+        return []
+    chord = agent // 2 if agent // 2 != agent - 1 else agent - 2
+    return sorted({agent - 1, chord} - {-1})
+
+
+def session_config(listen: list[str], connect: list[str], config_file: str | Path | None = None) -> zenoh.Config:
+    """A router-mode config on the given endpoints with multicast scouting and gossip off.
+
+    A user's Zenoh config file, if given, is taken as it is (for runs across real hosts); endpoints
+    given as well are added to it.
+    """
+    if config_file is not None:
+        try:
+            config = zenoh.Config.from_file(str(config_file))
+        except Exception as exc:  # zenoh raises its own error types for unreadable files
+            raise ValueError(f"cannot load Zenoh config {config_file}: {str(exc).splitlines()[0]}") from None
+        if listen:
+            config.insert_json5("listen/endpoints", json.dumps(listen))
+        if connect:
+            config.insert_json5("connect/endpoints", json.dumps(connect))
+        return config
+    return zenoh.Config.from_json5(json.dumps({
+        "mode": "router",
+        "listen": {"endpoints": listen or [endpoint(0)]},
+        "connect": {"endpoints": connect},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+    }))

@@ -1,0 +1,170 @@
+"""Seeded world generation: the same seed and parameters always give the same world."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from worldgen.model import Circle, Indicator, Place, Step, Vec, World, WorldError, validate
+
+LAYOUTS = ("coherent", "fig3", "scattered")
+DEFAULT_ORIGIN = (43.6045, 1.4440)  # an open field's worth of Toulouse; any origin will do
+SCATTERED_DECOYS = 3
+MAX_TRIES = 2000
+
+# Error probabilities inside the ranges reported for each kind of place recognition (see README).
+DEFAULT_INDICATORS = (
+    Indicator("navigation system", 0.10, 0.95),
+    Indicator("visual recognition", 0.15, 0.90),
+    Indicator("environmental sound", 0.30, 0.85),
+    Indicator("thermal infrared", 0.20, 0.90),
+    Indicator("radio fingerprint", 0.12, 0.90),
+    Indicator("lidar scan matching", 0.08, 0.90),
+)
+
+
+def default_indicators(m: int, p: float | None = None, q: float | None = None) -> list[Indicator]:
+    """The first m default methods (cycled, numbered, past six); p or q, if given, for all of them."""
+    if m < 1:
+        raise WorldError(f"--m must be at least 1, got {m}")
+    for name, value in (("p", p), ("q", q)):
+        if value is not None and not 0.0 <= value <= 1.0:
+            raise WorldError(f"--{name} must lie in [0, 1], got {value}")
+    out = []
+    for i in range(m):
+        base = DEFAULT_INDICATORS[i % len(DEFAULT_INDICATORS)]
+        name = base.name if i < len(DEFAULT_INDICATORS) else f"{base.name} #{i // len(DEFAULT_INDICATORS) + 1}"
+        out.append(Indicator(name, base.p if p is None else p, base.q if q is None else q))
+    return out
+
+
+def _unit(angle: float) -> Vec:
+    return (math.cos(angle), math.sin(angle))
+
+
+def _on(circle: Circle, angle: float) -> Vec:
+    return (circle.centre[0] + circle.radius * math.cos(angle), circle.centre[1] + circle.radius * math.sin(angle))
+
+
+def _off(point: Vec, circle: Circle) -> float:
+    """Distance from a point to a circle's curve."""
+    return abs(math.dist(point, circle.centre) - circle.radius)
+
+
+def _spread(rng: np.random.Generator, count: int) -> list[float]:
+    """count angles round a circle, evenly spaced with jitter, so that places are well apart."""
+    phase = rng.uniform(0, 2 * math.pi)
+    return [phase + 2 * math.pi * (j + rng.uniform(-0.3, 0.3)) / count for j in range(count)]
+
+
+def _clear(rng: np.random.Generator, angles: list[float], circle: Circle, away: list[Circle], margin: float,
+           keep: set[int] = frozenset()) -> list[Vec]:
+    """Points on circle at the given angles, each moved (at random) until it is clear of every
+    circle in away by margin; indices in keep stay where they are."""
+    points = []
+    for j, angle in enumerate(angles):
+        point = _on(circle, angle)
+        for _ in range(MAX_TRIES):
+            if j in keep or all(_off(point, other) > margin for other in away):
+                break
+            point = _on(circle, rng.uniform(0, 2 * math.pi))
+        else:
+            raise WorldError("no room for the decoys at this swarm size; try another seed")
+        points.append(point)
+    return points
+
+
+def _decoy_circle(rng: np.random.Generator, s: Circle, angles: list[float], layout: str,
+                  margin: float) -> tuple[Circle, set[int]]:
+    """The decoy circle S' and the indices of the places it passes through.
+
+    coherent: S' lies outside S, touching none of its places. fig3: S' crosses S through two places.
+    """
+    if layout == "coherent":
+        radius = float(rng.uniform(0.6, 1.1) * s.radius)
+        dist, angle = s.radius + radius + margin + rng.uniform(0, 0.5) * s.radius, rng.uniform(0, 2 * math.pi)
+        return Circle((s.centre[0] + dist * math.cos(angle), s.centre[1] + dist * math.sin(angle)), radius), set()
+    n = len(angles)
+    a = int(rng.integers(n))
+    b = (a + n // 3 + int(rng.integers(max(1, n // 3)))) % n  # a third to two thirds of the way round
+    pa, pb = _on(s, angles[a]), _on(s, angles[b])
+    mid = ((pa[0] + pb[0]) / 2, (pa[1] + pb[1]) / 2)
+    chord = math.dist(pa, pb)
+    normal = ((pb[1] - pa[1]) / chord, (pa[0] - pb[0]) / chord)
+    t_s = (s.centre[0] - mid[0]) * normal[0] + (s.centre[1] - mid[1]) * normal[1]
+    t = t_s + rng.choice((-1.0, 1.0)) * rng.uniform(0.5, 1.2) * s.radius
+    centre = (mid[0] + t * normal[0], mid[1] + t * normal[1])
+    return Circle(centre, math.dist(centre, pa)), {a, b}
+
+
+def _step(rng: np.random.Generator, index: int, start: Vec, heading: float, n: int, layout: str,
+          margin: float, tolerance: float) -> Step:
+    d = _unit(heading)
+    dist = rng.uniform(400.0, 600.0)
+    s = Circle((start[0] + dist * d[0], start[1] + dist * d[1]), float(rng.uniform(60.0, 120.0)))
+    v = _unit(rng.uniform(0, 2 * math.pi))
+    waypoint = (s.centre[0] + s.radius * v[0], s.centre[1] + s.radius * v[1])
+    angles = _spread(rng, n)
+    if layout == "scattered":
+        places = [_on(s, a) for a in angles]
+        area = 2.0 * s.radius
+        decoys = []
+        for _ in range(n):
+            own: list[Vec] = []
+            while len(own) < SCATTERED_DECOYS:
+                r, a = area * math.sqrt(rng.uniform()), rng.uniform(0, 2 * math.pi)
+                point = (s.centre[0] + r * math.cos(a), s.centre[1] + r * math.sin(a))
+                if _off(point, s) > margin:
+                    own.append(point)
+            decoys.append(own)
+        return Step(index, s, [Place(p, ds) for p, ds in zip(places, decoys)], v, d)
+    for _ in range(MAX_TRIES):
+        s2, shared = _decoy_circle(rng, s, angles, layout, margin)
+        if math.dist((s2.centre[0] + s2.radius * v[0], s2.centre[1] + s2.radius * v[1]), waypoint) > 3 * tolerance:
+            break
+    else:
+        raise WorldError(f"could not lay out {layout} decoys at step {index}; try another seed")
+    places = _clear(rng, angles, s, [s2], margin, keep=shared)
+    decoys = _clear(rng, _spread(rng, n), s2, [s] + [Circle(p, 0.0) for p in places], margin)
+    return Step(index, s, [Place(p, [q]) for p, q in zip(places, decoys)], v, d, s2)
+
+
+def generate(
+    seed: int,
+    n: int,
+    k: int,
+    indicators: Sequence[Indicator],
+    layout: str = "coherent",
+    sigma: float = 2.0,
+    origin: tuple[float, float] = DEFAULT_ORIGIN,
+) -> World:
+    """A world of k waypoints for n MAVs. Decoys stay clear of the curve they must not support by
+    a margin of 8 sigma (at least 10 m), so a reply is unambiguously right or wrong."""
+    if n < 3:
+        raise WorldError(f"a swarm needs at least 3 MAVs (--n), got {n}")
+    if k < 2:
+        raise WorldError(f"a mission needs at least 2 waypoints (--k), got {k}")
+    if not indicators:
+        raise WorldError("at least 1 indicator (--m) is needed")
+    if layout not in LAYOUTS:
+        raise WorldError(f"unknown decoy layout {layout!r} (choose from {', '.join(LAYOUTS)})")
+    if sigma < 0 or not math.isfinite(sigma):
+        raise WorldError(f"GPS noise sigma must be >= 0, got {sigma}")
+    if n > 360:
+        raise WorldError(f"at most 360 MAVs are supported, got {n}")
+    margin = max(8.0 * sigma, 10.0)
+    tolerance = max(10.0 * sigma, 5.0)
+    rng = np.random.default_rng([seed, 0x5EED])
+    heading = rng.uniform(0, 2 * math.pi)
+    waypoints: list[Vec] = [(0.0, 0.0)]
+    steps = []
+    for i in range(1, k):
+        heading += rng.uniform(-math.pi / 3, math.pi / 3)
+        step = _step(rng, i, waypoints[-1], heading, n, layout, margin, tolerance)
+        steps.append(step)
+        c, r = step.circle.centre, step.circle.radius
+        waypoints.append((c[0] + r * step.v[0], c[1] + r * step.v[1]))
+    world = World(seed, layout, origin, sigma, tolerance, list(indicators), waypoints, steps)
+    return validate(world)

@@ -1,0 +1,153 @@
+"""The world model: a msgspec Struct saved as JSON, in a local metric frame (metres east, north)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import msgspec
+
+WORLD_VERSION = 1
+
+Vec = tuple[float, float]
+
+
+class WorldError(ValueError):
+    """A world that cannot be built, read or trusted; its message is one line for the user."""
+
+
+class Indicator(msgspec.Struct, frozen=True):
+    """A place-recognition method: wrong place with probability p, any reply at all with probability q."""
+
+    name: str
+    p: float
+    q: float = 1.0
+
+
+class Circle(msgspec.Struct, frozen=True):
+    centre: Vec
+    radius: float
+
+
+class Place(msgspec.Struct, frozen=True):
+    """A reference place (MAV j's to find) and the look-alikes an indicator may return instead."""
+
+    position: Vec
+    decoys: list[Vec]
+
+
+class Step(msgspec.Struct, frozen=True):
+    """Step i >= 1: the circle S_i, its places, the clues v_i and d_i, and the decoy circle if any."""
+
+    index: int
+    circle: Circle
+    places: list[Place]
+    v: Vec
+    d: Vec
+    decoy_circle: Circle | None = None
+
+
+class Clues(msgspec.Struct, frozen=True):
+    """What every MAV is told before the mission: the only world knowledge decision code may use."""
+
+    origin: tuple[float, float]
+    sigma: float
+    tolerance: float
+    v: dict[int, Vec]
+    d: dict[int, Vec]
+
+
+class World(msgspec.Struct, frozen=True):
+    """k waypoints p_0..p_{k-1} and the k-1 steps between them.
+
+    origin is the (latitude, longitude) of the local frame's (0, 0); sigma is the GPS noise (metres,
+    per axis); tolerance is how far from p_i a waypoint may be and still count as p_i.
+    """
+
+    seed: int
+    layout: str
+    origin: tuple[float, float]
+    sigma: float
+    tolerance: float
+    indicators: list[Indicator]
+    waypoints: list[Vec]
+    steps: list[Step]
+    version: int = WORLD_VERSION
+
+    @property
+    def n(self) -> int:
+        return len(self.steps[0].places)
+
+    @property
+    def m(self) -> int:
+        return len(self.indicators)
+
+    @property
+    def k(self) -> int:
+        return len(self.waypoints)
+
+    def clues(self) -> Clues:
+        return Clues(
+            origin=self.origin,
+            sigma=self.sigma,
+            tolerance=self.tolerance,
+            v={s.index: s.v for s in self.steps},
+            d={s.index: s.d for s in self.steps},
+        )
+
+
+def validate(world: World) -> World:
+    """Check the invariants that generated worlds hold, so a hand-edited file cannot mislead a run."""
+    if world.version != WORLD_VERSION:
+        raise WorldError(f"world version {world.version} is not supported (this geomav reads version {WORLD_VERSION})")
+    if len(world.waypoints) < 2:
+        raise WorldError("a world needs at least 2 waypoints")
+    if len(world.steps) != len(world.waypoints) - 1:
+        raise WorldError(f"{len(world.waypoints)} waypoints need {len(world.waypoints) - 1} steps, found {len(world.steps)}")
+    if not world.indicators:
+        raise WorldError("a world needs at least 1 indicator")
+    for ind in world.indicators:
+        if not (0.0 <= ind.p <= 1.0 and 0.0 <= ind.q <= 1.0):
+            raise WorldError(f"indicator {ind.name!r}: probabilities must lie in [0, 1]")
+    if world.sigma < 0 or world.tolerance <= 0:
+        raise WorldError("sigma must be >= 0 and tolerance > 0")
+    n = len(world.steps[0].places)
+    if n < 3:
+        raise WorldError(f"a world needs at least 3 MAVs, found {n}")
+    for i, step in enumerate(world.steps, start=1):
+        if step.index != i:
+            raise WorldError(f"step {i} is numbered {step.index}")
+        if len(step.places) != n:
+            raise WorldError(f"step {i} has {len(step.places)} places, expected {n}")
+        c, r = step.circle.centre, step.circle.radius
+        for j, place in enumerate(step.places):
+            if abs(math.dist(place.position, c) - r) > 1e-6 * max(1.0, r):
+                raise WorldError(f"step {i}: place {j} is not on its circle")
+        expected = (c[0] + r * step.v[0], c[1] + r * step.v[1])
+        if math.dist(expected, world.waypoints[i]) > 1e-6 * max(1.0, r):
+            raise WorldError(f"step {i}: waypoint is not c + R*v")
+        if abs(math.hypot(*step.v) - 1) > 1e-6 or abs(math.hypot(*step.d) - 1) > 1e-6:
+            raise WorldError(f"step {i}: v and d must be unit vectors")
+    return world
+
+
+def save_world(world: World, path: str | Path) -> None:
+    Path(path).write_bytes(msgspec.json.format(msgspec.json.encode(world)) + b"\n")
+
+
+def decode_world(data: bytes | str) -> World:
+    try:
+        return validate(msgspec.json.decode(data, type=World))
+    except msgspec.DecodeError as exc:
+        raise WorldError(f"malformed world: {exc}") from None
+
+
+def load_world(path: str | Path) -> World:
+    try:
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise WorldError(f"cannot read world file {path}: {exc.strerror}") from None
+    try:
+        return decode_world(data)
+    except WorldError as exc:
+        raise WorldError(f"{path}: {exc}") from None
