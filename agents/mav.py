@@ -15,6 +15,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import msgspec
+import zenoh
 
 from agents.algorithms import Algorithm, Decision, decide, queried, share
 from agents.inbox import DELIVERED, Inbox
@@ -198,7 +199,11 @@ def run(world: World, opts: AgentOptions) -> int:
     bus = None
     code = 0
     try:
-        bus = ZenohBus(session_config(opts.listen, opts.connect, opts.zenoh_config), opts.run, opts.agent)
+        config = session_config(opts.listen, opts.connect, opts.zenoh_config, connect_timeout=opts.startup_timeout)
+        try:
+            bus = ZenohBus(config, opts.run, opts.agent)
+        except zenoh.ZError as exc:
+            raise StartupTimeout(f"cannot open the Zenoh session: {str(exc).splitlines()[0]}") from None
         mav = Mav(world, opts, bus, recorder)
         mav.start()
         for step in range(1, len(world.steps) + 1):

@@ -48,7 +48,7 @@ class Recorder:
         self._sequence = 0
         self.closed = False
 
-    def _channel(self, topic: str, schema_name: str, schema: bytes) -> int:
+    def channel(self, topic: str, schema_name: str, schema: bytes) -> int:
         if topic not in self._channels:
             if schema_name not in self._schemas:
                 self._schemas[schema_name] = self._writer.register_schema(schema_name, "jsonschema", schema)
@@ -56,8 +56,9 @@ class Recorder:
         return self._channels[topic]
 
     def write(self, topic: str, record: msgspec.Struct, log_time: int) -> None:
-        record_type = type(record)
-        channel = self._channel(topic, SCHEMA_NAMES[record_type], schema_of(record_type))
+        channel = self._channels.get(topic)
+        if channel is None:
+            channel = self.channel(topic, SCHEMA_NAMES[type(record)], schema_of(type(record)))
         self.write_raw(channel, _encoder.encode(record), log_time)
 
     def write_raw(self, channel: int, data: bytes, log_time: int) -> None:
@@ -158,7 +159,7 @@ def merge(parts: Iterable[Path], out: Path, run_metadata: dict[str, str], world:
             continue
         if c.warning:
             warnings.append(c.warning)
-        contents.append(c.records)
+        contents.append(sorted(c.records, key=lambda r: r.log_time))
     recorder = Recorder(out, chunked=True)
     try:
         recorder.metadata(RUN_METADATA, run_metadata)
@@ -167,7 +168,7 @@ def merge(parts: Iterable[Path], out: Path, run_metadata: dict[str, str], world:
         ordered: Iterator[RawRecord] = heapq.merge(*contents, key=lambda r: r.log_time)
         for r in ordered:
             if r.topic not in channels:
-                channels[r.topic] = recorder._channel(r.topic, r.schema, r.schema_data)
+                channels[r.topic] = recorder.channel(r.topic, r.schema, r.schema_data)
             recorder.write_raw(channels[r.topic], r.data, r.log_time)
     finally:
         recorder.close()

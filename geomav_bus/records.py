@@ -5,6 +5,8 @@ Each record is a msgspec Struct; its JSON Schema, generated from the Struct, is 
 
 from __future__ import annotations
 
+import functools
+
 import msgspec
 
 from geomav_bus.messages import Estimate, Message
@@ -106,5 +108,6 @@ def fix_topic(agent: int) -> str:
     return f"/mav/{agent}/fix"
 
 
+@functools.cache
 def schema_of(record_type: type) -> bytes:
     return msgspec.json.encode(msgspec.json.schema(record_type))

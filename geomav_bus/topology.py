@@ -44,7 +44,8 @@ def ring_links(agent: int) -> list[int]:
     return sorted({agent - 1, chord} - {-1})
 
 
-def session_config(listen: list[str], connect: list[str], config_file: str | Path | None = None) -> zenoh.Config:
+def session_config(listen: list[str], connect: list[str], config_file: str | Path | None = None,
+                   connect_timeout: float = 60.0) -> zenoh.Config:
     """A router-mode config on the given endpoints with multicast scouting and gossip off.
 
     A user's Zenoh config file, if given, is taken as it is (for runs across real hosts); endpoints
@@ -63,6 +64,13 @@ def session_config(listen: list[str], connect: list[str], config_file: str | Pat
     return zenoh.Config.from_json5(json.dumps({
         "mode": "router",
         "listen": {"endpoints": listen or [endpoint(0)]},
-        "connect": {"endpoints": connect},
+        # open() returns only once every connect endpoint is up (retrying quickly while the earlier
+        # agents start), so an agent announces itself only when its links exist.
+        "connect": {
+            "endpoints": connect,
+            "timeout_ms": int(connect_timeout * 1000),
+            "exit_on_failure": True,
+            "retry": {"period_init_ms": 50, "period_max_ms": 500, "period_increase_factor": 1.5},
+        },
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
     }))

@@ -69,7 +69,7 @@ class ZenohBus:
             return frozenset(self._done)
 
     def publish(self, key: str, data: bytes) -> None:
-        self.session.put(key, data)
+        self.session.put(key, data, congestion_control=zenoh.CongestionControl.BLOCK)
 
     def declare_done(self) -> None:
         self._tokens.append(self.session.liveliness().declare_token(keys.done(self.run, self.agent)))
