@@ -79,12 +79,16 @@ def encode(message: Message) -> bytes:
 def decode(data: bytes) -> Message:
     """Decode bytes from the bus; MalformedMessage (one line) for anything else, versions named."""
     try:
-        return _decoder.decode(data)
+        message = _decoder.decode(data)
     except msgspec.DecodeError as exc:
         try:
-            version = _version.decode(data).get("version")
+            version = _version.decode(data).get("version", SCHEMA_VERSION)
         except msgspec.DecodeError:
-            version = None
-        if version is not None and version != SCHEMA_VERSION:
-            raise MalformedMessage(f"schema version {version!r}, this build reads version {SCHEMA_VERSION}") from None
-        raise MalformedMessage(str(exc)) from None
+            version = SCHEMA_VERSION
+        if version == SCHEMA_VERSION:
+            raise MalformedMessage(str(exc)) from None
+    else:
+        version = message.version
+        if version == SCHEMA_VERSION:
+            return message
+    raise MalformedMessage(f"schema version {version!r}, this build reads version {SCHEMA_VERSION}")

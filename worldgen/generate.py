@@ -94,7 +94,7 @@ def _decoy_circle(rng: np.random.Generator, s: Circle, angles: list[float], layo
     chord = math.dist(pa, pb)
     normal = ((pb[1] - pa[1]) / chord, (pa[0] - pb[0]) / chord)
     t_s = (s.centre[0] - mid[0]) * normal[0] + (s.centre[1] - mid[1]) * normal[1]
-    t = t_s + rng.choice((-1.0, 1.0)) * rng.uniform(0.5, 1.2) * s.radius
+    t = t_s + (1.0 if rng.random() < 0.5 else -1.0) * rng.uniform(0.5, 1.2) * s.radius
     centre = (mid[0] + t * normal[0], mid[1] + t * normal[1])
     return Circle(centre, math.dist(centre, pa)), {a, b}
 

@@ -1,0 +1,133 @@
+import math
+import subprocess
+import sys
+
+import msgspec
+import pytest
+
+from agents.recognition import on_course, sense
+from worldgen import LAYOUTS, WorldError, default_indicators, generate, load_world, save_world
+from worldgen.frame import to_geo, to_local
+from worldgen.model import decode_world
+
+
+def _off(point, circle):
+    return abs(math.dist(point, circle.centre) - circle.radius)
+
+
+@pytest.mark.parametrize("layout", LAYOUTS)
+@pytest.mark.parametrize("n", [3, 8, 30, 90])
+def test_world_invariants(layout, n):
+    world = generate(seed=n, n=n, k=5, indicators=default_indicators(3), layout=layout)
+    assert world.n == n and world.k == 5 and len(world.steps) == 4 and world.waypoints[0] == (0.0, 0.0)
+    margin = max(8 * world.sigma, 10.0)
+    for step in world.steps:
+        s = step.circle
+        assert all(_off(p.position, s) < 1e-6 for p in step.places)
+        p_i = world.waypoints[step.index]
+        assert math.dist(p_i, (s.centre[0] + s.radius * step.v[0], s.centre[1] + s.radius * step.v[1])) < 1e-9
+        assert math.isclose(math.hypot(*step.v), 1) and math.isclose(math.hypot(*step.d), 1)
+        # d_i points from p_{i-1} towards the search area around S_i
+        prev = world.waypoints[step.index - 1]
+        to_area = (s.centre[0] - prev[0], s.centre[1] - prev[1])
+        assert math.isclose((to_area[0] * step.d[0] + to_area[1] * step.d[1]) / math.hypot(*to_area), 1)
+        decoys = [q for p in step.places for q in p.decoys]
+        assert all(_off(q, s) > margin for q in decoys)
+        if layout == "scattered":
+            assert step.decoy_circle is None and all(len(p.decoys) == 3 for p in step.places)
+            continue
+        s2 = step.decoy_circle
+        assert all(_off(q, s2) < 1e-6 for q in decoys)
+        on_both = [j for j, p in enumerate(step.places) if _off(p.position, s2) < 1e-6]
+        assert len(on_both) == (2 if layout == "fig3" else 0)
+        assert all(_off(p.position, s2) > margin for j, p in enumerate(step.places) if j not in on_both)
+
+
+def test_same_seed_same_world_other_seed_other_world():
+    a = generate(5, 10, 6, default_indicators(5))
+    assert msgspec.json.encode(a) == msgspec.json.encode(generate(5, 10, 6, default_indicators(5)))
+    assert a.waypoints != generate(6, 10, 6, default_indicators(5)).waypoints
+
+
+def test_world_file_round_trip(tmp_path):
+    world = generate(1, 5, 3, default_indicators(2, p=0.25, q=0.9), "fig3")
+    save_world(world, tmp_path / "w.json")
+    assert load_world(tmp_path / "w.json") == world
+    assert all(i.p == 0.25 and i.q == 0.9 for i in world.indicators)
+
+
+@pytest.mark.parametrize("args", [
+    dict(n=2, k=3), dict(n=5, k=1), dict(n=5, k=3, layout="spiral"),
+])
+def test_invalid_parameters_raise(args):
+    with pytest.raises(WorldError):
+        generate(1, indicators=default_indicators(2), **args)
+
+
+def test_invalid_indicator_parameters_raise():
+    for kwargs in (dict(m=0), dict(m=2, p=1.5), dict(m=2, q=-0.1)):
+        with pytest.raises(WorldError):
+            default_indicators(**kwargs)
+
+
+def test_tampered_world_is_rejected():
+    world = generate(1, 5, 3, default_indicators(2))
+    data = msgspec.json.decode(msgspec.json.encode(world))
+    data["steps"][0]["places"][0]["position"] = [0.0, 0.0]
+    with pytest.raises(WorldError, match="not on its circle"):
+        decode_world(msgspec.json.encode(data))
+
+
+def test_frame_round_trip_and_scale():
+    origin = (43.6, 1.44)
+    lat, lon = to_geo(origin, (1000.0, 2000.0))
+    assert to_local(origin, (lat, lon)) == pytest.approx((1000.0, 2000.0), abs=1e-6)
+    assert (lat - origin[0]) * 111_195 == pytest.approx(2000.0, rel=1e-3)
+
+
+def test_recognition_error_rates_and_off_course():
+    world = generate(2, 10, 2, default_indicators(1, p=0.3, q=0.8))
+    step = world.steps[0]
+    replies = [sense(world, seed, 1, u, [0], []) for seed in range(300) for u in range(10)]
+    answered = [r[0] for r in replies if r]
+    assert 0.75 < len(answered) / len(replies) < 0.85
+    wrong = 0
+    for seed in range(300):
+        for u in range(10):
+            r = sense(world, seed, 1, u, [0], [])
+            if r:
+                wrong += math.dist(r[0].point, step.places[u].position) > 20
+    assert 0.25 < wrong / len(answered) < 0.35
+    assert sense(world, 1, 1, 0, [0], []) == sense(world, 1, 1, 0, [0], [])
+    assert on_course(world, []) and not on_course(world, [None])
+    assert sense(world, 1, 1, 0, [0], [(500.0, 500.0)]) == []
+
+
+def _geomav(*args, timeout=60):
+    return subprocess.run([sys.executable, "-m", "agents.cli", *args], capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.mark.parametrize("args", [
+    ["world", "--n", "2"], ["world", "--k", "1"], ["world", "--m", "0"], ["world", "--p", "1.2"],
+    ["world", "--decoys", "spiral"], ["world", "--bogus"], ["swarm", "--world", "/nonexistent.json"],
+    ["swarm", "--algorithm", "7"], ["swarm", "--deadline", "-1"], ["swarm", "--q", "2"],
+])
+def test_cli_bad_input_exits_2_with_one_line(args):
+    result = _geomav(*args)
+    assert result.returncode == 2
+    assert len(result.stderr.strip().splitlines()) == 1 and "Traceback" not in result.stderr
+
+
+def test_cli_malformed_world_file(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"seed": 1}')
+    result = _geomav("swarm", "--world", str(bad))
+    assert result.returncode == 2 and "malformed world" in result.stderr
+
+
+def test_cli_world_writes_a_loadable_file(tmp_path):
+    out = tmp_path / "w.json"
+    result = _geomav("world", "--seed", "3", "--mavs", "6", "--waypoints", "3", "--indicators", "2", "--decoys", "fig3", "-o", str(out))
+    assert result.returncode == 0
+    world = load_world(out)
+    assert (world.n, world.k, world.m, world.layout) == (6, 3, 2, "fig3")
