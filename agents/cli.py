@@ -14,6 +14,7 @@ import msgspec
 from agents import __version__
 from agents.algorithms import Algorithm
 from geomav_bus.keys import check_run_id
+from geomav_bus.links import Faults, FaultError, Link, load_faults, parse_duration_ms
 from geomav_bus.recording import RecordingError
 from worldgen import LAYOUTS, World, WorldError, default_indicators, generate, load_world, save_world
 
@@ -71,6 +72,34 @@ def _algorithm_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--startup-timeout", type=_positive, default=60.0, help="seconds to wait for all agents")
 
 
+def _fault_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("link faults (on every link; --faults FILE for overrides, partitions, range)")
+    g.add_argument("--faults", default=None, metavar="FILE", help="fault file (TOML, or JSON)")
+    g.add_argument("--loss", type=float, default=None, help="mean loss rate, 0..1")
+    g.add_argument("--burst", type=float, default=None, help="mean loss-burst length (> 1: Gilbert-Elliott)")
+    g.add_argument("--latency", default=None, help="mean latency, e.g. 30ms")
+    g.add_argument("--jitter", default=None, help="latency jitter, e.g. 10ms")
+    g.add_argument("--distribution", default=None, help="latency distribution: constant, uniform, normal, pareto")
+    g.add_argument("--duplicate", type=float, default=None, help="probability of a duplicate copy, 0..1")
+    g.add_argument("--reorder", type=float, default=None, help="probability a message is held back (reordered)")
+
+
+def faults_from(args: argparse.Namespace, n: int) -> Faults:
+    """The fault file (if any) with the flags on top, checked against a swarm of n."""
+    faults = load_faults(args.faults) if args.faults else Faults()
+    flags = Link(
+        loss=args.loss, burst=args.burst, duplicate=args.duplicate, reorder=args.reorder,
+        latency_ms=None if args.latency is None else parse_duration_ms(args.latency),
+        jitter_ms=None if args.jitter is None else parse_duration_ms(args.jitter),
+        distribution=args.distribution,
+    )
+    try:
+        merged = msgspec.convert(msgspec.to_builtins(flags.over(faults.link)), Link)
+    except msgspec.ValidationError as exc:
+        raise FaultError(f"bad link setting: {exc}") from None
+    return msgspec.structs.replace(faults, link=merged).check(n)
+
+
 def _zenoh_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                    help="extra Zenoh endpoint to connect to (repeatable), e.g. tcp/10.0.0.2:7447")
@@ -96,6 +125,7 @@ def build_parser() -> Parser:
     a.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                    help="Zenoh endpoint to listen on (default tcp/127.0.0.1:0)")
     _algorithm_args(a)
+    _fault_args(a)
     _zenoh_args(a)
 
     s = sub.add_parser("swarm", help="spawn a swarm of agent processes and fly a mission",
@@ -103,6 +133,7 @@ def build_parser() -> Parser:
     _world_args(s, defaults=False)
     s.add_argument("--world", default=None, help="world file (instead of generating one)")
     _algorithm_args(s)
+    _fault_args(s)
     _zenoh_args(s)
     s.add_argument("--run", default=None, help="run id (default: time, seed and algorithm)")
     s.add_argument("--out", default=None, help="recording path (default recordings/<run>.mcap)")
@@ -155,7 +186,7 @@ def cmd_agent(args: argparse.Namespace) -> int:
     opts = AgentOptions(
         agent=args.id, run=run_id, seed=world.seed if args.seed is None else args.seed,
         algorithm=algorithm_from(args, world), deadline=args.deadline, startup_timeout=args.startup_timeout,
-        record=args.record or f"recordings/{run_id}.mav{args.id}.mcap",
+        record=args.record or f"recordings/{run_id}.mav{args.id}.mcap", faults=faults_from(args, world.n),
         listen=args.listen, connect=args.connect, zenoh_config=args.zenoh_config,
     )
     return run(world, opts)
@@ -167,11 +198,13 @@ def cmd_swarm(args: argparse.Namespace) -> int:
 
     world = world_from(args)
     alg = algorithm_from(args, world)
+    faults = faults_from(args, world.n)
     run_id = check_run_id(args.run or f"{time.strftime('%Y%m%d-%H%M%S')}-s{args.seed}-a{alg.number}")
     steps = len(world.steps)
     timeout = args.timeout or args.startup_timeout + steps * (2 * args.deadline + 5) + args.deadline + 30
     opts = SwarmOptions(
-        run=run_id, seed=args.seed, algorithm=alg, deadline=args.deadline, startup_timeout=args.startup_timeout,
+        run=run_id, seed=args.seed, algorithm=alg, faults=faults, deadline=args.deadline,
+        startup_timeout=args.startup_timeout,
         timeout=timeout, out=args.out or f"recordings/{run_id}.mcap", connect=args.connect,
         zenoh_config=args.zenoh_config,
     )

@@ -10,14 +10,16 @@ from collections import defaultdict
 from geomav_bus.messages import Abstain, Message, RefPoint, Vote
 
 DELIVERED = "delivered"
+LATE = "late"
+DUPLICATE = "duplicate"
 IGNORED = "ignored"
 
 
 class Inbox:
     """Messages for the current step and later ones (early messages wait for their step).
 
-    Ignored, with the reason recorded: another run, an unknown sender or step, a step already
-    finished, a share message after the share round ended, a duplicate (sender, seq).
+    Late: the message's round is over (its step is finished, or a share message arrived after the
+    share round). Duplicate: its (sender, seq) was seen. Ignored: another run, an unknown sender or step.
     """
 
     def __init__(self, run: str, n: int, steps: int) -> None:
@@ -36,14 +38,14 @@ class Inbox:
             return IGNORED, f"unknown sender {msg.sender}"
         if not 1 <= msg.step <= self.steps:
             return IGNORED, f"no step {msg.step}"
-        if msg.step < self.step:
-            return IGNORED, f"step {msg.step} is finished"
-        if msg.step == self.step and self.voting and not isinstance(msg, Vote):
-            return IGNORED, f"share round of step {msg.step} is over"
         ident = (msg.sender, msg.seq)
         if ident in self._seen:
-            return IGNORED, "duplicate"
+            return DUPLICATE, ""
         self._seen.add(ident)
+        if msg.step < self.step:
+            return LATE, f"step {msg.step} is finished"
+        if msg.step == self.step and self.voting and not isinstance(msg, Vote):
+            return LATE, f"share round of step {msg.step} is over"
         if isinstance(msg, RefPoint):
             self._points[msg.step][msg.sender][msg.index] = msg
         elif isinstance(msg, Abstain):

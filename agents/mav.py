@@ -6,7 +6,10 @@ bus and the recorder; the decision functions get only the clues and what arrived
 
 from __future__ import annotations
 
+import heapq
+import itertools
 import json
+import math
 import queue
 import signal
 import sys
@@ -18,10 +21,11 @@ import msgspec
 import zenoh
 
 from agents.algorithms import Algorithm, Decision, decide, queried, share
-from agents.inbox import DELIVERED, Inbox
+from agents.inbox import IGNORED, LATE, Inbox
 from agents.recognition import sense
 from agents.voting import adopt
 from geomav_bus import keys
+from geomav_bus.links import Faults, LinkModel
 from geomav_bus.messages import Abstain, Estimate, MalformedMessage, Message, RefPoint, Vote, decode, encode, kind_of
 from geomav_bus.recording import Recorder
 from geomav_bus.records import (
@@ -45,6 +49,7 @@ class AgentOptions(msgspec.Struct, frozen=True):
     deadline: float
     startup_timeout: float
     record: str
+    faults: Faults = Faults()
     listen: list[str] = []
     connect: list[str] = []
     zenoh_config: str | None = None
@@ -88,11 +93,16 @@ class Mav:
         self.seq = 0
         self.path: list[Vec | None] = []
         self.position: Vec = world.waypoints[0]
+        self.links = LinkModel(opts.faults, opts.seed)
+        self.pending: list[tuple[float, int, Arrival, Message, float]] = []  # (due, order, ...): delayed deliveries
+        self._order = itertools.count()
+        self.ready_at: float | None = None
 
     # -- the bus, recorded --------------------------------------------------------------------
     def _publish(self, make: Callable[..., Message], step: int, **fields: object) -> Message:
         self.seq += 1
-        msg = make(run=self.opts.run, step=step, sender=self.me, seq=self.seq, **fields)
+        msg = make(run=self.opts.run, step=step, sender=self.me, seq=self.seq,
+                   pos=to_geo(self.clues.origin, self.position), **fields)
         key = keys.message(self.opts.run, kind_of(msg), step, self.me)
         data = encode(msg)
         self.recorder.write(TOPIC_SENT, Sent(self.me, key, len(data), msg), time.time_ns())
@@ -100,33 +110,52 @@ class Mav:
         self.inbox.offer(msg)
         return msg
 
-    def _receive(self, arrival: Arrival) -> None:
+    def _record(self, arrival: Arrival, fate: str, reason: str = "", msg: Message | None = None,
+                delay_ms: float | None = None, raw: str | None = None, time_ns: int | None = None) -> None:
+        record = Received(self.me, arrival.key, len(arrival.data), fate, reason, msg, raw, delay_ms)
+        self.recorder.write(TOPIC_RECEIVED, record, time_ns or arrival.time_ns)
+
+    def _arrive(self, arrival: Arrival) -> None:
+        """Bytes from Zenoh: decode, then let the link model drop, delay or duplicate them."""
         try:
             msg = decode(arrival.data)
         except MalformedMessage as exc:
-            raw = arrival.data[:200].decode("utf-8", "replace")
-            record = Received(self.me, arrival.key, len(arrival.data), "malformed", str(exc), raw=raw)
-        else:
-            if keys.message(msg.run, kind_of(msg), msg.step, msg.sender) != arrival.key:
-                record = Received(self.me, arrival.key, len(arrival.data), "malformed", "key does not match payload", msg)
-            else:
-                fate, reason = self.inbox.offer(msg)
-                record = Received(self.me, arrival.key, len(arrival.data), fate, reason, msg)
-        self.recorder.write(TOPIC_RECEIVED, record, arrival.time_ns)
+            return self._record(arrival, "malformed", str(exc), raw=arrival.data[:200].decode("utf-8", "replace"))
+        if keys.message(msg.run, kind_of(msg), msg.step, msg.sender) != arrival.key:
+            return self._record(arrival, "malformed", "key does not match payload", msg)
+        if msg.run != self.opts.run:
+            return self._record(arrival, IGNORED, f"another run ({msg.run})", msg)
+        elapsed = None if self.ready_at is None else time.monotonic() - self.ready_at
+        distance = None if msg.pos is None else math.dist(to_local(self.clues.origin, msg.pos), self.position)
+        fate = self.links.fate(msg.sender, self.me, msg.seq, msg.step, elapsed, distance)
+        if fate.dropped is not None:
+            return self._record(arrival, "dropped", fate.dropped, msg)
+        now = time.monotonic()
+        for delay_ms in fate.delays_ms:
+            heapq.heappush(self.pending, (now + delay_ms / 1000, next(self._order), arrival, msg, delay_ms))
+
+    def _deliver_due(self) -> None:
+        while self.pending and self.pending[0][0] <= time.monotonic():
+            _, _, arrival, msg, delay_ms = heapq.heappop(self.pending)
+            fate, reason = self.inbox.offer(msg)
+            self._record(arrival, fate, reason, msg, delay_ms, time_ns=time.time_ns())
 
     def _wait(self, done: Callable[[], bool], deadline: float) -> str:
-        """Handle arrivals until done() or the deadline (monotonic); how the wait ended."""
-        while not done():
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
+        """Handle arrivals and due deliveries until done() or the deadline (monotonic); how it ended."""
+        while True:
+            self._deliver_due()
+            if done():
+                return "complete"
+            now = time.monotonic()
+            if now >= deadline:
                 return "deadline"
+            wake = min(deadline, self.pending[0][0]) if self.pending else deadline
             try:
-                event = self.bus.events.get(timeout=remaining)
+                event = self.bus.events.get(timeout=max(0.0, wake - now))
             except queue.Empty:
                 continue
             if event != MEMBERSHIP:
-                self._receive(event)
-        return "complete"
+                self._arrive(event)
 
     def _lifecycle(self, event: str, detail: str = "") -> None:
         self.recorder.write(TOPIC_LIFECYCLE, Lifecycle(self.me, event, detail), time.time_ns())
@@ -147,6 +176,7 @@ class Mav:
         if self._wait(lambda: self.bus.alive >= everyone, deadline) != "complete":
             missing = sorted(everyone - self.bus.alive)
             raise StartupTimeout(f"{len(missing)} of {self.world.n} agents not present after {self.opts.startup_timeout:g} s: {missing[:10]}")
+        self.ready_at = time.monotonic()
         self._lifecycle("ready")
         self._fix()
         _say(agent=self.me, event="ready")
@@ -186,6 +216,9 @@ class Mav:
         """Stay (bounded) until every live member is done, so nobody leaves while others still relay."""
         self.bus.declare_done()
         self._wait(lambda: self.bus.done >= self.bus.alive, time.monotonic() + self.opts.deadline)
+        for _, _, arrival, msg, delay_ms in sorted(self.pending):  # still in flight: too late for anything
+            self._record(arrival, LATE, "mission over", msg, delay_ms, time_ns=time.time_ns())
+        self.pending.clear()
         self._lifecycle("finished")
         _say(agent=self.me, event="finished")
 

@@ -33,6 +33,10 @@ class StepResult(msgspec.Struct, frozen=True):
     deadlines: int
     sent: int
     received: int
+    delivered: int
+    dropped: int
+    late: int
+    duplicates: int
     ignored: int
     bytes_sent: int
 
@@ -51,6 +55,7 @@ class RunResult(msgspec.Struct, frozen=True):
     success: bool
     messages: int
     agents_finished: int
+    faults: dict[str, object]
     wall_s: float | None = None
     warning: str | None = None
 
@@ -86,13 +91,14 @@ def summarize(history: History, wall_s: float | None = None) -> RunResult:
         adopted[d.step][d.agent] = None if d.adopted is None else to_local(origin, d.adopted)
         tied[d.step] += d.tied
         deadlines[d.step] += (d.share_end == "deadline") + (d.vote_end == "deadline")
-    sent, bytes_sent, received, ignored = Counter(), Counter(), Counter(), Counter()
+    sent, bytes_sent = Counter(), Counter()
+    fates: dict[str, Counter] = defaultdict(Counter)
     for _, s in history.sent:
         sent[s.message.step] += 1
         bytes_sent[s.message.step] += s.size
     for _, r in history.received:
         if r.message is not None:
-            (received if r.fate == "delivered" else ignored)[r.message.step] += 1
+            fates[r.fate][r.message.step] += 1
     steps = []
     on_course = set(range(world.n))
     for step in world.steps:
@@ -112,7 +118,9 @@ def summarize(history: History, wall_s: float | None = None) -> RunResult:
         steps.append(StepResult(
             step=i, true_lat=lat, true_lon=lon, correct=len(correct),
             agreement=decided / len(chosen) if chosen else 0.0, choices=choices, tied=tied[i],
-            deadlines=deadlines[i], sent=sent[i], received=received[i], ignored=ignored[i], bytes_sent=bytes_sent[i],
+            deadlines=deadlines[i], sent=sent[i], received=sum(f[i] for f in fates.values()),
+            delivered=fates["delivered"][i], dropped=fates["dropped"][i], late=fates["late"][i],
+            duplicates=fates["duplicate"][i], ignored=fates["ignored"][i] + fates["malformed"][i], bytes_sent=bytes_sent[i],
         ))
     finished = sum(1 for _, e in history.lifecycle if e.event == "finished")
     p = history.params
@@ -120,5 +128,5 @@ def summarize(history: History, wall_s: float | None = None) -> RunResult:
         run=str(p.get("run")), algorithm=int(p.get("algorithm", 0)), n=world.n, m=world.m, k=world.k,
         seed=int(p.get("seed", 0)), layout=world.layout, recording=history.path, steps=steps,
         reached=len(on_course), success=len(on_course) > world.n / 2, messages=sum(history.topics.values()),
-        agents_finished=finished, wall_s=wall_s, warning=history.warning,
+        agents_finished=finished, faults=dict(p.get("faults") or {}), wall_s=wall_s, warning=history.warning,
     )

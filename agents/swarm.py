@@ -21,6 +21,7 @@ import msgspec
 from agents.algorithms import Algorithm
 from agents.history import load
 from agents.results import RunResult, summarize
+from geomav_bus.links import Faults
 from geomav_bus.recording import merge, params_json
 from geomav_bus.topology import endpoint, free_ports, ring_links
 from worldgen import World, save_world
@@ -32,6 +33,7 @@ class SwarmOptions(msgspec.Struct, frozen=True):
     run: str
     seed: int
     algorithm: Algorithm
+    faults: Faults
     deadline: float
     startup_timeout: float
     timeout: float
@@ -44,10 +46,11 @@ class SwarmFailed(Exception):
     """The run itself failed (an agent crashed, startup timed out, the overall timeout passed)."""
 
 
-def agent_argv(world_path: Path, agent: int, opts: SwarmOptions, record: Path, listen: str, connect: list[str]) -> list[str]:
+def agent_argv(work: Path, agent: int, opts: SwarmOptions, record: Path, listen: str, connect: list[str]) -> list[str]:
     alg = opts.algorithm
     argv = [
-        sys.executable, "-m", "agents.cli", "agent", "--world", str(world_path), "--id", str(agent),
+        sys.executable, "-m", "agents.cli", "agent", "--world", str(work / "world.json"),
+        "--faults", str(work / "faults.json"), "--id", str(agent),
         "--run", opts.run, "--seed", str(opts.seed), "--algorithm", str(alg.number),
         "--indicator", str(alg.indicator), "--threshold", str(alg.threshold),
         "--deadline", str(opts.deadline), "--startup-timeout", str(opts.startup_timeout), "--record", str(record),
@@ -93,6 +96,7 @@ def run_swarm(world: World, opts: SwarmOptions, on_progress: Callable[[int, int]
     work.mkdir()
     world_path = work / "world.json"
     save_world(world, world_path)
+    (work / "faults.json").write_bytes(msgspec.json.encode(opts.faults))
     n, total = world.n, world.n * len(world.steps)
     ports = free_ports(n)
     procs: list[subprocess.Popen] = []
@@ -103,7 +107,7 @@ def run_swarm(world: World, opts: SwarmOptions, on_progress: Callable[[int, int]
     try:
         for u in range(n):
             connect = [endpoint(ports[j]) for j in ring_links(u)] + list(opts.connect)
-            argv = agent_argv(world_path, u, opts, parts[u], endpoint(ports[u]), connect)
+            argv = agent_argv(work, u, opts, parts[u], endpoint(ports[u]), connect)
             with open(work / f"mav{u}.log", "wb") as log:
                 p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=log, stdin=subprocess.DEVNULL,
                                      start_new_session=True, env={**os.environ, "RUST_BACKTRACE": "0"})
@@ -148,7 +152,7 @@ def run_swarm(world: World, opts: SwarmOptions, on_progress: Callable[[int, int]
     params = {
         "run": opts.run, "seed": opts.seed, "algorithm": opts.algorithm.number,
         "algorithm_options": msgspec.to_builtins(opts.algorithm), "n": n, "m": world.m, "k": world.k,
-        "deadline": opts.deadline, "layout": world.layout, "topology": "router chain with chords (i-1, i//2)",
+        "deadline": opts.deadline, "faults": msgspec.to_builtins(opts.faults), "layout": world.layout, "topology": "router chain with chords (i-1, i//2)",
         "outcome": failure or "completed",
     }
     warnings = merge(parts, out, params_json(params), world_path.read_bytes(), time.time_ns())

@@ -16,11 +16,15 @@ class MalformedMessage(ValueError):
 
 
 class BusMessage(msgspec.Struct, tag_field="kind", kw_only=True, frozen=True):
+    """The header every message carries; pos is the sender's (lat, lon), which the link model's
+    distance-based loss needs (MAVs broadcast their position anyway)."""
+
     version: int = SCHEMA_VERSION
     run: str
     step: int
     sender: int
     seq: int
+    pos: tuple[float, float] | None = None
 
 
 class RefPoint(BusMessage, tag="refpoint", frozen=True):

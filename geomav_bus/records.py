@@ -24,10 +24,13 @@ class Sent(msgspec.Struct, frozen=True):
 
 
 class Received(msgspec.Struct, frozen=True):
-    """A message as one receiver got it (log time: receive time) and what became of it.
+    """What became of one message at one receiver (log time: when the receiver got it, or for a
+    dropped message when the link dropped it).
 
-    fate: delivered (kept for its step), ignored (reason: another run, a finished step, a duplicate),
-    or malformed (raw holds what arrived, cut to 200 characters).
+    fate: delivered (kept for its step, after delay_ms injected by the link model), dropped (reason:
+    the cause), late (its round was over when it was handed over), duplicate (a further copy),
+    ignored (another run, unknown sender or step), malformed (raw: what arrived, cut to 200 characters).
+    Every (message, receiver) has one fate other than duplicate.
     """
 
     agent: int
@@ -37,6 +40,7 @@ class Received(msgspec.Struct, frozen=True):
     reason: str = ""
     message: Message | None = None
     raw: str | None = None
+    delay_ms: float | None = None
 
 
 class Decision(msgspec.Struct, frozen=True):

@@ -1,7 +1,7 @@
 import msgspec
 import pytest
 
-from agents.inbox import DELIVERED, IGNORED, Inbox
+from agents.inbox import DELIVERED, DUPLICATE, IGNORED, LATE, Inbox
 from geomav_bus import keys
 from geomav_bus.messages import SCHEMA_VERSION, Abstain, Estimate, MalformedMessage, RefPoint, Vote, decode, encode, kind_of
 from geomav_bus.records import SCHEMA_NAMES, schema_of
@@ -59,14 +59,14 @@ def test_inbox_ignores_other_runs_finished_steps_and_duplicates():
     assert inbox.offer(point(sender=5))[0] == IGNORED
     assert inbox.offer(point(step=9))[0] == IGNORED
     assert inbox.offer(point()) == (DELIVERED, "")
-    assert inbox.offer(point()) == (IGNORED, "duplicate")
+    assert inbox.offer(point()) == (DUPLICATE, "")
     assert inbox.offer(point(step=2, sender=1, seq=5)) == (DELIVERED, "")  # early: kept for step 2
     assert inbox.has_shared(0) and not inbox.has_shared(1)
     assert [p.sender for p in inbox.points()] == [0]
-    assert inbox.offer(point(sender=2, seq=3))[1] == "share round of step 1 is over"
+    assert inbox.offer(point(sender=2, seq=3)) == (LATE, "share round of step 1 is over")
     assert inbox.offer(vote()) == (DELIVERED, "")
     inbox.next_step()
-    assert inbox.offer(vote(sender=1, seq=10))[1] == "step 1 is finished"
+    assert inbox.offer(vote(sender=1, seq=10)) == (LATE, "step 1 is finished")
     assert inbox.has_shared(1) and [p.sender for p in inbox.points()] == [1]
 
 

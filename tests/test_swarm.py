@@ -79,13 +79,13 @@ def test_killed_agent_leaves_a_readable_recording(tmp_path):
     run = f"kill{os.getpid()}"
     out = tmp_path / "run.mcap"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "agents.cli", "swarm", "--n", "4", "--k", "30", "--run", run, "--out", str(out),
+        [sys.executable, "-m", "agents.cli", "swarm", "--n", "4", "--k", "80", "--run", run, "--out", str(out),
          "--json", "--deadline", "1"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     part = tmp_path / ".run.parts" / "mav2.mcap"
     end = time.monotonic() + 60
-    while time.monotonic() < end and (not part.exists() or part.stat().st_size < 20_000):
+    while time.monotonic() < end and (not part.exists() or part.stat().st_size < 5_000):
         time.sleep(0.1)
     victims = [p for p in agents_of(run) if f"--id 2 " in Path(f"/proc/{p}/cmdline").read_text().replace("\0", " ")]
     assert victims
@@ -93,7 +93,7 @@ def test_killed_agent_leaves_a_readable_recording(tmp_path):
     _, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 1 and "agent(s) failed" in stderr
     history = load(out)
-    survivors = {d.agent for _, d in history.decisions if d.step == 29}
+    survivors = {d.agent for _, d in history.decisions if d.step == 79}
     assert survivors == {0, 1, 3}  # the others went on without agent 2
     assert agents_of(run) == []
 

@@ -1,0 +1,252 @@
+"""The link model: what happens to each message on each receiving link (sender -> receiver).
+
+Kernel netem is not available here, so faults are injected in the bus layer, at the receiver. Every
+decision is a pure function of (run seed, sender, receiver, message id) and of the step, the time
+and the two positions the rule names, drawn from counter-based uniforms (a hash of those
+identifiers), never from a shared random stream: the same seed drops the same messages whatever
+the scheduling, and an offline tool can recompute every fate.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import struct
+from pathlib import Path
+from typing import Literal
+
+import msgspec
+
+Distribution = Literal["constant", "uniform", "normal", "pareto"]
+PARETO_SHAPE = 2.5  # finite variance, heavy right tail
+_PARETO_MEAN = PARETO_SHAPE / (PARETO_SHAPE - 1)
+_PARETO_STD = math.sqrt(PARETO_SHAPE / ((PARETO_SHAPE - 1) ** 2 * (PARETO_SHAPE - 2)))
+
+
+class FaultError(ValueError):
+    """A fault specification that cannot be used; its message is one line."""
+
+
+class Link(msgspec.Struct, frozen=True, forbid_unknown_fields=True, omit_defaults=True):
+    """netem-like settings of one link. Fields left None inherit from the layer below.
+
+    loss: mean loss rate; burst: mean loss-burst length in messages (> 1 makes the loss bursty,
+    Gilbert-Elliott); latency_ms, jitter_ms and distribution: the delay; duplicate: probability of
+    a second copy; reorder: probability that a message is held back reorder_ms more, so that later
+    ones overtake it.
+    """
+
+    loss: float | None = None
+    burst: float | None = None
+    latency_ms: float | None = None
+    jitter_ms: float | None = None
+    distribution: Distribution | None = None
+    duplicate: float | None = None
+    reorder: float | None = None
+    reorder_ms: float | None = None
+
+    def over(self, base: "Link") -> "Link":
+        """self's settings on top of base's."""
+        return Link(**{f: getattr(base, f) if getattr(self, f) is None else getattr(self, f) for f in self.__struct_fields__})
+
+
+NO_FAULTS = Link(loss=0.0, burst=1.0, latency_ms=0.0, jitter_ms=0.0, distribution="constant", duplicate=0.0,
+                 reorder=0.0, reorder_ms=50.0)
+
+
+class Override(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Link settings for messages from sender and/or to receiver (None: any) during steps
+    from_step..to_step. Agent 3 deaf from step 2: receiver = 3, from_step = 2, loss = 1."""
+
+    link: Link
+    sender: int | None = None
+    receiver: int | None = None
+    from_step: int = 1
+    to_step: int | None = None
+
+
+class Partition(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Groups that cannot hear each other (agents in no group form one more group), during steps
+    from_step..to_step and/or the window start_s..end_s (seconds since the mission started)."""
+
+    groups: list[list[int]]
+    from_step: int = 1
+    to_step: int | None = None
+    start_s: float | None = None
+    end_s: float | None = None
+
+
+class Range(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Distance-based loss: none up to reliable_m, rising as ((d - reliable_m) / (range_m - reliable_m))
+    ** exponent, certain beyond range_m (the radio's range cut-off)."""
+
+    range_m: float
+    reliable_m: float = 0.0
+    exponent: float = 2.0
+
+
+class Faults(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The whole link model of a run: defaults for every link, then overrides, partitions, range."""
+
+    link: Link = Link()
+    overrides: list[Override] = []
+    partitions: list[Partition] = []
+    range: Range | None = None
+
+    def check(self, n: int | None = None) -> "Faults":
+        """Raise FaultError (one line) on any value that makes no sense; n checks agent ids."""
+        for where, link in [("link", self.link)] + [(f"override {i}", o.link) for i, o in enumerate(self.overrides)]:
+            for name in ("loss", "duplicate", "reorder"):
+                value = getattr(link, name)
+                if value is not None and not 0.0 <= value <= 1.0:
+                    raise FaultError(f"{where}: {name} must lie in [0, 1], got {value}")
+            for name in ("latency_ms", "jitter_ms", "reorder_ms"):
+                value = getattr(link, name)
+                if value is not None and (value < 0 or not math.isfinite(value)):
+                    raise FaultError(f"{where}: {name} must be >= 0, got {value}")
+            if link.burst is not None and link.burst < 1:
+                raise FaultError(f"{where}: burst (mean burst length, messages) must be >= 1, got {link.burst}")
+        ids = [("override", x) for o in self.overrides for x in (o.sender, o.receiver) if x is not None]
+        ids += [("partition", x) for p in self.partitions for g in p.groups for x in g]
+        for kind, x in ids:
+            if x < 0 or (n is not None and x >= n):
+                raise FaultError(f"{kind} names agent {x}, but the swarm has agents 0..{(n or 1) - 1}")
+        for p in self.partitions:
+            flat = [x for g in p.groups for x in g]
+            if len(flat) != len(set(flat)):
+                raise FaultError("a partition lists an agent in two groups")
+        if self.range is not None and not 0 <= self.range.reliable_m < self.range.range_m:
+            raise FaultError("range: need 0 <= reliable_m < range_m")
+        return self
+
+
+def load_faults(path: str | Path) -> Faults:
+    """A fault file, TOML (or JSON by its .json suffix)."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise FaultError(f"cannot read fault file {path}: {exc.strerror}") from None
+    try:
+        if str(path).endswith(".json"):
+            return msgspec.json.decode(data, type=Faults).check()
+        return msgspec.toml.decode(data, type=Faults).check()
+    except msgspec.DecodeError as exc:
+        raise FaultError(f"{path}: {exc}") from None
+
+
+def parse_duration_ms(text: str) -> float:
+    """'30ms', '0.2s', '150us' or a bare number of milliseconds."""
+    t = text.strip().lower()
+    for suffix, scale in (("ms", 1.0), ("us", 1e-3), ("s", 1e3)):
+        if t.endswith(suffix):
+            t, factor = t[: -len(suffix)], scale
+            break
+    else:
+        factor = 1.0
+    try:
+        value = float(t) * factor
+    except ValueError:
+        raise FaultError(f"not a duration: {text!r} (e.g. 30ms, 0.2s)") from None
+    if value < 0 or not math.isfinite(value):
+        raise FaultError(f"a duration must be >= 0, got {text!r}")
+    return value
+
+
+class Fate(msgspec.Struct, frozen=True):
+    """None dropped: delivered after delays_ms[0], with one more copy per further entry."""
+
+    dropped: str | None
+    delays_ms: tuple[float, ...] = ()
+
+
+def uniform(seed: int, sender: int, receiver: int, seq: int, purpose: int) -> float:
+    """A uniform in [0, 1) that depends on these identifiers only."""
+    digest = hashlib.blake2b(struct.pack("<qqqqq", seed, sender, receiver, seq, purpose), digest_size=8).digest()
+    return (int.from_bytes(digest, "little") >> 11) * (1.0 / (1 << 53))
+
+
+# purposes of the uniforms drawn for one (message, receiver)
+_LOSS, _DELAY, _DELAY2, _DUP, _DUP_DELAY, _REORDER, _RANGE = range(7)
+
+
+def _delay(link: Link, u1: float, u2: float) -> float:
+    mean, jitter = link.latency_ms, link.jitter_ms
+    if link.distribution == "constant" or jitter == 0:
+        d = mean
+    elif link.distribution == "uniform":
+        d = mean + jitter * (2 * u1 - 1)
+    elif link.distribution == "normal":  # Box-Muller
+        d = mean + jitter * math.sqrt(-2 * math.log(1 - u1)) * math.cos(2 * math.pi * u2)
+    else:  # Pareto-tailed with this mean and standard deviation
+        x = (1 - u1) ** (-1 / PARETO_SHAPE)
+        d = mean + jitter * (x - _PARETO_MEAN) / _PARETO_STD
+    return max(0.0, d)
+
+
+class LinkModel:
+    """Fates for one run. Keeps the Gilbert-Elliott state of each link, advanced along the sender's
+    message ids, so bursty loss too is a function of (seed, sender, receiver, message id)."""
+
+    def __init__(self, faults: Faults, seed: int) -> None:
+        self.faults, self.seed = faults, seed
+        self._chains: dict[tuple[int, int], tuple[int, bool]] = {}
+
+    def link(self, sender: int, receiver: int, step: int) -> Link:
+        link = self.faults.link.over(NO_FAULTS)
+        for o in self.faults.overrides:
+            if (o.sender in (None, sender) and o.receiver in (None, receiver)
+                    and o.from_step <= step and (o.to_step is None or step <= o.to_step)):
+                link = o.link.over(link)
+        return link
+
+    def partitioned(self, sender: int, receiver: int, step: int, elapsed_s: float | None) -> bool:
+        for p in self.faults.partitions:
+            in_steps = p.from_step <= step and (p.to_step is None or step <= p.to_step)
+            timed = p.start_s is not None or p.end_s is not None
+            in_window = elapsed_s is not None and (p.start_s or 0.0) <= elapsed_s and (p.end_s is None or elapsed_s < p.end_s)
+            if in_steps and (not timed or in_window):
+                group = {x: g for g, members in enumerate(p.groups) for x in members}
+                if group.get(sender, -1) != group.get(receiver, -1):
+                    return True
+        return False
+
+    def _bad(self, sender: int, receiver: int, seq: int, loss: float, burst: float) -> bool:
+        """Gilbert-Elliott: in the bad state every message is lost; P(G->B) = p, P(B->G) = 1/burst,
+        with p chosen so that the stationary loss rate is `loss`."""
+        r = 1.0 / burst
+        p = min(1.0, loss * r / (1 - loss)) if loss < 1 else 1.0
+        last, state = self._chains.get((sender, receiver), (0, False))
+        if seq < last:  # an old message: replay the chain from the start
+            last, state = 0, False
+        for j in range(last + 1, seq + 1):
+            u = uniform(self.seed, sender, receiver, j, _LOSS)
+            state = u >= r if state else u < p
+            if j == 1:
+                state = u < loss  # start in the stationary distribution
+        self._chains[(sender, receiver)] = (seq, state)
+        return state
+
+    def fate(self, sender: int, receiver: int, seq: int, step: int, elapsed_s: float | None = None,
+             distance_m: float | None = None) -> Fate:
+        if self.partitioned(sender, receiver, step, elapsed_s):
+            return Fate("partition")
+        link = self.link(sender, receiver, step)
+        rng = self.faults.range
+        if rng is not None and distance_m is not None and distance_m > rng.reliable_m:
+            p_range = min(1.0, ((distance_m - rng.reliable_m) / (rng.range_m - rng.reliable_m)) ** rng.exponent)
+            if uniform(self.seed, sender, receiver, seq, _RANGE) < p_range:
+                return Fate("distance")
+        if link.loss > 0:
+            if link.burst > 1:
+                if self._bad(sender, receiver, seq, link.loss, link.burst):
+                    return Fate("burst")
+            elif uniform(self.seed, sender, receiver, seq, _LOSS) < link.loss:
+                return Fate("loss")
+        u = lambda purpose: uniform(self.seed, sender, receiver, seq, purpose)  # noqa: E731
+        delay = _delay(link, u(_DELAY), u(_DELAY2))
+        if link.reorder > 0 and u(_REORDER) < link.reorder:
+            delay += link.reorder_ms
+        delays = [delay]
+        if link.duplicate > 0 and u(_DUP) < link.duplicate:
+            delays.append(delay + _delay(link, u(_DUP_DELAY), u(_DELAY)))
+        return Fate(None, tuple(delays))
