@@ -38,6 +38,13 @@ def _ids(text: str) -> tuple[int, ...]:
         raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
 
 
+def _floats(text: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+
+
 def _positive(text: str) -> float:
     try:
         value = float(text)
@@ -139,6 +146,16 @@ def build_parser() -> Parser:
     s.add_argument("--out", default=None, help="recording path (default recordings/<run>.mcap)")
     s.add_argument("--timeout", type=_positive, default=None, help="overall seconds before the run is stopped")
     s.add_argument("--json", action="store_true", help="print the result as one JSON object")
+
+    sw = sub.add_parser("sweep", help="mission success against message loss, real process swarms",
+                        description="Fly real process swarms for every (algorithm, loss) cell; CSV, JSON and a plot.")
+    sw.add_argument("--algorithms", type=_ids, default=(1, 2, 3, 4), help="comma-separated algorithms")
+    sw.add_argument("--loss", type=_floats, default=(0.0, 0.1, 0.2, 0.3, 0.4, 0.5), help="comma-separated loss rates")
+    sw.add_argument("--runs", type=int, default=5, help="runs per cell (seeds seed..seed+runs-1)")
+    _world_args(sw, defaults=False)
+    sw.add_argument("--deadline", type=_positive, default=1.0, help="seconds a round waits at most")
+    sw.add_argument("--jobs", type=int, default=1, help="swarms flown at once")
+    sw.add_argument("-o", "--out", default="recordings/sweep", help="output folder")
     return parser
 
 
@@ -227,7 +244,43 @@ def cmd_swarm(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"world": cmd_world, "agent": cmd_agent, "swarm": cmd_swarm}
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from rich.progress import Progress
+
+    from agents.plots import sweep_figure
+    from agents.sweep import sweep, write
+
+    for loss in args.loss:
+        _probability("loss", loss)
+    if args.runs < 1 or args.jobs < 1:
+        raise UsageError("--runs and --jobs must be at least 1")
+    first = world_from(args)  # checks the world flags once, before anything starts
+    try:
+        algorithms = [Algorithm(number, threshold=first.m // 2).check(first.n, first.m) for number in args.algorithms]
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+    def world_of(seed: int) -> World:
+        return world_from(argparse.Namespace(**{**vars(args), "seed": seed}))
+
+    out = Path(args.out)
+    total = len(algorithms) * len(args.loss) * args.runs
+    with Progress() as bar:
+        task = bar.add_task(f"sweep: {total} swarms of {first.n}", total=total)
+        rows = sweep(world_of, algorithms, list(args.loss), args.runs, args.seed, out, args.deadline, args.jobs,
+                     lambda: bar.advance(task))
+    summary = write(rows, out)
+    sweep_figure(summary, out / "sweep.png", f"{first.n} MAV processes, m={first.m}, k={first.k}, "
+                 f"{first.layout} decoys, {args.runs} runs per point (95 % intervals)")
+    failed = [r for r in rows if r.failed]
+    for c in summary:
+        print(f"algorithm {c.algorithm} loss {c.loss:.2f}: success {c.success:.2f} [{c.success_low:.2f}, {c.success_high:.2f}]"
+              f"  agreement {c.agreement:.2f}  sent/step {c.sent_per_step:.1f}  bytes/step {c.bytes_per_step:.0f}")
+    print(f"wrote {out / 'sweep.csv'}, {out / 'sweep.json'}, {out / 'sweep.png'}; {len(failed)} run(s) failed")
+    return 1 if failed else 0
+
+
+COMMANDS = {"world": cmd_world, "agent": cmd_agent, "swarm": cmd_swarm, "sweep": cmd_sweep}
 
 
 def main(argv: list[str] | None = None) -> int:

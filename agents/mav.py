@@ -20,13 +20,13 @@ from pathlib import Path
 import msgspec
 import zenoh
 
-from agents.algorithms import Algorithm, Decision, decide, queried, share
+from agents.algorithms import Algorithm, queried, share
 from agents.inbox import IGNORED, LATE, Inbox
+from agents.protocol import adoption_of, decision_of, estimate_of, share_fields
 from agents.recognition import sense
-from agents.voting import adopt
 from geomav_bus import keys
 from geomav_bus.links import Faults, LinkModel
-from geomav_bus.messages import Abstain, Estimate, MalformedMessage, Message, RefPoint, Vote, decode, encode, kind_of
+from geomav_bus.messages import MalformedMessage, Message, Vote, decode, encode, kind_of
 from geomav_bus.recording import Recorder
 from geomav_bus.records import (
     TOPIC_DECISION, TOPIC_LIFECYCLE, TOPIC_RECEIVED, TOPIC_SENT, Decision as DecisionRecord, Lifecycle,
@@ -70,18 +70,6 @@ def _raise_interrupted(signum: int, frame: object) -> None:
 def _say(**event: object) -> None:
     """A progress line for the spawner on stdout."""
     print(json.dumps(event), flush=True)
-
-
-def estimate_of(decision: Decision | None, origin: tuple[float, float]) -> Estimate | None:
-    if decision is None:
-        return None
-    lat, lon = to_geo(origin, decision.waypoint)
-    clat, clon = to_geo(origin, decision.circle.centre)
-    return Estimate(lat, lon, clat, clon, decision.circle.radius, decision.support)
-
-
-def vote_waypoint(vote: Vote, origin: tuple[float, float]) -> Vec | None:
-    return None if vote.estimate is None else to_local(origin, (vote.estimate.lat, vote.estimate.lon))
 
 
 class Mav:
@@ -185,18 +173,15 @@ class Mav:
         alg, clues = self.opts.algorithm, self.clues
         replies = sense(self.world, self.opts.seed, step, self.me, queried(alg, self.world.m), self.path)
         shared = share(alg, self.me, replies, clues.sigma)
-        for index, reply in enumerate(shared.points):
-            lat, lon = to_geo(clues.origin, reply.point)
-            self._publish(RefPoint, step, lat=lat, lon=lon, indicator=reply.indicator, index=index, count=len(shared.points))
-        if not shared.points:
-            self._publish(Abstain, step, reason=shared.reason)
+        for make, body in share_fields(shared, clues.origin):
+            self._publish(make, step, **body)
         share_end = self._wait(lambda: self.inbox.share_complete(self.bus.alive), time.monotonic() + self.opts.deadline)
         points = self.inbox.points()
-        decision = decide([to_local(clues.origin, (p.lat, p.lon)) for p in points], clues.v[step], clues.sigma)
+        decision = decision_of(points, step, clues)
         self._publish(Vote, step, estimate=estimate_of(decision, clues.origin))
         vote_end = self._wait(lambda: self.inbox.votes_complete(self.bus.alive), time.monotonic() + self.opts.deadline)
         votes = self.inbox.votes()
-        adoption = adopt({s: vote_waypoint(v, clues.origin) for s, v in votes.items()}, clues.tolerance)
+        adoption = adoption_of(votes, clues)
         self.path.append(adoption.waypoint)
         if adoption.waypoint is not None:
             self.position = adoption.waypoint

@@ -1,8 +1,9 @@
 """The place-recognition simulator: the only code that reads the world's truth.
 
-Every query draws from its own counter-based stream (seed, step, MAV, indicator), so a reply does
-not depend on which other queries were made or in what order: algorithm 1's reply from indicator 0
-is the same reply algorithm 2 sees from indicator 0.
+Every query draws from counter-based uniforms, a hash of (seed, step, MAV, indicator, purpose), so a
+reply does not depend on which other queries were made or in what order: algorithm 1's reply from
+indicator 0 is the same reply algorithm 2 sees from indicator 0, and a whole swarm's queries can be
+drawn in one vectorised call (the in-process engine) with the very values one agent draws alone.
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ import numpy as np
 from worldgen import Vec, World
 
 SENSE_STREAM = 0x5E45E
+_HEARD, _WRONG, _PICK, _NOISE1, _NOISE2 = range(5)
+_M1, _M2, _GOLDEN = np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB), np.uint64(0x9E3779B97F4A7C15)
 
 
 class Reply(msgspec.Struct, frozen=True):
@@ -25,29 +28,61 @@ class Reply(msgspec.Struct, frozen=True):
     point: Vec
 
 
+def _mix(x: np.ndarray) -> np.ndarray:
+    """SplitMix64's finaliser: a bijection of uint64 that scrambles every bit."""
+    x = (x ^ (x >> np.uint64(30))) * _M1
+    x = (x ^ (x >> np.uint64(27))) * _M2
+    return x ^ (x >> np.uint64(31))
+
+
+def uniforms(seed: int, step: int, mavs: np.ndarray, indicators: np.ndarray) -> np.ndarray:
+    """Uniforms in [0, 1) of shape (len(mavs), len(indicators), 5), one per purpose."""
+    with np.errstate(over="ignore"):
+        h = _mix(np.uint64(seed & 0xFFFFFFFFFFFFFFFF) ^ np.uint64(SENSE_STREAM))
+        h = _mix(h + _GOLDEN * np.uint64(step + 1))
+        h = _mix(h + _GOLDEN * (np.asarray(mavs, dtype=np.uint64)[:, None, None] + np.uint64(1)))
+        h = _mix(h + _GOLDEN * (np.asarray(indicators, dtype=np.uint64)[None, :, None] + np.uint64(1)))
+        h = _mix(h + _GOLDEN * (np.arange(5, dtype=np.uint64)[None, None, :] + np.uint64(1)))
+    return (h >> np.uint64(11)).astype(np.float64) * (1.0 / (1 << 53))
+
+
 def on_course(world: World, path: Sequence[Vec | None]) -> bool:
     """Whether the waypoints a MAV adopted so far (steps 1, 2, ...) are all the true ones."""
     return all(p is not None and math.dist(p, world.waypoints[i]) <= world.tolerance for i, p in enumerate(path, 1))
 
 
-def sense(world: World, seed: int, step: int, mav: int, indicators: Sequence[int], path: Sequence[Vec | None]) -> list[Reply]:
-    """The replies MAV mav gets at step from the given indicators, having flown path so far.
+def sense_swarm(world: World, seed: int, step: int, mavs: Sequence[int], indicators: Sequence[int]) -> list[list[Reply]]:
+    """The replies each of mavs (all on course) gets at step from the given indicators.
 
-    An off-course MAV searches the wrong area and finds nothing. Otherwise indicator i replies with
-    probability q_i; a reply is the MAV's place with probability 1 - p_i, else one of its decoys; the
-    GPS fix adds isotropic Gaussian noise sigma.
+    Indicator i replies with probability q_i; a reply is the MAV's place with probability 1 - p_i,
+    else one of its decoys; the GPS fix adds isotropic Gaussian noise sigma.
     """
+    if not mavs or not indicators:
+        return [[] for _ in mavs]
+    u = uniforms(seed, step, np.asarray(mavs), np.asarray(indicators))
+    p = np.array([world.indicators[i].p for i in indicators])
+    q = np.array([world.indicators[i].q for i in indicators])
+    heard, wrong = u[..., _HEARD] < q, u[..., _WRONG] < p
+    radius = world.sigma * np.sqrt(-2.0 * np.log1p(-u[..., _NOISE1]))
+    angle = 2.0 * np.pi * u[..., _NOISE2]
+    dx, dy = radius * np.cos(angle), radius * np.sin(angle)
+    places = world.steps[step - 1].places
+    out = []
+    for a, mav in enumerate(mavs):
+        place = places[mav]
+        replies = []
+        for b, ind in enumerate(indicators):
+            if not heard[a, b]:
+                continue
+            truth = place.decoys[int(u[a, b, _PICK] * len(place.decoys))] if wrong[a, b] else place.position
+            replies.append(Reply(ind, (truth[0] + float(dx[a, b]), truth[1] + float(dy[a, b]))))
+        out.append(replies)
+    return out
+
+
+def sense(world: World, seed: int, step: int, mav: int, indicators: Sequence[int], path: Sequence[Vec | None]) -> list[Reply]:
+    """The replies MAV mav gets at step, having flown path so far: nothing when off course (it
+    searches the wrong area)."""
     if not on_course(world, path):
         return []
-    place = world.steps[step - 1].places[mav]
-    replies = []
-    for i in indicators:
-        ind = world.indicators[i]
-        rng = np.random.default_rng([seed, SENSE_STREAM, step, mav, i])
-        heard, wrong, pick = rng.random(3)
-        if heard >= ind.q:
-            continue
-        truth = place.decoys[int(pick * len(place.decoys))] if wrong < ind.p else place.position
-        noise = rng.normal(0.0, world.sigma, 2)
-        replies.append(Reply(i, (truth[0] + float(noise[0]), truth[1] + float(noise[1]))))
-    return replies
+    return sense_swarm(world, seed, step, [mav], indicators)[0]
