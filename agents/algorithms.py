@@ -6,10 +6,10 @@ most support among the shared points, and the waypoint p = c + R v on it.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import msgspec
-import numpy as np
 
 from agents.geometry import Fit, best_circle, inlier_tolerance, largest_cluster
 from agents.recognition import Reply
@@ -83,8 +83,8 @@ def own_majority(replies: Sequence[Reply], sigma: float) -> tuple[Vec, int] | No
     cluster = largest_cluster([r.point for r in ordered], 2 * inlier_tolerance(sigma))
     if not cluster:
         return None
-    mean = np.mean([ordered[i].point for i in cluster], axis=0)
-    return (float(mean[0]), float(mean[1])), len(cluster)
+    xs, ys = zip(*(ordered[i].point for i in cluster))
+    return (math.fsum(xs) / len(xs), math.fsum(ys) / len(ys)), len(cluster)
 
 
 def share(alg: Algorithm, mav: int, replies: Sequence[Reply], sigma: float) -> Share:

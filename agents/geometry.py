@@ -1,9 +1,11 @@
 """Robust circle finding: which circle do most of the received points lie on?
 
-Candidates are the circles through triples of points (all triples when there are few, otherwise a
-sample seeded by the points themselves, so the answer depends on the input alone). A candidate's
-support is its inlier count; the best inlier sets are refined by least squares, and ties in support
-go to the tighter fit (lower RMS residual), then to the smaller centre (x, then y).
+Candidates are the circles through triples of points: all triples when there are few, otherwise
+RANSAC batches drawn from a generator seeded by the points themselves (so the answer depends on
+the input alone), until enough triples were drawn to have hit one all-inlier triple of the best
+circle with probability 1 - 1e-9 given the best support seen. A candidate's support is its inlier
+count; the best inlier sets are refined by least squares, and ties in support go to the tighter
+fit (lower RMS residual), then to the smaller centre (x, then y).
 """
 
 from __future__ import annotations
@@ -18,7 +20,10 @@ import numpy as np
 
 from worldgen import Circle, Vec
 
-MAX_TRIPLES = 3000
+EXHAUSTIVE = 512  # up to 15 points every triple is tried
+BATCH = 64
+MAX_TRIPLES = 4096
+MISS = 1e-9
 REFINE_ROUNDS = 3
 
 
@@ -36,12 +41,22 @@ def inlier_tolerance(sigma: float) -> float:
     return 4.0 * sigma + 1e-3
 
 
-def _triples(count: int, points: np.ndarray) -> np.ndarray:
-    if math.comb(count, 3) <= MAX_TRIPLES:
-        return np.array(list(combinations(range(count), 3)), dtype=np.intp)
+def _needed(support: int, count: int) -> float:
+    """Triples to draw so that one is all inliers of a circle of this support, but for MISS."""
+    w3 = (support / count) ** 3
+    return math.inf if w3 <= 0 else (1.0 if w3 >= 1 else math.log(MISS) / math.log1p(-w3))
+
+
+def _batches(count: int, points: np.ndarray):
+    """Index triples: all at once when few, else seeded RANSAC batches."""
+    if math.comb(count, 3) <= EXHAUSTIVE:
+        yield np.array(list(combinations(range(count), 3)), dtype=np.intp)
+        return
     seed = int.from_bytes(hashlib.blake2b(np.round(points, 6).tobytes(), digest_size=8).digest(), "little")
-    picks = np.random.default_rng(seed).integers(0, count, size=(MAX_TRIPLES, 3))
-    return picks[(picks[:, 0] != picks[:, 1]) & (picks[:, 1] != picks[:, 2]) & (picks[:, 0] != picks[:, 2])]
+    rng = np.random.default_rng(seed)
+    for _ in range(MAX_TRIPLES // BATCH):
+        picks = rng.integers(0, count, size=(BATCH, 3))
+        yield picks[(picks[:, 0] != picks[:, 1]) & (picks[:, 1] != picks[:, 2]) & (picks[:, 0] != picks[:, 2])]
 
 
 def circumcircles(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -61,11 +76,13 @@ def circumcircles(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarr
 
 def least_squares_circle(points: np.ndarray) -> tuple[np.ndarray, float] | None:
     """Algebraic (Kasa) fit, then Gauss-Newton on the geometric distances; None if degenerate."""
-    x, y = points[:, 0], points[:, 1]
     mean = points.mean(axis=0)
-    A = np.column_stack([x - mean[0], y - mean[1], np.ones_like(x)])
-    rhs = (x - mean[0]) ** 2 + (y - mean[1]) ** 2
-    sol, *_ = np.linalg.lstsq(A, rhs, rcond=None)
+    x, y = (points - mean).T
+    A = np.column_stack([x, y, np.ones_like(x)])
+    try:
+        sol = np.linalg.solve(A.T @ A, A.T @ (x * x + y * y))
+    except np.linalg.LinAlgError:
+        return None
     centre = mean + sol[:2] / 2.0
     r2 = sol[2] + (sol[0] ** 2 + sol[1] ** 2) / 4.0
     if not np.isfinite(r2) or r2 <= 0:
@@ -77,7 +94,10 @@ def least_squares_circle(points: np.ndarray) -> tuple[np.ndarray, float] | None:
         if np.any(dist < 1e-12):
             break
         J = np.column_stack([-delta[:, 0] / dist, -delta[:, 1] / dist, -np.ones_like(dist)])
-        step, *_ = np.linalg.lstsq(J, -(dist - radius), rcond=None)
+        try:
+            step = np.linalg.solve(J.T @ J, -(J.T @ (dist - radius)))
+        except np.linalg.LinAlgError:
+            break
         centre, radius = centre + step[:2], radius + step[2]
         if np.abs(step).max() < 1e-9:
             break
@@ -109,22 +129,34 @@ def best_circle(points: Sequence[Vec], sigma: float) -> Fit | None:
     if count < 3:
         return None
     tol = inlier_tolerance(sigma)
-    tri = _triples(count, pts)
-    centres, radii, ok = circumcircles(pts[tri[:, 0]], pts[tri[:, 1]], pts[tri[:, 2]])
-    if not ok.any():
+    masks, drawn, top = [], 0, 0
+    for tri in _batches(count, pts):
+        centres, radii, ok = circumcircles(pts[tri[:, 0]], pts[tri[:, 1]], pts[tri[:, 2]])
+        drawn += len(tri)
+        if ok.any():
+            dist = np.hypot(pts[None, :, 0] - centres[ok, None, 0], pts[None, :, 1] - centres[ok, None, 1])
+            masks.append(np.abs(dist - radii[ok, None]) <= tol)
+            top = max(top, int(masks[-1].sum(axis=1).max()))
+        if drawn >= _needed(top, count):
+            break
+    if not masks:
         return None
-    centres, radii = centres[ok], radii[ok]
-    dist = np.hypot(pts[None, :, 0] - centres[:, None, 0], pts[None, :, 1] - centres[:, None, 1])
-    members = np.abs(dist - radii[:, None]) <= tol
+    members = np.concatenate(masks)
     support = members.sum(axis=1)
-    top = support.max()
-    candidates = {members[i].tobytes(): members[i] for i in np.flatnonzero(support >= top - 1)}
-    scored = []
-    for mask in candidates.values():
+    order = np.flatnonzero(support >= top - 1)
+    order = order[np.argsort(-support[order], kind="stable")]
+    scored, settled = [], []
+    for i in order:
+        mask = members[i]
+        if any(not (mask & ~done).any() for done in settled):  # refining a subset finds the same circle
+            continue
         refined = _refine(pts, np.flatnonzero(mask), tol)
         if refined is None:
             continue
         centre, radius, inl = refined
+        done = np.zeros(count, dtype=bool)
+        done[inl] = True
+        settled.append(done | mask)
         rms = float(np.sqrt(np.mean((np.hypot(*(pts[inl] - centre).T) - radius) ** 2)))
         scored.append((-len(inl), rms, float(centre[0]), float(centre[1]), radius, tuple(int(i) for i in inl)))
     if not scored:
@@ -140,9 +172,10 @@ def largest_cluster(points: Sequence[Vec], radius: float) -> list[int]:
 
     Ties go to the earliest point, so callers order points by preference (indicator, sender).
     """
+    if len(points) < 16:  # a MAV's own few replies: plain Python is faster than numpy here
+        near_lists = [[j for j, b in enumerate(points) if math.dist(a, b) <= radius] for a in points]
+        return max(near_lists, key=len, default=[])
     pts = np.asarray(points, dtype=float).reshape(-1, 2)
-    if len(pts) == 0:
-        return []
     near = np.hypot(pts[:, None, 0] - pts[None, :, 0], pts[:, None, 1] - pts[None, :, 1]) <= radius
     seed = int(np.argmax(near.sum(axis=1)))
     return [int(i) for i in np.flatnonzero(near[seed])]

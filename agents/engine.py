@@ -1,0 +1,111 @@
+"""The in-process engine: the agents' own decision code, one process, an in-memory bus, logical time.
+
+Each step runs the process agent's two rounds for every MAV at once. The link model decides each
+(message, receiver) with the same seed and message ids as in the process swarm (the same seq
+numbering); in logical time a round lasts `deadline_ms`, and a message delayed that long or more is
+late. Receivers that hold the same messages reach the same decision, so each distinct input is
+decided once.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import msgspec
+
+from agents.algorithms import Algorithm, Decision, queried, share
+from agents.protocol import adoption_of, decision_of, estimate_of, share_fields
+from agents.recognition import on_course, sense_swarm
+from geomav_bus.links import Faults, LinkModel
+from geomav_bus.messages import BusMessage, RefPoint, Vote
+from worldgen import Vec, World
+from worldgen.frame import to_geo
+
+
+class StepOutcome(msgspec.Struct, frozen=True):
+    step: int
+    on_course: int  # MAVs on course when the step began
+    correct: int  # MAVs whose adopted waypoint is the true one
+    adopted: list[Vec | None]
+    decisions: list[Decision | None]
+    sent: int
+    delivered: int
+
+
+class Mission(msgspec.Struct, frozen=True):
+    n: int
+    steps: list[StepOutcome]
+    reached: int
+    success: bool
+
+
+def _deliveries(links: LinkModel | None, messages: Sequence[BusMessage], receivers: int, step: int,
+                deadline_ms: float, elapsed_s: float, positions: Sequence[Vec]) -> list[tuple[int, ...]]:
+    """Per receiver, the indices (in sender order) of the messages it holds by the round's
+    deadline, its own always; on the perfect network everyone holds the same tuple."""
+    if links is None:
+        everything = tuple(range(len(messages)))
+        return [everything] * receivers
+    out = []
+    for v in range(receivers):
+        held = []
+        for i, msg in enumerate(messages):
+            if msg.sender != v:
+                su, sv = positions[msg.sender], positions[v]
+                fate = links.fate(msg.sender, v, msg.seq, step, elapsed_s, math.dist(su, sv))
+                if fate.dropped is not None or fate.delays_ms[0] >= deadline_ms:
+                    continue
+            held.append(i)
+        out.append(tuple(held))
+    return out
+
+
+def fly(world: World, alg: Algorithm, seed: int, faults: Faults | None = None, deadline_ms: float = 1000.0,
+        run: str = "engine") -> Mission:
+    """One mission of world under alg; faults None (or empty) is the perfect network."""
+    n, clues = world.n, world.clues()
+    links = None if faults is None or faults == Faults() else LinkModel(faults, seed)
+    indicators = queried(alg, world.m)
+    paths: list[list[Vec | None]] = [[] for _ in range(n)]
+    positions: list[Vec] = [world.waypoints[0]] * n
+    seqs = [0] * n
+    outcomes = []
+    for step_index, step in enumerate(range(1, len(world.steps) + 1)):
+        found = [u for u in range(n) if on_course(world, paths[u])]
+        replies = dict(zip(found, sense_swarm(world, seed, step, found, indicators)))
+        shares: list[BusMessage] = []
+        for u in range(n):
+            pos = to_geo(clues.origin, positions[u])
+            for make, body in share_fields(share(alg, u, replies.get(u, []), clues.sigma), clues.origin):
+                seqs[u] += 1
+                shares.append(make(run=run, step=step, sender=u, seq=seqs[u], pos=pos, **body))
+        elapsed = 2 * step_index * deadline_ms / 1000
+        held = _deliveries(links, shares, n, step, deadline_ms, elapsed, positions)
+        decided: dict[tuple[int, ...], Decision | None] = {}
+        decisions = []
+        for v in range(n):
+            if held[v] not in decided:  # messages are in (sender, index) order already
+                decided[held[v]] = decision_of([shares[i] for i in held[v] if isinstance(shares[i], RefPoint)], step, clues)
+            decisions.append(decided[held[v]])
+        votes: list[BusMessage] = []
+        for u in range(n):
+            seqs[u] += 1
+            votes.append(Vote(run=run, step=step, sender=u, seq=seqs[u], pos=to_geo(clues.origin, positions[u]),
+                              estimate=estimate_of(decisions[u], clues.origin)))
+        ballots = _deliveries(links, votes, n, step, deadline_ms, elapsed + deadline_ms / 1000, positions)
+        adopted: list[Vec | None] = []
+        adoptions: dict[tuple[int, ...], Vec | None] = {}
+        for v in range(n):
+            if ballots[v] not in adoptions:
+                adoptions[ballots[v]] = adoption_of({votes[i].sender: votes[i] for i in ballots[v]}, clues).waypoint
+            adopted.append(adoptions[ballots[v]])
+            paths[v].append(adopted[v])
+            if adopted[v] is not None:
+                positions[v] = adopted[v]
+        truth = world.waypoints[step]
+        correct = sum(p is not None and math.dist(p, truth) <= world.tolerance for p in adopted)
+        delivered = sum(len(h) for h in held) + sum(len(b) for b in ballots) - 2 * n
+        outcomes.append(StepOutcome(step, len(found), correct, adopted, decisions, len(shares) + len(votes), delivered))
+    reached = sum(on_course(world, p) for p in paths)
+    return Mission(n, outcomes, reached, reached > n / 2)
