@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import math
 import sys
@@ -156,6 +157,35 @@ def build_parser() -> Parser:
     sw.add_argument("--deadline", type=_positive, default=1.0, help="seconds a round waits at most")
     sw.add_argument("--jobs", type=int, default=1, help="swarms flown at once")
     sw.add_argument("-o", "--out", default="recordings/sweep", help="output folder")
+
+    mo = sub.add_parser("model", help="the paper's error models and the exact ones",
+                        description="Error probability of one step: the paper's Eq. 1-4 and the exact model of "
+                                    "the implemented rules; or --figure 6.")
+    mo.add_argument("--figure", type=int, choices=(6,), default=None, help="redraw the paper's Figure 6")
+    mo.add_argument("-o", "--out", default="fig6.png", help="figure file (with --figure)")
+    mo.add_argument("--algorithm", type=int, choices=(1, 2, 3, 4), default=2)
+    mo.add_argument("--n", type=int, default=10)
+    mo.add_argument("--m", type=int, default=3)
+    mo.add_argument("--p", type=_floats, default=(0.2,), help="error probability, or one per indicator (comma-separated)")
+    mo.add_argument("--q", type=float, default=1.0, help="reply probability")
+    mo.add_argument("--t", "--threshold", dest="t", type=int, default=None, help="algorithm 4's t (default floor(m/2))")
+    mo.add_argument("--json", action="store_true")
+
+    mc = sub.add_parser("montecarlo", help="mission success against swarm size on the in-process engine",
+                        description="Fly thousands of missions in one process (the agents' own decision code) "
+                                    "and redraw the paper's Figure 7.")
+    mc.add_argument("--algorithms", type=_ids, default=(1, 2, 3, 4))
+    mc.add_argument("--n", type=_ids, default=tuple(range(10, 100, 10)), help="comma-separated swarm sizes")
+    mc.add_argument("--iterations", type=int, default=1000)
+    mc.add_argument("--m", type=int, default=3)
+    mc.add_argument("--k", type=int, default=6)
+    mc.add_argument("--p", type=float, default=0.4, help="homogeneous error probability")
+    mc.add_argument("--q", type=float, default=1.0, help="reply probability")
+    mc.add_argument("--loss", type=_floats, default=(0.0,), help="comma-separated loss rates")
+    mc.add_argument("--decoys", default="coherent", help=f"decoy layout: {', '.join(LAYOUTS)}")
+    mc.add_argument("--seed", type=int, default=1)
+    mc.add_argument("--jobs", type=int, default=2)
+    mc.add_argument("-o", "--out", default="fig7.png", help="figure file; .csv and .json beside it")
     return parser
 
 
@@ -280,7 +310,77 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
-COMMANDS = {"world": cmd_world, "agent": cmd_agent, "swarm": cmd_swarm, "sweep": cmd_sweep}
+def cmd_model(args: argparse.Namespace) -> int:
+    from agents.theory import exact_error, paper_error, propose_threshold
+
+    if args.figure == 6:
+        from agents.plots import figure6
+
+        figure6(args.out)
+        print(f"wrote {args.out}")
+        return 0
+    ps = list(args.p) * args.m if len(args.p) == 1 else list(args.p)
+    if len(ps) != args.m:
+        raise UsageError(f"--p gives {len(ps)} probabilities for --m {args.m} indicators")
+    for value in ps + [args.q]:
+        _probability("p/q", value)
+    if args.n < 1 or args.m < 1:
+        raise UsageError("--n and --m must be at least 1")
+    t = args.m // 2 if args.t is None else args.t
+    homogeneous = len(set(ps)) == 1
+    out = {
+        "algorithm": args.algorithm, "n": args.n, "m": args.m, "p": ps[0] if homogeneous else ps, "q": args.q, "t": t,
+        "paper": paper_error(args.algorithm, args.n, args.m, ps[0]) if homogeneous else None,
+        "exact": exact_error(args.algorithm, args.n, ps, args.q, threshold=t),
+        "proposed_t": propose_threshold(args.m, args.q),
+    }
+    if args.json:
+        print(json.dumps(out))
+    else:
+        paper = "n/a (heterogeneous p)" if out["paper"] is None else f"{out['paper']:.6g}"
+        print(f"algorithm {args.algorithm}, n={args.n}, m={args.m}, p={out['p']}, q={args.q}, t={t}: "
+              f"step error, paper {paper}; exact (implemented rules) {out['exact']:.6g}")
+    return 0
+
+
+def cmd_montecarlo(args: argparse.Namespace) -> int:
+    from rich.progress import Progress
+
+    from agents.montecarlo import BLOCK, Point, Setup, run
+    from agents.plots import figure7
+
+    if args.iterations < 1 or args.jobs < 1 or any(n < 3 for n in args.n):
+        raise UsageError("--iterations and --jobs must be >= 1, every --n >= 3")
+    for value in (args.p, args.q, *args.loss):
+        _probability("p/q/loss", value)
+    setup = Setup(tuple(args.algorithms), tuple(args.n), tuple(args.loss), args.iterations, args.m, args.k, args.p,
+                  args.q, args.decoys, None, args.seed)
+    generate(args.seed, min(args.n), args.k, default_indicators(args.m, args.p, args.q), args.decoys)  # checks
+    for a in args.algorithms:
+        Algorithm(a).check(3, args.m)
+    blocks = len(args.n) * -(-args.iterations // BLOCK)
+    started = time.monotonic()
+    with Progress() as bar:
+        task = bar.add_task(f"{len(args.algorithms) * len(args.n) * len(args.loss) * args.iterations} missions", total=blocks)
+        points = run(setup, args.jobs, lambda done: bar.update(task, completed=done))
+    wall = time.monotonic() - started
+    out = Path(args.out)
+    figure7(points, out, f"m={args.m}, p={args.p}, q={args.q}, k={args.k}, {args.decoys} decoys, "
+                         f"{args.iterations} missions per point (95 % intervals)")
+    with open(out.with_suffix(".csv"), "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(Point.__struct_fields__)
+        writer.writerows([getattr(pt, c) for c in Point.__struct_fields__] for pt in points)
+    out.with_suffix(".json").write_text(json.dumps({"setup": msgspec.to_builtins(setup), "wall_s": wall,
+                                                    "points": msgspec.to_builtins(points)}, indent=1))
+    missions = sum(pt.missions for pt in points)
+    print(f"{missions} missions in {wall:.1f} s ({missions / wall:.0f}/s); wrote {out}, "
+          f"{out.with_suffix('.csv')}, {out.with_suffix('.json')}")
+    return 0
+
+
+COMMANDS = {"world": cmd_world, "agent": cmd_agent, "swarm": cmd_swarm, "sweep": cmd_sweep, "model": cmd_model,
+            "montecarlo": cmd_montecarlo}
 
 
 def main(argv: list[str] | None = None) -> int:

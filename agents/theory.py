@@ -1,0 +1,151 @@
+"""Error models of the four algorithms: the paper's equations and the exact models of our own rules.
+
+The paper (its Eq. 1-4) counts a step as right when at least ceil(n/2) of the shared points are
+right, so a tie counts as a success, and it assumes every indicator replies. The exact models
+follow the rules as implemented, with coherent decoys (every wrong point on the one decoy circle):
+
+* a MAV's own majority (algorithms 2 and 4) is the larger cluster of its replies; a tie goes to
+  the cluster of its lowest-numbered replying indicator;
+* the swarm's circle is the one with more points, c correct against w wrong: right when c > w
+  and c >= 4; a tie c = w >= 4 is won by the tighter fit, a coin flip (1/2); with at most three
+  points on either circle every triple of points is a circle of support 3, and the choice among
+  those C(c + w, 3) equal circles is taken as uniform; fewer than three points decide nothing.
+* each indicator i replies with probability q_i, and is wrong with probability p_i (heterogeneous
+  indicators: Poisson-binomial counts, by recurrences, never by large binomials).
+
+Everything is computed with log-space binomials or convex-combination recurrences, so it stays
+finite and accurate up to n*m = 1000 points.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+
+def binomial_pmf(n: int, p: float) -> np.ndarray:
+    """P[X = k], k = 0..n, for X ~ B(n, p), in log space."""
+    if p <= 0 or p >= 1:
+        out = np.zeros(n + 1)
+        out[0 if p <= 0 else n] = 1.0
+        return out
+    log = [math.lgamma(n + 1) - math.lgamma(k + 1) - math.lgamma(n - k + 1) + k * math.log(p) + (n - k) * math.log1p(-p)
+           for k in range(n + 1)]
+    return np.exp(np.array(log))
+
+
+def _at_least_half(n: int, p_right: float) -> float:
+    """P[at least ceil(n/2) of n are right]: the paper's sums."""
+    return float(binomial_pmf(n, p_right)[math.ceil(n / 2):].sum())
+
+
+# -- the paper ---------------------------------------------------------------------------------
+
+def paper_error(algorithm: int, n: int, m: int, p: float) -> float:
+    """The paper's Eq. 1-4 for homogeneous p. Eq. 4 is given, as in the paper's supplementary
+    code, with a fixed v = round(n/2) voters, each taking the majority of its m indicators."""
+    mav = _at_least_half(m, 1 - p)  # a MAV's own majority is right
+    if algorithm == 1:
+        return 1 - _at_least_half(n, 1 - p)
+    if algorithm == 2:
+        return 1 - _at_least_half(n, mav)
+    if algorithm == 3:
+        return 1 - _at_least_half(n * m, 1 - p)
+    if algorithm == 4:
+        return 1 - _at_least_half(max(1, round(n / 2)), mav)
+    raise ValueError(f"unknown algorithm {algorithm}")
+
+
+def chernoff_reply_bound(m: int, q: float, t: int) -> float:
+    """Eq. 5: Pr[I_u > t] >= 1 - exp(-(mq - t)^2 / (2 mq)) for I_u ~ B(m, q) and t < mq (else 0)."""
+    mu = m * q
+    if t >= mu or mu == 0:
+        return 0.0
+    return 1 - math.exp(-((mu - t) ** 2) / (2 * mu))
+
+
+def propose_threshold(m: int, q: float, confidence: float = 0.9) -> int | None:
+    """The largest t whose Chernoff bound still promises Pr[I_u > t] >= confidence (None: no t does)."""
+    best = None
+    for t in range(m):
+        if chernoff_reply_bound(m, q, t) >= confidence:
+            best = t
+    return best
+
+
+# -- the exact models of the implemented rules -------------------------------------------------
+
+def circle_right(c: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """P[the swarm picks S] given c correct and w wrong points, by the rule as implemented."""
+    c, w = np.broadcast_arrays(np.asarray(c), np.asarray(w))
+    total = c + w
+    triples = np.maximum(1, total * (total - 1) * (total - 2) // 6)
+    out = np.where((c > w) & (c >= 4), 1.0, 0.0)
+    out = np.where((c == w) & (c >= 4), 0.5, out)
+    out = np.where((c == 3) & (w <= 3), 1.0 / triples, out)
+    return np.where(total < 3, 0.0, out)
+
+
+def mav_share(ps: Sequence[float], qs: Sequence[float], threshold: int = 0) -> tuple[float, float]:
+    """(P[shares a right point], P[shares a wrong one]) for one MAV taking its own majority of the
+    indicators (p_i, q_i), in index order, and sharing only with more than threshold replies."""
+    # state: (right replies, wrong replies, first reply: 0 none / 1 right / 2 wrong)
+    m = len(ps)
+    dist = np.zeros((m + 1, m + 1, 3))
+    dist[0, 0, 0] = 1.0
+    for p, q in zip(ps, qs):
+        new = dist * (1 - q)
+        right, wrong = q * (1 - p), q * p
+        new[1:, :, 1:] += dist[:-1, :, 1:] * right
+        new[:, 1:, 1:] += dist[:, :-1, 1:] * wrong
+        new[1:, :, 1] += dist[:-1, :, 0] * right  # first reply decides the tie
+        new[:, 1:, 2] += dist[:, :-1, 0] * wrong
+        dist = new
+    grid = np.arange(m + 1)
+    c, w, first = grid[:, None, None], grid[None, :, None], np.arange(3)[None, None, :]
+    voter = (c + w) > threshold
+    right = voter & ((c > w) | ((c == w) & (first == 1)))
+    wrong = voter & ((c < w) | ((c == w) & (first == 2)))
+    return float(dist[right].sum()), float(dist[wrong].sum())
+
+
+def _points(draws: Sequence[tuple[int, float, float]]) -> np.ndarray:
+    """Joint (c, w) distribution of independent points, count of each kind right a / wrong b.
+
+    One point at a time, a convex mix of shifted copies: no large binomials, no cancellation.
+    """
+    total = sum(count for count, _, _ in draws)
+    dist = np.zeros((total + 1, total + 1))
+    dist[0, 0] = 1.0
+    size = 1
+    for count, a, b in draws:
+        r = max(0.0, 1.0 - a - b)
+        for _ in range(count):
+            old = dist[:size, :size].copy()
+            dist[:size, :size] = old * r
+            dist[1:size + 1, :size] += old * a
+            dist[:size, 1:size + 1] += old * b
+            size += 1
+    return dist
+
+
+def exact_error(algorithm: int, n: int, ps: Sequence[float], qs: Sequence[float] | float = 1.0,
+                threshold: int = 0, indicator: int = 0, subset: Sequence[int] | None = None) -> float:
+    """P[the swarm adopts a wrong waypoint (or none)] at one step, every MAV on course and every
+    message delivered, under the rules as implemented (see the module docstring)."""
+    qs = [qs] * len(ps) if isinstance(qs, (int, float)) else list(qs)
+    if algorithm == 1:
+        draws = [(n, qs[indicator] * (1 - ps[indicator]), qs[indicator] * ps[indicator])]
+    elif algorithm in (2, 4):
+        a, b = mav_share(ps, qs, threshold if algorithm == 4 else 0)
+        draws = [(n, a, b)]
+    elif algorithm == 3:
+        chosen = range(len(ps)) if subset is None else subset
+        draws = [(n, qs[i] * (1 - ps[i]), qs[i] * ps[i]) for i in chosen]
+    else:
+        raise ValueError(f"unknown algorithm {algorithm}")
+    dist = _points(draws)
+    c, w = np.meshgrid(np.arange(dist.shape[0]), np.arange(dist.shape[1]), indexing="ij")
+    return float(min(1.0, (dist * (1.0 - circle_right(c, w))).sum()))  # summed directly: tiny errors stay exact
