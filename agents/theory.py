@@ -36,9 +36,10 @@ def binomial_pmf(n: int, p: float) -> np.ndarray:
     return np.exp(np.array(log))
 
 
-def _at_least_half(n: int, p_right: float) -> float:
-    """P[at least ceil(n/2) of n are right]: the paper's sums."""
-    return float(binomial_pmf(n, p_right)[math.ceil(n / 2):].sum())
+def _below_half(n: int, p_right: float) -> float:
+    """P[fewer than ceil(n/2) of n are right]: the complement of the paper's sums, summed directly
+    so that tiny error probabilities are not lost to 1 - (1 - e)."""
+    return float(binomial_pmf(n, p_right)[:math.ceil(n / 2)].sum())
 
 
 # -- the paper ---------------------------------------------------------------------------------
@@ -46,15 +47,15 @@ def _at_least_half(n: int, p_right: float) -> float:
 def paper_error(algorithm: int, n: int, m: int, p: float) -> float:
     """The paper's Eq. 1-4 for homogeneous p. Eq. 4 is given, as in the paper's supplementary
     code, with a fixed v = round(n/2) voters, each taking the majority of its m indicators."""
-    mav = _at_least_half(m, 1 - p)  # a MAV's own majority is right
+    mav = 1 - _below_half(m, 1 - p)  # a MAV's own majority is right
     if algorithm == 1:
-        return 1 - _at_least_half(n, 1 - p)
+        return _below_half(n, 1 - p)
     if algorithm == 2:
-        return 1 - _at_least_half(n, mav)
+        return _below_half(n, mav)
     if algorithm == 3:
-        return 1 - _at_least_half(n * m, 1 - p)
+        return _below_half(n * m, 1 - p)
     if algorithm == 4:
-        return 1 - _at_least_half(max(1, round(n / 2)), mav)
+        return _below_half(max(1, round(n / 2)), mav)
     raise ValueError(f"unknown algorithm {algorithm}")
 
 
