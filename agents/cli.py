@@ -171,6 +171,37 @@ def build_parser() -> Parser:
     mo.add_argument("--t", "--threshold", dest="t", type=int, default=None, help="algorithm 4's t (default floor(m/2))")
     mo.add_argument("--json", action="store_true")
 
+    i = sub.add_parser("info", help="summarise a recording", description="Run parameters, world, messages and "
+                       "per-step outcome of a recording.")
+    i.add_argument("recording")
+    i.add_argument("--json", action="store_true", help="print one JSON object")
+
+    r = sub.add_parser("replay", help="audit a recording's decisions, what-if, or republish it on the bus",
+                       description="Re-run every recorded decision on the messages it used (exit 1 if any does "
+                                   "not reproduce); with --algorithm/--threshold/fault flags, re-decide offline; "
+                                   "with --bus, republish the recorded messages over Zenoh.")
+    r.add_argument("recording")
+    r.add_argument("--algorithm", type=int, choices=(1, 2, 3, 4), default=None, help="what-if: another algorithm")
+    r.add_argument("--indicator", type=int, default=0, help="what-if algorithm 1: the indicator used")
+    r.add_argument("--threshold", "--t", dest="threshold", type=int, default=None, help="what-if: algorithm 4's t")
+    r.add_argument("--deadline", type=_positive, default=1.0, help="what-if: seconds a round lasts (logical time)")
+    _fault_args(r)
+    r.add_argument("--json", action="store_true", help="print one JSON object")
+    b = r.add_argument_group("republishing (--bus)")
+    b.add_argument("--bus", action="store_true", help="republish the recorded messages over Zenoh")
+    b.add_argument("--rate", type=_positive, default=1.0, help="speed factor")
+    b.add_argument("--loop", action="store_true", help="start again at the end, until Ctrl-C")
+    b.add_argument("--kind", type=lambda t: set(t.split(",")), default=None, help="only these kinds (refpoint,abstain,vote)")
+    b.add_argument("--key", default=None, help="only messages whose key matches this key expression")
+    b.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="Zenoh endpoint to listen on")
+    b.add_argument("--wait-subscriber", type=float, default=0.0, metavar="S",
+                   help="wait up to S seconds for a subscriber before starting")
+    _zenoh_args(b)
+
+    pl = sub.add_parser("plot", help="draw a recording as a map", description="A map of one run.")
+    pl.add_argument("recording")
+    pl.add_argument("-o", "--out", default="run.png")
+
     mc = sub.add_parser("montecarlo", help="mission success against swarm size on the in-process engine",
                         description="Fly thousands of missions in one process (the agents' own decision code) "
                                     "and redraw the paper's Figure 7.")
@@ -379,7 +410,128 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"world": cmd_world, "agent": cmd_agent, "swarm": cmd_swarm, "sweep": cmd_sweep, "model": cmd_model,
+def _history(path: str):
+    from agents.history import load
+
+    history = load(path)
+    if history.warning:
+        print(f"geomav: warning: {history.warning}", file=sys.stderr)
+    return history
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    from agents.report import print_info
+    from agents.results import summarize
+
+    history = _history(args.recording)
+    result = summarize(history)
+    info = {**msgspec.to_builtins(result), "topics": history.topics, "params": history.params}
+    if args.json:
+        print(json.dumps(info))
+    else:
+        print_info(result, history)
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    history = _history(args.recording)
+    if args.bus:
+        return _replay_bus(args, history)
+    what_if = args.algorithm is not None or args.threshold is not None or any(
+        getattr(args, f) is not None for f in ("faults", "loss", "burst", "latency", "jitter", "distribution",
+                                               "duplicate", "reorder"))
+    if what_if:
+        from agents.whatif import what_if as run_what_if
+
+        recorded = msgspec.convert(history.params["algorithm_options"], Algorithm)
+        number = recorded.number if args.algorithm is None else args.algorithm
+        threshold = (recorded.threshold if number == recorded.number else history.world.m // 2) \
+            if args.threshold is None else args.threshold
+        alg = Algorithm(number, args.indicator if args.algorithm is not None else recorded.indicator, threshold,
+                        recorded.members if number == 3 else None, recorded.indicators if number == 3 else None)
+        try:
+            alg.check(history.world.n, history.world.m)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+        recorded_faults = msgspec.convert(history.params.get("faults") or {}, Faults)
+        given = any(getattr(args, f) is not None for f in ("faults", "loss", "burst", "latency", "jitter",
+                                                             "distribution", "duplicate", "reorder"))
+        faults = faults_from(args, history.world.n) if given else recorded_faults
+        report = run_what_if(history, alg, faults, args.deadline * 1000)
+        if args.json:
+            print(json.dumps(msgspec.to_builtins(report)))
+        else:
+            print(f"what-if: algorithm {report.algorithm}, faults {msgspec.to_builtins(faults)}")
+            print(f"  ({report.source}: {report.note})")
+            for s in report.steps:
+                change = "" if s.correct == s.recorded_correct else f"  <- was {s.recorded_correct}"
+                print(f"  step {s.step}: {s.correct}/{history.world.n} correct{change}")
+            print(f"  reached: {report.reached}/{history.world.n} (recorded {report.recorded_reached}); "
+                  f"mission {'success' if report.success else 'failure'}")
+        return 0
+    from agents.audit import audit
+
+    started = time.monotonic()
+    report = audit(history)
+    wall = time.monotonic() - started
+    if args.json:
+        print(json.dumps({**msgspec.to_builtins(report), "ok": report.ok, "wall_s": wall}))
+    else:
+        for f in report.findings:
+            print(f"agent {f.agent} step {f.step}: {f.what} not reproduced: recorded {f.recorded}, recomputed {f.recomputed}")
+        print(f"audit: {report.reproduced}/{report.decisions} decisions reproduced in {wall:.2f} s"
+              + ("" if report.ok else f"; {len(report.findings)} finding(s)"))
+    return 0 if report.ok else 1
+
+
+def _replay_bus(args: argparse.Namespace, history) -> int:
+    import threading
+
+    import zenoh
+    from rich.progress import Progress
+
+    from agents.replay import republish, stream, wait_for_subscriber
+    from geomav_bus.topology import endpoint, session_config
+    from geomav_bus.zenoh_bus import close_session
+
+    messages = stream(history, args.kind, args.key)
+    if not messages:
+        raise UsageError("no recorded message passes the filters")
+    try:
+        session = zenoh.open(session_config(args.listen or [endpoint(0)], args.connect, args.zenoh_config))
+    except zenoh.ZError as exc:
+        print(f"geomav: error: cannot open the Zenoh session: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return 1
+    stop = threading.Event()
+    count = 0
+    try:
+        if args.wait_subscriber > 0 and not wait_for_subscriber(session, messages[0][1], args.wait_subscriber):
+            print(f"geomav: no subscriber appeared within {args.wait_subscriber:g} s", file=sys.stderr)
+            return 1
+        with Progress(transient=True) as bar:
+            task = bar.add_task(f"replaying {len(messages)} messages at {args.rate:g}x", total=None if args.loop else len(messages))
+            count = republish(session, messages, args.rate, args.loop, stop, lambda c: bar.update(task, completed=c))
+    except KeyboardInterrupt:
+        stop.set()
+        print("geomav: replay interrupted", file=sys.stderr)
+        return 130
+    finally:
+        close_session(session)
+    print(f"republished {count} messages")
+    return 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from agents.plots import run_map
+    from agents.results import summarize
+
+    history = _history(args.recording)
+    run_map(history, summarize(history), args.out)
+    print(f"wrote {args.out}")
+    return 0
+
+
+COMMANDS = {"info": cmd_info, "replay": cmd_replay, "plot": cmd_plot, "world": cmd_world, "agent": cmd_agent, "swarm": cmd_swarm, "sweep": cmd_sweep, "model": cmd_model,
             "montecarlo": cmd_montecarlo}
 
 

@@ -19,7 +19,7 @@ from agents.protocol import adoption_of, decision_of, estimate_of, share_fields
 from agents.recognition import on_course, sense_swarm
 from geomav_bus.links import Faults, LinkModel
 from geomav_bus.messages import BusMessage, RefPoint, Vote
-from worldgen import Vec, World
+from worldgen import Clues, Vec, World
 from worldgen.frame import to_geo
 
 
@@ -61,6 +61,39 @@ def _deliveries(links: LinkModel | None, messages: Sequence[BusMessage], receive
     return out
 
 
+class Rounds(msgspec.Struct, frozen=True):
+    decisions: list[Decision | None]
+    adopted: list[Vec | None]
+    delivered: int
+
+
+def play_rounds(clues: Clues, step: int, shares: Sequence[BusMessage], n: int, links: LinkModel | None,
+                deadline_ms: float, elapsed_s: float, positions: Sequence[Vec], seqs: list[int], run: str) -> Rounds:
+    """The share round on the given share messages (in sender order), then the vote round; seqs
+    (each MAV's last sequence number) is advanced by the votes."""
+    held = _deliveries(links, shares, n, step, deadline_ms, elapsed_s, positions)
+    decided: dict[tuple[int, ...], Decision | None] = {}
+    decisions = []
+    for v in range(n):
+        if held[v] not in decided:  # messages are in (sender, index) order already
+            decided[held[v]] = decision_of([shares[i] for i in held[v] if isinstance(shares[i], RefPoint)], step, clues)
+        decisions.append(decided[held[v]])
+    votes: list[BusMessage] = []
+    for u in range(n):
+        seqs[u] += 1
+        votes.append(Vote(run=run, step=step, sender=u, seq=seqs[u], pos=to_geo(clues.origin, positions[u]),
+                          estimate=estimate_of(decisions[u], clues.origin)))
+    ballots = _deliveries(links, votes, n, step, deadline_ms, elapsed_s + deadline_ms / 1000, positions)
+    adoptions: dict[tuple[int, ...], Vec | None] = {}
+    adopted: list[Vec | None] = []
+    for v in range(n):
+        if ballots[v] not in adoptions:
+            adoptions[ballots[v]] = adoption_of({votes[i].sender: votes[i] for i in ballots[v]}, clues).waypoint
+        adopted.append(adoptions[ballots[v]])
+    delivered = sum(len(h) for h in held) + sum(len(b) for b in ballots) - 2 * n
+    return Rounds(decisions, adopted, delivered)
+
+
 def fly(world: World, alg: Algorithm, seed: int, faults: Faults | None = None, deadline_ms: float = 1000.0,
         run: str = "engine") -> Mission:
     """One mission of world under alg; faults None (or empty) is the perfect network."""
@@ -71,7 +104,7 @@ def fly(world: World, alg: Algorithm, seed: int, faults: Faults | None = None, d
     positions: list[Vec] = [world.waypoints[0]] * n
     seqs = [0] * n
     outcomes = []
-    for step_index, step in enumerate(range(1, len(world.steps) + 1)):
+    for step in range(1, len(world.steps) + 1):
         found = [u for u in range(n) if on_course(world, paths[u])]
         replies = dict(zip(found, sense_swarm(world, seed, step, found, indicators)))
         shares: list[BusMessage] = []
@@ -80,32 +113,15 @@ def fly(world: World, alg: Algorithm, seed: int, faults: Faults | None = None, d
             for make, body in share_fields(share(alg, u, replies.get(u, []), clues.sigma), clues.origin):
                 seqs[u] += 1
                 shares.append(make(run=run, step=step, sender=u, seq=seqs[u], pos=pos, **body))
-        elapsed = 2 * step_index * deadline_ms / 1000
-        held = _deliveries(links, shares, n, step, deadline_ms, elapsed, positions)
-        decided: dict[tuple[int, ...], Decision | None] = {}
-        decisions = []
+        elapsed = 2 * (step - 1) * deadline_ms / 1000
+        rounds = play_rounds(clues, step, shares, n, links, deadline_ms, elapsed, positions, seqs, run)
+        decisions, adopted = rounds.decisions, rounds.adopted
         for v in range(n):
-            if held[v] not in decided:  # messages are in (sender, index) order already
-                decided[held[v]] = decision_of([shares[i] for i in held[v] if isinstance(shares[i], RefPoint)], step, clues)
-            decisions.append(decided[held[v]])
-        votes: list[BusMessage] = []
-        for u in range(n):
-            seqs[u] += 1
-            votes.append(Vote(run=run, step=step, sender=u, seq=seqs[u], pos=to_geo(clues.origin, positions[u]),
-                              estimate=estimate_of(decisions[u], clues.origin)))
-        ballots = _deliveries(links, votes, n, step, deadline_ms, elapsed + deadline_ms / 1000, positions)
-        adopted: list[Vec | None] = []
-        adoptions: dict[tuple[int, ...], Vec | None] = {}
-        for v in range(n):
-            if ballots[v] not in adoptions:
-                adoptions[ballots[v]] = adoption_of({votes[i].sender: votes[i] for i in ballots[v]}, clues).waypoint
-            adopted.append(adoptions[ballots[v]])
             paths[v].append(adopted[v])
             if adopted[v] is not None:
                 positions[v] = adopted[v]
         truth = world.waypoints[step]
         correct = sum(p is not None and math.dist(p, truth) <= world.tolerance for p in adopted)
-        delivered = sum(len(h) for h in held) + sum(len(b) for b in ballots) - 2 * n
-        outcomes.append(StepOutcome(step, len(found), correct, adopted, decisions, len(shares) + len(votes), delivered))
+        outcomes.append(StepOutcome(step, len(found), correct, adopted, decisions, len(shares) + n, rounds.delivered))
     reached = sum(on_course(world, p) for p in paths)
     return Mission(n, outcomes, reached, reached > n / 2)

@@ -9,6 +9,7 @@ from pathlib import Path
 import msgspec
 
 from geomav_bus import recording
+from geomav_bus.messages import SCHEMA_VERSION
 from geomav_bus.records import Decision, Lifecycle, LocationFix, Received, Sent
 from worldgen import World, WorldError
 from worldgen.model import decode_world
@@ -49,7 +50,12 @@ def load(path: str | Path) -> History:
             raise recording.RecordingError(f"{path}: undecodable {raw.schema} record on {raw.topic}: {exc}") from None
         if isinstance(record, LocationFix):
             out.fixes[int(raw.topic.split("/")[2])].append((raw.log_time, record))
-        elif record is not None:
+        elif type(record) in lists:  # the world's GeoJSON is for Foxglove; the world itself is attached
             lists[type(record)].append((raw.log_time, record))
     out.fixes, out.topics = dict(out.fixes), dict(out.topics)
+    versions = {m.version for m in [s.message for _, s in out.sent] + [r.message for _, r in out.received if r.message]}
+    if versions - {SCHEMA_VERSION}:
+        raise recording.RecordingError(
+            f"{path} holds messages of schema version(s) {sorted(versions - {SCHEMA_VERSION})}; "
+            f"this geomav reads version {SCHEMA_VERSION}")
     return out

@@ -145,6 +145,17 @@ class Mav:
             if event != MEMBERSHIP:
                 self._arrive(event)
 
+    def _deadline(self, round_number: int) -> float:
+        """When round r (1, 2: step 1's share and vote rounds; 3, 4: step 2's; ...) ends at the latest.
+
+        Deadlines follow one schedule from the mission start, ready + r * deadline, not the time an
+        agent entered the round: an agent that waited out a lost vote starts its next step late, and
+        on a per-agent clock its points would reach the others after their share round had closed.
+        An agent behind the schedule (a starved CPU) still gets a quarter deadline per round.
+        """
+        assert self.ready_at is not None
+        return max(self.ready_at + round_number * self.opts.deadline, time.monotonic() + self.opts.deadline / 4)
+
     def _lifecycle(self, event: str, detail: str = "") -> None:
         self.recorder.write(TOPIC_LIFECYCLE, Lifecycle(self.me, event, detail), time.time_ns())
         self.recorder.flush()
@@ -175,11 +186,11 @@ class Mav:
         shared = share(alg, self.me, replies, clues.sigma)
         for make, body in share_fields(shared, clues.origin):
             self._publish(make, step, **body)
-        share_end = self._wait(lambda: self.inbox.share_complete(self.bus.alive), time.monotonic() + self.opts.deadline)
+        share_end = self._wait(lambda: self.inbox.share_complete(self.bus.alive), self._deadline(2 * step - 1))
         points = self.inbox.points()
         decision = decision_of(points, step, clues)
         self._publish(Vote, step, estimate=estimate_of(decision, clues.origin))
-        vote_end = self._wait(lambda: self.inbox.votes_complete(self.bus.alive), time.monotonic() + self.opts.deadline)
+        vote_end = self._wait(lambda: self.inbox.votes_complete(self.bus.alive), self._deadline(2 * step))
         votes = self.inbox.votes()
         adoption = adoption_of(votes, clues)
         self.path.append(adoption.waypoint)
@@ -200,7 +211,7 @@ class Mav:
     def finish(self) -> None:
         """Stay (bounded) until every live member is done, so nobody leaves while others still relay."""
         self.bus.declare_done()
-        self._wait(lambda: self.bus.done >= self.bus.alive, time.monotonic() + self.opts.deadline)
+        self._wait(lambda: self.bus.done >= self.bus.alive, self._deadline(2 * len(self.world.steps) + 1))
         for _, _, arrival, msg, delay_ms in sorted(self.pending):  # still in flight: too late for anything
             self._record(arrival, LATE, "mission over", msg, delay_ms, time_ns=time.time_ns())
         self.pending.clear()

@@ -91,3 +91,69 @@ def figure7(points: Sequence, path: str | Path, title: str) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def run_map(history, result, path: str | Path) -> None:
+    """A map of one run: true and decoy circles, the true path, every agent's path coloured by
+    whether it stayed on course, and per step how the swarm voted."""
+    import math
+
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Circle as Disc
+
+    from worldgen.frame import to_local
+
+    world = history.world
+    fig, ax = plt.subplots(figsize=(10, 8))
+    for step in world.steps:
+        ax.add_patch(Disc(step.circle.centre, step.circle.radius, fill=False, color="tab:blue", lw=1.2))
+        if step.decoy_circle is not None:
+            ax.add_patch(Disc(step.decoy_circle.centre, step.decoy_circle.radius, fill=False, color="tab:red", lw=1, ls="--"))
+        ax.scatter(*zip(*(p.position for p in step.places)), s=8, color="tab:blue", zorder=3)
+        ax.scatter(*zip(*(q for p in step.places for q in p.decoys)), s=10, marker="x", color="tab:red", lw=0.8, zorder=3)
+    ax.plot(*zip(*world.waypoints), "-", color="black", lw=2.5, alpha=0.35, zorder=2)
+    for i, p in enumerate(world.waypoints):
+        ax.annotate(f"p{i}", p, textcoords="offset points", xytext=(6, 6), fontsize=9, weight="bold")
+    tracks: dict[int, list] = {}
+    for agent, fixes in history.fixes.items():
+        tracks[agent] = [to_local(world.origin, (f.latitude, f.longitude)) for _, f in fixes]
+    correct_by_step = {s.step: s for s in result.steps}
+    on_course = set(range(world.n))
+    adopted_right: dict[int, set[int]] = {}
+    for _, d in history.decisions:
+        if d.adopted is not None:
+            p = to_local(world.origin, d.adopted)
+            if math.dist(p, world.waypoints[d.step]) <= world.tolerance:
+                adopted_right.setdefault(d.step, set()).add(d.agent)
+    for step in world.steps:
+        on_course &= adopted_right.get(step.index, set())
+    for agent, track in sorted(tracks.items()):
+        jitter = 2.5 * math.cos(agent * 2.4), 2.5 * math.sin(agent * 2.4)
+        xs = [x + jitter[0] for x, _ in track]
+        ys = [y + jitter[1] for _, y in track]
+        ax.plot(xs, ys, "-", lw=1, alpha=0.8, color="tab:green" if agent in on_course else "tab:orange", zorder=4)
+    for step in world.steps:
+        s = correct_by_step.get(step.index)
+        if s is not None:
+            votes = ", ".join(f"{c.agents} {c.label}" for c in s.choices)
+            ax.annotate(f"step {step.index}: {votes}", step.circle.centre, ha="center", fontsize=8,
+                        bbox={"boxstyle": "round", "fc": "white", "alpha": 0.8})
+    ax.set_aspect("equal")
+    ax.autoscale_view()
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.grid(alpha=0.2)
+    legend = [
+        Line2D([], [], color="tab:blue", label="circle S_i and its places"),
+        Line2D([], [], color="tab:red", ls="--", marker="x", label="decoy circle S'_i and decoys"),
+        Line2D([], [], color="black", alpha=0.35, lw=2.5, label="true path p_0 ... p_k-1"),
+        Line2D([], [], color="tab:green", label="agent on course to the end"),
+        Line2D([], [], color="tab:orange", label="agent off course"),
+    ]
+    ax.legend(handles=legend, fontsize=8, loc="best")
+    verdict = "success" if result.success else "failure"
+    ax.set_title(f"run {result.run}: algorithm {result.algorithm} ({NAMES.get(result.algorithm, '?')}), n={world.n}, "
+                 f"{world.layout} decoys; {result.reached}/{world.n} reached, {verdict}", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -30,3 +30,28 @@ def print_result(result: RunResult, console: Console | None = None) -> None:
         console.print(f"faults: {result.faults}")
     if result.warning:
         console.print(f"[yellow]warning:[/] {result.warning}")
+
+
+def print_info(result: RunResult, history, console: Console | None = None) -> None:
+    """geomav info: the run's parameters, world, message counts, then the result table."""
+    console = console or Console()
+    world = history.world
+    console.print(f"[bold]{history.path}[/]")
+    for key, value in sorted(history.params.items()):
+        console.print(f"  {key}: {value}")
+    console.print(f"  world: seed {world.seed}, {world.n} MAVs, {world.k} waypoints, {world.m} indicators "
+                  f"({', '.join(f'{i.name} p={i.p:g} q={i.q:g}' for i in world.indicators)}), sigma {world.sigma:g} m")
+    kinds: dict[str, int] = {}
+    for _, s in history.sent:
+        kinds[type(s.message).__name__] = kinds.get(type(s.message).__name__, 0) + 1
+    fates: dict[str, int] = {}
+    for _, r in history.received:
+        fates[r.fate] = fates.get(r.fate, 0) + 1
+    topics = Table(title="topics")
+    topics.add_column("topic")
+    topics.add_column("records", justify="right")
+    for topic, count in sorted(history.topics.items()):
+        topics.add_row(topic, str(count))
+    console.print(topics)
+    console.print(f"sent by kind: {kinds}; received by fate: {fates}")
+    print_result(result, console)

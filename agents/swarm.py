@@ -19,10 +19,12 @@ from pathlib import Path
 import msgspec
 
 from agents.algorithms import Algorithm
+from agents.geojson import world_geojson
 from agents.history import load
 from agents.results import RunResult, summarize
 from geomav_bus.links import Faults
 from geomav_bus.recording import merge, params_json
+from geomav_bus.records import TOPIC_WORLD, GeoJSON
 from geomav_bus.topology import endpoint, free_ports, ring_links
 from worldgen import World, save_world
 
@@ -155,7 +157,8 @@ def run_swarm(world: World, opts: SwarmOptions, on_progress: Callable[[int, int]
         "deadline": opts.deadline, "faults": msgspec.to_builtins(opts.faults), "layout": world.layout, "topology": "router chain with chords (i-1, i//2)",
         "outcome": failure or "completed",
     }
-    warnings = merge(parts, out, params_json(params), world_path.read_bytes(), time.time_ns())
+    extra = [(TOPIC_WORLD, GeoJSON(world_geojson(world)))]
+    warnings = merge(parts, out, params_json(params), world_path.read_bytes(), time.time_ns(), extra)
     if failure is None:
         shutil.rmtree(work, ignore_errors=True)
     result = summarize(load(out), wall)

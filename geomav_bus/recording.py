@@ -22,6 +22,7 @@ from mcap.writer import CompressionType, Writer
 from geomav_bus.records import SCHEMA_NAMES, TYPES_BY_SCHEMA, schema_of
 
 PROFILE = "geomav"
+CHUNK_BYTES = 64 * 1024  # small chunks: a merged file cut short (a full disk) loses little
 RUN_METADATA = "geomav.run"
 WORLD_ATTACHMENT = "world.json"
 
@@ -39,6 +40,7 @@ class Recorder:
         self._file: IO[bytes] = open(path, "wb")
         self._writer = Writer(
             self._file,
+            chunk_size=CHUNK_BYTES,
             use_chunking=chunked,
             compression=CompressionType.ZSTD if chunked else CompressionType.NONE,
         )
@@ -147,8 +149,10 @@ def decode(record: RawRecord) -> msgspec.Struct | None:
     return msgspec.json.decode(record.data, type=record_type)
 
 
-def merge(parts: Iterable[Path], out: Path, run_metadata: dict[str, str], world: bytes, log_time: int) -> list[str]:
-    """Merge agent files into one chunked, indexed recording in log-time order; returns warnings."""
+def merge(parts: Iterable[Path], out: Path, run_metadata: dict[str, str], world: bytes, log_time: int,
+          extra: Iterable[tuple[str, msgspec.Struct]] = ()) -> list[str]:
+    """Merge agent files into one chunked, indexed recording in log-time order, with the extra
+    (topic, record) pairs written first at log_time; returns warnings."""
     contents = []
     warnings = []
     for part in parts:
@@ -164,6 +168,8 @@ def merge(parts: Iterable[Path], out: Path, run_metadata: dict[str, str], world:
     try:
         recorder.metadata(RUN_METADATA, run_metadata)
         recorder.attach(WORLD_ATTACHMENT, world, log_time)
+        for topic, record in extra:
+            recorder.write(topic, record, log_time)
         channels: dict[str, int] = {}
         ordered: Iterator[RawRecord] = heapq.merge(*contents, key=lambda r: r.log_time)
         for r in ordered:

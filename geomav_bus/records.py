@@ -92,6 +92,12 @@ class LocationFix(msgspec.Struct, frozen=True):
     position_covariance_type: int = 0
 
 
+class GeoJSON(msgspec.Struct, frozen=True):
+    """foxglove.GeoJSON: a GeoJSON document as a string (circles, waypoints, the true path)."""
+
+    geojson: str
+
+
 # MCAP schema name of every record type; the topics they are written on.
 SCHEMA_NAMES: dict[type, str] = {
     Sent: "geomav.Sent",
@@ -99,6 +105,7 @@ SCHEMA_NAMES: dict[type, str] = {
     Decision: "geomav.Decision",
     Lifecycle: "geomav.Lifecycle",
     LocationFix: "foxglove.LocationFix",
+    GeoJSON: "foxglove.GeoJSON",
 }
 TYPES_BY_SCHEMA = {name: t for t, name in SCHEMA_NAMES.items()}
 
@@ -106,6 +113,7 @@ TOPIC_SENT = "/geomav/sent"
 TOPIC_RECEIVED = "/geomav/received"
 TOPIC_DECISION = "/geomav/decision"
 TOPIC_LIFECYCLE = "/geomav/lifecycle"
+TOPIC_WORLD = "/world/geojson"
 
 
 def fix_topic(agent: int) -> str:
@@ -114,4 +122,11 @@ def fix_topic(agent: int) -> str:
 
 @functools.cache
 def schema_of(record_type: type) -> bytes:
-    return msgspec.json.encode(msgspec.json.schema(record_type))
+    """The JSON Schema of a record type with the record itself at the root (as Foxglove expects),
+    nested Structs under $defs."""
+    schema = msgspec.json.schema(record_type)
+    defs = schema.pop("$defs", {})
+    root = defs.pop(record_type.__name__)
+    if defs:
+        root["$defs"] = defs
+    return msgspec.json.encode(root)

@@ -77,13 +77,17 @@ class ZenohBus:
             self._done.add(self.agent)
 
     def close(self, timeout: float = 3.0) -> bool:
-        """Close the session in the background and wait at most timeout: close() can stall under load."""
-        def close() -> None:
-            try:
-                self.session.close()
-            except Exception:  # a session torn down under load may already be closing
-                pass
-        worker = threading.Thread(target=close, daemon=True)
-        worker.start()
-        worker.join(timeout)
-        return not worker.is_alive()
+        return close_session(self.session, timeout)
+
+
+def close_session(session: zenoh.Session, timeout: float = 3.0) -> bool:
+    """Close a session in the background and wait at most timeout: close() can stall under load."""
+    def close() -> None:
+        try:
+            session.close()
+        except Exception:  # a session torn down under load may already be closing
+            pass
+    worker = threading.Thread(target=close, daemon=True)
+    worker.start()
+    worker.join(timeout)
+    return not worker.is_alive()

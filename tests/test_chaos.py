@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from agents.audit import audit
 from agents.history import load
 
 SMALL = ["--n", "5", "--k", "3", "--m", "3", "--deadline", "0.5"]
@@ -45,6 +46,8 @@ def test_every_message_receiver_pair_has_exactly_one_fate_at_30_percent_loss(tmp
     assert 0.1 < dropped < 0.5
     assert sum(s["dropped"] for s in summary["steps"]) == sum(f == ["dropped"] for f in seen.values())
     assert summary["faults"]["link"]["loss"] == 0.3
+    report = audit(history)  # the audit reproduces every decision made under loss
+    assert report.ok and report.reproduced == report.decisions == 5 * 2
 
 
 def test_same_seed_same_drops_same_decisions(tmp_path):

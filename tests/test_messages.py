@@ -50,7 +50,10 @@ def test_schemas_are_generated_from_the_structs():
     assert SCHEMA_NAMES[next(t for t in SCHEMA_NAMES if t.__name__ == "LocationFix")] == "foxglove.LocationFix"
     for record_type in SCHEMA_NAMES:
         schema = msgspec.json.decode(schema_of(record_type))
-        assert schema == msgspec.json.schema(record_type)
+        generated = msgspec.json.schema(record_type)
+        defs = generated["$defs"]
+        assert schema["properties"] == defs[record_type.__name__]["properties"]
+        assert all(schema["$defs"][k] == v for k, v in defs.items() if k != record_type.__name__)
 
 
 def test_inbox_ignores_other_runs_finished_steps_and_duplicates():

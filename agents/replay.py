@@ -1,0 +1,60 @@
+"""Republishing a recording on the bus, like `ros2 bag play`: the sent messages, in order, with
+their recorded spacing scaled by a rate, optionally looped and filtered by kind or key."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+
+import zenoh
+
+from agents.history import History
+from geomav_bus.messages import encode, kind_of
+
+
+def stream(history: History, kinds: set[str] | None = None, key: str | None = None) -> list[tuple[int, str, bytes]]:
+    """(send time ns, key, payload) of every recorded sent message that passes the filters."""
+    pattern = None if key is None else zenoh.KeyExpr(key)
+    out = []
+    for t, s in sorted(history.sent, key=lambda x: x[0]):
+        if kinds is not None and kind_of(s.message) not in kinds:
+            continue
+        if pattern is not None and not pattern.intersects(zenoh.KeyExpr(s.key)):
+            continue
+        out.append((t, s.key, encode(s.message)))
+    return out
+
+
+def wait_for_subscriber(session: zenoh.Session, key: str, timeout: float) -> bool:
+    """Whether a subscriber matching key appeared within timeout seconds."""
+    publisher = session.declare_publisher(key)
+    try:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if publisher.matching_status.matching:
+                return True
+            time.sleep(0.02)
+        return False
+    finally:
+        publisher.undeclare()
+
+
+def republish(session: zenoh.Session, messages: list[tuple[int, str, bytes]], rate: float, loop: bool,
+              stop: threading.Event, on_sent: Callable[[int], None] = lambda count: None) -> int:
+    """Publish with the recorded spacing / rate; until stop is set, forever when loop. Returns the count."""
+    count = 0
+    if not messages:
+        return 0
+    while not stop.is_set():
+        t0, start = messages[0][0], time.monotonic()
+        for t, key, data in messages:
+            due = start + (t - t0) / 1e9 / rate
+            if stop.wait(max(0.0, due - time.monotonic())):
+                return count
+            session.put(key, data, congestion_control=zenoh.CongestionControl.BLOCK)
+            count += 1
+            on_sent(count)
+        if not loop:
+            break
+    return count

@@ -1,0 +1,199 @@
+"""Looking inside recordings: info, the decision audit, what-if, republishing, pictures, bad files."""
+
+import json
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import msgspec
+import pytest
+import zenoh
+
+from agents.audit import audit
+from agents.history import load
+from geomav_bus import recording
+from geomav_bus.records import TOPIC_DECISION, Decision
+from geomav_bus.topology import endpoint, free_ports, session_config
+
+GOLDEN = Path(__file__).parent.parent / "recordings" / "golden.mcap"
+
+
+def geomav(*args, timeout=120):
+    return subprocess.run([sys.executable, "-m", "agents.cli", *args], capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "run.mcap"
+    result = geomav("swarm", "--n", "5", "--k", "3", "--m", "3", "--p", "0.2", "--loss", "0.2", "--deadline", "0.5",
+                    "--seed", "4", "--out", str(out), "--json", "--run", "inspected")
+    assert result.returncode == 0, result.stderr
+    return out, json.loads(result.stdout)
+
+
+def test_golden_recording_still_reads_and_audits():
+    result = geomav("replay", str(GOLDEN))
+    assert result.returncode == 0 and "6/6 decisions reproduced" in result.stdout
+    info = json.loads(geomav("info", str(GOLDEN), "--json").stdout)
+    assert info["run"] == "golden" and info["n"] == 3 and info["messages"] == sum(info["topics"].values())
+
+
+def test_info_json_matches_the_swarms_own_result(run):
+    out, summary = run
+    info = json.loads(geomav("info", str(out), "--json").stdout)
+    for key in ("run", "algorithm", "n", "m", "k", "seed", "steps", "reached", "success", "faults"):
+        assert info[key] == summary[key]
+    assert info["messages"] == sum(info["topics"].values()) and info["topics"]["/geomav/decision"] == 10
+    assert "/world/geojson" in info["topics"] and "/mav/4/fix" in info["topics"]
+
+
+def test_info_table(run):
+    out, _ = run
+    result = geomav("info", str(out))
+    assert result.returncode == 0 and "/geomav/sent" in result.stdout and "received by fate" in result.stdout
+
+
+def test_audit_finds_a_tampered_decision(run, tmp_path):
+    out, _ = run
+    contents = recording.read(out)
+    tampered = tmp_path / "tampered.mcap"
+    rec = recording.Recorder(tampered, chunked=True)
+    rec.metadata(recording.RUN_METADATA, contents.metadata[recording.RUN_METADATA])
+    rec.attach(recording.WORLD_ATTACHMENT, contents.attachments[recording.WORLD_ATTACHMENT], 0)
+    changed = False
+    for r in contents.records:
+        data = r.data
+        if r.topic == TOPIC_DECISION and not changed:
+            d = msgspec.json.decode(data, type=Decision)
+            if d.adopted is not None:
+                data = msgspec.json.encode(msgspec.structs.replace(d, adopted=(d.adopted[0] + 0.01, d.adopted[1])))
+                changed = True
+        rec.write_raw(rec.channel(r.topic, r.schema, r.schema_data), data, r.log_time)
+    rec.close()
+    assert changed
+    result = geomav("replay", str(tampered), "--json")
+    report = json.loads(result.stdout)
+    assert result.returncode == 1 and not report["ok"]
+    assert [f["what"] for f in report["findings"]] == ["adopted waypoint"]
+
+
+def test_what_if_another_link_model_and_another_algorithm(run):
+    out, summary = run
+    same = json.loads(geomav("replay", str(out), "--loss", "0.2", "--json").stdout)
+    assert same["source"] == "recorded messages" and [s["correct"] for s in same["steps"]] == [s["correct"] for s in summary["steps"]]
+    total = json.loads(geomav("replay", str(out), "--loss", "1", "--json").stdout)
+    assert all(s["correct"] == 0 for s in total["steps"]) and not total["success"]
+    other = json.loads(geomav("replay", str(out), "--algorithm", "3", "--json").stdout)
+    assert other["source"] == "re-flown from world and seed" and "does not hold" in other["note"]
+
+
+def test_what_if_from_a_flat_recording_derives_other_algorithms(tmp_path):
+    out = tmp_path / "flat.mcap"
+    assert geomav("swarm", "--n", "5", "--k", "3", "--m", "3", "--p", "0", "--q", "1", "--algorithm", "3",
+                  "--out", str(out), "--json").returncode == 0
+    report = json.loads(geomav("replay", str(out), "--algorithm", "1", "--json").stdout)
+    assert report["source"] == "recorded messages" and report["success"] and report["reached"] == 5
+
+
+def test_bus_republishing_reaches_a_subscriber_in_order(run):
+    out, _ = run
+    history = load(out)
+    expected = [s.key for _, s in sorted(history.sent, key=lambda x: x[0])]
+    port = free_ports(1)[0]
+    session = zenoh.open(session_config([endpoint(port)], []))
+    got, lock, done = [], threading.Lock(), threading.Event()
+
+    def on_sample(sample):
+        with lock:
+            got.append(str(sample.key_expr))
+            if len(got) == len(expected):
+                done.set()
+
+    sub = session.declare_subscriber("geomav/**", on_sample)
+    try:
+        result = geomav("replay", str(out), "--bus", "--rate", "20", "--connect", endpoint(port),
+                        "--wait-subscriber", "10")
+        assert result.returncode == 0, result.stderr
+        assert done.wait(10)
+        assert got == expected
+        votes = geomav("replay", str(out), "--bus", "--rate", "50", "--kind", "vote", "--connect", endpoint(port),
+                       "--wait-subscriber", "10")
+        assert votes.returncode == 0 and f"republished {sum(k.split('/')[2] == 'vote' for k in expected)}" in votes.stdout
+    finally:
+        sub.undeclare()
+        session.close()
+
+
+def test_plot_draws_a_map(run, tmp_path):
+    out, _ = run
+    png = tmp_path / "run.png"
+    result = geomav("plot", str(out), "-o", str(png))
+    assert result.returncode == 0 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+
+
+def test_foxglove_schemas(run):
+    out, _ = run
+    contents = recording.read(out)
+    schemas = {r.topic: (r.schema, json.loads(r.schema_data)) for r in contents.records}
+    name, schema = schemas["/mav/0/fix"]
+    assert name == "foxglove.LocationFix"
+    assert {"timestamp", "frame_id", "latitude", "longitude", "altitude", "position_covariance",
+            "position_covariance_type"} <= set(schema["properties"])
+    name, schema = schemas["/world/geojson"]
+    assert name == "foxglove.GeoJSON" and set(schema["properties"]) == {"geojson"}
+    geo = json.loads(json.loads(next(r.data for r in contents.records if r.topic == "/world/geojson"))["geojson"])
+    assert geo["type"] == "FeatureCollection" and any(f["properties"]["name"] == "true path" for f in geo["features"])
+
+
+def test_a_truncated_recording_is_read_up_to_where_it_is_valid(run, tmp_path):
+    out, _ = run
+    cut = tmp_path / "cut.mcap"
+    data = out.read_bytes()
+    full = json.loads(geomav("info", str(out), "--json").stdout)["messages"]
+    for fraction in (0.9, 0.5):  # past the data (summary lost), then into the data itself
+        cut.write_bytes(data[: int(len(data) * fraction)])
+        result = geomav("info", str(cut), "--json")
+        assert result.returncode == 0 and "truncated" in result.stderr and "lost" in result.stderr
+        assert json.loads(result.stdout)["messages"] <= full
+    assert geomav("replay", str(cut)).returncode == 0  # what is left still audits
+
+
+def test_a_killed_agents_file_is_read_with_a_warning(run, tmp_path):
+    # an agent's own file, cut mid-record as a SIGKILL or a full disk would leave it
+    out, _ = run
+    part = tmp_path / "agent.mcap"
+    rec = recording.Recorder(part)
+    for r in recording.read(out).records[:50]:
+        rec.write_raw(rec.channel(r.topic, r.schema, r.schema_data), r.data, r.log_time)
+    rec.flush()
+    size = part.stat().st_size
+    shutil.copy(part, tmp_path / "whole.mcap")
+    with open(part, "r+b") as f:
+        f.truncate(size - 7)
+    contents = recording.read(part)
+    assert contents.warning and len(contents.records) == 49
+
+
+@pytest.mark.parametrize("content", [b"not an mcap file at all", b""])
+def test_not_mcap_exits_2(tmp_path, content):
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(content)
+    for command in ("info", "replay", "plot"):
+        result = geomav(command, str(bad))
+        assert result.returncode == 2 and "not an MCAP file" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_mcap_that_is_not_a_geomav_recording_exits_2(tmp_path):
+    other = tmp_path / "other.mcap"
+    rec = recording.Recorder(other)
+    rec.close()
+    result = geomav("info", str(other))
+    assert result.returncode == 2 and "not a geomav recording" in result.stderr
+
+
+def test_missing_file_exits_2():
+    result = geomav("replay", "/nonexistent/run.mcap")
+    assert result.returncode == 2 and "cannot read" in result.stderr
