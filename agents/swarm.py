@@ -25,7 +25,7 @@ from agents.results import RunResult, summarize
 from geomav_bus.links import Faults
 from geomav_bus.recording import merge, params_json
 from geomav_bus.records import TOPIC_WORLD, GeoJSON
-from geomav_bus.topology import endpoint, free_ports, ring_links
+from geomav_bus.topology import endpoint, free_ports, release_ports, ring_links
 from worldgen import World, save_world
 
 TERM_GRACE_S = 5.0
@@ -141,6 +141,7 @@ def run_swarm(world: World, opts: SwarmOptions, on_progress: Callable[[int, int]
     finally:
         selector.close()
         _stop(procs)
+        release_ports(ports)
         for p in procs:
             p.stdout.close()
     wall = time.monotonic() - started

@@ -9,7 +9,9 @@ holds together when any one agent dies. Multicast scouting and gossip are off: o
 from __future__ import annotations
 
 import json
+import random
 import socket
+import threading
 from pathlib import Path
 
 import zenoh
@@ -21,19 +23,52 @@ def endpoint(port: int, host: str = LOOPBACK) -> str:
     return f"tcp/{host}:{port}"
 
 
-def free_ports(count: int) -> list[int]:
-    """count distinct free loopback ports (held open together, so none is handed out twice)."""
-    socks = []
+_handed_out: set[int] = set()
+_lock = threading.Lock()
+
+
+def _ephemeral_range() -> tuple[int, int]:
     try:
-        for _ in range(count):
-            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            s.bind((LOOPBACK, 0))
-            socks.append(s)
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
+        low, high = Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()
+        return int(low), int(high)
+    except (OSError, ValueError):
+        return 32768, 60999
+
+
+def free_ports(count: int) -> list[int]:
+    """count distinct free loopback ports for agents to listen on.
+
+    They are drawn below the kernel's ephemeral range, so that no outgoing connection (of this
+    swarm or of another one flown beside it) takes a port between its choice and its use, and
+    never twice in one process.
+    """
+    low = 10_000
+    high = min(_ephemeral_range()[0], 65_536)
+    rng = random.Random()
+    ports: list[int] = []
+    with _lock:
+        for _ in range(100 * count):
+            if len(ports) == count:
+                break
+            port = rng.randrange(low, high)
+            if port in _handed_out:
+                continue
+            with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+                try:
+                    s.bind((LOOPBACK, port))
+                except OSError:
+                    continue
+            _handed_out.add(port)
+            ports.append(port)
+    if len(ports) < count:
+        raise OSError(f"could not find {count} free loopback ports")
+    return ports
+
+
+def release_ports(ports: list[int]) -> None:
+    """Hand ports back once the agents that listened on them are gone."""
+    with _lock:
+        _handed_out.difference_update(ports)
 
 
 def ring_links(agent: int) -> list[int]:
