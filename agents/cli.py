@@ -92,6 +92,13 @@ def _fault_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--reorder", type=float, default=None, help="probability a message is held back (reordered)")
 
 
+FAULT_FLAGS = ("faults", "loss", "burst", "latency", "jitter", "distribution", "duplicate", "reorder")
+
+
+def faults_given(args: argparse.Namespace) -> bool:
+    return any(getattr(args, flag) is not None for flag in FAULT_FLAGS)
+
+
 def faults_from(args: argparse.Namespace, n: int) -> Faults:
     """The fault file (if any) with the flags on top, checked against a swarm of n."""
     faults = load_faults(args.faults) if args.faults else Faults()
@@ -437,10 +444,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     history = _history(args.recording)
     if args.bus:
         return _replay_bus(args, history)
-    what_if = args.algorithm is not None or args.threshold is not None or any(
-        getattr(args, f) is not None for f in ("faults", "loss", "burst", "latency", "jitter", "distribution",
-                                               "duplicate", "reorder"))
-    if what_if:
+    if args.algorithm is not None or args.threshold is not None or faults_given(args):
         from agents.whatif import what_if as run_what_if
 
         recorded = msgspec.convert(history.params["algorithm_options"], Algorithm)
@@ -454,9 +458,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         except ValueError as exc:
             raise UsageError(str(exc)) from None
         recorded_faults = msgspec.convert(history.params.get("faults") or {}, Faults)
-        given = any(getattr(args, f) is not None for f in ("faults", "loss", "burst", "latency", "jitter",
-                                                             "distribution", "duplicate", "reorder"))
-        faults = faults_from(args, history.world.n) if given else recorded_faults
+        faults = faults_from(args, history.world.n) if faults_given(args) else recorded_faults
         report = run_what_if(history, alg, faults, args.deadline * 1000)
         if args.json:
             print(json.dumps(msgspec.to_builtins(report)))

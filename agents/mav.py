@@ -6,10 +6,12 @@ bus and the recorder; the decision functions get only the clues and what arrived
 
 from __future__ import annotations
 
+import ctypes
 import heapq
 import itertools
 import json
 import math
+import os
 import queue
 import signal
 import sys
@@ -219,10 +221,23 @@ class Mav:
         _say(agent=self.me, event="finished")
 
 
+def _die_with_parent() -> None:
+    """Ask Linux to SIGTERM this agent if its spawner dies, even by SIGKILL: no orphans."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux: the spawner's own teardown still reaps agents
+        pass
+
+
 def run(world: World, opts: AgentOptions) -> int:
     """Fly the whole mission; the exit code: 0 done, 3 startup timed out, 130 interrupted, 1 failed."""
     signal.signal(signal.SIGTERM, _raise_interrupted)
     signal.signal(signal.SIGINT, _raise_interrupted)
+    parent = os.getppid()
+    _die_with_parent()
+    if os.getppid() != parent:  # the parent died before the request took effect
+        return EXIT_INTERRUPTED
     Path(opts.record).parent.mkdir(parents=True, exist_ok=True)
     recorder = Recorder(opts.record)
     bus = None

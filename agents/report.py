@@ -12,13 +12,13 @@ def print_result(result: RunResult, console: Console | None = None) -> None:
     console = console or Console()
     table = Table(title=f"run {result.run}: algorithm {result.algorithm}, n={result.n}, m={result.m}, k={result.k}, "
                         f"{result.layout} decoys, seed {result.seed}")
-    for col in ("step", "true waypoint", "adopted (agents)", "correct", "agreement", "sent", "received",
-                "delivered", "dropped", "late", "dup"):
-        table.add_column(col, justify="right" if col not in ("adopted (agents)", "true waypoint") else "left")
+    columns = ("step", "true waypoint", "adopted", "correct", "agree", "sent", "recv", "deliv", "drop", "late", "dup")
+    for col in columns:
+        table.add_column(col, justify="left" if col in ("true waypoint", "adopted") else "right", no_wrap=True)
     for s in result.steps:
-        adopted = ", ".join(f"{c.agents}× {c.label}" for c in s.choices) or "-"
-        ok = "[green]yes[/]" if s.correct > result.n / 2 else "[red]no[/]"
-        table.add_row(str(s.step), f"{s.true_lat:.6f}, {s.true_lon:.6f}", adopted, f"{s.correct}/{result.n} {ok}",
+        adopted = ", ".join(f"{c.agents}×{c.label}" for c in s.choices) or "-"
+        ok = "[green]✓[/]" if s.correct > result.n / 2 else "[red]✗[/]"
+        table.add_row(str(s.step), f"{s.true_lat:.5f},{s.true_lon:.5f}", adopted, f"{s.correct}/{result.n} {ok}",
                       f"{s.agreement:.0%}", str(s.sent), str(s.received), str(s.delivered), str(s.dropped),
                       str(s.late), str(s.duplicates))
     console.print(table)
@@ -26,7 +26,7 @@ def print_result(result: RunResult, console: Console | None = None) -> None:
     wall = f" in {result.wall_s:.1f} s" if result.wall_s is not None else ""
     console.print(f"mission {verdict}: {result.reached}/{result.n} agents reached the destination{wall}; "
                   f"recording {result.recording} ({result.messages} records)")
-    if result.faults:
+    if result.faults and result.faults != {"link": {}, "overrides": [], "partitions": [], "range": None}:
         console.print(f"faults: {result.faults}")
     if result.warning:
         console.print(f"[yellow]warning:[/] {result.warning}")

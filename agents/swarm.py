@@ -6,6 +6,7 @@ every agent (SIGTERM, then SIGKILL after a bound), merges what they recorded and
 
 from __future__ import annotations
 
+import json
 import os
 import selectors
 import shutil
@@ -133,7 +134,11 @@ def run_swarm(world: World, opts: SwarmOptions, on_progress: Callable[[int, int]
                 buffers[u] += chunk
                 *lines, buffers[u] = buffers[u].split(b"\n")
                 for line in lines:
-                    if b'"event": "step"' in line:
+                    try:
+                        event = json.loads(line)
+                    except ValueError:
+                        continue
+                    if isinstance(event, dict) and event.get("event") == "step":
                         done += 1
                         on_progress(done, total)
     except KeyboardInterrupt:

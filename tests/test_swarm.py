@@ -26,7 +26,8 @@ def swarm(tmp_path: Path, *args: str, timeout: float = 120) -> tuple[subprocess.
 
 
 def agents_of(run: str) -> list[int]:
-    found = subprocess.run(["pgrep", "-f", "--", f"--run {run} "], capture_output=True, text=True).stdout.split()
+    found = subprocess.run(["pgrep", "-f", "--", f"agents.cli agent .*--run {run} "], capture_output=True,
+                           text=True).stdout.split()
     return [int(p) for p in found]
 
 
@@ -129,3 +130,21 @@ def test_startup_timeout_is_a_clear_failure(tmp_path):
     assert result.returncode == 3 and "2 of 3 agents not present" in result.stderr
     contents = recording.read(tmp_path / "a.mcap")
     assert contents.warning is None and contents.records
+
+
+def test_agents_die_with_a_killed_spawner(tmp_path):
+    run = f"orphan{os.getpid()}"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "agents.cli", "swarm", "--n", "3", "--k", "80", "--run", run, "--out",
+         str(tmp_path / "run.mcap"), "--json"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )
+    end = time.monotonic() + 30
+    while time.monotonic() < end and len(agents_of(run)) < 3:
+        time.sleep(0.1)
+    assert len(agents_of(run)) == 3
+    proc.kill()
+    proc.wait()
+    end = time.monotonic() + 15
+    while time.monotonic() < end and agents_of(run):
+        time.sleep(0.1)
+    assert agents_of(run) == []

@@ -1,0 +1,53 @@
+"""Benchmark: the Figure 7 grid on the in-process engine, against the same work in the process swarm.
+
+Prints missions per second of each and their ratio. Not a test: run it by hand on a quiet machine,
+    python tests/benchmarks/bench_engine.py [--iterations 1000] [--jobs 2] [--swarm-missions 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+from agents.algorithms import Algorithm
+from agents.montecarlo import Setup, run
+from agents.swarm import SwarmOptions, run_swarm
+from geomav_bus.links import Faults
+from worldgen import default_indicators, generate
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--iterations", type=int, default=1000)
+    parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--swarm-missions", type=int, default=3)
+    parser.add_argument("--n", type=int, default=10, help="swarm size of the process-swarm missions")
+    args = parser.parse_args()
+
+    setup = Setup((1, 2, 3, 4), tuple(range(10, 100, 10)), (0.0,), args.iterations, m=3, k=6, p=0.4, q=1.0)
+    started = time.monotonic()
+    points = run(setup, args.jobs)
+    engine_s = time.monotonic() - started
+    engine_missions = sum(p.missions for p in points)
+    engine_rate = engine_missions / engine_s
+    print(f"engine: {engine_missions} missions (4 algorithms x 9 sizes x {args.iterations}) in {engine_s:.1f} s "
+          f"with {args.jobs} jobs: {engine_rate:.1f} missions/s")
+
+    started = time.monotonic()
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(args.swarm_missions):
+            world = generate(i + 1, args.n, 6, default_indicators(3, 0.4, 1.0))
+            opts = SwarmOptions(run=f"bench{i}", seed=i + 1, algorithm=Algorithm(2), faults=Faults(), deadline=3.0,
+                                startup_timeout=60.0, timeout=300.0, out=str(Path(tmp) / f"bench{i}.mcap"))
+            run_swarm(world, opts)
+    swarm_s = time.monotonic() - started
+    swarm_rate = args.swarm_missions / swarm_s
+    print(f"process swarm: {args.swarm_missions} missions of {args.n} agent processes in {swarm_s:.1f} s: "
+          f"{swarm_rate:.3f} missions/s")
+    print(f"ratio engine / process swarm: {engine_rate / swarm_rate:.0f}x")
+
+
+if __name__ == "__main__":
+    main()

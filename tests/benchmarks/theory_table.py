@@ -1,0 +1,51 @@
+"""The README's theory-against-emulation table: per-step error of each algorithm from the paper's
+equations, the exact model of the implemented rules, and the in-process engine (first step of
+fresh missions, 95 % Wilson intervals), for coherent, fig3 and scattered decoys.
+
+    python tests/benchmarks/theory_table.py [--missions 2000]
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from agents.algorithms import Algorithm
+from agents.engine import fly
+from agents.stats import wilson
+from agents.theory import exact_error, paper_error
+from worldgen import default_indicators, generate
+
+CASES = [  # (n, m, p, q)
+    (5, 3, 0.3, 1.0),
+    (7, 3, 0.3, 1.0),
+    (5, 5, 0.3, 1.0),
+    (8, 3, 0.3, 1.0),
+    (9, 3, 0.3, 0.9),
+]
+
+
+def emulate(alg: int, n: int, m: int, p: float, q: float, layout: str, missions: int) -> str:
+    errors = 0
+    for seed in range(missions):
+        world = generate(seed, n, 2, default_indicators(m, p, q), layout)
+        errors += fly(world, Algorithm(alg, threshold=m // 2), seed).steps[0].correct <= n / 2
+    low, high = wilson(errors, missions)
+    return f"{errors / missions:.3f} [{low:.3f}, {high:.3f}]"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--missions", type=int, default=2000)
+    args = parser.parse_args()
+    print("| n | m | p | q | alg | paper (Eq. 1-4) | exact | emulated, coherent | emulated, fig3 | emulated, scattered |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for n, m, p, q in CASES:
+        for alg in (1, 2, 3, 4):
+            paper = paper_error(alg, n, m, p)
+            exact = exact_error(alg, n, [p] * m, q, threshold=m // 2)
+            cells = [emulate(alg, n, m, p, q, layout, args.missions) for layout in ("coherent", "fig3", "scattered")]
+            print(f"| {n} | {m} | {p} | {q} | {alg} | {paper:.3f} | {exact:.3f} | " + " | ".join(cells) + " |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
