@@ -89,7 +89,7 @@ class Mav:
         self.ready_at: float | None = None
 
     # -- the bus, recorded --------------------------------------------------------------------
-    def _publish(self, make: Callable[..., Message], step: int, **fields: object) -> Message:
+    def _publish(self, make: Callable[..., Message], step: int, **fields: object) -> None:
         self.seq += 1
         msg = make(run=self.opts.run, step=step, sender=self.me, seq=self.seq,
                    pos=to_geo(self.clues.origin, self.position), **fields)
@@ -98,7 +98,6 @@ class Mav:
         self.recorder.write(TOPIC_SENT, Sent(self.me, key, len(data), msg), time.time_ns())
         self.bus.publish(key, data)
         self.inbox.offer(msg)
-        return msg
 
     def _record(self, arrival: Arrival, fate: str, reason: str = "", msg: Message | None = None,
                 delay_ms: float | None = None, raw: str | None = None, time_ns: int | None = None) -> None:
@@ -191,7 +190,8 @@ class Mav:
         share_end = self._wait(lambda: self.inbox.share_complete(self.bus.alive), self._deadline(2 * step - 1))
         points = self.inbox.points()
         decision = decision_of(points, step, clues)
-        self._publish(Vote, step, estimate=estimate_of(decision, clues.origin))
+        estimate = estimate_of(decision, clues.origin)
+        self._publish(Vote, step, estimate=estimate)
         vote_end = self._wait(lambda: self.inbox.votes_complete(self.bus.alive), self._deadline(2 * step))
         votes = self.inbox.votes()
         adoption = adoption_of(votes, clues)
@@ -200,7 +200,7 @@ class Mav:
             self.position = adoption.waypoint
         self.recorder.write(TOPIC_DECISION, DecisionRecord(
             agent=self.me, step=step, points=[(p.sender, p.seq) for p in points],
-            estimate=estimate_of(decision, clues.origin), tied=decision is not None and decision.tied,
+            estimate=estimate, tied=decision is not None and decision.tied,
             votes=[(v.sender, v.seq) for v in votes.values()],
             adopted=None if adoption.waypoint is None else to_geo(clues.origin, adoption.waypoint),
             adopted_support=adoption.support, members=len(self.bus.alive), share_end=share_end, vote_end=vote_end,

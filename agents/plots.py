@@ -118,20 +118,18 @@ def run_map(history, result, path: str | Path) -> None:
     for agent, fixes in history.fixes.items():
         tracks[agent] = [to_local(world.origin, (f.latitude, f.longitude)) for _, f in fixes]
     correct_by_step = {s.step: s for s in result.steps}
-    on_course = set(range(world.n))
-    adopted_right: dict[int, set[int]] = {}
+    right: set[tuple[int, int]] = set()  # (agent, step) whose adopted waypoint is the true one
     for _, d in history.decisions:
-        if d.adopted is not None:
-            p = to_local(world.origin, d.adopted)
-            if math.dist(p, world.waypoints[d.step]) <= world.tolerance:
-                adopted_right.setdefault(d.step, set()).add(d.agent)
-    for step in world.steps:
-        on_course &= adopted_right.get(step.index, set())
+        if d.adopted is not None and math.dist(to_local(world.origin, d.adopted), world.waypoints[d.step]) <= world.tolerance:
+            right.add((d.agent, d.step))
     for agent, track in sorted(tracks.items()):
         jitter = 2.5 * math.cos(agent * 2.4), 2.5 * math.sin(agent * 2.4)
-        xs = [x + jitter[0] for x, _ in track]
-        ys = [y + jitter[1] for _, y in track]
-        ax.plot(xs, ys, "-", lw=1, alpha=0.8, color="tab:green" if agent in on_course else "tab:orange", zorder=4)
+        on_course = True
+        for j in range(1, len(track)):  # the move of step j, green while the agent is still on course
+            on_course = on_course and (agent, j) in right
+            (x0, y0), (x1, y1) = track[j - 1], track[j]
+            ax.plot([x0 + jitter[0], x1 + jitter[0]], [y0 + jitter[1], y1 + jitter[1]], "-", lw=1.2, alpha=0.85,
+                    color="tab:green" if on_course else "tab:orange", zorder=4)
     for step in world.steps:
         s = correct_by_step.get(step.index)
         if s is not None:
@@ -147,10 +145,10 @@ def run_map(history, result, path: str | Path) -> None:
         Line2D([], [], color="tab:blue", label="circle S_i and its places"),
         Line2D([], [], color="tab:red", ls="--", marker="x", label="decoy circle S'_i and decoys"),
         Line2D([], [], color="black", alpha=0.35, lw=2.5, label="true path p_0 ... p_k-1"),
-        Line2D([], [], color="tab:green", label="agent on course to the end"),
-        Line2D([], [], color="tab:orange", label="agent off course"),
+        Line2D([], [], color="tab:green", label="an agent's moves while on course"),
+        Line2D([], [], color="tab:orange", label="... once off course (a wrong waypoint adopted)"),
     ]
-    ax.legend(handles=legend, fontsize=8, loc="best")
+    ax.legend(handles=legend, fontsize=8, loc="upper left")
     verdict = "success" if result.success else "failure"
     ax.set_title(f"run {result.run}: algorithm {result.algorithm} ({NAMES.get(result.algorithm, '?')}), n={world.n}, "
                  f"{world.layout} decoys; {result.reached}/{world.n} reached, {verdict}", fontsize=10)
