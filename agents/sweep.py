@@ -75,6 +75,7 @@ def cells(rows: list[RunRow]) -> list[Cell]:
         wins = sum(r.success for r in group)
         lo, hi = wilson(wins, len(group))
         agree, alo, ahi = mean_interval([r.agreement for r in group])
+        alo, ahi = max(0.0, alo), min(1.0, ahi)  # a fraction's interval stays inside [0, 1]
         sent, slo, shi = mean_interval([r.sent_per_step for r in group])
         bytes_, _, _ = mean_interval([r.bytes_per_step for r in group])
         out.append(Cell(key[0], key[1], len(group), wins / max(1, len(group)), lo, hi, agree, alo, ahi, sent, slo, shi, bytes_))

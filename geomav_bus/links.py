@@ -189,10 +189,11 @@ class LinkModel:
 
     def __init__(self, faults: Faults, seed: int) -> None:
         self.faults, self.seed = faults, seed
+        self._base = faults.link.over(NO_FAULTS)
         self._chains: dict[tuple[int, int], tuple[int, bool]] = {}
 
     def link(self, sender: int, receiver: int, step: int) -> Link:
-        link = self.faults.link.over(NO_FAULTS)
+        link = self._base
         for o in self.faults.overrides:
             if (o.sender in (None, sender) and o.receiver in (None, receiver)
                     and o.from_step <= step and (o.to_step is None or step <= o.to_step)):
