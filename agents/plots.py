@@ -80,13 +80,15 @@ def figure7(points: Sequence, path: str | Path, title: str) -> None:
             ax.errorbar(x, y, yerr=err, fmt="o" + styles[j % 4], color=COLOURS[alg], ms=4, capsize=2, label=label,
                         alpha=1.0 if loss == 0 else 0.6)
             if loss == 0 and rows and rows[0].paper_success is not None:
-                ax.plot([pt.n for pt in rows], [pt.paper_success for pt in rows], color=COLOURS[alg], lw=1, alpha=0.5,
-                        ls=(0, (1, 2)))
+                ns = [pt.n for pt in rows]
+                ax.plot(ns, [pt.paper_success for pt in rows], color=COLOURS[alg], lw=1, alpha=0.5, ls=(0, (1, 2)))
+                ax.plot(ns, [pt.exact_success for pt in rows], color=COLOURS[alg], lw=0.8, alpha=0.6, ls="--")
     ax.set_xlabel("swarm size n")
     ax.set_ylabel("mission success rate")
     ax.set_ylim(-0.03, 1.03)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, ncol=2, title="points: emulation; dotted: paper's model", title_fontsize=7)
+    ax.legend(fontsize=7, ncol=2, title="points: emulation; dotted: paper's model; dashed: exact model",
+              title_fontsize=7)
     ax.set_title(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
