@@ -1,4 +1,4 @@
-"""The geomav command line: world, agent, swarm."""
+"""The geomav command line: one function per subcommand, the flags they share, one-line errors (exit 2)."""
 
 from __future__ import annotations
 

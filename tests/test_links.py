@@ -2,7 +2,6 @@
 
 import math
 
-import msgspec
 import pytest
 
 from geomav_bus.links import Faults, FaultError, Link, LinkModel, Override, Partition, Range, load_faults, parse_duration_ms, uniform

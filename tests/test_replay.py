@@ -5,14 +5,12 @@ import shutil
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import msgspec
 import pytest
 import zenoh
 
-from agents.audit import audit
 from agents.history import load
 from geomav_bus import recording
 from geomav_bus.records import TOPIC_DECISION, Decision

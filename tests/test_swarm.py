@@ -88,7 +88,7 @@ def test_killed_agent_leaves_a_readable_recording(tmp_path):
     end = time.monotonic() + 60
     while time.monotonic() < end and (not part.exists() or part.stat().st_size < 5_000):
         time.sleep(0.1)
-    victims = [p for p in agents_of(run) if f"--id 2 " in Path(f"/proc/{p}/cmdline").read_text().replace("\0", " ")]
+    victims = [p for p in agents_of(run) if "--id 2 " in Path(f"/proc/{p}/cmdline").read_text().replace("\0", " ")]
     assert victims
     os.kill(victims[0], signal.SIGKILL)
     _, stderr = proc.communicate(timeout=120)
