@@ -69,7 +69,7 @@ def figure7(points: Sequence, path: str | Path, title: str) -> None:
     """Mission success against swarm size: emulation (95 % intervals), exact and paper models."""
     fig, ax = plt.subplots(figsize=(9, 5.5))
     losses = sorted({pt.loss for pt in points})
-    styles = ["-", "--", ":", "-."]
+    styles = ["-", "--", ":"]
     for alg in sorted({pt.algorithm for pt in points}):
         for j, loss in enumerate(losses):
             rows = sorted((pt for pt in points if pt.algorithm == alg and pt.loss == loss), key=lambda pt: pt.n)
@@ -77,17 +77,17 @@ def figure7(points: Sequence, path: str | Path, title: str) -> None:
             y = [pt.success for pt in rows]
             err = [[max(0.0, pt.success - pt.low) for pt in rows], [max(0.0, pt.high - pt.success) for pt in rows]]
             label = f"{alg}: {NAMES[alg]}" + (f", loss {loss:g}" if loss else "")
-            ax.errorbar(x, y, yerr=err, fmt="o" + styles[j % 4], color=COLOURS[alg], ms=4, capsize=2, label=label,
+            ax.errorbar(x, y, yerr=err, fmt="o" + styles[j % 3], color=COLOURS[alg], ms=4, capsize=2, label=label,
                         alpha=1.0 if loss == 0 else 0.6)
             if loss == 0 and rows and rows[0].paper_success is not None:
                 ns = [pt.n for pt in rows]
                 ax.plot(ns, [pt.paper_success for pt in rows], color=COLOURS[alg], lw=1, alpha=0.5, ls=(0, (1, 2)))
-                ax.plot(ns, [pt.exact_success for pt in rows], color=COLOURS[alg], lw=0.8, alpha=0.6, ls="--")
+                ax.plot(ns, [pt.exact_success for pt in rows], color=COLOURS[alg], lw=0.8, alpha=0.6, ls="-.")
     ax.set_xlabel("swarm size n")
     ax.set_ylabel("mission success rate")
     ax.set_ylim(-0.03, 1.03)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, ncol=2, title="points: emulation; dotted: paper's model; dashed: exact model",
+    ax.legend(fontsize=7, ncol=2, title="points: emulation; thin dotted: paper's model; thin dash-dot: exact model",
               title_fontsize=7)
     ax.set_title(title, fontsize=10)
     fig.tight_layout()
