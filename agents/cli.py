@@ -284,6 +284,10 @@ def cmd_swarm(args: argparse.Namespace) -> int:
     world = world_from(args)
     alg = algorithm_from(args, world)
     faults = faults_from(args, world.n)
+    if args.zenoh_config:
+        from geomav_bus.topology import session_config
+
+        session_config([], [], args.zenoh_config)  # a bad file is an input error, before anything starts
     run_id = check_run_id(args.run or f"{time.strftime('%Y%m%d-%H%M%S')}-s{args.seed}-a{alg.number}")
     steps = len(world.steps)
     timeout = args.timeout or args.startup_timeout + steps * (2 * args.deadline + 5) + args.deadline + 30

@@ -62,10 +62,9 @@ def agent_argv(work: Path, agent: int, opts: SwarmOptions, record: Path, listen:
         argv += ["--members", ",".join(map(str, alg.members))]
     if alg.indicators is not None:
         argv += ["--subset", ",".join(map(str, alg.indicators))]
-    if opts.zenoh_config:
+    if opts.zenoh_config:  # the user's settings, with the swarm's own endpoints inserted
         argv += ["--zenoh-config", opts.zenoh_config]
-    else:
-        argv += ["--listen", listen]
+    argv += ["--listen", listen]
     for ep in connect:
         argv += ["--connect", ep]
     return argv
@@ -160,8 +159,8 @@ def run_swarm(world: World, opts: SwarmOptions, on_progress: Callable[[int, int]
     params = {
         "run": opts.run, "seed": opts.seed, "algorithm": opts.algorithm.number,
         "algorithm_options": msgspec.to_builtins(opts.algorithm), "n": n, "m": world.m, "k": world.k,
-        "deadline": opts.deadline, "faults": msgspec.to_builtins(opts.faults), "layout": world.layout, "topology": "router chain with chords (i-1, i//2)",
-        "outcome": failure or "completed",
+        "deadline": opts.deadline, "faults": msgspec.to_builtins(opts.faults), "layout": world.layout,
+        "topology": "router chain with chords (i-1, i//2)", "outcome": failure or "completed",
     }
     extra = [(TOPIC_WORLD, GeoJSON(world_geojson(world)))]
     warnings = merge(parts, out, params_json(params), world_path.read_bytes(), time.time_ns(), extra)

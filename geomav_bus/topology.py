@@ -90,7 +90,8 @@ def session_config(listen: list[str], connect: list[str], config_file: str | Pat
         try:
             config = zenoh.Config.from_file(str(config_file))
         except Exception as exc:  # zenoh raises its own error types for unreadable files
-            raise ValueError(f"cannot load Zenoh config {config_file}: {str(exc).splitlines()[0]}") from None
+            reason = str(exc).splitlines()[0].split(" at /")[0]  # drop the Rust source location
+            raise ValueError(f"cannot load Zenoh config {config_file}: {reason}") from None
         if listen:
             config.insert_json5("listen/endpoints", json.dumps(listen))
         if connect:

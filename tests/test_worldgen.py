@@ -111,6 +111,8 @@ def _geomav(*args, timeout=60):
     ["world", "--n", "2"], ["world", "--k", "1"], ["world", "--m", "0"], ["world", "--p", "1.2"],
     ["world", "--decoys", "spiral"], ["world", "--bogus"], ["swarm", "--world", "/nonexistent.json"],
     ["swarm", "--algorithm", "7"], ["swarm", "--deadline", "-1"], ["swarm", "--q", "2"],
+    ["swarm", "--zenoh-config", "/nonexistent.json5"], ["model", "--m", "2", "--p", "0.1,0.2,0.3"],
+    ["montecarlo", "--n", "2"], ["sweep", "--loss", "1.5"], ["replay", "/nonexistent.mcap"],
 ])
 def test_cli_bad_input_exits_2_with_one_line(args):
     result = _geomav(*args)
