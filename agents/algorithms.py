@@ -109,5 +109,4 @@ def decide(points: Sequence[Vec], v: Vec, sigma: float) -> Decision | None:
     fit: Fit | None = best_circle(points, sigma)
     if fit is None:
         return None
-    c, r = fit.circle.centre, fit.circle.radius
-    return Decision(fit.circle, (c[0] + r * v[0], c[1] + r * v[1]), len(fit.inliers), fit.tied)
+    return Decision(fit.circle, fit.circle.along(v), len(fit.inliers), fit.tied)

@@ -104,8 +104,7 @@ def summarize(history: History, wall_s: float | None = None) -> RunResult:
     for step in world.steps:
         i = step.index
         truth = world.waypoints[i]
-        dc = step.decoy_circle
-        decoy = None if dc is None else (dc.centre[0] + dc.radius * step.v[0], dc.centre[1] + dc.radius * step.v[1])
+        decoy = None if step.decoy_circle is None else step.decoy_circle.along(step.v)
         chosen = adopted.get(i, {})
         correct = {a for a, p in chosen.items() if _label(p, truth, decoy, tol) == "true"}
         on_course &= correct

@@ -221,9 +221,10 @@ class LinkModel:
             last, state = 0, False
         for j in range(last + 1, seq + 1):
             u = uniform(self.seed, sender, receiver, j, _LOSS)
-            state = u >= r if state else u < p
             if j == 1:
-                state = u < loss  # start in the stationary distribution
+                state = u < loss  # the chain starts in its stationary distribution
+            else:
+                state = u >= r if state else u < p
         self._chains[(sender, receiver)] = (seq, state)
         return state
 

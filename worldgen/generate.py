@@ -105,7 +105,7 @@ def _step(rng: np.random.Generator, index: int, start: Vec, heading: float, n: i
     dist = rng.uniform(400.0, 600.0)
     s = Circle((start[0] + dist * d[0], start[1] + dist * d[1]), float(rng.uniform(60.0, 120.0)))
     v = _unit(rng.uniform(0, 2 * math.pi))
-    waypoint = (s.centre[0] + s.radius * v[0], s.centre[1] + s.radius * v[1])
+    waypoint = s.along(v)
     angles = _spread(rng, n)
     if layout == "scattered":
         places = [_on(s, a) for a in angles]
@@ -122,7 +122,7 @@ def _step(rng: np.random.Generator, index: int, start: Vec, heading: float, n: i
         return Step(index, s, [Place(p, ds) for p, ds in zip(places, decoys)], v, d)
     for _ in range(MAX_TRIES):
         s2, shared = _decoy_circle(rng, s, angles, layout, margin)
-        if math.dist((s2.centre[0] + s2.radius * v[0], s2.centre[1] + s2.radius * v[1]), waypoint) > 3 * tolerance:
+        if math.dist(s2.along(v), waypoint) > 3 * tolerance:
             break
     else:
         raise WorldError(f"could not lay out {layout} decoys at step {index}; try another seed")
@@ -164,7 +164,6 @@ def generate(
         heading += rng.uniform(-math.pi / 3, math.pi / 3)
         step = _step(rng, i, waypoints[-1], heading, n, layout, margin, tolerance)
         steps.append(step)
-        c, r = step.circle.centre, step.circle.radius
-        waypoints.append((c[0] + r * step.v[0], c[1] + r * step.v[1]))
+        waypoints.append(step.circle.along(step.v))
     world = World(seed, layout, origin, sigma, tolerance, list(indicators), waypoints, steps)
     return validate(world)

@@ -28,6 +28,10 @@ class Circle(msgspec.Struct, frozen=True):
     centre: Vec
     radius: float
 
+    def along(self, v: Vec) -> Vec:
+        """The point c + R v: the waypoint that clue v designates on this circle."""
+        return (self.centre[0] + self.radius * v[0], self.centre[1] + self.radius * v[1])
+
 
 class Place(msgspec.Struct, frozen=True):
     """A reference place (MAV j's to find) and the look-alikes an indicator may return instead."""
@@ -123,8 +127,7 @@ def validate(world: World) -> World:
         for j, place in enumerate(step.places):
             if abs(math.dist(place.position, c) - r) > 1e-6 * max(1.0, r):
                 raise WorldError(f"step {i}: place {j} is not on its circle")
-        expected = (c[0] + r * step.v[0], c[1] + r * step.v[1])
-        if math.dist(expected, world.waypoints[i]) > 1e-6 * max(1.0, r):
+        if math.dist(step.circle.along(step.v), world.waypoints[i]) > 1e-6 * max(1.0, r):
             raise WorldError(f"step {i}: waypoint is not c + R*v")
         if abs(math.hypot(*step.v) - 1) > 1e-6 or abs(math.hypot(*step.d) - 1) > 1e-6:
             raise WorldError(f"step {i}: v and d must be unit vectors")
