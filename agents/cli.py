@@ -20,6 +20,7 @@ from geomav_bus.recording import RecordingError
 from worldgen import LAYOUTS, World, WorldError, default_indicators, generate, load_world, save_world
 
 EXIT_USAGE = 2
+REPLAY_LISTEN = "tcp/127.0.0.1:7447"
 DEFAULTS = {"n": 10, "k": 6, "m": 5, "algorithm": 2, "seed": 1}
 
 
@@ -200,7 +201,8 @@ def build_parser() -> Parser:
     b.add_argument("--loop", action="store_true", help="start again at the end, until Ctrl-C")
     b.add_argument("--kind", type=lambda t: set(t.split(",")), default=None, help="only these kinds (refpoint,abstain,vote)")
     b.add_argument("--key", default=None, help="only messages whose key matches this key expression")
-    b.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="Zenoh endpoint to listen on")
+    b.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                   help=f"Zenoh endpoint to listen on (default {REPLAY_LISTEN}, Zenoh's usual port)")
     b.add_argument("--wait-subscriber", type=float, default=0.0, metavar="S",
                    help="wait up to S seconds for a subscriber before starting")
     _zenoh_args(b)
@@ -497,19 +499,21 @@ def _replay_bus(args: argparse.Namespace, history) -> int:
     from rich.progress import Progress
 
     from agents.replay import republish, stream, wait_for_subscriber
-    from geomav_bus.topology import endpoint, session_config
+    from geomav_bus.topology import session_config
     from geomav_bus.zenoh_bus import close_session
 
     messages = stream(history, args.kind, args.key)
     if not messages:
         raise UsageError("no recorded message passes the filters")
     try:
-        session = zenoh.open(session_config(args.listen or [endpoint(0)], args.connect, args.zenoh_config))
+        session = zenoh.open(session_config(args.listen or [REPLAY_LISTEN], args.connect, args.zenoh_config))
     except zenoh.ZError as exc:
         print(f"geomav: error: cannot open the Zenoh session: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 1
     stop = threading.Event()
     count = 0
+    where = ", ".join(args.listen or [REPLAY_LISTEN]) + "".join(f", connected to {c}" for c in args.connect)
+    print(f"geomav replay: {len(messages)} messages on {where}", file=sys.stderr)
     try:
         if args.wait_subscriber > 0 and not wait_for_subscriber(session, messages[0][1], args.wait_subscriber):
             print(f"geomav: no subscriber appeared within {args.wait_subscriber:g} s", file=sys.stderr)

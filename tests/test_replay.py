@@ -113,12 +113,12 @@ def test_bus_republishing_reaches_a_subscriber_in_order(run):
     sub = session.declare_subscriber("geomav/**", on_sample)
     try:
         result = geomav("replay", str(out), "--bus", "--rate", "20", "--connect", endpoint(port),
-                        "--wait-subscriber", "10")
+                        "--listen", endpoint(0), "--wait-subscriber", "10")
         assert result.returncode == 0, result.stderr
         assert done.wait(10)
         assert got == expected
         votes = geomav("replay", str(out), "--bus", "--rate", "50", "--kind", "vote", "--connect", endpoint(port),
-                       "--wait-subscriber", "10")
+                       "--listen", endpoint(0), "--wait-subscriber", "10")
         assert votes.returncode == 0 and f"republished {sum(k.split('/')[2] == 'vote' for k in expected)}" in votes.stdout
     finally:
         sub.undeclare()
