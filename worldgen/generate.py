@@ -127,7 +127,7 @@ def _step(rng: np.random.Generator, index: int, start: Vec, heading: float, n: i
     else:
         raise WorldError(f"could not lay out {layout} decoys at step {index}; try another seed")
     places = _clear(rng, angles, s, [s2], margin, keep=shared)
-    decoys = _clear(rng, _spread(rng, n), s2, [s] + [Circle(p, 0.0) for p in places], margin)
+    decoys = _clear(rng, _spread(rng, n), s2, [s], margin)  # clear of S is clear of every place on it
     return Step(index, s, [Place(p, [q]) for p, q in zip(places, decoys)], v, d, s2)
 
 
