@@ -455,8 +455,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
         recorded = msgspec.convert(history.params["algorithm_options"], Algorithm)
         number = recorded.number if args.algorithm is None else args.algorithm
-        threshold = (recorded.threshold if number == recorded.number else history.world.m // 2) \
-            if args.threshold is None else args.threshold
+        if args.threshold is not None:
+            threshold = args.threshold
+        else:
+            threshold = recorded.threshold if number == recorded.number else history.world.m // 2
         alg = Algorithm(number, args.indicator if args.algorithm is not None else recorded.indicator, threshold,
                         recorded.members if number == 3 else None, recorded.indicators if number == 3 else None)
         try:
