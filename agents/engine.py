@@ -16,7 +16,7 @@ import msgspec
 
 from agents.algorithms import Algorithm, Decision, queried, share
 from agents.protocol import adoption_of, decision_of, estimate_of, share_fields
-from agents.recognition import on_course, sense_swarm
+from agents.recognition import Reply, on_course, sense_swarm
 from geomav_bus.links import Faults, LinkModel
 from geomav_bus.messages import BusMessage, RefPoint, Vote
 from worldgen import Clues, Vec, World
@@ -59,6 +59,19 @@ def _deliveries(links: LinkModel | None, messages: Sequence[BusMessage], receive
             held.append(i)
         out.append(tuple(held))
     return out
+
+
+def share_messages(alg: Algorithm, replies: dict[int, list[Reply]], clues: Clues, step: int,
+                   positions: Sequence[Vec], seqs: list[int], run: str) -> list[BusMessage]:
+    """Every MAV's share messages, in sender order, numbered as the process agents number them
+    (seqs, each MAV's last sequence number, is advanced)."""
+    shares: list[BusMessage] = []
+    for u in range(len(positions)):
+        pos = to_geo(clues.origin, positions[u])
+        for make, body in share_fields(share(alg, u, replies.get(u, []), clues.sigma), clues.origin):
+            seqs[u] += 1
+            shares.append(make(run=run, step=step, sender=u, seq=seqs[u], pos=pos, **body))
+    return shares
 
 
 class Rounds(msgspec.Struct, frozen=True):
@@ -107,12 +120,7 @@ def fly(world: World, alg: Algorithm, seed: int, faults: Faults | None = None, d
     for step in range(1, len(world.steps) + 1):
         found = [u for u in range(n) if on_course(world, paths[u])]
         replies = dict(zip(found, sense_swarm(world, seed, step, found, indicators)))
-        shares: list[BusMessage] = []
-        for u in range(n):
-            pos = to_geo(clues.origin, positions[u])
-            for make, body in share_fields(share(alg, u, replies.get(u, []), clues.sigma), clues.origin):
-                seqs[u] += 1
-                shares.append(make(run=run, step=step, sender=u, seq=seqs[u], pos=pos, **body))
+        shares = share_messages(alg, replies, clues, step, positions, seqs, run)
         elapsed = 2 * (step - 1) * deadline_ms / 1000
         rounds = play_rounds(clues, step, shares, n, links, deadline_ms, elapsed, positions, seqs, run)
         decisions, adopted = rounds.decisions, rounds.adopted
@@ -120,8 +128,7 @@ def fly(world: World, alg: Algorithm, seed: int, faults: Faults | None = None, d
             paths[v].append(adopted[v])
             if adopted[v] is not None:
                 positions[v] = adopted[v]
-        truth = world.waypoints[step]
-        correct = sum(p is not None and math.dist(p, truth) <= world.tolerance for p in adopted)
+        correct = sum(world.is_waypoint(step, p) for p in adopted)
         outcomes.append(StepOutcome(step, len(found), correct, adopted, decisions, len(shares) + n, rounds.delivered))
     reached = sum(on_course(world, p) for p in paths)
     return Mission(n, outcomes, reached, reached > n / 2)

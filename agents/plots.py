@@ -122,7 +122,7 @@ def run_map(history, result, path: str | Path) -> None:
     correct_by_step = {s.step: s for s in result.steps}
     right: set[tuple[int, int]] = set()  # (agent, step) whose adopted waypoint is the true one
     for _, d in history.decisions:
-        if d.adopted is not None and math.dist(to_local(world.origin, d.adopted), world.waypoints[d.step]) <= world.tolerance:
+        if d.adopted is not None and world.is_waypoint(d.step, to_local(world.origin, d.adopted)):
             right.add((d.agent, d.step))
     for agent, track in sorted(tracks.items()):
         jitter = 2.5 * math.cos(agent * 2.4), 2.5 * math.sin(agent * 2.4)

@@ -8,7 +8,6 @@ drawn in one vectorised call (the in-process engine) with the very values one ag
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import msgspec
@@ -48,7 +47,7 @@ def uniforms(seed: int, step: int, mavs: np.ndarray, indicators: np.ndarray) -> 
 
 def on_course(world: World, path: Sequence[Vec | None]) -> bool:
     """Whether the waypoints a MAV adopted so far (steps 1, 2, ...) are all the true ones."""
-    return all(p is not None and math.dist(p, world.waypoints[i]) <= world.tolerance for i, p in enumerate(path, 1))
+    return all(world.is_waypoint(i, p) for i, p in enumerate(path, 1))
 
 
 def sense_swarm(world: World, seed: int, step: int, mavs: Sequence[int], indicators: Sequence[int]) -> list[list[Reply]]:

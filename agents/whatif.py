@@ -10,20 +10,18 @@ in-process engine: sensing is counter-based, so those are the replies the MAVs w
 
 from __future__ import annotations
 
-import math
 from collections import defaultdict
 
 import msgspec
 
-from agents.algorithms import Algorithm, share
-from agents.engine import fly, play_rounds
+from agents.algorithms import Algorithm
+from agents.engine import fly, play_rounds, share_messages
 from agents.history import History
-from agents.protocol import share_fields
 from agents.recognition import Reply
 from geomav_bus.links import Faults, LinkModel
 from geomav_bus.messages import Abstain, BusMessage, RefPoint
 from worldgen import Vec
-from worldgen.frame import to_geo, to_local
+from worldgen.frame import to_local
 
 
 class WhatIfStep(msgspec.Struct, frozen=True):
@@ -42,11 +40,6 @@ class WhatIf(msgspec.Struct, frozen=True):
     success: bool
 
 
-def _correct(history: History, step: int, adopted: list[Vec | None]) -> int:
-    truth, tol = history.world.waypoints[step], history.world.tolerance
-    return sum(p is not None and math.dist(p, truth) <= tol for p in adopted)
-
-
 def what_if(history: History, alg: Algorithm, faults: Faults, deadline_ms: float) -> WhatIf:
     world, clues = history.world, history.world.clues()
     n, seed = world.n, int(history.params["seed"])
@@ -54,7 +47,7 @@ def what_if(history: History, alg: Algorithm, faults: Faults, deadline_ms: float
     recorded_correct: dict[int, dict[int, bool]] = defaultdict(dict)
     for _, d in history.decisions:
         p = None if d.adopted is None else to_local(clues.origin, d.adopted)
-        recorded_correct[d.step][d.agent] = p is not None and math.dist(p, world.waypoints[d.step]) <= world.tolerance
+        recorded_correct[d.step][d.agent] = world.is_waypoint(d.step, p)
     recorded_reached = sum(all(recorded_correct[s.index].get(u, False) for s in world.steps) for u in range(n))
     full_flat = recorded.number == 3 and recorded.members is None and recorded.indicators is None
     if alg != recorded and not full_flat:
@@ -80,12 +73,7 @@ def what_if(history: History, alg: Algorithm, faults: Faults, deadline_ms: float
             for m in shares:
                 if isinstance(m, RefPoint):
                     replies[m.sender].append(Reply(m.indicator, to_local(clues.origin, (m.lat, m.lon))))
-            shares = []
-            for u in range(n):
-                for make, body in share_fields(share(alg, u, replies[u], clues.sigma), clues.origin):
-                    seqs[u] += 1
-                    shares.append(make(run="what-if", step=step, sender=u, seq=seqs[u],
-                                       pos=to_geo(clues.origin, positions[u]), **body))
+            shares = share_messages(alg, replies, clues, step, positions, seqs, "what-if")
         else:
             for m in shares:
                 seqs[m.sender] = max(seqs[m.sender], m.seq)
@@ -94,9 +82,10 @@ def what_if(history: History, alg: Algorithm, faults: Faults, deadline_ms: float
         for v, p in enumerate(rounds.adopted):
             if p is not None:
                 positions[v] = p
-            if p is None or math.dist(p, world.waypoints[step]) > world.tolerance:
+            if not world.is_waypoint(step, p):
                 reached.discard(v)
-        steps.append(WhatIfStep(step, sum(recorded_correct[step].values()), _correct(history, step, rounds.adopted)))
+        correct = sum(world.is_waypoint(step, p) for p in rounds.adopted)
+        steps.append(WhatIfStep(step, sum(recorded_correct[step].values()), correct))
     note = ("the recorded share messages went through the new link model; points are those the MAVs recorded, "
             "even where the what-if would have sent a MAV off course earlier")
     return WhatIf("recorded messages", note, alg.number, steps, recorded_reached, len(reached), len(reached) > n / 2)

@@ -170,12 +170,9 @@ def merge(parts: Iterable[Path], out: Path, run_metadata: dict[str, str], world:
         recorder.attach(WORLD_ATTACHMENT, world, log_time)
         for topic, record in extra:
             recorder.write(topic, record, log_time)
-        channels: dict[str, int] = {}
         ordered: Iterator[RawRecord] = heapq.merge(*contents, key=lambda r: r.log_time)
         for r in ordered:
-            if r.topic not in channels:
-                channels[r.topic] = recorder.channel(r.topic, r.schema, r.schema_data)
-            recorder.write_raw(channels[r.topic], r.data, r.log_time)
+            recorder.write_raw(recorder.channel(r.topic, r.schema, r.schema_data), r.data, r.log_time)
     finally:
         recorder.close()
     return warnings

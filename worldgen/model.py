@@ -90,6 +90,10 @@ class World(msgspec.Struct, frozen=True):
     def k(self) -> int:
         return len(self.waypoints)
 
+    def is_waypoint(self, step: int, point: Vec | None) -> bool:
+        """Whether point is p_step, to within the world's tolerance (None, no waypoint, is not)."""
+        return point is not None and math.dist(point, self.waypoints[step]) <= self.tolerance
+
     def clues(self) -> Clues:
         return Clues(
             origin=self.origin,
