@@ -19,12 +19,14 @@ import msgspec
 import numpy as np
 
 from worldgen import Circle, Vec
+from worldgen.portable import log
 
 EXHAUSTIVE = 512  # up to 15 points every triple is tried
 BATCH = 64
 MAX_TRIPLES = 4096
 MISS = 1e-9
 REFINE_ROUNDS = 3
+_LOG_MISS = float(log(MISS))
 
 
 class Fit(msgspec.Struct, frozen=True):
@@ -44,7 +46,7 @@ def inlier_tolerance(sigma: float) -> float:
 def _needed(support: int, count: int) -> float:
     """Triples to draw so that one is all inliers of a circle of this support, but for MISS."""
     w3 = (support / count) ** 3
-    return math.inf if w3 <= 0 else (1.0 if w3 >= 1 else math.log(MISS) / math.log1p(-w3))
+    return math.inf if w3 <= 0 else (1.0 if w3 >= 1 else _LOG_MISS / float(log(1.0 - w3)))
 
 
 def _batches(count: int, points: np.ndarray):
@@ -59,6 +61,16 @@ def _batches(count: int, points: np.ndarray):
         yield picks[(picks[:, 0] != picks[:, 1]) & (picks[:, 1] != picks[:, 2]) & (picks[:, 0] != picks[:, 2])]
 
 
+def _norm(dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
+    """sqrt(dx^2 + dy^2), elementwise: IEEE-rounded operations only (np.hypot may go through libm)."""
+    return np.sqrt(dx * dx + dy * dy)
+
+
+def _sum(values: np.ndarray) -> float:
+    """The exactly rounded sum: the same whatever the order, the vector width or the machine."""
+    return math.fsum(values.tolist())
+
+
 def circumcircles(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Centres and radii of the circles through rows of a, b, c; ok is False for (near-)collinear triples."""
     bx, by = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
@@ -71,39 +83,73 @@ def circumcircles(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarr
     ux = (cy * b2 - by * c2) / safe
     uy = (bx * c2 - cx * b2) / safe
     centres = np.stack([a[:, 0] + ux, a[:, 1] + uy], axis=1)
-    return centres, np.hypot(ux, uy), ok
+    return centres, _norm(ux, uy), ok
+
+
+def _kasa(points: np.ndarray) -> tuple[tuple[float, float], float] | None:
+    """The algebraic (Kasa) fit in closed form: about the centroid, the centre solves a 2x2 system
+    of moments; None if the points are (near-)collinear."""
+    count = len(points)
+    mx, my = _sum(points[:, 0]) / count, _sum(points[:, 1]) / count
+    u, v = points[:, 0] - mx, points[:, 1] - my
+    uu, vv, uv = _sum(u * u), _sum(v * v), _sum(u * v)
+    b0 = 0.5 * (_sum(u * u * u) + _sum(u * v * v))
+    b1 = 0.5 * (_sum(v * v * v) + _sum(v * u * u))
+    det = uu * vv - uv * uv
+    if not det > 1e-12 * uu * vv:
+        return None
+    uc, vc = (vv * b0 - uv * b1) / det, (uu * b1 - uv * b0) / det
+    r2 = uc * uc + vc * vc + (uu + vv) / count
+    if not math.isfinite(r2) or r2 <= 0:
+        return None
+    return (mx + uc, my + vc), math.sqrt(r2)
+
+
+def _solve_symmetric3(a: tuple[float, ...], b: tuple[float, float, float]) -> tuple[float, float, float] | None:
+    """x with A x = b for the symmetric A = (a00, a01, a02, a11, a12, a22), by cofactors in a fixed
+    order; None if A is singular."""
+    a00, a01, a02, a11, a12, a22 = a
+    c00, c01, c02 = a11 * a22 - a12 * a12, a02 * a12 - a01 * a22, a01 * a12 - a02 * a11
+    c11, c12, c22 = a00 * a22 - a02 * a02, a01 * a02 - a00 * a12, a00 * a11 - a01 * a01
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    if det == 0 or not math.isfinite(det):
+        return None
+    return ((c00 * b[0] + c01 * b[1] + c02 * b[2]) / det,
+            (c01 * b[0] + c11 * b[1] + c12 * b[2]) / det,
+            (c02 * b[0] + c12 * b[1] + c22 * b[2]) / det)
 
 
 def least_squares_circle(points: np.ndarray) -> tuple[np.ndarray, float] | None:
-    """Algebraic (Kasa) fit, then Gauss-Newton on the geometric distances; None if degenerate."""
-    mean = points.mean(axis=0)
-    x, y = (points - mean).T
-    A = np.column_stack([x, y, np.ones_like(x)])
-    try:
-        sol = np.linalg.solve(A.T @ A, A.T @ (x * x + y * y))
-    except np.linalg.LinAlgError:
+    """Kasa's fit, then Gauss-Newton on the geometric distances; None if degenerate.
+
+    No BLAS: the small systems are solved in closed form on exactly rounded sums, so the circle
+    has the same bits on every machine.
+    """
+    start = _kasa(points)
+    if start is None:
         return None
-    centre = mean + sol[:2] / 2.0
-    r2 = sol[2] + (sol[0] ** 2 + sol[1] ** 2) / 4.0
-    if not np.isfinite(r2) or r2 <= 0:
-        return None
-    radius = math.sqrt(r2)
+    (cx, cy), radius = start
+    count = float(len(points))
     for _ in range(5):
-        delta = points - centre
-        dist = np.hypot(delta[:, 0], delta[:, 1])
+        dx, dy = points[:, 0] - cx, points[:, 1] - cy
+        dist = _norm(dx, dy)
         if np.any(dist < 1e-12):
             break
-        J = np.column_stack([-delta[:, 0] / dist, -delta[:, 1] / dist, -np.ones_like(dist)])
-        try:
-            step = np.linalg.solve(J.T @ J, -(J.T @ (dist - radius)))
-        except np.linalg.LinAlgError:
+        ux, uy, r = dx / dist, dy / dist, dist - radius
+        normal = (_sum(ux * ux), _sum(ux * uy), _sum(ux), _sum(uy * uy), _sum(uy), count)
+        step = _solve_symmetric3(normal, (_sum(ux * r), _sum(uy * r), _sum(r)))
+        if step is None:
             break
-        centre, radius = centre + step[:2], radius + step[2]
-        if np.abs(step).max() < 1e-9:
+        cx, cy, radius = cx + step[0], cy + step[1], radius + step[2]
+        if max(abs(step[0]), abs(step[1]), abs(step[2])) < 1e-9:
             break
-    if not (np.all(np.isfinite(centre)) and np.isfinite(radius)) or radius <= 0:
+    if not (math.isfinite(cx) and math.isfinite(cy) and math.isfinite(radius)) or radius <= 0:
         return None
-    return centre, float(radius)
+    return np.array([cx, cy]), radius
+
+
+def _residuals(points: np.ndarray, centre: np.ndarray, radius: float) -> np.ndarray:
+    return np.abs(_norm(points[:, 0] - centre[0], points[:, 1] - centre[1]) - radius)
 
 
 def _refine(points: np.ndarray, inliers: np.ndarray, tol: float) -> tuple[np.ndarray, float, np.ndarray] | None:
@@ -114,7 +160,7 @@ def _refine(points: np.ndarray, inliers: np.ndarray, tol: float) -> tuple[np.nda
         if fit is None:
             return None
         centre, radius = fit
-        residual = np.abs(np.hypot(*(points - centre).T) - radius)
+        residual = _residuals(points, centre, radius)
         new = np.flatnonzero(residual <= tol)
         if new.size < 3 or np.array_equal(new, inliers):
             break
@@ -134,7 +180,7 @@ def best_circle(points: Sequence[Vec], sigma: float) -> Fit | None:
         centres, radii, ok = circumcircles(pts[tri[:, 0]], pts[tri[:, 1]], pts[tri[:, 2]])
         drawn += len(tri)
         if ok.any():
-            dist = np.hypot(pts[None, :, 0] - centres[ok, None, 0], pts[None, :, 1] - centres[ok, None, 1])
+            dist = _norm(pts[None, :, 0] - centres[ok, None, 0], pts[None, :, 1] - centres[ok, None, 1])
             masks.append(np.abs(dist - radii[ok, None]) <= tol)
             top = max(top, int(masks[-1].sum(axis=1).max()))
         if drawn >= _needed(top, count):
@@ -157,7 +203,8 @@ def best_circle(points: Sequence[Vec], sigma: float) -> Fit | None:
         done = np.zeros(count, dtype=bool)
         done[inl] = True
         settled.append(done | mask)
-        rms = float(np.sqrt(np.mean((np.hypot(*(pts[inl] - centre).T) - radius) ** 2)))
+        res = _residuals(pts[inl], centre, radius)
+        rms = math.sqrt(_sum(res * res) / len(inl))
         scored.append((-len(inl), rms, float(centre[0]), float(centre[1]), radius, tuple(int(i) for i in inl)))
     if not scored:
         return None
@@ -176,6 +223,6 @@ def largest_cluster(points: Sequence[Vec], radius: float) -> list[int]:
         near_lists = [[j for j, b in enumerate(points) if math.dist(a, b) <= radius] for a in points]
         return max(near_lists, key=len, default=[])
     pts = np.asarray(points, dtype=float).reshape(-1, 2)
-    near = np.hypot(pts[:, None, 0] - pts[None, :, 0], pts[:, None, 1] - pts[None, :, 1]) <= radius
+    near = _norm(pts[:, None, 0] - pts[None, :, 0], pts[:, None, 1] - pts[None, :, 1]) <= radius
     seed = int(np.argmax(near.sum(axis=1)))
     return [int(i) for i in np.flatnonzero(near[seed])]

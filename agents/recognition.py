@@ -14,6 +14,7 @@ import msgspec
 import numpy as np
 
 from worldgen import Vec, World
+from worldgen.portable import cos_sin, log
 
 SENSE_STREAM = 0x5E45E
 _HEARD, _WRONG, _PICK, _NOISE1, _NOISE2 = range(5)
@@ -54,7 +55,8 @@ def sense_swarm(world: World, seed: int, step: int, mavs: Sequence[int], indicat
     """The replies each of mavs (all on course) gets at step from the given indicators.
 
     Indicator i replies with probability q_i; a reply is the MAV's place with probability 1 - p_i,
-    else one of its decoys; the GPS fix adds isotropic Gaussian noise sigma.
+    else one of its decoys; the GPS fix adds isotropic Gaussian noise sigma (Box-Muller, on the
+    portable log, cos and sin, so that a fix has the same bits on every machine).
     """
     if not mavs or not indicators:
         return [[] for _ in mavs]
@@ -62,9 +64,9 @@ def sense_swarm(world: World, seed: int, step: int, mavs: Sequence[int], indicat
     p = np.array([world.indicators[i].p for i in indicators])
     q = np.array([world.indicators[i].q for i in indicators])
     heard, wrong = u[..., _HEARD] < q, u[..., _WRONG] < p
-    radius = world.sigma * np.sqrt(-2.0 * np.log1p(-u[..., _NOISE1]))
-    angle = 2.0 * np.pi * u[..., _NOISE2]
-    dx, dy = radius * np.cos(angle), radius * np.sin(angle)
+    radius = world.sigma * np.sqrt(-2.0 * log(1.0 - u[..., _NOISE1]))  # 1 - u is exact: u is k / 2**53
+    cos, sin = cos_sin(2.0 * np.pi * u[..., _NOISE2])
+    dx, dy = radius * cos, radius * sin
     places = world.steps[step - 1].places
     out = []
     for a, mav in enumerate(mavs):

@@ -8,6 +8,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from worldgen.model import Circle, Indicator, Place, Step, Vec, World, WorldError, validate
+from worldgen.portable import cos_sin, unit
 
 LAYOUTS = ("coherent", "fig3", "scattered")
 DEFAULT_ORIGIN = (43.6045, 1.4440)  # an open field's worth of Toulouse; any origin will do
@@ -40,12 +41,18 @@ def default_indicators(m: int, p: float | None = None, q: float | None = None) -
     return out
 
 
-def _unit(angle: float) -> Vec:
-    return (math.cos(angle), math.sin(angle))
-
-
 def _on(circle: Circle, angle: float) -> Vec:
-    return (circle.centre[0] + circle.radius * math.cos(angle), circle.centre[1] + circle.radius * math.sin(angle))
+    return circle.along(unit(angle))
+
+
+def _units(angles: Sequence[float]) -> list[Vec]:
+    """Unit vectors at the given angles, in one vectorised call (worlds have hundreds)."""
+    cos, sin = cos_sin(np.asarray(angles, dtype=float).reshape(-1))
+    return list(zip(cos.tolist(), sin.tolist()))
+
+
+def _all_on(circle: Circle, angles: Sequence[float]) -> list[Vec]:
+    return [circle.along(u) for u in _units(angles)]
 
 
 def _off(point: Vec, circle: Circle) -> float:
@@ -64,8 +71,7 @@ def _clear(rng: np.random.Generator, angles: list[float], circle: Circle, away: 
     """Points on circle at the given angles, each moved (at random) until it is clear of every
     circle in away by margin; indices in keep stay where they are."""
     points = []
-    for j, angle in enumerate(angles):
-        point = _on(circle, angle)
+    for j, point in enumerate(_all_on(circle, angles)):
         for _ in range(MAX_TRIES):
             if j in keep or all(_off(point, other) > margin for other in away):
                 break
@@ -85,7 +91,7 @@ def _decoy_circle(rng: np.random.Generator, s: Circle, angles: list[float], layo
     if layout == "coherent":
         radius = float(rng.uniform(0.6, 1.1) * s.radius)
         dist, angle = s.radius + radius + margin + rng.uniform(0, 0.5) * s.radius, rng.uniform(0, 2 * math.pi)
-        return Circle((s.centre[0] + dist * math.cos(angle), s.centre[1] + dist * math.sin(angle)), radius), set()
+        return Circle(Circle(s.centre, dist).along(unit(angle)), radius), set()
     n = len(angles)
     a = int(rng.integers(n))
     b = (a + n // 3 + int(rng.integers(max(1, n // 3)))) % n  # a third to two thirds of the way round
@@ -101,25 +107,23 @@ def _decoy_circle(rng: np.random.Generator, s: Circle, angles: list[float], layo
 
 def _step(rng: np.random.Generator, index: int, start: Vec, heading: float, n: int, layout: str,
           margin: float, tolerance: float) -> Step:
-    d = _unit(heading)
+    d = unit(heading)
     dist = rng.uniform(400.0, 600.0)
     s = Circle((start[0] + dist * d[0], start[1] + dist * d[1]), float(rng.uniform(60.0, 120.0)))
-    v = _unit(rng.uniform(0, 2 * math.pi))
+    v = unit(rng.uniform(0, 2 * math.pi))
     waypoint = s.along(v)
     angles = _spread(rng, n)
     if layout == "scattered":
-        places = [_on(s, a) for a in angles]
+        places = _all_on(s, angles)
         area = 2.0 * s.radius
-        decoys = []
-        for _ in range(n):
-            own: list[Vec] = []
-            while len(own) < SCATTERED_DECOYS:
-                r, a = area * math.sqrt(rng.uniform()), rng.uniform(0, 2 * math.pi)
-                point = (s.centre[0] + r * math.cos(a), s.centre[1] + r * math.sin(a))
-                if _off(point, s) > margin:
-                    own.append(point)
-            decoys.append(own)
-        return Step(index, s, [Place(p, ds) for p, ds in zip(places, decoys)], v, d)
+        polar: list[tuple[float, float]] = []  # (distance from the centre, angle), uniform over the disc
+        while len(polar) < SCATTERED_DECOYS * n:
+            r, a = area * math.sqrt(rng.uniform()), rng.uniform(0, 2 * math.pi)
+            if abs(r - s.radius) > margin:  # clear of S
+                polar.append((r, a))
+        decoys = [Circle(s.centre, r).along(u) for (r, _), u in zip(polar, _units([a for _, a in polar]))]
+        grouped = [decoys[j * SCATTERED_DECOYS:(j + 1) * SCATTERED_DECOYS] for j in range(n)]
+        return Step(index, s, [Place(p, ds) for p, ds in zip(places, grouped)], v, d)
     for _ in range(MAX_TRIES):
         s2, shared = _decoy_circle(rng, s, angles, layout, margin)
         if math.dist(s2.along(v), waypoint) > 3 * tolerance:
