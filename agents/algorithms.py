@@ -57,12 +57,17 @@ class Share(msgspec.Struct, frozen=True):
 
 
 class Decision(msgspec.Struct, frozen=True):
-    """A MAV's own answer for a step: the circle it found and the waypoint on it."""
+    """A MAV's own answer for a step: the circle it found, the waypoint on it, and the indices of
+    the points on the circle (its support)."""
 
     circle: Circle
     waypoint: Vec
-    support: int
+    inliers: tuple[int, ...]
     tied: bool
+
+    @property
+    def support(self) -> int:
+        return len(self.inliers)
 
 
 def queried(alg: Algorithm, m: int) -> list[int]:
@@ -109,4 +114,4 @@ def decide(points: Sequence[Vec], v: Vec, sigma: float) -> Decision | None:
     fit: Fit | None = best_circle(points, sigma)
     if fit is None:
         return None
-    return Decision(fit.circle, fit.circle.along(v), len(fit.inliers), fit.tied)
+    return Decision(fit.circle, fit.circle.along(v), fit.inliers, fit.tied)

@@ -4,22 +4,34 @@ A recording is a history; this is its checker. For each agent and step the Decis
 the points and votes the agent used, by (sender, seq); the audit looks them up among what that
 agent sent and was delivered, runs the same decision functions the agents run, and reports every
 decision that does not come out the same.
+
+"The same" is what a decision is, not the last bits of its floats: whether a circle was found,
+its support (the inlier set where the recording holds it, else its size), the tie flag, and the
+circle, waypoint and adopted waypoint to within TOLERANCE_M. A recording made on another CPU
+therefore audits here, and a decision that changed does not.
 """
 
 from __future__ import annotations
 
+import math
 from collections import defaultdict
 
 import msgspec
 
+from agents.algorithms import Decision
 from agents.history import History
-from agents.protocol import adoption_of, decision_of, estimate_of
-from geomav_bus.messages import Message, RefPoint, Vote
-from geomav_bus.records import MsgId
-from worldgen.frame import to_geo
+from agents.protocol import adoption_of, decision_of
+from geomav_bus.messages import Estimate, Message, RefPoint, Vote
+from geomav_bus.records import Decision as DecisionRecord, MsgId
+from worldgen import Clues, Vec
+from worldgen.frame import to_local
+
+TOLERANCE_M = 1e-3
 
 
 class Finding(msgspec.Struct, frozen=True):
+    """One field of one decision that did not reproduce."""
+
     agent: int
     step: int
     what: str
@@ -31,6 +43,7 @@ class AuditReport(msgspec.Struct, frozen=True):
     decisions: int
     reproduced: int
     findings: list[Finding]
+    tolerance_m: float = TOLERANCE_M
 
     @property
     def ok(self) -> bool:
@@ -48,11 +61,45 @@ def holdings(history: History) -> dict[int, dict[MsgId, Message]]:
     return held
 
 
+def _apart(a: Vec | None, b: Vec | None) -> bool:
+    """Whether two points (None: no point) differ by more than the tolerance."""
+    if a is None or b is None:
+        return (a is None) != (b is None)
+    return math.dist(a, b) > TOLERANCE_M
+
+
+def _own(d: DecisionRecord, decision: Decision | None, clues: Clues) -> list[tuple[str, object, object]]:
+    """(field, recorded, recomputed) for each field of the own decision that differs."""
+    recorded: Estimate | None = d.estimate
+    if (recorded is None) != (decision is None):
+        return [("own decision", msgspec.to_builtins(recorded), None if decision is None else "a circle")]
+    if recorded is None or decision is None:
+        return []
+    out: list[tuple[str, object, object]] = []
+    inliers = [tuple(d.points[i]) for i in decision.inliers]
+    if d.inliers is not None and [tuple(x) for x in d.inliers] != inliers:
+        out.append(("inliers", d.inliers, inliers))
+    if recorded.support != decision.support:
+        out.append(("support", recorded.support, decision.support))
+    if d.tied != decision.tied:
+        out.append(("tie flag", d.tied, decision.tied))
+    origin = clues.origin
+    for name, was, now in (
+        ("waypoint", to_local(origin, (recorded.lat, recorded.lon)), decision.waypoint),
+        ("centre", to_local(origin, (recorded.centre_lat, recorded.centre_lon)), decision.circle.centre),
+    ):
+        if _apart(was, now):
+            out.append((name, was, now))
+    if abs(recorded.radius - decision.circle.radius) > TOLERANCE_M:
+        out.append(("radius", recorded.radius, decision.circle.radius))
+    return out
+
+
 def audit(history: History) -> AuditReport:
     clues = history.world.clues()
     held = holdings(history)
     findings: list[Finding] = []
-    decided: dict[tuple[int, tuple[MsgId, ...]], object] = {}
+    decided: dict[tuple[int, tuple[MsgId, ...]], Decision | None] = {}
     reproduced = 0
     for _, d in history.decisions:
         mine = held.get(d.agent, {})
@@ -67,16 +114,14 @@ def audit(history: History) -> AuditReport:
             continue
         key = (d.step, tuple(tuple(ref) for ref in d.points))
         if key not in decided:
-            decided[key] = estimate_of(decision_of(points, d.step, clues), clues.origin)
-        estimate = decided[key]
+            decided[key] = decision_of(points, d.step, clues)
+        differences = _own(d, decided[key], clues)
         adoption = adoption_of(votes, clues)
-        adopted = None if adoption.waypoint is None else to_geo(clues.origin, adoption.waypoint)
-        before = len(findings)
-        if estimate != d.estimate:
-            findings.append(Finding(d.agent, d.step, "own decision", msgspec.to_builtins(d.estimate),
-                                    msgspec.to_builtins(estimate)))
-        if adopted != (None if d.adopted is None else tuple(d.adopted)) or adoption.support != d.adopted_support:
-            findings.append(Finding(d.agent, d.step, "adopted waypoint", [d.adopted, d.adopted_support],
-                                    [adopted, adoption.support]))
-        reproduced += len(findings) == before
+        recorded_adopted = None if d.adopted is None else to_local(clues.origin, tuple(d.adopted))
+        if _apart(recorded_adopted, adoption.waypoint):
+            differences.append(("adopted waypoint", recorded_adopted, adoption.waypoint))
+        if adoption.support != d.adopted_support:
+            differences.append(("adopted support", d.adopted_support, adoption.support))
+        findings += [Finding(d.agent, d.step, what, was, now) for what, was, now in differences]
+        reproduced += not differences
     return AuditReport(len(history.decisions), reproduced, findings)

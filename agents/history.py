@@ -10,7 +10,7 @@ import msgspec
 
 from geomav_bus import recording
 from geomav_bus.messages import SCHEMA_VERSION
-from geomav_bus.records import Decision, Lifecycle, LocationFix, Received, Sent
+from geomav_bus.records import RECORDS_VERSION, Decision, Lifecycle, LocationFix, Received, Sent
 from worldgen import World, WorldError
 from worldgen.model import decode_world
 
@@ -25,6 +25,7 @@ class History(msgspec.Struct):
     lifecycle: list[tuple[int, Lifecycle]]
     fixes: dict[int, list[tuple[int, LocationFix]]]
     topics: dict[str, int]
+    provenance: dict[str, str]
     warning: str | None = None
 
 
@@ -40,7 +41,12 @@ def load(path: str | Path) -> History:
         params = {k: json.loads(v) for k, v in meta.items()}
     except (WorldError, ValueError) as exc:
         raise recording.RecordingError(f"{path}: bad run description: {exc}") from None
-    out = History(str(path), params, world, [], [], [], [], defaultdict(list), defaultdict(int), contents.warning)
+    records_version = params.get("records_version", 1)  # version 1 did not write it
+    if records_version not in range(1, RECORDS_VERSION + 1):
+        raise recording.RecordingError(
+            f"{path} holds records of version {records_version!r}; this geomav reads versions 1 to {RECORDS_VERSION}")
+    out = History(str(path), params, world, [], [], [], [], defaultdict(list), defaultdict(int),
+                  contents.metadata.get(recording.PROVENANCE_METADATA, {}), contents.warning)
     lists: dict[type, list] = {Sent: out.sent, Received: out.received, Decision: out.decisions, Lifecycle: out.lifecycle}
     for raw in contents.records:
         out.topics[raw.topic] += 1

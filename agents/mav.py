@@ -204,6 +204,7 @@ class Mav:
             votes=[(v.sender, v.seq) for v in votes.values()],
             adopted=None if adoption.waypoint is None else to_geo(clues.origin, adoption.waypoint),
             adopted_support=adoption.support, members=len(self.bus.alive), share_end=share_end, vote_end=vote_end,
+            inliers=[] if decision is None else [(points[i].sender, points[i].seq) for i in decision.inliers],
         ), time.time_ns())
         self._fix()
         self.recorder.flush()

@@ -13,6 +13,11 @@ from geomav_bus.messages import Estimate, Message
 
 MsgId = tuple[int, int]  # (sender, seq)
 
+# The version of the records and their schemas, written in each recording's run metadata.
+# 1: geomav 0.1.0. 2: Decision.inliers; every schema declares its JSON Schema draft.
+RECORDS_VERSION = 2
+JSON_SCHEMA_DRAFT = "https://json-schema.org/draft/2020-12/schema"
+
 
 class Sent(msgspec.Struct, frozen=True):
     """A message as its sender published it (log time: send time)."""
@@ -47,7 +52,8 @@ class Decision(msgspec.Struct, frozen=True):
     """One MAV's step: the messages it used, its own decision, the votes it counted, what it adopted.
 
     share_end and vote_end say how each round ended: "complete" (every live member was heard) or
-    "deadline". adopted is (lat, lon) or None when no vote decided anything.
+    "deadline". adopted is (lat, lon) or None when no vote decided anything. inliers are the points
+    on the chosen circle (None in version 1 recordings, which did not record them).
     """
 
     agent: int
@@ -61,6 +67,7 @@ class Decision(msgspec.Struct, frozen=True):
     members: int
     share_end: str
     vote_end: str
+    inliers: list[MsgId] | None = None
 
 
 class Lifecycle(msgspec.Struct, frozen=True):
@@ -123,10 +130,10 @@ def fix_topic(agent: int) -> str:
 @functools.cache
 def schema_of(record_type: type) -> bytes:
     """The JSON Schema of a record type with the record itself at the root (as Foxglove expects),
-    nested Structs under $defs."""
+    nested Structs under $defs; it names its draft, as validators that guess pick an older one."""
     schema = msgspec.json.schema(record_type)
     defs = schema.pop("$defs", {})
-    root = defs.pop(record_type.__name__)
+    root = {"$schema": JSON_SCHEMA_DRAFT, **defs.pop(record_type.__name__)}
     if defs:
         root["$defs"] = defs
     return msgspec.json.encode(root)
