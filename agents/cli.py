@@ -57,6 +57,32 @@ def _positive(text: str) -> float:
     return value
 
 
+def writable(path: str | Path) -> Path:
+    """The path, checked to be a file that can be written (its folder made), before any work starts."""
+    path = Path(path)
+    if path.is_dir():
+        raise UsageError(f"cannot write {path}: it is a directory")
+    existed = path.exists()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"cannot make the folder {path.parent} for {path.name}: {exc.strerror}") from None
+    try:
+        with open(path, "ab"):
+            pass
+    except OSError as exc:
+        raise UsageError(f"cannot write {path}: {exc.strerror}") from None
+    if not existed:
+        path.unlink()
+    return path
+
+
+def writable_dir(path: str | Path) -> Path:
+    """The folder, made if need be and checked to take new files."""
+    writable(Path(path) / ".geomav-write-check")
+    return Path(path)
+
+
 def _world_args(p: argparse.ArgumentParser, defaults: bool) -> None:
     d = DEFAULTS if defaults else {}
     p.add_argument("--seed", type=int, default=d.get("seed", 1), help="seed of the world (and of the run)")
@@ -258,7 +284,7 @@ def algorithm_from(args: argparse.Namespace, world: World) -> Algorithm:
 
 def cmd_world(args: argparse.Namespace) -> int:
     world = world_from(args)
-    save_world(world, args.out)
+    save_world(world, writable(args.out))
     print(f"wrote {args.out}: n={world.n} MAVs, k={world.k} waypoints, m={world.m} indicators, {world.layout} decoys")
     return 0
 
@@ -267,13 +293,14 @@ def cmd_agent(args: argparse.Namespace) -> int:
     from agents.mav import AgentOptions, run
 
     world = load_world(args.world)
+    record = writable(args.record or f"recordings/{args.run}.mav{args.id}.mcap")
     if not 0 <= args.id < world.n:
         raise UsageError(f"--id must be in 0..{world.n - 1}, got {args.id}")
     run_id = check_run_id(args.run)
     opts = AgentOptions(
         agent=args.id, run=run_id, seed=world.seed if args.seed is None else args.seed,
         algorithm=algorithm_from(args, world), deadline=args.deadline, startup_timeout=args.startup_timeout,
-        record=args.record or f"recordings/{run_id}.mav{args.id}.mcap", faults=faults_from(args, world.n),
+        record=str(record), faults=faults_from(args, world.n),
         listen=args.listen, connect=args.connect, zenoh_config=args.zenoh_config,
     )
     return run(world, opts)
@@ -291,12 +318,13 @@ def cmd_swarm(args: argparse.Namespace) -> int:
 
         session_config([], [], args.zenoh_config)  # a bad file is an input error, before anything starts
     run_id = check_run_id(args.run or f"{time.strftime('%Y%m%d-%H%M%S')}-s{args.seed}-a{alg.number}")
+    out = writable(args.out or f"recordings/{run_id}.mcap")
     steps = len(world.steps)
     timeout = args.timeout or args.startup_timeout + steps * (2 * args.deadline + 5) + args.deadline + 30
     opts = SwarmOptions(
         run=run_id, seed=args.seed, algorithm=alg, faults=faults, deadline=args.deadline,
         startup_timeout=args.startup_timeout,
-        timeout=timeout, out=args.out or f"recordings/{run_id}.mcap", connect=args.connect,
+        timeout=timeout, out=str(out), connect=args.connect,
         zenoh_config=args.zenoh_config,
     )
     try:
@@ -337,7 +365,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     def world_of(seed: int) -> World:
         return world_from(argparse.Namespace(**{**vars(args), "seed": seed}))
 
-    out = Path(args.out)
+    out = writable_dir(args.out)
     total = len(algorithms) * len(args.loss) * args.runs
     with Progress() as bar:
         task = bar.add_task(f"sweep: {total} swarms of {first.n}", total=total)
@@ -360,7 +388,7 @@ def cmd_model(args: argparse.Namespace) -> int:
     if args.figure == 6:
         from agents.plots import figure6
 
-        figure6(args.out)
+        figure6(writable(args.out))
         print(f"wrote {args.out}")
         return 0
     ps = list(args.p) * args.m if len(args.p) == 1 else list(args.p)
@@ -397,6 +425,9 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
         raise UsageError("--iterations and --jobs must be >= 1, every --n >= 3")
     for value in (args.p, args.q, *args.loss):
         _probability("p/q/loss", value)
+    out = Path(args.out)
+    for path in (out, out.with_suffix(".csv"), out.with_suffix(".json")):
+        writable(path)
     setup = Setup(tuple(args.algorithms), tuple(args.n), tuple(args.loss), args.iterations, args.m, args.k, args.p,
                   args.q, args.decoys, None, args.seed)
     generate(args.seed, min(args.n), args.k, default_indicators(args.m, args.p, args.q), args.decoys)  # checks
@@ -408,7 +439,6 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
         task = bar.add_task(f"{len(args.algorithms) * len(args.n) * len(args.loss) * args.iterations} missions", total=blocks)
         points = run(setup, args.jobs, lambda done: bar.update(task, completed=done))
     wall = time.monotonic() - started
-    out = Path(args.out)
     figure7(points, out, f"m={args.m}, p={args.p}, q={args.q}, k={args.k}, {args.decoys} decoys, "
                          f"{args.iterations} missions per point (95 % intervals)")
     with open(out.with_suffix(".csv"), "w", newline="") as f:
@@ -489,7 +519,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
     else:
         for f in report.findings:
             print(f"agent {f.agent} step {f.step}: {f.what} not reproduced: recorded {f.recorded}, recomputed {f.recomputed}")
-        print(f"audit: {report.reproduced}/{report.decisions} decisions reproduced in {wall:.2f} s"
+        print(f"audit: {report.reproduced}/{report.decisions} decisions reproduced "
+              f"(same inliers and tie flag, positions within {report.tolerance_m * 1000:g} mm) in {wall:.2f} s"
               + ("" if report.ok else f"; {len(report.findings)} finding(s)"))
     return 0 if report.ok else 1
 
@@ -538,7 +569,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
     from agents.results import summarize
 
     history = _history(args.recording)
-    run_map(history, summarize(history), args.out)
+    run_map(history, summarize(history), writable(args.out))
     print(f"wrote {args.out}")
     return 0
 

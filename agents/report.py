@@ -1,4 +1,9 @@
-"""The result table a person reads at the end of a run."""
+"""The tables a person reads: a run's result, a recording's contents.
+
+Nothing is cut: piped or redirected, tables are printed at their full width as plain text; in a
+terminal narrower than a table, cells wrap, headers wrap only between words, and a terminal too
+narrow even for that gets the table at the width it needs.
+"""
 
 from __future__ import annotations
 
@@ -7,21 +12,39 @@ from rich.table import Table
 
 from agents.results import RunResult
 
+UNLIMITED = 100_000  # columns of a console that is not a terminal: wider than any table
+
+
+def default_console() -> Console:
+    console = Console()
+    return console if console.is_terminal else Console(width=UNLIMITED)
+
+
+def new_table(title: str, columns: tuple[str, ...], left: tuple[str, ...] = ()) -> Table:
+    out = Table(title=title)
+    for col in columns:
+        out.add_column(col, justify="left" if col in left else "right", overflow="fold",
+                       min_width=max(len(word) for word in col.split()))
+    return out
+
+
+def show(console: Console, t: Table) -> None:
+    need = sum((col.min_width or 1) + 3 for col in t.columns) + 1  # the cells, their padding and borders
+    console.print(t, width=max(need, console.width), crop=False)
+
 
 def print_result(result: RunResult, console: Console | None = None) -> None:
-    console = console or Console()
-    table = Table(title=f"run {result.run}: algorithm {result.algorithm}, n={result.n}, m={result.m}, k={result.k}, "
-                        f"{result.layout} decoys, seed {result.seed}")
+    console = console or default_console()
     columns = ("step", "true waypoint", "adopted", "correct", "agree", "sent", "recv", "deliv", "drop", "late", "dup")
-    for col in columns:
-        table.add_column(col, justify="left" if col in ("true waypoint", "adopted") else "right", no_wrap=True)
+    steps = new_table(f"run {result.run}: algorithm {result.algorithm}, n={result.n}, m={result.m}, k={result.k}, "
+                   f"{result.layout} decoys, seed {result.seed}", columns, left=("true waypoint", "adopted"))
     for s in result.steps:
         adopted = ", ".join(f"{c.agents}×{c.label}" for c in s.choices) or "-"
         ok = "[green]✓[/]" if s.correct > result.n / 2 else "[red]✗[/]"
-        table.add_row(str(s.step), f"{s.true_lat:.5f},{s.true_lon:.5f}", adopted, f"{s.correct}/{result.n} {ok}",
+        steps.add_row(str(s.step), f"{s.true_lat:.5f},{s.true_lon:.5f}", adopted, f"{s.correct}/{result.n} {ok}",
                       f"{s.agreement:.0%}", str(s.sent), str(s.received), str(s.delivered), str(s.dropped),
                       str(s.late), str(s.duplicates))
-    console.print(table)
+    show(console, steps)
     verdict = "[green]success[/]" if result.success else "[red]failure[/]"
     wall = f" in {result.wall_s:.1f} s" if result.wall_s is not None else ""
     console.print(f"mission {verdict}: {result.reached}/{result.n} agents reached the destination{wall}; "
@@ -34,11 +57,13 @@ def print_result(result: RunResult, console: Console | None = None) -> None:
 
 def print_info(result: RunResult, history, console: Console | None = None) -> None:
     """geomav info: the run's parameters, world, message counts, then the result table."""
-    console = console or Console()
+    console = console or default_console()
     world = history.world
     console.print(f"[bold]{history.path}[/]")
     for key, value in sorted(history.params.items()):
         console.print(f"  {key}: {value}")
+    for key, value in history.provenance.items():
+        console.print(f"  made with {key}: {value or '-'}")
     console.print(f"  world: seed {world.seed}, {world.n} MAVs, {world.k} waypoints, {world.m} indicators "
                   f"({', '.join(f'{i.name} p={i.p:g} q={i.q:g}' for i in world.indicators)}), sigma {world.sigma:g} m")
     kinds: dict[str, int] = {}
@@ -47,11 +72,9 @@ def print_info(result: RunResult, history, console: Console | None = None) -> No
     fates: dict[str, int] = {}
     for _, r in history.received:
         fates[r.fate] = fates.get(r.fate, 0) + 1
-    topics = Table(title="topics")
-    topics.add_column("topic")
-    topics.add_column("records", justify="right")
+    topics = new_table("topics", ("topic", "records"), left=("topic",))
     for topic, count in sorted(history.topics.items()):
         topics.add_row(topic, str(count))
-    console.print(topics)
+    show(console, topics)
     console.print(f"sent by kind: {kinds}; received by fate: {fates}")
     print_result(result, console)

@@ -22,10 +22,11 @@ import msgspec
 from agents.algorithms import Algorithm
 from agents.geojson import world_geojson
 from agents.history import load
+from agents.provenance import provenance
 from agents.results import RunResult, summarize
 from geomav_bus.links import Faults
-from geomav_bus.recording import merge, params_json
-from geomav_bus.records import TOPIC_WORLD, GeoJSON
+from geomav_bus.recording import PROVENANCE_METADATA, RUN_METADATA, merge, params_json
+from geomav_bus.records import RECORDS_VERSION, TOPIC_WORLD, GeoJSON
 from geomav_bus.topology import endpoint, free_ports, release_ports, ring_links
 from worldgen import World, save_world
 
@@ -161,9 +162,11 @@ def run_swarm(world: World, opts: SwarmOptions, on_progress: Callable[[int, int]
         "algorithm_options": msgspec.to_builtins(opts.algorithm), "n": n, "m": world.m, "k": world.k,
         "deadline": opts.deadline, "faults": msgspec.to_builtins(opts.faults), "layout": world.layout,
         "topology": "router chain with chords (i-1, i//2)", "outcome": failure or "completed",
+        "records_version": RECORDS_VERSION,
     }
     extra = [(TOPIC_WORLD, GeoJSON(world_geojson(world)))]
-    warnings = merge(parts, out, params_json(params), world_path.read_bytes(), time.time_ns(), extra)
+    metadata = {RUN_METADATA: params_json(params), PROVENANCE_METADATA: provenance()}
+    warnings = merge(parts, out, metadata, world_path.read_bytes(), time.time_ns(), extra)
     if failure is None:
         shutil.rmtree(work, ignore_errors=True)
     result = summarize(load(out), wall)

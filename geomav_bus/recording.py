@@ -24,6 +24,7 @@ from geomav_bus.records import SCHEMA_NAMES, TYPES_BY_SCHEMA, schema_of
 PROFILE = "geomav"
 CHUNK_BYTES = 64 * 1024  # small chunks: a merged file cut short (a full disk) loses little
 RUN_METADATA = "geomav.run"
+PROVENANCE_METADATA = "geomav.provenance"  # software and machine (version 2 on)
 WORLD_ATTACHMENT = "world.json"
 
 _encoder = msgspec.json.Encoder()
@@ -149,10 +150,10 @@ def decode(record: RawRecord) -> msgspec.Struct | None:
     return msgspec.json.decode(record.data, type=record_type)
 
 
-def merge(parts: Iterable[Path], out: Path, run_metadata: dict[str, str], world: bytes, log_time: int,
+def merge(parts: Iterable[Path], out: Path, metadata: dict[str, dict[str, str]], world: bytes, log_time: int,
           extra: Iterable[tuple[str, msgspec.Struct]] = ()) -> list[str]:
-    """Merge agent files into one chunked, indexed recording in log-time order, with the extra
-    (topic, record) pairs written first at log_time; returns warnings."""
+    """Merge agent files into one chunked, indexed recording in log-time order, with the metadata
+    (by name) and the extra (topic, record) pairs written first at log_time; returns warnings."""
     contents = []
     warnings = []
     for part in parts:
@@ -166,7 +167,8 @@ def merge(parts: Iterable[Path], out: Path, run_metadata: dict[str, str], world:
         contents.append(sorted(c.records, key=lambda r: r.log_time))
     recorder = Recorder(out, chunked=True)
     try:
-        recorder.metadata(RUN_METADATA, run_metadata)
+        for name, data in metadata.items():
+            recorder.metadata(name, data)
         recorder.attach(WORLD_ATTACHMENT, world, log_time)
         for topic, record in extra:
             recorder.write(topic, record, log_time)
