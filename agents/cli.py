@@ -66,7 +66,7 @@ def writable(path: str | Path) -> Path:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise UsageError(f"cannot make the folder {path.parent} for {path.name}: {exc.strerror}") from None
+        raise UsageError(f"cannot write {path}: its folder cannot be made ({exc.strerror})") from None
     try:
         with open(path, "ab"):
             pass
@@ -468,7 +468,8 @@ def cmd_info(args: argparse.Namespace) -> int:
 
     history = _history(args.recording)
     result = summarize(history)
-    info = {**msgspec.to_builtins(result), "topics": history.topics, "params": history.params}
+    info = {**msgspec.to_builtins(result), "topics": history.topics, "params": history.params,
+            "provenance": history.provenance}
     if args.json:
         print(json.dumps(info))
     else:

@@ -5,7 +5,7 @@ RANSAC batches drawn from a generator seeded by the points themselves (so the an
 the input alone), until enough triples were drawn to have hit one all-inlier triple of the best
 circle with probability 1 - 1e-9 given the best support seen. A candidate's support is its inlier
 count; the best inlier sets are refined by least squares, and ties in support go to the tighter
-fit (lower RMS residual), then to the smaller centre (x, then y).
+fit (lower RMS residual, in micrometres), then to the smaller centre (x, then y).
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ BATCH = 64
 MAX_TRIPLES = 4096
 MISS = 1e-9
 REFINE_ROUNDS = 3
+RMS_RESOLUTION = 1e-6  # fits this close are equally tight: the difference is rounding (3 points fit exactly)
 _LOG_MISS = float(log(MISS))
 
 
@@ -205,13 +206,14 @@ def best_circle(points: Sequence[Vec], sigma: float) -> Fit | None:
         settled.append(done | mask)
         res = _residuals(pts[inl], centre, radius)
         rms = math.sqrt(_sum(res * res) / len(inl))
-        scored.append((-len(inl), rms, float(centre[0]), float(centre[1]), radius, tuple(int(i) for i in inl)))
+        tightness = round(rms / RMS_RESOLUTION)
+        scored.append((-len(inl), tightness, float(centre[0]), float(centre[1]), radius, tuple(int(i) for i in inl), rms))
     if not scored:
         return None
     scored.sort()
     best = scored[0]
     distinct = {s[5] for s in scored if s[0] == best[0]}
-    return Fit(Circle((best[2], best[3]), best[4]), best[5], best[1], tied=len(distinct) > 1)
+    return Fit(Circle((best[2], best[3]), best[4]), best[5], best[6], tied=len(distinct) > 1)
 
 
 def largest_cluster(points: Sequence[Vec], radius: float) -> list[int]:

@@ -65,3 +65,35 @@ def test_largest_cluster_prefers_earliest_on_ties():
     assert largest_cluster([(0, 0), (100, 0), (0.5, 0), (100.5, 0)], 1.0) == [0, 2]
     assert largest_cluster([(100, 0), (0, 0), (0.5, 0), (0.2, 0)], 1.0) == [1, 2, 3]
     assert largest_cluster([], 1.0) == []
+
+
+# Fixed point sets, with their fits pinned: the inliers and the tie flag exactly, the circle to 1e-9 m.
+# The values were computed once; the same inputs must give them on any CPU, numpy and BLAS.
+NOISY_WITH_OUTLIERS = [(111.36372, -129.129058), (24.121171, -18.267807), (152.004503, -111.955833),
+                       (76.278339, -124.730297), (164.679403, -4.638434), (177.145635, -60.448785),
+                       (105.495002, -130.173845), (300.0, 10.0), (-40.5, 200.25)]
+CIRCLE_AND_DECOY_CIRCLE = [(-56.771797, 78.384871), (97.285477, -19.934685), (79.518413, -59.961273),
+                           (17.511599, -100.094287), (32.438328, 95.312124), (163.446841, 19.768304),
+                           (335.281694, 24.923224), (301.152677, 74.648052), (214.989708, -81.70636)]
+RANSAC_SIZED = [(-264.53501, 513.77049), (-179.965615, 406.135263), (-271.697529, 284.008403),
+                (-361.53046, 296.305893), (-332.501197, 284.538728), (-278.250226, 281.096478),
+                (-416.943436, 431.131052), (-408.837534, 350.457345), (-223.818502, 492.52249),
+                (-209.12716, 478.781955), (-358.405932, 294.766655), (-418.389601, 421.291613),
+                (-166.58439, -322.873662), (-503.236933, -299.373135), (-508.612738, -182.207775),
+                (-332.306235, -371.387264), (-419.092747, -221.830444), (-382.912434, -547.410048),
+                (-529.196459, -22.861401), (-54.851586, -180.17572)]
+TWO_TRIANGLES = [(100.0, 0.0), (-50.0, 86.60254), (-50.0, -86.60254),
+                 (1093.969262, 34.202014), (917.364818, 76.604444), (940.0, -85.0)]
+
+
+@pytest.mark.parametrize("points, sigma, inliers, tied, centre, radius", [
+    (NOISY_WITH_OUTLIERS, 2.0, tuple(range(7)), False, (98.6339470236782, -49.70706531246794), 80.22112496016865),
+    (CIRCLE_AND_DECOY_CIRCLE, 2.0, (0, 1, 2, 3, 4), False, (0.8116774062166834, -0.8065988016755028), 99.31891261629474),
+    (RANSAC_SIZED, 1.0, tuple(range(12)), False, (-300.1768480776543, 399.8911958738555), 120.09150888455454),
+    (TWO_TRIANGLES, 1.0, (0, 1, 2), True, (2.1849466332544885e-07, 0.0), 99.99999978150534),
+])
+def test_best_circle_is_pinned(points, sigma, inliers, tied, centre, radius):
+    fit = best_circle(points, sigma)
+    assert fit.inliers == inliers and fit.tied is tied
+    assert fit.circle.centre == pytest.approx(centre, abs=1e-9) and fit.circle.radius == pytest.approx(radius, abs=1e-9)
+

@@ -16,7 +16,7 @@ from geomav_bus import recording
 from geomav_bus.records import TOPIC_DECISION, Decision
 from geomav_bus.topology import endpoint, free_ports, session_config
 
-GOLDEN = Path(__file__).parent.parent / "recordings" / "golden.mcap"
+RECORDINGS = Path(__file__).parent.parent / "recordings"
 
 
 def geomav(*args, timeout=120):
@@ -32,11 +32,55 @@ def run(tmp_path_factory):
     return out, json.loads(result.stdout)
 
 
-def test_golden_recording_still_reads_and_audits():
-    result = geomav("replay", str(GOLDEN))
-    assert result.returncode == 0 and "6/6 decisions reproduced" in result.stdout
-    info = json.loads(geomav("info", str(GOLDEN), "--json").stdout)
-    assert info["run"] == "golden" and info["n"] == 3 and info["messages"] == sum(info["topics"].values())
+# One golden recording per records version, each made on another machine than the one testing it.
+@pytest.mark.parametrize("name, run, decisions, records", [
+    ("golden-v1.mcap", "golden", 6, 61),  # geomav 0.1.0, by its README's command; no provenance
+    ("golden-v2.mcap", "golden-v2", 8, 157),  # inliers recorded; its provenance names the machine
+])
+def test_golden_recordings_still_read_and_audit(name, run, decisions, records):
+    result = geomav("replay", str(RECORDINGS / name))
+    assert result.returncode == 0 and f"{decisions}/{decisions} decisions reproduced" in result.stdout
+    info = json.loads(geomav("info", str(RECORDINGS / name), "--json").stdout)
+    assert info["run"] == run and info["messages"] == records and info["topics"]["/geomav/decision"] == decisions
+    assert bool(info["provenance"]) == (name != "golden-v1.mcap")
+
+
+def tamper(src: Path, dst: Path, change) -> bool:
+    """A copy of a recording with the first decision that change() alters (a Decision, or None) altered."""
+    contents = recording.read(src)
+    rec = recording.Recorder(dst, chunked=True)
+    rec.metadata(recording.RUN_METADATA, contents.metadata[recording.RUN_METADATA])
+    rec.attach(recording.WORLD_ATTACHMENT, contents.attachments[recording.WORLD_ATTACHMENT], 0)
+    changed = False
+    for r in contents.records:
+        data = r.data
+        if r.topic == TOPIC_DECISION and not changed:
+            altered = change(msgspec.json.decode(data, type=Decision))
+            if altered is not None:
+                data, changed = msgspec.json.encode(altered), True
+        rec.write_raw(rec.channel(r.topic, r.schema, r.schema_data), data, r.log_time)
+    rec.close()
+    return changed
+
+
+def _radius(delta_m: float):
+    def change(d: Decision) -> Decision | None:
+        if d.estimate is None:
+            return None
+        return msgspec.structs.replace(d, estimate=msgspec.structs.replace(d.estimate, radius=d.estimate.radius + delta_m))
+    return change
+
+
+def test_audit_names_the_field_that_differs_and_ignores_the_last_bits(tmp_path):
+    golden = RECORDINGS / "golden-v2.mcap"
+    assert tamper(golden, tmp_path / "bits.mcap", _radius(1e-9))
+    assert geomav("replay", str(tmp_path / "bits.mcap")).returncode == 0
+    assert tamper(golden, tmp_path / "radius.mcap", _radius(0.01))
+    result = geomav("replay", str(tmp_path / "radius.mcap"))
+    assert result.returncode == 1 and "radius not reproduced" in result.stdout and "7/8 decisions" in result.stdout
+    assert tamper(golden, tmp_path / "inliers.mcap", lambda d: msgspec.structs.replace(d, inliers=d.inliers[1:]))
+    report = json.loads(geomav("replay", str(tmp_path / "inliers.mcap"), "--json").stdout)
+    assert [f["what"] for f in report["findings"]] == ["inliers"] and report["tolerance_m"] == 0.001
 
 
 def test_info_json_matches_the_swarms_own_result(run):
@@ -48,30 +92,42 @@ def test_info_json_matches_the_swarms_own_result(run):
     assert "/world/geojson" in info["topics"] and "/mav/4/fix" in info["topics"]
 
 
-def test_info_table(run):
-    out, _ = run
+def test_info_table_is_printed_whole_through_a_pipe(run):
+    out, summary = run
     result = geomav("info", str(out))
     assert result.returncode == 0 and "/geomav/sent" in result.stdout and "received by fate" in result.stdout
+    header = next(line for line in result.stdout.splitlines() if "true waypoint" in line)
+    assert all(word in header for word in ("step", "adopted", "correct", "agree", "sent", "recv", "deliv", "drop", "late", "dup"))
+    assert "…" not in result.stdout and "\x1b[" not in result.stdout  # nothing cut, no terminal codes
+    assert f"{summary['steps'][0]['true_lat']:.5f},{summary['steps'][0]['true_lon']:.5f}" in result.stdout
+    assert "made with cpu:" in result.stdout and "made with blas:" in result.stdout
+
+
+def test_every_record_validates_against_its_channels_schema(run):
+    jsonschema = pytest.importorskip("jsonschema")
+    out, _ = run
+    contents = recording.read(out)
+    validators = {}
+    for r in contents.records:
+        if r.schema not in validators:
+            schema = json.loads(r.schema_data)
+            assert schema["$schema"] == "https://json-schema.org/draft/2020-12/schema"
+            cls = jsonschema.validators.validator_for(schema)
+            assert cls is jsonschema.Draft202012Validator
+            cls.check_schema(schema)
+            validators[r.schema] = cls(schema)
+        validators[r.schema].validate(json.loads(r.data))
+    assert {"geomav.Sent", "geomav.Received", "geomav.Decision", "geomav.Lifecycle", "foxglove.LocationFix",
+            "foxglove.GeoJSON"} <= set(validators)
+    with pytest.raises(jsonschema.ValidationError):
+        validators["geomav.Sent"].validate({"agent": "zero", "key": "k", "size": 1, "message": {"kind": "vote"}})
 
 
 def test_audit_finds_a_tampered_decision(run, tmp_path):
     out, _ = run
-    contents = recording.read(out)
     tampered = tmp_path / "tampered.mcap"
-    rec = recording.Recorder(tampered, chunked=True)
-    rec.metadata(recording.RUN_METADATA, contents.metadata[recording.RUN_METADATA])
-    rec.attach(recording.WORLD_ATTACHMENT, contents.attachments[recording.WORLD_ATTACHMENT], 0)
-    changed = False
-    for r in contents.records:
-        data = r.data
-        if r.topic == TOPIC_DECISION and not changed:
-            d = msgspec.json.decode(data, type=Decision)
-            if d.adopted is not None:
-                data = msgspec.json.encode(msgspec.structs.replace(d, adopted=(d.adopted[0] + 0.01, d.adopted[1])))
-                changed = True
-        rec.write_raw(rec.channel(r.topic, r.schema, r.schema_data), data, r.log_time)
-    rec.close()
-    assert changed
+    assert tamper(out, tampered, lambda d: None if d.adopted is None else
+                  msgspec.structs.replace(d, adopted=(d.adopted[0] + 0.01, d.adopted[1])))
     result = geomav("replay", str(tampered), "--json")
     report = json.loads(result.stdout)
     assert result.returncode == 1 and not report["ok"]

@@ -148,3 +148,28 @@ def test_agents_die_with_a_killed_spawner(tmp_path):
     while time.monotonic() < end and agents_of(run):
         time.sleep(0.1)
     assert agents_of(run) == []
+
+
+def test_result_table_is_printed_whole_through_a_pipe(tmp_path):
+    out = tmp_path / "piped.mcap"
+    result = subprocess.run([sys.executable, "-m", "agents.cli", "swarm", "--n", "3", "--k", "2", "--out", str(out)],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    header = next(line for line in result.stdout.splitlines() if "true waypoint" in line)
+    for word in ("step", "adopted", "correct", "agree", "sent", "recv", "deliv", "drop", "late", "dup"):
+        assert word in header
+    summary = summarize(load(out))
+    assert f"{summary.steps[0].true_lat:.5f},{summary.steps[0].true_lon:.5f}" in result.stdout
+    assert "…" not in result.stdout and "\x1b[" not in result.stdout
+
+
+@pytest.mark.parametrize("target", ["/proc/nope.mcap", "/root", "{tmp}/file/run.mcap"])
+def test_unwritable_out_is_an_input_error_before_anything_starts(tmp_path, capsys, target):
+    from agents.cli import main
+
+    (tmp_path / "file").write_text("a file, not a folder")
+    out = target.format(tmp=tmp_path)
+    assert main(["swarm", "--n", "3", "--k", "2", "--out", out, "--run", "unwritable"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("geomav: error: cannot ") and out in err and len(err.splitlines()) == 1
+    assert agents_of("unwritable") == [] and not list(tmp_path.glob(".*.parts"))

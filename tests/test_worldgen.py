@@ -3,11 +3,13 @@ import subprocess
 import sys
 
 import msgspec
+import numpy as np
 import pytest
 
-from agents.recognition import on_course, sense
+from agents.recognition import on_course, sense, sense_swarm
 from worldgen import LAYOUTS, WorldError, default_indicators, generate, load_world, save_world
 from worldgen.frame import to_geo, to_local
+from worldgen import portable
 from worldgen.model import decode_world
 
 
@@ -102,6 +104,38 @@ def test_recognition_error_rates_and_off_course():
     assert on_course(world, []) and not on_course(world, [None])
     assert sense(world, 1, 1, 0, [0], [(500.0, 500.0)]) == []
 
+
+
+def test_world_and_sensed_points_are_pinned():
+    """The same seed gives the same world and the same GPS fixes on any machine (values computed once)."""
+    world = generate(7, 4, 3, default_indicators(3))
+    np.testing.assert_allclose(world.waypoints, [(0.0, 0.0), (-12.493945236784754, -512.3631853748045),
+                                                 (493.1573282918057, -834.9402822120801)], rtol=0, atol=1e-9)
+    fixes = [[(r.indicator, r.point) for r in replies] for replies in sense_swarm(world, 7, 1, [0, 1, 2, 3], [0, 1, 2])]
+    expected = [
+        [(0, (170.86740756890038, -617.0308536518927)), (1, (166.87063002978286, -618.1392810321836))],
+        [(0, (184.61722432466254, -478.3073455917841)), (1, (184.46816854749207, -478.7647175879096)),
+         (2, (187.1406013333808, -476.6237525209422))],
+        [(0, (67.86148041002146, -431.35391416025175)), (1, (182.01479631457818, -260.1712554447926))],
+        [(0, (-8.94087994387425, -573.188240354681)), (1, (-11.427483335406565, -572.2938993228435)),
+         (2, (-15.8763208744848, -569.8392432931918))],
+    ]
+    assert [[i for i, _ in mav] for mav in fixes] == [[i for i, _ in mav] for mav in expected]
+    for got, want in zip(fixes, expected):
+        np.testing.assert_allclose([p for _, p in got], [p for _, p in want], rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("x", [1e-300, 2.0 ** -53, 1e-6, 0.1, 0.5, 0.7, 0.7071067811865476, 1.0 - 2.0 ** -53, 1.0, 2.0, 1e10])
+def test_portable_log_is_accurate(x):
+    assert float(portable.log(x)) == pytest.approx(math.log(x), rel=4e-16, abs=4e-16)
+
+
+def test_portable_cos_sin_are_accurate():
+    angles = np.linspace(-50.0, 50.0, 20001)
+    cos, sin = portable.cos_sin(angles)
+    assert np.max(np.abs(cos - [math.cos(a) for a in angles])) < 4e-16
+    assert np.max(np.abs(sin - [math.sin(a) for a in angles])) < 4e-16
+    assert portable.unit(0.0) == (1.0, 0.0) and portable.unit(math.pi / 2) == pytest.approx((0.0, 1.0), abs=1e-16)
 
 def _geomav(*args, timeout=60):
     return subprocess.run([sys.executable, "-m", "agents.cli", *args], capture_output=True, text=True, timeout=timeout)
