@@ -328,7 +328,7 @@ def cmd_swarm(args: argparse.Namespace) -> int:
         zenoh_config=args.zenoh_config,
     )
     try:
-        if args.json:
+        if args.json or not sys.stdout.isatty():  # a progress bar is for a person at a terminal
             result = run_swarm(world, opts)
         else:
             from rich.progress import Progress

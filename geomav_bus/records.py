@@ -53,7 +53,7 @@ class Decision(msgspec.Struct, frozen=True):
 
     share_end and vote_end say how each round ended: "complete" (every live member was heard) or
     "deadline". adopted is (lat, lon) or None when no vote decided anything. inliers are the points
-    on the chosen circle (None in version 1 recordings, which did not record them).
+    on the chosen circle, empty when none was found (None in version 1, which did not record them).
     """
 
     agent: int
