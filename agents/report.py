@@ -36,8 +36,9 @@ def show(console: Console, t: Table) -> None:
 def print_result(result: RunResult, console: Console | None = None) -> None:
     console = console or default_console()
     columns = ("step", "true waypoint", "adopted", "correct", "agree", "sent", "recv", "deliv", "drop", "late", "dup")
-    steps = new_table(f"run {result.run}: algorithm {result.algorithm}, n={result.n}, m={result.m}, k={result.k}, "
-                   f"{result.layout} decoys, seed {result.seed}", columns, left=("true waypoint", "adopted"))
+    title = (f"run {result.run}: algorithm {result.algorithm}, n={result.n}, m={result.m}, k={result.k}, "
+             f"{result.layout} decoys, seed {result.seed}")
+    steps = new_table(title, columns, left=("true waypoint", "adopted"))
     for s in result.steps:
         adopted = ", ".join(f"{c.agents}×{c.label}" for c in s.choices) or "-"
         ok = "[green]✓[/]" if s.correct > result.n / 2 else "[red]✗[/]"
