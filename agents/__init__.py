@@ -1,3 +1,3 @@
 """MAV agents: the functional core (recognition, geometry, algorithms, voting) and the shell around it."""
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"

@@ -19,7 +19,7 @@ from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from geomav_bus.records import SCHEMA_NAMES, TYPES_BY_SCHEMA, schema_of
+from geomav.bus.records import SCHEMA_NAMES, TYPES_BY_SCHEMA, schema_of
 
 PROFILE = "geomav"
 CHUNK_BYTES = 64 * 1024  # small chunks: a merged file cut short (a full disk) loses little

@@ -9,7 +9,7 @@ import functools
 
 import msgspec
 
-from geomav_bus.messages import Estimate, Message
+from geomav.bus.messages import Estimate, Message
 
 MsgId = tuple[int, int]  # (sender, seq)
 

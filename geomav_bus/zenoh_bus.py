@@ -12,7 +12,7 @@ import time
 
 import zenoh
 
-from geomav_bus import keys
+from geomav.bus import keys
 
 
 class Arrival:

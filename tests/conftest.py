@@ -2,7 +2,7 @@ import math
 
 import pytest
 
-from worldgen import default_indicators, generate
+from geomav.worldgen import default_indicators, generate
 
 
 def ring(centre, radius, angles_deg):

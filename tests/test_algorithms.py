@@ -4,9 +4,9 @@ import math
 
 import pytest
 
-from agents.algorithms import Algorithm, decide, own_majority, queried, share
-from agents.recognition import Reply
-from agents.voting import adopt
+from geomav.core.algorithms import Algorithm, decide, own_majority, queried, share
+from geomav.core.recognition import Reply
+from geomav.core.voting import adopt
 from conftest import ring
 
 S = ((0.0, 0.0), 100.0)

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from agents.audit import audit
-from agents.history import load
+from geomav.analysis.audit import audit
+from geomav.analysis.history import load
 
 SMALL = ["--n", "5", "--k", "3", "--m", "3", "--deadline", "0.5"]
 
@@ -16,7 +16,7 @@ SMALL = ["--n", "5", "--k", "3", "--m", "3", "--deadline", "0.5"]
 def swarm(tmp_path: Path, name: str, *args: str):
     out = tmp_path / f"{name}.mcap"
     result = subprocess.run(
-        [sys.executable, "-m", "agents.cli", "swarm", "--out", str(out), "--json", "--run", name, *args],
+        [sys.executable, "-m", "geomav.cli", "swarm", "--out", str(out), "--json", "--run", name, *args],
         capture_output=True, text=True, timeout=120,
     )
     assert result.returncode == 0, result.stderr
@@ -104,7 +104,7 @@ def test_a_partition_splits_the_swarm(tmp_path):
 ])
 def test_bad_fault_flags_exit_2_and_start_nothing(tmp_path, args):
     out = tmp_path / "never.mcap"
-    result = subprocess.run([sys.executable, "-m", "agents.cli", "swarm", "--out", str(out), *args],
+    result = subprocess.run([sys.executable, "-m", "geomav.cli", "swarm", "--out", str(out), *args],
                             capture_output=True, text=True, timeout=30)
     assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
     assert not out.exists() and not (tmp_path / ".never.parts").exists()
@@ -113,6 +113,6 @@ def test_bad_fault_flags_exit_2_and_start_nothing(tmp_path, args):
 def test_unknown_agent_in_a_partition_file(tmp_path):
     faults = tmp_path / "f.toml"
     faults.write_text("[[partitions]]\ngroups = [[0, 42]]\n")
-    result = subprocess.run([sys.executable, "-m", "agents.cli", "swarm", "--n", "5", "--faults", str(faults)],
+    result = subprocess.run([sys.executable, "-m", "geomav.cli", "swarm", "--n", "5", "--faults", str(faults)],
                             capture_output=True, text=True, timeout=30)
     assert result.returncode == 2 and "agent 42" in result.stderr

@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from agents.geometry import best_circle, inlier_tolerance, largest_cluster, least_squares_circle
+from geomav.core.geometry import best_circle, inlier_tolerance, largest_cluster, least_squares_circle
 from conftest import ring
 
 

@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from geomav_bus.links import Faults, FaultError, Link, LinkModel, Override, Partition, Range, load_faults, parse_duration_ms, uniform
+from geomav.bus.links import Faults, FaultError, Link, LinkModel, Override, Partition, Range, load_faults, parse_duration_ms, uniform
 
 N = 20_000
 

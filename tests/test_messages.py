@@ -1,10 +1,10 @@
 import msgspec
 import pytest
 
-from agents.inbox import DELIVERED, DUPLICATE, IGNORED, LATE, Inbox
-from geomav_bus import keys
-from geomav_bus.messages import SCHEMA_VERSION, Abstain, Estimate, MalformedMessage, RefPoint, Vote, decode, encode, kind_of
-from geomav_bus.records import SCHEMA_NAMES, schema_of
+from geomav.core.inbox import DELIVERED, DUPLICATE, IGNORED, LATE, Inbox
+from geomav.bus import keys
+from geomav.bus.messages import SCHEMA_VERSION, Abstain, Estimate, MalformedMessage, RefPoint, Vote, decode, encode, kind_of
+from geomav.bus.records import SCHEMA_NAMES, schema_of
 
 
 def point(run="r", step=1, sender=0, seq=1, index=0, count=1):

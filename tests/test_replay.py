@@ -11,16 +11,16 @@ import msgspec
 import pytest
 import zenoh
 
-from agents.history import load
-from geomav_bus import recording
-from geomav_bus.records import TOPIC_DECISION, Decision
-from geomav_bus.topology import endpoint, free_ports, session_config
+from geomav.analysis.history import load
+from geomav.bus import recording
+from geomav.bus.records import TOPIC_DECISION, Decision
+from geomav.bus.topology import endpoint, free_ports, session_config
 
 RECORDINGS = Path(__file__).parent.parent / "recordings"
 
 
 def geomav(*args, timeout=120):
-    return subprocess.run([sys.executable, "-m", "agents.cli", *args], capture_output=True, text=True, timeout=timeout)
+    return subprocess.run([sys.executable, "-m", "geomav.cli", *args], capture_output=True, text=True, timeout=timeout)
 
 
 @pytest.fixture(scope="module")

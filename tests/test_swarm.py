@@ -11,22 +11,22 @@ from pathlib import Path
 
 import pytest
 
-from agents.history import load
-from agents.results import summarize
-from geomav_bus import recording
+from geomav.analysis.history import load
+from geomav.analysis.results import summarize
+from geomav.bus import recording
 
 
 def swarm(tmp_path: Path, *args: str, timeout: float = 120) -> tuple[subprocess.CompletedProcess, Path]:
     out = tmp_path / "run.mcap"
     result = subprocess.run(
-        [sys.executable, "-m", "agents.cli", "swarm", "--out", str(out), "--json", *args],
+        [sys.executable, "-m", "geomav.cli", "swarm", "--out", str(out), "--json", *args],
         capture_output=True, text=True, timeout=timeout,
     )
     return result, out
 
 
 def agents_of(run: str) -> list[int]:
-    found = subprocess.run(["pgrep", "-f", "--", f"agents.cli agent .*--run {run} "], capture_output=True,
+    found = subprocess.run(["pgrep", "-f", "--", f"geomav.cli agent .*--run {run} "], capture_output=True,
                            text=True).stdout.split()
     return [int(p) for p in found]
 
@@ -80,7 +80,7 @@ def test_killed_agent_leaves_a_readable_recording(tmp_path):
     run = f"kill{os.getpid()}"
     out = tmp_path / "run.mcap"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "agents.cli", "swarm", "--n", "4", "--k", "80", "--run", run, "--out", str(out),
+        [sys.executable, "-m", "geomav.cli", "swarm", "--n", "4", "--k", "80", "--run", run, "--out", str(out),
          "--json", "--deadline", "1"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
@@ -103,7 +103,7 @@ def test_ctrl_c_stops_every_agent_and_leaves_a_readable_recording(tmp_path):
     run = f"sigint{os.getpid()}"
     out = tmp_path / "run.mcap"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "agents.cli", "swarm", "--n", "4", "--k", "60", "--run", run, "--out", str(out), "--json"],
+        [sys.executable, "-m", "geomav.cli", "swarm", "--n", "4", "--k", "60", "--run", run, "--out", str(out), "--json"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     part = tmp_path / ".run.parts" / "mav0.mcap"
@@ -121,9 +121,9 @@ def test_ctrl_c_stops_every_agent_and_leaves_a_readable_recording(tmp_path):
 def test_startup_timeout_is_a_clear_failure(tmp_path):
     # an agent alone cannot see its 2 peers: it gives up at the startup timeout, cleanly
     world = tmp_path / "w.json"
-    subprocess.run([sys.executable, "-m", "agents.cli", "world", "--n", "3", "--k", "2", "-o", str(world)], check=True)
+    subprocess.run([sys.executable, "-m", "geomav.cli", "world", "--n", "3", "--k", "2", "-o", str(world)], check=True)
     result = subprocess.run(
-        [sys.executable, "-m", "agents.cli", "agent", "--world", str(world), "--id", "0", "--run", "lonely",
+        [sys.executable, "-m", "geomav.cli", "agent", "--world", str(world), "--id", "0", "--run", "lonely",
          "--startup-timeout", "1", "--record", str(tmp_path / "a.mcap"), "--listen", "tcp/127.0.0.1:0"],
         capture_output=True, text=True, timeout=30,
     )
@@ -135,7 +135,7 @@ def test_startup_timeout_is_a_clear_failure(tmp_path):
 def test_agents_die_with_a_killed_spawner(tmp_path):
     run = f"orphan{os.getpid()}"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "agents.cli", "swarm", "--n", "3", "--k", "80", "--run", run, "--out",
+        [sys.executable, "-m", "geomav.cli", "swarm", "--n", "3", "--k", "80", "--run", run, "--out",
          str(tmp_path / "run.mcap"), "--json"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )
     end = time.monotonic() + 30
@@ -152,7 +152,7 @@ def test_agents_die_with_a_killed_spawner(tmp_path):
 
 def test_result_table_is_printed_whole_through_a_pipe(tmp_path):
     out = tmp_path / "piped.mcap"
-    result = subprocess.run([sys.executable, "-m", "agents.cli", "swarm", "--n", "3", "--k", "2", "--out", str(out)],
+    result = subprocess.run([sys.executable, "-m", "geomav.cli", "swarm", "--n", "3", "--k", "2", "--out", str(out)],
                             capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     header = next(line for line in result.stdout.splitlines() if "true waypoint" in line)
@@ -165,7 +165,7 @@ def test_result_table_is_printed_whole_through_a_pipe(tmp_path):
 
 @pytest.mark.parametrize("target", ["/proc/nope.mcap", "/root", "{tmp}/file/run.mcap"])
 def test_unwritable_out_is_an_input_error_before_anything_starts(tmp_path, capsys, target):
-    from agents.cli import main
+    from geomav.cli import main
 
     (tmp_path / "file").write_text("a file, not a folder")
     out = target.format(tmp=tmp_path)

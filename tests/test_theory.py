@@ -8,16 +8,16 @@ import sys
 
 import pytest
 
-from agents.algorithms import Algorithm
-from agents.engine import fly
-from agents.history import load
-from agents.stats import Z99, wilson
-from agents.theory import (
+from geomav.core.algorithms import Algorithm
+from geomav.sim.engine import fly
+from geomav.analysis.history import load
+from geomav.analysis.stats import Z99, wilson
+from geomav.analysis.theory import (
     binomial_pmf, chernoff_reply_bound, circle_right, exact_error, mav_share, paper_error, propose_threshold,
 )
-from geomav_bus.links import Faults, Link
-from worldgen import default_indicators, generate
-from worldgen.frame import to_local
+from geomav.bus.links import Faults, Link
+from geomav.worldgen import default_indicators, generate
+from geomav.worldgen.frame import to_local
 
 
 def at_least(n, k, p):
@@ -113,7 +113,7 @@ def test_emulated_step_error_inside_99_percent_interval_of_the_exact_model(algor
 def test_engine_and_process_swarm_make_the_same_decisions(tmp_path, loss):
     out = tmp_path / "run.mcap"
     result = subprocess.run(
-        [sys.executable, "-m", "agents.cli", "swarm", "--n", "5", "--k", "4", "--m", "3", "--p", "0.3", "--seed", "21",
+        [sys.executable, "-m", "geomav.cli", "swarm", "--n", "5", "--k", "4", "--m", "3", "--p", "0.3", "--seed", "21",
          "--algorithm", "2", "--loss", loss, "--deadline", "1", "--out", str(out), "--json"],
         capture_output=True, text=True, timeout=120,
     )

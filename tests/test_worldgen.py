@@ -6,11 +6,11 @@ import msgspec
 import numpy as np
 import pytest
 
-from agents.recognition import on_course, sense, sense_swarm
-from worldgen import LAYOUTS, WorldError, default_indicators, generate, load_world, save_world
-from worldgen.frame import to_geo, to_local
-from worldgen import portable
-from worldgen.model import decode_world
+from geomav.core.recognition import on_course, sense, sense_swarm
+from geomav.worldgen import LAYOUTS, WorldError, default_indicators, generate, load_world, save_world
+from geomav.worldgen.frame import to_geo, to_local
+from geomav.worldgen import portable
+from geomav.worldgen.model import decode_world
 
 
 def _off(point, circle):
@@ -138,7 +138,7 @@ def test_portable_cos_sin_are_accurate():
     assert portable.unit(0.0) == (1.0, 0.0) and portable.unit(math.pi / 2) == pytest.approx((0.0, 1.0), abs=1e-16)
 
 def _geomav(*args, timeout=60):
-    return subprocess.run([sys.executable, "-m", "agents.cli", *args], capture_output=True, text=True, timeout=timeout)
+    return subprocess.run([sys.executable, "-m", "geomav.cli", *args], capture_output=True, text=True, timeout=timeout)
 
 
 @pytest.mark.parametrize("args", [

@@ -9,7 +9,7 @@ from __future__ import annotations
 import functools
 import math
 
-from worldgen.portable import unit
+from geomav.worldgen.portable import unit
 
 EARTH_RADIUS_M = 6_371_008.8
 

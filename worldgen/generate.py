@@ -7,8 +7,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from worldgen.model import Circle, Indicator, Place, Step, Vec, World, WorldError, validate
-from worldgen.portable import cos_sin, unit
+from geomav.worldgen.model import Circle, Indicator, Place, Step, Vec, World, WorldError, validate
+from geomav.worldgen.portable import cos_sin, unit
 
 LAYOUTS = ("coherent", "fig3", "scattered")
 DEFAULT_ORIGIN = (43.6045, 1.4440)  # an open field's worth of Toulouse; any origin will do

@@ -11,11 +11,11 @@ import tempfile
 import time
 from pathlib import Path
 
-from agents.algorithms import Algorithm
-from agents.montecarlo import Setup, run
-from agents.swarm import SwarmOptions, run_swarm
-from geomav_bus.links import Faults
-from worldgen import default_indicators, generate
+from geomav.core.algorithms import Algorithm
+from geomav.studies.montecarlo import Setup, run
+from geomav.runtime.swarm import SwarmOptions, run_swarm
+from geomav.bus.links import Faults
+from geomav.worldgen import default_indicators, generate
 
 
 def main() -> None:

@@ -48,7 +48,7 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as tmp:
             sampler.start()
             started = time.monotonic()
-            result = subprocess.run([sys.executable, "-m", "agents.cli", "swarm", "--n", str(n), "--algorithm",
+            result = subprocess.run([sys.executable, "-m", "geomav.cli", "swarm", "--n", str(n), "--algorithm",
                                      args.algorithm, "--run", run, "--out", str(Path(tmp) / "run.mcap"), "--json"],
                                     capture_output=True, text=True)
             wall = time.monotonic() - started

@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import argparse
 
-from agents.algorithms import Algorithm
-from agents.engine import fly
-from agents.stats import wilson
-from agents.theory import exact_error, paper_error
-from worldgen import default_indicators, generate
+from geomav.core.algorithms import Algorithm
+from geomav.sim.engine import fly
+from geomav.analysis.stats import wilson
+from geomav.analysis.theory import exact_error, paper_error
+from geomav.worldgen import default_indicators, generate
 
 CASES = [  # (n, m, p, q)
     (5, 3, 0.3, 1.0),

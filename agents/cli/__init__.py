@@ -12,12 +12,12 @@ from pathlib import Path
 
 import msgspec
 
-from agents import __version__
-from agents.algorithms import Algorithm
-from geomav_bus.keys import check_run_id
-from geomav_bus.links import Faults, FaultError, Link, load_faults, parse_duration_ms
-from geomav_bus.recording import RecordingError
-from worldgen import LAYOUTS, World, WorldError, default_indicators, generate, load_world, save_world
+from geomav import __version__
+from geomav.core.algorithms import Algorithm
+from geomav.bus.keys import check_run_id
+from geomav.bus.links import Faults, FaultError, Link, load_faults, parse_duration_ms
+from geomav.bus.recording import RecordingError
+from geomav.worldgen import LAYOUTS, World, WorldError, default_indicators, generate, load_world, save_world
 
 EXIT_USAGE = 2
 REPLAY_LISTEN = "tcp/127.0.0.1:7447"
@@ -290,7 +290,7 @@ def cmd_world(args: argparse.Namespace) -> int:
 
 
 def cmd_agent(args: argparse.Namespace) -> int:
-    from agents.mav import AgentOptions, run
+    from geomav.runtime.mav import AgentOptions, run
 
     world = load_world(args.world)
     record = writable(args.record or f"recordings/{args.run}.mav{args.id}.mcap")
@@ -307,14 +307,14 @@ def cmd_agent(args: argparse.Namespace) -> int:
 
 
 def cmd_swarm(args: argparse.Namespace) -> int:
-    from agents.report import print_result
-    from agents.swarm import SwarmFailed, SwarmOptions, run_swarm
+    from geomav.present.report import print_result
+    from geomav.runtime.swarm import SwarmFailed, SwarmOptions, run_swarm
 
     world = world_from(args)
     alg = algorithm_from(args, world)
     faults = faults_from(args, world.n)
     if args.zenoh_config:
-        from geomav_bus.topology import session_config
+        from geomav.bus.topology import session_config
 
         session_config([], [], args.zenoh_config)  # a bad file is an input error, before anything starts
     run_id = check_run_id(args.run or f"{time.strftime('%Y%m%d-%H%M%S')}-s{args.seed}-a{alg.number}")
@@ -349,8 +349,8 @@ def cmd_swarm(args: argparse.Namespace) -> int:
 def cmd_sweep(args: argparse.Namespace) -> int:
     from rich.progress import Progress
 
-    from agents.plots import sweep_figure
-    from agents.sweep import sweep, write
+    from geomav.present.plots import sweep_figure
+    from geomav.studies.sweep import sweep, write
 
     for loss in args.loss:
         _probability("loss", loss)
@@ -383,10 +383,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def cmd_model(args: argparse.Namespace) -> int:
-    from agents.theory import exact_error, paper_error, propose_threshold
+    from geomav.analysis.theory import exact_error, paper_error, propose_threshold
 
     if args.figure == 6:
-        from agents.plots import figure6
+        from geomav.present.plots import figure6
 
         figure6(writable(args.out))
         print(f"wrote {args.out}")
@@ -418,8 +418,8 @@ def cmd_model(args: argparse.Namespace) -> int:
 def cmd_montecarlo(args: argparse.Namespace) -> int:
     from rich.progress import Progress
 
-    from agents.montecarlo import BLOCK, Point, Setup, run
-    from agents.plots import figure7
+    from geomav.studies.montecarlo import BLOCK, Point, Setup, run
+    from geomav.present.plots import figure7
 
     if args.iterations < 1 or args.jobs < 1 or any(n < 3 for n in args.n):
         raise UsageError("--iterations and --jobs must be >= 1, every --n >= 3")
@@ -454,7 +454,7 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
 
 
 def _history(path: str):
-    from agents.history import load
+    from geomav.analysis.history import load
 
     history = load(path)
     if history.warning:
@@ -463,8 +463,8 @@ def _history(path: str):
 
 
 def cmd_info(args: argparse.Namespace) -> int:
-    from agents.report import print_info
-    from agents.results import summarize
+    from geomav.present.report import print_info
+    from geomav.analysis.results import summarize
 
     history = _history(args.recording)
     result = summarize(history)
@@ -482,7 +482,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if args.bus:
         return _replay_bus(args, history)
     if args.algorithm is not None or args.threshold is not None or faults_given(args):
-        from agents.whatif import what_if as run_what_if
+        from geomav.sim.whatif import what_if as run_what_if
 
         recorded = msgspec.convert(history.params["algorithm_options"], Algorithm)
         number = recorded.number if args.algorithm is None else args.algorithm
@@ -510,7 +510,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
             print(f"  reached: {report.reached}/{history.world.n} (recorded {report.recorded_reached}); "
                   f"mission {'success' if report.success else 'failure'}")
         return 0
-    from agents.audit import audit
+    from geomav.analysis.audit import audit
 
     started = time.monotonic()
     report = audit(history)
@@ -532,9 +532,9 @@ def _replay_bus(args: argparse.Namespace, history) -> int:
     import zenoh
     from rich.progress import Progress
 
-    from agents.replay import republish, stream, wait_for_subscriber
-    from geomav_bus.topology import session_config
-    from geomav_bus.zenoh_bus import close_session
+    from geomav.runtime.play import republish, stream, wait_for_subscriber
+    from geomav.bus.topology import session_config
+    from geomav.bus.zenoh_bus import close_session
 
     messages = stream(history, args.kind, args.key)
     if not messages:
@@ -566,8 +566,8 @@ def _replay_bus(args: argparse.Namespace, history) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from agents.plots import run_map
-    from agents.results import summarize
+    from geomav.present.plots import run_map
+    from geomav.analysis.results import summarize
 
     history = _history(args.recording)
     run_map(history, summarize(history), writable(args.out))

@@ -5,8 +5,8 @@ from __future__ import annotations
 import json
 import math
 
-from worldgen import Circle, World
-from worldgen.frame import to_geo
+from geomav.worldgen import Circle, World
+from geomav.worldgen.frame import to_geo
 
 SEGMENTS = 72
 

@@ -9,8 +9,8 @@ from collections.abc import Callable
 
 import zenoh
 
-from agents.history import History
-from geomav_bus.messages import encode, kind_of
+from geomav.analysis.history import History
+from geomav.bus.messages import encode, kind_of
 
 
 def stream(history: History, kinds: set[str] | None = None, key: str | None = None) -> list[tuple[int, str, bytes]]:

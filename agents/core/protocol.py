@@ -9,11 +9,11 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 
-from agents.algorithms import Decision, Share, decide
-from agents.voting import Adoption, adopt
-from geomav_bus.messages import Abstain, Estimate, RefPoint, Vote
-from worldgen import Clues, Vec
-from worldgen.frame import to_geo, to_local
+from geomav.core.algorithms import Decision, Share, decide
+from geomav.core.voting import Adoption, adopt
+from geomav.bus.messages import Abstain, Estimate, RefPoint, Vote
+from geomav.worldgen import Clues, Vec
+from geomav.worldgen.frame import to_geo, to_local
 
 
 def share_fields(shared: Share, origin: tuple[float, float]) -> list[tuple[type, dict[str, object]]]:

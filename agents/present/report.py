@@ -10,7 +10,7 @@ from __future__ import annotations
 from rich.console import Console
 from rich.table import Table
 
-from agents.results import RunResult
+from geomav.analysis.results import RunResult
 
 UNLIMITED = 100_000  # columns of a console that is not a terminal: wider than any table
 

@@ -6,8 +6,8 @@ from collections.abc import Mapping
 
 import msgspec
 
-from agents.geometry import largest_cluster
-from worldgen import Vec
+from geomav.core.geometry import largest_cluster
+from geomav.worldgen import Vec
 
 
 class Adoption(msgspec.Struct, frozen=True):

@@ -18,8 +18,8 @@ from itertools import combinations
 import msgspec
 import numpy as np
 
-from worldgen import Circle, Vec
-from worldgen.portable import log
+from geomav.worldgen import Circle, Vec
+from geomav.worldgen.portable import log
 
 EXHAUSTIVE = 512  # up to 15 points every triple is tried
 BATCH = 64

@@ -7,10 +7,10 @@ from collections import Counter, defaultdict
 
 import msgspec
 
-from agents.geometry import largest_cluster
-from agents.history import History
-from worldgen import Vec
-from worldgen.frame import to_geo, to_local
+from geomav.core.geometry import largest_cluster
+from geomav.analysis.history import History
+from geomav.worldgen import Vec
+from geomav.worldgen.frame import to_geo, to_local
 
 
 class Choice(msgspec.Struct, frozen=True):

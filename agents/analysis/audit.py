@@ -18,13 +18,13 @@ from collections import defaultdict
 
 import msgspec
 
-from agents.algorithms import Decision
-from agents.history import History
-from agents.protocol import adoption_of, decision_of
-from geomav_bus.messages import Estimate, Message, RefPoint, Vote
-from geomav_bus.records import Decision as DecisionRecord, MsgId
-from worldgen import Clues, Vec
-from worldgen.frame import to_local
+from geomav.core.algorithms import Decision
+from geomav.analysis.history import History
+from geomav.core.protocol import adoption_of, decision_of
+from geomav.bus.messages import Estimate, Message, RefPoint, Vote
+from geomav.bus.records import Decision as DecisionRecord, MsgId
+from geomav.worldgen import Clues, Vec
+from geomav.worldgen.frame import to_local
 
 TOLERANCE_M = 1e-3
 

@@ -19,16 +19,16 @@ from pathlib import Path
 
 import msgspec
 
-from agents.algorithms import Algorithm
-from agents.geojson import world_geojson
-from agents.history import load
-from agents.provenance import provenance
-from agents.results import RunResult, summarize
-from geomav_bus.links import Faults
-from geomav_bus.recording import PROVENANCE_METADATA, RUN_METADATA, merge, params_json
-from geomav_bus.records import RECORDS_VERSION, TOPIC_WORLD, GeoJSON
-from geomav_bus.topology import endpoint, free_ports, release_ports, ring_links
-from worldgen import World, save_world
+from geomav.core.algorithms import Algorithm
+from geomav.worldgen.geojson import world_geojson
+from geomav.analysis.history import load
+from geomav.runtime.provenance import provenance
+from geomav.analysis.results import RunResult, summarize
+from geomav.bus.links import Faults
+from geomav.bus.recording import PROVENANCE_METADATA, RUN_METADATA, merge, params_json
+from geomav.bus.records import RECORDS_VERSION, TOPIC_WORLD, GeoJSON
+from geomav.bus.topology import endpoint, free_ports, release_ports, ring_links
+from geomav.worldgen import World, save_world
 
 TERM_GRACE_S = 5.0
 
@@ -53,7 +53,7 @@ class SwarmFailed(Exception):
 def agent_argv(work: Path, agent: int, opts: SwarmOptions, record: Path, listen: str, connect: list[str]) -> list[str]:
     alg = opts.algorithm
     argv = [
-        sys.executable, "-m", "agents.cli", "agent", "--world", str(work / "world.json"),
+        sys.executable, "-m", "geomav.cli", "agent", "--world", str(work / "world.json"),
         "--faults", str(work / "faults.json"), "--id", str(agent),
         "--run", opts.run, "--seed", str(opts.seed), "--algorithm", str(alg.number),
         "--indicator", str(alg.indicator), "--threshold", str(alg.threshold),

@@ -13,8 +13,8 @@ from collections.abc import Sequence
 import msgspec
 import numpy as np
 
-from worldgen import Vec, World
-from worldgen.portable import cos_sin, log
+from geomav.worldgen import Vec, World
+from geomav.worldgen.portable import cos_sin, log
 
 SENSE_STREAM = 0x5E45E
 _HEARD, _WRONG, _PICK, _NOISE1, _NOISE2 = range(5)

@@ -8,11 +8,11 @@ from pathlib import Path
 
 import msgspec
 
-from geomav_bus import recording
-from geomav_bus.messages import SCHEMA_VERSION
-from geomav_bus.records import RECORDS_VERSION, Decision, Lifecycle, LocationFix, Received, Sent
-from worldgen import World, WorldError
-from worldgen.model import decode_world
+from geomav.bus import recording
+from geomav.bus.messages import SCHEMA_VERSION
+from geomav.bus.records import RECORDS_VERSION, Decision, Lifecycle, LocationFix, Received, Sent
+from geomav.worldgen import World, WorldError
+from geomav.worldgen.model import decode_world
 
 
 class History(msgspec.Struct):

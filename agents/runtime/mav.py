@@ -22,22 +22,22 @@ from pathlib import Path
 import msgspec
 import zenoh
 
-from agents.algorithms import Algorithm, queried, share
-from agents.inbox import IGNORED, LATE, Inbox
-from agents.protocol import adoption_of, decision_of, estimate_of, share_fields
-from agents.recognition import sense
-from geomav_bus import keys
-from geomav_bus.links import Faults, LinkModel
-from geomav_bus.messages import MalformedMessage, Message, Vote, decode, encode, kind_of
-from geomav_bus.recording import Recorder
-from geomav_bus.records import (
+from geomav.core.algorithms import Algorithm, queried, share
+from geomav.core.inbox import IGNORED, LATE, Inbox
+from geomav.core.protocol import adoption_of, decision_of, estimate_of, share_fields
+from geomav.core.recognition import sense
+from geomav.bus import keys
+from geomav.bus.links import Faults, LinkModel
+from geomav.bus.messages import MalformedMessage, Message, Vote, decode, encode, kind_of
+from geomav.bus.recording import Recorder
+from geomav.bus.records import (
     TOPIC_DECISION, TOPIC_LIFECYCLE, TOPIC_RECEIVED, TOPIC_SENT, Decision as DecisionRecord, Lifecycle,
     LocationFix, Received, Sent, Time, fix_topic,
 )
-from geomav_bus.topology import session_config
-from geomav_bus.zenoh_bus import MEMBERSHIP, Arrival, ZenohBus
-from worldgen import Clues, Vec, World
-from worldgen.frame import to_geo, to_local
+from geomav.bus.topology import session_config
+from geomav.bus.zenoh_bus import MEMBERSHIP, Arrival, ZenohBus
+from geomav.worldgen import Clues, Vec, World
+from geomav.worldgen.frame import to_geo, to_local
 
 EXIT_STARTUP = 3
 EXIT_INTERRUPTED = 130

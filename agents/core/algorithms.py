@@ -11,9 +11,9 @@ from collections.abc import Sequence
 
 import msgspec
 
-from agents.geometry import Fit, best_circle, inlier_tolerance, largest_cluster
-from agents.recognition import Reply
-from worldgen import Circle, Vec
+from geomav.core.geometry import Fit, best_circle, inlier_tolerance, largest_cluster
+from geomav.core.recognition import Reply
+from geomav.worldgen import Circle, Vec
 
 NAMES = {1: "single indicator", 2: "hierarchical", 3: "flat", 4: "threshold"}
 

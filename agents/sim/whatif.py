@@ -14,14 +14,14 @@ from collections import defaultdict
 
 import msgspec
 
-from agents.algorithms import Algorithm
-from agents.engine import fly, play_rounds, share_messages
-from agents.history import History
-from agents.recognition import Reply
-from geomav_bus.links import Faults, LinkModel
-from geomav_bus.messages import Abstain, BusMessage, RefPoint
-from worldgen import Vec
-from worldgen.frame import to_local
+from geomav.core.algorithms import Algorithm
+from geomav.sim.engine import fly, play_rounds, share_messages
+from geomav.analysis.history import History
+from geomav.core.recognition import Reply
+from geomav.bus.links import Faults, LinkModel
+from geomav.bus.messages import Abstain, BusMessage, RefPoint
+from geomav.worldgen import Vec
+from geomav.worldgen.frame import to_local
 
 
 class WhatIfStep(msgspec.Struct, frozen=True):

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents import __version__
+from geomav import __version__
 
 _OPENBLAS_CONFIG = ("scipy_openblas_get_config64_", "openblas_get_config64_", "openblas_get_config")
 

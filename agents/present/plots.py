@@ -10,7 +10,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from agents.algorithms import NAMES  # noqa: E402
+from geomav.core.algorithms import NAMES  # noqa: E402
 
 COLOURS = {1: "tab:blue", 2: "tab:orange", 3: "tab:green", 4: "tab:red"}
 
@@ -47,7 +47,7 @@ FIGURE6_PANELS = ((3, 5, 1.0), (3, 7, 1.0), (5, 5, 1.0), (3, 5, 0.9))
 def figure6(path: str | Path) -> None:
     """The paper's Figure 6 redrawn: error probability against p, paper's equations (solid) and the
     exact models of the implemented rules (dashed); the last panel adds no-reply probability 0.1."""
-    from agents.theory import exact_error, paper_error
+    from geomav.analysis.theory import exact_error, paper_error
 
     ps = [i / 100 for i in range(0, 51)]
     fig, axes = plt.subplots(1, 4, figsize=(17, 4.2), sharey=True)
@@ -103,7 +103,7 @@ def run_map(history, result, path: str | Path) -> None:
     from matplotlib.lines import Line2D
     from matplotlib.patches import Circle as Disc
 
-    from worldgen.frame import to_local
+    from geomav.worldgen.frame import to_local
 
     world = history.world
     fig, ax = plt.subplots(figsize=(10, 8))

@@ -12,12 +12,12 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 
 import msgspec
 
-from agents.algorithms import Algorithm
-from agents.engine import fly
-from agents.stats import wilson
-from agents.theory import exact_error, paper_error
-from geomav_bus.links import Faults, Link
-from worldgen import default_indicators, generate
+from geomav.core.algorithms import Algorithm
+from geomav.sim.engine import fly
+from geomav.analysis.stats import wilson
+from geomav.analysis.theory import exact_error, paper_error
+from geomav.bus.links import Faults, Link
+from geomav.worldgen import default_indicators, generate
 
 BLOCK = 50
 

@@ -13,12 +13,12 @@ from pathlib import Path
 
 import msgspec
 
-from agents.algorithms import Algorithm
-from agents.results import RunResult
-from agents.stats import mean_interval, wilson
-from agents.swarm import SwarmFailed, SwarmOptions, run_swarm
-from geomav_bus.links import Faults, Link
-from worldgen import World
+from geomav.core.algorithms import Algorithm
+from geomav.analysis.results import RunResult
+from geomav.analysis.stats import mean_interval, wilson
+from geomav.runtime.swarm import SwarmFailed, SwarmOptions, run_swarm
+from geomav.bus.links import Faults, Link
+from geomav.worldgen import World
 
 
 class RunRow(msgspec.Struct, frozen=True):

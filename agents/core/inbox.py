@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from collections import defaultdict
 
-from geomav_bus.messages import Abstain, Message, RefPoint, Vote
+from geomav.bus.messages import Abstain, Message, RefPoint, Vote
 
 DELIVERED = "delivered"
 LATE = "late"

@@ -14,13 +14,13 @@ from collections.abc import Sequence
 
 import msgspec
 
-from agents.algorithms import Algorithm, Decision, queried, share
-from agents.protocol import adoption_of, decision_of, estimate_of, share_fields
-from agents.recognition import Reply, on_course, sense_swarm
-from geomav_bus.links import Faults, LinkModel
-from geomav_bus.messages import BusMessage, RefPoint, Vote
-from worldgen import Clues, Vec, World
-from worldgen.frame import to_geo
+from geomav.core.algorithms import Algorithm, Decision, queried, share
+from geomav.core.protocol import adoption_of, decision_of, estimate_of, share_fields
+from geomav.core.recognition import Reply, on_course, sense_swarm
+from geomav.bus.links import Faults, LinkModel
+from geomav.bus.messages import BusMessage, RefPoint, Vote
+from geomav.worldgen import Clues, Vec, World
+from geomav.worldgen.frame import to_geo
 
 
 class StepOutcome(msgspec.Struct, frozen=True):

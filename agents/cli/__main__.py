@@ -1,0 +1,5 @@
+import sys
+
+from geomav.cli import main
+
+sys.exit(main())
