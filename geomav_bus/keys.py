@@ -9,6 +9,8 @@ Agents subscribe to geomav/** so that messages of other runs are seen, and recor
 
 from __future__ import annotations
 
+from geomav.errors import InputError
+
 ROOT = "geomav"
 ALL = f"{ROOT}/**"
 
@@ -33,5 +35,5 @@ def sender_of(key: str) -> int:
 def check_run_id(run: str) -> str:
     """Run ids become key chunks: no '/', no wildcards, no '$'."""
     if not run or any(ch in run for ch in "/*$?#") or run != run.strip():
-        raise ValueError(f"run id {run!r} may not be empty or contain / * $ ? # or spaces at its ends")
+        raise InputError(f"run id {run!r} may not be empty or contain / * $ ? # or spaces at its ends")
     return run

@@ -2,20 +2,21 @@
 
 Kernel netem is not available here, so faults are injected in the bus layer, at the receiver. Every
 decision is a pure function of (run seed, sender, receiver, message id) and of the step, the time
-and the two positions the rule names, drawn from counter-based uniforms (a hash of those
-identifiers), never from a shared random stream: the same seed drops the same messages whatever
+and the two positions the rule names, drawn from counter-based uniforms (`geomav.draws`) of those
+identifiers, never from a shared random stream: the same seed drops the same messages whatever
 the scheduling, and an offline tool can recompute every fate.
 """
 
 from __future__ import annotations
 
-import hashlib
 import math
-import struct
 from pathlib import Path
 from typing import Literal
 
 import msgspec
+
+from geomav import draws
+from geomav.errors import InputError
 
 Distribution = Literal["constant", "uniform", "normal", "pareto"]
 PARETO_SHAPE = 2.5  # finite variance, heavy right tail
@@ -23,7 +24,7 @@ _PARETO_MEAN = PARETO_SHAPE / (PARETO_SHAPE - 1)
 _PARETO_STD = math.sqrt(PARETO_SHAPE / ((PARETO_SHAPE - 1) ** 2 * (PARETO_SHAPE - 2)))
 
 
-class FaultError(ValueError):
+class FaultError(InputError):
     """A fault specification that cannot be used; its message is one line."""
 
 
@@ -93,6 +94,13 @@ class Faults(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     partitions: list[Partition] = []
     range: Range | None = None
 
+    @property
+    def perfect(self) -> bool:
+        """Whether every message arrives at once, exactly once: the paper's perfect network."""
+        link = self.link.over(NO_FAULTS)
+        lossless = link.loss == link.duplicate == link.reorder == link.latency_ms == link.jitter_ms == 0
+        return lossless and not self.overrides and not self.partitions and self.range is None
+
     def check(self, n: int | None = None) -> "Faults":
         """Raise FaultError (one line) on any value that makes no sense; n checks agent ids."""
         for where, link in [("link", self.link)] + [(f"override {i}", o.link) for i, o in enumerate(self.overrides)]:
@@ -118,6 +126,9 @@ class Faults(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         if self.range is not None and not 0 <= self.range.reliable_m < self.range.range_m:
             raise FaultError("range: need 0 <= reliable_m < range_m")
         return self
+
+
+PERFECT = Faults()  # the paper's assumption: no loss, no delay
 
 
 def load_faults(path: str | Path) -> Faults:
@@ -157,12 +168,6 @@ class Fate(msgspec.Struct, frozen=True):
 
     dropped: str | None
     delays_ms: tuple[float, ...] = ()
-
-
-def uniform(seed: int, sender: int, receiver: int, seq: int, purpose: int) -> float:
-    """A uniform in [0, 1) that depends on these identifiers only."""
-    digest = hashlib.blake2b(struct.pack("<qqqqq", seed, sender, receiver, seq, purpose), digest_size=8).digest()
-    return (int.from_bytes(digest, "little") >> 11) * (1.0 / (1 << 53))
 
 
 # purposes of the uniforms drawn for one (message, receiver)
@@ -220,7 +225,7 @@ class LinkModel:
         if seq < last:  # an old message: replay the chain from the start
             last, state = 0, False
         for j in range(last + 1, seq + 1):
-            u = uniform(self.seed, sender, receiver, j, _LOSS)
+            u = draws.uniform(self.seed, draws.LINKS, sender, receiver, j, _LOSS)
             if j == 1:
                 state = u < loss  # the chain starts in its stationary distribution
             else:
@@ -236,15 +241,15 @@ class LinkModel:
         rng = self.faults.range
         if rng is not None and distance_m is not None and distance_m > rng.reliable_m:
             p_range = min(1.0, ((distance_m - rng.reliable_m) / (rng.range_m - rng.reliable_m)) ** rng.exponent)
-            if uniform(self.seed, sender, receiver, seq, _RANGE) < p_range:
+            if draws.uniform(self.seed, draws.LINKS, sender, receiver, seq, _RANGE) < p_range:
                 return Fate("distance")
         if link.loss > 0:
             if link.burst > 1:
                 if self._bad(sender, receiver, seq, link.loss, link.burst):
                     return Fate("burst")
-            elif uniform(self.seed, sender, receiver, seq, _LOSS) < link.loss:
+            elif draws.uniform(self.seed, draws.LINKS, sender, receiver, seq, _LOSS) < link.loss:
                 return Fate("loss")
-        u = lambda purpose: uniform(self.seed, sender, receiver, seq, purpose)  # noqa: E731
+        u = lambda purpose: draws.uniform(self.seed, draws.LINKS, sender, receiver, seq, purpose)  # noqa: E731
         delay = _delay(link, u(_DELAY), u(_DELAY2))
         if link.reorder > 0 and u(_REORDER) < link.reorder:
             delay += link.reorder_ms

@@ -7,7 +7,6 @@ valid up to its last complete record; the reader reads such a file up to there a
 from __future__ import annotations
 
 import heapq
-import json
 import struct
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -20,6 +19,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from geomav.bus.records import SCHEMA_NAMES, TYPES_BY_SCHEMA, schema_of
+from geomav.errors import InputError
 
 PROFILE = "geomav"
 CHUNK_BYTES = 64 * 1024  # small chunks: a merged file cut short (a full disk) loses little
@@ -30,7 +30,7 @@ WORLD_ATTACHMENT = "world.json"
 _encoder = msgspec.json.Encoder()
 
 
-class RecordingError(ValueError):
+class RecordingError(InputError):
     """A file that is not a readable geomav recording; its message is one line for the user."""
 
 
@@ -186,8 +186,3 @@ def run_metadata(contents: Contents, path: str | Path) -> dict[str, str]:
     if meta is None:
         raise RecordingError(f"{path} is an MCAP file but not a geomav recording (no {RUN_METADATA} metadata)")
     return meta
-
-
-def params_json(params: dict[str, object]) -> dict[str, str]:
-    """MCAP metadata holds strings: each value as JSON."""
-    return {k: json.dumps(v) for k, v in params.items()}

@@ -16,7 +16,10 @@ from pathlib import Path
 
 import zenoh
 
+from geomav.errors import InputError
+
 LOOPBACK = "127.0.0.1"
+DESCRIPTION = "router chain with chords (i-1, i//2)"  # as recordings name it
 
 
 def endpoint(port: int, host: str = LOOPBACK) -> str:
@@ -91,7 +94,7 @@ def session_config(listen: list[str], connect: list[str], config_file: str | Pat
             config = zenoh.Config.from_file(str(config_file))
         except Exception as exc:  # zenoh raises its own error types for unreadable files
             reason = str(exc).splitlines()[0].split(" at /")[0]  # drop the Rust source location
-            raise ValueError(f"cannot load Zenoh config {config_file}: {reason}") from None
+            raise InputError(f"cannot load Zenoh config {config_file}: {reason}") from None
         if listen:
             config.insert_json5("listen/endpoints", json.dumps(listen))
         if connect:

@@ -3,11 +3,12 @@
 import math
 
 import pytest
+from conftest import ring
 
 from geomav.core.algorithms import Algorithm, decide, own_majority, queried, share
 from geomav.core.recognition import Reply
 from geomav.core.voting import adopt
-from conftest import ring
+from geomav.errors import InputError
 
 S = ((0.0, 0.0), 100.0)
 V = (1.0, 0.0)  # waypoint on S: (100, 0)
@@ -92,11 +93,11 @@ def test_algorithm_4_abstains_at_or_below_the_threshold():
 
 
 def test_algorithm_parameters_are_checked():
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         Algorithm(5).check(5, 3)
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         Algorithm(1, indicator=3).check(5, 3)
-    with pytest.raises(ValueError):
+    with pytest.raises(InputError):
         Algorithm(3, members=(7,)).check(5, 3)
 
 

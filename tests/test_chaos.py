@@ -1,11 +1,10 @@
 """Chaos over real processes: loss, latency and partitions injected on every link."""
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from conftest import cli, geomav
 
 from geomav.analysis.audit import audit
 from geomav.analysis.history import load
@@ -15,10 +14,7 @@ SMALL = ["--n", "5", "--k", "3", "--m", "3", "--deadline", "0.5"]
 
 def swarm(tmp_path: Path, name: str, *args: str):
     out = tmp_path / f"{name}.mcap"
-    result = subprocess.run(
-        [sys.executable, "-m", "geomav.cli", "swarm", "--out", str(out), "--json", "--run", name, *args],
-        capture_output=True, text=True, timeout=120,
-    )
+    result = geomav("swarm", "--out", out, "--json", "--run", name, *args)
     assert result.returncode == 0, result.stderr
     return json.loads(result.stdout), load(out)
 
@@ -102,17 +98,15 @@ def test_a_partition_splits_the_swarm(tmp_path):
     ["--loss", "1.5"], ["--latency", "-5ms"], ["--distribution", "zipf"], ["--latency", "soon"],
     ["--faults", "/nonexistent.toml"],
 ])
-def test_bad_fault_flags_exit_2_and_start_nothing(tmp_path, args):
+def test_bad_fault_flags_exit_2_and_start_nothing(tmp_path, capsys, args):
     out = tmp_path / "never.mcap"
-    result = subprocess.run([sys.executable, "-m", "geomav.cli", "swarm", "--out", str(out), *args],
-                            capture_output=True, text=True, timeout=30)
-    assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
+    code, _, err = cli(capsys, "swarm", "--out", out, *args)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and err.startswith("geomav: error: ")
     assert not out.exists() and not (tmp_path / ".never.parts").exists()
 
 
-def test_unknown_agent_in_a_partition_file(tmp_path):
+def test_unknown_agent_in_a_partition_file(tmp_path, capsys):
     faults = tmp_path / "f.toml"
     faults.write_text("[[partitions]]\ngroups = [[0, 42]]\n")
-    result = subprocess.run([sys.executable, "-m", "geomav.cli", "swarm", "--n", "5", "--faults", str(faults)],
-                            capture_output=True, text=True, timeout=30)
-    assert result.returncode == 2 and "agent 42" in result.stderr
+    code, _, err = cli(capsys, "swarm", "--n", "5", "--faults", faults, "--out", tmp_path / "never.mcap")
+    assert code == 2 and "partition names agent 42, but the swarm has agents 0..4" in err

@@ -2,9 +2,14 @@ import math
 
 import numpy as np
 import pytest
-
-from geomav.core.geometry import best_circle, inlier_tolerance, largest_cluster, least_squares_circle
 from conftest import ring
+
+from geomav.core.geometry import (
+    best_circle,
+    inlier_tolerance,
+    largest_cluster,
+    least_squares_circle,
+)
 
 
 def test_fit_recovers_circle_under_gps_noise():

@@ -4,7 +4,17 @@ import math
 
 import pytest
 
-from geomav.bus.links import Faults, FaultError, Link, LinkModel, Override, Partition, Range, load_faults, parse_duration_ms, uniform
+from geomav.bus.links import (
+    FaultError,
+    Faults,
+    Link,
+    LinkModel,
+    Override,
+    Partition,
+    Range,
+    load_faults,
+    parse_duration_ms,
+)
 
 N = 20_000
 
@@ -55,7 +65,6 @@ def test_fates_are_a_function_of_the_identifiers_only():
         backward[seq] = b.fate(2, 5, seq, 1)
     assert forward == [backward[seq] for seq in range(1, 500)]
     assert forward != [LinkModel(faults, seed=10).fate(2, 5, seq, 1) for seq in range(1, 500)]
-    assert uniform(1, 2, 3, 4, 5) == uniform(1, 2, 3, 4, 5) != uniform(1, 2, 3, 4, 6)
 
 
 @pytest.mark.parametrize("distribution", ["constant", "uniform", "normal", "pareto"])

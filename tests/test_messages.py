@@ -1,10 +1,21 @@
 import msgspec
 import pytest
 
-from geomav.core.inbox import DELIVERED, DUPLICATE, IGNORED, LATE, Inbox
 from geomav.bus import keys
-from geomav.bus.messages import SCHEMA_VERSION, Abstain, Estimate, MalformedMessage, RefPoint, Vote, decode, encode, kind_of
+from geomav.bus.messages import (
+    SCHEMA_VERSION,
+    Abstain,
+    Estimate,
+    MalformedMessage,
+    RefPoint,
+    Vote,
+    decode,
+    encode,
+    kind_of,
+)
 from geomav.bus.records import SCHEMA_NAMES, schema_of
+from geomav.core.inbox import DELIVERED, DUPLICATE, IGNORED, LATE, Inbox
+from geomav.errors import InputError
 
 
 def point(run="r", step=1, sender=0, seq=1, index=0, count=1):
@@ -42,7 +53,7 @@ def test_keys():
     assert keys.message("run1", "vote", 3, 7) == "geomav/run1/vote/3/7"
     assert keys.sender_of(keys.alive("run1", 12)) == 12
     for bad in ("", "a/b", "x*", " pad"):
-        with pytest.raises(ValueError):
+        with pytest.raises(InputError):
             keys.check_run_id(bad)
 
 

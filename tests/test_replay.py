@@ -2,25 +2,20 @@
 
 import json
 import shutil
-import subprocess
-import sys
 import threading
+from collections import Counter
 from pathlib import Path
 
 import msgspec
 import pytest
 import zenoh
+from conftest import RECORDINGS, cli, geomav
+from mcap.reader import make_reader
 
 from geomav.analysis.history import load
 from geomav.bus import recording
 from geomav.bus.records import TOPIC_DECISION, Decision
 from geomav.bus.topology import endpoint, free_ports, session_config
-
-RECORDINGS = Path(__file__).parent.parent / "recordings"
-
-
-def geomav(*args, timeout=120):
-    return subprocess.run([sys.executable, "-m", "geomav.cli", *args], capture_output=True, text=True, timeout=timeout)
 
 
 @pytest.fixture(scope="module")
@@ -32,17 +27,20 @@ def run(tmp_path_factory):
     return out, json.loads(result.stdout)
 
 
-# One golden recording per records version, each made on another machine than the one testing it.
-@pytest.mark.parametrize("name, run, decisions, records", [
-    ("golden-v1.mcap", "golden", 6, 61),  # geomav 0.1.0, by its README's command; no provenance
-    ("golden-v2.mcap", "golden-v2", 8, 157),  # inliers recorded; its provenance names the machine
+# One golden recording per records version; v1 was made on another machine than the one testing it.
+@pytest.mark.parametrize("name, run, decisions, records, version", [
+    ("golden-v1.mcap", "golden", 6, 61, 1),  # geomav 0.1.0, by its README's command; no provenance
+    ("golden-v2.mcap", "golden-v2", 8, 157, 2),  # inliers recorded; its provenance names the machine
+    ("golden-v3.mcap", "golden-v3", 8, 157, 3),  # run parameters as RunParams
 ])
-def test_golden_recordings_still_read_and_audit(name, run, decisions, records):
-    result = geomav("replay", str(RECORDINGS / name))
-    assert result.returncode == 0 and f"{decisions}/{decisions} decisions reproduced" in result.stdout
-    info = json.loads(geomav("info", str(RECORDINGS / name), "--json").stdout)
+def test_golden_recordings_still_read_and_audit(capsys, name, run, decisions, records, version):
+    code, out, _ = cli(capsys, "audit", RECORDINGS / name)
+    assert code == 0 and f"{decisions}/{decisions} decisions reproduced" in out
+    code, out, _ = cli(capsys, "info", RECORDINGS / name, "--json")
+    info = json.loads(out)
     assert info["run"] == run and info["messages"] == records and info["topics"]["/geomav/decision"] == decisions
-    assert bool(info["provenance"]) == (name != "golden-v1.mcap")
+    assert info["records_version"] == version and bool(info["provenance"]) == (version > 1)
+    assert cli(capsys, "replay", RECORDINGS / name)[0] == 0  # replay: the audit's other name
 
 
 def tamper(src: Path, dst: Path, change) -> bool:
@@ -74,22 +72,31 @@ def _radius(delta_m: float):
 def test_audit_names_the_field_that_differs_and_ignores_the_last_bits(tmp_path):
     golden = RECORDINGS / "golden-v2.mcap"
     assert tamper(golden, tmp_path / "bits.mcap", _radius(1e-9))
-    assert geomav("replay", str(tmp_path / "bits.mcap")).returncode == 0
+    assert geomav("audit", str(tmp_path / "bits.mcap")).returncode == 0
     assert tamper(golden, tmp_path / "radius.mcap", _radius(0.01))
-    result = geomav("replay", str(tmp_path / "radius.mcap"))
+    result = geomav("audit", str(tmp_path / "radius.mcap"))
     assert result.returncode == 1 and "radius not reproduced" in result.stdout and "7/8 decisions" in result.stdout
     assert tamper(golden, tmp_path / "inliers.mcap", lambda d: msgspec.structs.replace(d, inliers=d.inliers[1:]))
-    report = json.loads(geomav("replay", str(tmp_path / "inliers.mcap"), "--json").stdout)
+    report = json.loads(geomav("audit", str(tmp_path / "inliers.mcap"), "--json").stdout)
     assert [f["what"] for f in report["findings"]] == ["inliers"] and report["tolerance_m"] == 0.001
 
 
-def test_info_json_matches_the_swarms_own_result(run):
-    out, summary = run
-    info = json.loads(geomav("info", str(out), "--json").stdout)
-    for key in ("run", "algorithm", "n", "m", "k", "seed", "steps", "reached", "success", "faults"):
-        assert info[key] == summary[key]
-    assert info["messages"] == sum(info["topics"].values()) and info["topics"]["/geomav/decision"] == 10
-    assert "/world/geojson" in info["topics"] and "/mav/4/fix" in info["topics"]
+def test_info_counts_what_the_mcap_file_holds(run, capsys):
+    out, _ = run
+    code, text, _ = cli(capsys, "info", out, "--json")
+    info = json.loads(text)
+    assert code == 0 and info["kind"] == "info" and info["version"] == 1
+    # what the swarm was asked (see the run fixture)
+    assert (info["run"], info["algorithm"], info["n"], info["m"], info["k"], info["seed"]) == ("inspected", 2, 5, 3, 3, 4)
+    assert info["faults"]["link"] == {"loss": 0.2} and info["params"]["deadline"] == 0.5 and info["outcome"] == "completed"
+    # counted with the mcap library itself, not with geomav's reader
+    with open(out, "rb") as f:
+        raw = [(channel.topic, json.loads(message.data)) for _, channel, message in make_reader(f).iter_messages()]
+    assert info["messages"] == len(raw) and info["topics"] == dict(Counter(topic for topic, _ in raw))
+    for step in info["steps"]:
+        sent = [m for topic, m in raw if topic == "/geomav/sent" and m["message"]["step"] == step["step"]]
+        assert step["sent"] == len(sent) and step["bytes_sent"] == sum(m["size"] for m in sent)
+    assert info["topics"]["/geomav/decision"] == 10 and "/world/geojson" in info["topics"] and "/mav/4/fix" in info["topics"]
 
 
 def test_info_table_is_printed_whole_through_a_pipe(run):
@@ -128,7 +135,7 @@ def test_audit_finds_a_tampered_decision(run, tmp_path):
     tampered = tmp_path / "tampered.mcap"
     assert tamper(out, tampered, lambda d: None if d.adopted is None else
                   msgspec.structs.replace(d, adopted=(d.adopted[0] + 0.01, d.adopted[1])))
-    result = geomav("replay", str(tampered), "--json")
+    result = geomav("audit", str(tampered), "--json")
     report = json.loads(result.stdout)
     assert result.returncode == 1 and not report["ok"]
     assert [f["what"] for f in report["findings"]] == ["adopted waypoint"]
@@ -136,11 +143,11 @@ def test_audit_finds_a_tampered_decision(run, tmp_path):
 
 def test_what_if_another_link_model_and_another_algorithm(run):
     out, summary = run
-    same = json.loads(geomav("replay", str(out), "--loss", "0.2", "--json").stdout)
+    same = json.loads(geomav("whatif", str(out), "--loss", "0.2", "--json").stdout)
     assert same["source"] == "recorded messages" and [s["correct"] for s in same["steps"]] == [s["correct"] for s in summary["steps"]]
-    total = json.loads(geomav("replay", str(out), "--loss", "1", "--json").stdout)
+    total = json.loads(geomav("whatif", str(out), "--loss", "1", "--json").stdout)
     assert all(s["correct"] == 0 for s in total["steps"]) and not total["success"]
-    other = json.loads(geomav("replay", str(out), "--algorithm", "3", "--json").stdout)
+    other = json.loads(geomav("whatif", str(out), "--algorithm", "3", "--json").stdout)
     assert other["source"] == "re-flown from world and seed" and "does not hold" in other["note"]
 
 
@@ -148,7 +155,7 @@ def test_what_if_from_a_flat_recording_derives_other_algorithms(tmp_path):
     out = tmp_path / "flat.mcap"
     assert geomav("swarm", "--n", "5", "--k", "3", "--m", "3", "--p", "0", "--q", "1", "--algorithm", "3",
                   "--out", str(out), "--json").returncode == 0
-    report = json.loads(geomav("replay", str(out), "--algorithm", "1", "--json").stdout)
+    report = json.loads(geomav("whatif", str(out), "--algorithm", "1", "--json").stdout)
     assert report["source"] == "recorded messages" and report["success"] and report["reached"] == 5
 
 
@@ -168,12 +175,12 @@ def test_bus_republishing_reaches_a_subscriber_in_order(run):
 
     sub = session.declare_subscriber("geomav/**", on_sample)
     try:
-        result = geomav("replay", str(out), "--bus", "--rate", "20", "--connect", endpoint(port),
+        result = geomav("play", str(out), "--rate", "20", "--connect", endpoint(port),
                         "--listen", endpoint(0), "--wait-subscriber", "10")
         assert result.returncode == 0, result.stderr
-        assert done.wait(10)
+        assert done.wait(10), f"the subscriber got {len(got)} of {len(expected)} messages in 10 s"
         assert got == expected
-        votes = geomav("replay", str(out), "--bus", "--rate", "50", "--kind", "vote", "--connect", endpoint(port),
+        votes = geomav("play", str(out), "--rate", "50", "--kind", "vote", "--connect", endpoint(port),
                        "--listen", endpoint(0), "--wait-subscriber", "10")
         assert votes.returncode == 0 and f"republished {sum(k.split('/')[2] == 'vote' for k in expected)}" in votes.stdout
     finally:
@@ -212,7 +219,7 @@ def test_a_truncated_recording_is_read_up_to_where_it_is_valid(run, tmp_path):
         result = geomav("info", str(cut), "--json")
         assert result.returncode == 0 and "truncated" in result.stderr and "lost" in result.stderr
         assert json.loads(result.stdout)["messages"] <= full
-    assert geomav("replay", str(cut)).returncode == 0  # what is left still audits
+    assert geomav("audit", str(cut)).returncode == 0  # what is left still audits
 
 
 def test_a_killed_agents_file_is_read_with_a_warning(run, tmp_path):
@@ -232,22 +239,54 @@ def test_a_killed_agents_file_is_read_with_a_warning(run, tmp_path):
 
 
 @pytest.mark.parametrize("content", [b"not an mcap file at all", b""])
-def test_not_mcap_exits_2(tmp_path, content):
+def test_not_mcap_exits_2(tmp_path, capsys, content):
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(content)
-    for command in ("info", "replay", "plot"):
-        result = geomav(command, str(bad))
-        assert result.returncode == 2 and "not an MCAP file" in result.stderr and "Traceback" not in result.stderr
+    for command in ("info", "audit", "whatif", "play", "plot"):
+        code, _, err = cli(capsys, command, bad)
+        assert code == 2 and err.strip() == f"geomav: error: {bad} is not an MCAP file"
 
 
-def test_mcap_that_is_not_a_geomav_recording_exits_2(tmp_path):
+def test_mcap_that_is_not_a_geomav_recording_exits_2(tmp_path, capsys):
     other = tmp_path / "other.mcap"
     rec = recording.Recorder(other)
     rec.close()
-    result = geomav("info", str(other))
-    assert result.returncode == 2 and "not a geomav recording" in result.stderr
+    code, _, err = cli(capsys, "info", other)
+    assert code == 2 and "not a geomav recording" in err
 
 
-def test_missing_file_exits_2():
-    result = geomav("replay", "/nonexistent/run.mcap")
-    assert result.returncode == 2 and "cannot read" in result.stderr
+def test_missing_file_exits_2_and_json_still_gives_one_object(capsys):
+    code, out, err = cli(capsys, "audit", "/nonexistent/run.mcap", "--json")
+    assert code == 2 and "cannot read" in err
+    assert json.loads(out) == {"kind": "error", "version": 1, "exit_code": 2,
+                               "error": "cannot read /nonexistent/run.mcap: No such file or directory"}
+
+
+def test_foreign_records_versions_are_named(tmp_path, capsys):
+    future = tmp_path / "future.mcap"
+    contents = recording.read(RECORDINGS / "golden-v3.mcap")
+    rec = recording.Recorder(future)
+    rec.metadata(recording.RUN_METADATA, {**contents.metadata[recording.RUN_METADATA], "records_version": "99"})
+    rec.close()
+    code, _, err = cli(capsys, "info", future)
+    assert code == 2 and "records of version 99" in err and "versions 1 to 3" in err
+
+
+def test_every_json_output_has_a_kind_a_version_and_validates_against_its_schema(run, capsys):
+    import jsonschema
+
+    out, summary = run
+    outputs = {"run": summary}
+    for kind, args in (("info", ["info", out]), ("audit", ["audit", out]), ("whatif", ["whatif", out, "--loss", "0.3"]),
+                       ("model", ["model", "--n", "5", "--p", "0.1,0.2,0.3"]), ("error", ["info", "/nonexistent"])):
+        _, text, _ = cli(capsys, *args, "--json")
+        outputs[kind] = json.loads(text)
+    for kind, document in outputs.items():
+        code, text, _ = cli(capsys, "schema", kind)
+        schema = json.loads(text)
+        assert code == 0 and schema["$schema"] == "https://json-schema.org/draft/2020-12/schema"
+        jsonschema.Draft202012Validator(schema).validate(document)
+        assert document["kind"] == kind and document["version"] == 1
+        with pytest.raises(jsonschema.ValidationError):  # the schema holds: a wrong kind does not pass
+            jsonschema.Draft202012Validator(schema).validate({**document, "kind": "something else"})
+    assert outputs["model"]["p"] == [0.1, 0.2, 0.3] and outputs["model"]["paper"] is None

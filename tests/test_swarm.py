@@ -2,33 +2,33 @@
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
-import time
 from collections import Counter
 from pathlib import Path
 
+import msgspec
 import pytest
+from conftest import agents_of, cli, geomav, wait_for
 
-from geomav.analysis.history import load
-from geomav.analysis.results import summarize
+import geomav as api
 from geomav.bus import recording
+from geomav.mission import AgentSetup, Mission, RunParams, save_mission
+from geomav.worldgen.frame import to_geo
+
+pytestmark = pytest.mark.skipif(shutil.which("pgrep") is None, reason="needs pgrep to find the agent processes")
 
 
 def swarm(tmp_path: Path, *args: str, timeout: float = 120) -> tuple[subprocess.CompletedProcess, Path]:
     out = tmp_path / "run.mcap"
-    result = subprocess.run(
-        [sys.executable, "-m", "geomav.cli", "swarm", "--out", str(out), "--json", *args],
-        capture_output=True, text=True, timeout=timeout,
-    )
-    return result, out
+    return geomav("swarm", "--out", out, "--json", *args, timeout=timeout), out
 
 
-def agents_of(run: str) -> list[int]:
-    found = subprocess.run(["pgrep", "-f", "--", f"geomav.cli agent .*--run {run} "], capture_output=True,
-                           text=True).stdout.split()
-    return [int(p) for p in found]
+def spawn(tmp_path: Path, *args: str, **popen) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "geomav.cli", "swarm", "--out", str(tmp_path / "run.mcap"), *args],
+                            text=True, **popen)
 
 
 @pytest.mark.parametrize("algorithm", [1, 2, 3, 4])
@@ -37,11 +37,12 @@ def test_error_free_swarm_is_correct_and_recorded(tmp_path, algorithm):
                         "--algorithm", str(algorithm), "--seed", "11", "--run", f"e2e{algorithm}")
     assert result.returncode == 0, result.stderr
     summary = json.loads(result.stdout)
+    assert summary["kind"] == "run" and summary["version"] == 1 and summary["failure"] is None
     assert summary["algorithm"] == algorithm and summary["n"] == 5 and summary["recording"] == str(out)
     assert summary["success"] and summary["reached"] == 5
     for step in summary["steps"]:
         assert step["correct"] == 5 and step["agreement"] == 1.0
-    history = load(out)
+    history = api.load(out)
     assert history.warning is None
     # every sent message once per sender, numbered 1.. without gaps
     ids = Counter((s.message.sender, s.message.seq) for _, s in history.sent)
@@ -58,18 +59,18 @@ def test_error_free_swarm_is_correct_and_recorded(tmp_path, algorithm):
     assert all(d.share_end == d.vote_end == "complete" and len(d.votes) == 5 for d in decisions.values())
     per_sender = 3 if algorithm == 3 else 1
     assert all(len(d.points) == 5 * per_sender for d in decisions.values())
-    # positions for Foxglove's Map panel, one topic per MAV
+    # positions for Foxglove's Map panel, one topic per MAV: the start and one fix per step
     assert sorted(history.fixes) == list(range(5)) and all(len(f) == 3 for f in history.fixes.values())
-    assert [s.correct for s in summarize(history).steps] == [step["correct"] for step in summary["steps"]]
 
 
 def test_recording_is_one_self_contained_mcap(tmp_path):
-    result, out = swarm(tmp_path, "--n", "3", "--k", "2", "--run", "selfcontained")
+    result, out = swarm(tmp_path, "--n", "3", "--k", "2", "--run", "selfcontained", "--loss", "0.1")
     assert result.returncode == 0, result.stderr
     contents = recording.read(out)
     assert contents.warning is None
-    meta = recording.run_metadata(contents, out)
-    assert json.loads(meta["run"]) == "selfcontained" and json.loads(meta["n"]) == 3
+    meta = {k: json.loads(v) for k, v in recording.run_metadata(contents, out).items()}
+    assert meta["run"] == "selfcontained" and meta["records_version"] == 3 and meta["outcome"] == "completed"
+    assert meta["algorithm"]["number"] == 2 and meta["faults"]["link"] == {"loss": 0.1} and meta["seed"] == 1
     assert recording.WORLD_ATTACHMENT in contents.attachments
     schemas = {r.topic: r.schema for r in contents.records}
     assert schemas["/geomav/sent"] == "geomav.Sent" and schemas["/mav/0/fix"] == "foxglove.LocationFix"
@@ -77,99 +78,87 @@ def test_recording_is_one_self_contained_mcap(tmp_path):
 
 
 def test_killed_agent_leaves_a_readable_recording(tmp_path):
-    run = f"kill{os.getpid()}"
-    out = tmp_path / "run.mcap"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "geomav.cli", "swarm", "--n", "4", "--k", "80", "--run", run, "--out", str(out),
-         "--json", "--deadline", "1"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )
-    part = tmp_path / ".run.parts" / "mav2.mcap"
-    end = time.monotonic() + 60
-    while time.monotonic() < end and (not part.exists() or part.stat().st_size < 5_000):
-        time.sleep(0.1)
-    victims = [p for p in agents_of(run) if "--id 2 " in Path(f"/proc/{p}/cmdline").read_text().replace("\0", " ")]
-    assert victims
+    proc = spawn(tmp_path, "--n", "4", "--k", "80", "--json", "--deadline", "1",
+                 stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    work = tmp_path / ".run.parts"
+    part = work / "mav2.mcap"
+    wait_for(lambda: part.exists() and part.stat().st_size >= 5_000, 60, "agent 2 to record a few steps")
+    victims = [p for p in agents_of(work) if Path(f"/proc/{p}/cmdline").read_text().endswith("--id\0002\0")]
+    assert victims, "agent 2's process"
     os.kill(victims[0], signal.SIGKILL)
-    _, stderr = proc.communicate(timeout=120)
+    stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 1 and "agent(s) failed" in stderr
-    history = load(out)
+    assert "agent(s) failed" in json.loads(stdout)["failure"]  # the result is printed all the same
+    history = api.load(tmp_path / "run.mcap")
     survivors = {d.agent for _, d in history.decisions if d.step == 79}
     assert survivors == {0, 1, 3}  # the others went on without agent 2
-    assert agents_of(run) == []
+    assert agents_of(work) == []
 
 
 def test_ctrl_c_stops_every_agent_and_leaves_a_readable_recording(tmp_path):
-    run = f"sigint{os.getpid()}"
-    out = tmp_path / "run.mcap"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "geomav.cli", "swarm", "--n", "4", "--k", "60", "--run", run, "--out", str(out), "--json"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )
-    part = tmp_path / ".run.parts" / "mav0.mcap"
-    end = time.monotonic() + 60
-    while time.monotonic() < end and (not part.exists() or part.stat().st_size < 20_000):
-        time.sleep(0.1)
+    proc = spawn(tmp_path, "--n", "4", "--k", "60", "--json", stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    work = tmp_path / ".run.parts"
+    part = work / "mav0.mcap"
+    wait_for(lambda: part.exists() and part.stat().st_size >= 20_000, 60, "agent 0 to record a few steps")
     proc.send_signal(signal.SIGINT)
     _, stderr = proc.communicate(timeout=60)
     assert proc.returncode != 0 and "interrupted" in stderr
-    history = load(out)
+    history = api.load(tmp_path / "run.mcap")
     assert history.decisions and {e.event for _, e in history.lifecycle} >= {"started", "ready", "interrupted"}
-    assert agents_of(run) == []
+    assert history.outcome == "interrupted"
+    assert agents_of(work) == []
 
 
 def test_startup_timeout_is_a_clear_failure(tmp_path):
     # an agent alone cannot see its 2 peers: it gives up at the startup timeout, cleanly
-    world = tmp_path / "w.json"
-    subprocess.run([sys.executable, "-m", "geomav.cli", "world", "--n", "3", "--k", "2", "-o", str(world)], check=True)
-    result = subprocess.run(
-        [sys.executable, "-m", "geomav.cli", "agent", "--world", str(world), "--id", "0", "--run", "lonely",
-         "--startup-timeout", "1", "--record", str(tmp_path / "a.mcap"), "--listen", "tcp/127.0.0.1:0"],
-        capture_output=True, text=True, timeout=30,
-    )
+    world = api.generate(1, 3, 2, api.default_indicators(2))
+    params = RunParams("lonely", 1, api.algorithm(2, world.m), startup_timeout=1)
+    setups = [AgentSetup(["tcp/127.0.0.1:0"], [], str(tmp_path / f"a{u}.mcap")) for u in range(3)]
+    save_mission(Mission(world, params, setups), tmp_path / "mission.json")
+    result = geomav("agent", "--mission", tmp_path / "mission.json", "--id", "0", timeout=30)
     assert result.returncode == 3 and "2 of 3 agents not present" in result.stderr
-    contents = recording.read(tmp_path / "a.mcap")
+    contents = recording.read(tmp_path / "a0.mcap")
     assert contents.warning is None and contents.records
 
 
+@pytest.mark.skipif(sys.platform != "linux", reason="agents die with their spawner through Linux's PR_SET_PDEATHSIG")
 def test_agents_die_with_a_killed_spawner(tmp_path):
-    run = f"orphan{os.getpid()}"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "geomav.cli", "swarm", "--n", "3", "--k", "80", "--run", run, "--out",
-         str(tmp_path / "run.mcap"), "--json"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )
-    end = time.monotonic() + 30
-    while time.monotonic() < end and len(agents_of(run)) < 3:
-        time.sleep(0.1)
-    assert len(agents_of(run)) == 3
+    proc = spawn(tmp_path, "--n", "3", "--k", "80", "--json", stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    work = tmp_path / ".run.parts"
+    wait_for(lambda: len(agents_of(work)) == 3, 30, "3 agent processes")
     proc.kill()
     proc.wait()
-    end = time.monotonic() + 15
-    while time.monotonic() < end and agents_of(run):
-        time.sleep(0.1)
-    assert agents_of(run) == []
+    wait_for(lambda: agents_of(work) == [], 15, "the agents of the killed spawner to exit")
 
 
 def test_result_table_is_printed_whole_through_a_pipe(tmp_path):
     out = tmp_path / "piped.mcap"
-    result = subprocess.run([sys.executable, "-m", "geomav.cli", "swarm", "--n", "3", "--k", "2", "--out", str(out)],
-                            capture_output=True, text=True, timeout=120)
+    result = geomav("swarm", "--n", "3", "--k", "2", "--out", out)
     assert result.returncode == 0, result.stderr
     header = next(line for line in result.stdout.splitlines() if "true waypoint" in line)
     for word in ("step", "adopted", "correct", "agree", "sent", "recv", "deliv", "drop", "late", "dup"):
         assert word in header
-    summary = summarize(load(out))
-    assert f"{summary.steps[0].true_lat:.5f},{summary.steps[0].true_lon:.5f}" in result.stdout
+    world = api.load(out).world
+    lat, lon = to_geo(world.origin, world.waypoints[1])
+    assert f"{lat:.5f},{lon:.5f}" in result.stdout
     assert "…" not in result.stdout and "\x1b[" not in result.stdout
 
 
 @pytest.mark.parametrize("target", ["/proc/nope.mcap", "/root", "{tmp}/file/run.mcap"])
 def test_unwritable_out_is_an_input_error_before_anything_starts(tmp_path, capsys, target):
-    from geomav.cli import main
-
     (tmp_path / "file").write_text("a file, not a folder")
     out = target.format(tmp=tmp_path)
-    assert main(["swarm", "--n", "3", "--k", "2", "--out", out, "--run", "unwritable"]) == 2
-    err = capsys.readouterr().err.strip()
-    assert err.startswith("geomav: error: cannot ") and out in err and len(err.splitlines()) == 1
-    assert agents_of("unwritable") == [] and not list(tmp_path.glob(".*.parts"))
+    code, _, err = cli(capsys, "swarm", "--n", "3", "--k", "2", "--out", out, "--run", "unwritable")
+    assert code == 2 and err.strip().startswith("geomav: error: cannot ") and out in err
+    assert len(err.strip().splitlines()) == 1 and not list(tmp_path.glob(".*.parts"))
+
+
+def test_the_api_flies_a_swarm_and_audits_it(tmp_path):
+    world = api.generate(3, 4, 3, api.default_indicators(3, p=0.0, q=1.0))
+    params = RunParams("api", 3, api.algorithm(4, world.m), api.Faults(api.Link(loss=0.2)), deadline=0.5)
+    result = api.run_swarm(world, params, tmp_path / "api.mcap")
+    assert result.failure is None and result.run == "api" and len(result.steps) == 2
+    history = api.load(tmp_path / "api.mcap")
+    assert history.params == params and msgspec.to_builtins(history.params.faults) == msgspec.to_builtins(params.faults)
+    report = api.audit(history)
+    assert report.ok and report.decisions == 8 == report.reproduced

@@ -8,14 +8,20 @@ import sys
 
 import pytest
 
-from geomav.core.algorithms import Algorithm
-from geomav.sim.engine import fly
+import geomav
 from geomav.analysis.history import load
 from geomav.analysis.stats import Z99, wilson
 from geomav.analysis.theory import (
-    binomial_pmf, chernoff_reply_bound, circle_right, exact_error, mav_share, paper_error, propose_threshold,
+    binomial_pmf,
+    chernoff_reply_bound,
+    circle_right,
+    exact_error,
+    mav_share,
+    paper_error,
+    propose_threshold,
 )
-from geomav.bus.links import Faults, Link
+from geomav.core.algorithms import Algorithm
+from geomav.sim.engine import fly
 from geomav.worldgen import default_indicators, generate
 from geomav.worldgen.frame import to_local
 
@@ -120,8 +126,7 @@ def test_engine_and_process_swarm_make_the_same_decisions(tmp_path, loss):
     assert result.returncode == 0, result.stderr
     history = load(out)
     world = history.world
-    faults = Faults(Link(loss=float(loss))) if float(loss) else None
-    mission = fly(world, Algorithm(2, threshold=1), 21, faults)
+    mission = geomav.fly(world, geomav.algorithm(2, world.m), 21, geomav.Faults(geomav.Link(loss=float(loss))))
     swarm = {(d.agent, d.step): d.adopted for _, d in history.decisions}
     assert all(d.share_end == "complete" or float(loss) for _, d in history.decisions)
     for step in mission.steps:

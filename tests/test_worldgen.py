@@ -1,15 +1,21 @@
 import math
-import subprocess
-import sys
 
 import msgspec
 import numpy as np
 import pytest
+from conftest import cli
 
 from geomav.core.recognition import on_course, sense, sense_swarm
-from geomav.worldgen import LAYOUTS, WorldError, default_indicators, generate, load_world, save_world
+from geomav.worldgen import (
+    LAYOUTS,
+    WorldError,
+    default_indicators,
+    generate,
+    load_world,
+    portable,
+    save_world,
+)
 from geomav.worldgen.frame import to_geo, to_local
-from geomav.worldgen import portable
 from geomav.worldgen.model import decode_world
 
 
@@ -137,33 +143,32 @@ def test_portable_cos_sin_are_accurate():
     assert np.max(np.abs(sin - [math.sin(a) for a in angles])) < 4e-16
     assert portable.unit(0.0) == (1.0, 0.0) and portable.unit(math.pi / 2) == pytest.approx((0.0, 1.0), abs=1e-16)
 
-def _geomav(*args, timeout=60):
-    return subprocess.run([sys.executable, "-m", "geomav.cli", *args], capture_output=True, text=True, timeout=timeout)
-
 
 @pytest.mark.parametrize("args", [
     ["world", "--n", "2"], ["world", "--k", "1"], ["world", "--m", "0"], ["world", "--p", "1.2"],
     ["world", "--decoys", "spiral"], ["world", "--bogus"], ["swarm", "--world", "/nonexistent.json"],
     ["swarm", "--algorithm", "7"], ["swarm", "--deadline", "-1"], ["swarm", "--q", "2"],
     ["swarm", "--zenoh-config", "/nonexistent.json5"], ["model", "--m", "2", "--p", "0.1,0.2,0.3"],
-    ["montecarlo", "--n", "2"], ["sweep", "--loss", "1.5"], ["replay", "/nonexistent.mcap"],
+    ["montecarlo", "--n", "2"], ["sweep", "--loss", "1.5"], ["audit", "/nonexistent.mcap"],
+    ["agent", "--mission", "/nonexistent.json", "--id", "0"], ["swarm", "--algorithm", "no_such_module:rule"],
+    ["swarm", "--algorithm", "json:no_such_function"], ["swarm", "--run", "a/b"], ["whatif"],
 ])
-def test_cli_bad_input_exits_2_with_one_line(args):
-    result = _geomav(*args)
-    assert result.returncode == 2
-    assert len(result.stderr.strip().splitlines()) == 1 and "Traceback" not in result.stderr
+def test_cli_bad_input_exits_2_with_one_line(capsys, args):
+    code, _, err = cli(capsys, *args)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and err.startswith("geomav: error: ")
 
 
-def test_cli_malformed_world_file(tmp_path):
+def test_cli_malformed_world_file(tmp_path, capsys):
     bad = tmp_path / "bad.json"
     bad.write_text('{"seed": 1}')
-    result = _geomav("swarm", "--world", str(bad))
-    assert result.returncode == 2 and "malformed world" in result.stderr
+    code, _, err = cli(capsys, "swarm", "--world", bad)
+    assert code == 2 and "malformed world" in err
 
 
-def test_cli_world_writes_a_loadable_file(tmp_path):
+def test_cli_world_writes_a_loadable_file(tmp_path, capsys):
     out = tmp_path / "w.json"
-    result = _geomav("world", "--seed", "3", "--mavs", "6", "--waypoints", "3", "--indicators", "2", "--decoys", "fig3", "-o", str(out))
-    assert result.returncode == 0
+    code, _, _ = cli(capsys, "world", "--seed", "3", "--mavs", "6", "--waypoints", "3", "--indicators", "2",
+                     "--decoys", "fig3", "-o", out)
+    assert code == 0
     world = load_world(out)
     assert (world.n, world.k, world.m, world.layout) == (6, 3, 2, "fig3")

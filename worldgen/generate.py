@@ -7,7 +7,16 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from geomav.worldgen.model import Circle, Indicator, Place, Step, Vec, World, WorldError, validate
+from geomav.worldgen.model import (
+    Circle,
+    Indicator,
+    Place,
+    Step,
+    Vec,
+    World,
+    WorldError,
+    validate,
+)
 from geomav.worldgen.portable import cos_sin, unit
 
 LAYOUTS = ("coherent", "fig3", "scattered")

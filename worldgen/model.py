@@ -7,12 +7,14 @@ from pathlib import Path
 
 import msgspec
 
+from geomav.errors import InputError
+
 WORLD_VERSION = 1
 
 Vec = tuple[float, float]
 
 
-class WorldError(ValueError):
+class WorldError(InputError):
     """A world that cannot be built, read or trusted; its message is one line for the user."""
 
 
@@ -138,8 +140,12 @@ def validate(world: World) -> World:
     return world
 
 
+def encode_world(world: World) -> bytes:
+    return msgspec.json.format(msgspec.json.encode(world)) + b"\n"
+
+
 def save_world(world: World, path: str | Path) -> None:
-    Path(path).write_bytes(msgspec.json.format(msgspec.json.encode(world)) + b"\n")
+    Path(path).write_bytes(encode_world(world))
 
 
 def decode_world(data: bytes | str) -> World:

@@ -15,14 +15,17 @@ from __future__ import annotations
 
 import math
 from collections import defaultdict
+from typing import Any
 
 import msgspec
 
-from geomav.core.algorithms import Decision
 from geomav.analysis.history import History
-from geomav.core.protocol import adoption_of, decision_of
 from geomav.bus.messages import Estimate, Message, RefPoint, Vote
-from geomav.bus.records import Decision as DecisionRecord, MsgId
+from geomav.bus.records import Decision as DecisionRecord
+from geomav.bus.records import MsgId
+from geomav.core.algorithms import Decision
+from geomav.core.protocol import adoption_of, decision_of
+from geomav.output import Output
 from geomav.worldgen import Clues, Vec
 from geomav.worldgen.frame import to_local
 
@@ -35,19 +38,19 @@ class Finding(msgspec.Struct, frozen=True):
     agent: int
     step: int
     what: str
-    recorded: object
-    recomputed: object
+    recorded: Any
+    recomputed: Any
 
 
-class AuditReport(msgspec.Struct, frozen=True):
+class AuditReport(Output, frozen=True, tag="audit"):
+    """What `geomav audit --json` prints; ok when every decision reproduced."""
+
     decisions: int
     reproduced: int
     findings: list[Finding]
+    ok: bool
     tolerance_m: float = TOLERANCE_M
-
-    @property
-    def ok(self) -> bool:
-        return not self.findings
+    wall_s: float | None = None
 
 
 def holdings(history: History) -> dict[int, dict[MsgId, Message]]:
@@ -124,4 +127,4 @@ def audit(history: History) -> AuditReport:
             differences.append(("adopted support", d.adopted_support, adoption.support))
         findings += [Finding(d.agent, d.step, what, was, now) for what, was, now in differences]
         reproduced += not differences
-    return AuditReport(len(history.decisions), reproduced, findings)
+    return AuditReport(len(history.decisions), reproduced, findings, not findings)

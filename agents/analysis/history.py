@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from collections import defaultdict
 from pathlib import Path
 
@@ -10,14 +9,18 @@ import msgspec
 
 from geomav.bus import recording
 from geomav.bus.messages import SCHEMA_VERSION
-from geomav.bus.records import RECORDS_VERSION, Decision, Lifecycle, LocationFix, Received, Sent
-from geomav.worldgen import World, WorldError
+from geomav.bus.records import Decision, Lifecycle, LocationFix, Received, Sent
+from geomav.mission import RunParams, recorded
+from geomav.worldgen import Vec, World, WorldError
+from geomav.worldgen.frame import to_local
 from geomav.worldgen.model import decode_world
 
 
 class History(msgspec.Struct):
     path: str
-    params: dict[str, object]
+    params: RunParams
+    outcome: str
+    records_version: int
     world: World
     sent: list[tuple[int, Sent]]
     received: list[tuple[int, Received]]
@@ -28,25 +31,32 @@ class History(msgspec.Struct):
     provenance: dict[str, str]
     warning: str | None = None
 
+    def adopted(self) -> dict[int, dict[int, Vec | None]]:
+        """Per step, per agent that recorded it, the waypoint adopted (local frame; None: none)."""
+        out: dict[int, dict[int, Vec | None]] = defaultdict(dict)
+        for _, d in self.decisions:
+            out[d.step][d.agent] = None if d.adopted is None else to_local(self.world.origin, tuple(d.adopted))
+        return out
+
+    def correct(self) -> dict[int, set[int]]:
+        """Per step, the agents whose adopted waypoint is the true one."""
+        return {step: {a for a, p in chosen.items() if self.world.is_waypoint(step, p)}
+                for step, chosen in self.adopted().items()}
+
 
 def load(path: str | Path) -> History:
-    """Read a geomav recording; RecordingError (one line) if it is not one."""
+    """Read a geomav recording of any records version; RecordingError (one line) if it is not one."""
     contents = recording.read(path)
-    meta = recording.run_metadata(contents, path)
+    run = recorded(recording.run_metadata(contents, path), path)
     world_json = contents.attachments.get(recording.WORLD_ATTACHMENT)
     if world_json is None:
         raise recording.RecordingError(f"{path} holds no {recording.WORLD_ATTACHMENT} attachment")
     try:
         world = decode_world(world_json)
-        params = {k: json.loads(v) for k, v in meta.items()}
-    except (WorldError, ValueError) as exc:
-        raise recording.RecordingError(f"{path}: bad run description: {exc}") from None
-    records_version = params.get("records_version", 1)  # version 1 did not write it
-    if records_version not in range(1, RECORDS_VERSION + 1):
-        raise recording.RecordingError(
-            f"{path} holds records of version {records_version!r}; this geomav reads versions 1 to {RECORDS_VERSION}")
-    out = History(str(path), params, world, [], [], [], [], defaultdict(list), defaultdict(int),
-                  contents.metadata.get(recording.PROVENANCE_METADATA, {}), contents.warning)
+    except WorldError as exc:
+        raise recording.RecordingError(f"{path}: bad world: {exc}") from None
+    out = History(str(path), run.params, run.outcome, run.records_version, world, [], [], [], [], defaultdict(list),
+                  defaultdict(int), contents.metadata.get(recording.PROVENANCE_METADATA, {}), contents.warning)
     lists: dict[type, list] = {Sent: out.sent, Received: out.received, Decision: out.decisions, Lifecycle: out.lifecycle}
     for raw in contents.records:
         out.topics[raw.topic] += 1

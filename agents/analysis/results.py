@@ -7,10 +7,13 @@ from collections import Counter, defaultdict
 
 import msgspec
 
-from geomav.core.geometry import largest_cluster
 from geomav.analysis.history import History
-from geomav.worldgen import Vec
-from geomav.worldgen.frame import to_geo, to_local
+from geomav.bus.links import Faults
+from geomav.core.geometry import largest_cluster
+from geomav.mission import RunParams
+from geomav.output import Output
+from geomav.worldgen import Vec, World
+from geomav.worldgen.frame import to_geo
 
 
 class Choice(msgspec.Struct, frozen=True):
@@ -41,9 +44,11 @@ class StepResult(msgspec.Struct, frozen=True):
     bytes_sent: int
 
 
-class RunResult(msgspec.Struct, frozen=True):
+class RunResult(Output, frozen=True, tag="run"):
+    """What `geomav swarm --json` prints; failure says why the run itself failed, if it did."""
+
     run: str
-    algorithm: int
+    algorithm: int | str
     n: int
     m: int
     k: int
@@ -55,17 +60,19 @@ class RunResult(msgspec.Struct, frozen=True):
     success: bool
     messages: int
     agents_finished: int
-    faults: dict[str, object]
+    faults: Faults
     wall_s: float | None = None
     warning: str | None = None
+    failure: str | None = None
 
 
-def _label(point: Vec | None, truth: Vec, decoy: Vec | None, tolerance: float) -> str:
+def _label(world: World, step: int, point: Vec | None) -> str:
     if point is None:
         return "none"
-    if math.dist(point, truth) <= tolerance:
+    if world.is_waypoint(step, point):
         return "true"
-    if decoy is not None and math.dist(point, decoy) <= tolerance:
+    decoy = world.steps[step - 1].decoy_circle
+    if decoy is not None and math.dist(point, decoy.along(world.steps[step - 1].v)) <= world.tolerance:
         return "decoy"
     return "other"
 
@@ -84,11 +91,9 @@ def groups(chosen: dict[int, Vec | None], tolerance: float) -> list[tuple[Vec | 
 
 def summarize(history: History, wall_s: float | None = None) -> RunResult:
     world, origin = history.world, history.world.origin
-    tol = world.tolerance
-    adopted: dict[int, dict[int, Vec | None]] = defaultdict(dict)
+    adopted, correct = history.adopted(), history.correct()
     tied, deadlines = Counter(), Counter()
     for _, d in history.decisions:
-        adopted[d.step][d.agent] = None if d.adopted is None else to_local(origin, d.adopted)
         tied[d.step] += d.tied
         deadlines[d.step] += (d.share_end == "deadline") + (d.vote_end == "deadline")
     sent, bytes_sent = Counter(), Counter()
@@ -101,21 +106,17 @@ def summarize(history: History, wall_s: float | None = None) -> RunResult:
             fates[r.fate][r.message.step] += 1
     steps = []
     on_course = set(range(world.n))
-    for step in world.steps:
-        i = step.index
-        truth = world.waypoints[i]
-        decoy = None if step.decoy_circle is None else step.decoy_circle.along(step.v)
+    for i in (step.index for step in world.steps):
         chosen = adopted.get(i, {})
-        correct = {a for a, p in chosen.items() if _label(p, truth, decoy, tol) == "true"}
-        on_course &= correct
+        on_course &= correct.get(i, set())
         choices = []
-        for point, agents in groups(chosen, tol):
+        for point, agents in groups(chosen, world.tolerance):
             lat, lon = (None, None) if point is None else to_geo(origin, point)
-            choices.append(Choice(_label(point, truth, decoy, tol), len(agents), lat, lon))
-        lat, lon = to_geo(origin, truth)
+            choices.append(Choice(_label(world, i, point), len(agents), lat, lon))
+        lat, lon = to_geo(origin, world.waypoints[i])
         decided = max((c.agents for c in choices if c.label != "none"), default=0)
         steps.append(StepResult(
-            step=i, true_lat=lat, true_lon=lon, correct=len(correct),
+            step=i, true_lat=lat, true_lon=lon, correct=len(correct.get(i, ())),
             agreement=decided / len(chosen) if chosen else 0.0, choices=choices, tied=tied[i],
             deadlines=deadlines[i], sent=sent[i], received=sum(f[i] for f in fates.values()),
             delivered=fates["delivered"][i], dropped=fates["dropped"][i], late=fates["late"][i],
@@ -124,8 +125,24 @@ def summarize(history: History, wall_s: float | None = None) -> RunResult:
     finished = sum(1 for _, e in history.lifecycle if e.event == "finished")
     p = history.params
     return RunResult(
-        run=str(p.get("run")), algorithm=int(p.get("algorithm", 0)), n=world.n, m=world.m, k=world.k,
-        seed=int(p.get("seed", 0)), layout=world.layout, recording=history.path, steps=steps,
-        reached=len(on_course), success=len(on_course) > world.n / 2, messages=sum(history.topics.values()),
-        agents_finished=finished, faults=dict(p.get("faults") or {}), wall_s=wall_s, warning=history.warning,
+        run=p.run, algorithm=p.algorithm.label, n=world.n, m=world.m, k=world.k, seed=p.seed, layout=world.layout,
+        recording=history.path, steps=steps, reached=len(on_course), success=len(on_course) > world.n / 2,
+        messages=sum(history.topics.values()), agents_finished=finished, faults=p.faults, wall_s=wall_s,
+        warning=history.warning,
     )
+
+
+class Info(RunResult, kw_only=True, frozen=True, tag="info"):
+    """What `geomav info --json` prints: the run's result, and what the recording says of itself."""
+
+    params: RunParams
+    outcome: str
+    records_version: int
+    topics: dict[str, int]
+    provenance: dict[str, str]
+
+
+def info(history: History) -> Info:
+    result = msgspec.structs.asdict(summarize(history))
+    return Info(**result, params=history.params, outcome=history.outcome, records_version=history.records_version,
+                topics=history.topics, provenance=history.provenance)

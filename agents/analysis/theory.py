@@ -24,6 +24,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from geomav.core.algorithms import default_threshold
+from geomav.output import Output
+
 
 def binomial_pmf(n: int, p: float) -> np.ndarray:
     """P[X = k], k = 0..n, for X ~ B(n, p), in log space."""
@@ -133,14 +136,15 @@ def _points(draws: Sequence[tuple[int, float, float]]) -> np.ndarray:
 
 
 def exact_error(algorithm: int, n: int, ps: Sequence[float], qs: Sequence[float] | float = 1.0,
-                threshold: int = 0, indicator: int = 0, subset: Sequence[int] | None = None) -> float:
+                threshold: int | None = None, indicator: int = 0, subset: Sequence[int] | None = None) -> float:
     """P[the swarm adopts a wrong waypoint (or none)] at one step, every MAV on course and every
     message delivered, under the rules as implemented (see the module docstring)."""
     qs = [qs] * len(ps) if isinstance(qs, (int, float)) else list(qs)
+    t = default_threshold(len(ps)) if threshold is None else threshold
     if algorithm == 1:
         draws = [(n, qs[indicator] * (1 - ps[indicator]), qs[indicator] * ps[indicator])]
     elif algorithm in (2, 4):
-        a, b = mav_share(ps, qs, threshold if algorithm == 4 else 0)
+        a, b = mav_share(ps, qs, t if algorithm == 4 else 0)
         draws = [(n, a, b)]
     elif algorithm == 3:
         chosen = range(len(ps)) if subset is None else subset
@@ -150,3 +154,28 @@ def exact_error(algorithm: int, n: int, ps: Sequence[float], qs: Sequence[float]
     dist = _points(draws)
     c, w = np.meshgrid(np.arange(dist.shape[0]), np.arange(dist.shape[1]), indexing="ij")
     return float(min(1.0, (dist * (1.0 - circle_right(c, w))).sum()))  # summed directly: tiny errors stay exact
+
+
+class ModelResult(Output, frozen=True, tag="model"):
+    """What `geomav model --json` prints: one step's error probability by the paper's equations
+    (homogeneous p only) and by the exact model, and the threshold Eq. 5 proposes."""
+
+    algorithm: int
+    n: int
+    m: int
+    p: float | list[float]
+    q: float
+    t: int
+    paper: float | None
+    exact: float
+    proposed_t: int | None
+
+
+def model(algorithm: int, n: int, ps: Sequence[float], q: float, threshold: int | None = None) -> ModelResult:
+    t = default_threshold(len(ps)) if threshold is None else threshold
+    homogeneous = len(set(ps)) == 1
+    return ModelResult(
+        algorithm, n, len(ps), ps[0] if homogeneous else list(ps), q, t,
+        paper_error(algorithm, n, len(ps), ps[0]) if homogeneous else None,
+        exact_error(algorithm, n, ps, q, threshold=t), propose_threshold(len(ps), q),
+    )

@@ -1,52 +1,34 @@
-"""The paper's four decisional algorithms (section 4) as pure functions.
+"""The paper's four decisional algorithms (section 4) as pure functions, and the plug-in point.
 
 They differ in what each MAV queries and shares; all then decide the same way: the circle with the
-most support among the shared points, and the waypoint p = c + R v on it.
+most support among the shared points, and the waypoint p = c + R v on it. A sharing rule is a
+function (mav, replies, sigma) -> Share; the four built-in ones are registered by number, and a
+researcher's own rule ("more sophisticated majority strategies", the paper's conclusion) is named
+"module:function" and runs wherever the built-in ones do: the swarm, the engine, the what-if.
 """
 
 from __future__ import annotations
 
+import functools
+import importlib
 import math
-from collections.abc import Sequence
+import os
+import sys
+from collections.abc import Callable, Sequence
 
 import msgspec
 
 from geomav.core.geometry import Fit, best_circle, inlier_tolerance, largest_cluster
 from geomav.core.recognition import Reply
+from geomav.errors import InputError
 from geomav.worldgen import Circle, Vec
 
 NAMES = {1: "single indicator", 2: "hierarchical", 3: "flat", 4: "threshold"}
 
 
-class Algorithm(msgspec.Struct, frozen=True):
-    """Which algorithm, with its parameters.
-
-    indicator: the one indicator of algorithm 1. threshold: algorithm 4's t (a MAV with more than
-    t replies votes). members, indicators: algorithm 3's N' and I' (None: all).
-    """
-
-    number: int = 2
-    indicator: int = 0
-    threshold: int = 1
-    members: tuple[int, ...] | None = None
-    indicators: tuple[int, ...] | None = None
-
-    @property
-    def name(self) -> str:
-        return NAMES[self.number]
-
-    def check(self, n: int, m: int) -> "Algorithm":
-        """Raise ValueError (one line) if the parameters do not fit a swarm of n MAVs with m indicators."""
-        if self.number not in NAMES:
-            raise ValueError(f"unknown algorithm {self.number} (choose 1, 2, 3 or 4)")
-        if not 0 <= self.indicator < m:
-            raise ValueError(f"--indicator must be in 0..{m - 1}, got {self.indicator}")
-        if self.threshold < 0:
-            raise ValueError(f"--threshold must be >= 0, got {self.threshold}")
-        for name, values, bound in (("MAV", self.members, n), ("indicator", self.indicators, m)):
-            if values is not None and (not values or any(not 0 <= x < bound for x in values)):
-                raise ValueError(f"algorithm 3's {name} subset must be non-empty ids in 0..{bound - 1}")
-        return self
+def default_threshold(m: int) -> int:
+    """Algorithm 4's t when none is given: a MAV with more than half its indicators' replies votes."""
+    return m // 2
 
 
 class Share(msgspec.Struct, frozen=True):
@@ -54,6 +36,76 @@ class Share(msgspec.Struct, frozen=True):
 
     points: list[Reply]
     reason: str = ""
+
+
+Rule = Callable[[int, Sequence[Reply], float], Share]  # (mav, its replies, GPS sigma) -> what it shares
+
+
+class Algorithm(msgspec.Struct, frozen=True):
+    """Which algorithm, with its parameters.
+
+    indicator: the one indicator of algorithm 1. threshold: algorithm 4's t (a MAV with more than
+    t replies votes). members, indicators: algorithm 3's N' and I' (None: all). rule: a plug-in
+    sharing rule "module:function" instead of a numbered one (its MAVs query every indicator).
+    """
+
+    number: int = 2
+    indicator: int = 0
+    threshold: int = 1
+    members: tuple[int, ...] | None = None
+    indicators: tuple[int, ...] | None = None
+    rule: str | None = None
+
+    @property
+    def label(self) -> int | str:
+        """The number, or the plug-in's "module:function"."""
+        return self.rule or self.number
+
+    @property
+    def name(self) -> str:
+        return self.rule or NAMES[self.number]
+
+    def check(self, n: int, m: int) -> "Algorithm":
+        """Raise InputError (one line) if the parameters do not fit n MAVs with m indicators."""
+        if self.rule is not None:
+            plug_in(self.rule)
+        elif self.number not in NAMES:
+            raise InputError(f"unknown algorithm {self.number} (choose 1, 2, 3 or 4, or module:function)")
+        if not 0 <= self.indicator < m:
+            raise InputError(f"--indicator must be in 0..{m - 1}, got {self.indicator}")
+        if self.threshold < 0:
+            raise InputError(f"--threshold must be >= 0, got {self.threshold}")
+        for name, values, bound in (("MAV", self.members, n), ("indicator", self.indicators, m)):
+            if values is not None and (not values or any(not 0 <= x < bound for x in values)):
+                raise InputError(f"algorithm 3's {name} subset must be non-empty ids in 0..{bound - 1}")
+        return self
+
+
+def algorithm(spec: int | str, m: int, threshold: int | None = None, **options: object) -> Algorithm:
+    """The algorithm a user names (1-4, or "module:function"), t defaulting to default_threshold(m)."""
+    t = default_threshold(m) if threshold is None else threshold
+    if isinstance(spec, str) and not spec.isdigit():
+        return Algorithm(0, threshold=t, rule=spec, **options)
+    return Algorithm(int(spec), threshold=t, **options)
+
+
+@functools.cache
+def plug_in(spec: str) -> Rule:
+    """The function a "module:function" spec names, found as `python -m` would find it (the working
+    directory first, where a researcher's rules are); InputError when it cannot be had."""
+    module_name, _, function = spec.partition(":")
+    if not module_name or not function:
+        raise InputError(f"a plug-in algorithm is module:function, got {spec!r}")
+    if os.getcwd() not in sys.path and "" not in sys.path:
+        sys.path.insert(0, os.getcwd())
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise InputError(f"cannot import {module_name} for algorithm {spec}: {exc}") from None
+    rule = getattr(module, function, None)
+    if not callable(rule):
+        raise InputError(f"{module_name} has no function {function} (algorithm {spec})")
+    return rule
 
 
 class Decision(msgspec.Struct, frozen=True):
@@ -71,9 +123,9 @@ class Decision(msgspec.Struct, frozen=True):
 
 
 def queried(alg: Algorithm, m: int) -> list[int]:
-    if alg.number == 1:
+    if alg.rule is None and alg.number == 1:
         return [alg.indicator]
-    if alg.number == 3 and alg.indicators is not None:
+    if alg.rule is None and alg.number == 3 and alg.indicators is not None:
         return sorted(alg.indicators)
     return list(range(m))
 
@@ -92,21 +144,44 @@ def own_majority(replies: Sequence[Reply], sigma: float) -> tuple[Vec, int] | No
     return (math.fsum(xs) / len(xs), math.fsum(ys) / len(ys)), len(cluster)
 
 
+def _majority_point(replies: Sequence[Reply], sigma: float) -> Share:
+    majority = own_majority(replies, sigma)
+    assert majority is not None  # replies is not empty
+    return Share([Reply(-1, majority[0])])
+
+
+def _single(alg: Algorithm, mav: int, replies: Sequence[Reply], sigma: float) -> Share:
+    return Share([replies[0]])
+
+
+def _hierarchical(alg: Algorithm, mav: int, replies: Sequence[Reply], sigma: float) -> Share:
+    return _majority_point(replies, sigma)
+
+
+def _flat(alg: Algorithm, mav: int, replies: Sequence[Reply], sigma: float) -> Share:
+    if alg.members is not None and mav not in alg.members:
+        return Share([], "not in N'")
+    return Share(sorted(replies, key=lambda r: r.indicator))
+
+
+def _threshold(alg: Algorithm, mav: int, replies: Sequence[Reply], sigma: float) -> Share:
+    if len(replies) <= alg.threshold:
+        return Share([], f"{len(replies)} replies, not more than t={alg.threshold}")
+    return _majority_point(replies, sigma)
+
+
+BUILT_IN: dict[int, Callable[[Algorithm, int, Sequence[Reply], float], Share]] = {
+    1: _single, 2: _hierarchical, 3: _flat, 4: _threshold,
+}
+
+
 def share(alg: Algorithm, mav: int, replies: Sequence[Reply], sigma: float) -> Share:
     """The points MAV mav shares under alg, given its own replies (from queried(alg, m))."""
     if not replies:
         return Share([], "no reply")
-    if alg.number == 1:
-        return Share([replies[0]])
-    if alg.number == 3:
-        if alg.members is not None and mav not in alg.members:
-            return Share([], "not in N'")
-        return Share(sorted(replies, key=lambda r: r.indicator))
-    if alg.number == 4 and len(replies) <= alg.threshold:
-        return Share([], f"{len(replies)} replies, not more than t={alg.threshold}")
-    majority = own_majority(replies, sigma)
-    assert majority is not None
-    return Share([Reply(-1, majority[0])])
+    if alg.rule is not None:
+        return plug_in(alg.rule)(mav, list(replies), sigma)
+    return BUILT_IN[alg.number](alg, mav, replies, sigma)
 
 
 def decide(points: Sequence[Vec], v: Vec, sigma: float) -> Decision | None:

@@ -1,16 +1,15 @@
 """Robust circle finding: which circle do most of the received points lie on?
 
 Candidates are the circles through triples of points: all triples when there are few, otherwise
-RANSAC batches drawn from a generator seeded by the points themselves (so the answer depends on
-the input alone), until enough triples were drawn to have hit one all-inlier triple of the best
-circle with probability 1 - 1e-9 given the best support seen. A candidate's support is its inlier
+RANSAC batches of counter-based draws (`geomav.draws`) keyed by the points themselves (so the
+answer depends on the input alone), until enough triples were drawn to have hit one all-inlier
+triple of the best circle with probability 1 - 1e-9 given the best support seen. A candidate's support is its inlier
 count; the best inlier sets are refined by least squares, and ties in support go to the tighter
 fit (lower RMS residual, in micrometres), then to the smaller centre (x, then y).
 """
 
 from __future__ import annotations
 
-import hashlib
 import math
 from collections.abc import Sequence
 from itertools import combinations
@@ -18,6 +17,7 @@ from itertools import combinations
 import msgspec
 import numpy as np
 
+from geomav import draws
 from geomav.worldgen import Circle, Vec
 from geomav.worldgen.portable import log
 
@@ -55,10 +55,11 @@ def _batches(count: int, points: np.ndarray):
     if math.comb(count, 3) <= EXHAUSTIVE:
         yield np.array(list(combinations(range(count), 3)), dtype=np.intp)
         return
-    seed = int.from_bytes(hashlib.blake2b(np.round(points, 6).tobytes(), digest_size=8).digest(), "little")
-    rng = np.random.default_rng(seed)
-    for _ in range(MAX_TRIPLES // BATCH):
-        picks = rng.integers(0, count, size=(BATCH, 3))
+    micro = np.rint(points * 1e6).astype(np.int64).view(np.uint64)  # the input to 1 µm, as integers
+    seed = int(np.bitwise_xor.reduce(draws.hash64(0, draws.RANSAC, draws.words(range(count)), micro[:, 0], micro[:, 1])))
+    slots = draws.words(range(BATCH))[:, None], draws.words(range(3))[None, :]
+    for batch in range(MAX_TRIPLES // BATCH):
+        picks = np.minimum((draws.uniform(seed, draws.RANSAC, batch, *slots) * count).astype(np.intp), count - 1)
         yield picks[(picks[:, 0] != picks[:, 1]) & (picks[:, 1] != picks[:, 2]) & (picks[:, 0] != picks[:, 2])]
 
 

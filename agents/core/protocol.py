@@ -9,9 +9,9 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 
+from geomav.bus.messages import Abstain, Estimate, RefPoint, Vote
 from geomav.core.algorithms import Decision, Share, decide
 from geomav.core.voting import Adoption, adopt
-from geomav.bus.messages import Abstain, Estimate, RefPoint, Vote
 from geomav.worldgen import Clues, Vec
 from geomav.worldgen.frame import to_geo, to_local
 

@@ -1,6 +1,6 @@
 """The place-recognition simulator: the only code that reads the world's truth.
 
-Every query draws from counter-based uniforms, a hash of (seed, step, MAV, indicator, purpose), so a
+Every query draws counter-based uniforms (`draws`) of (seed, step, MAV, indicator, purpose), so a
 reply does not depend on which other queries were made or in what order: algorithm 1's reply from
 indicator 0 is the same reply algorithm 2 sees from indicator 0, and a whole swarm's queries can be
 drawn in one vectorised call (the in-process engine) with the very values one agent draws alone.
@@ -13,12 +13,11 @@ from collections.abc import Sequence
 import msgspec
 import numpy as np
 
+from geomav import draws
 from geomav.worldgen import Vec, World
 from geomav.worldgen.portable import cos_sin, log
 
-SENSE_STREAM = 0x5E45E
-_HEARD, _WRONG, _PICK, _NOISE1, _NOISE2 = range(5)
-_M1, _M2, _GOLDEN = np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB), np.uint64(0x9E3779B97F4A7C15)
+_HEARD, _WRONG, _PICK, _NOISE1, _NOISE2 = range(5)  # the purposes of one query's five draws
 
 
 class Reply(msgspec.Struct, frozen=True):
@@ -28,22 +27,10 @@ class Reply(msgspec.Struct, frozen=True):
     point: Vec
 
 
-def _mix(x: np.ndarray) -> np.ndarray:
-    """SplitMix64's finaliser: a bijection of uint64 that scrambles every bit."""
-    x = (x ^ (x >> np.uint64(30))) * _M1
-    x = (x ^ (x >> np.uint64(27))) * _M2
-    return x ^ (x >> np.uint64(31))
-
-
-def uniforms(seed: int, step: int, mavs: np.ndarray, indicators: np.ndarray) -> np.ndarray:
+def uniforms(seed: int, step: int, mavs: Sequence[int], indicators: Sequence[int]) -> np.ndarray:
     """Uniforms in [0, 1) of shape (len(mavs), len(indicators), 5), one per purpose."""
-    with np.errstate(over="ignore"):
-        h = _mix(np.uint64(seed & 0xFFFFFFFFFFFFFFFF) ^ np.uint64(SENSE_STREAM))
-        h = _mix(h + _GOLDEN * np.uint64(step + 1))
-        h = _mix(h + _GOLDEN * (np.asarray(mavs, dtype=np.uint64)[:, None, None] + np.uint64(1)))
-        h = _mix(h + _GOLDEN * (np.asarray(indicators, dtype=np.uint64)[None, :, None] + np.uint64(1)))
-        h = _mix(h + _GOLDEN * (np.arange(5, dtype=np.uint64)[None, None, :] + np.uint64(1)))
-    return (h >> np.uint64(11)).astype(np.float64) * (1.0 / (1 << 53))
+    return draws.uniform(seed, draws.SENSE, step, draws.words(mavs)[:, None, None],
+                         draws.words(indicators)[None, :, None], draws.words(range(5))[None, None, :])
 
 
 def on_course(world: World, path: Sequence[Vec | None]) -> bool:

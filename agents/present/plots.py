@@ -54,7 +54,7 @@ def figure6(path: str | Path) -> None:
     for ax, (m, n, q) in zip(axes, FIGURE6_PANELS):
         for alg in (1, 2, 3, 4):
             ax.plot(ps, [paper_error(alg, n, m, p) for p in ps], "-", color=COLOURS[alg], label=f"{alg}: {NAMES[alg]}")
-            ax.plot(ps, [exact_error(alg, n, [p] * m, q, threshold=m // 2) for p in ps], "--", color=COLOURS[alg])
+            ax.plot(ps, [exact_error(alg, n, [p] * m, q) for p in ps], "--", color=COLOURS[alg])
         ax.set_title(f"m = {m}, n = {n}" + (f", q = {q}" if q < 1 else ""), fontsize=10)
         ax.set_xlabel("indicator error probability p")
         ax.grid(alpha=0.3)
@@ -120,15 +120,12 @@ def run_map(history, result, path: str | Path) -> None:
     for agent, fixes in history.fixes.items():
         tracks[agent] = [to_local(world.origin, (f.latitude, f.longitude)) for _, f in fixes]
     correct_by_step = {s.step: s for s in result.steps}
-    right: set[tuple[int, int]] = set()  # (agent, step) whose adopted waypoint is the true one
-    for _, d in history.decisions:
-        if d.adopted is not None and world.is_waypoint(d.step, to_local(world.origin, d.adopted)):
-            right.add((d.agent, d.step))
+    correct = history.correct()
     for agent, track in sorted(tracks.items()):
         jitter = 2.5 * math.cos(agent * 2.4), 2.5 * math.sin(agent * 2.4)
         on_course = True
         for j in range(1, len(track)):  # the move of step j, green while the agent is still on course
-            on_course = on_course and (agent, j) in right
+            on_course = on_course and agent in correct.get(j, ())
             (x0, y0), (x1, y1) = track[j - 1], track[j]
             ax.plot([x0 + jitter[0], x1 + jitter[0]], [y0 + jitter[1], y1 + jitter[1]], "-", lw=1.2, alpha=0.85,
                     color="tab:green" if on_course else "tab:orange", zorder=4)

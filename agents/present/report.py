@@ -7,10 +7,15 @@ narrow even for that gets the table at the width it needs.
 
 from __future__ import annotations
 
+import sys
+
+import msgspec
 from rich.console import Console
+from rich.progress import Progress
 from rich.table import Table
 
-from geomav.analysis.results import RunResult
+from geomav.analysis.history import History
+from geomav.analysis.results import RunResult, summarize
 
 UNLIMITED = 100_000  # columns of a console that is not a terminal: wider than any table
 
@@ -50,19 +55,20 @@ def print_result(result: RunResult, console: Console | None = None) -> None:
     wall = f" in {result.wall_s:.1f} s" if result.wall_s is not None else ""
     console.print(f"mission {verdict}: {result.reached}/{result.n} agents reached the destination{wall}; "
                   f"recording {result.recording} ({result.messages} records)")
-    if result.faults and result.faults != {"link": {}, "overrides": [], "partitions": [], "range": None}:
-        console.print(f"faults: {result.faults}")
+    if not result.faults.perfect:
+        console.print(f"faults: {msgspec.to_builtins(result.faults)}")
     if result.warning:
         console.print(f"[yellow]warning:[/] {result.warning}")
 
 
-def print_info(result: RunResult, history, console: Console | None = None) -> None:
+def print_info(history: History, console: Console | None = None) -> None:
     """geomav info: the run's parameters, world, message counts, then the result table."""
     console = console or default_console()
     world = history.world
     console.print(f"[bold]{history.path}[/]")
-    for key, value in sorted(history.params.items()):
+    for key, value in msgspec.to_builtins(history.params).items():
         console.print(f"  {key}: {value}")
+    console.print(f"  outcome: {history.outcome}; records version {history.records_version}")
     for key, value in history.provenance.items():
         console.print(f"  made with {key}: {value or '-'}")
     console.print(f"  world: seed {world.seed}, {world.n} MAVs, {world.k} waypoints, {world.m} indicators "
@@ -78,4 +84,9 @@ def print_info(result: RunResult, history, console: Console | None = None) -> No
         topics.add_row(topic, str(count))
     show(console, topics)
     console.print(f"sent by kind: {kinds}; received by fate: {fates}")
-    print_result(result, console)
+    print_result(summarize(history), console)
+
+
+def progress(hidden: bool = False) -> Progress:
+    """A progress bar for a person at a terminal: none when stdout is piped, redirected or JSON."""
+    return Progress(transient=True, disable=hidden or not sys.stdout.isatty())

@@ -19,42 +19,38 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-import msgspec
 import zenoh
 
-from geomav.core.algorithms import Algorithm, queried, share
-from geomav.core.inbox import IGNORED, LATE, Inbox
-from geomav.core.protocol import adoption_of, decision_of, estimate_of, share_fields
-from geomav.core.recognition import sense
 from geomav.bus import keys
-from geomav.bus.links import Faults, LinkModel
+from geomav.bus.links import LinkModel
 from geomav.bus.messages import MalformedMessage, Message, Vote, decode, encode, kind_of
 from geomav.bus.recording import Recorder
 from geomav.bus.records import (
-    TOPIC_DECISION, TOPIC_LIFECYCLE, TOPIC_RECEIVED, TOPIC_SENT, Decision as DecisionRecord, Lifecycle,
-    LocationFix, Received, Sent, Time, fix_topic,
+    TOPIC_DECISION,
+    TOPIC_LIFECYCLE,
+    TOPIC_RECEIVED,
+    TOPIC_SENT,
+    Lifecycle,
+    LocationFix,
+    Received,
+    Sent,
+    Time,
+    fix_topic,
 )
+from geomav.bus.records import Decision as DecisionRecord
 from geomav.bus.topology import session_config
 from geomav.bus.zenoh_bus import MEMBERSHIP, Arrival, ZenohBus
+from geomav.core import rounds
+from geomav.core.algorithms import queried, share
+from geomav.core.inbox import IGNORED, LATE, Inbox
+from geomav.core.protocol import adoption_of, decision_of, estimate_of, share_fields
+from geomav.core.recognition import sense
+from geomav.mission import Mission, RunParams
 from geomav.worldgen import Clues, Vec, World
 from geomav.worldgen.frame import to_geo, to_local
 
 EXIT_STARTUP = 3
 EXIT_INTERRUPTED = 130
-
-
-class AgentOptions(msgspec.Struct, frozen=True):
-    agent: int
-    run: str
-    seed: int
-    algorithm: Algorithm
-    deadline: float
-    startup_timeout: float
-    record: str
-    faults: Faults = Faults()
-    listen: list[str] = []
-    connect: list[str] = []
-    zenoh_config: str | None = None
 
 
 class Interrupted(Exception):
@@ -75,15 +71,14 @@ def _say(**event: object) -> None:
 
 
 class Mav:
-    def __init__(self, world: World, opts: AgentOptions, bus: ZenohBus, recorder: Recorder) -> None:
-        self.world, self.opts, self.bus, self.recorder = world, opts, bus, recorder
+    def __init__(self, world: World, params: RunParams, me: int, bus: ZenohBus, recorder: Recorder) -> None:
+        self.world, self.params, self.me, self.bus, self.recorder = world, params, me, bus, recorder
         self.clues: Clues = world.clues()
-        self.me = opts.agent
-        self.inbox = Inbox(opts.run, world.n, len(world.steps))
+        self.inbox = Inbox(params.run, world.n, len(world.steps))
         self.seq = 0
         self.path: list[Vec | None] = []
         self.position: Vec = world.waypoints[0]
-        self.links = LinkModel(opts.faults, opts.seed)
+        self.links = LinkModel(params.faults, params.seed)
         self.pending: list[tuple[float, int, Arrival, Message, float]] = []  # (due, order, ...): delayed deliveries
         self._order = itertools.count()
         self.ready_at: float | None = None
@@ -91,9 +86,9 @@ class Mav:
     # -- the bus, recorded --------------------------------------------------------------------
     def _publish(self, make: Callable[..., Message], step: int, **fields: object) -> None:
         self.seq += 1
-        msg = make(run=self.opts.run, step=step, sender=self.me, seq=self.seq,
+        msg = make(run=self.params.run, step=step, sender=self.me, seq=self.seq,
                    pos=to_geo(self.clues.origin, self.position), **fields)
-        key = keys.message(self.opts.run, kind_of(msg), step, self.me)
+        key = keys.message(self.params.run, kind_of(msg), step, self.me)
         data = encode(msg)
         self.recorder.write(TOPIC_SENT, Sent(self.me, key, len(data), msg), time.time_ns())
         self.bus.publish(key, data)
@@ -112,7 +107,7 @@ class Mav:
             return self._record(arrival, "malformed", str(exc), raw=arrival.data[:200].decode("utf-8", "replace"))
         if keys.message(msg.run, kind_of(msg), msg.step, msg.sender) != arrival.key:
             return self._record(arrival, "malformed", "key does not match payload", msg)
-        if msg.run != self.opts.run:
+        if msg.run != self.params.run:
             return self._record(arrival, IGNORED, f"another run ({msg.run})", msg)
         elapsed = None if self.ready_at is None else time.monotonic() - self.ready_at
         distance = None if msg.pos is None else math.dist(to_local(self.clues.origin, msg.pos), self.position)
@@ -147,15 +142,11 @@ class Mav:
                 self._arrive(event)
 
     def _deadline(self, round_number: int) -> float:
-        """When round r (1, 2: step 1's share and vote rounds; 3, 4: step 2's; ...) ends at the latest.
-
-        Deadlines follow one schedule from the mission start, ready + r * deadline, not the time an
-        agent entered the round: an agent that waited out a lost vote starts its next step late, and
-        on a per-agent clock its points would reach the others after their share round had closed.
-        An agent behind the schedule (a starved CPU) still gets a quarter deadline per round.
-        """
+        """When a round (see `rounds`) ends at the latest, on the monotonic clock. An agent behind
+        the schedule (a starved CPU) still gets a quarter deadline per round."""
         assert self.ready_at is not None
-        return max(self.ready_at + round_number * self.opts.deadline, time.monotonic() + self.opts.deadline / 4)
+        deadline = self.params.deadline
+        return max(self.ready_at + rounds.end_s(round_number, deadline), time.monotonic() + deadline / 4)
 
     def _lifecycle(self, event: str, detail: str = "") -> None:
         self.recorder.write(TOPIC_LIFECYCLE, Lifecycle(self.me, event, detail), time.time_ns())
@@ -172,27 +163,27 @@ class Mav:
     def start(self) -> None:
         self._lifecycle("started")
         everyone = frozenset(range(self.world.n))
-        deadline = time.monotonic() + self.opts.startup_timeout
-        if self._wait(lambda: self.bus.alive >= everyone, deadline) != "complete":
+        timeout = self.params.startup_timeout
+        if self._wait(lambda: self.bus.alive >= everyone, time.monotonic() + timeout) != "complete":
             missing = sorted(everyone - self.bus.alive)
-            raise StartupTimeout(f"{len(missing)} of {self.world.n} agents not present after {self.opts.startup_timeout:g} s: {missing[:10]}")
+            raise StartupTimeout(f"{len(missing)} of {self.world.n} agents not present after {timeout:g} s: {missing[:10]}")
         self.ready_at = time.monotonic()
         self._lifecycle("ready")
         self._fix()
         _say(agent=self.me, event="ready")
 
     def step(self, step: int) -> None:
-        alg, clues = self.opts.algorithm, self.clues
-        replies = sense(self.world, self.opts.seed, step, self.me, queried(alg, self.world.m), self.path)
+        alg, clues = self.params.algorithm, self.clues
+        replies = sense(self.world, self.params.seed, step, self.me, queried(alg, self.world.m), self.path)
         shared = share(alg, self.me, replies, clues.sigma)
         for make, body in share_fields(shared, clues.origin):
             self._publish(make, step, **body)
-        share_end = self._wait(lambda: self.inbox.share_complete(self.bus.alive), self._deadline(2 * step - 1))
+        share_end = self._wait(lambda: self.inbox.share_complete(self.bus.alive), self._deadline(rounds.share_round(step)))
         points = self.inbox.points()
         decision = decision_of(points, step, clues)
         estimate = estimate_of(decision, clues.origin)
         self._publish(Vote, step, estimate=estimate)
-        vote_end = self._wait(lambda: self.inbox.votes_complete(self.bus.alive), self._deadline(2 * step))
+        vote_end = self._wait(lambda: self.inbox.votes_complete(self.bus.alive), self._deadline(rounds.vote_round(step)))
         votes = self.inbox.votes()
         adoption = adoption_of(votes, clues)
         self.path.append(adoption.waypoint)
@@ -214,7 +205,7 @@ class Mav:
     def finish(self) -> None:
         """Stay (bounded) until every live member is done, so nobody leaves while others still relay."""
         self.bus.declare_done()
-        self._wait(lambda: self.bus.done >= self.bus.alive, self._deadline(2 * len(self.world.steps) + 1))
+        self._wait(lambda: self.bus.done >= self.bus.alive, self._deadline(rounds.closing_round(len(self.world.steps))))
         for _, _, arrival, msg, delay_ms in sorted(self.pending):  # still in flight: too late for anything
             self._record(arrival, LATE, "mission over", msg, delay_ms, time_ns=time.time_ns())
         self.pending.clear()
@@ -231,40 +222,42 @@ def _die_with_parent() -> None:
         pass
 
 
-def run(world: World, opts: AgentOptions) -> int:
-    """Fly the whole mission; the exit code: 0 done, 3 startup timed out, 130 interrupted, 1 failed."""
+def run(mission: Mission, me: int) -> int:
+    """Fly agent me's part of the mission; the exit code: 0 done, 3 startup timed out, 130
+    interrupted, 1 failed."""
     signal.signal(signal.SIGTERM, _raise_interrupted)
     signal.signal(signal.SIGINT, _raise_interrupted)
     parent = os.getppid()
     _die_with_parent()
     if os.getppid() != parent:  # the parent died before the request took effect
         return EXIT_INTERRUPTED
-    Path(opts.record).parent.mkdir(parents=True, exist_ok=True)
-    recorder = Recorder(opts.record)
+    world, params, setup = mission.world, mission.params, mission.agents[me]
+    Path(setup.record).parent.mkdir(parents=True, exist_ok=True)
+    recorder = Recorder(setup.record)
     bus = None
     code = 0
     try:
-        config = session_config(opts.listen, opts.connect, opts.zenoh_config, connect_timeout=opts.startup_timeout)
+        config = session_config(setup.listen, setup.connect, mission.zenoh_config, connect_timeout=params.startup_timeout)
         try:
-            bus = ZenohBus(config, opts.run, opts.agent)
+            bus = ZenohBus(config, params.run, me)
         except zenoh.ZError as exc:
             raise StartupTimeout(f"cannot open the Zenoh session: {str(exc).splitlines()[0]}") from None
-        mav = Mav(world, opts, bus, recorder)
+        mav = Mav(world, params, me, bus, recorder)
         mav.start()
         for step in range(1, len(world.steps) + 1):
             mav.step(step)
         mav.finish()
     except Interrupted as exc:
         code = EXIT_INTERRUPTED
-        recorder.write(TOPIC_LIFECYCLE, Lifecycle(opts.agent, "interrupted", str(exc)), time.time_ns())
+        recorder.write(TOPIC_LIFECYCLE, Lifecycle(me, "interrupted", str(exc)), time.time_ns())
     except StartupTimeout as exc:
         code = EXIT_STARTUP
-        recorder.write(TOPIC_LIFECYCLE, Lifecycle(opts.agent, "failed", str(exc)), time.time_ns())
-        print(f"geomav agent {opts.agent}: {exc}", file=sys.stderr)
+        recorder.write(TOPIC_LIFECYCLE, Lifecycle(me, "failed", str(exc)), time.time_ns())
+        print(f"geomav agent {me}: {exc}", file=sys.stderr)
     except Exception as exc:  # the recording must survive whatever went wrong; report it in one line
         code = 1
-        recorder.write(TOPIC_LIFECYCLE, Lifecycle(opts.agent, "failed", f"{type(exc).__name__}: {exc}"), time.time_ns())
-        print(f"geomav agent {opts.agent}: {type(exc).__name__}: {exc}", file=sys.stderr)
+        recorder.write(TOPIC_LIFECYCLE, Lifecycle(me, "failed", f"{type(exc).__name__}: {exc}"), time.time_ns())
+        print(f"geomav agent {me}: {type(exc).__name__}: {exc}", file=sys.stderr)
     finally:
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
         signal.signal(signal.SIGINT, signal.SIG_IGN)

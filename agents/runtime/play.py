@@ -11,6 +11,10 @@ import zenoh
 
 from geomav.analysis.history import History
 from geomav.bus.messages import encode, kind_of
+from geomav.bus.topology import session_config
+from geomav.errors import InputError
+
+LISTEN = "tcp/127.0.0.1:7447"  # Zenoh's usual port, where a viewer looks first
 
 
 def stream(history: History, kinds: set[str] | None = None, key: str | None = None) -> list[tuple[int, str, bytes]]:
@@ -58,3 +62,11 @@ def republish(session: zenoh.Session, messages: list[tuple[int, str, bytes]], ra
         if not loop:
             break
     return count
+
+
+def open_session(listen: list[str], connect: list[str], zenoh_config: str | None) -> zenoh.Session:
+    """A Zenoh session to republish on; InputError when it cannot be opened (a port in use, say)."""
+    try:
+        return zenoh.open(session_config(listen, connect, zenoh_config))
+    except zenoh.ZError as exc:
+        raise InputError(f"cannot open the Zenoh session: {str(exc).splitlines()[0]}") from None

@@ -14,61 +14,43 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import msgspec
 
-from geomav.core.algorithms import Algorithm
-from geomav.worldgen.geojson import world_geojson
 from geomav.analysis.history import load
-from geomav.runtime.provenance import provenance
 from geomav.analysis.results import RunResult, summarize
-from geomav.bus.links import Faults
-from geomav.bus.recording import PROVENANCE_METADATA, RUN_METADATA, merge, params_json
-from geomav.bus.records import RECORDS_VERSION, TOPIC_WORLD, GeoJSON
-from geomav.bus.topology import endpoint, free_ports, release_ports, ring_links
-from geomav.worldgen import World, save_world
+from geomav.bus.recording import PROVENANCE_METADATA, RUN_METADATA, merge
+from geomav.bus.records import TOPIC_WORLD, GeoJSON
+from geomav.bus.topology import (
+    DESCRIPTION,
+    endpoint,
+    free_ports,
+    release_ports,
+    ring_links,
+)
+from geomav.mission import AgentSetup, Mission, RunParams, metadata_of, save_mission
+from geomav.runtime.provenance import provenance
+from geomav.worldgen import World
+from geomav.worldgen.geojson import world_geojson
+from geomav.worldgen.model import encode_world
 
 TERM_GRACE_S = 5.0
 
 
-class SwarmOptions(msgspec.Struct, frozen=True):
-    run: str
-    seed: int
-    algorithm: Algorithm
-    faults: Faults
-    deadline: float
-    startup_timeout: float
-    timeout: float
-    out: str
-    connect: list[str] = []
-    zenoh_config: str | None = None
+def default_timeout(steps: int, deadline: float, startup_timeout: float) -> float:
+    """Seconds a whole run may take: the startup, every round with slack for a loaded machine, the end."""
+    return startup_timeout + steps * (2 * deadline + 5) + deadline + 30
 
 
-class SwarmFailed(Exception):
-    """The run itself failed (an agent crashed, startup timed out, the overall timeout passed)."""
-
-
-def agent_argv(work: Path, agent: int, opts: SwarmOptions, record: Path, listen: str, connect: list[str]) -> list[str]:
-    alg = opts.algorithm
-    argv = [
-        sys.executable, "-m", "geomav.cli", "agent", "--world", str(work / "world.json"),
-        "--faults", str(work / "faults.json"), "--id", str(agent),
-        "--run", opts.run, "--seed", str(opts.seed), "--algorithm", str(alg.number),
-        "--indicator", str(alg.indicator), "--threshold", str(alg.threshold),
-        "--deadline", str(opts.deadline), "--startup-timeout", str(opts.startup_timeout), "--record", str(record),
-    ]
-    if alg.members is not None:
-        argv += ["--members", ",".join(map(str, alg.members))]
-    if alg.indicators is not None:
-        argv += ["--subset", ",".join(map(str, alg.indicators))]
-    if opts.zenoh_config:  # the user's settings, with the swarm's own endpoints inserted
-        argv += ["--zenoh-config", opts.zenoh_config]
-    argv += ["--listen", listen]
-    for ep in connect:
-        argv += ["--connect", ep]
-    return argv
+def mission_of(world: World, params: RunParams, work: Path, ports: list[int], connect: Sequence[str] = (),
+               zenoh_config: str | None = None) -> Mission:
+    """Agent u listens on its own loopback port, connects to its ring links (and the user's endpoints)
+    and records to work/mav<u>.mcap."""
+    agents = [AgentSetup([endpoint(ports[u])], [endpoint(ports[j]) for j in ring_links(u)] + list(connect),
+                         str(work / f"mav{u}.mcap")) for u in range(world.n)]
+    return Mission(world, params, agents, zenoh_config)
 
 
 def _stop(procs: list[subprocess.Popen]) -> None:
@@ -86,92 +68,103 @@ def _stop(procs: list[subprocess.Popen]) -> None:
         p.wait()
 
 
-def run_swarm(world: World, opts: SwarmOptions, on_progress: Callable[[int, int], None] = lambda done, total: None) -> RunResult:
-    """Fly one mission with one process per MAV; the result, from the merged recording.
+def _spawn(mission_file: Path, u: int, log_path: Path) -> subprocess.Popen:
+    argv = [sys.executable, "-m", "geomav.cli", "agent", "--mission", str(mission_file), "--id", str(u)]
+    with open(log_path, "wb") as log:
+        p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=log, stdin=subprocess.DEVNULL,
+                             start_new_session=True, env={**os.environ, "RUST_BACKTRACE": "0"})
+    os.set_blocking(p.stdout.fileno(), False)
+    return p
 
-    on_progress(steps completed by all agents together, total) is called as agents report.
-    Raises SwarmFailed (after merging and reaping) if the run itself failed.
-    """
-    out = Path(opts.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    work = out.parent / f".{out.stem}.parts"
-    shutil.rmtree(work, ignore_errors=True)
-    work.mkdir()
-    world_path = work / "world.json"
-    save_world(world, world_path)
-    (work / "faults.json").write_bytes(msgspec.json.encode(opts.faults))
-    n, total = world.n, world.n * len(world.steps)
-    ports = free_ports(n)
-    procs: list[subprocess.Popen] = []
-    parts = [work / f"mav{u}.mcap" for u in range(n)]
-    started = time.monotonic()
-    failure: str | None = None
+
+def _watch(procs: list[subprocess.Popen], timeout: float, on_step: Callable[[], None]) -> str | None:
+    """Read the agents' progress lines until every pipe closes; why the run failed, if it did."""
     selector = selectors.DefaultSelector()
+    for u, p in enumerate(procs):
+        selector.register(p.stdout, selectors.EVENT_READ, u)
+    buffers, open_pipes = [b""] * len(procs), len(procs)
+    deadline = time.monotonic() + timeout
     try:
-        for u in range(n):
-            connect = [endpoint(ports[j]) for j in ring_links(u)] + list(opts.connect)
-            argv = agent_argv(work, u, opts, parts[u], endpoint(ports[u]), connect)
-            with open(work / f"mav{u}.log", "wb") as log:
-                p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=log, stdin=subprocess.DEVNULL,
-                                     start_new_session=True, env={**os.environ, "RUST_BACKTRACE": "0"})
-            procs.append(p)
-            os.set_blocking(p.stdout.fileno(), False)
-            selector.register(p.stdout, selectors.EVENT_READ, u)
-        done, buffers, open_pipes = 0, [b""] * n, n
-        deadline = started + opts.timeout
         while open_pipes:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
-                failure = f"overall timeout of {opts.timeout:g} s passed"
-                break
+                return f"overall timeout of {timeout:g} s passed"
             for key, _ in selector.select(timeout=min(remaining, 1.0)):
-                u = key.data
                 chunk = key.fileobj.read()
                 if not chunk:
                     selector.unregister(key.fileobj)
                     open_pipes -= 1
                     continue
-                buffers[u] += chunk
-                *lines, buffers[u] = buffers[u].split(b"\n")
+                buffers[key.data] += chunk
+                *lines, buffers[key.data] = buffers[key.data].split(b"\n")
                 for line in lines:
                     try:
                         event = json.loads(line)
                     except ValueError:
                         continue
                     if isinstance(event, dict) and event.get("event") == "step":
-                        done += 1
-                        on_progress(done, total)
+                        on_step()
+        return None
+    finally:
+        selector.close()
+
+
+def _agent_failure(procs: list[subprocess.Popen], work: Path) -> str | None:
+    codes = {u: p.returncode for u, p in enumerate(procs) if p.returncode != 0}
+    if not codes:
+        return None
+    first = min(codes)
+    log = (work / f"mav{first}.log").read_text(errors="replace").strip().splitlines()
+    reason = next((line for line in log if line.startswith("geomav agent")), f"exit code {codes[first]}")
+    return f"{len(codes)} agent(s) failed; first: {reason}"
+
+
+def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: float | None = None,
+              connect: Sequence[str] = (), zenoh_config: str | None = None,
+              on_progress: Callable[[int, int], None] = lambda done, total: None) -> RunResult:
+    """Fly one mission with one process per MAV; the result, from the merged recording.
+
+    on_progress(steps completed by all agents together, total) is called as agents report. A run
+    that itself failed (an agent crashed, startup timed out, the timeout passed, Ctrl-C) is merged
+    and reaped all the same, and its result says why in `failure`.
+    """
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    work = out.parent / f".{out.stem}.parts"
+    shutil.rmtree(work, ignore_errors=True)
+    work.mkdir()
+    steps = len(world.steps)
+    timeout = timeout or default_timeout(steps, params.deadline, params.startup_timeout)
+    ports = free_ports(world.n)
+    mission = mission_of(world, params, work, ports, connect, zenoh_config)
+    save_mission(mission, work / "mission.json")
+    procs: list[subprocess.Popen] = []
+    done = 0
+
+    def on_step() -> None:
+        nonlocal done
+        done += 1
+        on_progress(done, world.n * steps)
+
+    started = time.monotonic()
+    try:
+        for u in range(world.n):
+            procs.append(_spawn(work / "mission.json", u, work / f"mav{u}.log"))
+        failure = _watch(procs, timeout, on_step)
     except KeyboardInterrupt:
         failure = "interrupted"
     finally:
-        selector.close()
         _stop(procs)
         release_ports(ports)
         for p in procs:
             p.stdout.close()
     wall = time.monotonic() - started
-    if failure is None:
-        codes = {u: p.returncode for u, p in enumerate(procs) if p.returncode != 0}
-        if codes:
-            first = min(codes)
-            log = (work / f"mav{first}.log").read_text(errors="replace").strip().splitlines()
-            reason = next((line for line in log if line.startswith("geomav agent")), f"exit code {codes[first]}")
-            failure = f"{len(codes)} agent(s) failed; first: {reason}"
-    params = {
-        "run": opts.run, "seed": opts.seed, "algorithm": opts.algorithm.number,
-        "algorithm_options": msgspec.to_builtins(opts.algorithm), "n": n, "m": world.m, "k": world.k,
-        "deadline": opts.deadline, "faults": msgspec.to_builtins(opts.faults), "layout": world.layout,
-        "topology": "router chain with chords (i-1, i//2)", "outcome": failure or "completed",
-        "records_version": RECORDS_VERSION,
-    }
-    extra = [(TOPIC_WORLD, GeoJSON(world_geojson(world)))]
-    metadata = {RUN_METADATA: params_json(params), PROVENANCE_METADATA: provenance()}
-    warnings = merge(parts, out, metadata, world_path.read_bytes(), time.time_ns(), extra)
+    failure = failure or _agent_failure(procs, work)
+    metadata = {RUN_METADATA: metadata_of(params, failure or "completed", DESCRIPTION), PROVENANCE_METADATA: provenance()}
+    warnings = merge([a.record for a in mission.agents], out, metadata, encode_world(world), time.time_ns(),
+                     [(TOPIC_WORLD, GeoJSON(world_geojson(world)))])
     if failure is None:
         shutil.rmtree(work, ignore_errors=True)
-    result = summarize(load(out), wall)
-    if warnings:
-        result = msgspec.structs.replace(result, warning="; ".join(warnings))
-    if failure is not None:
-        raise SwarmFailed(f"{failure} (recording: {out}, agent logs: {work})")
-    return result
+    else:
+        failure = f"{failure} (recording: {out}, agent logs: {work})"
+    return msgspec.structs.replace(summarize(load(out), wall), warning="; ".join(warnings) or None, failure=failure)

@@ -14,11 +14,12 @@ from collections.abc import Sequence
 
 import msgspec
 
+from geomav.bus.links import PERFECT, Faults, LinkModel
+from geomav.bus.messages import BusMessage, RefPoint, Vote
+from geomav.core import rounds
 from geomav.core.algorithms import Algorithm, Decision, queried, share
 from geomav.core.protocol import adoption_of, decision_of, estimate_of, share_fields
 from geomav.core.recognition import Reply, on_course, sense_swarm
-from geomav.bus.links import Faults, LinkModel
-from geomav.bus.messages import BusMessage, RefPoint, Vote
 from geomav.worldgen import Clues, Vec, World
 from geomav.worldgen.frame import to_geo
 
@@ -33,7 +34,9 @@ class StepOutcome(msgspec.Struct, frozen=True):
     delivered: int
 
 
-class Mission(msgspec.Struct, frozen=True):
+class Flight(msgspec.Struct, frozen=True):
+    """One mission flown on the engine: per step what the swarm did, how many reached the end."""
+
     n: int
     steps: list[StepOutcome]
     reached: int
@@ -81,10 +84,12 @@ class Rounds(msgspec.Struct, frozen=True):
 
 
 def play_rounds(clues: Clues, step: int, shares: Sequence[BusMessage], n: int, links: LinkModel | None,
-                deadline_ms: float, elapsed_s: float, positions: Sequence[Vec], seqs: list[int], run: str) -> Rounds:
+                deadline_ms: float, positions: Sequence[Vec], seqs: list[int], run: str) -> Rounds:
     """The share round on the given share messages (in sender order), then the vote round; seqs
     (each MAV's last sequence number) is advanced by the votes."""
-    held = _deliveries(links, shares, n, step, deadline_ms, elapsed_s, positions)
+    deadline_s = deadline_ms / 1000
+    started = rounds.start_s(rounds.share_round(step), deadline_s)
+    held = _deliveries(links, shares, n, step, deadline_ms, started, positions)
     decided: dict[tuple[int, ...], Decision | None] = {}
     decisions = []
     for v in range(n):
@@ -96,7 +101,8 @@ def play_rounds(clues: Clues, step: int, shares: Sequence[BusMessage], n: int, l
         seqs[u] += 1
         votes.append(Vote(run=run, step=step, sender=u, seq=seqs[u], pos=to_geo(clues.origin, positions[u]),
                           estimate=estimate_of(decisions[u], clues.origin)))
-    ballots = _deliveries(links, votes, n, step, deadline_ms, elapsed_s + deadline_ms / 1000, positions)
+    started = rounds.start_s(rounds.vote_round(step), deadline_s)
+    ballots = _deliveries(links, votes, n, step, deadline_ms, started, positions)
     adoptions: dict[tuple[int, ...], Vec | None] = {}
     adopted: list[Vec | None] = []
     for v in range(n):
@@ -107,11 +113,11 @@ def play_rounds(clues: Clues, step: int, shares: Sequence[BusMessage], n: int, l
     return Rounds(decisions, adopted, delivered)
 
 
-def fly(world: World, alg: Algorithm, seed: int, faults: Faults | None = None, deadline_ms: float = 1000.0,
-        run: str = "engine") -> Mission:
-    """One mission of world under alg; faults None (or empty) is the perfect network."""
+def fly(world: World, alg: Algorithm, seed: int, faults: Faults = PERFECT, deadline_ms: float = 1000.0,
+        run: str = "engine") -> Flight:
+    """One mission of world under alg, on the perfect network unless faults say otherwise."""
     n, clues = world.n, world.clues()
-    links = None if faults is None or faults == Faults() else LinkModel(faults, seed)
+    links = None if faults.perfect else LinkModel(faults, seed)
     indicators = queried(alg, world.m)
     paths: list[list[Vec | None]] = [[] for _ in range(n)]
     positions: list[Vec] = [world.waypoints[0]] * n
@@ -121,14 +127,13 @@ def fly(world: World, alg: Algorithm, seed: int, faults: Faults | None = None, d
         found = [u for u in range(n) if on_course(world, paths[u])]
         replies = dict(zip(found, sense_swarm(world, seed, step, found, indicators)))
         shares = share_messages(alg, replies, clues, step, positions, seqs, run)
-        elapsed = 2 * (step - 1) * deadline_ms / 1000
-        rounds = play_rounds(clues, step, shares, n, links, deadline_ms, elapsed, positions, seqs, run)
-        decisions, adopted = rounds.decisions, rounds.adopted
+        played = play_rounds(clues, step, shares, n, links, deadline_ms, positions, seqs, run)
+        decisions, adopted = played.decisions, played.adopted
         for v in range(n):
             paths[v].append(adopted[v])
             if adopted[v] is not None:
                 positions[v] = adopted[v]
         correct = sum(world.is_waypoint(step, p) for p in adopted)
-        outcomes.append(StepOutcome(step, len(found), correct, adopted, decisions, len(shares) + n, rounds.delivered))
+        outcomes.append(StepOutcome(step, len(found), correct, adopted, decisions, len(shares) + n, played.delivered))
     reached = sum(on_course(world, p) for p in paths)
-    return Mission(n, outcomes, reached, reached > n / 2)
+    return Flight(n, outcomes, reached, reached > n / 2)

@@ -14,12 +14,13 @@ from collections import defaultdict
 
 import msgspec
 
-from geomav.core.algorithms import Algorithm
-from geomav.sim.engine import fly, play_rounds, share_messages
 from geomav.analysis.history import History
-from geomav.core.recognition import Reply
 from geomav.bus.links import Faults, LinkModel
 from geomav.bus.messages import Abstain, BusMessage, RefPoint
+from geomav.core.algorithms import Algorithm, algorithm
+from geomav.core.recognition import Reply
+from geomav.output import Output
+from geomav.sim.engine import fly, play_rounds, share_messages
 from geomav.worldgen import Vec
 from geomav.worldgen.frame import to_local
 
@@ -30,45 +31,60 @@ class WhatIfStep(msgspec.Struct, frozen=True):
     correct: int
 
 
-class WhatIf(msgspec.Struct, frozen=True):
+class WhatIf(Output, frozen=True, tag="whatif"):
+    """What `geomav whatif --json` prints: per step, how many MAVs were right then and would be now."""
+
     source: str  # "recorded messages" or "re-flown from world and seed"
     note: str
-    algorithm: int
+    algorithm: int | str
     steps: list[WhatIfStep]
     recorded_reached: int
     reached: int
     success: bool
 
 
+def alternative(recorded: Algorithm, spec: int | str | None, m: int, indicator: int | None = None,
+                threshold: int | None = None) -> Algorithm:
+    """The algorithm a what-if asks for: the recorded one (spec None or the same) or another with its
+    defaults, with the indicator and threshold the user gave."""
+    base = recorded if spec is None or str(spec) == str(recorded.label) else algorithm(spec, m)
+    return msgspec.structs.replace(base, indicator=base.indicator if indicator is None else indicator,
+                                   threshold=base.threshold if threshold is None else threshold)
+
+
 def what_if(history: History, alg: Algorithm, faults: Faults, deadline_ms: float) -> WhatIf:
-    world, clues = history.world, history.world.clues()
-    n, seed = world.n, int(history.params["seed"])
-    recorded = msgspec.convert(history.params["algorithm_options"], Algorithm)
-    recorded_correct: dict[int, dict[int, bool]] = defaultdict(dict)
-    for _, d in history.decisions:
-        p = None if d.adopted is None else to_local(clues.origin, d.adopted)
-        recorded_correct[d.step][d.agent] = world.is_waypoint(d.step, p)
-    recorded_reached = sum(all(recorded_correct[s.index].get(u, False) for s in world.steps) for u in range(n))
-    full_flat = recorded.number == 3 and recorded.members is None and recorded.indicators is None
-    if alg != recorded and not full_flat:
-        mission = fly(world, alg, seed, faults, deadline_ms)
-        steps = [WhatIfStep(s.step, sum(recorded_correct[s.step].values()), s.correct) for s in mission.steps]
-        note = (f"the recording (algorithm {recorded.number}) does not hold what algorithm {alg.number} shares; "
-                "re-flown on the in-process engine from the recorded world and seed")
-        return WhatIf("re-flown from world and seed", note, alg.number, steps, recorded_reached, mission.reached,
-                      mission.success)
+    world, recorded = history.world, history.params.algorithm
+    was = history.correct()
+    before = {s.index: len(was.get(s.index, ())) for s in world.steps}
+    recorded_reached = len(set(range(world.n)).intersection(*(was.get(s.index, set()) for s in world.steps)))
+    full_flat = recorded.rule is None and recorded.number == 3 and recorded.members is None and recorded.indicators is None
+    if alg == recorded or full_flat:
+        return _replayed(history, alg, faults, deadline_ms, before, recorded_reached)
+    mission = fly(world, alg, history.params.seed, faults, deadline_ms)
+    steps = [WhatIfStep(s.step, before[s.step], s.correct) for s in mission.steps]
+    note = (f"the recording (algorithm {recorded.label}) does not hold what algorithm {alg.label} shares; "
+            "re-flown on the in-process engine from the recorded world and seed")
+    return WhatIf("re-flown from world and seed", note, alg.label, steps, recorded_reached, mission.reached,
+                  mission.success)
+
+
+def _replayed(history: History, alg: Algorithm, faults: Faults, deadline_ms: float, before: dict[int, int],
+              recorded_reached: int) -> WhatIf:
+    """The recorded share messages (or, from a full flat recording, alg's shares of the recorded
+    replies) through the new link model and the agents' own rounds."""
+    world, clues, n = history.world, history.world.clues(), history.world.n
     shares_by_step: dict[int, list[BusMessage]] = defaultdict(list)
     for _, s in sorted(history.sent, key=lambda x: (x[1].message.step, x[1].message.sender, x[1].message.seq)):
         if isinstance(s.message, (RefPoint, Abstain)):
             shares_by_step[s.message.step].append(s.message)
-    links = None if faults == Faults() else LinkModel(faults, seed)
+    links = None if faults.perfect else LinkModel(faults, history.params.seed)
     positions: list[Vec] = [world.waypoints[0]] * n
     seqs = [0] * n
     reached = set(range(n))
     steps = []
     for step in (s.index for s in world.steps):
         shares = shares_by_step[step]
-        if alg != recorded:  # derive the new shares from the flat recording's replies
+        if alg != history.params.algorithm:  # derive the new shares from the flat recording's replies
             replies: dict[int, list[Reply]] = defaultdict(list)
             for m in shares:
                 if isinstance(m, RefPoint):
@@ -77,15 +93,13 @@ def what_if(history: History, alg: Algorithm, faults: Faults, deadline_ms: float
         else:
             for m in shares:
                 seqs[m.sender] = max(seqs[m.sender], m.seq)
-        rounds = play_rounds(clues, step, shares, n, links, deadline_ms, 2 * (step - 1) * deadline_ms / 1000,
-                             positions, seqs, "what-if")
-        for v, p in enumerate(rounds.adopted):
+        played = play_rounds(clues, step, shares, n, links, deadline_ms, positions, seqs, "what-if")
+        for v, p in enumerate(played.adopted):
             if p is not None:
                 positions[v] = p
             if not world.is_waypoint(step, p):
                 reached.discard(v)
-        correct = sum(world.is_waypoint(step, p) for p in rounds.adopted)
-        steps.append(WhatIfStep(step, sum(recorded_correct[step].values()), correct))
+        steps.append(WhatIfStep(step, before[step], sum(world.is_waypoint(step, p) for p in played.adopted)))
     note = ("the recorded share messages went through the new link model; points are those the MAVs recorded, "
             "even where the what-if would have sent a MAV off course earlier")
-    return WhatIf("recorded messages", note, alg.number, steps, recorded_reached, len(reached), len(reached) > n / 2)
+    return WhatIf("recorded messages", note, alg.label, steps, recorded_reached, len(reached), len(reached) > n / 2)

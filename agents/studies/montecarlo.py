@@ -9,14 +9,16 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
 
 import msgspec
 
-from geomav.core.algorithms import Algorithm
-from geomav.sim.engine import fly
 from geomav.analysis.stats import wilson
 from geomav.analysis.theory import exact_error, paper_error
 from geomav.bus.links import Faults, Link
+from geomav.core.algorithms import algorithm
+from geomav.sim.engine import fly
+from geomav.studies.files import write_csv, write_json
 from geomav.worldgen import default_indicators, generate
 
 BLOCK = 50
@@ -56,7 +58,7 @@ Counts = dict[tuple[int, int, float], tuple[int, int, int, int]]  # (alg, n, los
 
 
 def _block(setup: Setup, n: int, start: int, stop: int) -> Counts:
-    algs = [Algorithm(a, threshold=setup.m // 2 if setup.threshold is None else setup.threshold) for a in setup.algorithms]
+    algs = [algorithm(a, setup.m, setup.threshold) for a in setup.algorithms]
     counts: dict[tuple[int, int, float], list[int]] = {}
     indicators = default_indicators(setup.m, setup.p, setup.q)
     for i in range(start, stop):
@@ -64,8 +66,7 @@ def _block(setup: Setup, n: int, start: int, stop: int) -> Counts:
         world = generate(seed, n, setup.k, indicators, setup.layout)
         for alg in algs:
             for loss in setup.losses:
-                faults = Faults(Link(loss=loss)) if loss > 0 else None
-                mission = fly(world, alg, seed, faults, setup.deadline_ms)
+                mission = fly(world, alg, seed, Faults(Link(loss=loss)), setup.deadline_ms)
                 row = counts.setdefault((alg.number, n, loss), [0, 0, 0, 0])
                 row[0] += 1
                 row[1] += mission.success
@@ -104,8 +105,15 @@ def _point(setup: Setup, key: tuple[int, int, float], row: Sequence[int]) -> Poi
     low, high = wilson(wins, missions)
     exact = paper = None
     if setup.p is not None and loss == 0 and setup.layout == "coherent":
-        t = setup.m // 2 if setup.threshold is None else setup.threshold
         q = 1.0 if setup.q is None else setup.q
-        exact = (1 - exact_error(alg, n, [setup.p] * setup.m, q, threshold=t)) ** (setup.k - 1)
+        exact = (1 - exact_error(alg, n, [setup.p] * setup.m, q, threshold=setup.threshold)) ** (setup.k - 1)
         paper = (1 - paper_error(alg, n, setup.m, setup.p)) ** (setup.k - 1)
     return Point(alg, n, loss, missions, wins, wins / missions, low, high, steps, errors, exact, paper)
+
+
+def write(setup: Setup, points: list[Point], wall_s: float, out: Path) -> list[Path]:
+    """The points as CSV and, with the setup and the wall time, as JSON beside the figure out."""
+    csv_path, json_path = out.with_suffix(".csv"), out.with_suffix(".json")
+    write_csv(csv_path, points, Point)
+    write_json(json_path, {"setup": setup, "wall_s": wall_s, "points": points})
+    return [csv_path, json_path]

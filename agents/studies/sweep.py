@@ -5,24 +5,24 @@ Run r of every cell flies the world of seed base + r, so cells differ only by al
 
 from __future__ import annotations
 
-import csv
-import json
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import msgspec
 
-from geomav.core.algorithms import Algorithm
 from geomav.analysis.results import RunResult
 from geomav.analysis.stats import mean_interval, wilson
-from geomav.runtime.swarm import SwarmFailed, SwarmOptions, run_swarm
 from geomav.bus.links import Faults, Link
+from geomav.core.algorithms import Algorithm
+from geomav.mission import RunParams
+from geomav.runtime.swarm import run_swarm
+from geomav.studies.files import write_csv, write_json
 from geomav.worldgen import World
 
 
 class RunRow(msgspec.Struct, frozen=True):
-    algorithm: int
+    algorithm: int | str
     loss: float
     seed: int
     run: str
@@ -40,7 +40,7 @@ class RunRow(msgspec.Struct, frozen=True):
 
 
 class Cell(msgspec.Struct, frozen=True):
-    algorithm: int
+    algorithm: int | str
     loss: float
     runs: int
     success: float
@@ -70,7 +70,7 @@ def row_of(result: RunResult, loss: float) -> RunRow:
 
 def cells(rows: list[RunRow]) -> list[Cell]:
     out = []
-    for key in sorted({(r.algorithm, r.loss) for r in rows}):
+    for key in sorted({(r.algorithm, r.loss) for r in rows}, key=lambda k: (str(k[0]), k[1])):
         group = [r for r in rows if (r.algorithm, r.loss) == key and not r.failed]
         wins = sum(r.success for r in group)
         lo, hi = wilson(wins, len(group))
@@ -90,19 +90,13 @@ def sweep(worlds: Callable[[int], World], algorithms: list[Algorithm], losses: l
 
     def one(task: tuple[Algorithm, float, int]) -> RunRow:
         alg, loss, seed = task
-        world = worlds(seed)
-        name = f"sweep-a{alg.number}-l{loss:g}-s{seed}"
-        opts = SwarmOptions(
-            run=name, seed=seed, algorithm=alg, faults=Faults(Link(loss=loss)), deadline=deadline,
-            startup_timeout=60.0, timeout=60.0 + len(world.steps) * (2 * deadline + 5) + 30,
-            out=str(out_dir / "runs" / f"{name}.mcap"),
-        )
-        try:
-            row = row_of(run_swarm(world, opts), loss)
-        except SwarmFailed as exc:
-            row = RunRow(alg.number, loss, seed, name, False, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0.0, failed=str(exc))
+        name = f"sweep-a{alg.label}-l{loss:g}-s{seed}".replace(":", "-")
+        params = RunParams(name, seed, alg, Faults(Link(loss=loss)), deadline)
+        result = run_swarm(worlds(seed), params, out_dir / "runs" / f"{name}.mcap")
         on_done()
-        return row
+        if result.failure is not None:
+            return RunRow(alg.label, loss, seed, name, False, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0.0, failed=result.failure)
+        return row_of(result, loss)
 
     with ThreadPoolExecutor(max_workers=jobs) as pool:
         return list(pool.map(one, tasks))
@@ -110,10 +104,6 @@ def sweep(worlds: Callable[[int], World], algorithms: list[Algorithm], losses: l
 
 def write(rows: list[RunRow], out_dir: Path) -> list[Cell]:
     summary = cells(rows)
-    with open(out_dir / "sweep.csv", "w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(RunRow.__struct_fields__)
-        for r in rows:
-            writer.writerow([getattr(r, field) for field in RunRow.__struct_fields__])
-    (out_dir / "sweep.json").write_text(json.dumps({"runs": msgspec.to_builtins(rows), "cells": msgspec.to_builtins(summary)}, indent=1))
+    write_csv(out_dir / "sweep.csv", rows, RunRow)
+    write_json(out_dir / "sweep.json", {"runs": rows, "cells": summary})
     return summary

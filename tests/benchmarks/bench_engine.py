@@ -11,11 +11,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from geomav.core.algorithms import Algorithm
+import geomav
 from geomav.studies.montecarlo import Setup, run
-from geomav.runtime.swarm import SwarmOptions, run_swarm
-from geomav.bus.links import Faults
-from geomav.worldgen import default_indicators, generate
 
 
 def main() -> None:
@@ -38,10 +35,9 @@ def main() -> None:
     started = time.monotonic()
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(args.swarm_missions):
-            world = generate(i + 1, args.n, 6, default_indicators(3, 0.4, 1.0))
-            opts = SwarmOptions(run=f"bench{i}", seed=i + 1, algorithm=Algorithm(2), faults=Faults(), deadline=3.0,
-                                startup_timeout=60.0, timeout=300.0, out=str(Path(tmp) / f"bench{i}.mcap"))
-            run_swarm(world, opts)
+            world = geomav.generate(i + 1, args.n, 6, geomav.default_indicators(3, 0.4, 1.0))
+            params = geomav.RunParams(f"bench{i}", i + 1, geomav.algorithm(2, world.m))
+            geomav.run_swarm(world, params, Path(tmp) / f"bench{i}.mcap", timeout=300.0)
     swarm_s = time.monotonic() - started
     swarm_rate = args.swarm_missions / swarm_s
     print(f"process swarm: {args.swarm_missions} missions of {args.n} agent processes in {swarm_s:.1f} s: "

@@ -16,9 +16,9 @@ import time
 from pathlib import Path
 
 
-def rss_of_agents(run: str) -> int:
-    """Total resident memory (bytes) of the agent processes of run."""
-    pids = subprocess.run(["pgrep", "-f", "--", f"--run {run} "], capture_output=True, text=True).stdout.split()
+def rss_of_agents(work: Path) -> int:
+    """Total resident memory (bytes) of the agent processes flying the mission in the parts folder work."""
+    pids = subprocess.run(["pgrep", "-f", "--", f"--mission {work}/"], capture_output=True, text=True).stdout.split()
     total = 0
     for pid in pids:
         try:
@@ -40,12 +40,14 @@ def main() -> None:
         peak = [0]
         stop = threading.Event()
 
-        def sample() -> None:
-            while not stop.wait(0.5):
-                peak[0] = max(peak[0], rss_of_agents(run))
-
-        sampler = threading.Thread(target=sample, daemon=True)
         with tempfile.TemporaryDirectory() as tmp:
+            work = Path(tmp) / ".run.parts"  # where the spawner puts the mission file for a recording run.mcap
+
+            def sample() -> None:
+                while not stop.wait(0.5):
+                    peak[0] = max(peak[0], rss_of_agents(work))
+
+            sampler = threading.Thread(target=sample, daemon=True)
             sampler.start()
             started = time.monotonic()
             result = subprocess.run([sys.executable, "-m", "geomav.cli", "swarm", "--n", str(n), "--algorithm",

@@ -9,11 +9,9 @@ from __future__ import annotations
 
 import argparse
 
-from geomav.core.algorithms import Algorithm
-from geomav.sim.engine import fly
+import geomav
 from geomav.analysis.stats import wilson
 from geomav.analysis.theory import exact_error, paper_error
-from geomav.worldgen import default_indicators, generate
 
 CASES = [  # (n, m, p, q)
     (5, 3, 0.3, 1.0),
@@ -27,8 +25,8 @@ CASES = [  # (n, m, p, q)
 def emulate(alg: int, n: int, m: int, p: float, q: float, layout: str, missions: int) -> str:
     errors = 0
     for seed in range(missions):
-        world = generate(seed, n, 2, default_indicators(m, p, q), layout)
-        errors += fly(world, Algorithm(alg, threshold=m // 2), seed).steps[0].correct <= n / 2
+        world = geomav.generate(seed, n, 2, geomav.default_indicators(m, p, q), layout)
+        errors += geomav.fly(world, geomav.algorithm(alg, m), seed).steps[0].correct <= n / 2
     low, high = wilson(errors, missions)
     return f"{errors / missions:.3f} [{low:.3f}, {high:.3f}]"
 
@@ -42,7 +40,7 @@ def main() -> None:
     for n, m, p, q in CASES:
         for alg in (1, 2, 3, 4):
             paper = paper_error(alg, n, m, p)
-            exact = exact_error(alg, n, [p] * m, q, threshold=m // 2)
+            exact = exact_error(alg, n, [p] * m, q)
             cells = [emulate(alg, n, m, p, q, layout, args.missions) for layout in ("coherent", "fig3", "scattered")]
             print(f"| {n} | {m} | {p} | {q} | {alg} | {paper:.3f} | {exact:.3f} | " + " | ".join(cells) + " |", flush=True)
 

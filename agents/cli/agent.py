@@ -1,0 +1,25 @@
+"""geomav agent: one MAV process, as the spawner starts it."""
+
+from __future__ import annotations
+
+import argparse
+
+from geomav.errors import InputError
+from geomav.mission import load_mission
+
+
+def add(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("agent", help="run one MAV (normally spawned by swarm)",
+                       description="Run one MAV agent process over Zenoh, as the mission file says.")
+    p.add_argument("--mission", required=True, metavar="FILE", help="the mission file the spawner wrote")
+    p.add_argument("--id", type=int, required=True, help="this MAV's id, 0..n-1")
+    p.set_defaults(verb=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from geomav.runtime.mav import run as fly
+
+    mission = load_mission(args.mission)
+    if not 0 <= args.id < mission.world.n:
+        raise InputError(f"--id must be in 0..{mission.world.n - 1}, got {args.id}")
+    return fly(mission, args.id)

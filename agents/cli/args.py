@@ -1,0 +1,171 @@
+"""The flags verbs share, their converters, and the checks of what they name, all before work starts.
+
+Every problem here is an InputError: one line, exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+import msgspec
+
+from geomav.bus.links import FaultError, Faults, Link, load_faults, parse_duration_ms
+from geomav.core.algorithms import Algorithm, algorithm
+from geomav.errors import InputError
+from geomav.worldgen import LAYOUTS, World, default_indicators, generate, load_world
+
+WORLD_DEFAULTS = {"n": 10, "k": 6, "m": 5}
+FAULT_FLAGS = ("faults", "loss", "burst", "latency", "jitter", "distribution", "duplicate", "reorder")
+
+
+class Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, not argparse's usage dump
+        raise InputError(f"{message} (see {self.prog} --help)")
+
+
+def ids(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+
+
+def floats(text: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+
+
+def positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+def algorithm_spec(text: str) -> int | str:
+    """1, 2, 3, 4, or a plug-in rule module:function."""
+    if text in ("1", "2", "3", "4"):
+        return int(text)
+    if ":" in text:
+        return text
+    raise argparse.ArgumentTypeError(f"expected 1, 2, 3, 4 or module:function, got {text!r}")
+
+
+def probability(name: str, value: float | None) -> None:
+    if value is not None and not 0.0 <= value <= 1.0:
+        raise InputError(f"--{name} must lie in [0, 1], got {value}")
+
+
+def writable(path: str | Path) -> Path:
+    """The path, checked to be a file that can be written (its folder made), before any work starts."""
+    path = Path(path)
+    if path.is_dir():
+        raise InputError(f"cannot write {path}: it is a directory")
+    existed = path.exists()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"cannot write {path}: its folder cannot be made ({exc.strerror})") from None
+    try:
+        with open(path, "ab"):
+            pass
+    except OSError as exc:
+        raise InputError(f"cannot write {path}: {exc.strerror}") from None
+    if not existed:
+        path.unlink()
+    return path
+
+
+def writable_dir(path: str | Path) -> Path:
+    """The folder, made if need be and checked to take new files."""
+    writable(Path(path) / ".geomav-write-check")
+    return Path(path)
+
+
+def add_world(p: argparse.ArgumentParser, defaults: bool) -> None:
+    d = WORLD_DEFAULTS if defaults else {}
+    p.add_argument("--seed", type=int, default=1, help="seed of the world (and of the run)")
+    p.add_argument("--n", "--mavs", dest="n", type=int, default=d.get("n"), help="number of MAVs (>= 3)")
+    p.add_argument("--k", "--waypoints", dest="k", type=int, default=d.get("k"), help="number of waypoints (>= 2)")
+    p.add_argument("--m", "--indicators", dest="m", type=int, default=d.get("m"), help="number of indicators (>= 1)")
+    p.add_argument("--decoys", default="coherent", help=f"decoy layout: {', '.join(LAYOUTS)}")
+    p.add_argument("--p", type=float, default=None, help="homogeneous error probability of every indicator")
+    p.add_argument("--q", type=float, default=None, help="reply probability of every indicator")
+    p.add_argument("--sigma", type=float, default=2.0, help="GPS noise, metres (per axis)")
+
+
+def add_algorithm(p: argparse.ArgumentParser, default: int | None = 2) -> None:
+    p.add_argument("--algorithm", type=algorithm_spec, default=default, metavar="A",
+                   help="1 single indicator, 2 hierarchical, 3 flat, 4 threshold, or a plug-in module:function")
+    p.add_argument("--indicator", type=int, default=None, help="algorithm 1: the indicator used (default 0)")
+    p.add_argument("--threshold", "--t", dest="threshold", type=int, default=None,
+                   help="algorithm 4: a MAV with more than t replies votes (default floor(m/2))")
+
+
+def add_faults(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("link faults (on every link; --faults FILE for overrides, partitions, range)")
+    g.add_argument("--faults", default=None, metavar="FILE", help="fault file (TOML, or JSON)")
+    g.add_argument("--loss", type=float, default=None, help="mean loss rate, 0..1")
+    g.add_argument("--burst", type=float, default=None, help="mean loss-burst length (> 1: Gilbert-Elliott)")
+    g.add_argument("--latency", default=None, help="mean latency, e.g. 30ms")
+    g.add_argument("--jitter", default=None, help="latency jitter, e.g. 10ms")
+    g.add_argument("--distribution", default=None, help="latency distribution: constant, uniform, normal, pareto")
+    g.add_argument("--duplicate", type=float, default=None, help="probability of a duplicate copy, 0..1")
+    g.add_argument("--reorder", type=float, default=None, help="probability a message is held back (reordered)")
+
+
+def add_zenoh(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="extra Zenoh endpoint to connect to (repeatable), e.g. tcp/10.0.0.2:7447")
+    p.add_argument("--zenoh-config", default=None, metavar="FILE", help="a Zenoh config file, taken as it is")
+
+
+def add_json(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--json", action="store_true", help="print one JSON object (see geomav schema)")
+
+
+def world_from(args: argparse.Namespace) -> World:
+    """The world named by --world, or one generated from the flags (defaults: the embedded one)."""
+    probability("p", args.p)
+    probability("q", args.q)
+    if getattr(args, "world", None):
+        given = [f"--{f}" for f in ("n", "k", "m") if getattr(args, f) is not None]
+        if given:
+            raise InputError(f"{', '.join(given)} cannot be combined with --world")
+        return load_world(args.world)
+    n, k, m = (getattr(args, f) if getattr(args, f) is not None else WORLD_DEFAULTS[f] for f in ("n", "k", "m"))
+    return generate(args.seed, n, k, default_indicators(m, args.p, args.q), args.decoys, args.sigma)
+
+
+def algorithm_from(args: argparse.Namespace, world: World) -> Algorithm:
+    """The algorithm the flags name, with algorithm 3's N' and I' if the verb has them, checked."""
+    options = {"members": getattr(args, "members", None), "indicators": getattr(args, "subset", None)}
+    alg = algorithm(args.algorithm, world.m, args.threshold, indicator=args.indicator or 0, **options)
+    return alg.check(world.n, world.m)
+
+
+def faults_given(args: argparse.Namespace) -> bool:
+    return any(getattr(args, flag) is not None for flag in FAULT_FLAGS)
+
+
+def faults_from(args: argparse.Namespace, n: int) -> Faults:
+    """The fault file (if any) with the flags on top, checked against a swarm of n."""
+    faults = load_faults(args.faults) if args.faults else Faults()
+    flags = Link(
+        loss=args.loss, burst=args.burst, duplicate=args.duplicate, reorder=args.reorder,
+        latency_ms=None if args.latency is None else parse_duration_ms(args.latency),
+        jitter_ms=None if args.jitter is None else parse_duration_ms(args.jitter),
+        distribution=args.distribution,
+    )
+    try:
+        merged = msgspec.convert(msgspec.to_builtins(flags.over(faults.link)), Link)
+    except msgspec.ValidationError as exc:
+        raise FaultError(f"bad link setting: {exc}") from None
+    return msgspec.structs.replace(faults, link=merged).check(n)

@@ -1,0 +1,63 @@
+"""geomav montecarlo: thousands of missions on the in-process engine (the paper's Figure 7)."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from geomav.cli.args import floats, ids, probability, writable
+from geomav.core.algorithms import algorithm
+from geomav.errors import InputError
+from geomav.worldgen import LAYOUTS, default_indicators, generate
+
+
+def add(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("montecarlo", help="mission success against swarm size on the in-process engine",
+                       description="Fly thousands of missions in one process (the agents' own decision code) "
+                                   "and redraw the paper's Figure 7.")
+    p.add_argument("--algorithms", type=ids, default=(1, 2, 3, 4))
+    p.add_argument("--n", type=ids, default=tuple(range(10, 100, 10)), help="comma-separated swarm sizes")
+    p.add_argument("--iterations", type=int, default=1000)
+    p.add_argument("--m", type=int, default=3)
+    p.add_argument("--k", type=int, default=6)
+    p.add_argument("--p", type=float, default=0.4, help="homogeneous error probability")
+    p.add_argument("--q", type=float, default=1.0, help="reply probability")
+    p.add_argument("--loss", type=floats, default=(0.0,), help="comma-separated loss rates")
+    p.add_argument("--decoys", default="coherent", help=f"decoy layout: {', '.join(LAYOUTS)}")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--jobs", type=int, default=2)
+    p.add_argument("-o", "--out", default="fig7.png", help="figure file; .csv and .json beside it")
+    p.set_defaults(verb=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from geomav.present.plots import figure7
+    from geomav.present.report import progress
+    from geomav.studies.montecarlo import BLOCK, Setup, write
+    from geomav.studies.montecarlo import run as fly_all
+
+    if args.iterations < 1 or args.jobs < 1 or any(n < 3 for n in args.n):
+        raise InputError("--iterations and --jobs must be >= 1, every --n >= 3")
+    for value in (args.p, args.q, *args.loss):
+        probability("p/q/loss", value)
+    out = Path(args.out)
+    for path in (out, out.with_suffix(".csv"), out.with_suffix(".json")):
+        writable(path)
+    setup = Setup(tuple(args.algorithms), tuple(args.n), tuple(args.loss), args.iterations, args.m, args.k, args.p,
+                  args.q, args.decoys, None, args.seed)
+    generate(args.seed, min(args.n), args.k, default_indicators(args.m, args.p, args.q), args.decoys)  # checks
+    for a in args.algorithms:
+        algorithm(a, args.m).check(3, args.m)
+    blocks = len(args.n) * -(-args.iterations // BLOCK)
+    started = time.monotonic()
+    with progress() as bar:
+        task = bar.add_task(f"{len(args.algorithms) * len(args.n) * len(args.loss) * args.iterations} missions", total=blocks)
+        points = fly_all(setup, args.jobs, lambda done: bar.update(task, completed=done))
+    wall = time.monotonic() - started
+    figure7(points, out, f"m={args.m}, p={args.p}, q={args.q}, k={args.k}, {args.decoys} decoys, "
+                         f"{args.iterations} missions per point (95 % intervals)")
+    written = write(setup, points, wall, out)
+    missions = sum(pt.missions for pt in points)
+    print(f"{missions} missions in {wall:.1f} s ({missions / wall:.0f}/s); wrote {out}, {', '.join(map(str, written))}")
+    return 0

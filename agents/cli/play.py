@@ -1,0 +1,66 @@
+"""geomav play: republish a recording's messages over Zenoh, like `ros2 bag play`."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+
+from geomav.cli.args import add_zenoh, positive
+from geomav.cli.info import history_of
+from geomav.errors import InputError
+
+
+def add(sub: argparse._SubParsersAction) -> None:
+    from geomav.runtime.play import LISTEN
+
+    p = sub.add_parser("play", help="republish a recording's messages over Zenoh",
+                       description="Republish the recorded messages over Zenoh with their recorded spacing.")
+    p.add_argument("recording")
+    p.add_argument("--rate", type=positive, default=1.0, help="speed factor")
+    p.add_argument("--loop", action="store_true", help="start again at the end, until Ctrl-C")
+    p.add_argument("--kind", type=lambda t: set(t.split(",")), default=None, help="only these kinds (refpoint,abstain,vote)")
+    p.add_argument("--key", default=None, help="only messages whose key matches this key expression")
+    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                   help=f"Zenoh endpoint to listen on (default {LISTEN}, Zenoh's usual port)")
+    p.add_argument("--wait-subscriber", type=float, default=0.0, metavar="S",
+                   help="wait up to S seconds for a subscriber before starting")
+    add_zenoh(p)
+    p.set_defaults(verb=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from geomav.bus.zenoh_bus import close_session
+    from geomav.present.report import progress
+    from geomav.runtime.play import (
+        LISTEN,
+        open_session,
+        republish,
+        stream,
+        wait_for_subscriber,
+    )
+
+    messages = stream(history_of(args.recording), args.kind, args.key)
+    if not messages:
+        raise InputError("no recorded message passes the filters")
+    listen = args.listen or [LISTEN]
+    session = open_session(listen, args.connect, args.zenoh_config)
+    stop = threading.Event()
+    where = ", ".join(listen) + "".join(f", connected to {c}" for c in args.connect)
+    print(f"geomav play: {len(messages)} messages on {where}", file=sys.stderr)
+    try:
+        if args.wait_subscriber > 0 and not wait_for_subscriber(session, messages[0][1], args.wait_subscriber):
+            print(f"geomav: no subscriber appeared within {args.wait_subscriber:g} s", file=sys.stderr)
+            return 1
+        with progress() as bar:
+            task = bar.add_task(f"replaying {len(messages)} messages at {args.rate:g}x",
+                                total=None if args.loop else len(messages))
+            count = republish(session, messages, args.rate, args.loop, stop, lambda c: bar.update(task, completed=c))
+    except KeyboardInterrupt:
+        stop.set()
+        print("geomav: play interrupted", file=sys.stderr)
+        return 130
+    finally:
+        close_session(session)
+    print(f"republished {count} messages")
+    return 0

@@ -1,0 +1,43 @@
+"""geomav schema: the JSON Schema of what a verb prints with --json."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import msgspec
+
+from geomav.bus.records import JSON_SCHEMA_DRAFT
+from geomav.errors import InputError
+from geomav.output import OUTPUT_VERSION, Error
+
+
+def kinds() -> dict[str, type]:
+    """Every --json kind and its Struct."""
+    from geomav.analysis.audit import AuditReport
+    from geomav.analysis.results import Info, RunResult
+    from geomav.analysis.theory import ModelResult
+    from geomav.sim.whatif import WhatIf
+
+    types = (RunResult, Info, AuditReport, WhatIf, ModelResult, Error)
+    return {t.__struct_config__.tag: t for t in types}
+
+
+def add(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("schema", help="the JSON Schema of a verb's --json output",
+                       description=f"The JSON Schema of every --json object (version {OUTPUT_VERSION}), "
+                                   "generated from the Structs the verbs print; without a kind, the kinds.")
+    p.add_argument("kind", nargs="?", help="run (swarm), info, audit, whatif, model or error")
+    p.set_defaults(verb=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    known = kinds()
+    if args.kind is None:
+        for name, t in known.items():
+            print(f"{name}: {' '.join((t.__doc__ or '').split(chr(10) * 2)[0].split())}")
+        return 0
+    if args.kind not in known:
+        raise InputError(f"no --json kind {args.kind!r} (choose from {', '.join(known)})")
+    print(json.dumps({"$schema": JSON_SCHEMA_DRAFT, **msgspec.json.schema(known[args.kind])}, indent=1))
+    return 0

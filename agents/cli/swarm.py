@@ -1,0 +1,69 @@
+"""geomav swarm: spawn one process per MAV, fly the mission over Zenoh, record it, report."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+from geomav.cli.args import (
+    add_algorithm,
+    add_faults,
+    add_json,
+    add_world,
+    add_zenoh,
+    algorithm_from,
+    faults_from,
+    ids,
+    positive,
+    world_from,
+    writable,
+)
+from geomav.mission import RunParams
+from geomav.output import dumps
+
+
+def add(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("swarm", help="spawn a swarm of agent processes and fly a mission",
+                       description="Spawn one process per MAV, fly the mission over Zenoh, record it to MCAP.")
+    add_world(p, defaults=False)
+    p.add_argument("--world", default=None, help="world file (instead of generating one)")
+    add_algorithm(p)
+    p.add_argument("--members", type=ids, default=None, help="algorithm 3: the MAVs N' that share (default all)")
+    p.add_argument("--subset", type=ids, default=None, help="algorithm 3: the indicators I' used (default all)")
+    p.add_argument("--deadline", type=positive, default=3.0, help="seconds a round waits at most")
+    p.add_argument("--startup-timeout", type=positive, default=60.0, help="seconds to wait for all agents")
+    add_faults(p)
+    add_zenoh(p)
+    p.add_argument("--run", default=None, help="run id (default: time, seed and algorithm)")
+    p.add_argument("--out", default=None, help="recording path (default recordings/<run>.mcap)")
+    p.add_argument("--timeout", type=positive, default=None, help="overall seconds before the run is stopped")
+    add_json(p)
+    p.set_defaults(verb=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from geomav.bus.topology import session_config
+    from geomav.present.report import print_result, progress
+    from geomav.runtime.swarm import run_swarm
+
+    world = world_from(args)
+    alg = algorithm_from(args, world)
+    if args.zenoh_config:
+        session_config([], [], args.zenoh_config)  # a bad file is an input error, before anything starts
+    run_id = args.run or f"{time.strftime('%Y%m%d-%H%M%S')}-s{args.seed}-a{alg.label}".replace(":", "-")
+    params = RunParams(run_id, args.seed, alg, faults_from(args, world.n), args.deadline, args.startup_timeout)
+    params.check(world)
+    out = writable(args.out or f"recordings/{run_id}.mcap")
+    options = {"timeout": args.timeout, "connect": args.connect, "zenoh_config": args.zenoh_config}
+    with progress(hidden=args.json) as bar:
+        task = bar.add_task(f"{world.n} MAVs, algorithm {alg.label}", total=world.n * len(world.steps))
+        result = run_swarm(world, params, out, **options, on_progress=lambda done, total: bar.update(task, completed=done))
+    if args.json:
+        print(dumps(result))
+    else:
+        print_result(result)
+    if result.failure is not None:
+        print(f"geomav swarm: run failed: {result.failure}", file=sys.stderr)
+        return 1
+    return 0

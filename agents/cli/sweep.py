@@ -1,0 +1,63 @@
+"""geomav sweep: mission success against message loss, on real process swarms."""
+
+from __future__ import annotations
+
+import argparse
+
+from geomav.cli.args import (
+    add_world,
+    floats,
+    ids,
+    positive,
+    probability,
+    world_from,
+    writable_dir,
+)
+from geomav.core.algorithms import algorithm
+from geomav.errors import InputError
+from geomav.worldgen import World
+
+
+def add(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sweep", help="mission success against message loss, real process swarms",
+                       description="Fly real process swarms for every (algorithm, loss) cell; CSV, JSON and a plot.")
+    p.add_argument("--algorithms", type=ids, default=(1, 2, 3, 4), help="comma-separated algorithms")
+    p.add_argument("--loss", type=floats, default=(0.0, 0.1, 0.2, 0.3, 0.4, 0.5), help="comma-separated loss rates")
+    p.add_argument("--runs", type=int, default=5, help="runs per cell (seeds seed..seed+runs-1)")
+    add_world(p, defaults=False)
+    p.add_argument("--deadline", type=positive, default=1.0, help="seconds a round waits at most")
+    p.add_argument("--jobs", type=int, default=1, help="swarms flown at once")
+    p.add_argument("-o", "--out", default="recordings/sweep", help="output folder")
+    p.set_defaults(verb=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from geomav.present.plots import sweep_figure
+    from geomav.present.report import progress
+    from geomav.studies.sweep import sweep, write
+
+    for loss in args.loss:
+        probability("loss", loss)
+    if args.runs < 1 or args.jobs < 1:
+        raise InputError("--runs and --jobs must be at least 1")
+    first = world_from(args)  # checks the world flags once, before anything starts
+    algorithms = [algorithm(number, first.m).check(first.n, first.m) for number in args.algorithms]
+
+    def world_of(seed: int) -> World:
+        return world_from(argparse.Namespace(**{**vars(args), "seed": seed}))
+
+    out = writable_dir(args.out)
+    total = len(algorithms) * len(args.loss) * args.runs
+    with progress() as bar:
+        task = bar.add_task(f"sweep: {total} swarms of {first.n}", total=total)
+        rows = sweep(world_of, algorithms, list(args.loss), args.runs, args.seed, out, args.deadline, args.jobs,
+                     lambda: bar.advance(task))
+    summary = write(rows, out)
+    sweep_figure(summary, out / "sweep.png", f"{first.n} MAV processes, m={first.m}, k={first.k}, "
+                 f"{first.layout} decoys, {args.runs} runs per point (95 % intervals)")
+    failed = [r for r in rows if r.failed]
+    for c in summary:
+        print(f"algorithm {c.algorithm} loss {c.loss:.2f}: success {c.success:.2f} [{c.success_low:.2f}, {c.success_high:.2f}]"
+              f"  agreement {c.agreement:.2f}  sent/step {c.sent_per_step:.1f}  bytes/step {c.bytes_per_step:.0f}")
+    print(f"wrote {out / 'sweep.csv'}, {out / 'sweep.json'}, {out / 'sweep.png'}; {len(failed)} run(s) failed")
+    return 1 if failed else 0

@@ -1,0 +1,53 @@
+"""geomav whatif: re-decide a recorded mission offline under another algorithm or link model."""
+
+from __future__ import annotations
+
+import argparse
+
+import msgspec
+
+from geomav.cli.args import (
+    add_algorithm,
+    add_faults,
+    add_json,
+    faults_from,
+    faults_given,
+    positive,
+)
+from geomav.cli.info import history_of
+from geomav.output import dumps
+
+
+def add(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("whatif", help="re-decide a recording under another algorithm or link model",
+                       description="Re-decide a recorded mission offline: the recorded messages through another "
+                                   "link model, or another algorithm (re-flown from world and seed when the "
+                                   "recording does not hold what it shares). Unset flags keep the recorded values.")
+    p.add_argument("recording")
+    add_algorithm(p, default=None)
+    p.add_argument("--deadline", type=positive, default=1.0, help="seconds a round lasts (logical time)")
+    add_faults(p)
+    add_json(p)
+    p.set_defaults(verb=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from geomav.sim.whatif import alternative, what_if
+
+    history = history_of(args.recording)
+    world = history.world
+    alg = alternative(history.params.algorithm, args.algorithm, world.m, args.indicator, args.threshold)
+    alg.check(world.n, world.m)
+    faults = faults_from(args, world.n) if faults_given(args) else history.params.faults
+    report = what_if(history, alg, faults, args.deadline * 1000)
+    if args.json:
+        print(dumps(report))
+        return 0
+    print(f"what-if: algorithm {report.algorithm}, faults {msgspec.to_builtins(faults)}")
+    print(f"  ({report.source}: {report.note})")
+    for s in report.steps:
+        change = "" if s.correct == s.recorded_correct else f"  <- was {s.recorded_correct}"
+        print(f"  step {s.step}: {s.correct}/{world.n} correct{change}")
+    print(f"  reached: {report.reached}/{world.n} (recorded {report.recorded_reached}); "
+          f"mission {'success' if report.success else 'failure'}")
+    return 0

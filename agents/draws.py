@@ -1,0 +1,51 @@
+"""The one random generator: counter-based uniforms, a hash of the identifiers of each draw.
+
+A draw depends on its identifiers alone (a seed and a stream, then counters such as step, MAV,
+indicator, message id, purpose), never on which other draws were made or in what order, so a process
+agent and the in-process engine draw the same values, and an offline tool can redraw any of them.
+The hash is a fold of SplitMix64's finaliser over the words: integer arithmetic only, the same bits
+on every machine. One implementation serves Python ints (one draw) and numpy uint64 arrays (many
+draws, broadcast over the counters).
+"""
+
+from __future__ import annotations
+
+from typing import TypeVar
+
+import numpy as np
+
+MASK = (1 << 64) - 1
+_M1, _M2, _GOLDEN = 0xBF58476D1CE4E5B9, 0x94D049BB133111EB, 0x9E3779B97F4A7C15
+_UNIT = 1.0 / (1 << 53)
+
+# Streams: the first word of every draw, so that two uses of one seed never draw alike.
+SENSE = 0x5E45E
+LINKS = 0x11E45
+RANSAC = 0x5A4C
+
+Word = TypeVar("Word", int, np.ndarray)
+
+
+def _mix(x: Word) -> Word:
+    """SplitMix64's finaliser: a bijection of 64-bit words that scrambles every bit."""
+    x = ((x ^ (x >> 30)) * _M1) & MASK
+    x = ((x ^ (x >> 27)) * _M2) & MASK
+    return x ^ (x >> 31)
+
+
+def words(values: object) -> np.ndarray:
+    """Counters as uint64, for the vectorised form."""
+    return np.asarray(values, dtype=np.uint64)
+
+
+def hash64(seed: int, stream: int, *counters: Word) -> Word:
+    """A 64-bit hash of (seed, stream, counters...), broadcast over array counters."""
+    h = _mix((seed ^ stream) & MASK)
+    for c in counters:
+        h = _mix((h + ((c + 1) * _GOLDEN & MASK)) & MASK)
+    return h
+
+
+def uniform(seed: int, stream: int, *counters: Word) -> Word:
+    """A uniform in [0, 1) (a multiple of 2**-53) for each combination of the counters."""
+    return (hash64(seed, stream, *counters) >> 11) * _UNIT

@@ -1,0 +1,116 @@
+"""What a run is asked to do: its parameters, which every recording keeps, and the mission file the
+spawner hands each agent process (the world, the parameters, every agent's endpoints).
+
+Everything a user gives is checked once, here, before any process starts; an agent reads one typed
+file instead of re-parsing flags.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import msgspec
+
+from geomav.bus.keys import check_run_id
+from geomav.bus.links import Faults
+from geomav.bus.recording import RecordingError
+from geomav.bus.records import RECORDS_VERSION
+from geomav.core.algorithms import Algorithm
+from geomav.errors import InputError
+from geomav.worldgen import World
+from geomav.worldgen.model import validate
+
+MISSION_VERSION = 1
+
+
+class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """One run: its id, the seed of its draws, the algorithm, the link model, the round deadline
+    and how long agents wait for each other at the start (seconds)."""
+
+    run: str
+    seed: int
+    algorithm: Algorithm
+    faults: Faults = Faults()
+    deadline: float = 3.0
+    startup_timeout: float = 60.0
+
+    def check(self, world: World) -> "RunParams":
+        """Raise InputError (one line) unless these parameters fit the world."""
+        check_run_id(self.run)
+        self.algorithm.check(world.n, world.m)
+        self.faults.check(world.n)
+        for name, value in (("deadline", self.deadline), ("startup timeout", self.startup_timeout)):
+            if not (math.isfinite(value) and value > 0):
+                raise InputError(f"the {name} must be a positive number of seconds, got {value}")
+        return self
+
+
+class AgentSetup(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Where one agent listens, which endpoints it connects to, and the file it records to."""
+
+    listen: list[str]
+    connect: list[str]
+    record: str
+
+
+class Mission(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    world: World
+    params: RunParams
+    agents: list[AgentSetup]
+    zenoh_config: str | None = None  # a Zenoh config file, taken as it is, with the endpoints added
+    version: int = MISSION_VERSION
+
+    def check(self) -> "Mission":
+        if self.version != MISSION_VERSION:
+            raise InputError(f"mission version {self.version} (this geomav reads version {MISSION_VERSION})")
+        validate(self.world)
+        self.params.check(self.world)
+        if len(self.agents) != self.world.n:
+            raise InputError(f"the mission sets up {len(self.agents)} agents for a world of {self.world.n} MAVs")
+        return self
+
+
+def save_mission(mission: Mission, path: str | Path) -> None:
+    Path(path).write_bytes(msgspec.json.encode(mission))
+
+
+def load_mission(path: str | Path) -> Mission:
+    try:
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise InputError(f"cannot read mission file {path}: {exc.strerror}") from None
+    try:
+        return msgspec.json.decode(data, type=Mission).check()
+    except msgspec.DecodeError as exc:
+        raise InputError(f"{path}: malformed mission: {exc}") from None
+
+
+class Recorded(msgspec.Struct, frozen=True):
+    """A recording's run metadata: the parameters, how the run ended, and the version of its records."""
+
+    params: RunParams
+    outcome: str
+    records_version: int
+
+
+def metadata_of(params: RunParams, outcome: str, topology: str) -> dict[str, str]:
+    """The run metadata of a recording: each field as JSON (MCAP metadata holds strings)."""
+    fields = {**msgspec.to_builtins(params), "outcome": outcome, "topology": topology, "records_version": RECORDS_VERSION}
+    return {name: json.dumps(value) for name, value in fields.items()}
+
+
+def recorded(meta: dict[str, str], path: str | Path) -> Recorded:
+    """The run metadata read back, from records version 1 on; RecordingError if it is not."""
+    try:
+        values = {name: json.loads(value) for name, value in meta.items()}
+        version = values.get("records_version", 1)  # version 1 did not write it
+        if not isinstance(version, int) or not 1 <= version <= RECORDS_VERSION:
+            raise RecordingError(f"{path} holds records of version {version!r}; this geomav reads versions 1 to {RECORDS_VERSION}")
+        if version < 3:  # the algorithm's number and its options were two entries, beside copies of n, m, k
+            values["algorithm"] = values.pop("algorithm_options")
+        params = msgspec.convert({f: values[f] for f in RunParams.__struct_fields__ if f in values}, RunParams)
+    except (ValueError, KeyError, msgspec.ValidationError) as exc:
+        raise RecordingError(f"{path}: bad run description: {exc}") from None
+    return Recorded(params, str(values.get("outcome", "")), version)

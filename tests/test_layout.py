@@ -1,0 +1,54 @@
+"""One import name: installing geomav adds geomav and nothing another distribution could own."""
+
+import shutil
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).parent.parent
+FOLDERS = ("agents", "geomav_bus", "worldgen")
+
+
+def python(code: str, cwd: Path, **env) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", code], cwd=cwd, capture_output=True, text=True, timeout=60,
+                          env={"PATH": "/usr/bin:/bin", **env})
+
+
+@pytest.mark.parametrize("name", FOLDERS)
+def test_the_folders_are_no_import_names_of_their_own(tmp_path, name):
+    result = python(f"import {name}", tmp_path)
+    assert result.returncode == 1 and f"No module named '{name}'" in result.stderr
+    assert python("import geomav, geomav.bus.links, geomav.worldgen.model", tmp_path).returncode == 0
+
+
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory) -> Path:
+    pytest.importorskip("setuptools", minversion="77")
+    out = tmp_path_factory.mktemp("wheel")
+    source = out / "source"  # a copy, so that the build leaves nothing in the checkout
+    shutil.copytree(ROOT, source, ignore=shutil.ignore_patterns(".*", "build", "recordings", "*.egg-info", "__pycache__"))
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(out),
+                    str(source)], check=True, capture_output=True, timeout=300, cwd=out)
+    return next(out.glob("geomav-*.whl"))
+
+
+def test_a_plain_install_holds_the_geomav_package_only(wheel):
+    names = zipfile.ZipFile(wheel).namelist()
+    assert {n.split("/")[0] for n in names} == {"geomav", wheel.name.split("-py3")[0] + ".dist-info"}
+    for module in ("geomav/__init__.py", "geomav/core/geometry.py", "geomav/cli/__main__.py",
+                   "geomav/bus/links.py", "geomav/worldgen/model.py"):
+        assert module in names
+
+
+def test_a_plain_install_imports_and_runs(wheel, tmp_path):
+    site = tmp_path / "site"
+    subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(site), str(wheel)],
+                   check=True, capture_output=True, timeout=300)
+    code = "import geomav, geomav.cli; print(geomav.__file__); geomav.cli.main(['model', '--n', '5', '--json'])"
+    result = python(code, tmp_path, PYTHONPATH=str(site))
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.startswith(str(site)) and '"kind":"model"' in result.stdout
+    assert python("import agents", tmp_path, PYTHONPATH=str(site)).returncode == 1

@@ -1,0 +1,65 @@
+"""The mission file and the run parameters: checked once, before anything starts; read back from
+recordings of every version."""
+
+import json
+
+import msgspec
+import pytest
+from conftest import RECORDINGS, cli
+
+import geomav as api
+from geomav.errors import InputError
+from geomav.mission import AgentSetup, Mission, RunParams, load_mission, save_mission
+
+
+@pytest.fixture
+def mission(tmp_path):
+    world = api.generate(1, 3, 2, api.default_indicators(2))
+    setups = [AgentSetup([f"tcp/127.0.0.1:{7000 + u}"], [], str(tmp_path / f"mav{u}.mcap")) for u in range(3)]
+    return Mission(world, RunParams("m", 1, api.algorithm(4, world.m)), setups)
+
+
+def test_a_mission_file_reads_back_as_it_was_written(tmp_path, mission):
+    save_mission(mission, tmp_path / "mission.json")
+    assert load_mission(tmp_path / "mission.json") == mission
+    assert mission.params.algorithm.threshold == 1  # floor(m / 2) for the world's 2 indicators
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"run": "a*b"}, "run id"), ({"deadline": 0.0}, "deadline must be a positive"),
+    ({"algorithm": api.Algorithm(3, members=(0, 7))}, "MAV subset"),
+    ({"faults": api.Faults(api.Link(loss=2.0))}, "loss must lie in [0, 1]"),
+])
+def test_run_parameters_are_checked_against_the_world(mission, change, message):
+    with pytest.raises(InputError, match=message.replace("[", r"\[").replace("]", r"\]")):
+        msgspec.structs.replace(mission.params, **change).check(mission.world)
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda m: {**m, "version": 9}, "mission version 9"),
+    (lambda m: {**m, "agents": m["agents"][:2]}, "sets up 2 agents for a world of 3 MAVs"),
+    (lambda m: {**m, "params": {**m["params"], "loss": 0.1}}, "malformed mission"),
+    (lambda m: "not a mission", "malformed mission"),
+])
+def test_a_bad_mission_file_is_an_input_error_of_the_agent(tmp_path, capsys, mission, edit, message):
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(edit(msgspec.to_builtins(mission))))
+    code, _, err = cli(capsys, "agent", "--mission", bad, "--id", "0")
+    assert code == 2 and message in err and len(err.strip().splitlines()) == 1
+
+
+def test_an_agent_id_outside_the_swarm_is_an_input_error(tmp_path, capsys, mission):
+    save_mission(mission, tmp_path / "mission.json")
+    code, _, err = cli(capsys, "agent", "--mission", tmp_path / "mission.json", "--id", "3")
+    assert code == 2 and "--id must be in 0..2" in err
+
+
+@pytest.mark.parametrize("name, expected", [
+    # the commands in recordings/README.md that made them
+    ("golden-v1.mcap", RunParams("golden", 5, api.Algorithm(2, 0, 1), api.Faults(api.Link(loss=0.2)), 0.5)),
+    ("golden-v2.mcap", RunParams("golden-v2", 5, api.Algorithm(3, 0, 1), api.Faults(api.Link(loss=0.2)), 0.5)),
+    ("golden-v3.mcap", RunParams("golden-v3", 5, api.Algorithm(3, 0, 1), api.Faults(api.Link(loss=0.2)), 0.5)),
+])
+def test_the_run_parameters_of_every_records_version_read_as_run_params(name, expected):
+    history = api.load(RECORDINGS / name)
+    assert history.params == expected and history.outcome == "completed"
