@@ -1,8 +1,20 @@
 """The one error a user can cause: bad input. Anything else is a bug and shows its traceback."""
 
+from __future__ import annotations
+
+from pathlib import Path
+
 EXIT_INPUT = 2
 
 
 class InputError(Exception):
     """Bad flags, unreadable or unwritable paths, malformed world, fault and mission files, corrupt
     or foreign recordings: the command stops with this one-line message and exit code 2."""
+
+
+def read_file(path: str | Path, what: str, error: type[InputError] = InputError) -> bytes:
+    """The bytes of a file the user named (what: "world file", ...); error, one line, if it cannot be read."""
+    try:
+        return Path(path).read_bytes()
+    except OSError as exc:
+        raise error(f"cannot read {what} {path}: {exc.strerror}") from None

@@ -18,7 +18,7 @@ from geomav.bus.links import Faults
 from geomav.bus.recording import RecordingError
 from geomav.bus.records import RECORDS_VERSION
 from geomav.core.algorithms import Algorithm
-from geomav.errors import InputError
+from geomav.errors import InputError, read_file
 from geomav.worldgen import World
 from geomav.worldgen.model import validate
 
@@ -77,10 +77,7 @@ def save_mission(mission: Mission, path: str | Path) -> None:
 
 
 def load_mission(path: str | Path) -> Mission:
-    try:
-        data = Path(path).read_bytes()
-    except OSError as exc:
-        raise InputError(f"cannot read mission file {path}: {exc.strerror}") from None
+    data = read_file(path, "mission file")
     try:
         return msgspec.json.decode(data, type=Mission).check()
     except msgspec.DecodeError as exc:

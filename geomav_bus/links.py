@@ -16,7 +16,7 @@ from typing import Literal
 import msgspec
 
 from geomav import draws
-from geomav.errors import InputError
+from geomav.errors import InputError, read_file
 
 Distribution = Literal["constant", "uniform", "normal", "pareto"]
 PARETO_SHAPE = 2.5  # finite variance, heavy right tail
@@ -132,15 +132,12 @@ PERFECT = Faults()  # the paper's assumption: no loss, no delay
 
 
 def load_faults(path: str | Path) -> Faults:
-    """A fault file, TOML (or JSON by its .json suffix)."""
-    try:
-        data = Path(path).read_bytes()
-    except OSError as exc:
-        raise FaultError(f"cannot read fault file {path}: {exc.strerror}") from None
+    """A fault file, TOML (or JSON by its .json suffix), decoded; Faults.check judges its values."""
+    data = read_file(path, "fault file", FaultError)
     try:
         if str(path).endswith(".json"):
-            return msgspec.json.decode(data, type=Faults).check()
-        return msgspec.toml.decode(data, type=Faults).check()
+            return msgspec.json.decode(data, type=Faults)
+        return msgspec.toml.decode(data, type=Faults)
     except msgspec.DecodeError as exc:
         raise FaultError(f"{path}: {exc}") from None
 

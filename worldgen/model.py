@@ -7,7 +7,7 @@ from pathlib import Path
 
 import msgspec
 
-from geomav.errors import InputError
+from geomav.errors import InputError, read_file
 
 WORLD_VERSION = 1
 
@@ -156,10 +156,7 @@ def decode_world(data: bytes | str) -> World:
 
 
 def load_world(path: str | Path) -> World:
-    try:
-        data = Path(path).read_bytes()
-    except OSError as exc:
-        raise WorldError(f"cannot read world file {path}: {exc.strerror}") from None
+    data = read_file(path, "world file", WorldError)
     try:
         return decode_world(data)
     except WorldError as exc:

@@ -145,18 +145,18 @@ def world_from(args: argparse.Namespace) -> World:
 
 
 def algorithm_from(args: argparse.Namespace, world: World) -> Algorithm:
-    """The algorithm the flags name, with algorithm 3's N' and I' if the verb has them, checked."""
+    """The algorithm the flags name, with algorithm 3's N' and I' if the verb has them (RunParams.check
+    checks it)."""
     options = {"members": getattr(args, "members", None), "indicators": getattr(args, "subset", None)}
-    alg = algorithm(args.algorithm, world.m, args.threshold, indicator=args.indicator or 0, **options)
-    return alg.check(world.n, world.m)
+    return algorithm(args.algorithm, world.m, args.threshold, indicator=args.indicator or 0, **options)
 
 
 def faults_given(args: argparse.Namespace) -> bool:
     return any(getattr(args, flag) is not None for flag in FAULT_FLAGS)
 
 
-def faults_from(args: argparse.Namespace, n: int) -> Faults:
-    """The fault file (if any) with the flags on top, checked against a swarm of n."""
+def faults_from(args: argparse.Namespace) -> Faults:
+    """The fault file (if any) with the flags on top (RunParams.check, or the verb, checks them)."""
     faults = load_faults(args.faults) if args.faults else Faults()
     flags = Link(
         loss=args.loss, burst=args.burst, duplicate=args.duplicate, reorder=args.reorder,
@@ -168,4 +168,4 @@ def faults_from(args: argparse.Namespace, n: int) -> Faults:
         merged = msgspec.convert(msgspec.to_builtins(flags.over(faults.link)), Link)
     except msgspec.ValidationError as exc:
         raise FaultError(f"bad link setting: {exc}") from None
-    return msgspec.structs.replace(faults, link=merged).check(n)
+    return msgspec.structs.replace(faults, link=merged)

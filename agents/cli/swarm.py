@@ -52,8 +52,7 @@ def run(args: argparse.Namespace) -> int:
     if args.zenoh_config:
         session_config([], [], args.zenoh_config)  # a bad file is an input error, before anything starts
     run_id = args.run or f"{time.strftime('%Y%m%d-%H%M%S')}-s{args.seed}-a{alg.label}".replace(":", "-")
-    params = RunParams(run_id, args.seed, alg, faults_from(args, world.n), args.deadline, args.startup_timeout)
-    params.check(world)
+    params = RunParams(run_id, args.seed, alg, faults_from(args), args.deadline, args.startup_timeout).check(world)
     out = writable(args.out or f"recordings/{run_id}.mcap")
     options = {"timeout": args.timeout, "connect": args.connect, "zenoh_config": args.zenoh_config}
     with progress(hidden=args.json) as bar:

@@ -38,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     world = history.world
     alg = alternative(history.params.algorithm, args.algorithm, world.m, args.indicator, args.threshold)
     alg.check(world.n, world.m)
-    faults = faults_from(args, world.n) if faults_given(args) else history.params.faults
+    faults = faults_from(args).check(world.n) if faults_given(args) else history.params.faults
     report = what_if(history, alg, faults, args.deadline * 1000)
     if args.json:
         print(dumps(report))

@@ -18,7 +18,7 @@ _OPENBLAS_CONFIG = ("scipy_openblas_get_config64_", "openblas_get_config64_", "o
 
 def _git_commit() -> str:
     """The checkout's commit (with -dirty for local changes) when geomav runs from one, else ''."""
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]  # agents/runtime/provenance.py in a checkout
     if not (root / ".git").exists():
         return ""
     try:

@@ -126,8 +126,10 @@ def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: floa
 
     on_progress(steps completed by all agents together, total) is called as agents report. A run
     that itself failed (an agent crashed, startup timed out, the timeout passed, Ctrl-C) is merged
-    and reaped all the same, and its result says why in `failure`.
+    and reaped all the same, and its result says why in `failure`. Bad parameters are an InputError,
+    before anything starts.
     """
+    params.check(world)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     work = out.parent / f".{out.stem}.parts"
