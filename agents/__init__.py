@@ -9,24 +9,37 @@ read a recording back and audit its decisions. Everything else is importable too
     params = geomav.RunParams("demo", seed=1, algorithm=geomav.algorithm(2, world.m))
     result = geomav.run_swarm(world, params, "recordings/demo.mcap")
     report = geomav.audit(geomav.load("recordings/demo.mcap"))
+
+The names are imported on first use, so that the lower layers (geomav.bus, geomav.worldgen) can be
+imported alone without the rest.
 """
 
-__version__ = "0.2.0"  # first, so that modules imported below can read it
+import importlib
 
-from geomav.analysis.audit import AuditReport, audit  # noqa: E402
-from geomav.analysis.history import History, load  # noqa: E402
-from geomav.analysis.results import RunResult, summarize  # noqa: E402
-from geomav.bus.links import PERFECT, Faults, Link  # noqa: E402
-from geomav.core.algorithms import Algorithm, Share, algorithm, own_majority  # noqa: E402
-from geomav.core.recognition import Reply  # noqa: E402
-from geomav.errors import InputError  # noqa: E402
-from geomav.mission import RunParams  # noqa: E402
-from geomav.runtime.swarm import run_swarm  # noqa: E402
-from geomav.sim.engine import Flight, fly  # noqa: E402
-from geomav.worldgen import World, default_indicators, generate, load_world  # noqa: E402
+__version__ = "0.2.0"
 
-__all__ = [
-    "Algorithm", "AuditReport", "Faults", "Flight", "History", "InputError", "Link", "PERFECT", "Reply",
-    "RunParams", "RunResult", "Share", "World", "algorithm", "audit", "default_indicators", "fly", "generate",
-    "load", "load_world", "own_majority", "run_swarm", "summarize",
-]
+_API = {
+    "geomav.analysis.audit": ("AuditReport", "audit"),
+    "geomav.analysis.history": ("History", "load"),
+    "geomav.analysis.results": ("RunResult", "summarize"),
+    "geomav.bus.links": ("PERFECT", "Faults", "Link"),
+    "geomav.core.algorithms": ("Algorithm", "Share", "algorithm", "own_majority"),
+    "geomav.core.recognition": ("Reply",),
+    "geomav.errors": ("InputError",),
+    "geomav.mission": ("RunParams",),
+    "geomav.runtime.swarm": ("run_swarm",),
+    "geomav.sim.engine": ("Flight", "fly"),
+    "geomav.worldgen": ("World", "default_indicators", "generate", "load_world"),
+}
+_HOME = {name: module for module, names in _API.items() for name in names}
+__all__ = sorted(_HOME)
+
+
+def __getattr__(name: str) -> object:
+    if name not in _HOME:
+        raise AttributeError(f"module 'geomav' has no attribute {name!r}")
+    return getattr(importlib.import_module(_HOME[name]), name)
+
+
+def __dir__() -> list[str]:
+    return [*globals(), *__all__]

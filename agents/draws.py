@@ -38,14 +38,24 @@ def words(values: object) -> np.ndarray:
     return np.asarray(values, dtype=np.uint64)
 
 
-def hash64(seed: int, stream: int, *counters: Word) -> Word:
-    """A 64-bit hash of (seed, stream, counters...), broadcast over array counters."""
-    h = _mix((seed ^ stream) & MASK)
+def extend(h: Word, *counters: Word) -> Word:
+    """The hash continued over more counters: extend(hash64(s, t, a), b) == hash64(s, t, a, b), so a
+    caller that draws many values under one prefix hashes the prefix once."""
     for c in counters:
         h = _mix((h + ((c + 1) * _GOLDEN & MASK)) & MASK)
     return h
 
 
+def hash64(seed: int, stream: int, *counters: Word) -> Word:
+    """A 64-bit hash of (seed, stream, counters...), broadcast over array counters."""
+    return extend(_mix((seed ^ stream) & MASK), *counters)
+
+
+def to_unit(h: Word) -> Word:
+    """A hash as a uniform in [0, 1): its top 53 bits, a multiple of 2**-53."""
+    return (h >> 11) * _UNIT
+
+
 def uniform(seed: int, stream: int, *counters: Word) -> Word:
-    """A uniform in [0, 1) (a multiple of 2**-53) for each combination of the counters."""
-    return (hash64(seed, stream, *counters) >> 11) * _UNIT
+    """A uniform in [0, 1) for each combination of the counters."""
+    return to_unit(hash64(seed, stream, *counters))

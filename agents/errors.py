@@ -1,10 +1,12 @@
-"""The one error a user can cause: bad input. Anything else is a bug and shows its traceback."""
+"""The one error a user can cause, bad input, and the exit codes. Anything else is a bug and shows
+its traceback."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-EXIT_INPUT = 2
+EXIT_INPUT = 2  # bad input (an InputError)
+EXIT_INTERRUPTED = 130  # Ctrl-C or SIGTERM, as shells report SIGINT
 
 
 class InputError(Exception):

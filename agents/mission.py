@@ -1,8 +1,8 @@
 """What a run is asked to do: its parameters, which every recording keeps, and the mission file the
 spawner hands each agent process (the world, the parameters, every agent's endpoints).
 
-Everything a user gives is checked once, here, before any process starts; an agent reads one typed
-file instead of re-parsing flags.
+What a user gives is checked by one function, RunParams.check, before any process starts; each
+agent reads one typed file (and runs the same check on it) instead of re-parsing flags.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from pathlib import Path
 import msgspec
 
 from geomav.bus.keys import check_run_id
-from geomav.bus.links import Faults
+from geomav.bus.links import PERFECT, Faults
 from geomav.bus.recording import RecordingError
 from geomav.bus.records import RECORDS_VERSION
 from geomav.core.algorithms import Algorithm
@@ -32,19 +32,18 @@ class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     run: str
     seed: int
     algorithm: Algorithm
-    faults: Faults = Faults()
+    faults: Faults = PERFECT
     deadline: float = 3.0
     startup_timeout: float = 60.0
 
     def check(self, world: World) -> "RunParams":
-        """Raise InputError (one line) unless these parameters fit the world."""
+        """These parameters for the world, defaults resolved; InputError (one line) unless they fit."""
         check_run_id(self.run)
-        self.algorithm.check(world.n, world.m)
         self.faults.check(world.n)
         for name, value in (("deadline", self.deadline), ("startup timeout", self.startup_timeout)):
             if not (math.isfinite(value) and value > 0):
                 raise InputError(f"the {name} must be a positive number of seconds, got {value}")
-        return self
+        return msgspec.structs.replace(self, algorithm=self.algorithm.check(world.n, world.m))
 
 
 class AgentSetup(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -66,10 +65,9 @@ class Mission(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         if self.version != MISSION_VERSION:
             raise InputError(f"mission version {self.version} (this geomav reads version {MISSION_VERSION})")
         validate(self.world)
-        self.params.check(self.world)
         if len(self.agents) != self.world.n:
             raise InputError(f"the mission sets up {len(self.agents)} agents for a world of {self.world.n} MAVs")
-        return self
+        return msgspec.structs.replace(self, params=self.params.check(self.world))
 
 
 def save_mission(mission: Mission, path: str | Path) -> None:

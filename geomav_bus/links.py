@@ -10,6 +10,7 @@ the scheduling, and an offline tool can recompute every fate.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Literal
 
@@ -171,16 +172,17 @@ class Fate(msgspec.Struct, frozen=True):
 _LOSS, _DELAY, _DELAY2, _DUP, _DUP_DELAY, _REORDER, _RANGE = range(7)
 
 
-def _delay(link: Link, u1: float, u2: float) -> float:
+def _delay(link: Link, u: Callable[[int], float], first: int, second: int) -> float:
+    """A delay from the uniforms of purposes first (and second), drawn only if the law needs them."""
     mean, jitter = link.latency_ms, link.jitter_ms
     if link.distribution == "constant" or jitter == 0:
         d = mean
     elif link.distribution == "uniform":
-        d = mean + jitter * (2 * u1 - 1)
+        d = mean + jitter * (2 * u(first) - 1)
     elif link.distribution == "normal":  # Box-Muller
-        d = mean + jitter * math.sqrt(-2 * math.log(1 - u1)) * math.cos(2 * math.pi * u2)
+        d = mean + jitter * math.sqrt(-2 * math.log(1 - u(first))) * math.cos(2 * math.pi * u(second))
     else:  # Pareto-tailed with this mean and standard deviation
-        x = (1 - u1) ** (-1 / PARETO_SHAPE)
+        x = (1 - u(first)) ** (-1 / PARETO_SHAPE)
         d = mean + jitter * (x - _PARETO_MEAN) / _PARETO_STD
     return max(0.0, d)
 
@@ -193,6 +195,14 @@ class LinkModel:
         self.faults, self.seed = faults, seed
         self._base = faults.link.over(NO_FAULTS)
         self._chains: dict[tuple[int, int], tuple[int, bool]] = {}
+        self._keys: dict[tuple[int, int], int] = {}
+
+    def _message(self, sender: int, receiver: int, seq: int) -> int:
+        """The hash of (seed, LINKS, sender, receiver, seq), the link's prefix hashed once."""
+        key = self._keys.get((sender, receiver))
+        if key is None:
+            key = self._keys[(sender, receiver)] = draws.hash64(self.seed, draws.LINKS, sender, receiver)
+        return draws.extend(key, seq)
 
     def link(self, sender: int, receiver: int, step: int) -> Link:
         link = self._base
@@ -222,7 +232,7 @@ class LinkModel:
         if seq < last:  # an old message: replay the chain from the start
             last, state = 0, False
         for j in range(last + 1, seq + 1):
-            u = draws.uniform(self.seed, draws.LINKS, sender, receiver, j, _LOSS)
+            u = draws.to_unit(draws.extend(self._message(sender, receiver, j), _LOSS))
             if j == 1:
                 state = u < loss  # the chain starts in its stationary distribution
             else:
@@ -235,22 +245,26 @@ class LinkModel:
         if self.partitioned(sender, receiver, step, elapsed_s):
             return Fate("partition")
         link = self.link(sender, receiver, step)
+        message = self._message(sender, receiver, seq)
+
+        def u(purpose: int) -> float:  # = draws.uniform(seed, LINKS, sender, receiver, seq, purpose)
+            return draws.to_unit(draws.extend(message, purpose))
+
         rng = self.faults.range
         if rng is not None and distance_m is not None and distance_m > rng.reliable_m:
             p_range = min(1.0, ((distance_m - rng.reliable_m) / (rng.range_m - rng.reliable_m)) ** rng.exponent)
-            if draws.uniform(self.seed, draws.LINKS, sender, receiver, seq, _RANGE) < p_range:
+            if u(_RANGE) < p_range:
                 return Fate("distance")
         if link.loss > 0:
             if link.burst > 1:
                 if self._bad(sender, receiver, seq, link.loss, link.burst):
                     return Fate("burst")
-            elif draws.uniform(self.seed, draws.LINKS, sender, receiver, seq, _LOSS) < link.loss:
+            elif u(_LOSS) < link.loss:
                 return Fate("loss")
-        u = lambda purpose: draws.uniform(self.seed, draws.LINKS, sender, receiver, seq, purpose)  # noqa: E731
-        delay = _delay(link, u(_DELAY), u(_DELAY2))
+        delay = _delay(link, u, _DELAY, _DELAY2)
         if link.reorder > 0 and u(_REORDER) < link.reorder:
             delay += link.reorder_ms
         delays = [delay]
         if link.duplicate > 0 and u(_DUP) < link.duplicate:
-            delays.append(delay + _delay(link, u(_DUP_DELAY), u(_DELAY)))
+            delays.append(delay + _delay(link, u, _DUP_DELAY, _DELAY))
         return Fate(None, tuple(delays))

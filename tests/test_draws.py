@@ -38,3 +38,9 @@ def test_uniforms_are_uniform_and_inside_the_unit_interval():
 
 def test_negative_seeds_are_taken_modulo_two_to_the_64():
     assert draws.uniform(-1, draws.LINKS, 0) == draws.uniform(draws.MASK, draws.LINKS, 0)
+
+
+def test_a_hash_extends_over_more_counters():
+    prefix = draws.hash64(9, draws.LINKS, 2, 5)
+    assert draws.extend(prefix, 17, 3) == draws.hash64(9, draws.LINKS, 2, 5, 17, 3)
+    assert draws.to_unit(draws.extend(prefix, 17, 3)) == draws.uniform(9, draws.LINKS, 2, 5, 17, 3)

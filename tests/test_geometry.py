@@ -4,11 +4,14 @@ import numpy as np
 import pytest
 from conftest import ring
 
+from geomav.analysis.audit import sampler_of
 from geomav.core.geometry import (
     best_circle,
+    counter_triples,
     inlier_tolerance,
     largest_cluster,
     least_squares_circle,
+    pcg64_triples,
 )
 
 
@@ -102,3 +105,19 @@ def test_best_circle_is_pinned(points, sigma, inliers, tied, centre, radius):
     assert fit.inliers == inliers and fit.tied is tied
     assert fit.circle.centre == pytest.approx(centre, abs=1e-9) and fit.circle.radius == pytest.approx(radius, abs=1e-9)
 
+
+
+# 22 points at random in a 200 m square: many near-equal circles, so which triples RANSAC draws matters
+SCATTER = [(190.093, 28.832), (189.73, 62.366), (84.665, 165.541), (81.84, 109.919), (5.512, 150.703),
+           (107.629, 65.946), (157.686, 60.639), (90.7, 26.808), (80.623, 40.691), (52.463, 150.073),
+           (56.082, 97.038), (196.147, 192.331), (144.958, 108.245), (55.378, 32.13), (193.985, 103.214),
+           (23.173, 124.698), (155.337, 122.601), (183.46, 7.919), (105.718, 91.867), (12.47, 128.266),
+           (170.527, 118.588), (52.019, 167.976)]
+
+
+def test_recordings_of_versions_1_and_2_are_re_decided_with_their_own_ransac_draws():
+    legacy = best_circle(SCATTER, 2.0, pcg64_triples)
+    assert legacy.inliers == (0, 1, 2, 4, 16, 17, 20, 21) and legacy.tied  # what geomav 0.1.0 decided
+    assert legacy.circle.radius == pytest.approx(123.340247, abs=1e-6)
+    assert best_circle(SCATTER, 2.0).inliers == (4, 10, 11, 12, 15, 16, 18, 19, 20)  # the draws of version 3 on
+    assert sampler_of(1) is sampler_of(2) is pcg64_triples and sampler_of(3) is counter_triples

@@ -52,3 +52,11 @@ def test_a_plain_install_imports_and_runs(wheel, tmp_path):
     assert result.returncode == 0, result.stderr
     assert result.stdout.startswith(str(site)) and '"kind":"model"' in result.stdout
     assert python("import agents", tmp_path, PYTHONPATH=str(site)).returncode == 1
+
+
+def test_the_core_and_the_world_need_no_bus_runtime(tmp_path):
+    # layers import downwards only: the decision core and the world import neither Zenoh nor MCAP
+    code = ("import sys, geomav.core.protocol, geomav.core.algorithms, geomav.worldgen, geomav.bus.links;"
+            "print(sorted(m for m in ('zenoh', 'mcap', 'geomav.runtime', 'geomav.sim', 'geomav.analysis') if m in sys.modules))")
+    result = python(code, tmp_path)
+    assert result.returncode == 0 and result.stdout.strip() == "[]", result.stderr

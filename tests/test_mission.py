@@ -14,7 +14,7 @@ from geomav.mission import AgentSetup, Mission, RunParams, load_mission, save_mi
 
 @pytest.fixture
 def mission(tmp_path):
-    world = api.generate(1, 3, 2, api.default_indicators(2))
+    world = api.generate(1, 3, 2, api.default_indicators(4))
     setups = [AgentSetup([f"tcp/127.0.0.1:{7000 + u}"], [], str(tmp_path / f"mav{u}.mcap")) for u in range(3)]
     return Mission(world, RunParams("m", 1, api.algorithm(4, world.m)), setups)
 
@@ -22,7 +22,8 @@ def mission(tmp_path):
 def test_a_mission_file_reads_back_as_it_was_written(tmp_path, mission):
     save_mission(mission, tmp_path / "mission.json")
     assert load_mission(tmp_path / "mission.json") == mission
-    assert mission.params.algorithm.threshold == 1  # floor(m / 2) for the world's 2 indicators
+    assert mission.params.algorithm.threshold == 2  # floor(m / 2) for the world's 4 indicators
+    assert api.Algorithm(4).check(3, 5).threshold == 2 and api.Algorithm(4, threshold=0).check(3, 5).threshold == 0
 
 
 @pytest.mark.parametrize("change, message", [

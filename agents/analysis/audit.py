@@ -8,7 +8,8 @@ decision that does not come out the same.
 "The same" is what a decision is, not the last bits of its floats: whether a circle was found,
 its support (the inlier set where the recording holds it, else its size), the tie flag, and the
 circle, waypoint and adopted waypoint to within TOLERANCE_M. A recording made on another CPU
-therefore audits here, and a decision that changed does not.
+therefore audits here, and a decision that changed does not. Decisions are re-run with the RANSAC
+draws of their records version.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from geomav.bus.messages import Estimate, Message, RefPoint, Vote
 from geomav.bus.records import Decision as DecisionRecord
 from geomav.bus.records import MsgId
 from geomav.core.algorithms import Decision
+from geomav.core.geometry import Sampler, counter_triples, pcg64_triples
 from geomav.core.protocol import adoption_of, decision_of
 from geomav.output import Output
 from geomav.worldgen import Clues, Vec
@@ -98,8 +100,13 @@ def _own(d: DecisionRecord, decision: Decision | None, clues: Clues) -> list[tup
     return out
 
 
+def sampler_of(records_version: int) -> Sampler:
+    """The RANSAC draws the recording's decisions were made with."""
+    return pcg64_triples if records_version < 3 else counter_triples
+
+
 def audit(history: History) -> AuditReport:
-    clues = history.world.clues()
+    clues, sampler = history.world.clues(), sampler_of(history.records_version)
     held = holdings(history)
     findings: list[Finding] = []
     decided: dict[tuple[int, tuple[MsgId, ...]], Decision | None] = {}
@@ -117,7 +124,7 @@ def audit(history: History) -> AuditReport:
             continue
         key = (d.step, tuple(tuple(ref) for ref in d.points))
         if key not in decided:
-            decided[key] = decision_of(points, d.step, clues)
+            decided[key] = decision_of(points, d.step, clues, sampler)
         differences = _own(d, decided[key], clues)
         adoption = adoption_of(votes, clues)
         recorded_adopted = None if d.adopted is None else to_local(clues.origin, tuple(d.adopted))

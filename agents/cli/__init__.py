@@ -24,11 +24,10 @@ from geomav.cli import (
     world,
 )
 from geomav.cli.args import Parser
-from geomav.errors import EXIT_INPUT, InputError
+from geomav.errors import EXIT_INPUT, EXIT_INTERRUPTED, InputError
 from geomav.output import Error, dumps
 
 VERBS = (swarm, world, info, audit, whatif, play, plot, sweep, montecarlo, model, schema, agent)
-EXIT_INTERRUPTED = 130
 
 
 def build_parser() -> Parser:

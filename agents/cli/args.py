@@ -11,13 +11,12 @@ from pathlib import Path
 
 import msgspec
 
-from geomav.bus.links import FaultError, Faults, Link, load_faults, parse_duration_ms
+from geomav.bus.links import PERFECT, FaultError, Faults, Link, load_faults, parse_duration_ms
 from geomav.core.algorithms import Algorithm, algorithm
 from geomav.errors import InputError
 from geomav.worldgen import LAYOUTS, World, default_indicators, generate, load_world
 
 WORLD_DEFAULTS = {"n": 10, "k": 6, "m": 5}
-FAULT_FLAGS = ("faults", "loss", "burst", "latency", "jitter", "distribution", "duplicate", "reorder")
 
 
 class Parser(argparse.ArgumentParser):
@@ -151,13 +150,9 @@ def algorithm_from(args: argparse.Namespace, world: World) -> Algorithm:
     return algorithm(args.algorithm, world.m, args.threshold, indicator=args.indicator or 0, **options)
 
 
-def faults_given(args: argparse.Namespace) -> bool:
-    return any(getattr(args, flag) is not None for flag in FAULT_FLAGS)
-
-
-def faults_from(args: argparse.Namespace) -> Faults:
-    """The fault file (if any) with the flags on top (RunParams.check, or the verb, checks them)."""
-    faults = load_faults(args.faults) if args.faults else Faults()
+def faults_from(args: argparse.Namespace, base: Faults = PERFECT) -> Faults:
+    """The fault file (else base) with the flags on top (RunParams.check, or the verb, checks them)."""
+    faults = load_faults(args.faults) if args.faults else base
     flags = Link(
         loss=args.loss, burst=args.burst, duplicate=args.duplicate, reorder=args.reorder,
         latency_ms=None if args.latency is None else parse_duration_ms(args.latency),

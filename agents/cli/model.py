@@ -39,8 +39,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--p gives {len(ps)} probabilities for --m {args.m} indicators")
     for value in ps + [args.q]:
         probability("p/q", value)
-    if args.n < 1 or args.m < 1:
-        raise InputError("--n and --m must be at least 1")
+    if args.n < 1 or args.m < 1 or (args.t is not None and args.t < 0):
+        raise InputError("--n and --m must be at least 1, --t at least 0")
     result = model(args.algorithm, args.n, ps, args.q, args.t)
     if args.json:
         print(dumps(result))

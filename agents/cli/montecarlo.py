@@ -6,10 +6,9 @@ import argparse
 import time
 from pathlib import Path
 
-from geomav.cli.args import floats, ids, probability, writable
-from geomav.core.algorithms import algorithm
+from geomav.cli.args import floats, ids, writable
 from geomav.errors import InputError
-from geomav.worldgen import LAYOUTS, default_indicators, generate
+from geomav.worldgen import LAYOUTS
 
 
 def add(sub: argparse._SubParsersAction) -> None:
@@ -37,18 +36,13 @@ def run(args: argparse.Namespace) -> int:
     from geomav.studies.montecarlo import BLOCK, Setup, write
     from geomav.studies.montecarlo import run as fly_all
 
-    if args.iterations < 1 or args.jobs < 1 or any(n < 3 for n in args.n):
-        raise InputError("--iterations and --jobs must be >= 1, every --n >= 3")
-    for value in (args.p, args.q, *args.loss):
-        probability("p/q/loss", value)
+    if args.jobs < 1:
+        raise InputError("--jobs must be >= 1")
+    setup = Setup(tuple(args.algorithms), tuple(args.n), tuple(args.loss), args.iterations, args.m, args.k, args.p,
+                  args.q, args.decoys, None, args.seed).check()
     out = Path(args.out)
     for path in (out, out.with_suffix(".csv"), out.with_suffix(".json")):
         writable(path)
-    setup = Setup(tuple(args.algorithms), tuple(args.n), tuple(args.loss), args.iterations, args.m, args.k, args.p,
-                  args.q, args.decoys, None, args.seed)
-    generate(args.seed, min(args.n), args.k, default_indicators(args.m, args.p, args.q), args.decoys)  # checks
-    for a in args.algorithms:
-        algorithm(a, args.m).check(3, args.m)
     blocks = len(args.n) * -(-args.iterations // BLOCK)
     started = time.monotonic()
     with progress() as bar:

@@ -4,16 +4,14 @@ from __future__ import annotations
 
 import argparse
 import sys
-import threading
 
 from geomav.cli.args import add_zenoh, positive
 from geomav.cli.info import history_of
-from geomav.errors import InputError
+from geomav.errors import EXIT_INTERRUPTED
+from geomav.runtime.play import LISTEN
 
 
 def add(sub: argparse._SubParsersAction) -> None:
-    from geomav.runtime.play import LISTEN
-
     p = sub.add_parser("play", help="republish a recording's messages over Zenoh",
                        description="Republish the recorded messages over Zenoh with their recorded spacing.")
     p.add_argument("recording")
@@ -30,37 +28,24 @@ def add(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from geomav.bus.zenoh_bus import close_session
     from geomav.present.report import progress
-    from geomav.runtime.play import (
-        LISTEN,
-        open_session,
-        republish,
-        stream,
-        wait_for_subscriber,
-    )
+    from geomav.runtime.play import PlayFailed, play, stream
 
     messages = stream(history_of(args.recording), args.kind, args.key)
-    if not messages:
-        raise InputError("no recorded message passes the filters")
     listen = args.listen or [LISTEN]
-    session = open_session(listen, args.connect, args.zenoh_config)
-    stop = threading.Event()
     where = ", ".join(listen) + "".join(f", connected to {c}" for c in args.connect)
     print(f"geomav play: {len(messages)} messages on {where}", file=sys.stderr)
     try:
-        if args.wait_subscriber > 0 and not wait_for_subscriber(session, messages[0][1], args.wait_subscriber):
-            print(f"geomav: no subscriber appeared within {args.wait_subscriber:g} s", file=sys.stderr)
-            return 1
         with progress() as bar:
             task = bar.add_task(f"replaying {len(messages)} messages at {args.rate:g}x",
                                 total=None if args.loop else len(messages))
-            count = republish(session, messages, args.rate, args.loop, stop, lambda c: bar.update(task, completed=c))
+            count = play(messages, listen, args.connect, args.zenoh_config, args.rate, args.loop,
+                         args.wait_subscriber, lambda c: bar.update(task, completed=c))
+    except PlayFailed as exc:
+        print(f"geomav play: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
-        stop.set()
         print("geomav: play interrupted", file=sys.stderr)
-        return 130
-    finally:
-        close_session(session)
+        return EXIT_INTERRUPTED
     print(f"republished {count} messages")
     return 0

@@ -11,7 +11,6 @@ from geomav.cli.args import (
     add_faults,
     add_json,
     faults_from,
-    faults_given,
     positive,
 )
 from geomav.cli.info import history_of
@@ -22,10 +21,11 @@ def add(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("whatif", help="re-decide a recording under another algorithm or link model",
                        description="Re-decide a recorded mission offline: the recorded messages through another "
                                    "link model, or another algorithm (re-flown from world and seed when the "
-                                   "recording does not hold what it shares). Unset flags keep the recorded values.")
+                                   "recording does not hold what it shares). Flags change the recorded algorithm, "
+                                   "link model (a --faults file replaces it) and deadline; the rest is as recorded.")
     p.add_argument("recording")
     add_algorithm(p, default=None)
-    p.add_argument("--deadline", type=positive, default=1.0, help="seconds a round lasts (logical time)")
+    p.add_argument("--deadline", type=positive, default=None, help="seconds a round lasts (logical time; default: as recorded)")
     add_faults(p)
     add_json(p)
     p.set_defaults(verb=run)
@@ -38,8 +38,8 @@ def run(args: argparse.Namespace) -> int:
     world = history.world
     alg = alternative(history.params.algorithm, args.algorithm, world.m, args.indicator, args.threshold)
     alg.check(world.n, world.m)
-    faults = faults_from(args).check(world.n) if faults_given(args) else history.params.faults
-    report = what_if(history, alg, faults, args.deadline * 1000)
+    faults = faults_from(args, history.params.faults).check(world.n)
+    report = what_if(history, alg, faults, (args.deadline or history.params.deadline) * 1000)
     if args.json:
         print(dumps(report))
         return 0

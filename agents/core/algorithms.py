@@ -1,24 +1,22 @@
 """The paper's four decisional algorithms (section 4) as pure functions, and the plug-in point.
 
 They differ in what each MAV queries and shares; all then decide the same way: the circle with the
-most support among the shared points, and the waypoint p = c + R v on it. A sharing rule is a
-function (mav, replies, sigma) -> Share; the four built-in ones are registered by number, and a
-researcher's own rule ("more sophisticated majority strategies", the paper's conclusion) is named
-"module:function" and runs wherever the built-in ones do: the swarm, the engine, the what-if.
+most support among the shared points, and the waypoint p = c + R v on it. The four built-in
+sharing rules are registered by number; a researcher's own rule ("more sophisticated majority
+strategies", the paper's conclusion), a function (mav, replies, sigma) -> Share named
+"module:function" (see geomav.plugins), runs wherever the built-in ones do: the swarm, the engine,
+the what-if.
 """
 
 from __future__ import annotations
 
-import functools
-import importlib
 import math
-import os
-import sys
 from collections.abc import Callable, Sequence
 
 import msgspec
 
-from geomav.core.geometry import Fit, best_circle, inlier_tolerance, largest_cluster
+from geomav import plugins
+from geomav.core.geometry import Fit, Sampler, best_circle, counter_triples, inlier_tolerance, largest_cluster
 from geomav.core.recognition import Reply
 from geomav.errors import InputError
 from geomav.worldgen import Circle, Vec
@@ -38,20 +36,18 @@ class Share(msgspec.Struct, frozen=True):
     reason: str = ""
 
 
-Rule = Callable[[int, Sequence[Reply], float], Share]  # (mav, its replies, GPS sigma) -> what it shares
-
-
 class Algorithm(msgspec.Struct, frozen=True):
     """Which algorithm, with its parameters.
 
     indicator: the one indicator of algorithm 1. threshold: algorithm 4's t (a MAV with more than
-    t replies votes). members, indicators: algorithm 3's N' and I' (None: all). rule: a plug-in
-    sharing rule "module:function" instead of a numbered one (its MAVs query every indicator).
+    t replies votes; None: default_threshold(m), resolved by check). members, indicators:
+    algorithm 3's N' and I' (None: all). rule: a plug-in sharing rule "module:function" instead of
+    a numbered one (its MAVs query every indicator).
     """
 
     number: int = 2
     indicator: int = 0
-    threshold: int = 1
+    threshold: int | None = None
     members: tuple[int, ...] | None = None
     indicators: tuple[int, ...] | None = None
     rule: str | None = None
@@ -66,9 +62,12 @@ class Algorithm(msgspec.Struct, frozen=True):
         return self.rule or NAMES[self.number]
 
     def check(self, n: int, m: int) -> "Algorithm":
-        """Raise InputError (one line) if the parameters do not fit n MAVs with m indicators."""
+        """This algorithm for n MAVs with m indicators, its threshold resolved; InputError (one line)
+        if the parameters do not fit."""
+        if self.threshold is None:
+            return msgspec.structs.replace(self, threshold=default_threshold(m)).check(n, m)
         if self.rule is not None:
-            plug_in(self.rule)
+            plugins.rule(self.rule)
         elif self.number not in NAMES:
             raise InputError(f"unknown algorithm {self.number} (choose 1, 2, 3 or 4, or module:function)")
         if not 0 <= self.indicator < m:
@@ -87,25 +86,6 @@ def algorithm(spec: int | str, m: int, threshold: int | None = None, **options: 
     if isinstance(spec, str) and not spec.isdigit():
         return Algorithm(0, threshold=t, rule=spec, **options)
     return Algorithm(int(spec), threshold=t, **options)
-
-
-@functools.cache
-def plug_in(spec: str) -> Rule:
-    """The function a "module:function" spec names, found as `python -m` would find it (the working
-    directory first, where a researcher's rules are); InputError when it cannot be had."""
-    module_name, _, function = spec.partition(":")
-    if not module_name or not function:
-        raise InputError(f"a plug-in algorithm is module:function, got {spec!r}")
-    if os.getcwd() not in sys.path and "" not in sys.path:
-        sys.path.insert(0, os.getcwd())
-    try:
-        module = importlib.import_module(module_name)
-    except ImportError as exc:
-        raise InputError(f"cannot import {module_name} for algorithm {spec}: {exc}") from None
-    rule = getattr(module, function, None)
-    if not callable(rule):
-        raise InputError(f"{module_name} has no function {function} (algorithm {spec})")
-    return rule
 
 
 class Decision(msgspec.Struct, frozen=True):
@@ -180,13 +160,13 @@ def share(alg: Algorithm, mav: int, replies: Sequence[Reply], sigma: float) -> S
     if not replies:
         return Share([], "no reply")
     if alg.rule is not None:
-        return plug_in(alg.rule)(mav, list(replies), sigma)
+        return plugins.rule(alg.rule)(mav, list(replies), sigma)
     return BUILT_IN[alg.number](alg, mav, replies, sigma)
 
 
-def decide(points: Sequence[Vec], v: Vec, sigma: float) -> Decision | None:
+def decide(points: Sequence[Vec], v: Vec, sigma: float, sampler: Sampler = counter_triples) -> Decision | None:
     """The circle most points lie on and its waypoint c + R v, or None when no circle can be found."""
-    fit: Fit | None = best_circle(points, sigma)
+    fit: Fit | None = best_circle(points, sigma, sampler)
     if fit is None:
         return None
     return Decision(fit.circle, fit.circle.along(v), fit.inliers, fit.tied)

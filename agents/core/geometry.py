@@ -10,8 +10,9 @@ fit (lower RMS residual, in micrometres), then to the smaller centre (x, then y)
 
 from __future__ import annotations
 
+import hashlib
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 from itertools import combinations
 
 import msgspec
@@ -50,16 +51,34 @@ def _needed(support: int, count: int) -> float:
     return math.inf if w3 <= 0 else (1.0 if w3 >= 1 else _LOG_MISS / float(log(1.0 - w3)))
 
 
-def _batches(count: int, points: np.ndarray):
-    """Index triples: all at once when few, else seeded RANSAC batches."""
-    if math.comb(count, 3) <= EXHAUSTIVE:
-        yield np.array(list(combinations(range(count), 3)), dtype=np.intp)
-        return
+Sampler = Callable[[np.ndarray], Iterator[np.ndarray]]  # points -> batches of (BATCH, 3) index triples
+
+
+def counter_triples(points: np.ndarray) -> Iterator[np.ndarray]:
+    """RANSAC's triples as counter-based draws keyed by the points to 1 µm (records version 3 on)."""
+    count = len(points)
     micro = np.rint(points * 1e6).astype(np.int64).view(np.uint64)  # the input to 1 µm, as integers
     seed = int(np.bitwise_xor.reduce(draws.hash64(0, draws.RANSAC, draws.words(range(count)), micro[:, 0], micro[:, 1])))
     slots = draws.words(range(BATCH))[:, None], draws.words(range(3))[None, :]
     for batch in range(MAX_TRIPLES // BATCH):
-        picks = np.minimum((draws.uniform(seed, draws.RANSAC, batch, *slots) * count).astype(np.intp), count - 1)
+        yield np.minimum((draws.uniform(seed, draws.RANSAC, batch, *slots) * count).astype(np.intp), count - 1)
+
+
+def pcg64_triples(points: np.ndarray) -> Iterator[np.ndarray]:
+    """RANSAC's triples as records versions 1 and 2 drew them (PCG64 seeded by a blake2b hash of the
+    points to 1 µm), kept so that those recordings' decisions still audit: with few points on any
+    circle, which triples were drawn can decide between near-equal circles."""
+    rng = np.random.default_rng(int.from_bytes(hashlib.blake2b(np.round(points, 6).tobytes(), digest_size=8).digest(), "little"))
+    for _ in range(MAX_TRIPLES // BATCH):
+        yield rng.integers(0, len(points), size=(BATCH, 3))
+
+
+def _batches(points: np.ndarray, sampler: Sampler) -> Iterator[np.ndarray]:
+    """Index triples of distinct points: all at once when few, else the sampler's RANSAC batches."""
+    if math.comb(len(points), 3) <= EXHAUSTIVE:
+        yield np.array(list(combinations(range(len(points)), 3)), dtype=np.intp)
+        return
+    for picks in sampler(points):
         yield picks[(picks[:, 0] != picks[:, 1]) & (picks[:, 1] != picks[:, 2]) & (picks[:, 0] != picks[:, 2])]
 
 
@@ -170,7 +189,7 @@ def _refine(points: np.ndarray, inliers: np.ndarray, tol: float) -> tuple[np.nda
     return centre, radius, inliers
 
 
-def best_circle(points: Sequence[Vec], sigma: float) -> Fit | None:
+def best_circle(points: Sequence[Vec], sigma: float, sampler: Sampler = counter_triples) -> Fit | None:
     """The circle with the most support among points, or None if no three points define one."""
     pts = np.asarray(points, dtype=float).reshape(-1, 2)
     count = len(pts)
@@ -178,7 +197,7 @@ def best_circle(points: Sequence[Vec], sigma: float) -> Fit | None:
         return None
     tol = inlier_tolerance(sigma)
     masks, drawn, top = [], 0, 0
-    for tri in _batches(count, pts):
+    for tri in _batches(pts, sampler):
         centres, radii, ok = circumcircles(pts[tri[:, 0]], pts[tri[:, 1]], pts[tri[:, 2]])
         drawn += len(tri)
         if ok.any():

@@ -11,6 +11,7 @@ from collections.abc import Mapping, Sequence
 
 from geomav.bus.messages import Abstain, Estimate, RefPoint, Vote
 from geomav.core.algorithms import Decision, Share, decide
+from geomav.core.geometry import Sampler, counter_triples
 from geomav.core.voting import Adoption, adopt
 from geomav.worldgen import Clues, Vec
 from geomav.worldgen.frame import to_geo, to_local
@@ -28,9 +29,9 @@ def share_fields(shared: Share, origin: tuple[float, float]) -> list[tuple[type,
     return out
 
 
-def decision_of(points: Sequence[RefPoint], step: int, clues: Clues) -> Decision | None:
+def decision_of(points: Sequence[RefPoint], step: int, clues: Clues, sampler: Sampler = counter_triples) -> Decision | None:
     """A MAV's own decision from the points it holds, ordered by (sender, index)."""
-    return decide([to_local(clues.origin, (p.lat, p.lon)) for p in points], clues.v[step], clues.sigma)
+    return decide([to_local(clues.origin, (p.lat, p.lon)) for p in points], clues.v[step], clues.sigma, sampler)
 
 
 def estimate_of(decision: Decision | None, origin: tuple[float, float]) -> Estimate | None:

@@ -1,7 +1,7 @@
 """One MAV as one process: the imperative shell around sense, share, decide, vote and move.
 
-The shell owns the world file (for the recognition simulator, the only reader of the truth), the
-bus and the recorder; the decision functions get only the clues and what arrived on the bus.
+The shell owns the mission (its world feeds the recognition simulator, the only reader of the
+truth), the bus and the recorder; the decision functions get only the clues and what arrived on the bus.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ import queue
 import signal
 import sys
 import time
+import traceback
 from collections.abc import Callable
 from pathlib import Path
 
@@ -45,12 +46,12 @@ from geomav.core.algorithms import queried, share
 from geomav.core.inbox import IGNORED, LATE, Inbox
 from geomav.core.protocol import adoption_of, decision_of, estimate_of, share_fields
 from geomav.core.recognition import sense
+from geomav.errors import EXIT_INTERRUPTED
 from geomav.mission import Mission, RunParams
 from geomav.worldgen import Clues, Vec, World
 from geomav.worldgen.frame import to_geo, to_local
 
 EXIT_STARTUP = 3
-EXIT_INTERRUPTED = 130
 
 
 class Interrupted(Exception):
@@ -254,10 +255,11 @@ def run(mission: Mission, me: int) -> int:
         code = EXIT_STARTUP
         recorder.write(TOPIC_LIFECYCLE, Lifecycle(me, "failed", str(exc)), time.time_ns())
         print(f"geomav agent {me}: {exc}", file=sys.stderr)
-    except Exception as exc:  # the recording must survive whatever went wrong; report it in one line
+    except Exception as exc:  # a bug: the recording must survive it; one line for the spawner, then the traceback
         code = 1
         recorder.write(TOPIC_LIFECYCLE, Lifecycle(me, "failed", f"{type(exc).__name__}: {exc}"), time.time_ns())
         print(f"geomav agent {me}: {type(exc).__name__}: {exc}", file=sys.stderr)
+        traceback.print_exc()
     finally:
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
         signal.signal(signal.SIGINT, signal.SIG_IGN)

@@ -12,14 +12,19 @@ import zenoh
 from geomav.analysis.history import History
 from geomav.bus.messages import encode, kind_of
 from geomav.bus.topology import session_config
+from geomav.bus.zenoh_bus import close_session
 from geomav.errors import InputError
 
 LISTEN = "tcp/127.0.0.1:7447"  # Zenoh's usual port, where a viewer looks first
 
 
 def stream(history: History, kinds: set[str] | None = None, key: str | None = None) -> list[tuple[int, str, bytes]]:
-    """(send time ns, key, payload) of every recorded sent message that passes the filters."""
-    pattern = None if key is None else zenoh.KeyExpr(key)
+    """(send time ns, key, payload) of every recorded sent message that passes the filters, in
+    order; InputError for a key that is no key expression, or when no message passes."""
+    try:
+        pattern = None if key is None else zenoh.KeyExpr(key)
+    except zenoh.ZError:
+        raise InputError(f"--key {key!r} is not a Zenoh key expression") from None
     out = []
     for t, s in sorted(history.sent, key=lambda x: x[0]):
         if kinds is not None and kind_of(s.message) not in kinds:
@@ -27,6 +32,8 @@ def stream(history: History, kinds: set[str] | None = None, key: str | None = No
         if pattern is not None and not pattern.intersects(zenoh.KeyExpr(s.key)):
             continue
         out.append((t, s.key, encode(s.message)))
+    if not out:
+        raise InputError("no recorded message passes the filters")
     return out
 
 
@@ -64,9 +71,22 @@ def republish(session: zenoh.Session, messages: list[tuple[int, str, bytes]], ra
     return count
 
 
-def open_session(listen: list[str], connect: list[str], zenoh_config: str | None) -> zenoh.Session:
-    """A Zenoh session to republish on; InputError when it cannot be opened (a port in use, say)."""
+class PlayFailed(Exception):
+    """The republishing could not take place (no session, no subscriber); one line."""
+
+
+def play(messages: list[tuple[int, str, bytes]], listen: list[str], connect: list[str], zenoh_config: str | None,
+         rate: float, loop: bool, wait_subscriber_s: float, on_sent: Callable[[int], None] = lambda count: None) -> int:
+    """Republish messages on a session of its own (closed, bounded, whatever happens); the count."""
     try:
-        return zenoh.open(session_config(listen, connect, zenoh_config))
+        session = zenoh.open(session_config(listen, connect, zenoh_config))
     except zenoh.ZError as exc:
-        raise InputError(f"cannot open the Zenoh session: {str(exc).splitlines()[0]}") from None
+        raise PlayFailed(f"cannot open the Zenoh session: {str(exc).splitlines()[0]}") from None
+    stop = threading.Event()
+    try:
+        if wait_subscriber_s > 0 and not wait_for_subscriber(session, messages[0][1], wait_subscriber_s):
+            raise PlayFailed(f"no subscriber appeared within {wait_subscriber_s:g} s")
+        return republish(session, messages, rate, loop, stop, on_sent)
+    finally:
+        stop.set()
+        close_session(session)

@@ -30,6 +30,7 @@ from geomav.bus.topology import (
     release_ports,
     ring_links,
 )
+from geomav.core import rounds
 from geomav.mission import AgentSetup, Mission, RunParams, metadata_of, save_mission
 from geomav.runtime.provenance import provenance
 from geomav.worldgen import World
@@ -40,8 +41,9 @@ TERM_GRACE_S = 5.0
 
 
 def default_timeout(steps: int, deadline: float, startup_timeout: float) -> float:
-    """Seconds a whole run may take: the startup, every round with slack for a loaded machine, the end."""
-    return startup_timeout + steps * (2 * deadline + 5) + deadline + 30
+    """Seconds a whole run may take: the startup, every round to the closing one, and slack for a
+    loaded machine (5 s a step, 30 s to finish)."""
+    return startup_timeout + rounds.end_s(rounds.closing_round(steps), deadline) + 5 * steps + 30
 
 
 def mission_of(world: World, params: RunParams, work: Path, ports: list[int], connect: Sequence[str] = (),
@@ -115,7 +117,8 @@ def _agent_failure(procs: list[subprocess.Popen], work: Path) -> str | None:
         return None
     first = min(codes)
     log = (work / f"mav{first}.log").read_text(errors="replace").strip().splitlines()
-    reason = next((line for line in log if line.startswith("geomav agent")), f"exit code {codes[first]}")
+    said = (line for line in log if line.startswith(("geomav agent", "geomav: error:")))
+    reason = next(said, f"exit code {codes[first]}")
     return f"{len(codes)} agent(s) failed; first: {reason}"
 
 
@@ -129,7 +132,7 @@ def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: floa
     and reaped all the same, and its result says why in `failure`. Bad parameters are an InputError,
     before anything starts.
     """
-    params.check(world)
+    params = params.check(world)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     work = out.parent / f".{out.stem}.parts"

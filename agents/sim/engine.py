@@ -115,8 +115,9 @@ def play_rounds(clues: Clues, step: int, shares: Sequence[BusMessage], n: int, l
 
 def fly(world: World, alg: Algorithm, seed: int, faults: Faults = PERFECT, deadline_ms: float = 1000.0,
         run: str = "engine") -> Flight:
-    """One mission of world under alg, on the perfect network unless faults say otherwise."""
-    n, clues = world.n, world.clues()
+    """One mission of world under alg, on the perfect network unless faults say otherwise; InputError
+    if alg does not fit the world."""
+    alg, n, clues = alg.check(world.n, world.m), world.n, world.clues()
     links = None if faults.perfect else LinkModel(faults, seed)
     indicators = queried(alg, world.m)
     paths: list[list[Vec | None]] = [[] for _ in range(n)]

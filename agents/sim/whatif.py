@@ -46,10 +46,10 @@ class WhatIf(Output, frozen=True, tag="whatif"):
 def alternative(recorded: Algorithm, spec: int | str | None, m: int, indicator: int | None = None,
                 threshold: int | None = None) -> Algorithm:
     """The algorithm a what-if asks for: the recorded one (spec None or the same) or another with its
-    defaults, with the indicator and threshold the user gave."""
+    defaults, with the indicator (algorithm 1) and threshold (algorithm 4) the user gave."""
     base = recorded if spec is None or str(spec) == str(recorded.label) else algorithm(spec, m)
-    return msgspec.structs.replace(base, indicator=base.indicator if indicator is None else indicator,
-                                   threshold=base.threshold if threshold is None else threshold)
+    changes = {"indicator": indicator if base.number == 1 else None, "threshold": threshold if base.number == 4 else None}
+    return msgspec.structs.replace(base, **{name: value for name, value in changes.items() if value is not None})
 
 
 def what_if(history: History, alg: Algorithm, faults: Faults, deadline_ms: float) -> WhatIf:

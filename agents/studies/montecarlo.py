@@ -17,6 +17,7 @@ from geomav.analysis.stats import wilson
 from geomav.analysis.theory import exact_error, paper_error
 from geomav.bus.links import Faults, Link
 from geomav.core.algorithms import algorithm
+from geomav.errors import InputError
 from geomav.sim.engine import fly
 from geomav.studies.files import write_csv, write_json
 from geomav.worldgen import default_indicators, generate
@@ -37,6 +38,17 @@ class Setup(msgspec.Struct, frozen=True):
     threshold: int | None = None
     seed: int = 1
     deadline_ms: float = 1000.0
+
+    def check(self) -> "Setup":
+        """This setup, or InputError (one line) for one that cannot be flown, before any work starts."""
+        if self.iterations < 1 or not self.ns or any(n < 3 for n in self.ns):
+            raise InputError("--iterations must be >= 1, every --n >= 3")
+        for loss in self.losses:
+            Faults(Link(loss=loss)).check()
+        world = generate(self.seed, min(self.ns), self.k, default_indicators(self.m, self.p, self.q), self.layout)
+        for number in self.algorithms:
+            algorithm(number, self.m, self.threshold).check(world.n, world.m)
+        return self
 
 
 class Point(msgspec.Struct, frozen=True):
