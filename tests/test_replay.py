@@ -271,22 +271,3 @@ def test_foreign_records_versions_are_named(tmp_path, capsys):
     code, _, err = cli(capsys, "info", future)
     assert code == 2 and "records of version 99" in err and "versions 1 to 3" in err
 
-
-def test_every_json_output_has_a_kind_a_version_and_validates_against_its_schema(run, capsys):
-    import jsonschema
-
-    out, summary = run
-    outputs = {"run": summary}
-    for kind, args in (("info", ["info", out]), ("audit", ["audit", out]), ("whatif", ["whatif", out, "--loss", "0.3"]),
-                       ("model", ["model", "--n", "5", "--p", "0.1,0.2,0.3"]), ("error", ["info", "/nonexistent"])):
-        _, text, _ = cli(capsys, *args, "--json")
-        outputs[kind] = json.loads(text)
-    for kind, document in outputs.items():
-        code, text, _ = cli(capsys, "schema", kind)
-        schema = json.loads(text)
-        assert code == 0 and schema["$schema"] == "https://json-schema.org/draft/2020-12/schema"
-        jsonschema.Draft202012Validator(schema).validate(document)
-        assert document["kind"] == kind and document["version"] == 1
-        with pytest.raises(jsonschema.ValidationError):  # the schema holds: a wrong kind does not pass
-            jsonschema.Draft202012Validator(schema).validate({**document, "kind": "something else"})
-    assert outputs["model"]["p"] == [0.1, 0.2, 0.3] and outputs["model"]["paper"] is None

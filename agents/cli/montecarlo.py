@@ -6,8 +6,9 @@ import argparse
 import time
 from pathlib import Path
 
-from geomav.cli.args import floats, ids, writable
+from geomav.cli.args import add_json, floats, ids, writable
 from geomav.errors import InputError
+from geomav.output import dumps
 from geomav.worldgen import LAYOUTS
 
 
@@ -27,13 +28,14 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("-o", "--out", default="fig7.png", help="figure file; .csv and .json beside it")
+    add_json(p)
     p.set_defaults(verb=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from geomav.present.plots import figure7
     from geomav.present.report import progress
-    from geomav.studies.montecarlo import BLOCK, Setup, write
+    from geomav.studies.montecarlo import BLOCK, MonteCarloReport, Setup, write
     from geomav.studies.montecarlo import run as fly_all
 
     if args.jobs < 1:
@@ -45,13 +47,17 @@ def run(args: argparse.Namespace) -> int:
         writable(path)
     blocks = len(args.n) * -(-args.iterations // BLOCK)
     started = time.monotonic()
-    with progress() as bar:
+    with progress(hidden=args.json) as bar:
         task = bar.add_task(f"{len(args.algorithms) * len(args.n) * len(args.loss) * args.iterations} missions", total=blocks)
         points = fly_all(setup, args.jobs, lambda done: bar.update(task, completed=done))
-    wall = time.monotonic() - started
+    report = MonteCarloReport(setup, time.monotonic() - started, points)
     figure7(points, out, f"m={args.m}, p={args.p}, q={args.q}, k={args.k}, {args.decoys} decoys, "
                          f"{args.iterations} missions per point (95 % intervals)")
-    written = write(setup, points, wall, out)
+    written = write(report, out)
+    if args.json:
+        print(dumps(report))
+        return 0
     missions = sum(pt.missions for pt in points)
-    print(f"{missions} missions in {wall:.1f} s ({missions / wall:.0f}/s); wrote {out}, {', '.join(map(str, written))}")
+    print(f"{missions} missions in {report.wall_s:.1f} s ({missions / report.wall_s:.0f}/s); wrote {out}, "
+          f"{', '.join(map(str, written))}")
     return 0

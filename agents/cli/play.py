@@ -5,9 +5,10 @@ from __future__ import annotations
 import argparse
 import sys
 
-from geomav.cli.args import add_zenoh, positive
+from geomav.cli.args import add_json, add_zenoh, positive
 from geomav.cli.info import history_of
 from geomav.errors import EXIT_INTERRUPTED
+from geomav.output import dumps
 from geomav.runtime.play import LISTEN
 
 
@@ -24,28 +25,35 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--wait-subscriber", type=float, default=0.0, metavar="S",
                    help="wait up to S seconds for a subscriber before starting")
     add_zenoh(p)
+    add_json(p)
     p.set_defaults(verb=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from geomav.present.report import progress
-    from geomav.runtime.play import PlayFailed, play, stream
+    from geomav.runtime.play import PlayFailed, PlayReport, play, stream
 
     messages = stream(history_of(args.recording), args.kind, args.key)
     listen = args.listen or [LISTEN]
     where = ", ".join(listen) + "".join(f", connected to {c}" for c in args.connect)
     print(f"geomav play: {len(messages)} messages on {where}", file=sys.stderr)
-    try:
-        with progress() as bar:
-            task = bar.add_task(f"replaying {len(messages)} messages at {args.rate:g}x",
-                                total=None if args.loop else len(messages))
-            count = play(messages, listen, args.connect, args.zenoh_config, args.rate, args.loop,
-                         args.wait_subscriber, lambda c: bar.update(task, completed=c))
-    except PlayFailed as exc:
-        print(f"geomav play: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print("geomav: play interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    print(f"republished {count} messages")
-    return 0
+    sent, code = [0], 0
+    with progress(hidden=args.json) as bar:
+        task = bar.add_task(f"replaying {len(messages)} messages at {args.rate:g}x", total=None if args.loop else len(messages))
+
+        def on_sent(count: int) -> None:
+            sent[0] = count
+            bar.update(task, completed=count)
+
+        try:
+            play(messages, listen, args.connect, args.zenoh_config, args.rate, args.loop, args.wait_subscriber, on_sent)
+            report = PlayReport(sent[0])
+        except PlayFailed as exc:
+            report, code = PlayReport(sent[0], str(exc)), 1
+        except KeyboardInterrupt:
+            report, code = PlayReport(sent[0], "interrupted"), EXIT_INTERRUPTED
+    if args.json:
+        print(dumps(report))
+    else:
+        print(f"republished {report.republished} messages" + (f"; stopped: {report.failure}" if report.failure else ""))
+    return code

@@ -17,9 +17,12 @@ def kinds() -> dict[str, type]:
     from geomav.analysis.audit import AuditReport
     from geomav.analysis.results import Info, RunResult
     from geomav.analysis.theory import ModelResult
+    from geomav.runtime.play import PlayReport
     from geomav.sim.whatif import WhatIf
+    from geomav.studies.montecarlo import MonteCarloReport
+    from geomav.studies.sweep import SweepReport
 
-    types = (RunResult, Info, AuditReport, WhatIf, ModelResult, Error)
+    types = (RunResult, Info, AuditReport, WhatIf, PlayReport, SweepReport, MonteCarloReport, ModelResult, Error)
     return {t.__struct_config__.tag: t for t in types}
 
 
@@ -27,7 +30,7 @@ def add(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("schema", help="the JSON Schema of a verb's --json output",
                        description=f"The JSON Schema of every --json object (version {OUTPUT_VERSION}), "
                                    "generated from the Structs the verbs print; without a kind, the kinds.")
-    p.add_argument("kind", nargs="?", help="run (swarm), info, audit, whatif, model or error")
+    p.add_argument("kind", nargs="?", help="run (swarm), info, audit, whatif, play, sweep, montecarlo, model or error")
     p.set_defaults(verb=run)
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from geomav.cli.args import (
+    add_json,
     add_world,
     floats,
     ids,
@@ -15,6 +16,7 @@ from geomav.cli.args import (
 )
 from geomav.core.algorithms import algorithm
 from geomav.errors import InputError
+from geomav.output import dumps
 from geomav.worldgen import World
 
 
@@ -28,13 +30,14 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--deadline", type=positive, default=1.0, help="seconds a round waits at most")
     p.add_argument("--jobs", type=int, default=1, help="swarms flown at once")
     p.add_argument("-o", "--out", default="recordings/sweep", help="output folder")
+    add_json(p)
     p.set_defaults(verb=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from geomav.present.plots import sweep_figure
     from geomav.present.report import progress
-    from geomav.studies.sweep import sweep, write
+    from geomav.studies.sweep import SweepReport, sweep, write
 
     for loss in args.loss:
         probability("loss", loss)
@@ -48,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
 
     out = writable_dir(args.out)
     total = len(algorithms) * len(args.loss) * args.runs
-    with progress() as bar:
+    with progress(hidden=args.json) as bar:
         task = bar.add_task(f"sweep: {total} swarms of {first.n}", total=total)
         rows = sweep(world_of, algorithms, list(args.loss), args.runs, args.seed, out, args.deadline, args.jobs,
                      lambda: bar.advance(task))
@@ -56,8 +59,12 @@ def run(args: argparse.Namespace) -> int:
     sweep_figure(summary, out / "sweep.png", f"{first.n} MAV processes, m={first.m}, k={first.k}, "
                  f"{first.layout} decoys, {args.runs} runs per point (95 % intervals)")
     failed = [r for r in rows if r.failed]
+    files = [str(out / name) for name in ("sweep.csv", "sweep.json", "sweep.png")]
+    if args.json:
+        print(dumps(SweepReport(summary, failed, files)))
+        return 1 if failed else 0
     for c in summary:
         print(f"algorithm {c.algorithm} loss {c.loss:.2f}: success {c.success:.2f} [{c.success_low:.2f}, {c.success_high:.2f}]"
               f"  agreement {c.agreement:.2f}  sent/step {c.sent_per_step:.1f}  bytes/step {c.bytes_per_step:.0f}")
-    print(f"wrote {out / 'sweep.csv'}, {out / 'sweep.json'}, {out / 'sweep.png'}; {len(failed)} run(s) failed")
+    print(f"wrote {', '.join(files)}; {len(failed)} run(s) failed")
     return 1 if failed else 0

@@ -14,6 +14,7 @@ from geomav.bus.messages import encode, kind_of
 from geomav.bus.topology import session_config
 from geomav.bus.zenoh_bus import close_session
 from geomav.errors import InputError
+from geomav.output import Output
 
 LISTEN = "tcp/127.0.0.1:7447"  # Zenoh's usual port, where a viewer looks first
 
@@ -69,6 +70,13 @@ def republish(session: zenoh.Session, messages: list[tuple[int, str, bytes]], ra
         if not loop:
             break
     return count
+
+
+class PlayReport(Output, frozen=True, tag="play"):
+    """What `geomav play --json` prints: how many messages went out, and why it stopped early, if it did."""
+
+    republished: int
+    failure: str | None = None
 
 
 class PlayFailed(Exception):

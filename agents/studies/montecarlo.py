@@ -18,8 +18,9 @@ from geomav.analysis.theory import exact_error, paper_error
 from geomav.bus.links import Faults, Link
 from geomav.core.algorithms import algorithm
 from geomav.errors import InputError
+from geomav.output import Output
 from geomav.sim.engine import fly
-from geomav.studies.files import write_csv, write_json
+from geomav.studies.files import write_csv
 from geomav.worldgen import default_indicators, generate
 
 BLOCK = 50
@@ -64,6 +65,14 @@ class Point(msgspec.Struct, frozen=True):
     step_errors: int  # of those, steps where the majority adopted a wrong waypoint
     exact_success: float | None  # (1 - exact step error)^(k-1), for homogeneous p and no loss
     paper_success: float | None
+
+
+class MonteCarloReport(Output, frozen=True, tag="montecarlo"):
+    """What `geomav montecarlo --json` prints (and its .json file holds): the setup, every point."""
+
+    setup: Setup
+    wall_s: float
+    points: list[Point]
 
 
 Counts = dict[tuple[int, int, float], tuple[int, int, int, int]]  # (alg, n, loss) -> missions, wins, steps, errors
@@ -123,9 +132,9 @@ def _point(setup: Setup, key: tuple[int, int, float], row: Sequence[int]) -> Poi
     return Point(alg, n, loss, missions, wins, wins / missions, low, high, steps, errors, exact, paper)
 
 
-def write(setup: Setup, points: list[Point], wall_s: float, out: Path) -> list[Path]:
-    """The points as CSV and, with the setup and the wall time, as JSON beside the figure out."""
+def write(report: MonteCarloReport, out: Path) -> list[Path]:
+    """The points as CSV and the whole report as JSON, beside the figure out."""
     csv_path, json_path = out.with_suffix(".csv"), out.with_suffix(".json")
-    write_csv(csv_path, points, Point)
-    write_json(json_path, {"setup": setup, "wall_s": wall_s, "points": points})
+    write_csv(csv_path, report.points, Point)
+    json_path.write_bytes(msgspec.json.format(msgspec.json.encode(report)))
     return [csv_path, json_path]

@@ -16,6 +16,7 @@ from geomav.analysis.stats import mean_interval, wilson
 from geomav.bus.links import Faults, Link
 from geomav.core.algorithms import Algorithm
 from geomav.mission import RunParams
+from geomav.output import Output
 from geomav.runtime.swarm import run_swarm
 from geomav.studies.files import write_csv, write_json
 from geomav.worldgen import World
@@ -53,6 +54,14 @@ class Cell(msgspec.Struct, frozen=True):
     sent_low: float
     sent_high: float
     bytes_per_step: float
+
+
+class SweepReport(Output, frozen=True, tag="sweep"):
+    """What `geomav sweep --json` prints: every cell, the runs that failed and why, the files written."""
+
+    cells: list[Cell]
+    failed: list[RunRow]
+    files: list[str]
 
 
 def row_of(result: RunResult, loss: float) -> RunRow:
