@@ -2,9 +2,9 @@ import math
 
 import numpy as np
 import pytest
-from conftest import ring
+from conftest import RECORDINGS, ring
 
-from geomav.analysis.audit import sampler_of
+import geomav as api
 from geomav.core.geometry import (
     best_circle,
     counter_triples,
@@ -120,4 +120,5 @@ def test_recordings_of_versions_1_and_2_are_re_decided_with_their_own_ransac_dra
     assert legacy.inliers == (0, 1, 2, 4, 16, 17, 20, 21) and legacy.tied  # what geomav 0.1.0 decided
     assert legacy.circle.radius == pytest.approx(123.340247, abs=1e-6)
     assert best_circle(SCATTER, 2.0).inliers == (4, 10, 11, 12, 15, 16, 18, 19, 20)  # the draws of version 3 on
-    assert sampler_of(1) is sampler_of(2) is pcg64_triples and sampler_of(3) is counter_triples
+    samplers = [api.load(RECORDINGS / f"golden-v{v}.mcap").sampler for v in (1, 2, 3)]
+    assert samplers == [pcg64_triples, pcg64_triples, counter_triples]  # the audit re-decides with these

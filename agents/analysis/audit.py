@@ -25,7 +25,6 @@ from geomav.bus.messages import Estimate, Message, RefPoint, Vote
 from geomav.bus.records import Decision as DecisionRecord
 from geomav.bus.records import MsgId
 from geomav.core.algorithms import Decision
-from geomav.core.geometry import Sampler, counter_triples, pcg64_triples
 from geomav.core.protocol import adoption_of, decision_of
 from geomav.output import Output
 from geomav.worldgen import Clues, Vec
@@ -100,13 +99,8 @@ def _own(d: DecisionRecord, decision: Decision | None, clues: Clues) -> list[tup
     return out
 
 
-def sampler_of(records_version: int) -> Sampler:
-    """The RANSAC draws the recording's decisions were made with."""
-    return pcg64_triples if records_version < 3 else counter_triples
-
-
 def audit(history: History) -> AuditReport:
-    clues, sampler = history.world.clues(), sampler_of(history.records_version)
+    clues, sampler = history.world.clues(), history.sampler
     held = holdings(history)
     findings: list[Finding] = []
     decided: dict[tuple[int, tuple[MsgId, ...]], Decision | None] = {}

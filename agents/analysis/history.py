@@ -10,6 +10,7 @@ import msgspec
 from geomav.bus import recording
 from geomav.bus.messages import SCHEMA_VERSION
 from geomav.bus.records import Decision, Lifecycle, LocationFix, Received, Sent
+from geomav.core.geometry import Sampler, counter_triples, pcg64_triples
 from geomav.mission import RunParams, recorded
 from geomav.worldgen import Vec, World, WorldError
 from geomav.worldgen.frame import to_local
@@ -30,6 +31,12 @@ class History(msgspec.Struct):
     topics: dict[str, int]
     provenance: dict[str, str]
     warning: str | None = None
+
+    @property
+    def sampler(self) -> Sampler:
+        """The RANSAC draws this recording's decisions were made with (records versions 1 and 2 drew
+        PCG64 triples; see geometry.pcg64_triples)."""
+        return pcg64_triples if self.records_version < 3 else counter_triples
 
     def adopted(self) -> dict[int, dict[int, Vec | None]]:
         """Per step, per agent that recorded it, the waypoint adopted (local frame; None: none)."""

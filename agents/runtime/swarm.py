@@ -172,4 +172,5 @@ def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: floa
         shutil.rmtree(work, ignore_errors=True)
     else:
         failure = f"{failure} (recording: {out}, agent logs: {work})"
-    return msgspec.structs.replace(summarize(load(out), wall), warning="; ".join(warnings) or None, failure=failure)
+    result = summarize(load(out), wall)
+    return msgspec.structs.replace(result, warning="; ".join(warnings) or result.warning, failure=failure)

@@ -18,6 +18,7 @@ from geomav.bus.links import PERFECT, Faults, LinkModel
 from geomav.bus.messages import BusMessage, RefPoint, Vote
 from geomav.core import rounds
 from geomav.core.algorithms import Algorithm, Decision, queried, share
+from geomav.core.geometry import Sampler, counter_triples
 from geomav.core.protocol import adoption_of, decision_of, estimate_of, share_fields
 from geomav.core.recognition import Reply, on_course, sense_swarm
 from geomav.worldgen import Clues, Vec, World
@@ -84,7 +85,8 @@ class Rounds(msgspec.Struct, frozen=True):
 
 
 def play_rounds(clues: Clues, step: int, shares: Sequence[BusMessage], n: int, links: LinkModel | None,
-                deadline_ms: float, positions: Sequence[Vec], seqs: list[int], run: str) -> Rounds:
+                deadline_ms: float, positions: Sequence[Vec], seqs: list[int], run: str,
+                sampler: Sampler = counter_triples) -> Rounds:
     """The share round on the given share messages (in sender order), then the vote round; seqs
     (each MAV's last sequence number) is advanced by the votes."""
     deadline_s = deadline_ms / 1000
@@ -94,7 +96,8 @@ def play_rounds(clues: Clues, step: int, shares: Sequence[BusMessage], n: int, l
     decisions = []
     for v in range(n):
         if held[v] not in decided:  # messages are in (sender, index) order already
-            decided[held[v]] = decision_of([shares[i] for i in held[v] if isinstance(shares[i], RefPoint)], step, clues)
+            points = [shares[i] for i in held[v] if isinstance(shares[i], RefPoint)]
+            decided[held[v]] = decision_of(points, step, clues, sampler)
         decisions.append(decided[held[v]])
     votes: list[BusMessage] = []
     for u in range(n):

@@ -93,7 +93,7 @@ def _replayed(history: History, alg: Algorithm, faults: Faults, deadline_ms: flo
         else:
             for m in shares:
                 seqs[m.sender] = max(seqs[m.sender], m.seq)
-        played = play_rounds(clues, step, shares, n, links, deadline_ms, positions, seqs, "what-if")
+        played = play_rounds(clues, step, shares, n, links, deadline_ms, positions, seqs, "what-if", history.sampler)
         for v, p in enumerate(played.adopted):
             if p is not None:
                 positions[v] = p
