@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 EXIT_INPUT = 2  # bad input (an InputError)
+EXIT_STARTUP = 3  # an agent did not see the whole swarm within its startup timeout
 EXIT_INTERRUPTED = 130  # Ctrl-C or SIGTERM, as shells report SIGINT
 
 

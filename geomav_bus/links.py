@@ -9,7 +9,9 @@ the scheduling, and an offline tool can recompute every fate.
 
 from __future__ import annotations
 
+import hashlib
 import math
+import struct
 from collections.abc import Callable
 from pathlib import Path
 from typing import Literal
@@ -197,12 +199,14 @@ class LinkModel:
         self._chains: dict[tuple[int, int], tuple[int, bool]] = {}
         self._keys: dict[tuple[int, int], int] = {}
 
-    def _message(self, sender: int, receiver: int, seq: int) -> int:
-        """The hash of (seed, LINKS, sender, receiver, seq), the link's prefix hashed once."""
+    def uniforms(self, sender: int, receiver: int, seq: int) -> Callable[[int], float]:
+        """The uniforms of one (message, receiver) by purpose: draws.uniform(seed, LINKS, sender,
+        receiver, seq, purpose), the link's prefix hashed once."""
         key = self._keys.get((sender, receiver))
         if key is None:
             key = self._keys[(sender, receiver)] = draws.hash64(self.seed, draws.LINKS, sender, receiver)
-        return draws.extend(key, seq)
+        message = draws.extend(key, seq)
+        return lambda purpose: draws.to_unit(draws.extend(message, purpose))
 
     def link(self, sender: int, receiver: int, step: int) -> Link:
         link = self._base
@@ -232,7 +236,7 @@ class LinkModel:
         if seq < last:  # an old message: replay the chain from the start
             last, state = 0, False
         for j in range(last + 1, seq + 1):
-            u = draws.to_unit(draws.extend(self._message(sender, receiver, j), _LOSS))
+            u = self.uniforms(sender, receiver, j)(_LOSS)
             if j == 1:
                 state = u < loss  # the chain starts in its stationary distribution
             else:
@@ -245,11 +249,7 @@ class LinkModel:
         if self.partitioned(sender, receiver, step, elapsed_s):
             return Fate("partition")
         link = self.link(sender, receiver, step)
-        message = self._message(sender, receiver, seq)
-
-        def u(purpose: int) -> float:  # = draws.uniform(seed, LINKS, sender, receiver, seq, purpose)
-            return draws.to_unit(draws.extend(message, purpose))
-
+        u = self.uniforms(sender, receiver, seq)
         rng = self.faults.range
         if rng is not None and distance_m is not None and distance_m > rng.reliable_m:
             p_range = min(1.0, ((distance_m - rng.reliable_m) / (rng.range_m - rng.reliable_m)) ** rng.exponent)
@@ -268,3 +268,14 @@ class LinkModel:
         if link.duplicate > 0 and u(_DUP) < link.duplicate:
             delays.append(delay + _delay(link, u, _DUP_DELAY, _DELAY))
         return Fate(None, tuple(delays))
+
+
+class Blake2bLinkModel(LinkModel):
+    """The link model with the draws of records versions 1 and 2 (a blake2b hash of the
+    identifiers), so that a what-if of those recordings drops what their runs dropped."""
+
+    def uniforms(self, sender: int, receiver: int, seq: int) -> Callable[[int], float]:
+        def u(purpose: int) -> float:
+            key = struct.pack("<qqqqq", self.seed, sender, receiver, seq, purpose)
+            return (int.from_bytes(hashlib.blake2b(key, digest_size=8).digest(), "little") >> 11) * (1.0 / (1 << 53))
+        return u

@@ -15,7 +15,8 @@ MsgId = tuple[int, int]  # (sender, seq)
 
 # The version of the records and their schemas, written in each recording's run metadata.
 # 1: geomav 0.1.0. 2: Decision.inliers; every schema declares its JSON Schema draft.
-# 3 (geomav 0.2.0): the run metadata holds the run's parameters as geomav.mission.RunParams.
+# 3 (geomav 0.2.0): the run metadata holds the run's parameters as geomav.mission.RunParams, and
+# the run drew its link fates and RANSAC triples from geomav.draws (before: blake2b, PCG64).
 RECORDS_VERSION = 3
 JSON_SCHEMA_DRAFT = "https://json-schema.org/draft/2020-12/schema"
 

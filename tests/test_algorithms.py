@@ -99,6 +99,8 @@ def test_algorithm_parameters_are_checked():
         Algorithm(1, indicator=3).check(5, 3)
     with pytest.raises(InputError):
         Algorithm(3, members=(7,)).check(5, 3)
+    with pytest.raises(InputError, match="distinct"):
+        Algorithm(3, indicators=(1, 1)).check(5, 3)
 
 
 def test_adopt_takes_the_largest_group_and_ties_go_to_the_lowest_sender():

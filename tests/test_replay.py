@@ -271,3 +271,25 @@ def test_foreign_records_versions_are_named(tmp_path, capsys):
     code, _, err = cli(capsys, "info", future)
     assert code == 2 and "records of version 99" in err and "versions 1 to 3" in err
 
+
+
+@pytest.mark.parametrize("version", [1, 2, 3])
+def test_what_if_with_nothing_changed_replays_what_happened(capsys, version):
+    # the recording's own link draws (blake2b before version 3) drop again what its run dropped
+    code, text, _ = cli(capsys, "whatif", RECORDINGS / f"golden-v{version}.mcap", "--json")
+    report = json.loads(text)
+    assert code == 0 and report["source"] == "recorded messages"
+    assert [s["correct"] for s in report["steps"]] == [s["recorded_correct"] for s in report["steps"]]
+    assert report["reached"] == report["recorded_reached"]
+
+
+def test_what_if_derives_each_indicator_of_algorithm_1_from_a_flat_recording(capsys):
+    import geomav as api
+
+    history = load(RECORDINGS / "golden-v3.mcap")
+    for indicator in range(history.world.m):
+        _, text, _ = cli(capsys, "whatif", RECORDINGS / "golden-v3.mcap", "--algorithm", "1", "--indicator", indicator,
+                         "--json")
+        flown = api.fly(history.world, api.Algorithm(1, indicator=indicator), history.params.seed, history.params.faults,
+                        history.params.deadline * 1000)
+        assert json.loads(text)["steps"][0]["correct"] == flown.steps[0].correct  # step 1: everyone still on course

@@ -8,6 +8,7 @@ from pathlib import Path
 import msgspec
 
 from geomav.bus import recording
+from geomav.bus.links import Blake2bLinkModel, Faults, LinkModel
 from geomav.bus.messages import SCHEMA_VERSION
 from geomav.bus.records import Decision, Lifecycle, LocationFix, Received, Sent
 from geomav.core.geometry import Sampler, counter_triples, pcg64_triples
@@ -31,6 +32,11 @@ class History(msgspec.Struct):
     topics: dict[str, int]
     provenance: dict[str, str]
     warning: str | None = None
+
+    def link_model(self, faults: Faults) -> LinkModel:
+        """A link model for this run's seed with the draws its records version made (blake2b
+        before version 3), so that the recorded faults drop again what they dropped."""
+        return (Blake2bLinkModel if self.records_version < 3 else LinkModel)(faults, self.params.seed)
 
     @property
     def sampler(self) -> Sampler:

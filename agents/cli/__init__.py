@@ -46,10 +46,14 @@ def main(argv: list[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
         return args.verb(args)
     except InputError as exc:
-        print(f"geomav: error: {exc}", file=sys.stderr)
-        if "--json" in argv:  # --json always gives one object
-            print(dumps(Error(error=str(exc), exit_code=EXIT_INPUT)))
-        return EXIT_INPUT
+        return _error(argv, str(exc), EXIT_INPUT)
     except KeyboardInterrupt:
-        print("geomav: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return _error(argv, "interrupted", EXIT_INTERRUPTED)
+
+
+def _error(argv: list[str], message: str, code: int) -> int:
+    """One line on stderr and, since --json always gives one object, an error object on stdout."""
+    print(f"geomav: {'error: ' if code == EXIT_INPUT else ''}{message}", file=sys.stderr)
+    if "--json" in argv:
+        print(dumps(Error(error=message, exit_code=code)))
+    return code

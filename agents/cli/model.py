@@ -28,6 +28,8 @@ def add(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from geomav.analysis.theory import model
 
+    if args.figure == 6 and args.json:
+        raise InputError("--figure draws a file; --json has nothing to print with it")
     if args.figure == 6:
         from geomav.present.plots import figure6
 

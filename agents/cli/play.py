@@ -9,7 +9,8 @@ from geomav.cli.args import add_json, add_zenoh, positive
 from geomav.cli.info import history_of
 from geomav.errors import EXIT_INTERRUPTED
 from geomav.output import dumps
-from geomav.runtime.play import LISTEN
+
+LISTEN = "tcp/127.0.0.1:7447"  # Zenoh's usual port, where a viewer looks first
 
 
 def add(sub: argparse._SubParsersAction) -> None:
@@ -21,7 +22,7 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--kind", type=lambda t: set(t.split(",")), default=None, help="only these kinds (refpoint,abstain,vote)")
     p.add_argument("--key", default=None, help="only messages whose key matches this key expression")
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
-                   help=f"Zenoh endpoint to listen on (default {LISTEN}, Zenoh's usual port)")
+                   help=f"Zenoh endpoint to listen on (default {LISTEN}, Zenoh's usual port, unless --zenoh-config)")
     p.add_argument("--wait-subscriber", type=float, default=0.0, metavar="S",
                    help="wait up to S seconds for a subscriber before starting")
     add_zenoh(p)
@@ -34,8 +35,8 @@ def run(args: argparse.Namespace) -> int:
     from geomav.runtime.play import PlayFailed, PlayReport, play, stream
 
     messages = stream(history_of(args.recording), args.kind, args.key)
-    listen = args.listen or [LISTEN]
-    where = ", ".join(listen) + "".join(f", connected to {c}" for c in args.connect)
+    listen = args.listen or ([] if args.zenoh_config else [LISTEN])  # a config file is taken as it is
+    where = ", ".join(listen or [f"the endpoints of {args.zenoh_config}"]) + "".join(f", connected to {c}" for c in args.connect)
     print(f"geomav play: {len(messages)} messages on {where}", file=sys.stderr)
     sent, code = [0], 0
     with progress(hidden=args.json) as bar:

@@ -57,10 +57,6 @@ class Algorithm(msgspec.Struct, frozen=True):
         """The number, or the plug-in's "module:function"."""
         return self.rule or self.number
 
-    @property
-    def name(self) -> str:
-        return self.rule or NAMES[self.number]
-
     def check(self, n: int, m: int) -> "Algorithm":
         """This algorithm for n MAVs with m indicators, its threshold resolved; InputError (one line)
         if the parameters do not fit."""
@@ -75,8 +71,8 @@ class Algorithm(msgspec.Struct, frozen=True):
         if self.threshold < 0:
             raise InputError(f"--threshold must be >= 0, got {self.threshold}")
         for name, values, bound in (("MAV", self.members, n), ("indicator", self.indicators, m)):
-            if values is not None and (not values or any(not 0 <= x < bound for x in values)):
-                raise InputError(f"algorithm 3's {name} subset must be non-empty ids in 0..{bound - 1}")
+            if values is not None and (not values or len(set(values)) < len(values) or any(not 0 <= x < bound for x in values)):
+                raise InputError(f"algorithm 3's {name} subset must be distinct ids in 0..{bound - 1}, not empty")
         return self
 
 

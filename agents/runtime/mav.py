@@ -46,12 +46,10 @@ from geomav.core.algorithms import queried, share
 from geomav.core.inbox import IGNORED, LATE, Inbox
 from geomav.core.protocol import adoption_of, decision_of, estimate_of, share_fields
 from geomav.core.recognition import sense
-from geomav.errors import EXIT_INTERRUPTED
+from geomav.errors import EXIT_INTERRUPTED, EXIT_STARTUP
 from geomav.mission import Mission, RunParams
 from geomav.worldgen import Clues, Vec, World
 from geomav.worldgen.frame import to_geo, to_local
-
-EXIT_STARTUP = 3
 
 
 class Interrupted(Exception):

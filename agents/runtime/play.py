@@ -16,8 +16,6 @@ from geomav.bus.zenoh_bus import close_session
 from geomav.errors import InputError
 from geomav.output import Output
 
-LISTEN = "tcp/127.0.0.1:7447"  # Zenoh's usual port, where a viewer looks first
-
 
 def stream(history: History, kinds: set[str] | None = None, key: str | None = None) -> list[tuple[int, str, bytes]]:
     """(send time ns, key, payload) of every recorded sent message that passes the filters, in

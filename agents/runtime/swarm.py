@@ -41,9 +41,10 @@ TERM_GRACE_S = 5.0
 
 
 def default_timeout(steps: int, deadline: float, startup_timeout: float) -> float:
-    """Seconds a whole run may take: the startup, every round to the closing one, and slack for a
-    loaded machine (5 s a step, 30 s to finish)."""
-    return startup_timeout + rounds.end_s(rounds.closing_round(steps), deadline) + 5 * steps + 30
+    """Seconds a whole run may take: the startup (an agent may take one startup timeout to connect,
+    then one to see the others), every round to the closing one, and slack for a loaded machine
+    (5 s a step, 30 s to finish), so that an agent's own startup error is what the run reports."""
+    return 2 * startup_timeout + rounds.end_s(rounds.closing_round(steps), deadline) + 5 * steps + 30
 
 
 def mission_of(world: World, params: RunParams, work: Path, ports: list[int], connect: Sequence[str] = (),

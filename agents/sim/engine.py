@@ -112,7 +112,7 @@ def play_rounds(clues: Clues, step: int, shares: Sequence[BusMessage], n: int, l
         if ballots[v] not in adoptions:
             adoptions[ballots[v]] = adoption_of({votes[i].sender: votes[i] for i in ballots[v]}, clues).waypoint
         adopted.append(adoptions[ballots[v]])
-    delivered = sum(len(h) for h in held) + sum(len(b) for b in ballots) - 2 * n
+    delivered = sum(len(h) for h in held) - len(shares) + sum(len(b) for b in ballots) - n  # less their own
     return Rounds(decisions, adopted, delivered)
 
 

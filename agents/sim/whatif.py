@@ -2,7 +2,8 @@
 
 Where the recording holds what the new setting needs, the recorded share messages themselves go
 through the new link model: the same algorithm always can; a flat (algorithm 3) recording of all
-MAVs and indicators holds every reply, from which any algorithm's shares follow. Otherwise (say,
+MAVs and indicators holds every reply, from which any algorithm's shares follow (from the replies
+of the indicators it queries). The link model draws as the recording's own run drew. Otherwise (say,
 algorithm 3 asked of an algorithm 2 recording, whose MAVs shared one majority point each) the
 recording cannot answer, and the mission is re-flown from the recorded world and seed on the
 in-process engine: sensing is counter-based, so those are the replies the MAVs would have had.
@@ -15,9 +16,9 @@ from collections import defaultdict
 import msgspec
 
 from geomav.analysis.history import History
-from geomav.bus.links import Faults, LinkModel
+from geomav.bus.links import Faults
 from geomav.bus.messages import Abstain, BusMessage, RefPoint
-from geomav.core.algorithms import Algorithm, algorithm
+from geomav.core.algorithms import Algorithm, algorithm, queried
 from geomav.core.recognition import Reply
 from geomav.output import Output
 from geomav.sim.engine import fly, play_rounds, share_messages
@@ -53,7 +54,11 @@ def alternative(recorded: Algorithm, spec: int | str | None, m: int, indicator: 
 
 
 def what_if(history: History, alg: Algorithm, faults: Faults, deadline_ms: float) -> WhatIf:
+    """The recorded mission re-decided under alg and faults; InputError if they do not fit it."""
     world, recorded = history.world, history.params.algorithm
+    faults.check(world.n)
+    if alg != recorded:  # the recorded one ran already (and a plug-in need not be at hand to replay it)
+        alg = alg.check(world.n, world.m)
     was = history.correct()
     before = {s.index: len(was.get(s.index, ())) for s in world.steps}
     recorded_reached = len(set(range(world.n)).intersection(*(was.get(s.index, set()) for s in world.steps)))
@@ -73,11 +78,12 @@ def _replayed(history: History, alg: Algorithm, faults: Faults, deadline_ms: flo
     """The recorded share messages (or, from a full flat recording, alg's shares of the recorded
     replies) through the new link model and the agents' own rounds."""
     world, clues, n = history.world, history.world.clues(), history.world.n
+    wanted = set(queried(alg, world.m))
     shares_by_step: dict[int, list[BusMessage]] = defaultdict(list)
     for _, s in sorted(history.sent, key=lambda x: (x[1].message.step, x[1].message.sender, x[1].message.seq)):
         if isinstance(s.message, (RefPoint, Abstain)):
             shares_by_step[s.message.step].append(s.message)
-    links = None if faults.perfect else LinkModel(faults, history.params.seed)
+    links = None if faults.perfect else history.link_model(faults)
     positions: list[Vec] = [world.waypoints[0]] * n
     seqs = [0] * n
     reached = set(range(n))
@@ -87,7 +93,7 @@ def _replayed(history: History, alg: Algorithm, faults: Faults, deadline_ms: flo
         if alg != history.params.algorithm:  # derive the new shares from the flat recording's replies
             replies: dict[int, list[Reply]] = defaultdict(list)
             for m in shares:
-                if isinstance(m, RefPoint):
+                if isinstance(m, RefPoint) and m.indicator in wanted:
                     replies[m.sender].append(Reply(m.indicator, to_local(clues.origin, (m.lat, m.lon))))
             shares = share_messages(alg, replies, clues, step, positions, seqs, "what-if")
         else:

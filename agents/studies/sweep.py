@@ -81,6 +81,8 @@ def cells(rows: list[RunRow]) -> list[Cell]:
     out = []
     for key in sorted({(r.algorithm, r.loss) for r in rows}, key=lambda k: (str(k[0]), k[1])):
         group = [r for r in rows if (r.algorithm, r.loss) == key and not r.failed]
+        if not group:  # every run of the cell failed: the report lists them, the figure has no point
+            continue
         wins = sum(r.success for r in group)
         lo, hi = wilson(wins, len(group))
         agree, alo, ahi = mean_interval([r.agreement for r in group])
@@ -108,7 +110,12 @@ def sweep(worlds: Callable[[int], World], algorithms: list[Algorithm], losses: l
         return row_of(result, loss)
 
     with ThreadPoolExecutor(max_workers=jobs) as pool:
-        return list(pool.map(one, tasks))
+        futures = [pool.submit(one, task) for task in tasks]
+        try:
+            return [f.result() for f in futures]
+        except KeyboardInterrupt:  # the swarms in flight finish (bounded); the queued ones never start
+            pool.shutdown(cancel_futures=True)
+            raise
 
 
 def write(rows: list[RunRow], out_dir: Path) -> list[Cell]:
