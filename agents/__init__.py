@@ -5,8 +5,8 @@ read a recording back and audit its decisions. Everything else is importable too
 
     import geomav
     world = geomav.generate(seed=1, n=10, k=6, indicators=geomav.default_indicators(5))
-    flight = geomav.fly(world, geomav.algorithm(2, world.m), seed=1)
-    params = geomav.RunParams("demo", seed=1, algorithm=geomav.algorithm(2, world.m))
+    flight = geomav.fly(world, geomav.algorithm(2), seed=1)
+    params = geomav.RunParams("demo", seed=1, algorithm=geomav.algorithm(2))
     result = geomav.run_swarm(world, params, "recordings/demo.mcap")
     report = geomav.audit(geomav.load("recordings/demo.mcap"))
 

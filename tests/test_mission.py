@@ -16,7 +16,7 @@ from geomav.mission import AgentSetup, Mission, RunParams, load_mission, save_mi
 def mission(tmp_path):
     world = api.generate(1, 3, 2, api.default_indicators(4))
     setups = [AgentSetup([f"tcp/127.0.0.1:{7000 + u}"], [], str(tmp_path / f"mav{u}.mcap")) for u in range(3)]
-    return Mission(world, RunParams("m", 1, api.algorithm(4, world.m)), setups)
+    return Mission(world, RunParams("m", 1, api.algorithm(4)), setups).check()
 
 
 def test_a_mission_file_reads_back_as_it_was_written(tmp_path, mission):

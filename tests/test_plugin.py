@@ -16,8 +16,8 @@ RULE = "rules:unanimous"
 def test_a_rule_that_agrees_with_algorithm_2_decides_as_it_does_on_the_engine():
     # without wrong replies every MAV's replies agree, so the rule shares what algorithm 2 shares
     world = api.generate(5, 7, 4, api.default_indicators(3, p=0.0, q=1.0))
-    plugged = api.fly(world, api.algorithm(RULE, world.m), seed=5)
-    assert plugged.steps == api.fly(world, api.algorithm(2, world.m), seed=5).steps and plugged.success
+    plugged = api.fly(world, api.algorithm(RULE), seed=5)
+    assert plugged.steps == api.fly(world, api.algorithm(2), seed=5).steps and plugged.success
 
 
 def test_a_rule_runs_in_a_process_swarm_and_its_recording_audits(tmp_path, monkeypatch, capsys):

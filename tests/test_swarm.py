@@ -9,7 +9,6 @@ import sys
 from collections import Counter
 from pathlib import Path
 
-import msgspec
 import pytest
 from conftest import agents_of, cli, geomav, wait_for
 
@@ -112,7 +111,7 @@ def test_ctrl_c_stops_every_agent_and_leaves_a_readable_recording(tmp_path):
 def test_startup_timeout_is_a_clear_failure(tmp_path):
     # an agent alone cannot see its 2 peers: it gives up at the startup timeout, cleanly
     world = api.generate(1, 3, 2, api.default_indicators(2))
-    params = RunParams("lonely", 1, api.algorithm(2, world.m), startup_timeout=1)
+    params = RunParams("lonely", 1, api.algorithm(2), startup_timeout=1)
     setups = [AgentSetup(["tcp/127.0.0.1:0"], [], str(tmp_path / f"a{u}.mcap")) for u in range(3)]
     save_mission(Mission(world, params, setups), tmp_path / "mission.json")
     result = geomav("agent", "--mission", tmp_path / "mission.json", "--id", "0", timeout=30)
@@ -155,10 +154,10 @@ def test_unwritable_out_is_an_input_error_before_anything_starts(tmp_path, capsy
 
 def test_the_api_flies_a_swarm_and_audits_it(tmp_path):
     world = api.generate(3, 4, 3, api.default_indicators(3, p=0.0, q=1.0))
-    params = RunParams("api", 3, api.algorithm(4, world.m), api.Faults(api.Link(loss=0.2)), deadline=0.5)
+    params = RunParams("api", 3, api.algorithm(4), api.Faults(api.Link(loss=0.2)), deadline=0.5)
     result = api.run_swarm(world, params, tmp_path / "api.mcap")
     assert result.failure is None and result.run == "api" and len(result.steps) == 2
     history = api.load(tmp_path / "api.mcap")
-    assert history.params == params and msgspec.to_builtins(history.params.faults) == msgspec.to_builtins(params.faults)
+    assert history.params == params.check(world) and history.params.algorithm.threshold == 1  # floor(3 / 2)
     report = api.audit(history)
     assert report.ok and report.decisions == 8 == report.reproduced

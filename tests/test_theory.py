@@ -126,7 +126,7 @@ def test_engine_and_process_swarm_make_the_same_decisions(tmp_path, loss):
     assert result.returncode == 0, result.stderr
     history = load(out)
     world = history.world
-    mission = geomav.fly(world, geomav.algorithm(2, world.m), 21, geomav.Faults(geomav.Link(loss=float(loss))))
+    mission = geomav.fly(world, geomav.algorithm(2), 21, geomav.Faults(geomav.Link(loss=float(loss))))
     swarm = {(d.agent, d.step): d.adopted for _, d in history.decisions}
     assert all(d.share_end == "complete" or float(loss) for _, d in history.decisions)
     for step in mission.steps:

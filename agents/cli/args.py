@@ -147,7 +147,7 @@ def algorithm_from(args: argparse.Namespace, world: World) -> Algorithm:
     """The algorithm the flags name, with algorithm 3's N' and I' if the verb has them (RunParams.check
     checks it)."""
     options = {"members": getattr(args, "members", None), "indicators": getattr(args, "subset", None)}
-    return algorithm(args.algorithm, world.m, args.threshold, indicator=args.indicator or 0, **options)
+    return algorithm(args.algorithm, args.threshold, indicator=args.indicator or 0, **options)
 
 
 def faults_from(args: argparse.Namespace, base: Faults = PERFECT) -> Faults:

@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     if args.runs < 1 or args.jobs < 1:
         raise InputError("--runs and --jobs must be at least 1")
     first = world_from(args)  # checks the world flags once, before anything starts
-    algorithms = [algorithm(number, first.m).check(first.n, first.m) for number in args.algorithms]
+    algorithms = [algorithm(number).check(first.n, first.m) for number in args.algorithms]
 
     def world_of(seed: int) -> World:
         return world_from(argparse.Namespace(**{**vars(args), "seed": seed}))

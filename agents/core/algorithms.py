@@ -76,12 +76,11 @@ class Algorithm(msgspec.Struct, frozen=True):
         return self
 
 
-def algorithm(spec: int | str, m: int, threshold: int | None = None, **options: object) -> Algorithm:
-    """The algorithm a user names (1-4, or "module:function"), t defaulting to default_threshold(m)."""
-    t = default_threshold(m) if threshold is None else threshold
+def algorithm(spec: int | str, threshold: int | None = None, **options: object) -> Algorithm:
+    """The algorithm a user names (1-4, or "module:function"); check(n, m) fits it to a world."""
     if isinstance(spec, str) and not spec.isdigit():
-        return Algorithm(0, threshold=t, rule=spec, **options)
-    return Algorithm(int(spec), threshold=t, **options)
+        return Algorithm(0, threshold=threshold, rule=spec, **options)
+    return Algorithm(int(spec), threshold=threshold, **options)
 
 
 class Decision(msgspec.Struct, frozen=True):

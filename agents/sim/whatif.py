@@ -48,7 +48,7 @@ def alternative(recorded: Algorithm, spec: int | str | None, m: int, indicator: 
                 threshold: int | None = None) -> Algorithm:
     """The algorithm a what-if asks for: the recorded one (spec None or the same) or another with its
     defaults, with the indicator (algorithm 1) and threshold (algorithm 4) the user gave."""
-    base = recorded if spec is None or str(spec) == str(recorded.label) else algorithm(spec, m)
+    base = recorded if spec is None or str(spec) == str(recorded.label) else algorithm(spec)
     changes = {"indicator": indicator if base.number == 1 else None, "threshold": threshold if base.number == 4 else None}
     return msgspec.structs.replace(base, **{name: value for name, value in changes.items() if value is not None})
 

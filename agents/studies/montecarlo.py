@@ -48,7 +48,7 @@ class Setup(msgspec.Struct, frozen=True):
             Faults(Link(loss=loss)).check()
         world = generate(self.seed, min(self.ns), self.k, default_indicators(self.m, self.p, self.q), self.layout)
         for number in self.algorithms:
-            algorithm(number, self.m, self.threshold).check(world.n, world.m)
+            algorithm(number, self.threshold).check(world.n, world.m)
         return self
 
 
@@ -79,7 +79,7 @@ Counts = dict[tuple[int, int, float], tuple[int, int, int, int]]  # (alg, n, los
 
 
 def _block(setup: Setup, n: int, start: int, stop: int) -> Counts:
-    algs = [algorithm(a, setup.m, setup.threshold) for a in setup.algorithms]
+    algs = [algorithm(a, setup.threshold) for a in setup.algorithms]
     counts: dict[tuple[int, int, float], list[int]] = {}
     indicators = default_indicators(setup.m, setup.p, setup.q)
     for i in range(start, stop):

@@ -36,7 +36,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(args.swarm_missions):
             world = geomav.generate(i + 1, args.n, 6, geomav.default_indicators(3, 0.4, 1.0))
-            params = geomav.RunParams(f"bench{i}", i + 1, geomav.algorithm(2, world.m))
+            params = geomav.RunParams(f"bench{i}", i + 1, geomav.algorithm(2))
             geomav.run_swarm(world, params, Path(tmp) / f"bench{i}.mcap", timeout=300.0)
     swarm_s = time.monotonic() - started
     swarm_rate = args.swarm_missions / swarm_s

@@ -26,7 +26,7 @@ def emulate(alg: int, n: int, m: int, p: float, q: float, layout: str, missions:
     errors = 0
     for seed in range(missions):
         world = geomav.generate(seed, n, 2, geomav.default_indicators(m, p, q), layout)
-        errors += geomav.fly(world, geomav.algorithm(alg, m), seed).steps[0].correct <= n / 2
+        errors += geomav.fly(world, geomav.algorithm(alg), seed).steps[0].correct <= n / 2
     low, high = wilson(errors, missions)
     return f"{errors / missions:.3f} [{low:.3f}, {high:.3f}]"
 
