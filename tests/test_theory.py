@@ -13,10 +13,12 @@ from geomav.analysis.history import load
 from geomav.analysis.stats import Z99, wilson
 from geomav.analysis.theory import (
     binomial_pmf,
-    chernoff_reply_bound,
     circle_right,
+    eq5,
     exact_error,
+    lower_reply_bound,
     mav_share,
+    model,
     paper_error,
     propose_threshold,
 )
@@ -36,7 +38,7 @@ def test_paper_equations_as_written():
     assert paper_error(1, n, m, p) == pytest.approx(1 - at_least(n, 3, 1 - p))
     assert paper_error(2, n, m, p) == pytest.approx(1 - at_least(n, 3, mav))
     assert paper_error(3, n, m, p) == pytest.approx(1 - at_least(n * m, 8, 1 - p))
-    assert paper_error(4, n, m, p) == pytest.approx(1 - at_least(2, 1, mav))  # v = round(5/2) = 2 voters
+    assert paper_error(4, n, m, p) == pytest.approx(1 - at_least(3, 2, mav))  # MATLAB's round(5/2) = 3 voters
 
 
 def test_exact_equals_paper_where_the_rules_coincide():
@@ -95,12 +97,29 @@ def test_stable_up_to_a_thousand_points():
     assert binomial_pmf(1000, 0.5).sum() == pytest.approx(1.0)
 
 
-def test_chernoff_bound_is_a_lower_bound_and_proposes_t():
+def test_lower_bound_is_a_lower_bound_and_proposes_t():
     for m, q, t in [(5, 0.9, 2), (10, 0.7, 4), (20, 0.5, 6), (3, 1.0, 0)]:
         true = sum(math.comb(m, j) * q**j * (1 - q) ** (m - j) for j in range(t + 1, m + 1))
-        assert chernoff_reply_bound(m, q, t) <= true
+        assert lower_reply_bound(m, q, t) <= true
     t = propose_threshold(20, 0.9, 0.95)
-    assert t is not None and chernoff_reply_bound(20, 0.9, t) >= 0.95 > chernoff_reply_bound(20, 0.9, t + 1)
+    assert t is not None and lower_reply_bound(20, 0.9, t) >= 0.95 > lower_reply_bound(20, 0.9, t + 1)
+
+
+def test_eq5_is_the_papers_upper_bound():
+    # by hand: lambda = 10 * 0.3 = 3, (3e/5)^5 e^-3 = 0.574573...
+    assert eq5(10, 0.3, 5) == pytest.approx((3 * math.e / 5) ** 5 * math.exp(-3), rel=1e-12)
+    assert eq5(10, 0.3, 5) == pytest.approx(0.57457, abs=5e-6)
+    assert eq5(10, 0.3, 3) is None and eq5(10, 0.3, 2) is None  # only for t > lambda
+    for m, q, t in [(10, 0.3, 5), (20, 0.2, 8), (6, 0.5, 4)]:
+        true = sum(math.comb(m, j) * q**j * (1 - q) ** (m - j) for j in range(t + 1, m + 1))
+        assert true <= eq5(m, q, t)
+    assert model(4, 5, [0.3] * 10, 0.3, 5).eq5 == pytest.approx(0.57457, abs=5e-6)
+
+
+def test_algorithm_4_rounds_its_voters_half_up_as_matlab_does():
+    # n = 5, m = 3, p = 0.3: a MAV errs with 0.216, three voters err with 3 * 0.216^2 * 0.784 + 0.216^3
+    assert paper_error(4, 5, 3, 0.3) == pytest.approx(0.11981, abs=5e-6)
+    assert paper_error(4, 9, 3, 0.3) == pytest.approx(1 - at_least(5, 3, 1 - 0.216), rel=1e-12)
 
 
 @pytest.mark.parametrize("algorithm", [1, 2, 3, 4])

@@ -47,9 +47,15 @@ def _below_half(n: int, p_right: float) -> float:
 
 # -- the paper ---------------------------------------------------------------------------------
 
+def paper_voters(n: int) -> int:
+    """Algorithm 4's voters in the paper's supplementary code, v = round(n/2) as MATLAB rounds
+    (half away from zero): n = 5 has 3 voters, not Python's round(2.5) = 2."""
+    return (n + 1) // 2
+
+
 def paper_error(algorithm: int, n: int, m: int, p: float) -> float:
-    """The paper's Eq. 1-4 for homogeneous p. Eq. 4 is given, as in the paper's supplementary
-    code, with a fixed v = round(n/2) voters, each taking the majority of its m indicators."""
+    """The paper's Eq. 1-4 for homogeneous p. Algorithm 4 is given, as in the paper's supplementary
+    code, with a fixed number of voters (paper_voters), each taking the majority of its m indicators."""
     mav = 1 - _below_half(m, 1 - p)  # a MAV's own majority is right
     if algorithm == 1:
         return _below_half(n, 1 - p)
@@ -58,12 +64,22 @@ def paper_error(algorithm: int, n: int, m: int, p: float) -> float:
     if algorithm == 3:
         return _below_half(n * m, 1 - p)
     if algorithm == 4:
-        return _below_half(max(1, round(n / 2)), mav)
+        return _below_half(paper_voters(n), mav)
     raise ValueError(f"unknown algorithm {algorithm}")
 
 
-def chernoff_reply_bound(m: int, q: float, t: int) -> float:
-    """Eq. 5: Pr[I_u > t] >= 1 - exp(-(mq - t)^2 / (2 mq)) for I_u ~ B(m, q) and t < mq (else 0)."""
+def eq5(m: int, q: float, t: int) -> float | None:
+    """The paper's Eq. 5, a Chernoff bound on the upper tail: Pr[I_u > t] <= (e lambda / t)^t e^-lambda
+    for I_u ~ B(m, q), lambda = mq and t > lambda; None where it does not apply (t <= lambda)."""
+    lam = m * q
+    if t <= lam:
+        return None
+    return math.exp(t * (1 + math.log(lam) - math.log(t)) - lam) if lam > 0 else 0.0
+
+
+def lower_reply_bound(m: int, q: float, t: int) -> float:
+    """Not in the paper: the lower-tail Chernoff bound Pr[I_u > t] >= 1 - exp(-(mq - t)^2 / (2 mq))
+    for t < mq (else 0), which says how likely a MAV is to become a VOTER; propose_threshold uses it."""
     mu = m * q
     if t >= mu or mu == 0:
         return 0.0
@@ -71,10 +87,10 @@ def chernoff_reply_bound(m: int, q: float, t: int) -> float:
 
 
 def propose_threshold(m: int, q: float, confidence: float = 0.9) -> int | None:
-    """The largest t whose Chernoff bound still promises Pr[I_u > t] >= confidence (None: no t does)."""
+    """The largest t whose lower bound still promises Pr[I_u > t] >= confidence (None: no t does)."""
     best = None
     for t in range(m):
-        if chernoff_reply_bound(m, q, t) >= confidence:
+        if lower_reply_bound(m, q, t) >= confidence:
             best = t
     return best
 
@@ -158,7 +174,8 @@ def exact_error(algorithm: int, n: int, ps: Sequence[float], qs: Sequence[float]
 
 class ModelResult(Output, frozen=True, tag="model"):
     """What `geomav model --json` prints: one step's error probability by the paper's equations
-    (homogeneous p only) and by the exact model, and the threshold Eq. 5 proposes."""
+    (homogeneous p only) and by the exact model; the paper's Eq. 5 bound on Pr[I_u > t] (None unless
+    t > mq); the threshold the lower bound proposes."""
 
     algorithm: int
     n: int
@@ -169,6 +186,7 @@ class ModelResult(Output, frozen=True, tag="model"):
     paper: float | None
     exact: float
     proposed_t: int | None
+    eq5: float | None = None
 
 
 def model(algorithm: int, n: int, ps: Sequence[float], q: float, threshold: int | None = None) -> ModelResult:
@@ -177,5 +195,5 @@ def model(algorithm: int, n: int, ps: Sequence[float], q: float, threshold: int 
     return ModelResult(
         algorithm, n, len(ps), ps[0] if homogeneous else list(ps), q, t,
         paper_error(algorithm, n, len(ps), ps[0]) if homogeneous else None,
-        exact_error(algorithm, n, ps, q, threshold=t), propose_threshold(len(ps), q),
+        exact_error(algorithm, n, ps, q, threshold=t), propose_threshold(len(ps), q), eq5(len(ps), q, t),
     )
