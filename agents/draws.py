@@ -22,6 +22,7 @@ _UNIT = 1.0 / (1 << 53)
 SENSE = 0x5E45E
 LINKS = 0x11E45
 RANSAC = 0x5A4C
+LOOKALIKES = 0x100CA
 
 Word = TypeVar("Word", int, np.ndarray)
 

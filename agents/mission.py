@@ -18,6 +18,8 @@ from geomav.bus.links import PERFECT, Faults
 from geomav.bus.recording import RecordingError
 from geomav.bus.records import RECORDS_VERSION
 from geomav.core.algorithms import Algorithm
+from geomav.core.flight import SPEED_M_S, TIME_SCALE
+from geomav.core.rounds import Schedule, schedule
 from geomav.errors import InputError, read_file
 from geomav.worldgen import World
 from geomav.worldgen.model import validate
@@ -27,7 +29,8 @@ MISSION_VERSION = 1
 
 class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """One run: its id, the seed of its draws, the algorithm, the link model, the round deadline
-    and how long agents wait for each other at the start (seconds)."""
+    and how long agents wait for each other at the start (seconds); the MAVs' cruise speed (m/s)
+    and how many mission seconds a wall second of flight stands for."""
 
     run: str
     seed: int
@@ -35,15 +38,21 @@ class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     faults: Faults = PERFECT
     deadline: float = 3.0
     startup_timeout: float = 60.0
+    speed: float = SPEED_M_S
+    time_scale: float = TIME_SCALE
 
     def check(self, world: World) -> "RunParams":
         """These parameters for the world, defaults resolved; InputError (one line) unless they fit."""
         check_run_id(self.run)
         self.faults.check(world.n)
-        for name, value in (("deadline", self.deadline), ("startup timeout", self.startup_timeout)):
+        for name, value in (("deadline", self.deadline), ("startup timeout", self.startup_timeout),
+                            ("speed", self.speed), ("time scale", self.time_scale)):
             if not (math.isfinite(value) and value > 0):
-                raise InputError(f"the {name} must be a positive number of seconds, got {value}")
+                raise InputError(f"the {name} must be a positive finite number, got {value}")
         return msgspec.structs.replace(self, algorithm=self.algorithm.check(world.n, world.m))
+
+    def schedule(self, world: World) -> Schedule:
+        return schedule(world.clues(), self.deadline, self.speed, self.time_scale)
 
 
 class AgentSetup(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -105,6 +114,8 @@ def recorded(meta: dict[str, str], path: str | Path) -> Recorded:
             raise RecordingError(f"{path} holds records of version {version!r}; this geomav reads versions 1 to {RECORDS_VERSION}")
         if version < 3:  # the algorithm's number and its options were two entries, beside copies of n, m, k
             values["algorithm"] = values.pop("algorithm_options")
+        if version < 4:  # every MAV voted
+            values["algorithm"] = {**values["algorithm"], "vote": "all"}
         params = msgspec.convert({f: values[f] for f in RunParams.__struct_fields__ if f in values}, RunParams)
     except (ValueError, KeyError, msgspec.ValidationError) as exc:
         raise RecordingError(f"{path}: bad run description: {exc}") from None

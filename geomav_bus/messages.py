@@ -2,13 +2,14 @@
 
 Each message is a tagged msgspec Struct (tag field "kind") carrying the schema version, the run id,
 the step, the sender and the sender's sequence number; (sender, seq) identifies a message in a run.
+Messages of every version from 1 on decode (a field added since has a default).
 """
 
 from __future__ import annotations
 
 import msgspec
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: voter on RefPoint and Abstain
 
 
 class MalformedMessage(ValueError):
@@ -17,7 +18,7 @@ class MalformedMessage(ValueError):
 
 class BusMessage(msgspec.Struct, tag_field="kind", kw_only=True, frozen=True):
     """The header every message carries; pos is the sender's (lat, lon), which the link model's
-    distance-based loss needs (MAVs broadcast their position anyway)."""
+    distance-based loss needs (MAVs broadcast their position anyway): its place at the step."""
 
     version: int = SCHEMA_VERSION
     run: str
@@ -30,7 +31,8 @@ class BusMessage(msgspec.Struct, tag_field="kind", kw_only=True, frozen=True):
 class RefPoint(BusMessage, tag="refpoint", frozen=True):
     """One GPS reference point; index of count points the sender shares this step.
 
-    indicator is the indicator that replied, or -1 for the sender's own indicator majority.
+    indicator is the indicator that replied, or -1 for the sender's own indicator majority. voter:
+    the sender will vote this step (so the others know whose vote to wait for).
     """
 
     lat: float
@@ -38,12 +40,14 @@ class RefPoint(BusMessage, tag="refpoint", frozen=True):
     indicator: int
     index: int
     count: int
+    voter: bool = True
 
 
 class Abstain(BusMessage, tag="abstain", frozen=True):
     """The sender shares no point this step (nothing found, not a voter, ...), so nobody waits for it."""
 
     reason: str
+    voter: bool = True
 
 
 class Estimate(msgspec.Struct, frozen=True):
@@ -89,10 +93,14 @@ def decode(data: bytes) -> Message:
             version = _version.decode(data).get("version", SCHEMA_VERSION)
         except msgspec.DecodeError:
             version = SCHEMA_VERSION
-        if version == SCHEMA_VERSION:
+        if readable(version):
             raise MalformedMessage(str(exc)) from None
     else:
         version = message.version
-        if version == SCHEMA_VERSION:
+        if readable(version):
             return message
-    raise MalformedMessage(f"schema version {version!r}, this build reads version {SCHEMA_VERSION}")
+    raise MalformedMessage(f"schema version {version!r}, this build reads versions 1 to {SCHEMA_VERSION}")
+
+
+def readable(version: object) -> bool:
+    return isinstance(version, int) and 1 <= version <= SCHEMA_VERSION

@@ -17,7 +17,9 @@ MsgId = tuple[int, int]  # (sender, seq)
 # 1: geomav 0.1.0. 2: Decision.inliers; every schema declares its JSON Schema draft.
 # 3 (geomav 0.2.0): the run metadata holds the run's parameters as geomav.mission.RunParams, and
 # the run drew its link fates and RANSAC triples from geomav.draws (before: blake2b, PCG64).
-RECORDS_VERSION = 3
+# 4 (geomav 0.3.0): MAVs fly and search where they are; Decision.voter, source, lacking,
+# expected_points, expected_votes, area; messages of schema version 2; LocationFix at every phase.
+RECORDS_VERSION = 4
 JSON_SCHEMA_DRAFT = "https://json-schema.org/draft/2020-12/schema"
 
 
@@ -53,9 +55,13 @@ class Received(msgspec.Struct, frozen=True):
 class Decision(msgspec.Struct, frozen=True):
     """One MAV's step: the messages it used, its own decision, the votes it counted, what it adopted.
 
-    share_end and vote_end say how each round ended: "complete" (every live member was heard) or
-    "deadline". adopted is (lat, lon) or None when no vote decided anything. inliers are the points
-    on the chosen circle, empty when none was found (None in version 1, which did not record them).
+    share_end and vote_end say how each round ended: "complete" (every live member was heard),
+    "deadline", or "none" (no vote round). adopted is (lat, lon) or None when nothing was decided.
+    inliers are the points on the chosen circle, empty when none was found (None in version 1, which
+    did not record them). From version 4: voter, whether the MAV voted; source, where the adopted
+    waypoint came from ("votes", or "own": its own decision); lacking, the quorums ("points",
+    "votes") it missed; expected_points and expected_votes, what the quorums were taken of; area,
+    what its search area held (recognition's "true area", "look-alikes" or "nothing").
     """
 
     agent: int
@@ -70,6 +76,12 @@ class Decision(msgspec.Struct, frozen=True):
     share_end: str
     vote_end: str
     inliers: list[MsgId] | None = None
+    voter: bool = True
+    source: str = "votes"
+    lacking: list[str] = []
+    expected_points: int | None = None
+    expected_votes: int | None = None
+    area: str | None = None
 
 
 class Lifecycle(msgspec.Struct, frozen=True):
@@ -90,7 +102,8 @@ class Time(msgspec.Struct, frozen=True):
 
 
 class LocationFix(msgspec.Struct, frozen=True):
-    """foxglove.LocationFix, field for field, so Foxglove's Map panel shows the swarm."""
+    """foxglove.LocationFix, field for field, so Foxglove's Map panel shows the swarm. From records
+    version 4 an agent writes one at every phase of a step (see geomav.core.flight)."""
 
     timestamp: Time
     frame_id: str

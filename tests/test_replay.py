@@ -269,7 +269,7 @@ def test_foreign_records_versions_are_named(tmp_path, capsys):
     rec.metadata(recording.RUN_METADATA, {**contents.metadata[recording.RUN_METADATA], "records_version": "99"})
     rec.close()
     code, _, err = cli(capsys, "info", future)
-    assert code == 2 and "records of version 99" in err and "versions 1 to 3" in err
+    assert code == 2 and "records of version 99" in err and "versions 1 to 4" in err
 
 
 

@@ -58,8 +58,10 @@ def test_error_free_swarm_is_correct_and_recorded(tmp_path, algorithm):
     assert all(d.share_end == d.vote_end == "complete" and len(d.votes) == 5 for d in decisions.values())
     per_sender = 3 if algorithm == 3 else 1
     assert all(len(d.points) == 5 * per_sender for d in decisions.values())
-    # positions for Foxglove's Map panel, one topic per MAV: the start and one fix per step
-    assert sorted(history.fixes) == list(range(5)) and all(len(f) == 3 for f in history.fixes.values())
+    # positions for Foxglove's Map panel, one topic per MAV: the start; the search area and the place of
+    # step 1; the waypoint, the search area and the place of step 2; the destination, where all ended
+    assert sorted(history.fixes) == list(range(5)) and all(len(f) == 7 for f in history.fixes.values())
+    assert history.reached() == set(range(5))
 
 
 def test_recording_is_one_self_contained_mcap(tmp_path):
@@ -68,7 +70,7 @@ def test_recording_is_one_self_contained_mcap(tmp_path):
     contents = recording.read(out)
     assert contents.warning is None
     meta = {k: json.loads(v) for k, v in recording.run_metadata(contents, out).items()}
-    assert meta["run"] == "selfcontained" and meta["records_version"] == 3 and meta["outcome"] == "completed"
+    assert meta["run"] == "selfcontained" and meta["records_version"] == 4 and meta["outcome"] == "completed"
     assert meta["algorithm"]["number"] == 2 and meta["faults"]["link"] == {"loss": 0.1} and meta["seed"] == 1
     assert recording.WORLD_ATTACHMENT in contents.attachments
     schemas = {r.topic: r.schema for r in contents.records}

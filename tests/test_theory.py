@@ -22,6 +22,7 @@ from geomav.analysis.theory import (
     paper_error,
     propose_threshold,
 )
+from geomav.bus.messages import Vote
 from geomav.core.algorithms import Algorithm
 from geomav.sim.engine import fly
 from geomav.worldgen import default_indicators, generate
@@ -134,25 +135,36 @@ def test_emulated_step_error_inside_99_percent_interval_of_the_exact_model(algor
     assert low <= exact_error(algorithm, n, [p] * m, 1.0, threshold=1) <= high
 
 
-@pytest.mark.parametrize("loss", ["0", "0.3"])
-def test_engine_and_process_swarm_make_the_same_decisions(tmp_path, loss):
+@pytest.mark.parametrize("algorithm, vote, quorum, loss", [
+    ("2", "paper", None, "0"), ("2", "paper", None, "0.3"), ("4", "paper", "0.5", "0.3"), ("3", "none", None, "0.3"),
+    ("1", "all", "0.6", "0.2"),
+])
+def test_engine_and_process_swarm_make_the_same_decisions(tmp_path, algorithm, vote, quorum, loss):
     out = tmp_path / "run.mcap"
+    extra = ["--quorum", quorum] if quorum else []
     result = subprocess.run(
         [sys.executable, "-m", "geomav.cli", "swarm", "--n", "5", "--k", "4", "--m", "3", "--p", "0.3", "--seed", "21",
-         "--algorithm", "2", "--loss", loss, "--deadline", "1", "--out", str(out), "--json"],
+         "--algorithm", algorithm, "--vote", vote, *extra, "--loss", loss, "--deadline", "1", "--out", str(out), "--json"],
         capture_output=True, text=True, timeout=120,
     )
     assert result.returncode == 0, result.stderr
     history = load(out)
     world = history.world
-    mission = geomav.fly(world, geomav.algorithm(2), 21, geomav.Faults(geomav.Link(loss=float(loss))))
-    swarm = {(d.agent, d.step): d.adopted for _, d in history.decisions}
-    assert all(d.share_end == "complete" or float(loss) for _, d in history.decisions)
+    alg = geomav.algorithm(algorithm, vote=vote, quorum=None if quorum is None else float(quorum))
+    mission = geomav.fly(world, alg, 21, geomav.Faults(geomav.Link(loss=float(loss))))
+    swarm = {(d.agent, d.step): d for _, d in history.decisions}
+    assert all(d.share_end == "complete" or float(loss) for d in swarm.values())
+    sent_from = {(s.message.sender, s.message.step): s.message.pos for _, s in history.sent}
+    voted = {(s.message.sender, s.message.step) for _, s in history.sent if isinstance(s.message, Vote)}
     for step in mission.steps:
         for agent, adopted in enumerate(step.adopted):
             recorded = swarm[(agent, step.step)]
+            assert math.dist(to_local(world.origin, sent_from[(agent, step.step)]), step.places[agent]) < 1e-6
+            assert recorded.voter == ((agent, step.step) in voted)
             if adopted is None:
-                assert recorded is None
+                assert recorded.adopted is None
             else:
-                assert math.dist(to_local(world.origin, recorded), adopted) < 1e-6
+                assert math.dist(to_local(world.origin, recorded.adopted), adopted) < 1e-6
+        assert step.voters == sum(swarm[(a, step.step)].voter for a in range(world.n))
     assert json.loads(result.stdout)["reached"] == mission.reached
+    assert geomav.audit(history).ok

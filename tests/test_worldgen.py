@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from conftest import cli
 
-from geomav.core.recognition import on_course, sense, sense_swarm
+from geomav.core.recognition import sense
 from geomav.worldgen import (
     LAYOUTS,
     WorldError,
@@ -93,22 +93,19 @@ def test_frame_round_trip_and_scale():
     assert (lat - origin[0]) * 111_195 == pytest.approx(2000.0, rel=1e-3)
 
 
-def test_recognition_error_rates_and_off_course():
+def test_recognition_error_rates_in_the_true_area():
     world = generate(2, 10, 2, default_indicators(1, p=0.3, q=0.8))
-    step = world.steps[0]
-    replies = [sense(world, seed, 1, u, [0], []) for seed in range(300) for u in range(10)]
+    step, area = world.steps[0], world.search_area(1)
+    replies = [r for seed in range(300) for _, r in sense(world, seed, 1, range(10), [area] * 10, [0])]
     answered = [r[0] for r in replies if r]
     assert 0.75 < len(answered) / len(replies) < 0.85
     wrong = 0
     for seed in range(300):
-        for u in range(10):
-            r = sense(world, seed, 1, u, [0], [])
+        for u, (_, r) in enumerate(sense(world, seed, 1, range(10), [area] * 10, [0])):
             if r:
                 wrong += math.dist(r[0].point, step.places[u].position) > 20
     assert 0.25 < wrong / len(answered) < 0.35
-    assert sense(world, 1, 1, 0, [0], []) == sense(world, 1, 1, 0, [0], [])
-    assert on_course(world, []) and not on_course(world, [None])
-    assert sense(world, 1, 1, 0, [0], [(500.0, 500.0)]) == []
+    assert sense(world, 1, 1, [0], [area], [0]) == sense(world, 1, 1, [0], [area], [0])
 
 
 
@@ -117,7 +114,7 @@ def test_world_and_sensed_points_are_pinned():
     world = generate(7, 4, 3, default_indicators(3))
     np.testing.assert_allclose(world.waypoints, [(0.0, 0.0), (-12.493945236784754, -512.3631853748045),
                                                  (493.1573282918057, -834.9402822120801)], rtol=0, atol=1e-9)
-    fixes = [[(r.indicator, r.point) for r in replies] for replies in sense_swarm(world, 7, 1, [0, 1, 2, 3], [0, 1, 2])]
+    fixes = [[(r.indicator, r.point) for r in replies] for _, replies in sense(world, 7, 1, [0, 1, 2, 3], [world.search_area(1)] * 4, [0, 1, 2])]
     expected = [
         [(0, (170.86740756890038, -617.0308536518927)), (1, (166.87063002978286, -618.1392810321836))],
         [(0, (184.61722432466254, -478.3073455917841)), (1, (184.46816854749207, -478.7647175879096)),

@@ -9,7 +9,7 @@ import msgspec
 
 from geomav.errors import InputError, read_file
 
-WORLD_VERSION = 1
+WORLD_VERSION = 2  # 2: lookalikes; version 1 worlds read with its default
 
 Vec = tuple[float, float]
 
@@ -54,20 +54,26 @@ class Step(msgspec.Struct, frozen=True):
 
 
 class Clues(msgspec.Struct, frozen=True):
-    """What every MAV is told before the mission: the only world knowledge decision code may use."""
+    """What every MAV is told before the mission: the only world knowledge decision code may use.
+
+    d_i is the heading from p_(i-1) to step i's search area and reach_i how far along it that area
+    lies (the paper's direction vector d, as a unit vector and a length).
+    """
 
     origin: tuple[float, float]
     sigma: float
     tolerance: float
     v: dict[int, Vec]
     d: dict[int, Vec]
+    reach: dict[int, float]
 
 
 class World(msgspec.Struct, frozen=True):
     """k waypoints p_0..p_{k-1} and the k-1 steps between them.
 
     origin is the (latitude, longitude) of the local frame's (0, 0); sigma is the GPS noise (metres,
-    per axis); tolerance is how far from p_i a waypoint may be and still count as p_i.
+    per axis); tolerance is how far from p_i a waypoint may be and still count as p_i. lookalikes is
+    the probability that a wrong search area holds look-alikes of a step's places (see recognition).
     """
 
     seed: int
@@ -79,6 +85,7 @@ class World(msgspec.Struct, frozen=True):
     waypoints: list[Vec]
     steps: list[Step]
     version: int = WORLD_VERSION
+    lookalikes: float = 0.5
 
     @property
     def n(self) -> int:
@@ -96,6 +103,16 @@ class World(msgspec.Struct, frozen=True):
         """Whether point is p_step, to within the world's tolerance (None, no waypoint, is not)."""
         return point is not None and math.dist(point, self.waypoints[step]) <= self.tolerance
 
+    def reach(self, step: int) -> float:
+        """How far along d_step from p_(step-1) the search area lies: the circle's centre, projected."""
+        s, start = self.steps[step - 1], self.waypoints[step - 1]
+        return (s.circle.centre[0] - start[0]) * s.d[0] + (s.circle.centre[1] - start[1]) * s.d[1]
+
+    def search_area(self, step: int) -> Vec:
+        """The centre of step's true search area: p_(step-1) + reach d."""
+        start, d, reach = self.waypoints[step - 1], self.steps[step - 1].d, self.reach(step)
+        return (start[0] + reach * d[0], start[1] + reach * d[1])
+
     def clues(self) -> Clues:
         return Clues(
             origin=self.origin,
@@ -103,13 +120,14 @@ class World(msgspec.Struct, frozen=True):
             tolerance=self.tolerance,
             v={s.index: s.v for s in self.steps},
             d={s.index: s.d for s in self.steps},
+            reach={s.index: self.reach(s.index) for s in self.steps},
         )
 
 
 def validate(world: World) -> World:
     """Check the invariants that generated worlds hold, so a hand-edited file cannot mislead a run."""
-    if world.version != WORLD_VERSION:
-        raise WorldError(f"world version {world.version} is not supported (this geomav reads version {WORLD_VERSION})")
+    if not 1 <= world.version <= WORLD_VERSION:
+        raise WorldError(f"world version {world.version} is not supported (this geomav reads versions 1 to {WORLD_VERSION})")
     if len(world.waypoints) < 2:
         raise WorldError("a world needs at least 2 waypoints")
     if len(world.steps) != len(world.waypoints) - 1:
@@ -121,6 +139,8 @@ def validate(world: World) -> World:
             raise WorldError(f"indicator {ind.name!r}: probabilities must lie in [0, 1]")
     if world.sigma < 0 or world.tolerance <= 0:
         raise WorldError("sigma must be >= 0 and tolerance > 0")
+    if not 0.0 <= world.lookalikes <= 1.0:
+        raise WorldError(f"lookalikes must lie in [0, 1], got {world.lookalikes}")
     n = len(world.steps[0].places)
     if n < 3:
         raise WorldError(f"a world needs at least 3 MAVs, found {n}")
@@ -137,6 +157,8 @@ def validate(world: World) -> World:
             raise WorldError(f"step {i}: waypoint is not c + R*v")
         if abs(math.hypot(*step.v) - 1) > 1e-6 or abs(math.hypot(*step.d) - 1) > 1e-6:
             raise WorldError(f"step {i}: v and d must be unit vectors")
+        if world.reach(i) <= 0:
+            raise WorldError(f"step {i}: its circle must lie ahead of p_{i - 1} along d")
     return world
 
 

@@ -1,9 +1,10 @@
 """The decision audit: re-run every recorded decision on exactly the messages it was made from.
 
 A recording is a history; this is its checker. For each agent and step the Decision record names
-the points and votes the agent used, by (sender, seq); the audit looks them up among what that
-agent sent and was delivered, runs the same decision functions the agents run, and reports every
-decision that does not come out the same.
+the points and votes the agent used, by (sender, seq), and what its quorums were taken of; the
+audit looks them up among what that agent sent and was delivered, runs the same decision functions
+the agents run under the recorded vote policy and quorum, and reports every decision that does not
+come out the same.
 
 "The same" is what a decision is, not the last bits of its floats: whether a circle was found,
 its support (the inlier set where the recording holds it, else its size), the tie flag, and the
@@ -25,7 +26,7 @@ from geomav.bus.messages import Estimate, Message, RefPoint, Vote
 from geomav.bus.records import Decision as DecisionRecord
 from geomav.bus.records import MsgId
 from geomav.core.algorithms import Decision
-from geomav.core.protocol import adoption_of, decision_of
+from geomav.core.protocol import POINTS, VOTES, decision_of, quorate, settle
 from geomav.output import Output
 from geomav.worldgen import Clues, Vec
 from geomav.worldgen.frame import to_local
@@ -100,7 +101,7 @@ def _own(d: DecisionRecord, decision: Decision | None, clues: Clues) -> list[tup
 
 
 def audit(history: History) -> AuditReport:
-    clues, sampler = history.world.clues(), history.sampler
+    clues, sampler, alg = history.world.clues(), history.sampler, history.params.algorithm
     held = holdings(history)
     findings: list[Finding] = []
     decided: dict[tuple[int, tuple[MsgId, ...]], Decision | None] = {}
@@ -119,13 +120,21 @@ def audit(history: History) -> AuditReport:
         key = (d.step, tuple(tuple(ref) for ref in d.points))
         if key not in decided:
             decided[key] = decision_of(points, d.step, clues, sampler)
-        differences = _own(d, decided[key], clues)
-        adoption = adoption_of(votes, clues)
+        decision = decided[key]
+        lacked_points = decision is not None and not quorate(decision.support, d.expected_points or 0, alg.quorum)
+        differences = _own(d, None if lacked_points else decision, clues)
+        settled = settle(None if lacked_points else decision, votes, clues, alg, d.expected_votes or 0)
+        adoption = settled.adoption
         recorded_adopted = None if d.adopted is None else to_local(clues.origin, tuple(d.adopted))
         if _apart(recorded_adopted, adoption.waypoint):
             differences.append(("adopted waypoint", recorded_adopted, adoption.waypoint))
         if adoption.support != d.adopted_support:
             differences.append(("adopted support", d.adopted_support, adoption.support))
+        if settled.source != d.source:
+            differences.append(("adopted from", d.source, settled.source))
+        lacking = [name for name, lacked in ((POINTS, lacked_points), (VOTES, settled.lacked_votes)) if lacked]
+        if lacking != d.lacking:
+            differences.append(("quorums missed", d.lacking, lacking))
         findings += [Finding(d.agent, d.step, what, was, now) for what, was, now in differences]
         reproduced += not differences
     return AuditReport(len(history.decisions), reproduced, findings, not findings)

@@ -9,7 +9,7 @@ import msgspec
 
 from geomav.bus import recording
 from geomav.bus.links import Blake2bLinkModel, Faults, LinkModel
-from geomav.bus.messages import SCHEMA_VERSION
+from geomav.bus.messages import SCHEMA_VERSION, readable
 from geomav.bus.records import Decision, Lifecycle, LocationFix, Received, Sent
 from geomav.core.geometry import Sampler, counter_triples, pcg64_triples
 from geomav.mission import RunParams, recorded
@@ -51,6 +51,16 @@ class History(msgspec.Struct):
             out[d.step][d.agent] = None if d.adopted is None else to_local(self.world.origin, tuple(d.adopted))
         return out
 
+    def final(self) -> dict[int, Vec]:
+        """Where each agent ended: its last LocationFix."""
+        return {agent: to_local(self.world.origin, (fixes[-1][1].latitude, fixes[-1][1].longitude))
+                for agent, fixes in self.fixes.items() if fixes}
+
+    def reached(self) -> set[int]:
+        """The agents whose final position is the destination."""
+        last = len(self.world.steps)
+        return {agent for agent, at in self.final().items() if self.world.is_waypoint(last, at)}
+
     def correct(self) -> dict[int, set[int]]:
         """Per step, the agents whose adopted waypoint is the true one."""
         return {step: {a for a, p in chosen.items() if self.world.is_waypoint(step, p)}
@@ -83,8 +93,8 @@ def load(path: str | Path) -> History:
             lists[type(record)].append((raw.log_time, record))
     out.fixes, out.topics = dict(out.fixes), dict(out.topics)
     versions = {m.version for m in [s.message for _, s in out.sent] + [r.message for _, r in out.received if r.message]}
-    if versions - {SCHEMA_VERSION}:
+    unreadable = sorted(v for v in versions if not readable(v))
+    if unreadable:
         raise recording.RecordingError(
-            f"{path} holds messages of schema version(s) {sorted(versions - {SCHEMA_VERSION})}; "
-            f"this geomav reads version {SCHEMA_VERSION}")
+            f"{path} holds messages of schema version(s) {unreadable}; this geomav reads versions 1 to {SCHEMA_VERSION}")
     return out

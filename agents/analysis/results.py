@@ -10,6 +10,7 @@ import msgspec
 from geomav.analysis.history import History
 from geomav.bus.links import Faults
 from geomav.core.geometry import largest_cluster
+from geomav.core.recognition import TRUE_AREA
 from geomav.mission import RunParams
 from geomav.output import Output
 from geomav.worldgen import Vec, World
@@ -34,6 +35,8 @@ class StepResult(msgspec.Struct, frozen=True):
     choices: list[Choice]
     tied: int
     deadlines: int
+    voters: int
+    on_course: int | None  # MAVs that searched the true area (None: not recorded, before records version 4)
     sent: int
     received: int
     delivered: int
@@ -45,7 +48,8 @@ class StepResult(msgspec.Struct, frozen=True):
 
 
 class RunResult(Output, frozen=True, tag="run"):
-    """What `geomav swarm --json` prints; failure says why the run itself failed, if it did."""
+    """What `geomav swarm --json` prints; failure says why the run itself failed, if it did.
+    reached: the MAVs whose final position is the destination (to within the world's tolerance)."""
 
     run: str
     algorithm: int | str
@@ -92,10 +96,12 @@ def groups(chosen: dict[int, Vec | None], tolerance: float) -> list[tuple[Vec | 
 def summarize(history: History, wall_s: float | None = None) -> RunResult:
     world, origin = history.world, history.world.origin
     adopted, correct = history.adopted(), history.correct()
-    tied, deadlines = Counter(), Counter()
+    tied, deadlines, voters, searched = Counter(), Counter(), Counter(), defaultdict(list)
     for _, d in history.decisions:
         tied[d.step] += d.tied
         deadlines[d.step] += (d.share_end == "deadline") + (d.vote_end == "deadline")
+        voters[d.step] += d.voter
+        searched[d.step].append(d.area)
     sent, bytes_sent = Counter(), Counter()
     fates: dict[str, Counter] = defaultdict(Counter)
     for _, s in history.sent:
@@ -105,10 +111,8 @@ def summarize(history: History, wall_s: float | None = None) -> RunResult:
         if r.message is not None:
             fates[r.fate][r.message.step] += 1
     steps = []
-    on_course = set(range(world.n))
     for i in (step.index for step in world.steps):
         chosen = adopted.get(i, {})
-        on_course &= correct.get(i, set())
         choices = []
         for point, agents in groups(chosen, world.tolerance):
             lat, lon = (None, None) if point is None else to_geo(origin, point)
@@ -118,15 +122,17 @@ def summarize(history: History, wall_s: float | None = None) -> RunResult:
         steps.append(StepResult(
             step=i, true_lat=lat, true_lon=lon, correct=len(correct.get(i, ())),
             agreement=decided / len(chosen) if chosen else 0.0, choices=choices, tied=tied[i],
-            deadlines=deadlines[i], sent=sent[i], received=sum(f[i] for f in fates.values()),
+            deadlines=deadlines[i], voters=voters[i],
+            on_course=None if None in searched[i] else searched[i].count(TRUE_AREA), sent=sent[i], received=sum(f[i] for f in fates.values()),
             delivered=fates["delivered"][i], dropped=fates["dropped"][i], late=fates["late"][i],
             duplicates=fates["duplicate"][i], ignored=fates["ignored"][i] + fates["malformed"][i], bytes_sent=bytes_sent[i],
         ))
     finished = sum(1 for _, e in history.lifecycle if e.event == "finished")
+    reached = len(history.reached())
     p = history.params
     return RunResult(
         run=p.run, algorithm=p.algorithm.label, n=world.n, m=world.m, k=world.k, seed=p.seed, layout=world.layout,
-        recording=history.path, steps=steps, reached=len(on_course), success=len(on_course) > world.n / 2,
+        recording=history.path, steps=steps, reached=reached, success=reached > world.n / 2,
         messages=sum(history.topics.values()), agents_finished=finished, faults=p.faults, wall_s=wall_s,
         warning=history.warning,
     )

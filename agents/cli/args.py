@@ -12,7 +12,7 @@ from pathlib import Path
 import msgspec
 
 from geomav.bus.links import PERFECT, FaultError, Faults, Link, load_faults, parse_duration_ms
-from geomav.core.algorithms import Algorithm, algorithm
+from geomav.core.algorithms import VOTE_POLICIES, Algorithm, algorithm
 from geomav.errors import InputError
 from geomav.worldgen import LAYOUTS, World, default_indicators, generate, load_world
 
@@ -45,6 +45,16 @@ def positive(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
     if not math.isfinite(value) or value <= 0:
         raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+def fraction(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not 0.0 <= value < 1.0:
+        raise argparse.ArgumentTypeError(f"expected a fraction in [0, 1), got {text!r}")
     return value
 
 
@@ -106,6 +116,10 @@ def add_algorithm(p: argparse.ArgumentParser, default: int | None = 2) -> None:
     p.add_argument("--indicator", type=int, default=None, help="algorithm 1: the indicator used (default 0)")
     p.add_argument("--threshold", "--t", dest="threshold", type=int, default=None,
                    help="algorithm 4: a MAV with more than t replies votes (default floor(m/2))")
+    p.add_argument("--vote", choices=VOTE_POLICIES, default=None,
+                   help="who votes: paper (each algorithm's text; the default), all, or none (no vote round)")
+    p.add_argument("--quorum", type=fraction, default=None, metavar="F",
+                   help="a decision needs more than F of the expected points or votes (default: off)")
 
 
 def add_faults(p: argparse.ArgumentParser) -> None:
@@ -147,7 +161,8 @@ def algorithm_from(args: argparse.Namespace, world: World) -> Algorithm:
     """The algorithm the flags name, with algorithm 3's N' and I' if the verb has them (RunParams.check
     checks it)."""
     options = {"members": getattr(args, "members", None), "indicators": getattr(args, "subset", None)}
-    return algorithm(args.algorithm, args.threshold, indicator=args.indicator or 0, **options)
+    return algorithm(args.algorithm, args.threshold, indicator=args.indicator or 0, vote=args.vote or "paper",
+                     quorum=args.quorum, **options)
 
 
 def faults_from(args: argparse.Namespace, base: Faults = PERFECT) -> Faults:

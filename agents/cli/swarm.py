@@ -19,6 +19,7 @@ from geomav.cli.args import (
     world_from,
     writable,
 )
+from geomav.core.flight import SPEED_M_S, TIME_SCALE
 from geomav.mission import RunParams
 from geomav.output import dumps
 
@@ -33,6 +34,9 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--subset", type=ids, default=None, help="algorithm 3: the indicators I' used (default all)")
     p.add_argument("--deadline", type=positive, default=3.0, help="seconds a round waits at most")
     p.add_argument("--startup-timeout", type=positive, default=60.0, help="seconds to wait for all agents")
+    p.add_argument("--speed", type=positive, default=SPEED_M_S, help="cruise speed of the MAVs, m/s")
+    p.add_argument("--time-scale", type=positive, default=TIME_SCALE,
+                   help="mission seconds of flight per wall second (the rounds run in wall time)")
     add_faults(p)
     add_zenoh(p)
     p.add_argument("--run", default=None, help="run id (default: time, seed and algorithm)")
@@ -52,7 +56,8 @@ def run(args: argparse.Namespace) -> int:
     if args.zenoh_config:
         session_config([], [], args.zenoh_config)  # a bad file is an input error, before anything starts
     run_id = args.run or f"{time.strftime('%Y%m%d-%H%M%S')}-s{args.seed}-a{alg.label}".replace(":", "-")
-    params = RunParams(run_id, args.seed, alg, faults_from(args), args.deadline, args.startup_timeout).check(world)
+    params = RunParams(run_id, args.seed, alg, faults_from(args), args.deadline, args.startup_timeout, args.speed,
+                       args.time_scale).check(world)
     out = writable(args.out or f"recordings/{run_id}.mcap")
     options = {"timeout": args.timeout, "connect": args.connect, "zenoh_config": args.zenoh_config}
     with progress(hidden=args.json) as bar:

@@ -22,7 +22,7 @@ def add(sub: argparse._SubParsersAction) -> None:
                        description="Re-decide a recorded mission offline: the recorded messages through another "
                                    "link model, or another algorithm (re-flown from world and seed when the "
                                    "recording does not hold what it shares). Flags change the recorded algorithm, "
-                                   "link model (a --faults file replaces it) and deadline; the rest is as recorded.")
+                                   "vote policy, quorum, link model (a --faults file replaces it) and deadline; the rest is as recorded.")
     p.add_argument("recording")
     add_algorithm(p, default=None)
     p.add_argument("--deadline", type=positive, default=None, help="seconds a round lasts (logical time; default: as recorded)")
@@ -36,7 +36,8 @@ def run(args: argparse.Namespace) -> int:
 
     history = history_of(args.recording)
     world = history.world
-    alg = alternative(history.params.algorithm, args.algorithm, world.m, args.indicator, args.threshold)
+    alg = alternative(history.params.algorithm, args.algorithm, world.m, args.indicator, args.threshold, args.vote,
+                      args.quorum)
     faults = faults_from(args, history.params.faults)
     report = what_if(history, alg, faults, (args.deadline or history.params.deadline) * 1000)
     if args.json:

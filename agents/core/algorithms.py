@@ -22,6 +22,7 @@ from geomav.errors import InputError
 from geomav.worldgen import Circle, Vec
 
 NAMES = {1: "single indicator", 2: "hierarchical", 3: "flat", 4: "threshold"}
+VOTE_POLICIES = ("paper", "all", "none")
 
 
 def default_threshold(m: int) -> int:
@@ -42,7 +43,8 @@ class Algorithm(msgspec.Struct, frozen=True):
     indicator: the one indicator of algorithm 1. threshold: algorithm 4's t (a MAV with more than
     t replies votes; None: default_threshold(m), resolved by check). members, indicators:
     algorithm 3's N' and I' (None: all). rule: a plug-in sharing rule "module:function" instead of
-    a numbered one (its MAVs query every indicator).
+    a numbered one (its MAVs query every indicator). vote: who votes (see `voter`). quorum: a
+    fraction F; a decision then needs more than F of the expected points or votes (see protocol).
     """
 
     number: int = 2
@@ -51,6 +53,8 @@ class Algorithm(msgspec.Struct, frozen=True):
     members: tuple[int, ...] | None = None
     indicators: tuple[int, ...] | None = None
     rule: str | None = None
+    vote: str = "paper"
+    quorum: float | None = None
 
     @property
     def label(self) -> int | str:
@@ -66,6 +70,10 @@ class Algorithm(msgspec.Struct, frozen=True):
             plugins.rule(self.rule)
         elif self.number not in NAMES:
             raise InputError(f"unknown algorithm {self.number} (choose 1, 2, 3 or 4, or module:function)")
+        if self.vote not in VOTE_POLICIES:
+            raise InputError(f"unknown vote policy {self.vote!r} (choose {', '.join(VOTE_POLICIES)})")
+        if self.quorum is not None and not 0.0 <= self.quorum < 1.0:
+            raise InputError(f"--quorum must be a fraction in [0, 1), got {self.quorum}")
         if not 0 <= self.indicator < m:
             raise InputError(f"--indicator must be in 0..{m - 1}, got {self.indicator}")
         if self.threshold < 0:
@@ -103,6 +111,12 @@ def queried(alg: Algorithm, m: int) -> list[int]:
     if alg.rule is None and alg.number == 3 and alg.indicators is not None:
         return sorted(alg.indicators)
     return list(range(m))
+
+
+def points_per_mav(alg: Algorithm, m: int) -> int:
+    """The most points one MAV shares in a step: every indicator's reply in algorithm 3 and a
+    plug-in's, else one point."""
+    return len(queried(alg, m)) if alg.rule is not None or alg.number == 3 else 1
 
 
 def own_majority(replies: Sequence[Reply], sigma: float) -> tuple[Vec, int] | None:
@@ -157,6 +171,23 @@ def share(alg: Algorithm, mav: int, replies: Sequence[Reply], sigma: float) -> S
     if alg.rule is not None:
         return plugins.rule(alg.rule)(mav, list(replies), sigma)
     return BUILT_IN[alg.number](alg, mav, replies, sigma)
+
+
+def voter(alg: Algorithm, mav: int, sharing: bool) -> bool:
+    """Whether mav votes this step, sharing points or not.
+
+    paper: as each algorithm's text says: algorithm 3's N' ("all MAVs u in N' pick the majority"),
+    algorithm 4's VOTERS (the MAVs that shared a point: more than t replies), and every MAV in
+    algorithms 1 and 2 and a plug-in's ("all MAVs adopt the outcome of the swarm majority"). all:
+    every MAV. none: nobody; there is no vote round and each MAV keeps its own decision.
+    """
+    if alg.vote != "paper":
+        return alg.vote == "all"
+    if alg.rule is None and alg.number == 3:
+        return alg.members is None or mav in alg.members
+    if alg.rule is None and alg.number == 4:
+        return sharing
+    return True
 
 
 def decide(points: Sequence[Vec], v: Vec, sigma: float, sampler: Sampler = counter_triples) -> Decision | None:

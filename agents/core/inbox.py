@@ -63,8 +63,26 @@ class Inbox:
     def share_complete(self, members: frozenset[int]) -> bool:
         return all(self.has_shared(s) for s in members)
 
+    def _announced(self, sender: int) -> tuple[int, bool] | None:
+        """(points, votes) that sender's share of this step announced; None if none of it arrived."""
+        if sender in self._abstains[self.step]:
+            return 0, self._abstains[self.step][sender].voter
+        points = self._points[self.step].get(sender)
+        if not points:
+            return None
+        first = next(iter(points.values()))
+        return first.count, first.voter
+
+    def expected_voters(self, members: frozenset[int]) -> frozenset[int]:
+        """The members whose vote may come: those whose share said they vote, or is not in."""
+        return frozenset(s for s in members if (self._announced(s) or (0, True))[1])
+
+    def expected_points(self, members: frozenset[int], per_mav: int) -> int:
+        """The points the members share this step: as announced, per_mav for a share not in."""
+        return sum((self._announced(s) or (per_mav, True))[0] for s in members)
+
     def votes_complete(self, members: frozenset[int]) -> bool:
-        return members <= self._votes[self.step].keys()
+        return self.expected_voters(members) <= self._votes[self.step].keys()
 
     def points(self) -> list[RefPoint]:
         """The current step's points, by sender then index; ends the share round."""

@@ -1,6 +1,13 @@
 """The pure steps of a round, shared by the process agent, the in-process engine and the audit:
 what a MAV publishes, what it decides from what it received, what it adopts from the votes.
 
+Quorum F (off by default): a MAV's own decision needs a circle of more than F times the points it
+expects this step (each live member's share as announced, or as many as the algorithm shares per
+MAV where none of it arrived); without it the MAV decides nothing and votes undecided. Its adoption
+needs more than F times the votes it expects (the live members whose share said they vote, or is
+not in); without it the MAV keeps its own decision. It also keeps its own decision when no decided
+vote reached it (a non-voter whose voters' votes were all lost), and under the vote policy none.
+
 Points travel as GPS coordinates, so decisions are made on points converted back from the
 messages, exactly as a receiver sees them.
 """
@@ -9,29 +16,71 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 
+import msgspec
+
 from geomav.bus.messages import Abstain, Estimate, RefPoint, Vote
-from geomav.core.algorithms import Decision, Share, decide
+from geomav.core.algorithms import Algorithm, Decision, Share, decide
 from geomav.core.geometry import Sampler, counter_triples
 from geomav.core.voting import Adoption, adopt
 from geomav.worldgen import Clues, Vec
 from geomav.worldgen.frame import to_geo, to_local
 
+POINTS, VOTES = "points", "votes"  # the two quorums; also where an adoption came from (own: its decision)
+OWN = "own"
 
-def share_fields(shared: Share, origin: tuple[float, float]) -> list[tuple[type, dict[str, object]]]:
+
+def share_fields(shared: Share, origin: tuple[float, float], voter: bool) -> list[tuple[type, dict[str, object]]]:
     """The messages (type and body) that publish a MAV's share: its points, or one abstain."""
     if not shared.points:
-        return [(Abstain, {"reason": shared.reason})]
+        return [(Abstain, {"reason": shared.reason, "voter": voter})]
     out: list[tuple[type, dict[str, object]]] = []
     for index, reply in enumerate(shared.points):
         lat, lon = to_geo(origin, reply.point)
         out.append((RefPoint, {"lat": lat, "lon": lon, "indicator": reply.indicator, "index": index,
-                               "count": len(shared.points)}))
+                               "count": len(shared.points), "voter": voter}))
     return out
 
 
 def decision_of(points: Sequence[RefPoint], step: int, clues: Clues, sampler: Sampler = counter_triples) -> Decision | None:
     """A MAV's own decision from the points it holds, ordered by (sender, index)."""
     return decide([to_local(clues.origin, (p.lat, p.lon)) for p in points], clues.v[step], clues.sigma, sampler)
+
+
+def quorate(support: int, expected: int, quorum: float | None) -> bool:
+    return quorum is None or support > quorum * expected
+
+
+def own_decision(points: Sequence[RefPoint], step: int, clues: Clues, alg: Algorithm, expected_points: int,
+                 sampler: Sampler = counter_triples) -> tuple[Decision | None, bool]:
+    """The MAV's own decision, None without a point quorum; and whether it lacked one."""
+    decision = decision_of(points, step, clues, sampler)
+    if decision is not None and not quorate(decision.support, expected_points, alg.quorum):
+        return None, True
+    return decision, False
+
+
+class Settled(msgspec.Struct, frozen=True):
+    """What a MAV adopts, and from where: the votes, or its own decision (OWN); whether the vote
+    quorum was missing."""
+
+    adoption: Adoption
+    source: str
+    lacked_votes: bool = False
+
+
+def settle(own: Decision | None, votes: Mapping[int, Vote], clues: Clues, alg: Algorithm, expected_votes: int) -> Settled:
+    """The waypoint a MAV adopts from its own decision and the votes it holds (see the module doc)."""
+    mine = Adoption(None if own is None else own.waypoint, 0, 0)
+    if alg.vote == "none":
+        return Settled(mine, OWN)
+    adoption = adoption_of(votes, clues)
+    if adoption.waypoint is None and own is not None:
+        return Settled(msgspec.structs.replace(mine, votes=adoption.votes), OWN)
+    if adoption.waypoint is None:
+        return Settled(adoption, VOTES)
+    if not quorate(adoption.support, expected_votes, alg.quorum):
+        return Settled(msgspec.structs.replace(mine, votes=adoption.votes), OWN, lacked_votes=True)
+    return Settled(adoption, VOTES)
 
 
 def estimate_of(decision: Decision | None, origin: tuple[float, float]) -> Estimate | None:

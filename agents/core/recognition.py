@@ -1,23 +1,40 @@
 """The place-recognition simulator: the only code that reads the world's truth.
 
+A MAV searches where it is. Flying reach_i along d_i from where the previous step left it, it reaches
+a search area. Within the world's tolerance of the true one (it started from p_(i-1)), it finds its
+own place there and queries its indicators: each replies with probability q_i, with the place, or,
+with probability p_i, one of the place's decoys. Anywhere else it is in a wrong area, which holds,
+with the world's `lookalikes` probability, look-alikes of the step's places: one circle of them, so
+the wrong points of MAVs searching there agree with each other. There a MAV flies to the look-alike
+of its place, and an indicator that replies mistakes it for the place with probability p_i (else it
+rightly says "not here"). Where a wrong area holds nothing, a MAV finds nothing. Wrong areas are not
+in the world file: a look-alike circle is a seeded function of the world's seed, the step and the
+area's cell on a LOOKALIKE_CELL_M grid, so the same wrong spot always holds the same look-alikes.
+
 Every query draws counter-based uniforms (`draws`) of (seed, step, MAV, indicator, purpose), so a
-reply does not depend on which other queries were made or in what order: algorithm 1's reply from
-indicator 0 is the same reply algorithm 2 sees from indicator 0, and a whole swarm's queries can be
-drawn in one vectorised call (the in-process engine) with the very values one agent draws alone.
+reply does not depend on which other queries were made or in what order, and a whole swarm's
+queries can be drawn in one vectorised call (the in-process engine) with the very values one agent
+draws alone.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import msgspec
 import numpy as np
 
 from geomav import draws
-from geomav.worldgen import Vec, World
-from geomav.worldgen.portable import cos_sin, log
+from geomav.worldgen import Circle, Vec, World
+from geomav.worldgen.portable import cos_sin, log, unit
 
 _HEARD, _WRONG, _PICK, _NOISE1, _NOISE2 = range(5)  # the purposes of one query's five draws
+_EXISTS, _CX, _CY, _RADIUS, _PLACE = range(5)  # the purposes of a wrong area's draws (_PLACE, MAV: its look-alike)
+LOOKALIKE_CELL_M = 200.0
+LOOKALIKE_RADIUS_M = (60.0, 120.0)  # as the generator's circles
+
+TRUE_AREA, LOOKALIKES, NOTHING = "true area", "look-alikes", "nothing"
 
 
 class Reply(msgspec.Struct, frozen=True):
@@ -27,26 +44,58 @@ class Reply(msgspec.Struct, frozen=True):
     point: Vec
 
 
+class Survey(msgspec.Struct, frozen=True):
+    """What a MAV finds in its search area: where its place (or the look-alike of it) is, which it
+    flies to and queries from, and which kind of area it was."""
+
+    place: Vec
+    found: str
+
+
 def uniforms(seed: int, step: int, mavs: Sequence[int], indicators: Sequence[int]) -> np.ndarray:
     """Uniforms in [0, 1) of shape (len(mavs), len(indicators), 5), one per purpose."""
     return draws.uniform(seed, draws.SENSE, step, draws.words(mavs)[:, None, None],
                          draws.words(indicators)[None, :, None], draws.words(range(5))[None, None, :])
 
 
-def on_course(world: World, path: Sequence[Vec | None]) -> bool:
-    """Whether the waypoints a MAV adopted so far (steps 1, 2, ...) are all the true ones."""
-    return all(world.is_waypoint(i, p) for i, p in enumerate(path, 1))
+def _cell(world: World, step: int, area: Vec) -> tuple[list[int], int]:
+    """The area's cell on the look-alike grid, and the hash all of the cell's draws extend."""
+    cell = [math.floor(c / LOOKALIKE_CELL_M) for c in area]
+    return cell, draws.hash64(world.seed, draws.LOOKALIKES, step, *(c & draws.MASK for c in cell))
 
 
-def sense_swarm(world: World, seed: int, step: int, mavs: Sequence[int], indicators: Sequence[int]) -> list[list[Reply]]:
-    """The replies each of mavs (all on course) gets at step from the given indicators.
+def lookalike_circle(world: World, step: int, area: Vec) -> Circle | None:
+    """The circle of look-alikes of step's places in the wrong area's cell, or None if it holds none."""
+    cell, h = _cell(world, step, area)
+    u = [draws.to_unit(draws.extend(h, purpose)) for purpose in range(_PLACE)]
+    if u[_EXISTS] >= world.lookalikes:
+        return None
+    low, high = LOOKALIKE_RADIUS_M
+    centre = ((cell[0] + u[_CX]) * LOOKALIKE_CELL_M, (cell[1] + u[_CY]) * LOOKALIKE_CELL_M)
+    return Circle(centre, low + (high - low) * u[_RADIUS])
 
-    Indicator i replies with probability q_i; a reply is the MAV's place with probability 1 - p_i,
-    else one of its decoys; the GPS fix adds isotropic Gaussian noise sigma (Box-Muller, on the
-    portable log, cos and sin, so that a fix has the same bits on every machine).
+
+def survey(world: World, step: int, mav: int, area: Vec) -> Survey:
+    """Where MAV mav's place is for a search of step's places in the area centred at area."""
+    if math.dist(area, world.search_area(step)) <= world.tolerance:
+        return Survey(world.steps[step - 1].places[mav].position, TRUE_AREA)
+    circle = lookalike_circle(world, step, area)
+    if circle is None:
+        return Survey(area, NOTHING)
+    angle = 2 * math.pi * draws.to_unit(draws.extend(_cell(world, step, area)[1], _PLACE, mav))
+    return Survey(circle.along(unit(angle)), LOOKALIKES)
+
+
+def sense(world: World, seed: int, step: int, mavs: Sequence[int], areas: Sequence[Vec],
+          indicators: Sequence[int]) -> list[tuple[Survey, list[Reply]]]:
+    """Each MAV's survey of its search area and the replies its indicators give there.
+
+    The GPS fix adds isotropic Gaussian noise sigma (Box-Muller, on the portable log, cos and sin,
+    so that a fix has the same bits on every machine).
     """
+    surveys = [survey(world, step, u, a) for u, a in zip(mavs, areas)]
     if not mavs or not indicators:
-        return [[] for _ in mavs]
+        return [(s, []) for s in surveys]
     u = uniforms(seed, step, np.asarray(mavs), np.asarray(indicators))
     p = np.array([world.indicators[i].p for i in indicators])
     q = np.array([world.indicators[i].q for i in indicators])
@@ -56,21 +105,16 @@ def sense_swarm(world: World, seed: int, step: int, mavs: Sequence[int], indicat
     dx, dy = radius * cos, radius * sin
     places = world.steps[step - 1].places
     out = []
-    for a, mav in enumerate(mavs):
-        place = places[mav]
+    for a, (mav, found) in enumerate(zip(mavs, surveys)):
         replies = []
         for b, ind in enumerate(indicators):
-            if not heard[a, b]:
+            if not heard[a, b] or found.found == NOTHING or (found.found == LOOKALIKES and not wrong[a, b]):
                 continue
-            truth = place.decoys[int(u[a, b, _PICK] * len(place.decoys))] if wrong[a, b] else place.position
+            if found.found == LOOKALIKES:
+                truth = found.place
+            else:
+                place = places[mav]
+                truth = place.decoys[int(u[a, b, _PICK] * len(place.decoys))] if wrong[a, b] else place.position
             replies.append(Reply(ind, (truth[0] + float(dx[a, b]), truth[1] + float(dy[a, b]))))
-        out.append(replies)
+        out.append((found, replies))
     return out
-
-
-def sense(world: World, seed: int, step: int, mav: int, indicators: Sequence[int], path: Sequence[Vec | None]) -> list[Reply]:
-    """The replies MAV mav gets at step, having flown path so far: nothing when off course (it
-    searches the wrong area)."""
-    if not on_course(world, path):
-        return []
-    return sense_swarm(world, seed, step, [mav], indicators)[0]

@@ -1,32 +1,47 @@
-"""The round schedule, one for the process agents, the engine and the what-if replay.
+"""The mission schedule, one for the process agents, the engine and the what-if replay.
 
-Each step has a share round and then a vote round: round 2i-1 and round 2i of step i, then one
-closing round in which agents wait for each other to finish. Round r ends r deadlines after the
-mission started (all agents ready), on one clock, not when an agent entered the round: an agent that
-waited out a lost vote starts its next step late, and on a per-agent clock its points would reach
-the others after their share round had closed.
+Each step has a flight window, a share round and a vote round, then after the last step the flight
+home and one closing round in which agents wait for each other to finish. Each ends at the latest a
+fixed time after the mission started (all agents ready), on one clock, not when an agent entered it:
+an agent that waited out a lost vote starts its next step late, and on a per-agent clock its points
+would reach the others after their share round had closed. An agent moves on as soon as a round is
+complete, and then flies its next window in full.
 """
 
 from __future__ import annotations
 
+import math
 
-def share_round(step: int) -> int:
-    return 2 * step - 1
+import msgspec
 
-
-def vote_round(step: int) -> int:
-    return 2 * step
-
-
-def closing_round(steps: int) -> int:
-    return 2 * steps + 1
+from geomav.core.flight import flight_s, home_s
+from geomav.worldgen import Clues
 
 
-def start_s(round_number: int, deadline_s: float) -> float:
-    """When the round begins, in seconds since the mission started."""
-    return (round_number - 1) * deadline_s
+class Schedule(msgspec.Struct, frozen=True):
+    """Seconds since the mission started: flights_s[i-1] is step i's flight window, home_s the last leg."""
+
+    deadline_s: float
+    flights_s: tuple[float, ...]
+    home_s: float
+
+    def share_start(self, step: int) -> float:
+        """When step's share round begins at the latest: its flight is over."""
+        return math.fsum(self.flights_s[:step]) + 2 * (step - 1) * self.deadline_s
+
+    def share_end(self, step: int) -> float:
+        return self.share_start(step) + self.deadline_s
+
+    def vote_start(self, step: int) -> float:
+        return self.share_end(step)
+
+    def vote_end(self, step: int) -> float:
+        return self.share_start(step) + 2 * self.deadline_s
+
+    def closing_end(self) -> float:
+        return self.vote_end(len(self.flights_s)) + self.home_s + self.deadline_s
 
 
-def end_s(round_number: int, deadline_s: float) -> float:
-    """When the round ends at the latest, in seconds since the mission started."""
-    return round_number * deadline_s
+def schedule(clues: Clues, deadline_s: float, speed: float, time_scale: float) -> Schedule:
+    steps = sorted(clues.reach)
+    return Schedule(deadline_s, tuple(flight_s(clues, i, speed, time_scale) for i in steps), home_s(speed, time_scale))

@@ -95,9 +95,26 @@ def figure7(points: Sequence, path: str | Path, title: str) -> None:
     plt.close(fig)
 
 
+def _on_course(history):
+    """(agent, step) -> whether the agent flew to the true search area at step (the step after the
+    last: whether it adopted the destination). Before records version 4 a MAV that adopted one
+    wrong waypoint searched nothing ever after."""
+    correct, last = history.correct(), len(history.world.steps)
+    areas = {(d.agent, d.step): d.area for _, d in history.decisions}
+
+    def on_course(agent: int, step: int) -> bool:
+        if step > last:
+            return agent in correct.get(last, ())
+        if areas.get((agent, step)) is not None:
+            return areas[(agent, step)] == "true area"
+        return all(agent in correct.get(j, ()) for j in range(1, step))
+
+    return on_course
+
+
 def run_map(history, result, path: str | Path) -> None:
-    """A map of one run: true and decoy circles, the true path, every agent's path coloured by
-    whether it stayed on course, and per step how the swarm voted."""
+    """A map of one run: true and decoy circles, the true path, every agent's flight coloured by
+    whether it was on course, and per step how the swarm voted."""
     import math
 
     from matplotlib.lines import Line2D
@@ -116,19 +133,16 @@ def run_map(history, result, path: str | Path) -> None:
     ax.plot(*zip(*world.waypoints), "-", color="black", lw=2.5, alpha=0.35, zorder=2)
     for i, p in enumerate(world.waypoints):
         ax.annotate(f"p{i}", p, textcoords="offset points", xytext=(6, 6), fontsize=9, weight="bold")
-    tracks: dict[int, list] = {}
-    for agent, fixes in history.fixes.items():
-        tracks[agent] = [to_local(world.origin, (f.latitude, f.longitude)) for _, f in fixes]
     correct_by_step = {s.step: s for s in result.steps}
-    correct = history.correct()
-    for agent, track in sorted(tracks.items()):
+    on_course = _on_course(history)
+    for agent, fixes in sorted(history.fixes.items()):
         jitter = 2.5 * math.cos(agent * 2.4), 2.5 * math.sin(agent * 2.4)
-        on_course = True
-        for j in range(1, len(track)):  # the move of step j, green while the agent is still on course
-            on_course = on_course and agent in correct.get(j, ())
-            (x0, y0), (x1, y1) = track[j - 1], track[j]
+        decided = sorted((d.step, t) for t, d in history.decisions if d.agent == agent)
+        track = [(t, to_local(world.origin, (f.latitude, f.longitude))) for t, f in fixes]
+        for (_, (x0, y0)), (t1, (x1, y1)) in zip(track, track[1:]):
+            step = next((s for s, t in decided if t1 <= t), len(world.steps) + 1)  # the step this leg flies
             ax.plot([x0 + jitter[0], x1 + jitter[0]], [y0 + jitter[1], y1 + jitter[1]], "-", lw=1.2, alpha=0.85,
-                    color="tab:green" if on_course else "tab:orange", zorder=4)
+                    color="tab:green" if on_course(agent, step) else "tab:orange", zorder=4)
     for step in world.steps:
         s = correct_by_step.get(step.index)
         if s is not None:
@@ -144,8 +158,8 @@ def run_map(history, result, path: str | Path) -> None:
         Line2D([], [], color="tab:blue", label="circle S_i and its places"),
         Line2D([], [], color="tab:red", ls="--", marker="x", label="decoy circle S'_i and decoys"),
         Line2D([], [], color="black", alpha=0.35, lw=2.5, label="true path p_0 ... p_k-1"),
-        Line2D([], [], color="tab:green", label="an agent's moves while on course"),
-        Line2D([], [], color="tab:orange", label="... once off course (a wrong waypoint adopted)"),
+        Line2D([], [], color="tab:green", label="an agent's legs to the true search area"),
+        Line2D([], [], color="tab:orange", label="... to a wrong one (after a wrong or no waypoint)"),
     ]
     ax.legend(handles=legend, fontsize=8, loc="upper left")
     verdict = "success" if result.success else "failure"

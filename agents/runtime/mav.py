@@ -41,10 +41,10 @@ from geomav.bus.records import (
 from geomav.bus.records import Decision as DecisionRecord
 from geomav.bus.topology import session_config
 from geomav.bus.zenoh_bus import MEMBERSHIP, Arrival, ZenohBus
-from geomav.core import rounds
-from geomav.core.algorithms import queried, share
+from geomav.core.algorithms import points_per_mav, queried, share, voter
+from geomav.core.flight import WAYPOINT, Fix, outbound, search_area, start_of, timed
 from geomav.core.inbox import IGNORED, LATE, Inbox
-from geomav.core.protocol import adoption_of, decision_of, estimate_of, share_fields
+from geomav.core.protocol import POINTS, VOTES, estimate_of, own_decision, settle, share_fields
 from geomav.core.recognition import sense
 from geomav.errors import EXIT_INTERRUPTED, EXIT_STARTUP
 from geomav.mission import Mission, RunParams
@@ -73,10 +73,13 @@ class Mav:
     def __init__(self, world: World, params: RunParams, me: int, bus: ZenohBus, recorder: Recorder) -> None:
         self.world, self.params, self.me, self.bus, self.recorder = world, params, me, bus, recorder
         self.clues: Clues = world.clues()
+        self.schedule = params.schedule(world)
         self.inbox = Inbox(params.run, world.n, len(world.steps))
         self.seq = 0
-        self.path: list[Vec | None] = []
+        self.adopted: Vec | None = None  # what the last step adopted
         self.position: Vec = world.waypoints[0]
+        self.places: dict[int, Vec] = {}  # step -> where this MAV queries, shares and votes
+        self.early: dict[int, list[Arrival]] = {}  # arrivals of steps whose place is not known yet
         self.links = LinkModel(params.faults, params.seed)
         self.pending: list[tuple[float, int, Arrival, Message, float]] = []  # (due, order, ...): delayed deliveries
         self._order = itertools.count()
@@ -99,7 +102,11 @@ class Mav:
         self.recorder.write(TOPIC_RECEIVED, record, time_ns or arrival.time_ns)
 
     def _arrive(self, arrival: Arrival) -> None:
-        """Bytes from Zenoh: decode, then let the link model drop, delay or duplicate them."""
+        """Bytes from Zenoh: decode, then let the link model drop, delay or duplicate them.
+
+        The distance is taken between the sender's and this MAV's places at the message's step, so
+        a message of a step this MAV has not reached waits until it knows where it will be.
+        """
         try:
             msg = decode(arrival.data)
         except MalformedMessage as exc:
@@ -108,8 +115,12 @@ class Mav:
             return self._record(arrival, "malformed", "key does not match payload", msg)
         if msg.run != self.params.run:
             return self._record(arrival, IGNORED, f"another run ({msg.run})", msg)
+        if msg.step not in self.places and self.inbox.step <= msg.step <= len(self.world.steps):
+            self.early.setdefault(msg.step, []).append(arrival)
+            return None
         elapsed = None if self.ready_at is None else time.monotonic() - self.ready_at
-        distance = None if msg.pos is None else math.dist(to_local(self.clues.origin, msg.pos), self.position)
+        here = self.places.get(msg.step, self.position)
+        distance = None if msg.pos is None else math.dist(to_local(self.clues.origin, msg.pos), here)
         fate = self.links.fate(msg.sender, self.me, msg.seq, msg.step, elapsed, distance)
         if fate.dropped is not None:
             return self._record(arrival, "dropped", fate.dropped, msg)
@@ -140,12 +151,11 @@ class Mav:
             if event != MEMBERSHIP:
                 self._arrive(event)
 
-    def _deadline(self, round_number: int) -> float:
-        """When a round (see `rounds`) ends at the latest, on the monotonic clock. An agent behind
-        the schedule (a starved CPU) still gets a quarter deadline per round."""
+    def _deadline(self, end_s: float) -> float:
+        """When a round ending end_s into the mission (see `rounds`) ends at the latest, on the
+        monotonic clock. An agent behind the schedule (a starved CPU) still gets a quarter deadline."""
         assert self.ready_at is not None
-        deadline = self.params.deadline
-        return max(self.ready_at + rounds.end_s(round_number, deadline), time.monotonic() + deadline / 4)
+        return max(self.ready_at + end_s, time.monotonic() + self.params.deadline / 4)
 
     def _lifecycle(self, event: str, detail: str = "") -> None:
         self.recorder.write(TOPIC_LIFECYCLE, Lifecycle(self.me, event, detail), time.time_ns())
@@ -157,6 +167,14 @@ class Mav:
         sigma2 = self.clues.sigma ** 2
         fix = LocationFix(Time.of(now), f"mav{self.me}", lat, lon, 0.0, [sigma2, 0, 0, 0, sigma2, 0, 0, 0, 0], 2)
         self.recorder.write(fix_topic(self.me), fix, now)
+
+    def _fly(self, legs: list[Fix], window_s: float) -> None:
+        """Fly the legs in the window (handling arrivals meanwhile), a LocationFix at each."""
+        setoff = time.monotonic()
+        for at_s, leg in timed(self.position, legs, window_s):
+            self._wait(lambda: False, setoff + at_s)
+            self.position = leg.at
+            self._fix()
 
     # -- the mission --------------------------------------------------------------------------
     def start(self) -> None:
@@ -172,39 +190,54 @@ class Mav:
         _say(agent=self.me, event="ready")
 
     def step(self, step: int) -> None:
-        alg, clues = self.params.algorithm, self.clues
-        replies = sense(self.world, self.params.seed, step, self.me, queried(alg, self.world.m), self.path)
+        alg, clues, sched = self.params.algorithm, self.clues, self.schedule
+        area = search_area(start_of(self.position, self.adopted), clues, step)
+        found, replies = sense(self.world, self.params.seed, step, [self.me], [area], queried(alg, self.world.m))[0]
+        self.places[step] = found.place
+        for arrival in self.early.pop(step, []):
+            self._arrive(arrival)
+        self._fly(outbound(self.position, self.adopted, area, found.place), sched.flights_s[step - 1])
         shared = share(alg, self.me, replies, clues.sigma)
-        for make, body in share_fields(shared, clues.origin):
+        votes_too = voter(alg, self.me, bool(shared.points))
+        for make, body in share_fields(shared, clues.origin, votes_too):
             self._publish(make, step, **body)
-        share_end = self._wait(lambda: self.inbox.share_complete(self.bus.alive), self._deadline(rounds.share_round(step)))
+        share_end = self._wait(lambda: self.inbox.share_complete(self.bus.alive), self._deadline(sched.share_end(step)))
         points = self.inbox.points()
-        decision = decision_of(points, step, clues)
+        members = frozenset(self.bus.alive)
+        expected_points = self.inbox.expected_points(members, points_per_mav(alg, self.world.m))
+        decision, lacked_points = own_decision(points, step, clues, alg, expected_points)
         estimate = estimate_of(decision, clues.origin)
-        self._publish(Vote, step, estimate=estimate)
-        vote_end = self._wait(lambda: self.inbox.votes_complete(self.bus.alive), self._deadline(rounds.vote_round(step)))
+        vote_end = "none"
+        if alg.vote != "none":
+            if votes_too:
+                self._publish(Vote, step, estimate=estimate)
+            vote_end = self._wait(lambda: self.inbox.votes_complete(self.bus.alive), self._deadline(sched.vote_end(step)))
         votes = self.inbox.votes()
-        adoption = adoption_of(votes, clues)
-        self.path.append(adoption.waypoint)
-        if adoption.waypoint is not None:
-            self.position = adoption.waypoint
+        expected_votes = len(self.inbox.expected_voters(members))
+        settled = settle(decision, votes, clues, alg, expected_votes)
+        self.adopted = settled.adoption.waypoint
         self.recorder.write(TOPIC_DECISION, DecisionRecord(
             agent=self.me, step=step, points=[(p.sender, p.seq) for p in points],
             estimate=estimate, tied=decision is not None and decision.tied,
             votes=[(v.sender, v.seq) for v in votes.values()],
-            adopted=None if adoption.waypoint is None else to_geo(clues.origin, adoption.waypoint),
-            adopted_support=adoption.support, members=len(self.bus.alive), share_end=share_end, vote_end=vote_end,
+            adopted=None if self.adopted is None else to_geo(clues.origin, self.adopted),
+            adopted_support=settled.adoption.support, members=len(members), share_end=share_end, vote_end=vote_end,
             inliers=[] if decision is None else [(points[i].sender, points[i].seq) for i in decision.inliers],
+            voter=votes_too, source=settled.source,
+            lacking=[name for name, lacked in ((POINTS, lacked_points), (VOTES, settled.lacked_votes)) if lacked],
+            expected_points=expected_points, expected_votes=expected_votes, area=found.found,
         ), time.time_ns())
-        self._fix()
         self.recorder.flush()
         self.inbox.next_step()
         _say(agent=self.me, event="step", step=step)
 
     def finish(self) -> None:
-        """Stay (bounded) until every live member is done, so nobody leaves while others still relay."""
+        """Fly to the last adopted waypoint, then stay (bounded) until every live member is done, so
+        nobody leaves while others still relay."""
+        if self.adopted is not None:
+            self._fly([Fix(WAYPOINT, self.adopted)], self.schedule.home_s)
         self.bus.declare_done()
-        self._wait(lambda: self.bus.done >= self.bus.alive, self._deadline(rounds.closing_round(len(self.world.steps))))
+        self._wait(lambda: self.bus.done >= self.bus.alive, self._deadline(self.schedule.closing_end()))
         for _, _, arrival, msg, delay_ms in sorted(self.pending):  # still in flight: too late for anything
             self._record(arrival, LATE, "mission over", msg, delay_ms, time_ns=time.time_ns())
         self.pending.clear()

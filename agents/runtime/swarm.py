@@ -30,7 +30,6 @@ from geomav.bus.topology import (
     release_ports,
     ring_links,
 )
-from geomav.core import rounds
 from geomav.mission import AgentSetup, Mission, RunParams, metadata_of, save_mission
 from geomav.runtime.provenance import provenance
 from geomav.worldgen import World
@@ -40,11 +39,12 @@ from geomav.worldgen.model import encode_world
 TERM_GRACE_S = 5.0
 
 
-def default_timeout(steps: int, deadline: float, startup_timeout: float) -> float:
+def default_timeout(world: World, params: RunParams) -> float:
     """Seconds a whole run may take: the startup (an agent may take one startup timeout to connect,
-    then one to see the others), every round to the closing one, and slack for a loaded machine
-    (5 s a step, 30 s to finish), so that an agent's own startup error is what the run reports."""
-    return 2 * startup_timeout + rounds.end_s(rounds.closing_round(steps), deadline) + 5 * steps + 30
+    then one to see the others), the whole schedule, and slack for a loaded machine (5 s a step,
+    30 s to finish), so that an agent's own startup error is what the run reports."""
+    steps = len(world.steps)
+    return 2 * params.startup_timeout + params.schedule(world).closing_end() + 5 * steps + 30
 
 
 def mission_of(world: World, params: RunParams, work: Path, ports: list[int], connect: Sequence[str] = (),
@@ -140,7 +140,7 @@ def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: floa
     shutil.rmtree(work, ignore_errors=True)
     work.mkdir()
     steps = len(world.steps)
-    timeout = timeout or default_timeout(steps, params.deadline, params.startup_timeout)
+    timeout = timeout or default_timeout(world, params)
     ports = free_ports(world.n)
     mission = mission_of(world, params, work, ports, connect, zenoh_config)
     save_mission(mission, work / "mission.json")

@@ -1,7 +1,8 @@
 """What-if replays: re-decide a recorded mission offline under another algorithm or link model.
 
 Where the recording holds what the new setting needs, the recorded share messages themselves go
-through the new link model: the same algorithm always can; a flat (algorithm 3) recording of all
+through the new link model, from the places the MAVs sent them from: the same algorithm always can,
+under any vote policy and quorum; a flat (algorithm 3) recording of all
 MAVs and indicators holds every reply, from which any algorithm's shares follow (from the replies
 of the indicators it queries). The link model draws as the recording's own run drew. Otherwise (say,
 algorithm 3 asked of an algorithm 2 recording, whose MAVs shared one majority point each) the
@@ -18,8 +19,10 @@ import msgspec
 from geomav.analysis.history import History
 from geomav.bus.links import Faults
 from geomav.bus.messages import Abstain, BusMessage, RefPoint
-from geomav.core.algorithms import Algorithm, algorithm, queried
+from geomav.core.algorithms import Algorithm, algorithm, queried, voter
+from geomav.core.flight import start_of
 from geomav.core.recognition import Reply
+from geomav.core.rounds import schedule
 from geomav.output import Output
 from geomav.sim.engine import fly, play_rounds, share_messages
 from geomav.worldgen import Vec
@@ -45,11 +48,13 @@ class WhatIf(Output, frozen=True, tag="whatif"):
 
 
 def alternative(recorded: Algorithm, spec: int | str | None, m: int, indicator: int | None = None,
-                threshold: int | None = None) -> Algorithm:
+                threshold: int | None = None, vote: str | None = None, quorum: float | None = None) -> Algorithm:
     """The algorithm a what-if asks for: the recorded one (spec None or the same) or another with its
-    defaults, with the indicator (algorithm 1) and threshold (algorithm 4) the user gave."""
+    defaults, with the indicator (algorithm 1), threshold (algorithm 4), vote policy and quorum the
+    user gave."""
     base = recorded if spec is None or str(spec) == str(recorded.label) else algorithm(spec)
-    changes = {"indicator": indicator if base.number == 1 else None, "threshold": threshold if base.number == 4 else None}
+    changes = {"indicator": indicator if base.number == 1 else None, "threshold": threshold if base.number == 4 else None,
+               "vote": vote, "quorum": quorum}
     return msgspec.structs.replace(base, **{name: value for name, value in changes.items() if value is not None})
 
 
@@ -61,11 +66,12 @@ def what_if(history: History, alg: Algorithm, faults: Faults, deadline_ms: float
         alg = alg.check(world.n, world.m)
     was = history.correct()
     before = {s.index: len(was.get(s.index, ())) for s in world.steps}
-    recorded_reached = len(set(range(world.n)).intersection(*(was.get(s.index, set()) for s in world.steps)))
+    recorded_reached = len(history.reached())
     full_flat = recorded.rule is None and recorded.number == 3 and recorded.members is None and recorded.indicators is None
-    if alg == recorded or full_flat:
+    if msgspec.structs.replace(alg, vote=recorded.vote, quorum=recorded.quorum) == recorded or full_flat:
         return _replayed(history, alg, faults, deadline_ms, before, recorded_reached)
-    mission = fly(world, alg, history.params.seed, faults, deadline_ms)
+    p = history.params
+    mission = fly(world, alg, p.seed, faults, deadline_ms, speed=p.speed, time_scale=p.time_scale)
     steps = [WhatIfStep(s.step, before[s.step], s.correct) for s in mission.steps]
     note = (f"the recording (algorithm {recorded.label}) does not hold what algorithm {alg.label} shares; "
             "re-flown on the in-process engine from the recorded world and seed")
@@ -75,37 +81,42 @@ def what_if(history: History, alg: Algorithm, faults: Faults, deadline_ms: float
 
 def _replayed(history: History, alg: Algorithm, faults: Faults, deadline_ms: float, before: dict[int, int],
               recorded_reached: int) -> WhatIf:
-    """The recorded share messages (or, from a full flat recording, alg's shares of the recorded
-    replies) through the new link model and the agents' own rounds."""
-    world, clues, n = history.world, history.world.clues(), history.world.n
+    """The recorded share messages (their voter flags as alg says; or, from a full flat recording,
+    alg's shares of the recorded replies) through the new link model and the agents' own rounds."""
+    world, clues, n, params = history.world, history.world.clues(), history.world.n, history.params
+    same_shares = msgspec.structs.replace(alg, vote=params.algorithm.vote, quorum=params.algorithm.quorum) == params.algorithm
     wanted = set(queried(alg, world.m))
     shares_by_step: dict[int, list[BusMessage]] = defaultdict(list)
     for _, s in sorted(history.sent, key=lambda x: (x[1].message.step, x[1].message.sender, x[1].message.seq)):
         if isinstance(s.message, (RefPoint, Abstain)):
             shares_by_step[s.message.step].append(s.message)
     links = None if faults.perfect else history.link_model(faults)
-    positions: list[Vec] = [world.waypoints[0]] * n
+    sched = schedule(clues, deadline_ms / 1000, params.speed, params.time_scale)
+    places: list[Vec] = [world.waypoints[0]] * n
+    adopted: list[Vec | None] = [None] * n
     seqs = [0] * n
-    reached = set(range(n))
     steps = []
     for step in (s.index for s in world.steps):
         shares = shares_by_step[step]
-        if alg != history.params.algorithm:  # derive the new shares from the flat recording's replies
+        for m in shares:  # each MAV's place: where it sent its share from
+            if m.pos is not None:
+                places[m.sender] = to_local(clues.origin, m.pos)
+        if same_shares:
+            shares = [msgspec.structs.replace(m, voter=voter(alg, m.sender, isinstance(m, RefPoint)))
+                      for m in shares]
+            for m in shares:
+                seqs[m.sender] = max(seqs[m.sender], m.seq)
+        else:  # derive the new shares from the flat recording's replies
             replies: dict[int, list[Reply]] = defaultdict(list)
             for m in shares:
                 if isinstance(m, RefPoint) and m.indicator in wanted:
                     replies[m.sender].append(Reply(m.indicator, to_local(clues.origin, (m.lat, m.lon))))
-            shares = share_messages(alg, replies, clues, step, positions, seqs, "what-if")
-        else:
-            for m in shares:
-                seqs[m.sender] = max(seqs[m.sender], m.seq)
-        played = play_rounds(clues, step, shares, n, links, deadline_ms, positions, seqs, "what-if", history.sampler)
-        for v, p in enumerate(played.adopted):
-            if p is not None:
-                positions[v] = p
-            if not world.is_waypoint(step, p):
-                reached.discard(v)
-        steps.append(WhatIfStep(step, before[step], sum(world.is_waypoint(step, p) for p in played.adopted)))
-    note = ("the recorded share messages went through the new link model; points are those the MAVs recorded, "
-            "even where the what-if would have sent a MAV off course earlier")
-    return WhatIf("recorded messages", note, alg.label, steps, recorded_reached, len(reached), len(reached) > n / 2)
+            shares = share_messages(alg, replies, clues, step, places, seqs, "what-if")
+        played = play_rounds(clues, alg, world.m, step, shares, n, links, sched, places, seqs, "what-if", history.sampler)
+        adopted = played.adopted
+        steps.append(WhatIfStep(step, before[step], sum(world.is_waypoint(step, p) for p in adopted)))
+    last = len(world.steps)
+    reached = sum(world.is_waypoint(last, start_of(places[v], adopted[v])) for v in range(n))
+    note = ("the recorded share messages went through the new link model from the places they were sent from; "
+            "points are those the MAVs recorded, even where the what-if would have sent a MAV elsewhere")
+    return WhatIf("recorded messages", note, alg.label, steps, recorded_reached, reached, reached > n / 2)
