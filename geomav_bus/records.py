@@ -18,7 +18,8 @@ MsgId = tuple[int, int]  # (sender, seq)
 # 3 (geomav 0.2.0): the run metadata holds the run's parameters as geomav.mission.RunParams, and
 # the run drew its link fates and RANSAC triples from geomav.draws (before: blake2b, PCG64).
 # 4 (geomav 0.3.0): MAVs fly and search where they are; Decision.voter, source, lacking,
-# expected_points, expected_votes, area; messages of schema version 2; LocationFix at every phase.
+# expected_points, expected_votes, area, n_prime, i_prime; messages of schema version 2; LocationFix
+# at every phase.
 RECORDS_VERSION = 4
 JSON_SCHEMA_DRAFT = "https://json-schema.org/draft/2020-12/schema"
 
@@ -61,7 +62,8 @@ class Decision(msgspec.Struct, frozen=True):
     did not record them). From version 4: voter, whether the MAV voted; source, where the adopted
     waypoint came from ("votes", or "own": its own decision); lacking, the quorums ("points",
     "votes") it missed; expected_points and expected_votes, what the quorums were taken of; area,
-    what its search area held (recognition's "true area", "look-alikes" or "nothing").
+    what its search area held (recognition's "true area", "look-alikes" or "nothing"); n_prime and
+    i_prime, algorithm 3's N' and I' as this MAV held them at the step (None: all, or not algorithm 3).
     """
 
     agent: int
@@ -82,6 +84,8 @@ class Decision(msgspec.Struct, frozen=True):
     expected_points: int | None = None
     expected_votes: int | None = None
     area: str | None = None
+    n_prime: list[int] | None = None
+    i_prime: list[int] | None = None
 
 
 class Lifecycle(msgspec.Struct, frozen=True):

@@ -16,9 +16,10 @@ from geomav.bus.links import Faults, Link
 from geomav.bus.messages import RefPoint, Vote
 from geomav.core.algorithms import Algorithm, decide
 from geomav.core.recognition import LOOKALIKES, NOTHING, TRUE_AREA, lookalike_circle, sense
+from geomav.core.subsets import adapted
 from geomav.sim.engine import fly
 from geomav.worldgen import default_indicators, generate
-from geomav.worldgen.frame import to_local
+from geomav.worldgen.frame import to_geo, to_local
 
 needs_pgrep = pytest.mark.skipif(shutil.which("pgrep") is None, reason="needs pgrep to find the agent processes")
 
@@ -174,3 +175,41 @@ def test_a_quorum_withholds_thin_decisions_and_says_so():
     assert sum(decided[half:]) < sum(decided[:half])  # fewer own decisions pass a 75 % quorum
     with pytest.raises(api.InputError, match="quorum"):
         fly(world, Algorithm(2, quorum=1.0), 6)
+
+
+def _point(sender: int, indicator: int, at, origin) -> RefPoint:
+    lat, lon = to_geo(origin, at)
+    return RefPoint(run="r", step=1, sender=sender, seq=indicator + 1, lat=lat, lon=lon, indicator=indicator, index=0,
+                    count=1)
+
+
+def test_algorithm_3_updates_n_prime_and_i_prime_from_what_it_observed():
+    world = generate(1, 6, 3, default_indicators(3))
+    clues, circle = world.clues(), world.steps[0].circle
+    on = [circle.along((math.cos(a), math.sin(a))) for a in (0.1, 1.2, 2.3, 3.4, 4.5, 5.6)]
+    off = (circle.centre[0] + 3 * circle.radius, circle.centre[1])
+    # MAVs 0-3 replied from indicators 0 and 1 on the adopted circle; MAV 4's points missed it; indicator 2
+    # replied to one MAV of five; MAV 5 shared nothing
+    points = [_point(u, i, on[u], clues.origin) for u in range(4) for i in (0, 1)]
+    points += [_point(4, 0, off, clues.origin), _point(4, 1, off, clues.origin), _point(0, 2, on[0], clues.origin)]
+    alg = Algorithm(3, adapt=0.5)
+    nxt = adapted(alg, points, circle, clues, 6, 3)
+    assert nxt.members == (0, 1, 2, 3, 5) and nxt.indicators == (0, 1)
+    # at the waypoint after, the excluded sat out and gave no evidence: they are back
+    after = adapted(nxt, [p for p in points if p.sender != 4 and p.indicator != 2], circle, clues, 6, 3)
+    assert after.members is None and after.indicators is None
+    # nothing adopted, no evidence: the sets stay; without adapt, nothing changes
+    assert adapted(nxt, points, None, clues, 6, 3) == nxt and adapted(Algorithm(3), points, circle, clues, 6, 3) == Algorithm(3)
+
+
+def test_reply_probabilities_follow_each_waypoints_conditions():
+    world = generate(4, 10, 5, default_indicators(3, p=0.0, q=1.0), conditions="wind,night,calm")
+    assert [s.condition for s in world.steps] == ["wind", "night", "calm", "wind"]
+    assert world.reply_probabilities(1) == [1.0, 1.0, pytest.approx(0.1)]  # sound, indicator 2, in wind
+    assert world.reply_probabilities(2) == [1.0, pytest.approx(0.2), 1.0] and world.steps[2].q is None
+    replies = [r for seed in range(200) for _, r in sense(world, seed, 1, range(10), [world.search_area(1)] * 10, [2])]
+    assert 0.07 < sum(map(len, replies)) / len(replies) < 0.13
+    assert generate(4, 10, 5, default_indicators(3), conditions="changing") == \
+        generate(4, 10, 5, default_indicators(3), conditions="changing")
+    with pytest.raises(api.InputError, match="unknown conditions"):
+        generate(4, 10, 5, default_indicators(3), conditions="monsoon")

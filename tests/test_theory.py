@@ -135,13 +135,13 @@ def test_emulated_step_error_inside_99_percent_interval_of_the_exact_model(algor
     assert low <= exact_error(algorithm, n, [p] * m, 1.0, threshold=1) <= high
 
 
-@pytest.mark.parametrize("algorithm, vote, quorum, loss", [
-    ("2", "paper", None, "0"), ("2", "paper", None, "0.3"), ("4", "paper", "0.5", "0.3"), ("3", "none", None, "0.3"),
-    ("1", "all", "0.6", "0.2"),
+@pytest.mark.parametrize("algorithm, vote, quorum, adapt, loss", [
+    ("2", "paper", None, None, "0"), ("2", "paper", None, None, "0.3"), ("4", "paper", "0.5", None, "0.3"),
+    ("3", "none", None, None, "0.3"), ("1", "all", "0.6", None, "0.2"), ("3", "paper", None, "0.5", "0.2"),
 ])
-def test_engine_and_process_swarm_make_the_same_decisions(tmp_path, algorithm, vote, quorum, loss):
+def test_engine_and_process_swarm_make_the_same_decisions(tmp_path, algorithm, vote, quorum, adapt, loss):
     out = tmp_path / "run.mcap"
-    extra = ["--quorum", quorum] if quorum else []
+    extra = (["--quorum", quorum] if quorum else []) + (["--adapt", adapt, "--conditions", "changing"] if adapt else [])
     result = subprocess.run(
         [sys.executable, "-m", "geomav.cli", "swarm", "--n", "5", "--k", "4", "--m", "3", "--p", "0.3", "--seed", "21",
          "--algorithm", algorithm, "--vote", vote, *extra, "--loss", loss, "--deadline", "1", "--out", str(out), "--json"],
@@ -150,7 +150,8 @@ def test_engine_and_process_swarm_make_the_same_decisions(tmp_path, algorithm, v
     assert result.returncode == 0, result.stderr
     history = load(out)
     world = history.world
-    alg = geomav.algorithm(algorithm, vote=vote, quorum=None if quorum is None else float(quorum))
+    alg = geomav.algorithm(algorithm, vote=vote, quorum=None if quorum is None else float(quorum),
+                           adapt=None if adapt is None else float(adapt))
     mission = geomav.fly(world, alg, 21, geomav.Faults(geomav.Link(loss=float(loss))))
     swarm = {(d.agent, d.step): d for _, d in history.decisions}
     assert all(d.share_end == "complete" or float(loss) for d in swarm.values())

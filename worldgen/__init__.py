@@ -1,6 +1,6 @@
 """The world a swarm flies through: waypoints, circles, places and their look-alike decoys."""
 
-from geomav.worldgen.generate import LAYOUTS, default_indicators, generate
+from geomav.worldgen.generate import CONDITIONS, LAYOUTS, default_indicators, generate
 from geomav.worldgen.model import (
     Circle,
     Clues,
@@ -16,5 +16,5 @@ from geomav.worldgen.model import (
 
 __all__ = [
     "Circle", "Clues", "Indicator", "Place", "Step", "Vec", "World", "WorldError",
-    "LAYOUTS", "default_indicators", "generate", "load_world", "save_world",
+    "CONDITIONS", "LAYOUTS", "default_indicators", "generate", "load_world", "save_world",
 ]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+import msgspec
 import numpy as np
 
 from geomav.worldgen.model import (
@@ -20,6 +21,15 @@ from geomav.worldgen.model import (
 from geomav.worldgen.portable import cos_sin, unit
 
 LAYOUTS = ("coherent", "fig3", "scattered")
+# Conditions at a waypoint: which kinds of indicator reply less there, by how much (q multiplied).
+CONDITIONS: dict[str, dict[str, float]] = {
+    "calm": {},
+    "wind": {"environmental sound": 0.1},  # wind noise drowns the soundscape
+    "night": {"visual recognition": 0.2},  # cameras need light; thermal does not
+    "heat": {"thermal infrared": 0.2},  # midday heat washes out thermal contrast
+    "fog": {"visual recognition": 0.3, "lidar scan matching": 0.5},
+}
+WEATHER = "changing"  # a seeded condition per waypoint
 DEFAULT_ORIGIN = (43.6045, 1.4440)  # an open field's worth of Toulouse; any origin will do
 SCATTERED_DECOYS = 3
 MAX_TRIES = 2000
@@ -48,6 +58,29 @@ def default_indicators(m: int, p: float | None = None, q: float | None = None) -
         name = base.name if i < len(DEFAULT_INDICATORS) else f"{base.name} #{i // len(DEFAULT_INDICATORS) + 1}"
         out.append(Indicator(name, base.p if p is None else p, base.q if q is None else q))
     return out
+
+
+def conditions_of(spec: str, steps: int, rng: np.random.Generator) -> list[str]:
+    """Each step's condition: "steady" (calm throughout), "changing" (drawn per waypoint, calm half
+    the time), or a comma-separated list of CONDITIONS, repeated over the steps."""
+    if spec == "steady":
+        return ["calm"] * steps
+    if spec == WEATHER:
+        others = [c for c in CONDITIONS if c != "calm"]
+        return ["calm" if rng.random() < 0.5 else others[int(rng.integers(len(others)))] for _ in range(steps)]
+    names = [c.strip() for c in spec.split(",") if c.strip()]
+    unknown = [c for c in names if c not in CONDITIONS]
+    if not names or unknown:
+        raise WorldError(f"unknown conditions {', '.join(unknown) or spec!r} (choose steady, {WEATHER}, or a list of "
+                         f"{', '.join(CONDITIONS)})")
+    return [names[i % len(names)] for i in range(steps)]
+
+
+def reply_probabilities(indicators: Sequence[Indicator], condition: str) -> list[float] | None:
+    """The indicators' q under a condition, None where it changes none of them."""
+    effect = CONDITIONS[condition]
+    qs = [ind.q * effect.get(ind.name.split(" #")[0], 1.0) for ind in indicators]
+    return None if qs == [ind.q for ind in indicators] else qs
 
 
 def _on(circle: Circle, angle: float) -> Vec:
@@ -152,9 +185,11 @@ def generate(
     layout: str = "coherent",
     sigma: float = 2.0,
     origin: tuple[float, float] = DEFAULT_ORIGIN,
+    conditions: str = "steady",
 ) -> World:
     """A world of k waypoints for n MAVs. Decoys stay clear of the curve they must not support by
-    a margin of 8 sigma (at least 10 m), so a reply is unambiguously right or wrong."""
+    a margin of 8 sigma (at least 10 m), so a reply is unambiguously right or wrong. conditions: see
+    conditions_of (drawn from a stream of their own, so that the geometry is the same under any)."""
     if n < 3:
         raise WorldError(f"a swarm needs at least 3 MAVs (--n), got {n}")
     if k < 2:
@@ -178,5 +213,7 @@ def generate(
         step = _step(rng, i, waypoints[-1], heading, n, layout, margin, tolerance)
         steps.append(step)
         waypoints.append(step.circle.along(step.v))
+    weather = conditions_of(conditions, k - 1, np.random.default_rng([seed, 0xC0D1]))
+    steps = [msgspec.structs.replace(s, condition=c, q=reply_probabilities(indicators, c)) for s, c in zip(steps, weather)]
     world = World(seed, layout, origin, sigma, tolerance, list(indicators), waypoints, steps)
     return validate(world)

@@ -9,7 +9,7 @@ import msgspec
 
 from geomav.errors import InputError, read_file
 
-WORLD_VERSION = 2  # 2: lookalikes; version 1 worlds read with its default
+WORLD_VERSION = 2  # 2: lookalikes, Step.condition and Step.q; version 1 worlds read with their defaults
 
 Vec = tuple[float, float]
 
@@ -43,7 +43,11 @@ class Place(msgspec.Struct, frozen=True):
 
 
 class Step(msgspec.Struct, frozen=True):
-    """Step i >= 1: the circle S_i, its places, the clues v_i and d_i, and the decoy circle if any."""
+    """Step i >= 1: the circle S_i, its places, the clues v_i and d_i, and the decoy circle if any.
+
+    condition names the conditions at the waypoint (wind, night, ...); q, when given, is each
+    indicator's reply probability there instead of its own (sound unavailable in wind, ...).
+    """
 
     index: int
     circle: Circle
@@ -51,6 +55,8 @@ class Step(msgspec.Struct, frozen=True):
     v: Vec
     d: Vec
     decoy_circle: Circle | None = None
+    condition: str = "calm"
+    q: list[float] | None = None
 
 
 class Clues(msgspec.Struct, frozen=True):
@@ -102,6 +108,11 @@ class World(msgspec.Struct, frozen=True):
     def is_waypoint(self, step: int, point: Vec | None) -> bool:
         """Whether point is p_step, to within the world's tolerance (None, no waypoint, is not)."""
         return point is not None and math.dist(point, self.waypoints[step]) <= self.tolerance
+
+    def reply_probabilities(self, step: int) -> list[float]:
+        """Each indicator's q at step: the step's conditions, else the indicator's own."""
+        q = self.steps[step - 1].q
+        return [ind.q for ind in self.indicators] if q is None else list(q)
 
     def reach(self, step: int) -> float:
         """How far along d_step from p_(step-1) the search area lies: the circle's centre, projected."""
@@ -157,6 +168,8 @@ def validate(world: World) -> World:
             raise WorldError(f"step {i}: waypoint is not c + R*v")
         if abs(math.hypot(*step.v) - 1) > 1e-6 or abs(math.hypot(*step.d) - 1) > 1e-6:
             raise WorldError(f"step {i}: v and d must be unit vectors")
+        if step.q is not None and (len(step.q) != len(world.indicators) or not all(0.0 <= q <= 1.0 for q in step.q)):
+            raise WorldError(f"step {i}: q needs one probability in [0, 1] per indicator")
         if world.reach(i) <= 0:
             raise WorldError(f"step {i}: its circle must lie ahead of p_{i - 1} along d")
     return world

@@ -14,7 +14,7 @@ import msgspec
 from geomav.bus.links import PERFECT, FaultError, Faults, Link, load_faults, parse_duration_ms
 from geomav.core.algorithms import VOTE_POLICIES, Algorithm, algorithm
 from geomav.errors import InputError
-from geomav.worldgen import LAYOUTS, World, default_indicators, generate, load_world
+from geomav.worldgen import CONDITIONS, LAYOUTS, World, default_indicators, generate, load_world
 
 WORLD_DEFAULTS = {"n": 10, "k": 6, "m": 5}
 
@@ -108,6 +108,8 @@ def add_world(p: argparse.ArgumentParser, defaults: bool) -> None:
     p.add_argument("--p", type=float, default=None, help="homogeneous error probability of every indicator")
     p.add_argument("--q", type=float, default=None, help="reply probability of every indicator")
     p.add_argument("--sigma", type=float, default=2.0, help="GPS noise, metres (per axis)")
+    p.add_argument("--conditions", default="steady",
+                   help=f"per waypoint: steady, changing (seeded), or a list of {', '.join(CONDITIONS)}")
 
 
 def add_algorithm(p: argparse.ArgumentParser, default: int | None = 2) -> None:
@@ -120,6 +122,8 @@ def add_algorithm(p: argparse.ArgumentParser, default: int | None = 2) -> None:
                    help="who votes: paper (each algorithm's text; the default), all, or none (no vote round)")
     p.add_argument("--quorum", type=fraction, default=None, metavar="F",
                    help="a decision needs more than F of the expected points or votes (default: off)")
+    p.add_argument("--adapt", type=float, default=None, metavar="F",
+                   help="algorithm 3: update N' and I' at every waypoint, keeping indicators that replied to F of the MAVs")
 
 
 def add_faults(p: argparse.ArgumentParser) -> None:
@@ -150,11 +154,13 @@ def world_from(args: argparse.Namespace) -> World:
     probability("q", args.q)
     if getattr(args, "world", None):
         given = [f"--{f}" for f in ("n", "k", "m") if getattr(args, f) is not None]
+        given += ["--conditions"] if args.conditions != "steady" else []
         if given:
             raise InputError(f"{', '.join(given)} cannot be combined with --world")
         return load_world(args.world)
     n, k, m = (getattr(args, f) if getattr(args, f) is not None else WORLD_DEFAULTS[f] for f in ("n", "k", "m"))
-    return generate(args.seed, n, k, default_indicators(m, args.p, args.q), args.decoys, args.sigma)
+    return generate(args.seed, n, k, default_indicators(m, args.p, args.q), args.decoys, args.sigma,
+                    conditions=args.conditions)
 
 
 def algorithm_from(args: argparse.Namespace, world: World) -> Algorithm:
@@ -162,7 +168,7 @@ def algorithm_from(args: argparse.Namespace, world: World) -> Algorithm:
     checks it)."""
     options = {"members": getattr(args, "members", None), "indicators": getattr(args, "subset", None)}
     return algorithm(args.algorithm, args.threshold, indicator=args.indicator or 0, vote=args.vote or "paper",
-                     quorum=args.quorum, **options)
+                     quorum=args.quorum, adapt=args.adapt, **options)
 
 
 def faults_from(args: argparse.Namespace, base: Faults = PERFECT) -> Faults:

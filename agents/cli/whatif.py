@@ -37,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
     history = history_of(args.recording)
     world = history.world
     alg = alternative(history.params.algorithm, args.algorithm, world.m, args.indicator, args.threshold, args.vote,
-                      args.quorum)
+                      args.quorum, args.adapt)
     faults = faults_from(args, history.params.faults)
     report = what_if(history, alg, faults, (args.deadline or history.params.deadline) * 1000)
     if args.json:

@@ -45,6 +45,7 @@ class Algorithm(msgspec.Struct, frozen=True):
     algorithm 3's N' and I' (None: all). rule: a plug-in sharing rule "module:function" instead of
     a numbered one (its MAVs query every indicator). vote: who votes (see `voter`). quorum: a
     fraction F; a decision then needs more than F of the expected points or votes (see protocol).
+    adapt: a fraction F; algorithm 3 then updates N' and I' at every waypoint (see subsets).
     """
 
     number: int = 2
@@ -55,6 +56,7 @@ class Algorithm(msgspec.Struct, frozen=True):
     rule: str | None = None
     vote: str = "paper"
     quorum: float | None = None
+    adapt: float | None = None
 
     @property
     def label(self) -> int | str:
@@ -74,6 +76,8 @@ class Algorithm(msgspec.Struct, frozen=True):
             raise InputError(f"unknown vote policy {self.vote!r} (choose {', '.join(VOTE_POLICIES)})")
         if self.quorum is not None and not 0.0 <= self.quorum < 1.0:
             raise InputError(f"--quorum must be a fraction in [0, 1), got {self.quorum}")
+        if self.adapt is not None and (self.rule is not None or self.number != 3 or not 0.0 < self.adapt <= 1.0):
+            raise InputError(f"--adapt is algorithm 3's, a fraction in (0, 1], got {self.adapt}")
         if not 0 <= self.indicator < m:
             raise InputError(f"--indicator must be in 0..{m - 1}, got {self.indicator}")
         if self.threshold < 0:

@@ -22,7 +22,7 @@ from geomav.bus.messages import Abstain, Estimate, RefPoint, Vote
 from geomav.core.algorithms import Algorithm, Decision, Share, decide
 from geomav.core.geometry import Sampler, counter_triples
 from geomav.core.voting import Adoption, adopt
-from geomav.worldgen import Clues, Vec
+from geomav.worldgen import Circle, Clues, Vec
 from geomav.worldgen.frame import to_geo, to_local
 
 POINTS, VOTES = "points", "votes"  # the two quorums; also where an adoption came from (own: its decision)
@@ -60,27 +60,32 @@ def own_decision(points: Sequence[RefPoint], step: int, clues: Clues, alg: Algor
 
 
 class Settled(msgspec.Struct, frozen=True):
-    """What a MAV adopts, and from where: the votes, or its own decision (OWN); whether the vote
-    quorum was missing."""
+    """What a MAV adopts, and from where: the votes, or its own decision (OWN); the circle of the
+    adopted waypoint; whether the vote quorum was missing."""
 
     adoption: Adoption
     source: str
+    circle: Circle | None = None
     lacked_votes: bool = False
 
 
 def settle(own: Decision | None, votes: Mapping[int, Vote], clues: Clues, alg: Algorithm, expected_votes: int) -> Settled:
     """The waypoint a MAV adopts from its own decision and the votes it holds (see the module doc)."""
     mine = Adoption(None if own is None else own.waypoint, 0, 0)
+    circle = None if own is None else own.circle
     if alg.vote == "none":
-        return Settled(mine, OWN)
+        return Settled(mine, OWN, circle)
     adoption = adoption_of(votes, clues)
     if adoption.waypoint is None and own is not None:
-        return Settled(msgspec.structs.replace(mine, votes=adoption.votes), OWN)
+        return Settled(msgspec.structs.replace(mine, votes=adoption.votes), OWN, circle)
     if adoption.waypoint is None:
         return Settled(adoption, VOTES)
     if not quorate(adoption.support, expected_votes, alg.quorum):
-        return Settled(msgspec.structs.replace(mine, votes=adoption.votes), OWN, lacked_votes=True)
-    return Settled(adoption, VOTES)
+        return Settled(msgspec.structs.replace(mine, votes=adoption.votes), OWN, circle, lacked_votes=True)
+    estimate = votes[adoption.sender].estimate
+    assert estimate is not None  # an adopted vote is a decided one
+    centre = to_local(clues.origin, (estimate.centre_lat, estimate.centre_lon))
+    return Settled(adoption, VOTES, Circle(centre, estimate.radius))
 
 
 def estimate_of(decision: Decision | None, origin: tuple[float, float]) -> Estimate | None:

@@ -11,11 +11,13 @@ from geomav.worldgen import Vec
 
 
 class Adoption(msgspec.Struct, frozen=True):
-    """The adopted waypoint, how many votes agreed with it, and how many votes were cast."""
+    """The adopted waypoint, how many votes agreed with it, how many votes were cast, and whose
+    vote it is (None: no vote's)."""
 
     waypoint: Vec | None
     support: int
     votes: int
+    sender: int | None = None
 
 
 def adopt(votes: Mapping[int, Vec | None], tolerance: float) -> Adoption:
@@ -28,4 +30,5 @@ def adopt(votes: Mapping[int, Vec | None], tolerance: float) -> Adoption:
     group = largest_cluster([w for _, w in decided], tolerance)
     if not group:
         return Adoption(None, 0, len(decided))
-    return Adoption(decided[group[0]][1], len(group), len(decided))
+    sender, waypoint = decided[group[0]]
+    return Adoption(waypoint, len(group), len(decided), sender)

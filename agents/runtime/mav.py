@@ -46,6 +46,7 @@ from geomav.core.flight import WAYPOINT, Fix, outbound, search_area, start_of, t
 from geomav.core.inbox import IGNORED, LATE, Inbox
 from geomav.core.protocol import POINTS, VOTES, estimate_of, own_decision, settle, share_fields
 from geomav.core.recognition import sense
+from geomav.core.subsets import adapted
 from geomav.errors import EXIT_INTERRUPTED, EXIT_STARTUP
 from geomav.mission import Mission, RunParams
 from geomav.worldgen import Clues, Vec, World
@@ -74,6 +75,7 @@ class Mav:
         self.world, self.params, self.me, self.bus, self.recorder = world, params, me, bus, recorder
         self.clues: Clues = world.clues()
         self.schedule = params.schedule(world)
+        self.alg = params.algorithm  # this MAV's view of it: algorithm 3's N' and I' may adapt per waypoint
         self.inbox = Inbox(params.run, world.n, len(world.steps))
         self.seq = 0
         self.adopted: Vec | None = None  # what the last step adopted
@@ -190,7 +192,7 @@ class Mav:
         _say(agent=self.me, event="ready")
 
     def step(self, step: int) -> None:
-        alg, clues, sched = self.params.algorithm, self.clues, self.schedule
+        alg, clues, sched = self.alg, self.clues, self.schedule
         area = search_area(start_of(self.position, self.adopted), clues, step)
         found, replies = sense(self.world, self.params.seed, step, [self.me], [area], queried(alg, self.world.m))[0]
         self.places[step] = found.place
@@ -216,6 +218,7 @@ class Mav:
         expected_votes = len(self.inbox.expected_voters(members))
         settled = settle(decision, votes, clues, alg, expected_votes)
         self.adopted = settled.adoption.waypoint
+        self.alg = adapted(alg, points, settled.circle, clues, self.world.n, self.world.m)
         self.recorder.write(TOPIC_DECISION, DecisionRecord(
             agent=self.me, step=step, points=[(p.sender, p.seq) for p in points],
             estimate=estimate, tied=decision is not None and decision.tied,
@@ -226,6 +229,8 @@ class Mav:
             voter=votes_too, source=settled.source,
             lacking=[name for name, lacked in ((POINTS, lacked_points), (VOTES, settled.lacked_votes)) if lacked],
             expected_points=expected_points, expected_votes=expected_votes, area=found.found,
+            n_prime=None if alg.members is None else list(alg.members),
+            i_prime=None if alg.indicators is None else list(alg.indicators),
         ), time.time_ns())
         self.recorder.flush()
         self.inbox.next_step()

@@ -10,6 +10,7 @@ same decision, so each distinct input is decided once.
 from __future__ import annotations
 
 import math
+from collections import defaultdict
 from collections.abc import Sequence
 
 import msgspec
@@ -19,10 +20,11 @@ from geomav.bus.messages import Abstain, BusMessage, RefPoint, Vote
 from geomav.core.algorithms import Algorithm, Decision, points_per_mav, queried, share, voter
 from geomav.core.flight import SPEED_M_S, TIME_SCALE, search_area, start_of
 from geomav.core.geometry import Sampler, counter_triples
-from geomav.core.protocol import estimate_of, own_decision, settle, share_fields
-from geomav.core.recognition import TRUE_AREA, Reply, sense
+from geomav.core.protocol import Settled, estimate_of, own_decision, settle, share_fields
+from geomav.core.recognition import TRUE_AREA, Reply, Survey, sense
 from geomav.core.rounds import Schedule, schedule
-from geomav.worldgen import Clues, Vec, World
+from geomav.core.subsets import adapted
+from geomav.worldgen import Circle, Clues, Vec, World
 from geomav.worldgen.frame import to_geo
 
 
@@ -69,15 +71,15 @@ def _deliveries(links: LinkModel | None, messages: Sequence[BusMessage], receive
     return out
 
 
-def share_messages(alg: Algorithm, replies: dict[int, list[Reply]], clues: Clues, step: int,
+def share_messages(views: Sequence[Algorithm], replies: dict[int, list[Reply]], clues: Clues, step: int,
                    places: Sequence[Vec], seqs: list[int], run: str) -> list[BusMessage]:
-    """Every MAV's share messages, in sender order, numbered as the process agents number them
-    (seqs, each MAV's last sequence number, is advanced)."""
+    """Every MAV's share messages under its view of the algorithm, in sender order, numbered as the
+    process agents number them (seqs, each MAV's last sequence number, is advanced)."""
     shares: list[BusMessage] = []
-    for u in range(len(places)):
+    for u, view in enumerate(views):
         pos = to_geo(clues.origin, places[u])
-        shared = share(alg, u, replies.get(u, []), clues.sigma)
-        for make, body in share_fields(shared, clues.origin, voter(alg, u, bool(shared.points))):
+        shared = share(view, u, replies.get(u, []), clues.sigma)
+        for make, body in share_fields(shared, clues.origin, voter(view, u, bool(shared.points))):
             seqs[u] += 1
             shares.append(make(run=run, step=step, sender=u, seq=seqs[u], pos=pos, **body))
     return shares
@@ -86,6 +88,8 @@ def share_messages(alg: Algorithm, replies: dict[int, list[Reply]], clues: Clues
 class Rounds(msgspec.Struct, frozen=True):
     decisions: list[Decision | None]
     adopted: list[Vec | None]
+    circles: list[Circle | None]  # the circle of each adopted waypoint
+    held: list[tuple[int, ...]]  # per receiver, the share messages it held (indices)
     voters: int
     delivered: int
 
@@ -100,22 +104,25 @@ def _announced(shares: Sequence[BusMessage], held: tuple[int, ...], n: int, per_
     return points, sum(m.voter for m in heard.values()) + n - len(heard)
 
 
-def play_rounds(clues: Clues, alg: Algorithm, m: int, step: int, shares: Sequence[BusMessage], n: int,
+def play_rounds(clues: Clues, views: Sequence[Algorithm], m: int, step: int, shares: Sequence[BusMessage],
                 links: LinkModel | None, sched: Schedule, places: Sequence[Vec], seqs: list[int], run: str,
                 sampler: Sampler = counter_triples) -> Rounds:
-    """The share round on the given share messages (in sender order), then the vote round; seqs
-    (each MAV's last sequence number) is advanced by the votes."""
+    """The share round on the given share messages (in sender order), then the vote round, each MAV
+    under its view of the algorithm (the same vote policy and quorum); seqs (each MAV's last sequence
+    number) is advanced by the votes."""
+    n, alg = len(views), views[0]
     deadline_ms = sched.deadline_s * 1000
     held = _deliveries(links, shares, n, step, deadline_ms, sched.share_start(step), places)
-    per_mav = points_per_mav(alg, m)
-    decided: dict[tuple[int, ...], tuple[Decision | None, int]] = {}
-    decisions = []
+    decided: dict[tuple[tuple[int, ...], int], tuple[Decision | None, int]] = {}
+    decisions, inputs = [], []
     for v in range(n):
-        if held[v] not in decided:  # messages are in (sender, index) order already
+        key = (held[v], points_per_mav(views[v], m))
+        if key not in decided:  # messages are in (sender, index) order already
             points = [shares[i] for i in held[v] if isinstance(shares[i], RefPoint)]
-            expected_points, expected_votes = _announced(shares, held[v], n, per_mav)
-            decided[held[v]] = own_decision(points, step, clues, alg, expected_points, sampler)[0], expected_votes
-        decisions.append(decided[held[v]][0])
+            expected_points, expected_votes = _announced(shares, held[v], n, key[1])
+            decided[key] = own_decision(points, step, clues, alg, expected_points, sampler)[0], expected_votes
+        decisions.append(decided[key][0])
+        inputs.append(key)
     voting = sorted({msg.sender for msg in shares if msg.voter}) if alg.vote != "none" else []
     votes: list[BusMessage] = []
     for u in voting:
@@ -123,18 +130,31 @@ def play_rounds(clues: Clues, alg: Algorithm, m: int, step: int, shares: Sequenc
         votes.append(Vote(run=run, step=step, sender=u, seq=seqs[u], pos=to_geo(clues.origin, places[u]),
                           estimate=estimate_of(decisions[u], clues.origin)))
     ballots = _deliveries(links, votes, n, step, deadline_ms, sched.vote_start(step), places)
-    adoptions: dict[tuple[tuple[int, ...], tuple[int, ...]], Vec | None] = {}
-    adopted: list[Vec | None] = []
+    adoptions: dict[tuple, Settled] = {}
+    settled = []
     for v in range(n):
-        key = (held[v], ballots[v])
+        key = (inputs[v], ballots[v])
         if key not in adoptions:
-            own, expected_votes = decided[held[v]]
+            own, expected_votes = decided[inputs[v]]
             held_votes = {votes[i].sender: votes[i] for i in ballots[v]}
-            adoptions[key] = settle(own, held_votes, clues, alg, expected_votes).adoption.waypoint
-        adopted.append(adoptions[key])
+            adoptions[key] = settle(own, held_votes, clues, alg, expected_votes)
+        settled.append(adoptions[key])
     own_votes = sum(v in voting for v in range(n))
     delivered = sum(len(h) for h in held) - len(shares) + sum(len(b) for b in ballots) - own_votes  # less their own
-    return Rounds(decisions, adopted, len(voting), delivered)
+    return Rounds(decisions, [s.adoption.waypoint for s in settled], [s.circle for s in settled], held, len(voting),
+                  delivered)
+
+
+def _sense(world: World, seed: int, step: int, areas: Sequence[Vec], views: Sequence[Algorithm]) -> list[tuple[Survey, list[Reply]]]:
+    """Every MAV's survey and replies, MAVs that query the same indicators in one vectorised call."""
+    groups: dict[tuple[int, ...], list[int]] = defaultdict(list)
+    for u, view in enumerate(views):
+        groups[tuple(queried(view, world.m))].append(u)
+    out: list[tuple[Survey, list[Reply]]] = [None] * len(views)  # type: ignore[list-item]
+    for indicators, mavs in groups.items():
+        for u, sensed in zip(mavs, sense(world, seed, step, mavs, [areas[u] for u in mavs], indicators)):
+            out[u] = sensed
+    return out
 
 
 def fly(world: World, alg: Algorithm, seed: int, faults: Faults = PERFECT, deadline_ms: float = 1000.0,
@@ -144,18 +164,21 @@ def fly(world: World, alg: Algorithm, seed: int, faults: Faults = PERFECT, deadl
     alg, n, clues = alg.check(world.n, world.m), world.n, world.clues()
     links = None if faults.perfect else LinkModel(faults, seed)
     sched = schedule(clues, deadline_ms / 1000, speed, time_scale)
-    indicators = queried(alg, world.m)
+    views = [alg] * n
     here: list[Vec] = [world.waypoints[0]] * n
     adopted: list[Vec | None] = [None] * n
     seqs = [0] * n
     outcomes = []
     for step in range(1, len(world.steps) + 1):
         areas = [search_area(start_of(here[u], adopted[u]), clues, step) for u in range(n)]
-        sensed = sense(world, seed, step, range(n), areas, indicators)
+        sensed = _sense(world, seed, step, areas, views)
         here = [survey.place for survey, _ in sensed]
-        shares = share_messages(alg, {u: replies for u, (_, replies) in enumerate(sensed)}, clues, step, here, seqs, run)
-        played = play_rounds(clues, alg, world.m, step, shares, n, links, sched, here, seqs, run)
+        shares = share_messages(views, {u: replies for u, (_, replies) in enumerate(sensed)}, clues, step, here, seqs, run)
+        played = play_rounds(clues, views, world.m, step, shares, links, sched, here, seqs, run)
         adopted = played.adopted
+        if alg.adapt is not None:
+            views = [adapted(views[v], [shares[i] for i in played.held[v] if isinstance(shares[i], RefPoint)],
+                             played.circles[v], clues, n, world.m) for v in range(n)]
         outcomes.append(StepOutcome(
             step, sum(survey.found == TRUE_AREA for survey, _ in sensed), sum(world.is_waypoint(step, p) for p in adopted),
             adopted, played.decisions, here, played.voters, len(shares) + played.voters, played.delivered,

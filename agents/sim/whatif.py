@@ -48,13 +48,14 @@ class WhatIf(Output, frozen=True, tag="whatif"):
 
 
 def alternative(recorded: Algorithm, spec: int | str | None, m: int, indicator: int | None = None,
-                threshold: int | None = None, vote: str | None = None, quorum: float | None = None) -> Algorithm:
+                threshold: int | None = None, vote: str | None = None, quorum: float | None = None,
+                adapt: float | None = None) -> Algorithm:
     """The algorithm a what-if asks for: the recorded one (spec None or the same) or another with its
-    defaults, with the indicator (algorithm 1), threshold (algorithm 4), vote policy and quorum the
-    user gave."""
+    defaults, with the indicator (algorithm 1), threshold (algorithm 4), adaptation (algorithm 3),
+    vote policy and quorum the user gave."""
     base = recorded if spec is None or str(spec) == str(recorded.label) else algorithm(spec)
     changes = {"indicator": indicator if base.number == 1 else None, "threshold": threshold if base.number == 4 else None,
-               "vote": vote, "quorum": quorum}
+               "vote": vote, "quorum": quorum, "adapt": adapt if base.number == 3 else None}
     return msgspec.structs.replace(base, **{name: value for name, value in changes.items() if value is not None})
 
 
@@ -67,7 +68,8 @@ def what_if(history: History, alg: Algorithm, faults: Faults, deadline_ms: float
     was = history.correct()
     before = {s.index: len(was.get(s.index, ())) for s in world.steps}
     recorded_reached = len(history.reached())
-    full_flat = recorded.rule is None and recorded.number == 3 and recorded.members is None and recorded.indicators is None
+    full_flat = (recorded.rule is None and recorded.number == 3 and recorded.members is None and recorded.indicators is None
+                 and recorded.adapt is None and alg.adapt is None)
     if msgspec.structs.replace(alg, vote=recorded.vote, quorum=recorded.quorum) == recorded or full_flat:
         return _replayed(history, alg, faults, deadline_ms, before, recorded_reached)
     p = history.params
@@ -102,8 +104,8 @@ def _replayed(history: History, alg: Algorithm, faults: Faults, deadline_ms: flo
             if m.pos is not None:
                 places[m.sender] = to_local(clues.origin, m.pos)
         if same_shares:
-            shares = [msgspec.structs.replace(m, voter=voter(alg, m.sender, isinstance(m, RefPoint)))
-                      for m in shares]
+            if alg.vote != params.algorithm.vote:  # each share's voter flag as the new policy has it
+                shares = [msgspec.structs.replace(m, voter=voter(alg, m.sender, isinstance(m, RefPoint))) for m in shares]
             for m in shares:
                 seqs[m.sender] = max(seqs[m.sender], m.seq)
         else:  # derive the new shares from the flat recording's replies
@@ -111,8 +113,9 @@ def _replayed(history: History, alg: Algorithm, faults: Faults, deadline_ms: flo
             for m in shares:
                 if isinstance(m, RefPoint) and m.indicator in wanted:
                     replies[m.sender].append(Reply(m.indicator, to_local(clues.origin, (m.lat, m.lon))))
-            shares = share_messages(alg, replies, clues, step, places, seqs, "what-if")
-        played = play_rounds(clues, alg, world.m, step, shares, n, links, sched, places, seqs, "what-if", history.sampler)
+            shares = share_messages([alg] * n, replies, clues, step, places, seqs, "what-if")
+        played = play_rounds(clues, [alg] * n, world.m, step, shares, links, sched, places, seqs, "what-if",
+                             history.sampler)
         adopted = played.adopted
         steps.append(WhatIfStep(step, before[step], sum(world.is_waypoint(step, p) for p in adopted)))
     last = len(world.steps)
