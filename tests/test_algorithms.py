@@ -1,10 +1,12 @@
 """The four algorithms, voting, and the paper's Figure 3 on hand-built points."""
 
+import json
 import math
 
 import pytest
-from conftest import ring
+from conftest import cli
 
+from geomav.analysis.figure3 import arrangement, figure3
 from geomav.core.algorithms import Algorithm, decide, own_majority, queried, share
 from geomav.core.recognition import Reply
 from geomav.core.voting import adopt
@@ -15,20 +17,13 @@ V = (1.0, 0.0)  # waypoint on S: (100, 0)
 
 
 def fig3(n: int, faulty: int, jitter: float = 0.0):
-    """n MAVs, faulty of them replying with decoys on S', which crosses S at two correct places."""
-    correct = ring(*S, [200 + 160 * j / max(1, n - faulty - 1) for j in range(n - faulty)])
-    a, b = correct[0], correct[-1]
-    # S' passes through a and b, centre on their bisector, further out than S's centre
-    mid = ((a[0] + b[0]) / 2, (a[1] + b[1]) / 2)
-    chord = math.dist(a, b)
-    normal = ((b[1] - a[1]) / chord, (a[0] - b[0]) / chord)
-    centre = (mid[0] + 150 * normal[0], mid[1] + 150 * normal[1])
-    radius = math.dist(centre, a)
-    start = math.degrees(math.atan2(a[1] - centre[1], a[0] - centre[0]))
-    end = math.degrees(math.atan2(b[1] - centre[1], b[0] - centre[0]))
-    span = (start - end) % 360
-    wrong = ring(centre, radius + jitter, [end - (span + (360 - span) * (j + 1) / (faulty + 1)) for j in range(faulty)])
-    return correct + wrong, (centre, radius)
+    """The paper's arrangement: n MAVs, faulty of them on S' (pushed jitter metres off it), which
+    crosses S at two correct places."""
+    reliable, wrong_points, wrong = arrangement(n, faulty)
+    scale = (wrong.radius + jitter) / wrong.radius
+    pushed = [(wrong.centre[0] + (x - wrong.centre[0]) * scale, wrong.centre[1] + (y - wrong.centre[1]) * scale)
+              for x, y in wrong_points]
+    return reliable + pushed, (wrong.centre, wrong.radius)
 
 
 def test_figure_3a_the_swarm_picks_S():
@@ -36,6 +31,19 @@ def test_figure_3a_the_swarm_picks_S():
     decision = decide(points, V, sigma=0.5)
     assert decision.support == 8 and not decision.tied
     assert math.dist(decision.waypoint, (100.0, 0.0)) < 1e-6
+
+
+@pytest.mark.parametrize("reading, outcomes, counts", [
+    ("points", ["S", "S"], [(8, 5), (5, 5)]),  # (b): a tie of points, won here by S on the tie-break
+    ("paper", ["S", "S'"], [(6, 5), (3, 5)]),  # "majority rule (six MAVs)", "majority rule (five MAVs)"
+])
+def test_figure_3_under_both_readings(capsys, reading, outcomes, counts):
+    figure = figure3(reading)
+    assert [p.outcome for p in figure.panels] == outcomes
+    assert [(p.for_s, p.for_s_prime) for p in figure.panels] == counts
+    assert [p.tied for p in figure.panels] == [False, reading == "points"]
+    code, out, _ = cli(capsys, "model", "--figure", "3", "--reading", reading, "--json")
+    assert code == 0 and [p["outcome"] for p in json.loads(out)["panels"]] == outcomes
 
 
 def test_figure_3b_is_a_tie_broken_by_the_tighter_fit():

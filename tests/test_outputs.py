@@ -20,12 +20,14 @@ def outputs(tmp_path_factory):
                        ("whatif", ["whatif", GOLDEN, "--loss", "0.3"]),
                        ("play", ["play", GOLDEN, "--rate", "100", "--listen", "tcp/127.0.0.1:0"]),
                        ("montecarlo", ["montecarlo", "--iterations", "2", "--n", "5", "-o", tmp / "mc.png"]),
-                       ("model", ["model", "--n", "5", "--p", "0.1,0.2,0.3"]), ("error", ["info", "/nonexistent"])):
+                       ("model", ["model", "--n", "5", "--p", "0.1,0.2,0.3"]), ("error", ["info", "/nonexistent"]),
+                       ("figure3", ["model", "--figure", "3", "--reading", "paper"])):
         done[kind] = geomav(*args, "--json").stdout
     return tmp, {kind: json.loads(text) for kind, text in done.items()}
 
 
-@pytest.mark.parametrize("kind", ["run", "info", "audit", "whatif", "play", "sweep", "montecarlo", "model", "error"])
+@pytest.mark.parametrize("kind", ["run", "info", "audit", "whatif", "play", "sweep", "montecarlo", "model", "error",
+                                  "figure3"])
 def test_every_json_output_has_a_kind_a_version_and_validates_against_its_schema(outputs, capsys, kind):
     document = outputs[1][kind]
     code, text, _ = cli(capsys, "schema", kind)

@@ -13,8 +13,11 @@ def add(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("model", help="the paper's error models and the exact ones",
                        description="Error probability of one step: the paper's Eq. 1-4 and the exact model of "
                                    "the implemented rules; or --figure 6.")
-    p.add_argument("--figure", type=int, choices=(6,), default=None, help="redraw the paper's Figure 6")
-    p.add_argument("-o", "--out", default="fig6.png", help="figure file (with --figure)")
+    p.add_argument("--figure", type=int, choices=(3, 6), default=None,
+                   help="3: the paper's Figure 3 outcomes under a --reading; 6: redraw the paper's Figure 6")
+    p.add_argument("--reading", choices=("points", "paper"), default="points",
+                   help="Figure 3: count points on each circle (geomav's rule) or MAVs as the paper does")
+    p.add_argument("-o", "--out", default="fig6.png", help="figure file (with --figure 6)")
     p.add_argument("--algorithm", type=int, choices=(1, 2, 3, 4), default=2)
     p.add_argument("--n", type=int, default=10)
     p.add_argument("--m", type=int, default=3)
@@ -28,8 +31,10 @@ def add(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from geomav.analysis.theory import model
 
+    if args.figure == 3:
+        return _figure3(args)
     if args.figure == 6 and args.json:
-        raise InputError("--figure draws a file; --json has nothing to print with it")
+        raise InputError("--figure 6 draws a file; --json has nothing to print with it")
     if args.figure == 6:
         from geomav.present.plots import figure6
 
@@ -50,4 +55,19 @@ def run(args: argparse.Namespace) -> int:
         paper = "n/a (heterogeneous p)" if result.paper is None else f"{result.paper:.6g}"
         print(f"algorithm {args.algorithm}, n={args.n}, m={args.m}, p={result.p}, q={args.q}, t={result.t}: "
               f"step error, paper {paper}; exact (implemented rules) {result.exact:.6g}")
+    return 0
+
+
+def _figure3(args: argparse.Namespace) -> int:
+    from geomav.analysis.figure3 import figure3
+
+    result = figure3(args.reading)
+    if args.json:
+        print(dumps(result))
+        return 0
+    unit = "points" if args.reading == "points" else "MAVs"
+    for p in result.panels:
+        tie = " (a tie, broken by the tighter fit)" if p.tied else ""
+        print(f"Figure 3 ({p.panel}), n={p.n}, {p.faulty} faulty: {p.for_s} {unit} for S, {p.for_s_prime} for S': "
+              f"{p.outcome}{tie}")
     return 0

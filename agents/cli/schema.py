@@ -15,6 +15,7 @@ from geomav.output import OUTPUT_VERSION, Error
 def kinds() -> dict[str, type]:
     """Every --json kind and its Struct."""
     from geomav.analysis.audit import AuditReport
+    from geomav.analysis.figure3 import Figure3
     from geomav.analysis.results import Info, RunResult
     from geomav.analysis.theory import ModelResult
     from geomav.runtime.play import PlayReport
@@ -22,7 +23,8 @@ def kinds() -> dict[str, type]:
     from geomav.studies.montecarlo import MonteCarloReport
     from geomav.studies.sweep import SweepReport
 
-    types = (RunResult, Info, AuditReport, WhatIf, PlayReport, SweepReport, MonteCarloReport, ModelResult, Error)
+    types = (RunResult, Info, AuditReport, WhatIf, PlayReport, SweepReport, MonteCarloReport, ModelResult, Figure3,
+             Error)
     return {t.__struct_config__.tag: t for t in types}
 
 
