@@ -23,6 +23,7 @@ SENSE = 0x5E45E
 LINKS = 0x11E45
 RANSAC = 0x5A4C
 LOOKALIKES = 0x100CA
+PRIORS = 0xF1607  # a Monte Carlo mission's indicator error probabilities
 
 Word = TypeVar("Word", int, np.ndarray)
 

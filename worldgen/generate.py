@@ -45,6 +45,21 @@ DEFAULT_INDICATORS = (
 )
 
 
+# The wrong-place rates the literature reports for each kind (see README); Figure 7 draws p from them.
+P_RANGES = {
+    "navigation system": (0.05, 0.15),
+    "visual recognition": (0.05, 0.30),
+    "environmental sound": (0.20, 0.40),
+    "thermal infrared": (0.10, 0.40),
+    "radio fingerprint": (0.05, 0.15),
+    "lidar scan matching": (0.03, 0.10),
+}
+
+
+def p_range(indicator: Indicator) -> tuple[float, float]:
+    return P_RANGES[indicator.name.split(" #")[0]]
+
+
 def default_indicators(m: int, p: float | None = None, q: float | None = None) -> list[Indicator]:
     """The first m default methods (cycled, numbered, past six); p or q, if given, for all of them."""
     if m < 1:

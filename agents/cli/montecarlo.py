@@ -6,7 +6,10 @@ import argparse
 import time
 from pathlib import Path
 
+import msgspec
+
 from geomav.cli.args import add_json, floats, ids, writable
+from geomav.core.algorithms import VOTE_POLICIES
 from geomav.errors import InputError
 from geomav.output import dumps
 from geomav.worldgen import LAYOUTS
@@ -16,6 +19,8 @@ def add(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("montecarlo", help="mission success against swarm size on the in-process engine",
                        description="Fly thousands of missions in one process (the agents' own decision code) "
                                    "and redraw the paper's Figure 7.")
+    p.add_argument("--figure", type=int, choices=(7,), default=None,
+                   help="the paper's Figure 7: algorithms 1-4 with m = 1, 5, 7, 10, p drawn from literature ranges")
     p.add_argument("--algorithms", type=ids, default=(1, 2, 3, 4))
     p.add_argument("--n", type=ids, default=tuple(range(10, 100, 10)), help="comma-separated swarm sizes")
     p.add_argument("--iterations", type=int, default=1000)
@@ -25,6 +30,7 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--q", type=float, default=1.0, help="reply probability")
     p.add_argument("--loss", type=floats, default=(0.0,), help="comma-separated loss rates")
     p.add_argument("--decoys", default="coherent", help=f"decoy layout: {', '.join(LAYOUTS)}")
+    p.add_argument("--vote", choices=VOTE_POLICIES, default="paper", help="who votes: paper, all or none")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("-o", "--out", default="fig7.png", help="figure file; .csv and .json beside it")
@@ -35,24 +41,28 @@ def add(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from geomav.present.plots import figure7
     from geomav.present.report import progress
-    from geomav.studies.montecarlo import BLOCK, MonteCarloReport, Setup, write
+    from geomav.studies.montecarlo import BLOCK, FIGURE7, MonteCarloReport, Setup, write
     from geomav.studies.montecarlo import run as fly_all
 
     if args.jobs < 1:
         raise InputError("--jobs must be >= 1")
     setup = Setup(tuple(args.algorithms), tuple(args.n), tuple(args.loss), args.iterations, args.m, args.k, args.p,
-                  args.q, args.decoys, None, args.seed).check()
+                  args.q, args.decoys, None, args.seed, vote=args.vote)
+    if args.figure == 7:
+        setup = msgspec.structs.replace(setup, **FIGURE7)
+    setup = setup.check()
     out = Path(args.out)
     for path in (out, out.with_suffix(".csv"), out.with_suffix(".json")):
         writable(path)
     blocks = len(args.n) * -(-args.iterations // BLOCK)
     started = time.monotonic()
     with progress(hidden=args.json) as bar:
-        task = bar.add_task(f"{len(args.algorithms) * len(args.n) * len(args.loss) * args.iterations} missions", total=blocks)
+        task = bar.add_task(f"{len(setup.algorithms) * len(args.n) * len(args.loss) * args.iterations} missions", total=blocks)
         points = fly_all(setup, args.jobs, lambda done: bar.update(task, completed=done))
     report = MonteCarloReport(setup, time.monotonic() - started, points)
-    figure7(points, out, f"m={args.m}, p={args.p}, q={args.q}, k={args.k}, {args.decoys} decoys, "
-                         f"{args.iterations} missions per point (95 % intervals)")
+    what = "p drawn per mission from literature ranges" if setup.drawn else f"m={args.m}, p={args.p}"
+    figure7(points, out, f"{what}, q={setup.q}, k={args.k}, {args.decoys} decoys, vote {args.vote}, "
+                         f"{args.iterations} missions per point (95 % intervals)", panels=setup.ms is not None)
     written = write(report, out)
     if args.json:
         print(dumps(report))

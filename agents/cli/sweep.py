@@ -14,10 +14,17 @@ from geomav.cli.args import (
     world_from,
     writable_dir,
 )
-from geomav.core.algorithms import algorithm
+from geomav.core.algorithms import VOTE_POLICIES, algorithm
 from geomav.errors import InputError
 from geomav.output import dumps
 from geomav.worldgen import World
+
+
+def policies(text: str) -> tuple[str, ...]:
+    names = tuple(x.strip() for x in text.split(",") if x.strip())
+    if not names or any(x not in VOTE_POLICIES for x in names):
+        raise argparse.ArgumentTypeError(f"expected comma-separated vote policies ({', '.join(VOTE_POLICIES)}), got {text!r}")
+    return names
 
 
 def add(sub: argparse._SubParsersAction) -> None:
@@ -25,6 +32,7 @@ def add(sub: argparse._SubParsersAction) -> None:
                        description="Fly real process swarms for every (algorithm, loss) cell; CSV, JSON and a plot.")
     p.add_argument("--algorithms", type=ids, default=(1, 2, 3, 4), help="comma-separated algorithms")
     p.add_argument("--loss", type=floats, default=(0.0, 0.1, 0.2, 0.3, 0.4, 0.5), help="comma-separated loss rates")
+    p.add_argument("--votes", type=policies, default=("paper",), help="comma-separated vote policies: paper, all, none")
     p.add_argument("--runs", type=int, default=5, help="runs per cell (seeds seed..seed+runs-1)")
     add_world(p, defaults=False)
     p.add_argument("--deadline", type=positive, default=1.0, help="seconds a round waits at most")
@@ -44,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
     if args.runs < 1 or args.jobs < 1:
         raise InputError("--runs and --jobs must be at least 1")
     first = world_from(args)  # checks the world flags once, before anything starts
-    algorithms = [algorithm(number).check(first.n, first.m) for number in args.algorithms]
+    algorithms = [algorithm(number, vote=vote).check(first.n, first.m) for number in args.algorithms for vote in args.votes]
 
     def world_of(seed: int) -> World:
         return world_from(argparse.Namespace(**{**vars(args), "seed": seed}))
@@ -64,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
         print(dumps(SweepReport(summary, failed, files)))
         return 1 if failed else 0
     for c in summary:
-        print(f"algorithm {c.algorithm} loss {c.loss:.2f}: success {c.success:.2f} [{c.success_low:.2f}, {c.success_high:.2f}]"
+        print(f"algorithm {c.algorithm} vote {c.vote} loss {c.loss:.2f}: success {c.success:.2f} [{c.success_low:.2f}, {c.success_high:.2f}]"
               f"  agreement {c.agreement:.2f}  sent/step {c.sent_per_step:.1f}  bytes/step {c.bytes_per_step:.0f}")
     print(f"wrote {', '.join(files)}; {len(failed)} run(s) failed")
     return 1 if failed else 0

@@ -10,7 +10,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from geomav.core.algorithms import NAMES  # noqa: E402
+from geomav.core.algorithms import NAMES, VOTE_POLICIES  # noqa: E402
 
 COLOURS = {1: "tab:blue", 2: "tab:orange", 3: "tab:green", 4: "tab:red"}
 
@@ -23,12 +23,16 @@ def sweep_figure(cells: Sequence, path: str | Path, title: str) -> None:
         ("agreement (fraction adopting the most common waypoint)", "agreement", "agreement_low", "agreement_high"),
         ("messages sent per step", "sent_per_step", "sent_low", "sent_high"),
     ]
+    votes = sorted({c.vote for c in cells}, key=VOTE_POLICIES.index)
     for ax, (label, mid, low, high) in zip(axes, panels):
         for alg in sorted({c.algorithm for c in cells}):
-            rows = sorted((c for c in cells if c.algorithm == alg), key=lambda c: c.loss)
-            x = [c.loss + (alg - 2.5) * 0.004 for c in rows]  # dodged, so equal lines stay visible
-            ax.plot(x, [getattr(c, mid) for c in rows], "o-", color=COLOURS[alg], label=f"{alg}: {NAMES[alg]}")
-            ax.fill_between(x, [getattr(c, low) for c in rows], [getattr(c, high) for c in rows], color=COLOURS[alg], alpha=0.15)
+            for j, vote in enumerate(votes):
+                rows = sorted((c for c in cells if c.algorithm == alg and c.vote == vote), key=lambda c: c.loss)
+                x = [c.loss + (alg - 2.5 + j / 4) * 0.004 for c in rows]  # dodged, so equal lines stay visible
+                name = f"{alg}: {NAMES[alg]}" + (f", vote {vote}" if len(votes) > 1 else "")
+                ax.plot(x, [getattr(c, mid) for c in rows], "o" + ("-", "--", ":")[j], color=COLOURS[alg], label=name)
+                ax.fill_between(x, [getattr(c, low) for c in rows], [getattr(c, high) for c in rows], color=COLOURS[alg],
+                                alpha=0.15 / len(votes))
         ax.set_xlabel("message loss rate on every link")
         ax.set_title(label, fontsize=10)
         ax.grid(alpha=0.3)
@@ -65,15 +69,19 @@ def figure6(path: str | Path) -> None:
     plt.close(fig)
 
 
-def figure7(points: Sequence, path: str | Path, title: str) -> None:
-    """Mission success against swarm size: emulation (95 % intervals), exact and paper models."""
-    fig, ax = plt.subplots(figsize=(9, 5.5))
+def figure7(points: Sequence, path: str | Path, title: str, panels: bool = False) -> None:
+    """Mission success against swarm size: emulation (95 % intervals), exact and paper models; one
+    panel per algorithm (the paper's layout, each with its own m) or all on one."""
+    algs = sorted({pt.algorithm for pt in points})
+    fig, axes = plt.subplots(1, len(algs), figsize=(4.6 * len(algs), 4.6), sharey=True) if panels else \
+        plt.subplots(figsize=(9, 5.5))
+    axes = list(axes) if panels else [axes] * len(algs)
     losses = sorted({pt.loss for pt in points})
     styles = ["-", "--", ":"]
-    for alg in sorted({pt.algorithm for pt in points}):
+    for letter, ax, alg in zip("abcd", axes, algs):
         for j, loss in enumerate(losses):
             rows = sorted((pt for pt in points if pt.algorithm == alg and pt.loss == loss), key=lambda pt: pt.n)
-            x = [pt.n + (alg - 2.5) * 0.6 for pt in rows]
+            x = [pt.n + (0 if panels else (alg - 2.5) * 0.6) for pt in rows]
             y = [pt.success for pt in rows]
             err = [[max(0.0, pt.success - pt.low) for pt in rows], [max(0.0, pt.high - pt.success) for pt in rows]]
             label = f"{alg}: {NAMES[alg]}" + (f", loss {loss:g}" if loss else "")
@@ -82,14 +90,18 @@ def figure7(points: Sequence, path: str | Path, title: str) -> None:
             if loss == 0 and rows and rows[0].paper_success is not None:
                 ns = [pt.n for pt in rows]
                 ax.plot(ns, [pt.paper_success for pt in rows], color=COLOURS[alg], lw=1, alpha=0.5, ls=(0, (1, 2)))
-                ax.plot(ns, [pt.exact_success for pt in rows], color=COLOURS[alg], lw=0.8, alpha=0.6, ls="-.")
-    ax.set_xlabel("swarm size n")
-    ax.set_ylabel("mission success rate")
-    ax.set_ylim(-0.03, 1.03)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, ncol=2, title="points: emulation; thin dotted: paper's model; thin dash-dot: exact model",
-              title_fontsize=7)
-    ax.set_title(title, fontsize=10)
+                if all(pt.exact_success is not None for pt in rows):
+                    ax.plot(ns, [pt.exact_success for pt in rows], color=COLOURS[alg], lw=0.8, alpha=0.6, ls="-.")
+        if panels:
+            ax.set_title(f"({letter}) Algorithm {alg}, m = {rows[0].m}", fontsize=10)
+    for ax in axes[:len(algs) if panels else 1]:
+        ax.set_xlabel("swarm size n")
+        ax.set_ylim(-0.03, 1.03)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("mission success rate")
+    axes[0].legend(fontsize=7, ncol=1 if panels else 2, title_fontsize=7,
+                   title="points: emulation; thin dotted: paper's model; thin dash-dot: exact model")
+    (fig.suptitle if panels else axes[0].set_title)(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -3,16 +3,23 @@
 Iteration i flies the world of seed base + i for every algorithm and loss rate, so the curves are
 paired: they differ by algorithm and loss only. Work is split by (swarm size, block of iterations)
 over processes; results do not depend on the split.
+
+The paper's Figure 7 (`FIGURE7`) gives each algorithm its own m (1, 5, 7, 10) and draws, for each
+mission, each indicator's error probability from its kind's literature range (counter-based, by
+mission seed and indicator). Beside the missions it puts the paper's equations at p = the mean of
+the draws, and the exact model averaged over the draws of the first EXACT_SAMPLE missions.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import msgspec
 
+from geomav import draws
 from geomav.analysis.stats import wilson
 from geomav.analysis.theory import exact_error, paper_error
 from geomav.bus.links import Faults, Link
@@ -21,9 +28,11 @@ from geomav.errors import InputError
 from geomav.output import Output
 from geomav.sim.engine import fly
 from geomav.studies.files import write_csv
-from geomav.worldgen import default_indicators, generate
+from geomav.worldgen import Indicator, World, default_indicators, generate
+from geomav.worldgen.generate import p_range
 
 BLOCK = 50
+EXACT_SAMPLE = 20
 
 
 class Setup(msgspec.Struct, frozen=True):
@@ -39,17 +48,40 @@ class Setup(msgspec.Struct, frozen=True):
     threshold: int | None = None
     seed: int = 1
     deadline_ms: float = 1000.0
+    ms: tuple[int, ...] | None = None  # one m per algorithm (else m for all)
+    drawn: bool = False  # each mission draws each indicator's p from its literature range
+    vote: str = "paper"
+
+    def m_of(self, index: int) -> int:
+        return self.m if self.ms is None else self.ms[index]
 
     def check(self) -> "Setup":
         """This setup, or InputError (one line) for one that cannot be flown, before any work starts."""
         if self.iterations < 1 or not self.ns or any(n < 3 for n in self.ns):
             raise InputError("--iterations must be >= 1, every --n >= 3")
+        if self.ms is not None and len(self.ms) != len(self.algorithms):
+            raise InputError(f"{len(self.ms)} values of m for {len(self.algorithms)} algorithms")
         for loss in self.losses:
             Faults(Link(loss=loss)).check()
-        world = generate(self.seed, min(self.ns), self.k, default_indicators(self.m, self.p, self.q), self.layout)
-        for number in self.algorithms:
-            algorithm(number, self.threshold).check(world.n, world.m)
+        for j, number in enumerate(self.algorithms):
+            world = generate(self.seed, min(self.ns), self.k, default_indicators(self.m_of(j), self.p, self.q), self.layout)
+            algorithm(number, self.threshold, vote=self.vote).check(world.n, world.m)
         return self
+
+
+FIGURE7 = {"algorithms": (1, 2, 3, 4), "ms": (1, 5, 7, 10), "drawn": True, "p": None, "q": 1.0}  # the caption's
+
+
+def indicators_of(setup: Setup, m: int, seed: int) -> list[Indicator]:
+    """The mission's indicators: their p drawn from the literature ranges if the setup says so."""
+    indicators = default_indicators(m, setup.p, setup.q)
+    if not setup.drawn:
+        return indicators
+    out = []
+    for i, ind in enumerate(indicators):
+        low, high = p_range(ind)
+        out.append(msgspec.structs.replace(ind, p=low + (high - low) * draws.uniform(seed, draws.PRIORS, i)))
+    return out
 
 
 class Point(msgspec.Struct, frozen=True):
@@ -63,8 +95,10 @@ class Point(msgspec.Struct, frozen=True):
     high: float
     steps: int  # steps flown with the swarm on course
     step_errors: int  # of those, steps where the majority adopted a wrong waypoint
-    exact_success: float | None  # (1 - exact step error)^(k-1), for homogeneous p and no loss
-    paper_success: float | None
+    exact_success: float | None  # (1 - exact step error)^(k-1), for no loss (drawn p: averaged over draws)
+    paper_success: float | None  # (1 - the paper's step error)^(k-1), at the mean p
+    m: int = 3
+    mean_p: float | None = None
 
 
 class MonteCarloReport(Output, frozen=True, tag="montecarlo"):
@@ -75,36 +109,50 @@ class MonteCarloReport(Output, frozen=True, tag="montecarlo"):
     points: list[Point]
 
 
-Counts = dict[tuple[int, int, float], tuple[int, int, int, int]]  # (alg, n, loss) -> missions, wins, steps, errors
+Counts = dict[tuple[int, int, float], list[float]]  # (alg, n, loss) -> missions, wins, steps, errors, p sum, p count,
+# exact success sum, exact count
 
 
 def _block(setup: Setup, n: int, start: int, stop: int) -> Counts:
-    algs = [algorithm(a, setup.threshold) for a in setup.algorithms]
-    counts: dict[tuple[int, int, float], list[int]] = {}
-    indicators = default_indicators(setup.m, setup.p, setup.q)
+    counts: Counts = {}
+    algs = [(algorithm(number, setup.threshold, vote=setup.vote), setup.m_of(j)) for j, number in enumerate(setup.algorithms)]
     for i in range(start, stop):
         seed = setup.seed + i
-        world = generate(seed, n, setup.k, indicators, setup.layout)
-        for alg in algs:
+        worlds: dict[int, World] = {}  # by m: the algorithms of one m fly one world
+        for alg, m in algs:
+            if m not in worlds:
+                worlds[m] = generate(seed, n, setup.k, indicators_of(setup, m, seed), setup.layout)
+            world = worlds[m]
             for loss in setup.losses:
                 mission = fly(world, alg, seed, Faults(Link(loss=loss)), setup.deadline_ms)
-                row = counts.setdefault((alg.number, n, loss), [0, 0, 0, 0])
+                row = counts.setdefault((alg.number, n, loss), [0.0] * 8)
                 row[0] += 1
                 row[1] += mission.success
                 for s in mission.steps:
                     if s.on_course > n / 2:
                         row[2] += 1
                         row[3] += s.correct <= n / 2
-    return {k: tuple(v) for k, v in counts.items()}
+                if setup.drawn:
+                    row[4] += math.fsum(ind.p for ind in world.indicators)
+                    row[5] += m
+                    if i < EXACT_SAMPLE and loss == 0:
+                        row[6] += _exact_success(setup, alg.number, n, [ind.p for ind in world.indicators])
+                        row[7] += 1
+    return counts
+
+
+def _exact_success(setup: Setup, number: int, n: int, ps: Sequence[float]) -> float:
+    q = 1.0 if setup.q is None else setup.q
+    return (1 - exact_error(number, n, ps, q, threshold=setup.threshold)) ** (setup.k - 1)
 
 
 def run(setup: Setup, jobs: int = 1, on_block: Callable[[int], None] = lambda done: None) -> list[Point]:
     blocks = [(n, s, min(s + BLOCK, setup.iterations)) for n in setup.ns for s in range(0, setup.iterations, BLOCK)]
-    totals: dict[tuple[int, int, float], list[int]] = {}
+    totals: Counts = {}
 
     def add(counts: Counts, done: int) -> None:
         for key, row in counts.items():
-            acc = totals.setdefault(key, [0, 0, 0, 0])
+            acc = totals.setdefault(key, [0.0] * 8)
             for j, x in enumerate(row):
                 acc[j] += x
         on_block(done)
@@ -120,16 +168,22 @@ def run(setup: Setup, jobs: int = 1, on_block: Callable[[int], None] = lambda do
     return [_point(setup, key, totals[key]) for key in sorted(totals)]
 
 
-def _point(setup: Setup, key: tuple[int, int, float], row: Sequence[int]) -> Point:
+def _point(setup: Setup, key: tuple[int, int, float], row: Sequence[float]) -> Point:
     alg, n, loss = key
-    missions, wins, steps, errors = row
+    missions, wins, steps, errors = (int(x) for x in row[:4])
+    m = setup.m_of(setup.algorithms.index(alg))
     low, high = wilson(wins, missions)
-    exact = paper = None
-    if setup.p is not None and loss == 0 and setup.layout == "coherent":
-        q = 1.0 if setup.q is None else setup.q
-        exact = (1 - exact_error(alg, n, [setup.p] * setup.m, q, threshold=setup.threshold)) ** (setup.k - 1)
-        paper = (1 - paper_error(alg, n, setup.m, setup.p)) ** (setup.k - 1)
-    return Point(alg, n, loss, missions, wins, wins / missions, low, high, steps, errors, exact, paper)
+    exact = paper = mean_p = None
+    if loss == 0 and setup.layout == "coherent":
+        if setup.drawn:
+            mean_p = row[4] / row[5]
+            exact = row[6] / row[7] if row[7] else None
+        elif setup.p is not None:
+            mean_p = setup.p
+            exact = _exact_success(setup, alg, n, [setup.p] * m)
+        if mean_p is not None:
+            paper = (1 - paper_error(alg, n, m, mean_p)) ** (setup.k - 1)
+    return Point(alg, n, loss, missions, wins, wins / missions, low, high, steps, errors, exact, paper, m, mean_p)
 
 
 def write(report: MonteCarloReport, out: Path) -> list[Path]:

@@ -1,6 +1,7 @@
-"""The loss study: real process swarms for every (algorithm, loss) cell, paired by seed.
+"""The loss study: real process swarms for every (algorithm, vote policy, loss) cell, paired by seed.
 
-Run r of every cell flies the world of seed base + r, so cells differ only by algorithm and loss.
+Run r of every cell flies the world of seed base + r, so cells differ only by algorithm, vote
+policy and loss.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from geomav.worldgen import World
 
 class RunRow(msgspec.Struct, frozen=True):
     algorithm: int | str
+    vote: str
     loss: float
     seed: int
     run: str
@@ -42,6 +44,7 @@ class RunRow(msgspec.Struct, frozen=True):
 
 class Cell(msgspec.Struct, frozen=True):
     algorithm: int | str
+    vote: str
     loss: float
     runs: int
     success: float
@@ -64,11 +67,11 @@ class SweepReport(Output, frozen=True, tag="sweep"):
     files: list[str]
 
 
-def row_of(result: RunResult, loss: float) -> RunRow:
+def row_of(result: RunResult, vote: str, loss: float) -> RunRow:
     steps = result.steps
     count = len(steps)
     return RunRow(
-        algorithm=result.algorithm, loss=loss, seed=result.seed, run=result.run, success=result.success,
+        algorithm=result.algorithm, vote=vote, loss=loss, seed=result.seed, run=result.run, success=result.success,
         reached=result.reached, agreement=sum(s.agreement for s in steps) / count,
         correct_steps=sum(s.correct > result.n / 2 for s in steps) / count,
         sent_per_step=sum(s.sent for s in steps) / count, delivered_per_step=sum(s.delivered for s in steps) / count,
@@ -79,8 +82,8 @@ def row_of(result: RunResult, loss: float) -> RunRow:
 
 def cells(rows: list[RunRow]) -> list[Cell]:
     out = []
-    for key in sorted({(r.algorithm, r.loss) for r in rows}, key=lambda k: (str(k[0]), k[1])):
-        group = [r for r in rows if (r.algorithm, r.loss) == key and not r.failed]
+    for key in sorted({(r.algorithm, r.vote, r.loss) for r in rows}, key=lambda k: (str(k[0]), k[1], k[2])):
+        group = [r for r in rows if (r.algorithm, r.vote, r.loss) == key and not r.failed]
         if not group:  # every run of the cell failed: the report lists them, the figure has no point
             continue
         wins = sum(r.success for r in group)
@@ -89,7 +92,7 @@ def cells(rows: list[RunRow]) -> list[Cell]:
         alo, ahi = max(0.0, alo), min(1.0, ahi)  # a fraction's interval stays inside [0, 1]
         sent, slo, shi = mean_interval([r.sent_per_step for r in group])
         bytes_, _, _ = mean_interval([r.bytes_per_step for r in group])
-        out.append(Cell(key[0], key[1], len(group), wins / max(1, len(group)), lo, hi, agree, alo, ahi, sent, slo, shi, bytes_))
+        out.append(Cell(*key, len(group), wins / max(1, len(group)), lo, hi, agree, alo, ahi, sent, slo, shi, bytes_))
     return out
 
 
@@ -101,13 +104,14 @@ def sweep(worlds: Callable[[int], World], algorithms: list[Algorithm], losses: l
 
     def one(task: tuple[Algorithm, float, int]) -> RunRow:
         alg, loss, seed = task
-        name = f"sweep-a{alg.label}-l{loss:g}-s{seed}".replace(":", "-")
+        name = f"sweep-a{alg.label}-v{alg.vote}-l{loss:g}-s{seed}".replace(":", "-")
         params = RunParams(name, seed, alg, Faults(Link(loss=loss)), deadline)
         result = run_swarm(worlds(seed), params, out_dir / "runs" / f"{name}.mcap")
         on_done()
         if result.failure is not None:
-            return RunRow(alg.label, loss, seed, name, False, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0.0, failed=result.failure)
-        return row_of(result, loss)
+            return RunRow(alg.label, alg.vote, loss, seed, name, False, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0.0,
+                          failed=result.failure)
+        return row_of(result, alg.vote, loss)
 
     with ThreadPoolExecutor(max_workers=jobs) as pool:
         futures = [pool.submit(one, task) for task in tasks]
