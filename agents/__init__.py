@@ -16,7 +16,7 @@ imported alone without the rest.
 
 import importlib
 
-__version__ = "0.2.0"
+__version__ = "0.3.0"
 
 _API = {
     "geomav.analysis.audit": ("AuditReport", "audit"),

@@ -32,6 +32,7 @@ def run(tmp_path_factory):
     ("golden-v1.mcap", "golden", 6, 61, 1),  # geomav 0.1.0, by its README's command; no provenance
     ("golden-v2.mcap", "golden-v2", 8, 157, 2),  # inliers recorded; its provenance names the machine
     ("golden-v3.mcap", "golden-v3", 8, 157, 3),  # run parameters as RunParams
+    ("golden-v4.mcap", "golden-v4", 8, 93, 4),  # MAVs fly; non-voters, missed quorums, look-alikes, conditions
 ])
 def test_golden_recordings_still_read_and_audit(capsys, name, run, decisions, records, version):
     code, out, _ = cli(capsys, "audit", RECORDINGS / name)
@@ -273,7 +274,7 @@ def test_foreign_records_versions_are_named(tmp_path, capsys):
 
 
 
-@pytest.mark.parametrize("version", [1, 2, 3])
+@pytest.mark.parametrize("version", [1, 2, 3, 4])
 def test_what_if_with_nothing_changed_replays_what_happened(capsys, version):
     # the recording's own link draws (blake2b before version 3) drop again what its run dropped
     code, text, _ = cli(capsys, "whatif", RECORDINGS / f"golden-v{version}.mcap", "--json")
