@@ -150,11 +150,10 @@ def _sense(world: World, seed: int, step: int, areas: Sequence[Vec], views: Sequ
     groups: dict[tuple[int, ...], list[int]] = defaultdict(list)
     for u, view in enumerate(views):
         groups[tuple(queried(view, world.m))].append(u)
-    out: list[tuple[Survey, list[Reply]]] = [None] * len(views)  # type: ignore[list-item]
+    found: dict[int, tuple[Survey, list[Reply]]] = {}
     for indicators, mavs in groups.items():
-        for u, sensed in zip(mavs, sense(world, seed, step, mavs, [areas[u] for u in mavs], indicators)):
-            out[u] = sensed
-    return out
+        found.update(zip(mavs, sense(world, seed, step, mavs, [areas[u] for u in mavs], indicators)))
+    return [found[u] for u in range(len(views))]
 
 
 def fly(world: World, alg: Algorithm, seed: int, faults: Faults = PERFECT, deadline_ms: float = 1000.0,
