@@ -18,8 +18,8 @@ MsgId = tuple[int, int]  # (sender, seq)
 # 3 (geomav 0.2.0): the run metadata holds the run's parameters as geomav.mission.RunParams, and
 # the run drew its link fates and RANSAC triples from geomav.draws (before: blake2b, PCG64).
 # 4 (geomav 0.3.0): MAVs fly and search where they are; Decision.voter, source, lacking,
-# expected_points, expected_votes, area, n_prime, i_prime; messages of schema version 2; LocationFix
-# at every phase.
+# expected_points, expected_votes, area, n_prime, i_prime, abstains, alive; messages of schema version 2;
+# a LocationFix at every phase.
 RECORDS_VERSION = 4
 JSON_SCHEMA_DRAFT = "https://json-schema.org/draft/2020-12/schema"
 
@@ -63,7 +63,8 @@ class Decision(msgspec.Struct, frozen=True):
     waypoint came from ("votes", or "own": its own decision); lacking, the quorums ("points",
     "votes") it missed; expected_points and expected_votes, what the quorums were taken of; area,
     what its search area held (recognition's "true area", "look-alikes" or "nothing"); n_prime and
-    i_prime, algorithm 3's N' and I' as this MAV held them at the step (None: all, or not algorithm 3).
+    i_prime, algorithm 3's N' and I' as this MAV held them at the step (None: all, or not algorithm 3);
+    abstains, the abstains it held; alive, the live members its expectations were taken over.
     """
 
     agent: int
@@ -86,6 +87,8 @@ class Decision(msgspec.Struct, frozen=True):
     area: str | None = None
     n_prime: list[int] | None = None
     i_prime: list[int] | None = None
+    abstains: list[MsgId] = []
+    alive: list[int] | None = None
 
 
 class Lifecycle(msgspec.Struct, frozen=True):

@@ -60,7 +60,7 @@ def test_an_off_course_mav_senses_the_look_alikes_of_the_area_it_is_in():
     circle = lookalike_circle(world, 2, wrong)
     sensed = sense(world, 5, 2, range(6), [wrong] * 6, [0, 1, 2])
     for survey, replies in sensed:
-        assert survey.found == LOOKALIKES
+        assert survey.kind == LOOKALIKES
         assert abs(math.dist(survey.place, circle.centre) - circle.radius) < 1e-6
         assert math.dist(survey.place, wrong) < 2 * 200.0  # in the area's cell
         assert len(replies) == 3 and all(math.dist(r.point, survey.place) < 8 * world.sigma for r in replies)
@@ -73,9 +73,9 @@ def test_an_off_course_mav_senses_the_look_alikes_of_the_area_it_is_in():
     honest = msgspec.structs.replace(world, indicators=default_indicators(3, p=0.0, q=1.0))
     assert all(not replies for _, replies in sense(honest, 5, 2, range(6), [wrong] * 6, [0, 1, 2]))
     empty = msgspec.structs.replace(world, lookalikes=0.0)
-    assert all(s.found == NOTHING and s.place == wrong and not r for s, r in sense(empty, 5, 2, range(6), [wrong] * 6, [0]))
+    assert all(s.kind == NOTHING and s.place == wrong and not r for s, r in sense(empty, 5, 2, range(6), [wrong] * 6, [0]))
     # in the true area, a MAV finds its own place
-    assert [s.found for s, _ in sense(world, 5, 2, range(6), [true_area] * 6, [0])] == [TRUE_AREA] * 6
+    assert [s.kind for s, _ in sense(world, 5, 2, range(6), [true_area] * 6, [0])] == [TRUE_AREA] * 6
 
 
 def _track(history, agent):
@@ -193,13 +193,18 @@ def test_algorithm_3_updates_n_prime_and_i_prime_from_what_it_observed():
     points = [_point(u, i, on[u], clues.origin) for u in range(4) for i in (0, 1)]
     points += [_point(4, 0, off, clues.origin), _point(4, 1, off, clues.origin), _point(0, 2, on[0], clues.origin)]
     alg = Algorithm(3, adapt=0.5)
-    nxt = adapted(alg, points, circle, clues, 6, 3)
+    nxt = adapted(alg, alg, points, circle, clues, 6, 3)
     assert nxt.members == (0, 1, 2, 3, 5) and nxt.indicators == (0, 1)
     # at the waypoint after, the excluded sat out and gave no evidence: they are back
-    after = adapted(nxt, [p for p in points if p.sender != 4 and p.indicator != 2], circle, clues, 6, 3)
+    after = adapted(nxt, alg, [p for p in points if p.sender != 4 and p.indicator != 2], circle, clues, 6, 3)
     assert after.members is None and after.indicators is None
     # nothing adopted, no evidence: the sets stay; without adapt, nothing changes
-    assert adapted(nxt, points, None, clues, 6, 3) == nxt and adapted(Algorithm(3), points, circle, clues, 6, 3) == Algorithm(3)
+    assert adapted(nxt, alg, points, None, clues, 6, 3) == nxt
+    assert adapted(Algorithm(3), Algorithm(3), points, circle, clues, 6, 3) == Algorithm(3)
+    # the run's own N' and I' bound the update
+    start = Algorithm(3, adapt=0.5, members=(0, 1, 2, 4), indicators=(0, 2))
+    bounded = adapted(start, start, points, circle, clues, 6, 3)
+    assert bounded.members == (0, 1, 2) and bounded.indicators == (0,)
 
 
 def test_reply_probabilities_follow_each_waypoints_conditions():

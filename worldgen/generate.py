@@ -29,7 +29,7 @@ CONDITIONS: dict[str, dict[str, float]] = {
     "heat": {"thermal infrared": 0.2},  # midday heat washes out thermal contrast
     "fog": {"visual recognition": 0.3, "lidar scan matching": 0.5},
 }
-WEATHER = "changing"  # a seeded condition per waypoint
+CHANGING = "changing"  # a seeded condition per waypoint
 DEFAULT_ORIGIN = (43.6045, 1.4440)  # an open field's worth of Toulouse; any origin will do
 SCATTERED_DECOYS = 3
 MAX_TRIES = 2000
@@ -80,13 +80,13 @@ def conditions_of(spec: str, steps: int, rng: np.random.Generator) -> list[str]:
     the time), or a comma-separated list of CONDITIONS, repeated over the steps."""
     if spec == "steady":
         return ["calm"] * steps
-    if spec == WEATHER:
+    if spec == CHANGING:
         others = [c for c in CONDITIONS if c != "calm"]
         return ["calm" if rng.random() < 0.5 else others[int(rng.integers(len(others)))] for _ in range(steps)]
     names = [c.strip() for c in spec.split(",") if c.strip()]
     unknown = [c for c in names if c not in CONDITIONS]
     if not names or unknown:
-        raise WorldError(f"unknown conditions {', '.join(unknown) or spec!r} (choose steady, {WEATHER}, or a list of "
+        raise WorldError(f"unknown conditions {', '.join(unknown) or spec!r} (choose steady, {CHANGING}, or a list of "
                          f"{', '.join(CONDITIONS)})")
     return [names[i % len(names)] for i in range(steps)]
 

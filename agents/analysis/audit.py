@@ -25,8 +25,9 @@ from geomav.analysis.history import History
 from geomav.bus.messages import Estimate, Message, RefPoint, Vote
 from geomav.bus.records import Decision as DecisionRecord
 from geomav.bus.records import MsgId
-from geomav.core.algorithms import Decision
-from geomav.core.protocol import POINTS, VOTES, decision_of, quorate, settle
+from geomav.core.algorithms import Algorithm, Decision, points_per_mav
+from geomav.core.protocol import POINTS, VOTES, Settled, announced_by, decision_of, expectations, quorate, settle
+from geomav.core.subsets import adapted
 from geomav.output import Output
 from geomav.worldgen import Clues, Vec
 from geomav.worldgen.frame import to_local
@@ -100,15 +101,38 @@ def _own(d: DecisionRecord, decision: Decision | None, clues: Clues) -> list[tup
     return out
 
 
+def _flown(d: DecisionRecord, view: Algorithm, mine: dict[MsgId, Message], own: list[Message],
+           m: int) -> list[tuple[str, object, object]]:
+    """(field, recorded, recomputed) for what a decision of records version 4 was taken with and that
+    differs: its N' and I', whether it voted (its share's flag, its vote), what its quorums expected."""
+    out: list[tuple[str, object, object]] = []
+    subsets = [None if x is None else list(x) for x in (view.members, view.indicators)]
+    if [d.n_prime, d.i_prime] != subsets:
+        out.append(("N' and I'", [d.n_prime, d.i_prime], subsets))
+    flags = {msg.voter for msg in own if not isinstance(msg, Vote)}
+    voted = any(isinstance(msg, Vote) for msg in own)
+    if flags != {d.voter} or voted != d.voter:
+        out.append(("voter", d.voter, {"share says": sorted(flags), "voted": voted}))
+    shares = [mine[tuple(ref)] for ref in d.points + d.abstains]
+    points, voters = expectations(announced_by(shares), d.alive or [], points_per_mav(view, m))
+    if [points, len(voters)] != [d.expected_points, d.expected_votes]:
+        out.append(("expected points and votes", [d.expected_points, d.expected_votes], [points, len(voters)]))
+    return out
+
+
 def audit(history: History) -> AuditReport:
-    clues, sampler, alg = history.world.clues(), history.sampler, history.params.algorithm
+    world, clues, sampler, alg = history.world, history.world.clues(), history.sampler, history.params.algorithm
     held = holdings(history)
+    sent_by: dict[tuple[int, int], list[Message]] = defaultdict(list)
+    for _, s in history.sent:
+        sent_by[(s.agent, s.message.step)].append(s.message)
     findings: list[Finding] = []
     decided: dict[tuple[int, tuple[MsgId, ...]], Decision | None] = {}
+    views: dict[int, Algorithm] = {}  # each agent's N' and I' as they adapt
     reproduced = 0
-    for _, d in history.decisions:
-        mine = held.get(d.agent, {})
-        missing = [ref for ref in d.points + d.votes if tuple(ref) not in mine]
+    for d in sorted((d for _, d in history.decisions), key=lambda d: (d.agent, d.step)):
+        mine, view = held.get(d.agent, {}), views.get(d.agent, alg)
+        missing = [ref for ref in d.points + d.votes + d.abstains if tuple(ref) not in mine]
         if missing:
             findings.append(Finding(d.agent, d.step, "messages used but not in the recording", None, missing[:5]))
             continue
@@ -123,18 +147,28 @@ def audit(history: History) -> AuditReport:
         decision = decided[key]
         lacked_points = decision is not None and not quorate(decision.support, d.expected_points or 0, alg.quorum)
         differences = _own(d, None if lacked_points else decision, clues)
+        if history.records_version >= 4:
+            differences += _flown(d, view, mine, sent_by[(d.agent, d.step)], world.m)
         settled = settle(None if lacked_points else decision, votes, clues, alg, d.expected_votes or 0)
-        adoption = settled.adoption
-        recorded_adopted = None if d.adopted is None else to_local(clues.origin, tuple(d.adopted))
-        if _apart(recorded_adopted, adoption.waypoint):
-            differences.append(("adopted waypoint", recorded_adopted, adoption.waypoint))
-        if adoption.support != d.adopted_support:
-            differences.append(("adopted support", d.adopted_support, adoption.support))
-        if settled.source != d.source:
-            differences.append(("adopted from", d.source, settled.source))
-        lacking = [name for name, lacked in ((POINTS, lacked_points), (VOTES, settled.lacked_votes)) if lacked]
-        if lacking != d.lacking:
-            differences.append(("quorums missed", d.lacking, lacking))
+        differences += _adopted(d, settled, lacked_points, clues)
+        views[d.agent] = adapted(view, alg, points, settled.circle, clues, world.n, world.m)
         findings += [Finding(d.agent, d.step, what, was, now) for what, was, now in differences]
         reproduced += not differences
     return AuditReport(len(history.decisions), reproduced, findings, not findings)
+
+
+def _adopted(d: DecisionRecord, settled: Settled, lacked_points: bool, clues: Clues) -> list[tuple[str, object, object]]:
+    """(field, recorded, recomputed) for each part of the adoption that differs."""
+    out: list[tuple[str, object, object]] = []
+    adoption = settled.adoption
+    recorded_adopted = None if d.adopted is None else to_local(clues.origin, tuple(d.adopted))
+    if _apart(recorded_adopted, adoption.waypoint):
+        out.append(("adopted waypoint", recorded_adopted, adoption.waypoint))
+    if adoption.support != d.adopted_support:
+        out.append(("adopted support", d.adopted_support, adoption.support))
+    if settled.source != d.source:
+        out.append(("adopted from", d.source, settled.source))
+    lacking = [name for name, lacked in ((POINTS, lacked_points), (VOTES, settled.lacked_votes)) if lacked]
+    if lacking != d.lacking:
+        out.append(("quorums missed", d.lacking, lacking))
+    return out

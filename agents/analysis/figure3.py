@@ -7,8 +7,10 @@ and S has 6 in (a) ("majority rule (six MAVs)": S) but 3 in (b) ("majority rule 
 
 points (geomav's rule, what the emulation decides by): every point counts for every circle it
 lies on, so the crossing points support both: (a) 8 against 5, S; (b) 5 against 5, a tie, which
-the tighter fit breaks. Nothing in the points tells a crossing MAV to side with S'; the paper states
-that it does. So (b) follows from the paper's rules only with that statement added.
+geomav's tie rules break (these exact points fit both circles equally well, so the smaller centre
+wins: S; under GPS noise, the tighter fit, a coin). Nothing in the points tells a crossing MAV to
+side with S'; the paper states that it does. So (b) follows from the paper's rules only with that
+statement added.
 
 paper: each MAV counts once, for the circle it determined, the crossing MAVs for S' as the paper
 says. It needs to know which circle is wrong, which no MAV knows, so it is a reading of the figure,
@@ -22,6 +24,7 @@ import math
 import msgspec
 
 from geomav.core.algorithms import decide
+from geomav.core.geometry import inlier_tolerance
 from geomav.output import Output
 from geomav.worldgen import Circle, Vec
 
@@ -74,9 +77,12 @@ def panel(name: str, n: int, faulty: int, reading: str) -> Panel:
         for_s = len(reliable) - 2  # the two at the crossings side with S'
         for_s_prime = faulty + 2
         return Panel(name, n, faulty, for_s, for_s_prime, "S" if for_s > for_s_prime else "S'", for_s == for_s_prime)
-    decision = decide(reliable + wrong_points, V, SIGMA)
+    points = reliable + wrong_points
+    decision = decide(points, V, SIGMA)
     on_s = math.dist(decision.circle.centre, S.centre) < math.dist(decision.circle.centre, wrong.centre)
-    return Panel(name, n, faulty, len(reliable), faulty + 2, "S" if on_s else "S'", decision.tied)
+    tol = inlier_tolerance(SIGMA)
+    for_s, for_s_prime = (sum(abs(math.dist(p, c.centre) - c.radius) <= tol for p in points) for c in (S, wrong))
+    return Panel(name, n, faulty, for_s, for_s_prime, "S" if on_s else "S'", decision.tied)
 
 
 def figure3(reading: str = "points") -> Figure3:

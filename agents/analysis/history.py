@@ -11,7 +11,9 @@ from geomav.bus import recording
 from geomav.bus.links import Blake2bLinkModel, Faults, LinkModel
 from geomav.bus.messages import SCHEMA_VERSION, readable
 from geomav.bus.records import Decision, Lifecycle, LocationFix, Received, Sent
+from geomav.core.algorithms import Algorithm
 from geomav.core.geometry import Sampler, counter_triples, pcg64_triples
+from geomav.core.rounds import Schedule, schedule
 from geomav.mission import RunParams, recorded
 from geomav.worldgen import Vec, World, WorldError
 from geomav.worldgen.frame import to_local
@@ -57,9 +59,28 @@ class History(msgspec.Struct):
                 for agent, fixes in self.fixes.items() if fixes}
 
     def reached(self) -> set[int]:
-        """The agents whose final position is the destination."""
+        """The agents whose final position is the destination. Before records version 4, MAVs did not
+        fly and a MAV that once adopted a wrong waypoint was lost: the agents right at every step."""
         last = len(self.world.steps)
+        if self.records_version < 4:
+            correct = self.correct()
+            return set(range(self.world.n)).intersection(*(correct.get(i, set()) for i in range(1, last + 1)))
         return {agent for agent, at in self.final().items() if self.world.is_waypoint(last, at)}
+
+    def schedule(self, deadline_s: float) -> Schedule:
+        """The run's schedule with another round deadline (before records version 4: no flights)."""
+        p = self.params
+        flights = schedule(self.world.clues(), deadline_s, p.speed, p.time_scale)
+        if self.records_version >= 4:
+            return flights
+        return msgspec.structs.replace(flights, flights_s=tuple(0.0 for _ in flights.flights_s), home_s=0.0)
+
+    def views(self) -> dict[tuple[int, int], Algorithm]:
+        """(agent, step) -> the algorithm as that agent held it: its recorded N' and I'."""
+        alg = self.params.algorithm
+        return {(d.agent, d.step): msgspec.structs.replace(
+            alg, members=None if d.n_prime is None else tuple(d.n_prime),
+            indicators=None if d.i_prime is None else tuple(d.i_prime)) for _, d in self.decisions}
 
     def correct(self) -> dict[int, set[int]]:
         """Per step, the agents whose adopted waypoint is the true one."""
@@ -96,5 +117,6 @@ def load(path: str | Path) -> History:
     unreadable = sorted(v for v in versions if not readable(v))
     if unreadable:
         raise recording.RecordingError(
-            f"{path} holds messages of schema version(s) {unreadable}; this geomav reads versions 1 to {SCHEMA_VERSION}")
+            f"{path} holds messages of schema version(s) {unreadable}; "
+            f"this geomav reads versions 1 to {SCHEMA_VERSION}")
     return out

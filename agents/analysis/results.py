@@ -123,7 +123,8 @@ def summarize(history: History, wall_s: float | None = None) -> RunResult:
             step=i, true_lat=lat, true_lon=lon, correct=len(correct.get(i, ())),
             agreement=decided / len(chosen) if chosen else 0.0, choices=choices, tied=tied[i],
             deadlines=deadlines[i], voters=voters[i],
-            on_course=None if None in searched[i] else searched[i].count(TRUE_AREA), sent=sent[i], received=sum(f[i] for f in fates.values()),
+            on_course=None if None in searched[i] else searched[i].count(TRUE_AREA),
+            sent=sent[i], received=sum(f[i] for f in fates.values()),
             delivered=fates["delivered"][i], dropped=fates["dropped"][i], late=fates["late"][i],
             duplicates=fates["duplicate"][i], ignored=fates["ignored"][i] + fates["malformed"][i], bytes_sent=bytes_sent[i],
         ))

@@ -123,7 +123,7 @@ def add_algorithm(p: argparse.ArgumentParser, default: int | None = 2) -> None:
     p.add_argument("--quorum", type=fraction, default=None, metavar="F",
                    help="a decision needs more than F of the expected points or votes (default: off)")
     p.add_argument("--adapt", type=float, default=None, metavar="F",
-                   help="algorithm 3: update N' and I' at every waypoint, keeping indicators that replied to F of the MAVs")
+                   help="algorithm 3: update N' and I' at every waypoint (indicators must reply to F of the MAVs)")
 
 
 def add_faults(p: argparse.ArgumentParser) -> None:

@@ -67,7 +67,7 @@ def _figure3(args: argparse.Namespace) -> int:
         return 0
     unit = "points" if args.reading == "points" else "MAVs"
     for p in result.panels:
-        tie = " (a tie, broken by the tighter fit)" if p.tied else ""
+        tie = " (a tie, broken by the tie rules)" if p.tied else ""
         print(f"Figure 3 ({p.panel}), n={p.n}, {p.faulty} faulty: {p.for_s} {unit} for S, {p.for_s_prime} for S': "
               f"{p.outcome}{tie}")
     return 0

@@ -20,7 +20,8 @@ def add(sub: argparse._SubParsersAction) -> None:
                        description="Fly thousands of missions in one process (the agents' own decision code) "
                                    "and redraw the paper's Figure 7.")
     p.add_argument("--figure", type=int, choices=(7,), default=None,
-                   help="the paper's Figure 7: algorithms 1-4 with m = 1, 5, 7, 10, p drawn from literature ranges")
+                   help="the paper's Figure 7: algorithms 1-4 with m = 1, 5, 7, 10, p drawn from literature ranges, "
+                        "q = 1 (sets --algorithms, --m, --p and --q)")
     p.add_argument("--algorithms", type=ids, default=(1, 2, 3, 4))
     p.add_argument("--n", type=ids, default=tuple(range(10, 100, 10)), help="comma-separated swarm sizes")
     p.add_argument("--iterations", type=int, default=1000)
@@ -57,7 +58,8 @@ def run(args: argparse.Namespace) -> int:
     blocks = len(args.n) * -(-args.iterations // BLOCK)
     started = time.monotonic()
     with progress(hidden=args.json) as bar:
-        task = bar.add_task(f"{len(setup.algorithms) * len(args.n) * len(args.loss) * args.iterations} missions", total=blocks)
+        total = len(setup.algorithms) * len(args.n) * len(args.loss) * args.iterations
+        task = bar.add_task(f"{total} missions", total=blocks)
         points = fly_all(setup, args.jobs, lambda done: bar.update(task, completed=done))
     report = MonteCarloReport(setup, time.monotonic() - started, points)
     what = "p drawn per mission from literature ranges" if setup.drawn else f"m={args.m}, p={args.p}"

@@ -12,22 +12,13 @@ from __future__ import annotations
 
 import math
 
-import msgspec
-
 from geomav.worldgen import Clues, Vec
 
-SEARCH_RADIUS_M = 150.0  # a search area holds its circle (radius 60 to 120 m) about its centre
+# The scale of a search area: the true one holds its circle (radius 60 to 120 m) within it; a wrong
+# one's look-alikes may lie further (anywhere in its 200 m cell). It sizes the flight window only.
+SEARCH_RADIUS_M = 150.0
 SPEED_M_S = 10.0
 TIME_SCALE = 1000.0  # mission seconds per wall second, for the flights (the rounds run in wall time)
-
-WAYPOINT, SEARCH_AREA, PLACE = "waypoint", "search area", "place"
-
-
-class Fix(msgspec.Struct, frozen=True):
-    """A phase of a step and where the MAV is when it reaches it."""
-
-    phase: str
-    at: Vec
 
 
 def start_of(here: Vec, adopted: Vec | None) -> Vec:
@@ -41,10 +32,9 @@ def search_area(start: Vec, clues: Clues, step: int) -> Vec:
     return (start[0] + reach * d[0], start[1] + reach * d[1])
 
 
-def outbound(here: Vec, adopted: Vec | None, area: Vec, place: Vec) -> list[Fix]:
-    """The step's legs from where the MAV is: to the adopted waypoint (if any), the area, its place."""
-    legs = [] if adopted is None else [Fix(WAYPOINT, adopted)]
-    return legs + [Fix(SEARCH_AREA, area), Fix(PLACE, place)]
+def outbound(adopted: Vec | None, area: Vec, place: Vec) -> list[Vec]:
+    """Where the step's legs end: the adopted waypoint (if any), the search area, the MAV's place."""
+    return ([] if adopted is None else [adopted]) + [area, place]
 
 
 def flight_s(clues: Clues, step: int, speed: float, time_scale: float) -> float:
@@ -59,12 +49,13 @@ def home_s(speed: float, time_scale: float) -> float:
     return 2 * SEARCH_RADIUS_M / speed / time_scale
 
 
-def timed(here: Vec, legs: list[Fix], window_s: float) -> list[tuple[float, Fix]]:
-    """When (wall seconds into the window) the MAV reaches each fix, the window shared by leg length."""
+def timed(here: Vec, legs: list[Vec], window_s: float) -> list[tuple[float, Vec]]:
+    """When (wall seconds into the window) the MAV reaches the end of each leg, the window shared
+    out by leg length."""
     lengths, at = [], here
     for leg in legs:
-        lengths.append(math.dist(at, leg.at))
-        at = leg.at
+        lengths.append(math.dist(at, leg))
+        at = leg
     total = math.fsum(lengths)
     out, elapsed = [], 0.0
     for leg, length in zip(legs, lengths):

@@ -8,6 +8,7 @@ from __future__ import annotations
 from collections import defaultdict
 
 from geomav.bus.messages import Abstain, Message, RefPoint, Vote
+from geomav.core.protocol import announced_by
 
 DELIVERED = "delivered"
 LATE = "late"
@@ -63,31 +64,22 @@ class Inbox:
     def share_complete(self, members: frozenset[int]) -> bool:
         return all(self.has_shared(s) for s in members)
 
-    def _announced(self, sender: int) -> tuple[int, bool] | None:
-        """(points, votes) that sender's share of this step announced; None if none of it arrived."""
-        if sender in self._abstains[self.step]:
-            return 0, self._abstains[self.step][sender].voter
-        points = self._points[self.step].get(sender)
-        if not points:
-            return None
-        first = next(iter(points.values()))
-        return first.count, first.voter
+    def announced(self) -> dict[int, tuple[int, bool]]:
+        """What each sender's share of this step announced so far (see protocol.announced_by)."""
+        return announced_by([*self._abstains[self.step].values(),
+                             *(next(iter(points.values())) for points in self._points[self.step].values() if points)])
 
-    def expected_voters(self, members: frozenset[int]) -> frozenset[int]:
-        """The members whose vote may come: those whose share said they vote, or is not in."""
-        return frozenset(s for s in members if (self._announced(s) or (0, True))[1])
-
-    def expected_points(self, members: frozenset[int], per_mav: int) -> int:
-        """The points the members share this step: as announced, per_mav for a share not in."""
-        return sum((self._announced(s) or (per_mav, True))[0] for s in members)
-
-    def votes_complete(self, members: frozenset[int]) -> bool:
-        return self.expected_voters(members) <= self._votes[self.step].keys()
+    def votes_complete(self, voters: frozenset[int]) -> bool:
+        return voters <= self._votes[self.step].keys()
 
     def points(self) -> list[RefPoint]:
         """The current step's points, by sender then index; ends the share round."""
         self.voting = True
         return [p for s in sorted(self._points[self.step]) for _, p in sorted(self._points[self.step][s].items())]
+
+    def abstains(self) -> list[Abstain]:
+        """The current step's abstains, by sender."""
+        return [a for _, a in sorted(self._abstains[self.step].items())]
 
     def votes(self) -> dict[int, Vote]:
         return dict(sorted(self._votes[self.step].items()))

@@ -14,7 +14,7 @@ messages, exactly as a receiver sees them.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 
 import msgspec
 
@@ -44,6 +44,26 @@ def share_fields(shared: Share, origin: tuple[float, float], voter: bool) -> lis
 def decision_of(points: Sequence[RefPoint], step: int, clues: Clues, sampler: Sampler = counter_triples) -> Decision | None:
     """A MAV's own decision from the points it holds, ordered by (sender, index)."""
     return decide([to_local(clues.origin, (p.lat, p.lon)) for p in points], clues.v[step], clues.sigma, sampler)
+
+
+def announced_by(shares: Iterable[RefPoint | Abstain]) -> dict[int, tuple[int, bool]]:
+    """What each sender's share of a step announced: (points, whether it votes)."""
+    out: dict[int, tuple[int, bool]] = {}
+    for m in shares:
+        out.setdefault(m.sender, (0 if isinstance(m, Abstain) else m.count, m.voter))
+    return out
+
+
+def expectations(announced: Mapping[int, tuple[int, bool]], members: Iterable[int], per_mav: int) -> tuple[int, frozenset[int]]:
+    """The points a MAV expects this step, and the members whose vote it expects: each member's share
+    as announced, or per_mav points and a vote where none of it arrived."""
+    points, voters = 0, set()
+    for s in members:
+        count, votes = announced.get(s, (per_mav, True))
+        points += count
+        if votes:
+            voters.add(s)
+    return points, frozenset(voters)
 
 
 def quorate(support: int, expected: int, quorum: float | None) -> bool:

@@ -3,10 +3,10 @@
 A MAV searches where it is. Flying reach_i along d_i from where the previous step left it, it reaches
 a search area. Within the world's tolerance of the true one (it started from p_(i-1)), it finds its
 own place there and queries its indicators: each replies with probability q_i (as the conditions at
-the waypoint have it), with the place, or,
-with probability p_i, one of the place's decoys. Anywhere else it is in a wrong area, which holds,
-with the world's `lookalikes` probability, look-alikes of the step's places: one circle of them, so
-the wrong points of MAVs searching there agree with each other. There a MAV flies to the look-alike
+the waypoint have it), with the place, or, with probability p_i, one of the place's decoys.
+Anywhere else it is in a wrong area, which holds, with the world's `lookalikes` probability,
+look-alikes of the step's places: one circle of them, so the wrong points of MAVs searching there
+agree with each other. There a MAV flies to the look-alike
 of its place, and an indicator that replies mistakes it for the place with probability p_i (else it
 rightly says "not here"). Where a wrong area holds nothing, a MAV finds nothing. Wrong areas are not
 in the world file: a look-alike circle is a seeded function of the world's seed, the step and the
@@ -50,7 +50,7 @@ class Survey(msgspec.Struct, frozen=True):
     flies to and queries from, and which kind of area it was."""
 
     place: Vec
-    found: str
+    kind: str  # TRUE_AREA, LOOKALIKES or NOTHING
 
 
 def uniforms(seed: int, step: int, mavs: Sequence[int], indicators: Sequence[int]) -> np.ndarray:
@@ -106,16 +106,16 @@ def sense(world: World, seed: int, step: int, mavs: Sequence[int], areas: Sequen
     dx, dy = radius * cos, radius * sin
     places = world.steps[step - 1].places
     out = []
-    for a, (mav, found) in enumerate(zip(mavs, surveys)):
+    for a, (mav, surveyed) in enumerate(zip(mavs, surveys)):
         replies = []
         for b, ind in enumerate(indicators):
-            if not heard[a, b] or found.found == NOTHING or (found.found == LOOKALIKES and not wrong[a, b]):
+            if not heard[a, b] or surveyed.kind == NOTHING or (surveyed.kind == LOOKALIKES and not wrong[a, b]):
                 continue
-            if found.found == LOOKALIKES:
-                truth = found.place
+            if surveyed.kind == LOOKALIKES:
+                truth = surveyed.place
             else:
                 place = places[mav]
                 truth = place.decoys[int(u[a, b, _PICK] * len(place.decoys))] if wrong[a, b] else place.position
             replies.append(Reply(ind, (truth[0] + float(dx[a, b]), truth[1] + float(dy[a, b]))))
-        out.append((found, replies))
+        out.append((surveyed, replies))
     return out

@@ -19,7 +19,8 @@ from geomav.worldgen import Clues
 
 
 class Schedule(msgspec.Struct, frozen=True):
-    """Seconds since the mission started: flights_s[i-1] is step i's flight window, home_s the last leg."""
+    """Wall seconds: a round's deadline, step i's flight window (flights_s[i-1]) and the last leg's;
+    the methods give times since the mission started."""
 
     deadline_s: float
     flights_s: tuple[float, ...]

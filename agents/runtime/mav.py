@@ -42,9 +42,9 @@ from geomav.bus.records import Decision as DecisionRecord
 from geomav.bus.topology import session_config
 from geomav.bus.zenoh_bus import MEMBERSHIP, Arrival, ZenohBus
 from geomav.core.algorithms import points_per_mav, queried, share, voter
-from geomav.core.flight import WAYPOINT, Fix, outbound, search_area, start_of, timed
+from geomav.core.flight import outbound, search_area, start_of, timed
 from geomav.core.inbox import IGNORED, LATE, Inbox
-from geomav.core.protocol import POINTS, VOTES, estimate_of, own_decision, settle, share_fields
+from geomav.core.protocol import POINTS, VOTES, estimate_of, expectations, own_decision, settle, share_fields
 from geomav.core.recognition import sense
 from geomav.core.subsets import adapted
 from geomav.errors import EXIT_INTERRUPTED, EXIT_STARTUP
@@ -170,12 +170,12 @@ class Mav:
         fix = LocationFix(Time.of(now), f"mav{self.me}", lat, lon, 0.0, [sigma2, 0, 0, 0, sigma2, 0, 0, 0, 0], 2)
         self.recorder.write(fix_topic(self.me), fix, now)
 
-    def _fly(self, legs: list[Fix], window_s: float) -> None:
-        """Fly the legs in the window (handling arrivals meanwhile), a LocationFix at each."""
+    def _fly(self, legs: list[Vec], window_s: float) -> None:
+        """Fly the legs in the window (handling arrivals meanwhile), a LocationFix at the end of each."""
         setoff = time.monotonic()
-        for at_s, leg in timed(self.position, legs, window_s):
+        for at_s, end in timed(self.position, legs, window_s):
             self._wait(lambda: False, setoff + at_s)
-            self.position = leg.at
+            self.position = end
             self._fix()
 
     # -- the mission --------------------------------------------------------------------------
@@ -194,41 +194,42 @@ class Mav:
     def step(self, step: int) -> None:
         alg, clues, sched = self.alg, self.clues, self.schedule
         area = search_area(start_of(self.position, self.adopted), clues, step)
-        found, replies = sense(self.world, self.params.seed, step, [self.me], [area], queried(alg, self.world.m))[0]
-        self.places[step] = found.place
+        surveyed, replies = sense(self.world, self.params.seed, step, [self.me], [area], queried(alg, self.world.m))[0]
+        self.places[step] = surveyed.place
         for arrival in self.early.pop(step, []):
             self._arrive(arrival)
-        self._fly(outbound(self.position, self.adopted, area, found.place), sched.flights_s[step - 1])
+        self._fly(outbound(self.adopted, area, surveyed.place), sched.flights_s[step - 1])
         shared = share(alg, self.me, replies, clues.sigma)
         votes_too = voter(alg, self.me, bool(shared.points))
         for make, body in share_fields(shared, clues.origin, votes_too):
             self._publish(make, step, **body)
         share_end = self._wait(lambda: self.inbox.share_complete(self.bus.alive), self._deadline(sched.share_end(step)))
         points = self.inbox.points()
-        members = frozenset(self.bus.alive)
-        expected_points = self.inbox.expected_points(members, points_per_mav(alg, self.world.m))
+        alive = sorted(self.bus.alive)
+        expected_points, voters = expectations(self.inbox.announced(), alive, points_per_mav(alg, self.world.m))
         decision, lacked_points = own_decision(points, step, clues, alg, expected_points)
         estimate = estimate_of(decision, clues.origin)
         vote_end = "none"
         if alg.vote != "none":
             if votes_too:
                 self._publish(Vote, step, estimate=estimate)
-            vote_end = self._wait(lambda: self.inbox.votes_complete(self.bus.alive), self._deadline(sched.vote_end(step)))
+            vote_end = self._wait(lambda: self.inbox.votes_complete(voters & self.bus.alive),
+                                  self._deadline(sched.vote_end(step)))
         votes = self.inbox.votes()
-        expected_votes = len(self.inbox.expected_voters(members))
-        settled = settle(decision, votes, clues, alg, expected_votes)
+        settled = settle(decision, votes, clues, alg, len(voters))
         self.adopted = settled.adoption.waypoint
-        self.alg = adapted(alg, points, settled.circle, clues, self.world.n, self.world.m)
+        self.alg = adapted(alg, self.params.algorithm, points, settled.circle, clues, self.world.n, self.world.m)
         self.recorder.write(TOPIC_DECISION, DecisionRecord(
             agent=self.me, step=step, points=[(p.sender, p.seq) for p in points],
             estimate=estimate, tied=decision is not None and decision.tied,
             votes=[(v.sender, v.seq) for v in votes.values()],
             adopted=None if self.adopted is None else to_geo(clues.origin, self.adopted),
-            adopted_support=settled.adoption.support, members=len(members), share_end=share_end, vote_end=vote_end,
+            adopted_support=settled.adoption.support, members=len(alive), share_end=share_end, vote_end=vote_end,
             inliers=[] if decision is None else [(points[i].sender, points[i].seq) for i in decision.inliers],
             voter=votes_too, source=settled.source,
             lacking=[name for name, lacked in ((POINTS, lacked_points), (VOTES, settled.lacked_votes)) if lacked],
-            expected_points=expected_points, expected_votes=expected_votes, area=found.found,
+            expected_points=expected_points, expected_votes=len(voters), area=surveyed.kind,
+            abstains=[(a.sender, a.seq) for a in self.inbox.abstains()], alive=alive,
             n_prime=None if alg.members is None else list(alg.members),
             i_prime=None if alg.indicators is None else list(alg.indicators),
         ), time.time_ns())
@@ -240,7 +241,7 @@ class Mav:
         """Fly to the last adopted waypoint, then stay (bounded) until every live member is done, so
         nobody leaves while others still relay."""
         if self.adopted is not None:
-            self._fly([Fix(WAYPOINT, self.adopted)], self.schedule.home_s)
+            self._fly([self.adopted], self.schedule.home_s)
         self.bus.declare_done()
         self._wait(lambda: self.bus.done >= self.bus.alive, self._deadline(self.schedule.closing_end()))
         for _, _, arrival, msg, delay_ms in sorted(self.pending):  # still in flight: too late for anything

@@ -16,11 +16,11 @@ from collections.abc import Sequence
 import msgspec
 
 from geomav.bus.links import PERFECT, Faults, LinkModel
-from geomav.bus.messages import Abstain, BusMessage, RefPoint, Vote
+from geomav.bus.messages import BusMessage, RefPoint, Vote
 from geomav.core.algorithms import Algorithm, Decision, points_per_mav, queried, share, voter
 from geomav.core.flight import SPEED_M_S, TIME_SCALE, search_area, start_of
 from geomav.core.geometry import Sampler, counter_triples
-from geomav.core.protocol import Settled, estimate_of, own_decision, settle, share_fields
+from geomav.core.protocol import Settled, announced_by, estimate_of, expectations, own_decision, settle, share_fields
 from geomav.core.recognition import TRUE_AREA, Reply, Survey, sense
 from geomav.core.rounds import Schedule, schedule
 from geomav.core.subsets import adapted
@@ -94,16 +94,6 @@ class Rounds(msgspec.Struct, frozen=True):
     delivered: int
 
 
-def _announced(shares: Sequence[BusMessage], held: tuple[int, ...], n: int, per_mav: int) -> tuple[int, int]:
-    """(points, votes) a receiver holding held expects: as announced, or per_mav points and a vote
-    for each sender none of whose share it holds."""
-    heard: dict[int, RefPoint | Abstain] = {}
-    for i in held:
-        heard.setdefault(shares[i].sender, shares[i])
-    points = sum(0 if isinstance(m, Abstain) else m.count for m in heard.values()) + per_mav * (n - len(heard))
-    return points, sum(m.voter for m in heard.values()) + n - len(heard)
-
-
 def play_rounds(clues: Clues, views: Sequence[Algorithm], m: int, step: int, shares: Sequence[BusMessage],
                 links: LinkModel | None, sched: Schedule, places: Sequence[Vec], seqs: list[int], run: str,
                 sampler: Sampler = counter_triples) -> Rounds:
@@ -119,8 +109,8 @@ def play_rounds(clues: Clues, views: Sequence[Algorithm], m: int, step: int, sha
         key = (held[v], points_per_mav(views[v], m))
         if key not in decided:  # messages are in (sender, index) order already
             points = [shares[i] for i in held[v] if isinstance(shares[i], RefPoint)]
-            expected_points, expected_votes = _announced(shares, held[v], n, key[1])
-            decided[key] = own_decision(points, step, clues, alg, expected_points, sampler)[0], expected_votes
+            expected_points, voters = expectations(announced_by(shares[i] for i in held[v]), range(n), key[1])
+            decided[key] = own_decision(points, step, clues, alg, expected_points, sampler)[0], len(voters)
         decisions.append(decided[key][0])
         inputs.append(key)
     voting = sorted({msg.sender for msg in shares if msg.voter}) if alg.vote != "none" else []
@@ -176,10 +166,10 @@ def fly(world: World, alg: Algorithm, seed: int, faults: Faults = PERFECT, deadl
         played = play_rounds(clues, views, world.m, step, shares, links, sched, here, seqs, run)
         adopted = played.adopted
         if alg.adapt is not None:
-            views = [adapted(views[v], [shares[i] for i in played.held[v] if isinstance(shares[i], RefPoint)],
+            views = [adapted(views[v], alg, [shares[i] for i in played.held[v] if isinstance(shares[i], RefPoint)],
                              played.circles[v], clues, n, world.m) for v in range(n)]
         outcomes.append(StepOutcome(
-            step, sum(survey.found == TRUE_AREA for survey, _ in sensed), sum(world.is_waypoint(step, p) for p in adopted),
+            step, sum(survey.kind == TRUE_AREA for survey, _ in sensed), sum(world.is_waypoint(step, p) for p in adopted),
             adopted, played.decisions, here, played.voters, len(shares) + played.voters, played.delivered,
         ))
     final = [start_of(here[u], adopted[u]) for u in range(n)]

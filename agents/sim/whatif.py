@@ -22,7 +22,6 @@ from geomav.bus.messages import Abstain, BusMessage, RefPoint
 from geomav.core.algorithms import Algorithm, algorithm, queried, voter
 from geomav.core.flight import start_of
 from geomav.core.recognition import Reply
-from geomav.core.rounds import schedule
 from geomav.output import Output
 from geomav.sim.engine import fly, play_rounds, share_messages
 from geomav.worldgen import Vec
@@ -70,8 +69,9 @@ def what_if(history: History, alg: Algorithm, faults: Faults, deadline_ms: float
     recorded_reached = len(history.reached())
     full_flat = (recorded.rule is None and recorded.number == 3 and recorded.members is None and recorded.indicators is None
                  and recorded.adapt is None and alg.adapt is None)
-    if msgspec.structs.replace(alg, vote=recorded.vote, quorum=recorded.quorum) == recorded or full_flat:
-        return _replayed(history, alg, faults, deadline_ms, before, recorded_reached)
+    same_shares = msgspec.structs.replace(alg, vote=recorded.vote, quorum=recorded.quorum) == recorded
+    if same_shares or full_flat:
+        return _replayed(history, alg, same_shares, faults, deadline_ms, before, recorded_reached)
     p = history.params
     mission = fly(world, alg, p.seed, faults, deadline_ms, speed=p.speed, time_scale=p.time_scale)
     steps = [WhatIfStep(s.step, before[s.step], s.correct) for s in mission.steps]
@@ -81,31 +81,37 @@ def what_if(history: History, alg: Algorithm, faults: Faults, deadline_ms: float
                   mission.success)
 
 
-def _replayed(history: History, alg: Algorithm, faults: Faults, deadline_ms: float, before: dict[int, int],
-              recorded_reached: int) -> WhatIf:
-    """The recorded share messages (their voter flags as alg says; or, from a full flat recording,
-    alg's shares of the recorded replies) through the new link model and the agents' own rounds."""
+def _replayed(history: History, alg: Algorithm, same_shares: bool, faults: Faults, deadline_ms: float,
+              before: dict[int, int], recorded_reached: int) -> WhatIf:
+    """The recorded share messages (their voter flags as alg says, each MAV under the N' and I' it
+    recorded; or, from a full flat recording, alg's shares of the recorded replies) through the new
+    link model and the agents' own rounds."""
     world, clues, n, params = history.world, history.world.clues(), history.world.n, history.params
-    same_shares = msgspec.structs.replace(alg, vote=params.algorithm.vote, quorum=params.algorithm.quorum) == params.algorithm
+    recorded_views = history.views()
     wanted = set(queried(alg, world.m))
     shares_by_step: dict[int, list[BusMessage]] = defaultdict(list)
     for _, s in sorted(history.sent, key=lambda x: (x[1].message.step, x[1].message.sender, x[1].message.seq)):
         if isinstance(s.message, (RefPoint, Abstain)):
             shares_by_step[s.message.step].append(s.message)
     links = None if faults.perfect else history.link_model(faults)
-    sched = schedule(clues, deadline_ms / 1000, params.speed, params.time_scale)
+    sched = history.schedule(deadline_ms / 1000)
     places: list[Vec] = [world.waypoints[0]] * n
     adopted: list[Vec | None] = [None] * n
     seqs = [0] * n
     steps = []
+    always = set(range(n))  # right at every step so far
     for step in (s.index for s in world.steps):
         shares = shares_by_step[step]
         for m in shares:  # each MAV's place: where it sent its share from
             if m.pos is not None:
                 places[m.sender] = to_local(clues.origin, m.pos)
+        views = [alg] * n
         if same_shares:
+            views = [msgspec.structs.replace(recorded_views.get((u, step), alg), vote=alg.vote, quorum=alg.quorum)
+                     for u in range(n)]
             if alg.vote != params.algorithm.vote:  # each share's voter flag as the new policy has it
-                shares = [msgspec.structs.replace(m, voter=voter(alg, m.sender, isinstance(m, RefPoint))) for m in shares]
+                shares = [msgspec.structs.replace(m, voter=voter(views[m.sender], m.sender, isinstance(m, RefPoint)))
+                          for m in shares]
             for m in shares:
                 seqs[m.sender] = max(seqs[m.sender], m.seq)
         else:  # derive the new shares from the flat recording's replies
@@ -113,13 +119,17 @@ def _replayed(history: History, alg: Algorithm, faults: Faults, deadline_ms: flo
             for m in shares:
                 if isinstance(m, RefPoint) and m.indicator in wanted:
                     replies[m.sender].append(Reply(m.indicator, to_local(clues.origin, (m.lat, m.lon))))
-            shares = share_messages([alg] * n, replies, clues, step, places, seqs, "what-if")
-        played = play_rounds(clues, [alg] * n, world.m, step, shares, links, sched, places, seqs, "what-if",
+            shares = share_messages(views, replies, clues, step, places, seqs, "what-if")
+        played = play_rounds(clues, views, world.m, step, shares, links, sched, places, seqs, "what-if",
                              history.sampler)
         adopted = played.adopted
+        always &= {v for v in range(n) if world.is_waypoint(step, adopted[v])}
         steps.append(WhatIfStep(step, before[step], sum(world.is_waypoint(step, p) for p in adopted)))
     last = len(world.steps)
-    reached = sum(world.is_waypoint(last, start_of(places[v], adopted[v])) for v in range(n))
+    if history.records_version < 4:  # reached as that run counted it (see History.reached)
+        reached = len(always)
+    else:
+        reached = sum(world.is_waypoint(last, start_of(places[v], adopted[v])) for v in range(n))
     note = ("the recorded share messages went through the new link model from the places they were sent from; "
             "points are those the MAVs recorded, even where the what-if would have sent a MAV elsewhere")
     return WhatIf("recorded messages", note, alg.label, steps, recorded_reached, reached, reached > n / 2)
