@@ -82,6 +82,21 @@ def test_audit_names_the_field_that_differs_and_ignores_the_last_bits(tmp_path):
     assert [f["what"] for f in report["findings"]] == ["inliers"] and report["tolerance_m"] == 0.001
 
 
+@pytest.mark.parametrize("change, finding", [
+    (lambda d: msgspec.structs.replace(d, voter=not d.voter), "voter"),
+    (lambda d: msgspec.structs.replace(d, expected_votes=d.expected_votes + 1), "expected points and votes"),
+    (lambda d: msgspec.structs.replace(d, alive=d.alive[1:]), "expected points and votes"),
+    (lambda d: None if d.lacking else msgspec.structs.replace(d, lacking=["votes"]), "quorums missed"),
+    (lambda d: msgspec.structs.replace(d, source="own" if d.source == "votes" else "votes"), "adopted from"),
+    (lambda d: msgspec.structs.replace(d, n_prime=[0, 1, 2]), "N' and I'"),
+])
+def test_the_audit_checks_what_a_flying_mav_decided_with(tmp_path, change, finding):
+    # records version 4: whether it voted, what its quorums expected, where its waypoint came from
+    assert tamper(RECORDINGS / "golden-v4.mcap", tmp_path / "tampered.mcap", change)
+    report = json.loads(geomav("audit", str(tmp_path / "tampered.mcap"), "--json").stdout)
+    assert not report["ok"] and finding in [f["what"] for f in report["findings"]]
+
+
 def test_info_counts_what_the_mcap_file_holds(run, capsys):
     out, _ = run
     code, text, _ = cli(capsys, "info", out, "--json")
