@@ -96,8 +96,15 @@ def test_killed_agent_leaves_a_readable_recording(tmp_path):
     assert agents_of(work) == []
 
 
+def _as_from_a_terminal() -> None:
+    """Ctrl-C reaches the spawner as it does from a terminal, even when the suite itself runs with
+    SIGINT ignored (a background job of a non-interactive shell), which the spawner would inherit."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_stops_every_agent_and_leaves_a_readable_recording(tmp_path):
-    proc = spawn(tmp_path, "--n", "4", "--k", "60", "--json", stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = spawn(tmp_path, "--n", "4", "--k", "60", "--json", stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                 preexec_fn=_as_from_a_terminal)
     work = tmp_path / ".run.parts"
     part = work / "mav0.mcap"
     wait_for(lambda: part.exists() and part.stat().st_size >= 20_000, 60, "agent 0 to record a few steps")
