@@ -67,7 +67,10 @@ def _cell(world: World, step: int, area: Vec) -> tuple[list[int], int]:
 
 def lookalike_circle(world: World, step: int, area: Vec) -> Circle | None:
     """The circle of look-alikes of step's places in the wrong area's cell, or None if it holds none."""
-    cell, h = _cell(world, step, area)
+    return _lookalikes(world, *_cell(world, step, area))
+
+
+def _lookalikes(world: World, cell: list[int], h: int) -> Circle | None:
     u = [draws.to_unit(draws.extend(h, purpose)) for purpose in range(_PLACE)]
     if u[_EXISTS] >= world.lookalikes:
         return None
@@ -80,10 +83,11 @@ def survey(world: World, step: int, mav: int, area: Vec) -> Survey:
     """Where MAV mav's place is for a search of step's places in the area centred at area."""
     if math.dist(area, world.search_area(step)) <= world.tolerance:
         return Survey(world.steps[step - 1].places[mav].position, TRUE_AREA)
-    circle = lookalike_circle(world, step, area)
+    cell, h = _cell(world, step, area)
+    circle = _lookalikes(world, cell, h)
     if circle is None:
         return Survey(area, NOTHING)
-    angle = 2 * math.pi * draws.to_unit(draws.extend(_cell(world, step, area)[1], _PLACE, mav))
+    angle = 2 * math.pi * draws.to_unit(draws.extend(h, _PLACE, mav))
     return Survey(circle.along(unit(angle)), LOOKALIKES)
 
 
@@ -99,7 +103,8 @@ def sense(world: World, seed: int, step: int, mavs: Sequence[int], areas: Sequen
         return [(s, []) for s in surveys]
     u = uniforms(seed, step, np.asarray(mavs), np.asarray(indicators))
     p = np.array([world.indicators[i].p for i in indicators])
-    q = np.array([world.reply_probabilities(step)[i] for i in indicators])
+    qs = world.reply_probabilities(step)
+    q = np.array([qs[i] for i in indicators])
     heard, wrong = u[..., _HEARD] < q, u[..., _WRONG] < p
     radius = world.sigma * np.sqrt(-2.0 * log(1.0 - u[..., _NOISE1]))  # 1 - u is exact: u is k / 2**53
     cos, sin = cos_sin(2.0 * np.pi * u[..., _NOISE2])
