@@ -16,7 +16,7 @@ imported alone without the rest.
 
 import importlib
 
-__version__ = "0.3.0"
+__version__ = "0.4.0"
 
 _API = {
     "geomav.analysis.audit": ("AuditReport", "audit"),
@@ -25,6 +25,7 @@ _API = {
     "geomav.bus.links": ("PERFECT", "Faults", "Link"),
     "geomav.core.algorithms": ("Algorithm", "Share", "algorithm", "own_majority"),
     "geomav.core.recognition": ("Reply",),
+    "geomav.core.recovery": ("Recovery", "recovery"),
     "geomav.errors": ("InputError",),
     "geomav.mission": ("RunParams",),
     "geomav.runtime.swarm": ("run_swarm",),

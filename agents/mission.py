@@ -19,6 +19,7 @@ from geomav.bus.recording import RecordingError
 from geomav.bus.records import RECORDS_VERSION
 from geomav.core.algorithms import Algorithm
 from geomav.core.flight import SPEED_M_S, TIME_SCALE
+from geomav.core.recovery import NONE, Recovery, recovery
 from geomav.core.rounds import Schedule, schedule
 from geomav.errors import InputError, read_file
 from geomav.worldgen import World
@@ -30,7 +31,8 @@ MISSION_VERSION = 1
 class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """One run: its id, the seed of its draws, the algorithm, the link model, the round deadline
     and how long agents wait for each other at the start (seconds); the MAVs' cruise speed (m/s)
-    and how many mission seconds a wall second of flight stands for."""
+    and how many mission seconds a wall second of flight stands for; what they do about lost
+    messages (before records version 5: nothing)."""
 
     run: str
     seed: int
@@ -40,6 +42,7 @@ class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     startup_timeout: float = 60.0
     speed: float = SPEED_M_S
     time_scale: float = TIME_SCALE
+    recovery: Recovery = NONE
 
     def check(self, world: World) -> "RunParams":
         """These parameters for the world, defaults resolved; InputError (one line) unless they fit."""
@@ -49,6 +52,8 @@ class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
                             ("speed", self.speed), ("time scale", self.time_scale)):
             if not (math.isfinite(value) and value > 0):
                 raise InputError(f"the {name} must be a positive finite number, got {value}")
+        if recovery(self.recovery.label) != self.recovery:  # a hand-written mission file, judged as the flag is
+            raise InputError(f"recovery {self.recovery.strategy} takes no copies ({self.recovery.copies} given)")
         return msgspec.structs.replace(self, algorithm=self.algorithm.check(world.n, world.m))
 
     def schedule(self, world: World) -> Schedule:

@@ -3,6 +3,8 @@
     geomav/<run>/<kind>/<step>/<sender>   a message (kind: refpoint, abstain, vote)
     geomav/<run>/alive/<sender>           liveliness token: the MAV is in the swarm
     geomav/<run>/done/<sender>            liveliness token: the MAV has finished its mission
+    geomav/<run>/held/<holder>/<kind>/<step>/<origin>
+                                          queryable: what holder holds of origin's share or vote (pull)
 
 Agents subscribe to geomav/** so that messages of other runs are seen, and recorded as ignored.
 """
@@ -25,6 +27,17 @@ def alive(run: str, sender: int | None = None) -> str:
 
 def done(run: str, sender: int | None = None) -> str:
     return f"{ROOT}/{run}/done/{'*' if sender is None else sender}"
+
+
+def held(run: str, holder: int | None, kind: str = "**", step: int | None = None, origin: int | None = None) -> str:
+    """A pull's key: holder None asks every holder; kind "**" is a holder's whole queryable."""
+    where = f"{ROOT}/{run}/held/{'*' if holder is None else holder}/{kind}"
+    return where if step is None else f"{where}/{step}/{origin}"
+
+
+def holder_of(key: str) -> int:
+    """The holder in a pull's reply key."""
+    return int(key.split("/")[3])
 
 
 def sender_of(key: str) -> int:

@@ -189,23 +189,30 @@ def _delay(link: Link, u: Callable[[int], float], first: int, second: int) -> fl
     return max(0.0, d)
 
 
-class LinkModel:
-    """Fates for one run. Keeps the Gilbert-Elliott state of each link, advanced along the sender's
-    message ids, so bursty loss too is a function of (seed, sender, receiver, message id)."""
+# Words that key the draws of a recovery's transmissions apart from a message's first send, whose
+# draws are those of (seq) alone: copy c > 0 of a message (seq, COPY, c), a pull's reply (seq,
+# REPLY, attempt), a pull's query (QUERY, origin, step, kind, attempt). No seq reaches them.
+COPY, REPLY, QUERY = 1 << 48, 1 << 49, 1 << 50
 
-    def __init__(self, faults: Faults, seed: int) -> None:
-        self.faults, self.seed = faults, seed
+
+class LinkModel:
+    """Fates for one run. Keeps the Gilbert-Elliott state of each link, advanced along the link's
+    transmissions (copy c of message seq is transmission (seq - 1) * copies + c + 1), so bursty
+    loss too is a function of (seed, sender, receiver, message id, copy)."""
+
+    def __init__(self, faults: Faults, seed: int, copies: int = 1) -> None:
+        self.faults, self.seed, self.copies = faults, seed, copies
         self._base = faults.link.over(NO_FAULTS)
-        self._chains: dict[tuple[int, int], tuple[int, bool]] = {}
+        self._chains: dict[tuple[int, int], list[bool]] = {}
         self._keys: dict[tuple[int, int], int] = {}
 
-    def uniforms(self, sender: int, receiver: int, seq: int) -> Callable[[int], float]:
-        """The uniforms of one (message, receiver) by purpose: draws.uniform(seed, LINKS, sender,
-        receiver, seq, purpose), the link's prefix hashed once."""
+    def uniforms(self, sender: int, receiver: int, *ident: int) -> Callable[[int], float]:
+        """The uniforms of one transmission on a link by purpose: draws.uniform(seed, LINKS, sender,
+        receiver, *ident, purpose), the link's prefix hashed once."""
         key = self._keys.get((sender, receiver))
         if key is None:
             key = self._keys[(sender, receiver)] = draws.hash64(self.seed, draws.LINKS, sender, receiver)
-        message = draws.extend(key, seq)
+        message = draws.extend(key, *ident)
         return lambda purpose: draws.to_unit(draws.extend(message, purpose))
 
     def link(self, sender: int, receiver: int, step: int) -> Link:
@@ -227,37 +234,46 @@ class LinkModel:
                     return True
         return False
 
-    def _bad(self, sender: int, receiver: int, seq: int, loss: float, burst: float) -> bool:
+    def _bad(self, sender: int, receiver: int, transmission: int, loss: float, burst: float) -> bool:
         """Gilbert-Elliott: in the bad state every message is lost; P(G->B) = p, P(B->G) = 1/burst,
         with p chosen so that the stationary loss rate is `loss`."""
         r = 1.0 / burst
         p = min(1.0, loss * r / (1 - loss)) if loss < 1 else 1.0
-        last, state = self._chains.get((sender, receiver), (0, False))
-        if seq < last:  # an old message: replay the chain from the start
-            last, state = 0, False
-        for j in range(last + 1, seq + 1):
-            u = self.uniforms(sender, receiver, j)(_LOSS)
-            if j == 1:
-                state = u < loss  # the chain starts in its stationary distribution
-            else:
-                state = u >= r if state else u < p
-        self._chains[(sender, receiver)] = (seq, state)
-        return state
+        states = self._chains.setdefault((sender, receiver), [])
+        while len(states) < transmission:
+            seq, copy = divmod(len(states), self.copies)
+            u = self.uniforms(sender, receiver, *transmission_id(seq + 1, copy))(_LOSS)
+            states.append(u < loss if not states else (u >= r if states[-1] else u < p))  # starts stationary
+        return states[transmission - 1]
 
     def fate(self, sender: int, receiver: int, seq: int, step: int, elapsed_s: float | None = None,
-             distance_m: float | None = None) -> Fate:
+             distance_m: float | None = None, copy: int = 0) -> Fate:
+        """What becomes of transmission copy of message seq (0: its first send)."""
+        def bursty(link: Link) -> bool:
+            return self._bad(sender, receiver, (seq - 1) * self.copies + copy + 1, link.loss, link.burst)
+        return self._fate(sender, receiver, step, elapsed_s, distance_m, transmission_id(seq, copy), bursty)
+
+    def exchange(self, sender: int, receiver: int, ident: tuple[int, ...], step: int, elapsed_s: float | None = None,
+                 distance_m: float | None = None) -> Fate:
+        """What becomes of a pull's query or reply (ident: see COPY, REPLY, QUERY). It meets the
+        link's mean loss on its own draw even where the loss is bursty: queries and replies go out
+        later than the messages whose bursts the chains follow."""
+        return self._fate(sender, receiver, step, elapsed_s, distance_m, ident, None)
+
+    def _fate(self, sender: int, receiver: int, step: int, elapsed_s: float | None, distance_m: float | None,
+              ident: tuple[int, ...], bursty: Callable[[Link], bool] | None) -> Fate:
         if self.partitioned(sender, receiver, step, elapsed_s):
             return Fate("partition")
         link = self.link(sender, receiver, step)
-        u = self.uniforms(sender, receiver, seq)
+        u = self.uniforms(sender, receiver, *ident)
         rng = self.faults.range
         if rng is not None and distance_m is not None and distance_m > rng.reliable_m:
             p_range = min(1.0, ((distance_m - rng.reliable_m) / (rng.range_m - rng.reliable_m)) ** rng.exponent)
             if u(_RANGE) < p_range:
                 return Fate("distance")
         if link.loss > 0:
-            if link.burst > 1:
-                if self._bad(sender, receiver, seq, link.loss, link.burst):
+            if link.burst > 1 and bursty is not None:
+                if bursty(link):
                     return Fate("burst")
             elif u(_LOSS) < link.loss:
                 return Fate("loss")
@@ -270,12 +286,25 @@ class LinkModel:
         return Fate(None, tuple(delays))
 
 
+def transmission_id(seq: int, copy: int = 0) -> tuple[int, ...]:
+    """The draw identifiers of copy `copy` of message seq: (seq) for the first send."""
+    return (seq,) if copy == 0 else (seq, COPY, copy)
+
+
+def reply_id(seq: int, attempt: int) -> tuple[int, ...]:
+    return (seq, REPLY, attempt)
+
+
+def query_id(origin: int, step: int, kind: int, attempt: int) -> tuple[int, ...]:
+    return (QUERY, origin, step, kind, attempt)
+
+
 class Blake2bLinkModel(LinkModel):
     """The link model with the draws of records versions 1 and 2 (a blake2b hash of the
     identifiers), so that a what-if of those recordings drops what their runs dropped."""
 
-    def uniforms(self, sender: int, receiver: int, seq: int) -> Callable[[int], float]:
+    def uniforms(self, sender: int, receiver: int, *ident: int) -> Callable[[int], float]:
         def u(purpose: int) -> float:
-            key = struct.pack("<qqqqq", self.seed, sender, receiver, seq, purpose)
+            key = struct.pack(f"<{len(ident) + 4}q", self.seed, sender, receiver, *ident, purpose)
             return (int.from_bytes(hashlib.blake2b(key, digest_size=8).digest(), "little") >> 11) * (1.0 / (1 << 53))
         return u

@@ -1,15 +1,16 @@
 """The bus messages: the single source of truth for what travels between MAVs.
 
 Each message is a tagged msgspec Struct (tag field "kind") carrying the schema version, the run id,
-the step, the sender and the sender's sequence number; (sender, seq) identifies a message in a run.
-Messages of every version from 1 on decode (a field added since has a default).
+the step, the sender and the sender's sequence number; (sender, seq) identifies a message in a run,
+whichever copy of it arrives. Messages of every version from 1 on decode (a field added since has a
+default). A pull's Request is not a message of the rounds: it travels as a Zenoh query's payload.
 """
 
 from __future__ import annotations
 
 import msgspec
 
-SCHEMA_VERSION = 2  # 2: voter on RefPoint and Abstain
+SCHEMA_VERSION = 3  # 2: voter on RefPoint and Abstain. 3: copy; the pull Request
 
 
 class MalformedMessage(ValueError):
@@ -18,7 +19,8 @@ class MalformedMessage(ValueError):
 
 class BusMessage(msgspec.Struct, tag_field="kind", kw_only=True, frozen=True):
     """The header every message carries; pos is the sender's (lat, lon), which the link model's
-    distance-based loss needs (MAVs broadcast their position anyway): its place at the step."""
+    distance-based loss needs (MAVs broadcast their position anyway): its place at the step. copy:
+    which transmission of the message this is, under the repeat strategy (0: the first)."""
 
     version: int = SCHEMA_VERSION
     run: str
@@ -26,6 +28,7 @@ class BusMessage(msgspec.Struct, tag_field="kind", kw_only=True, frozen=True):
     sender: int
     seq: int
     pos: tuple[float, float] | None = None
+    copy: int = 0
 
 
 class RefPoint(BusMessage, tag="refpoint", frozen=True):
@@ -69,9 +72,34 @@ class Vote(BusMessage, tag="vote", frozen=True):
 
 Message = RefPoint | Abstain | Vote
 KINDS: dict[str, type[BusMessage]] = {"refpoint": RefPoint, "abstain": Abstain, "vote": Vote}
+SHARE, VOTE = "share", "vote"  # what a pull asks for: a sender's share (its points or abstain), or its vote
+PULLED = {SHARE: 1, VOTE: 2}  # as a word of the query's draws
+
+
+def pulled_kind(message: BusMessage) -> str:
+    return VOTE if isinstance(message, Vote) else SHARE
+
+
+class Request(msgspec.Struct, tag="request", kw_only=True, frozen=True, forbid_unknown_fields=True):
+    """A pull: requester asks for origin's share or vote of step, at attempt (0: of the origin
+    itself; then of every holder). have: the seqs of it the requester holds, so that only the rest
+    comes back. pos: the requester's place, for the distance-based loss."""
+
+    version: int = SCHEMA_VERSION
+    run: str
+    step: int
+    requester: int
+    origin: int
+    kind: str
+    attempt: int
+    have: list[int] = []
+    pos: tuple[float, float] | None = None
+
 
 _encoder = msgspec.json.Encoder()
 _decoder = msgspec.json.Decoder(Message)
+_request = msgspec.json.Decoder(Request)
+_place = msgspec.json.Decoder(tuple[float, float])
 _version = msgspec.json.Decoder(dict[str, object])
 
 
@@ -80,7 +108,7 @@ def kind_of(message: BusMessage) -> str:
     return type(message).__struct_config__.tag
 
 
-def encode(message: Message) -> bytes:
+def encode(message: Message | Request) -> bytes:
     return _encoder.encode(message)
 
 
@@ -104,3 +132,29 @@ def decode(data: bytes) -> Message:
 
 def readable(version: object) -> bool:
     return isinstance(version, int) and 1 <= version <= SCHEMA_VERSION
+
+
+def decode_request(data: bytes) -> Request:
+    """A query's payload; MalformedMessage (one line) unless it is a Request this build reads."""
+    try:
+        request = _request.decode(data)
+    except msgspec.DecodeError as exc:
+        raise MalformedMessage(str(exc)) from None
+    if not readable(request.version) or request.kind not in PULLED:
+        raise MalformedMessage(f"request of version {request.version!r} for {request.kind!r}")
+    return request
+
+
+def encode_place(pos: tuple[float, float]) -> bytes:
+    """A holder's (lat, lon) at the step, as its pull replies carry it (a Zenoh attachment), so that
+    the requester's link model can take the distance."""
+    return _encoder.encode(pos)
+
+
+def decode_place(data: bytes | None) -> tuple[float, float] | None:
+    if data is None:
+        return None
+    try:
+        return _place.decode(data)
+    except msgspec.DecodeError as exc:
+        raise MalformedMessage(f"reply attachment: {exc}") from None

@@ -20,7 +20,9 @@ MsgId = tuple[int, int]  # (sender, seq)
 # 4 (geomav 0.3.0): MAVs fly and search where they are; Decision.voter, source, lacking,
 # expected_points, expected_votes, area, n_prime, i_prime, abstains, alive; messages of schema version 2;
 # a LocationFix at every phase.
-RECORDS_VERSION = 4
+# 5 (geomav 0.4.0): recovery strategies: RunParams.recovery, Received.recovered, Pull records, a
+# Sent record per transmission (copies included); messages of schema version 3.
+RECORDS_VERSION = 5
 JSON_SCHEMA_DRAFT = "https://json-schema.org/draft/2020-12/schema"
 
 
@@ -33,14 +35,26 @@ class Sent(msgspec.Struct, frozen=True):
     message: Message
 
 
+class Recovered(msgspec.Struct, frozen=True):
+    """How a transmission other than a message's first send came: strategy (repeat, pull), attempt
+    (repeat: the copy; pull: the attempt), source (who sent it: the origin, or the holder that
+    replied), after_ms (repeat: since the first copy went out; pull: since the first request)."""
+
+    strategy: str
+    attempt: int
+    source: int
+    after_ms: float | None = None
+
+
 class Received(msgspec.Struct, frozen=True):
-    """What became of one message at one receiver (log time: when the receiver got it, or for a
-    dropped message when the link dropped it).
+    """What became of one transmission of a message at one receiver (log time: when the receiver got
+    it, or for a dropped one when the link dropped it).
 
     fate: delivered (kept for its step, after delay_ms injected by the link model), dropped (reason:
     the cause), late (its round was over when it was handed over), duplicate (a further copy),
     ignored (another run, unknown sender or step), malformed (raw: what arrived, cut to 200 characters).
-    Every (message, receiver) has one fate other than duplicate.
+    Every transmission to a receiver has one fate other than duplicate, and a message is delivered
+    at most once. recovered: how a repeated copy or a pulled reply came (None: a first send).
     """
 
     agent: int
@@ -51,6 +65,26 @@ class Received(msgspec.Struct, frozen=True):
     message: Message | None = None
     raw: str | None = None
     delay_ms: float | None = None
+    recovered: Recovered | None = None
+
+
+class Pull(msgspec.Struct, frozen=True):
+    """One pull as its requester asked it (role "asked": of responder, None for every holder; size:
+    the query's bytes) or as a responder handled it ("served": replies, the messages it sent back,
+    size their bytes; "dropped": the link dropped the query, reason why; "malformed": a query that
+    is not a Request, reason why)."""
+
+    agent: int
+    role: str
+    requester: int
+    responder: int | None
+    origin: int
+    kind: str
+    step: int
+    attempt: int
+    size: int
+    replies: list[MsgId] = []
+    reason: str = ""
 
 
 class Decision(msgspec.Struct, frozen=True):
@@ -133,6 +167,7 @@ SCHEMA_NAMES: dict[type, str] = {
     Received: "geomav.Received",
     Decision: "geomav.Decision",
     Lifecycle: "geomav.Lifecycle",
+    Pull: "geomav.Pull",
     LocationFix: "foxglove.LocationFix",
     GeoJSON: "foxglove.GeoJSON",
 }
@@ -142,6 +177,7 @@ TOPIC_SENT = "/geomav/sent"
 TOPIC_RECEIVED = "/geomav/received"
 TOPIC_DECISION = "/geomav/decision"
 TOPIC_LIFECYCLE = "/geomav/lifecycle"
+TOPIC_PULL = "/geomav/pull"
 TOPIC_WORLD = "/world/geojson"
 
 

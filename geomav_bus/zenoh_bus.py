@@ -1,7 +1,9 @@
-"""One agent's live Zenoh bus: publish, receive into a queue, track who is present and who is done.
+"""One agent's live Zenoh bus: publish, receive into a queue, track who is present and who is done;
+serve what it holds to pulls (a queryable) and pull from the others (get).
 
 Callbacks run on Zenoh's threads; they only enqueue, so the agent's loop reads one event stream and
-every wait on it has a deadline.
+every wait on it has a deadline. A query is answered from that loop, later if need be: Zenoh ends
+the query for its requester when the loop drops it.
 """
 
 from __future__ import annotations
@@ -24,18 +26,40 @@ class Arrival:
         self.key, self.data, self.time_ns = key, data, time_ns
 
 
+class Asked:
+    """A pull's query that reached this agent's queryable at time_ns: reply to it, then drop it."""
+
+    __slots__ = ("query", "key", "data", "time_ns")
+
+    def __init__(self, query: zenoh.Query, time_ns: int) -> None:
+        self.query, self.key, self.time_ns = query, str(query.key_expr), time_ns
+        self.data = b"" if query.payload is None else query.payload.to_bytes()
+
+
+class Replied:
+    """A reply to this agent's pull `tag`: bytes from key (the holder's), with its attachment, at time_ns."""
+
+    __slots__ = ("tag", "key", "data", "attachment", "time_ns")
+
+    def __init__(self, tag: object, key: str, data: bytes, attachment: bytes | None, time_ns: int) -> None:
+        self.tag, self.key, self.data, self.attachment, self.time_ns = tag, key, data, attachment, time_ns
+
+
 MEMBERSHIP = "membership"  # the event enqueued when the alive or done set changes
 
 
 class ZenohBus:
     def __init__(self, config: zenoh.Config, run: str, agent: int) -> None:
         self.run, self.agent = run, agent
-        self.events: queue.Queue[Arrival | str] = queue.Queue()
+        self.events: queue.Queue[Arrival | Asked | Replied | str] = queue.Queue()
         self._lock = threading.Lock()
         self._alive: set[int] = set()
         self._done: set[int] = set()
         self.session = zenoh.open(config)
         self._subscriber = self.session.declare_subscriber(keys.ALL, self._on_sample, allowed_origin=zenoh.Locality.REMOTE)
+        self._queryable = self.session.declare_queryable(
+            keys.held(run, agent), lambda query: self.events.put(Asked(query, time.time_ns())),
+            allowed_origin=zenoh.Locality.REMOTE)
         live = self.session.liveliness()
         self._alive_sub = live.declare_subscriber(keys.alive(run), self._tracker(self._alive), history=True)
         self._done_sub = live.declare_subscriber(keys.done(run), self._tracker(self._done), history=True)
@@ -70,6 +94,16 @@ class ZenohBus:
 
     def publish(self, key: str, data: bytes) -> None:
         self.session.put(key, data, congestion_control=zenoh.CongestionControl.BLOCK)
+
+    def ask(self, key: str, payload: bytes, timeout_s: float, tag: object) -> None:
+        """A pull of every queryable on key but this agent's own; each reply becomes a Replied event."""
+        def on_reply(reply: zenoh.Reply) -> None:
+            sample = reply.ok
+            if sample is not None:
+                attachment = None if sample.attachment is None else sample.attachment.to_bytes()
+                self.events.put(Replied(tag, str(sample.key_expr), sample.payload.to_bytes(), attachment, time.time_ns()))
+        self.session.get(key, on_reply, target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
+                         timeout=max(0.01, timeout_s), payload=payload, allowed_destination=zenoh.Locality.REMOTE)
 
     def declare_done(self) -> None:
         self._tokens.append(self.session.liveliness().declare_token(keys.done(self.run, self.agent)))

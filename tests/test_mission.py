@@ -61,6 +61,8 @@ def test_an_agent_id_outside_the_swarm_is_an_input_error(tmp_path, capsys, missi
     ("golden-v2.mcap", RunParams("golden-v2", 5, api.Algorithm(3, 0, 1, vote="all"), api.Faults(api.Link(loss=0.2)), 0.5)),
     ("golden-v3.mcap", RunParams("golden-v3", 5, api.Algorithm(3, 0, 1, vote="all"), api.Faults(api.Link(loss=0.2)), 0.5)),
     ("golden-v4.mcap", RunParams("golden-v4", 5, api.Algorithm(4, 0, 1, quorum=0.5), api.Faults(api.Link(loss=0.2)), 0.5)),
+    ("golden-v5.mcap", RunParams("golden-v5", 5, api.Algorithm(2, 0, 1), api.Faults(api.Link(loss=0.3)), 0.5,
+                                 recovery=api.recovery("pull"))),
 ])
 def test_the_run_parameters_of_every_records_version_read_as_run_params(name, expected):
     history = api.load(RECORDINGS / name)

@@ -14,7 +14,7 @@ from mcap.reader import make_reader
 
 from geomav.analysis.history import load
 from geomav.bus import recording
-from geomav.bus.records import TOPIC_DECISION, Decision
+from geomav.bus.records import RECORDS_VERSION, TOPIC_DECISION, Decision
 from geomav.bus.topology import endpoint, free_ports, session_config
 
 
@@ -33,6 +33,7 @@ def run(tmp_path_factory):
     ("golden-v2.mcap", "golden-v2", 8, 157, 2),  # inliers recorded; its provenance names the machine
     ("golden-v3.mcap", "golden-v3", 8, 157, 3),  # run parameters as RunParams
     ("golden-v4.mcap", "golden-v4", 8, 93, 4),  # MAVs fly; non-voters, missed quorums, look-alikes, conditions
+    ("golden-v5.mcap", "golden-v5", 8, 200, 5),  # recovery by pull: queries, replies, recovered messages
 ])
 def test_golden_recordings_still_read_and_audit(capsys, name, run, decisions, records, version):
     code, out, _ = cli(capsys, "audit", RECORDINGS / name)
@@ -285,7 +286,7 @@ def test_foreign_records_versions_are_named(tmp_path, capsys):
     rec.metadata(recording.RUN_METADATA, {**contents.metadata[recording.RUN_METADATA], "records_version": "99"})
     rec.close()
     code, _, err = cli(capsys, "info", future)
-    assert code == 2 and "records of version 99" in err and "versions 1 to 4" in err
+    assert code == 2 and "records of version 99" in err and f"versions 1 to {RECORDS_VERSION}" in err
 
 
 

@@ -14,6 +14,7 @@ from conftest import agents_of, cli, geomav, wait_for
 
 import geomav as api
 from geomav.bus import recording
+from geomav.bus.records import RECORDS_VERSION
 from geomav.mission import AgentSetup, Mission, RunParams, save_mission
 from geomav.worldgen.frame import to_geo
 
@@ -70,8 +71,9 @@ def test_recording_is_one_self_contained_mcap(tmp_path):
     contents = recording.read(out)
     assert contents.warning is None
     meta = {k: json.loads(v) for k, v in recording.run_metadata(contents, out).items()}
-    assert meta["run"] == "selfcontained" and meta["records_version"] == 4 and meta["outcome"] == "completed"
+    assert meta["run"] == "selfcontained" and meta["records_version"] == RECORDS_VERSION and meta["outcome"] == "completed"
     assert meta["algorithm"]["number"] == 2 and meta["faults"]["link"] == {"loss": 0.1} and meta["seed"] == 1
+    assert meta["recovery"] == {"strategy": "none", "copies": 1}
     assert recording.WORLD_ATTACHMENT in contents.attachments
     schemas = {r.topic: r.schema for r in contents.records}
     assert schemas["/geomav/sent"] == "geomav.Sent" and schemas["/mav/0/fix"] == "foxglove.LocationFix"

@@ -135,16 +135,20 @@ def test_emulated_step_error_inside_99_percent_interval_of_the_exact_model(algor
     assert low <= exact_error(algorithm, n, [p] * m, 1.0, threshold=1) <= high
 
 
-@pytest.mark.parametrize("algorithm, vote, quorum, adapt, loss", [
-    ("2", "paper", None, None, "0"), ("2", "paper", None, None, "0.3"), ("4", "paper", "0.5", None, "0.3"),
-    ("3", "none", None, None, "0.3"), ("1", "all", "0.6", None, "0.2"), ("3", "paper", None, "0.5", "0.2"),
+@pytest.mark.parametrize("algorithm, vote, quorum, adapt, loss, recovery", [
+    ("2", "paper", None, None, "0", "none"), ("2", "paper", None, None, "0.3", "none"),
+    ("4", "paper", "0.5", None, "0.3", "none"), ("3", "none", None, None, "0.3", "none"),
+    ("1", "all", "0.6", None, "0.2", "none"), ("3", "paper", None, "0.5", "0.2", "none"),
+    ("2", "paper", None, None, "0.4", "repeat:2"), ("4", "paper", "0.5", None, "0.3", "pull"),
+    ("3", "paper", None, None, "0.4", "pull"),
 ])
-def test_engine_and_process_swarm_make_the_same_decisions(tmp_path, algorithm, vote, quorum, adapt, loss):
+def test_engine_and_process_swarm_make_the_same_decisions(tmp_path, algorithm, vote, quorum, adapt, loss, recovery):
     out = tmp_path / "run.mcap"
     extra = (["--quorum", quorum] if quorum else []) + (["--adapt", adapt, "--conditions", "changing"] if adapt else [])
     result = subprocess.run(
         [sys.executable, "-m", "geomav.cli", "swarm", "--n", "5", "--k", "4", "--m", "3", "--p", "0.3", "--seed", "21",
-         "--algorithm", algorithm, "--vote", vote, *extra, "--loss", loss, "--deadline", "1", "--out", str(out), "--json"],
+         "--algorithm", algorithm, "--vote", vote, *extra, "--loss", loss, "--recovery", recovery, "--deadline", "1",
+         "--out", str(out), "--json"],
         capture_output=True, text=True, timeout=120,
     )
     assert result.returncode == 0, result.stderr
@@ -152,10 +156,13 @@ def test_engine_and_process_swarm_make_the_same_decisions(tmp_path, algorithm, v
     world = history.world
     alg = geomav.algorithm(algorithm, vote=vote, quorum=None if quorum is None else float(quorum),
                            adapt=None if adapt is None else float(adapt))
-    mission = geomav.fly(world, alg, 21, geomav.Faults(geomav.Link(loss=float(loss))))
+    mission = geomav.fly(world, alg, 21, geomav.Faults(geomav.Link(loss=float(loss))), recovery=geomav.recovery(recovery))
     swarm = {(d.agent, d.step): d for _, d in history.decisions}
     assert all(d.share_end == "complete" or float(loss) for d in swarm.values())
     sent_from = {(s.message.sender, s.message.step): s.message.pos for _, s in history.sent}
+    delivered = [sum(1 for _, r in history.received if r.fate == "delivered" and r.message.step == s.step)
+                 for s in mission.steps]
+    assert delivered == [s.delivered for s in mission.steps]  # the same messages reached the same receivers
     voted = {(s.message.sender, s.message.step) for _, s in history.sent if isinstance(s.message, Vote)}
     for step in mission.steps:
         for agent, adopted in enumerate(step.adopted):

@@ -10,7 +10,7 @@ import msgspec
 from geomav.bus import recording
 from geomav.bus.links import Blake2bLinkModel, Faults, LinkModel
 from geomav.bus.messages import SCHEMA_VERSION, readable
-from geomav.bus.records import Decision, Lifecycle, LocationFix, Received, Sent
+from geomav.bus.records import Decision, Lifecycle, LocationFix, Pull, Received, Sent
 from geomav.core.algorithms import Algorithm
 from geomav.core.geometry import Sampler, counter_triples, pcg64_triples
 from geomav.core.rounds import Schedule, schedule
@@ -30,15 +30,16 @@ class History(msgspec.Struct):
     received: list[tuple[int, Received]]
     decisions: list[tuple[int, Decision]]
     lifecycle: list[tuple[int, Lifecycle]]
+    pulls: list[tuple[int, Pull]]
     fixes: dict[int, list[tuple[int, LocationFix]]]
     topics: dict[str, int]
     provenance: dict[str, str]
     warning: str | None = None
 
-    def link_model(self, faults: Faults) -> LinkModel:
+    def link_model(self, faults: Faults, copies: int = 1) -> LinkModel:
         """A link model for this run's seed with the draws its records version made (blake2b
         before version 3), so that the recorded faults drop again what they dropped."""
-        return (Blake2bLinkModel if self.records_version < 3 else LinkModel)(faults, self.params.seed)
+        return (Blake2bLinkModel if self.records_version < 3 else LinkModel)(faults, self.params.seed, copies)
 
     @property
     def sampler(self) -> Sampler:
@@ -99,9 +100,10 @@ def load(path: str | Path) -> History:
         world = decode_world(world_json)
     except WorldError as exc:
         raise recording.RecordingError(f"{path}: bad world: {exc}") from None
-    out = History(str(path), run.params, run.outcome, run.records_version, world, [], [], [], [], defaultdict(list),
+    out = History(str(path), run.params, run.outcome, run.records_version, world, [], [], [], [], [], defaultdict(list),
                   defaultdict(int), contents.metadata.get(recording.PROVENANCE_METADATA, {}), contents.warning)
-    lists: dict[type, list] = {Sent: out.sent, Received: out.received, Decision: out.decisions, Lifecycle: out.lifecycle}
+    lists: dict[type, list] = {Sent: out.sent, Received: out.received, Decision: out.decisions, Lifecycle: out.lifecycle,
+                               Pull: out.pulls}
     for raw in contents.records:
         out.topics[raw.topic] += 1
         try:

@@ -9,6 +9,7 @@ import msgspec
 
 from geomav.analysis.history import History
 from geomav.bus.links import Faults
+from geomav.bus.messages import Vote
 from geomav.core.geometry import largest_cluster
 from geomav.core.recognition import TRUE_AREA
 from geomav.mission import RunParams
@@ -44,7 +45,11 @@ class StepResult(msgspec.Struct, frozen=True):
     late: int
     duplicates: int
     ignored: int
-    bytes_sent: int
+    bytes_sent: int  # every transmission: messages and their copies, pulls' queries and replies
+    recovered: int = 0  # messages delivered through a copy or a pull
+    requests: int = 0  # pulls asked
+    replies: int = 0  # messages sent back to pulls
+    rounds_s: float | None = None  # from the step's first share sent to its last decision (wall seconds)
 
 
 class RunResult(Output, frozen=True, tag="run"):
@@ -65,6 +70,7 @@ class RunResult(Output, frozen=True, tag="run"):
     messages: int
     agents_finished: int
     faults: Faults
+    recovery: str = "none"
     wall_s: float | None = None
     warning: str | None = None
     failure: str | None = None
@@ -102,14 +108,25 @@ def summarize(history: History, wall_s: float | None = None) -> RunResult:
         deadlines[d.step] += (d.share_end == "deadline") + (d.vote_end == "deadline")
         voters[d.step] += d.voter
         searched[d.step].append(d.area)
-    sent, bytes_sent = Counter(), Counter()
+    sent, bytes_sent, recovered, requests, replies = Counter(), Counter(), Counter(), Counter(), Counter()
+    began: dict[int, int] = {}
+    ended: dict[int, int] = {}
+    for t, d in history.decisions:
+        ended[d.step] = max(ended.get(d.step, t), t)
     fates: dict[str, Counter] = defaultdict(Counter)
-    for _, s in history.sent:
+    for t, s in history.sent:
         sent[s.message.step] += 1
         bytes_sent[s.message.step] += s.size
+        if s.message.copy == 0 and not isinstance(s.message, Vote):
+            began[s.message.step] = min(began.get(s.message.step, t), t)
     for _, r in history.received:
         if r.message is not None:
             fates[r.fate][r.message.step] += 1
+            recovered[r.message.step] += r.fate == "delivered" and r.recovered is not None
+    for _, q in history.pulls:
+        bytes_sent[q.step] += q.size if q.role in ("asked", "served") else 0
+        requests[q.step] += q.role == "asked"
+        replies[q.step] += len(q.replies)
     steps = []
     for i in (step.index for step in world.steps):
         chosen = adopted.get(i, {})
@@ -127,6 +144,8 @@ def summarize(history: History, wall_s: float | None = None) -> RunResult:
             sent=sent[i], received=sum(f[i] for f in fates.values()),
             delivered=fates["delivered"][i], dropped=fates["dropped"][i], late=fates["late"][i],
             duplicates=fates["duplicate"][i], ignored=fates["ignored"][i] + fates["malformed"][i], bytes_sent=bytes_sent[i],
+            recovered=recovered[i], requests=requests[i], replies=replies[i],
+            rounds_s=(ended[i] - began[i]) / 1e9 if i in began and i in ended else None,
         ))
     finished = sum(1 for _, e in history.lifecycle if e.event == "finished")
     reached = len(history.reached())
@@ -134,7 +153,8 @@ def summarize(history: History, wall_s: float | None = None) -> RunResult:
     return RunResult(
         run=p.run, algorithm=p.algorithm.label, n=world.n, m=world.m, k=world.k, seed=p.seed, layout=world.layout,
         recording=history.path, steps=steps, reached=reached, success=reached > world.n / 2,
-        messages=sum(history.topics.values()), agents_finished=finished, faults=p.faults, wall_s=wall_s,
+        messages=sum(history.topics.values()), agents_finished=finished, faults=p.faults, recovery=p.recovery.label,
+        wall_s=wall_s,
         warning=history.warning,
     )
 

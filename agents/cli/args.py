@@ -13,6 +13,7 @@ import msgspec
 
 from geomav.bus.links import PERFECT, FaultError, Faults, Link, load_faults, parse_duration_ms
 from geomav.core.algorithms import VOTE_POLICIES, Algorithm, algorithm
+from geomav.core.recovery import NONE, Recovery, recovery
 from geomav.errors import InputError
 from geomav.worldgen import CONDITIONS, LAYOUTS, World, default_indicators, generate, load_world
 
@@ -136,6 +137,23 @@ def add_faults(p: argparse.ArgumentParser) -> None:
     g.add_argument("--distribution", default=None, help="latency distribution: constant, uniform, normal, pareto")
     g.add_argument("--duplicate", type=float, default=None, help="probability of a duplicate copy, 0..1")
     g.add_argument("--reorder", type=float, default=None, help="probability a message is held back (reordered)")
+
+
+def recovery_spec(text: str) -> Recovery:
+    try:
+        return recovery(text)
+    except InputError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def recoveries(text: str) -> tuple[Recovery, ...]:
+    return tuple(recovery_spec(x) for x in text.split(",") if x.strip()) or (NONE,)
+
+
+def add_recovery(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--recovery", type=recovery_spec, default=NONE, metavar="S",
+                   help="what the MAVs do about lost messages: none, repeat:R (send each R times), "
+                        "pull (ask for what is missing)")
 
 
 def add_zenoh(p: argparse.ArgumentParser) -> None:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import msgspec
 
-from geomav.cli.args import add_json, floats, ids, writable
+from geomav.cli.args import add_json, floats, ids, recoveries, writable
 from geomav.core.algorithms import VOTE_POLICIES
 from geomav.errors import InputError
 from geomav.output import dumps
@@ -30,6 +30,10 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--p", type=float, default=0.4, help="homogeneous error probability")
     p.add_argument("--q", type=float, default=1.0, help="reply probability")
     p.add_argument("--loss", type=floats, default=(0.0,), help="comma-separated loss rates")
+    p.add_argument("--burst", type=float, default=None, help="mean loss-burst length (> 1: Gilbert-Elliott)")
+    p.add_argument("--recovery", type=recoveries, default=None, metavar="S,...",
+                   help="comma-separated recovery strategies (none, repeat:R, pull), each flown on every mission; "
+                        "with more than one, or more than one loss rate at one n, the figure is against loss")
     p.add_argument("--decoys", default="coherent", help=f"decoy layout: {', '.join(LAYOUTS)}")
     p.add_argument("--vote", choices=VOTE_POLICIES, default="paper", help="who votes: paper, all or none")
     p.add_argument("--seed", type=int, default=1)
@@ -40,15 +44,17 @@ def add(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from geomav.present.plots import figure7
+    from geomav.present.plots import figure7, recovery_figure
     from geomav.present.report import progress
     from geomav.studies.montecarlo import BLOCK, FIGURE7, MonteCarloReport, Setup, write
     from geomav.studies.montecarlo import run as fly_all
 
     if args.jobs < 1:
         raise InputError("--jobs must be >= 1")
+    strategies = tuple(dict.fromkeys(r.label for r in args.recovery or ()))
     setup = Setup(tuple(args.algorithms), tuple(args.n), tuple(args.loss), args.iterations, args.m, args.k, args.p,
-                  args.q, args.decoys, None, args.seed, vote=args.vote)
+                  args.q, args.decoys, None, args.seed, vote=args.vote, recoveries=strategies or ("none",),
+                  burst=args.burst)
     if args.figure == 7:
         setup = msgspec.structs.replace(setup, **FIGURE7)
     setup = setup.check()
@@ -58,13 +64,18 @@ def run(args: argparse.Namespace) -> int:
     blocks = len(args.n) * -(-args.iterations // BLOCK)
     started = time.monotonic()
     with progress(hidden=args.json) as bar:
-        total = len(setup.algorithms) * len(args.n) * len(args.loss) * args.iterations
+        total = len(setup.algorithms) * len(args.n) * len(args.loss) * len(setup.recoveries) * args.iterations
         task = bar.add_task(f"{total} missions", total=blocks)
         points = fly_all(setup, args.jobs, lambda done: bar.update(task, completed=done))
     report = MonteCarloReport(setup, time.monotonic() - started, points)
     what = "p drawn per mission from literature ranges" if setup.drawn else f"m={args.m}, p={args.p}"
-    figure7(points, out, f"{what}, q={setup.q}, k={args.k}, {args.decoys} decoys, vote {args.vote}, "
-                         f"{args.iterations} missions per point (95 % intervals)", panels=setup.ms is not None)
+    caption = (f"{what}, q={setup.q}, k={args.k}, {args.decoys} decoys, vote {args.vote}"
+               + (f", loss bursts of {args.burst:g}" if args.burst else "")
+               + f", {args.iterations} missions per point (95 % intervals)")
+    if len(setup.recoveries) > 1 or (len(args.loss) > 1 and len(args.n) == 1):
+        recovery_figure(points, out, f"engine, {caption}", "missions")
+    else:
+        figure7(points, out, caption, panels=setup.ms is not None)
     written = write(report, out)
     if args.json:
         print(dumps(report))

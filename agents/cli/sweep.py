@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from geomav.bus.links import Faults, Link
 from geomav.cli.args import (
     add_json,
     add_world,
@@ -11,10 +12,12 @@ from geomav.cli.args import (
     ids,
     positive,
     probability,
+    recoveries,
     world_from,
     writable_dir,
 )
 from geomav.core.algorithms import VOTE_POLICIES, algorithm
+from geomav.core.recovery import NONE
 from geomav.errors import InputError
 from geomav.output import dumps
 from geomav.worldgen import World
@@ -33,6 +36,9 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--algorithms", type=ids, default=(1, 2, 3, 4), help="comma-separated algorithms")
     p.add_argument("--loss", type=floats, default=(0.0, 0.1, 0.2, 0.3, 0.4, 0.5), help="comma-separated loss rates")
     p.add_argument("--votes", type=policies, default=("paper",), help="comma-separated vote policies: paper, all, none")
+    p.add_argument("--recovery", type=recoveries, default=None, metavar="S,...",
+                   help="comma-separated recovery strategies: none, repeat:R, pull (default none)")
+    p.add_argument("--burst", type=float, default=None, help="mean loss-burst length (> 1: Gilbert-Elliott)")
     p.add_argument("--runs", type=int, default=5, help="runs per cell (seeds seed..seed+runs-1)")
     add_world(p, defaults=False)
     p.add_argument("--deadline", type=positive, default=1.0, help="seconds a round waits at most")
@@ -43,7 +49,7 @@ def add(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from geomav.present.plots import sweep_figure
+    from geomav.present.plots import recovery_figure, sweep_figure
     from geomav.present.report import progress
     from geomav.studies.sweep import SweepReport, sweep, write
 
@@ -51,6 +57,11 @@ def run(args: argparse.Namespace) -> int:
         probability("loss", loss)
     if args.runs < 1 or args.jobs < 1:
         raise InputError("--runs and --jobs must be at least 1")
+    strategies = list({r.label: r for r in args.recovery or ()}.values()) or [NONE]
+    if len(strategies) > 1 and len(args.votes) > 1:
+        raise InputError("sweep several --votes or several --recovery strategies, not both at once")
+    if args.burst is not None:
+        Faults(Link(loss=0.1, burst=args.burst)).check()
     first = world_from(args)  # checks the world flags once, before anything starts
     algorithms = [algorithm(number, vote=vote).check(first.n, first.m) for number in args.algorithms for vote in args.votes]
 
@@ -58,21 +69,26 @@ def run(args: argparse.Namespace) -> int:
         return world_from(argparse.Namespace(**{**vars(args), "seed": seed}))
 
     out = writable_dir(args.out)
-    total = len(algorithms) * len(args.loss) * args.runs
+    total = len(algorithms) * len(strategies) * len(args.loss) * args.runs
     with progress(hidden=args.json) as bar:
         task = bar.add_task(f"sweep: {total} swarms of {first.n}", total=total)
         rows = sweep(world_of, algorithms, list(args.loss), args.runs, args.seed, out, args.deadline, args.jobs,
-                     lambda: bar.advance(task))
+                     lambda: bar.advance(task), strategies, args.burst)
     summary = write(rows, out)
-    sweep_figure(summary, out / "sweep.png", f"{first.n} MAV processes, m={first.m}, k={first.k}, "
-                 f"{first.layout} decoys, {args.runs} runs per point (95 % intervals)")
+    caption = (f"{first.n} MAV processes, m={first.m}, k={first.k}, {first.layout} decoys"
+               + (f", loss bursts of {args.burst:g}" if args.burst else "") + f", {args.runs} runs per point (95 % intervals)")
+    if len(strategies) > 1:
+        recovery_figure(summary, out / "sweep.png", caption, "runs", low="success_low", high="success_high")
+    else:
+        sweep_figure(summary, out / "sweep.png", caption)
     failed = [r for r in rows if r.failed]
     files = [str(out / name) for name in ("sweep.csv", "sweep.json", "sweep.png")]
     if args.json:
         print(dumps(SweepReport(summary, failed, files)))
         return 1 if failed else 0
     for c in summary:
-        print(f"algorithm {c.algorithm} vote {c.vote} loss {c.loss:.2f}: success {c.success:.2f} [{c.success_low:.2f}, {c.success_high:.2f}]"
-              f"  agreement {c.agreement:.2f}  sent/step {c.sent_per_step:.1f}  bytes/step {c.bytes_per_step:.0f}")
+        print(f"algorithm {c.algorithm} vote {c.vote} recovery {c.recovery} loss {c.loss:.2f}: success {c.success:.2f} "
+              f"[{c.success_low:.2f}, {c.success_high:.2f}]  agreement {c.agreement:.2f}  sent/step {c.sent_per_step:.1f}"
+              f"  pulls/step {c.requests_per_step:.1f}  bytes/step {c.bytes_per_step:.0f}  rounds s/step {c.rounds_s_per_step:.2f}")
     print(f"wrote {', '.join(files)}; {len(failed)} run(s) failed")
     return 1 if failed else 0

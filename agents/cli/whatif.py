@@ -10,6 +10,7 @@ from geomav.cli.args import (
     add_algorithm,
     add_faults,
     add_json,
+    add_recovery,
     faults_from,
     positive,
 )
@@ -22,11 +23,14 @@ def add(sub: argparse._SubParsersAction) -> None:
                        description="Re-decide a recorded mission offline: the recorded messages through another "
                                    "link model, or another algorithm (re-flown from world and seed when the "
                                    "recording does not hold what it shares). Flags change the recorded algorithm, "
-                                   "vote policy, quorum, link model (a --faults file replaces it) and deadline; the rest is as recorded.")
+                                   "vote policy, quorum, link model (a --faults file replaces it), recovery strategy "
+                                   "and deadline; the rest is as recorded.")
     p.add_argument("recording")
     add_algorithm(p, default=None)
     p.add_argument("--deadline", type=positive, default=None, help="seconds a round lasts (logical time; default: as recorded)")
     add_faults(p)
+    add_recovery(p)
+    p.set_defaults(recovery=None)
     add_json(p)
     p.set_defaults(verb=run)
 
@@ -39,11 +43,12 @@ def run(args: argparse.Namespace) -> int:
     alg = alternative(history.params.algorithm, args.algorithm, world.m, args.indicator, args.threshold, args.vote,
                       args.quorum, args.adapt)
     faults = faults_from(args, history.params.faults)
-    report = what_if(history, alg, faults, (args.deadline or history.params.deadline) * 1000)
+    report = what_if(history, alg, faults, (args.deadline or history.params.deadline) * 1000,
+                     args.recovery or history.params.recovery)
     if args.json:
         print(dumps(report))
         return 0
-    print(f"what-if: algorithm {report.algorithm}, faults {msgspec.to_builtins(faults)}")
+    print(f"what-if: algorithm {report.algorithm}, faults {msgspec.to_builtins(faults)}, recovery {report.recovery}")
     print(f"  ({report.source}: {report.note})")
     for s in report.steps:
         change = "" if s.correct == s.recorded_correct else f"  <- was {s.recorded_correct}"

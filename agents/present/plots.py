@@ -107,6 +107,64 @@ def figure7(points: Sequence, path: str | Path, title: str, panels: bool = False
     plt.close(fig)
 
 
+RECOVERY_STYLES = {"none": ":", "pull": "-"}  # repeat:R: dashed
+
+
+def recovery_figure(rows: Sequence, path: str | Path, title: str, unit: str, low: str = "low",
+                    high: str = "high") -> None:
+    """Mission success against loss per algorithm, one line per recovery strategy (95 % intervals),
+    and beside it what each strategy costs per step: messages, bytes, seconds of rounds. Rows carry
+    algorithm, loss, recovery, success (and the low, high fields named), sent_per_step,
+    requests_per_step, replies_per_step, bytes_per_step and rounds_s_per_step; of several swarm sizes
+    the largest is drawn."""
+    if any(hasattr(r, "n") for r in rows):
+        largest = max(r.n for r in rows)
+        rows = [r for r in rows if r.n == largest]
+        title = f"n = {largest}, {title}"
+    algs = sorted({r.algorithm for r in rows}, key=str)
+    strategies = list(dict.fromkeys(r.recovery for r in rows))
+    fig, axes = plt.subplots(2, max(3, len(algs)), figsize=(4.4 * max(3, len(algs)), 8.4), squeeze=False)
+
+    def line(ax, alg, strategy, field, lo=None, hi=None, label=None):
+        pts = sorted((r for r in rows if r.algorithm == alg and r.recovery == strategy), key=lambda r: r.loss)
+        x = [r.loss for r in pts]
+        style = RECOVERY_STYLES.get(strategy, "--")
+        colour = COLOURS.get(alg, "tab:gray")
+        ax.plot(x, [field(r) if callable(field) else getattr(r, field) for r in pts], "o" + style, color=colour,
+                ms=3.5, label=label)
+        if lo is not None:
+            ax.fill_between(x, [getattr(r, lo) for r in pts], [getattr(r, hi) for r in pts], color=colour, alpha=0.08)
+
+    for ax, alg in zip(axes[0], algs):
+        for strategy in strategies:
+            line(ax, alg, strategy, "success", low, high, label=strategy)
+        ax.set_title(f"algorithm {alg}: {NAMES.get(alg, alg)}", fontsize=10)
+        ax.set_ylim(-0.03, 1.03)
+        ax.set_ylabel("mission success rate")
+        ax.legend(fontsize=8, title="recovery", title_fontsize=8)
+    for ax in axes[0][len(algs):]:
+        ax.axis("off")
+    costs = [("transmissions per step (messages, copies, queries, replies)",
+              lambda r: r.sent_per_step + r.requests_per_step + r.replies_per_step),
+             ("bytes sent per step (messages, copies, queries, replies)", "bytes_per_step"),
+             ("seconds of share and vote rounds per step", "rounds_s_per_step")]
+    for ax, (label, field) in zip(axes[1], costs):
+        for alg in algs:
+            for strategy in strategies:
+                line(ax, alg, strategy, field, label=f"{alg}, {strategy}")
+        ax.set_title(label, fontsize=10)
+    axes[1][0].legend(fontsize=7, ncol=2, title="algorithm, recovery", title_fontsize=7)
+    for ax in axes[1][len(costs):]:
+        ax.axis("off")
+    for ax in [*axes[0][:len(algs)], *axes[1][:len(costs)]]:
+        ax.set_xlabel("loss rate on every link")
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"{title}; {unit} per point", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def _on_course(history):
     """(agent, step) -> whether the agent flew to the true search area at step (the step after the
     last: whether it adopted the destination). Before records version 4 a MAV that adopted one

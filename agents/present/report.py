@@ -40,7 +40,8 @@ def show(console: Console, t: Table) -> None:
 
 def print_result(result: RunResult, console: Console | None = None) -> None:
     console = console or default_console()
-    columns = ("step", "true waypoint", "adopted", "correct", "agree", "sent", "recv", "deliv", "drop", "late", "dup")
+    columns = ("step", "true waypoint", "adopted", "correct", "agree", "sent", "recv", "deliv", "drop", "late", "dup",
+               "recov", "pulls", "bytes", "rounds s")
     title = (f"run {result.run}: algorithm {result.algorithm}, n={result.n}, m={result.m}, k={result.k}, "
              f"{result.layout} decoys, seed {result.seed}")
     steps = new_table(title, columns, left=("true waypoint", "adopted"))
@@ -49,14 +50,15 @@ def print_result(result: RunResult, console: Console | None = None) -> None:
         ok = "[green]✓[/]" if s.correct > result.n / 2 else "[red]✗[/]"
         steps.add_row(str(s.step), f"{s.true_lat:.5f},{s.true_lon:.5f}", adopted, f"{s.correct}/{result.n} {ok}",
                       f"{s.agreement:.0%}", str(s.sent), str(s.received), str(s.delivered), str(s.dropped),
-                      str(s.late), str(s.duplicates))
+                      str(s.late), str(s.duplicates), str(s.recovered), str(s.requests), str(s.bytes_sent),
+                      "-" if s.rounds_s is None else f"{s.rounds_s:.2f}")
     show(console, steps)
     verdict = "[green]success[/]" if result.success else "[red]failure[/]"
     wall = f" in {result.wall_s:.1f} s" if result.wall_s is not None else ""
     console.print(f"mission {verdict}: {result.reached}/{result.n} agents reached the destination{wall}; "
                   f"recording {result.recording} ({result.messages} records)")
     if not result.faults.perfect:
-        console.print(f"faults: {msgspec.to_builtins(result.faults)}")
+        console.print(f"faults: {msgspec.to_builtins(result.faults)}; recovery: {result.recovery}")
     if result.warning:
         console.print(f"[yellow]warning:[/] {result.warning}")
 

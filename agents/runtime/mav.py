@@ -20,30 +20,49 @@ import traceback
 from collections.abc import Callable
 from pathlib import Path
 
+import msgspec
 import zenoh
 
 from geomav.bus import keys
-from geomav.bus.links import LinkModel
-from geomav.bus.messages import MalformedMessage, Message, Vote, decode, encode, kind_of
+from geomav.bus.links import LinkModel, query_id, reply_id
+from geomav.bus.messages import (
+    PULLED,
+    SHARE,
+    VOTE,
+    MalformedMessage,
+    Message,
+    Request,
+    Vote,
+    decode,
+    decode_place,
+    decode_request,
+    encode,
+    encode_place,
+    kind_of,
+    pulled_kind,
+)
 from geomav.bus.recording import Recorder
 from geomav.bus.records import (
     TOPIC_DECISION,
     TOPIC_LIFECYCLE,
+    TOPIC_PULL,
     TOPIC_RECEIVED,
     TOPIC_SENT,
     Lifecycle,
     LocationFix,
+    Pull,
     Received,
+    Recovered,
     Sent,
     Time,
     fix_topic,
 )
 from geomav.bus.records import Decision as DecisionRecord
 from geomav.bus.topology import session_config
-from geomav.bus.zenoh_bus import MEMBERSHIP, Arrival, ZenohBus
+from geomav.bus.zenoh_bus import Arrival, Asked, Replied, ZenohBus
 from geomav.core.algorithms import points_per_mav, queried, share, voter
 from geomav.core.flight import outbound, search_area, start_of, timed
-from geomav.core.inbox import IGNORED, LATE, Inbox
+from geomav.core.inbox import DELIVERED, DUPLICATE, IGNORED, LATE, Inbox
 from geomav.core.protocol import POINTS, VOTES, estimate_of, expectations, own_decision, settle, share_fields
 from geomav.core.recognition import sense
 from geomav.core.subsets import adapted
@@ -76,32 +95,82 @@ class Mav:
         self.clues: Clues = world.clues()
         self.schedule = params.schedule(world)
         self.alg = params.algorithm  # this MAV's view of it: algorithm 3's N' and I' may adapt per waypoint
+        self.recovery = params.recovery
         self.inbox = Inbox(params.run, world.n, len(world.steps))
         self.seq = 0
         self.adopted: Vec | None = None  # what the last step adopted
         self.position: Vec = world.waypoints[0]
         self.places: dict[int, Vec] = {}  # step -> where this MAV queries, shares and votes
-        self.early: dict[int, list[Arrival]] = {}  # arrivals of steps whose place is not known yet
-        self.links = LinkModel(params.faults, params.seed)
-        self.pending: list[tuple[float, int, Arrival, Message, float]] = []  # (due, order, ...): delayed deliveries
+        self.early: dict[int, list[Arrival | Asked]] = {}  # arrivals of steps whose place is not known yet
+        self.links = LinkModel(params.faults, params.seed, params.recovery.copies)
+        # (due, order, arrival, message, delay, how it was recovered): delayed deliveries
+        self.pending: list[tuple[float, int, Arrival | Replied, Message, float, Recovered | None]] = []
+        self.timers: list[tuple[float, int, Callable[[], None]]] = []  # (due, order, action): copies, pulls, replies
         self._order = itertools.count()
         self.ready_at: float | None = None
+        self.round: tuple[int, str] = (0, SHARE)  # the step and kind of the round this MAV is in
+        self.round_end = 0.0  # its deadline (monotonic)
+        self.awaited: frozenset[int] = frozenset()  # the voters whose vote this round waits for
+        # (step, kind, origin) -> seq -> message: what this MAV holds from the origin itself, and serves to pulls
+        self.holding: dict[tuple[int, str, int], dict[int, Message]] = {}
+        # (step, kind, origin) -> the pulls it answers as what they ask for arrives: (query, request, seqs replied)
+        self.open: dict[tuple[int, str, int], list[tuple[Asked, Request, set[int]]]] = {}
+        self.unsent = 0  # copies still to go out
+        self.asked_at: dict[tuple[int, str, int], float] = {}  # when it first pulled (step, kind, origin)
 
     # -- the bus, recorded --------------------------------------------------------------------
+    def _elapsed(self) -> float | None:
+        return None if self.ready_at is None else time.monotonic() - self.ready_at
+
+    def _later(self, delay_s: float, action: Callable[[], None]) -> None:
+        heapq.heappush(self.timers, (time.monotonic() + delay_s, next(self._order), action))
+
     def _publish(self, make: Callable[..., Message], step: int, **fields: object) -> None:
+        """Publish a message, and its further copies at their offsets under the repeat strategy."""
         self.seq += 1
         msg = make(run=self.params.run, step=step, sender=self.me, seq=self.seq,
                    pos=to_geo(self.clues.origin, self.position), **fields)
         key = keys.message(self.params.run, kind_of(msg), step, self.me)
-        data = encode(msg)
-        self.recorder.write(TOPIC_SENT, Sent(self.me, key, len(data), msg), time.time_ns())
-        self.bus.publish(key, data)
-        self.inbox.offer(msg)
 
-    def _record(self, arrival: Arrival, fate: str, reason: str = "", msg: Message | None = None,
-                delay_ms: float | None = None, raw: str | None = None, time_ns: int | None = None) -> None:
-        record = Received(self.me, arrival.key, len(arrival.data), fate, reason, msg, raw, delay_ms)
+        def send(copy: Message) -> None:
+            data = encode(copy)
+            self.recorder.write(TOPIC_SENT, Sent(self.me, key, len(data), copy), time.time_ns())
+            self.bus.publish(key, data)
+
+        def send_later(copy: Message) -> None:
+            self.unsent -= 1
+            send(copy)
+
+        send(msg)
+        for c, offset_s in enumerate(self.recovery.copy_offsets_s(self.params.deadline)[1:], 1):
+            self.unsent += 1
+            self._later(offset_s, lambda copy=msgspec.structs.replace(msg, copy=c): send_later(copy))
+        self.inbox.offer(msg)
+        self._hold(msg)
+
+    def _hold(self, msg: Message) -> None:
+        """Keep a message from its origin (or its own) to serve to pulls, and serve the open ones."""
+        what = (msg.step, pulled_kind(msg), msg.sender)
+        self.holding.setdefault(what, {})[msg.seq] = msg
+        for asked, request, replied in self.open.get(what, []):
+            self._reply(asked, request, replied, [msg])
+
+    def _record(self, arrival: Arrival | Replied, fate: str, reason: str = "", msg: Message | None = None,
+                delay_ms: float | None = None, raw: str | None = None, time_ns: int | None = None,
+                recovered: Recovered | None = None) -> None:
+        record = Received(self.me, arrival.key, len(arrival.data), fate, reason, msg, raw, delay_ms, recovered)
         self.recorder.write(TOPIC_RECEIVED, record, time_ns or arrival.time_ns)
+
+    def _distance(self, pos: tuple[float, float] | None, step: int) -> float | None:
+        """From pos to where this MAV is at step (where it is now, if it does not know yet)."""
+        return None if pos is None else math.dist(to_local(self.clues.origin, pos), self.places.get(step, self.position))
+
+    def _waits_for_place(self, step: int, event: Arrival | Asked) -> bool:
+        """Keep an event of a step whose place this MAV does not know yet until it knows it."""
+        if step not in self.places and self.inbox.step <= step <= len(self.world.steps):
+            self.early.setdefault(step, []).append(event)
+            return True
+        return False
 
     def _arrive(self, arrival: Arrival) -> None:
         """Bytes from Zenoh: decode, then let the link model drop, delay or duplicate them.
@@ -117,41 +186,172 @@ class Mav:
             return self._record(arrival, "malformed", "key does not match payload", msg)
         if msg.run != self.params.run:
             return self._record(arrival, IGNORED, f"another run ({msg.run})", msg)
-        if msg.step not in self.places and self.inbox.step <= msg.step <= len(self.world.steps):
-            self.early.setdefault(msg.step, []).append(arrival)
+        if self._waits_for_place(msg.step, arrival):
             return None
-        elapsed = None if self.ready_at is None else time.monotonic() - self.ready_at
-        here = self.places.get(msg.step, self.position)
-        distance = None if msg.pos is None else math.dist(to_local(self.clues.origin, msg.pos), here)
-        fate = self.links.fate(msg.sender, self.me, msg.seq, msg.step, elapsed, distance)
-        if fate.dropped is not None:
-            return self._record(arrival, "dropped", fate.dropped, msg)
+        fate = self.links.fate(msg.sender, self.me, msg.seq, msg.step, self._elapsed(), self._distance(msg.pos, msg.step),
+                               copy=msg.copy)
+        recovered = None
+        if msg.copy:
+            after_ms = self.recovery.copy_offsets_s(self.params.deadline)[min(msg.copy, self.recovery.copies - 1)] * 1000
+            recovered = Recovered("repeat", msg.copy, msg.sender, after_ms + (fate.delays_ms or (0.0,))[0])
+        self._schedule(arrival, msg, fate.dropped, fate.delays_ms, recovered)
+
+    def _schedule(self, arrival: Arrival | Replied, msg: Message, dropped: str | None, delays_ms: tuple[float, ...],
+                  recovered: Recovered | None) -> None:
+        if dropped is not None:
+            return self._record(arrival, "dropped", dropped, msg, recovered=recovered)
         now = time.monotonic()
-        for delay_ms in fate.delays_ms:
-            heapq.heappush(self.pending, (now + delay_ms / 1000, next(self._order), arrival, msg, delay_ms))
+        for delay_ms in delays_ms:
+            heapq.heappush(self.pending, (now + delay_ms / 1000, next(self._order), arrival, msg, delay_ms, recovered))
 
     def _deliver_due(self) -> None:
         while self.pending and self.pending[0][0] <= time.monotonic():
-            _, _, arrival, msg, delay_ms = heapq.heappop(self.pending)
+            _, _, arrival, msg, delay_ms, recovered = heapq.heappop(self.pending)
             fate, reason = self.inbox.offer(msg)
-            self._record(arrival, fate, reason, msg, delay_ms, time_ns=time.time_ns())
+            if fate in (DELIVERED, DUPLICATE, LATE) and isinstance(arrival, Arrival):  # from its origin: served to pulls
+                self._hold(msgspec.structs.replace(msg, copy=0))
+            if recovered is not None and recovered.strategy == "pull":
+                asked = self.asked_at.get((msg.step, pulled_kind(msg), msg.sender), time.monotonic())
+                recovered = msgspec.structs.replace(recovered, after_ms=(time.monotonic() - asked) * 1000)
+            self._record(arrival, fate, reason, msg, delay_ms, time_ns=time.time_ns(), recovered=recovered)
+
+    def _run_timers(self) -> None:
+        while self.timers and self.timers[0][0] <= time.monotonic():
+            heapq.heappop(self.timers)[2]()
 
     def _wait(self, done: Callable[[], bool], deadline: float) -> str:
-        """Handle arrivals and due deliveries until done() or the deadline (monotonic); how it ended."""
+        """Handle arrivals, pulls, due deliveries and timers until done() or the deadline (monotonic);
+        how it ended."""
         while True:
+            self._run_timers()
             self._deliver_due()
             if done():
                 return "complete"
             now = time.monotonic()
             if now >= deadline:
                 return "deadline"
-            wake = min(deadline, self.pending[0][0]) if self.pending else deadline
+            wake = min([deadline] + [heap[0][0] for heap in (self.pending, self.timers) if heap])
             try:
                 event = self.bus.events.get(timeout=max(0.0, wake - now))
             except queue.Empty:
                 continue
-            if event != MEMBERSHIP:
-                self._arrive(event)
+            self._handle(event)
+
+    def _handle(self, event: Arrival | Asked | Replied | str) -> None:
+        if isinstance(event, Arrival):
+            self._arrive(event)
+        elif isinstance(event, Asked):
+            self._asked(event)
+        elif isinstance(event, Replied):
+            self._replied(event)
+
+    # -- pull: asking, serving, replies ---------------------------------------------------------
+    def _start_round(self, step: int, kind: str, deadline: float) -> None:
+        """Enter a round: pull what is missing at each attempt while the round lasts."""
+        self.round, self.round_end = (step, kind), deadline
+        for attempt, at_s in enumerate(self.recovery.attempt_offsets_s(self.params.deadline)):
+            self._later(at_s, lambda attempt=attempt: self._pull(step, kind, attempt))
+
+    def _pull(self, step: int, kind: str, attempt: int) -> None:
+        """Ask for every share (or awaited vote) of a live member this MAV still misses."""
+        if self.round != (step, kind) or self.inbox.step != step or (kind == SHARE and self.inbox.voting):
+            return
+        alive = self.bus.alive - {self.me}
+        if kind == SHARE:
+            missing = [s for s in sorted(alive) if not self.inbox.has_shared(s)]
+        else:
+            missing = sorted((self.awaited & alive) - self.inbox.votes().keys())
+        now = time.monotonic()
+        for origin in missing:
+            have = sorted(self.inbox.seqs(step, kind, origin))
+            request = Request(run=self.params.run, step=step, requester=self.me, origin=origin, kind=kind,
+                              attempt=attempt, have=have, pos=to_geo(self.clues.origin, self.places.get(step, self.position)))
+            data = encode(request)
+            responder = origin if attempt == 0 else None
+            self.bus.ask(keys.held(self.params.run, responder, kind, step, origin), data, self.round_end - now, request)
+            self.asked_at.setdefault((step, kind, origin), now)
+            self.recorder.write(TOPIC_PULL, Pull(self.me, "asked", self.me, responder, origin, kind, step, attempt,
+                                                 len(data)), time.time_ns())
+
+    def _asked(self, asked: Asked) -> None:
+        """A pull reached this MAV: the link model decides whether the query arrives, and when."""
+        try:
+            request = decode_request(asked.data)
+            if request.run != self.params.run or asked.key not in (
+                    keys.held(request.run, h, request.kind, request.step, request.origin) for h in (self.me, None)):
+                raise MalformedMessage("key does not match payload")
+            if not 0 <= request.requester < self.world.n or request.requester == self.me:
+                raise MalformedMessage(f"unknown requester {request.requester}")
+        except MalformedMessage as exc:
+            self.recorder.write(TOPIC_PULL, Pull(self.me, "malformed", -1, self.me, -1, "", 0, 0, len(asked.data),
+                                                 reason=str(exc)), asked.time_ns)
+            return asked.query.drop()
+        if self._waits_for_place(request.step, asked):
+            return None
+        ident = query_id(request.origin, request.step, PULLED[request.kind], request.attempt)
+        fate = self.links.exchange(request.requester, self.me, ident, request.step, self._elapsed(),
+                                   self._distance(request.pos, request.step))
+        if fate.dropped is not None:
+            self.recorder.write(TOPIC_PULL, self._pull_record(request, "dropped", [], 0, fate.dropped), asked.time_ns)
+            return asked.query.drop()
+        self._later(fate.delays_ms[0] / 1000, lambda: self._serve(asked, request))
+
+    def _pull_record(self, request: Request, role: str, replies: list[Message], size: int, reason: str = "") -> Pull:
+        return Pull(self.me, role, request.requester, self.me, request.origin, request.kind, request.step,
+                    request.attempt, size, [(m.sender, m.seq) for m in replies], reason)
+
+    def _serve(self, asked: Asked, request: Request) -> None:
+        """Reply with what this MAV holds of the request from its origin, but what the requester has;
+        then, until its next step is over, with what arrives of it (its own share or vote, once sent;
+        the origin's, once it comes, even after this MAV's own round), so that what a pull brings
+        does not hang on who was quicker."""
+        what = (request.step, request.kind, request.origin)
+        replied: set[int] = set()
+        self._reply(asked, request, replied, list((self.holding.get(what) or {}).values()), always=True)
+        if request.step >= self.inbox.step - 1:
+            self.open.setdefault(what, []).append((asked, request, replied))
+        else:
+            asked.query.drop()
+
+    def _reply(self, asked: Asked, request: Request, replied: set[int], messages: list[Message],
+               always: bool = False) -> None:
+        """Send the messages the requester lacks and has not been sent; record what went (always: even nothing)."""
+        fresh = [m for m in sorted(messages, key=lambda m: m.seq) if m.seq not in request.have and m.seq not in replied]
+        key = keys.held(self.params.run, self.me, request.kind, request.step, request.origin)
+        where = encode_place(to_geo(self.clues.origin, self.places.get(request.step, self.position)))
+        size = 0
+        for m in fresh:
+            data = encode(m)
+            try:
+                asked.query.reply(key, data, attachment=where)
+            except zenoh.ZError:  # the requester's query is over: nothing more goes to it
+                break
+            size += len(data)
+            replied.add(m.seq)
+        fresh = [m for m in fresh if m.seq in replied]
+        if fresh or always:
+            self.recorder.write(TOPIC_PULL, self._pull_record(request, "served", fresh, size), time.time_ns())
+
+    def _close(self, before: int) -> None:
+        """End the open pulls of steps before `before`: nothing more of them will come here."""
+        for what in [w for w in self.open if w[0] < before]:
+            for asked, _, _ in self.open.pop(what):
+                asked.query.drop()
+
+    def _replied(self, replied: Replied) -> None:
+        """A reply to a pull: the link model decides whether it arrives, and when."""
+        request: Request = replied.tag
+        try:
+            msg = decode(replied.data)
+            holder = keys.holder_of(replied.key)
+            if (msg.run, msg.step, msg.sender, pulled_kind(msg)) != (request.run, request.step, request.origin, request.kind):
+                raise MalformedMessage("reply does not match the request")
+            pos = decode_place(replied.attachment)
+        except (MalformedMessage, ValueError, IndexError) as exc:
+            return self._record(replied, "malformed", str(exc), raw=replied.data[:200].decode("utf-8", "replace"))
+        fate = self.links.exchange(holder, self.me, reply_id(msg.seq, request.attempt), msg.step, self._elapsed(),
+                                   self._distance(pos, msg.step))
+        self._schedule(replied, msg, fate.dropped, fate.delays_ms[:1], Recovered("pull", request.attempt, holder))
 
     def _deadline(self, end_s: float) -> float:
         """When a round ending end_s into the mission (see `rounds`) ends at the latest, on the
@@ -196,14 +396,16 @@ class Mav:
         area = search_area(start_of(self.position, self.adopted), clues, step)
         surveyed, replies = sense(self.world, self.params.seed, step, [self.me], [area], queried(alg, self.world.m))[0]
         self.places[step] = surveyed.place
-        for arrival in self.early.pop(step, []):
-            self._arrive(arrival)
+        for event in self.early.pop(step, []):
+            self._handle(event)
         self._fly(outbound(self.adopted, area, surveyed.place), sched.flights_s[step - 1])
         shared = share(alg, self.me, replies, clues.sigma)
         votes_too = voter(alg, self.me, bool(shared.points))
+        deadline = self._deadline(sched.share_end(step))
+        self._start_round(step, SHARE, deadline)
         for make, body in share_fields(shared, clues.origin, votes_too):
             self._publish(make, step, **body)
-        share_end = self._wait(lambda: self.inbox.share_complete(self.bus.alive), self._deadline(sched.share_end(step)))
+        share_end = self._wait(lambda: self.inbox.share_complete(self.bus.alive), deadline)
         points = self.inbox.points()
         alive = sorted(self.bus.alive)
         expected_points, voters = expectations(self.inbox.announced(), alive, points_per_mav(alg, self.world.m))
@@ -211,10 +413,12 @@ class Mav:
         estimate = estimate_of(decision, clues.origin)
         vote_end = "none"
         if alg.vote != "none":
+            deadline = self._deadline(sched.vote_end(step))
+            self.awaited = voters
+            self._start_round(step, VOTE, deadline)
             if votes_too:
                 self._publish(Vote, step, estimate=estimate)
-            vote_end = self._wait(lambda: self.inbox.votes_complete(voters & self.bus.alive),
-                                  self._deadline(sched.vote_end(step)))
+            vote_end = self._wait(lambda: self.inbox.votes_complete(voters & self.bus.alive), deadline)
         votes = self.inbox.votes()
         settled = settle(decision, votes, clues, alg, len(voters))
         self.adopted = settled.adoption.waypoint
@@ -235,6 +439,10 @@ class Mav:
         ), time.time_ns())
         self.recorder.flush()
         self.inbox.next_step()
+        self._close(step)  # a requester behind this MAV may still be in this step's rounds
+        for store in (self.holding, self.asked_at):
+            for key in [k for k in store if k[0] < step]:
+                del store[key]
         _say(agent=self.me, event="step", step=step)
 
     def finish(self) -> None:
@@ -243,10 +451,11 @@ class Mav:
         if self.adopted is not None:
             self._fly([self.adopted], self.schedule.home_s)
         self.bus.declare_done()
-        self._wait(lambda: self.bus.done >= self.bus.alive, self._deadline(self.schedule.closing_end()))
-        for _, _, arrival, msg, delay_ms in sorted(self.pending):  # still in flight: too late for anything
-            self._record(arrival, LATE, "mission over", msg, delay_ms, time_ns=time.time_ns())
+        self._wait(lambda: self.bus.done >= self.bus.alive and not self.unsent, self._deadline(self.schedule.closing_end()))
+        for _, _, arrival, msg, delay_ms, recovered in sorted(self.pending, key=lambda x: x[:2]):  # too late for anything
+            self._record(arrival, LATE, "mission over", msg, delay_ms, time_ns=time.time_ns(), recovered=recovered)
         self.pending.clear()
+        self._close(len(self.world.steps) + 1)
         self._lifecycle("finished")
         _say(agent=self.me, event="finished")
 

@@ -3,7 +3,8 @@
 Each step runs the process agent's flight and two rounds for every MAV at once. The link model
 decides each (message, receiver) with the same seed, message ids and positions as in the process
 swarm (the same seq numbering, the senders' places); in logical time a round lasts `deadline_ms`,
-and a message delayed that long or more is late. Receivers that hold the same messages reach the
+and a message delayed that long or more is late. The recovery strategy's copies and pulls go out
+at the same fractions of the round as the agents send them (see core.recovery). Receivers that hold the same messages reach the
 same decision, so each distinct input is decided once.
 """
 
@@ -15,13 +16,14 @@ from collections.abc import Sequence
 
 import msgspec
 
-from geomav.bus.links import PERFECT, Faults, LinkModel
-from geomav.bus.messages import BusMessage, RefPoint, Vote
+from geomav.bus.links import PERFECT, Faults, LinkModel, query_id, reply_id
+from geomav.bus.messages import PULLED, SHARE, VOTE, BusMessage, RefPoint, Request, Vote, encode
 from geomav.core.algorithms import Algorithm, Decision, points_per_mav, queried, share, voter
 from geomav.core.flight import SPEED_M_S, TIME_SCALE, search_area, start_of
 from geomav.core.geometry import Sampler, counter_triples
 from geomav.core.protocol import Settled, announced_by, estimate_of, expectations, own_decision, settle, share_fields
 from geomav.core.recognition import TRUE_AREA, Reply, Survey, sense
+from geomav.core.recovery import NONE, Recovery
 from geomav.core.rounds import Schedule, schedule
 from geomav.core.subsets import adapted
 from geomav.worldgen import Circle, Clues, Vec, World
@@ -36,8 +38,13 @@ class StepOutcome(msgspec.Struct, frozen=True):
     decisions: list[Decision | None]
     places: list[Vec]  # where each MAV queried, shared and voted
     voters: int
-    sent: int
+    sent: int  # transmissions of messages, copies included
     delivered: int
+    recovered: int = 0  # (message, receiver) pairs held only through a copy or a pull
+    requests: int = 0  # pulls asked
+    replies: int = 0  # messages sent back to pulls
+    bytes_sent: int = 0  # messages, copies, queries and replies
+    rounds_s: float = 0.0  # logical seconds from the share round's start to the end of the vote round
 
 
 class Flight(msgspec.Struct, frozen=True):
@@ -51,24 +58,89 @@ class Flight(msgspec.Struct, frozen=True):
     success: bool
 
 
-def _deliveries(links: LinkModel | None, messages: Sequence[BusMessage], receivers: int, step: int,
-                deadline_ms: float, elapsed_s: float, places: Sequence[Vec]) -> list[tuple[int, ...]]:
-    """Per receiver, the indices (in sender order) of the messages it holds by the round's
-    deadline, its own always; on the perfect network everyone holds the same tuple."""
+class Exchange(msgspec.Struct, frozen=True):
+    """One round on the links, in logical time, counted as the process agents record it: per receiver
+    the messages (indices) it holds by the deadline, its own always; the transmissions of messages
+    (copies included), the pulls asked, all bytes sent (copies, queries, replies), the (message,
+    receiver) pairs held only through a copy or a reply, and when the round was over for the last
+    receiver (ms; the deadline if someone still missed something)."""
+
+    held: list[tuple[int, ...]]
+    sent: int
+    requests: int
+    replies: int
+    bytes_sent: int
+    recovered: int
+    end_ms: float
+
+
+def exchange(links: LinkModel | None, messages: Sequence[BusMessage], receivers: int, step: int, deadline_ms: float,
+             elapsed_s: float, places: Sequence[Vec], recovery: Recovery, expected: Sequence[frozenset[int]],
+             origin: tuple[float, float]) -> Exchange:
+    """Deliver one round's messages (in sender order) as the process agents do under recovery: every
+    copy meets the link at its offset, and pulls go out at their attempts for what each receiver
+    expected (expected[v]: the senders whose share, or vote, v waits for) and misses then; a holder
+    serves what it got by push before the query reached it. origin: the GPS origin, for the
+    requests' positions (their size)."""
+    copies = recovery.copy_offsets_s(deadline_ms / 1000)
+    sizes = [len(encode(msg)) for msg in messages]
+    sent = len(messages) * len(copies)
+    bytes_sent = sum(sizes) * len(copies)
     if links is None:
         everything = tuple(range(len(messages)))
-        return [everything] * receivers
-    out = []
+        return Exchange([everything] * receivers, sent, 0, 0, bytes_sent, 0, 0.0)
+    arrival = [[math.inf] * len(messages) for _ in range(receivers)]
+    first = [[math.inf] * len(messages) for _ in range(receivers)]  # of the first send
+    mine: dict[int, list[int]] = defaultdict(list)
+    for i, msg in enumerate(messages):
+        mine[msg.sender].append(i)
     for v in range(receivers):
-        held = []
         for i, msg in enumerate(messages):
-            if msg.sender != v:
-                fate = links.fate(msg.sender, v, msg.seq, step, elapsed_s, math.dist(places[msg.sender], places[v]))
-                if fate.dropped is not None or fate.delays_ms[0] >= deadline_ms:
+            if msg.sender == v:
+                arrival[v][i] = first[v][i] = 0.0
+                continue
+            distance = math.dist(places[msg.sender], places[v])
+            for c, offset_s in enumerate(copies):
+                fate = links.fate(msg.sender, v, msg.seq, step, elapsed_s, distance, copy=c)
+                if fate.dropped is None:
+                    at = offset_s * 1000 + fate.delays_ms[0]
+                    arrival[v][i] = min(arrival[v][i], at)
+                    if c == 0:
+                        first[v][i] = at
+    pushed = [row[:] for row in arrival]
+    requests = replies = 0
+    kind = VOTE if messages and isinstance(messages[0], Vote) else SHARE
+    for attempt, at_s in enumerate(recovery.attempt_offsets_s(deadline_ms / 1000)):
+        at = at_s * 1000
+        for w in range(receivers):
+            for s in sorted(expected[w] - {w}):
+                missing = [i for i in mine.get(s, []) if arrival[w][i] > at]
+                if mine.get(s) and not missing:
                     continue
-            held.append(i)
-        out.append(tuple(held))
-    return out
+                requests += 1
+                have = [messages[i].seq for i in mine.get(s, []) if arrival[w][i] <= at]
+                bytes_sent += len(encode(Request(run=messages[0].run, step=step, requester=w, origin=s, kind=kind,
+                                                 attempt=attempt, have=have, pos=to_geo(origin, places[w]))))
+                for r in [s] if attempt == 0 else [s, *(r for r in range(receivers) if r not in (w, s))]:
+                    distance = math.dist(places[w], places[r])
+                    query = links.exchange(w, r, query_id(s, step, PULLED[kind], attempt), step, elapsed_s, distance)
+                    if query.dropped is not None:
+                        continue
+                    reached = at + query.delays_ms[0]
+                    for i in (i for i in missing if pushed[r][i] < deadline_ms):  # r serves it once it holds it
+                        bytes_sent += sizes[i]
+                        replies += 1
+                        reply = links.exchange(r, w, reply_id(messages[i].seq, attempt), step, elapsed_s, distance)
+                        if reply.dropped is None:
+                            arrival[w][i] = min(arrival[w][i], max(reached, pushed[r][i]) + reply.delays_ms[0])
+    held, recovered, end_ms = [], 0, 0.0
+    for w in range(receivers):
+        held.append(tuple(i for i in range(len(messages)) if arrival[w][i] < deadline_ms))
+        recovered += sum(first[w][i] > arrival[w][i] for i in held[-1])
+        waited = [i for s in expected[w] - {w} for i in mine.get(s, [])]
+        complete = all(mine.get(s) for s in expected[w] - {w}) and all(arrival[w][i] < deadline_ms for i in waited)
+        end_ms = max(end_ms, max((arrival[w][i] for i in waited), default=0.0) if complete else deadline_ms)
+    return Exchange(held, sent, requests, replies, bytes_sent, recovered, end_ms)
 
 
 def share_messages(views: Sequence[Algorithm], replies: dict[int, list[Reply]], clues: Clues, step: int,
@@ -92,25 +164,30 @@ class Rounds(msgspec.Struct, frozen=True):
     held: list[tuple[int, ...]]  # per receiver, the share messages it held (indices)
     voters: int
     delivered: int
+    shares: Exchange
+    votes: Exchange
 
 
 def play_rounds(clues: Clues, views: Sequence[Algorithm], m: int, step: int, shares: Sequence[BusMessage],
                 links: LinkModel | None, sched: Schedule, places: Sequence[Vec], seqs: list[int], run: str,
-                sampler: Sampler = counter_triples) -> Rounds:
+                sampler: Sampler = counter_triples, recovery: Recovery = NONE) -> Rounds:
     """The share round on the given share messages (in sender order), then the vote round, each MAV
-    under its view of the algorithm (the same vote policy and quorum); seqs (each MAV's last sequence
-    number) is advanced by the votes."""
+    under its view of the algorithm (the same vote policy and quorum) and the recovery strategy;
+    seqs (each MAV's last sequence number) is advanced by the votes."""
     n, alg = len(views), views[0]
     deadline_ms = sched.deadline_s * 1000
-    held = _deliveries(links, shares, n, step, deadline_ms, sched.share_start(step), places)
-    decided: dict[tuple[tuple[int, ...], int], tuple[Decision | None, int]] = {}
+    everyone = frozenset(range(n))
+    origin = clues.origin
+    shared = exchange(links, shares, n, step, deadline_ms, sched.share_start(step), places, recovery, [everyone] * n, origin)
+    held = shared.held
+    decided: dict[tuple[tuple[int, ...], int], tuple[Decision | None, frozenset[int]]] = {}
     decisions, inputs = [], []
     for v in range(n):
         key = (held[v], points_per_mav(views[v], m))
         if key not in decided:  # messages are in (sender, index) order already
             points = [shares[i] for i in held[v] if isinstance(shares[i], RefPoint)]
             expected_points, voters = expectations(announced_by(shares[i] for i in held[v]), range(n), key[1])
-            decided[key] = own_decision(points, step, clues, alg, expected_points, sampler)[0], len(voters)
+            decided[key] = own_decision(points, step, clues, alg, expected_points, sampler)[0], voters
         decisions.append(decided[key][0])
         inputs.append(key)
     voting = sorted({msg.sender for msg in shares if msg.voter}) if alg.vote != "none" else []
@@ -119,20 +196,22 @@ def play_rounds(clues: Clues, views: Sequence[Algorithm], m: int, step: int, sha
         seqs[u] += 1
         votes.append(Vote(run=run, step=step, sender=u, seq=seqs[u], pos=to_geo(clues.origin, places[u]),
                           estimate=estimate_of(decisions[u], clues.origin)))
-    ballots = _deliveries(links, votes, n, step, deadline_ms, sched.vote_start(step), places)
+    awaited = [decided[inputs[v]][1] if alg.vote != "none" else frozenset() for v in range(n)]
+    balloted = exchange(links, votes, n, step, deadline_ms, sched.vote_start(step), places, recovery, awaited, origin)
+    ballots = balloted.held
     adoptions: dict[tuple, Settled] = {}
     settled = []
     for v in range(n):
         key = (inputs[v], ballots[v])
         if key not in adoptions:
-            own, expected_votes = decided[inputs[v]]
+            own, voters = decided[inputs[v]]
             held_votes = {votes[i].sender: votes[i] for i in ballots[v]}
-            adoptions[key] = settle(own, held_votes, clues, alg, expected_votes)
+            adoptions[key] = settle(own, held_votes, clues, alg, len(voters))
         settled.append(adoptions[key])
     own_votes = sum(v in voting for v in range(n))
     delivered = sum(len(h) for h in held) - len(shares) + sum(len(b) for b in ballots) - own_votes  # less their own
     return Rounds(decisions, [s.adoption.waypoint for s in settled], [s.circle for s in settled], held, len(voting),
-                  delivered)
+                  delivered, shared, balloted)
 
 
 def _sense(world: World, seed: int, step: int, areas: Sequence[Vec], views: Sequence[Algorithm]) -> list[tuple[Survey, list[Reply]]]:
@@ -147,11 +226,12 @@ def _sense(world: World, seed: int, step: int, areas: Sequence[Vec], views: Sequ
 
 
 def fly(world: World, alg: Algorithm, seed: int, faults: Faults = PERFECT, deadline_ms: float = 1000.0,
-        run: str = "engine", speed: float = SPEED_M_S, time_scale: float = TIME_SCALE) -> Flight:
-    """One mission of world under alg, on the perfect network unless faults say otherwise; InputError
-    if alg does not fit the world."""
+        run: str = "engine", speed: float = SPEED_M_S, time_scale: float = TIME_SCALE,
+        recovery: Recovery = NONE) -> Flight:
+    """One mission of world under alg, on the perfect network unless faults say otherwise, with the
+    recovery strategy; InputError if alg does not fit the world."""
     alg, n, clues = alg.check(world.n, world.m), world.n, world.clues()
-    links = None if faults.perfect else LinkModel(faults, seed)
+    links = None if faults.perfect else LinkModel(faults, seed, recovery.copies)
     sched = schedule(clues, deadline_ms / 1000, speed, time_scale)
     views = [alg] * n
     here: list[Vec] = [world.waypoints[0]] * n
@@ -163,14 +243,17 @@ def fly(world: World, alg: Algorithm, seed: int, faults: Faults = PERFECT, deadl
         sensed = _sense(world, seed, step, areas, views)
         here = [survey.place for survey, _ in sensed]
         shares = share_messages(views, {u: replies for u, (_, replies) in enumerate(sensed)}, clues, step, here, seqs, run)
-        played = play_rounds(clues, views, world.m, step, shares, links, sched, here, seqs, run)
+        played = play_rounds(clues, views, world.m, step, shares, links, sched, here, seqs, run, recovery=recovery)
         adopted = played.adopted
         if alg.adapt is not None:
             views = [adapted(views[v], alg, [shares[i] for i in played.held[v] if isinstance(shares[i], RefPoint)],
                              played.circles[v], clues, n, world.m) for v in range(n)]
         outcomes.append(StepOutcome(
             step, sum(survey.kind == TRUE_AREA for survey, _ in sensed), sum(world.is_waypoint(step, p) for p in adopted),
-            adopted, played.decisions, here, played.voters, len(shares) + played.voters, played.delivered,
+            adopted, played.decisions, here, played.voters, played.shares.sent + played.votes.sent, played.delivered,
+            played.shares.recovered + played.votes.recovered, played.shares.requests + played.votes.requests,
+            played.shares.replies + played.votes.replies, played.shares.bytes_sent + played.votes.bytes_sent,
+            (played.shares.end_ms + (played.votes.end_ms if alg.vote != "none" else 0.0)) / 1000,
         ))
     final = [start_of(here[u], adopted[u]) for u in range(n)]
     reached = sum(world.is_waypoint(len(world.steps), p) for p in final)

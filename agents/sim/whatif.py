@@ -22,6 +22,7 @@ from geomav.bus.messages import Abstain, BusMessage, RefPoint
 from geomav.core.algorithms import Algorithm, algorithm, queried, voter
 from geomav.core.flight import start_of
 from geomav.core.recognition import Reply
+from geomav.core.recovery import NONE, Recovery
 from geomav.output import Output
 from geomav.sim.engine import fly, play_rounds, share_messages
 from geomav.worldgen import Vec
@@ -40,6 +41,7 @@ class WhatIf(Output, frozen=True, tag="whatif"):
     source: str  # "recorded messages" or "re-flown from world and seed"
     note: str
     algorithm: int | str
+    recovery: str
     steps: list[WhatIfStep]
     recorded_reached: int
     reached: int
@@ -58,8 +60,9 @@ def alternative(recorded: Algorithm, spec: int | str | None, m: int, indicator: 
     return msgspec.structs.replace(base, **{name: value for name, value in changes.items() if value is not None})
 
 
-def what_if(history: History, alg: Algorithm, faults: Faults, deadline_ms: float) -> WhatIf:
-    """The recorded mission re-decided under alg and faults; InputError if they do not fit it."""
+def what_if(history: History, alg: Algorithm, faults: Faults, deadline_ms: float, recovery: Recovery = NONE) -> WhatIf:
+    """The recorded mission re-decided under alg, faults and the recovery strategy; InputError if
+    they do not fit it."""
     world, recorded = history.world, history.params.algorithm
     faults.check(world.n)
     if alg != recorded:  # the recorded one ran already (and a plug-in need not be at hand to replay it)
@@ -71,18 +74,18 @@ def what_if(history: History, alg: Algorithm, faults: Faults, deadline_ms: float
                  and recorded.adapt is None and alg.adapt is None)
     same_shares = msgspec.structs.replace(alg, vote=recorded.vote, quorum=recorded.quorum) == recorded
     if same_shares or full_flat:
-        return _replayed(history, alg, same_shares, faults, deadline_ms, before, recorded_reached)
+        return _replayed(history, alg, same_shares, faults, deadline_ms, recovery, before, recorded_reached)
     p = history.params
-    mission = fly(world, alg, p.seed, faults, deadline_ms, speed=p.speed, time_scale=p.time_scale)
+    mission = fly(world, alg, p.seed, faults, deadline_ms, speed=p.speed, time_scale=p.time_scale, recovery=recovery)
     steps = [WhatIfStep(s.step, before[s.step], s.correct) for s in mission.steps]
     note = (f"the recording (algorithm {recorded.label}) does not hold what algorithm {alg.label} shares; "
             "re-flown on the in-process engine from the recorded world and seed")
-    return WhatIf("re-flown from world and seed", note, alg.label, steps, recorded_reached, mission.reached,
-                  mission.success)
+    return WhatIf("re-flown from world and seed", note, alg.label, recovery.label, steps, recorded_reached,
+                  mission.reached, mission.success)
 
 
 def _replayed(history: History, alg: Algorithm, same_shares: bool, faults: Faults, deadline_ms: float,
-              before: dict[int, int], recorded_reached: int) -> WhatIf:
+              recovery: Recovery, before: dict[int, int], recorded_reached: int) -> WhatIf:
     """The recorded share messages (their voter flags as alg says, each MAV under the N' and I' it
     recorded; or, from a full flat recording, alg's shares of the recorded replies) through the new
     link model and the agents' own rounds."""
@@ -91,9 +94,9 @@ def _replayed(history: History, alg: Algorithm, same_shares: bool, faults: Fault
     wanted = set(queried(alg, world.m))
     shares_by_step: dict[int, list[BusMessage]] = defaultdict(list)
     for _, s in sorted(history.sent, key=lambda x: (x[1].message.step, x[1].message.sender, x[1].message.seq)):
-        if isinstance(s.message, (RefPoint, Abstain)):
+        if isinstance(s.message, (RefPoint, Abstain)) and s.message.copy == 0:
             shares_by_step[s.message.step].append(s.message)
-    links = None if faults.perfect else history.link_model(faults)
+    links = None if faults.perfect else history.link_model(faults, recovery.copies)
     sched = history.schedule(deadline_ms / 1000)
     places: list[Vec] = [world.waypoints[0]] * n
     adopted: list[Vec | None] = [None] * n
@@ -121,7 +124,7 @@ def _replayed(history: History, alg: Algorithm, same_shares: bool, faults: Fault
                     replies[m.sender].append(Reply(m.indicator, to_local(clues.origin, (m.lat, m.lon))))
             shares = share_messages(views, replies, clues, step, places, seqs, "what-if")
         played = play_rounds(clues, views, world.m, step, shares, links, sched, places, seqs, "what-if",
-                             history.sampler)
+                             history.sampler, recovery)
         adopted = played.adopted
         always &= {v for v in range(n) if world.is_waypoint(step, adopted[v])}
         steps.append(WhatIfStep(step, before[step], sum(world.is_waypoint(step, p) for p in adopted)))
@@ -132,4 +135,4 @@ def _replayed(history: History, alg: Algorithm, same_shares: bool, faults: Fault
         reached = sum(world.is_waypoint(last, start_of(places[v], adopted[v])) for v in range(n))
     note = ("the recorded share messages went through the new link model from the places they were sent from; "
             "points are those the MAVs recorded, even where the what-if would have sent a MAV elsewhere")
-    return WhatIf("recorded messages", note, alg.label, steps, recorded_reached, reached, reached > n / 2)
+    return WhatIf("recorded messages", note, alg.label, recovery.label, steps, recorded_reached, reached, reached > n / 2)

@@ -12,6 +12,7 @@ the draws, and the exact model averaged over the draws of the first EXACT_SAMPLE
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -24,6 +25,7 @@ from geomav.analysis.stats import wilson
 from geomav.analysis.theory import exact_error, paper_error
 from geomav.bus.links import Faults, Link
 from geomav.core.algorithms import algorithm
+from geomav.core.recovery import recovery
 from geomav.errors import InputError
 from geomav.output import Output
 from geomav.sim.engine import fly
@@ -51,6 +53,8 @@ class Setup(msgspec.Struct, frozen=True):
     ms: tuple[int, ...] | None = None  # one m per algorithm (else m for all)
     drawn: bool = False  # each mission draws each indicator's p from its literature range
     vote: str = "paper"
+    recoveries: tuple[str, ...] = ("none",)  # every mission flies under each recovery strategy
+    burst: float | None = None  # mean loss-burst length (> 1: Gilbert-Elliott)
 
     def m_of(self, index: int) -> int:
         return self.m if self.ms is None else self.ms[index]
@@ -62,7 +66,9 @@ class Setup(msgspec.Struct, frozen=True):
         if self.ms is not None and len(self.ms) != len(self.algorithms):
             raise InputError(f"{len(self.ms)} values of m for {len(self.algorithms)} algorithms")
         for loss in self.losses:
-            Faults(Link(loss=loss)).check()
+            Faults(Link(loss=loss, burst=self.burst)).check()
+        for text in self.recoveries:
+            recovery(text)
         for j, number in enumerate(self.algorithms):
             world = generate(self.seed, min(self.ns), self.k, default_indicators(self.m_of(j), self.p, self.q), self.layout)
             algorithm(number, self.threshold, vote=self.vote).check(world.n, world.m)
@@ -88,6 +94,7 @@ class Point(msgspec.Struct, frozen=True):
     algorithm: int
     n: int
     loss: float
+    recovery: str
     missions: int
     successes: int
     success: float
@@ -99,6 +106,11 @@ class Point(msgspec.Struct, frozen=True):
     paper_success: float | None  # (1 - the paper's step error)^(k-1), at the mean p
     m: int = 3
     mean_p: float | None = None
+    sent_per_step: float = 0.0  # transmissions of messages (copies included), per step
+    bytes_per_step: float = 0.0  # messages, copies, queries and replies, per step
+    requests_per_step: float = 0.0
+    replies_per_step: float = 0.0
+    rounds_s_per_step: float = 0.0  # logical seconds from a step's share round to the end of its vote round
 
 
 class MonteCarloReport(Output, frozen=True, tag="montecarlo"):
@@ -109,8 +121,9 @@ class MonteCarloReport(Output, frozen=True, tag="montecarlo"):
     points: list[Point]
 
 
-Counts = dict[tuple[int, int, float], list[float]]  # (alg, n, loss) -> missions, wins, steps, errors, p sum, p count,
-# exact success sum, exact count
+Counts = dict[tuple[int, int, float, str], list[float]]  # (alg, n, loss, recovery) -> missions, wins, steps, errors,
+# p sum, p count, exact success sum, exact count, steps flown, sent, bytes, requests, replies, rounds seconds
+ROW = 14
 
 
 def _block(setup: Setup, n: int, start: int, stop: int) -> Counts:
@@ -123,15 +136,18 @@ def _block(setup: Setup, n: int, start: int, stop: int) -> Counts:
             if m not in worlds:
                 worlds[m] = generate(seed, n, setup.k, indicators_of(setup, m, seed), setup.layout)
             world = worlds[m]
-            for loss in setup.losses:
-                mission = fly(world, alg, seed, Faults(Link(loss=loss)), setup.deadline_ms)
-                row = counts.setdefault((alg.number, n, loss), [0.0] * 8)
+            for loss, strategy in itertools.product(setup.losses, setup.recoveries):
+                mission = fly(world, alg, seed, Faults(Link(loss=loss, burst=setup.burst)), setup.deadline_ms,
+                              recovery=recovery(strategy))
+                row = counts.setdefault((alg.number, n, loss, strategy), [0.0] * ROW)
                 row[0] += 1
                 row[1] += mission.success
                 for s in mission.steps:
                     if s.on_course > n / 2:
                         row[2] += 1
                         row[3] += s.correct <= n / 2
+                    for j, x in enumerate((1, s.sent, s.bytes_sent, s.requests, s.replies, s.rounds_s), 8):
+                        row[j] += x
                 if setup.drawn:
                     row[4] += math.fsum(ind.p for ind in world.indicators)
                     row[5] += m
@@ -152,7 +168,7 @@ def run(setup: Setup, jobs: int = 1, on_block: Callable[[int], None] = lambda do
 
     def add(counts: Counts, done: int) -> None:
         for key, row in counts.items():
-            acc = totals.setdefault(key, [0.0] * 8)
+            acc = totals.setdefault(key, [0.0] * ROW)
             for j, x in enumerate(row):
                 acc[j] += x
         on_block(done)
@@ -165,11 +181,12 @@ def run(setup: Setup, jobs: int = 1, on_block: Callable[[int], None] = lambda do
             futures = [pool.submit(_block, setup, *b) for b in blocks]
             for done, future in enumerate(as_completed(futures), 1):
                 add(future.result(), done)
-    return [_point(setup, key, totals[key]) for key in sorted(totals)]
+    order = {text: j for j, text in enumerate(setup.recoveries)}
+    return [_point(setup, key, totals[key]) for key in sorted(totals, key=lambda k: (*k[:3], order[k[3]]))]
 
 
-def _point(setup: Setup, key: tuple[int, int, float], row: Sequence[float]) -> Point:
-    alg, n, loss = key
+def _point(setup: Setup, key: tuple[int, int, float, str], row: Sequence[float]) -> Point:
+    alg, n, loss, strategy = key
     missions, wins, steps, errors = (int(x) for x in row[:4])
     m = setup.m_of(setup.algorithms.index(alg))
     low, high = wilson(wins, missions)
@@ -183,7 +200,9 @@ def _point(setup: Setup, key: tuple[int, int, float], row: Sequence[float]) -> P
             exact = _exact_success(setup, alg, n, [setup.p] * m)
         if mean_p is not None:
             paper = (1 - paper_error(alg, n, m, mean_p)) ** (setup.k - 1)
-    return Point(alg, n, loss, missions, wins, wins / missions, low, high, steps, errors, exact, paper, m, mean_p)
+    flown = max(1.0, row[8])
+    return Point(alg, n, loss, strategy, missions, wins, wins / missions, low, high, steps, errors, exact, paper, m,
+                 mean_p, *(x / flown for x in row[9:14]))
 
 
 def write(report: MonteCarloReport, out: Path) -> list[Path]:

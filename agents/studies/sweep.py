@@ -1,12 +1,13 @@
-"""The loss study: real process swarms for every (algorithm, vote policy, loss) cell, paired by seed.
+"""The loss study: real process swarms for every (algorithm, vote policy, recovery, loss) cell,
+paired by seed.
 
 Run r of every cell flies the world of seed base + r, so cells differ only by algorithm, vote
-policy and loss.
+policy, recovery strategy and loss.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -16,6 +17,7 @@ from geomav.analysis.results import RunResult
 from geomav.analysis.stats import mean_interval, wilson
 from geomav.bus.links import Faults, Link
 from geomav.core.algorithms import Algorithm
+from geomav.core.recovery import NONE, Recovery
 from geomav.mission import RunParams
 from geomav.output import Output
 from geomav.runtime.swarm import run_swarm
@@ -26,6 +28,7 @@ from geomav.worldgen import World
 class RunRow(msgspec.Struct, frozen=True):
     algorithm: int | str
     vote: str
+    recovery: str
     loss: float
     seed: int
     run: str
@@ -39,12 +42,17 @@ class RunRow(msgspec.Struct, frozen=True):
     bytes_per_step: float
     deadlines: int
     wall_s: float
+    recovered_per_step: float = 0.0
+    requests_per_step: float = 0.0
+    replies_per_step: float = 0.0
+    rounds_s_per_step: float = 0.0
     failed: str = ""
 
 
 class Cell(msgspec.Struct, frozen=True):
     algorithm: int | str
     vote: str
+    recovery: str
     loss: float
     runs: int
     success: float
@@ -57,6 +65,10 @@ class Cell(msgspec.Struct, frozen=True):
     sent_low: float
     sent_high: float
     bytes_per_step: float
+    recovered_per_step: float
+    requests_per_step: float
+    replies_per_step: float
+    rounds_s_per_step: float
 
 
 class SweepReport(Output, frozen=True, tag="sweep"):
@@ -71,19 +83,25 @@ def row_of(result: RunResult, vote: str, loss: float) -> RunRow:
     steps = result.steps
     count = len(steps)
     return RunRow(
-        algorithm=result.algorithm, vote=vote, loss=loss, seed=result.seed, run=result.run, success=result.success,
+        algorithm=result.algorithm, vote=vote, recovery=result.recovery, loss=loss, seed=result.seed, run=result.run,
+        success=result.success,
         reached=result.reached, agreement=sum(s.agreement for s in steps) / count,
         correct_steps=sum(s.correct > result.n / 2 for s in steps) / count,
         sent_per_step=sum(s.sent for s in steps) / count, delivered_per_step=sum(s.delivered for s in steps) / count,
         dropped_per_step=sum(s.dropped for s in steps) / count, bytes_per_step=sum(s.bytes_sent for s in steps) / count,
         deadlines=sum(s.deadlines for s in steps), wall_s=result.wall_s or 0.0,
+        recovered_per_step=sum(s.recovered for s in steps) / count, requests_per_step=sum(s.requests for s in steps) / count,
+        replies_per_step=sum(s.replies for s in steps) / count,
+        rounds_s_per_step=sum(s.rounds_s or 0.0 for s in steps) / count,
     )
 
 
 def cells(rows: list[RunRow]) -> list[Cell]:
     out = []
-    for key in sorted({(r.algorithm, r.vote, r.loss) for r in rows}, key=lambda k: (str(k[0]), k[1], k[2])):
-        group = [r for r in rows if (r.algorithm, r.vote, r.loss) == key and not r.failed]
+    order = {text: j for j, text in enumerate(dict.fromkeys(r.recovery for r in rows))}
+    for key in sorted({(r.algorithm, r.vote, r.recovery, r.loss) for r in rows},
+                      key=lambda k: (str(k[0]), k[1], order[k[2]], k[3])):
+        group = [r for r in rows if (r.algorithm, r.vote, r.recovery, r.loss) == key and not r.failed]
         if not group:  # every run of the cell failed: the report lists them, the figure has no point
             continue
         wins = sum(r.success for r in group)
@@ -91,26 +109,29 @@ def cells(rows: list[RunRow]) -> list[Cell]:
         agree, alo, ahi = mean_interval([r.agreement for r in group])
         alo, ahi = max(0.0, alo), min(1.0, ahi)  # a fraction's interval stays inside [0, 1]
         sent, slo, shi = mean_interval([r.sent_per_step for r in group])
-        bytes_, _, _ = mean_interval([r.bytes_per_step for r in group])
-        out.append(Cell(*key, len(group), wins / max(1, len(group)), lo, hi, agree, alo, ahi, sent, slo, shi, bytes_))
+        costs = [sum(getattr(r, f) for r in group) / len(group) for f in
+                 ("bytes_per_step", "recovered_per_step", "requests_per_step", "replies_per_step", "rounds_s_per_step")]
+        out.append(Cell(*key, len(group), wins / max(1, len(group)), lo, hi, agree, alo, ahi, sent, slo, shi, *costs))
     return out
 
 
 def sweep(worlds: Callable[[int], World], algorithms: list[Algorithm], losses: list[float], runs: int, base_seed: int,
-          out_dir: Path, deadline: float, jobs: int, on_done: Callable[[], None] = lambda: None) -> list[RunRow]:
+          out_dir: Path, deadline: float, jobs: int, on_done: Callable[[], None] = lambda: None,
+          recoveries: Sequence[Recovery] = (NONE,), burst: float | None = None) -> list[RunRow]:
     """Fly every run; a run that fails is kept as a row with its reason, not silently dropped."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    tasks = [(alg, loss, base_seed + r) for alg in algorithms for loss in losses for r in range(runs)]
+    tasks = [(alg, rec, loss, base_seed + r) for alg in algorithms for rec in recoveries for loss in losses
+             for r in range(runs)]
 
-    def one(task: tuple[Algorithm, float, int]) -> RunRow:
-        alg, loss, seed = task
-        name = f"sweep-a{alg.label}-v{alg.vote}-l{loss:g}-s{seed}".replace(":", "-")
-        params = RunParams(name, seed, alg, Faults(Link(loss=loss)), deadline)
+    def one(task: tuple[Algorithm, Recovery, float, int]) -> RunRow:
+        alg, rec, loss, seed = task
+        name = f"sweep-a{alg.label}-v{alg.vote}-r{rec.label}-l{loss:g}-s{seed}".replace(":", "-")
+        params = RunParams(name, seed, alg, Faults(Link(loss=loss, burst=burst)), deadline, recovery=rec)
         result = run_swarm(worlds(seed), params, out_dir / "runs" / f"{name}.mcap")
         on_done()
         if result.failure is not None:
-            return RunRow(alg.label, alg.vote, loss, seed, name, False, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0.0,
-                          failed=result.failure)
+            return RunRow(alg.label, alg.vote, rec.label, loss, seed, name, False, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0,
+                          0.0, failed=result.failure)
         return row_of(result, alg.vote, loss)
 
     with ThreadPoolExecutor(max_workers=jobs) as pool:

@@ -1,0 +1,78 @@
+"""Recovery strategies for lost messages, and when in a round each of them acts.
+
+The paper's models assume every point and vote arrives; a strategy is how a swarm gets close to
+that on a lossy link, at a price in messages, bytes and time:
+
+- none: each message is sent once, a drop is final.
+- repeat:r: each message is sent r times, copy c at c * REPEAT_SPAN * deadline / r into the round;
+  each copy meets the link on its own (its draws are keyed by the copy), the receiver counts the
+  first one that arrives.
+- pull: at the soft deadline SOFT * deadline into a round, a MAV that misses a live member's share
+  (it knows what is missing: every live member shares points, which carry their count, or an
+  abstain) or a vote it expects asks for it: attempt 0 from its origin, attempts 1.. (every RETRY
+  * deadline) from every MAV, each of which serves the copy it received directly from the origin.
+  The requester names what it holds, so only the rest comes back. A responder that does not hold
+  it yet (the origin has not sent it, a holder has not received it) keeps the query open and
+  answers as soon as it does, until its step is over: what a pull brings then depends on the
+  link's draws, not on which MAV happened to be quicker. Queries and replies meet the link as
+  messages do, their draws keyed by (requester, responder, what, attempt).
+
+The times are fractions of the round so that the process agents (on their clocks) and the engine
+(in logical time) act at the same points of a round, and a round can end as soon as nothing is
+missing: long before its deadline once the pulls are answered.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import msgspec
+
+from geomav.errors import InputError
+
+REPEAT_SPAN = 0.5  # the copies of a message go out in the first half of its round
+SOFT = 0.25  # the first pull, as a fraction of the round
+RETRY = 0.125  # between pull attempts
+ATTEMPTS = 3  # origin, then holders twice
+STRATEGIES = ("none", "repeat", "pull")
+MAX_COPIES = 16
+
+
+class Recovery(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """A run's recovery strategy; copies is repeat's r (1 otherwise)."""
+
+    strategy: Literal["none", "repeat", "pull"] = "none"
+    copies: int = 1
+
+    @property
+    def label(self) -> str:
+        return f"repeat:{self.copies}" if self.strategy == "repeat" else self.strategy
+
+    def copy_offsets_s(self, deadline_s: float) -> list[float]:
+        """When each transmission of a message goes out, seconds after the first."""
+        return [c * REPEAT_SPAN * deadline_s / self.copies for c in range(self.copies)]
+
+    def attempt_offsets_s(self, deadline_s: float) -> list[float]:
+        """When each pull attempt is made, seconds into a round (none unless pull)."""
+        if self.strategy != "pull":
+            return []
+        return [(SOFT + a * RETRY) * deadline_s for a in range(ATTEMPTS)]
+
+
+NONE = Recovery()
+
+
+def recovery(text: str) -> Recovery:
+    """none, repeat:R (2 <= R <= MAX_COPIES) or pull; InputError (one line) otherwise."""
+    name, _, arg = text.strip().partition(":")
+    if name in ("none", "pull") and not arg:
+        return Recovery(name)
+    if name == "repeat":
+        try:
+            copies = int(arg)
+        except ValueError:
+            copies = 0
+        if 2 <= copies <= MAX_COPIES:
+            return Recovery("repeat", copies)
+        raise InputError(f"repeat:R needs 2 <= R <= {MAX_COPIES} copies, got {text!r}")
+    raise InputError(f"unknown recovery strategy {text!r} (none, repeat:R, pull)")

@@ -1,0 +1,165 @@
+"""Recovery strategies for lost messages: repeat and pull, on real process swarms and on the engine."""
+
+import json
+from collections import defaultdict
+from pathlib import Path
+
+import pytest
+from conftest import cli, geomav
+
+from geomav.analysis.audit import audit
+from geomav.analysis.history import load
+from geomav.analysis.stats import Z99, wilson
+from geomav.bus.links import Faults, Link, LinkModel, query_id, reply_id
+from geomav.bus.messages import RefPoint
+from geomav.core.algorithms import algorithm
+from geomav.core.recovery import ATTEMPTS, recovery
+from geomav.sim.engine import fly
+from geomav.worldgen import default_indicators, generate
+
+SMALL = ["--n", "5", "--k", "4", "--m", "3", "--p", "0.3", "--deadline", "1"]
+
+
+def swarm(tmp_path: Path, name: str, *args: str):
+    out = tmp_path / f"{name}.mcap"
+    result = geomav("swarm", "--out", out, "--json", "--run", name, *args)
+    assert result.returncode == 0, result.stderr
+    return json.loads(result.stdout), load(out)
+
+
+def test_repeat_3_delivers_at_least_one_copy_as_often_as_one_minus_loss_cubed(tmp_path):
+    summary, history = swarm(tmp_path, "repeat3", *SMALL, "--seed", "4", "--loss", "0.3", "--recovery", "repeat:3")
+    assert summary["recovery"] == "repeat:3"
+    firsts = [s.message for _, s in history.sent if s.message.copy == 0]
+    assert len([s for _, s in history.sent]) == 3 * len(firsts)  # every message went out three times
+    delivered = {(r.agent, r.message.sender, r.message.seq) for _, r in history.received if r.fate == "delivered"}
+    pairs = [(u, m.sender, m.seq) for m in firsts for u in range(5) if u != m.sender]
+    low, high = wilson(sum(p in delivered for p in pairs), len(pairs), Z99)
+    assert low <= 1 - 0.3 ** 3 <= high
+    by_copy = defaultdict(int)
+    for _, r in history.received:
+        if r.fate == "delivered" and r.recovered is not None:
+            assert r.recovered.strategy == "repeat" and r.recovered.source == r.message.sender
+            assert r.recovered.after_ms >= r.recovered.attempt * 500 / 3  # copy c leaves c * deadline / 2r in
+            by_copy[r.recovered.attempt] += 1
+    assert by_copy[1] > 0 and sum(by_copy.values()) == sum(s["recovered"] for s in summary["steps"])
+    assert audit(history).ok
+
+
+def test_repeat_copies_meet_the_link_on_their_own_draws():
+    links, n = LinkModel(Faults(Link(loss=0.3)), seed=9, copies=3), 20_000
+    lost = [[links.fate(0, 1, seq, 1, copy=c).dropped is not None for c in range(3)] for seq in range(1, n + 1)]
+    all_lost = sum(all(x) for x in lost)
+    low, high = wilson(all_lost, n, Z99)
+    assert low <= 0.3 ** 3 <= high
+    assert [x[0] for x in lost] == [LinkModel(Faults(Link(loss=0.3)), 9).fate(0, 1, s, 1).dropped is not None
+                                    for s in range(1, n + 1)]  # the first copy is the send of a run without recovery
+
+
+def test_queries_and_replies_draw_apart_from_messages_and_from_each_other():
+    links = LinkModel(Faults(Link(loss=0.5, latency_ms=10, jitter_ms=5, distribution="uniform")), seed=3)
+    idents = [(7,), reply_id(7, 0), reply_id(7, 1), query_id(2, 3, 1, 0), query_id(2, 3, 1, 1), query_id(2, 3, 2, 0)]
+    draws = [links.uniforms(2, 4, *ident)(0) for ident in idents]
+    assert len(set(draws)) == len(draws)
+    again = LinkModel(links.faults, 3)
+    assert [links.exchange(2, 4, i, 3) for i in idents] == [again.exchange(2, 4, i, 3) for i in idents]  # by ids alone
+
+
+def test_pull_brings_every_point_of_a_live_member_unless_its_requests_were_all_dropped(tmp_path):
+    summary, history = swarm(tmp_path, "pull", *SMALL, "--seed", "6", "--algorithm", "3", "--loss", "0.3",
+                             "--recovery", "pull")
+    assert summary["recovery"] == "pull" and summary["agents_finished"] == 5
+    held = {(r.agent, r.message.sender, r.message.seq) for _, r in history.received if r.fate == "delivered"}
+    asked = defaultdict(int)
+    served = defaultdict(list)  # (requester, sender, seq) -> the replies that carried it
+    for _, q in history.pulls:
+        if q.role == "asked":
+            asked[(q.requester, q.origin, q.step)] += 1
+        elif q.role == "served":
+            for sender, seq in q.replies:
+                served[(q.requester, sender, seq)].append((q.responder, q.attempt))
+    dropped_replies = {(r.agent, r.message.sender, r.message.seq, r.recovered.source, r.recovered.attempt)
+                       for _, r in history.received if r.recovered is not None and r.fate == "dropped"}
+    missed = 0
+    for _, s in history.sent:
+        m = s.message
+        if not isinstance(m, RefPoint):
+            continue
+        for u in set(range(5)) - {m.sender}:
+            if (u, m.sender, m.seq) in held:
+                continue
+            missed += 1
+            assert asked[(u, m.sender, m.step)] > 0, f"agent {u} never asked for {m.sender}'s share of step {m.step}"
+            for responder, attempt in served[(u, m.sender, m.seq)]:  # every reply that carried it was dropped
+                assert (u, m.sender, m.seq, responder, attempt) in dropped_replies
+    pulled = [r for _, r in history.received if r.fate == "delivered" and r.recovered is not None]
+    assert pulled and all(r.recovered.strategy == "pull" and 0 <= r.recovered.attempt < ATTEMPTS for r in pulled)
+    assert all(r.recovered.after_ms is not None and r.recovered.after_ms >= 0 for r in pulled)
+    assert missed < len(pulled)  # most losses were recovered
+    assert sum(s["requests"] for s in summary["steps"]) == sum(asked.values())
+    complete = sum(d.share_end == "complete" for _, d in history.decisions)
+    assert complete > len(history.decisions) / 2  # rounds end once nothing is missing, not at their deadline
+    assert audit(history).ok
+
+
+def test_same_seed_same_recovery_decisions(tmp_path):
+    runs = [swarm(tmp_path, f"again{i}", *SMALL, "--seed", "8", "--loss", "0.3", "--recovery", "pull")[1] for i in range(2)]
+
+    def fates(history):
+        """Each transmission's fate by its identifiers: first sends, replies (by responder and attempt), queries."""
+        out = {}
+        for _, r in history.received:
+            if r.message is not None and r.fate in ("dropped", "delivered", "duplicate", "late"):
+                how = None if r.recovered is None else (r.recovered.source, r.recovered.attempt)
+                out[(r.agent, r.message.sender, r.message.seq, how)] = r.fate == "dropped"
+        for _, q in history.pulls:
+            if q.role in ("served", "dropped"):
+                out[("query", q.requester, q.responder, q.origin, q.kind, q.step, q.attempt)] = q.role == "dropped"
+        return out
+
+    a, b = (fates(h) for h in runs)
+    common = a.keys() & b.keys()
+    assert len(common) > 0.8 * len(a) and any(k[0] == "query" for k in common)
+    assert {k: a[k] for k in common} == {k: b[k] for k in common}
+    decisions = [{(d.agent, d.step): d.adopted for _, d in h.decisions} for h in runs]
+    assert decisions[0] == decisions[1]
+
+
+@pytest.mark.parametrize("strategy", ["repeat:2", "pull"])
+def test_total_loss_with_recovery_ends_every_round_by_its_deadline(tmp_path, strategy):
+    summary, history = swarm(tmp_path, f"deaf-{strategy}".replace(":", ""), *SMALL, "--k", "3", "--loss", "1",
+                             "--recovery", strategy)
+    assert summary["agents_finished"] == 5 and summary["failure"] is None
+    ready = min(t for t, e in history.lifecycle if e.event == "ready")
+    sched = history.schedule(history.params.deadline)
+    for t, d in history.decisions:
+        assert d.share_end == d.vote_end == "deadline"
+        assert (t - ready) / 1e9 < sched.vote_end(d.step) + 0.5  # the deadline, give or take the machine's load
+    assert all(s["delivered"] == 0 and s["recovered"] == 0 for s in summary["steps"])
+
+
+@pytest.mark.parametrize("strategy", ["none", "repeat:2", "pull"])
+def test_engine_repeats_itself_and_recovery_only_helps(strategy):
+    world = generate(12, 9, 6, default_indicators(3, 0.3, 1.0), "coherent")
+    faults = Faults(Link(loss=0.4))
+    flights = [fly(world, algorithm(2), 12, faults, recovery=recovery(strategy)) for _ in range(2)]
+    assert flights[0] == flights[1]
+    base = fly(world, algorithm(2), 12, faults)
+    flown = flights[0]
+    assert sum(s.delivered for s in flown.steps) >= sum(s.delivered for s in base.steps)
+    if strategy == "none":
+        assert all(s.recovered == s.requests == 0 for s in flown.steps)
+    else:
+        assert sum(s.recovered for s in flown.steps) > 0
+        assert sum(s.bytes_sent for s in flown.steps) > sum(s.bytes_sent for s in base.steps)
+    if strategy == "pull":  # rounds end once nothing is missing
+        assert sum(s.rounds_s for s in flown.steps) < sum(s.rounds_s for s in base.steps)
+
+
+@pytest.mark.parametrize("text, said", [("repeat:1", "2 <= R"), ("repeat:x", "2 <= R"), ("resend", "unknown recovery"),
+                                        ("pull:3", "unknown recovery")])
+def test_bad_recovery_flags_exit_2_and_start_nothing(tmp_path, capsys, text, said):
+    out = tmp_path / "never.mcap"
+    code, _, err = cli(capsys, "swarm", "--out", out, "--recovery", text)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and said in err
+    assert not out.exists()
