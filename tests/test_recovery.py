@@ -163,3 +163,11 @@ def test_bad_recovery_flags_exit_2_and_start_nothing(tmp_path, capsys, text, sai
     code, _, err = cli(capsys, "swarm", "--out", out, "--recovery", text)
     assert code == 2 and len(err.strip().splitlines()) == 1 and said in err
     assert not out.exists()
+
+
+def test_engine_pulls_votes_of_a_round_nobody_voted_in():
+    # algorithm 4 with t = m: no MAV gets more than t replies, so nobody votes, yet each expects the
+    # votes of the members whose share it lost
+    world = generate(3, 7, 4, default_indicators(3, 0.3, 1.0), "coherent")
+    flown = fly(world, algorithm(4, threshold=3), 3, Faults(Link(loss=0.5)), recovery=recovery("pull"))
+    assert all(s.voters == 0 for s in flown.steps) and sum(s.requests for s in flown.steps) > 0

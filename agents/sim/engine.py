@@ -74,14 +74,14 @@ class Exchange(msgspec.Struct, frozen=True):
     end_ms: float
 
 
-def exchange(links: LinkModel | None, messages: Sequence[BusMessage], receivers: int, step: int, deadline_ms: float,
-             elapsed_s: float, places: Sequence[Vec], recovery: Recovery, expected: Sequence[frozenset[int]],
-             origin: tuple[float, float]) -> Exchange:
-    """Deliver one round's messages (in sender order) as the process agents do under recovery: every
-    copy meets the link at its offset, and pulls go out at their attempts for what each receiver
-    expected (expected[v]: the senders whose share, or vote, v waits for) and misses then; a holder
-    serves what it got by push before the query reached it. origin: the GPS origin, for the
-    requests' positions (their size)."""
+def exchange(links: LinkModel | None, kind: str, messages: Sequence[BusMessage], receivers: int, step: int,
+             deadline_ms: float, elapsed_s: float, places: Sequence[Vec], recovery: Recovery,
+             expected: Sequence[frozenset[int]], origin: tuple[float, float], run: str) -> Exchange:
+    """Deliver one round's messages (kind share or vote, in sender order) as the process agents do
+    under recovery: every copy meets the link at its offset; pulls go out at their attempts for
+    what each receiver expected (expected[v]: the senders whose share, or vote, v waits for) and
+    misses then, and a responder serves what it gets from the origin by push, as soon as it has it.
+    origin and run: for the requests' positions and so their size."""
     copies = recovery.copy_offsets_s(deadline_ms / 1000)
     sizes = [len(encode(msg)) for msg in messages]
     sent = len(messages) * len(copies)
@@ -109,7 +109,6 @@ def exchange(links: LinkModel | None, messages: Sequence[BusMessage], receivers:
                         first[v][i] = at
     pushed = [row[:] for row in arrival]
     requests = replies = 0
-    kind = VOTE if messages and isinstance(messages[0], Vote) else SHARE
     for attempt, at_s in enumerate(recovery.attempt_offsets_s(deadline_ms / 1000)):
         at = at_s * 1000
         for w in range(receivers):
@@ -119,7 +118,7 @@ def exchange(links: LinkModel | None, messages: Sequence[BusMessage], receivers:
                     continue
                 requests += 1
                 have = [messages[i].seq for i in mine.get(s, []) if arrival[w][i] <= at]
-                bytes_sent += len(encode(Request(run=messages[0].run, step=step, requester=w, origin=s, kind=kind,
+                bytes_sent += len(encode(Request(run=run, step=step, requester=w, origin=s, kind=kind,
                                                  attempt=attempt, have=have, pos=to_geo(origin, places[w]))))
                 for r in [s] if attempt == 0 else [s, *(r for r in range(receivers) if r not in (w, s))]:
                     distance = math.dist(places[w], places[r])
@@ -178,7 +177,8 @@ def play_rounds(clues: Clues, views: Sequence[Algorithm], m: int, step: int, sha
     deadline_ms = sched.deadline_s * 1000
     everyone = frozenset(range(n))
     origin = clues.origin
-    shared = exchange(links, shares, n, step, deadline_ms, sched.share_start(step), places, recovery, [everyone] * n, origin)
+    shared = exchange(links, SHARE, shares, n, step, deadline_ms, sched.share_start(step), places, recovery,
+                      [everyone] * n, origin, run)
     held = shared.held
     decided: dict[tuple[tuple[int, ...], int], tuple[Decision | None, frozenset[int]]] = {}
     decisions, inputs = [], []
@@ -197,7 +197,8 @@ def play_rounds(clues: Clues, views: Sequence[Algorithm], m: int, step: int, sha
         votes.append(Vote(run=run, step=step, sender=u, seq=seqs[u], pos=to_geo(clues.origin, places[u]),
                           estimate=estimate_of(decisions[u], clues.origin)))
     awaited = [decided[inputs[v]][1] if alg.vote != "none" else frozenset() for v in range(n)]
-    balloted = exchange(links, votes, n, step, deadline_ms, sched.vote_start(step), places, recovery, awaited, origin)
+    balloted = exchange(links, VOTE, votes, n, step, deadline_ms, sched.vote_start(step), places, recovery, awaited,
+                        origin, run)
     ballots = balloted.held
     adoptions: dict[tuple, Settled] = {}
     settled = []
