@@ -24,6 +24,7 @@ LINKS = 0x11E45
 RANSAC = 0x5A4C
 LOOKALIKES = 0x100CA
 PRIORS = 0xF1607  # a Monte Carlo mission's indicator error probabilities
+DATAGRAMS = 0xDA7A  # the transport relays' fates
 
 Word = TypeVar("Word", int, np.ndarray)
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import Literal
 
 import msgspec
 
@@ -17,6 +18,7 @@ from geomav.bus.keys import check_run_id
 from geomav.bus.links import PERFECT, Faults
 from geomav.bus.recording import RecordingError
 from geomav.bus.records import RECORDS_VERSION
+from geomav.bus.relay import check_transport
 from geomav.core.algorithms import Algorithm
 from geomav.core.flight import SPEED_M_S, TIME_SCALE
 from geomav.core.recovery import NONE, Recovery, recovery
@@ -32,7 +34,9 @@ class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """One run: its id, the seed of its draws, the algorithm, the link model, the round deadline
     and how long agents wait for each other at the start (seconds); the MAVs' cruise speed (m/s)
     and how many mission seconds a wall second of flight stands for; what they do about lost
-    messages (before records version 5: nothing)."""
+    messages (before records version 5: nothing); where the link model drops them (app: at the
+    receiver, per message; transport: in relays, per datagram, below Zenoh) and over which Zenoh
+    transport the agents' links run."""
 
     run: str
     seed: int
@@ -43,6 +47,13 @@ class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     speed: float = SPEED_M_S
     time_scale: float = TIME_SCALE
     recovery: Recovery = NONE
+    loss_layer: Literal["app", "transport"] = "app"
+    transport: Literal["tcp", "udp"] = "tcp"
+
+    @property
+    def app_faults(self) -> Faults:
+        """What the agents' own link model applies: the faults, unless relays apply them below Zenoh."""
+        return self.faults if self.loss_layer == "app" else PERFECT
 
     def check(self, world: World) -> "RunParams":
         """These parameters for the world, defaults resolved; InputError (one line) unless they fit."""
@@ -54,6 +65,13 @@ class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
                 raise InputError(f"the {name} must be a positive finite number, got {value}")
         if recovery(self.recovery.label) != self.recovery:  # a hand-written mission file, judged as the flag is
             raise InputError(f"recovery {self.recovery.strategy} takes no copies ({self.recovery.copies} given)")
+        if self.loss_layer == "transport":
+            if self.transport != "udp":
+                raise InputError("--loss-layer transport drops datagrams in UDP relays: it needs --transport udp "
+                                 "(a TCP stream cannot lose a segment in user space; see the README)")
+            check_transport(self.faults)
+        elif self.recovery.strategy == "zenoh":
+            raise InputError("--recovery zenoh recovers what Zenoh lost: it needs --loss-layer transport")
         return msgspec.structs.replace(self, algorithm=self.algorithm.check(world.n, world.m))
 
     def schedule(self, world: World) -> Schedule:

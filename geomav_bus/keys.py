@@ -3,6 +3,7 @@
     geomav/<run>/<kind>/<step>/<sender>   a message (kind: refpoint, abstain, vote)
     geomav/<run>/alive/<sender>           liveliness token: the MAV is in the swarm
     geomav/<run>/done/<sender>            liveliness token: the MAV has finished its mission
+    geomav/<run>/stream/<sender>          every message of a sender, under the zenoh recovery strategy
     geomav/<run>/held/<holder>/<kind>/<step>/<origin>
                                           queryable: what holder holds of origin's share or vote (pull)
 
@@ -27,6 +28,11 @@ def alive(run: str, sender: int | None = None) -> str:
 
 def done(run: str, sender: int | None = None) -> str:
     return f"{ROOT}/{run}/done/{'*' if sender is None else sender}"
+
+
+def stream(run: str, sender: int | None = None) -> str:
+    """The one key a sender publishes on through a Zenoh advanced publisher (the zenoh strategy)."""
+    return f"{ROOT}/{run}/stream/{'*' if sender is None else sender}"
 
 
 def held(run: str, holder: int | None, kind: str = "**", step: int | None = None, origin: int | None = None) -> str:

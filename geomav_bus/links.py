@@ -200,18 +200,18 @@ class LinkModel:
     transmissions (copy c of message seq is transmission (seq - 1) * copies + c + 1), so bursty
     loss too is a function of (seed, sender, receiver, message id, copy)."""
 
-    def __init__(self, faults: Faults, seed: int, copies: int = 1) -> None:
-        self.faults, self.seed, self.copies = faults, seed, copies
+    def __init__(self, faults: Faults, seed: int, copies: int = 1, stream: int = draws.LINKS) -> None:
+        self.faults, self.seed, self.copies, self.stream = faults, seed, copies, stream
         self._base = faults.link.over(NO_FAULTS)
         self._chains: dict[tuple[int, int], list[bool]] = {}
         self._keys: dict[tuple[int, int], int] = {}
 
     def uniforms(self, sender: int, receiver: int, *ident: int) -> Callable[[int], float]:
-        """The uniforms of one transmission on a link by purpose: draws.uniform(seed, LINKS, sender,
+        """The uniforms of one transmission on a link by purpose: draws.uniform(seed, stream, sender,
         receiver, *ident, purpose), the link's prefix hashed once."""
         key = self._keys.get((sender, receiver))
         if key is None:
-            key = self._keys[(sender, receiver)] = draws.hash64(self.seed, draws.LINKS, sender, receiver)
+            key = self._keys[(sender, receiver)] = draws.hash64(self.seed, self.stream, sender, receiver)
         message = draws.extend(key, *ident)
         return lambda purpose: draws.to_unit(draws.extend(message, purpose))
 

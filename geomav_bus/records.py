@@ -20,8 +20,9 @@ MsgId = tuple[int, int]  # (sender, seq)
 # 4 (geomav 0.3.0): MAVs fly and search where they are; Decision.voter, source, lacking,
 # expected_points, expected_votes, area, n_prime, i_prime, abstains, alive; messages of schema version 2;
 # a LocationFix at every phase.
-# 5 (geomav 0.4.0): recovery strategies: RunParams.recovery, Received.recovered, Pull records, a
-# Sent record per transmission (copies included); messages of schema version 3.
+# 5 (geomav 0.4.0): recovery strategies: RunParams.recovery, loss_layer, transport;
+# Received.recovered, Pull, Missed and Relayed records, a Sent record per transmission (copies
+# included); messages of schema version 3.
 RECORDS_VERSION = 5
 JSON_SCHEMA_DRAFT = "https://json-schema.org/draft/2020-12/schema"
 
@@ -85,6 +86,28 @@ class Pull(msgspec.Struct, frozen=True):
     size: int
     replies: list[MsgId] = []
     reason: str = ""
+
+
+class Missed(msgspec.Struct, frozen=True):
+    """Samples a Zenoh advanced subscriber reported lost for good (the zenoh strategy): count of
+    them from source, the publishing Zenoh entity."""
+
+    agent: int
+    source: str
+    count: int
+
+
+class Relayed(msgspec.Struct, frozen=True):
+    """What the relay of one link did in one direction (sender -> receiver) while armed, and before."""
+
+    sender: int
+    receiver: int
+    datagrams: int = 0  # while armed
+    bytes: int = 0
+    dropped: int = 0
+    duplicated: int = 0
+    delayed: int = 0  # held back by a latency or a reorder
+    before_armed: int = 0  # forwarded untouched while the sessions opened
 
 
 class Decision(msgspec.Struct, frozen=True):
@@ -168,6 +191,8 @@ SCHEMA_NAMES: dict[type, str] = {
     Decision: "geomav.Decision",
     Lifecycle: "geomav.Lifecycle",
     Pull: "geomav.Pull",
+    Missed: "geomav.Missed",
+    Relayed: "geomav.Relayed",
     LocationFix: "foxglove.LocationFix",
     GeoJSON: "foxglove.GeoJSON",
 }
@@ -178,6 +203,8 @@ TOPIC_RECEIVED = "/geomav/received"
 TOPIC_DECISION = "/geomav/decision"
 TOPIC_LIFECYCLE = "/geomav/lifecycle"
 TOPIC_PULL = "/geomav/pull"
+TOPIC_MISSED = "/geomav/missed"
+TOPIC_RELAY = "/geomav/relay"
 TOPIC_WORLD = "/world/geojson"
 
 

@@ -20,10 +20,11 @@ from geomav.errors import InputError
 
 LOOPBACK = "127.0.0.1"
 DESCRIPTION = "router chain with chords (i-1, i//2)"  # as recordings name it
+UDP_OPEN_TIMEOUT_MS = 500
 
 
-def endpoint(port: int, host: str = LOOPBACK) -> str:
-    return f"tcp/{host}:{port}"
+def endpoint(port: int, host: str = LOOPBACK, protocol: str = "tcp") -> str:
+    return f"{protocol}/{host}:{port}"
 
 
 _handed_out: set[int] = set()
@@ -56,11 +57,12 @@ def free_ports(count: int) -> list[int]:
             port = rng.randrange(low, high)
             if port in _handed_out:
                 continue
-            with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-                try:
-                    s.bind((LOOPBACK, port))
-                except OSError:
-                    continue
+            try:  # free for TCP and UDP alike: a port may carry either
+                for kind in (socket.SOCK_STREAM, socket.SOCK_DGRAM):
+                    with socket.socket(socket.AF_INET, kind) as s:
+                        s.bind((LOOPBACK, port))
+            except OSError:
+                continue
             _handed_out.add(port)
             ports.append(port)
     if len(ports) < count:
@@ -80,6 +82,13 @@ def ring_links(agent: int) -> list[int]:
         return []
     chord = agent // 2 if agent // 2 != agent - 1 else agent - 2
     return sorted({agent - 1, chord} - {-1})
+
+
+def mesh_links(agent: int) -> list[int]:
+    """The earlier agents that agent connects to in transport mode: all of them, each link through
+    its own relay, so that a message crosses one lossy link from its sender to each receiver, as
+    the application-level link model has it."""
+    return list(range(agent))
 
 
 def session_config(listen: list[str], connect: list[str], config_file: str | Path | None = None,
@@ -112,4 +121,7 @@ def session_config(listen: list[str], connect: list[str], config_file: str | Pat
             "retry": {"period_init_ms": 50, "period_max_ms": 500, "period_increase_factor": 1.5},
         },
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        # a UDP open whose peer was not listening yet is not refused, only unanswered: retry soon
+        **({"transport": {"unicast": {"open_timeout": UDP_OPEN_TIMEOUT_MS}}}
+           if any(e.startswith("udp/") for e in connect) else {}),
     }))

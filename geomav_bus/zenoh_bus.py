@@ -11,19 +11,33 @@ from __future__ import annotations
 import queue
 import threading
 import time
+from datetime import timedelta
 
 import zenoh
+from zenoh import ext
 
 from geomav.bus import keys
 
 
 class Arrival:
-    """Bytes that arrived on key at time_ns."""
+    """Bytes that arrived on key at time_ns (streamed: through the advanced subscriber)."""
 
-    __slots__ = ("key", "data", "time_ns")
+    __slots__ = ("key", "data", "time_ns", "streamed")
 
-    def __init__(self, key: str, data: bytes, time_ns: int) -> None:
-        self.key, self.data, self.time_ns = key, data, time_ns
+    def __init__(self, key: str, data: bytes, time_ns: int, streamed: bool = False) -> None:
+        self.key, self.data, self.time_ns, self.streamed = key, data, time_ns, streamed
+
+
+class Miss:
+    """Samples the advanced subscriber reports lost for good."""
+
+    __slots__ = ("source", "count", "time_ns")
+
+    def __init__(self, source: str, count: int, time_ns: int) -> None:
+        self.source, self.count, self.time_ns = source, count, time_ns
+
+
+CACHE = 100_000  # samples an advanced publisher keeps for recovery: a whole mission's
 
 
 class Asked:
@@ -49,14 +63,31 @@ MEMBERSHIP = "membership"  # the event enqueued when the alive or done set chang
 
 
 class ZenohBus:
-    def __init__(self, config: zenoh.Config, run: str, agent: int) -> None:
+    """recovery_s: carry the messages through Zenoh advanced publishers and subscribers, which query
+    the senders' caches for what they missed every recovery_s (None: plain puts)."""
+
+    def __init__(self, config: zenoh.Config, run: str, agent: int, recovery_s: float | None = None) -> None:
         self.run, self.agent = run, agent
-        self.events: queue.Queue[Arrival | Asked | Replied | str] = queue.Queue()
+        self.events: queue.Queue[Arrival | Asked | Replied | Miss | str] = queue.Queue()
         self._lock = threading.Lock()
         self._alive: set[int] = set()
         self._done: set[int] = set()
+        self._live: set[int] = set()  # hashes of the streamed payloads a plain subscriber saw arrive live
         self.session = zenoh.open(config)
         self._subscriber = self.session.declare_subscriber(keys.ALL, self._on_sample, allowed_origin=zenoh.Locality.REMOTE)
+        self._stream = self._streams = None
+        if recovery_s is not None:
+            self._stream = ext.declare_advanced_publisher(
+                self.session, keys.stream(run, agent), cache=ext.CacheConfig(max_samples=CACHE),
+                sample_miss_detection=ext.MissDetectionConfig(), publisher_detection=True,
+                congestion_control=zenoh.CongestionControl.BLOCK)
+            self._streams = ext.declare_advanced_subscriber(
+                self.session, keys.stream(run), self._on_stream, allowed_origin=zenoh.Locality.REMOTE,
+                # publishers found through liveliness get their state (and periodic queries) before
+                # their first sample arrives, so a lost first sample is recovered too
+                history=ext.HistoryConfig(detect_late_publishers=True),
+                recovery=ext.RecoveryConfig(periodic_queries=timedelta(seconds=recovery_s)))
+            self._streams.sample_miss_listener(lambda miss: self.events.put(Miss(str(miss.source), miss.nb, time.time_ns())))
         self._queryable = self.session.declare_queryable(
             keys.held(run, agent), lambda query: self.events.put(Asked(query, time.time_ns())),
             allowed_origin=zenoh.Locality.REMOTE)
@@ -66,7 +97,20 @@ class ZenohBus:
         self._tokens = [live.declare_token(keys.alive(run, agent))]
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        self.events.put(Arrival(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
+        key, data = str(sample.key_expr), sample.payload.to_bytes()
+        if self._streams is not None and key.startswith(keys.stream(self.run, 0)[:-1]):  # the advanced subscriber's
+            with self._lock:
+                self._live.add(hash(data))
+            return
+        self.events.put(Arrival(key, data, time.time_ns()))
+
+    def _on_stream(self, sample: zenoh.Sample) -> None:
+        self.events.put(Arrival(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns(), streamed=True))
+
+    def seen_live(self, data: bytes) -> bool:
+        """Whether streamed bytes arrived live, not through the advanced subscriber's recovery."""
+        with self._lock:
+            return hash(data) in self._live
 
     def _tracker(self, members: set[int]):
         def on_token(sample: zenoh.Sample) -> None:
@@ -93,7 +137,11 @@ class ZenohBus:
             return frozenset(self._done)
 
     def publish(self, key: str, data: bytes) -> None:
-        self.session.put(key, data, congestion_control=zenoh.CongestionControl.BLOCK)
+        """Publish on key: this agent's stream, under the zenoh strategy, goes through its advanced publisher."""
+        if self._stream is not None and key == keys.stream(self.run, self.agent):
+            self._stream.put(data)
+        else:
+            self.session.put(key, data, congestion_control=zenoh.CongestionControl.BLOCK)
 
     def ask(self, key: str, payload: bytes, timeout_s: float, tag: object) -> None:
         """A pull of every queryable on key but this agent's own; each reply becomes a Replied event."""

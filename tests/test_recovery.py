@@ -1,6 +1,8 @@
 """Recovery strategies for lost messages: repeat and pull, on real process swarms and on the engine."""
 
+import contextlib
 import json
+import socket
 from collections import defaultdict
 from pathlib import Path
 
@@ -12,6 +14,8 @@ from geomav.analysis.history import load
 from geomav.analysis.stats import Z99, wilson
 from geomav.bus.links import Faults, Link, LinkModel, query_id, reply_id
 from geomav.bus.messages import RefPoint
+from geomav.bus.relay import Relays
+from geomav.bus.topology import free_ports
 from geomav.core.algorithms import algorithm
 from geomav.core.recovery import ATTEMPTS, recovery
 from geomav.sim.engine import fly
@@ -171,3 +175,89 @@ def test_engine_pulls_votes_of_a_round_nobody_voted_in():
     world = generate(3, 7, 4, default_indicators(3, 0.3, 1.0), "coherent")
     flown = fly(world, algorithm(4, threshold=3), 3, Faults(Link(loss=0.5)), recovery=recovery("pull"))
     assert all(s.voters == 0 for s in flown.steps) and sum(s.requests for s in flown.steps) > 0
+
+
+# -- loss below Zenoh: the transport relays ------------------------------------------------------------------
+
+def _through_relay(loss: float, seed: int, count: int = 2000) -> int:
+    """count datagrams from a client through one armed relay to a server; how many arrived."""
+    server = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    server.bind(("127.0.0.1", 0))
+    relay_port = free_ports(1)[0]
+    relays = Relays(Faults(Link(loss=loss)), seed, [(1, 0)], [server.getsockname()[1], 0], [relay_port])
+    relays.start()
+    relays.arm()
+    client = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    got = 0
+
+    def drain(wait_s: float) -> int:
+        server.settimeout(wait_s)
+        n = 0
+        with contextlib.suppress(socket.timeout):
+            while True:
+                server.recv(64)
+                n += 1
+        return n
+
+    try:
+        for i in range(count):
+            client.sendto(i.to_bytes(4, "little"), ("127.0.0.1", relay_port))
+            if i % 50 == 49:  # read as it goes, within the socket buffers
+                got += drain(0.01)
+        got += drain(0.5)
+    finally:
+        client.close()
+        server.close()
+        counts = relays.close()
+    forth = next(c for c in counts if (c.sender, c.receiver) == (1, 0))
+    assert forth.datagrams == count and forth.dropped == count - got
+    return got
+
+
+def test_relay_drops_the_datagrams_its_loss_says_and_the_same_ones_by_seed():
+    got = _through_relay(0.2, seed=7)
+    low, high = wilson(2000 - got, 2000, Z99)
+    assert low <= 0.2 <= high
+    assert _through_relay(0.2, seed=7) == got  # by (seed, link, datagram counter)
+
+
+def test_transport_loss_over_udp_completes_and_zenoh_recovers_misses(tmp_path):
+    args = [*SMALL, "--k", "3", "--seed", "4", "--loss", "0.2", "--loss-layer", "transport", "--transport", "udp"]
+    plain, plain_history = swarm(tmp_path, "udp-plain", *args)
+    assert plain["agents_finished"] == 5 and plain["failure"] is None
+    assert plain["loss_layer"] == "transport" and plain["datagrams"] > 0
+    low, high = wilson(plain["datagrams_dropped"], plain["datagrams"], Z99)
+    assert low <= 0.2 <= high
+    assert sum(s["dropped"] for s in plain["steps"]) == 0  # nothing dropped above Zenoh: the relays did it
+    assert {(r.sender, r.receiver) for _, r in plain_history.relayed} == {(a, b) for a in range(5) for b in range(5) if a != b}
+    recovered, history = swarm(tmp_path, "udp-zenoh", *args, "--recovery", "zenoh")
+    assert recovered["agents_finished"] == 5 and recovered["recovery"] == "zenoh"
+    came_back = [r for _, r in history.received if r.fate == "delivered" and r.recovered is not None]
+    assert came_back and all(r.recovered.strategy == "zenoh" for r in came_back)
+    assert sum(s["recovered"] for s in recovered["steps"]) == len(came_back)
+    assert sum(s["delivered"] for s in recovered["steps"]) > sum(s["delivered"] for s in plain["steps"])
+
+
+def test_total_transport_loss_ends_every_round_by_its_deadline(tmp_path):
+    summary, history = swarm(tmp_path, "udp-deaf", *SMALL, "--k", "3", "--loss", "1", "--loss-layer", "transport",
+                             "--transport", "udp", "--recovery", "zenoh")
+    assert summary["agents_finished"] == 5 and summary["failure"] is None
+    ready = min(t for t, e in history.lifecycle if e.event == "ready")
+    sched = history.schedule(history.params.deadline)
+    for t, d in history.decisions:
+        assert (t - ready) / 1e9 < sched.vote_end(d.step) + 0.5
+    assert all(s["delivered"] == 0 for s in summary["steps"]) and summary["datagrams_dropped"] == summary["datagrams"]
+
+
+@pytest.mark.parametrize("args, said", [
+    (["--loss-layer", "transport"], "needs --transport udp"),
+    (["--recovery", "zenoh"], "needs --loss-layer transport"),
+    (["--loss-layer", "transport", "--transport", "udp", "--faults", "RANGE"], "distance-based loss needs --loss-layer app"),
+])
+def test_layers_that_do_not_fit_exit_2(tmp_path, capsys, args, said):
+    faults = tmp_path / "range.toml"
+    faults.write_text("[range]\nrange_m = 500\n")
+    out = tmp_path / "never.mcap"
+    code, _, err = cli(capsys, "swarm", "--out", out, *[str(faults) if a == "RANGE" else a for a in args])
+    assert code == 2 and said in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()

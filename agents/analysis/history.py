@@ -10,7 +10,7 @@ import msgspec
 from geomav.bus import recording
 from geomav.bus.links import Blake2bLinkModel, Faults, LinkModel
 from geomav.bus.messages import SCHEMA_VERSION, readable
-from geomav.bus.records import Decision, Lifecycle, LocationFix, Pull, Received, Sent
+from geomav.bus.records import Decision, Lifecycle, LocationFix, Missed, Pull, Received, Relayed, Sent
 from geomav.core.algorithms import Algorithm
 from geomav.core.geometry import Sampler, counter_triples, pcg64_triples
 from geomav.core.rounds import Schedule, schedule
@@ -31,6 +31,8 @@ class History(msgspec.Struct):
     decisions: list[tuple[int, Decision]]
     lifecycle: list[tuple[int, Lifecycle]]
     pulls: list[tuple[int, Pull]]
+    missed: list[tuple[int, Missed]]
+    relayed: list[tuple[int, Relayed]]
     fixes: dict[int, list[tuple[int, LocationFix]]]
     topics: dict[str, int]
     provenance: dict[str, str]
@@ -100,10 +102,10 @@ def load(path: str | Path) -> History:
         world = decode_world(world_json)
     except WorldError as exc:
         raise recording.RecordingError(f"{path}: bad world: {exc}") from None
-    out = History(str(path), run.params, run.outcome, run.records_version, world, [], [], [], [], [], defaultdict(list),
+    out = History(str(path), run.params, run.outcome, run.records_version, world, [], [], [], [], [], [], [], defaultdict(list),
                   defaultdict(int), contents.metadata.get(recording.PROVENANCE_METADATA, {}), contents.warning)
     lists: dict[type, list] = {Sent: out.sent, Received: out.received, Decision: out.decisions, Lifecycle: out.lifecycle,
-                               Pull: out.pulls}
+                               Pull: out.pulls, Missed: out.missed, Relayed: out.relayed}
     for raw in contents.records:
         out.topics[raw.topic] += 1
         try:

@@ -71,6 +71,11 @@ class RunResult(Output, frozen=True, tag="run"):
     agents_finished: int
     faults: Faults
     recovery: str = "none"
+    loss_layer: str = "app"
+    transport: str = "tcp"
+    datagrams: int = 0  # through the transport relays while armed (transport layer)
+    datagrams_dropped: int = 0
+    missed: int = 0  # samples Zenoh's advanced subscribers reported lost for good (zenoh strategy)
     wall_s: float | None = None
     warning: str | None = None
     failure: str | None = None
@@ -154,6 +159,8 @@ def summarize(history: History, wall_s: float | None = None) -> RunResult:
         run=p.run, algorithm=p.algorithm.label, n=world.n, m=world.m, k=world.k, seed=p.seed, layout=world.layout,
         recording=history.path, steps=steps, reached=reached, success=reached > world.n / 2,
         messages=sum(history.topics.values()), agents_finished=finished, faults=p.faults, recovery=p.recovery.label,
+        loss_layer=p.loss_layer, transport=p.transport, datagrams=sum(r.datagrams for _, r in history.relayed),
+        datagrams_dropped=sum(r.dropped for _, r in history.relayed), missed=sum(m.count for _, m in history.missed),
         wall_s=wall_s,
         warning=history.warning,
     )

@@ -153,7 +153,14 @@ def recoveries(text: str) -> tuple[Recovery, ...]:
 def add_recovery(p: argparse.ArgumentParser) -> None:
     p.add_argument("--recovery", type=recovery_spec, default=NONE, metavar="S",
                    help="what the MAVs do about lost messages: none, repeat:R (send each R times), "
-                        "pull (ask for what is missing)")
+                        "pull (ask for what is missing), zenoh (Zenoh's advanced pub/sub; transport layer only)")
+
+
+def add_layers(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--loss-layer", choices=("app", "transport"), default="app",
+                   help="where the faults act: app (at the receiver, per message; the default) or transport "
+                        "(UDP relays on every link drop datagrams below Zenoh; needs --transport udp)")
+    p.add_argument("--transport", choices=("tcp", "udp"), default="tcp", help="the Zenoh links between agents")
 
 
 def add_zenoh(p: argparse.ArgumentParser) -> None:

@@ -10,6 +10,7 @@ from geomav.cli.args import (
     add_algorithm,
     add_faults,
     add_json,
+    add_layers,
     add_recovery,
     add_world,
     add_zenoh,
@@ -40,6 +41,7 @@ def add(sub: argparse._SubParsersAction) -> None:
                    help="mission seconds of flight per wall second (the rounds run in wall time)")
     add_faults(p)
     add_recovery(p)
+    add_layers(p)
     add_zenoh(p)
     p.add_argument("--run", default=None, help="run id (default: time, seed and algorithm)")
     p.add_argument("--out", default=None, help="recording path (default recordings/<run>.mcap)")
@@ -59,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
         session_config([], [], args.zenoh_config)  # a bad file is an input error, before anything starts
     run_id = args.run or f"{time.strftime('%Y%m%d-%H%M%S')}-s{args.seed}-a{alg.label}".replace(":", "-")
     params = RunParams(run_id, args.seed, alg, faults_from(args), args.deadline, args.startup_timeout, args.speed,
-                       args.time_scale, args.recovery).check(world)
+                       args.time_scale, args.recovery, args.loss_layer, args.transport).check(world)
     out = writable(args.out or f"recordings/{run_id}.mcap")
     options = {"timeout": args.timeout, "connect": args.connect, "zenoh_config": args.zenoh_config}
     with progress(hidden=args.json) as bar:

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import argparse
 
-from geomav.bus.links import Faults, Link
+from geomav.bus.links import PERFECT, Faults, Link
 from geomav.cli.args import (
     add_json,
+    add_layers,
     add_world,
     floats,
     ids,
@@ -19,8 +20,9 @@ from geomav.cli.args import (
 from geomav.core.algorithms import VOTE_POLICIES, algorithm
 from geomav.core.recovery import NONE
 from geomav.errors import InputError
+from geomav.mission import RunParams
 from geomav.output import dumps
-from geomav.worldgen import World
+from geomav.worldgen import World, default_indicators, generate
 
 
 def policies(text: str) -> tuple[str, ...]:
@@ -39,6 +41,7 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--recovery", type=recoveries, default=None, metavar="S,...",
                    help="comma-separated recovery strategies: none, repeat:R, pull (default none)")
     p.add_argument("--burst", type=float, default=None, help="mean loss-burst length (> 1: Gilbert-Elliott)")
+    add_layers(p)
     p.add_argument("--runs", type=int, default=5, help="runs per cell (seeds seed..seed+runs-1)")
     add_world(p, defaults=False)
     p.add_argument("--deadline", type=positive, default=1.0, help="seconds a round waits at most")
@@ -62,6 +65,9 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("sweep several --votes or several --recovery strategies, not both at once")
     if args.burst is not None:
         Faults(Link(loss=0.1, burst=args.burst)).check()
+    for rec in strategies:  # each strategy with the layers, judged before anything starts
+        RunParams("check", 1, algorithm(2), PERFECT, recovery=rec, loss_layer=args.loss_layer,
+                  transport=args.transport).check(generate(1, 3, 2, default_indicators(1)))
     first = world_from(args)  # checks the world flags once, before anything starts
     algorithms = [algorithm(number, vote=vote).check(first.n, first.m) for number in args.algorithms for vote in args.votes]
 
@@ -73,9 +79,10 @@ def run(args: argparse.Namespace) -> int:
     with progress(hidden=args.json) as bar:
         task = bar.add_task(f"sweep: {total} swarms of {first.n}", total=total)
         rows = sweep(world_of, algorithms, list(args.loss), args.runs, args.seed, out, args.deadline, args.jobs,
-                     lambda: bar.advance(task), strategies, args.burst)
+                     lambda: bar.advance(task), strategies, args.burst, args.loss_layer, args.transport)
     summary = write(rows, out)
-    caption = (f"{first.n} MAV processes, m={first.m}, k={first.k}, {first.layout} decoys"
+    layer = "" if args.loss_layer == "app" else f", loss in {args.transport.upper()} relays below Zenoh"
+    caption = (f"{first.n} MAV processes{layer}, m={first.m}, k={first.k}, {first.layout} decoys"
                + (f", loss bursts of {args.burst:g}" if args.burst else "") + f", {args.runs} runs per point (95 % intervals)")
     if len(strategies) > 1:
         recovery_figure(summary, out / "sweep.png", caption, "runs", low="success_low", high="success_high")

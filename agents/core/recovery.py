@@ -7,6 +7,9 @@ that on a lossy link, at a price in messages, bytes and time:
 - repeat:r: each message is sent r times, copy c at c * REPEAT_SPAN * deadline / r into the round;
   each copy meets the link on its own (its draws are keyed by the copy), the receiver counts the
   first one that arrives.
+- zenoh: Zenoh's own recovery (zenoh.ext advanced publishers and subscribers: a cache per
+  sender, sample-miss detection, periodic recovery queries); it only sees losses below Zenoh, at
+  the transport layer.
 - pull: at the soft deadline SOFT * deadline into a round, a MAV that misses a live member's share
   (it knows what is missing: every live member shares points, which carry their count, or an
   abstain) or a vote it expects asks for it: attempt 0 from its origin, attempts 1.. (every RETRY
@@ -34,14 +37,14 @@ REPEAT_SPAN = 0.5  # the copies of a message go out in the first half of its rou
 SOFT = 0.25  # the first pull, as a fraction of the round
 RETRY = 0.125  # between pull attempts
 ATTEMPTS = 3  # origin, then holders twice
-STRATEGIES = ("none", "repeat", "pull")
+STRATEGIES = ("none", "repeat", "pull", "zenoh")
 MAX_COPIES = 16
 
 
 class Recovery(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """A run's recovery strategy; copies is repeat's r (1 otherwise)."""
 
-    strategy: Literal["none", "repeat", "pull"] = "none"
+    strategy: Literal["none", "repeat", "pull", "zenoh"] = "none"
     copies: int = 1
 
     @property
@@ -63,9 +66,9 @@ NONE = Recovery()
 
 
 def recovery(text: str) -> Recovery:
-    """none, repeat:R (2 <= R <= MAX_COPIES) or pull; InputError (one line) otherwise."""
+    """none, repeat:R (2 <= R <= MAX_COPIES), pull or zenoh; InputError (one line) otherwise."""
     name, _, arg = text.strip().partition(":")
-    if name in ("none", "pull") and not arg:
+    if name in ("none", "pull", "zenoh") and not arg:
         return Recovery(name)
     if name == "repeat":
         try:
@@ -75,4 +78,4 @@ def recovery(text: str) -> Recovery:
         if 2 <= copies <= MAX_COPIES:
             return Recovery("repeat", copies)
         raise InputError(f"repeat:R needs 2 <= R <= {MAX_COPIES} copies, got {text!r}")
-    raise InputError(f"unknown recovery strategy {text!r} (none, repeat:R, pull)")
+    raise InputError(f"unknown recovery strategy {text!r} (none, repeat:R, pull, zenoh)")

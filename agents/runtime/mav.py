@@ -45,11 +45,13 @@ from geomav.bus.recording import Recorder
 from geomav.bus.records import (
     TOPIC_DECISION,
     TOPIC_LIFECYCLE,
+    TOPIC_MISSED,
     TOPIC_PULL,
     TOPIC_RECEIVED,
     TOPIC_SENT,
     Lifecycle,
     LocationFix,
+    Missed,
     Pull,
     Received,
     Recovered,
@@ -59,17 +61,20 @@ from geomav.bus.records import (
 )
 from geomav.bus.records import Decision as DecisionRecord
 from geomav.bus.topology import session_config
-from geomav.bus.zenoh_bus import Arrival, Asked, Replied, ZenohBus
+from geomav.bus.zenoh_bus import Arrival, Asked, Miss, Replied, ZenohBus
 from geomav.core.algorithms import points_per_mav, queried, share, voter
 from geomav.core.flight import outbound, search_area, start_of, timed
 from geomav.core.inbox import DELIVERED, DUPLICATE, IGNORED, LATE, Inbox
 from geomav.core.protocol import POINTS, VOTES, estimate_of, expectations, own_decision, settle, share_fields
 from geomav.core.recognition import sense
+from geomav.core.recovery import RETRY
 from geomav.core.subsets import adapted
 from geomav.errors import EXIT_INTERRUPTED, EXIT_STARTUP
 from geomav.mission import Mission, RunParams
 from geomav.worldgen import Clues, Vec, World
 from geomav.worldgen.frame import to_geo, to_local
+
+LIVE_GRACE_S = 0.05  # how long a streamed sample may wait to be seen live before it counts as recovered
 
 
 class Interrupted(Exception):
@@ -102,7 +107,7 @@ class Mav:
         self.position: Vec = world.waypoints[0]
         self.places: dict[int, Vec] = {}  # step -> where this MAV queries, shares and votes
         self.early: dict[int, list[Arrival | Asked]] = {}  # arrivals of steps whose place is not known yet
-        self.links = LinkModel(params.faults, params.seed, params.recovery.copies)
+        self.links = LinkModel(params.app_faults, params.seed, params.recovery.copies)
         # (due, order, arrival, message, delay, how it was recovered): delayed deliveries
         self.pending: list[tuple[float, int, Arrival | Replied, Message, float, Recovered | None]] = []
         self.timers: list[tuple[float, int, Callable[[], None]]] = []  # (due, order, action): copies, pulls, replies
@@ -130,7 +135,8 @@ class Mav:
         self.seq += 1
         msg = make(run=self.params.run, step=step, sender=self.me, seq=self.seq,
                    pos=to_geo(self.clues.origin, self.position), **fields)
-        key = keys.message(self.params.run, kind_of(msg), step, self.me)
+        key = (keys.stream(self.params.run, self.me) if self.recovery.strategy == "zenoh"
+               else keys.message(self.params.run, kind_of(msg), step, self.me))
 
         def send(copy: Message) -> None:
             data = encode(copy)
@@ -182,7 +188,7 @@ class Mav:
             msg = decode(arrival.data)
         except MalformedMessage as exc:
             return self._record(arrival, "malformed", str(exc), raw=arrival.data[:200].decode("utf-8", "replace"))
-        if keys.message(msg.run, kind_of(msg), msg.step, msg.sender) != arrival.key:
+        if arrival.key not in (keys.message(msg.run, kind_of(msg), msg.step, msg.sender), keys.stream(msg.run, msg.sender)):
             return self._record(arrival, "malformed", "key does not match payload", msg)
         if msg.run != self.params.run:
             return self._record(arrival, IGNORED, f"another run ({msg.run})", msg)
@@ -191,6 +197,10 @@ class Mav:
         fate = self.links.fate(msg.sender, self.me, msg.seq, msg.step, self._elapsed(), self._distance(msg.pos, msg.step),
                                copy=msg.copy)
         recovered = None
+        if arrival.streamed and not self.bus.seen_live(arrival.data):
+            if time.time_ns() - arrival.time_ns < LIVE_GRACE_S * 1e9:  # the plain subscriber may not have run yet
+                return self._later(LIVE_GRACE_S, lambda: self._arrive(arrival))
+            recovered = Recovered("zenoh", 0, msg.sender)  # it came back from the sender's cache
         if msg.copy:
             after_ms = self.recovery.copy_offsets_s(self.params.deadline)[min(msg.copy, self.recovery.copies - 1)] * 1000
             recovered = Recovered("repeat", msg.copy, msg.sender, after_ms + (fate.delays_ms or (0.0,))[0])
@@ -237,13 +247,15 @@ class Mav:
                 continue
             self._handle(event)
 
-    def _handle(self, event: Arrival | Asked | Replied | str) -> None:
+    def _handle(self, event: Arrival | Asked | Replied | Miss | str) -> None:
         if isinstance(event, Arrival):
             self._arrive(event)
         elif isinstance(event, Asked):
             self._asked(event)
         elif isinstance(event, Replied):
             self._replied(event)
+        elif isinstance(event, Miss):
+            self.recorder.write(TOPIC_MISSED, Missed(self.me, event.source, event.count), event.time_ns)
 
     # -- pull: asking, serving, replies ---------------------------------------------------------
     def _start_round(self, step: int, kind: str, deadline: float) -> None:
@@ -486,7 +498,7 @@ def run(mission: Mission, me: int) -> int:
     try:
         config = session_config(setup.listen, setup.connect, mission.zenoh_config, connect_timeout=params.startup_timeout)
         try:
-            bus = ZenohBus(config, params.run, me)
+            bus = ZenohBus(config, params.run, me, params.deadline * RETRY if params.recovery.strategy == "zenoh" else None)
         except zenoh.ZError as exc:
             raise StartupTimeout(f"cannot open the Zenoh session: {str(exc).splitlines()[0]}") from None
         mav = Mav(world, params, me, bus, recorder)

@@ -22,11 +22,13 @@ import msgspec
 from geomav.analysis.history import load
 from geomav.analysis.results import RunResult, summarize
 from geomav.bus.recording import PROVENANCE_METADATA, RUN_METADATA, merge
-from geomav.bus.records import TOPIC_WORLD, GeoJSON
+from geomav.bus.records import TOPIC_RELAY, TOPIC_WORLD, GeoJSON
+from geomav.bus.relay import Relays
 from geomav.bus.topology import (
     DESCRIPTION,
     endpoint,
     free_ports,
+    mesh_links,
     release_ports,
     ring_links,
 )
@@ -47,11 +49,26 @@ def default_timeout(world: World, params: RunParams) -> float:
     return 2 * params.startup_timeout + params.schedule(world).closing_end() + 5 * steps + 30
 
 
+MESH = "full mesh, every link through a UDP relay"  # the topology of transport mode, as recordings name it
+
+
+def links_of(params: RunParams, n: int) -> list[tuple[int, int]]:
+    """(u, j): agent u connects to agent j. Transport mode: every pair, one relay each (see relay)."""
+    earlier = mesh_links if params.loss_layer == "transport" else ring_links
+    return [(u, j) for u in range(n) for j in earlier(u)]
+
+
 def mission_of(world: World, params: RunParams, work: Path, ports: list[int], connect: Sequence[str] = (),
-               zenoh_config: str | None = None) -> Mission:
-    """Agent u listens on its own loopback port, connects to its ring links (and the user's endpoints)
-    and records to work/mav<u>.mcap."""
-    agents = [AgentSetup([endpoint(ports[u])], [endpoint(ports[j]) for j in ring_links(u)] + list(connect),
+               zenoh_config: str | None = None, relay_ports: dict[tuple[int, int], int] | None = None) -> Mission:
+    """Agent u listens on its own loopback port, connects to its links (through their relays if
+    relay_ports has them; and the user's endpoints) and records to work/mav<u>.mcap."""
+    links = links_of(params, world.n)
+    proto = params.transport
+
+    def to(u: int, j: int) -> str:
+        return endpoint(relay_ports[(u, j)] if relay_ports else ports[j], protocol=proto)
+
+    agents = [AgentSetup([endpoint(ports[u], protocol=proto)], [to(u, j) for (v, j) in links if v == u] + list(connect),
                          str(work / f"mav{u}.mcap")) for u in range(world.n)]
     return Mission(world, params, agents, zenoh_config)
 
@@ -80,8 +97,9 @@ def _spawn(mission_file: Path, u: int, log_path: Path) -> subprocess.Popen:
     return p
 
 
-def _watch(procs: list[subprocess.Popen], timeout: float, on_step: Callable[[], None]) -> str | None:
-    """Read the agents' progress lines until every pipe closes; why the run failed, if it did."""
+def _watch(procs: list[subprocess.Popen], timeout: float, on_event: Callable[[str], None]) -> str | None:
+    """Read the agents' progress lines (ready, step, finished) until every pipe closes; why the run
+    failed, if it did."""
     selector = selectors.DefaultSelector()
     for u, p in enumerate(procs):
         selector.register(p.stdout, selectors.EVENT_READ, u)
@@ -105,8 +123,8 @@ def _watch(procs: list[subprocess.Popen], timeout: float, on_step: Callable[[], 
                         event = json.loads(line)
                     except ValueError:
                         continue
-                    if isinstance(event, dict) and event.get("event") == "step":
-                        on_step()
+                    if isinstance(event, dict) and isinstance(event.get("event"), str):
+                        on_event(event["event"])
         return None
     finally:
         selector.close()
@@ -141,34 +159,49 @@ def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: floa
     work.mkdir()
     steps = len(world.steps)
     timeout = timeout or default_timeout(world, params)
-    ports = free_ports(world.n)
-    mission = mission_of(world, params, work, ports, connect, zenoh_config)
+    transport = params.loss_layer == "transport"
+    links = links_of(params, world.n)
+    ports = free_ports(world.n + (len(links) if transport else 0))
+    relay_ports = dict(zip(links, ports[world.n:])) if transport else None
+    mission = mission_of(world, params, work, ports[:world.n], connect, zenoh_config, relay_ports)
     save_mission(mission, work / "mission.json")
     procs: list[subprocess.Popen] = []
-    done = 0
+    relays = Relays(params.faults, params.seed, links, ports[:world.n], ports[world.n:]) if transport else None
+    done = ready = 0
 
-    def on_step() -> None:
-        nonlocal done
-        done += 1
-        on_progress(done, world.n * steps)
+    def on_event(event: str) -> None:
+        nonlocal done, ready
+        if event == "step":
+            done += 1
+            on_progress(done, world.n * steps)
+        elif event == "ready":
+            ready += 1
+            if relays is not None and ready == world.n:  # loss starts with the mission
+                relays.arm()
 
     started = time.monotonic()
+    relayed = []
     try:
+        if relays is not None:
+            relays.start()
         for u in range(world.n):
             procs.append(_spawn(work / "mission.json", u, work / f"mav{u}.log"))
-        failure = _watch(procs, timeout, on_step)
+        failure = _watch(procs, timeout, on_event)
     except KeyboardInterrupt:
         failure = "interrupted"
     finally:
         _stop(procs)
+        if relays is not None:
+            relayed = relays.close()
         release_ports(ports)
         for p in procs:
             p.stdout.close()
     wall = time.monotonic() - started
     failure = failure or _agent_failure(procs, work)
-    metadata = {RUN_METADATA: metadata_of(params, failure or "completed", DESCRIPTION), PROVENANCE_METADATA: provenance()}
+    topology = MESH if transport else DESCRIPTION
+    metadata = {RUN_METADATA: metadata_of(params, failure or "completed", topology), PROVENANCE_METADATA: provenance()}
     warnings = merge([a.record for a in mission.agents], out, metadata, encode_world(world), time.time_ns(),
-                     [(TOPIC_WORLD, GeoJSON(world_geojson(world)))])
+                     [(TOPIC_WORLD, GeoJSON(world_geojson(world))), *((TOPIC_RELAY, r) for r in relayed)])
     if failure is None:
         shutil.rmtree(work, ignore_errors=True)
     else:

@@ -117,7 +117,8 @@ def cells(rows: list[RunRow]) -> list[Cell]:
 
 def sweep(worlds: Callable[[int], World], algorithms: list[Algorithm], losses: list[float], runs: int, base_seed: int,
           out_dir: Path, deadline: float, jobs: int, on_done: Callable[[], None] = lambda: None,
-          recoveries: Sequence[Recovery] = (NONE,), burst: float | None = None) -> list[RunRow]:
+          recoveries: Sequence[Recovery] = (NONE,), burst: float | None = None, loss_layer: str = "app",
+          transport: str = "tcp") -> list[RunRow]:
     """Fly every run; a run that fails is kept as a row with its reason, not silently dropped."""
     out_dir.mkdir(parents=True, exist_ok=True)
     tasks = [(alg, rec, loss, base_seed + r) for alg in algorithms for rec in recoveries for loss in losses
@@ -126,7 +127,8 @@ def sweep(worlds: Callable[[int], World], algorithms: list[Algorithm], losses: l
     def one(task: tuple[Algorithm, Recovery, float, int]) -> RunRow:
         alg, rec, loss, seed = task
         name = f"sweep-a{alg.label}-v{alg.vote}-r{rec.label}-l{loss:g}-s{seed}".replace(":", "-")
-        params = RunParams(name, seed, alg, Faults(Link(loss=loss, burst=burst)), deadline, recovery=rec)
+        params = RunParams(name, seed, alg, Faults(Link(loss=loss, burst=burst)), deadline, recovery=rec,
+                           loss_layer=loss_layer, transport=transport)
         result = run_swarm(worlds(seed), params, out_dir / "runs" / f"{name}.mcap")
         on_done()
         if result.failure is not None:
