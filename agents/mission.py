@@ -66,9 +66,6 @@ class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         if recovery(self.recovery.label) != self.recovery:  # a hand-written mission file, judged as the flag is
             raise InputError(f"recovery {self.recovery.strategy} takes no copies ({self.recovery.copies} given)")
         if self.loss_layer == "transport":
-            if self.transport != "udp":
-                raise InputError("--loss-layer transport drops datagrams in UDP relays: it needs --transport udp "
-                                 "(a TCP stream cannot lose a segment in user space; see the README)")
             check_transport(self.faults)
         elif self.recovery.strategy == "zenoh":
             raise InputError("--recovery zenoh recovers what Zenoh lost: it needs --loss-layer transport")

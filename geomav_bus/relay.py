@@ -43,8 +43,8 @@ def check_transport(faults: Faults) -> Faults:
     return faults
 
 
-class _Direction:
-    """One direction of a link: its counter, its counts."""
+class Direction:
+    """One direction of a link: the counter its datagrams are drawn by, and what became of them."""
 
     def __init__(self, sender: int, receiver: int) -> None:
         self.counts = Relayed(sender, receiver)
@@ -53,13 +53,28 @@ class _Direction:
     def add(self, **more: int) -> None:
         self.counts = msgspec.structs.replace(self.counts, **{k: getattr(self.counts, k) + v for k, v in more.items()})
 
+    def delays(self, model: LinkModel, size: int, elapsed_s: float | None) -> tuple[float, ...]:
+        """The delays (ms) of the copies of one datagram to forward, none if it is dropped; elapsed_s
+        None: not armed yet, forward it at once."""
+        if elapsed_s is None:
+            self.add(before_armed=1)
+            return (0.0,)
+        self.counter += 1
+        fate = model.fate(self.sender, self.receiver, self.counter, 1, elapsed_s)
+        self.add(datagrams=1, bytes=size)
+        if fate.dropped is not None:
+            self.add(dropped=1)
+            return ()
+        self.add(duplicated=len(fate.delays_ms) - 1, delayed=int(fate.delays_ms[0] > 0))
+        return fate.delays_ms
+
 
 class _Link(asyncio.DatagramProtocol):
     """The relay of link (a, b): a connects to it; it forwards to b's port."""
 
     def __init__(self, relays: "Relays", a: int, b: int, b_port: int) -> None:
         self.relays, self.a, self.b, self.b_port = relays, a, b, b_port
-        self.forth, self.back = _Direction(a, b), _Direction(b, a)
+        self.forth, self.back = Direction(a, b), Direction(b, a)
         self.client: tuple[str, int] | None = None
         self.front: asyncio.DatagramTransport | None = None  # where a's datagrams arrive
         self.upstream: asyncio.DatagramTransport | None = None  # towards b
@@ -119,18 +134,10 @@ class Relays:
     def _arm(self) -> None:
         self.armed_at = self.loop.time()
 
-    def pass_on(self, way: _Direction, data: bytes, send) -> None:
+    def pass_on(self, way: Direction, data: bytes, send) -> None:
         """Forward one datagram in one direction, as the link model says (runs on the loop)."""
-        if self.armed_at is None:
-            way.add(before_armed=1)
-            return send(data)
-        way.counter += 1
-        fate = self.model.fate(way.sender, way.receiver, way.counter, 1, self.loop.time() - self.armed_at)
-        way.add(datagrams=1, bytes=len(data))
-        if fate.dropped is not None:
-            return way.add(dropped=1)
-        way.add(duplicated=len(fate.delays_ms) - 1, delayed=int(fate.delays_ms[0] > 0))
-        for delay_ms in fate.delays_ms:
+        elapsed = None if self.armed_at is None else self.loop.time() - self.armed_at
+        for delay_ms in way.delays(self.model, len(data), elapsed):
             if delay_ms > 0:
                 self.loop.call_later(delay_ms / 1000, send, data)
             else:

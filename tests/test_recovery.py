@@ -3,6 +3,7 @@
 import contextlib
 import json
 import socket
+import subprocess
 from collections import defaultdict
 from pathlib import Path
 
@@ -12,6 +13,7 @@ from conftest import cli, geomav
 from geomav.analysis.audit import audit
 from geomav.analysis.history import load
 from geomav.analysis.stats import Z99, wilson
+from geomav.bus import netns
 from geomav.bus.links import Faults, Link, LinkModel, query_id, reply_id
 from geomav.bus.messages import RefPoint
 from geomav.bus.relay import Relays
@@ -261,3 +263,16 @@ def test_layers_that_do_not_fit_exit_2(tmp_path, capsys, args, said):
     code, _, err = cli(capsys, "swarm", "--out", out, *[str(faults) if a == "RANGE" else a for a in args])
     assert code == 2 and said in err and len(err.strip().splitlines()) == 1
     assert not out.exists()
+
+
+@pytest.mark.skipif(netns.usable() is not None, reason=f"agents in network namespaces: {netns.usable()}")
+def test_tcp_under_packet_loss_delivers_everything_late_and_leaves_no_namespace(tmp_path):
+    summary, history = swarm(tmp_path, "tcp-lossy", *SMALL, "--k", "3", "--seed", "4", "--loss", "0.3",
+                             "--loss-layer", "transport", "--transport", "tcp")
+    assert summary["agents_finished"] == 5 and summary["failure"] is None and summary["transport"] == "tcp"
+    low, high = wilson(summary["datagrams_dropped"], summary["datagrams"], Z99)
+    assert low <= 0.3 <= high  # IP packets, dropped by the forwarder
+    sent = [s for _, s in history.sent]
+    assert sum(s["delivered"] for s in summary["steps"]) == 4 * len(sent)  # the kernel retransmitted every loss
+    left = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout.split()
+    assert not [name for name in left if name.startswith(netns.PREFIX)]  # the spawner removed its namespaces

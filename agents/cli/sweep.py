@@ -7,7 +7,6 @@ import argparse
 from geomav.bus.links import PERFECT, Faults, Link
 from geomav.cli.args import (
     add_json,
-    add_layers,
     add_world,
     floats,
     ids,
@@ -32,6 +31,13 @@ def policies(text: str) -> tuple[str, ...]:
     return names
 
 
+def transports(text: str) -> tuple[str, ...]:
+    names = tuple(dict.fromkeys(x.strip() for x in text.split(",") if x.strip()))
+    if not names or any(x not in ("tcp", "udp") for x in names):
+        raise argparse.ArgumentTypeError(f"expected comma-separated transports (tcp, udp), got {text!r}")
+    return names
+
+
 def add(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sweep", help="mission success against message loss, real process swarms",
                        description="Fly real process swarms for every (algorithm, loss) cell; CSV, JSON and a plot.")
@@ -41,7 +47,10 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--recovery", type=recoveries, default=None, metavar="S,...",
                    help="comma-separated recovery strategies: none, repeat:R, pull (default none)")
     p.add_argument("--burst", type=float, default=None, help="mean loss-burst length (> 1: Gilbert-Elliott)")
-    add_layers(p)
+    p.add_argument("--loss-layer", choices=("app", "transport"), default="app",
+                   help="where the faults act: app (per message, at the receiver) or transport (below Zenoh)")
+    p.add_argument("--transport", type=transports, default=("tcp",), metavar="T,...",
+                   help="comma-separated Zenoh transports between agents: tcp, udp")
     p.add_argument("--runs", type=int, default=5, help="runs per cell (seeds seed..seed+runs-1)")
     add_world(p, defaults=False)
     p.add_argument("--deadline", type=positive, default=1.0, help="seconds a round waits at most")
@@ -61,13 +70,14 @@ def run(args: argparse.Namespace) -> int:
     if args.runs < 1 or args.jobs < 1:
         raise InputError("--runs and --jobs must be at least 1")
     strategies = list({r.label: r for r in args.recovery or ()}.values()) or [NONE]
-    if len(strategies) > 1 and len(args.votes) > 1:
-        raise InputError("sweep several --votes or several --recovery strategies, not both at once")
+    variants = [(t, r) for t in args.transport for r in strategies]
+    if len(variants) > 1 and len(args.votes) > 1:
+        raise InputError("sweep several --votes or several --recovery strategies and transports, not both at once")
     if args.burst is not None:
         Faults(Link(loss=0.1, burst=args.burst)).check()
-    for rec in strategies:  # each strategy with the layers, judged before anything starts
+    for transport, rec in variants:  # each variant with the layer, judged before anything starts
         RunParams("check", 1, algorithm(2), PERFECT, recovery=rec, loss_layer=args.loss_layer,
-                  transport=args.transport).check(generate(1, 3, 2, default_indicators(1)))
+                  transport=transport).check(generate(1, 3, 2, default_indicators(1)))
     first = world_from(args)  # checks the world flags once, before anything starts
     algorithms = [algorithm(number, vote=vote).check(first.n, first.m) for number in args.algorithms for vote in args.votes]
 
@@ -75,16 +85,16 @@ def run(args: argparse.Namespace) -> int:
         return world_from(argparse.Namespace(**{**vars(args), "seed": seed}))
 
     out = writable_dir(args.out)
-    total = len(algorithms) * len(strategies) * len(args.loss) * args.runs
+    total = len(algorithms) * len(variants) * len(args.loss) * args.runs
     with progress(hidden=args.json) as bar:
         task = bar.add_task(f"sweep: {total} swarms of {first.n}", total=total)
         rows = sweep(world_of, algorithms, list(args.loss), args.runs, args.seed, out, args.deadline, args.jobs,
-                     lambda: bar.advance(task), strategies, args.burst, args.loss_layer, args.transport)
+                     lambda: bar.advance(task), variants, args.burst, args.loss_layer)
     summary = write(rows, out)
-    layer = "" if args.loss_layer == "app" else f", loss in {args.transport.upper()} relays below Zenoh"
+    layer = "" if args.loss_layer == "app" else ", loss on the links below Zenoh"
     caption = (f"{first.n} MAV processes{layer}, m={first.m}, k={first.k}, {first.layout} decoys"
                + (f", loss bursts of {args.burst:g}" if args.burst else "") + f", {args.runs} runs per point (95 % intervals)")
-    if len(strategies) > 1:
+    if len(variants) > 1:
         recovery_figure(summary, out / "sweep.png", caption, "runs", low="success_low", high="success_high")
     else:
         sweep_figure(summary, out / "sweep.png", caption)
@@ -94,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
         print(dumps(SweepReport(summary, failed, files)))
         return 1 if failed else 0
     for c in summary:
-        print(f"algorithm {c.algorithm} vote {c.vote} recovery {c.recovery} loss {c.loss:.2f}: success {c.success:.2f} "
+        print(f"algorithm {c.algorithm} vote {c.vote} {c.transport} recovery {c.recovery} loss {c.loss:.2f}: success {c.success:.2f} "
               f"[{c.success_low:.2f}, {c.success_high:.2f}]  agreement {c.agreement:.2f}  sent/step {c.sent_per_step:.1f}"
               f"  pulls/step {c.requests_per_step:.1f}  bytes/step {c.bytes_per_step:.0f}  rounds s/step {c.rounds_s_per_step:.2f}")
     print(f"wrote {', '.join(files)}; {len(failed)} run(s) failed")

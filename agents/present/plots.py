@@ -107,30 +107,36 @@ def figure7(points: Sequence, path: str | Path, title: str, panels: bool = False
     plt.close(fig)
 
 
-RECOVERY_STYLES = {"none": ":", "pull": "-"}  # repeat:R: dashed
+STYLES = ["o:", "s--", "^-", "D-.", "v--", "P:"]  # one per variant (recovery strategy, or transport and strategy)
 
 
 def recovery_figure(rows: Sequence, path: str | Path, title: str, unit: str, low: str = "low",
                     high: str = "high") -> None:
     """Mission success against loss per algorithm, one line per recovery strategy (95 % intervals),
     and beside it what each strategy costs per step: messages, bytes, seconds of rounds. Rows carry
-    algorithm, loss, recovery, success (and the low, high fields named), sent_per_step,
-    requests_per_step, replies_per_step, bytes_per_step and rounds_s_per_step; of several swarm sizes
-    the largest is drawn."""
+    algorithm, loss, recovery (and transport, where several are compared), success (and the low,
+    high fields named), sent_per_step, requests_per_step, replies_per_step, bytes_per_step and
+    rounds_s_per_step; of several swarm sizes the largest is drawn."""
     if any(hasattr(r, "n") for r in rows):
         largest = max(r.n for r in rows)
         rows = [r for r in rows if r.n == largest]
         title = f"n = {largest}, {title}"
     algs = sorted({r.algorithm for r in rows}, key=str)
-    strategies = list(dict.fromkeys(r.recovery for r in rows))
-    fig, axes = plt.subplots(2, max(3, len(algs)), figsize=(4.4 * max(3, len(algs)), 8.4), squeeze=False)
+    several = len({getattr(r, "transport", "") for r in rows}) > 1
+
+    def variant(r) -> str:
+        return f"{r.transport}, {r.recovery}" if several else r.recovery
+
+    strategies = list(dict.fromkeys(variant(r) for r in rows))
+    columns = max(3 + any(getattr(r, "datagrams_per_step", 0) for r in rows), len(algs))
+    fig, axes = plt.subplots(2, columns, figsize=(4.4 * columns, 8.4), squeeze=False)
 
     def line(ax, alg, strategy, field, lo=None, hi=None, label=None):
-        pts = sorted((r for r in rows if r.algorithm == alg and r.recovery == strategy), key=lambda r: r.loss)
+        pts = sorted((r for r in rows if r.algorithm == alg and variant(r) == strategy), key=lambda r: r.loss)
         x = [r.loss for r in pts]
-        style = RECOVERY_STYLES.get(strategy, "--")
+        style = STYLES[strategies.index(strategy) % len(STYLES)]
         colour = COLOURS.get(alg, "tab:gray")
-        ax.plot(x, [field(r) if callable(field) else getattr(r, field) for r in pts], "o" + style, color=colour,
+        ax.plot(x, [field(r) if callable(field) else getattr(r, field) for r in pts], style, color=colour,
                 ms=3.5, label=label)
         if lo is not None:
             ax.fill_between(x, [getattr(r, lo) for r in pts], [getattr(r, hi) for r in pts], color=colour, alpha=0.08)
@@ -141,19 +147,22 @@ def recovery_figure(rows: Sequence, path: str | Path, title: str, unit: str, low
         ax.set_title(f"algorithm {alg}: {NAMES.get(alg, alg)}", fontsize=10)
         ax.set_ylim(-0.03, 1.03)
         ax.set_ylabel("mission success rate")
-        ax.legend(fontsize=8, title="recovery", title_fontsize=8)
+        ax.legend(fontsize=8, title="transport, recovery" if several else "recovery", title_fontsize=8)
     for ax in axes[0][len(algs):]:
         ax.axis("off")
     costs = [("transmissions per step (messages, copies, queries, replies)",
               lambda r: r.sent_per_step + r.requests_per_step + r.replies_per_step),
              ("bytes sent per step (messages, copies, queries, replies)", "bytes_per_step"),
              ("seconds of share and vote rounds per step", "rounds_s_per_step")]
+    if any(getattr(r, "datagrams_per_step", 0) for r in rows):  # loss below Zenoh: what went over the links
+        costs.append(("datagrams or IP packets per step on the links (Zenoh's own included)", "datagrams_per_step"))
     for ax, (label, field) in zip(axes[1], costs):
         for alg in algs:
             for strategy in strategies:
                 line(ax, alg, strategy, field, label=f"{alg}, {strategy}")
         ax.set_title(label, fontsize=10)
-    axes[1][0].legend(fontsize=7, ncol=2, title="algorithm, recovery", title_fontsize=7)
+    axes[1][0].legend(fontsize=7, ncol=2, title="algorithm, " + ("transport, recovery" if several else "recovery"),
+                      title_fontsize=7)
     for ax in axes[1][len(costs):]:
         ax.axis("off")
     for ax in [*axes[0][:len(algs)], *axes[1][:len(costs)]]:

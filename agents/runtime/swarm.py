@@ -21,6 +21,7 @@ import msgspec
 
 from geomav.analysis.history import load
 from geomav.analysis.results import RunResult, summarize
+from geomav.bus.netns import PORT, Forwarder, address
 from geomav.bus.recording import PROVENANCE_METADATA, RUN_METADATA, merge
 from geomav.bus.records import TOPIC_RELAY, TOPIC_WORLD, GeoJSON
 from geomav.bus.relay import Relays
@@ -49,7 +50,9 @@ def default_timeout(world: World, params: RunParams) -> float:
     return 2 * params.startup_timeout + params.schedule(world).closing_end() + 5 * steps + 30
 
 
-MESH = "full mesh, every link through a UDP relay"  # the topology of transport mode, as recordings name it
+# the topologies of transport mode, as recordings name them
+MESHES = {"udp": "full mesh, every link through a UDP relay",
+          "tcp": "full mesh, each agent in a network namespace, IP packets through a forwarder"}
 
 
 def links_of(params: RunParams, n: int) -> list[tuple[int, int]]:
@@ -60,16 +63,21 @@ def links_of(params: RunParams, n: int) -> list[tuple[int, int]]:
 
 def mission_of(world: World, params: RunParams, work: Path, ports: list[int], connect: Sequence[str] = (),
                zenoh_config: str | None = None, relay_ports: dict[tuple[int, int], int] | None = None) -> Mission:
-    """Agent u listens on its own loopback port, connects to its links (through their relays if
-    relay_ports has them; and the user's endpoints) and records to work/mav<u>.mcap."""
-    links = links_of(params, world.n)
+    """Agent u listens on its own loopback port, connects to its links (and the user's endpoints)
+    and records to work/mav<u>.mcap. Transport mode over UDP: each link through its relay's port
+    (relay_ports); over TCP: every agent on its namespace's address (see netns)."""
     proto = params.transport
 
-    def to(u: int, j: int) -> str:
-        return endpoint(relay_ports[(u, j)] if relay_ports else ports[j], protocol=proto)
+    def at(u: int) -> str:
+        return endpoint(PORT, address(u)) if params.loss_layer == "transport" and proto == "tcp" else \
+            endpoint(ports[u], protocol=proto)
 
-    agents = [AgentSetup([endpoint(ports[u], protocol=proto)], [to(u, j) for (v, j) in links if v == u] + list(connect),
-                         str(work / f"mav{u}.mcap")) for u in range(world.n)]
+    def to(u: int, j: int) -> str:
+        return endpoint(relay_ports[(u, j)], protocol=proto) if relay_ports else at(j)
+
+    links = links_of(params, world.n)
+    agents = [AgentSetup([at(u)], [to(u, j) for (v, j) in links if v == u] + list(connect), str(work / f"mav{u}.mcap"))
+              for u in range(world.n)]
     return Mission(world, params, agents, zenoh_config)
 
 
@@ -88,8 +96,10 @@ def _stop(procs: list[subprocess.Popen]) -> None:
         p.wait()
 
 
-def _spawn(mission_file: Path, u: int, log_path: Path) -> subprocess.Popen:
+def _spawn(mission_file: Path, u: int, log_path: Path, forwarder: Forwarder | None) -> subprocess.Popen:
     argv = [sys.executable, "-m", "geomav.cli", "agent", "--mission", str(mission_file), "--id", str(u)]
+    if forwarder is not None:
+        argv = forwarder.command(u, argv)
     with open(log_path, "wb") as log:
         p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=log, stdin=subprocess.DEVNULL,
                              start_new_session=True, env={**os.environ, "RUST_BACKTRACE": "0"})
@@ -152,6 +162,9 @@ def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: floa
     before anything starts.
     """
     params = params.check(world)
+    transport = params.loss_layer == "transport"
+    relaying = transport and params.transport == "udp"
+    forwarder = Forwarder(params.faults, params.seed, world.n) if transport and params.transport == "tcp" else None
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     work = out.parent / f".{out.stem}.parts"
@@ -159,14 +172,13 @@ def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: floa
     work.mkdir()
     steps = len(world.steps)
     timeout = timeout or default_timeout(world, params)
-    transport = params.loss_layer == "transport"
     links = links_of(params, world.n)
-    ports = free_ports(world.n + (len(links) if transport else 0))
-    relay_ports = dict(zip(links, ports[world.n:])) if transport else None
+    ports = free_ports(world.n + (len(links) if relaying else 0))
+    relay_ports = dict(zip(links, ports[world.n:])) if relaying else None
     mission = mission_of(world, params, work, ports[:world.n], connect, zenoh_config, relay_ports)
     save_mission(mission, work / "mission.json")
     procs: list[subprocess.Popen] = []
-    relays = Relays(params.faults, params.seed, links, ports[:world.n], ports[world.n:]) if transport else None
+    relays = Relays(params.faults, params.seed, links, ports[:world.n], ports[world.n:]) if relaying else forwarder
     done = ready = 0
 
     def on_event(event: str) -> None:
@@ -185,7 +197,7 @@ def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: floa
         if relays is not None:
             relays.start()
         for u in range(world.n):
-            procs.append(_spawn(work / "mission.json", u, work / f"mav{u}.log"))
+            procs.append(_spawn(work / "mission.json", u, work / f"mav{u}.log", forwarder))
         failure = _watch(procs, timeout, on_event)
     except KeyboardInterrupt:
         failure = "interrupted"
@@ -198,7 +210,7 @@ def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: floa
             p.stdout.close()
     wall = time.monotonic() - started
     failure = failure or _agent_failure(procs, work)
-    topology = MESH if transport else DESCRIPTION
+    topology = MESHES[params.transport] if transport else DESCRIPTION
     metadata = {RUN_METADATA: metadata_of(params, failure or "completed", topology), PROVENANCE_METADATA: provenance()}
     warnings = merge([a.record for a in mission.agents], out, metadata, encode_world(world), time.time_ns(),
                      [(TOPIC_WORLD, GeoJSON(world_geojson(world))), *((TOPIC_RELAY, r) for r in relayed)])

@@ -1,8 +1,8 @@
-"""The loss study: real process swarms for every (algorithm, vote policy, recovery, loss) cell,
-paired by seed.
+"""The loss study: real process swarms for every (algorithm, vote policy, Zenoh transport, recovery,
+loss) cell, paired by seed.
 
 Run r of every cell flies the world of seed base + r, so cells differ only by algorithm, vote
-policy, recovery strategy and loss.
+policy, transport, recovery strategy and loss.
 """
 
 from __future__ import annotations
@@ -28,6 +28,7 @@ from geomav.worldgen import World
 class RunRow(msgspec.Struct, frozen=True):
     algorithm: int | str
     vote: str
+    transport: str
     recovery: str
     loss: float
     seed: int
@@ -46,12 +47,14 @@ class RunRow(msgspec.Struct, frozen=True):
     requests_per_step: float = 0.0
     replies_per_step: float = 0.0
     rounds_s_per_step: float = 0.0
+    datagrams_per_step: float = 0.0  # datagrams or IP packets on the links (transport layer), Zenoh's own included
     failed: str = ""
 
 
 class Cell(msgspec.Struct, frozen=True):
     algorithm: int | str
     vote: str
+    transport: str
     recovery: str
     loss: float
     runs: int
@@ -69,6 +72,7 @@ class Cell(msgspec.Struct, frozen=True):
     requests_per_step: float
     replies_per_step: float
     rounds_s_per_step: float
+    datagrams_per_step: float
 
 
 class SweepReport(Output, frozen=True, tag="sweep"):
@@ -83,7 +87,8 @@ def row_of(result: RunResult, vote: str, loss: float) -> RunRow:
     steps = result.steps
     count = len(steps)
     return RunRow(
-        algorithm=result.algorithm, vote=vote, recovery=result.recovery, loss=loss, seed=result.seed, run=result.run,
+        algorithm=result.algorithm, vote=vote, transport=result.transport, recovery=result.recovery, loss=loss,
+        seed=result.seed, run=result.run,
         success=result.success,
         reached=result.reached, agreement=sum(s.agreement for s in steps) / count,
         correct_steps=sum(s.correct > result.n / 2 for s in steps) / count,
@@ -92,16 +97,16 @@ def row_of(result: RunResult, vote: str, loss: float) -> RunRow:
         deadlines=sum(s.deadlines for s in steps), wall_s=result.wall_s or 0.0,
         recovered_per_step=sum(s.recovered for s in steps) / count, requests_per_step=sum(s.requests for s in steps) / count,
         replies_per_step=sum(s.replies for s in steps) / count,
-        rounds_s_per_step=sum(s.rounds_s or 0.0 for s in steps) / count,
+        rounds_s_per_step=sum(s.rounds_s or 0.0 for s in steps) / count, datagrams_per_step=result.datagrams / count,
     )
 
 
 def cells(rows: list[RunRow]) -> list[Cell]:
     out = []
-    order = {text: j for j, text in enumerate(dict.fromkeys(r.recovery for r in rows))}
-    for key in sorted({(r.algorithm, r.vote, r.recovery, r.loss) for r in rows},
-                      key=lambda k: (str(k[0]), k[1], order[k[2]], k[3])):
-        group = [r for r in rows if (r.algorithm, r.vote, r.recovery, r.loss) == key and not r.failed]
+    order = {v: j for j, v in enumerate(dict.fromkeys((r.transport, r.recovery) for r in rows))}
+    for key in sorted({(r.algorithm, r.vote, r.transport, r.recovery, r.loss) for r in rows},
+                      key=lambda k: (str(k[0]), k[1], order[k[2:4]], k[4])):
+        group = [r for r in rows if (r.algorithm, r.vote, r.transport, r.recovery, r.loss) == key and not r.failed]
         if not group:  # every run of the cell failed: the report lists them, the figure has no point
             continue
         wins = sum(r.success for r in group)
@@ -110,30 +115,32 @@ def cells(rows: list[RunRow]) -> list[Cell]:
         alo, ahi = max(0.0, alo), min(1.0, ahi)  # a fraction's interval stays inside [0, 1]
         sent, slo, shi = mean_interval([r.sent_per_step for r in group])
         costs = [sum(getattr(r, f) for r in group) / len(group) for f in
-                 ("bytes_per_step", "recovered_per_step", "requests_per_step", "replies_per_step", "rounds_s_per_step")]
+                 ("bytes_per_step", "recovered_per_step", "requests_per_step", "replies_per_step", "rounds_s_per_step",
+                  "datagrams_per_step")]
         out.append(Cell(*key, len(group), wins / max(1, len(group)), lo, hi, agree, alo, ahi, sent, slo, shi, *costs))
     return out
 
 
 def sweep(worlds: Callable[[int], World], algorithms: list[Algorithm], losses: list[float], runs: int, base_seed: int,
           out_dir: Path, deadline: float, jobs: int, on_done: Callable[[], None] = lambda: None,
-          recoveries: Sequence[Recovery] = (NONE,), burst: float | None = None, loss_layer: str = "app",
-          transport: str = "tcp") -> list[RunRow]:
-    """Fly every run; a run that fails is kept as a row with its reason, not silently dropped."""
+          variants: Sequence[tuple[str, Recovery]] = (("tcp", NONE),), burst: float | None = None,
+          loss_layer: str = "app") -> list[RunRow]:
+    """Fly every run, for each (transport, recovery) variant; a run that fails is kept as a row with
+    its reason, not silently dropped."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    tasks = [(alg, rec, loss, base_seed + r) for alg in algorithms for rec in recoveries for loss in losses
+    tasks = [(alg, variant, loss, base_seed + r) for alg in algorithms for variant in variants for loss in losses
              for r in range(runs)]
 
-    def one(task: tuple[Algorithm, Recovery, float, int]) -> RunRow:
-        alg, rec, loss, seed = task
-        name = f"sweep-a{alg.label}-v{alg.vote}-r{rec.label}-l{loss:g}-s{seed}".replace(":", "-")
+    def one(task: tuple[Algorithm, tuple[str, Recovery], float, int]) -> RunRow:
+        alg, (transport, rec), loss, seed = task
+        name = f"sweep-a{alg.label}-v{alg.vote}-{transport}-r{rec.label}-l{loss:g}-s{seed}".replace(":", "-")
         params = RunParams(name, seed, alg, Faults(Link(loss=loss, burst=burst)), deadline, recovery=rec,
                            loss_layer=loss_layer, transport=transport)
         result = run_swarm(worlds(seed), params, out_dir / "runs" / f"{name}.mcap")
         on_done()
         if result.failure is not None:
-            return RunRow(alg.label, alg.vote, rec.label, loss, seed, name, False, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0,
-                          0.0, failed=result.failure)
+            return RunRow(alg.label, alg.vote, transport, rec.label, loss, seed, name, False, 0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                          0.0, 0, 0.0, failed=result.failure)
         return row_of(result, alg.vote, loss)
 
     with ThreadPoolExecutor(max_workers=jobs) as pool:
