@@ -37,9 +37,6 @@ class Miss:
         self.source, self.count, self.time_ns = source, count, time_ns
 
 
-CACHE = 100_000  # samples an advanced publisher keeps for recovery: a whole mission's
-
-
 class Asked:
     """A pull's query that reached this agent's queryable at time_ns: reply to it, then drop it."""
 
@@ -60,6 +57,7 @@ class Replied:
 
 
 MEMBERSHIP = "membership"  # the event enqueued when the alive or done set changes
+CACHE = 100_000  # samples an advanced publisher keeps for recovery: a whole mission's
 
 
 class ZenohBus:
@@ -73,6 +71,7 @@ class ZenohBus:
         self._alive: set[int] = set()
         self._done: set[int] = set()
         self._live: set[int] = set()  # hashes of the streamed payloads a plain subscriber saw arrive live
+        self._streamed = keys.stream(run).removesuffix("*")  # the keys they come on
         self.session = zenoh.open(config)
         self._subscriber = self.session.declare_subscriber(keys.ALL, self._on_sample, allowed_origin=zenoh.Locality.REMOTE)
         self._stream = self._streams = None
@@ -98,7 +97,7 @@ class ZenohBus:
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         key, data = str(sample.key_expr), sample.payload.to_bytes()
-        if self._streams is not None and key.startswith(keys.stream(self.run, 0)[:-1]):  # the advanced subscriber's
+        if self._streams is not None and key.startswith(self._streamed):  # the advanced subscriber's to deliver
             with self._lock:
                 self._live.add(hash(data))
             return

@@ -20,6 +20,7 @@ from geomav.bus.relay import Relays
 from geomav.bus.topology import free_ports
 from geomav.core.algorithms import algorithm
 from geomav.core.recovery import ATTEMPTS, recovery
+from geomav.errors import InputError
 from geomav.sim.engine import fly
 from geomav.worldgen import default_indicators, generate
 
@@ -251,16 +252,17 @@ def test_total_transport_loss_ends_every_round_by_its_deadline(tmp_path):
     assert all(s["delivered"] == 0 for s in summary["steps"]) and summary["datagrams_dropped"] == summary["datagrams"]
 
 
-@pytest.mark.parametrize("args, said", [
-    (["--loss-layer", "transport"], "needs --transport udp"),
-    (["--recovery", "zenoh"], "needs --loss-layer transport"),
-    (["--loss-layer", "transport", "--transport", "udp", "--faults", "RANGE"], "distance-based loss needs --loss-layer app"),
+@pytest.mark.parametrize("args, faults, said", [
+    (["--recovery", "zenoh"], "", "needs --loss-layer transport"),
+    (["--loss-layer", "transport", "--transport", "udp"], "[range]\nrange_m = 500\n", "distance-based loss needs --loss-layer app"),
+    (["--loss-layer", "transport"], "[[overrides]]\nreceiver = 1\nfrom_step = 2\nlink = { loss = 1.0 }\n",
+     "an override with steps needs --loss-layer app"),
 ])
-def test_layers_that_do_not_fit_exit_2(tmp_path, capsys, args, said):
-    faults = tmp_path / "range.toml"
-    faults.write_text("[range]\nrange_m = 500\n")
+def test_layers_that_do_not_fit_exit_2(tmp_path, capsys, args, faults, said):
+    path = tmp_path / "faults.toml"
+    path.write_text(faults)
     out = tmp_path / "never.mcap"
-    code, _, err = cli(capsys, "swarm", "--out", out, *[str(faults) if a == "RANGE" else a for a in args])
+    code, _, err = cli(capsys, "swarm", "--out", out, *args, *(["--faults", str(path)] if faults else []))
     assert code == 2 and said in err and len(err.strip().splitlines()) == 1
     assert not out.exists()
 
@@ -276,3 +278,11 @@ def test_tcp_under_packet_loss_delivers_everything_late_and_leaves_no_namespace(
     assert sum(s["delivered"] for s in summary["steps"]) == 4 * len(sent)  # the kernel retransmitted every loss
     left = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout.split()
     assert not [name for name in left if name.startswith(netns.PREFIX)]  # the spawner removed its namespaces
+
+
+def test_the_engine_refuses_the_zenoh_strategy_it_cannot_fly(capsys):
+    world = generate(1, 5, 3, default_indicators(3, 0.3, 1.0), "coherent")
+    with pytest.raises(InputError, match="zenoh strategy acts below"):
+        fly(world, algorithm(2), 1, recovery=recovery("zenoh"))
+    code, _, err = cli(capsys, "montecarlo", "--recovery", "none,zenoh", "--n", "5", "--iterations", "1")
+    assert code == 2 and "zenoh strategy acts below" in err

@@ -73,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
                + (f", loss bursts of {args.burst:g}" if args.burst else "")
                + f", {args.iterations} missions per point (95 % intervals)")
     if len(setup.recoveries) > 1 or (len(args.loss) > 1 and len(args.n) == 1):
-        recovery_figure(points, out, f"engine, {caption}", "missions")
+        recovery_figure(points, out, f"engine, {caption}")
     else:
         figure7(points, out, caption, panels=setup.ms is not None)
     written = write(report, out)

@@ -95,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
     caption = (f"{first.n} MAV processes{layer}, m={first.m}, k={first.k}, {first.layout} decoys"
                + (f", loss bursts of {args.burst:g}" if args.burst else "") + f", {args.runs} runs per point (95 % intervals)")
     if len(variants) > 1:
-        recovery_figure(summary, out / "sweep.png", caption, "runs", low="success_low", high="success_high")
+        recovery_figure(summary, out / "sweep.png", caption, low="success_low", high="success_high")
     else:
         sweep_figure(summary, out / "sweep.png", caption)
     failed = [r for r in rows if r.failed]

@@ -15,6 +15,7 @@ from geomav.cli.args import (
     positive,
 )
 from geomav.cli.info import history_of
+from geomav.core.recovery import NONE
 from geomav.output import dumps
 
 
@@ -43,8 +44,9 @@ def run(args: argparse.Namespace) -> int:
     alg = alternative(history.params.algorithm, args.algorithm, world.m, args.indicator, args.threshold, args.vote,
                       args.quorum, args.adapt)
     faults = faults_from(args, history.params.faults)
+    recorded = history.params.recovery
     report = what_if(history, alg, faults, (args.deadline or history.params.deadline) * 1000,
-                     args.recovery or history.params.recovery)
+                     args.recovery or (NONE if recorded.strategy == "zenoh" else recorded))
     if args.json:
         print(dumps(report))
         return 0

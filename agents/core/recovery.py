@@ -79,3 +79,11 @@ def recovery(text: str) -> Recovery:
             return Recovery("repeat", copies)
         raise InputError(f"repeat:R needs 2 <= R <= {MAX_COPIES} copies, got {text!r}")
     raise InputError(f"unknown recovery strategy {text!r} (none, repeat:R, pull, zenoh)")
+
+
+def in_logical_time(strategy: Recovery) -> Recovery:
+    """The strategy, if the engine can fly it; InputError for zenoh, which acts below the application."""
+    if strategy.strategy == "zenoh":
+        raise InputError("the engine and what-if work on messages: the zenoh strategy acts below them "
+                         "(geomav swarm --loss-layer transport --recovery zenoh)")
+    return strategy

@@ -110,8 +110,7 @@ def figure7(points: Sequence, path: str | Path, title: str, panels: bool = False
 STYLES = ["o:", "s--", "^-", "D-.", "v--", "P:"]  # one per variant (recovery strategy, or transport and strategy)
 
 
-def recovery_figure(rows: Sequence, path: str | Path, title: str, unit: str, low: str = "low",
-                    high: str = "high") -> None:
+def recovery_figure(rows: Sequence, path: str | Path, title: str, low: str = "low", high: str = "high") -> None:
     """Mission success against loss per algorithm, one line per recovery strategy (95 % intervals),
     and beside it what each strategy costs per step: messages, bytes, seconds of rounds. Rows carry
     algorithm, loss, recovery (and transport, where several are compared), success (and the low,
@@ -148,14 +147,23 @@ def recovery_figure(rows: Sequence, path: str | Path, title: str, unit: str, low
         ax.set_ylim(-0.03, 1.03)
         ax.set_ylabel("mission success rate")
         ax.legend(fontsize=8, title="transport, recovery" if several else "recovery", title_fontsize=8)
-    for ax in axes[0][len(algs):]:
+    spare = list(axes[0][len(algs):])
+    if spare and any(getattr(r, "delivered_per_step", 0) for r in rows):  # process swarms: what reached whom
+        ax = spare.pop(0)
+        for alg in algs:
+            for strategy in strategies:
+                line(ax, alg, strategy, "delivered_per_step")
+        ax.set_title("deliveries per step ((message, receiver) pairs)", fontsize=10)
+        ax.set_xlabel("loss rate on every link")
+        ax.grid(alpha=0.3)
+    for ax in spare:
         ax.axis("off")
     costs = [("transmissions per step (messages, copies, queries, replies)",
               lambda r: r.sent_per_step + r.requests_per_step + r.replies_per_step),
              ("bytes sent per step (messages, copies, queries, replies)", "bytes_per_step"),
              ("seconds of share and vote rounds per step", "rounds_s_per_step")]
     if any(getattr(r, "datagrams_per_step", 0) for r in rows):  # loss below Zenoh: what went over the links
-        costs.append(("datagrams or IP packets per step on the links (Zenoh's own included)", "datagrams_per_step"))
+        costs.append(("datagrams or IP packets per step (Zenoh's too)", "datagrams_per_step"))
     for ax, (label, field) in zip(axes[1], costs):
         for alg in algs:
             for strategy in strategies:
@@ -168,7 +176,7 @@ def recovery_figure(rows: Sequence, path: str | Path, title: str, unit: str, low
     for ax in [*axes[0][:len(algs)], *axes[1][:len(costs)]]:
         ax.set_xlabel("loss rate on every link")
         ax.grid(alpha=0.3)
-    fig.suptitle(f"{title}; {unit} per point", fontsize=11)
+    fig.suptitle(title, fontsize=11)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

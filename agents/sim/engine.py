@@ -23,7 +23,7 @@ from geomav.core.flight import SPEED_M_S, TIME_SCALE, search_area, start_of
 from geomav.core.geometry import Sampler, counter_triples
 from geomav.core.protocol import Settled, announced_by, estimate_of, expectations, own_decision, settle, share_fields
 from geomav.core.recognition import TRUE_AREA, Reply, Survey, sense
-from geomav.core.recovery import NONE, Recovery
+from geomav.core.recovery import NONE, Recovery, in_logical_time
 from geomav.core.rounds import Schedule, schedule
 from geomav.core.subsets import adapted
 from geomav.worldgen import Circle, Clues, Vec, World
@@ -231,7 +231,7 @@ def fly(world: World, alg: Algorithm, seed: int, faults: Faults = PERFECT, deadl
         recovery: Recovery = NONE) -> Flight:
     """One mission of world under alg, on the perfect network unless faults say otherwise, with the
     recovery strategy; InputError if alg does not fit the world."""
-    alg, n, clues = alg.check(world.n, world.m), world.n, world.clues()
+    alg, n, clues, recovery = alg.check(world.n, world.m), world.n, world.clues(), in_logical_time(recovery)
     links = None if faults.perfect else LinkModel(faults, seed, recovery.copies)
     sched = schedule(clues, deadline_ms / 1000, speed, time_scale)
     views = [alg] * n

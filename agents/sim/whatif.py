@@ -22,7 +22,7 @@ from geomav.bus.messages import Abstain, BusMessage, RefPoint
 from geomav.core.algorithms import Algorithm, algorithm, queried, voter
 from geomav.core.flight import start_of
 from geomav.core.recognition import Reply
-from geomav.core.recovery import NONE, Recovery
+from geomav.core.recovery import NONE, Recovery, in_logical_time
 from geomav.output import Output
 from geomav.sim.engine import fly, play_rounds, share_messages
 from geomav.worldgen import Vec
@@ -65,6 +65,7 @@ def what_if(history: History, alg: Algorithm, faults: Faults, deadline_ms: float
     they do not fit it."""
     world, recorded = history.world, history.params.algorithm
     faults.check(world.n)
+    in_logical_time(recovery)
     if alg != recorded:  # the recorded one ran already (and a plug-in need not be at hand to replay it)
         alg = alg.check(world.n, world.m)
     was = history.correct()
@@ -135,4 +136,8 @@ def _replayed(history: History, alg: Algorithm, same_shares: bool, faults: Fault
         reached = sum(world.is_waypoint(last, start_of(places[v], adopted[v])) for v in range(n))
     note = ("the recorded share messages went through the new link model from the places they were sent from; "
             "points are those the MAVs recorded, even where the what-if would have sent a MAV elsewhere")
+    if history.params.loss_layer == "transport":
+        note += "; the run's faults acted on datagrams below Zenoh, the what-if's act on messages"
+    if history.params.recovery.strategy == "zenoh":
+        note += "; the run's zenoh recovery acted below the messages and is not replayed"
     return WhatIf("recorded messages", note, alg.label, recovery.label, steps, recorded_reached, reached, reached > n / 2)

@@ -25,7 +25,7 @@ from geomav.analysis.stats import wilson
 from geomav.analysis.theory import exact_error, paper_error
 from geomav.bus.links import Faults, Link
 from geomav.core.algorithms import algorithm
-from geomav.core.recovery import recovery
+from geomav.core.recovery import in_logical_time, recovery
 from geomav.errors import InputError
 from geomav.output import Output
 from geomav.sim.engine import fly
@@ -68,7 +68,7 @@ class Setup(msgspec.Struct, frozen=True):
         for loss in self.losses:
             Faults(Link(loss=loss, burst=self.burst)).check()
         for text in self.recoveries:
-            recovery(text)
+            in_logical_time(recovery(text))
         for j, number in enumerate(self.algorithms):
             world = generate(self.seed, min(self.ns), self.k, default_indicators(self.m_of(j), self.p, self.q), self.layout)
             algorithm(number, self.threshold, vote=self.vote).check(world.n, world.m)

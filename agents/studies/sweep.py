@@ -73,6 +73,7 @@ class Cell(msgspec.Struct, frozen=True):
     replies_per_step: float
     rounds_s_per_step: float
     datagrams_per_step: float
+    delivered_per_step: float = 0.0
 
 
 class SweepReport(Output, frozen=True, tag="sweep"):
@@ -116,7 +117,7 @@ def cells(rows: list[RunRow]) -> list[Cell]:
         sent, slo, shi = mean_interval([r.sent_per_step for r in group])
         costs = [sum(getattr(r, f) for r in group) / len(group) for f in
                  ("bytes_per_step", "recovered_per_step", "requests_per_step", "replies_per_step", "rounds_s_per_step",
-                  "datagrams_per_step")]
+                  "datagrams_per_step", "delivered_per_step")]
         out.append(Cell(*key, len(group), wins / max(1, len(group)), lo, hi, agree, alo, ahi, sent, slo, shi, *costs))
     return out
 
