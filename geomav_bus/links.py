@@ -1,6 +1,7 @@
 """The link model: what happens to each message on each receiving link (sender -> receiver).
 
-Kernel netem is not available here, so faults are injected in the bus layer, at the receiver. Every
+Kernel netem is not available here, so faults are injected in the bus layer: at the receiver (the
+application layer), or on the links below Zenoh (see relay and netns), by the same model. Every
 decision is a pure function of (run seed, sender, receiver, message id) and of the step, the time
 and the two positions the rule names, drawn from counter-based uniforms (`geomav.draws`) of those
 identifiers, never from a shared random stream: the same seed drops the same messages whatever
@@ -190,15 +191,17 @@ def _delay(link: Link, u: Callable[[int], float], first: int, second: int) -> fl
 
 
 # Words that key the draws of a recovery's transmissions apart from a message's first send, whose
-# draws are those of (seq) alone: copy c > 0 of a message (seq, COPY, c), a pull's reply (seq,
-# REPLY, attempt), a pull's query (QUERY, origin, step, kind, attempt). No seq reaches them.
+# draws are those of (seq) alone: copy c > 0 of a message (seq, COPY, c), a pull's reply (REPLY,
+# origin, seq, attempt), a pull's query (QUERY, origin, step, kind, attempt). No seq reaches them.
 COPY, REPLY, QUERY = 1 << 48, 1 << 49, 1 << 50
 
 
 class LinkModel:
     """Fates for one run. Keeps the Gilbert-Elliott state of each link, advanced along the link's
     transmissions (copy c of message seq is transmission (seq - 1) * copies + c + 1), so bursty
-    loss too is a function of (seed, sender, receiver, message id, copy)."""
+    loss too is a function of (seed, sender, receiver, message id, copy). The copies of a message
+    follow each other on the chain, as if sent back to back (the agents space them within the
+    round): bursts take them together more often than they would in time."""
 
     def __init__(self, faults: Faults, seed: int, copies: int = 1, stream: int = draws.LINKS) -> None:
         self.faults, self.seed, self.copies, self.stream = faults, seed, copies, stream
@@ -291,8 +294,9 @@ def transmission_id(seq: int, copy: int = 0) -> tuple[int, ...]:
     return (seq,) if copy == 0 else (seq, COPY, copy)
 
 
-def reply_id(seq: int, attempt: int) -> tuple[int, ...]:
-    return (seq, REPLY, attempt)
+def reply_id(origin: int, seq: int, attempt: int) -> tuple[int, ...]:
+    """A reply carrying origin's message seq: a holder's replies for two origins draw apart."""
+    return (REPLY, origin, seq, attempt)
 
 
 def query_id(origin: int, step: int, kind: int, attempt: int) -> tuple[int, ...]:

@@ -89,7 +89,6 @@ class Forwarder:
         self.fds: list[int] = []
         self.ways = {(a, b): Direction(a, b) for a in range(n) for b in range(n) if a != b}
         self.armed_at: float | None = None
-        self.other = 0  # packets to or from no agent (none expected)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._forward, name="geomav-forwarder", daemon=True)
 
@@ -135,8 +134,7 @@ class Forwarder:
                     continue
                 src, dst = agent_of(packet, 12), agent_of(packet, 16)
                 way = self.ways.get((src, dst))
-                if way is None:
-                    self.other += 1
+                if way is None:  # to or from no agent: nothing of the swarm's
                     continue
                 elapsed = None if self.armed_at is None else time.monotonic() - self.armed_at
                 for delay_ms in way.delays(self.model, len(packet), elapsed):

@@ -26,7 +26,7 @@ from geomav.bus.links import FaultError, Faults, LinkModel
 from geomav.bus.records import Relayed
 from geomav.bus.topology import LOOPBACK
 
-ARM_TIMEOUT_S = 5.0
+LOOP_TIMEOUT_S = 5.0  # for the relays' loop to open or close its sockets
 
 
 def check_transport(faults: Faults) -> Faults:
@@ -116,16 +116,16 @@ class Relays:
 
     def start(self) -> None:
         self._thread.start()
-        asyncio.run_coroutine_threadsafe(self._open(), self.loop).result(ARM_TIMEOUT_S)
+        asyncio.run_coroutine_threadsafe(self._open(), self.loop).result(LOOP_TIMEOUT_S)
 
     async def _open(self) -> None:
         for (a, b), port in self.links_wanted:
             link = _Link(self, a, b, self.listen_ports[b])
+            self.links.append(link)  # before its sockets, so that close() closes whichever were opened
             await self.loop.create_datagram_endpoint(lambda link=link: link, local_addr=(LOOPBACK, port),
                                                      family=socket.AF_INET)
             link.upstream, _ = await self.loop.create_datagram_endpoint(
                 lambda link=link: _Upstream(link), remote_addr=(LOOPBACK, link.b_port), family=socket.AF_INET)
-            self.links.append(link)
 
     def arm(self) -> None:
         """From now on every datagram meets the link model."""
@@ -151,8 +151,8 @@ class Relays:
                     if t is not None:
                         t.close()
         if self._thread.is_alive():
-            asyncio.run_coroutine_threadsafe(shut(), self.loop).result(ARM_TIMEOUT_S)
+            asyncio.run_coroutine_threadsafe(shut(), self.loop).result(LOOP_TIMEOUT_S)
             self.loop.call_soon_threadsafe(self.loop.stop)
-            self._thread.join(ARM_TIMEOUT_S)
+            self._thread.join(LOOP_TIMEOUT_S)
         self.loop.close()
         return [c for link in self.links for c in (link.forth.counts, link.back.counts)]

@@ -1,23 +1,26 @@
-"""Recovery strategies for lost messages: repeat and pull, on real process swarms and on the engine."""
+"""Recovery strategies for lost messages (repeat, pull, zenoh) on real process swarms and on the
+engine, and loss below Zenoh: the UDP relays and the IP forwarder."""
 
 import contextlib
 import json
 import socket
 import subprocess
+import sys
 from collections import defaultdict
 from pathlib import Path
 
 import pytest
-from conftest import cli, geomav
+import zenoh
+from conftest import cli, geomav, wait_for
 
 from geomav.analysis.audit import audit
 from geomav.analysis.history import load
 from geomav.analysis.stats import Z99, wilson
-from geomav.bus import netns
+from geomav.bus import keys, netns
 from geomav.bus.links import Faults, Link, LinkModel, query_id, reply_id
-from geomav.bus.messages import RefPoint
+from geomav.bus.messages import RefPoint, Request, encode
 from geomav.bus.relay import Relays
-from geomav.bus.topology import free_ports
+from geomav.bus.topology import endpoint, free_ports, session_config
 from geomav.core.algorithms import algorithm
 from geomav.core.recovery import ATTEMPTS, recovery
 from geomav.errors import InputError
@@ -65,7 +68,7 @@ def test_repeat_copies_meet_the_link_on_their_own_draws():
 
 def test_queries_and_replies_draw_apart_from_messages_and_from_each_other():
     links = LinkModel(Faults(Link(loss=0.5, latency_ms=10, jitter_ms=5, distribution="uniform")), seed=3)
-    idents = [(7,), reply_id(7, 0), reply_id(7, 1), query_id(2, 3, 1, 0), query_id(2, 3, 1, 1), query_id(2, 3, 2, 0)]
+    idents = [(7,), reply_id(2, 7, 0), reply_id(2, 7, 1), reply_id(3, 7, 0), query_id(2, 3, 1, 0), query_id(2, 3, 1, 1), query_id(2, 3, 2, 0)]
     draws = [links.uniforms(2, 4, *ident)(0) for ident in idents]
     assert len(set(draws)) == len(draws)
     again = LinkModel(links.faults, 3)
@@ -78,13 +81,15 @@ def test_pull_brings_every_point_of_a_live_member_unless_its_requests_were_all_d
     assert summary["recovery"] == "pull" and summary["agents_finished"] == 5
     held = {(r.agent, r.message.sender, r.message.seq) for _, r in history.received if r.fate == "delivered"}
     asked = defaultdict(int)
-    served = defaultdict(list)  # (requester, sender, seq) -> the replies that carried it
+    first_asked = set()  # (requester, origin, step) asked of the origin itself
+    dropped_queries = set()  # (requester, origin, step, attempt) whose query the origin's link dropped
     for _, q in history.pulls:
         if q.role == "asked":
             asked[(q.requester, q.origin, q.step)] += 1
-        elif q.role == "served":
-            for sender, seq in q.replies:
-                served[(q.requester, sender, seq)].append((q.responder, q.attempt))
+            if q.attempt == 0:
+                first_asked.add((q.requester, q.origin, q.step))
+        elif q.role == "dropped" and q.responder == q.origin:
+            dropped_queries.add((q.requester, q.origin, q.step, q.attempt))
     dropped_replies = {(r.agent, r.message.sender, r.message.seq, r.recovered.source, r.recovered.attempt)
                        for _, r in history.received if r.recovered is not None and r.fate == "dropped"}
     missed = 0
@@ -96,9 +101,10 @@ def test_pull_brings_every_point_of_a_live_member_unless_its_requests_were_all_d
             if (u, m.sender, m.seq) in held:
                 continue
             missed += 1
-            assert asked[(u, m.sender, m.step)] > 0, f"agent {u} never asked for {m.sender}'s share of step {m.step}"
-            for responder, attempt in served[(u, m.sender, m.seq)]:  # every reply that carried it was dropped
-                assert (u, m.sender, m.seq, responder, attempt) in dropped_replies
+            assert (u, m.sender, m.step) in first_asked, f"agent {u} never asked {m.sender} for its share of step {m.step}"
+            # the origin holds its own points: asked, it answers, unless the query or the reply was dropped
+            assert ((u, m.sender, m.step, 0) in dropped_queries
+                    or (u, m.sender, m.seq, m.sender, 0) in dropped_replies), f"{m.sender}'s point {m.seq} never reached {u}"
     pulled = [r for _, r in history.received if r.fate == "delivered" and r.recovered is not None]
     assert pulled and all(r.recovered.strategy == "pull" and 0 <= r.recovered.attempt < ATTEMPTS for r in pulled)
     assert all(r.recovered.after_ms is not None and r.recovered.after_ms >= 0 for r in pulled)
@@ -153,10 +159,10 @@ def test_engine_repeats_itself_and_recovery_only_helps(strategy):
     assert flights[0] == flights[1]
     base = fly(world, algorithm(2), 12, faults)
     flown = flights[0]
-    assert sum(s.delivered for s in flown.steps) >= sum(s.delivered for s in base.steps)
     if strategy == "none":
-        assert all(s.recovered == s.requests == 0 for s in flown.steps)
+        assert flown == base and all(s.recovered == s.requests == 0 for s in flown.steps)
     else:
+        assert sum(s.delivered for s in flown.steps) > sum(s.delivered for s in base.steps)
         assert sum(s.recovered for s in flown.steps) > 0
         assert sum(s.bytes_sent for s in flown.steps) > sum(s.bytes_sent for s in base.steps)
     if strategy == "pull":  # rounds end once nothing is missing
@@ -275,7 +281,8 @@ def test_tcp_under_packet_loss_delivers_everything_late_and_leaves_no_namespace(
     low, high = wilson(summary["datagrams_dropped"], summary["datagrams"], Z99)
     assert low <= 0.3 <= high  # IP packets, dropped by the forwarder
     sent = [s for _, s in history.sent]
-    assert sum(s["delivered"] for s in summary["steps"]) == 4 * len(sent)  # the kernel retransmitted every loss
+    assert not [r for _, r in history.received if r.fate == "dropped"]  # TCP lost no message: it retransmitted
+    assert sum(s["delivered"] for s in summary["steps"]) >= 0.8 * 4 * len(sent)  # most of them within their round
     left = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout.split()
     assert not [name for name in left if name.startswith(netns.PREFIX)]  # the spawner removed its namespaces
 
@@ -286,3 +293,37 @@ def test_the_engine_refuses_the_zenoh_strategy_it_cannot_fly(capsys):
         fly(world, algorithm(2), 1, recovery=recovery("zenoh"))
     code, _, err = cli(capsys, "montecarlo", "--recovery", "none,zenoh", "--n", "5", "--iterations", "1")
     assert code == 2 and "zenoh strategy acts below" in err
+
+
+def test_garbage_copies_and_pulls_on_the_bus_are_recorded_and_change_nothing(tmp_path):
+    port = free_ports(1)[0]
+    outside = zenoh.open(session_config([endpoint(port)], []))
+    out = tmp_path / "garbage.mcap"
+    try:
+        alive = set()
+        tokens = outside.liveliness().declare_subscriber(keys.alive("garbage"), lambda s: alive.add(str(s.key_expr)),
+                                                          history=True)
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "geomav.cli", "swarm", "--n", "3", "--k", "3", "--m", "3", "--deadline", "1",
+             "--recovery", "pull", "--loss", "0.2", "--run", "garbage", "--connect", endpoint(port), "--out", str(out),
+             "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        wait_for(lambda: len(alive) == 3, 60, "the three agents")
+        forged = RefPoint(run="garbage", step=1, sender=1, seq=1, copy=-2, lat=43.6, lon=1.44, indicator=0, index=0,
+                          count=1)
+        outside.put(keys.message("garbage", "refpoint", 1, 1), encode(forged))
+        beyond = Request(run="garbage", step=99, requester=1, origin=0, kind="share", attempt=0)
+        for step, payload in ((1, b"junk"), (99, encode(beyond))):
+            outside.get(keys.held("garbage", None, "share", step, 0), lambda reply: None, payload=payload, timeout=1.0,
+                        target=zenoh.QueryTarget.ALL)
+        stdout, stderr = proc.communicate(timeout=120)
+        del tokens
+    finally:
+        outside.close()
+    assert proc.returncode == 0, stderr
+    assert json.loads(stdout)["agents_finished"] == 3
+    history = load(out)
+    forged_seen = [r for _, r in history.received if r.fate == "malformed" and "no such transmission" in r.reason]
+    assert len(forged_seen) == 3  # every agent heard it and refused it
+    refused = [q for _, q in history.pulls if q.role == "malformed"]
+    assert len(refused) == 2 * 3 and any("step 99" in q.reason for q in refused)
+    assert audit(history).ok

@@ -33,7 +33,7 @@ def run(tmp_path_factory):
     ("golden-v2.mcap", "golden-v2", 8, 157, 2),  # inliers recorded; its provenance names the machine
     ("golden-v3.mcap", "golden-v3", 8, 157, 3),  # run parameters as RunParams
     ("golden-v4.mcap", "golden-v4", 8, 93, 4),  # MAVs fly; non-voters, missed quorums, look-alikes, conditions
-    ("golden-v5.mcap", "golden-v5", 8, 200, 5),  # recovery by pull: queries, replies, recovered messages
+    ("golden-v5.mcap", "golden-v5", 8, 190, 5),  # recovery by pull: queries, replies, recovered messages
 ])
 def test_golden_recordings_still_read_and_audit(capsys, name, run, decisions, records, version):
     code, out, _ = cli(capsys, "audit", RECORDINGS / name)
@@ -290,7 +290,7 @@ def test_foreign_records_versions_are_named(tmp_path, capsys):
 
 
 
-@pytest.mark.parametrize("version", [1, 2, 3, 4])
+@pytest.mark.parametrize("version", [1, 2, 3, 4, 5])
 def test_what_if_with_nothing_changed_replays_what_happened(capsys, version):
     # the recording's own link draws (blake2b before version 3) drop again what its run dropped
     code, text, _ = cli(capsys, "whatif", RECORDINGS / f"golden-v{version}.mcap", "--json")

@@ -18,6 +18,7 @@ from geomav.errors import InputError
 from geomav.worldgen import CONDITIONS, LAYOUTS, World, default_indicators, generate, load_world
 
 WORLD_DEFAULTS = {"n": 10, "k": 6, "m": 5}
+TRANSPORTS = ("tcp", "udp")
 
 
 class Parser(argparse.ArgumentParser):
@@ -156,11 +157,24 @@ def add_recovery(p: argparse.ArgumentParser) -> None:
                         "pull (ask for what is missing), zenoh (Zenoh's advanced pub/sub; transport layer only)")
 
 
-def add_layers(p: argparse.ArgumentParser) -> None:
+def transports(text: str) -> tuple[str, ...]:
+    names = tuple(dict.fromkeys(x.strip() for x in text.split(",") if x.strip()))
+    if not names or any(x not in TRANSPORTS for x in names):
+        raise argparse.ArgumentTypeError(f"expected comma-separated transports ({', '.join(TRANSPORTS)}), got {text!r}")
+    return names
+
+
+def add_layers(p: argparse.ArgumentParser, several: bool = False) -> None:
+    """--loss-layer and --transport (several: a comma-separated list of transports, for sweep)."""
     p.add_argument("--loss-layer", choices=("app", "transport"), default="app",
                    help="where the faults act: app (at the receiver, per message; the default) or transport "
-                        "(UDP relays on every link drop datagrams below Zenoh; needs --transport udp)")
-    p.add_argument("--transport", choices=("tcp", "udp"), default="tcp", help="the Zenoh links between agents")
+                        "(per datagram or IP packet on the links below Zenoh: UDP relays, or TCP through "
+                        "network namespaces, which needs root)")
+    if several:
+        p.add_argument("--transport", type=transports, default=("tcp",), metavar="T,...",
+                       help="comma-separated Zenoh transports between agents: tcp, udp")
+    else:
+        p.add_argument("--transport", choices=TRANSPORTS, default="tcp", help="the Zenoh links between agents")
 
 
 def add_zenoh(p: argparse.ArgumentParser) -> None:

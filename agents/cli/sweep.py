@@ -7,6 +7,7 @@ import argparse
 from geomav.bus.links import PERFECT, Faults, Link
 from geomav.cli.args import (
     add_json,
+    add_layers,
     add_world,
     floats,
     ids,
@@ -31,13 +32,6 @@ def policies(text: str) -> tuple[str, ...]:
     return names
 
 
-def transports(text: str) -> tuple[str, ...]:
-    names = tuple(dict.fromkeys(x.strip() for x in text.split(",") if x.strip()))
-    if not names or any(x not in ("tcp", "udp") for x in names):
-        raise argparse.ArgumentTypeError(f"expected comma-separated transports (tcp, udp), got {text!r}")
-    return names
-
-
 def add(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sweep", help="mission success against message loss, real process swarms",
                        description="Fly real process swarms for every (algorithm, loss) cell; CSV, JSON and a plot.")
@@ -47,10 +41,7 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--recovery", type=recoveries, default=None, metavar="S,...",
                    help="comma-separated recovery strategies: none, repeat:R, pull (default none)")
     p.add_argument("--burst", type=float, default=None, help="mean loss-burst length (> 1: Gilbert-Elliott)")
-    p.add_argument("--loss-layer", choices=("app", "transport"), default="app",
-                   help="where the faults act: app (per message, at the receiver) or transport (below Zenoh)")
-    p.add_argument("--transport", type=transports, default=("tcp",), metavar="T,...",
-                   help="comma-separated Zenoh transports between agents: tcp, udp")
+    add_layers(p, several=True)
     p.add_argument("--runs", type=int, default=5, help="runs per cell (seeds seed..seed+runs-1)")
     add_world(p, defaults=False)
     p.add_argument("--deadline", type=positive, default=1.0, help="seconds a round waits at most")

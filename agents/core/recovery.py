@@ -55,6 +55,12 @@ class Recovery(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         """When each transmission of a message goes out, seconds after the first."""
         return [c * REPEAT_SPAN * deadline_s / self.copies for c in range(self.copies)]
 
+    @property
+    def shortest_round(self) -> float:
+        """The fraction of a deadline a round lasts at least, for an agent behind the schedule:
+        a quarter, or long enough for every pull attempt to be answered."""
+        return SOFT + ATTEMPTS * RETRY if self.strategy == "pull" else 0.25
+
     def attempt_offsets_s(self, deadline_s: float) -> list[float]:
         """When each pull attempt is made, seconds into a round (none unless pull)."""
         if self.strategy != "pull":

@@ -121,6 +121,7 @@ class Mav:
         # (step, kind, origin) -> the pulls it answers as what they ask for arrives: (query, request, seqs replied)
         self.open: dict[tuple[int, str, int], list[tuple[Asked, Request, set[int]]]] = {}
         self.unsent = 0  # copies still to go out
+        self.answering: set[Asked] = set()  # queries not yet ended: open, or waiting out their delay
         self.asked_at: dict[tuple[int, str, int], float] = {}  # when it first pulled (step, kind, origin)
 
     # -- the bus, recorded --------------------------------------------------------------------
@@ -192,6 +193,8 @@ class Mav:
             return self._record(arrival, "malformed", "key does not match payload", msg)
         if msg.run != self.params.run:
             return self._record(arrival, IGNORED, f"another run ({msg.run})", msg)
+        if msg.seq < 1 or not 0 <= msg.copy < self.recovery.copies:
+            return self._record(arrival, "malformed", f"seq {msg.seq}, copy {msg.copy}: no such transmission", msg)
         if self._waits_for_place(msg.step, arrival):
             return None
         fate = self.links.fate(msg.sender, self.me, msg.seq, msg.step, self._elapsed(), self._distance(msg.pos, msg.step),
@@ -202,7 +205,7 @@ class Mav:
                 return self._later(LIVE_GRACE_S, lambda: self._arrive(arrival))
             recovered = Recovered("zenoh", 0, msg.sender)  # it came back from the sender's cache
         if msg.copy:
-            after_ms = self.recovery.copy_offsets_s(self.params.deadline)[min(msg.copy, self.recovery.copies - 1)] * 1000
+            after_ms = self.recovery.copy_offsets_s(self.params.deadline)[msg.copy] * 1000
             recovered = Recovered("repeat", msg.copy, msg.sender, after_ms + (fate.delays_ms or (0.0,))[0])
         self._schedule(arrival, msg, fate.dropped, fate.delays_ms, recovered)
 
@@ -294,10 +297,12 @@ class Mav:
                 raise MalformedMessage("key does not match payload")
             if not 0 <= request.requester < self.world.n or request.requester == self.me:
                 raise MalformedMessage(f"unknown requester {request.requester}")
+            if not (0 <= request.origin < self.world.n and 1 <= request.step <= len(self.world.steps)):
+                raise MalformedMessage(f"no origin {request.origin} or step {request.step} in this mission")
         except MalformedMessage as exc:
             self.recorder.write(TOPIC_PULL, Pull(self.me, "malformed", -1, self.me, -1, "", 0, 0, len(asked.data),
                                                  reason=str(exc)), asked.time_ns)
-            return asked.query.drop()
+            return self._drop(asked)
         if self._waits_for_place(request.step, asked):
             return None
         ident = query_id(request.origin, request.step, PULLED[request.kind], request.attempt)
@@ -305,8 +310,14 @@ class Mav:
                                    self._distance(request.pos, request.step))
         if fate.dropped is not None:
             self.recorder.write(TOPIC_PULL, self._pull_record(request, "dropped", [], 0, fate.dropped), asked.time_ns)
-            return asked.query.drop()
+            return self._drop(asked)
+        self.answering.add(asked)
         self._later(fate.delays_ms[0] / 1000, lambda: self._serve(asked, request))
+
+    def _drop(self, asked: Asked) -> None:
+        """End a query for its requester (Zenoh sends the final reply)."""
+        self.answering.discard(asked)
+        asked.query.drop()
 
     def _pull_record(self, request: Request, role: str, replies: list[Message], size: int, reason: str = "") -> Pull:
         return Pull(self.me, role, request.requester, self.me, request.origin, request.kind, request.step,
@@ -323,7 +334,7 @@ class Mav:
         if request.step >= self.inbox.step - 1:
             self.open.setdefault(what, []).append((asked, request, replied))
         else:
-            asked.query.drop()
+            self._drop(asked)
 
     def _reply(self, asked: Asked, request: Request, replied: set[int], messages: list[Message],
                always: bool = False) -> None:
@@ -348,7 +359,7 @@ class Mav:
         """End the open pulls of steps before `before`: nothing more of them will come here."""
         for what in [w for w in self.open if w[0] < before]:
             for asked, _, _ in self.open.pop(what):
-                asked.query.drop()
+                self._drop(asked)
 
     def _replied(self, replied: Replied) -> None:
         """A reply to a pull: the link model decides whether it arrives, and when."""
@@ -361,15 +372,16 @@ class Mav:
             pos = decode_place(replied.attachment)
         except (MalformedMessage, ValueError, IndexError) as exc:
             return self._record(replied, "malformed", str(exc), raw=replied.data[:200].decode("utf-8", "replace"))
-        fate = self.links.exchange(holder, self.me, reply_id(msg.seq, request.attempt), msg.step, self._elapsed(),
-                                   self._distance(pos, msg.step))
+        fate = self.links.exchange(holder, self.me, reply_id(msg.sender, msg.seq, request.attempt), msg.step,
+                                   self._elapsed(), self._distance(pos, msg.step))
         self._schedule(replied, msg, fate.dropped, fate.delays_ms[:1], Recovered("pull", request.attempt, holder))
 
     def _deadline(self, end_s: float) -> float:
         """When a round ending end_s into the mission (see `rounds`) ends at the latest, on the
-        monotonic clock. An agent behind the schedule (a starved CPU) still gets a quarter deadline."""
+        monotonic clock. An agent behind the schedule (a starved CPU) still gets a quarter deadline,
+        or what its recovery strategy's pulls need."""
         assert self.ready_at is not None
-        return max(self.ready_at + end_s, time.monotonic() + self.params.deadline / 4)
+        return max(self.ready_at + end_s, time.monotonic() + self.params.deadline * self.recovery.shortest_round)
 
     def _lifecycle(self, event: str, detail: str = "") -> None:
         self.recorder.write(TOPIC_LIFECYCLE, Lifecycle(self.me, event, detail), time.time_ns())
@@ -467,7 +479,13 @@ class Mav:
         for _, _, arrival, msg, delay_ms, recovered in sorted(self.pending, key=lambda x: x[:2]):  # too late for anything
             self._record(arrival, LATE, "mission over", msg, delay_ms, time_ns=time.time_ns(), recovered=recovered)
         self.pending.clear()
-        self._close(len(self.world.steps) + 1)
+        for asked in list(self.answering):  # open, or still on their way here: over with the mission
+            self._drop(asked)
+        self.open.clear()
+        while not self.bus.events.empty():
+            event = self.bus.events.get_nowait()
+            if isinstance(event, Asked):
+                event.query.drop()
         self._lifecycle("finished")
         _say(agent=self.me, event="finished")
 

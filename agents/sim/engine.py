@@ -129,7 +129,7 @@ def exchange(links: LinkModel | None, kind: str, messages: Sequence[BusMessage],
                     for i in (i for i in missing if pushed[r][i] < deadline_ms):  # r serves it once it holds it
                         bytes_sent += sizes[i]
                         replies += 1
-                        reply = links.exchange(r, w, reply_id(messages[i].seq, attempt), step, elapsed_s, distance)
+                        reply = links.exchange(r, w, reply_id(s, messages[i].seq, attempt), step, elapsed_s, distance)
                         if reply.dropped is None:
                             arrival[w][i] = min(arrival[w][i], max(reached, pushed[r][i]) + reply.delays_ms[0])
     held, recovered, end_ms = [], 0, 0.0

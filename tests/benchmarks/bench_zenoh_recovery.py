@@ -4,10 +4,11 @@ advanced publisher through one of geomav's transport relays.
 
 The heartbeat variant stalls: the advanced subscriber sends a recovery query only while no other
 is pending, and holds every later sample back until the gap before it is filled. A query (or its
-final reply) lost on the link stays pending until the query times out, Zenoh's
-`queries_default_timeout`, 10 s unless set: meanwhile heartbeats are ignored and nothing is
-delivered. Periodic queries do not wait on the pending one. The last rows set the query timeout to
-0.5 s, which lets the heartbeat variant recover too.
+final reply) lost on the link stays pending until it times out, after 10 s: meanwhile heartbeats
+are ignored and nothing is delivered, and when it times out the gap is given up (reported as
+missed). Periodic queries do not wait on the pending one. The last rows set the session's
+`queries_default_timeout` to 0.5 s, which changes nothing: the advanced subscriber's queries do not
+take that default, and zenoh-python 1.10 exposes no timeout of their own.
 
     python tests/benchmarks/bench_zenoh_recovery.py [--loss 0.2] [--puts 2000]
 """
