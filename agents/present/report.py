@@ -59,6 +59,10 @@ def print_result(result: RunResult, console: Console | None = None) -> None:
                   f"recording {result.recording} ({result.messages} records)")
     if not result.faults.perfect:
         console.print(f"faults: {msgspec.to_builtins(result.faults)}; recovery: {result.recovery}")
+    if result.loss_layer == "transport":
+        console.print(f"loss below Zenoh ({result.transport}): {result.datagrams_dropped} of {result.datagrams} "
+                      f"{'datagrams' if result.transport == 'udp' else 'IP packets'} dropped"
+                      + (f"; {result.missed} samples missed for good" if result.recovery == "zenoh" else ""))
     if result.warning:
         console.print(f"[yellow]warning:[/] {result.warning}")
 
