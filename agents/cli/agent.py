@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 
 from geomav.errors import InputError
 from geomav.mission import load_mission
@@ -22,4 +24,11 @@ def run(args: argparse.Namespace) -> int:
     mission = load_mission(args.mission)
     if not 0 <= args.id < mission.world.n:
         raise InputError(f"--id must be in 0..{mission.world.n - 1}, got {args.id}")
-    return fly(mission, args.id)
+    code = fly(mission, args.id)
+    # Zenoh's threads may still call into Python when the agent is done (a late sample over a lossy
+    # TCP link, a session still closing): an interpreter finalizing under them aborts the process
+    # ("FATAL: exception not rethrown", seen in 6 of 54 swarms at 20-40 % packet loss). The
+    # recording is closed by now, so the agent ends without finalizing.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
