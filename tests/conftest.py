@@ -1,3 +1,4 @@
+import json
 import math
 import subprocess
 import sys
@@ -19,6 +20,16 @@ def geomav(*args, timeout=120, **kwargs):
     """The command line in its own process, as a user runs it."""
     return subprocess.run([sys.executable, "-m", "geomav.cli", *map(str, args)], capture_output=True, text=True,
                           timeout=timeout, **kwargs)
+
+
+def swarm(tmp_path: Path, name: str, *args: str):
+    """A swarm flown by the command line as run `name`: its --json result and its recording read back."""
+    from geomav.analysis.history import load
+
+    out = tmp_path / f"{name}.mcap"
+    result = geomav("swarm", "--out", out, "--json", "--run", name, *args)
+    assert result.returncode == 0, result.stderr
+    return json.loads(result.stdout), load(out)
 
 
 def cli(capsys, *args) -> tuple[int, str, str]:

@@ -1,22 +1,12 @@
 """Chaos over real processes: loss, latency and partitions injected on every link."""
 
-import json
-from pathlib import Path
 
 import pytest
-from conftest import cli, geomav
+from conftest import cli, swarm
 
 from geomav.analysis.audit import audit
-from geomav.analysis.history import load
 
 SMALL = ["--n", "5", "--k", "3", "--m", "3", "--deadline", "0.5"]
-
-
-def swarm(tmp_path: Path, name: str, *args: str):
-    out = tmp_path / f"{name}.mcap"
-    result = geomav("swarm", "--out", out, "--json", "--run", name, *args)
-    assert result.returncode == 0, result.stderr
-    return json.loads(result.stdout), load(out)
 
 
 def fates(history):

@@ -1,15 +1,13 @@
 """The mission as the paper flies it: MAVs that fly, search where they are, come back, and vote as the
 algorithms say; on the engine and on real process swarms."""
 
-import json
 import math
 import shutil
 from collections import defaultdict
-from pathlib import Path
 
 import msgspec
 import pytest
-from conftest import geomav
+from conftest import swarm
 
 import geomav as api
 from geomav.bus.links import Faults, Link
@@ -22,13 +20,6 @@ from geomav.worldgen import default_indicators, generate
 from geomav.worldgen.frame import to_geo, to_local
 
 needs_pgrep = pytest.mark.skipif(shutil.which("pgrep") is None, reason="needs pgrep to find the agent processes")
-
-
-def swarm(tmp_path: Path, name: str, *args: str):
-    out = tmp_path / f"{name}.mcap"
-    result = geomav("swarm", "--out", out, "--run", name, "--json", *args)
-    assert result.returncode == 0, result.stderr
-    return json.loads(result.stdout), api.load(out)
 
 
 def test_a_mav_once_off_course_comes_back_and_counts_as_reached():

@@ -7,11 +7,10 @@ import socket
 import subprocess
 import sys
 from collections import defaultdict
-from pathlib import Path
 
 import pytest
 import zenoh
-from conftest import cli, geomav, wait_for
+from conftest import cli, swarm, wait_for
 
 from geomav.analysis.audit import audit
 from geomav.analysis.history import load
@@ -28,13 +27,6 @@ from geomav.sim.engine import fly
 from geomav.worldgen import default_indicators, generate
 
 SMALL = ["--n", "5", "--k", "4", "--m", "3", "--p", "0.3", "--deadline", "1"]
-
-
-def swarm(tmp_path: Path, name: str, *args: str):
-    out = tmp_path / f"{name}.mcap"
-    result = geomav("swarm", "--out", out, "--json", "--run", name, *args)
-    assert result.returncode == 0, result.stderr
-    return json.loads(result.stdout), load(out)
 
 
 def test_repeat_3_delivers_at_least_one_copy_as_often_as_one_minus_loss_cubed(tmp_path):

@@ -113,11 +113,12 @@ def exchange(links: LinkModel | None, kind: str, messages: Sequence[BusMessage],
         at = at_s * 1000
         for w in range(receivers):
             for s in sorted(expected[w] - {w}):
-                missing = [i for i in mine.get(s, []) if arrival[w][i] > at]
-                if mine.get(s) and not missing:
+                theirs = mine.get(s, [])
+                missing = [i for i in theirs if arrival[w][i] > at]
+                if theirs and not missing:
                     continue
                 requests += 1
-                have = [messages[i].seq for i in mine.get(s, []) if arrival[w][i] <= at]
+                have = [messages[i].seq for i in theirs if arrival[w][i] <= at]
                 bytes_sent += len(encode(Request(run=run, step=step, requester=w, origin=s, kind=kind,
                                                  attempt=attempt, have=have, pos=to_geo(origin, places[w]))))
                 for r in [s] if attempt == 0 else [s, *(r for r in range(receivers) if r not in (w, s))]:
@@ -136,8 +137,9 @@ def exchange(links: LinkModel | None, kind: str, messages: Sequence[BusMessage],
     for w in range(receivers):
         held.append(tuple(i for i in range(len(messages)) if arrival[w][i] < deadline_ms))
         recovered += sum(first[w][i] > arrival[w][i] for i in held[-1])
-        waited = [i for s in expected[w] - {w} for i in mine.get(s, [])]
-        complete = all(mine.get(s) for s in expected[w] - {w}) and all(arrival[w][i] < deadline_ms for i in waited)
+        others = expected[w] - {w}
+        waited = [i for s in others for i in mine.get(s, [])]
+        complete = all(mine.get(s) for s in others) and all(arrival[w][i] < deadline_ms for i in waited)
         end_ms = max(end_ms, max((arrival[w][i] for i in waited), default=0.0) if complete else deadline_ms)
     return Exchange(held, sent, requests, replies, bytes_sent, recovered, end_ms)
 

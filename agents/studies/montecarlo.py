@@ -129,6 +129,7 @@ ROW = 14
 def _block(setup: Setup, n: int, start: int, stop: int) -> Counts:
     counts: Counts = {}
     algs = [(algorithm(number, setup.threshold, vote=setup.vote), setup.m_of(j)) for j, number in enumerate(setup.algorithms)]
+    strategies = {text: recovery(text) for text in setup.recoveries}
     for i in range(start, stop):
         seed = setup.seed + i
         worlds: dict[int, World] = {}  # by m: the algorithms of one m fly one world
@@ -138,7 +139,7 @@ def _block(setup: Setup, n: int, start: int, stop: int) -> Counts:
             world = worlds[m]
             for loss, strategy in itertools.product(setup.losses, setup.recoveries):
                 mission = fly(world, alg, seed, Faults(Link(loss=loss, burst=setup.burst)), setup.deadline_ms,
-                              recovery=recovery(strategy))
+                              recovery=strategies[strategy])
                 row = counts.setdefault((alg.number, n, loss, strategy), [0.0] * ROW)
                 row[0] += 1
                 row[1] += mission.success
