@@ -9,6 +9,7 @@ read a recording back and audit its decisions. Everything else is importable too
     params = geomav.RunParams("demo", seed=1, algorithm=geomav.algorithm(2))
     result = geomav.run_swarm(world, params, "recordings/demo.mcap")
     report = geomav.audit(geomav.load("recordings/demo.mcap"))
+    verdict = geomav.check(geomav.load("recordings/demo.mcap"))
 
 The names are imported on first use, so that the lower layers (geomav.bus, geomav.worldgen) can be
 imported alone without the rest.
@@ -16,13 +17,15 @@ imported alone without the rest.
 
 import importlib
 
-__version__ = "0.4.0"
+__version__ = "0.5.0"
 
 _API = {
     "geomav.analysis.audit": ("AuditReport", "audit"),
+    "geomav.analysis.check": ("CheckReport", "check"),
     "geomav.analysis.history": ("History", "load"),
     "geomav.analysis.results": ("RunResult", "summarize"),
     "geomav.bus.links": ("PERFECT", "Faults", "Link"),
+    "geomav.bus.nemesis": ("Action",),
     "geomav.core.algorithms": ("Algorithm", "Share", "algorithm", "own_majority"),
     "geomav.core.recognition": ("Reply",),
     "geomav.core.recovery": ("Recovery", "recovery"),

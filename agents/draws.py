@@ -25,6 +25,8 @@ RANSAC = 0x5A4C
 LOOKALIKES = 0x100CA
 PRIORS = 0xF1607  # a Monte Carlo mission's indicator error probabilities
 DATAGRAMS = 0xDA7A  # the transport relays' fates
+NEMESIS = 0x4E3E  # which agents a nemesis selector strikes
+LIES = 0x11E5  # what liars make up
 
 Word = TypeVar("Word", int, np.ndarray)
 

@@ -19,6 +19,8 @@ from geomav.bus.links import PERFECT, Faults
 from geomav.bus.recording import RecordingError
 from geomav.bus.records import RECORDS_VERSION
 from geomav.bus.relay import check_transport
+from geomav.bus.security import Identities
+from geomav.bus.topology import survivable
 from geomav.core.algorithms import Algorithm
 from geomav.core.flight import SPEED_M_S, TIME_SCALE
 from geomav.core.recovery import NONE, Recovery, recovery
@@ -36,7 +38,9 @@ class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     and how many mission seconds a wall second of flight stands for; what they do about lost
     messages (before records version 5: nothing); where the link model drops them (app: at the
     receiver, per message; transport: in relays, per datagram, below Zenoh) and over which Zenoh
-    transport the agents' links run."""
+    transport the agents' links run; how many agent deaths their topology survives (None: as many
+    as a majority outlives, see topology); whether the agents sign what they send and authenticate
+    their Zenoh sessions (see security)."""
 
     run: str
     seed: int
@@ -49,6 +53,8 @@ class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     recovery: Recovery = NONE
     loss_layer: Literal["app", "transport"] = "app"
     transport: Literal["tcp", "udp"] = "tcp"
+    survive: int | None = None
+    secure: bool = False
 
     @property
     def app_faults(self) -> Faults:
@@ -65,6 +71,12 @@ class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
                 raise InputError(f"the {name} must be a positive finite number, got {value}")
         if recovery(self.recovery.label) != self.recovery:  # a hand-written mission file, judged as the flag is
             raise InputError(f"recovery {self.recovery.strategy} takes no copies ({self.recovery.copies} given)")
+        for action in self.faults.nemesis:
+            action.check(world.n, len(world.steps))
+        if self.survive is None:
+            return msgspec.structs.replace(self, survive=survivable(world.n)).check(world)
+        if not 0 <= self.survive < world.n:
+            raise InputError(f"--survive must be in 0..{world.n - 1}, got {self.survive}")
         if self.loss_layer == "transport":
             check_transport(self.faults)
         elif self.recovery.strategy == "zenoh":
@@ -76,11 +88,21 @@ class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
 
 class AgentSetup(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """Where one agent listens, which endpoints it connects to, and the file it records to."""
+    """Where one agent listens, which endpoints it connects to, the file it records to, and (--secure)
+    the file of its secret."""
 
     listen: list[str]
     connect: list[str]
     record: str
+    secret: str | None = None
+
+
+def record_of(setup: AgentSetup, incarnation: int) -> str:
+    """The file an agent's incarnation records to: mav3.mcap, then mav3.1.mcap after a restart."""
+    if not incarnation:
+        return setup.record
+    path = Path(setup.record)
+    return str(path.with_name(f"{path.stem}.{incarnation}{path.suffix}"))
 
 
 class Mission(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -88,6 +110,7 @@ class Mission(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     params: RunParams
     agents: list[AgentSetup]
     zenoh_config: str | None = None  # a Zenoh config file, taken as it is, with the endpoints added
+    identities: Identities | None = None  # --secure
     version: int = MISSION_VERSION
 
     def check(self) -> "Mission":
@@ -96,6 +119,9 @@ class Mission(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         validate(self.world)
         if len(self.agents) != self.world.n:
             raise InputError(f"the mission sets up {len(self.agents)} agents for a world of {self.world.n} MAVs")
+        if self.params.secure != (self.identities is not None) or any(
+                (a.secret is None) == self.params.secure for a in self.agents):
+            raise InputError("a secure mission gives identities and every agent its secret, and only a secure one")
         return msgspec.structs.replace(self, params=self.params.check(self.world))
 
 

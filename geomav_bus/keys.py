@@ -1,7 +1,7 @@
 """The key-expression scheme.
 
     geomav/<run>/<kind>/<step>/<sender>   a message (kind: refpoint, abstain, vote)
-    geomav/<run>/alive/<sender>           liveliness token: the MAV is in the swarm
+    geomav/<run>/alive/<sender>/<step>    liveliness token: the MAV is in the swarm, at step (0: starting)
     geomav/<run>/done/<sender>            liveliness token: the MAV has finished its mission
     geomav/<run>/stream/<sender>          every message of a sender, under the zenoh recovery strategy
     geomav/<run>/held/<holder>/<kind>/<step>/<origin>
@@ -22,8 +22,17 @@ def message(run: str, kind: str, step: int, sender: int) -> str:
     return f"{ROOT}/{run}/{kind}/{step}/{sender}"
 
 
-def alive(run: str, sender: int | None = None) -> str:
-    return f"{ROOT}/{run}/alive/{'*' if sender is None else sender}"
+def alive(run: str, sender: int | None = None, step: int | None = None) -> str:
+    """A MAV's token at a step; sender None: every MAV's tokens, step None: every token of the sender."""
+    if sender is None:
+        return f"{ROOT}/{run}/alive/**"
+    return f"{ROOT}/{run}/alive/{sender}/{'*' if step is None else step}"
+
+
+def alive_of(key: str) -> tuple[int, int]:
+    """(sender, step) of an alive token's key."""
+    sender, step = key.rsplit("/", 2)[1:]
+    return int(sender), int(step)
 
 
 def done(run: str, sender: int | None = None) -> str:

@@ -20,6 +20,7 @@ from typing import Literal
 import msgspec
 
 from geomav import draws
+from geomav.bus.nemesis import Action
 from geomav.errors import InputError, read_file
 
 Distribution = Literal["constant", "uniform", "normal", "pareto"]
@@ -91,16 +92,19 @@ class Range(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
 
 class Faults(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """The whole link model of a run: defaults for every link, then overrides, partitions, range."""
+    """The faults of a run: the link model (defaults for every link, then overrides, partitions,
+    range) and the nemesis, the faults of the agents themselves (see geomav.bus.nemesis)."""
 
     link: Link = Link()
     overrides: list[Override] = []
     partitions: list[Partition] = []
     range: Range | None = None
+    nemesis: list[Action] = []
 
     @property
     def perfect(self) -> bool:
-        """Whether every message arrives at once, exactly once: the paper's perfect network."""
+        """Whether every message arrives at once, exactly once: the paper's perfect network (the
+        nemesis aside)."""
         link = self.link.over(NO_FAULTS)
         lossless = link.loss == link.duplicate == link.reorder == link.latency_ms == link.jitter_ms == 0
         return lossless and not self.overrides and not self.partitions and self.range is None
@@ -129,6 +133,8 @@ class Faults(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
                 raise FaultError("a partition lists an agent in two groups")
         if self.range is not None and not 0 <= self.range.reliable_m < self.range.range_m:
             raise FaultError("range: need 0 <= reliable_m < range_m")
+        for action in self.nemesis:
+            action.check(n)
         return self
 
 
@@ -193,7 +199,7 @@ def _delay(link: Link, u: Callable[[int], float], first: int, second: int) -> fl
 # Words that key the draws of a recovery's transmissions apart from a message's first send, whose
 # draws are those of (seq) alone: copy c > 0 of a message (seq, COPY, c), a pull's reply (REPLY,
 # origin, seq, attempt), a pull's query (QUERY, origin, step, kind, attempt). No seq reaches them.
-COPY, REPLY, QUERY = 1 << 48, 1 << 49, 1 << 50
+COPY, REPLY, QUERY, INCARNATION = 1 << 48, 1 << 49, 1 << 50, 1 << 51
 
 
 class LinkModel:
@@ -206,7 +212,7 @@ class LinkModel:
     def __init__(self, faults: Faults, seed: int, copies: int = 1, stream: int = draws.LINKS) -> None:
         self.faults, self.seed, self.copies, self.stream = faults, seed, copies, stream
         self._base = faults.link.over(NO_FAULTS)
-        self._chains: dict[tuple[int, int], list[bool]] = {}
+        self._chains: dict[tuple[int, int, int], list[bool]] = {}
         self._keys: dict[tuple[int, int], int] = {}
 
     def uniforms(self, sender: int, receiver: int, *ident: int) -> Callable[[int], float]:
@@ -237,24 +243,25 @@ class LinkModel:
                     return True
         return False
 
-    def _bad(self, sender: int, receiver: int, transmission: int, loss: float, burst: float) -> bool:
+    def _bad(self, sender: int, receiver: int, transmission: int, loss: float, burst: float, incarnation: int) -> bool:
         """Gilbert-Elliott: in the bad state every message is lost; P(G->B) = p, P(B->G) = 1/burst,
-        with p chosen so that the stationary loss rate is `loss`."""
+        with p chosen so that the stationary loss rate is `loss`. A restarted sender's incarnation
+        starts a chain of its own."""
         r = 1.0 / burst
         p = min(1.0, loss * r / (1 - loss)) if loss < 1 else 1.0
-        states = self._chains.setdefault((sender, receiver), [])
+        states = self._chains.setdefault((sender, receiver, incarnation), [])
         while len(states) < transmission:
             seq, copy = divmod(len(states), self.copies)
-            u = self.uniforms(sender, receiver, *transmission_id(seq + 1, copy))(_LOSS)
+            u = self.uniforms(sender, receiver, *transmission_id(seq + 1, copy, incarnation))(_LOSS)
             states.append(u < loss if not states else (u >= r if states[-1] else u < p))  # starts stationary
         return states[transmission - 1]
 
     def fate(self, sender: int, receiver: int, seq: int, step: int, elapsed_s: float | None = None,
-             distance_m: float | None = None, copy: int = 0) -> Fate:
-        """What becomes of transmission copy of message seq (0: its first send)."""
+             distance_m: float | None = None, copy: int = 0, incarnation: int = 0) -> Fate:
+        """What becomes of transmission copy of message seq (0: its first send) of the sender's incarnation."""
         def bursty(link: Link) -> bool:
-            return self._bad(sender, receiver, (seq - 1) * self.copies + copy + 1, link.loss, link.burst)
-        return self._fate(sender, receiver, step, elapsed_s, distance_m, transmission_id(seq, copy), bursty)
+            return self._bad(sender, receiver, (seq - 1) * self.copies + copy + 1, link.loss, link.burst, incarnation)
+        return self._fate(sender, receiver, step, elapsed_s, distance_m, transmission_id(seq, copy, incarnation), bursty)
 
     def exchange(self, sender: int, receiver: int, ident: tuple[int, ...], step: int, elapsed_s: float | None = None,
                  distance_m: float | None = None) -> Fate:
@@ -289,9 +296,10 @@ class LinkModel:
         return Fate(None, tuple(delays))
 
 
-def transmission_id(seq: int, copy: int = 0) -> tuple[int, ...]:
-    """The draw identifiers of copy `copy` of message seq: (seq) for the first send."""
-    return (seq,) if copy == 0 else (seq, COPY, copy)
+def transmission_id(seq: int, copy: int = 0, incarnation: int = 0) -> tuple[int, ...]:
+    """The draw identifiers of copy `copy` of message seq: (seq) for the first send of a sender's
+    first incarnation."""
+    return (seq,) + ((COPY, copy) if copy else ()) + ((INCARNATION, incarnation) if incarnation else ())
 
 
 def reply_id(origin: int, seq: int, attempt: int) -> tuple[int, ...]:

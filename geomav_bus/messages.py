@@ -1,8 +1,9 @@
 """The bus messages: the single source of truth for what travels between MAVs.
 
 Each message is a tagged msgspec Struct (tag field "kind") carrying the schema version, the run id,
-the step, the sender and the sender's sequence number; (sender, seq) identifies a message in a run,
-whichever copy of it arrives. Messages of every version from 1 on decode (a field added since has a
+the step, the sender, the sender's incarnation and its sequence number; (sender, incarnation, seq)
+identifies a message in a run, whichever copy of it arrives (a sender restarted after a crash
+numbers its messages from 1 again, in its next incarnation). Messages of every version from 1 on decode (a field added since has a
 default). A pull's Request is not a message of the rounds: it travels as a Zenoh query's payload.
 """
 
@@ -10,7 +11,7 @@ from __future__ import annotations
 
 import msgspec
 
-SCHEMA_VERSION = 3  # 2: voter on RefPoint and Abstain. 3: copy; the pull Request
+SCHEMA_VERSION = 4  # 2: voter on RefPoint and Abstain. 3: copy; the pull Request. 4: incarnation
 
 
 class MalformedMessage(ValueError):
@@ -20,7 +21,8 @@ class MalformedMessage(ValueError):
 class BusMessage(msgspec.Struct, tag_field="kind", kw_only=True, frozen=True):
     """The header every message carries; pos is the sender's (lat, lon), which the link model's
     distance-based loss needs (MAVs broadcast their position anyway): its place at the step. copy:
-    which transmission of the message this is, under the repeat strategy (0: the first)."""
+    which transmission of the message this is, under the repeat strategy (0: the first).
+    incarnation: how many times the sender's process was restarted before it sent this."""
 
     version: int = SCHEMA_VERSION
     run: str
@@ -29,6 +31,7 @@ class BusMessage(msgspec.Struct, tag_field="kind", kw_only=True, frozen=True):
     seq: int
     pos: tuple[float, float] | None = None
     copy: int = 0
+    incarnation: int = 0
 
 
 class RefPoint(BusMessage, tag="refpoint", frozen=True):
@@ -103,6 +106,17 @@ _place = msgspec.json.Decoder(tuple[float, float])
 _version = msgspec.json.Decoder(dict[str, object])
 
 
+MsgId = tuple[int, ...]  # (sender, seq), or (sender, seq, incarnation) for a restarted sender's
+
+
+def msg_id(message: BusMessage) -> MsgId:
+    """A message's id as records name it: (sender, seq) in a sender's first incarnation, as in
+    every recording before schema version 4."""
+    if message.incarnation:
+        return message.sender, message.seq, message.incarnation
+    return message.sender, message.seq
+
+
 def kind_of(message: BusMessage) -> str:
     """The message's tag: its kind in keys and recordings."""
     return type(message).__struct_config__.tag
@@ -145,16 +159,32 @@ def decode_request(data: bytes) -> Request:
     return request
 
 
-def encode_place(pos: tuple[float, float]) -> bytes:
-    """A holder's (lat, lon) at the step, as its pull replies carry it (a Zenoh attachment), so that
-    the requester's link model can take the distance."""
-    return _encoder.encode(pos)
+class Envelope(msgspec.Struct, frozen=True, omit_defaults=True):
+    """What travels beside a message as its Zenoh attachment: the signature of its sender (--secure;
+    over `signed`'s bytes), and on a pull's reply the holder's (lat, lon) at the step, so that the
+    requester's link model can take the distance."""
+
+    signature: bytes | None = None
+    pos: tuple[float, float] | None = None
 
 
-def decode_place(data: bytes | None) -> tuple[float, float] | None:
+_envelope = msgspec.json.Decoder(Envelope)
+
+
+def signed(message: BusMessage) -> bytes:
+    """The bytes a sender signs: the message as its first copy, so one signature serves every
+    copy of it, and a holder can pass it on with the message it serves."""
+    return encode(msgspec.structs.replace(message, copy=0))
+
+
+def encode_envelope(envelope: Envelope) -> bytes | None:
+    return _encoder.encode(envelope) if envelope != Envelope() else None
+
+
+def decode_envelope(data: bytes | None) -> Envelope:
     if data is None:
-        return None
+        return Envelope()
     try:
-        return _place.decode(data)
+        return _envelope.decode(data)
     except msgspec.DecodeError as exc:
-        raise MalformedMessage(f"reply attachment: {exc}") from None
+        raise MalformedMessage(f"attachment: {exc}") from None

@@ -9,9 +9,7 @@ import functools
 
 import msgspec
 
-from geomav.bus.messages import Estimate, Message
-
-MsgId = tuple[int, int]  # (sender, seq)
+from geomav.bus.messages import Estimate, Message, MsgId
 
 # The version of the records and their schemas, written in each recording's run metadata.
 # 1: geomav 0.1.0. 2: Decision.inliers; every schema declares its JSON Schema draft.
@@ -23,7 +21,10 @@ MsgId = tuple[int, int]  # (sender, seq)
 # 5 (geomav 0.4.0): recovery strategies: RunParams.recovery, loss_layer, transport;
 # Received.recovered, Pull, Missed and Relayed records, a Sent record per transmission (copies
 # included); messages of schema version 3.
-RECORDS_VERSION = 5
+# 6 (geomav 0.5.0): the nemesis: RunParams.faults.nemesis, Nemesis and Exit records; Received
+# fate "refused"; message ids (sender, seq, incarnation) for a restarted sender; Algorithm.caps;
+# messages of schema version 4.
+RECORDS_VERSION = 6
 JSON_SCHEMA_DRAFT = "https://json-schema.org/draft/2020-12/schema"
 
 
@@ -53,7 +54,9 @@ class Received(msgspec.Struct, frozen=True):
 
     fate: delivered (kept for its step, after delay_ms injected by the link model), dropped (reason:
     the cause), late (its round was over when it was handed over), duplicate (a further copy),
-    ignored (another run, unknown sender or step), malformed (raw: what arrived, cut to 200 characters).
+    ignored (another run, unknown sender or step), refused (from version 6: over the per-sender caps,
+    a sender in the payload that the key or the signature does not bear out; reason: which),
+    malformed (raw: what arrived, cut to 200 characters).
     Every transmission to a receiver has one fate other than duplicate, and a message is delivered
     at most once. recovered: how a repeated copy or a pulled reply came (None: a first send).
     """
@@ -110,6 +113,32 @@ class Relayed(msgspec.Struct, frozen=True):
     before_armed: int = 0  # forwarded untouched while the sessions opened
 
 
+class Nemesis(msgspec.Struct, frozen=True):
+    """What the nemesis did to an agent (written by the spawner): action kill, pause, resume, crash,
+    restart (a new process, in incarnation) or liar (strategy in detail); scheduled: when it was
+    due ("step 3", "2.5 s", "from the start"); step: the step the agent was beginning (its progress
+    as it reported it); at_s: seconds since the mission started."""
+
+    agent: int
+    action: str
+    scheduled: str
+    step: int | None
+    at_s: float | None
+    incarnation: int = 0
+    detail: str = ""
+
+
+class Exit(msgspec.Struct, frozen=True):
+    """How an agent process ended (written by the spawner): its exit code (negative: the signal),
+    whether the nemesis killed it, and the last line it wrote to stderr."""
+
+    agent: int
+    incarnation: int
+    code: int
+    scheduled: bool
+    last_words: str = ""
+
+
 class Decision(msgspec.Struct, frozen=True):
     """One MAV's step: the messages it used, its own decision, the votes it counted, what it adopted.
 
@@ -149,7 +178,10 @@ class Decision(msgspec.Struct, frozen=True):
 
 
 class Lifecycle(msgspec.Struct, frozen=True):
-    """An agent's milestones: started, ready (all members present), finished, interrupted, failed."""
+    """An agent's milestones: started, ready (all members present; a restarted agent: it rejoined),
+    skipped (a step whose rounds were over when the agent came to it, or the swarm was past: it was
+    frozen, or restarted), reconnected (woken from a freeze, it opened its Zenoh session anew),
+    finished, interrupted, failed."""
 
     agent: int
     event: str
@@ -193,6 +225,8 @@ SCHEMA_NAMES: dict[type, str] = {
     Pull: "geomav.Pull",
     Missed: "geomav.Missed",
     Relayed: "geomav.Relayed",
+    Nemesis: "geomav.Nemesis",
+    Exit: "geomav.Exit",
     LocationFix: "foxglove.LocationFix",
     GeoJSON: "foxglove.GeoJSON",
 }
@@ -205,6 +239,8 @@ TOPIC_LIFECYCLE = "/geomav/lifecycle"
 TOPIC_PULL = "/geomav/pull"
 TOPIC_MISSED = "/geomav/missed"
 TOPIC_RELAY = "/geomav/relay"
+TOPIC_NEMESIS = "/geomav/nemesis"
+TOPIC_EXIT = "/geomav/exit"
 TOPIC_WORLD = "/world/geojson"
 
 

@@ -1,9 +1,11 @@
 """How the agents' Zenoh sessions find each other, loopback only unless told otherwise.
 
-Each agent is a Zenoh router listening on its own tcp/127.0.0.1 port and connecting to two earlier
-agents, i-1 and i//2 (i-2 where those coincide): a chain with chords, diameter O(log n), that still
-holds together when any one agent dies. Multicast scouting and gossip are off: on these machines a
-90-peer gossip mesh did not converge in 25 s; this topology starts 90 agents in about 6 s.
+Each agent is a Zenoh router listening on its own tcp/127.0.0.1 port. The links form the circulant
+graph C_n(1..r): agent i is linked to i +- 1, ..., i +- r (mod n), each link opened by the later of
+its two agents. Its connectivity is 2r, so with r = ceil((f + 1) / 2) any f agents may die and the
+survivors still reach each other through the router mesh; by default f = floor((n - 1) / 2), as many
+as a majority can outlive. Multicast scouting and gossip are off: on these machines a 90-peer gossip
+mesh did not converge in 25 s.
 """
 
 from __future__ import annotations
@@ -19,8 +21,14 @@ import zenoh
 from geomav.errors import InputError
 
 LOOPBACK = "127.0.0.1"
-DESCRIPTION = "router chain with chords (i-1, i//2)"  # as recordings name it
 UDP_OPEN_TIMEOUT_MS = 500
+
+
+def lease_s(deadline_s: float) -> float:
+    """Zenoh's transport lease: how long a frozen agent's links, and its liveliness token, outlast
+    it. One round deadline (within 1 to 10 s, Zenoh's default), so a frozen MAV leaves the
+    membership before the next round has waited it out."""
+    return min(10.0, max(1.0, deadline_s))
 
 
 def endpoint(port: int, host: str = LOOPBACK, protocol: str = "tcp") -> str:
@@ -76,15 +84,28 @@ def release_ports(ports: list[int]) -> None:
         _handed_out.difference_update(ports)
 
 
-def ring_links(agent: int) -> list[int]:
-    """The earlier agents that agent connects to."""
-    if agent == 0:
-        return []
-    chord = agent // 2 if agent // 2 != agent - 1 else agent - 2
-    return sorted({agent - 1, chord} - {-1})
+def survivable(n: int) -> int:
+    """The deaths a swarm of n is built to survive by default: all but a majority."""
+    return (n - 1) // 2
 
 
-def mesh_links(agent: int) -> list[int]:
+def reach(n: int, survive: int) -> int:
+    """r of C_n(1..r) for a graph that stays connected when `survive` agents die."""
+    return min(n // 2, max(1, -(-(survive + 1) // 2)))
+
+
+def circulant_links(agent: int, n: int, survive: int) -> list[int]:
+    """The earlier agents that agent connects to: its neighbours in C_n(1..r) below it."""
+    r = reach(n, survive)
+    return sorted(j for d in range(1, r + 1) for j in {(agent - d) % n, (agent + d) % n} if j < agent)
+
+
+def description(n: int, survive: int) -> str:
+    """The topology as recordings name it."""
+    return f"router circulant C_{n}(1..{reach(n, survive)}), survives {survive} deaths"
+
+
+def mesh_links(agent: int, n: int = 0, survive: int = 0) -> list[int]:
     """The earlier agents that agent connects to in transport mode: all of them, each link through
     its own relay, so that a message crosses one lossy link from its sender to each receiver, as
     the application-level link model has it."""
@@ -92,8 +113,10 @@ def mesh_links(agent: int) -> list[int]:
 
 
 def session_config(listen: list[str], connect: list[str], config_file: str | Path | None = None,
-                   connect_timeout: float = 60.0) -> zenoh.Config:
-    """A router-mode config on the given endpoints with multicast scouting and gossip off.
+                   connect_timeout: float = 60.0, lease: float = 10.0, wait_for_links: bool = True) -> zenoh.Config:
+    """A router-mode config on the given endpoints with multicast scouting and gossip off, and the
+    transport lease (seconds; a keep-alive every quarter of it). wait_for_links: open only once every
+    connect endpoint is up (within connect_timeout), else at once, the links retried meanwhile.
 
     A user's Zenoh config file, if given, is taken as it is (for runs across real hosts); endpoints
     given as well are added to it.
@@ -116,12 +139,14 @@ def session_config(listen: list[str], connect: list[str], config_file: str | Pat
         # agents start), so an agent announces itself only when its links exist.
         "connect": {
             "endpoints": connect,
-            "timeout_ms": int(connect_timeout * 1000),
-            "exit_on_failure": True,
+            "timeout_ms": int(connect_timeout * 1000) if wait_for_links else 0,
+            "exit_on_failure": wait_for_links,
             "retry": {"period_init_ms": 50, "period_max_ms": 500, "period_increase_factor": 1.5},
         },
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-        # a UDP open whose peer was not listening yet is not refused, only unanswered: retry soon
-        **({"transport": {"unicast": {"open_timeout": UDP_OPEN_TIMEOUT_MS}}}
-           if any(e.startswith("udp/") for e in connect) else {}),
+        "transport": {
+            "link": {"tx": {"lease": int(lease * 1000), "keep_alive": 4}},
+            # a UDP open whose peer was not listening yet is not refused, only unanswered: retry soon
+            **({"unicast": {"open_timeout": UDP_OPEN_TIMEOUT_MS}} if any(e.startswith("udp/") for e in connect) else {}),
+        },
     }))

@@ -20,12 +20,17 @@ from geomav.bus import keys
 
 
 class Arrival:
-    """Bytes that arrived on key at time_ns (streamed: through the advanced subscriber)."""
+    """Bytes that arrived on key at time_ns, with their attachment (streamed: through the advanced
+    subscriber)."""
 
-    __slots__ = ("key", "data", "time_ns", "streamed")
+    __slots__ = ("key", "data", "attachment", "time_ns", "streamed")
 
-    def __init__(self, key: str, data: bytes, time_ns: int, streamed: bool = False) -> None:
-        self.key, self.data, self.time_ns, self.streamed = key, data, time_ns, streamed
+    def __init__(self, key: str, data: bytes, attachment: bytes | None, time_ns: int, streamed: bool = False) -> None:
+        self.key, self.data, self.attachment, self.time_ns, self.streamed = key, data, attachment, time_ns, streamed
+
+
+def _attachment(sample: zenoh.Sample) -> bytes | None:
+    return None if sample.attachment is None else sample.attachment.to_bytes()
 
 
 class Miss:
@@ -68,7 +73,7 @@ class ZenohBus:
         self.run, self.agent = run, agent
         self.events: queue.Queue[Arrival | Asked | Replied | Miss | str] = queue.Queue()
         self._lock = threading.Lock()
-        self._alive: set[int] = set()
+        self._alive: dict[int, set[int]] = {}  # sender -> the steps of its alive tokens
         self._done: set[int] = set()
         self._live: set[int] = set()  # hashes of the streamed payloads a plain subscriber saw arrive live
         self._streamed = keys.stream(run).removesuffix("*")  # the keys they come on
@@ -91,9 +96,10 @@ class ZenohBus:
             keys.held(run, agent), lambda query: self.events.put(Asked(query, time.time_ns())),
             allowed_origin=zenoh.Locality.REMOTE)
         live = self.session.liveliness()
-        self._alive_sub = live.declare_subscriber(keys.alive(run), self._tracker(self._alive), history=True)
-        self._done_sub = live.declare_subscriber(keys.done(run), self._tracker(self._done), history=True)
-        self._tokens = [live.declare_token(keys.alive(run, agent))]
+        self._alive_sub = live.declare_subscriber(keys.alive(run), self._on_alive, history=True)
+        self._done_sub = live.declare_subscriber(keys.done(run), self._on_done, history=True)
+        self._step_token = live.declare_token(keys.alive(run, agent, 0))
+        self._tokens: list[zenoh.LivelinessToken] = []
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         key, data = str(sample.key_expr), sample.payload.to_bytes()
@@ -101,54 +107,80 @@ class ZenohBus:
             with self._lock:
                 self._live.add(hash(data))
             return
-        self.events.put(Arrival(key, data, time.time_ns()))
+        self.events.put(Arrival(key, data, _attachment(sample), time.time_ns()))
 
     def _on_stream(self, sample: zenoh.Sample) -> None:
-        self.events.put(Arrival(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns(), streamed=True))
+        self.events.put(Arrival(str(sample.key_expr), sample.payload.to_bytes(), _attachment(sample), time.time_ns(),
+                                streamed=True))
 
     def seen_live(self, data: bytes) -> bool:
         """Whether streamed bytes arrived live, not through the advanced subscriber's recovery."""
         with self._lock:
             return hash(data) in self._live
 
-    def _tracker(self, members: set[int]):
-        def on_token(sample: zenoh.Sample) -> None:
-            try:
-                sender = keys.sender_of(str(sample.key_expr))
-            except ValueError:
-                return
-            with self._lock:
-                if sample.kind == zenoh.SampleKind.PUT:
-                    members.add(sender)
-                else:
-                    members.discard(sender)
-            self.events.put(MEMBERSHIP)
-        return on_token
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        try:
+            sender, step = keys.alive_of(str(sample.key_expr))
+        except ValueError:
+            return
+        with self._lock:
+            steps = self._alive.setdefault(sender, set())
+            if sample.kind == zenoh.SampleKind.PUT:
+                steps.add(step)
+            else:
+                steps.discard(step)
+                if not steps:
+                    del self._alive[sender]
+        self.events.put(MEMBERSHIP)
+
+    def _on_done(self, sample: zenoh.Sample) -> None:
+        try:
+            sender = keys.sender_of(str(sample.key_expr))
+        except ValueError:
+            return
+        with self._lock:
+            (self._done.add if sample.kind == zenoh.SampleKind.PUT else self._done.discard)(sender)
+        self.events.put(MEMBERSHIP)
+
+    def at_step(self, step: int) -> None:
+        """Say this agent has reached step: its token of the step first, then its last one withdrawn."""
+        token = self.session.liveliness().declare_token(keys.alive(self.run, self.agent, step))
+        self._step_token, old = token, self._step_token
+        old.undeclare()
+
+    def present(self, since: int = 0) -> frozenset[int]:
+        """The members whose latest token is of step `since` or later, this agent included.
+
+        Tokens per step, not one per agent: when routers die together, a token they carried can
+        outlive its owner at the others (seen with Zenoh 1.10 when two of nine were killed at once);
+        a dead agent's last token stays behind the swarm's steps, so it stops counting a step later."""
+        with self._lock:
+            return frozenset({u for u, steps in self._alive.items() if max(steps) >= since} | {self.agent})
 
     @property
     def alive(self) -> frozenset[int]:
-        with self._lock:
-            return frozenset(self._alive | {self.agent})
+        """Every member with a token, whatever its step."""
+        return self.present()
 
     @property
     def done(self) -> frozenset[int]:
         with self._lock:
             return frozenset(self._done)
 
-    def publish(self, key: str, data: bytes) -> None:
+    def publish(self, key: str, data: bytes, attachment: bytes | None = None) -> None:
         """Publish on key: this agent's stream, under the zenoh strategy, goes through its advanced publisher."""
         if self._stream is not None and key == keys.stream(self.run, self.agent):
-            self._stream.put(data)
+            self._stream.put(data, attachment=attachment)
         else:
-            self.session.put(key, data, congestion_control=zenoh.CongestionControl.BLOCK)
+            self.session.put(key, data, attachment=attachment, congestion_control=zenoh.CongestionControl.BLOCK)
 
     def ask(self, key: str, payload: bytes, timeout_s: float, tag: object) -> None:
         """A pull of every queryable on key but this agent's own; each reply becomes a Replied event."""
         def on_reply(reply: zenoh.Reply) -> None:
             sample = reply.ok
             if sample is not None:
-                attachment = None if sample.attachment is None else sample.attachment.to_bytes()
-                self.events.put(Replied(tag, str(sample.key_expr), sample.payload.to_bytes(), attachment, time.time_ns()))
+                self.events.put(Replied(tag, str(sample.key_expr), sample.payload.to_bytes(), _attachment(sample),
+                                        time.time_ns()))
         self.session.get(key, on_reply, target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
                          timeout=max(0.01, timeout_s), payload=payload, allowed_destination=zenoh.Locality.REMOTE)
 

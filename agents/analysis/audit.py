@@ -22,10 +22,10 @@ from typing import Any
 import msgspec
 
 from geomav.analysis.history import History
-from geomav.bus.messages import Estimate, Message, RefPoint, Vote
+from geomav.bus.messages import Estimate, Message, RefPoint, Vote, msg_id
 from geomav.bus.records import Decision as DecisionRecord
 from geomav.bus.records import MsgId
-from geomav.core.algorithms import Algorithm, Decision, points_per_mav
+from geomav.core.algorithms import Algorithm, Decision, cap, points_per_mav
 from geomav.core.protocol import POINTS, VOTES, Settled, announced_by, decision_of, expectations, quorate, settle
 from geomav.core.subsets import adapted
 from geomav.output import Output
@@ -60,10 +60,10 @@ def holdings(history: History) -> dict[int, dict[MsgId, Message]]:
     """Per agent, every message it held: what it sent, and what was delivered to it."""
     held: dict[int, dict[MsgId, Message]] = defaultdict(dict)
     for _, s in history.sent:
-        held[s.agent][(s.message.sender, s.message.seq)] = s.message
+        held[s.agent][msg_id(s.message)] = s.message
     for _, r in history.received:
         if r.fate == "delivered" and r.message is not None:
-            held[r.agent][(r.message.sender, r.message.seq)] = r.message
+            held[r.agent][msg_id(r.message)] = r.message
     return held
 
 
@@ -102,7 +102,7 @@ def _own(d: DecisionRecord, decision: Decision | None, clues: Clues) -> list[tup
 
 
 def _flown(d: DecisionRecord, view: Algorithm, mine: dict[MsgId, Message], own: list[Message],
-           m: int) -> list[tuple[str, object, object]]:
+           m: int, configured: Algorithm) -> list[tuple[str, object, object]]:
     """(field, recorded, recomputed) for what a decision of records version 4 was taken with and that
     differs: its N' and I', whether it voted (its share's flag, its vote), what its quorums expected."""
     out: list[tuple[str, object, object]] = []
@@ -114,7 +114,7 @@ def _flown(d: DecisionRecord, view: Algorithm, mine: dict[MsgId, Message], own: 
     if flags != {d.voter} or voted != d.voter:
         out.append(("voter", d.voter, {"share says": sorted(flags), "voted": voted}))
     shares = [mine[tuple(ref)] for ref in d.points + d.abstains]
-    points, voters = expectations(announced_by(shares), d.alive or [], points_per_mav(view, m))
+    points, voters = expectations(announced_by(shares, cap(configured, m)), d.alive or [], points_per_mav(view, m))
     if [points, len(voters)] != [d.expected_points, d.expected_votes]:
         out.append(("expected points and votes", [d.expected_points, d.expected_votes], [points, len(voters)]))
     return out
@@ -125,7 +125,8 @@ def audit(history: History) -> AuditReport:
     held = holdings(history)
     sent_by: dict[tuple[int, int], list[Message]] = defaultdict(list)
     for _, s in history.sent:
-        sent_by[(s.agent, s.message.step)].append(s.message)
+        if s.message.sender == s.agent:  # not a liar's forgeries or replays of others' messages
+            sent_by[(s.agent, s.message.step)].append(s.message)
     findings: list[Finding] = []
     decided: dict[tuple[int, tuple[MsgId, ...]], Decision | None] = {}
     views: dict[int, Algorithm] = {}  # each agent's N' and I' as they adapt
@@ -148,7 +149,7 @@ def audit(history: History) -> AuditReport:
         lacked_points = decision is not None and not quorate(decision.support, d.expected_points or 0, alg.quorum)
         differences = _own(d, None if lacked_points else decision, clues)
         if history.records_version >= 4:
-            differences += _flown(d, view, mine, sent_by[(d.agent, d.step)], world.m)
+            differences += _flown(d, view, mine, sent_by[(d.agent, d.step)], world.m, alg)
         settled = settle(None if lacked_points else decision, votes, clues, alg, d.expected_votes or 0)
         differences += _adopted(d, settled, lacked_points, clues)
         views[d.agent] = adapted(view, alg, points, settled.circle, clues, world.n, world.m)

@@ -10,7 +10,8 @@ import msgspec
 from geomav.bus import recording
 from geomav.bus.links import Blake2bLinkModel, Faults, LinkModel
 from geomav.bus.messages import SCHEMA_VERSION, readable
-from geomav.bus.records import Decision, Lifecycle, LocationFix, Missed, Pull, Received, Relayed, Sent
+from geomav.bus.nemesis import liars
+from geomav.bus.records import Decision, Exit, Lifecycle, LocationFix, Missed, Nemesis, Pull, Received, Relayed, Sent
 from geomav.core.algorithms import Algorithm
 from geomav.core.geometry import Sampler, counter_triples, pcg64_triples
 from geomav.core.rounds import Schedule, schedule
@@ -33,6 +34,8 @@ class History(msgspec.Struct):
     pulls: list[tuple[int, Pull]]
     missed: list[tuple[int, Missed]]
     relayed: list[tuple[int, Relayed]]
+    nemesis: list[tuple[int, Nemesis]]
+    exits: list[tuple[int, Exit]]
     fixes: dict[int, list[tuple[int, LocationFix]]]
     topics: dict[str, int]
     provenance: dict[str, str]
@@ -70,6 +73,20 @@ class History(msgspec.Struct):
             return set(range(self.world.n)).intersection(*(correct.get(i, set()) for i in range(1, last + 1)))
         return {agent for agent, at in self.final().items() if self.world.is_waypoint(last, at)}
 
+    def survivors(self) -> set[int]:
+        """The agents whose last process finished the mission."""
+        last: dict[int, str] = {}
+        for _, e in self.lifecycle:
+            last[e.agent] = e.event if e.event != "skipped" else last.get(e.agent, "")
+        if not self.exits:  # before records version 6, or a spawner that did not get to record exits
+            return {agent for agent, event in last.items() if event == "finished"}
+        ended = {e.agent: e for _, e in self.exits}  # each agent's last incarnation
+        return {agent for agent, e in ended.items() if e.code == 0 and last.get(agent) == "finished"}
+
+    def liars(self) -> dict[int, str]:
+        """agent -> lying strategy, as the run's nemesis planned it."""
+        return liars(self.params.faults.nemesis, self.world.n, self.params.seed)
+
     def schedule(self, deadline_s: float) -> Schedule:
         """The run's schedule with another round deadline (before records version 4: no flights)."""
         p = self.params
@@ -102,10 +119,11 @@ def load(path: str | Path) -> History:
         world = decode_world(world_json)
     except WorldError as exc:
         raise recording.RecordingError(f"{path}: bad world: {exc}") from None
-    out = History(str(path), run.params, run.outcome, run.records_version, world, [], [], [], [], [], [], [], defaultdict(list),
+    out = History(str(path), run.params, run.outcome, run.records_version, world, [], [], [], [], [], [], [], [], [], defaultdict(list),
                   defaultdict(int), contents.metadata.get(recording.PROVENANCE_METADATA, {}), contents.warning)
     lists: dict[type, list] = {Sent: out.sent, Received: out.received, Decision: out.decisions, Lifecycle: out.lifecycle,
-                               Pull: out.pulls, Missed: out.missed, Relayed: out.relayed}
+                               Pull: out.pulls, Missed: out.missed, Relayed: out.relayed, Nemesis: out.nemesis,
+                               Exit: out.exits}
     for raw in contents.records:
         out.topics[raw.topic] += 1
         try:

@@ -10,6 +10,7 @@ import msgspec
 from geomav.analysis.history import History
 from geomav.bus.links import Faults
 from geomav.bus.messages import Vote
+from geomav.bus.records import Exit
 from geomav.core.geometry import largest_cluster
 from geomav.core.recognition import TRUE_AREA
 from geomav.mission import RunParams
@@ -44,7 +45,7 @@ class StepResult(msgspec.Struct, frozen=True):
     dropped: int
     late: int
     duplicates: int
-    ignored: int
+    ignored: int  # ignored, malformed and refused
     bytes_sent: int  # every transmission: messages and their copies, pulls' queries and replies
     recovered: int = 0  # messages delivered through a copy or a pull
     requests: int = 0  # pulls asked
@@ -54,7 +55,10 @@ class StepResult(msgspec.Struct, frozen=True):
 
 class RunResult(Output, frozen=True, tag="run"):
     """What `geomav swarm --json` prints; failure says why the run itself failed, if it did.
-    reached: the MAVs whose final position is the destination (to within the world's tolerance)."""
+    reached: the surviving MAVs whose final position is the destination (to within the world's
+    tolerance); success: more than half of the honest survivors reached it. killed, paused,
+    restarted, liars (agent: strategy): what the nemesis did; failed: the agent processes that
+    ended badly without the nemesis killing them; survivors: the MAVs that finished the mission."""
 
     run: str
     algorithm: int | str
@@ -76,6 +80,13 @@ class RunResult(Output, frozen=True, tag="run"):
     datagrams: int = 0  # through the transport relays while armed (transport layer)
     datagrams_dropped: int = 0
     missed: int = 0  # samples Zenoh's advanced subscribers reported lost for good (zenoh strategy)
+    survivors: int | None = None
+    killed: list[int] = []
+    paused: list[int] = []
+    restarted: list[int] = []
+    liars: dict[int, str] = {}
+    failed: list[Exit] = []
+    refused: int = 0  # messages refused: over the caps, or not their named sender's
     wall_s: float | None = None
     warning: str | None = None
     failure: str | None = None
@@ -148,21 +159,29 @@ def summarize(history: History, wall_s: float | None = None) -> RunResult:
             on_course=None if None in searched[i] else searched[i].count(TRUE_AREA),
             sent=sent[i], received=sum(f[i] for f in fates.values()),
             delivered=fates["delivered"][i], dropped=fates["dropped"][i], late=fates["late"][i],
-            duplicates=fates["duplicate"][i], ignored=fates["ignored"][i] + fates["malformed"][i], bytes_sent=bytes_sent[i],
+            duplicates=fates["duplicate"][i], ignored=fates["ignored"][i] + fates["malformed"][i] + fates["refused"][i],
+            bytes_sent=bytes_sent[i],
             recovered=recovered[i], requests=requests[i], replies=replies[i],
             rounds_s=(ended[i] - began[i]) / 1e9 if i in began and i in ended else None,
         ))
     finished = sum(1 for _, e in history.lifecycle if e.event == "finished")
-    reached = len(history.reached())
+    survivors = history.survivors()
+    liars = history.liars()
+    reached = history.reached() & survivors
+    honest = survivors - liars.keys()
     p = history.params
+
+    def struck(action: str) -> list[int]:
+        return sorted({n.agent for _, n in history.nemesis if n.action == action})
     return RunResult(
         run=p.run, algorithm=p.algorithm.label, n=world.n, m=world.m, k=world.k, seed=p.seed, layout=world.layout,
-        recording=history.path, steps=steps, reached=reached, success=reached > world.n / 2,
+        recording=history.path, steps=steps, reached=len(reached), success=len(reached & honest) > len(honest) / 2,
         messages=sum(history.topics.values()), agents_finished=finished, faults=p.faults, recovery=p.recovery.label,
         loss_layer=p.loss_layer, transport=p.transport, datagrams=sum(r.datagrams for _, r in history.relayed),
         datagrams_dropped=sum(r.dropped for _, r in history.relayed), missed=sum(m.count for _, m in history.missed),
-        wall_s=wall_s,
-        warning=history.warning,
+        survivors=len(survivors), killed=struck("kill"), paused=struck("pause"), restarted=struck("restart"),
+        liars=liars, failed=[e for _, e in history.exits if e.code != 0 and not e.scheduled],
+        refused=sum(fates["refused"].values()), wall_s=wall_s, warning=history.warning,
     )
 
 

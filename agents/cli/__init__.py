@@ -12,6 +12,7 @@ from geomav import __version__
 from geomav.cli import (
     agent,
     audit,
+    check,
     info,
     model,
     montecarlo,
@@ -27,7 +28,7 @@ from geomav.cli.args import Parser
 from geomav.errors import EXIT_INPUT, EXIT_INTERRUPTED, InputError
 from geomav.output import Error, dumps
 
-VERBS = (swarm, world, info, audit, whatif, play, plot, sweep, montecarlo, model, schema, agent)
+VERBS = (swarm, world, info, audit, check, whatif, play, plot, sweep, montecarlo, model, schema, agent)
 
 
 def build_parser() -> Parser:

@@ -15,6 +15,9 @@ def add(sub: argparse._SubParsersAction) -> None:
                        description="Run one MAV agent process over Zenoh, as the mission file says.")
     p.add_argument("--mission", required=True, metavar="FILE", help="the mission file the spawner wrote")
     p.add_argument("--id", type=int, required=True, help="this MAV's id, 0..n-1")
+    p.add_argument("--incarnation", type=int, default=0, help="restarts before this one (crash-restart)")
+    p.add_argument("--joined", type=int, default=None, metavar="NS",
+                   help="a restarted agent: when the mission started (wall clock, ns)")
     p.set_defaults(verb=run)
 
 
@@ -24,7 +27,9 @@ def run(args: argparse.Namespace) -> int:
     mission = load_mission(args.mission)
     if not 0 <= args.id < mission.world.n:
         raise InputError(f"--id must be in 0..{mission.world.n - 1}, got {args.id}")
-    code = fly(mission, args.id)
+    if args.incarnation < 0 or (args.incarnation > 0) != (args.joined is not None):
+        raise InputError("--incarnation N > 0 (a restart) goes with --joined, and only it does")
+    code = fly(mission, args.id, args.incarnation, args.joined)
     # Zenoh's threads may still call into Python when the agent is done (a late sample over a lossy
     # TCP link, a session still closing): an interpreter finalizing under them aborts the process
     # ("FATAL: exception not rethrown", seen in 6 of 54 swarms at 20-40 % packet loss). The

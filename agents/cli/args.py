@@ -12,6 +12,7 @@ from pathlib import Path
 import msgspec
 
 from geomav.bus.links import PERFECT, FaultError, Faults, Link, load_faults, parse_duration_ms
+from geomav.bus.nemesis import STRATEGIES, Action, NemesisError, parse
 from geomav.core.algorithms import VOTE_POLICIES, Algorithm, algorithm
 from geomav.core.recovery import NONE, Recovery, recovery
 from geomav.errors import InputError
@@ -38,6 +39,10 @@ def floats(text: str) -> tuple[float, ...]:
         return tuple(float(x) for x in text.split(",") if x.strip())
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+
+
+def names(text: str) -> tuple[str, ...]:
+    return tuple(dict.fromkeys(x.strip() for x in text.split(",") if x.strip()))
 
 
 def positive(text: str) -> float:
@@ -126,6 +131,8 @@ def add_algorithm(p: argparse.ArgumentParser, default: int | None = 2) -> None:
                    help="a decision needs more than F of the expected points or votes (default: off)")
     p.add_argument("--adapt", type=float, default=None, metavar="F",
                    help="algorithm 3: update N' and I' at every waypoint (indicators must reply to F of the MAVs)")
+    p.add_argument("--no-caps", dest="caps", action="store_false",
+                   help="take every point and vote a sender sends (default: no more a step than an honest MAV sends)")
 
 
 def add_faults(p: argparse.ArgumentParser) -> None:
@@ -138,6 +145,29 @@ def add_faults(p: argparse.ArgumentParser) -> None:
     g.add_argument("--distribution", default=None, help="latency distribution: constant, uniform, normal, pareto")
     g.add_argument("--duplicate", type=float, default=None, help="probability of a duplicate copy, 0..1")
     g.add_argument("--reorder", type=float, default=None, help="probability a message is held back (reordered)")
+
+
+def nemesis_spec(kind: str):
+    def convert(text: str) -> Action:
+        try:
+            return parse(kind, text)
+        except NemesisError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+    convert.__name__ = f"--{kind}"
+    return convert
+
+
+def add_nemesis(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("the nemesis (faults of the agents themselves; or [[nemesis]] in the fault file)",
+                             "AGENTS: ids (2 or 1,4), one, minority, majority, all, or a share (30%%), drawn from "
+                             "the seed; WHEN: a step (5) or seconds into the mission (2.5s)")
+    for kind, metavar, text in (
+            ("kill", "AGENTS@WHEN", "SIGKILL the agents (repeatable)"),
+            ("pause", "AGENTS@WHEN:SECONDS", "freeze the agents (SIGSTOP) for that long, then SIGCONT"),
+            ("crash-restart", "AGENTS@WHEN", "SIGKILL the agents, then start each again in its next incarnation"),
+            ("liar", "AGENTS:STRATEGY", f"Byzantine agents: {', '.join(STRATEGIES)}")):
+        g.add_argument(f"--{kind}", dest="nemesis", action="append", type=nemesis_spec(kind), default=[],
+                       metavar=metavar, help=text)
 
 
 def recovery_spec(text: str) -> Recovery:
@@ -207,7 +237,7 @@ def algorithm_from(args: argparse.Namespace, world: World) -> Algorithm:
     checks it)."""
     options = {"members": getattr(args, "members", None), "indicators": getattr(args, "subset", None)}
     return algorithm(args.algorithm, args.threshold, indicator=args.indicator or 0, vote=args.vote or "paper",
-                     quorum=args.quorum, adapt=args.adapt, **options)
+                     quorum=args.quorum, adapt=args.adapt, caps=getattr(args, "caps", True), **options)
 
 
 def faults_from(args: argparse.Namespace, base: Faults = PERFECT) -> Faults:
@@ -223,4 +253,4 @@ def faults_from(args: argparse.Namespace, base: Faults = PERFECT) -> Faults:
         merged = msgspec.convert(msgspec.to_builtins(flags.over(faults.link)), Link)
     except msgspec.ValidationError as exc:
         raise FaultError(f"bad link setting: {exc}") from None
-    return msgspec.structs.replace(faults, link=merged)
+    return msgspec.structs.replace(faults, link=merged, nemesis=faults.nemesis + getattr(args, "nemesis", []))

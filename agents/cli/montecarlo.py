@@ -8,7 +8,7 @@ from pathlib import Path
 
 import msgspec
 
-from geomav.cli.args import add_json, floats, ids, recoveries, writable
+from geomav.cli.args import add_json, floats, ids, names, recoveries, writable
 from geomav.core.algorithms import VOTE_POLICIES
 from geomav.errors import InputError
 from geomav.output import dumps
@@ -34,6 +34,11 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--recovery", type=recoveries, default=None, metavar="S,...",
                    help="comma-separated recovery strategies (none, repeat:R, pull), each flown on every mission; "
                         "with more than one, or more than one loss rate at one n, the figure is against loss")
+    p.add_argument("--liars", type=ids, default=(0,), metavar="L,...",
+                   help="comma-separated numbers of colluding liars (agents 0..L-1), each flown on every mission")
+    p.add_argument("--liar-strategy", default="fake-circle", help="what they do: fake-circle, random, wrong-vote, stuff")
+    p.add_argument("--defences", type=names, default=("caps",), metavar="D,...",
+                   help="comma-separated defences of the honest MAVs: none, caps, quorum, caps+quorum (quorum 0.5)")
     p.add_argument("--decoys", default="coherent", help=f"decoy layout: {', '.join(LAYOUTS)}")
     p.add_argument("--vote", choices=VOTE_POLICIES, default="paper", help="who votes: paper, all or none")
     p.add_argument("--seed", type=int, default=1)
@@ -44,7 +49,7 @@ def add(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from geomav.present.plots import figure7, recovery_figure
+    from geomav.present.plots import figure7, liars_figure, recovery_figure
     from geomav.present.report import progress
     from geomav.studies.montecarlo import BLOCK, FIGURE7, MonteCarloReport, Setup, write
     from geomav.studies.montecarlo import run as fly_all
@@ -54,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     strategies = tuple(dict.fromkeys(r.label for r in args.recovery or ()))
     setup = Setup(tuple(args.algorithms), tuple(args.n), tuple(args.loss), args.iterations, args.m, args.k, args.p,
                   args.q, args.decoys, None, args.seed, vote=args.vote, recoveries=strategies or ("none",),
-                  burst=args.burst)
+                  burst=args.burst, liars=tuple(args.liars), liar_strategy=args.liar_strategy, defences=args.defences)
     if args.figure == 7:
         setup = msgspec.structs.replace(setup, **FIGURE7)
     setup = setup.check()
@@ -64,7 +69,8 @@ def run(args: argparse.Namespace) -> int:
     blocks = len(args.n) * -(-args.iterations // BLOCK)
     started = time.monotonic()
     with progress(hidden=args.json) as bar:
-        total = len(setup.algorithms) * len(args.n) * len(args.loss) * len(setup.recoveries) * args.iterations
+        total = (len(setup.algorithms) * len(args.n) * len(args.loss) * len(setup.recoveries) * len(setup.liars)
+                 * len(setup.defences) * args.iterations)
         task = bar.add_task(f"{total} missions", total=blocks)
         points = fly_all(setup, args.jobs, lambda done: bar.update(task, completed=done))
     report = MonteCarloReport(setup, time.monotonic() - started, points)
@@ -72,7 +78,9 @@ def run(args: argparse.Namespace) -> int:
     caption = (f"{what}, q={setup.q}, k={args.k}, {args.decoys} decoys, vote {args.vote}"
                + (f", loss bursts of {args.burst:g}" if args.burst else "")
                + f", {args.iterations} missions per point (95 % intervals)")
-    if len(setup.recoveries) > 1 or (len(args.loss) > 1 and len(args.n) == 1):
+    if len(setup.liars) > 1:
+        liars_figure(points, out, f"engine, {caption}")
+    elif len(setup.recoveries) > 1 or (len(args.loss) > 1 and len(args.n) == 1):
         recovery_figure(points, out, f"engine, {caption}")
     else:
         figure7(points, out, caption, panels=setup.ms is not None)

@@ -11,6 +11,7 @@ from geomav.cli.args import (
     add_faults,
     add_json,
     add_layers,
+    add_nemesis,
     add_recovery,
     add_world,
     add_zenoh,
@@ -36,13 +37,19 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--subset", type=ids, default=None, help="algorithm 3: the indicators I' used (default all)")
     p.add_argument("--deadline", type=positive, default=3.0, help="seconds a round waits at most")
     p.add_argument("--startup-timeout", type=positive, default=60.0, help="seconds to wait for all agents")
+    p.add_argument("--survive", type=int, default=None, metavar="F",
+                   help="agent deaths the Zenoh topology is built to survive (default floor((n-1)/2))")
     p.add_argument("--speed", type=positive, default=SPEED_M_S, help="cruise speed of the MAVs, m/s")
     p.add_argument("--time-scale", type=positive, default=TIME_SCALE,
                    help="mission seconds of flight per wall second (the rounds run in wall time)")
     add_faults(p)
+    add_nemesis(p)
     add_recovery(p)
     add_layers(p)
     add_zenoh(p)
+    p.add_argument("--secure", action="store_true",
+                   help="agents sign what they send (Ed25519) and their Zenoh sessions authenticate, under access "
+                        "control on the run's keys; unsigned, wrongly signed and outside messages are refused")
     p.add_argument("--run", default=None, help="run id (default: time, seed and algorithm)")
     p.add_argument("--out", default=None, help="recording path (default recordings/<run>.mcap)")
     p.add_argument("--timeout", type=positive, default=None, help="overall seconds before the run is stopped")
@@ -61,7 +68,8 @@ def run(args: argparse.Namespace) -> int:
         session_config([], [], args.zenoh_config)  # a bad file is an input error, before anything starts
     run_id = args.run or f"{time.strftime('%Y%m%d-%H%M%S')}-s{args.seed}-a{alg.label}".replace(":", "-")
     params = RunParams(run_id, args.seed, alg, faults_from(args), args.deadline, args.startup_timeout, args.speed,
-                       args.time_scale, args.recovery, args.loss_layer, args.transport).check(world)
+                       args.time_scale, args.recovery, args.loss_layer, args.transport, args.survive,
+                       args.secure).check(world)
     out = writable(args.out or f"recordings/{run_id}.mcap")
     options = {"timeout": args.timeout, "connect": args.connect, "zenoh_config": args.zenoh_config}
     with progress(hidden=args.json) as bar:

@@ -11,6 +11,7 @@ from geomav.cli.args import (
     add_world,
     floats,
     ids,
+    names,
     positive,
     probability,
     recoveries,
@@ -22,6 +23,7 @@ from geomav.core.recovery import NONE
 from geomav.errors import InputError
 from geomav.mission import RunParams
 from geomav.output import dumps
+from geomav.studies.liars import check as check_liars
 from geomav.worldgen import World, default_indicators, generate
 
 
@@ -41,6 +43,11 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--recovery", type=recoveries, default=None, metavar="S,...",
                    help="comma-separated recovery strategies: none, repeat:R, pull (default none)")
     p.add_argument("--burst", type=float, default=None, help="mean loss-burst length (> 1: Gilbert-Elliott)")
+    p.add_argument("--liars", type=ids, default=(0,), metavar="L,...",
+                   help="comma-separated numbers of colluding liars (agents 0..L-1); with several, the figure is against them")
+    p.add_argument("--liar-strategy", default="fake-circle", help="what they do (see swarm --liar)")
+    p.add_argument("--defences", type=names, default=("caps",), metavar="D,...",
+                   help="comma-separated defences of the honest MAVs: none, caps, quorum, caps+quorum (quorum 0.5)")
     add_layers(p, several=True)
     p.add_argument("--runs", type=int, default=5, help="runs per cell (seeds seed..seed+runs-1)")
     add_world(p, defaults=False)
@@ -52,7 +59,7 @@ def add(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from geomav.present.plots import recovery_figure, sweep_figure
+    from geomav.present.plots import liars_figure, recovery_figure, sweep_figure
     from geomav.present.report import progress
     from geomav.studies.sweep import SweepReport, sweep, write
 
@@ -70,22 +77,26 @@ def run(args: argparse.Namespace) -> int:
         RunParams("check", 1, algorithm(2), PERFECT, recovery=rec, loss_layer=args.loss_layer,
                   transport=transport).check(generate(1, 3, 2, default_indicators(1)))
     first = world_from(args)  # checks the world flags once, before anything starts
+    check_liars(args.liars, args.liar_strategy, args.defences, first.n)
     algorithms = [algorithm(number, vote=vote).check(first.n, first.m) for number in args.algorithms for vote in args.votes]
 
     def world_of(seed: int) -> World:
         return world_from(argparse.Namespace(**{**vars(args), "seed": seed}))
 
     out = writable_dir(args.out)
-    total = len(algorithms) * len(variants) * len(args.loss) * args.runs
+    total = len(algorithms) * len(variants) * len(args.liars) * len(args.defences) * len(args.loss) * args.runs
     with progress(hidden=args.json) as bar:
         task = bar.add_task(f"sweep: {total} swarms of {first.n}", total=total)
         rows = sweep(world_of, algorithms, list(args.loss), args.runs, args.seed, out, args.deadline, args.jobs,
-                     lambda: bar.advance(task), variants, args.burst, args.loss_layer)
+                     lambda: bar.advance(task), variants, args.burst, args.loss_layer, args.liars, args.liar_strategy,
+                     args.defences)
     summary = write(rows, out)
     layer = "" if args.loss_layer == "app" else ", loss on the links below Zenoh"
     caption = (f"{first.n} MAV processes{layer}, m={first.m}, k={first.k}, {first.layout} decoys"
                + (f", loss bursts of {args.burst:g}" if args.burst else "") + f", {args.runs} runs per point (95 % intervals)")
-    if len(variants) > 1:
+    if len(args.liars) > 1:
+        liars_figure(summary, out / "sweep.png", caption, low="success_low", high="success_high")
+    elif len(variants) > 1:
         recovery_figure(summary, out / "sweep.png", caption, low="success_low", high="success_high")
     else:
         sweep_figure(summary, out / "sweep.png", caption)
@@ -95,7 +106,8 @@ def run(args: argparse.Namespace) -> int:
         print(dumps(SweepReport(summary, failed, files)))
         return 1 if failed else 0
     for c in summary:
-        print(f"algorithm {c.algorithm} vote {c.vote} {c.transport} recovery {c.recovery} loss {c.loss:.2f}: success {c.success:.2f} "
+        print(f"algorithm {c.algorithm} vote {c.vote} {c.transport} recovery {c.recovery} liars {c.liars} {c.defence} "
+              f"loss {c.loss:.2f}: success {c.success:.2f} "
               f"[{c.success_low:.2f}, {c.success_high:.2f}]  agreement {c.agreement:.2f}  sent/step {c.sent_per_step:.1f}"
               f"  pulls/step {c.requests_per_step:.1f}  bytes/step {c.bytes_per_step:.0f}  rounds s/step {c.rounds_s_per_step:.2f}")
     print(f"wrote {', '.join(files)}; {len(failed)} run(s) failed")

@@ -46,6 +46,7 @@ class Algorithm(msgspec.Struct, frozen=True):
     a numbered one (its MAVs query every indicator). vote: who votes (see `voter`). quorum: a
     fraction F; a decision then needs more than F of the expected points or votes (see protocol).
     adapt: a fraction F; algorithm 3 then updates N' and I' at every waypoint (see subsets).
+    caps: a receiver takes no more of a sender a step than an honest MAV sends (see protocol.refusal).
     """
 
     number: int = 2
@@ -57,6 +58,7 @@ class Algorithm(msgspec.Struct, frozen=True):
     vote: str = "paper"
     quorum: float | None = None
     adapt: float | None = None
+    caps: bool = True
 
     @property
     def label(self) -> int | str:
@@ -121,6 +123,12 @@ def points_per_mav(alg: Algorithm, m: int) -> int:
     """The most points one MAV shares in a step: every indicator's reply in algorithm 3 and a
     plug-in's, else one point."""
     return len(queried(alg, m)) if alg.rule is not None or alg.number == 3 else 1
+
+
+def cap(alg: Algorithm, m: int) -> int | None:
+    """The points a receiver takes of one sender a step (None: no caps): what an honest MAV shares
+    at most under the algorithm as configured, whose N' and I' adapted views only ever narrow."""
+    return points_per_mav(alg, m) if alg.caps else None
 
 
 def own_majority(replies: Sequence[Reply], sigma: float) -> tuple[Vec, int] | None:

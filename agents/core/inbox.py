@@ -7,26 +7,29 @@ from __future__ import annotations
 
 from collections import defaultdict
 
-from geomav.bus.messages import Abstain, Message, RefPoint, Vote
-from geomav.core.protocol import announced_by
+from geomav.bus.messages import Abstain, Message, MsgId, RefPoint, Vote, msg_id
+from geomav.core.protocol import announced_by, refusal
 
 DELIVERED = "delivered"
 LATE = "late"
 DUPLICATE = "duplicate"
 IGNORED = "ignored"
+REFUSED = "refused"
 
 
 class Inbox:
     """Messages for the current step and later ones (early messages wait for their step).
 
     Late: the message's round is over (its step is finished, or a share message arrived after the
-    share round). Duplicate: its (sender, seq) was seen. Ignored: another run, an unknown sender or step.
+    share round). Duplicate: its (sender, incarnation, seq) was seen. Ignored: another run, an
+    unknown sender or step. Refused: over the per-sender caps (see protocol.refusal; cap None: no
+    caps), the cap being what one MAV shares at most under the receiver's view of the algorithm.
     """
 
-    def __init__(self, run: str, n: int, steps: int) -> None:
-        self.run, self.n, self.steps = run, n, steps
+    def __init__(self, run: str, n: int, steps: int, cap: int | None = None) -> None:
+        self.run, self.n, self.steps, self.cap = run, n, steps, cap
         self.step, self.voting = 1, False
-        self._seen: set[tuple[int, int]] = set()
+        self._seen: set[MsgId] = set()
         self._points: dict[int, dict[int, dict[int, RefPoint]]] = defaultdict(lambda: defaultdict(dict))
         self._abstains: dict[int, dict[int, Abstain]] = defaultdict(dict)
         self._votes: dict[int, dict[int, Vote]] = defaultdict(dict)
@@ -39,7 +42,7 @@ class Inbox:
             return IGNORED, f"unknown sender {msg.sender}"
         if not 1 <= msg.step <= self.steps:
             return IGNORED, f"no step {msg.step}"
-        ident = (msg.sender, msg.seq)
+        ident = msg_id(msg)
         if ident in self._seen:
             return DUPLICATE, ""
         self._seen.add(ident)
@@ -47,6 +50,11 @@ class Inbox:
             return LATE, f"step {msg.step} is finished"
         if msg.step == self.step and self.voting and not isinstance(msg, Vote):
             return LATE, f"share round of step {msg.step} is over"
+        if self.cap is not None:
+            why = refusal(msg, self._points[msg.step].get(msg.sender, {}), msg.sender in self._abstains[msg.step],
+                          msg.sender in self._votes[msg.step], self.cap)
+            if why:
+                return REFUSED, why
         if isinstance(msg, RefPoint):
             self._points[msg.step][msg.sender][msg.index] = msg
         elif isinstance(msg, Abstain):
@@ -59,7 +67,10 @@ class Inbox:
         if sender in self._abstains[self.step]:
             return True
         points = self._points[self.step].get(sender)
-        return bool(points) and len(points) == next(iter(points.values())).count
+        if not points:
+            return False
+        count = next(iter(points.values())).count
+        return len(points) >= (count if self.cap is None else min(count, self.cap))
 
     def share_complete(self, members: frozenset[int]) -> bool:
         return all(self.has_shared(s) for s in members)
@@ -67,7 +78,8 @@ class Inbox:
     def announced(self) -> dict[int, tuple[int, bool]]:
         """What each sender's share of this step announced so far (see protocol.announced_by)."""
         return announced_by([*self._abstains[self.step].values(),
-                             *(next(iter(points.values())) for points in self._points[self.step].values() if points)])
+                             *(next(iter(points.values())) for points in self._points[self.step].values() if points)],
+                            self.cap)
 
     def seqs(self, step: int, kind: str, sender: int) -> set[int]:
         """The seqs of sender's share ("share") or vote ("vote") of step held: what a pull need not bring."""

@@ -18,7 +18,7 @@ from collections.abc import Iterable, Mapping, Sequence
 
 import msgspec
 
-from geomav.bus.messages import Abstain, Estimate, RefPoint, Vote
+from geomav.bus.messages import Abstain, Estimate, Message, RefPoint, Vote
 from geomav.core.algorithms import Algorithm, Decision, Share, decide
 from geomav.core.geometry import Sampler, counter_triples
 from geomav.core.voting import Adoption, adopt
@@ -46,12 +46,31 @@ def decision_of(points: Sequence[RefPoint], step: int, clues: Clues, sampler: Sa
     return decide([to_local(clues.origin, (p.lat, p.lon)) for p in points], clues.v[step], clues.sigma, sampler)
 
 
-def announced_by(shares: Iterable[RefPoint | Abstain]) -> dict[int, tuple[int, bool]]:
-    """What each sender's share of a step announced: (points, whether it votes)."""
+def announced_by(shares: Iterable[RefPoint | Abstain], cap: int | None = None) -> dict[int, tuple[int, bool]]:
+    """What each sender's share of a step announced: (points, whether it votes); no more than the
+    cap, where the caps are on."""
     out: dict[int, tuple[int, bool]] = {}
     for m in shares:
-        out.setdefault(m.sender, (0 if isinstance(m, Abstain) else m.count, m.voter))
+        count = 0 if isinstance(m, Abstain) else m.count if cap is None else min(m.count, cap)
+        out.setdefault(m.sender, (count, m.voter))
     return out
+
+
+def refusal(msg: Message, points: Mapping[int, RefPoint], abstained: bool, voted: bool, cap: int) -> str:
+    """Why a receiver refuses msg under the per-sender caps, given what it holds of msg's sender at
+    msg's step (its points by index, an abstain, a vote); "" if it does not. A sender shares one
+    share, at most cap points (its indices 0..cap-1, each once), and casts one vote a step: a liar
+    stuffing a round with points or votes counts as one honest MAV at most."""
+    if isinstance(msg, Vote):
+        return f"a second vote from sender {msg.sender} at step {msg.step}" if voted else ""
+    if abstained or (isinstance(msg, Abstain) and points):
+        return f"sender {msg.sender} already shared at step {msg.step}"
+    if isinstance(msg, RefPoint):
+        if msg.index >= cap:
+            return f"point {msg.index}: at most {cap} point(s) per sender and step"
+        if msg.index in points:
+            return f"a second point {msg.index} from sender {msg.sender} at step {msg.step}"
+    return ""
 
 
 def expectations(announced: Mapping[int, tuple[int, bool]], members: Iterable[int], per_mav: int) -> tuple[int, frozenset[int]]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -9,6 +10,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from geomav.core.algorithms import NAMES, VOTE_POLICIES  # noqa: E402
 
@@ -177,6 +179,37 @@ def recovery_figure(rows: Sequence, path: str | Path, title: str, low: str = "lo
         ax.set_xlabel("loss rate on every link")
         ax.grid(alpha=0.3)
     fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def liars_figure(rows: Sequence, path: str | Path, title: str, low: str = "low", high: str = "high") -> None:
+    """Mission success (honest MAVs) against the number of colluding liars, one panel per swarm size,
+    one colour per algorithm, one line style per defence (95 % intervals). Rows carry algorithm,
+    liars, defence, success and the low, high fields named (and n, where several sizes are drawn)."""
+    sizes = sorted({getattr(r, "n", 0) for r in rows})
+    defences = list(dict.fromkeys(r.defence for r in rows))
+    fig, axes = plt.subplots(1, len(sizes), figsize=(5.6 * len(sizes), 4.6), squeeze=False)
+    for ax, n in zip(axes[0], sizes):
+        for alg in sorted({r.algorithm for r in rows}, key=str):
+            for j, defence in enumerate(defences):
+                pts = sorted((r for r in rows if getattr(r, "n", 0) == n and r.algorithm == alg and r.defence == defence),
+                             key=lambda r: r.liars)
+                x = [r.liars for r in pts]
+                colour = COLOURS.get(alg, "tab:gray")
+                ax.plot(x, [r.success for r in pts], STYLES[j % len(STYLES)], color=colour, ms=3.5,
+                        label=f"{alg}: {NAMES.get(alg, alg)}, {defence}")
+                ax.fill_between(x, [getattr(r, low) for r in pts], [getattr(r, high) for r in pts], color=colour,
+                                alpha=0.08)
+        ax.set_title(f"n = {n}" if n else "", fontsize=10)
+        ax.set_xlabel("colluding liars (fake circle)")
+        ax.set_ylabel("mission success rate (honest MAVs)")
+        ax.set_ylim(-0.03, 1.03)
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=7, title="algorithm, defence", title_fontsize=7)
+    fig.suptitle(textwrap.fill(title, 60 * len(sizes)), fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -57,8 +57,16 @@ def print_result(result: RunResult, console: Console | None = None) -> None:
     wall = f" in {result.wall_s:.1f} s" if result.wall_s is not None else ""
     console.print(f"mission {verdict}: {result.reached}/{result.n} agents reached the destination{wall}; "
                   f"recording {result.recording} ({result.messages} records)")
-    if not result.faults.perfect:
+    if not result.faults.perfect or result.faults.nemesis:
         console.print(f"faults: {msgspec.to_builtins(result.faults)}; recovery: {result.recovery}")
+    struck = [f"{what} {agents}" for what, agents in (("killed", result.killed), ("paused", result.paused),
+                                                     ("restarted", result.restarted)) if agents]
+    struck += [f"liars {dict(sorted(result.liars.items()))}"] if result.liars else []
+    if struck or result.refused:
+        console.print(f"nemesis: {'; '.join(struck) or 'none'}; {result.survivors} survivors; "
+                      f"{result.refused} messages refused")
+    for e in result.failed:
+        console.print(f"[red]agent {e.agent} failed[/] (incarnation {e.incarnation}, exit code {e.code}): {e.last_words}")
     if result.loss_layer == "transport":
         console.print(f"loss below Zenoh ({result.transport}): {result.datagrams_dropped} of {result.datagrams} "
                       f"{'datagrams' if result.transport == 'udp' else 'IP packets'} dropped"

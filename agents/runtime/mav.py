@@ -15,6 +15,7 @@ import os
 import queue
 import signal
 import sys
+import threading
 import time
 import traceback
 from collections.abc import Callable
@@ -29,18 +30,23 @@ from geomav.bus.messages import (
     PULLED,
     SHARE,
     VOTE,
+    Envelope,
     MalformedMessage,
     Message,
+    MsgId,
     Request,
     Vote,
     decode,
-    decode_place,
+    decode_envelope,
     decode_request,
     encode,
-    encode_place,
+    encode_envelope,
     kind_of,
+    msg_id,
     pulled_kind,
+    signed,
 )
+from geomav.bus.nemesis import liars
 from geomav.bus.recording import Recorder
 from geomav.bus.records import (
     TOPIC_DECISION,
@@ -60,17 +66,19 @@ from geomav.bus.records import (
     fix_topic,
 )
 from geomav.bus.records import Decision as DecisionRecord
-from geomav.bus.topology import session_config
+from geomav.bus.security import Signer, Verifier, load_secret, secure_settings, secured
+from geomav.bus.topology import lease_s, session_config
 from geomav.bus.zenoh_bus import Arrival, Asked, Miss, Replied, ZenohBus
-from geomav.core.algorithms import points_per_mav, queried, share, voter
+from geomav.core.algorithms import Decision, cap, points_per_mav, queried, share, voter
 from geomav.core.flight import outbound, search_area, start_of, timed
-from geomav.core.inbox import DELIVERED, DUPLICATE, IGNORED, LATE, Inbox
+from geomav.core.inbox import DELIVERED, DUPLICATE, IGNORED, LATE, REFUSED, Inbox
+from geomav.core.liars import FORGED, forged, lying_share, lying_vote, victim, votes_per_round
 from geomav.core.protocol import POINTS, VOTES, estimate_of, expectations, own_decision, settle, share_fields
 from geomav.core.recognition import sense
 from geomav.core.recovery import RETRY
 from geomav.core.subsets import adapted
 from geomav.errors import EXIT_INTERRUPTED, EXIT_STARTUP
-from geomav.mission import Mission, RunParams
+from geomav.mission import Mission, RunParams, record_of
 from geomav.worldgen import Clues, Vec, World
 from geomav.worldgen.frame import to_geo, to_local
 
@@ -95,13 +103,27 @@ def _say(**event: object) -> None:
 
 
 class Mav:
-    def __init__(self, world: World, params: RunParams, me: int, bus: ZenohBus, recorder: Recorder) -> None:
+    """incarnation: how many times this MAV's process was restarted; signer and verifier: the
+    --secure signatures (None: off); reopen: a new bus, for a MAV woken from a freeze."""
+
+    def __init__(self, world: World, params: RunParams, me: int, bus: ZenohBus, recorder: Recorder,
+                 incarnation: int = 0, signer: Signer | None = None, verifier: Verifier | None = None,
+                 reopen: Callable[[], ZenohBus] | None = None) -> None:
         self.world, self.params, self.me, self.bus, self.recorder = world, params, me, bus, recorder
+        self.incarnation, self.signer, self.verifier, self.reopen = incarnation, signer, verifier, reopen
+        self.thawed = threading.Event()  # set by SIGCONT: the process was frozen
+        self.done_declared = False
         self.clues: Clues = world.clues()
         self.schedule = params.schedule(world)
         self.alg = params.algorithm  # this MAV's view of it: algorithm 3's N' and I' may adapt per waypoint
         self.recovery = params.recovery
-        self.inbox = Inbox(params.run, world.n, len(world.steps))
+        self.inbox = Inbox(params.run, world.n, len(world.steps), cap(params.algorithm, world.m))
+        self.strategy = liars(params.faults.nemesis, world.n, params.seed).get(me)  # None: honest
+        self.replays: list[tuple[str, bytes, bytes | None, Message]] = []  # a replaying liar's last step
+        self.signatures: dict[tuple[int, MsgId], bytes] = {}  # (step, id): of what it holds, to pass on (--secure)
+        self.heard = 0  # the latest step of a message heard from this run
+        self.rejoin = 1  # a restarted MAV: the first step it takes part in
+        self.decided_before = 0  # and the last its earlier incarnations decided
         self.seq = 0
         self.adopted: Vec | None = None  # what the last step adopted
         self.position: Vec = world.waypoints[0]
@@ -131,34 +153,61 @@ class Mav:
     def _later(self, delay_s: float, action: Callable[[], None]) -> None:
         heapq.heappush(self.timers, (time.monotonic() + delay_s, next(self._order), action))
 
+    def _key(self, msg: Message, sender: int) -> str:
+        return (keys.stream(self.params.run, sender) if self.recovery.strategy == "zenoh"
+                else keys.message(self.params.run, kind_of(msg), msg.step, sender))
+
+    def _send(self, key: str, msg: Message, envelope: Envelope = Envelope()) -> None:
+        data = encode(msg)
+        self.recorder.write(TOPIC_SENT, Sent(self.me, key, len(data), msg), time.time_ns())
+        self.bus.publish(key, data, encode_envelope(envelope))
+
     def _publish(self, make: Callable[..., Message], step: int, **fields: object) -> None:
         """Publish a message, and its further copies at their offsets under the repeat strategy."""
         self.seq += 1
-        msg = make(run=self.params.run, step=step, sender=self.me, seq=self.seq,
+        msg = make(run=self.params.run, step=step, sender=self.me, seq=self.seq, incarnation=self.incarnation,
                    pos=to_geo(self.clues.origin, self.position), **fields)
-        key = (keys.stream(self.params.run, self.me) if self.recovery.strategy == "zenoh"
-               else keys.message(self.params.run, kind_of(msg), step, self.me))
-
-        def send(copy: Message) -> None:
-            data = encode(copy)
-            self.recorder.write(TOPIC_SENT, Sent(self.me, key, len(data), copy), time.time_ns())
-            self.bus.publish(key, data)
+        key = self._key(msg, self.me)
+        envelope = Envelope(None if self.signer is None else self.signer.sign(signed(msg)))
 
         def send_later(copy: Message) -> None:
             self.unsent -= 1
-            send(copy)
+            self._send(key, copy, envelope)
 
-        send(msg)
+        self._send(key, msg, envelope)
         for c, offset_s in enumerate(self.recovery.copy_offsets_s(self.params.deadline)[1:], 1):
             self.unsent += 1
             self._later(offset_s, lambda copy=msgspec.structs.replace(msg, copy=c): send_later(copy))
         self.inbox.offer(msg)
-        self._hold(msg)
+        self._hold(msg, envelope.signature)
+        if self.strategy == "replay":
+            self.replays.append((key, encode(msg), encode_envelope(envelope), msg))
 
-    def _hold(self, msg: Message) -> None:
-        """Keep a message from its origin (or its own) to serve to pulls, and serve the open ones."""
+    def _forge(self, make: Callable[..., Message], step: int, **fields: object) -> None:
+        """A mimic's forgery: a message under its victim's id, sent on its own key (which the
+        receivers' key check refuses) and on the victim's (which only --secure refuses); signed, if
+        at all, with the mimic's own key, the only one it has."""
+        self.seq += 1
+        msg = make(run=self.params.run, step=step, sender=victim(self.me, self.world.n), seq=FORGED + self.seq,
+                   pos=to_geo(self.clues.origin, self.position), **fields)
+        envelope = Envelope(None if self.signer is None else self.signer.sign(signed(msg)))
+        for sender in (self.me, msg.sender):
+            self._send(self._key(msg, sender), msg, envelope)
+
+    def _replay(self) -> None:
+        """A replaying liar re-sends, as they were, the messages it sent and was delivered last step."""
+        replays, self.replays = self.replays, []
+        for key, data, attachment, msg in replays:
+            self.recorder.write(TOPIC_SENT, Sent(self.me, key, len(data), msg), time.time_ns())
+            self.bus.publish(key, data, attachment)
+
+    def _hold(self, msg: Message, signature: bytes | None) -> None:
+        """Keep a message from its origin (or its own) to serve to pulls, with its signature, and
+        serve the open ones."""
         what = (msg.step, pulled_kind(msg), msg.sender)
         self.holding.setdefault(what, {})[msg.seq] = msg
+        if signature is not None:
+            self.signatures[(msg.step, msg_id(msg))] = signature
         for asked, request, replied in self.open.get(what, []):
             self._reply(asked, request, replied, [msg])
 
@@ -187,18 +236,28 @@ class Mav:
         """
         try:
             msg = decode(arrival.data)
+            envelope = decode_envelope(arrival.attachment)
         except MalformedMessage as exc:
             return self._record(arrival, "malformed", str(exc), raw=arrival.data[:200].decode("utf-8", "replace"))
-        if arrival.key not in (keys.message(msg.run, kind_of(msg), msg.step, msg.sender), keys.stream(msg.run, msg.sender)):
+        try:
+            author = keys.sender_of(arrival.key)
+        except ValueError:
+            author = None
+        if arrival.key not in (keys.message(msg.run, kind_of(msg), msg.step, author), keys.stream(msg.run, author)):
             return self._record(arrival, "malformed", "key does not match payload", msg)
         if msg.run != self.params.run:
             return self._record(arrival, IGNORED, f"another run ({msg.run})", msg)
-        if msg.seq < 1 or not 0 <= msg.copy < self.recovery.copies:
+        if msg.seq < 1 or not 0 <= msg.copy < self.recovery.copies or msg.incarnation < 0:
             return self._record(arrival, "malformed", f"seq {msg.seq}, copy {msg.copy}: no such transmission", msg)
+        refused = self._impostor(msg, author, envelope)
+        if refused:
+            return self._record(arrival, REFUSED, refused, msg)
+        if msg.step <= len(self.world.steps):
+            self.heard = max(self.heard, msg.step)
         if self._waits_for_place(msg.step, arrival):
             return None
         fate = self.links.fate(msg.sender, self.me, msg.seq, msg.step, self._elapsed(), self._distance(msg.pos, msg.step),
-                               copy=msg.copy)
+                               copy=msg.copy, incarnation=msg.incarnation)
         recovered = None
         if arrival.streamed and not self.bus.seen_live(arrival.data):
             if time.time_ns() - arrival.time_ns < LIVE_GRACE_S * 1e9:  # the plain subscriber may not have run yet
@@ -208,6 +267,15 @@ class Mav:
             after_ms = self.recovery.copy_offsets_s(self.params.deadline)[msg.copy] * 1000
             recovered = Recovered("repeat", msg.copy, msg.sender, after_ms + (fate.delays_ms or (0.0,))[0])
         self._schedule(arrival, msg, fate.dropped, fate.delays_ms, recovered)
+
+    def _impostor(self, msg: Message, author: int | None, envelope: Envelope) -> str:
+        """Why a message is not its sender's: its key names another sender, or (--secure) it does not
+        bear the signature of the sender it names; "" if it is."""
+        if author is not None and author != msg.sender:
+            return f"sender {msg.sender} in the payload, {author} in the key"
+        if self.verifier is None:
+            return ""
+        return self.verifier.check(msg.sender, signed(msg), envelope.signature) or ""
 
     def _schedule(self, arrival: Arrival | Replied, msg: Message, dropped: str | None, delays_ms: tuple[float, ...],
                   recovered: Recovered | None) -> None:
@@ -222,7 +290,9 @@ class Mav:
             _, _, arrival, msg, delay_ms, recovered = heapq.heappop(self.pending)
             fate, reason = self.inbox.offer(msg)
             if fate in (DELIVERED, DUPLICATE, LATE) and isinstance(arrival, Arrival):  # from its origin: served to pulls
-                self._hold(msgspec.structs.replace(msg, copy=0))
+                self._hold(msgspec.structs.replace(msg, copy=0), decode_envelope(arrival.attachment).signature)
+                if self.strategy == "replay" and fate == DELIVERED:
+                    self.replays.append((arrival.key, arrival.data, arrival.attachment, msg))
             if recovered is not None and recovered.strategy == "pull":
                 asked = self.asked_at.get((msg.step, pulled_kind(msg), msg.sender), time.monotonic())
                 recovered = msgspec.structs.replace(recovered, after_ms=(time.monotonic() - asked) * 1000)
@@ -236,6 +306,8 @@ class Mav:
         """Handle arrivals, pulls, due deliveries and timers until done() or the deadline (monotonic);
         how it ended."""
         while True:
+            if self.thawed.is_set() and self.reopen is not None:
+                self._reconnect()
             self._run_timers()
             self._deliver_due()
             if done():
@@ -249,6 +321,34 @@ class Mav:
             except queue.Empty:
                 continue
             self._handle(event)
+
+    def _reconnect(self) -> None:
+        """A MAV woken from a freeze opens its Zenoh session anew: the others closed its links when
+        its lease ran out, and Zenoh 1.10 did not always bring them back (nor route around them) by
+        itself. What came in before it closed the old one is handled; the pulls it was answering end."""
+        assert self.reopen is not None
+        self.thawed.clear()
+        started = time.monotonic()
+        for asked in list(self.answering):
+            self._drop(asked)
+        self.open.clear()
+        old = self.bus
+        known = len(old.alive)
+        old.close()
+        self.bus = self.reopen()
+        self.bus.at_step(self.inbox.step)
+        if self.done_declared:
+            self.bus.declare_done()
+        # what it sends before its routes are back is lost: wait (a round at most) to see the others again
+        self._wait(lambda: len(self.bus.alive) >= known, time.monotonic() + self.params.deadline)
+        self.done_declared = True
+        while not old.events.empty():
+            event = old.events.get_nowait()
+            if isinstance(event, Asked):
+                event.query.drop()
+            elif not isinstance(event, Replied):
+                self._handle(event)
+        self._lifecycle("reconnected", f"woke from a freeze: Zenoh session reopened in {time.monotonic() - started:.2f} s")
 
     def _handle(self, event: Arrival | Asked | Replied | Miss | str) -> None:
         if isinstance(event, Arrival):
@@ -271,7 +371,7 @@ class Mav:
         """Ask for every share (or awaited vote) of a live member this MAV still misses."""
         if self.round != (step, kind) or self.inbox.step != step or (kind == SHARE and self.inbox.voting):
             return
-        alive = self.bus.alive - {self.me}
+        alive = self._members() - {self.me}
         if kind == SHARE:
             missing = [s for s in sorted(alive) if not self.inbox.has_shared(s)]
         else:
@@ -341,12 +441,12 @@ class Mav:
         """Send the messages the requester lacks and has not been sent; record what went (always: even nothing)."""
         fresh = [m for m in sorted(messages, key=lambda m: m.seq) if m.seq not in request.have and m.seq not in replied]
         key = keys.held(self.params.run, self.me, request.kind, request.step, request.origin)
-        where = encode_place(to_geo(self.clues.origin, self.places.get(request.step, self.position)))
+        where = to_geo(self.clues.origin, self.places.get(request.step, self.position))
         size = 0
         for m in fresh:
             data = encode(m)
             try:
-                asked.query.reply(key, data, attachment=where)
+                asked.query.reply(key, data, attachment=encode_envelope(Envelope(self.signatures.get((m.step, msg_id(m))), where)))
             except zenoh.ZError:  # the requester's query is over: nothing more goes to it
                 break
             size += len(data)
@@ -369,9 +469,13 @@ class Mav:
             holder = keys.holder_of(replied.key)
             if (msg.run, msg.step, msg.sender, pulled_kind(msg)) != (request.run, request.step, request.origin, request.kind):
                 raise MalformedMessage("reply does not match the request")
-            pos = decode_place(replied.attachment)
+            envelope = decode_envelope(replied.attachment)
         except (MalformedMessage, ValueError, IndexError) as exc:
             return self._record(replied, "malformed", str(exc), raw=replied.data[:200].decode("utf-8", "replace"))
+        refused = self._impostor(msg, None, envelope)
+        if refused:
+            return self._record(replied, REFUSED, refused, msg)
+        pos = envelope.pos
         fate = self.links.exchange(holder, self.me, reply_id(msg.sender, msg.seq, request.attempt), msg.step,
                                    self._elapsed(), self._distance(pos, msg.step))
         self._schedule(replied, msg, fate.dropped, fate.delays_ms[:1], Recovered("pull", request.attempt, holder))
@@ -403,10 +507,15 @@ class Mav:
             self._fix()
 
     # -- the mission --------------------------------------------------------------------------
-    def start(self) -> None:
-        self._lifecycle("started")
-        everyone = frozenset(range(self.world.n))
+    def start(self, joined_ns: int | None = None) -> None:
+        """Wait for the whole swarm; the mission starts when it is there. A restarted MAV (joined_ns:
+        when the mission started, wall clock) waits only to hear one other member, then takes up the
+        mission's clock where it is."""
+        self._lifecycle("started", "" if not self.incarnation else f"incarnation {self.incarnation}")
+        if joined_ns is not None:
+            return self._rejoin(joined_ns)
         timeout = self.params.startup_timeout
+        everyone = frozenset(range(self.world.n))
         if self._wait(lambda: self.bus.alive >= everyone, time.monotonic() + timeout) != "complete":
             missing = sorted(everyone - self.bus.alive)
             raise StartupTimeout(f"{len(missing)} of {self.world.n} agents not present after {timeout:g} s: {missing[:10]}")
@@ -415,56 +524,138 @@ class Mav:
         self._fix()
         _say(agent=self.me, event="ready")
 
+    def _rejoin(self, joined_ns: int) -> None:
+        """A restarted MAV takes up the mission's clock where it is, and rejoins the swarm at the step
+        it hears it at (a round on at the latest). A swarm it cannot find before the schedule is over
+        (gone home, say) it does not rejoin: it skips what is left."""
+        self.ready_at = time.monotonic() - (time.time_ns() - joined_ns) / 1e9
+        left = self.ready_at + self.schedule.closing_end() - time.monotonic()
+        if self._wait(lambda: len(self.bus.alive) > 1, time.monotonic() + min(self.params.startup_timeout, left)) == "complete":
+            self._wait(lambda: self.heard > 0, time.monotonic() + self.params.deadline)
+            self.rejoin = max(self.decided_before + 1, self.heard)
+            detail = f"rejoined {self._elapsed():.3f} s into the mission, at step {self.rejoin}"
+        else:
+            self.rejoin = len(self.world.steps) + 1
+            detail = f"found no member {self._elapsed():.3f} s into the mission: nothing to rejoin"
+        self._lifecycle("ready", detail)
+        self._fix()
+        _say(agent=self.me, event="ready")
+
+    def resume_from(self, path: Path) -> None:
+        """What a restarted MAV knows: its own recording, the last place it fixed and the last step
+        it decided, and the waypoint it adopted there (its process died, not the airframe). Nothing
+        else: no messages, no sequence numbers (its new incarnation numbers them apart)."""
+        from geomav.bus import recording
+
+        try:
+            contents = recording.read(path)
+        except recording.RecordingError:
+            return
+        for raw in contents.records:
+            record = recording.decode(raw)
+            if isinstance(record, LocationFix):
+                self.position = to_local(self.clues.origin, (record.latitude, record.longitude))
+            elif isinstance(record, DecisionRecord):
+                self.adopted = None if record.adopted is None else to_local(self.clues.origin, tuple(record.adopted))
+                self.decided_before = record.step
+
+    def _members(self) -> frozenset[int]:
+        """The live members this MAV waits for: those at its step or the one before (see ZenohBus.present)."""
+        return self.bus.present(self.inbox.step - 1)
+
+    def late_for(self, end_s: float) -> bool:
+        """Whether this MAV comes to a round that ended, on the mission's clock, more than the slack a
+        loaded CPU gets ago: it was frozen, or restarted. It then skips the step (see `step`), as it
+        does a step the swarm is past: it heard messages of two steps on."""
+        assert self.ready_at is not None
+        return time.monotonic() - (self.ready_at + end_s) > self.params.deadline * self.recovery.shortest_round
+
+    def skip(self, step: int, what: str, why: str = "") -> None:
+        """The rule for a MAV that was away: it shares, votes and decides nothing at a step whose
+        round it missed, and takes the next one from where it is; the swarm's votes bring it back."""
+        self._lifecycle("skipped", why or f"step {step}: its {what} round was over when this MAV came to it")
+        self._end_step(step)
+
     def step(self, step: int) -> None:
-        alg, clues, sched = self.alg, self.clues, self.schedule
+        if step <= self.decided_before:
+            return self.skip(step, "", f"step {step}: decided by an earlier incarnation")
+        if step < self.rejoin or self.heard > step + 1:
+            return self.skip(step, "", f"step {step}: the swarm was past it")
+        if self.late_for(self.schedule.share_end(step)):
+            return self.skip(step, SHARE)
+        alg, clues, sched, world, seed = self.alg, self.clues, self.schedule, self.world, self.params.seed
+        self.bus.at_step(step)
         area = search_area(start_of(self.position, self.adopted), clues, step)
-        surveyed, replies = sense(self.world, self.params.seed, step, [self.me], [area], queried(alg, self.world.m))[0]
+        surveyed, replies = sense(world, seed, step, [self.me], [area], queried(alg, world.m))[0]
         self.places[step] = surveyed.place
         for event in self.early.pop(step, []):
             self._handle(event)
         self._fly(outbound(self.adopted, area, surveyed.place), sched.flights_s[step - 1])
+        if self.late_for(sched.share_end(step)):
+            return self.skip(step, SHARE)
         shared = share(alg, self.me, replies, clues.sigma)
         votes_too = voter(alg, self.me, bool(shared.points))
+        per_mav = points_per_mav(alg, world.m)
+        if self.strategy is not None:  # a liar: it shares its lie, and always votes
+            shared = lying_share(self.strategy, world, seed, step, self.me, shared, per_mav, surveyed.place)
+            votes_too = alg.vote != "none"
         deadline = self._deadline(sched.share_end(step))
         self._start_round(step, SHARE, deadline)
+        if self.strategy == "replay":
+            self._replay()
         for make, body in share_fields(shared, clues.origin, votes_too):
             self._publish(make, step, **body)
-        share_end = self._wait(lambda: self.inbox.share_complete(self.bus.alive), deadline)
+        forgery = forged(world, seed, step, self.me, per_mav) if self.strategy == "mimic" else None
+        if forgery is not None:
+            for make, body in share_fields(forgery[0], clues.origin, True):
+                self._forge(make, step, **body)
+        share_end = self._wait(lambda: self.inbox.share_complete(self._members()), deadline)
         points = self.inbox.points()
-        alive = sorted(self.bus.alive)
-        expected_points, voters = expectations(self.inbox.announced(), alive, points_per_mav(alg, self.world.m))
+        alive = sorted(self._members())
+        expected_points, voters = expectations(self.inbox.announced(), alive, per_mav)
         decision, lacked_points = own_decision(points, step, clues, alg, expected_points)
         estimate = estimate_of(decision, clues.origin)
         vote_end = "none"
         if alg.vote != "none":
+            if self.late_for(sched.vote_end(step)):
+                return self.skip(step, VOTE)
             deadline = self._deadline(sched.vote_end(step))
             self.awaited = voters
             self._start_round(step, VOTE, deadline)
             if votes_too:
-                self._publish(Vote, step, estimate=estimate)
-            vote_end = self._wait(lambda: self.inbox.votes_complete(voters & self.bus.alive), deadline)
+                mine: Decision | None = decision
+                if self.strategy is not None:
+                    mine = lying_vote(self.strategy, world, seed, step, self.me, decision, surveyed.place)
+                for _ in range(votes_per_round(self.strategy)):
+                    self._publish(Vote, step, estimate=estimate_of(mine, clues.origin))
+            if forgery is not None:
+                self._forge(Vote, step, estimate=estimate_of(forgery[1], clues.origin))
+            vote_end = self._wait(lambda: self.inbox.votes_complete(voters & self._members()), deadline)
         votes = self.inbox.votes()
         settled = settle(decision, votes, clues, alg, len(voters))
         self.adopted = settled.adoption.waypoint
-        self.alg = adapted(alg, self.params.algorithm, points, settled.circle, clues, self.world.n, self.world.m)
+        self.alg = adapted(alg, self.params.algorithm, points, settled.circle, clues, world.n, world.m)
         self.recorder.write(TOPIC_DECISION, DecisionRecord(
-            agent=self.me, step=step, points=[(p.sender, p.seq) for p in points],
+            agent=self.me, step=step, points=[msg_id(p) for p in points],
             estimate=estimate, tied=decision is not None and decision.tied,
-            votes=[(v.sender, v.seq) for v in votes.values()],
+            votes=[msg_id(v) for v in votes.values()],
             adopted=None if self.adopted is None else to_geo(clues.origin, self.adopted),
             adopted_support=settled.adoption.support, members=len(alive), share_end=share_end, vote_end=vote_end,
-            inliers=[] if decision is None else [(points[i].sender, points[i].seq) for i in decision.inliers],
+            inliers=[] if decision is None else [msg_id(points[i]) for i in decision.inliers],
             voter=votes_too, source=settled.source,
             lacking=[name for name, lacked in ((POINTS, lacked_points), (VOTES, settled.lacked_votes)) if lacked],
             expected_points=expected_points, expected_votes=len(voters), area=surveyed.kind,
-            abstains=[(a.sender, a.seq) for a in self.inbox.abstains()], alive=alive,
+            abstains=[msg_id(a) for a in self.inbox.abstains()], alive=alive,
             n_prime=None if alg.members is None else list(alg.members),
             i_prime=None if alg.indicators is None else list(alg.indicators),
         ), time.time_ns())
+        self._end_step(step)
+
+    def _end_step(self, step: int) -> None:
         self.recorder.flush()
         self.inbox.next_step()
         self._close(step)  # a requester behind this MAV may still be in this step's rounds
-        for store in (self.holding, self.asked_at):
+        for store in (self.holding, self.asked_at, self.signatures):
             for key in [k for k in store if k[0] < step]:
                 del store[key]
         _say(agent=self.me, event="step", step=step)
@@ -475,7 +666,8 @@ class Mav:
         if self.adopted is not None:
             self._fly([self.adopted], self.schedule.home_s)
         self.bus.declare_done()
-        self._wait(lambda: self.bus.done >= self.bus.alive and not self.unsent, self._deadline(self.schedule.closing_end()))
+        self.done_declared = True
+        self._wait(lambda: self.bus.done >= self._members() and not self.unsent, self._deadline(self.schedule.closing_end()))
         for _, _, arrival, msg, delay_ms, recovered in sorted(self.pending, key=lambda x: x[:2]):  # too late for anything
             self._record(arrival, LATE, "mission over", msg, delay_ms, time_ns=time.time_ns(), recovered=recovered)
         self.pending.clear()
@@ -499,8 +691,9 @@ def _die_with_parent() -> None:
         pass
 
 
-def run(mission: Mission, me: int) -> int:
-    """Fly agent me's part of the mission; the exit code: 0 done, 3 startup timed out, 130
+def run(mission: Mission, me: int, incarnation: int = 0, joined_ns: int | None = None) -> int:
+    """Fly agent me's part of the mission, in its incarnation (> 0: restarted after a crash, the
+    mission having started at joined_ns); the exit code: 0 done, 3 startup timed out, 130
     interrupted, 1 failed."""
     signal.signal(signal.SIGTERM, _raise_interrupted)
     signal.signal(signal.SIGINT, _raise_interrupted)
@@ -509,18 +702,36 @@ def run(mission: Mission, me: int) -> int:
     if os.getppid() != parent:  # the parent died before the request took effect
         return EXIT_INTERRUPTED
     world, params, setup = mission.world, mission.params, mission.agents[me]
-    Path(setup.record).parent.mkdir(parents=True, exist_ok=True)
-    recorder = Recorder(setup.record)
-    bus = None
+    record = record_of(setup, incarnation)
+    Path(record).parent.mkdir(parents=True, exist_ok=True)
+    recorder = Recorder(record)
+    bus = mav = None
     code = 0
     try:
-        config = session_config(setup.listen, setup.connect, mission.zenoh_config, connect_timeout=params.startup_timeout)
-        try:
-            bus = ZenohBus(config, params.run, me, params.deadline * RETRY if params.recovery.strategy == "zenoh" else None)
-        except zenoh.ZError as exc:
-            raise StartupTimeout(f"cannot open the Zenoh session: {str(exc).splitlines()[0]}") from None
-        mav = Mav(world, params, me, bus, recorder)
-        mav.start()
+        signer = verifier = None
+        secure = None
+        if setup.secret is not None and mission.identities is not None:
+            secret, ids = load_secret(setup.secret), mission.identities
+            secure = secure_settings(secret.user, secret.password, ids.dictionary, ids.users, params.run)
+            signer, verifier = Signer(secret.private), Verifier(ids.public_keys)
+
+        def open_bus(wait_for_links: bool) -> ZenohBus:
+            """The agent's bus; a first incarnation opens it only once its links are up, a restarted
+            or thawed agent at once, since a link's other end may be dead."""
+            config = session_config(setup.listen, setup.connect, mission.zenoh_config, params.startup_timeout,
+                                    lease_s(params.deadline), wait_for_links)
+            try:
+                return ZenohBus(config if secure is None else secured(config, secure), params.run, me,
+                                params.deadline * RETRY if params.recovery.strategy == "zenoh" else None)
+            except zenoh.ZError as exc:
+                raise StartupTimeout(f"cannot open the Zenoh session: {str(exc).splitlines()[0]}") from None
+
+        bus = open_bus(not incarnation)
+        mav = Mav(world, params, me, bus, recorder, incarnation, signer, verifier, lambda: open_bus(False))
+        signal.signal(signal.SIGCONT, lambda signum, frame: mav.thawed.set())
+        if incarnation:
+            mav.resume_from(Path(record_of(setup, incarnation - 1)))
+        mav.start(joined_ns)
         for step in range(1, len(world.steps) + 1):
             mav.step(step)
         mav.finish()
@@ -540,6 +751,8 @@ def run(mission: Mission, me: int) -> int:
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         recorder.close()
-        if bus is not None:
+        if mav is not None:
+            mav.bus.close()
+        elif bus is not None:
             bus.close()
     return code

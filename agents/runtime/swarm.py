@@ -7,6 +7,7 @@ every agent (SIGTERM, then SIGKILL after a bound), merges what they recorded and
 from __future__ import annotations
 
 import json
+import math
 import os
 import selectors
 import shutil
@@ -14,6 +15,7 @@ import signal
 import subprocess
 import sys
 import time
+import traceback
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -21,19 +23,22 @@ import msgspec
 
 from geomav.analysis.history import load
 from geomav.analysis.results import RunResult, summarize
+from geomav.bus.nemesis import plan
 from geomav.bus.netns import PORT, Forwarder, address
-from geomav.bus.recording import PROVENANCE_METADATA, RUN_METADATA, merge
-from geomav.bus.records import TOPIC_RELAY, TOPIC_WORLD, GeoJSON
+from geomav.bus.recording import PROVENANCE_METADATA, RUN_METADATA, Recorder, merge
+from geomav.bus.records import TOPIC_RELAY, TOPIC_WORLD, Exit, GeoJSON
 from geomav.bus.relay import Relays
+from geomav.bus.security import issue
 from geomav.bus.topology import (
-    DESCRIPTION,
+    circulant_links,
+    description,
     endpoint,
     free_ports,
     mesh_links,
     release_ports,
-    ring_links,
 )
-from geomav.mission import AgentSetup, Mission, RunParams, metadata_of, save_mission
+from geomav.mission import AgentSetup, Mission, RunParams, metadata_of, record_of, save_mission
+from geomav.runtime.chaos import Chaos, Process
 from geomav.runtime.provenance import provenance
 from geomav.worldgen import World
 from geomav.worldgen.geojson import world_geojson
@@ -57,15 +62,16 @@ MESHES = {"udp": "full mesh, every link through a UDP relay",
 
 def links_of(params: RunParams, n: int) -> list[tuple[int, int]]:
     """(u, j): agent u connects to agent j. Transport mode: every pair, one relay each (see relay)."""
-    earlier = mesh_links if params.loss_layer == "transport" else ring_links
-    return [(u, j) for u in range(n) for j in earlier(u)]
+    earlier = mesh_links if params.loss_layer == "transport" else circulant_links
+    return [(u, j) for u in range(n) for j in earlier(u, n, params.survive)]
 
 
 def mission_of(world: World, params: RunParams, work: Path, ports: list[int], connect: Sequence[str] = (),
                zenoh_config: str | None = None, relay_ports: dict[tuple[int, int], int] | None = None) -> Mission:
     """Agent u listens on its own loopback port, connects to its links (and the user's endpoints)
     and records to work/mav<u>.mcap. Transport mode over UDP: each link through its relay's port
-    (relay_ports); over TCP: every agent on its namespace's address (see netns)."""
+    (relay_ports); over TCP: every agent on its namespace's address (see netns). --secure: fresh
+    identities, each agent's secret in its own file in work."""
     proto = params.transport
 
     def at(u: int) -> str:
@@ -76,15 +82,17 @@ def mission_of(world: World, params: RunParams, work: Path, ports: list[int], co
         return endpoint(relay_ports[(u, j)], protocol=proto) if relay_ports else at(j)
 
     links = links_of(params, world.n)
-    agents = [AgentSetup([at(u)], [to(u, j) for (v, j) in links if v == u] + list(connect), str(work / f"mav{u}.mcap"))
-              for u in range(world.n)]
-    return Mission(world, params, agents, zenoh_config)
+    identities, secrets = issue(world.n, work) if params.secure else (None, [None] * world.n)
+    agents = [AgentSetup([at(u)], [to(u, j) for (v, j) in links if v == u] + list(connect), str(work / f"mav{u}.mcap"),
+                         secrets[u]) for u in range(world.n)]
+    return Mission(world, params, agents, zenoh_config, identities)
 
 
 def _stop(procs: list[subprocess.Popen]) -> None:
-    """SIGTERM every live agent, wait a bounded time, SIGKILL the rest, reap all."""
+    """SIGTERM every live agent (woken first, if paused), wait a bounded time, SIGKILL the rest, reap all."""
     for p in procs:
         if p.poll() is None:
+            p.send_signal(signal.SIGCONT)
             p.send_signal(signal.SIGTERM)
     end = time.monotonic() + TERM_GRACE_S
     for p in procs:
@@ -96,59 +104,81 @@ def _stop(procs: list[subprocess.Popen]) -> None:
         p.wait()
 
 
-def _spawn(mission_file: Path, u: int, log_path: Path, forwarder: Forwarder | None) -> subprocess.Popen:
+def _log(work: Path, u: int, incarnation: int) -> Path:
+    return work / (f"mav{u}.log" if not incarnation else f"mav{u}.{incarnation}.log")
+
+
+def _spawn(mission_file: Path, u: int, incarnation: int, joined_ns: int | None, work: Path,
+           forwarder: Forwarder | None) -> Process:
     argv = [sys.executable, "-m", "geomav.cli", "agent", "--mission", str(mission_file), "--id", str(u)]
+    if incarnation:
+        argv += ["--incarnation", str(incarnation), "--joined", str(joined_ns)]
     if forwarder is not None:
         argv = forwarder.command(u, argv)
-    with open(log_path, "wb") as log:
+    with open(_log(work, u, incarnation), "wb") as log:
         p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=log, stdin=subprocess.DEVNULL,
                              start_new_session=True, env={**os.environ, "RUST_BACKTRACE": "0"})
     os.set_blocking(p.stdout.fileno(), False)
-    return p
+    return Process(u, incarnation, p)
 
 
-def _watch(procs: list[subprocess.Popen], timeout: float, on_event: Callable[[str], None]) -> str | None:
-    """Read the agents' progress lines (ready, step, finished) until every pipe closes; why the run
-    failed, if it did."""
-    selector = selectors.DefaultSelector()
-    for u, p in enumerate(procs):
-        selector.register(p.stdout, selectors.EVENT_READ, u)
-    buffers, open_pipes = [b""] * len(procs), len(procs)
-    deadline = time.monotonic() + timeout
-    try:
-        while open_pipes:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                return f"overall timeout of {timeout:g} s passed"
-            for key, _ in selector.select(timeout=min(remaining, 1.0)):
-                chunk = key.fileobj.read()
-                if not chunk:
-                    selector.unregister(key.fileobj)
-                    open_pipes -= 1
-                    continue
-                buffers[key.data] += chunk
-                *lines, buffers[key.data] = buffers[key.data].split(b"\n")
-                for line in lines:
-                    try:
-                        event = json.loads(line)
-                    except ValueError:
+class Watch:
+    """Reads the agents' progress lines (ready, step, finished) until every pipe closes."""
+
+    def __init__(self) -> None:
+        self.selector = selectors.DefaultSelector()
+        self.buffers: dict[Process, bytes] = {}
+
+    def add(self, p: Process) -> Process:
+        self.selector.register(p.popen.stdout, selectors.EVENT_READ, p)
+        self.buffers[p] = b""
+        return p
+
+    def run(self, timeout: float, on_event: Callable[[Process | None, str, int | None], None],
+            due: Callable[[], float | None]) -> str | None:
+        """Why the run failed, if it did; on_event for each progress line, due: when to wake next."""
+        deadline = time.monotonic() + timeout
+        try:
+            while self.buffers:
+                now = time.monotonic()
+                if now >= deadline:
+                    return f"overall timeout of {timeout:g} s passed"
+                wake = min(deadline, now + 1.0, due() or math.inf)
+                for key, _ in self.selector.select(timeout=max(0.0, wake - now)):
+                    p = key.data
+                    chunk = key.fileobj.read()
+                    if not chunk:
+                        self.selector.unregister(key.fileobj)
+                        del self.buffers[p]
                         continue
-                    if isinstance(event, dict) and isinstance(event.get("event"), str):
-                        on_event(event["event"])
-        return None
-    finally:
-        selector.close()
+                    *lines, self.buffers[p] = (self.buffers[p] + chunk).split(b"\n")
+                    for line in lines:
+                        try:
+                            event = json.loads(line)
+                        except ValueError:
+                            continue
+                        if isinstance(event, dict) and isinstance(event.get("event"), str):
+                            step = event.get("step")
+                            on_event(p, event["event"], step if isinstance(step, int) else None)
+                on_event(None, "", None)  # a tick: timed strikes
+            return None
+        finally:
+            self.selector.close()
 
 
-def _agent_failure(procs: list[subprocess.Popen], work: Path) -> str | None:
-    codes = {u: p.returncode for u, p in enumerate(procs) if p.returncode != 0}
-    if not codes:
+def _last_words(work: Path, p: Process) -> str:
+    """The line an agent's stderr says why it failed in, else its last line."""
+    log = _log(work, p.agent, p.incarnation).read_text(errors="replace").strip().splitlines()
+    said = [line for line in log if line.startswith(("geomav agent", "geomav: error:"))]
+    return (said or log or [""])[0 if said else -1][:300]
+
+
+def _failure(exits: list[Exit]) -> str | None:
+    failed = [e for e in exits if e.code != 0 and not e.scheduled]
+    if not failed:
         return None
-    first = min(codes)
-    log = (work / f"mav{first}.log").read_text(errors="replace").strip().splitlines()
-    said = (line for line in log if line.startswith(("geomav agent", "geomav: error:")))
-    reason = next(said, f"exit code {codes[first]}")
-    return f"{len(codes)} agent(s) failed; first: {reason}"
+    first = failed[0]
+    return f"{len(failed)} agent(s) failed; first: {first.last_words or f'agent {first.agent} exit code {first.code}'}"
 
 
 def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: float | None = None,
@@ -177,19 +207,23 @@ def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: floa
     relay_ports = dict(zip(links, ports[world.n:])) if relaying else None
     mission = mission_of(world, params, work, ports[:world.n], connect, zenoh_config, relay_ports)
     save_mission(mission, work / "mission.json")
-    procs: list[subprocess.Popen] = []
     relays = Relays(params.faults, params.seed, links, ports[:world.n], ports[world.n:]) if relaying else forwarder
-    done = ready = 0
+    spawner = Recorder(work / "spawner.mcap")
+    watch = Watch()
+    chaos = Chaos(plan(params.faults.nemesis, world.n, params.seed), world.n, spawner,
+                  lambda u, incarnation, joined: watch.add(_spawn(work / "mission.json", u, incarnation, joined, work,
+                                                                   forwarder)))
+    done = 0
 
-    def on_event(event: str) -> None:
-        nonlocal done, ready
+    def on_event(p: Process | None, event: str, step: int | None) -> None:
+        nonlocal done
+        if p is None:
+            return chaos.tick()
         if event == "step":
             done += 1
             on_progress(done, world.n * steps)
-        elif event == "ready":
-            ready += 1
-            if relays is not None and ready == world.n:  # loss starts with the mission
-                relays.arm()
+        if chaos.on_event(p, event, step) and relays is not None:  # loss starts with the mission
+            relays.arm()
 
     started = time.monotonic()
     relayed = []
@@ -197,22 +231,28 @@ def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: floa
         if relays is not None:
             relays.start()
         for u in range(world.n):
-            procs.append(_spawn(work / "mission.json", u, work / f"mav{u}.log", forwarder))
-        failure = _watch(procs, timeout, on_event)
+            chaos.start(u)
+        failure = watch.run(timeout, on_event, chaos.due)
     except KeyboardInterrupt:
         failure = "interrupted"
+    except Exception as exc:  # a bug in the spawner: the agents are still stopped, merged and reported
+        traceback.print_exc()
+        failure = f"the spawner failed: {type(exc).__name__}: {exc}"
     finally:
-        _stop(procs)
+        _stop([p.popen for p in chaos.processes])
         if relays is not None:
             relayed = relays.close()
         release_ports(ports)
-        for p in procs:
-            p.stdout.close()
+        for p in chaos.processes:
+            p.popen.stdout.close()
+        exits = chaos.exits(lambda p: _last_words(work, p))
+        spawner.close()
     wall = time.monotonic() - started
-    failure = failure or _agent_failure(procs, work)
-    topology = MESHES[params.transport] if transport else DESCRIPTION
+    failure = failure or _failure(exits)
+    topology = MESHES[params.transport] if transport else description(world.n, params.survive)
     metadata = {RUN_METADATA: metadata_of(params, failure or "completed", topology), PROVENANCE_METADATA: provenance()}
-    warnings = merge([a.record for a in mission.agents], out, metadata, encode_world(world), time.time_ns(),
+    parts = [work / "spawner.mcap"] + [Path(record_of(mission.agents[p.agent], p.incarnation)) for p in chaos.processes]
+    warnings = merge(parts, out, metadata, encode_world(world), time.time_ns(),
                      [(TOPIC_WORLD, GeoJSON(world_geojson(world))), *((TOPIC_RELAY, r) for r in relayed)])
     if failure is None:
         shutil.rmtree(work, ignore_errors=True)

@@ -18,14 +18,26 @@ import msgspec
 
 from geomav.bus.links import PERFECT, Faults, LinkModel, query_id, reply_id
 from geomav.bus.messages import PULLED, SHARE, VOTE, BusMessage, RefPoint, Request, Vote, encode
-from geomav.core.algorithms import Algorithm, Decision, points_per_mav, queried, share, voter
+from geomav.bus.nemesis import plan
+from geomav.core.algorithms import Algorithm, Decision, cap, points_per_mav, queried, share, voter
 from geomav.core.flight import SPEED_M_S, TIME_SCALE, search_area, start_of
 from geomav.core.geometry import Sampler, counter_triples
-from geomav.core.protocol import Settled, announced_by, estimate_of, expectations, own_decision, settle, share_fields
+from geomav.core.liars import lying_share, lying_vote, votes_per_round
+from geomav.core.protocol import (
+    Settled,
+    announced_by,
+    estimate_of,
+    expectations,
+    own_decision,
+    refusal,
+    settle,
+    share_fields,
+)
 from geomav.core.recognition import TRUE_AREA, Reply, Survey, sense
 from geomav.core.recovery import NONE, Recovery, in_logical_time
 from geomav.core.rounds import Schedule, schedule
 from geomav.core.subsets import adapted
+from geomav.errors import InputError
 from geomav.worldgen import Circle, Clues, Vec, World
 from geomav.worldgen.frame import to_geo
 
@@ -145,17 +157,56 @@ def exchange(links: LinkModel | None, kind: str, messages: Sequence[BusMessage],
 
 
 def share_messages(views: Sequence[Algorithm], replies: dict[int, list[Reply]], clues: Clues, step: int,
-                   places: Sequence[Vec], seqs: list[int], run: str) -> list[BusMessage]:
-    """Every MAV's share messages under its view of the algorithm, in sender order, numbered as the
-    process agents number them (seqs, each MAV's last sequence number, is advanced)."""
+                   places: Sequence[Vec], seqs: list[int], run: str, lies: Lies | None = None) -> list[BusMessage]:
+    """Every MAV's share messages under its view of the algorithm (a liar's lie), in sender order,
+    numbered as the process agents number them (seqs, each MAV's last sequence number, is advanced)."""
     shares: list[BusMessage] = []
     for u, view in enumerate(views):
         pos = to_geo(clues.origin, places[u])
         shared = share(view, u, replies.get(u, []), clues.sigma)
-        for make, body in share_fields(shared, clues.origin, voter(view, u, bool(shared.points))):
+        votes = voter(view, u, bool(shared.points))
+        if lies is not None and u in lies.strategies:
+            shared = lying_share(lies.strategies[u], lies.world, lies.seed, step, u, shared,
+                                 points_per_mav(view, lies.world.m), places[u])
+            votes = view.vote != "none"
+        for make, body in share_fields(shared, clues.origin, votes):
             seqs[u] += 1
             shares.append(make(run=run, step=step, sender=u, seq=seqs[u], pos=pos, **body))
     return shares
+
+
+class Lies(msgspec.Struct, frozen=True):
+    """The liars of a mission (agent: strategy), and what they lie from."""
+
+    strategies: dict[int, str]
+    world: World
+    seed: int
+
+
+ENGINE_LIES = ("fake-circle", "random", "wrong-vote", "stuff")  # replay and mimic act on the bus itself
+
+
+def capped(messages: Sequence[BusMessage], held: Sequence[int], cap: int | None) -> tuple[int, ...]:
+    """What a receiver takes of the messages it holds (indices, in sender order) under the caps, as
+    the agents' inbox takes them (see protocol.refusal): a sender's first share, points of index
+    below the cap, its first vote."""
+    if cap is None:
+        return tuple(held)
+    points: dict[int, dict[int, RefPoint]] = defaultdict(dict)
+    abstained, voted = set(), set()
+    out = []
+    for i in held:
+        msg = messages[i]
+        if refusal(msg, points[msg.sender], msg.sender in abstained, msg.sender in voted, cap):
+            continue
+        out.append(i)
+        if isinstance(msg, RefPoint):
+            points[msg.sender][msg.index] = msg
+        elif isinstance(msg, Vote):
+            voted.add(msg.sender)
+        else:
+            abstained.add(msg.sender)
+    return tuple(out)
 
 
 class Rounds(msgspec.Struct, frozen=True):
@@ -171,37 +222,44 @@ class Rounds(msgspec.Struct, frozen=True):
 
 def play_rounds(clues: Clues, views: Sequence[Algorithm], m: int, step: int, shares: Sequence[BusMessage],
                 links: LinkModel | None, sched: Schedule, places: Sequence[Vec], seqs: list[int], run: str,
-                sampler: Sampler = counter_triples, recovery: Recovery = NONE) -> Rounds:
+                sampler: Sampler = counter_triples, recovery: Recovery = NONE, lies: Lies | None = None,
+                configured: Algorithm | None = None) -> Rounds:
     """The share round on the given share messages (in sender order), then the vote round, each MAV
-    under its view of the algorithm (the same vote policy and quorum) and the recovery strategy;
+    under its view of the algorithm (the same vote policy and quorum) and the recovery strategy,
+    the liars voting their lies, every receiver under the caps of the algorithm as configured;
     seqs (each MAV's last sequence number) is advanced by the votes."""
     n, alg = len(views), views[0]
+    limit = cap(configured or alg, m)
     deadline_ms = sched.deadline_s * 1000
     everyone = frozenset(range(n))
     origin = clues.origin
     shared = exchange(links, SHARE, shares, n, step, deadline_ms, sched.share_start(step), places, recovery,
                       [everyone] * n, origin, run)
-    held = shared.held
+    held = [capped(shares, h, limit) for h in shared.held]
     decided: dict[tuple[tuple[int, ...], int], tuple[Decision | None, frozenset[int]]] = {}
     decisions, inputs = [], []
     for v in range(n):
         key = (held[v], points_per_mav(views[v], m))
         if key not in decided:  # messages are in (sender, index) order already
             points = [shares[i] for i in held[v] if isinstance(shares[i], RefPoint)]
-            expected_points, voters = expectations(announced_by(shares[i] for i in held[v]), range(n), key[1])
+            expected_points, voters = expectations(announced_by((shares[i] for i in held[v]), limit), range(n), key[1])
             decided[key] = own_decision(points, step, clues, alg, expected_points, sampler)[0], voters
         decisions.append(decided[key][0])
         inputs.append(key)
     voting = sorted({msg.sender for msg in shares if msg.voter}) if alg.vote != "none" else []
     votes: list[BusMessage] = []
     for u in voting:
-        seqs[u] += 1
-        votes.append(Vote(run=run, step=step, sender=u, seq=seqs[u], pos=to_geo(clues.origin, places[u]),
-                          estimate=estimate_of(decisions[u], clues.origin)))
+        strategy = None if lies is None else lies.strategies.get(u)
+        mine = decisions[u] if strategy is None else lying_vote(strategy, lies.world, lies.seed, step, u, decisions[u],
+                                                                 places[u])
+        for _ in range(votes_per_round(strategy)):
+            seqs[u] += 1
+            votes.append(Vote(run=run, step=step, sender=u, seq=seqs[u], pos=to_geo(clues.origin, places[u]),
+                              estimate=estimate_of(mine, clues.origin)))
     awaited = [decided[inputs[v]][1] if alg.vote != "none" else frozenset() for v in range(n)]
     balloted = exchange(links, VOTE, votes, n, step, deadline_ms, sched.vote_start(step), places, recovery, awaited,
                         origin, run)
-    ballots = balloted.held
+    ballots = [capped(votes, b, limit) for b in balloted.held]
     adoptions: dict[tuple, Settled] = {}
     settled = []
     for v in range(n):
@@ -211,8 +269,8 @@ def play_rounds(clues: Clues, views: Sequence[Algorithm], m: int, step: int, sha
             held_votes = {votes[i].sender: votes[i] for i in ballots[v]}
             adoptions[key] = settle(own, held_votes, clues, alg, len(voters))
         settled.append(adoptions[key])
-    own_votes = sum(v in voting for v in range(n))
-    delivered = sum(len(h) for h in held) - len(shares) + sum(len(b) for b in ballots) - own_votes  # less their own
+    delivered = sum(shares[i].sender != v for v in range(n) for i in held[v]) + \
+        sum(votes[i].sender != v for v in range(n) for i in ballots[v])  # less their own
     return Rounds(decisions, [s.adoption.waypoint for s in settled], [s.circle for s in settled], held, len(voting),
                   delivered, shared, balloted)
 
@@ -232,8 +290,11 @@ def fly(world: World, alg: Algorithm, seed: int, faults: Faults = PERFECT, deadl
         run: str = "engine", speed: float = SPEED_M_S, time_scale: float = TIME_SCALE,
         recovery: Recovery = NONE) -> Flight:
     """One mission of world under alg, on the perfect network unless faults say otherwise, with the
-    recovery strategy; InputError if alg does not fit the world."""
+    recovery strategy and the faults' liars; InputError if alg does not fit the world, or the faults
+    strike processes (the engine has none: fly those with the swarm). reached and success count
+    the honest MAVs: more than half of them reached the destination."""
     alg, n, clues, recovery = alg.check(world.n, world.m), world.n, world.clues(), in_logical_time(recovery)
+    lies = engine_lies(faults, n, seed, world)
     links = None if faults.perfect else LinkModel(faults, seed, recovery.copies)
     sched = schedule(clues, deadline_ms / 1000, speed, time_scale)
     views = [alg] * n
@@ -245,8 +306,10 @@ def fly(world: World, alg: Algorithm, seed: int, faults: Faults = PERFECT, deadl
         areas = [search_area(start_of(here[u], adopted[u]), clues, step) for u in range(n)]
         sensed = _sense(world, seed, step, areas, views)
         here = [survey.place for survey, _ in sensed]
-        shares = share_messages(views, {u: replies for u, (_, replies) in enumerate(sensed)}, clues, step, here, seqs, run)
-        played = play_rounds(clues, views, world.m, step, shares, links, sched, here, seqs, run, recovery=recovery)
+        shares = share_messages(views, {u: replies for u, (_, replies) in enumerate(sensed)}, clues, step, here, seqs, run,
+                                lies)
+        played = play_rounds(clues, views, world.m, step, shares, links, sched, here, seqs, run, recovery=recovery,
+                             lies=lies, configured=alg)
         adopted = played.adopted
         if alg.adapt is not None:
             views = [adapted(views[v], alg, [shares[i] for i in played.held[v] if isinstance(shares[i], RefPoint)],
@@ -259,5 +322,19 @@ def fly(world: World, alg: Algorithm, seed: int, faults: Faults = PERFECT, deadl
             (played.shares.end_ms + (played.votes.end_ms if alg.vote != "none" else 0.0)) / 1000,
         ))
     final = [start_of(here[u], adopted[u]) for u in range(n)]
-    reached = sum(world.is_waypoint(len(world.steps), p) for p in final)
-    return Flight(n, outcomes, final, reached, reached > n / 2)
+    honest = [u for u in range(n) if lies is None or u not in lies.strategies]
+    reached = sum(world.is_waypoint(len(world.steps), final[u]) for u in honest)
+    return Flight(n, outcomes, final, reached, reached > len(honest) / 2)
+
+
+def engine_lies(faults: Faults, n: int, seed: int, world: World) -> Lies | None:
+    """The liars of the faults' nemesis, as the engine models them; InputError for what it cannot."""
+    strikes = plan(faults.nemesis, n, seed)
+    struck = sorted({s.action for s in strikes} - {"liar"})
+    if struck:
+        raise InputError(f"the engine has no processes to {', '.join(struck)}: fly process faults with the swarm")
+    strategies = {s.agent: s.strategy for s in strikes if s.strategy is not None}
+    bus = sorted(set(strategies.values()) - set(ENGINE_LIES))
+    if bus:
+        raise InputError(f"liars that {' and '.join(bus)} act on the bus itself: fly them with the swarm")
+    return Lies(strategies, world, seed) if strategies else None

@@ -28,7 +28,8 @@ from geomav.core.algorithms import algorithm
 from geomav.core.recovery import in_logical_time, recovery
 from geomav.errors import InputError
 from geomav.output import Output
-from geomav.sim.engine import fly
+from geomav.sim.engine import ENGINE_LIES, fly
+from geomav.studies import liars
 from geomav.studies.files import write_csv
 from geomav.worldgen import Indicator, World, default_indicators, generate
 from geomav.worldgen.generate import p_range
@@ -55,6 +56,9 @@ class Setup(msgspec.Struct, frozen=True):
     vote: str = "paper"
     recoveries: tuple[str, ...] = ("none",)  # every mission flies under each recovery strategy
     burst: float | None = None  # mean loss-burst length (> 1: Gilbert-Elliott)
+    liars: tuple[int, ...] = (0,)  # every mission flies with each number of colluding liars
+    liar_strategy: str = "fake-circle"
+    defences: tuple[str, ...] = ("caps",)  # and under each defence (see studies.liars)
 
     def m_of(self, index: int) -> int:
         return self.m if self.ms is None else self.ms[index]
@@ -69,6 +73,9 @@ class Setup(msgspec.Struct, frozen=True):
             Faults(Link(loss=loss, burst=self.burst)).check()
         for text in self.recoveries:
             in_logical_time(recovery(text))
+        liars.check(self.liars, self.liar_strategy, self.defences, min(self.ns))
+        if self.liar_strategy not in ENGINE_LIES:
+            raise InputError(f"the engine models liars that {', '.join(ENGINE_LIES)}; {self.liar_strategy} acts on the bus")
         for j, number in enumerate(self.algorithms):
             world = generate(self.seed, min(self.ns), self.k, default_indicators(self.m_of(j), self.p, self.q), self.layout)
             algorithm(number, self.threshold, vote=self.vote).check(world.n, world.m)
@@ -95,6 +102,8 @@ class Point(msgspec.Struct, frozen=True):
     n: int
     loss: float
     recovery: str
+    liars: int
+    defence: str
     missions: int
     successes: int
     success: float
@@ -121,7 +130,8 @@ class MonteCarloReport(Output, frozen=True, tag="montecarlo"):
     points: list[Point]
 
 
-Counts = dict[tuple[int, int, float, str], list[float]]  # (alg, n, loss, recovery) -> missions, wins, steps, errors,
+Key = tuple[int, int, float, str, int, str]  # (alg, n, loss, recovery, liars, defence)
+Counts = dict[Key, list[float]]  # -> missions, wins, steps, errors,
 # p sum, p count, exact success sum, exact count, steps flown, sent, bytes, requests, replies, rounds seconds
 ROW = 14
 
@@ -137,10 +147,12 @@ def _block(setup: Setup, n: int, start: int, stop: int) -> Counts:
             if m not in worlds:
                 worlds[m] = generate(seed, n, setup.k, indicators_of(setup, m, seed), setup.layout)
             world = worlds[m]
-            for loss, strategy in itertools.product(setup.losses, setup.recoveries):
-                mission = fly(world, alg, seed, Faults(Link(loss=loss, burst=setup.burst)), setup.deadline_ms,
+            for loss, strategy, count, defence in itertools.product(setup.losses, setup.recoveries, setup.liars,
+                                                                    setup.defences):
+                faults = liars.with_liars(Faults(Link(loss=loss, burst=setup.burst)), count, setup.liar_strategy)
+                mission = fly(world, liars.defended(alg, defence), seed, faults, setup.deadline_ms,
                               recovery=strategies[strategy])
-                row = counts.setdefault((alg.number, n, loss, strategy), [0.0] * ROW)
+                row = counts.setdefault((alg.number, n, loss, strategy, count, defence), [0.0] * ROW)
                 row[0] += 1
                 row[1] += mission.success
                 for s in mission.steps:
@@ -182,17 +194,18 @@ def run(setup: Setup, jobs: int = 1, on_block: Callable[[int], None] = lambda do
             futures = [pool.submit(_block, setup, *b) for b in blocks]
             for done, future in enumerate(as_completed(futures), 1):
                 add(future.result(), done)
-    order = {text: j for j, text in enumerate(setup.recoveries)}
-    return [_point(setup, key, totals[key]) for key in sorted(totals, key=lambda k: (*k[:3], order[k[3]]))]
+    order = {text: j for j, text in enumerate(setup.recoveries + setup.defences)}
+    return [_point(setup, key, totals[key])
+            for key in sorted(totals, key=lambda k: (*k[:3], order[k[3]], k[4], order[k[5]]))]
 
 
-def _point(setup: Setup, key: tuple[int, int, float, str], row: Sequence[float]) -> Point:
-    alg, n, loss, strategy = key
+def _point(setup: Setup, key: Key, row: Sequence[float]) -> Point:
+    alg, n, loss, strategy, count, defence = key
     missions, wins, steps, errors = (int(x) for x in row[:4])
     m = setup.m_of(setup.algorithms.index(alg))
     low, high = wilson(wins, missions)
     exact = paper = mean_p = None
-    if loss == 0 and setup.layout == "coherent":
+    if loss == 0 and count == 0 and setup.layout == "coherent":
         if setup.drawn:
             mean_p = row[4] / row[5]
             exact = row[6] / row[7] if row[7] else None
@@ -202,7 +215,7 @@ def _point(setup: Setup, key: tuple[int, int, float, str], row: Sequence[float])
         if mean_p is not None:
             paper = (1 - paper_error(alg, n, m, mean_p)) ** (setup.k - 1)
     flown = max(1.0, row[8])
-    return Point(alg, n, loss, strategy, missions, wins, wins / missions, low, high, steps, errors, exact, paper, m,
+    return Point(alg, n, loss, strategy, count, defence, missions, wins, wins / missions, low, high, steps, errors, exact, paper, m,
                  mean_p, *(x / flown for x in row[9:14]))
 
 

@@ -1,8 +1,8 @@
-"""The loss study: real process swarms for every (algorithm, vote policy, Zenoh transport, recovery,
-loss) cell, paired by seed.
+"""The loss and liar studies: real process swarms for every (algorithm, vote policy, Zenoh transport,
+recovery, liars, defence, loss) cell, paired by seed.
 
 Run r of every cell flies the world of seed base + r, so cells differ only by algorithm, vote
-policy, transport, recovery strategy and loss.
+policy, transport, recovery strategy, number of colluding liars, defence and loss.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ from geomav.mission import RunParams
 from geomav.output import Output
 from geomav.runtime.swarm import run_swarm
 from geomav.studies.files import write_csv, write_json
+from geomav.studies.liars import defended, with_liars
 from geomav.worldgen import World
 
 
@@ -30,6 +31,8 @@ class RunRow(msgspec.Struct, frozen=True):
     vote: str
     transport: str
     recovery: str
+    liars: int
+    defence: str
     loss: float
     seed: int
     run: str
@@ -56,6 +59,8 @@ class Cell(msgspec.Struct, frozen=True):
     vote: str
     transport: str
     recovery: str
+    liars: int
+    defence: str
     loss: float
     runs: int
     success: float
@@ -84,11 +89,12 @@ class SweepReport(Output, frozen=True, tag="sweep"):
     files: list[str]
 
 
-def row_of(result: RunResult, vote: str, loss: float) -> RunRow:
+def row_of(result: RunResult, vote: str, defence: str, loss: float) -> RunRow:
     steps = result.steps
     count = len(steps)
     return RunRow(
-        algorithm=result.algorithm, vote=vote, transport=result.transport, recovery=result.recovery, loss=loss,
+        algorithm=result.algorithm, vote=vote, transport=result.transport, recovery=result.recovery,
+        liars=len(result.liars), defence=defence, loss=loss,
         seed=result.seed, run=result.run,
         success=result.success,
         reached=result.reached, agreement=sum(s.agreement for s in steps) / count,
@@ -104,10 +110,13 @@ def row_of(result: RunResult, vote: str, loss: float) -> RunRow:
 
 def cells(rows: list[RunRow]) -> list[Cell]:
     out = []
-    order = {v: j for j, v in enumerate(dict.fromkeys((r.transport, r.recovery) for r in rows))}
-    for key in sorted({(r.algorithm, r.vote, r.transport, r.recovery, r.loss) for r in rows},
-                      key=lambda k: (str(k[0]), k[1], order[k[2:4]], k[4])):
-        group = [r for r in rows if (r.algorithm, r.vote, r.transport, r.recovery, r.loss) == key and not r.failed]
+    order = {v: j for j, v in enumerate(dict.fromkeys((r.transport, r.recovery, r.defence) for r in rows))}
+
+    def key_of(r: RunRow) -> tuple:
+        return r.algorithm, r.vote, r.transport, r.recovery, r.liars, r.defence, r.loss
+
+    for key in sorted({key_of(r) for r in rows}, key=lambda k: (str(k[0]), k[1], order[(k[2], k[3], k[5])], k[4], k[6])):
+        group = [r for r in rows if key_of(r) == key and not r.failed]
         if not group:  # every run of the cell failed: the report lists them, the figure has no point
             continue
         wins = sum(r.success for r in group)
@@ -125,24 +134,27 @@ def cells(rows: list[RunRow]) -> list[Cell]:
 def sweep(worlds: Callable[[int], World], algorithms: list[Algorithm], losses: list[float], runs: int, base_seed: int,
           out_dir: Path, deadline: float, jobs: int, on_done: Callable[[], None] = lambda: None,
           variants: Sequence[tuple[str, Recovery]] = (("tcp", NONE),), burst: float | None = None,
-          loss_layer: str = "app") -> list[RunRow]:
-    """Fly every run, for each (transport, recovery) variant; a run that fails is kept as a row with
-    its reason, not silently dropped."""
+          loss_layer: str = "app", liars: Sequence[int] = (0,), liar_strategy: str = "fake-circle",
+          defences: Sequence[str] = ("caps",)) -> list[RunRow]:
+    """Fly every run, for each (transport, recovery) variant, number of liars and defence; a run
+    that fails is kept as a row with its reason, not silently dropped."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    tasks = [(alg, variant, loss, base_seed + r) for alg in algorithms for variant in variants for loss in losses
-             for r in range(runs)]
+    tasks = [(alg, variant, count, defence, loss, base_seed + r) for alg in algorithms for variant in variants
+             for count in liars for defence in defences for loss in losses for r in range(runs)]
 
-    def one(task: tuple[Algorithm, tuple[str, Recovery], float, int]) -> RunRow:
-        alg, (transport, rec), loss, seed = task
-        name = f"sweep-a{alg.label}-v{alg.vote}-{transport}-r{rec.label}-l{loss:g}-s{seed}".replace(":", "-")
-        params = RunParams(name, seed, alg, Faults(Link(loss=loss, burst=burst)), deadline, recovery=rec,
-                           loss_layer=loss_layer, transport=transport)
+    def one(task: tuple[Algorithm, tuple[str, Recovery], int, str, float, int]) -> RunRow:
+        alg, (transport, rec), count, defence, loss, seed = task
+        name = (f"sweep-a{alg.label}-v{alg.vote}-{transport}-r{rec.label}-x{count}-d{defence}-l{loss:g}-s{seed}"
+                .replace(":", "-").replace("+", "-"))
+        faults = with_liars(Faults(Link(loss=loss, burst=burst)), count, liar_strategy)
+        params = RunParams(name, seed, defended(alg, defence), faults, deadline, recovery=rec, loss_layer=loss_layer,
+                           transport=transport)
         result = run_swarm(worlds(seed), params, out_dir / "runs" / f"{name}.mcap")
         on_done()
         if result.failure is not None:
-            return RunRow(alg.label, alg.vote, transport, rec.label, loss, seed, name, False, 0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                          0.0, 0, 0.0, failed=result.failure)
-        return row_of(result, alg.vote, loss)
+            return RunRow(alg.label, alg.vote, transport, rec.label, count, defence, loss, seed, name, False, 0, 0.0,
+                          0.0, 0.0, 0.0, 0.0, 0.0, 0, 0.0, failed=result.failure)
+        return row_of(result, alg.vote, defence, loss)
 
     with ThreadPoolExecutor(max_workers=jobs) as pool:
         futures = [pool.submit(one, task) for task in tasks]

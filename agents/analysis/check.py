@@ -1,0 +1,277 @@
+"""The history checker: Jepsen-style invariants over a recording, apart from the decision audit.
+
+The audit re-runs each decision on its inputs; the checker asks whether the history is one a
+correct swarm could have made, whatever the network and the nemesis did:
+
+  fates        every message a live agent sent under its own id has an outcome at every live
+               receiver (delivered, dropped, late, refused, ...) for its first send and each of
+               its copies, is delivered at most once, and every pulled delivery was served by the
+               holder it names
+  used         no decision used a message that was not the agent's own or delivered to it before
+  termination  every live agent decided every step it was there for, by the round's deadline
+  validity     every adopted waypoint was proposed: some vote's, or the agent's own decision
+  nemesis      every scheduled action appears, at its step or time; a killed process records
+               nothing after it died, a frozen one sends nothing while frozen
+  agreement    reported, not required (loss may split a swarm legitimately): the share of honest
+               on-course agents in the largest group of each step
+
+"Live" is what the recording shows: a receiver is live for a step it decided and got past (it
+decided the next one or finished). `fates` excuses what was sent while the nemesis struck: from
+just before a process died or froze until Zenoh noticed (its lease) and, after a restart, until the
+new process was back, a message in flight through that router, to it or from it, may be lost with
+it. Where the loss acts below Zenoh, a dropped datagram has no per-message outcome, and `fates` is
+not checked.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+
+import msgspec
+
+from geomav.analysis.audit import TOLERANCE_M
+from geomav.analysis.history import History
+from geomav.analysis.results import groups
+from geomav.bus.messages import MsgId, Vote, msg_id
+from geomav.bus.nemesis import plan
+from geomav.bus.topology import lease_s
+from geomav.core.recognition import TRUE_AREA
+from geomav.output import Output
+from geomav.worldgen.frame import to_local
+
+INVARIANTS = ("fates", "used", "termination", "validity", "nemesis")
+SLACK_S = 0.5  # what the checker allows beyond a deadline or a strike's time: process scheduling
+FINDINGS_SHOWN = 100
+
+
+class Finding(msgspec.Struct, frozen=True):
+    invariant: str
+    agent: int | None
+    step: int | None
+    what: str
+
+
+class Tally(msgspec.Struct, frozen=True):
+    checked: int
+    violated: int
+
+
+class CheckReport(Output, frozen=True, tag="check"):
+    """What `geomav check --json` prints; ok when no invariant is violated. agreement: per step, the
+    share of honest on-course agents that adopted the waypoint most of them adopted (None: none
+    on course). not_checked: what the recording cannot tell, and why."""
+
+    recording: str
+    ok: bool
+    invariants: dict[str, Tally]
+    findings: list[Finding]
+    agreement: dict[int, float | None]
+    not_checked: list[str] = []
+
+
+class _Checker:
+    def __init__(self, history: History) -> None:
+        self.h = history
+        self.findings: list[Finding] = []
+        self.checked: dict[str, int] = defaultdict(int)
+        self.not_checked: list[str] = []
+        self.steps = len(history.world.steps)
+        self.decided: dict[tuple[int, int], int] = {(d.agent, d.step): t for t, d in history.decisions}
+        self.finished = {e.agent for _, e in history.lifecycle if e.event == "finished"}
+        self.frozen = {n.agent for _, n in history.nemesis if n.action == "pause"}
+
+    def find(self, invariant: str, agent: int | None, step: int | None, what: str) -> None:
+        self.findings.append(Finding(invariant, agent, step, what))
+
+    def live(self, agent: int, step: int) -> bool:
+        """Whether agent decided step and got past it."""
+        return (agent, step) in self.decided and ((agent, step + 1) in self.decided or agent in self.finished)
+
+    def fates(self) -> None:
+        h = self.h
+        if h.params.loss_layer == "transport":
+            self.not_checked.append("fates: the loss acts below Zenoh, where a dropped datagram has no outcome per message")
+            return
+        windows = self.struck()
+        excused = 0
+        records: dict[tuple[MsgId, int], list] = defaultdict(list)
+        for _, r in h.received:
+            if r.message is not None:
+                records[(msg_id(r.message), r.agent)].append(r)
+        copies: dict[MsgId, set[int]] = defaultdict(set)
+        origins: dict[MsgId, tuple[int, int]] = {}
+        for t, s in h.sent:
+            m = s.message
+            if s.agent != m.sender:  # forged or replayed: not this agent's own
+                continue
+            if any(start <= t <= end for start, end in windows):
+                excused += 1
+                continue
+            copies[msg_id(m)].add(m.copy)
+            origins[msg_id(m)] = (m.sender, m.step)
+        for ident, sent in copies.items():
+            sender, step = origins[ident]
+            for r in range(h.world.n):
+                if r == sender or not self.live(r, step):
+                    continue
+                self.checked["fates"] += 1
+                got = records.get((ident, r), [])
+                missing = sorted(c for c in sent if not any(x.message.copy == c and _first(x) for x in got))
+                delivered = sum(x.fate == "delivered" for x in got)
+                if missing:
+                    self.find("fates", r, step, f"message {list(ident)}: no outcome for its transmission(s) {missing}")
+                elif delivered > 1:
+                    self.find("fates", r, step, f"message {list(ident)} delivered {delivered} times")
+        if excused:
+            self.not_checked.append(f"fates of {excused} transmission(s) sent while the nemesis struck")
+        served = {(q.requester, q.agent, tuple(ref)) for _, q in h.pulls if q.role == "served" for ref in q.replies}
+        for _, r in h.received:
+            if r.recovered is not None and r.recovered.strategy == "pull" and r.message is not None:
+                self.checked["fates"] += 1
+                if (r.agent, r.recovered.source, (r.message.sender, r.message.seq)) not in served:
+                    self.find("fates", r.agent, r.message.step,
+                              f"message {list(msg_id(r.message))} pulled from {r.recovered.source}, who served no such reply")
+
+    def struck(self) -> list[tuple[int, int]]:
+        """(from, to) log times around the nemesis's strikes, while a process was dead or frozen unnoticed."""
+        h = self.h
+        slack, notice = int(SLACK_S * 1e9), int((lease_s(h.params.deadline) + SLACK_S) * 1e9)
+        back = sorted(t for t, e in h.lifecycle if e.event == "ready" and e.detail)  # restarted processes
+        out = []
+        for t, n in h.nemesis:  # a killed process's sockets close at once; a frozen one's links outlive it a lease
+            if n.action == "kill":
+                out.append((t - slack, t + slack))
+            elif n.action == "crash":
+                out.append((t - slack, min((b for b in back if b > t), default=t) + slack))
+            elif n.action == "resume":
+                paused = max(u for u, p in h.nemesis if p.agent == n.agent and p.action == "pause" and u <= t)
+                out.append((paused - slack, t + notice))
+        return out
+
+    def used(self) -> None:
+        h = self.h
+        own: dict[int, set[MsgId]] = defaultdict(set)
+        for _, s in h.sent:
+            if s.message.sender == s.agent:
+                own[s.agent].add(msg_id(s.message))
+        delivered: dict[tuple[int, MsgId], int] = {}
+        for t, r in h.received:
+            if r.fate == "delivered" and r.message is not None:
+                delivered.setdefault((r.agent, msg_id(r.message)), t)
+        steps = {msg_id(s.message): s.message.step for _, s in h.sent}
+        steps.update({msg_id(r.message): r.message.step for _, r in h.received if r.message is not None})
+        for t, d in h.decisions:
+            for ref in d.points + d.votes + d.abstains:
+                ident = tuple(ref)
+                self.checked["used"] += 1
+                at = delivered.get((d.agent, ident))
+                if ident not in own[d.agent] and (at is None or at > t):
+                    self.find("used", d.agent, d.step, f"used message {list(ident)}, " +
+                              ("never delivered to it" if at is None else "delivered only after the decision"))
+                elif steps.get(ident, d.step) != d.step:
+                    self.find("used", d.agent, d.step, f"used message {list(ident)} of step {steps[ident]}")
+
+    def termination(self) -> None:
+        h = self.h
+        readies = [t for t, e in h.lifecycle if e.event == "ready" and not e.detail]
+        if not readies:
+            self.not_checked.append("termination: the mission never started")
+            return
+        sched = h.schedule(h.params.deadline)
+        start = max(readies)
+        slack = 2 * h.params.deadline * h.params.recovery.shortest_round + SLACK_S
+        ends = (lambda s: sched.share_end(s)) if h.params.algorithm.vote == "none" else (lambda s: sched.vote_end(s))
+        dead_from = {n.agent: n.step for _, n in h.nemesis if n.action == "kill" and n.step is not None}
+        skipped = {(e.agent, int(e.detail.split()[1].rstrip(":"))) for _, e in h.lifecycle if e.event == "skipped"}
+        away = self.frozen | {n.agent for _, n in h.nemesis if n.action == "restart"}  # may skip, by the rule
+        for agent in range(h.world.n):
+            for step in range(1, min(self.steps, dead_from.get(agent, self.steps + 1) - 1) + 1):
+                self.checked["termination"] += 1
+                t = self.decided.get((agent, step))
+                if t is None and not ((agent, step) in skipped and agent in away):
+                    self.find("termination", agent, step, "skipped the step" if (agent, step) in skipped
+                              else "recorded no decision")
+                elif t is not None and (t - start) / 1e9 > ends(step) + slack:
+                    late = (t - start) / 1e9 - ends(step)
+                    self.find("termination", agent, step, f"decided {late:.2f} s after the round's deadline")
+
+    def validity(self) -> None:
+        h = self.h
+        origin = h.world.origin
+        proposed: dict[int, list[tuple[float, float]]] = defaultdict(list)
+        for _, s in h.sent:
+            if isinstance(s.message, Vote) and s.message.estimate is not None:
+                e = s.message.estimate
+                proposed[s.message.step].append(to_local(origin, (e.lat, e.lon)))
+        for _, d in h.decisions:
+            if d.adopted is None:
+                continue
+            self.checked["validity"] += 1
+            adopted = to_local(origin, tuple(d.adopted))
+            mine = [] if d.estimate is None else [to_local(origin, (d.estimate.lat, d.estimate.lon))]
+            if not any(math.dist(adopted, p) <= TOLERANCE_M for p in mine + proposed[d.step]):
+                self.find("validity", d.agent, d.step, f"adopted {list(d.adopted)}, which no agent proposed")
+
+    def nemesis(self) -> None:
+        h = self.h
+        done = defaultdict(list)
+        for t, n in h.nemesis:
+            done[(n.agent, n.action)].append((t, n))
+        first = {"kill": "kill", "pause": "pause", "crash-restart": "crash", "liar": "liar"}
+        for strike in plan(h.params.faults.nemesis, h.world.n, h.params.seed):
+            self.checked["nemesis"] += 1
+            seen = [n for _, n in done.get((strike.agent, first[strike.action]), [])]
+            if not seen:
+                self.find("nemesis", strike.agent, strike.step, f"{strike.action} ({strike.when}) was not carried out")
+                continue
+            n = seen[0]
+            if n.detail.startswith("not carried out"):
+                self.find("nemesis", strike.agent, strike.step, f"{strike.action} ({strike.when}): {n.detail}")
+            elif strike.step is not None and n.step != strike.step:
+                self.find("nemesis", strike.agent, n.step, f"{strike.action} due at step {strike.step}, struck at {n.step}")
+            elif strike.at_s is not None and (n.at_s is None or abs(n.at_s - strike.at_s) > SLACK_S):
+                self.find("nemesis", strike.agent, n.step, f"{strike.action} due at {strike.at_s:g} s, struck at {n.at_s}")
+        for (agent, action), events in done.items():
+            if action not in ("kill", "crash", "pause"):
+                continue
+            for t, n in events:
+                until = math.inf
+                if action == "pause":
+                    wake = [w for w, r in done.get((agent, "resume"), []) if w >= t]
+                    until = min(wake, default=math.inf)
+                quiet = [s for u, s in h.sent if s.agent == agent and s.message.incarnation == n.incarnation
+                         and t + SLACK_S * 1e9 < u < until - SLACK_S * 1e9]
+                self.checked["nemesis"] += 1
+                if quiet:
+                    state = "frozen" if action == "pause" else "dead"
+                    self.find("nemesis", agent, n.step, f"sent {len(quiet)} message(s) while {state}")
+
+    def agreement(self) -> dict[int, float | None]:
+        h = self.h
+        liars = h.liars()
+        on_course = {(d.agent, d.step) for _, d in h.decisions if d.area in (None, TRUE_AREA)}
+        out: dict[int, float | None] = {}
+        for step, chosen in sorted(h.adopted().items()):
+            honest = {a: p for a, p in chosen.items() if a not in liars and (a, step) in on_course}
+            found = groups(honest, h.world.tolerance)
+            out[step] = max((len(agents) for p, agents in found if p is not None), default=0) / len(honest) if honest else None
+        return out
+
+
+def _first(record) -> bool:
+    """Whether a Received record is of a transmission as its sender sent it (not a pulled reply)."""
+    return record.recovered is None or record.recovered.strategy != "pull"
+
+
+def check(history: History) -> CheckReport:
+    c = _Checker(history)
+    for invariant in INVARIANTS:
+        getattr(c, invariant)()
+    violated = defaultdict(int)
+    for f in c.findings:
+        violated[f.invariant] += 1
+    return CheckReport(
+        recording=history.path, ok=not c.findings,
+        invariants={i: Tally(c.checked[i], violated[i]) for i in INVARIANTS},
+        findings=c.findings[:FINDINGS_SHOWN], agreement=c.agreement(), not_checked=c.not_checked)

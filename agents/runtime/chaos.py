@@ -1,0 +1,127 @@
+"""The nemesis at work in a swarm: it strikes agent processes as the schedule says and records it.
+
+A strike at step S hits an agent when it reports the step before done (so it never shares at S),
+a strike at a time that many seconds after the mission started (every agent ready), and nothing
+before the mission has started: a swarm short of a member never starts. What the spawner sees of
+each strike, and of every process's end, goes on record.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import time
+from collections.abc import Callable
+
+from geomav.bus.nemesis import Strike
+from geomav.bus.recording import Recorder
+from geomav.bus.records import TOPIC_EXIT, TOPIC_NEMESIS, Exit, Nemesis
+
+RESTART_WAIT_S = 5.0  # how long a crashed process may take to be reaped before its successor starts
+
+
+class Process:
+    """One agent process, in one incarnation; scheduled: the nemesis killed it."""
+
+    def __init__(self, agent: int, incarnation: int, popen: subprocess.Popen) -> None:
+        self.agent, self.incarnation, self.popen = agent, incarnation, popen
+        self.scheduled = False
+
+
+class Chaos:
+    """spawn(agent, incarnation, joined_ns) starts an agent process (and watches it)."""
+
+    def __init__(self, strikes: list[Strike], n: int, recorder: Recorder,
+                 spawn: Callable[[int, int, int | None], Process]) -> None:
+        self.strikes, self.n, self.recorder, self.spawn = list(strikes), n, recorder, spawn
+        self.current: dict[int, Process] = {}  # each agent's live incarnation
+        self.processes: list[Process] = []  # every incarnation ever started
+        self.beginning = [1] * n  # the step each agent is beginning, as it reported
+        self.ready = 0
+        self.started: float | None = None  # monotonic, once every agent is ready
+        self.joined_ns: int | None = None  # the same on the wall clock, for restarted agents
+        self.resume: list[tuple[float, Process, Strike]] = []  # paused processes, when they wake, and why
+
+    def start(self, agent: int) -> Process:
+        p = self.spawn(agent, 0, None)
+        self.current[agent] = p
+        self.processes.append(p)
+        return p
+
+    def _record(self, strike: Strike, action: str, p: Process, detail: str = "") -> None:
+        at_s = None if self.started is None else time.monotonic() - self.started
+        record = Nemesis(p.agent, action, strike.when, self.beginning[p.agent], at_s, p.incarnation, detail)
+        self.recorder.write(TOPIC_NEMESIS, record, time.time_ns())
+        self.recorder.flush()
+
+    def on_event(self, p: Process, event: str, step: int | None) -> bool:
+        """An agent's progress line; whether it is the last agent's first "ready" (the mission starts)."""
+        starts = False
+        if event == "ready" and p.incarnation == 0:
+            self.ready += 1
+            if self.ready == self.n:
+                self.started, self.joined_ns, starts = time.monotonic(), time.time_ns(), True
+                for s in [s for s in self.strikes if s.action == "liar"]:
+                    self._record(s, "liar", self.current[s.agent], s.strategy or "")
+                    self.strikes.remove(s)
+        elif event == "step" and step is not None and p is self.current.get(p.agent):
+            self.beginning[p.agent] = step + 1
+        self.tick()
+        return starts
+
+    def due(self) -> float | None:
+        """When (monotonic) the next timed strike or wake-up is due, if any is."""
+        if self.started is None:
+            return None
+        times = [self.started + s.at_s for s in self.strikes if s.at_s is not None] + [x[0] for x in self.resume]
+        return min(times, default=None)
+
+    def tick(self) -> None:
+        """Strike whatever is due now."""
+        if self.started is None:
+            return
+        now = time.monotonic()
+        for wake in [x for x in self.resume if x[0] <= now]:
+            self.resume.remove(wake)
+            _, p, strike = wake
+            if p.popen.poll() is None:
+                p.popen.send_signal(signal.SIGCONT)
+                self._record(strike, "resume", p)
+        for s in list(self.strikes):
+            if (s.step is not None and self.beginning[s.agent] >= s.step) or \
+                    (s.at_s is not None and now >= self.started + s.at_s):
+                self.strikes.remove(s)
+                self._strike(s, now)
+
+    def _strike(self, s: Strike, now: float) -> None:
+        p = self.current[s.agent]
+        if p.popen.poll() is not None:
+            return self._record(s, s.action, p, f"not carried out: the process had exited ({p.popen.returncode})")
+        if s.action == "pause":
+            p.popen.send_signal(signal.SIGSTOP)
+            self._record(s, "pause", p, f"{s.duration_s:g} s")
+            assert s.duration_s is not None
+            self.resume.append((now + s.duration_s, p, s))
+            return None
+        p.scheduled = True
+        p.popen.kill()
+        self._record(s, "kill" if s.action == "kill" else "crash", p)
+        if s.action == "crash-restart":
+            try:
+                p.popen.wait(RESTART_WAIT_S)
+            except subprocess.TimeoutExpired:
+                return self._record(s, "restart", p, "not carried out: the crashed process was not reaped")
+            successor = self.spawn(s.agent, p.incarnation + 1, self.joined_ns)
+            self.current[s.agent] = successor
+            self.processes.append(successor)
+            self._record(s, "restart", successor)
+        return None
+
+    def exits(self, last_words: Callable[[Process], str]) -> list[Exit]:
+        """Every process's end, recorded (call once all are reaped)."""
+        out = []
+        for p in self.processes:
+            code = p.popen.returncode
+            out.append(Exit(p.agent, p.incarnation, code, p.scheduled, "" if code == 0 else last_words(p)))
+            self.recorder.write(TOPIC_EXIT, out[-1], time.time_ns())
+        return out
