@@ -63,6 +63,9 @@ def test_an_agent_id_outside_the_swarm_is_an_input_error(tmp_path, capsys, missi
     ("golden-v4.mcap", RunParams("golden-v4", 5, api.Algorithm(4, 0, 1, quorum=0.5), api.Faults(api.Link(loss=0.2)), 0.5)),
     ("golden-v5.mcap", RunParams("golden-v5", 5, api.Algorithm(2, 0, 1), api.Faults(api.Link(loss=0.3)), 0.5,
                                  recovery=api.recovery("pull"))),
+    ("golden-v6.mcap", RunParams("golden-v6", 5, api.Algorithm(2, 0, 1), api.Faults(api.Link(loss=0.2), nemesis=[
+        api.Action("liar", [1], strategy="mimic"), api.Action("kill", [3], step=5),
+        api.Action("crash-restart", [2], step=2)]), 0.5, recovery=api.recovery("pull"), survive=2, secure=True)),
 ])
 def test_the_run_parameters_of_every_records_version_read_as_run_params(name, expected):
     history = api.load(RECORDINGS / name)

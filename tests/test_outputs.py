@@ -16,7 +16,7 @@ def outputs(tmp_path_factory):
     sweep = geomav("sweep", "--algorithms", "2", "--loss", "0,0.5", "--runs", "1", "--n", "4", "--k", "2",
                    "--deadline", "0.5", "-o", tmp / "sweep", "--json")
     done = {"run": swarm.stdout, "sweep": sweep.stdout}
-    for kind, args in (("info", ["info", GOLDEN]), ("audit", ["audit", GOLDEN]),
+    for kind, args in (("info", ["info", GOLDEN]), ("audit", ["audit", GOLDEN]), ("check", ["check", GOLDEN]),
                        ("whatif", ["whatif", GOLDEN, "--loss", "0.3"]),
                        ("play", ["play", GOLDEN, "--rate", "100", "--listen", "tcp/127.0.0.1:0"]),
                        ("montecarlo", ["montecarlo", "--iterations", "2", "--n", "5", "-o", tmp / "mc.png"]),
@@ -26,8 +26,8 @@ def outputs(tmp_path_factory):
     return tmp, {kind: json.loads(text) for kind, text in done.items()}
 
 
-@pytest.mark.parametrize("kind", ["run", "info", "audit", "whatif", "play", "sweep", "montecarlo", "model", "error",
-                                  "figure3"])
+@pytest.mark.parametrize("kind", ["run", "info", "audit", "check", "whatif", "play", "sweep", "montecarlo", "model",
+                                  "error", "figure3"])
 def test_every_json_output_has_a_kind_a_version_and_validates_against_its_schema(outputs, capsys, kind):
     document = outputs[1][kind]
     code, text, _ = cli(capsys, "schema", kind)

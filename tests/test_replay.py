@@ -34,10 +34,13 @@ def run(tmp_path_factory):
     ("golden-v3.mcap", "golden-v3", 8, 157, 3),  # run parameters as RunParams
     ("golden-v4.mcap", "golden-v4", 8, 93, 4),  # MAVs fly; non-voters, missed quorums, look-alikes, conditions
     ("golden-v5.mcap", "golden-v5", 8, 190, 5),  # recovery by pull: queries, replies, recovered messages
+    ("golden-v6.mcap", "golden-v6", 27, 986, 6),  # the nemesis: a kill, a crash-restart, a mimic; --secure
 ])
-def test_golden_recordings_still_read_and_audit(capsys, name, run, decisions, records, version):
+def test_golden_recordings_still_read_audit_and_check(capsys, name, run, decisions, records, version):
     code, out, _ = cli(capsys, "audit", RECORDINGS / name)
     assert code == 0 and f"{decisions}/{decisions} decisions reproduced" in out
+    code, out, _ = cli(capsys, "check", RECORDINGS / name)
+    assert code == 0 and out.startswith(("check: ok", "not checked"))
     code, out, _ = cli(capsys, "info", RECORDINGS / name, "--json")
     info = json.loads(out)
     assert info["run"] == run and info["messages"] == records and info["topics"]["/geomav/decision"] == decisions

@@ -15,6 +15,7 @@ from geomav.output import OUTPUT_VERSION, Error
 def kinds() -> dict[str, type]:
     """Every --json kind and its Struct."""
     from geomav.analysis.audit import AuditReport
+    from geomav.analysis.check import CheckReport
     from geomav.analysis.figure3 import Figure3
     from geomav.analysis.results import Info, RunResult
     from geomav.analysis.theory import ModelResult
@@ -23,8 +24,8 @@ def kinds() -> dict[str, type]:
     from geomav.studies.montecarlo import MonteCarloReport
     from geomav.studies.sweep import SweepReport
 
-    types = (RunResult, Info, AuditReport, WhatIf, PlayReport, SweepReport, MonteCarloReport, ModelResult, Figure3,
-             Error)
+    types = (RunResult, Info, AuditReport, CheckReport, WhatIf, PlayReport, SweepReport, MonteCarloReport, ModelResult,
+             Figure3, Error)
     return {t.__struct_config__.tag: t for t in types}
 
 
@@ -32,7 +33,7 @@ def add(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("schema", help="the JSON Schema of a verb's --json output",
                        description=f"The JSON Schema of every --json object (version {OUTPUT_VERSION}), "
                                    "generated from the Structs the verbs print; without a kind, the kinds.")
-    p.add_argument("kind", nargs="?", help="run (swarm), info, audit, whatif, play, sweep, montecarlo, model or error")
+    p.add_argument("kind", nargs="?", help="run (swarm), info, audit, check, whatif, play, sweep, montecarlo, model, figure3 or error")
     p.set_defaults(verb=run)
 
 

@@ -27,9 +27,10 @@ def with_liars(faults: Faults, count: int, strategy: str) -> Faults:
     return msgspec.structs.replace(faults, nemesis=[*faults.nemesis, Action("liar", list(range(count)), strategy=strategy)])
 
 
-def check(liars: tuple[int, ...], strategy: str, defences: tuple[str, ...], smallest_n: int) -> None:
-    if any(x < 0 or x >= smallest_n for x in liars):
-        raise InputError(f"--liars must lie in 0..{smallest_n - 1} (the smallest swarm has {smallest_n} MAVs)")
+def check(liars: tuple[int, ...], strategy: str, defences: tuple[str, ...], largest_n: int) -> None:
+    """InputError unless every count of liars fits the largest swarm (a smaller one skips those it cannot hold)."""
+    if any(x < 0 or x >= largest_n for x in liars):
+        raise InputError(f"--liars must lie in 0..{largest_n - 1} (the largest swarm has {largest_n} MAVs)")
     if strategy not in STRATEGIES:
         raise InputError(f"--liar-strategy {strategy!r}: expected one of {', '.join(STRATEGIES)}")
     unknown = [d for d in defences if d not in DEFENCES]

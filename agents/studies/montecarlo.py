@@ -73,7 +73,7 @@ class Setup(msgspec.Struct, frozen=True):
             Faults(Link(loss=loss, burst=self.burst)).check()
         for text in self.recoveries:
             in_logical_time(recovery(text))
-        liars.check(self.liars, self.liar_strategy, self.defences, min(self.ns))
+        liars.check(self.liars, self.liar_strategy, self.defences, max(self.ns))
         if self.liar_strategy not in ENGINE_LIES:
             raise InputError(f"the engine models liars that {', '.join(ENGINE_LIES)}; {self.liar_strategy} acts on the bus")
         for j, number in enumerate(self.algorithms):
@@ -149,6 +149,8 @@ def _block(setup: Setup, n: int, start: int, stop: int) -> Counts:
             world = worlds[m]
             for loss, strategy, count, defence in itertools.product(setup.losses, setup.recoveries, setup.liars,
                                                                     setup.defences):
+                if count >= n:  # more liars than this swarm has MAVs
+                    continue
                 faults = liars.with_liars(Faults(Link(loss=loss, burst=setup.burst)), count, setup.liar_strategy)
                 mission = fly(world, liars.defended(alg, defence), seed, faults, setup.deadline_ms,
                               recovery=strategies[strategy])
