@@ -1,7 +1,8 @@
 """The key-expression scheme.
 
     geomav/<run>/<kind>/<step>/<sender>   a message (kind: refpoint, abstain, vote)
-    geomav/<run>/alive/<sender>/<step>    liveliness token: the MAV is in the swarm, at step (0: starting)
+    geomav/<run>/alive/<sender>/<step>/<session>
+                                          liveliness token: the MAV is in the swarm, at step (0: starting)
     geomav/<run>/done/<sender>            liveliness token: the MAV has finished its mission
     geomav/<run>/stream/<sender>          every message of a sender, under the zenoh recovery strategy
     geomav/<run>/held/<holder>/<kind>/<step>/<origin>
@@ -22,16 +23,17 @@ def message(run: str, kind: str, step: int, sender: int) -> str:
     return f"{ROOT}/{run}/{kind}/{step}/{sender}"
 
 
-def alive(run: str, sender: int | None = None, step: int | None = None) -> str:
-    """A MAV's token at a step; sender None: every MAV's tokens, step None: every token of the sender."""
+def alive(run: str, sender: int | None = None, step: int | None = None, session: str = "*") -> str:
+    """A MAV's token at a step from one of its sessions; sender None: every MAV's tokens, step None:
+    every token of the sender."""
     if sender is None:
         return f"{ROOT}/{run}/alive/**"
-    return f"{ROOT}/{run}/alive/{sender}/{'*' if step is None else step}"
+    return f"{ROOT}/{run}/alive/{sender}/" + ("**" if step is None else f"{step}/{session}")
 
 
 def alive_of(key: str) -> tuple[int, int]:
     """(sender, step) of an alive token's key."""
-    sender, step = key.rsplit("/", 2)[1:]
+    sender, step = key.rsplit("/", 3)[1:3]
     return int(sender), int(step)
 
 

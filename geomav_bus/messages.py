@@ -1,7 +1,7 @@
 """The bus messages: the single source of truth for what travels between MAVs.
 
 Each message is a tagged msgspec Struct (tag field "kind") carrying the schema version, the run id,
-the step, the sender, the sender's incarnation and its sequence number; (sender, incarnation, seq)
+the step, the sender, the sender's incarnation and its sequence number; (sender, seq, incarnation)
 identifies a message in a run, whichever copy of it arrives (a sender restarted after a crash
 numbers its messages from 1 again, in its next incarnation). Messages of every version from 1 on decode (a field added since has a
 default). A pull's Request is not a message of the rounds: it travels as a Zenoh query's payload.

@@ -21,6 +21,7 @@ from geomav.errors import InputError
 Kind = Literal["kill", "pause", "crash-restart", "liar"]
 STRATEGIES = ("fake-circle", "random", "wrong-vote", "stuff", "replay", "mimic")
 SELECTORS = ("one", "minority", "majority", "all")
+RECORDED = {"kill": "kill", "pause": "pause", "crash-restart": "crash", "liar": "liar"}  # as its first record says
 
 
 class NemesisError(InputError):
@@ -40,6 +41,8 @@ class Action(msgspec.Struct, frozen=True, forbid_unknown_fields=True, omit_defau
     def check(self, n: int | None = None, steps: int | None = None) -> "Action":
         what = f"nemesis {self.action}"
         if isinstance(self.agents, str):
+            if n is not None and not count(self.agents, n):
+                raise NemesisError(f"{what}: {self.agents} of {n} agents is none of them")
             count(self.agents, n or 1)
         else:
             if not self.agents:

@@ -113,6 +113,9 @@ class Relayed(msgspec.Struct, frozen=True):
     before_armed: int = 0  # forwarded untouched while the sessions opened
 
 
+NOT_CARRIED_OUT = "not carried out"  # how a Nemesis record's detail begins when the strike did not happen
+
+
 class Nemesis(msgspec.Struct, frozen=True):
     """What the nemesis did to an agent (written by the spawner): action kill, pause, resume, crash,
     restart (a new process, in incarnation) or liar (strategy in detail); scheduled: when it was
@@ -126,6 +129,10 @@ class Nemesis(msgspec.Struct, frozen=True):
     at_s: float | None
     incarnation: int = 0
     detail: str = ""
+
+    @property
+    def carried_out(self) -> bool:
+        return not self.detail.startswith(NOT_CARRIED_OUT)
 
 
 class Exit(msgspec.Struct, frozen=True):
@@ -186,6 +193,7 @@ class Lifecycle(msgspec.Struct, frozen=True):
     agent: int
     event: str
     detail: str = ""
+    step: int | None = None  # the step skipped (from version 6)
 
 
 class Time(msgspec.Struct, frozen=True):

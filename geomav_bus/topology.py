@@ -26,9 +26,10 @@ UDP_OPEN_TIMEOUT_MS = 500
 
 def lease_s(deadline_s: float) -> float:
     """Zenoh's transport lease: how long a frozen agent's links, and its liveliness token, outlast
-    it. One round deadline (within 1 to 10 s, Zenoh's default), so a frozen MAV leaves the
-    membership before the next round has waited it out."""
-    return min(10.0, max(1.0, deadline_s))
+    it. One round deadline, so a frozen MAV leaves the membership before the next round has waited
+    it out; no less than 2 s, lest a loaded machine's late keep-alives evict a live agent, and no
+    more than Zenoh's default, 10 s."""
+    return min(10.0, max(2.0, deadline_s))
 
 
 def endpoint(port: int, host: str = LOOPBACK, protocol: str = "tcp") -> str:
@@ -105,7 +106,7 @@ def description(n: int, survive: int) -> str:
     return f"router circulant C_{n}(1..{reach(n, survive)}), survives {survive} deaths"
 
 
-def mesh_links(agent: int, n: int = 0, survive: int = 0) -> list[int]:
+def mesh_links(agent: int) -> list[int]:
     """The earlier agents that agent connects to in transport mode: all of them, each link through
     its own relay, so that a message crosses one lossy link from its sender to each receiver, as
     the application-level link model has it."""

@@ -9,6 +9,7 @@ the query for its requester when the loop drops it.
 from __future__ import annotations
 
 import queue
+import secrets
 import threading
 import time
 from datetime import timedelta
@@ -73,7 +74,8 @@ class ZenohBus:
         self.run, self.agent = run, agent
         self.events: queue.Queue[Arrival | Asked | Replied | Miss | str] = queue.Queue()
         self._lock = threading.Lock()
-        self._alive: dict[int, set[int]] = {}  # sender -> the steps of its alive tokens
+        self._alive: dict[int, dict[str, int]] = {}  # sender -> its alive tokens (key: step)
+        self._session = secrets.token_hex(4)  # in this session's token keys: a late delete of another's spares them
         self._done: set[int] = set()
         self._live: set[int] = set()  # hashes of the streamed payloads a plain subscriber saw arrive live
         self._streamed = keys.stream(run).removesuffix("*")  # the keys they come on
@@ -98,7 +100,7 @@ class ZenohBus:
         live = self.session.liveliness()
         self._alive_sub = live.declare_subscriber(keys.alive(run), self._on_alive, history=True)
         self._done_sub = live.declare_subscriber(keys.done(run), self._on_done, history=True)
-        self._step_token = live.declare_token(keys.alive(run, agent, 0))
+        self._step_token = live.declare_token(keys.alive(run, agent, 0, self._session))
         self._tokens: list[zenoh.LivelinessToken] = []
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
@@ -119,17 +121,18 @@ class ZenohBus:
             return hash(data) in self._live
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
         try:
-            sender, step = keys.alive_of(str(sample.key_expr))
+            sender, step = keys.alive_of(key)
         except ValueError:
             return
         with self._lock:
-            steps = self._alive.setdefault(sender, set())
+            tokens = self._alive.setdefault(sender, {})
             if sample.kind == zenoh.SampleKind.PUT:
-                steps.add(step)
+                tokens[key] = step
             else:
-                steps.discard(step)
-                if not steps:
+                tokens.pop(key, None)
+                if not tokens:
                     del self._alive[sender]
         self.events.put(MEMBERSHIP)
 
@@ -144,7 +147,7 @@ class ZenohBus:
 
     def at_step(self, step: int) -> None:
         """Say this agent has reached step: its token of the step first, then its last one withdrawn."""
-        token = self.session.liveliness().declare_token(keys.alive(self.run, self.agent, step))
+        token = self.session.liveliness().declare_token(keys.alive(self.run, self.agent, step, self._session))
         self._step_token, old = token, self._step_token
         old.undeclare()
 
@@ -155,7 +158,14 @@ class ZenohBus:
         outlive its owner at the others (seen with Zenoh 1.10 when two of nine were killed at once);
         a dead agent's last token stays behind the swarm's steps, so it stops counting a step later."""
         with self._lock:
-            return frozenset({u for u, steps in self._alive.items() if max(steps) >= since} | {self.agent})
+            return frozenset({u for u, tokens in self._alive.items() if max(tokens.values()) >= since} | {self.agent})
+
+    def swarm_step(self) -> int:
+        """The step more than half of the other members have reached, by their tokens (0: none known):
+        one member, or a minority, cannot make the others think the swarm is ahead."""
+        with self._lock:
+            latest = sorted((max(t.values()) for u, t in self._alive.items() if u != self.agent), reverse=True)
+        return latest[len(latest) // 2] if latest else 0
 
     @property
     def alive(self) -> frozenset[int]:

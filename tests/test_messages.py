@@ -51,7 +51,7 @@ def test_other_schema_versions_are_named():
 
 def test_keys():
     assert keys.message("run1", "vote", 3, 7) == "geomav/run1/vote/3/7"
-    assert keys.alive_of(keys.alive("run1", 12, 3)) == (12, 3)
+    assert keys.alive_of(keys.alive("run1", 12, 3, "a1b2")) == (12, 3)
     for bad in ("", "a/b", "x*", " pad"):
         with pytest.raises(InputError):
             keys.check_run_id(bad)

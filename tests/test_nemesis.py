@@ -21,7 +21,7 @@ from geomav.bus.nemesis import Action, NemesisError, count, parse, plan
 from geomav.bus.records import TOPIC_DECISION
 from geomav.bus.topology import circulant_links, reach, survivable
 from geomav.core.inbox import DELIVERED, REFUSED, Inbox
-from geomav.core.liars import STUFF, fake_circle
+from geomav.core.liars import FORGED, STUFF, fake_circle
 from geomav.mission import load_mission
 from geomav.sim.engine import fly
 
@@ -104,6 +104,13 @@ def test_colluding_liars_share_one_circle_that_crosses_the_true_one():
         assert 0 < ((fake.centre[0] - true.centre[0]) ** 2 + (fake.centre[1] - true.centre[1]) ** 2) ** 0.5 < 2 * true.radius
 
 
+def test_on_the_engine_the_caps_stop_two_stuffing_liars_that_win_without_them():
+    world = api.generate(3, 10, 6, api.default_indicators(3, 0.05))
+    stuffers = Faults(nemesis=[Action("liar", [0, 1], strategy="stuff")])
+    assert fly(world, api.algorithm(3), 3, stuffers).success
+    assert not fly(world, api.algorithm(3, caps=False), 3, stuffers).success
+
+
 def test_the_engine_loses_the_mission_to_a_colluding_majority_not_to_one_liar():
     world = api.generate(3, 10, 6, api.default_indicators(3, 0.05))
     honest = fly(world, api.algorithm(3), 3)
@@ -131,8 +138,7 @@ def test_killing_two_of_nine_mid_mission_goes_as_scheduled(tmp_path, capsys):
 
 def _steps_of(history, agent):
     """The steps an agent decided, and those it skipped."""
-    skipped = {int(e.detail.split()[1].rstrip(":")) for _, e in history.lifecycle
-               if e.agent == agent and e.event == "skipped"}
+    skipped = {e.step for _, e in history.lifecycle if e.agent == agent and e.event == "skipped"}
     return {d.step for _, d in history.decisions if d.agent == agent}, skipped
 
 
@@ -193,8 +199,7 @@ def test_a_stuffing_liars_hundred_points_count_as_one(tmp_path):
                     if r.fate == "delivered" and isinstance(r.message, RefPoint) and r.message.sender == 1)
     assert set(taken.values()) == {1}  # one point from it, at each receiver and step
     others = [r for _, r in history.received if r.fate != "delivered" and r.message is not None and r.message.sender == 1]
-    assert all(r.fate in ("refused", "late") for r in others)
-    assert any("a second vote" in r.reason for r in others)  # the points after its first came after the round
+    assert all(r.fate in ("refused", "late") for r in others)  # over the caps, or after the round they stuffed
     assert api.audit(history).ok and check(history).ok
 
 
@@ -202,15 +207,17 @@ def test_a_stuffing_liars_hundred_points_count_as_one(tmp_path):
 def test_a_mimic_is_refused_where_key_payload_or_signature_give_it_away(tmp_path, secure):
     _, history = swarm(tmp_path, f"mimic-{secure}", "--n", "4", "--k", "3", "--deadline", "1", "--liar", "0:mimic",
                        *(["--secure"] if secure else []))
-    forged = [r for _, r in history.received if r.message is not None and r.message.seq > 1_000_000]
+    forged = [r for _, r in history.received if r.message is not None and r.message.incarnation == FORGED]
     assert forged
     on_own_key = [r for r in forged if keys.sender_of(r.key) == 0]
     assert on_own_key and all(r.fate == "refused" and "in the payload, 0 in the key" in r.reason for r in on_own_key)
     on_victims = [r for r in forged if keys.sender_of(r.key) == 1]
+    assert all(r.fate == "refused" and r.reason == "sender 1 is this MAV" for r in on_victims if r.agent == 1)
+    others = [r for r in on_victims if r.agent != 1]
     if secure:  # signed with the mimic's own key, not the victim's
-        assert on_victims and all(r.fate == "refused" and r.reason == "bad signature" for r in on_victims)
+        assert others and all(r.fate == "refused" and r.reason == "bad signature" for r in others)
     else:  # the one forgery nothing but signatures can tell
-        assert any(r.fate == "delivered" for r in on_victims)
+        assert any(r.fate == "delivered" for r in others)
     assert check(history).ok
 
 

@@ -19,8 +19,10 @@ correct swarm could have made, whatever the network and the nemesis did:
 decided the next one or finished). `fates` excuses what was sent while the nemesis struck: from
 just before a process died or froze until Zenoh noticed (its lease) and, after a restart, until the
 new process was back, a message in flight through that router, to it or from it, may be lost with
-it. Where the loss acts below Zenoh, a dropped datagram has no per-message outcome, and `fates` is
-not checked.
+it. It leaves out the agents the nemesis froze, from their freeze on: a woken agent opens a new
+session, and Zenoh 1.10 did not always route that session's publications to every subscriber (a
+receiver then got them only through pulls). Where the loss acts below Zenoh, a dropped datagram has
+no per-message outcome, and `fates` is not checked.
 """
 
 from __future__ import annotations
@@ -34,7 +36,8 @@ from geomav.analysis.audit import TOLERANCE_M
 from geomav.analysis.history import History
 from geomav.analysis.results import groups
 from geomav.bus.messages import MsgId, Vote, msg_id
-from geomav.bus.nemesis import plan
+from geomav.bus.nemesis import RECORDED, plan
+from geomav.bus.records import NOT_CARRIED_OUT
 from geomav.bus.topology import lease_s
 from geomav.core.recognition import TRUE_AREA
 from geomav.output import Output
@@ -79,7 +82,9 @@ class _Checker:
         self.steps = len(history.world.steps)
         self.decided: dict[tuple[int, int], int] = {(d.agent, d.step): t for t, d in history.decisions}
         self.finished = {e.agent for _, e in history.lifecycle if e.event == "finished"}
-        self.frozen = {n.agent for _, n in history.nemesis if n.action == "pause"}
+        done = [n for _, n in history.nemesis if n.carried_out]
+        self.frozen = {n.agent for n in done if n.action == "pause"}
+        self.restarted = {n.agent for n in done if n.action == "restart"}
 
     def find(self, invariant: str, agent: int | None, step: int | None, what: str) -> None:
         self.findings.append(Finding(invariant, agent, step, what))
@@ -94,6 +99,10 @@ class _Checker:
             self.not_checked.append("fates: the loss acts below Zenoh, where a dropped datagram has no outcome per message")
             return
         windows = self.struck()
+        thawed = {n.agent: t for t, n in reversed(h.nemesis) if n.action == "pause" and n.carried_out}  # the first
+        if thawed:
+            self.not_checked.append(f"fates to and from agents {sorted(thawed)} from their freeze on: their sessions "
+                                    "were opened anew")
         excused = 0
         records: dict[tuple[MsgId, int], list] = defaultdict(list)
         for _, r in h.received:
@@ -101,19 +110,21 @@ class _Checker:
                 records[(msg_id(r.message), r.agent)].append(r)
         copies: dict[MsgId, set[int]] = defaultdict(set)
         origins: dict[MsgId, tuple[int, int]] = {}
+        origins_t: dict[MsgId, int] = {}  # when its first transmission went out
         for t, s in h.sent:
             m = s.message
-            if s.agent != m.sender:  # forged or replayed: not this agent's own
+            if s.agent != m.sender or t >= thawed.get(m.sender, math.inf):  # forged, replayed, or a thawed sender's
                 continue
             if any(start <= t <= end for start, end in windows):
                 excused += 1
                 continue
             copies[msg_id(m)].add(m.copy)
             origins[msg_id(m)] = (m.sender, m.step)
+            origins_t.setdefault(msg_id(m), t)
         for ident, sent in copies.items():
             sender, step = origins[ident]
             for r in range(h.world.n):
-                if r == sender or not self.live(r, step):
+                if r == sender or not self.live(r, step) or origins_t[ident] >= thawed.get(r, math.inf):
                     continue
                 self.checked["fates"] += 1
                 got = records.get((ident, r), [])
@@ -137,16 +148,23 @@ class _Checker:
         """(from, to) log times around the nemesis's strikes, while a process was dead or frozen unnoticed."""
         h = self.h
         slack, notice = int(SLACK_S * 1e9), int((lease_s(h.params.deadline) + SLACK_S) * 1e9)
-        back = sorted(t for t, e in h.lifecycle if e.event == "ready" and e.detail)  # restarted processes
+
+        def after(t: int, agent: int, event: str) -> int:
+            """When agent's process next recorded event (restarted: ready again; woken: reconnected)."""
+            return min((u for u, e in h.lifecycle if e.agent == agent and e.event == event and u > t
+                        and (event != "ready" or e.detail)), default=t)
+
         out = []
         for t, n in h.nemesis:  # a killed process's sockets close at once; a frozen one's links outlive it a lease
+            if not n.carried_out:
+                continue
             if n.action == "kill":
                 out.append((t - slack, t + slack))
             elif n.action == "crash":
-                out.append((t - slack, min((b for b in back if b > t), default=t) + slack))
-            elif n.action == "resume":
-                paused = max(u for u, p in h.nemesis if p.agent == n.agent and p.action == "pause" and u <= t)
-                out.append((paused - slack, t + notice))
+                out.append((t - slack, after(t, n.agent, "ready") + slack))
+            elif n.action == "pause":
+                woke = min((u for u, r in h.nemesis if r.agent == n.agent and r.action == "resume" and u >= t), default=t)
+                out.append((t - slack, max(woke + notice, after(woke, n.agent, "reconnected") + slack)))
         return out
 
     def used(self) -> None:
@@ -182,9 +200,10 @@ class _Checker:
         start = max(readies)
         slack = 2 * h.params.deadline * h.params.recovery.shortest_round + SLACK_S
         ends = (lambda s: sched.share_end(s)) if h.params.algorithm.vote == "none" else (lambda s: sched.vote_end(s))
-        dead_from = {n.agent: n.step for _, n in h.nemesis if n.action == "kill" and n.step is not None}
-        skipped = {(e.agent, int(e.detail.split()[1].rstrip(":"))) for _, e in h.lifecycle if e.event == "skipped"}
-        away = self.frozen | {n.agent for _, n in h.nemesis if n.action == "restart"}  # may skip, by the rule
+        dead_from = {n.agent: n.step for _, n in h.nemesis
+                     if n.action == "kill" and n.step is not None and n.carried_out}
+        skipped = {(e.agent, e.step) for _, e in h.lifecycle if e.event == "skipped"}
+        away = self.frozen | self.restarted  # may skip, by the rule
         for agent in range(h.world.n):
             for step in range(1, min(self.steps, dead_from.get(agent, self.steps + 1) - 1) + 1):
                 self.checked["termination"] += 1
@@ -200,10 +219,10 @@ class _Checker:
         h = self.h
         origin = h.world.origin
         proposed: dict[int, list[tuple[float, float]]] = defaultdict(list)
-        for _, s in h.sent:
-            if isinstance(s.message, Vote) and s.message.estimate is not None:
-                e = s.message.estimate
-                proposed[s.message.step].append(to_local(origin, (e.lat, e.lon)))
+        votes = [s.message for _, s in h.sent] + [r.message for _, r in h.received if r.fate == "delivered"]
+        for m in votes:  # delivered ones too: a process killed mid-vote may not have flushed its Sent record
+            if isinstance(m, Vote) and m.estimate is not None:
+                proposed[m.step].append(to_local(origin, (m.estimate.lat, m.estimate.lon)))
         for _, d in h.decisions:
             if d.adopted is None:
                 continue
@@ -218,34 +237,35 @@ class _Checker:
         done = defaultdict(list)
         for t, n in h.nemesis:
             done[(n.agent, n.action)].append((t, n))
-        first = {"kill": "kill", "pause": "pause", "crash-restart": "crash", "liar": "liar"}
         for strike in plan(h.params.faults.nemesis, h.world.n, h.params.seed):
             self.checked["nemesis"] += 1
-            seen = [n for _, n in done.get((strike.agent, first[strike.action]), [])]
-            if not seen:
-                self.find("nemesis", strike.agent, strike.step, f"{strike.action} ({strike.when}) was not carried out")
+            expected = [RECORDED[strike.action]] + (["restart"] if strike.action == "crash-restart" else [])
+            records = []
+            for action in expected:  # each strike's records, by when it was scheduled, in order
+                mine = [n for _, n in done.get((strike.agent, action), []) if n.scheduled == strike.when]
+                if mine:
+                    records.append(mine[0])
+                    done[(strike.agent, action)] = [x for x in done[(strike.agent, action)] if x[1] is not mine[0]]
+            failed = [n.detail for n in records if not n.carried_out]
+            if len(records) < len(expected) or failed:
+                why = failed[0] if failed else NOT_CARRIED_OUT
+                self.find("nemesis", strike.agent, strike.step, f"{strike.action} ({strike.when}): {why}")
                 continue
-            n = seen[0]
-            if n.detail.startswith("not carried out"):
-                self.find("nemesis", strike.agent, strike.step, f"{strike.action} ({strike.when}): {n.detail}")
-            elif strike.step is not None and n.step != strike.step:
+            n = records[0]
+            if strike.step is not None and n.step != strike.step:
                 self.find("nemesis", strike.agent, n.step, f"{strike.action} due at step {strike.step}, struck at {n.step}")
             elif strike.at_s is not None and (n.at_s is None or abs(n.at_s - strike.at_s) > SLACK_S):
                 self.find("nemesis", strike.agent, n.step, f"{strike.action} due at {strike.at_s:g} s, struck at {n.at_s}")
-        for (agent, action), events in done.items():
-            if action not in ("kill", "crash", "pause"):
+        for t, n in h.nemesis:
+            if n.action not in ("kill", "crash", "pause") or not n.carried_out:
                 continue
-            for t, n in events:
-                until = math.inf
-                if action == "pause":
-                    wake = [w for w, r in done.get((agent, "resume"), []) if w >= t]
-                    until = min(wake, default=math.inf)
-                quiet = [s for u, s in h.sent if s.agent == agent and s.message.incarnation == n.incarnation
-                         and t + SLACK_S * 1e9 < u < until - SLACK_S * 1e9]
-                self.checked["nemesis"] += 1
-                if quiet:
-                    state = "frozen" if action == "pause" else "dead"
-                    self.find("nemesis", agent, n.step, f"sent {len(quiet)} message(s) while {state}")
+            ends = {"pause": "resume", "crash": "restart"}.get(n.action)  # when it could send again
+            until = min((u for u, r in h.nemesis if r.agent == n.agent and r.action == ends and u >= t), default=math.inf)
+            quiet = [s for u, s in h.sent if s.agent == n.agent and t + SLACK_S * 1e9 < u < until - SLACK_S * 1e9]
+            self.checked["nemesis"] += 1
+            if quiet:
+                state = "frozen" if n.action == "pause" else "dead"
+                self.find("nemesis", n.agent, n.step, f"sent {len(quiet)} message(s) while {state}")
 
     def agreement(self) -> dict[int, float | None]:
         h = self.h

@@ -172,7 +172,7 @@ def summarize(history: History, wall_s: float | None = None) -> RunResult:
     p = history.params
 
     def struck(action: str) -> list[int]:
-        return sorted({n.agent for _, n in history.nemesis if n.action == action})
+        return sorted({n.agent for _, n in history.nemesis if n.action == action and n.carried_out})
     return RunResult(
         run=p.run, algorithm=p.algorithm.label, n=world.n, m=world.m, k=world.k, seed=p.seed, layout=world.layout,
         recording=history.path, steps=steps, reached=len(reached), success=len(reached & honest) > len(honest) / 2,

@@ -20,14 +20,20 @@ from __future__ import annotations
 import math
 
 from geomav import draws
-from geomav.core.algorithms import Decision, Share
+from geomav.core.algorithms import Algorithm, Decision, Share
 from geomav.core.flight import SEARCH_RADIUS_M
 from geomav.core.recognition import Reply
 from geomav.worldgen import Circle, Vec, World
 from geomav.worldgen.portable import unit
 
 STUFF = 100  # points, and votes, a stuffing liar sends in one round
-FORGED = 1_000_000  # a mimic's forged messages are numbered from here, apart from the victim's own
+FORGED = 1 << 20  # the incarnation a mimic's forgeries claim: numbered apart from the victim's own messages
+
+
+def most_per_step(m: int) -> int:
+    """More messages than any MAV, liar or not, numbers in one step: a receiver takes a larger seq
+    for garbage (and so never walks a link's loss chain that far)."""
+    return 2 * max(STUFF, m + 1)
 _CENTRE, _POINT, _NOISE_R, _NOISE_A, _VOTE = range(5)
 
 
@@ -52,16 +58,19 @@ def _noise(seed: int, step: int, liar: int, i: int, around: Vec) -> Vec:
     return around[0] + r * c, around[1] + r * s
 
 
-def lying_share(strategy: str, world: World, seed: int, step: int, liar: int, honest: Share, per_mav: int,
-                place: Vec) -> Share:
-    """The points a liar shares at step instead of its honest share (a share as sent by `liar`)."""
+def lying_share(strategy: str, world: World, seed: int, step: int, liar: int, honest: Share, alg: Algorithm,
+                per_mav: int, place: Vec) -> tuple[Share, bool]:
+    """What a liar shares at step instead of its honest share, and whether it says it votes: always,
+    where there is a vote round."""
     if strategy == "fake-circle":
-        return Share(_on_fake(world, seed, step, liar, per_mav))
-    if strategy == "stuff":
-        return Share(_on_fake(world, seed, step, liar, STUFF))
-    if strategy == "random":
-        return Share([Reply(-1, _noise(seed, step, liar, i, place)) for i in range(per_mav)])
-    return honest
+        lie = Share(_on_fake(world, seed, step, liar, per_mav))
+    elif strategy == "stuff":
+        lie = Share(_on_fake(world, seed, step, liar, STUFF))
+    elif strategy == "random":
+        lie = Share([Reply(-1, _noise(seed, step, liar, i, place)) for i in range(per_mav)])
+    else:
+        lie = honest
+    return lie, alg.vote != "none"
 
 
 def lying_vote(strategy: str, world: World, seed: int, step: int, liar: int, honest: Decision | None,

@@ -13,9 +13,9 @@ import subprocess
 import time
 from collections.abc import Callable
 
-from geomav.bus.nemesis import Strike
+from geomav.bus.nemesis import RECORDED, Strike
 from geomav.bus.recording import Recorder
-from geomav.bus.records import TOPIC_EXIT, TOPIC_NEMESIS, Exit, Nemesis
+from geomav.bus.records import NOT_CARRIED_OUT, TOPIC_EXIT, TOPIC_NEMESIS, Exit, Nemesis
 
 RESTART_WAIT_S = 5.0  # how long a crashed process may take to be reaped before its successor starts
 
@@ -96,7 +96,7 @@ class Chaos:
     def _strike(self, s: Strike, now: float) -> None:
         p = self.current[s.agent]
         if p.popen.poll() is not None:
-            return self._record(s, s.action, p, f"not carried out: the process had exited ({p.popen.returncode})")
+            return self._record(s, RECORDED[s.action], p, f"{NOT_CARRIED_OUT}: the process had exited ({p.popen.returncode})")
         if s.action == "pause":
             p.popen.send_signal(signal.SIGSTOP)
             self._record(s, "pause", p, f"{s.duration_s:g} s")
@@ -105,12 +105,12 @@ class Chaos:
             return None
         p.scheduled = True
         p.popen.kill()
-        self._record(s, "kill" if s.action == "kill" else "crash", p)
+        self._record(s, RECORDED[s.action], p)
         if s.action == "crash-restart":
             try:
                 p.popen.wait(RESTART_WAIT_S)
             except subprocess.TimeoutExpired:
-                return self._record(s, "restart", p, "not carried out: the crashed process was not reaped")
+                return self._record(s, "restart", p, f"{NOT_CARRIED_OUT}: the crashed process was not reaped")
             successor = self.spawn(s.agent, p.incarnation + 1, self.joined_ns)
             self.current[s.agent] = successor
             self.processes.append(successor)
@@ -118,7 +118,10 @@ class Chaos:
         return None
 
     def exits(self, last_words: Callable[[Process], str]) -> list[Exit]:
-        """Every process's end, recorded (call once all are reaped)."""
+        """Every process's end, recorded, and every strike that never came due (call once all are reaped)."""
+        for s in self.strikes:
+            self._record(s, RECORDED[s.action], self.current[s.agent], f"{NOT_CARRIED_OUT}: the mission ended first")
+        self.strikes = []
         out = []
         for p in self.processes:
             code = p.popen.returncode

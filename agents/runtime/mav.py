@@ -72,7 +72,7 @@ from geomav.bus.zenoh_bus import Arrival, Asked, Miss, Replied, ZenohBus
 from geomav.core.algorithms import Decision, cap, points_per_mav, queried, share, voter
 from geomav.core.flight import outbound, search_area, start_of, timed
 from geomav.core.inbox import DELIVERED, DUPLICATE, IGNORED, LATE, REFUSED, Inbox
-from geomav.core.liars import FORGED, forged, lying_share, lying_vote, victim, votes_per_round
+from geomav.core.liars import FORGED, forged, lying_share, lying_vote, most_per_step, victim, votes_per_round
 from geomav.core.protocol import POINTS, VOTES, estimate_of, expectations, own_decision, settle, share_fields
 from geomav.core.recognition import sense
 from geomav.core.recovery import RETRY
@@ -112,6 +112,7 @@ class Mav:
         self.world, self.params, self.me, self.bus, self.recorder = world, params, me, bus, recorder
         self.incarnation, self.signer, self.verifier, self.reopen = incarnation, signer, verifier, reopen
         self.thawed = threading.Event()  # set by SIGCONT: the process was frozen
+        self.thaws = 0  # how many times it reconnected
         self.done_declared = False
         self.clues: Clues = world.clues()
         self.schedule = params.schedule(world)
@@ -121,7 +122,7 @@ class Mav:
         self.strategy = liars(params.faults.nemesis, world.n, params.seed).get(me)  # None: honest
         self.replays: list[tuple[str, bytes, bytes | None, Message]] = []  # a replaying liar's last step
         self.signatures: dict[tuple[int, MsgId], bytes] = {}  # (step, id): of what it holds, to pass on (--secure)
-        self.heard = 0  # the latest step of a message heard from this run
+        self.most_seq = most_per_step(world.m) * len(world.steps)
         self.rejoin = 1  # a restarted MAV: the first step it takes part in
         self.decided_before = 0  # and the last its earlier incarnations decided
         self.seq = 0
@@ -157,10 +158,12 @@ class Mav:
         return (keys.stream(self.params.run, sender) if self.recovery.strategy == "zenoh"
                 else keys.message(self.params.run, kind_of(msg), msg.step, sender))
 
-    def _send(self, key: str, msg: Message, envelope: Envelope = Envelope()) -> None:
-        data = encode(msg)
+    def _send(self, key: str, msg: Message, envelope: Envelope = Envelope(), data: bytes | None = None,
+              attachment: bytes | None = None) -> None:
+        """Record and publish msg (data and attachment: its bytes as they were, for a replay)."""
+        data = encode(msg) if data is None else data
         self.recorder.write(TOPIC_SENT, Sent(self.me, key, len(data), msg), time.time_ns())
-        self.bus.publish(key, data, encode_envelope(envelope))
+        self.bus.publish(key, data, encode_envelope(envelope) if attachment is None else attachment)
 
     def _publish(self, make: Callable[..., Message], step: int, **fields: object) -> None:
         """Publish a message, and its further copies at their offsets under the repeat strategy."""
@@ -188,18 +191,18 @@ class Mav:
         receivers' key check refuses) and on the victim's (which only --secure refuses); signed, if
         at all, with the mimic's own key, the only one it has."""
         self.seq += 1
-        msg = make(run=self.params.run, step=step, sender=victim(self.me, self.world.n), seq=FORGED + self.seq,
-                   pos=to_geo(self.clues.origin, self.position), **fields)
+        msg = make(run=self.params.run, step=step, sender=victim(self.me, self.world.n), seq=self.seq,
+                   incarnation=FORGED, pos=to_geo(self.clues.origin, self.position), **fields)
         envelope = Envelope(None if self.signer is None else self.signer.sign(signed(msg)))
         for sender in (self.me, msg.sender):
             self._send(self._key(msg, sender), msg, envelope)
 
     def _replay(self) -> None:
-        """A replaying liar re-sends, as they were, the messages it sent and was delivered last step."""
+        """A replaying liar re-sends, as they were, the messages it sent and was delivered since it
+        last replayed: in the step before."""
         replays, self.replays = self.replays, []
         for key, data, attachment, msg in replays:
-            self.recorder.write(TOPIC_SENT, Sent(self.me, key, len(data), msg), time.time_ns())
-            self.bus.publish(key, data, attachment)
+            self._send(key, msg, data=data, attachment=attachment)
 
     def _hold(self, msg: Message, signature: bytes | None) -> None:
         """Keep a message from its origin (or its own) to serve to pulls, with its signature, and
@@ -247,13 +250,12 @@ class Mav:
             return self._record(arrival, "malformed", "key does not match payload", msg)
         if msg.run != self.params.run:
             return self._record(arrival, IGNORED, f"another run ({msg.run})", msg)
-        if msg.seq < 1 or not 0 <= msg.copy < self.recovery.copies or msg.incarnation < 0:
-            return self._record(arrival, "malformed", f"seq {msg.seq}, copy {msg.copy}: no such transmission", msg)
+        if not 1 <= msg.seq <= self.most_seq or not 0 <= msg.copy < self.recovery.copies or msg.incarnation < 0:
+            return self._record(arrival, "malformed", f"seq {msg.seq}, copy {msg.copy}, incarnation {msg.incarnation}: "
+                                                      "no such transmission", msg)
         refused = self._impostor(msg, author, envelope)
         if refused:
             return self._record(arrival, REFUSED, refused, msg)
-        if msg.step <= len(self.world.steps):
-            self.heard = max(self.heard, msg.step)
         if self._waits_for_place(msg.step, arrival):
             return None
         fate = self.links.fate(msg.sender, self.me, msg.seq, msg.step, self._elapsed(), self._distance(msg.pos, msg.step),
@@ -273,6 +275,8 @@ class Mav:
         bear the signature of the sender it names; "" if it is."""
         if author is not None and author != msg.sender:
             return f"sender {msg.sender} in the payload, {author} in the key"
+        if msg.sender == self.me:
+            return f"sender {msg.sender} is this MAV"
         if self.verifier is None:
             return ""
         return self.verifier.check(msg.sender, signed(msg), envelope.signature) or ""
@@ -325,29 +329,33 @@ class Mav:
     def _reconnect(self) -> None:
         """A MAV woken from a freeze opens its Zenoh session anew: the others closed its links when
         its lease ran out, and Zenoh 1.10 did not always bring them back (nor route around them) by
-        itself. What came in before it closed the old one is handled; the pulls it was answering end."""
+        itself. What came in on the old session is handled; the queries it was answering there end."""
         assert self.reopen is not None
         self.thawed.clear()
+        self.thaws += 1
         started = time.monotonic()
         for asked in list(self.answering):
             self._drop(asked)
         self.open.clear()
+        for step, events in self.early.items():
+            for asked in [e for e in events if isinstance(e, Asked)]:
+                events.remove(asked)
+                asked.query.drop()
         old = self.bus
         known = len(old.alive)
         old.close()
+        while not old.events.empty():
+            event = old.events.get_nowait()
+            if isinstance(event, Asked):
+                event.query.drop()
+            else:
+                self._handle(event)
         self.bus = self.reopen()
         self.bus.at_step(self.inbox.step)
         if self.done_declared:
             self.bus.declare_done()
         # what it sends before its routes are back is lost: wait (a round at most) to see the others again
         self._wait(lambda: len(self.bus.alive) >= known, time.monotonic() + self.params.deadline)
-        self.done_declared = True
-        while not old.events.empty():
-            event = old.events.get_nowait()
-            if isinstance(event, Asked):
-                event.query.drop()
-            elif not isinstance(event, Replied):
-                self._handle(event)
         self._lifecycle("reconnected", f"woke from a freeze: Zenoh session reopened in {time.monotonic() - started:.2f} s")
 
     def _handle(self, event: Arrival | Asked | Replied | Miss | str) -> None:
@@ -428,6 +436,8 @@ class Mav:
         then, until its next step is over, with what arrives of it (its own share or vote, once sent;
         the origin's, once it comes, even after this MAV's own round), so that what a pull brings
         does not hang on who was quicker."""
+        if asked not in self.answering:  # ended meanwhile (this MAV reopened its session)
+            return
         what = (request.step, request.kind, request.origin)
         replied: set[int] = set()
         self._reply(asked, request, replied, list((self.holding.get(what) or {}).values()), always=True)
@@ -487,8 +497,8 @@ class Mav:
         assert self.ready_at is not None
         return max(self.ready_at + end_s, time.monotonic() + self.params.deadline * self.recovery.shortest_round)
 
-    def _lifecycle(self, event: str, detail: str = "") -> None:
-        self.recorder.write(TOPIC_LIFECYCLE, Lifecycle(self.me, event, detail), time.time_ns())
+    def _lifecycle(self, event: str, detail: str = "", step: int | None = None) -> None:
+        self.recorder.write(TOPIC_LIFECYCLE, Lifecycle(self.me, event, detail, step), time.time_ns())
         self.recorder.flush()
 
     def _fix(self) -> None:
@@ -531,8 +541,7 @@ class Mav:
         self.ready_at = time.monotonic() - (time.time_ns() - joined_ns) / 1e9
         left = self.ready_at + self.schedule.closing_end() - time.monotonic()
         if self._wait(lambda: len(self.bus.alive) > 1, time.monotonic() + min(self.params.startup_timeout, left)) == "complete":
-            self._wait(lambda: self.heard > 0, time.monotonic() + self.params.deadline)
-            self.rejoin = max(self.decided_before + 1, self.heard)
+            self.rejoin = max(self.decided_before + 1, self.bus.swarm_step())
             detail = f"rejoined {self._elapsed():.3f} s into the mission, at step {self.rejoin}"
         else:
             self.rejoin = len(self.world.steps) + 1
@@ -541,17 +550,20 @@ class Mav:
         self._fix()
         _say(agent=self.me, event="ready")
 
-    def resume_from(self, path: Path) -> None:
-        """What a restarted MAV knows: its own recording, the last place it fixed and the last step
-        it decided, and the waypoint it adopted there (its process died, not the airframe). Nothing
-        else: no messages, no sequence numbers (its new incarnation numbers them apart)."""
+    def resume_from(self, paths: list[Path]) -> None:
+        """What a restarted MAV knows: its own recordings (of its earlier incarnations, in order),
+        the last place it fixed and the last step it decided, and the waypoint it adopted there (its
+        process died, not the airframe). Nothing else: no messages, no sequence numbers (its new
+        incarnation numbers them apart)."""
         from geomav.bus import recording
 
-        try:
-            contents = recording.read(path)
-        except recording.RecordingError:
-            return
-        for raw in contents.records:
+        records = []
+        for path in paths:
+            try:
+                records += recording.read(path).records
+            except recording.RecordingError:
+                continue
+        for raw in records:
             record = recording.decode(raw)
             if isinstance(record, LocationFix):
                 self.position = to_local(self.clues.origin, (record.latitude, record.longitude))
@@ -566,20 +578,26 @@ class Mav:
     def late_for(self, end_s: float) -> bool:
         """Whether this MAV comes to a round that ended, on the mission's clock, more than the slack a
         loaded CPU gets ago: it was frozen, or restarted. It then skips the step (see `step`), as it
-        does a step the swarm is past: it heard messages of two steps on."""
+        does a step the swarm is past: most of the others are two steps on."""
         assert self.ready_at is not None
         return time.monotonic() - (self.ready_at + end_s) > self.params.deadline * self.recovery.shortest_round
 
     def skip(self, step: int, what: str, why: str = "") -> None:
         """The rule for a MAV that was away: it shares, votes and decides nothing at a step whose
-        round it missed, and takes the next one from where it is; the swarm's votes bring it back."""
-        self._lifecycle("skipped", why or f"step {step}: its {what} round was over when this MAV came to it")
+        round it missed, and takes the next one from where it is; the swarm's votes bring it back.
+        What came early for the step is late now."""
+        for event in self.early.pop(step, []):
+            if isinstance(event, Asked):
+                self._drop(event)
+            else:
+                self._record(event, LATE, f"step {step} skipped", decode(event.data), time_ns=time.time_ns())
+        self._lifecycle("skipped", why or f"step {step}: its {what} round was over when this MAV came to it", step)
         self._end_step(step)
 
     def step(self, step: int) -> None:
         if step <= self.decided_before:
             return self.skip(step, "", f"step {step}: decided by an earlier incarnation")
-        if step < self.rejoin or self.heard > step + 1:
+        if step < self.rejoin or self.bus.swarm_step() > step + 1:
             return self.skip(step, "", f"step {step}: the swarm was past it")
         if self.late_for(self.schedule.share_end(step)):
             return self.skip(step, SHARE)
@@ -596,11 +614,11 @@ class Mav:
         shared = share(alg, self.me, replies, clues.sigma)
         votes_too = voter(alg, self.me, bool(shared.points))
         per_mav = points_per_mav(alg, world.m)
-        if self.strategy is not None:  # a liar: it shares its lie, and always votes
-            shared = lying_share(self.strategy, world, seed, step, self.me, shared, per_mav, surveyed.place)
-            votes_too = alg.vote != "none"
+        if self.strategy is not None:
+            shared, votes_too = lying_share(self.strategy, world, seed, step, self.me, shared, alg, per_mav, surveyed.place)
         deadline = self._deadline(sched.share_end(step))
         self._start_round(step, SHARE, deadline)
+        thaws = self.thaws  # a freeze inside a round: the rule applies when it wakes, too
         if self.strategy == "replay":
             self._replay()
         for make, body in share_fields(shared, clues.origin, votes_too):
@@ -610,6 +628,8 @@ class Mav:
             for make, body in share_fields(forgery[0], clues.origin, True):
                 self._forge(make, step, **body)
         share_end = self._wait(lambda: self.inbox.share_complete(self._members()), deadline)
+        if self.thaws != thaws and self.late_for(sched.share_end(step)):
+            return self.skip(step, SHARE)
         points = self.inbox.points()
         alive = sorted(self._members())
         expected_points, voters = expectations(self.inbox.announced(), alive, per_mav)
@@ -631,6 +651,8 @@ class Mav:
             if forgery is not None:
                 self._forge(Vote, step, estimate=estimate_of(forgery[1], clues.origin))
             vote_end = self._wait(lambda: self.inbox.votes_complete(voters & self._members()), deadline)
+            if self.thaws != thaws and self.late_for(sched.vote_end(step)):
+                return self.skip(step, VOTE)
         votes = self.inbox.votes()
         settled = settle(decision, votes, clues, alg, len(voters))
         self.adopted = settled.adoption.waypoint
@@ -730,7 +752,7 @@ def run(mission: Mission, me: int, incarnation: int = 0, joined_ns: int | None =
         mav = Mav(world, params, me, bus, recorder, incarnation, signer, verifier, lambda: open_bus(False))
         signal.signal(signal.SIGCONT, lambda signum, frame: mav.thawed.set())
         if incarnation:
-            mav.resume_from(Path(record_of(setup, incarnation - 1)))
+            mav.resume_from([Path(record_of(setup, i)) for i in range(incarnation)])
         mav.start(joined_ns)
         for step in range(1, len(world.steps) + 1):
             mav.step(step)

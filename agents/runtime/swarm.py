@@ -62,8 +62,9 @@ MESHES = {"udp": "full mesh, every link through a UDP relay",
 
 def links_of(params: RunParams, n: int) -> list[tuple[int, int]]:
     """(u, j): agent u connects to agent j. Transport mode: every pair, one relay each (see relay)."""
-    earlier = mesh_links if params.loss_layer == "transport" else circulant_links
-    return [(u, j) for u in range(n) for j in earlier(u, n, params.survive)]
+    if params.loss_layer == "transport":
+        return [(u, j) for u in range(n) for j in mesh_links(u)]
+    return [(u, j) for u in range(n) for j in circulant_links(u, n, params.survive)]
 
 
 def mission_of(world: World, params: RunParams, work: Path, ports: list[int], connect: Sequence[str] = (),
@@ -220,8 +221,8 @@ def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: floa
         if p is None:
             return chaos.tick()
         if event == "step":
-            done += 1
-            on_progress(done, world.n * steps)
+            done += 1  # a restarted agent reports steps again: the bar stops at its end
+            on_progress(min(done, world.n * steps), world.n * steps)
         if chaos.on_event(p, event, step) and relays is not None:  # loss starts with the mission
             relays.arm()
 

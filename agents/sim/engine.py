@@ -166,9 +166,8 @@ def share_messages(views: Sequence[Algorithm], replies: dict[int, list[Reply]], 
         shared = share(view, u, replies.get(u, []), clues.sigma)
         votes = voter(view, u, bool(shared.points))
         if lies is not None and u in lies.strategies:
-            shared = lying_share(lies.strategies[u], lies.world, lies.seed, step, u, shared,
-                                 points_per_mav(view, lies.world.m), places[u])
-            votes = view.vote != "none"
+            shared, votes = lying_share(lies.strategies[u], lies.world, lies.seed, step, u, shared, view,
+                                        points_per_mav(view, lies.world.m), places[u])
         for make, body in share_fields(shared, clues.origin, votes):
             seqs[u] += 1
             shares.append(make(run=run, step=step, sender=u, seq=seqs[u], pos=pos, **body))

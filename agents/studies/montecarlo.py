@@ -28,7 +28,7 @@ from geomav.core.algorithms import algorithm
 from geomav.core.recovery import in_logical_time, recovery
 from geomav.errors import InputError
 from geomav.output import Output
-from geomav.sim.engine import ENGINE_LIES, fly
+from geomav.sim.engine import engine_lies, fly
 from geomav.studies import liars
 from geomav.studies.files import write_csv
 from geomav.worldgen import Indicator, World, default_indicators, generate
@@ -74,11 +74,10 @@ class Setup(msgspec.Struct, frozen=True):
         for text in self.recoveries:
             in_logical_time(recovery(text))
         liars.check(self.liars, self.liar_strategy, self.defences, max(self.ns))
-        if self.liar_strategy not in ENGINE_LIES:
-            raise InputError(f"the engine models liars that {', '.join(ENGINE_LIES)}; {self.liar_strategy} acts on the bus")
         for j, number in enumerate(self.algorithms):
             world = generate(self.seed, min(self.ns), self.k, default_indicators(self.m_of(j), self.p, self.q), self.layout)
             algorithm(number, self.threshold, vote=self.vote).check(world.n, world.m)
+        engine_lies(liars.with_liars(Faults(), 1, self.liar_strategy), world.n, self.seed, world)  # one it can model
         return self
 
 
@@ -196,9 +195,10 @@ def run(setup: Setup, jobs: int = 1, on_block: Callable[[int], None] = lambda do
             futures = [pool.submit(_block, setup, *b) for b in blocks]
             for done, future in enumerate(as_completed(futures), 1):
                 add(future.result(), done)
-    order = {text: j for j, text in enumerate(setup.recoveries + setup.defences)}
+    strategies = {text: j for j, text in enumerate(setup.recoveries)}
+    defences = {text: j for j, text in enumerate(setup.defences)}
     return [_point(setup, key, totals[key])
-            for key in sorted(totals, key=lambda k: (*k[:3], order[k[3]], k[4], order[k[5]]))]
+            for key in sorted(totals, key=lambda k: (*k[:3], strategies[k[3]], k[4], defences[k[5]]))]
 
 
 def _point(setup: Setup, key: Key, row: Sequence[float]) -> Point:
