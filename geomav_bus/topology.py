@@ -27,9 +27,9 @@ UDP_OPEN_TIMEOUT_MS = 500
 def lease_s(deadline_s: float) -> float:
     """Zenoh's transport lease: how long a frozen agent's links, and its liveliness token, outlast
     it. One round deadline, so a frozen MAV leaves the membership before the next round has waited
-    it out; no less than 2 s, lest a loaded machine's late keep-alives evict a live agent, and no
-    more than Zenoh's default, 10 s."""
-    return min(10.0, max(2.0, deadline_s))
+    it out; no less than 3 s (at 1 s, 90 routers under load evicted each other: 94 false deletes)
+    and no more than Zenoh's default, 10 s."""
+    return min(10.0, max(3.0, deadline_s))
 
 
 def endpoint(port: int, host: str = LOOPBACK, protocol: str = "tcp") -> str:
@@ -85,9 +85,12 @@ def release_ports(ports: list[int]) -> None:
         _handed_out.difference_update(ports)
 
 
+SURVIVE_AT_MOST = 14  # by default: C_90(1..23), 2070 links, did not start within 60 s here; C_30(1..8) did in 3.7 s
+
+
 def survivable(n: int) -> int:
-    """The deaths a swarm of n is built to survive by default: all but a majority."""
-    return (n - 1) // 2
+    """The deaths a swarm of n is built to survive by default: all but a majority, up to SURVIVE_AT_MOST."""
+    return min((n - 1) // 2, SURVIVE_AT_MOST)
 
 
 def reach(n: int, survive: int) -> int:
@@ -144,7 +147,8 @@ def session_config(listen: list[str], connect: list[str], config_file: str | Pat
             "exit_on_failure": wait_for_links,
             "retry": {"period_init_ms": 50, "period_max_ms": 500, "period_increase_factor": 1.5},
         },
-        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        # no scouting, and so no wait for it (open() would take 0.5 s more)
+        "scouting": {"delay": 0, "multicast": {"enabled": False}, "gossip": {"enabled": False}},
         "transport": {
             "link": {"tx": {"lease": int(lease * 1000), "keep_alive": 4}},
             # a UDP open whose peer was not listening yet is not refused, only unanswered: retry soon

@@ -79,6 +79,8 @@ class ZenohBus:
         self._done: set[int] = set()
         self._live: set[int] = set()  # hashes of the streamed payloads a plain subscriber saw arrive live
         self._streamed = keys.stream(run).removesuffix("*")  # the keys they come on
+        self.shut_down = False
+        self.step = 0
         self.session = zenoh.open(config)
         self._subscriber = self.session.declare_subscriber(keys.ALL, self._on_sample, allowed_origin=zenoh.Locality.REMOTE)
         self._stream = self._streams = None
@@ -147,9 +149,18 @@ class ZenohBus:
 
     def at_step(self, step: int) -> None:
         """Say this agent has reached step: its token of the step first, then its last one withdrawn."""
+        self.step = step
+        if self.shut_down:  # the next session declares it
+            return
         token = self.session.liveliness().declare_token(keys.alive(self.run, self.agent, step, self._session))
         self._step_token, old = token, self._step_token
         old.undeclare()
+
+    def shut(self) -> None:
+        """Close the session from another thread (the agent's watchdog, as the process wakes from a
+        freeze); what the agent does on this bus meanwhile is lost, until it opens a new one."""
+        self.shut_down = True
+        close_session(self.session)
 
     def present(self, since: int = 0) -> frozenset[int]:
         """The members whose latest token is of step `since` or later, this agent included.
@@ -178,11 +189,16 @@ class ZenohBus:
             return frozenset(self._done)
 
     def publish(self, key: str, data: bytes, attachment: bytes | None = None) -> None:
-        """Publish on key: this agent's stream, under the zenoh strategy, goes through its advanced publisher."""
-        if self._stream is not None and key == keys.stream(self.run, self.agent):
-            self._stream.put(data, attachment=attachment)
-        else:
-            self.session.put(key, data, attachment=attachment, congestion_control=zenoh.CongestionControl.BLOCK)
+        """Publish on key: this agent's stream, under the zenoh strategy, goes through its advanced
+        publisher. On a session shut under it (see shut), what it publishes is lost, as on a dead link."""
+        try:
+            if self._stream is not None and key == keys.stream(self.run, self.agent):
+                self._stream.put(data, attachment=attachment)
+            else:
+                self.session.put(key, data, attachment=attachment, congestion_control=zenoh.CongestionControl.BLOCK)
+        except zenoh.ZError:
+            if not self.shut_down:
+                raise
 
     def ask(self, key: str, payload: bytes, timeout_s: float, tag: object) -> None:
         """A pull of every queryable on key but this agent's own; each reply becomes a Replied event."""
@@ -191,13 +207,18 @@ class ZenohBus:
             if sample is not None:
                 self.events.put(Replied(tag, str(sample.key_expr), sample.payload.to_bytes(), _attachment(sample),
                                         time.time_ns()))
-        self.session.get(key, on_reply, target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
-                         timeout=max(0.01, timeout_s), payload=payload, allowed_destination=zenoh.Locality.REMOTE)
+        try:
+            self.session.get(key, on_reply, target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
+                             timeout=max(0.01, timeout_s), payload=payload, allowed_destination=zenoh.Locality.REMOTE)
+        except zenoh.ZError:
+            if not self.shut_down:
+                raise
 
     def declare_done(self) -> None:
-        self._tokens.append(self.session.liveliness().declare_token(keys.done(self.run, self.agent)))
         with self._lock:
             self._done.add(self.agent)
+        if not self.shut_down:  # else the next session declares it
+            self._tokens.append(self.session.liveliness().declare_token(keys.done(self.run, self.agent)))
 
     def close(self, timeout: float = 3.0) -> bool:
         return close_session(self.session, timeout)

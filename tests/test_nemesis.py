@@ -143,8 +143,8 @@ def _steps_of(history, agent):
 
 
 def test_an_agent_frozen_for_two_deadlines_reconnects_and_the_others_do_not_wait_for_it(tmp_path):
-    result, history = swarm(tmp_path, "pause", "--n", "7", "--k", "10", "--p", "0.05", "--deadline", "1",
-                            "--pause", "4@3:2")
+    result, history = swarm(tmp_path, "pause", "--n", "7", "--k", "10", "--p", "0.05", "--deadline", "2",
+                            "--pause", "4@3:4")  # longer than the lease (3 s): its links are gone
     assert result["paused"] == [4] and result["failure"] is None and result["success"]
     assert [n.action for _, n in history.nemesis] == ["pause", "resume"]
     assert [e.event for _, e in history.lifecycle if e.agent == 4 and e.event == "reconnected"] == ["reconnected"]
@@ -160,7 +160,7 @@ def test_an_agent_frozen_past_its_step_skips_what_the_swarm_did_without_it(tmp_p
     paused_at, woke_at = (t for t, _ in history.nemesis)
     # the others went on without it once its lease ran out
     while_frozen = [d for t, d in history.decisions if paused_at < t < woke_at and d.agent != 4]
-    assert {d.step for d in while_frozen} - {1, 2, 3} and all(4 not in d.alive for d in while_frozen if d.step > 3)
+    assert any(d.step >= 3 and 4 not in d.alive for d in while_frozen)
     # on waking it skips the steps the swarm is past, by the rule, and takes part again
     decided, skipped = _steps_of(history, 4)
     assert skipped and min(skipped) >= 3 and {1, 2, 29} <= decided

@@ -293,6 +293,11 @@ def test_foreign_records_versions_are_named(tmp_path, capsys):
 
 
 
+def test_what_if_of_a_run_the_nemesis_struck_says_it_cannot_replay_it(capsys):
+    code, _, err = cli(capsys, "whatif", RECORDINGS / "golden-v6.mcap", "--algorithm", "3")
+    assert code == 2 and "no processes to crash-restart, kill" in err
+
+
 @pytest.mark.parametrize("version", [1, 2, 3, 4, 5])
 def test_what_if_with_nothing_changed_replays_what_happened(capsys, version):
     # the recording's own link draws (blake2b before version 3) drop again what its run dropped

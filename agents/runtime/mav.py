@@ -83,6 +83,22 @@ from geomav.worldgen import Clues, Vec, World
 from geomav.worldgen.frame import to_geo, to_local
 
 LIVE_GRACE_S = 0.05  # how long a streamed sample may wait to be seen live before it counts as recovered
+TICK_S = 0.05  # the watchdog's tick: a longer silence of the clock is a freeze
+REOPEN_AFTER_S = 1.0  # how long a woken MAV waits, its session closed, before it opens a new one
+
+
+def watchdog(mav: "Mav", lease: float) -> None:
+    """Close a MAV's session the moment its process wakes from a freeze (the clock jumped by more
+    than 3/4 of the lease while this thread slept too), before Zenoh's own reconnection can lose its
+    race; the MAV's loop then opens a new one. Closing from the loop came too late in tests."""
+    last = time.monotonic()
+    while True:
+        time.sleep(TICK_S)
+        now = time.monotonic()
+        if now - last > 0.75 * lease and not mav.thawed.is_set():
+            mav.bus.shut()
+            mav.thawed.set()
+        last = now
 
 
 class Interrupted(Exception):
@@ -111,7 +127,7 @@ class Mav:
                  reopen: Callable[[], ZenohBus] | None = None) -> None:
         self.world, self.params, self.me, self.bus, self.recorder = world, params, me, bus, recorder
         self.incarnation, self.signer, self.verifier, self.reopen = incarnation, signer, verifier, reopen
-        self.thawed = threading.Event()  # set by SIGCONT: the process was frozen
+        self.thawed = threading.Event()  # set by the watchdog: the process was frozen, its session closed
         self.thaws = 0  # how many times it reconnected
         self.done_declared = False
         self.clues: Clues = world.clues()
@@ -327,13 +343,16 @@ class Mav:
             self._handle(event)
 
     def _reconnect(self) -> None:
-        """A MAV woken from a freeze opens its Zenoh session anew: the others closed its links when
-        its lease ran out, and Zenoh 1.10 did not always bring them back (nor route around them) by
-        itself. What came in on the old session is handled; the queries it was answering there end."""
+        """A MAV woken from a freeze opens its Zenoh session anew (the watchdog closed the old one as
+        it woke): the others closed its links when its lease ran out, and Zenoh 1.10 reconnects them
+        by itself but loses a race in doing so (eclipse-zenoh/zenoh#1886), after which some routers
+        never hear it again. What came in on the old session is handled; the queries it was
+        answering there end."""
         assert self.reopen is not None
         self.thawed.clear()
         self.thaws += 1
         started = time.monotonic()
+        time.sleep(REOPEN_AFTER_S)  # the others drop the old session's links first
         for asked in list(self.answering):
             self._drop(asked)
         self.open.clear()
@@ -351,7 +370,7 @@ class Mav:
             else:
                 self._handle(event)
         self.bus = self.reopen()
-        self.bus.at_step(self.inbox.step)
+        self.bus.at_step(old.step)
         if self.done_declared:
             self.bus.declare_done()
         # what it sends before its routes are back is lost: wait (a round at most) to see the others again
@@ -750,7 +769,7 @@ def run(mission: Mission, me: int, incarnation: int = 0, joined_ns: int | None =
 
         bus = open_bus(not incarnation)
         mav = Mav(world, params, me, bus, recorder, incarnation, signer, verifier, lambda: open_bus(False))
-        signal.signal(signal.SIGCONT, lambda signum, frame: mav.thawed.set())
+        threading.Thread(target=watchdog, args=(mav, lease_s(params.deadline)), daemon=True).start()
         if incarnation:
             mav.resume_from([Path(record_of(setup, i)) for i in range(incarnation)])
         mav.start(joined_ns)

@@ -24,7 +24,7 @@ from geomav.core.flight import start_of
 from geomav.core.recognition import Reply
 from geomav.core.recovery import NONE, Recovery, in_logical_time
 from geomav.output import Output
-from geomav.sim.engine import fly, play_rounds, share_messages
+from geomav.sim.engine import engine_lies, fly, play_rounds, share_messages
 from geomav.worldgen import Vec
 from geomav.worldgen.frame import to_local
 
@@ -66,6 +66,7 @@ def what_if(history: History, alg: Algorithm, faults: Faults, deadline_ms: float
     world, recorded = history.world, history.params.algorithm
     faults.check(world.n)
     in_logical_time(recovery)
+    engine_lies(faults, world.n, history.params.seed, world)  # a nemesis the rounds cannot replay is refused
     if alg != recorded:  # the recorded one ran already (and a plug-in need not be at hand to replay it)
         alg = alg.check(world.n, world.m)
     was = history.correct()
