@@ -3,9 +3,9 @@
 Each agent is a Zenoh router listening on its own tcp/127.0.0.1 port. The links form the circulant
 graph C_n(1..r): agent i is linked to i +- 1, ..., i +- r (mod n), each link opened by the later of
 its two agents. Its connectivity is 2r, so with r = ceil((f + 1) / 2) any f agents may die and the
-survivors still reach each other through the router mesh; by default f = floor((n - 1) / 2), as many
-as a majority can outlive. Multicast scouting and gossip are off: on these machines a 90-peer gossip
-mesh did not converge in 25 s.
+survivors still reach each other through the router mesh; by default f = floor((n - 1) / 2), as
+many as a majority can outlive, within a budget of links (see survivable). Multicast scouting and
+gossip are off: on these machines a 90-peer gossip mesh did not converge in 25 s.
 """
 
 from __future__ import annotations
@@ -85,12 +85,15 @@ def release_ports(ports: list[int]) -> None:
         _handed_out.difference_update(ports)
 
 
-SURVIVE_AT_MOST = 14  # by default: C_90(1..23), 2070 links, did not start within 60 s here; C_30(1..8) did in 3.7 s
+# What the default topology may cost: C_30(1..8), 240 links, started in 3.7 s here, C_90(1..3), 270
+# links, in 20 s; C_90(1..8), 720 links, and C_90(1..23), 2070, did not within 60 s.
+LINKS_AT_MOST = 270
 
 
 def survivable(n: int) -> int:
-    """The deaths a swarm of n is built to survive by default: all but a majority, up to SURVIVE_AT_MOST."""
-    return min((n - 1) // 2, SURVIVE_AT_MOST)
+    """The deaths a swarm of n is built to survive by default: all but a majority, as far as
+    LINKS_AT_MOST links allow (at n = 90: 5)."""
+    return min((n - 1) // 2, 2 * max(1, LINKS_AT_MOST // n) - 1)
 
 
 def reach(n: int, survive: int) -> int:

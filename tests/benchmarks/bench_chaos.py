@@ -2,8 +2,8 @@
 
     python tests/benchmarks/bench_chaos.py [--n 10,30,90] [--secure-n 10,30] [--k 8]
 
-Topology: the circulant that survives floor((n-1)/2) deaths against the ring (--survive 1, one
-link each way), in links opened and in start-up time (from the first agent's start to the last
+Topology: the default circulant (it survives floor((n-1)/2) deaths within a budget of links)
+against the ring (--survive 1, one link each way), in links opened and in start-up time (from the first agent's start to the last
 agent's ready, as their recordings say). --secure: start-up time, and messages delivered per second
 of rounds (the (message, receiver) pairs delivered, over the seconds from each step's first share
 to its last decision), signatures and authentication against none, on the same seeds.
@@ -19,7 +19,7 @@ import tempfile
 from pathlib import Path
 
 from geomav.analysis.history import load
-from geomav.bus.topology import circulant_links
+from geomav.bus.topology import circulant_links, survivable
 
 
 def fly(n: int, k: int, *flags: str) -> dict[str, float]:
@@ -45,13 +45,13 @@ def main() -> None:
     parser.add_argument("--secure-n", default="10,30")
     parser.add_argument("--k", type=int, default=8)
     args = parser.parse_args()
-    for n in (int(x) for x in args.n.split(",")):
-        for survive, name in ((1, "ring"), ((n - 1) // 2, "circulant")):
+    for n in (int(x) for x in args.n.split(",") if x):
+        for survive, name in ((1, "ring"), (survivable(n), "default")):
             links = sum(len(circulant_links(u, n, survive)) for u in range(n))
             got = fly(n, args.k, "--survive", str(survive))
             print(f"n={n} {name} (survives {survive}, {links} links): start-up {got['startup_s']:.2f} s, "
                   f"wall {got['wall_s']:.1f} s, {got['per_s']:.0f} deliveries per second of rounds")
-    for n in (int(x) for x in args.secure_n.split(",")):
+    for n in (int(x) for x in args.secure_n.split(",") if x):
         plain, secure = fly(n, args.k), fly(n, args.k, "--secure")
         print(f"n={n} --secure: start-up {secure['startup_s']:.2f} s against {plain['startup_s']:.2f} s; "
               f"{secure['per_s']:.0f} against {plain['per_s']:.0f} deliveries per second of rounds "
