@@ -293,13 +293,13 @@ def test_garbage_copies_and_pulls_on_the_bus_are_recorded_and_change_nothing(tmp
     out = tmp_path / "garbage.mcap"
     try:
         alive = set()
-        tokens = outside.liveliness().declare_subscriber(keys.alive("garbage"), lambda s: alive.add(str(s.key_expr)),
-                                                          history=True)
+        tokens = outside.liveliness().declare_subscriber(
+            keys.alive("garbage"), lambda s: alive.add(keys.alive_of(str(s.key_expr))[0]), history=True)
         proc = subprocess.Popen(
             [sys.executable, "-m", "geomav.cli", "swarm", "--n", "3", "--k", "3", "--m", "3", "--deadline", "1",
              "--recovery", "pull", "--loss", "0.2", "--run", "garbage", "--connect", endpoint(port), "--out", str(out),
              "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        wait_for(lambda: len(alive) == 3, 60, "the three agents")
+        wait_for(lambda: len(alive) == 3, 60, "the three agents")  # their ids
         forged = RefPoint(run="garbage", step=1, sender=1, seq=1, copy=-2, lat=43.6, lon=1.44, indicator=0, index=0,
                           count=1)
         outside.put(keys.message("garbage", "refpoint", 1, 1), encode(forged))

@@ -82,6 +82,7 @@ from geomav.mission import Mission, RunParams, record_of
 from geomav.worldgen import Clues, Vec, World
 from geomav.worldgen.frame import to_geo, to_local
 
+SPAWNER_ENV = "GEOMAV_SPAWNER"  # the spawner's pid, as it starts an agent
 LIVE_GRACE_S = 0.05  # how long a streamed sample may wait to be seen live before it counts as recovered
 TICK_S = 0.05  # the watchdog's tick: a longer silence of the clock is a freeze
 REOPEN_AFTER_S = 1.0  # how long a woken MAV waits, its session closed, before it opens a new one
@@ -738,7 +739,7 @@ def run(mission: Mission, me: int, incarnation: int = 0, joined_ns: int | None =
     interrupted, 1 failed."""
     signal.signal(signal.SIGTERM, _raise_interrupted)
     signal.signal(signal.SIGINT, _raise_interrupted)
-    parent = os.getppid()
+    parent = int(os.environ.get(SPAWNER_ENV, os.getppid()))  # the spawner may be gone before this runs
     _die_with_parent()
     if os.getppid() != parent:  # the parent died before the request took effect
         return EXIT_INTERRUPTED
@@ -761,11 +762,23 @@ def run(mission: Mission, me: int, incarnation: int = 0, joined_ns: int | None =
             or thawed agent at once, since a link's other end may be dead."""
             config = session_config(setup.listen, setup.connect, mission.zenoh_config, params.startup_timeout,
                                     lease_s(params.deadline), wait_for_links)
-            try:
-                return ZenohBus(config if secure is None else secured(config, secure), params.run, me,
-                                params.deadline * RETRY if params.recovery.strategy == "zenoh" else None)
-            except zenoh.ZError as exc:
-                raise StartupTimeout(f"cannot open the Zenoh session: {str(exc).splitlines()[0]}") from None
+            opened: list[ZenohBus | zenoh.ZError] = []
+
+            def open_it() -> None:
+                try:
+                    opened.append(ZenohBus(config if secure is None else secured(config, secure), params.run, me,
+                                           params.deadline * RETRY if params.recovery.strategy == "zenoh" else None))
+                except zenoh.ZError as exc:
+                    opened.append(exc)
+
+            # opened aside, so that a SIGTERM (the spawner gone, say) interrupts the wait for the links
+            opener = threading.Thread(target=open_it, daemon=True)
+            opener.start()
+            while opener.is_alive():
+                opener.join(0.1)
+            if isinstance(opened[0], zenoh.ZError):
+                raise StartupTimeout(f"cannot open the Zenoh session: {str(opened[0]).splitlines()[0]}")
+            return opened[0]
 
         bus = open_bus(not incarnation)
         mav = Mav(world, params, me, bus, recorder, incarnation, signer, verifier, lambda: open_bus(False))

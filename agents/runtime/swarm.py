@@ -39,6 +39,7 @@ from geomav.bus.topology import (
 )
 from geomav.mission import AgentSetup, Mission, RunParams, metadata_of, record_of, save_mission
 from geomav.runtime.chaos import Chaos, Process
+from geomav.runtime.mav import SPAWNER_ENV
 from geomav.runtime.provenance import provenance
 from geomav.worldgen import World
 from geomav.worldgen.geojson import world_geojson
@@ -118,7 +119,7 @@ def _spawn(mission_file: Path, u: int, incarnation: int, joined_ns: int | None, 
         argv = forwarder.command(u, argv)
     with open(_log(work, u, incarnation), "wb") as log:
         p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=log, stdin=subprocess.DEVNULL,
-                             start_new_session=True, env={**os.environ, "RUST_BACKTRACE": "0"})
+                             start_new_session=True, env={**os.environ, "RUST_BACKTRACE": "0", SPAWNER_ENV: str(os.getpid())})
     os.set_blocking(p.stdout.fileno(), False)
     return Process(u, incarnation, p)
 
