@@ -34,7 +34,7 @@ def run(tmp_path_factory):
     ("golden-v3.mcap", "golden-v3", 8, 157, 3),  # run parameters as RunParams
     ("golden-v4.mcap", "golden-v4", 8, 93, 4),  # MAVs fly; non-voters, missed quorums, look-alikes, conditions
     ("golden-v5.mcap", "golden-v5", 8, 190, 5),  # recovery by pull: queries, replies, recovered messages
-    ("golden-v6.mcap", "golden-v6", 27, 986, 6),  # the nemesis: a kill, a crash-restart, a mimic; --secure
+    ("golden-v6.mcap", "golden-v6", 29, 1479, 6),  # the nemesis: a kill, a crash-restart, a mimic; --secure
 ])
 def test_golden_recordings_still_read_audit_and_check(capsys, name, run, decisions, records, version):
     code, out, _ = cli(capsys, "audit", RECORDINGS / name)
