@@ -357,7 +357,7 @@ class Mav:
         for asked in list(self.answering):
             self._drop(asked)
         self.open.clear()
-        for step, events in self.early.items():
+        for events in self.early.values():
             for asked in [e for e in events if isinstance(e, Asked)]:
                 events.remove(asked)
                 asked.query.drop()
