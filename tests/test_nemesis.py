@@ -178,9 +178,14 @@ def test_a_crashed_agent_restarts_in_its_next_incarnation(tmp_path):
     assert incarnations == {0, 1}
     fresh = [s.message for _, s in history.sent if s.agent == 2 and s.message.incarnation == 1]
     assert min(m.seq for m in fresh) == 1  # numbered afresh, and taken: not duplicates of incarnation 0's
-    delivered = [r for _, r in history.received if r.message and r.message.sender == 2 and r.message.incarnation == 1]
-    assert delivered and Counter(r.fate for r in delivered)["delivered"] > 0
-    assert not any(r.fate == "duplicate" for r in delivered if r.recovered is None)
+    fates: dict = {}
+    for _, r in history.received:
+        if r.message and r.message.sender == 2 and r.message.incarnation == 1:
+            fates.setdefault((r.agent, r.message.seq), []).append(r.fate)
+    assert fates and any("delivered" in f for f in fates.values())
+    # never taken for a duplicate of incarnation 0's message of the same seq: a duplicate only
+    # follows its own delivery (Zenoh may carry a sample twice while routes settle)
+    assert all(f[0] != "duplicate" for f in fates.values())
     assert {d.step for _, d in history.decisions if d.agent == 2} >= {1, 2, 29}
     report = check(history)
     assert report.ok, report.findings
