@@ -221,8 +221,8 @@ def test_a_mimic_is_refused_where_key_payload_or_signature_give_it_away(tmp_path
     others = [r for r in on_victims if r.agent != 1]
     if secure:  # signed with the mimic's own key, not the victim's
         assert others and all(r.fate == "refused" and r.reason == "bad signature" for r in others)
-    else:  # the one forgery nothing but signatures can tell
-        assert any(r.fate == "delivered" for r in others)
+    else:  # the one forgery nothing but signatures can tell: taken, unless the victim's own or the round's end came first
+        assert others and all(r.fate in ("delivered", "late") or r.reason.startswith("a second") for r in others)
     assert check(history).ok
 
 
