@@ -82,9 +82,9 @@ class _Checker:
         self.steps = len(history.world.steps)
         self.decided: dict[tuple[int, int], int] = {(d.agent, d.step): t for t, d in history.decisions}
         self.finished = {e.agent for _, e in history.lifecycle if e.event == "finished"}
-        done = [n for _, n in history.nemesis if n.carried_out]
-        self.frozen = {n.agent for n in done if n.action == "pause"}
-        self.restarted = {n.agent for n in done if n.action == "restart"}
+        struck = [(t, n) for t, n in history.nemesis if n.carried_out]
+        self.frozen = {n.agent: t for t, n in reversed(struck) if n.action == "pause"}  # agent: when it first froze
+        self.restarted = {n.agent for _, n in struck if n.action == "restart"}
 
     def find(self, invariant: str, agent: int | None, step: int | None, what: str) -> None:
         self.findings.append(Finding(invariant, agent, step, what))
@@ -98,8 +98,7 @@ class _Checker:
         if h.params.loss_layer == "transport":
             self.not_checked.append("fates: the loss acts below Zenoh, where a dropped datagram has no outcome per message")
             return
-        windows = self.struck()
-        thawed = {n.agent: t for t, n in reversed(h.nemesis) if n.action == "pause" and n.carried_out}  # the first
+        windows, thawed = self.struck(), self.frozen
         if thawed:
             self.not_checked.append(f"fates to and from agents {sorted(thawed)} from their freeze on: their sessions "
                                     "were opened anew")
@@ -109,8 +108,7 @@ class _Checker:
             if r.message is not None:
                 records[(msg_id(r.message), r.agent)].append(r)
         copies: dict[MsgId, set[int]] = defaultdict(set)
-        origins: dict[MsgId, tuple[int, int]] = {}
-        origins_t: dict[MsgId, int] = {}  # when its first transmission went out
+        origins: dict[MsgId, tuple[int, int, int]] = {}  # sender, step, when its first transmission went out
         for t, s in h.sent:
             m = s.message
             if s.agent != m.sender or t >= thawed.get(m.sender, math.inf):  # forged, replayed, or a thawed sender's
@@ -119,12 +117,11 @@ class _Checker:
                 excused += 1
                 continue
             copies[msg_id(m)].add(m.copy)
-            origins[msg_id(m)] = (m.sender, m.step)
-            origins_t.setdefault(msg_id(m), t)
+            origins.setdefault(msg_id(m), (m.sender, m.step, t))
         for ident, sent in copies.items():
-            sender, step = origins[ident]
+            sender, step, first = origins[ident]
             for r in range(h.world.n):
-                if r == sender or not self.live(r, step) or origins_t[ident] >= thawed.get(r, math.inf):
+                if r == sender or not self.live(r, step) or first >= thawed.get(r, math.inf):
                     continue
                 self.checked["fates"] += 1
                 got = records.get((ident, r), [])
@@ -203,7 +200,7 @@ class _Checker:
         dead_from = {n.agent: n.step for _, n in h.nemesis
                      if n.action == "kill" and n.step is not None and n.carried_out}
         skipped = {(e.agent, e.step) for _, e in h.lifecycle if e.event == "skipped"}
-        away = self.frozen | self.restarted  # may skip, by the rule
+        away = self.frozen.keys() | self.restarted  # may skip, by the rule
         for agent in range(h.world.n):
             for step in range(1, min(self.steps, dead_from.get(agent, self.steps + 1) - 1) + 1):
                 self.checked["termination"] += 1

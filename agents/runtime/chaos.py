@@ -42,8 +42,9 @@ class Chaos:
         self.joined_ns: int | None = None  # the same on the wall clock, for restarted agents
         self.resume: list[tuple[float, Process, Strike]] = []  # paused processes, when they wake, and why
 
-    def start(self, agent: int) -> Process:
-        p = self.spawn(agent, 0, None)
+    def start(self, agent: int, incarnation: int = 0) -> Process:
+        """Start an agent's process in its incarnation (> 0: a restart, told when the mission started)."""
+        p = self.spawn(agent, incarnation, self.joined_ns if incarnation else None)
         self.current[agent] = p
         self.processes.append(p)
         return p
@@ -66,7 +67,6 @@ class Chaos:
                     self.strikes.remove(s)
         elif event == "step" and step is not None and p is self.current.get(p.agent):
             self.beginning[p.agent] = step + 1
-        self.tick()
         return starts
 
     def due(self) -> float | None:
@@ -77,7 +77,7 @@ class Chaos:
         return min(times, default=None)
 
     def tick(self) -> None:
-        """Strike whatever is due now."""
+        """Strike whatever is due now (after every batch of progress lines, and when due() says)."""
         if self.started is None:
             return
         now = time.monotonic()
@@ -111,10 +111,7 @@ class Chaos:
                 p.popen.wait(RESTART_WAIT_S)
             except subprocess.TimeoutExpired:
                 return self._record(s, "restart", p, f"{NOT_CARRIED_OUT}: the crashed process was not reaped")
-            successor = self.spawn(s.agent, p.incarnation + 1, self.joined_ns)
-            self.current[s.agent] = successor
-            self.processes.append(successor)
-            self._record(s, "restart", successor)
+            self._record(s, "restart", self.start(s.agent, p.incarnation + 1))
         return None
 
     def exits(self, last_words: Callable[[Process], str]) -> list[Exit]:

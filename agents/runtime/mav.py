@@ -175,6 +175,10 @@ class Mav:
         return (keys.stream(self.params.run, sender) if self.recovery.strategy == "zenoh"
                 else keys.message(self.params.run, kind_of(msg), msg.step, sender))
 
+    def _envelope(self, msg: Message) -> Envelope:
+        """What msg carries beside it: this MAV's signature of it, under --secure."""
+        return Envelope(None if self.signer is None else self.signer.sign(signed(msg)))
+
     def _send(self, key: str, msg: Message, envelope: Envelope = Envelope(), data: bytes | None = None,
               attachment: bytes | None = None) -> None:
         """Record and publish msg (data and attachment: its bytes as they were, for a replay)."""
@@ -188,7 +192,7 @@ class Mav:
         msg = make(run=self.params.run, step=step, sender=self.me, seq=self.seq, incarnation=self.incarnation,
                    pos=to_geo(self.clues.origin, self.position), **fields)
         key = self._key(msg, self.me)
-        envelope = Envelope(None if self.signer is None else self.signer.sign(signed(msg)))
+        envelope = self._envelope(msg)
 
         def send_later(copy: Message) -> None:
             self.unsent -= 1
@@ -210,7 +214,7 @@ class Mav:
         self.seq += 1
         msg = make(run=self.params.run, step=step, sender=victim(self.me, self.world.n), seq=self.seq,
                    incarnation=FORGED, pos=to_geo(self.clues.origin, self.position), **fields)
-        envelope = Envelope(None if self.signer is None else self.signer.sign(signed(msg)))
+        envelope = self._envelope(msg)
         for sender in (self.me, msg.sender):
             self._send(self._key(msg, sender), msg, envelope)
 

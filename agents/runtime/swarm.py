@@ -136,9 +136,10 @@ class Watch:
         self.buffers[p] = b""
         return p
 
-    def run(self, timeout: float, on_event: Callable[[Process | None, str, int | None], None],
-            due: Callable[[], float | None]) -> str | None:
-        """Why the run failed, if it did; on_event for each progress line, due: when to wake next."""
+    def run(self, timeout: float, on_event: Callable[[Process, str, int | None], None],
+            due: Callable[[], float | None], tick: Callable[[], None]) -> str | None:
+        """Why the run failed, if it did; on_event for each progress line, tick after each wake, due:
+        when to wake next at the latest."""
         deadline = time.monotonic() + timeout
         try:
             while self.buffers:
@@ -162,7 +163,7 @@ class Watch:
                         if isinstance(event, dict) and isinstance(event.get("event"), str):
                             step = event.get("step")
                             on_event(p, event["event"], step if isinstance(step, int) else None)
-                on_event(None, "", None)  # a tick: timed strikes
+                tick()
             return None
         finally:
             self.selector.close()
@@ -217,10 +218,8 @@ def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: floa
                                                                    forwarder)))
     done = 0
 
-    def on_event(p: Process | None, event: str, step: int | None) -> None:
+    def on_event(p: Process, event: str, step: int | None) -> None:
         nonlocal done
-        if p is None:
-            return chaos.tick()
         if event == "step":
             done += 1  # a restarted agent reports steps again: the bar stops at its end
             on_progress(min(done, world.n * steps), world.n * steps)
@@ -234,7 +233,7 @@ def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: floa
             relays.start()
         for u in range(world.n):
             chaos.start(u)
-        failure = watch.run(timeout, on_event, chaos.due)
+        failure = watch.run(timeout, on_event, chaos.due, chaos.tick)
     except KeyboardInterrupt:
         failure = "interrupted"
     except Exception as exc:  # a bug in the spawner: the agents are still stopped, merged and reported

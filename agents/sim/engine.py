@@ -18,7 +18,7 @@ import msgspec
 
 from geomav.bus.links import PERFECT, Faults, LinkModel, query_id, reply_id
 from geomav.bus.messages import PULLED, SHARE, VOTE, BusMessage, RefPoint, Request, Vote, encode
-from geomav.bus.nemesis import plan
+from geomav.bus.nemesis import liars, plan
 from geomav.core.algorithms import Algorithm, Decision, cap, points_per_mav, queried, share, voter
 from geomav.core.flight import SPEED_M_S, TIME_SCALE, search_area, start_of
 from geomav.core.geometry import Sampler, counter_triples
@@ -328,11 +328,10 @@ def fly(world: World, alg: Algorithm, seed: int, faults: Faults = PERFECT, deadl
 
 def engine_lies(faults: Faults, n: int, seed: int, world: World) -> Lies | None:
     """The liars of the faults' nemesis, as the engine models them; InputError for what it cannot."""
-    strikes = plan(faults.nemesis, n, seed)
-    struck = sorted({s.action for s in strikes} - {"liar"})
+    struck = sorted({s.action for s in plan(faults.nemesis, n, seed)} - {"liar"})
     if struck:
         raise InputError(f"the engine has no processes to {', '.join(struck)}: fly process faults with the swarm")
-    strategies = {s.agent: s.strategy for s in strikes if s.strategy is not None}
+    strategies = liars(faults.nemesis, n, seed)
     bus = sorted(set(strategies.values()) - set(ENGINE_LIES))
     if bus:
         raise InputError(f"liars that {' and '.join(bus)} act on the bus itself: fly them with the swarm")
