@@ -8,10 +8,12 @@ the query for its requester when the loop drops it.
 
 from __future__ import annotations
 
+import contextlib
 import queue
 import secrets
 import threading
 import time
+from collections.abc import Iterator
 from datetime import timedelta
 
 import zenoh
@@ -150,17 +152,26 @@ class ZenohBus:
     def at_step(self, step: int) -> None:
         """Say this agent has reached step: its token of the step first, then its last one withdrawn."""
         self.step = step
-        if self.shut_down:  # the next session declares it
-            return
-        token = self.session.liveliness().declare_token(keys.alive(self.run, self.agent, step, self._session))
-        self._step_token, old = token, self._step_token
-        old.undeclare()
+        with self._unless_shut():  # shut: the next session declares it
+            token = self.session.liveliness().declare_token(keys.alive(self.run, self.agent, step, self._session))
+            self._step_token, old = token, self._step_token
+            old.undeclare()
 
     def shut(self) -> None:
         """Close the session from another thread (the agent's watchdog, as the process wakes from a
         freeze); what the agent does on this bus meanwhile is lost, until it opens a new one."""
         self.shut_down = True
         close_session(self.session)
+
+    @contextlib.contextmanager
+    def _unless_shut(self) -> Iterator[None]:
+        """What the agent does on this bus is lost once it is shut, as on a dead link: the watchdog may
+        shut it between the agent's look at shut_down and its call, so the call's error is what tells."""
+        try:
+            yield
+        except zenoh.ZError:
+            if not self.shut_down:
+                raise
 
     def present(self, since: int = 0) -> frozenset[int]:
         """The members whose latest token is of step `since` or later, this agent included.
@@ -190,15 +201,12 @@ class ZenohBus:
 
     def publish(self, key: str, data: bytes, attachment: bytes | None = None) -> None:
         """Publish on key: this agent's stream, under the zenoh strategy, goes through its advanced
-        publisher. On a session shut under it (see shut), what it publishes is lost, as on a dead link."""
-        try:
+        publisher."""
+        with self._unless_shut():
             if self._stream is not None and key == keys.stream(self.run, self.agent):
                 self._stream.put(data, attachment=attachment)
             else:
                 self.session.put(key, data, attachment=attachment, congestion_control=zenoh.CongestionControl.BLOCK)
-        except zenoh.ZError:
-            if not self.shut_down:
-                raise
 
     def ask(self, key: str, payload: bytes, timeout_s: float, tag: object) -> None:
         """A pull of every queryable on key but this agent's own; each reply becomes a Replied event."""
@@ -207,17 +215,14 @@ class ZenohBus:
             if sample is not None:
                 self.events.put(Replied(tag, str(sample.key_expr), sample.payload.to_bytes(), _attachment(sample),
                                         time.time_ns()))
-        try:
+        with self._unless_shut():
             self.session.get(key, on_reply, target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
                              timeout=max(0.01, timeout_s), payload=payload, allowed_destination=zenoh.Locality.REMOTE)
-        except zenoh.ZError:
-            if not self.shut_down:
-                raise
 
     def declare_done(self) -> None:
         with self._lock:
             self._done.add(self.agent)
-        if not self.shut_down:  # else the next session declares it
+        with self._unless_shut():  # shut: the next session declares it
             self._tokens.append(self.session.liveliness().declare_token(keys.done(self.run, self.agent)))
 
     def close(self, timeout: float = 3.0) -> bool:
