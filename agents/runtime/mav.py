@@ -358,9 +358,7 @@ class Mav:
         self.thaws += 1
         started = time.monotonic()
         time.sleep(REOPEN_AFTER_S)  # the others drop the old session's links first
-        for asked in list(self.answering):
-            self._drop(asked)
-        self.open.clear()
+        self._end_queries()
         for events in self.early.values():
             for asked in [e for e in events if isinstance(e, Asked)]:
                 events.remove(asked)
@@ -368,12 +366,7 @@ class Mav:
         old = self.bus
         known = len(old.alive)
         old.close()
-        while not old.events.empty():
-            event = old.events.get_nowait()
-            if isinstance(event, Asked):
-                event.query.drop()
-            else:
-                self._handle(event)
+        self._drain(old, handle=True)
         self.bus = self.reopen()
         self.bus.at_step(old.step)
         if self.done_declared:
@@ -450,6 +443,21 @@ class Mav:
         """End a query for its requester (Zenoh sends the final reply)."""
         self.answering.discard(asked)
         asked.query.drop()
+
+    def _end_queries(self) -> None:
+        """End every query this MAV answers: open, or still waiting out their delay."""
+        for asked in list(self.answering):
+            self._drop(asked)
+        self.open.clear()
+
+    def _drain(self, bus: ZenohBus, handle: bool) -> None:
+        """Empty a bus's events: its queries end, the rest is handled (handle) or let go."""
+        while not bus.events.empty():
+            event = bus.events.get_nowait()
+            if isinstance(event, Asked):
+                event.query.drop()
+            elif handle:
+                self._handle(event)
 
     def _pull_record(self, request: Request, role: str, replies: list[Message], size: int, reason: str = "") -> Pull:
         return Pull(self.me, role, request.requester, self.me, request.origin, request.kind, request.step,
@@ -717,13 +725,8 @@ class Mav:
         for _, _, arrival, msg, delay_ms, recovered in sorted(self.pending, key=lambda x: x[:2]):  # too late for anything
             self._record(arrival, LATE, "mission over", msg, delay_ms, time_ns=time.time_ns(), recovered=recovered)
         self.pending.clear()
-        for asked in list(self.answering):  # open, or still on their way here: over with the mission
-            self._drop(asked)
-        self.open.clear()
-        while not self.bus.events.empty():
-            event = self.bus.events.get_nowait()
-            if isinstance(event, Asked):
-                event.query.drop()
+        self._end_queries()  # over with the mission
+        self._drain(self.bus, handle=False)
         self._lifecycle("finished")
         _say(agent=self.me, event="finished")
 
