@@ -77,6 +77,7 @@ class ZenohBus:
         self.events: queue.Queue[Arrival | Asked | Replied | Miss | str] = queue.Queue()
         self._lock = threading.Lock()
         self._alive: dict[int, dict[str, int]] = {}  # sender -> its alive tokens (key: step)
+        self._present: dict[int, frozenset[int]] = {}  # present(since), until a token comes or goes
         self._session = secrets.token_hex(4)  # in this session's token keys: a late delete of another's spares them
         self._done: set[int] = set()
         self._live: set[int] = set()  # hashes of the streamed payloads a plain subscriber saw arrive live
@@ -138,6 +139,7 @@ class ZenohBus:
                 tokens.pop(key, None)
                 if not tokens:
                     del self._alive[sender]
+            self._present.clear()
         self.events.put(MEMBERSHIP)
 
     def _on_done(self, sample: zenoh.Sample) -> None:
@@ -178,9 +180,14 @@ class ZenohBus:
 
         Tokens per step, not one per agent: when routers die together, a token they carried can
         outlive its owner at the others (seen with Zenoh 1.10 when two of nine were killed at once);
-        a dead agent's last token stays behind the swarm's steps, so it stops counting a step later."""
+        a dead agent's last token stays behind the swarm's steps, so it stops counting a step later.
+        A round asks at every event, so the answer is kept until the tokens change."""
         with self._lock:
-            return frozenset({u for u, tokens in self._alive.items() if max(tokens.values()) >= since} | {self.agent})
+            members = self._present.get(since)
+            if members is None:
+                members = self._present[since] = frozenset(
+                    {u for u, tokens in self._alive.items() if max(tokens.values()) >= since} | {self.agent})
+            return members
 
     def swarm_step(self) -> int:
         """The step more than half of the other members have reached, by their tokens (0: none known):
