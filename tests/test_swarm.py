@@ -86,7 +86,8 @@ def test_killed_agent_leaves_a_readable_recording(tmp_path):
     work = tmp_path / ".run.parts"
     part = work / "mav2.mcap"
     wait_for(lambda: part.exists() and part.stat().st_size >= 5_000, 60, "agent 2 to record a few steps")
-    victims = [p for p in agents_of(work) if Path(f"/proc/{p}/cmdline").read_text().endswith("--id\0002\0")]
+    victims = [p for p in agents_of(work) if Path(f"/proc/{p}/cmdline").read_text().replace("\0", " ").split()[-2:]
+               == ["--id", "2"]]
     assert victims, "agent 2's process"
     os.kill(victims[0], signal.SIGKILL)
     stdout, stderr = proc.communicate(timeout=120)

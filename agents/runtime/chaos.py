@@ -16,6 +16,7 @@ from collections.abc import Callable
 from geomav.bus.nemesis import RECORDED, Strike
 from geomav.bus.recording import Recorder
 from geomav.bus.records import NOT_CARRIED_OUT, TOPIC_EXIT, TOPIC_NEMESIS, Exit, Nemesis
+from geomav.runtime.forkserver import Forked
 
 RESTART_WAIT_S = 5.0  # how long a crashed process may take to be reaped before its successor starts
 
@@ -23,7 +24,7 @@ RESTART_WAIT_S = 5.0  # how long a crashed process may take to be reaped before 
 class Process:
     """One agent process, in one incarnation; scheduled: the nemesis killed it."""
 
-    def __init__(self, agent: int, incarnation: int, popen: subprocess.Popen) -> None:
+    def __init__(self, agent: int, incarnation: int, popen: subprocess.Popen | Forked) -> None:
         self.agent, self.incarnation, self.popen = agent, incarnation, popen
         self.scheduled = False
 

@@ -39,6 +39,7 @@ from geomav.bus.topology import (
 )
 from geomav.mission import AgentSetup, Mission, RunParams, metadata_of, record_of, save_mission
 from geomav.runtime.chaos import Chaos, Process
+from geomav.runtime.forkserver import Forked, ForkServer
 from geomav.runtime.mav import SPAWNER_ENV
 from geomav.runtime.provenance import provenance
 from geomav.worldgen import World
@@ -90,7 +91,7 @@ def mission_of(world: World, params: RunParams, work: Path, ports: list[int], co
     return Mission(world, params, agents, zenoh_config, identities)
 
 
-def _stop(procs: list[subprocess.Popen]) -> None:
+def _stop(procs: list[subprocess.Popen | Forked]) -> None:
     """SIGTERM every live agent (woken first, if paused), wait a bounded time, SIGKILL the rest, reap all."""
     for p in procs:
         if p.poll() is None:
@@ -111,15 +112,19 @@ def _log(work: Path, u: int, incarnation: int) -> Path:
 
 
 def _spawn(mission_file: Path, u: int, incarnation: int, joined_ns: int | None, work: Path,
-           forwarder: Forwarder | None) -> Process:
-    argv = [sys.executable, "-m", "geomav.cli", "agent", "--mission", str(mission_file), "--id", str(u)]
+           forwarder: Forwarder | None, server: ForkServer | None) -> Process:
+    """Start agent u's process: forked by the server, or (in a network namespace) a fresh interpreter."""
+    args = ["agent", "--mission", str(mission_file), "--id", str(u)]
     if incarnation:
-        argv += ["--incarnation", str(incarnation), "--joined", str(joined_ns)]
-    if forwarder is not None:
-        argv = forwarder.command(u, argv)
+        args += ["--incarnation", str(incarnation), "--joined", str(joined_ns)]
+    env = {"RUST_BACKTRACE": "0"}
     with open(_log(work, u, incarnation), "wb") as log:
-        p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=log, stdin=subprocess.DEVNULL,
-                             start_new_session=True, env={**os.environ, "RUST_BACKTRACE": "0", SPAWNER_ENV: str(os.getpid())})
+        if server is not None:
+            return Process(u, incarnation, server.fork(args, env, log))
+        argv = [sys.executable, "-m", "geomav.cli", *args]
+        p = subprocess.Popen(argv if forwarder is None else forwarder.command(u, argv), stdout=subprocess.PIPE,
+                             stderr=log, stdin=subprocess.DEVNULL, start_new_session=True,
+                             env={**os.environ, **env, SPAWNER_ENV: str(os.getpid())})
     os.set_blocking(p.stdout.fileno(), False)
     return Process(u, incarnation, p)
 
@@ -212,10 +217,11 @@ def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: floa
     save_mission(mission, work / "mission.json")
     relays = Relays(params.faults, params.seed, links, ports[:world.n], ports[world.n:]) if relaying else forwarder
     spawner = Recorder(work / "spawner.mcap")
+    server = ForkServer(work / "forkserver.log") if forwarder is None else None  # netns agents exec in theirs
     watch = Watch()
     chaos = Chaos(plan(params.faults.nemesis, world.n, params.seed), world.n, spawner,
                   lambda u, incarnation, joined: watch.add(_spawn(work / "mission.json", u, incarnation, joined, work,
-                                                                   forwarder)))
+                                                                   forwarder, server)))
     done = 0
 
     def on_event(p: Process, event: str, step: int | None) -> None:
@@ -241,6 +247,8 @@ def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: floa
         failure = f"the spawner failed: {type(exc).__name__}: {exc}"
     finally:
         _stop([p.popen for p in chaos.processes])
+        if server is not None:
+            server.close()
         if relays is not None:
             relayed = relays.close()
         release_ports(ports)
