@@ -18,7 +18,7 @@ class MalformedMessage(ValueError):
     """Bytes on the bus that are not a geomav message of a version this build reads."""
 
 
-class BusMessage(msgspec.Struct, tag_field="kind", kw_only=True, frozen=True):
+class BusMessage(msgspec.Struct, tag_field="kind", kw_only=True, frozen=True, gc=False):
     """The header every message carries; pos is the sender's (lat, lon), which the link model's
     distance-based loss needs (MAVs broadcast their position anyway): its place at the step. copy:
     which transmission of the message this is, under the repeat strategy (0: the first).
@@ -56,7 +56,7 @@ class Abstain(BusMessage, tag="abstain", frozen=True):
     voter: bool = True
 
 
-class Estimate(msgspec.Struct, frozen=True):
+class Estimate(msgspec.Struct, frozen=True, gc=False):
     """A decided circle and its waypoint, in GPS coordinates."""
 
     lat: float
