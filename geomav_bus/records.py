@@ -1,6 +1,9 @@
 """What a recording holds besides the messages themselves: the history of every exchange.
 
 Each record is a msgspec Struct; its JSON Schema, generated from the Struct, is the MCAP schema.
+Records, like messages, are never part of a reference cycle, so the garbage collector does not track
+them (gc=False): decoding the 441 000 Received records of a 90-MAV run took 3.3 times as long with
+every one of them tracked.
 """
 
 from __future__ import annotations
@@ -24,11 +27,13 @@ from geomav.bus.messages import Estimate, Message, MsgId
 # 6 (geomav 0.5.0): the nemesis: RunParams.faults.nemesis, Nemesis and Exit records; Received
 # fate "refused"; message ids (sender, seq, incarnation) for a restarted sender; Algorithm.caps;
 # messages of schema version 4.
-RECORDS_VERSION = 6
+# 7 (geomav 0.6.0): a Received record names the message by id and copy (its Sent record holds it)
+# instead of embedding it again; malformed and foreign arrivals keep theirs, or their raw bytes.
+RECORDS_VERSION = 7
 JSON_SCHEMA_DRAFT = "https://json-schema.org/draft/2020-12/schema"
 
 
-class Sent(msgspec.Struct, frozen=True):
+class Sent(msgspec.Struct, frozen=True, gc=False):
     """A message as its sender published it (log time: send time)."""
 
     agent: int
@@ -37,7 +42,7 @@ class Sent(msgspec.Struct, frozen=True):
     message: Message
 
 
-class Recovered(msgspec.Struct, frozen=True):
+class Recovered(msgspec.Struct, frozen=True, gc=False):
     """How a transmission other than a message's first send came: strategy (repeat, pull), attempt
     (repeat: the copy; pull: the attempt), source (who sent it: the origin, or the holder that
     replied), after_ms (repeat: since the first copy went out; pull: since the first request)."""
@@ -48,7 +53,7 @@ class Recovered(msgspec.Struct, frozen=True):
     after_ms: float | None = None
 
 
-class Received(msgspec.Struct, frozen=True):
+class Received(msgspec.Struct, frozen=True, gc=False):
     """What became of one transmission of a message at one receiver (log time: when the receiver got
     it, or for a dropped one when the link dropped it).
 
@@ -59,6 +64,9 @@ class Received(msgspec.Struct, frozen=True):
     malformed (raw: what arrived, cut to 200 characters).
     Every transmission to a receiver has one fate other than duplicate, and a message is delivered
     at most once. recovered: how a repeated copy or a pulled reply came (None: a first send).
+    From version 7 a message of this run is named by id and copy, and message is left out on
+    record (the Sent record holds it; geomav.analysis.history puts it back); an ignored or
+    malformed one, which may have no Sent record, keeps its message or raw.
     """
 
     agent: int
@@ -70,9 +78,11 @@ class Received(msgspec.Struct, frozen=True):
     raw: str | None = None
     delay_ms: float | None = None
     recovered: Recovered | None = None
+    id: MsgId | None = None
+    copy: int = 0
 
 
-class Pull(msgspec.Struct, frozen=True):
+class Pull(msgspec.Struct, frozen=True, gc=False):
     """One pull as its requester asked it (role "asked": of responder, None for every holder; size:
     the query's bytes) or as a responder handled it ("served": replies, the messages it sent back,
     size their bytes; "dropped": the link dropped the query, reason why; "malformed": a query that
@@ -91,7 +101,7 @@ class Pull(msgspec.Struct, frozen=True):
     reason: str = ""
 
 
-class Missed(msgspec.Struct, frozen=True):
+class Missed(msgspec.Struct, frozen=True, gc=False):
     """Samples a Zenoh advanced subscriber reported lost for good (the zenoh strategy): count of
     them from source, the publishing Zenoh entity."""
 
@@ -100,7 +110,7 @@ class Missed(msgspec.Struct, frozen=True):
     count: int
 
 
-class Relayed(msgspec.Struct, frozen=True):
+class Relayed(msgspec.Struct, frozen=True, gc=False):
     """What the relay of one link did in one direction (sender -> receiver) while armed, and before."""
 
     sender: int
@@ -116,7 +126,7 @@ class Relayed(msgspec.Struct, frozen=True):
 NOT_CARRIED_OUT = "not carried out"  # how a Nemesis record's detail begins when the strike did not happen
 
 
-class Nemesis(msgspec.Struct, frozen=True):
+class Nemesis(msgspec.Struct, frozen=True, gc=False):
     """What the nemesis did to an agent (written by the spawner): action kill, pause, resume, crash,
     restart (a new process, in incarnation) or liar (strategy in detail); scheduled: when it was
     due ("step 3", "2.5 s", "from the start"); step: the step the agent was beginning (its progress
@@ -135,7 +145,7 @@ class Nemesis(msgspec.Struct, frozen=True):
         return not self.detail.startswith(NOT_CARRIED_OUT)
 
 
-class Exit(msgspec.Struct, frozen=True):
+class Exit(msgspec.Struct, frozen=True, gc=False):
     """How an agent process ended (written by the spawner): its exit code (negative: the signal),
     whether the nemesis killed it, and the last line it wrote to stderr."""
 
@@ -146,7 +156,7 @@ class Exit(msgspec.Struct, frozen=True):
     last_words: str = ""
 
 
-class Decision(msgspec.Struct, frozen=True):
+class Decision(msgspec.Struct, frozen=True, gc=False):
     """One MAV's step: the messages it used, its own decision, the votes it counted, what it adopted.
 
     share_end and vote_end say how each round ended: "complete" (every live member was heard),
@@ -184,7 +194,7 @@ class Decision(msgspec.Struct, frozen=True):
     alive: list[int] | None = None
 
 
-class Lifecycle(msgspec.Struct, frozen=True):
+class Lifecycle(msgspec.Struct, frozen=True, gc=False):
     """An agent's milestones: started, ready (all members present; a restarted agent: it rejoined),
     skipped (a step whose rounds were over when the agent came to it, or the swarm was past: it was
     frozen, or restarted), reconnected (woken from a freeze, it opened its Zenoh session anew),
@@ -196,7 +206,7 @@ class Lifecycle(msgspec.Struct, frozen=True):
     step: int | None = None  # the step skipped (from version 6)
 
 
-class Time(msgspec.Struct, frozen=True):
+class Time(msgspec.Struct, frozen=True, gc=False):
     sec: int
     nsec: int
 
@@ -205,7 +215,7 @@ class Time(msgspec.Struct, frozen=True):
         return cls(ns // 1_000_000_000, ns % 1_000_000_000)
 
 
-class LocationFix(msgspec.Struct, frozen=True):
+class LocationFix(msgspec.Struct, frozen=True, gc=False):
     """foxglove.LocationFix, field for field, so Foxglove's Map panel shows the swarm. From records
     version 4 an agent writes one at every phase of a step (see geomav.core.flight)."""
 
@@ -218,7 +228,7 @@ class LocationFix(msgspec.Struct, frozen=True):
     position_covariance_type: int = 0
 
 
-class GeoJSON(msgspec.Struct, frozen=True):
+class GeoJSON(msgspec.Struct, frozen=True, gc=False):
     """foxglove.GeoJSON: a GeoJSON document as a string (circles, waypoints, the true path)."""
 
     geojson: str

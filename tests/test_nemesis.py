@@ -301,7 +301,8 @@ def lossy(tmp_path_factory):
 
 def test_check_finds_a_fate_removed(lossy, tmp_path):
     gone = next(r for _, r in lossy.received if r.fate == "dropped")
-    _rewrite(lossy.path, tmp_path / "t.mcap", lambda topic, r: None if r == gone else r)
+    on_record = msgspec.structs.replace(gone, message=None)  # records version 7 name the message by id
+    _rewrite(lossy.path, tmp_path / "t.mcap", lambda topic, r: None if r == on_record else r)
     report = check(load(tmp_path / "t.mcap"))
     assert not report.ok and [f.invariant for f in report.findings] == ["fates"]
 

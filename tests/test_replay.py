@@ -35,6 +35,7 @@ def run(tmp_path_factory):
     ("golden-v4.mcap", "golden-v4", 8, 93, 4),  # MAVs fly; non-voters, missed quorums, look-alikes, conditions
     ("golden-v5.mcap", "golden-v5", 8, 190, 5),  # recovery by pull: queries, replies, recovered messages
     ("golden-v6.mcap", "golden-v6", 29, 1479, 6),  # the nemesis: a kill, a crash-restart, a mimic; --secure
+    ("golden-v7.mcap", "golden-v7", 15, 372, 7),  # messages named by id and copy; repeat:2 and a crash-restart
 ])
 def test_golden_recordings_still_read_audit_and_check(capsys, name, run, decisions, records, version):
     code, out, _ = cli(capsys, "audit", RECORDINGS / name)
@@ -318,3 +319,40 @@ def test_what_if_derives_each_indicator_of_algorithm_1_from_a_flat_recording(cap
         flown = api.fly(history.world, api.Algorithm(1, indicator=indicator), history.params.seed, history.params.faults,
                         history.params.deadline * 1000)
         assert json.loads(text)["steps"][0]["correct"] == flown.steps[0].correct  # step 1: everyone still on course
+
+
+def test_a_received_record_names_its_message_which_its_sent_record_holds():
+    # records version 7: the message is on record once, in its Sent record
+    raw = [json.loads(r.data) for r in recording.read(RECORDINGS / "golden-v7.mcap").records if r.topic == "/geomav/received"]
+    assert raw and all(r["message"] is None and r["id"] for r in raw)
+    assert {r["copy"] for r in raw} == {0, 1} and any(len(r["id"]) == 3 for r in raw)  # repeat copies; incarnation 1
+    history = load(RECORDINGS / "golden-v7.mcap")
+    sent = {(s.message.sender, s.message.seq, s.message.incarnation, s.message.copy): s.message for _, s in history.sent}
+    for _, r in history.received:
+        m = r.message
+        assert m is not None and sent[(m.sender, m.seq, m.incarnation, m.copy)] == m and r.copy == m.copy
+
+
+def test_a_merge_is_the_same_whatever_the_order_of_its_parts(tmp_path):
+    contents = recording.read(RECORDINGS / "golden-v7.mcap")
+    by_agent: dict[int, list[recording.RawRecord]] = {}
+    for r in contents.records:  # log times to 10 ms: records of different agents tie
+        tied = msgspec.structs.replace(r, log_time=r.log_time // 10_000_000 * 10_000_000)
+        by_agent.setdefault(json.loads(r.data).get("agent", -1), []).append(tied)
+    parts = []
+    for agent, records in by_agent.items():
+        parts.append(tmp_path / f"part{agent}.mcap")
+        rec = recording.Recorder(parts[-1])
+        for r in records:
+            rec.write_raw(rec.channel(r.topic, r.schema, r.schema_data), r.data, r.log_time)
+        rec.close()
+    merged = []
+    for order in (parts, parts[::-1], parts[1:] + parts[:1]):
+        out = tmp_path / f"merged{len(merged)}.mcap"
+        assert recording.merge(order, out, {recording.RUN_METADATA: contents.metadata[recording.RUN_METADATA]},
+                               contents.attachments[recording.WORLD_ATTACHMENT], 0) == []
+        merged.append(out.read_bytes())
+    assert merged[0] == merged[1] == merged[2]
+    records = recording.read(tmp_path / "merged0.mcap").records
+    assert sorted((r.log_time, r.data) for r in records) == sorted((r.log_time, r.data) for rs in by_agent.values() for r in rs)
+    assert [r.log_time for r in records] == sorted(r.log_time for r in records)

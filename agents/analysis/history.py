@@ -9,7 +9,7 @@ import msgspec
 
 from geomav.bus import recording
 from geomav.bus.links import Blake2bLinkModel, Faults, LinkModel
-from geomav.bus.messages import SCHEMA_VERSION, readable
+from geomav.bus.messages import SCHEMA_VERSION, msg_id, readable
 from geomav.bus.nemesis import liars
 from geomav.bus.records import Decision, Exit, Lifecycle, LocationFix, Missed, Nemesis, Pull, Received, Relayed, Sent
 from geomav.core.algorithms import Algorithm
@@ -135,6 +135,7 @@ def load(path: str | Path) -> History:
         elif type(record) in lists:  # the world's GeoJSON is for Foxglove; the world itself is attached
             lists[type(record)].append((raw.log_time, record))
     out.fixes, out.topics = dict(out.fixes), dict(out.topics)
+    out.received = _resolved(out.sent, out.received)
     versions = {m.version for m in [s.message for _, s in out.sent] + [r.message for _, r in out.received if r.message]}
     unreadable = sorted(v for v in versions if not readable(v))
     if unreadable:
@@ -142,3 +143,13 @@ def load(path: str | Path) -> History:
             f"{path} holds messages of schema version(s) {unreadable}; "
             f"this geomav reads versions 1 to {SCHEMA_VERSION}")
     return out
+
+
+def _resolved(sent: list[tuple[int, Sent]], received: list[tuple[int, Received]]) -> list[tuple[int, Received]]:
+    """Received records with their messages, which from records version 7 they name by id and copy
+    (one whose Sent record was lost, as a file cut short, stays without)."""
+    if not any(r.id is not None for _, r in received):
+        return received
+    messages = {(msg_id(s.message), s.message.copy): s.message for _, s in sent}
+    replace = msgspec.structs.replace
+    return [(t, r) if r.id is None else (t, replace(r, message=messages.get((r.id, r.copy)))) for t, r in received]

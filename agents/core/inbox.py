@@ -15,6 +15,7 @@ LATE = "late"
 DUPLICATE = "duplicate"
 IGNORED = "ignored"
 REFUSED = "refused"
+MALFORMED = "malformed"  # not a message of the protocol (the agent says so before offering it)
 
 
 class Inbox:

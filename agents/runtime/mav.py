@@ -71,7 +71,7 @@ from geomav.bus.topology import lease_s, session_config
 from geomav.bus.zenoh_bus import Arrival, Asked, Miss, Replied, ZenohBus
 from geomav.core.algorithms import Decision, cap, points_per_mav, queried, share, voter
 from geomav.core.flight import outbound, search_area, start_of, timed
-from geomav.core.inbox import DELIVERED, DUPLICATE, IGNORED, LATE, REFUSED, Inbox
+from geomav.core.inbox import DELIVERED, DUPLICATE, IGNORED, LATE, MALFORMED, REFUSED, Inbox
 from geomav.core.liars import FORGED, forged, lying_share, lying_vote, most_per_step, victim, votes_per_round
 from geomav.core.protocol import POINTS, VOTES, estimate_of, expectations, own_decision, settle, share_fields
 from geomav.core.recognition import sense
@@ -184,6 +184,7 @@ class Mav:
         """Record and publish msg (data and attachment: its bytes as they were, for a replay)."""
         data = encode(msg) if data is None else data
         self.recorder.write(TOPIC_SENT, Sent(self.me, key, len(data), msg), time.time_ns())
+        self.recorder.flush()  # on disk before it goes out: the receivers' records name it (records v7)
         self.bus.publish(key, data, encode_envelope(envelope) if attachment is None else attachment)
 
     def _publish(self, make: Callable[..., Message], step: int, **fields: object) -> None:
@@ -238,7 +239,11 @@ class Mav:
     def _record(self, arrival: Arrival | Replied, fate: str, reason: str = "", msg: Message | None = None,
                 delay_ms: float | None = None, raw: str | None = None, time_ns: int | None = None,
                 recovered: Recovered | None = None) -> None:
-        record = Received(self.me, arrival.key, len(arrival.data), fate, reason, msg, raw, delay_ms, recovered)
+        if msg is not None and fate not in (IGNORED, MALFORMED):  # its Sent record holds it
+            record = Received(self.me, arrival.key, len(arrival.data), fate, reason, None, raw, delay_ms, recovered,
+                              msg_id(msg), msg.copy)
+        else:
+            record = Received(self.me, arrival.key, len(arrival.data), fate, reason, msg, raw, delay_ms, recovered)
         self.recorder.write(TOPIC_RECEIVED, record, time_ns or arrival.time_ns)
 
     def _distance(self, pos: tuple[float, float] | None, step: int) -> float | None:
@@ -262,17 +267,17 @@ class Mav:
             msg = decode(arrival.data)
             envelope = decode_envelope(arrival.attachment)
         except MalformedMessage as exc:
-            return self._record(arrival, "malformed", str(exc), raw=arrival.data[:200].decode("utf-8", "replace"))
+            return self._record(arrival, MALFORMED, str(exc), raw=arrival.data[:200].decode("utf-8", "replace"))
         try:
             author = keys.sender_of(arrival.key)
         except ValueError:
             author = None
         if arrival.key not in (keys.message(msg.run, kind_of(msg), msg.step, author), keys.stream(msg.run, author)):
-            return self._record(arrival, "malformed", "key does not match payload", msg)
+            return self._record(arrival, MALFORMED, "key does not match payload", msg)
         if msg.run != self.params.run:
             return self._record(arrival, IGNORED, f"another run ({msg.run})", msg)
         if not 1 <= msg.seq <= self.most_seq or not 0 <= msg.copy < self.recovery.copies or msg.incarnation < 0:
-            return self._record(arrival, "malformed", f"seq {msg.seq}, copy {msg.copy}, incarnation {msg.incarnation}: "
+            return self._record(arrival, MALFORMED, f"seq {msg.seq}, copy {msg.copy}, incarnation {msg.incarnation}: "
                                                       "no such transmission", msg)
         refused = self._impostor(msg, author, envelope)
         if refused:
@@ -513,7 +518,7 @@ class Mav:
                 raise MalformedMessage("reply does not match the request")
             envelope = decode_envelope(replied.attachment)
         except (MalformedMessage, ValueError, IndexError) as exc:
-            return self._record(replied, "malformed", str(exc), raw=replied.data[:200].decode("utf-8", "replace"))
+            return self._record(replied, MALFORMED, str(exc), raw=replied.data[:200].decode("utf-8", "replace"))
         refused = self._impostor(msg, None, envelope)
         if refused:
             return self._record(replied, REFUSED, refused, msg)
@@ -787,6 +792,8 @@ def run(mission: Mission, me: int, incarnation: int = 0, joined_ns: int | None =
                 raise StartupTimeout(f"cannot open the Zenoh session: {str(opened[0]).splitlines()[0]}")
             return opened[0]
 
+        if incarnation:  # as a woken MAV does: the others drop the dead process's links first (see _reconnect)
+            time.sleep(REOPEN_AFTER_S)
         bus = open_bus(not incarnation)
         mav = Mav(world, params, me, bus, recorder, incarnation, signer, verifier, lambda: open_bus(False))
         threading.Thread(target=watchdog, args=(mav, lease_s(params.deadline)), daemon=True).start()

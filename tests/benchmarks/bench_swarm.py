@@ -1,13 +1,20 @@
-"""Benchmark: wall time and memory of real process swarms, as `geomav swarm` flies them.
+"""Benchmark: a process swarm end to end as `geomav swarm` flies it, phase by phase, and its memory;
+against a baseline of n bare Python processes that import zenoh and open their sessions in the
+same topology.
 
-    python tests/benchmarks/bench_swarm.py [--n 30,90] [--algorithm 3]
+    python tests/benchmarks/bench_swarm.py [--n 90] [--algorithm 3] [--m 5] [--k 11] [-- more swarm flags]
 
-Memory is the sum over agent processes of their resident set, sampled while the swarm flies.
+Phases, from the recording's lifecycle: start-up (the spawner's start until every agent is ready:
+forks, Zenoh sessions and their links, everyone seen), flight (until the last agent finished), and
+the rest (the agents' exit, the merge and the result). Memory is sampled every 0.5 s over the
+agent processes and the fork server: PSS (shared pages split between the processes that share
+them, what the machine pays) and RSS (each process counted whole).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import subprocess
 import sys
 import tempfile
@@ -15,50 +22,94 @@ import threading
 import time
 from pathlib import Path
 
+from geomav.analysis.history import load
+from geomav.bus.topology import circulant_links, endpoint, free_ports, survivable
 
-def rss_of_agents(work: Path) -> int:
-    """Total resident memory (bytes) of the agent processes flying the mission in the parts folder work."""
-    pids = subprocess.run(["pgrep", "-f", "--", f"--mission {work}/"], capture_output=True, text=True).stdout.split()
-    total = 0
+BARE = """
+import json, sys, zenoh, numpy, msgspec, mcap
+from geomav.bus.topology import session_config
+session = zenoh.open(session_config(*json.loads(sys.argv[1])))
+print("open", flush=True)
+sys.stdin.read()
+session.close()
+"""
+
+
+def memory_of(pattern: str) -> tuple[int, int]:
+    """(PSS, RSS) in bytes summed over the processes whose command line matches pattern."""
+    pids = subprocess.run(["pgrep", "-f", "--", pattern], capture_output=True, text=True).stdout.split()
+    pss = rss = 0
     for pid in pids:
         try:
-            for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-                if line.startswith("VmRSS:"):
-                    total += int(line.split()[1]) * 1024
+            for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
+                if line.startswith("Pss:"):
+                    pss += int(line.split()[1]) * 1024
+                elif line.startswith("Rss:"):
+                    rss += int(line.split()[1]) * 1024
         except OSError:
             pass
-    return total
+    return pss, rss
+
+
+def bare(n: int) -> float:
+    """Seconds for n fresh interpreters that import what an agent imports to open their Zenoh
+    sessions in the agents' topology, each once its links are up."""
+    ports = free_ports(n)
+    configs = [json.dumps([[endpoint(ports[u])], [endpoint(ports[j]) for j in circulant_links(u, n, survivable(n))]]) for u in range(n)]
+    started = time.monotonic()
+    procs = [subprocess.Popen([sys.executable, "-c", BARE, c], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                              text=True) for c in configs]
+    for p in procs:
+        p.stdout.readline()
+    took = time.monotonic() - started
+    for p in procs:
+        p.stdin.close()
+    for p in procs:
+        p.wait(timeout=30)
+    return took
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--n", default="30,90")
+    parser.add_argument("--n", type=int, default=90)
     parser.add_argument("--algorithm", default="3")
+    parser.add_argument("--m", default="5")
+    parser.add_argument("--k", default="11")
+    parser.add_argument("flags", nargs="*", help="more flags of geomav swarm (after --)")
     args = parser.parse_args()
-    for n in (int(x) for x in args.n.split(",")):
-        run = f"bench-n{n}"
-        peak = [0]
-        stop = threading.Event()
+    peak = [0, 0]
+    stop = threading.Event()
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "run.mcap"
+        work = Path(tmp) / ".run.parts"
 
-        with tempfile.TemporaryDirectory() as tmp:
-            work = Path(tmp) / ".run.parts"  # where the spawner puts the mission file for a recording run.mcap
+        def sample() -> None:
+            while not stop.wait(0.5):
+                pss, rss = (a + b for a, b in zip(memory_of(f"--mission {work}/"), memory_of("geomav.runtime.forkserver")))
+                peak[:] = max(peak[0], pss), max(peak[1], rss)
 
-            def sample() -> None:
-                while not stop.wait(0.5):
-                    peak[0] = max(peak[0], rss_of_agents(work))
-
-            sampler = threading.Thread(target=sample, daemon=True)
-            sampler.start()
-            started = time.monotonic()
-            result = subprocess.run([sys.executable, "-m", "geomav.cli", "swarm", "--n", str(n), "--algorithm",
-                                     args.algorithm, "--run", run, "--out", str(Path(tmp) / "run.mcap"), "--json"],
-                                    capture_output=True, text=True)
-            wall = time.monotonic() - started
-            stop.set()
-            size = (Path(tmp) / "run.mcap").stat().st_size
-        status = "completed" if result.returncode == 0 else f"failed: {result.stderr.strip()[:200]}"
-        print(f"n={n} algorithm {args.algorithm}: {status} in {wall:.1f} s wall; agents' memory peak "
-              f"{peak[0] / 2**30:.2f} GiB; recording {size / 2**20:.1f} MiB")
+        sampler = threading.Thread(target=sample, daemon=True)
+        sampler.start()
+        started_ns = time.time_ns()
+        result = subprocess.run([sys.executable, "-m", "geomav.cli", "swarm", "--n", str(args.n), "--algorithm",
+                                 args.algorithm, "--m", args.m, "--k", args.k, *args.flags, "--run", "bench",
+                                 "--out", str(out), "--json"], capture_output=True, text=True)
+        wall = (time.time_ns() - started_ns) / 1e9
+        stop.set()
+        report = json.loads(result.stdout)
+        history = load(out)
+        size = out.stat().st_size
+    ready = max(t for t, e in history.lifecycle if e.event == "ready")
+    finished = max(t for t, e in history.lifecycle if e.event == "finished")
+    startup, flight = (ready - started_ns) / 1e9, (finished - ready) / 1e9
+    status = "completed" if result.returncode == 0 else f"failed: {report.get('failure')}"
+    print(f"swarm --n {args.n} --algorithm {args.algorithm} --m {args.m} --k {args.k} {' '.join(args.flags)}: {status}, "
+          f"success {report.get('success')}, {report.get('messages')} records")
+    print(f"  wall {wall:.1f} s = start-up {startup:.1f} s + flight {flight:.1f} s + exit, merge and result "
+          f"{wall - startup - flight:.1f} s")
+    print(f"  memory peak: PSS {peak[0] / 2**30:.2f} GiB, RSS {peak[1] / 2**30:.2f} GiB; recording {size / 2**20:.1f} MiB")
+    print(f"  baseline: {args.n} bare Python processes import zenoh, numpy, msgspec and mcap and open their sessions "
+          f"in {bare(args.n):.1f} s")
 
 
 if __name__ == "__main__":
