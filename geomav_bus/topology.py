@@ -22,6 +22,7 @@ from geomav.errors import InputError
 
 LOOPBACK = "127.0.0.1"
 UDP_OPEN_TIMEOUT_MS = 500
+RETRY_MAX_S = 0.5  # the longest a session waits between two tries of a link: a restarted agent's links are up by then
 
 
 def lease_s(deadline_s: float) -> float:
@@ -148,7 +149,7 @@ def session_config(listen: list[str], connect: list[str], config_file: str | Pat
             "endpoints": connect,
             "timeout_ms": int(connect_timeout * 1000) if wait_for_links else 0,
             "exit_on_failure": wait_for_links,
-            "retry": {"period_init_ms": 50, "period_max_ms": 500, "period_increase_factor": 1.5},
+            "retry": {"period_init_ms": 50, "period_max_ms": int(RETRY_MAX_S * 1000), "period_increase_factor": 1.5},
         },
         # no scouting, and so no wait for it (open() would take 0.5 s more)
         "scouting": {"delay": 0, "multicast": {"enabled": False}, "gossip": {"enabled": False}},

@@ -67,7 +67,7 @@ from geomav.bus.records import (
 )
 from geomav.bus.records import Decision as DecisionRecord
 from geomav.bus.security import Signer, Verifier, load_secret, secure_settings, secured
-from geomav.bus.topology import lease_s, session_config
+from geomav.bus.topology import RETRY_MAX_S, lease_s, session_config
 from geomav.bus.zenoh_bus import Arrival, Asked, Miss, Replied, ZenohBus
 from geomav.core.algorithms import Decision, cap, points_per_mav, queried, share, voter
 from geomav.core.flight import outbound, search_area, start_of, timed
@@ -578,6 +578,10 @@ class Mav:
         self.ready_at = time.monotonic() - (time.time_ns() - joined_ns) / 1e9
         left = self.ready_at + self.schedule.closing_end() - time.monotonic()
         if self._wait(lambda: len(self.bus.alive) > 1, time.monotonic() + min(self.params.startup_timeout, left)) == "complete":
+            # the others' links to its new session come up on their next try, and Zenoh's routes with
+            # them: what it sent meanwhile went astray (seen: its own points came back to it, and two
+            # of four never got them), so it rejoins once they are up
+            self._wait(lambda: False, time.monotonic() + 1.5 * RETRY_MAX_S)
             self.rejoin = max(self.decided_before + 1, self.bus.swarm_step())
             detail = f"rejoined {self._elapsed():.3f} s into the mission, at step {self.rejoin}"
         else:
