@@ -65,8 +65,8 @@ class Received(msgspec.Struct, frozen=True, gc=False):
     Every transmission to a receiver has one fate other than duplicate, and a message is delivered
     at most once. recovered: how a repeated copy or a pulled reply came (None: a first send).
     From version 7 a message of this run is named by id and copy, and message is left out on
-    record (the Sent record holds it; geomav.analysis.history puts it back); an ignored or
-    malformed one, which may have no Sent record, keeps its message or raw.
+    record (the Sent record holds it; geomav.analysis.history puts it back); an ignored, malformed
+    or refused one, which may have no Sent record or not be what it claims, keeps its message or raw.
     """
 
     agent: int

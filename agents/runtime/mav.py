@@ -239,7 +239,7 @@ class Mav:
     def _record(self, arrival: Arrival | Replied, fate: str, reason: str = "", msg: Message | None = None,
                 delay_ms: float | None = None, raw: str | None = None, time_ns: int | None = None,
                 recovered: Recovered | None = None) -> None:
-        if msg is not None and fate not in (IGNORED, MALFORMED):  # its Sent record holds it
+        if msg is not None and fate not in (IGNORED, MALFORMED, REFUSED):  # its Sent record holds it
             record = Received(self.me, arrival.key, len(arrival.data), fate, reason, None, raw, delay_ms, recovered,
                               msg_id(msg), msg.copy)
         else:
