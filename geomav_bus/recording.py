@@ -33,6 +33,7 @@ MAGIC = b"\x89MCAP0\r\n"
 _HEAD = struct.Struct("<BQ")  # a record's opcode and length
 _MESSAGE = struct.Struct("<HIQQ")  # channel, sequence, log time, publish time
 _U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
+_CHANNEL = struct.Struct("<HH")  # a channel's id and its schema's
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # a message record's opcode, length and fields
 _CHUNK = struct.Struct("<QQQI")  # start and end time, uncompressed size, crc
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
@@ -81,7 +82,7 @@ class _Plain:
 
     def register_channel(self, topic: str, message_encoding: str, schema_id: int) -> int:
         ident = self._next(OP_CHANNEL)
-        self._record(OP_CHANNEL, struct.pack("<HH", ident, schema_id) + _str(topic) + _str(message_encoding) + _map({}))
+        self._record(OP_CHANNEL, _CHANNEL.pack(ident, schema_id) + _str(topic) + _str(message_encoding) + _map({}))
         return ident
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
@@ -219,8 +220,6 @@ class Reader:
                 self._buf: bytes | mmap.mmap = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) if head else b""
         except OSError as exc:
             raise RecordingError(f"cannot read {path}: {exc.strerror}") from None
-        except ValueError:  # mmap of an empty file
-            self._buf = b""
         if head != MAGIC:
             raise RecordingError(f"{path} is not an MCAP file")
 
@@ -269,7 +268,7 @@ class Reader:
             (n,) = _U32.unpack_from(buf, at)
             schemas[ident] = (name, bytes(buf[at + 4:at + 4 + n]))
         elif op == OP_CHANNEL:
-            ident, schema = struct.unpack_from("<HH", buf, pos)
+            ident, schema = _CHANNEL.unpack_from(buf, pos)
             topic, _ = _string(buf, pos + 4)
             channels[ident] = (topic, *schemas[schema])
         elif op == OP_METADATA:
@@ -294,18 +293,13 @@ def read(path: str | Path) -> Contents:
     return Contents(records, reader.metadata, reader.attachments, reader.warning)
 
 
-_decoders: dict[type, msgspec.json.Decoder] = {}
+_decoders = {name: msgspec.json.Decoder(record_type) for name, record_type in TYPES_BY_SCHEMA.items()}
 
 
 def decode(record: RawRecord) -> msgspec.Struct | None:
     """The typed record, or None for a schema this build does not know."""
-    record_type = TYPES_BY_SCHEMA.get(record.schema)
-    if record_type is None:
-        return None
-    decoder = _decoders.get(record_type)
-    if decoder is None:
-        decoder = _decoders[record_type] = msgspec.json.Decoder(record_type)
-    return decoder.decode(record.data)
+    decoder = _decoders.get(record.schema)
+    return None if decoder is None else decoder.decode(record.data)
 
 
 def merge(parts: Iterable[Path], out: Path, metadata: dict[str, dict[str, str]], world: bytes, log_time: int,

@@ -29,8 +29,8 @@ from geomav.runtime.mav import SPAWNER_ENV
 
 REQUEST_BYTES = 64 * 1024
 SERVER_FD_ENV = "GEOMAV_FORKSERVER_FD"
-START_TIMEOUT_S = 30.0
-TITLE_ROOM = 4096  # bytes of the server's command line an agent's own is written over (see _retitle)  # for the server to import and answer its first request
+START_TIMEOUT_S = 30.0  # for the server to import and answer its first request
+TITLE_ROOM = 4096  # bytes of the server's command line an agent's own is written over (see _retitle)
 
 
 def _code(status: int) -> int:
