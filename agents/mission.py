@@ -138,11 +138,13 @@ def load_mission(path: str | Path) -> Mission:
 
 
 class Recorded(msgspec.Struct, frozen=True):
-    """A recording's run metadata: the parameters, how the run ended, and the version of its records."""
+    """A recording's run metadata: the parameters, how the run ended, the version of its records, and
+    the topology of the agents' sessions."""
 
     params: RunParams
     outcome: str
     records_version: int
+    topology: str = ""
 
 
 def metadata_of(params: RunParams, outcome: str, topology: str) -> dict[str, str]:
@@ -165,4 +167,4 @@ def recorded(meta: dict[str, str], path: str | Path) -> Recorded:
         params = msgspec.convert({f: values[f] for f in RunParams.__struct_fields__ if f in values}, RunParams)
     except (ValueError, KeyError, msgspec.ValidationError) as exc:
         raise RecordingError(f"{path}: bad run description: {exc}") from None
-    return Recorded(params, str(values.get("outcome", "")), version)
+    return Recorded(params, str(values.get("outcome", "")), version, str(values.get("topology", "")))

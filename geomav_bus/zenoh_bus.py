@@ -4,6 +4,10 @@ serve what it holds to pulls (a queryable) and pull from the others (get).
 Callbacks run on Zenoh's threads; they only enqueue, so the agent's loop reads one event stream and
 every wait on it has a deadline. A query is answered from that loop, later if need be: Zenoh ends
 the query for its requester when the loop drops it.
+
+Agents that share a process share its session (see mav.run): each bus still declares its own
+subscriber, queryable and tokens, and hears its co-residents' publications and queries through
+Zenoh's local delivery, all but its own.
 """
 
 from __future__ import annotations
@@ -64,16 +68,18 @@ class Replied:
         self.tag, self.key, self.data, self.attachment, self.time_ns = tag, key, data, attachment, time_ns
 
 
-MEMBERSHIP = "membership"  # the event enqueued when the alive or done set changes
+MEMBERSHIP = "membership"  # the event enqueued when a membership the agent asked for, or the done set, changes
 CACHE = 100_000  # samples an advanced publisher keeps for recovery: a whole mission's
 
 
 class ZenohBus:
-    """recovery_s: carry the messages through Zenoh advanced publishers and subscribers, which query
-    the senders' caches for what they missed every recovery_s (None: plain puts)."""
+    """An agent's bus on a session: its own (owned, closed with the bus) or one its process's agents
+    share. recovery_s: carry the messages through Zenoh advanced publishers and subscribers, which
+    query the senders' caches for what they missed every recovery_s (None: plain puts)."""
 
-    def __init__(self, config: zenoh.Config, run: str, agent: int, recovery_s: float | None = None) -> None:
-        self.run, self.agent = run, agent
+    def __init__(self, session: zenoh.Session, run: str, agent: int, recovery_s: float | None = None,
+                 owned: bool = True) -> None:
+        self.run, self.agent, self.owned = run, agent, owned
         self.events: queue.Queue[Arrival | Asked | Replied | Miss | str] = queue.Queue()
         self._lock = threading.Lock()
         self._alive: dict[int, dict[str, int]] = {}  # sender -> its alive tokens (key: step)
@@ -82,10 +88,15 @@ class ZenohBus:
         self._done: set[int] = set()
         self._live: set[int] = set()  # hashes of the streamed payloads a plain subscriber saw arrive live
         self._streamed = keys.stream(run).removesuffix("*")  # the keys they come on
+        self._sent: set[int] = set()  # hashes of what this bus published or asked: a co-resident's are not
         self.shut_down = False
         self.step = 0
-        self.session = zenoh.open(config)
-        self._subscriber = self.session.declare_subscriber(keys.ALL, self._on_sample, allowed_origin=zenoh.Locality.REMOTE)
+        self.session = session
+        self._declared: list[zenoh.Subscriber | zenoh.Queryable] = [
+            self.session.declare_subscriber(keys.ALL, self._on_sample, allowed_origin=zenoh.Locality.REMOTE)]
+        if not owned:
+            self._declared.append(self.session.declare_subscriber(
+                keys.ALL, self._on_local, allowed_origin=zenoh.Locality.SESSION_LOCAL))
         self._stream = self._streams = None
         if recovery_s is not None:
             self._stream = ext.declare_advanced_publisher(
@@ -99,14 +110,28 @@ class ZenohBus:
                 history=ext.HistoryConfig(detect_late_publishers=True),
                 recovery=ext.RecoveryConfig(periodic_queries=timedelta(seconds=recovery_s)))
             self._streams.sample_miss_listener(lambda miss: self.events.put(Miss(str(miss.source), miss.nb, time.time_ns())))
-        self._queryable = self.session.declare_queryable(
+        self._declared.append(self.session.declare_queryable(
             keys.held(run, agent), lambda query: self.events.put(Asked(query, time.time_ns())),
-            allowed_origin=zenoh.Locality.REMOTE)
+            allowed_origin=zenoh.Locality.REMOTE))
+        if not owned:
+            self._declared.append(self.session.declare_queryable(
+                keys.held(run, agent), self._on_local_query, allowed_origin=zenoh.Locality.SESSION_LOCAL))
         live = self.session.liveliness()
-        self._alive_sub = live.declare_subscriber(keys.alive(run), self._on_alive, history=True)
-        self._done_sub = live.declare_subscriber(keys.done(run), self._on_done, history=True)
+        self._declared += [live.declare_subscriber(keys.alive(run), self._on_alive, history=True),
+                           live.declare_subscriber(keys.done(run), self._on_done, history=True)]
         self._step_token = live.declare_token(keys.alive(run, agent, 0, self._session))
         self._tokens: list[zenoh.LivelinessToken] = []
+
+    def _on_local(self, sample: zenoh.Sample) -> None:
+        """A co-resident agent's publication, or this bus's own (which a bus with a session of its own
+        never hears)."""
+        if hash(sample.payload.to_bytes()) not in self._sent:
+            self._on_sample(sample)
+
+    def _on_local_query(self, query: zenoh.Query) -> None:
+        if query.payload is not None and hash(query.payload.to_bytes()) in self._sent:
+            return query.drop()
+        self.events.put(Asked(query, time.time_ns()))
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         key, data = str(sample.key_expr), sample.payload.to_bytes()
@@ -133,14 +158,21 @@ class ZenohBus:
             return
         with self._lock:
             tokens = self._alive.setdefault(sender, {})
+            before = max(tokens.values(), default=-1)  # -1: no token
             if sample.kind == zenoh.SampleKind.PUT:
                 tokens[key] = step
             else:
                 tokens.pop(key, None)
-                if not tokens:
-                    del self._alive[sender]
-            self._present.clear()
-        self.events.put(MEMBERSHIP)
+            after = max(tokens.values(), default=-1)
+            if not tokens:
+                del self._alive[sender]
+            changed = [s for s in self._present if (before >= s) != (after >= s)]
+            for since in changed:
+                del self._present[since]
+        # the agent waits only on answers it has asked for, so only a change to one of those wakes it:
+        # not the other agents' every step (n^2 tokens come and go per step)
+        if changed:
+            self.events.put(MEMBERSHIP)
 
     def _on_done(self, sample: zenoh.Sample) -> None:
         try:
@@ -162,6 +194,7 @@ class ZenohBus:
     def shut(self) -> None:
         """Close the session from another thread (the agent's watchdog, as the process wakes from a
         freeze); what the agent does on this bus meanwhile is lost, until it opens a new one."""
+        assert self.owned, "a shared session is its process's to close"
         self.shut_down = True
         close_session(self.session)
 
@@ -181,7 +214,7 @@ class ZenohBus:
         Tokens per step, not one per agent: when routers die together, a token they carried can
         outlive its owner at the others (seen with Zenoh 1.10 when two of nine were killed at once);
         a dead agent's last token stays behind the swarm's steps, so it stops counting a step later.
-        A round asks at every event, so the answer is kept until the tokens change."""
+        A round asks at every event, so the answer is kept until a member's latest step crosses since."""
         with self._lock:
             members = self._present.get(since)
             if members is None:
@@ -209,6 +242,8 @@ class ZenohBus:
     def publish(self, key: str, data: bytes, attachment: bytes | None = None) -> None:
         """Publish on key: this agent's stream, under the zenoh strategy, goes through its advanced
         publisher."""
+        if not self.owned:
+            self._sent.add(hash(data))
         with self._unless_shut():
             if self._stream is not None and key == keys.stream(self.run, self.agent):
                 self._stream.put(data, attachment=attachment)
@@ -222,9 +257,12 @@ class ZenohBus:
             if sample is not None:
                 self.events.put(Replied(tag, str(sample.key_expr), sample.payload.to_bytes(), _attachment(sample),
                                         time.time_ns()))
+        if not self.owned:
+            self._sent.add(hash(payload))
         with self._unless_shut():
             self.session.get(key, on_reply, target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
-                             timeout=max(0.01, timeout_s), payload=payload, allowed_destination=zenoh.Locality.REMOTE)
+                             timeout=max(0.01, timeout_s), payload=payload,
+                             allowed_destination=zenoh.Locality.REMOTE if self.owned else zenoh.Locality.ANY)
 
     def declare_done(self) -> None:
         with self._lock:
@@ -233,7 +271,13 @@ class ZenohBus:
             self._tokens.append(self.session.liveliness().declare_token(keys.done(self.run, self.agent)))
 
     def close(self, timeout: float = 3.0) -> bool:
-        return close_session(self.session, timeout)
+        """Close the session, or (shared) withdraw what this bus declared on it, as a closing session would."""
+        if self.owned:
+            return close_session(self.session, timeout)
+        with self._unless_shut():
+            for declared in [*self._declared, self._step_token, *self._tokens]:
+                declared.undeclare()
+        return True
 
 
 def close_session(session: zenoh.Session, timeout: float = 3.0) -> bool:

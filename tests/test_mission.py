@@ -49,10 +49,11 @@ def test_a_bad_mission_file_is_an_input_error_of_the_agent(tmp_path, capsys, mis
     assert code == 2 and message in err and len(err.strip().splitlines()) == 1
 
 
-def test_an_agent_id_outside_the_swarm_is_an_input_error(tmp_path, capsys, mission):
+@pytest.mark.parametrize("ids", ["3", "0,3", "1,1", ","])
+def test_an_agent_id_outside_the_swarm_is_an_input_error(tmp_path, capsys, mission, ids):
     save_mission(mission, tmp_path / "mission.json")
-    code, _, err = cli(capsys, "agent", "--mission", tmp_path / "mission.json", "--id", "3")
-    assert code == 2 and "--id must be in 0..2" in err
+    code, _, err = cli(capsys, "agent", "--mission", tmp_path / "mission.json", "--id", ids)
+    assert code == 2 and "--id takes distinct ids in 0..2" in err
 
 
 @pytest.mark.parametrize("name, expected", [

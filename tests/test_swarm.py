@@ -173,3 +173,56 @@ def test_the_api_flies_a_swarm_and_audits_it(tmp_path):
     assert history.params == params.check(world) and history.params.algorithm.threshold == 1  # floor(3 / 2)
     report = api.audit(history)
     assert report.ok and report.decisions == 8 == report.reproduced
+
+
+# -- several agents per process --------------------------------------------------------------------
+def _decisions(out: Path) -> dict[tuple[int, int], tuple]:
+    """What each agent decided at each step, from which points and votes, positions to the millimetre."""
+    return {(d.agent, d.step): (sorted(d.points), sorted(d.inliers), sorted(d.votes), d.tied, d.source,
+                                 None if d.adopted is None else tuple(round(x, 8) for x in d.adopted))
+            for _, d in api.load(out).decisions}
+
+
+def test_agents_sharing_processes_take_the_decisions_of_agents_alone(tmp_path):
+    flags = ("--n", "20", "--k", "3", "--m", "3", "--algorithm", "3", "--seed", "5", "--run", "shared")
+    alone, out_alone = swarm(tmp_path / "alone", *flags)
+    together, out_together = swarm(tmp_path / "together", *flags, "--agents-per-process", "5")
+    assert alone.returncode == 0 and together.returncode == 0, together.stderr
+    decisions = _decisions(out_together)
+    assert set(decisions) == {(u, i) for u in range(20) for i in (1, 2)}
+    assert decisions == _decisions(out_alone)
+    history = api.load(out_together)
+    assert history.topology.startswith("5 agents to a process") and "C_4(1..1)" in history.topology
+    # each got what it gets alone, through Zenoh, and never its own messages back
+    def got(history: api.History) -> Counter:
+        return Counter((r.agent, r.message.sender, r.message.step, r.fate) for _, r in history.received)
+    assert got(history) == got(api.load(out_alone)) and {r.fate for _, r in history.received} == {"delivered"}
+    assert not [r for _, r in history.received if r.message.sender == r.agent]
+    assert {e.agent for _, e in history.exits} == set(range(20)) and all(e.code == 0 for _, e in history.exits)
+
+
+def test_ctrl_c_stops_every_agent_of_a_shared_process(tmp_path):
+    proc = spawn(tmp_path, "--n", "4", "--k", "60", "--agents-per-process", "2", "--json", stdout=subprocess.PIPE,
+                 stderr=subprocess.PIPE, preexec_fn=_as_from_a_terminal)
+    work = tmp_path / ".run.parts"
+    wait_for(lambda: len(agents_of(work)) == 2, 30, "2 agent processes")
+    parts = [work / f"mav{u}.mcap" for u in range(4)]
+    wait_for(lambda: all(p.exists() and p.stat().st_size >= 20_000 for p in parts), 60, "every agent to record a few steps")
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode != 0 and "interrupted" in stderr
+    history = api.load(tmp_path / "run.mcap")
+    assert {e.agent for _, e in history.lifecycle if e.event == "interrupted"} == set(range(4))
+    assert {e.agent: e.code for _, e in history.exits} == dict.fromkeys(range(4), 130)
+    assert agents_of(work) == []
+
+
+@pytest.mark.parametrize("flags", [("--agents-per-process", "0"), ("--agents-per-process", "4"),
+                                   ("--agents-per-process", "2", "--secure"),
+                                   ("--agents-per-process", "2", "--kill", "1@2"),
+                                   ("--agents-per-process", "2", "--survive", "1"),
+                                   ("--agents-per-process", "2", "--loss-layer", "transport")])
+def test_what_a_shared_process_cannot_do_is_an_input_error(tmp_path, capsys, flags):
+    code, _, err = cli(capsys, "swarm", "--n", "3", "--k", "2", "--out", str(tmp_path / "r.mcap"), *flags)
+    assert code == 2 and err.startswith("geomav: error: ") and len(err.strip().splitlines()) == 1, err
+    assert not list(tmp_path.glob(".*.parts"))

@@ -191,6 +191,7 @@ class Info(RunResult, kw_only=True, frozen=True, tag="info"):
     params: RunParams
     outcome: str
     records_version: int
+    topology: str
     topics: dict[str, int]
     provenance: dict[str, str]
 
@@ -198,4 +199,4 @@ class Info(RunResult, kw_only=True, frozen=True, tag="info"):
 def info(history: History) -> Info:
     result = msgspec.structs.asdict(summarize(history))
     return Info(**result, params=history.params, outcome=history.outcome, records_version=history.records_version,
-                topics=history.topics, provenance=history.provenance)
+                topology=history.topology, topics=history.topics, provenance=history.provenance)

@@ -1,4 +1,4 @@
-"""geomav agent: one MAV process, as the spawner starts it."""
+"""geomav agent: one agent process (one MAV, or several sharing it), as the spawner starts it."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import argparse
 import os
 import sys
 
+from geomav.cli.args import ids
 from geomav.errors import InputError
 from geomav.mission import load_mission
 
@@ -14,7 +15,8 @@ def add(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("agent", help="run one MAV (normally spawned by swarm)",
                        description="Run one MAV agent process over Zenoh, as the mission file says.")
     p.add_argument("--mission", required=True, metavar="FILE", help="the mission file the spawner wrote")
-    p.add_argument("--id", type=int, required=True, help="this MAV's id, 0..n-1")
+    p.add_argument("--id", type=ids, required=True, metavar="U[,U...]",
+                   help="the ids, 0..n-1, of the MAVs this process flies")
     p.add_argument("--incarnation", type=int, default=0, help="restarts before this one (crash-restart)")
     p.add_argument("--joined", type=int, default=None, metavar="NS",
                    help="a restarted agent: when the mission started (wall clock, ns)")
@@ -25,11 +27,13 @@ def run(args: argparse.Namespace) -> int:
     from geomav.runtime.mav import run as fly
 
     mission = load_mission(args.mission)
-    if not 0 <= args.id < mission.world.n:
-        raise InputError(f"--id must be in 0..{mission.world.n - 1}, got {args.id}")
+    if not args.id or not all(0 <= u < mission.world.n for u in args.id) or len(set(args.id)) < len(args.id):
+        raise InputError(f"--id takes distinct ids in 0..{mission.world.n - 1}, got {args.id}")
     if args.incarnation < 0 or (args.incarnation > 0) != (args.joined is not None):
         raise InputError("--incarnation N > 0 (a restart) goes with --joined, and only it does")
-    code = fly(mission, args.id, args.incarnation, args.joined)
+    if args.incarnation and len(args.id) > 1:
+        raise InputError("a restart (--incarnation) is of one agent's process: give one --id")
+    code = fly(mission, list(args.id), args.incarnation, args.joined)
     # Zenoh's threads may still call into Python when the agent is done (a late sample over a lossy
     # TCP link, a session still closing): an interpreter finalizing under them aborts the process
     # ("FATAL: exception not rethrown", seen in 6 of 54 swarms at 20-40 % packet loss). The

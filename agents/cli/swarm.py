@@ -1,4 +1,4 @@
-"""geomav swarm: spawn one process per MAV, fly the mission over Zenoh, record it, report."""
+"""geomav swarm: spawn one process per MAV (or per K MAVs), fly the mission over Zenoh, record it, report."""
 
 from __future__ import annotations
 
@@ -23,6 +23,7 @@ from geomav.cli.args import (
     writable,
 )
 from geomav.core.flight import SPEED_M_S, TIME_SCALE
+from geomav.errors import InputError
 from geomav.mission import RunParams
 from geomav.output import dumps
 
@@ -50,6 +51,8 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--secure", action="store_true",
                    help="agents sign what they send (Ed25519) and their Zenoh sessions authenticate, under access "
                         "control on the run's keys; unsigned, wrongly signed and outside messages are refused")
+    p.add_argument("--agents-per-process", type=int, default=1, metavar="K",
+                   help="MAVs flown by each agent process, on its one Zenoh session (default 1: a process each)")
     p.add_argument("--run", default=None, help="run id (default: time, seed and algorithm)")
     p.add_argument("--out", default=None, help="recording path (default recordings/<run>.mcap)")
     p.add_argument("--timeout", type=positive, default=None, help="overall seconds before the run is stopped")
@@ -71,7 +74,11 @@ def run(args: argparse.Namespace) -> int:
                        args.time_scale, args.recovery, args.loss_layer, args.transport, args.survive,
                        args.secure).check(world)
     out = writable(args.out or f"recordings/{run_id}.mcap")
-    options = {"timeout": args.timeout, "connect": args.connect, "zenoh_config": args.zenoh_config}
+    if args.agents_per_process > 1 and args.survive is not None:
+        raise InputError("--survive counts agent deaths, and no process of several agents is struck: "
+                         "drop it with --agents-per-process")
+    options = {"timeout": args.timeout, "connect": args.connect, "zenoh_config": args.zenoh_config,
+               "agents_per_process": args.agents_per_process}
     with progress(hidden=args.json) as bar:
         task = bar.add_task(f"{world.n} MAVs, algorithm {alg.label}", total=world.n * len(world.steps))
         result = run_swarm(world, params, out, **options, on_progress=lambda done, total: bar.update(task, completed=done))

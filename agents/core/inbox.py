@@ -34,6 +34,8 @@ class Inbox:
         self._points: dict[int, dict[int, dict[int, RefPoint]]] = defaultdict(lambda: defaultdict(dict))
         self._abstains: dict[int, dict[int, Abstain]] = defaultdict(dict)
         self._votes: dict[int, dict[int, Vote]] = defaultdict(dict)
+        # step -> the senders whose share is whole: kept as it fills, since a round asks at every event
+        self._shared: dict[int, set[int]] = defaultdict(set)
 
     def offer(self, msg: Message) -> tuple[str, str]:
         """Keep msg if it counts; (fate, reason) either way."""
@@ -57,24 +59,25 @@ class Inbox:
             if why:
                 return REFUSED, why
         if isinstance(msg, RefPoint):
-            self._points[msg.step][msg.sender][msg.index] = msg
+            points = self._points[msg.step][msg.sender]
+            points[msg.index] = msg
+            count = next(iter(points.values())).count  # as its first point announced it
+            if len(points) >= (count if self.cap is None else min(count, self.cap)):
+                self._shared[msg.step].add(msg.sender)
         elif isinstance(msg, Abstain):
             self._abstains[msg.step][msg.sender] = msg
+            self._shared[msg.step].add(msg.sender)
         else:
             self._votes[msg.step][msg.sender] = msg
         return DELIVERED, ""
 
     def has_shared(self, sender: int) -> bool:
-        if sender in self._abstains[self.step]:
-            return True
-        points = self._points[self.step].get(sender)
-        if not points:
-            return False
-        count = next(iter(points.values())).count
-        return len(points) >= (count if self.cap is None else min(count, self.cap))
+        """Whether sender's share of this step is whole: an abstain, or every point its first one
+        announced (within the cap)."""
+        return sender in self._shared[self.step]
 
     def share_complete(self, members: frozenset[int]) -> bool:
-        return all(self.has_shared(s) for s in members)
+        return members <= self._shared[self.step]
 
     def announced(self) -> dict[int, tuple[int, bool]]:
         """What each sender's share of this step announced so far (see protocol.announced_by)."""
@@ -106,6 +109,6 @@ class Inbox:
         return dict(sorted(self._votes[self.step].items()))
 
     def next_step(self) -> None:
-        for store in (self._points, self._abstains, self._votes):
+        for store in (self._points, self._abstains, self._votes, self._shared):
             store.pop(self.step, None)
         self.step, self.voting = self.step + 1, False

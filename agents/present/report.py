@@ -83,6 +83,8 @@ def print_info(history: History, console: Console | None = None) -> None:
     for key, value in msgspec.to_builtins(history.params).items():
         console.print(f"  {key}: {value}")
     console.print(f"  outcome: {history.outcome}; records version {history.records_version}")
+    if history.topology:
+        console.print(f"  topology: {history.topology}")
     for key, value in history.provenance.items():
         console.print(f"  made with {key}: {value or '-'}")
     console.print(f"  world: seed {world.seed}, {world.n} MAVs, {world.k} waypoints, {world.m} indicators "

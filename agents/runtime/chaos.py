@@ -22,18 +22,21 @@ RESTART_WAIT_S = 5.0  # how long a crashed process may take to be reaped before 
 
 
 class Process:
-    """One agent process, in one incarnation; scheduled: the nemesis killed it."""
+    """One agent process, of one agent or several (agents), in one incarnation; scheduled: the
+    nemesis killed it; exited: each agent's exit code, as it said (see mav.run)."""
 
-    def __init__(self, agent: int, incarnation: int, popen: subprocess.Popen | Forked) -> None:
-        self.agent, self.incarnation, self.popen = agent, incarnation, popen
+    def __init__(self, agents: tuple[int, ...], incarnation: int, popen: subprocess.Popen | Forked) -> None:
+        self.agents, self.incarnation, self.popen = agents, incarnation, popen
         self.scheduled = False
+        self.exited: dict[int, int] = {}
 
 
 class Chaos:
-    """spawn(agent, incarnation, joined_ns) starts an agent process (and watches it)."""
+    """spawn(agents, incarnation, joined_ns) starts a process of agents (and watches it). Only a
+    process of one agent is struck: the spawner refuses strikes on processes shared by several."""
 
     def __init__(self, strikes: list[Strike], n: int, recorder: Recorder,
-                 spawn: Callable[[int, int, int | None], Process]) -> None:
+                 spawn: Callable[[tuple[int, ...], int, int | None], Process]) -> None:
         self.strikes, self.n, self.recorder, self.spawn = list(strikes), n, recorder, spawn
         self.current: dict[int, Process] = {}  # each agent's live incarnation
         self.processes: list[Process] = []  # every incarnation ever started
@@ -43,31 +46,34 @@ class Chaos:
         self.joined_ns: int | None = None  # the same on the wall clock, for restarted agents
         self.resume: list[tuple[float, Process, Strike]] = []  # paused processes, when they wake, and why
 
-    def start(self, agent: int, incarnation: int = 0) -> Process:
-        """Start an agent's process in its incarnation (> 0: a restart, told when the mission started)."""
-        p = self.spawn(agent, incarnation, self.joined_ns if incarnation else None)
-        self.current[agent] = p
+    def start(self, agents: tuple[int, ...], incarnation: int = 0) -> Process:
+        """Start a process of agents in its incarnation (> 0: a restart, told when the mission started)."""
+        p = self.spawn(agents, incarnation, self.joined_ns if incarnation else None)
+        self.current.update(dict.fromkeys(agents, p))
         self.processes.append(p)
         return p
 
     def _record(self, strike: Strike, action: str, p: Process, detail: str = "") -> None:
         at_s = None if self.started is None else time.monotonic() - self.started
-        record = Nemesis(p.agent, action, strike.when, self.beginning[p.agent], at_s, p.incarnation, detail)
+        record = Nemesis(strike.agent, action, strike.when, self.beginning[strike.agent], at_s, p.incarnation, detail)
         self.recorder.write(TOPIC_NEMESIS, record, time.time_ns())
         self.recorder.flush()
 
-    def on_event(self, p: Process, event: str, step: int | None) -> bool:
-        """An agent's progress line; whether it is the last agent's first "ready" (the mission starts)."""
+    def on_event(self, p: Process, agent: int, event: str, step: int | None, code: int | None) -> bool:
+        """A progress line of one of p's agents; whether it is the last agent's first "ready" (the
+        mission starts)."""
         starts = False
-        if event == "ready" and p.incarnation == 0:
+        if event == "exited" and code is not None:
+            p.exited[agent] = code
+        elif event == "ready" and p.incarnation == 0:
             self.ready += 1
             if self.ready == self.n:
                 self.started, self.joined_ns, starts = time.monotonic(), time.time_ns(), True
                 for s in [s for s in self.strikes if s.action == "liar"]:
                     self._record(s, "liar", self.current[s.agent], s.strategy or "")
                     self.strikes.remove(s)
-        elif event == "step" and step is not None and p is self.current.get(p.agent):
-            self.beginning[p.agent] = step + 1
+        elif event == "step" and step is not None and p is self.current.get(agent):
+            self.beginning[agent] = step + 1
         return starts
 
     def due(self) -> float | None:
@@ -112,17 +118,19 @@ class Chaos:
                 p.popen.wait(RESTART_WAIT_S)
             except subprocess.TimeoutExpired:
                 return self._record(s, "restart", p, f"{NOT_CARRIED_OUT}: the crashed process was not reaped")
-            self._record(s, "restart", self.start(s.agent, p.incarnation + 1))
+            self._record(s, "restart", self.start(p.agents, p.incarnation + 1))
         return None
 
-    def exits(self, last_words: Callable[[Process], str]) -> list[Exit]:
-        """Every process's end, recorded, and every strike that never came due (call once all are reaped)."""
+    def exits(self, last_words: Callable[[Process, int], str]) -> list[Exit]:
+        """Every agent's end in every process, recorded (its own exit code, else its process's: killed,
+        say), and every strike that never came due (call once all are reaped)."""
         for s in self.strikes:
             self._record(s, RECORDED[s.action], self.current[s.agent], f"{NOT_CARRIED_OUT}: the mission ended first")
         self.strikes = []
         out = []
         for p in self.processes:
-            code = p.popen.returncode
-            out.append(Exit(p.agent, p.incarnation, code, p.scheduled, "" if code == 0 else last_words(p)))
-            self.recorder.write(TOPIC_EXIT, out[-1], time.time_ns())
+            for agent in p.agents:
+                code = p.exited.get(agent, p.popen.returncode)
+                out.append(Exit(agent, p.incarnation, code, p.scheduled, "" if code == 0 else last_words(p, agent)))
+                self.recorder.write(TOPIC_EXIT, out[-1], time.time_ns())
         return out

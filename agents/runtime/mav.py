@@ -68,7 +68,7 @@ from geomav.bus.records import (
 from geomav.bus.records import Decision as DecisionRecord
 from geomav.bus.security import Signer, Verifier, load_secret, secure_settings, secured
 from geomav.bus.topology import RETRY_MAX_S, lease_s, session_config
-from geomav.bus.zenoh_bus import Arrival, Asked, Miss, Replied, ZenohBus
+from geomav.bus.zenoh_bus import Arrival, Asked, Miss, Replied, ZenohBus, close_session
 from geomav.core.algorithms import Decision, cap, points_per_mav, queried, share, voter
 from geomav.core.flight import outbound, search_area, start_of, timed
 from geomav.core.inbox import DELIVERED, DUPLICATE, IGNORED, LATE, MALFORMED, REFUSED, Inbox
@@ -86,6 +86,7 @@ SPAWNER_ENV = "GEOMAV_SPAWNER"  # the spawner's pid, as it starts an agent
 LIVE_GRACE_S = 0.05  # how long a streamed sample may wait to be seen live before it counts as recovered
 TICK_S = 0.05  # the watchdog's tick: a longer silence of the clock is a freeze
 REOPEN_AFTER_S = 1.0  # how long a woken MAV waits, its session closed, before it opens a new one
+STOP_WITHIN_S = 3.0  # how long a process's agents may take to stop on their threads (the spawner waits 5 s)
 
 
 def watchdog(mav: "Mav", lease: float) -> None:
@@ -114,9 +115,15 @@ def _raise_interrupted(signum: int, frame: object) -> None:
     raise Interrupted(signal.Signals(signum).name)
 
 
+STOP = "stop"  # the event that interrupts an agent's flight on a thread: its process was told to stop
+_saying = threading.Lock()
+
+
 def _say(**event: object) -> None:
-    """A progress line for the spawner on stdout."""
-    print(json.dumps(event), flush=True)
+    """A progress line for the spawner on stdout, whole whichever of a process's agents says it."""
+    with _saying:
+        sys.stdout.write(json.dumps(event) + "\n")
+        sys.stdout.flush()
 
 
 class Mav:
@@ -389,6 +396,8 @@ class Mav:
             self._replied(event)
         elif isinstance(event, Miss):
             self.recorder.write(TOPIC_MISSED, Missed(self.me, event.source, event.count), event.time_ns)
+        elif event == STOP:
+            raise Interrupted("SIGTERM")
 
     # -- pull: asking, serving, replies ---------------------------------------------------------
     def _start_round(self, step: int, kind: str, deadline: float) -> None:
@@ -749,9 +758,56 @@ def _die_with_parent() -> None:
         pass
 
 
-def run(mission: Mission, me: int, incarnation: int = 0, joined_ns: int | None = None) -> int:
-    """Fly agent me's part of the mission, in its incarnation (> 0: restarted after a crash, the
-    mission having started at joined_ns); the exit code: 0 done, 3 startup timed out, 130
+def _fly(mav: Mav, joined_ns: int | None, resume: list[Path]) -> None:
+    if resume:
+        mav.resume_from(resume)
+    mav.start(joined_ns)
+    for step in range(1, len(mav.world.steps) + 1):
+        mav.step(step)
+    mav.finish()
+
+
+def _ended(me: int, recorder: Recorder, exc: Exception) -> int:
+    """The exit code of an agent whose flight raised exc; why, on record and (failed) on stderr."""
+    if isinstance(exc, Interrupted):
+        recorder.write(TOPIC_LIFECYCLE, Lifecycle(me, "interrupted", str(exc)), time.time_ns())
+        return EXIT_INTERRUPTED
+    if isinstance(exc, StartupTimeout):
+        recorder.write(TOPIC_LIFECYCLE, Lifecycle(me, "failed", str(exc)), time.time_ns())
+        print(f"geomav agent {me}: {exc}", file=sys.stderr)
+        return EXIT_STARTUP
+    # a bug: the recording must survive it; one line for the spawner, then the traceback
+    recorder.write(TOPIC_LIFECYCLE, Lifecycle(me, "failed", f"{type(exc).__name__}: {exc}"), time.time_ns())
+    print(f"geomav agent {me}: {type(exc).__name__}: {exc}", file=sys.stderr)
+    traceback.print_exception(exc)
+    return 1
+
+
+def _open(config: zenoh.Config) -> zenoh.Session:
+    """A new session, opened aside, so that a SIGTERM (the spawner gone, say) interrupts the wait for
+    its links; StartupTimeout if Zenoh cannot open it."""
+    opened: list[zenoh.Session | zenoh.ZError] = []
+
+    def open_it() -> None:
+        try:
+            opened.append(zenoh.open(config))
+        except zenoh.ZError as exc:
+            opened.append(exc)
+
+    opener = threading.Thread(target=open_it, daemon=True)
+    opener.start()
+    while opener.is_alive():
+        opener.join(0.1)
+    if isinstance(opened[0], zenoh.ZError):
+        raise StartupTimeout(f"cannot open the Zenoh session: {str(opened[0]).splitlines()[0]}")
+    return opened[0]
+
+
+def run(mission: Mission, ids: list[int], incarnation: int = 0, joined_ns: int | None = None) -> int:
+    """Fly the parts of agents ids in this process, in their incarnation (> 0: restarted after a crash,
+    the mission having started at joined_ns); one agent alone, on the main thread with a session of
+    its own, or several, each on its thread, sharing one. Each agent's exit code goes on stdout
+    ("exited"), and the process's is the first that is not 0: 0 done, 3 startup timed out, 130
     interrupted, 1 failed."""
     signal.signal(signal.SIGTERM, _raise_interrupted)
     signal.signal(signal.SIGINT, _raise_interrupted)
@@ -759,12 +815,30 @@ def run(mission: Mission, me: int, incarnation: int = 0, joined_ns: int | None =
     _die_with_parent()
     if os.getppid() != parent:  # the parent died before the request took effect
         return EXIT_INTERRUPTED
+    recorders = {}
+    for u in ids:
+        record = record_of(mission.agents[u], incarnation)
+        Path(record).parent.mkdir(parents=True, exist_ok=True)
+        recorders[u] = Recorder(record)
+    codes = dict.fromkeys(ids, 1)  # what an agent whose flight never told ends with
+    try:
+        if len(ids) == 1:
+            codes[ids[0]] = _alone(mission, ids[0], recorders[ids[0]], incarnation, joined_ns)
+        else:
+            codes = _together(mission, recorders)
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        for u, recorder in recorders.items():
+            recorder.close()
+            _say(agent=u, event="exited", code=codes[u])
+    return next((c for c in codes.values() if c), 0)
+
+
+def _alone(mission: Mission, me: int, recorder: Recorder, incarnation: int, joined_ns: int | None) -> int:
+    """One agent with a session of its own, which a watchdog reopens as it wakes from a freeze."""
     world, params, setup = mission.world, mission.params, mission.agents[me]
-    record = record_of(setup, incarnation)
-    Path(record).parent.mkdir(parents=True, exist_ok=True)
-    recorder = Recorder(record)
     bus = mav = None
-    code = 0
     try:
         signer = verifier = None
         secure = None
@@ -778,53 +852,71 @@ def run(mission: Mission, me: int, incarnation: int = 0, joined_ns: int | None =
             or thawed agent at once, since a link's other end may be dead."""
             config = session_config(setup.listen, setup.connect, mission.zenoh_config, params.startup_timeout,
                                     lease_s(params.deadline), wait_for_links)
-            opened: list[ZenohBus | zenoh.ZError] = []
-
-            def open_it() -> None:
-                try:
-                    opened.append(ZenohBus(config if secure is None else secured(config, secure), params.run, me,
-                                           params.deadline * RETRY if params.recovery.strategy == "zenoh" else None))
-                except zenoh.ZError as exc:
-                    opened.append(exc)
-
-            # opened aside, so that a SIGTERM (the spawner gone, say) interrupts the wait for the links
-            opener = threading.Thread(target=open_it, daemon=True)
-            opener.start()
-            while opener.is_alive():
-                opener.join(0.1)
-            if isinstance(opened[0], zenoh.ZError):
-                raise StartupTimeout(f"cannot open the Zenoh session: {str(opened[0]).splitlines()[0]}")
-            return opened[0]
+            recovery_s = params.deadline * RETRY if params.recovery.strategy == "zenoh" else None
+            return ZenohBus(_open(config if secure is None else secured(config, secure)), params.run, me, recovery_s)
 
         if incarnation:  # as a woken MAV does: the others drop the dead process's links first (see _reconnect)
             time.sleep(REOPEN_AFTER_S)
         bus = open_bus(not incarnation)
         mav = Mav(world, params, me, bus, recorder, incarnation, signer, verifier, lambda: open_bus(False))
         threading.Thread(target=watchdog, args=(mav, lease_s(params.deadline)), daemon=True).start()
-        if incarnation:
-            mav.resume_from([Path(record_of(setup, i)) for i in range(incarnation)])
-        mav.start(joined_ns)
-        for step in range(1, len(world.steps) + 1):
-            mav.step(step)
-        mav.finish()
-    except Interrupted as exc:
-        code = EXIT_INTERRUPTED
-        recorder.write(TOPIC_LIFECYCLE, Lifecycle(me, "interrupted", str(exc)), time.time_ns())
-    except StartupTimeout as exc:
-        code = EXIT_STARTUP
-        recorder.write(TOPIC_LIFECYCLE, Lifecycle(me, "failed", str(exc)), time.time_ns())
-        print(f"geomav agent {me}: {exc}", file=sys.stderr)
-    except Exception as exc:  # a bug: the recording must survive it; one line for the spawner, then the traceback
-        code = 1
-        recorder.write(TOPIC_LIFECYCLE, Lifecycle(me, "failed", f"{type(exc).__name__}: {exc}"), time.time_ns())
-        print(f"geomav agent {me}: {type(exc).__name__}: {exc}", file=sys.stderr)
-        traceback.print_exc()
+        _fly(mav, joined_ns, [Path(record_of(setup, i)) for i in range(incarnation)])
+        return 0
+    except Exception as exc:
+        return _ended(me, recorder, exc)
     finally:
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
         signal.signal(signal.SIGINT, signal.SIG_IGN)
-        recorder.close()
+        recorder.flush()
         if mav is not None:
             mav.bus.close()
         elif bus is not None:
             bus.close()
-    return code
+
+
+def _together(mission: Mission, recorders: dict[int, Recorder]) -> dict[int, int]:
+    """Agents sharing this process's session (the first's endpoints), each flying on its own thread
+    with its own bus, state, link model and recording; no watchdog, since a reopened session would be
+    every agent's (and no nemesis freezes such a process). A SIGTERM stops them all."""
+    world, params, setup = mission.world, mission.params, mission.agents[next(iter(recorders))]
+    codes = dict.fromkeys(recorders, EXIT_INTERRUPTED)  # an agent's thread that never ends
+    session = None
+    try:
+        config = session_config(setup.listen, setup.connect, mission.zenoh_config, params.startup_timeout,
+                                lease_s(params.deadline))
+        session = _open(config)
+        mavs = [Mav(world, params, u, ZenohBus(session, params.run, u, owned=False), recorder)
+                for u, recorder in recorders.items()]
+
+        def fly(mav: Mav) -> None:
+            try:
+                _fly(mav, None, [])
+                codes[mav.me] = 0
+            except Exception as exc:
+                codes[mav.me] = _ended(mav.me, mav.recorder, exc)
+            finally:
+                mav.recorder.flush()
+                mav.bus.close()
+
+        threads = [threading.Thread(target=fly, args=(mav,), daemon=True) for mav in mavs]
+        for thread in threads:
+            thread.start()
+        try:
+            for thread in threads:
+                while thread.is_alive():
+                    thread.join(0.1)
+        except Interrupted:
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            for mav in mavs:
+                mav.bus.events.put(STOP)
+            end = time.monotonic() + STOP_WITHIN_S
+            for thread in threads:
+                thread.join(max(0.0, end - time.monotonic()))
+    except Exception as exc:  # before any agent flies: the session did not open
+        for u, recorder in recorders.items():
+            codes[u] = _ended(u, recorder, exc)
+    finally:
+        if session is not None:
+            close_session(session)
+    return codes

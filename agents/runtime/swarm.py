@@ -1,4 +1,5 @@
-"""Spawning a swarm: n agent processes on a loopback Zenoh topology, watched, reaped, merged.
+"""Spawning a swarm: n agent processes (or fewer, each flying several agents on one session) on a
+loopback Zenoh topology, watched, reaped, merged.
 
 Agents run in their own process group so that a Ctrl-C reaches the spawner first, which then stops
 every agent (SIGTERM, then SIGKILL after a bound), merges what they recorded and reports.
@@ -36,7 +37,9 @@ from geomav.bus.topology import (
     free_ports,
     mesh_links,
     release_ports,
+    survivable,
 )
+from geomav.errors import InputError
 from geomav.mission import AgentSetup, Mission, RunParams, metadata_of, record_of, save_mission
 from geomav.runtime.chaos import Chaos, Process
 from geomav.runtime.forkserver import Forked, ForkServer
@@ -62,32 +65,67 @@ MESHES = {"udp": "full mesh, every link through a UDP relay",
           "tcp": "full mesh, each agent in a network namespace, IP packets through a forwarder"}
 
 
-def links_of(params: RunParams, n: int) -> list[tuple[int, int]]:
-    """(u, j): agent u connects to agent j. Transport mode: every pair, one relay each (see relay)."""
+def groups_of(n: int, per_process: int) -> list[tuple[int, ...]]:
+    """The agents each process flies: per_process consecutive ids (the last process may have fewer)."""
+    return [tuple(range(first, min(n, first + per_process))) for first in range(0, n, per_process)]
+
+
+def check_sharing(params: RunParams, per_process: int, n: int) -> None:
+    """Several agents per process share its session and its fate: what acts on a session or a process
+    of one agent alone is refused (InputError)."""
+    if not 1 <= per_process <= n:
+        raise InputError(f"--agents-per-process must be in 1..{n}, got {per_process}")
+    if per_process == 1:
+        return
+    struck = sorted({a.action for a in params.faults.nemesis} - {"liar"})
+    why = ("--secure (a session authenticates as one agent)" if params.secure else
+           "--loss-layer transport (it drops a link's datagrams, and co-resident agents share no link)"
+           if params.loss_layer == "transport" else
+           f"nemesis {', '.join(struck)} (it strikes a process, which is every agent in it)" if struck else "")
+    if why:
+        raise InputError(f"--agents-per-process {per_process} cannot go with {why}")
+
+
+def links_of(params: RunParams, processes: int, per_process: int = 1) -> list[tuple[int, int]]:
+    """(p, q): process p connects to process q. Transport mode: every pair, one relay each (see
+    relay). Processes of several agents: as many deaths survived as among processes of one, since
+    none is struck (see check_sharing)."""
     if params.loss_layer == "transport":
-        return [(u, j) for u in range(n) for j in mesh_links(u)]
-    return [(u, j) for u in range(n) for j in circulant_links(u, n, params.survive)]
+        return [(p, q) for p in range(processes) for q in mesh_links(p)]
+    survive = params.survive if per_process == 1 else survivable(processes)
+    return [(p, q) for p in range(processes) for q in circulant_links(p, processes, survive)]
+
+
+def topology_of(params: RunParams, processes: int, per_process: int) -> str:
+    """The topology as recordings name it."""
+    if params.loss_layer == "transport":
+        return MESHES[params.transport]
+    if per_process == 1:
+        return description(processes, params.survive)
+    return f"{per_process} agents to a process and its session; between processes, {description(processes, survivable(processes))}"
 
 
 def mission_of(world: World, params: RunParams, work: Path, ports: list[int], connect: Sequence[str] = (),
-               zenoh_config: str | None = None, relay_ports: dict[tuple[int, int], int] | None = None) -> Mission:
-    """Agent u listens on its own loopback port, connects to its links (and the user's endpoints)
-    and records to work/mav<u>.mcap. Transport mode over UDP: each link through its relay's port
-    (relay_ports); over TCP: every agent on its namespace's address (see netns). --secure: fresh
-    identities, each agent's secret in its own file in work."""
+               zenoh_config: str | None = None, relay_ports: dict[tuple[int, int], int] | None = None,
+               per_process: int = 1) -> Mission:
+    """Process p listens on its own loopback port, connects to its links (and the user's endpoints),
+    and each of its agents u records to work/mav<u>.mcap. Transport mode over UDP: each link through
+    its relay's port (relay_ports); over TCP: every agent on its namespace's address (see netns).
+    --secure: fresh identities, each agent's secret in its own file in work."""
     proto = params.transport
 
-    def at(u: int) -> str:
-        return endpoint(PORT, address(u)) if params.loss_layer == "transport" and proto == "tcp" else \
-            endpoint(ports[u], protocol=proto)
+    def at(p: int) -> str:
+        return endpoint(PORT, address(p)) if params.loss_layer == "transport" and proto == "tcp" else \
+            endpoint(ports[p], protocol=proto)
 
-    def to(u: int, j: int) -> str:
-        return endpoint(relay_ports[(u, j)], protocol=proto) if relay_ports else at(j)
+    def to(p: int, q: int) -> str:
+        return endpoint(relay_ports[(p, q)], protocol=proto) if relay_ports else at(q)
 
-    links = links_of(params, world.n)
+    groups = groups_of(world.n, per_process)
+    links = links_of(params, len(groups), per_process)
     identities, secrets = issue(world.n, work) if params.secure else (None, [None] * world.n)
-    agents = [AgentSetup([at(u)], [to(u, j) for (v, j) in links if v == u] + list(connect), str(work / f"mav{u}.mcap"),
-                         secrets[u]) for u in range(world.n)]
+    agents = [AgentSetup([at(p)], [to(p, q) for (v, q) in links if v == p] + list(connect), str(work / f"mav{u}.mcap"),
+                         secrets[u]) for p, group in enumerate(groups) for u in group]
     return Mission(world, params, agents, zenoh_config, identities)
 
 
@@ -107,30 +145,32 @@ def _stop(procs: list[subprocess.Popen | Forked]) -> None:
         p.wait()
 
 
-def _log(work: Path, u: int, incarnation: int) -> Path:
-    return work / (f"mav{u}.log" if not incarnation else f"mav{u}.{incarnation}.log")
+def _log(work: Path, agents: tuple[int, ...], incarnation: int) -> Path:
+    """A process's stderr: mav3.log, mav3.1.log after a restart; mav0-9.log for agents 0 to 9."""
+    name = f"mav{agents[0]}" if len(agents) == 1 else f"mav{agents[0]}-{agents[-1]}"
+    return work / (f"{name}.log" if not incarnation else f"{name}.{incarnation}.log")
 
 
-def _spawn(mission_file: Path, u: int, incarnation: int, joined_ns: int | None, work: Path,
+def _spawn(mission_file: Path, agents: tuple[int, ...], incarnation: int, joined_ns: int | None, work: Path,
            forwarder: Forwarder | None, server: ForkServer | None) -> Process:
-    """Start agent u's process: forked by the server, or (in a network namespace) a fresh interpreter."""
-    args = ["agent", "--mission", str(mission_file), "--id", str(u)]
+    """Start a process of agents: forked by the server, or (in a network namespace) a fresh interpreter."""
+    args = ["agent", "--mission", str(mission_file), "--id", ",".join(map(str, agents))]
     if incarnation:
         args += ["--incarnation", str(incarnation), "--joined", str(joined_ns)]
     env = {"RUST_BACKTRACE": "0"}
-    with open(_log(work, u, incarnation), "wb") as log:
+    with open(_log(work, agents, incarnation), "wb") as log:
         if server is not None:
-            return Process(u, incarnation, server.fork(args, env, log))
+            return Process(agents, incarnation, server.fork(args, env, log))
         argv = [sys.executable, "-m", "geomav.cli", *args]
-        p = subprocess.Popen(argv if forwarder is None else forwarder.command(u, argv), stdout=subprocess.PIPE,
+        p = subprocess.Popen(argv if forwarder is None else forwarder.command(agents[0], argv), stdout=subprocess.PIPE,
                              stderr=log, stdin=subprocess.DEVNULL, start_new_session=True,
                              env={**os.environ, **env, SPAWNER_ENV: str(os.getpid())})
     os.set_blocking(p.stdout.fileno(), False)
-    return Process(u, incarnation, p)
+    return Process(agents, incarnation, p)
 
 
 class Watch:
-    """Reads the agents' progress lines (ready, step, finished) until every pipe closes."""
+    """Reads the agents' progress lines (ready, step, finished, exited) until every pipe closes."""
 
     def __init__(self) -> None:
         self.selector = selectors.DefaultSelector()
@@ -141,10 +181,10 @@ class Watch:
         self.buffers[p] = b""
         return p
 
-    def run(self, timeout: float, on_event: Callable[[Process, str, int | None], None],
+    def run(self, timeout: float, on_event: Callable[[Process, int, str, int | None, int | None], None],
             due: Callable[[], float | None], tick: Callable[[], None]) -> str | None:
-        """Why the run failed, if it did; on_event for each progress line, tick after each wake, due:
-        when to wake next at the latest."""
+        """Why the run failed, if it did; on_event(process, agent, event, step, code) for each progress
+        line of one of its agents, tick after each wake, due: when to wake next at the latest."""
         deadline = time.monotonic() + timeout
         try:
             while self.buffers:
@@ -165,19 +205,20 @@ class Watch:
                             event = json.loads(line)
                         except ValueError:
                             continue
-                        if isinstance(event, dict) and isinstance(event.get("event"), str):
-                            step = event.get("step")
-                            on_event(p, event["event"], step if isinstance(step, int) else None)
+                        if isinstance(event, dict) and isinstance(event.get("event"), str) and event.get("agent") in p.agents:
+                            step, code = event.get("step"), event.get("code")
+                            on_event(p, event["agent"], event["event"], step if isinstance(step, int) else None,
+                                     code if isinstance(code, int) else None)
                 tick()
             return None
         finally:
             self.selector.close()
 
 
-def _last_words(work: Path, p: Process) -> str:
-    """The line an agent's stderr says why it failed in, else its last line."""
-    log = _log(work, p.agent, p.incarnation).read_text(errors="replace").strip().splitlines()
-    said = [line for line in log if line.startswith(("geomav agent", "geomav: error:"))]
+def _last_words(work: Path, p: Process, agent: int) -> str:
+    """The line its process's stderr says why the agent failed in, else the process's last line."""
+    log = _log(work, p.agents, p.incarnation).read_text(errors="replace").strip().splitlines()
+    said = [line for line in log if line.startswith((f"geomav agent {agent}:", "geomav: error:"))]
     return (said or log or [""])[0 if said else -1][:300]
 
 
@@ -190,9 +231,10 @@ def _failure(exits: list[Exit]) -> str | None:
 
 
 def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: float | None = None,
-              connect: Sequence[str] = (), zenoh_config: str | None = None,
+              connect: Sequence[str] = (), zenoh_config: str | None = None, agents_per_process: int = 1,
               on_progress: Callable[[int, int], None] = lambda done, total: None) -> RunResult:
-    """Fly one mission with one process per MAV; the result, from the merged recording.
+    """Fly one mission with one process per MAV (or per agents_per_process MAVs, sharing its session);
+    the result, from the merged recording.
 
     on_progress(steps completed by all agents together, total) is called as agents report. A run
     that itself failed (an agent crashed, startup timed out, the timeout passed, Ctrl-C) is merged
@@ -200,6 +242,7 @@ def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: floa
     before anything starts.
     """
     params = params.check(world)
+    check_sharing(params, agents_per_process, world.n)
     transport = params.loss_layer == "transport"
     relaying = transport and params.transport == "udp"
     forwarder = Forwarder(params.faults, params.seed, world.n) if transport and params.transport == "tcp" else None
@@ -210,26 +253,27 @@ def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: floa
     work.mkdir()
     steps = len(world.steps)
     timeout = timeout or default_timeout(world, params)
-    links = links_of(params, world.n)
-    ports = free_ports(world.n + (len(links) if relaying else 0))
-    relay_ports = dict(zip(links, ports[world.n:])) if relaying else None
-    mission = mission_of(world, params, work, ports[:world.n], connect, zenoh_config, relay_ports)
+    groups = groups_of(world.n, agents_per_process)
+    links = links_of(params, len(groups), agents_per_process)
+    ports = free_ports(len(groups) + (len(links) if relaying else 0))
+    relay_ports = dict(zip(links, ports[len(groups):])) if relaying else None
+    mission = mission_of(world, params, work, ports[:len(groups)], connect, zenoh_config, relay_ports, agents_per_process)
     save_mission(mission, work / "mission.json")
     relays = Relays(params.faults, params.seed, links, ports[:world.n], ports[world.n:]) if relaying else forwarder
     spawner = Recorder(work / "spawner.mcap")
     server = ForkServer(work / "forkserver.log") if forwarder is None else None  # netns agents exec in theirs
     watch = Watch()
     chaos = Chaos(plan(params.faults.nemesis, world.n, params.seed), world.n, spawner,
-                  lambda u, incarnation, joined: watch.add(_spawn(work / "mission.json", u, incarnation, joined, work,
-                                                                   forwarder, server)))
+                  lambda agents, incarnation, joined: watch.add(_spawn(work / "mission.json", agents, incarnation, joined,
+                                                                        work, forwarder, server)))
     done = 0
 
-    def on_event(p: Process, event: str, step: int | None) -> None:
+    def on_event(p: Process, agent: int, event: str, step: int | None, code: int | None) -> None:
         nonlocal done
         if event == "step":
             done += 1  # a restarted agent reports steps again: the bar stops at its end
             on_progress(min(done, world.n * steps), world.n * steps)
-        if chaos.on_event(p, event, step) and relays is not None:  # loss starts with the mission
+        if chaos.on_event(p, agent, event, step, code) and relays is not None:  # loss starts with the mission
             relays.arm()
 
     started = time.monotonic()
@@ -237,8 +281,8 @@ def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: floa
     try:
         if relays is not None:
             relays.start()
-        for u in range(world.n):
-            chaos.start(u)
+        for group in groups:
+            chaos.start(group)
         failure = watch.run(timeout, on_event, chaos.due, chaos.tick)
     except KeyboardInterrupt:
         failure = "interrupted"
@@ -254,13 +298,14 @@ def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: floa
         release_ports(ports)
         for p in chaos.processes:
             p.popen.stdout.close()
-        exits = chaos.exits(lambda p: _last_words(work, p))
+        exits = chaos.exits(lambda p, agent: _last_words(work, p, agent))
         spawner.close()
     wall = time.monotonic() - started
     failure = failure or _failure(exits)
-    topology = MESHES[params.transport] if transport else description(world.n, params.survive)
+    topology = topology_of(params, len(groups), agents_per_process)
     metadata = {RUN_METADATA: metadata_of(params, failure or "completed", topology), PROVENANCE_METADATA: provenance()}
-    parts = [work / "spawner.mcap"] + [Path(record_of(mission.agents[p.agent], p.incarnation)) for p in chaos.processes]
+    parts = [work / "spawner.mcap"] + [Path(record_of(mission.agents[u], p.incarnation))
+                                       for p in chaos.processes for u in p.agents]
     warnings = merge(parts, out, metadata, encode_world(world), time.time_ns(),
                      [(TOPIC_WORLD, GeoJSON(world_geojson(world))), *((TOPIC_RELAY, r) for r in relayed)])
     if failure is None:

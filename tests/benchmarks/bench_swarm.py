@@ -2,13 +2,15 @@
 against a baseline of n bare Python processes that import zenoh and open their sessions in the
 same topology.
 
-    python tests/benchmarks/bench_swarm.py [--n 90] [--algorithm 3] [--m 5] [--k 11] [-- more swarm flags]
+    python tests/benchmarks/bench_swarm.py [--n 90] [--algorithm 3] [--m 5] [--k 11] [--agents-per-process 1]
+                                           [-- more swarm flags]
 
 Phases, from the recording's lifecycle: start-up (the spawner's start until every agent is ready:
 forks, Zenoh sessions and their links, everyone seen), flight (until the last agent finished), and
 the rest (the agents' exit, the merge and the result). Memory is sampled every 0.5 s over the
 agent processes and the fork server: PSS (shared pages split between the processes that share
-them, what the machine pays) and RSS (each process counted whole).
+them, what the machine pays) and RSS (each process counted whole). With several agents per process,
+the baseline is as many bare processes as the swarm has.
 """
 
 from __future__ import annotations
@@ -75,6 +77,7 @@ def main() -> None:
     parser.add_argument("--algorithm", default="3")
     parser.add_argument("--m", default="5")
     parser.add_argument("--k", default="11")
+    parser.add_argument("--agents-per-process", type=int, default=1)
     parser.add_argument("flags", nargs="*", help="more flags of geomav swarm (after --)")
     args = parser.parse_args()
     peak = [0, 0]
@@ -92,7 +95,8 @@ def main() -> None:
         sampler.start()
         started_ns = time.time_ns()
         result = subprocess.run([sys.executable, "-m", "geomav.cli", "swarm", "--n", str(args.n), "--algorithm",
-                                 args.algorithm, "--m", args.m, "--k", args.k, *args.flags, "--run", "bench",
+                                 args.algorithm, "--m", args.m, "--k", args.k, "--agents-per-process",
+                                 str(args.agents_per_process), *args.flags, "--run", "bench",
                                  "--out", str(out), "--json"], capture_output=True, text=True)
         wall = (time.time_ns() - started_ns) / 1e9
         stop.set()
@@ -103,13 +107,15 @@ def main() -> None:
     finished = max(t for t, e in history.lifecycle if e.event == "finished")
     startup, flight = (ready - started_ns) / 1e9, (finished - ready) / 1e9
     status = "completed" if result.returncode == 0 else f"failed: {report.get('failure')}"
-    print(f"swarm --n {args.n} --algorithm {args.algorithm} --m {args.m} --k {args.k} {' '.join(args.flags)}: {status}, "
+    processes = -(-args.n // args.agents_per_process)
+    print(f"swarm --n {args.n} --algorithm {args.algorithm} --m {args.m} --k {args.k} --agents-per-process "
+          f"{args.agents_per_process} {' '.join(args.flags)}: {status}, "
           f"success {report.get('success')}, {report.get('messages')} records")
     print(f"  wall {wall:.1f} s = start-up {startup:.1f} s + flight {flight:.1f} s + exit, merge and result "
           f"{wall - startup - flight:.1f} s")
     print(f"  memory peak: PSS {peak[0] / 2**30:.2f} GiB, RSS {peak[1] / 2**30:.2f} GiB; recording {size / 2**20:.1f} MiB")
-    print(f"  baseline: {args.n} bare Python processes import zenoh, numpy, msgspec and mcap and open their sessions "
-          f"in {bare(args.n):.1f} s")
+    print(f"  baseline: {processes} bare Python processes import zenoh, numpy, msgspec and mcap and open their "
+          f"sessions in {bare(processes):.1f} s")
 
 
 if __name__ == "__main__":
