@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Literal
 
@@ -87,6 +88,17 @@ class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         return schedule(world.clues(), self.deadline, self.speed, self.time_scale)
 
 
+def format_ids(ids: Sequence[int]) -> str:
+    """Ids as ranges: 0-5,8."""
+    runs: list[list[int]] = []
+    for u in sorted(ids):
+        if runs and u == runs[-1][-1] + 1:
+            runs[-1].append(u)
+        else:
+            runs.append([u])
+    return ",".join(str(r[0]) if len(r) == 1 else f"{r[0]}-{r[-1]}" for r in runs)
+
+
 class AgentSetup(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Where one agent listens, which endpoints it connects to, the file it records to, and (--secure)
     the file of its secret."""
@@ -108,7 +120,7 @@ def record_of(setup: AgentSetup, incarnation: int) -> str:
 class Mission(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     world: World
     params: RunParams
-    agents: list[AgentSetup]
+    agents: list[AgentSetup | None]  # by id; None: an agent another host flies
     zenoh_config: str | None = None  # a Zenoh config file, taken as it is, with the endpoints added
     identities: Identities | None = None  # --secure
     version: int = MISSION_VERSION
@@ -120,7 +132,7 @@ class Mission(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         if len(self.agents) != self.world.n:
             raise InputError(f"the mission sets up {len(self.agents)} agents for a world of {self.world.n} MAVs")
         if self.params.secure != (self.identities is not None) or any(
-                (a.secret is None) == self.params.secure for a in self.agents):
+                a is not None and (a.secret is None) == self.params.secure for a in self.agents):
             raise InputError("a secure mission gives identities and every agent its secret, and only a secure one")
         return msgspec.structs.replace(self, params=self.params.check(self.world))
 
@@ -145,11 +157,16 @@ class Recorded(msgspec.Struct, frozen=True):
     outcome: str
     records_version: int
     topology: str = ""
+    agents: list[int] | None = None  # a part of a run: the agents it holds
 
 
-def metadata_of(params: RunParams, outcome: str, topology: str) -> dict[str, str]:
-    """The run metadata of a recording: each field as JSON (MCAP metadata holds strings)."""
-    fields = {**msgspec.to_builtins(params), "outcome": outcome, "topology": topology, "records_version": RECORDS_VERSION}
+def metadata_of(params: RunParams, outcome: str, topology: str, agents: Sequence[int] | None = None,
+                version: int = RECORDS_VERSION) -> dict[str, str]:
+    """The run metadata of a recording: each field as JSON (MCAP metadata holds strings); agents:
+    the ones it holds, if not all (a host's part of a run)."""
+    fields = {**msgspec.to_builtins(params), "outcome": outcome, "topology": topology, "records_version": version}
+    if agents is not None:
+        fields["agents"] = sorted(agents)
     return {name: json.dumps(value) for name, value in fields.items()}
 
 
@@ -165,6 +182,9 @@ def recorded(meta: dict[str, str], path: str | Path) -> Recorded:
         if version < 4:  # every MAV voted
             values["algorithm"] = {**values["algorithm"], "vote": "all"}
         params = msgspec.convert({f: values[f] for f in RunParams.__struct_fields__ if f in values}, RunParams)
+        agents = values.get("agents")
+        if agents is not None and not (isinstance(agents, list) and all(isinstance(u, int) for u in agents)):
+            raise ValueError(f"agents {agents!r} is not a list of ids")
     except (ValueError, KeyError, msgspec.ValidationError) as exc:
         raise RecordingError(f"{path}: bad run description: {exc}") from None
-    return Recorded(params, str(values.get("outcome", "")), version, str(values.get("topology", "")))
+    return Recorded(params, str(values.get("outcome", "")), version, str(values.get("topology", "")), agents)

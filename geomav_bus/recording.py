@@ -303,9 +303,10 @@ def decode(record: RawRecord) -> msgspec.Struct | None:
 
 
 def merge(parts: Iterable[Path], out: Path, metadata: dict[str, dict[str, str]], world: bytes, log_time: int,
-          extra: Iterable[tuple[str, msgspec.Struct]] = ()) -> list[str]:
-    """Merge agent files into one chunked, indexed recording in log-time order, with the metadata
-    (by name) and the extra (topic, record) pairs written first at log_time; returns warnings.
+          extra: Iterable[tuple[str, msgspec.Struct]] = (), leave: frozenset[str] = frozenset()) -> list[str]:
+    """Merge agent files (or recordings: parts of one run) into one chunked, indexed recording in
+    log-time order, with the metadata (by name) and the extra (topic, record) pairs written first at
+    log_time, the parts' records on the topics to leave not carried over; returns warnings.
 
     Two passes over the parts, never all of them in memory: the first reads when each record was
     logged, the second writes them in that order, each part read in its own order as far ahead as
@@ -322,11 +323,12 @@ def merge(parts: Iterable[Path], out: Path, metadata: dict[str, dict[str, str]],
             warnings.append(str(exc))
             continue
         readable.append(p)
-        logged = [(r.log_time, zlib.crc32(r.data, zlib.crc32(r.topic.encode()))) for r in reader]
-        times.append(np.array([t for t, _ in logged], dtype=np.uint64))
-        crcs.append(np.array([c for _, c in logged], dtype=np.uint32))
-        of_part.append(np.full(len(logged), p, dtype=np.uint32))
-        index.append(np.arange(len(logged), dtype=np.uint32))
+        logged = [(r.log_time, zlib.crc32(r.data, zlib.crc32(r.topic.encode())), r.topic in leave) for r in reader]
+        kept = np.array([not left for _, _, left in logged], dtype=bool)
+        times.append(np.array([t for t, _, _ in logged], dtype=np.uint64)[kept])
+        crcs.append(np.array([c for _, c, _ in logged], dtype=np.uint32)[kept])
+        of_part.append(np.full(int(kept.sum()), p, dtype=np.uint32))
+        index.append(np.arange(len(logged), dtype=np.uint32)[kept])
         if reader.warning:
             warnings.append(reader.warning)
     columns = [np.concatenate(c) if c else np.zeros(0, np.uint32) for c in (index, of_part, crcs, times)]
@@ -344,7 +346,9 @@ def merge(parts: Iterable[Path], out: Path, metadata: dict[str, dict[str, str]],
             recorder.write(topic, record, log_time)
         for p, i in keys:
             while i not in ahead[p]:
-                ahead[p][next_index[p]] = next(streams[p])
+                r = next(streams[p])
+                if r.topic not in leave:
+                    ahead[p][next_index[p]] = r
                 next_index[p] += 1
             r = ahead[p].pop(i)
             recorder.write_raw(recorder.channel(r.topic, r.schema, r.schema_data), r.data, r.log_time)

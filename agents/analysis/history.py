@@ -41,6 +41,7 @@ class History(msgspec.Struct):
     provenance: dict[str, str]
     warning: str | None = None
     topology: str = ""
+    agents: list[int] | None = None  # a part of a run (swarm --ids): the agents it holds; None: every one
 
     def link_model(self, faults: Faults, copies: int = 1) -> LinkModel:
         """A link model for this run's seed with the draws its records version made (blake2b
@@ -122,7 +123,7 @@ def load(path: str | Path) -> History:
         raise recording.RecordingError(f"{path}: bad world: {exc}") from None
     out = History(str(path), run.params, run.outcome, run.records_version, world, [], [], [], [], [], [], [], [], [], defaultdict(list),
                   defaultdict(int), contents.metadata.get(recording.PROVENANCE_METADATA, {}), contents.warning,
-                  run.topology)
+                  run.topology, run.agents)
     lists: dict[type, list] = {Sent: out.sent, Received: out.received, Decision: out.decisions, Lifecycle: out.lifecycle,
                                Pull: out.pulls, Missed: out.missed, Relayed: out.relayed, Nemesis: out.nemesis,
                                Exit: out.exits}

@@ -14,10 +14,12 @@ from geomav.cli import (
     audit,
     check,
     info,
+    merge,
     model,
     montecarlo,
     play,
     plot,
+    router,
     schema,
     swarm,
     sweep,
@@ -28,7 +30,7 @@ from geomav.cli.args import Parser
 from geomav.errors import EXIT_INPUT, EXIT_INTERRUPTED, InputError
 from geomav.output import Error, dumps
 
-VERBS = (swarm, world, info, audit, check, whatif, play, plot, sweep, montecarlo, model, schema, agent)
+VERBS = (swarm, world, info, audit, check, whatif, play, plot, merge, router, sweep, montecarlo, model, schema, agent)
 
 
 def build_parser() -> Parser:

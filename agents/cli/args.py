@@ -34,6 +34,18 @@ def ids(text: str) -> tuple[int, ...]:
         raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
 
 
+def id_ranges(text: str) -> tuple[int, ...]:
+    """Ids as ranges and single ids: 0-5 or 0,2,4-6."""
+    out: list[int] = []
+    try:
+        for part in filter(None, (x.strip() for x in text.split(","))):
+            first, _, last = part.partition("-")
+            out += range(int(first), int(last or first) + 1)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected ids and ranges such as 0-5,8, got {text!r}") from None
+    return tuple(out)
+
+
 def floats(text: str) -> tuple[float, ...]:
     try:
         return tuple(float(x) for x in text.split(",") if x.strip())

@@ -24,7 +24,7 @@ def add(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from geomav.analysis.audit import audit
 
-    history = history_of(args.recording)
+    history = history_of(args.recording, whole=True)
     started = time.monotonic()
     report = msgspec.structs.replace(audit(history), wall_s=time.monotonic() - started)
     if args.json:

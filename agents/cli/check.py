@@ -24,7 +24,7 @@ def add(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from geomav.analysis.check import check
 
-    report = check(history_of(args.recording))
+    report = check(history_of(args.recording, whole=True))
     if args.json:
         print(dumps(report))
     else:

@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from geomav.cli.args import add_json
+from geomav.errors import InputError
 from geomav.output import dumps
 
 
@@ -17,13 +18,18 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(verb=run)
 
 
-def history_of(path: str):
-    """The recording read back, its damage (if any) said on stderr."""
+def history_of(path: str, whole: bool = False):
+    """The recording read back, its damage (if any) said on stderr; whole: an InputError if it holds
+    a part of a run (its decisions used what other hosts' parts hold)."""
     from geomav.analysis.history import load
+    from geomav.mission import format_ids
 
     history = load(path)
     if history.warning:
         print(f"geomav: warning: {history.warning}", file=sys.stderr)
+    if whole and history.agents is not None:
+        raise InputError(f"{path} holds agents {format_ids(history.agents)} of {history.world.n}, a part of run "
+                         f"{history.params.run}: join it with the others' parts (geomav merge) and give the whole run")
     return history
 
 

@@ -17,6 +17,7 @@ from geomav.cli.args import (
     add_zenoh,
     algorithm_from,
     faults_from,
+    id_ranges,
     ids,
     positive,
     world_from,
@@ -24,7 +25,7 @@ from geomav.cli.args import (
 )
 from geomav.core.flight import SPEED_M_S, TIME_SCALE
 from geomav.errors import InputError
-from geomav.mission import RunParams
+from geomav.mission import RunParams, format_ids
 from geomav.output import dumps
 
 
@@ -53,6 +54,12 @@ def add(sub: argparse._SubParsersAction) -> None:
                         "control on the run's keys; unsigned, wrongly signed and outside messages are refused")
     p.add_argument("--agents-per-process", type=int, default=1, metavar="K",
                    help="MAVs flown by each agent process, on its one Zenoh session (default 1: a process each)")
+    p.add_argument("--ids", type=id_ranges, default=None, metavar="RANGES",
+                   help="fly only these MAVs here, e.g. 0-5 (the others on other hosts, with the same --run and "
+                        "--seed, reached through --listen, --connect or a geomav router; see geomav merge)")
+    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                   help="extra Zenoh endpoint this host's first agent process listens on (repeatable), "
+                        "e.g. tcp/10.0.0.1:7447")
     p.add_argument("--run", default=None, help="run id (default: time, seed and algorithm)")
     p.add_argument("--out", default=None, help="recording path (default recordings/<run>.mcap)")
     p.add_argument("--timeout", type=positive, default=None, help="overall seconds before the run is stopped")
@@ -74,11 +81,13 @@ def run(args: argparse.Namespace) -> int:
                        args.time_scale, args.recovery, args.loss_layer, args.transport, args.survive,
                        args.secure).check(world)
     out = writable(args.out or f"recordings/{run_id}.mcap")
+    if args.ids is not None and args.run is None:
+        raise InputError("--ids flies a part of a run: give it its --run, the same on every host")
     if args.agents_per_process > 1 and args.survive is not None:
         raise InputError("--survive counts agent deaths, and no process of several agents is struck: "
                          "drop it with --agents-per-process")
-    options = {"timeout": args.timeout, "connect": args.connect, "zenoh_config": args.zenoh_config,
-               "agents_per_process": args.agents_per_process}
+    options = {"timeout": args.timeout, "connect": args.connect, "listen": args.listen, "zenoh_config": args.zenoh_config,
+               "agents_per_process": args.agents_per_process, "ids": args.ids}
     with progress(hidden=args.json) as bar:
         task = bar.add_task(f"{world.n} MAVs, algorithm {alg.label}", total=world.n * len(world.steps))
         result = run_swarm(world, params, out, **options, on_progress=lambda done, total: bar.update(task, completed=done))
@@ -86,6 +95,9 @@ def run(args: argparse.Namespace) -> int:
         print(dumps(result))
     else:
         print_result(result)
+    if args.ids is not None and len(args.ids) < world.n:
+        print(f"geomav swarm: this host's part of run {run_id} (agents {format_ids(args.ids)} of {world.n}); "
+              f"join it with the others' parts: geomav merge PART.mcap ... -o RUN.mcap", file=sys.stderr)
     if result.failure is not None:
         print(f"geomav swarm: run failed: {result.failure}", file=sys.stderr)
         return 1

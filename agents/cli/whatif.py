@@ -39,7 +39,7 @@ def add(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from geomav.sim.whatif import alternative, what_if
 
-    history = history_of(args.recording)
+    history = history_of(args.recording, whole=True)
     world = history.world
     alg = alternative(history.params.algorithm, args.algorithm, world.m, args.indicator, args.threshold, args.vote,
                       args.quorum, args.adapt)

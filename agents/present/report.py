@@ -85,6 +85,8 @@ def print_info(history: History, console: Console | None = None) -> None:
     console.print(f"  outcome: {history.outcome}; records version {history.records_version}")
     if history.topology:
         console.print(f"  topology: {history.topology}")
+    if history.agents is not None:
+        console.print(f"  agents: {len(history.agents)} of {world.n}, a part of the run (geomav merge joins the parts)")
     for key, value in history.provenance.items():
         console.print(f"  made with {key}: {value or '-'}")
     console.print(f"  world: seed {world.seed}, {world.n} MAVs, {world.k} waypoints, {world.m} indicators "

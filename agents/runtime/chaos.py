@@ -35,14 +35,15 @@ class Chaos:
     """spawn(agents, incarnation, joined_ns) starts a process of agents (and watches it). Only a
     process of one agent is struck: the spawner refuses strikes on processes shared by several."""
 
-    def __init__(self, strikes: list[Strike], n: int, recorder: Recorder,
+    def __init__(self, strikes: list[Strike], n: int, here: int, recorder: Recorder,
                  spawn: Callable[[tuple[int, ...], int, int | None], Process]) -> None:
-        self.strikes, self.n, self.recorder, self.spawn = list(strikes), n, recorder, spawn
+        """n agents in the swarm, of which this spawner starts `here`; strikes on those only."""
+        self.strikes, self.n, self.here, self.recorder, self.spawn = list(strikes), n, here, recorder, spawn
         self.current: dict[int, Process] = {}  # each agent's live incarnation
         self.processes: list[Process] = []  # every incarnation ever started
         self.beginning = [1] * n  # the step each agent is beginning, as it reported
         self.ready = 0
-        self.started: float | None = None  # monotonic, once every agent is ready
+        self.started: float | None = None  # monotonic, once every agent here is ready (so all are)
         self.joined_ns: int | None = None  # the same on the wall clock, for restarted agents
         self.resume: list[tuple[float, Process, Strike]] = []  # paused processes, when they wake, and why
 
@@ -67,7 +68,7 @@ class Chaos:
             p.exited[agent] = code
         elif event == "ready" and p.incarnation == 0:
             self.ready += 1
-            if self.ready == self.n:
+            if self.ready == self.here:
                 self.started, self.joined_ns, starts = time.monotonic(), time.time_ns(), True
                 for s in [s for s in self.strikes if s.action == "liar"]:
                     self._record(s, "liar", self.current[s.agent], s.strategy or "")

@@ -40,7 +40,7 @@ from geomav.bus.topology import (
     survivable,
 )
 from geomav.errors import InputError
-from geomav.mission import AgentSetup, Mission, RunParams, metadata_of, record_of, save_mission
+from geomav.mission import AgentSetup, Mission, RunParams, format_ids, metadata_of, record_of, save_mission
 from geomav.runtime.chaos import Chaos, Process
 from geomav.runtime.forkserver import Forked, ForkServer
 from geomav.runtime.mav import SPAWNER_ENV
@@ -65,16 +65,23 @@ MESHES = {"udp": "full mesh, every link through a UDP relay",
           "tcp": "full mesh, each agent in a network namespace, IP packets through a forwarder"}
 
 
-def groups_of(n: int, per_process: int) -> list[tuple[int, ...]]:
-    """The agents each process flies: per_process consecutive ids (the last process may have fewer)."""
-    return [tuple(range(first, min(n, first + per_process))) for first in range(0, n, per_process)]
+def groups_of(ids: Sequence[int], per_process: int) -> list[tuple[int, ...]]:
+    """The agents each process flies: per_process of the ids at a time, in order (the last process
+    may have fewer)."""
+    return [tuple(ids[first:first + per_process]) for first in range(0, len(ids), per_process)]
 
 
-def check_sharing(params: RunParams, per_process: int, n: int) -> None:
-    """Several agents per process share its session and its fate: what acts on a session or a process
-    of one agent alone is refused (InputError)."""
-    if not 1 <= per_process <= n:
-        raise InputError(f"--agents-per-process must be in 1..{n}, got {per_process}")
+def check_layout(params: RunParams, per_process: int, ids: Sequence[int], n: int) -> None:
+    """What this host flies (ids, per_process to a process) against what acts on more than that:
+    several agents per process share its session and its fate, and a run split across hosts shares
+    no machine; what cannot hold is refused (InputError)."""
+    if not ids or not set(ids) <= set(range(n)) or len(set(ids)) < len(ids):
+        raise InputError(f"--ids takes distinct ids in 0..{n - 1}, got {format_ids(ids) if ids else 'none'}")
+    if len(ids) < n and (params.secure or params.loss_layer == "transport"):
+        raise InputError(f"--ids {format_ids(ids)} (a part of the swarm) cannot go with "
+                         f"{'--secure (its identities are issued by one spawner)' if params.secure else '--loss-layer transport (its relays or namespaces are on one host)'}")
+    if not 1 <= per_process <= len(ids):
+        raise InputError(f"--agents-per-process must be in 1..{len(ids)}, got {per_process}")
     if per_process == 1:
         return
     struck = sorted({a.action for a in params.faults.nemesis} - {"liar"})
@@ -86,31 +93,38 @@ def check_sharing(params: RunParams, per_process: int, n: int) -> None:
         raise InputError(f"--agents-per-process {per_process} cannot go with {why}")
 
 
-def links_of(params: RunParams, processes: int, per_process: int = 1) -> list[tuple[int, int]]:
+def links_of(params: RunParams, processes: int, n: int) -> list[tuple[int, int]]:
     """(p, q): process p connects to process q. Transport mode: every pair, one relay each (see
-    relay). Processes of several agents: as many deaths survived as among processes of one, since
-    none is struck (see check_sharing)."""
+    relay). Fewer processes than agents (several to a process, or a part of the swarm here): as many
+    deaths survived as by default among that many."""
     if params.loss_layer == "transport":
         return [(p, q) for p in range(processes) for q in mesh_links(p)]
-    survive = params.survive if per_process == 1 else survivable(processes)
+    survive = params.survive if processes == n else survivable(processes)
     return [(p, q) for p in range(processes) for q in circulant_links(p, processes, survive)]
 
 
-def topology_of(params: RunParams, processes: int, per_process: int) -> str:
+def topology_of(params: RunParams, groups: list[tuple[int, ...]], n: int, listen: Sequence[str],
+                connect: Sequence[str]) -> str:
     """The topology as recordings name it."""
     if params.loss_layer == "transport":
         return MESHES[params.transport]
-    if per_process == 1:
-        return description(processes, params.survive)
-    return f"{per_process} agents to a process and its session; between processes, {description(processes, survivable(processes))}"
+    processes, here = len(groups), [u for group in groups for u in group]
+    between = description(processes, params.survive if processes == n else survivable(processes))
+    per_process = len(groups[0])
+    topology = between if per_process == 1 else f"{per_process} agents to a process and its session; between processes, {between}"
+    if len(here) == n:
+        return topology
+    ends = [f"listening on {', '.join(listen)}"] * bool(listen) + [f"connected to {', '.join(connect)}"] * bool(connect)
+    return f"agents {format_ids(here)} of {n} on this host ({'; '.join(ends) or 'no endpoint of its own'}): {topology}"
 
 
-def mission_of(world: World, params: RunParams, work: Path, ports: list[int], connect: Sequence[str] = (),
-               zenoh_config: str | None = None, relay_ports: dict[tuple[int, int], int] | None = None,
-               per_process: int = 1) -> Mission:
-    """Process p listens on its own loopback port, connects to its links (and the user's endpoints),
-    and each of its agents u records to work/mav<u>.mcap. Transport mode over UDP: each link through
-    its relay's port (relay_ports); over TCP: every agent on its namespace's address (see netns).
+def mission_of(world: World, params: RunParams, work: Path, groups: list[tuple[int, ...]], ports: list[int],
+               connect: Sequence[str] = (), listen: Sequence[str] = (), zenoh_config: str | None = None,
+               relay_ports: dict[tuple[int, int], int] | None = None) -> Mission:
+    """Process p listens on its own loopback port (the first also on the user's endpoints), connects
+    to its links (and the user's endpoints), and each of its agents u records to work/mav<u>.mcap;
+    agents of other hosts have no setup here. Transport mode over UDP: each link through its
+    relay's port (relay_ports); over TCP: every agent on its namespace's address (see netns).
     --secure: fresh identities, each agent's secret in its own file in work."""
     proto = params.transport
 
@@ -121,11 +135,13 @@ def mission_of(world: World, params: RunParams, work: Path, ports: list[int], co
     def to(p: int, q: int) -> str:
         return endpoint(relay_ports[(p, q)], protocol=proto) if relay_ports else at(q)
 
-    groups = groups_of(world.n, per_process)
-    links = links_of(params, len(groups), per_process)
+    links = links_of(params, len(groups), world.n)
     identities, secrets = issue(world.n, work) if params.secure else (None, [None] * world.n)
-    agents = [AgentSetup([at(p)], [to(p, q) for (v, q) in links if v == p] + list(connect), str(work / f"mav{u}.mcap"),
-                         secrets[u]) for p, group in enumerate(groups) for u in group]
+    agents: list[AgentSetup | None] = [None] * world.n
+    for p, group in enumerate(groups):
+        for u in group:
+            agents[u] = AgentSetup([at(p)] + list(listen) * (p == 0), [to(p, q) for (v, q) in links if v == p] + list(connect),
+                                   str(work / f"mav{u}.mcap"), secrets[u])
     return Mission(world, params, agents, zenoh_config, identities)
 
 
@@ -231,10 +247,15 @@ def _failure(exits: list[Exit]) -> str | None:
 
 
 def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: float | None = None,
-              connect: Sequence[str] = (), zenoh_config: str | None = None, agents_per_process: int = 1,
+              connect: Sequence[str] = (), listen: Sequence[str] = (), zenoh_config: str | None = None,
+              agents_per_process: int = 1, ids: Sequence[int] | None = None,
               on_progress: Callable[[int, int], None] = lambda done, total: None) -> RunResult:
     """Fly one mission with one process per MAV (or per agents_per_process MAVs, sharing its session);
     the result, from the merged recording.
+
+    ids: the agents flown here, the others flown by other hosts' spawners with the same world and
+    parameters, reached through the listen and connect endpoints (see parts); this host's
+    recording is its part of the run.
 
     on_progress(steps completed by all agents together, total) is called as agents report. A run
     that itself failed (an agent crashed, startup timed out, the timeout passed, Ctrl-C) is merged
@@ -242,7 +263,8 @@ def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: floa
     before anything starts.
     """
     params = params.check(world)
-    check_sharing(params, agents_per_process, world.n)
+    ids = tuple(range(world.n)) if ids is None else tuple(ids)
+    check_layout(params, agents_per_process, ids, world.n)
     transport = params.loss_layer == "transport"
     relaying = transport and params.transport == "udp"
     forwarder = Forwarder(params.faults, params.seed, world.n) if transport and params.transport == "tcp" else None
@@ -253,17 +275,18 @@ def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: floa
     work.mkdir()
     steps = len(world.steps)
     timeout = timeout or default_timeout(world, params)
-    groups = groups_of(world.n, agents_per_process)
-    links = links_of(params, len(groups), agents_per_process)
+    groups = groups_of(ids, agents_per_process)
+    links = links_of(params, len(groups), world.n)
     ports = free_ports(len(groups) + (len(links) if relaying else 0))
     relay_ports = dict(zip(links, ports[len(groups):])) if relaying else None
-    mission = mission_of(world, params, work, ports[:len(groups)], connect, zenoh_config, relay_ports, agents_per_process)
+    mission = mission_of(world, params, work, groups, ports[:len(groups)], connect, listen, zenoh_config, relay_ports)
     save_mission(mission, work / "mission.json")
     relays = Relays(params.faults, params.seed, links, ports[:world.n], ports[world.n:]) if relaying else forwarder
     spawner = Recorder(work / "spawner.mcap")
     server = ForkServer(work / "forkserver.log") if forwarder is None else None  # netns agents exec in theirs
     watch = Watch()
-    chaos = Chaos(plan(params.faults.nemesis, world.n, params.seed), world.n, spawner,
+    strikes = [s for s in plan(params.faults.nemesis, world.n, params.seed) if s.agent in ids]  # the others' are theirs
+    chaos = Chaos(strikes, world.n, len(ids), spawner,
                   lambda agents, incarnation, joined: watch.add(_spawn(work / "mission.json", agents, incarnation, joined,
                                                                         work, forwarder, server)))
     done = 0
@@ -302,8 +325,9 @@ def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: floa
         spawner.close()
     wall = time.monotonic() - started
     failure = failure or _failure(exits)
-    topology = topology_of(params, len(groups), agents_per_process)
-    metadata = {RUN_METADATA: metadata_of(params, failure or "completed", topology), PROVENANCE_METADATA: provenance()}
+    topology = topology_of(params, groups, world.n, listen, connect)
+    metadata = {RUN_METADATA: metadata_of(params, failure or "completed", topology, None if len(ids) == world.n else ids),
+                PROVENANCE_METADATA: provenance()}
     parts = [work / "spawner.mcap"] + [Path(record_of(mission.agents[u], p.incarnation))
                                        for p in chaos.processes for u in p.agents]
     warnings = merge(parts, out, metadata, encode_world(world), time.time_ns(),
