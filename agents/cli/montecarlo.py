@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 
@@ -42,7 +43,8 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--decoys", default="coherent", help=f"decoy layout: {', '.join(LAYOUTS)}")
     p.add_argument("--vote", choices=VOTE_POLICIES, default="paper", help="who votes: paper, all or none")
     p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--jobs", type=int, default=2)
+    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
+                   help=f"processes flying missions at once (default: one per core, {os.cpu_count() or 1} here)")
     p.add_argument("-o", "--out", default="fig7.png", help="figure file; .csv and .json beside it")
     add_json(p)
     p.set_defaults(verb=run)

@@ -185,6 +185,33 @@ class Lies(msgspec.Struct, frozen=True):
 ENGINE_LIES = ("fake-circle", "random", "wrong-vote", "stuff")  # replay and mimic act on the bus itself
 
 
+def distinct(rows: Sequence[tuple[int, ...]]) -> tuple[list[tuple[int, ...]], list[int]]:
+    """The distinct rows, and for each row the index of its value among them: what receivers hold is
+    worked out once per distinct holding (on a perfect network every receiver holds the same one,
+    the same object, so no row is compared element by element)."""
+    kinds: list[tuple[int, ...]] = []
+    index: dict[tuple[int, ...], int] = {}
+    by_id: dict[int, int] = {}
+    of = []
+    for row in rows:
+        j = by_id.get(id(row))
+        if j is None:
+            j = by_id[id(row)] = index.setdefault(row, len(kinds))
+            if j == len(kinds):
+                kinds.append(row)
+        of.append(j)
+    return kinds, of
+
+
+def delivered(messages: Sequence[BusMessage], kinds: Sequence[tuple[int, ...]], of: Sequence[int]) -> int:
+    """The (message, receiver) pairs held, less each receiver's own messages; receiver v holds kinds[of[v]]."""
+    own: dict[int, list[int]] = defaultdict(list)
+    for i, msg in enumerate(messages):
+        own[msg.sender].append(i)
+    sets = [frozenset(k) for k in kinds]
+    return sum(len(kinds[j]) - sum(i in sets[j] for i in own.get(v, ())) for v, j in enumerate(of))
+
+
 def capped(messages: Sequence[BusMessage], held: Sequence[int], cap: int | None) -> tuple[int, ...]:
     """What a receiver takes of the messages it holds (indices, in sender order) under the caps, as
     the agents' inbox takes them (see protocol.refusal): a sender's first share, points of index
@@ -234,11 +261,13 @@ def play_rounds(clues: Clues, views: Sequence[Algorithm], m: int, step: int, sha
     origin = clues.origin
     shared = exchange(links, SHARE, shares, n, step, deadline_ms, sched.share_start(step), places, recovery,
                       [everyone] * n, origin, run)
-    held = [capped(shares, h, limit) for h in shared.held]
-    decided: dict[tuple[tuple[int, ...], int], tuple[Decision | None, frozenset[int]]] = {}
+    kinds, of = distinct(shared.held)
+    taken = [capped(shares, h, limit) for h in kinds]
+    held = [taken[j] for j in of]
+    decided: dict[tuple[int, int], tuple[Decision | None, frozenset[int]]] = {}  # by (holding, points per MAV)
     decisions, inputs = [], []
     for v in range(n):
-        key = (held[v], points_per_mav(views[v], m))
+        key = (of[v], points_per_mav(views[v], m))
         if key not in decided:  # messages are in (sender, index) order already
             points = [shares[i] for i in held[v] if isinstance(shares[i], RefPoint)]
             expected_points, voters = expectations(announced_by((shares[i] for i in held[v]), limit), range(n), key[1])
@@ -247,31 +276,34 @@ def play_rounds(clues: Clues, views: Sequence[Algorithm], m: int, step: int, sha
         inputs.append(key)
     voting = sorted({msg.sender for msg in shares if msg.voter}) if alg.vote != "none" else []
     votes: list[BusMessage] = []
+    estimates: dict[int, tuple[float, float] | None] = {}  # by decision (the same object for every MAV that made it)
     for u in voting:
         strategy = None if lies is None else lies.strategies.get(u)
         mine = decisions[u] if strategy is None else lying_vote(strategy, lies.world, lies.seed, step, u, decisions[u],
                                                                  places[u])
         for _ in range(votes_per_round(strategy)):
             seqs[u] += 1
+            estimate = estimates[id(mine)] if id(mine) in estimates else \
+                estimates.setdefault(id(mine), estimate_of(mine, clues.origin))
             votes.append(Vote(run=run, step=step, sender=u, seq=seqs[u], pos=to_geo(clues.origin, places[u]),
-                              estimate=estimate_of(mine, clues.origin)))
+                              estimate=estimate))
     awaited = [decided[inputs[v]][1] if alg.vote != "none" else frozenset() for v in range(n)]
     balloted = exchange(links, VOTE, votes, n, step, deadline_ms, sched.vote_start(step), places, recovery, awaited,
                         origin, run)
-    ballots = [capped(votes, b, limit) for b in balloted.held]
+    ballot_kinds, ballot_of = distinct(balloted.held)
+    ballot_taken = [capped(votes, b, limit) for b in ballot_kinds]
+    ballots = [ballot_taken[j] for j in ballot_of]
     adoptions: dict[tuple, Settled] = {}
     settled = []
     for v in range(n):
-        key = (inputs[v], ballots[v])
+        key = (inputs[v], ballot_of[v])
         if key not in adoptions:
             own, voters = decided[inputs[v]]
             held_votes = {votes[i].sender: votes[i] for i in ballots[v]}
             adoptions[key] = settle(own, held_votes, clues, alg, len(voters))
         settled.append(adoptions[key])
-    delivered = sum(shares[i].sender != v for v in range(n) for i in held[v]) + \
-        sum(votes[i].sender != v for v in range(n) for i in ballots[v])  # less their own
     return Rounds(decisions, [s.adoption.waypoint for s in settled], [s.circle for s in settled], held, len(voting),
-                  delivered, shared, balloted)
+                  delivered(shares, taken, of) + delivered(votes, ballot_taken, ballot_of), shared, balloted)
 
 
 def _sense(world: World, seed: int, step: int, areas: Sequence[Vec], views: Sequence[Algorithm]) -> list[tuple[Survey, list[Reply]]]:

@@ -1,12 +1,13 @@
 """Benchmark: the Figure 7 grid on the in-process engine, against the same work in the process swarm.
 
 Prints missions per second of each and their ratio. Not a test: run it by hand on a quiet machine,
-    python tests/benchmarks/bench_engine.py [--iterations 1000] [--jobs 2] [--swarm-missions 3]
+    python tests/benchmarks/bench_engine.py [--iterations 1000] [--jobs CORES] [--swarm-missions 3]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -18,7 +19,7 @@ from geomav.studies.montecarlo import Setup, run
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--iterations", type=int, default=1000)
-    parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--swarm-missions", type=int, default=3)
     parser.add_argument("--n", type=int, default=10, help="swarm size of the process-swarm missions")
     args = parser.parse_args()
