@@ -120,10 +120,14 @@ _saying = threading.Lock()
 
 
 def _say(**event: object) -> None:
-    """A progress line for the spawner on stdout, whole whichever of a process's agents says it."""
+    """A progress line for the spawner on stdout, whole whichever of a process's agents says it (and
+    to nobody once the spawner is gone)."""
     with _saying:
-        sys.stdout.write(json.dumps(event) + "\n")
-        sys.stdout.flush()
+        try:
+            sys.stdout.write(json.dumps(event) + "\n")
+            sys.stdout.flush()
+        except OSError:  # the pipe closed with the spawner: this agent is being stopped with it
+            pass
 
 
 class Mav:
