@@ -263,7 +263,7 @@ def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: floa
     before anything starts.
     """
     params = params.check(world)
-    ids = tuple(range(world.n)) if ids is None else tuple(ids)
+    ids = tuple(range(world.n)) if ids is None else tuple(sorted(ids))
     check_layout(params, agents_per_process, ids, world.n)
     transport = params.loss_layer == "transport"
     relaying = transport and params.transport == "udp"
