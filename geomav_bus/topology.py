@@ -120,6 +120,11 @@ def mesh_links(agent: int) -> list[int]:
     return list(range(agent))
 
 
+def zenoh_reason(exc: Exception) -> str:
+    """Zenoh's error in one line, without the Rust source locations it names."""
+    return str(exc).splitlines()[0].split(" at /")[0]
+
+
 def session_config(listen: list[str], connect: list[str], config_file: str | Path | None = None,
                    connect_timeout: float = 60.0, lease: float = 10.0, wait_for_links: bool = True) -> zenoh.Config:
     """A router-mode config on the given endpoints with multicast scouting and gossip off, and the
@@ -127,19 +132,29 @@ def session_config(listen: list[str], connect: list[str], config_file: str | Pat
     connect endpoint is up (within connect_timeout), else at once, the links retried meanwhile.
 
     A user's Zenoh config file, if given, is taken as it is (for runs across real hosts); endpoints
-    given as well are added to it.
+    given as well are added to it. InputError for a file or an endpoint Zenoh does not take.
     """
     if config_file is not None:
         try:
             config = zenoh.Config.from_file(str(config_file))
         except Exception as exc:  # zenoh raises its own error types for unreadable files
-            reason = str(exc).splitlines()[0].split(" at /")[0]  # drop the Rust source location
-            raise InputError(f"cannot load Zenoh config {config_file}: {reason}") from None
-        if listen:
-            config.insert_json5("listen/endpoints", json.dumps(listen))
-        if connect:
-            config.insert_json5("connect/endpoints", json.dumps(connect))
+            raise InputError(f"cannot load Zenoh config {config_file}: {zenoh_reason(exc)}") from None
+        try:
+            if listen:
+                config.insert_json5("listen/endpoints", json.dumps(listen))
+            if connect:
+                config.insert_json5("connect/endpoints", json.dumps(connect))
+        except zenoh.ZError as exc:
+            raise InputError(f"bad Zenoh endpoint: {zenoh_reason(exc)}") from None
         return config
+    try:
+        return _generated(listen, connect, connect_timeout, lease, wait_for_links)
+    except zenoh.ZError as exc:
+        raise InputError(f"bad Zenoh endpoint: {zenoh_reason(exc)}") from None
+
+
+def _generated(listen: list[str], connect: list[str], connect_timeout: float, lease: float,
+               wait_for_links: bool) -> zenoh.Config:
     return zenoh.Config.from_json5(json.dumps({
         "mode": "router",
         "listen": {"endpoints": listen or [endpoint(0)]},

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import geomav
+from conftest import cli, geomav
 
 import geomav as api
 from geomav.bus.topology import free_ports
@@ -108,3 +108,23 @@ def test_two_hosts_fly_one_run_and_join_it(tmp_path, two_hosts, through):
             assert router.wait(timeout=15) == 0
     history = _joins_into_the_whole_run(tmp_path, parts)
     assert hub in history.topology
+
+
+@pytest.mark.parametrize("args", [("swarm", "--n", "3", "--connect", "bogus"), ("swarm", "--n", "3", "--listen", "tcp"),
+                                  ("router", "--listen", "nowhere", "--for", "1")])
+def test_an_endpoint_zenoh_does_not_take_is_an_input_error(tmp_path, capsys, args):
+    code, _, err = cli(capsys, *args)
+    assert code == 2 and err.startswith("geomav: error: bad Zenoh endpoint") and len(err.strip().splitlines()) == 1
+    assert " at /" not in err  # Zenoh's Rust source locations are not the user's business
+
+
+def test_a_router_on_a_taken_port_is_an_input_error(capsys):
+    hub = f"tcp/127.0.0.1:{free_ports(1)[0]}"
+    first = subprocess.Popen(_cli("router", "--listen", hub), stdout=subprocess.PIPE, text=True)
+    try:
+        assert "listening on" in first.stdout.readline()
+        code, _, err = cli(capsys, "router", "--listen", hub, "--for", "1")
+        assert code == 2 and "Address already in use" in err and len(err.strip().splitlines()) == 1
+    finally:
+        first.terminate()
+        assert first.wait(timeout=15) == 0

@@ -32,7 +32,7 @@ def _stop(signum: int, frame: object) -> None:
 def run(args: argparse.Namespace) -> int:
     import zenoh
 
-    from geomav.bus.topology import endpoint, session_config
+    from geomav.bus.topology import endpoint, session_config, zenoh_reason
     from geomav.bus.zenoh_bus import close_session
 
     listen = args.listen or [endpoint(DEFAULT_PORT)]
@@ -40,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         session = zenoh.open(config)
     except zenoh.ZError as exc:
-        raise InputError(f"cannot open the router on {', '.join(listen)}: {str(exc).splitlines()[0]}") from None
+        raise InputError(f"cannot open the router on {', '.join(listen)}: {zenoh_reason(exc)}") from None
     signal.signal(signal.SIGTERM, _stop)
     print(f"geomav router: listening on {', '.join(listen)}" +
           (f", connected to {', '.join(args.connect)}" if args.connect else "") + "; Ctrl-C to stop", flush=True)

@@ -74,8 +74,7 @@ def run(args: argparse.Namespace) -> int:
 
     world = world_from(args)
     alg = algorithm_from(args, world)
-    if args.zenoh_config:
-        session_config([], [], args.zenoh_config)  # a bad file is an input error, before anything starts
+    session_config(args.listen, args.connect, args.zenoh_config)  # a bad file or endpoint: an input error, now
     run_id = args.run or f"{time.strftime('%Y%m%d-%H%M%S')}-s{args.seed}-a{alg.label}".replace(":", "-")
     params = RunParams(run_id, args.seed, alg, faults_from(args), args.deadline, args.startup_timeout, args.speed,
                        args.time_scale, args.recovery, args.loss_layer, args.transport, args.survive,

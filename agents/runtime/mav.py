@@ -67,7 +67,7 @@ from geomav.bus.records import (
 )
 from geomav.bus.records import Decision as DecisionRecord
 from geomav.bus.security import Signer, Verifier, load_secret, secure_settings, secured
-from geomav.bus.topology import RETRY_MAX_S, lease_s, session_config
+from geomav.bus.topology import RETRY_MAX_S, lease_s, session_config, zenoh_reason
 from geomav.bus.zenoh_bus import Arrival, Asked, Miss, Replied, ZenohBus, close_session
 from geomav.core.algorithms import Decision, cap, points_per_mav, queried, share, voter
 from geomav.core.flight import outbound, search_area, start_of, timed
@@ -803,7 +803,7 @@ def _open(config: zenoh.Config) -> zenoh.Session:
     while opener.is_alive():
         opener.join(0.1)
     if isinstance(opened[0], zenoh.ZError):
-        raise StartupTimeout(f"cannot open the Zenoh session: {str(opened[0]).splitlines()[0]}")
+        raise StartupTimeout(f"cannot open the Zenoh session: {zenoh_reason(opened[0])}")
     return opened[0]
 
 
