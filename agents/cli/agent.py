@@ -28,7 +28,7 @@ def run(args: argparse.Namespace) -> int:
 
     mission = load_mission(args.mission)
     if not args.id or not all(0 <= u < mission.world.n for u in args.id) or len(set(args.id)) < len(args.id):
-        raise InputError(f"--id takes distinct ids in 0..{mission.world.n - 1}, got {args.id}")
+        raise InputError(f"--id takes distinct ids in 0..{mission.world.n - 1}, got {','.join(map(str, args.id))}")
     if args.incarnation < 0 or (args.incarnation > 0) != (args.joined is not None):
         raise InputError("--incarnation N > 0 (a restart) goes with --joined, and only it does")
     elsewhere = [u for u in args.id if mission.agents[u] is None]
