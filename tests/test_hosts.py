@@ -61,6 +61,12 @@ def test_a_run_flown_in_two_parts_joins_into_the_whole_run(tmp_path, capsys):
         result = geomav("merge", *others, "-o", tmp_path / "bad.mcap")
         assert result.returncode == 2 and said in result.stderr and len(result.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "bad.mcap").exists()
+    # a part cut short (its host died, say) joins as far as it goes, and the join says so
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(parts[1].read_bytes()[:30_000])
+    result = geomav("merge", parts[0], cut, "-o", tmp_path / "partial.mcap")
+    assert result.returncode == 0 and "cut.mcap is truncated or damaged" in result.stderr
+    assert {d.agent for _, d in api.load(tmp_path / "partial.mcap").decisions} >= {0, 1, 2}
 
 
 @pytest.fixture

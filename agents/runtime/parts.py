@@ -33,11 +33,10 @@ class Part(msgspec.Struct, frozen=True):
 
 
 def part(path: Path) -> Part:
-    """A recording read as a part of a run; RecordingError (an InputError) if it is none."""
+    """A recording read as a part of a run (a damaged one as far as it goes: the join says so);
+    RecordingError (an InputError) if it is none."""
     reader = Reader(path)
     world_time = max((r.log_time for r in reader if r.topic == TOPIC_WORLD), default=0)
-    if reader.warning:
-        raise RecordingError(f"cannot join a damaged part: {reader.warning}")
     if RUN_METADATA not in reader.metadata or WORLD_ATTACHMENT not in reader.attachments:
         raise RecordingError(f"{path} is not a geomav recording (no run metadata or world)")
     run = recorded(reader.metadata[RUN_METADATA], path)
@@ -62,7 +61,7 @@ def _check(parts: list[Part]) -> None:
 
 
 def join(paths: Sequence[str | Path], out: Path) -> list[str]:
-    """Join the parts of a run into out; warnings (agents no part holds)."""
+    """Join the parts of a run into out; warnings (agents no part holds, parts cut short)."""
     if len(paths) < 2:
         raise InputError("give two parts of a run or more")
     if any(Path(p).resolve() == out.resolve() for p in paths):
