@@ -41,7 +41,8 @@ class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     receiver, per message; transport: in relays, per datagram, below Zenoh) and over which Zenoh
     transport the agents' links run; how many agent deaths their topology survives (None: as many
     as a majority outlives, see topology); whether the agents sign what they send and authenticate
-    their Zenoh sessions (see security)."""
+    their Zenoh sessions (see security); whether each sends its points of a step in one message
+    (before records version 8: one message a point)."""
 
     run: str
     seed: int
@@ -56,6 +57,7 @@ class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     transport: Literal["tcp", "udp"] = "tcp"
     survive: int | None = None
     secure: bool = False
+    batch: bool = False
 
     @property
     def app_faults(self) -> Faults:
@@ -82,6 +84,9 @@ class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             check_transport(self.faults)
         elif self.recovery.strategy == "zenoh":
             raise InputError("--recovery zenoh recovers what Zenoh lost: it needs --loss-layer transport")
+        if self.batch and self.recovery.strategy == "pull":
+            raise InputError("--batch cannot go with --recovery pull, which asks for a share's points by their seqs "
+                             "(use repeat:R or zenoh)")
         return msgspec.structs.replace(self, algorithm=self.algorithm.check(world.n, world.m))
 
     def schedule(self, world: World) -> Schedule:

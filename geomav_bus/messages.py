@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import msgspec
 
-SCHEMA_VERSION = 4  # 2: voter on RefPoint and Abstain. 3: copy; the pull Request. 4: incarnation
+SCHEMA_VERSION = 5  # 2: voter on RefPoint and Abstain. 3: copy; the pull Request. 4: incarnation. 5: points
 
 
 class MalformedMessage(ValueError):
@@ -73,14 +73,53 @@ class Vote(BusMessage, tag="vote", frozen=True):
     estimate: Estimate | None
 
 
-Message = RefPoint | Abstain | Vote
-KINDS: dict[str, type[BusMessage]] = {"refpoint": RefPoint, "abstain": Abstain, "vote": Vote}
+class Point(msgspec.Struct, frozen=True, gc=False):
+    """A reference point in a batch: what a RefPoint says beyond the batch's header, and its own seq."""
+
+    seq: int
+    lat: float
+    lon: float
+    indicator: int
+    index: int
+    count: int
+    voter: bool = True
+
+
+class Points(BusMessage, tag="points", frozen=True):
+    """A sender's points of one step in one message (`--batch`, new in version 5), as one radio frame
+    would carry them, the header once: the link model decides on the whole, and each point keeps
+    its own seq, by which decisions name it (see refpoints)."""
+
+    points: list[Point]
+
+    def refpoints(self) -> list[RefPoint]:
+        """The points as the RefPoints they stand for, each the sender's first copy."""
+        header = {"version": self.version, "run": self.run, "step": self.step, "sender": self.sender, "pos": self.pos,
+                  "incarnation": self.incarnation}
+        return [RefPoint(**header, **msgspec.structs.asdict(p)) for p in self.points]
+
+    @staticmethod
+    def of(points: list[RefPoint], seq: int) -> "Points":
+        """The batch of a sender's points of a step (its header theirs), numbered seq."""
+        first = points[0]
+        return Points(run=first.run, step=first.step, sender=first.sender, seq=seq, pos=first.pos,
+                      incarnation=first.incarnation, points=[Point(p.seq, p.lat, p.lon, p.indicator, p.index, p.count,
+                                                                   p.voter) for p in points])
+
+
+Message = RefPoint | Abstain | Vote | Points
+KINDS: dict[str, type[BusMessage]] = {"refpoint": RefPoint, "abstain": Abstain, "vote": Vote, "points": Points}
 SHARE, VOTE = "share", "vote"  # what a pull asks for: a sender's share (its points or abstain), or its vote
 PULLED = {SHARE: 1, VOTE: 2}  # as a word of the query's draws
 
 
 def pulled_kind(message: BusMessage) -> str:
     return VOTE if isinstance(message, Vote) else SHARE
+
+
+def carried(message: Message) -> list[Message]:
+    """The messages a transmission carries: a batch's points, else the message itself."""
+    return message.refpoints() if isinstance(message, Points) else [message]
 
 
 class Request(msgspec.Struct, tag="request", kw_only=True, frozen=True, forbid_unknown_fields=True):
@@ -140,6 +179,8 @@ def decode(data: bytes) -> Message:
     else:
         version = message.version
         if readable(version):
+            if isinstance(message, Points) and not message.points:
+                raise MalformedMessage("a batch of no points")
             return message
     raise MalformedMessage(f"schema version {version!r}, this build reads versions 1 to {SCHEMA_VERSION}")
 

@@ -29,7 +29,9 @@ from geomav.bus.messages import Estimate, Message, MsgId
 # messages of schema version 4.
 # 7 (geomav 0.6.0): a Received record names the message by id and copy (its Sent record holds it)
 # instead of embedding it again; malformed and foreign arrivals keep theirs, or their raw bytes.
-RECORDS_VERSION = 7
+# 8 (geomav 0.7.0): a Sent or Received record may hold a batch of points (`--batch`, messages of
+# schema version 5).
+RECORDS_VERSION = 8
 JSON_SCHEMA_DRAFT = "https://json-schema.org/draft/2020-12/schema"
 
 

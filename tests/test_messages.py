@@ -7,8 +7,10 @@ from geomav.bus.messages import (
     Abstain,
     Estimate,
     MalformedMessage,
+    Points,
     RefPoint,
     Vote,
+    carried,
     decode,
     encode,
     kind_of,
@@ -29,6 +31,7 @@ def vote(run="r", step=1, sender=0, seq=9):
 @pytest.mark.parametrize("message", [
     point(), Abstain(run="r", step=2, sender=1, seq=4, reason="no reply"), vote(),
     Vote(run="r", step=1, sender=0, seq=2, estimate=None),
+    Points.of([point(seq=1, index=0, count=2), point(seq=2, index=1, count=2)], seq=3),
 ])
 def test_messages_round_trip_with_kind_and_version(message):
     data = encode(message)
@@ -41,6 +44,18 @@ def test_messages_round_trip_with_kind_and_version(message):
 def test_garbage_is_malformed(data):
     with pytest.raises(MalformedMessage):
         decode(data)
+
+
+def test_a_batch_stands_for_its_points_and_holds_at_least_one():
+    points = [point(seq=1, index=0, count=2), point(seq=2, index=1, count=2)]
+    batch = Points.of(points, seq=3)
+    assert carried(batch) == points and carried(points[0]) == [points[0]]
+    assert len(encode(batch)) < sum(len(encode(p)) for p in points)  # the header once
+    with pytest.raises(MalformedMessage, match="no points"):
+        decode(encode(msgspec.structs.replace(batch, points=[])))
+    inbox = Inbox("r", 3, 2, cap=None)  # its points count one by one; a copy of it is a duplicate
+    assert inbox.offer(batch) == (DELIVERED, "") and inbox.has_shared(0) and len(inbox.points()) == 2
+    assert inbox.offer(msgspec.structs.replace(batch, copy=1))[0] == DUPLICATE
 
 
 def test_other_schema_versions_are_named():

@@ -36,6 +36,7 @@ def run(tmp_path_factory):
     ("golden-v5.mcap", "golden-v5", 8, 190, 5),  # recovery by pull: queries, replies, recovered messages
     ("golden-v6.mcap", "golden-v6", 29, 1479, 6),  # the nemesis: a kill, a crash-restart, a mimic; --secure
     ("golden-v7.mcap", "golden-v7", 15, 372, 7),  # messages named by id and copy; repeat:2 and a crash-restart
+    ("golden-v8.mcap", "golden-v8", 15, 386, 8),  # --batch: a step's points in one message; repeat:2 at 20 % loss
 ])
 def test_golden_recordings_still_read_audit_and_check(capsys, name, run, decisions, records, version):
     code, out, _ = cli(capsys, "audit", RECORDINGS / name)

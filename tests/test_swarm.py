@@ -226,3 +226,43 @@ def test_what_a_shared_process_cannot_do_is_an_input_error(tmp_path, capsys, fla
     code, _, err = cli(capsys, "swarm", "--n", "3", "--k", "2", "--out", str(tmp_path / "r.mcap"), *flags)
     assert code == 2 and err.startswith("geomav: error: ") and len(err.strip().splitlines()) == 1, err
     assert not list(tmp_path.glob(".*.parts"))
+
+
+# -- a step's points in one message ---------------------------------------------------------------
+def test_a_batch_carries_a_step_s_points_in_one_message_and_decides_the_same(tmp_path):
+    flags = ("--n", "5", "--k", "3", "--m", "3", "--algorithm", "3", "--seed", "11", "--run", "batched")
+    alone, out_alone = swarm(tmp_path / "points", *flags)
+    batched, out_batched = swarm(tmp_path / "batch", *flags, "--batch")
+    assert alone.returncode == 0 and batched.returncode == 0, batched.stderr
+    def decided(decisions: dict) -> dict:  # a batch takes a seq of its own, so later seqs move on: by sender
+        return {key: ([p[0] for p in points], [p[0] for p in inliers], [v[0] for v in votes], *rest)
+                for key, (points, inliers, votes, *rest) in decisions.items()}
+    assert decided(_decisions(out_batched)) == decided(_decisions(out_alone))
+    steps = [(s["sent"], s["delivered"]) for s in json.loads(batched.stdout)["steps"]]
+    assert steps == [(5 + 5, 5 * 4 * 2)] * 2  # a batch and a vote from each, to the 4 others
+    assert sum(s["bytes_sent"] for s in json.loads(batched.stdout)["steps"]) < \
+        sum(s["bytes_sent"] for s in json.loads(alone.stdout)["steps"])  # the header once
+    history = api.load(out_batched)
+    assert {type(s.message).__name__ for _, s in history.sent} == {"Points", "Vote"}
+    assert api.audit(history).ok and api.check(history).ok
+    refused = geomav("whatif", out_batched, "--loss", "0.2")  # the engine sends one message a point
+    assert refused.returncode == 2 and "--batch" in refused.stderr
+
+
+def test_a_lost_batch_loses_all_its_points_and_only_them(tmp_path):
+    result, out = swarm(tmp_path, "--n", "6", "--k", "4", "--m", "3", "--algorithm", "3", "--seed", "3", "--loss", "0.4",
+                        "--deadline", "0.5", "--batch", "--run", "lossy-batch")
+    assert result.returncode == 0, result.stderr
+    history = api.load(out)
+    assert sum(s["dropped"] for s in json.loads(result.stdout)["steps"]) > 0
+    shared = {(s.message.sender, s.message.step): len(s.message.points) for _, s in history.sent
+              if type(s.message).__name__ == "Points"}
+    for _, d in history.decisions:  # of each other sender, a MAV holds every point of its share or none
+        held = Counter(ref[0] for ref in d.points if ref[0] != d.agent)
+        assert all(count == shared[(sender, d.step)] for sender, count in held.items()), (d.agent, d.step, held)
+    assert api.audit(history).ok and api.check(history).ok
+
+
+def test_a_batch_cannot_be_pulled(tmp_path, capsys):
+    code, _, err = cli(capsys, "swarm", "--n", "3", "--k", "2", "--batch", "--recovery", "pull", "--out", tmp_path / "r.mcap")
+    assert code == 2 and "--batch cannot go with --recovery pull" in err

@@ -22,7 +22,7 @@ from typing import Any
 import msgspec
 
 from geomav.analysis.history import History
-from geomav.bus.messages import Estimate, Message, RefPoint, Vote, msg_id
+from geomav.bus.messages import Estimate, Message, RefPoint, Vote, carried, msg_id
 from geomav.bus.records import Decision as DecisionRecord
 from geomav.bus.records import MsgId
 from geomav.core.algorithms import Algorithm, Decision, cap, points_per_mav
@@ -60,10 +60,12 @@ def holdings(history: History) -> dict[int, dict[MsgId, Message]]:
     """Per agent, every message it held: what it sent, and what was delivered to it."""
     held: dict[int, dict[MsgId, Message]] = defaultdict(dict)
     for _, s in history.sent:
-        held[s.agent][msg_id(s.message)] = s.message
+        for m in carried(s.message):
+            held[s.agent][msg_id(m)] = m
     for _, r in history.received:
         if r.fate == "delivered" and r.message is not None:
-            held[r.agent][msg_id(r.message)] = r.message
+            for m in carried(r.message):
+                held[r.agent][msg_id(m)] = m
     return held
 
 
@@ -126,7 +128,7 @@ def audit(history: History) -> AuditReport:
     sent_by: dict[tuple[int, int], list[Message]] = defaultdict(list)
     for _, s in history.sent:
         if s.message.sender == s.agent:  # not a liar's forgeries or replays of others' messages
-            sent_by[(s.agent, s.message.step)].append(s.message)
+            sent_by[(s.agent, s.message.step)] += carried(s.message)
     findings: list[Finding] = []
     decided: dict[tuple[int, tuple[MsgId, ...]], Decision | None] = {}
     views: dict[int, Algorithm] = {}  # each agent's N' and I' as they adapt

@@ -35,7 +35,7 @@ import msgspec
 from geomav.analysis.audit import TOLERANCE_M
 from geomav.analysis.history import History
 from geomav.analysis.results import groups
-from geomav.bus.messages import MsgId, Vote, msg_id
+from geomav.bus.messages import MsgId, Vote, carried, msg_id
 from geomav.bus.nemesis import RECORDED, plan
 from geomav.bus.records import NOT_CARRIED_OUT
 from geomav.bus.topology import lease_s
@@ -169,11 +169,12 @@ class _Checker:
         own: dict[int, set[MsgId]] = defaultdict(set)
         for _, s in h.sent:
             if s.message.sender == s.agent:
-                own[s.agent].add(msg_id(s.message))
+                own[s.agent].update(msg_id(m) for m in carried(s.message))
         delivered: dict[tuple[int, MsgId], int] = {}
         for t, r in h.received:
             if r.fate == "delivered" and r.message is not None:
-                delivered.setdefault((r.agent, msg_id(r.message)), t)
+                for m in carried(r.message):  # a batch's points with it
+                    delivered.setdefault((r.agent, msg_id(m)), t)
         steps = {msg_id(s.message): s.message.step for _, s in h.sent}
         steps.update({msg_id(r.message): r.message.step for _, r in h.received if r.message is not None})
         for t, d in h.decisions:

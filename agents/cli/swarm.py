@@ -52,6 +52,9 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--secure", action="store_true",
                    help="agents sign what they send (Ed25519) and their Zenoh sessions authenticate, under access "
                         "control on the run's keys; unsigned, wrongly signed and outside messages are refused")
+    p.add_argument("--batch", action="store_true",
+                   help="each MAV sends its points of a step in one message, which the link model drops, delays or "
+                        "doubles as a whole (default: one message a point)")
     p.add_argument("--agents-per-process", type=int, default=1, metavar="K",
                    help="MAVs flown by each agent process, on its one Zenoh session (default 1: a process each)")
     p.add_argument("--ids", type=id_ranges, default=None, metavar="RANGES",
@@ -78,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
     run_id = args.run or f"{time.strftime('%Y%m%d-%H%M%S')}-s{args.seed}-a{alg.label}".replace(":", "-")
     params = RunParams(run_id, args.seed, alg, faults_from(args), args.deadline, args.startup_timeout, args.speed,
                        args.time_scale, args.recovery, args.loss_layer, args.transport, args.survive,
-                       args.secure).check(world)
+                       args.secure, args.batch).check(world)
     out = writable(args.out or f"recordings/{run_id}.mcap")
     if args.ids is not None and args.run is None:
         raise InputError("--ids flies a part of a run: give it its --run, the same on every host")

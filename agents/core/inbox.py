@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from collections import defaultdict
 
-from geomav.bus.messages import Abstain, Message, MsgId, RefPoint, Vote, msg_id
+from geomav.bus.messages import Abstain, Message, MsgId, Points, RefPoint, Vote, msg_id
 from geomav.core.protocol import announced_by, refusal
 
 DELIVERED = "delivered"
@@ -22,7 +22,7 @@ class Inbox:
     """Messages for the current step and later ones (early messages wait for their step).
 
     Late: the message's round is over (its step is finished, or a share message arrived after the
-    share round). Duplicate: its (sender, seq, incarnation) was seen. Ignored: another run, an
+    share round). A batch (--batch) is delivered if any of its points is. Duplicate: its (sender, seq, incarnation) was seen. Ignored: another run, an
     unknown sender or step. Refused: over the per-sender caps (see protocol.refusal; cap None: no
     caps), the cap being what one MAV shares at most under the receiver's view of the algorithm.
     """
@@ -53,6 +53,9 @@ class Inbox:
             return LATE, f"step {msg.step} is finished"
         if msg.step == self.step and self.voting and not isinstance(msg, Vote):
             return LATE, f"share round of step {msg.step} is over"
+        if isinstance(msg, Points):  # its points count one by one, under the caps
+            fates = [self.offer(p) for p in msg.refpoints()]
+            return next((f for f in fates if f[0] == DELIVERED), fates[0])
         if self.cap is not None:
             why = refusal(msg, self._points[msg.step].get(msg.sender, {}), msg.sender in self._abstains[msg.step],
                           msg.sender in self._votes[msg.step], self.cap)

@@ -34,8 +34,11 @@ from geomav.bus.messages import (
     MalformedMessage,
     Message,
     MsgId,
+    Points,
+    RefPoint,
     Request,
     Vote,
+    carried,
     decode,
     decode_envelope,
     decode_request,
@@ -150,7 +153,7 @@ class Mav:
         self.strategy = liars(params.faults.nemesis, world.n, params.seed).get(me)  # None: honest
         self.replays: list[tuple[str, bytes, bytes | None, Message]] = []  # a replaying liar's last step
         self.signatures: dict[tuple[int, MsgId], bytes] = {}  # (step, id): of what it holds, to pass on (--secure)
-        self.most_seq = most_per_step(world.m) * len(world.steps)
+        self.most_seq = (most_per_step(world.m) + params.batch) * len(world.steps)  # a batch is numbered too
         self.rejoin = 1  # a restarted MAV: the first step it takes part in
         self.decided_before = 0  # and the last its earlier incarnations decided
         self.seq = 0
@@ -198,11 +201,23 @@ class Mav:
         self.recorder.flush()  # on disk before it goes out: the receivers' records name it (records v7)
         self.bus.publish(key, data, encode_envelope(envelope) if attachment is None else attachment)
 
-    def _publish(self, make: Callable[..., Message], step: int, **fields: object) -> None:
-        """Publish a message, and its further copies at their offsets under the repeat strategy."""
+    def _message(self, make: Callable[..., Message], step: int, **fields: object) -> Message:
+        """This MAV's next message, numbered on."""
         self.seq += 1
-        msg = make(run=self.params.run, step=step, sender=self.me, seq=self.seq, incarnation=self.incarnation,
-                   pos=to_geo(self.clues.origin, self.position), **fields)
+        return make(run=self.params.run, step=step, sender=self.me, seq=self.seq, incarnation=self.incarnation,
+                    pos=to_geo(self.clues.origin, self.position), **fields)
+
+    def _share(self, step: int, fields: list[tuple[type, dict[str, object]]]) -> None:
+        """Publish a share: its points, or under --batch all of them in one message; or its abstain."""
+        messages = [self._message(make, step, **body) for make, body in fields]
+        if self.params.batch and isinstance(messages[0], RefPoint):
+            self.seq += 1
+            messages = [Points.of(messages, self.seq)]
+        for msg in messages:
+            self._publish(msg)
+
+    def _publish(self, msg: Message) -> None:
+        """Publish a message, and its further copies at their offsets under the repeat strategy."""
         key = self._key(msg, self.me)
         envelope = self._envelope(msg)
 
@@ -287,7 +302,8 @@ class Mav:
             return self._record(arrival, MALFORMED, "key does not match payload", msg)
         if msg.run != self.params.run:
             return self._record(arrival, IGNORED, f"another run ({msg.run})", msg)
-        if not 1 <= msg.seq <= self.most_seq or not 0 <= msg.copy < self.recovery.copies or msg.incarnation < 0:
+        if not all(1 <= m.seq <= self.most_seq for m in (msg, *carried(msg))) or not 0 <= msg.copy < self.recovery.copies \
+                or msg.incarnation < 0:
             return self._record(arrival, MALFORMED, f"seq {msg.seq}, copy {msg.copy}, incarnation {msg.incarnation}: "
                                                       "no such transmission", msg)
         refused = self._impostor(msg, author, envelope)
@@ -675,8 +691,7 @@ class Mav:
         thaws = self.thaws  # a freeze inside a round: the rule applies when it wakes, too
         if self.strategy == "replay":
             self._replay()
-        for make, body in share_fields(shared, clues.origin, votes_too):
-            self._publish(make, step, **body)
+        self._share(step, share_fields(shared, clues.origin, votes_too))
         forgery = forged(world, seed, step, self.me, per_mav) if self.strategy == "mimic" else None
         if forgery is not None:
             for make, body in share_fields(forgery[0], clues.origin, True):
@@ -701,7 +716,7 @@ class Mav:
                 if self.strategy is not None:
                     mine = lying_vote(self.strategy, world, seed, step, self.me, decision, surveyed.place)
                 for _ in range(votes_per_round(self.strategy)):
-                    self._publish(Vote, step, estimate=estimate_of(mine, clues.origin))
+                    self._publish(self._message(Vote, step, estimate=estimate_of(mine, clues.origin)))
             if forgery is not None:
                 self._forge(Vote, step, estimate=estimate_of(forgery[1], clues.origin))
             vote_end = self._wait(lambda: self.inbox.votes_complete(voters & self._members()), deadline)

@@ -23,6 +23,7 @@ from geomav.core.algorithms import Algorithm, algorithm, queried, voter
 from geomav.core.flight import start_of
 from geomav.core.recognition import Reply
 from geomav.core.recovery import NONE, Recovery, in_logical_time
+from geomav.errors import InputError
 from geomav.output import Output
 from geomav.sim.engine import engine_lies, fly, play_rounds, share_messages
 from geomav.worldgen import Vec
@@ -64,6 +65,9 @@ def what_if(history: History, alg: Algorithm, faults: Faults, deadline_ms: float
     """The recorded mission re-decided under alg, faults and the recovery strategy; InputError if
     they do not fit it."""
     world, recorded = history.world, history.params.algorithm
+    if history.params.batch:
+        raise InputError("a recording flown with --batch: the engine sends one message a point, so it cannot "
+                         "re-decide what the link model did to batches")
     faults.check(world.n)
     in_logical_time(recovery)
     engine_lies(faults, world.n, history.params.seed, world)  # a nemesis the rounds cannot replay is refused
