@@ -22,9 +22,10 @@ class Inbox:
     """Messages for the current step and later ones (early messages wait for their step).
 
     Late: the message's round is over (its step is finished, or a share message arrived after the
-    share round). A batch (--batch) is delivered if any of its points is. Duplicate: its (sender, seq, incarnation) was seen. Ignored: another run, an
+    share round). Duplicate: its (sender, seq, incarnation) was seen. Ignored: another run, an
     unknown sender or step. Refused: over the per-sender caps (see protocol.refusal; cap None: no
     caps), the cap being what one MAV shares at most under the receiver's view of the algorithm.
+    A batch (--batch) is delivered if any of its points is, each point taking its own fate here.
     """
 
     def __init__(self, run: str, n: int, steps: int, cap: int | None = None) -> None:

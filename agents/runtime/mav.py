@@ -38,7 +38,6 @@ from geomav.bus.messages import (
     RefPoint,
     Request,
     Vote,
-    carried,
     decode,
     decode_envelope,
     decode_request,
@@ -302,7 +301,8 @@ class Mav:
             return self._record(arrival, MALFORMED, "key does not match payload", msg)
         if msg.run != self.params.run:
             return self._record(arrival, IGNORED, f"another run ({msg.run})", msg)
-        if not all(1 <= m.seq <= self.most_seq for m in (msg, *carried(msg))) or not 0 <= msg.copy < self.recovery.copies \
+        seqs = [msg.seq, *(p.seq for p in msg.points)] if isinstance(msg, Points) else [msg.seq]
+        if not all(1 <= seq <= self.most_seq for seq in seqs) or not 0 <= msg.copy < self.recovery.copies \
                 or msg.incarnation < 0:
             return self._record(arrival, MALFORMED, f"seq {msg.seq}, copy {msg.copy}, incarnation {msg.incarnation}: "
                                                       "no such transmission", msg)
