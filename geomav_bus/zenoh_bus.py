@@ -125,16 +125,17 @@ class ZenohBus:
     def _on_local(self, sample: zenoh.Sample) -> None:
         """A co-resident agent's publication, or this bus's own (which a bus with a session of its own
         never hears)."""
-        if hash(sample.payload.to_bytes()) not in self._sent:
-            self._on_sample(sample)
+        data = sample.payload.to_bytes()
+        if hash(data) not in self._sent:
+            self._on_sample(sample, data)
 
     def _on_local_query(self, query: zenoh.Query) -> None:
         if query.payload is not None and hash(query.payload.to_bytes()) in self._sent:
             return query.drop()
         self.events.put(Asked(query, time.time_ns()))
 
-    def _on_sample(self, sample: zenoh.Sample) -> None:
-        key, data = str(sample.key_expr), sample.payload.to_bytes()
+    def _on_sample(self, sample: zenoh.Sample, data: bytes | None = None) -> None:
+        key, data = str(sample.key_expr), sample.payload.to_bytes() if data is None else data
         if self._streams is not None and key.startswith(self._streamed):  # the advanced subscriber's to deliver
             with self._lock:
                 self._live.add(hash(data))

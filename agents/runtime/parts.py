@@ -68,7 +68,9 @@ def join(paths: Sequence[str | Path], out: Path) -> list[str]:
         raise InputError(f"the joined run {out} would overwrite one of its parts")
     parts = sorted((part(Path(p)) for p in paths), key=lambda x: min(x.agents))
     _check(parts)
-    first, n = parts[0], decode_world(parts[0].world).n
+    first = parts[0]
+    world = decode_world(first.world)
+    n = world.n
     held = frozenset().union(*(p.agents for p in parts))
     warnings = [] if len(held) == n else [f"agents {format_ids(sorted(set(range(n)) - held))} are in no part"]
     outcomes = {p.run.outcome for p in parts}
@@ -79,7 +81,6 @@ def join(paths: Sequence[str | Path], out: Path) -> list[str]:
     metadata = {RUN_METADATA: metadata_of(first.run.params, outcome, topology, None if len(held) == n else held,
                                           first.run.records_version),
                 PROVENANCE_METADATA: provenance}
-    world = decode_world(first.world)
     out.parent.mkdir(parents=True, exist_ok=True)
     warnings += merge([p.path for p in parts], out, metadata, first.world, max(p.world_time for p in parts),
                       [(TOPIC_WORLD, GeoJSON(world_geojson(world)))], leave=frozenset({TOPIC_WORLD}))

@@ -93,13 +93,18 @@ def check_layout(params: RunParams, per_process: int, ids: Sequence[int], n: int
         raise InputError(f"--agents-per-process {per_process} cannot go with {why}")
 
 
+def _survived(params: RunParams, processes: int, n: int) -> int:
+    """The deaths the topology of this many processes survives: as asked with a process an agent,
+    else as many as by default among that many (several to a process, or a part of the swarm here)."""
+    return params.survive if processes == n else survivable(processes)
+
+
 def links_of(params: RunParams, processes: int, n: int) -> list[tuple[int, int]]:
     """(p, q): process p connects to process q. Transport mode: every pair, one relay each (see
-    relay). Fewer processes than agents (several to a process, or a part of the swarm here): as many
-    deaths survived as by default among that many."""
+    relay)."""
     if params.loss_layer == "transport":
         return [(p, q) for p in range(processes) for q in mesh_links(p)]
-    survive = params.survive if processes == n else survivable(processes)
+    survive = _survived(params, processes, n)
     return [(p, q) for p in range(processes) for q in circulant_links(p, processes, survive)]
 
 
@@ -109,7 +114,7 @@ def topology_of(params: RunParams, groups: list[tuple[int, ...]], n: int, listen
     if params.loss_layer == "transport":
         return MESHES[params.transport]
     processes, here = len(groups), [u for group in groups for u in group]
-    between = description(processes, params.survive if processes == n else survivable(processes))
+    between = description(processes, _survived(params, processes, n))
     per_process = len(groups[0])
     topology = between if per_process == 1 else f"{per_process} agents to a process and its session; between processes, {between}"
     if len(here) == n:
