@@ -128,6 +128,7 @@ class Mission(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     agents: list[AgentSetup | None]  # by id; None: an agent another host flies
     zenoh_config: str | None = None  # a Zenoh config file, taken as it is, with the endpoints added
     identities: Identities | None = None  # --secure
+    telemetry: bool = False  # the agents tell a live view what they do (see geomav.bus.telemetry)
     version: int = MISSION_VERSION
 
     def check(self) -> "Mission":

@@ -31,7 +31,9 @@ from geomav.bus.messages import Estimate, Message, MsgId
 # instead of embedding it again; malformed and foreign arrivals keep theirs, or their raw bytes.
 # 8 (geomav 0.7.0): a Sent or Received record may hold a batch of points (`--batch`, messages of
 # schema version 5).
-RECORDS_VERSION = 8
+# 9 (geomav 0.8.0): Round records (when and how each round ended at each MAV); a Telemetry record
+# per agent that published telemetry for a live view (`swarm --live`, `--telemetry`).
+RECORDS_VERSION = 9
 JSON_SCHEMA_DRAFT = "https://json-schema.org/draft/2020-12/schema"
 
 
@@ -208,6 +210,29 @@ class Lifecycle(msgspec.Struct, frozen=True, gc=False):
     step: int | None = None  # the step skipped (from version 6)
 
 
+class Round(msgspec.Struct, frozen=True, gc=False):
+    """How one round of a step ended at one MAV (log time: when it ended; from version 9): round
+    share or vote, end "complete" (every awaited member was heard) or "deadline"; held: the points
+    (share) or votes it held then; awaited: the members it waited for."""
+
+    agent: int
+    step: int
+    round: str
+    end: str
+    held: int
+    awaited: int
+
+
+class Telemetry(msgspec.Struct, frozen=True, gc=False):
+    """What an agent published for a live view besides its traffic (from version 9, written as it
+    ends): samples and their bytes on the telemetry key space, which neither the link model nor
+    any decision touches."""
+
+    agent: int
+    samples: int
+    bytes: int
+
+
 class Time(msgspec.Struct, frozen=True, gc=False):
     sec: int
     nsec: int
@@ -247,6 +272,8 @@ SCHEMA_NAMES: dict[type, str] = {
     Relayed: "geomav.Relayed",
     Nemesis: "geomav.Nemesis",
     Exit: "geomav.Exit",
+    Round: "geomav.Round",
+    Telemetry: "geomav.Telemetry",
     LocationFix: "foxglove.LocationFix",
     GeoJSON: "foxglove.GeoJSON",
 }
@@ -261,6 +288,8 @@ TOPIC_MISSED = "/geomav/missed"
 TOPIC_RELAY = "/geomav/relay"
 TOPIC_NEMESIS = "/geomav/nemesis"
 TOPIC_EXIT = "/geomav/exit"
+TOPIC_ROUND = "/geomav/round"
+TOPIC_TELEMETRY = "/geomav/telemetry"
 TOPIC_WORLD = "/world/geojson"
 
 

@@ -18,7 +18,7 @@ import zenoh
 from cryptography.exceptions import InvalidSignature
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
 
-from geomav.bus import keys
+from geomav.bus import keys, telemetry
 from geomav.errors import InputError, read_file
 
 # every message kind a run's agents exchange, as Zenoh 1.x access control names them
@@ -65,6 +65,10 @@ class Verifier:
         return None
 
 
+OBSERVER = "geomav-observer"  # the user of a live view's observer (swarm --live --secure)
+TELEMETRY_MESSAGES = ["put", "declare_subscriber", "query", "declare_queryable", "reply"]
+
+
 def credentials(n: int) -> list[tuple[str, str]]:
     """A (user, password) per agent, the passwords fresh for each run."""
     return [(f"geomav-{u}", secrets.token_hex(16)) for u in range(n)]
@@ -85,7 +89,7 @@ def router_id(run: str, user: str) -> str:
 
 
 def secure_settings(user: str, password: str, dictionary_file: str | Path, users: list[str],
-                    run: str) -> dict:
+                    run: str, observer: str | None = None) -> dict:
     """What to merge into user's router config (keys id, transport/auth, access_control).
 
     The router proves itself as user to the routers it connects to, and accepts only the users of
@@ -94,7 +98,8 @@ def secure_settings(user: str, password: str, dictionary_file: str | Path, users
     Zenoh id of a run's router (claimed, not proven; authentication is what keeps outsiders out).
     Every agent relays for the others, so each may carry every key of the run; the advanced
     publishers' and subscribers' keys (@adv chunks, which ** does not match) are added, and the
-    subscription to all of geomav/** (data of other runs is still denied).
+    subscription to all of geomav/** (data of other runs is still denied). The run's telemetry
+    (see geomav.bus.telemetry) is allowed too, and to the observer user, if any, nothing else.
     """
     root = f"{keys.ROOT}/{keys.check_run_id(run)}"  # a wildcard in run would widen the rules
     flows = ["ingress", "egress"]
@@ -110,10 +115,14 @@ def secure_settings(user: str, password: str, dictionary_file: str | Path, users
                  "key_exprs": [f"{root}/**", f"{root}/**/@adv/**"]},
                 {"id": "watch", "permission": "allow", "flows": flows, "messages": ["declare_subscriber"],
                  "key_exprs": [keys.ALL]},
+                {"id": "telemetry", "permission": "allow", "flows": flows, "messages": TELEMETRY_MESSAGES,
+                 "key_exprs": [f"{telemetry.ROOT}/{run}/**"]},
             ],
             "subjects": [{"id": "members", "usernames": list(users)},
-                         {"id": "routers", "zids": [router_id(run, u) for u in users]}],
-            "policies": [{"rules": ["run", "watch"], "subjects": ["members", "routers"]}],
+                         {"id": "routers", "zids": [router_id(run, u) for u in users]},
+                         *([{"id": "observer", "usernames": [observer]}] if observer else [])],
+            "policies": [{"rules": ["run", "watch", "telemetry"], "subjects": ["members", "routers"]},
+                         *([{"rules": ["telemetry"], "subjects": ["observer"]}] if observer else [])],
         },
     }
 
@@ -134,6 +143,10 @@ class Identities(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     public_keys: list[bytes]
     users: list[str]
     dictionary: str
+    observer: str | None = None  # the user of the run's observer, which may only watch its telemetry
+
+
+OBSERVER_FILE = "observer.secret"
 
 
 class Secret(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -149,17 +162,22 @@ def _private_file(path: Path, data: bytes) -> None:
         out.write(data)
 
 
-def issue(n: int, folder: Path) -> tuple[Identities, list[str]]:
+def issue(n: int, folder: Path, observer: bool = False) -> tuple[Identities, list[str]]:
     """Fresh identities for a run of n agents in folder: the dictionary, and one secret file per
-    agent (its path returned), each readable by its owner only."""
+    agent (its path returned), each readable by its owner only; observer: and OBSERVER_FILE, the
+    credentials of the run's observer (no key: it signs nothing)."""
     creds, pairs = credentials(n), new_keys(n)
     dictionary = folder / "users.txt"
-    write_dictionary(dictionary, creds)
+    watcher = (OBSERVER, secrets.token_hex(16))
+    write_dictionary(dictionary, creds + [watcher] * observer)
+    if observer:
+        _private_file(folder / OBSERVER_FILE, msgspec.json.encode(Secret(b"", *watcher)))
     paths = []
     for u, ((user, password), (private, _)) in enumerate(zip(creds, pairs)):
         paths.append(str(folder / f"mav{u}.secret"))
         _private_file(Path(paths[-1]), msgspec.json.encode(Secret(private, user, password)))
-    return Identities([public for _, public in pairs], [user for user, _ in creds], str(dictionary)), paths
+    return Identities([public for _, public in pairs], [user for user, _ in creds], str(dictionary),
+                      OBSERVER if observer else None), paths
 
 
 def load_secret(path: str | Path) -> Secret:

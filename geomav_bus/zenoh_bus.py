@@ -24,6 +24,7 @@ import zenoh
 from zenoh import ext
 
 from geomav.bus import keys
+from geomav.bus.telemetry import Teller
 
 
 class Arrival:
@@ -75,10 +76,11 @@ CACHE = 100_000  # samples an advanced publisher keeps for recovery: a whole mis
 class ZenohBus:
     """An agent's bus on a session: its own (owned, closed with the bus) or one its process's agents
     share. recovery_s: carry the messages through Zenoh advanced publishers and subscribers, which
-    query the senders' caches for what they missed every recovery_s (None: plain puts)."""
+    query the senders' caches for what they missed every recovery_s (None: plain puts). world: the
+    run's world, which the agent serves to observers as it tells them its telemetry (None: it does not)."""
 
     def __init__(self, session: zenoh.Session, run: str, agent: int, recovery_s: float | None = None,
-                 owned: bool = True) -> None:
+                 owned: bool = True, world: bytes | None = None) -> None:
         self.run, self.agent, self.owned = run, agent, owned
         self.events: queue.Queue[Arrival | Asked | Replied | Miss | str] = queue.Queue()
         self._lock = threading.Lock()
@@ -121,6 +123,17 @@ class ZenohBus:
                            live.declare_subscriber(keys.done(run), self._on_done, history=True)]
         self._step_token = live.declare_token(keys.alive(run, agent, 0, self._session))
         self._tokens: list[zenoh.LivelinessToken] = []
+        self._teller = None if world is None else Teller(session, run, agent, world)
+
+    @property
+    def telling(self) -> bool:
+        return self._teller is not None
+
+    def tell(self, kind: str, payload: bytes, attachment: bytes) -> None:
+        """A telemetry sample (see geomav.bus.telemetry), if this bus tells any."""
+        if self._teller is not None:
+            with self._unless_shut():
+                self._teller.tell(kind, payload, attachment)
 
     def _on_local(self, sample: zenoh.Sample) -> None:
         """A co-resident agent's publication, or this bus's own (which a bus with a session of its own
@@ -278,6 +291,8 @@ class ZenohBus:
         with self._unless_shut():
             for declared in [*self._declared, self._step_token, *self._tokens]:
                 declared.undeclare()
+            if self._teller is not None:
+                self._teller.close()
         return True
 
 

@@ -71,6 +71,7 @@ def test_an_agent_id_outside_the_swarm_is_an_input_error(tmp_path, capsys, missi
         api.Action("crash-restart", [2], step=2)]), 0.5, recovery=api.recovery("repeat:2"), survive=2)),
     ("golden-v8.mcap", RunParams("golden-v8", 5, api.Algorithm(3, 0, 1), api.Faults(api.Link(loss=0.2)), 0.5,
                                  recovery=api.recovery("repeat:2"), survive=2, batch=True)),
+    ("golden-v9.mcap", RunParams("golden-v9", 5, api.Algorithm(2, 0, 1), api.Faults(api.Link(loss=0.2)), 0.5, survive=2)),
 ])
 def test_the_run_parameters_of_every_records_version_read_as_run_params(name, expected):
     history = api.load(RECORDINGS / name)

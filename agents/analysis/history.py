@@ -11,7 +11,20 @@ from geomav.bus import recording
 from geomav.bus.links import Blake2bLinkModel, Faults, LinkModel
 from geomav.bus.messages import SCHEMA_VERSION, msg_id, readable
 from geomav.bus.nemesis import liars
-from geomav.bus.records import Decision, Exit, Lifecycle, LocationFix, Missed, Nemesis, Pull, Received, Relayed, Sent
+from geomav.bus.records import (
+    Decision,
+    Exit,
+    Lifecycle,
+    LocationFix,
+    Missed,
+    Nemesis,
+    Pull,
+    Received,
+    Relayed,
+    Round,
+    Sent,
+    Telemetry,
+)
 from geomav.core.algorithms import Algorithm
 from geomav.core.geometry import Sampler, counter_triples, pcg64_triples
 from geomav.core.rounds import Schedule, schedule
@@ -42,6 +55,8 @@ class History(msgspec.Struct):
     warning: str | None = None
     topology: str = ""
     agents: list[int] | None = None  # a part of a run (swarm --ids): the agents it holds; None: every one
+    rounds: list[tuple[int, Round]] = msgspec.field(default_factory=list)  # from records version 9
+    telemetry: list[tuple[int, Telemetry]] = msgspec.field(default_factory=list)
 
     def link_model(self, faults: Faults, copies: int = 1) -> LinkModel:
         """A link model for this run's seed with the draws its records version made (blake2b
@@ -126,7 +141,7 @@ def load(path: str | Path) -> History:
                   run.topology, run.agents)
     lists: dict[type, list] = {Sent: out.sent, Received: out.received, Decision: out.decisions, Lifecycle: out.lifecycle,
                                Pull: out.pulls, Missed: out.missed, Relayed: out.relayed, Nemesis: out.nemesis,
-                               Exit: out.exits}
+                               Exit: out.exits, Round: out.rounds, Telemetry: out.telemetry}
     for raw in contents.records:
         out.topics[raw.topic] += 1
         try:

@@ -24,7 +24,7 @@ from pathlib import Path
 import msgspec
 import zenoh
 
-from geomav.bus import keys
+from geomav.bus import keys, telemetry
 from geomav.bus.links import LinkModel, query_id, reply_id
 from geomav.bus.messages import (
     PULLED,
@@ -56,14 +56,18 @@ from geomav.bus.records import (
     TOPIC_MISSED,
     TOPIC_PULL,
     TOPIC_RECEIVED,
+    TOPIC_ROUND,
     TOPIC_SENT,
+    TOPIC_TELEMETRY,
     Lifecycle,
     LocationFix,
     Missed,
     Pull,
     Received,
     Recovered,
+    Round,
     Sent,
+    Telemetry,
     Time,
     fix_topic,
 )
@@ -83,6 +87,7 @@ from geomav.errors import EXIT_INTERRUPTED, EXIT_STARTUP
 from geomav.mission import Mission, RunParams, record_of
 from geomav.worldgen import Clues, Vec, World
 from geomav.worldgen.frame import to_geo, to_local
+from geomav.worldgen.model import encode_world
 
 SPAWNER_ENV = "GEOMAV_SPAWNER"  # the spawner's pid, as it starts an agent
 LIVE_GRACE_S = 0.05  # how long a streamed sample may wait to be seen live before it counts as recovered
@@ -176,6 +181,8 @@ class Mav:
         self.unsent = 0  # copies still to go out
         self.answering: set[Asked] = set()  # queries not yet ended: open, or waiting out their delay
         self.asked_at: dict[tuple[int, str, int], float] = {}  # when it first pulled (step, kind, origin)
+        self.tally = telemetry.Tally()  # the fates of its next telemetry sample of them
+        self.told = (0, 0)  # telemetry samples and bytes
 
     # -- the bus, recorded --------------------------------------------------------------------
     def _elapsed(self) -> float | None:
@@ -196,9 +203,29 @@ class Mav:
               attachment: bytes | None = None) -> None:
         """Record and publish msg (data and attachment: its bytes as they were, for a replay)."""
         data = encode(msg) if data is None else data
-        self.recorder.write(TOPIC_SENT, Sent(self.me, key, len(data), msg), time.time_ns())
+        now = time.time_ns()
+        self.recorder.write(TOPIC_SENT, Sent(self.me, key, len(data), msg), now)
         self.recorder.flush()  # on disk before it goes out: the receivers' records name it (records v7)
         self.bus.publish(key, data, encode_envelope(envelope) if attachment is None else attachment)
+        if isinstance(msg, Vote) and msg.copy == 0:
+            self._tell("vote", msg, now)
+
+    def _tell(self, kind: str, record: msgspec.Struct, time_ns: int) -> None:
+        """A telemetry sample of what this MAV just recorded, if its bus tells any (see geomav.bus.telemetry)."""
+        if self.bus.telling:
+            payload, attachment = telemetry.sample(record, time_ns)
+            self.bus.tell(kind, payload, attachment)
+            self.told = (self.told[0] + 1, self.told[1] + len(payload))
+
+    def _tell_fates(self, step: int | None) -> None:
+        """The fates recorded since the last such sample, as this MAV ends a step or the mission."""
+        fates = self.tally.take(self.me, step)
+        if fates is not None:
+            self._tell("fates", fates, time.time_ns())
+
+    def told_record(self) -> Telemetry | None:
+        """What this MAV told, for its recording (None: it told nothing)."""
+        return Telemetry(self.me, *self.told) if self.bus.telling else None
 
     def _message(self, make: Callable[..., Message], step: int, **fields: object) -> Message:
         """This MAV's next message, numbered on."""
@@ -270,6 +297,8 @@ class Mav:
         else:
             record = Received(self.me, arrival.key, len(arrival.data), fate, reason, msg, raw, delay_ms, recovered)
         self.recorder.write(TOPIC_RECEIVED, record, time_ns or arrival.time_ns)
+        if msg is not None and self.bus.telling:
+            self.tally.add(msg.step, msg.sender, fate)
 
     def _distance(self, pos: tuple[float, float] | None, step: int) -> float | None:
         """From pos to where this MAV is at step (where it is now, if it does not know yet)."""
@@ -563,9 +592,20 @@ class Mav:
         assert self.ready_at is not None
         return max(self.ready_at + end_s, time.monotonic() + self.params.deadline * self.recovery.shortest_round)
 
-    def _lifecycle(self, event: str, detail: str = "", step: int | None = None) -> None:
-        self.recorder.write(TOPIC_LIFECYCLE, Lifecycle(self.me, event, detail, step), time.time_ns())
+    def _lifecycle(self, event: str, detail: str = "", step: int | None = None, told: bool = False) -> None:
+        """Record a milestone, and tell it (told: it was told before, see finish)."""
+        record, now = Lifecycle(self.me, event, detail, step), time.time_ns()
+        if not told:
+            if event == "skipped":
+                self._tell_fates(step)
+            self._tell("lifecycle", record, now)
+        self.recorder.write(TOPIC_LIFECYCLE, record, now)
         self.recorder.flush()
+
+    def _round(self, step: int, kind: str, end: str, held: int, awaited: int) -> None:
+        record, now = Round(self.me, step, kind, end, held, awaited), time.time_ns()
+        self.recorder.write(TOPIC_ROUND, record, now)
+        self._tell("round", record, now)
 
     def _fix(self) -> None:
         lat, lon = to_geo(self.clues.origin, self.position)
@@ -573,6 +613,7 @@ class Mav:
         sigma2 = self.clues.sigma ** 2
         fix = LocationFix(Time.of(now), f"mav{self.me}", lat, lon, 0.0, [sigma2, 0, 0, 0, sigma2, 0, 0, 0, 0], 2)
         self.recorder.write(fix_topic(self.me), fix, now)
+        self._tell("fix", fix, now)
 
     def _fly(self, legs: list[Vec], window_s: float) -> None:
         """Fly the legs in the window (handling arrivals meanwhile), a LocationFix at the end of each."""
@@ -701,6 +742,7 @@ class Mav:
             return self.skip(step, SHARE)
         points = self.inbox.points()
         alive = sorted(self._members())
+        self._round(step, SHARE, share_end, len(points), len(alive))
         expected_points, voters = expectations(self.inbox.announced(), alive, per_mav)
         decision, lacked_points = own_decision(points, step, clues, alg, expected_points)
         estimate = estimate_of(decision, clues.origin)
@@ -723,10 +765,13 @@ class Mav:
             if self.thaws != thaws and self.late_for(sched.vote_end(step)):
                 return self.skip(step, VOTE)
         votes = self.inbox.votes()
+        if vote_end != "none":
+            self._round(step, VOTE, vote_end, len(votes), len(voters & self._members()))
         settled = settle(decision, votes, clues, alg, len(voters))
         self.adopted = settled.adoption.waypoint
         self.alg = adapted(alg, self.params.algorithm, points, settled.circle, clues, world.n, world.m)
-        self.recorder.write(TOPIC_DECISION, DecisionRecord(
+        self._tell_fates(step)
+        record = DecisionRecord(
             agent=self.me, step=step, points=[msg_id(p) for p in points],
             estimate=estimate, tied=decision is not None and decision.tied,
             votes=[msg_id(v) for v in votes.values()],
@@ -739,7 +784,10 @@ class Mav:
             abstains=[msg_id(a) for a in self.inbox.abstains()], alive=alive,
             n_prime=None if alg.members is None else list(alg.members),
             i_prime=None if alg.indicators is None else list(alg.indicators),
-        ), time.time_ns())
+        )
+        now = time.time_ns()
+        self.recorder.write(TOPIC_DECISION, record, now)
+        self._tell("decision", record, now)
         self._end_step(step)
 
     def _end_step(self, step: int) -> None:
@@ -756,6 +804,10 @@ class Mav:
         nobody leaves while others still relay."""
         if self.adopted is not None:
             self._fly([self.adopted], self.schedule.home_s)
+        # told before the swarm disbands, while the observer's router is sure to be there: told after
+        # the wait, a "finished" was lost 2 times in 15 (the router closed before it forwarded it)
+        self._tell_fates(None)
+        self._tell("lifecycle", Lifecycle(self.me, "finished"), time.time_ns())
         self.bus.declare_done()
         self.done_declared = True
         self._wait(lambda: self.bus.done >= self._members() and not self.unsent, self._deadline(self.schedule.closing_end()))
@@ -764,7 +816,7 @@ class Mav:
         self.pending.clear()
         self._end_queries()  # over with the mission
         self._drain(self.bus, handle=False)
-        self._lifecycle("finished")
+        self._lifecycle("finished", told=True)
         _say(agent=self.me, event="finished")
 
 
@@ -800,6 +852,17 @@ def _ended(me: int, recorder: Recorder, exc: Exception) -> int:
     print(f"geomav agent {me}: {type(exc).__name__}: {exc}", file=sys.stderr)
     traceback.print_exception(exc)
     return 1
+
+
+def _told(mission: Mission) -> bytes | None:
+    """The world the agents serve to observers as they tell their telemetry (None: they tell none)."""
+    return encode_world(mission.world) if mission.telemetry else None
+
+
+def _told_on_record(mav: Mav) -> None:
+    told = mav.told_record()
+    if told is not None:
+        mav.recorder.write(TOPIC_TELEMETRY, told, time.time_ns())
 
 
 def _open(config: zenoh.Config) -> zenoh.Session:
@@ -857,13 +920,14 @@ def run(mission: Mission, ids: list[int], incarnation: int = 0, joined_ns: int |
 def _alone(mission: Mission, me: int, recorder: Recorder, incarnation: int, joined_ns: int | None) -> int:
     """One agent with a session of its own, which a watchdog reopens as it wakes from a freeze."""
     world, params, setup = mission.world, mission.params, mission.agents[me]
+    told = _told(mission)
     bus = mav = None
     try:
         signer = verifier = None
         secure = None
         if setup.secret is not None and mission.identities is not None:
             secret, ids = load_secret(setup.secret), mission.identities
-            secure = secure_settings(secret.user, secret.password, ids.dictionary, ids.users, params.run)
+            secure = secure_settings(secret.user, secret.password, ids.dictionary, ids.users, params.run, ids.observer)
             signer, verifier = Signer(secret.private), Verifier(ids.public_keys)
 
         def open_bus(wait_for_links: bool) -> ZenohBus:
@@ -872,7 +936,8 @@ def _alone(mission: Mission, me: int, recorder: Recorder, incarnation: int, join
             config = session_config(setup.listen, setup.connect, mission.zenoh_config, params.startup_timeout,
                                     lease_s(params.deadline), wait_for_links)
             recovery_s = params.deadline * RETRY if params.recovery.strategy == "zenoh" else None
-            return ZenohBus(_open(config if secure is None else secured(config, secure)), params.run, me, recovery_s)
+            return ZenohBus(_open(config if secure is None else secured(config, secure)), params.run, me, recovery_s,
+                            world=told)
 
         if incarnation:  # as a woken MAV does: the others drop the dead process's links first (see _reconnect)
             time.sleep(REOPEN_AFTER_S)
@@ -886,6 +951,8 @@ def _alone(mission: Mission, me: int, recorder: Recorder, incarnation: int, join
     finally:
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+        if mav is not None:
+            _told_on_record(mav)
         recorder.flush()
         if mav is not None:
             mav.bus.close()
@@ -904,7 +971,8 @@ def _together(mission: Mission, recorders: dict[int, Recorder]) -> dict[int, int
         config = session_config(setup.listen, setup.connect, mission.zenoh_config, params.startup_timeout,
                                 lease_s(params.deadline))
         session = _open(config)
-        mavs = [Mav(world, params, u, ZenohBus(session, params.run, u, owned=False), recorder)
+        told = _told(mission)
+        mavs = [Mav(world, params, u, ZenohBus(session, params.run, u, owned=False, world=told), recorder)
                 for u, recorder in recorders.items()]
 
         def fly(mav: Mav) -> None:
@@ -914,6 +982,7 @@ def _together(mission: Mission, recorders: dict[int, Recorder]) -> dict[int, int
             except Exception as exc:
                 codes[mav.me] = _ended(mav.me, mav.recorder, exc)
             finally:
+                _told_on_record(mav)
                 mav.recorder.flush()
                 mav.bus.close()
 
