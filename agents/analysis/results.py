@@ -28,7 +28,9 @@ class Choice(msgspec.Struct, frozen=True):
     lon: float | None = None
 
 
-class StepResult(msgspec.Struct, frozen=True):
+class StepCounts(msgspec.Struct, frozen=True):
+    """A step's outcome and fates, as the result table and a live view (geomav.present.live) have them."""
+
     step: int
     true_lat: float
     true_lon: float
@@ -38,14 +40,17 @@ class StepResult(msgspec.Struct, frozen=True):
     tied: int
     deadlines: int
     voters: int
-    on_course: int | None  # MAVs that searched the true area (None: not recorded, before records version 4)
-    sent: int
     received: int
     delivered: int
     dropped: int
     late: int
     duplicates: int
     ignored: int  # ignored, malformed and refused
+
+
+class StepResult(StepCounts, frozen=True):
+    on_course: int | None  # MAVs that searched the true area (None: not recorded, before records version 4)
+    sent: int
     bytes_sent: int  # every transmission: messages and their copies, pulls' queries and replies
     recovered: int = 0  # messages delivered through a copy or a pull
     requests: int = 0  # pulls asked
@@ -92,7 +97,8 @@ class RunResult(Output, frozen=True, tag="run"):
     failure: str | None = None
 
 
-def _label(world: World, step: int, point: Vec | None) -> str:
+def label_of(world: World, step: int, point: Vec | None) -> str:
+    """What an adopted waypoint is: the true one, the decoy's, another, or none."""
     if point is None:
         return "none"
     if world.is_waypoint(step, point):
@@ -113,6 +119,17 @@ def groups(chosen: dict[int, Vec | None], tolerance: float) -> list[tuple[Vec | 
         decided = [x for j, x in enumerate(decided) if j not in group]
     undecided = sorted(a for a, p in chosen.items() if p is None)
     return out + ([(None, undecided)] if undecided else [])
+
+
+def choices_of(world: World, step: int, chosen: dict[int, Vec | None]) -> tuple[list[Choice], float]:
+    """The agents' adopted waypoints of a step, grouped and labelled, and the agreement: the largest
+    group that adopted one, as a share of the agents that decided."""
+    choices = []
+    for point, agents in groups(chosen, world.tolerance):
+        lat, lon = (None, None) if point is None else to_geo(world.origin, point)
+        choices.append(Choice(label_of(world, step, point), len(agents), lat, lon))
+    decided = max((c.agents for c in choices if c.label != "none"), default=0)
+    return choices, decided / len(chosen) if chosen else 0.0
 
 
 def summarize(history: History, wall_s: float | None = None) -> RunResult:
@@ -145,16 +162,11 @@ def summarize(history: History, wall_s: float | None = None) -> RunResult:
         replies[q.step] += len(q.replies)
     steps = []
     for i in (step.index for step in world.steps):
-        chosen = adopted.get(i, {})
-        choices = []
-        for point, agents in groups(chosen, world.tolerance):
-            lat, lon = (None, None) if point is None else to_geo(origin, point)
-            choices.append(Choice(_label(world, i, point), len(agents), lat, lon))
+        choices, agreement = choices_of(world, i, adopted.get(i, {}))
         lat, lon = to_geo(origin, world.waypoints[i])
-        decided = max((c.agents for c in choices if c.label != "none"), default=0)
         steps.append(StepResult(
             step=i, true_lat=lat, true_lon=lon, correct=len(correct.get(i, ())),
-            agreement=decided / len(chosen) if chosen else 0.0, choices=choices, tied=tied[i],
+            agreement=agreement, choices=choices, tied=tied[i],
             deadlines=deadlines[i], voters=voters[i],
             on_course=None if None in searched[i] else searched[i].count(TRUE_AREA),
             sent=sent[i], received=sum(f[i] for f in fates.values()),

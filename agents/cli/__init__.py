@@ -23,6 +23,7 @@ from geomav.cli import (
     schema,
     swarm,
     sweep,
+    watch,
     whatif,
     world,
 )
@@ -30,7 +31,7 @@ from geomav.cli.args import Parser
 from geomav.errors import EXIT_INPUT, EXIT_INTERRUPTED, InputError
 from geomav.output import Error, dumps
 
-VERBS = (swarm, world, info, audit, check, whatif, play, plot, merge, router, sweep, montecarlo, model, schema, agent)
+VERBS = (swarm, world, info, audit, check, whatif, play, watch, plot, merge, router, sweep, montecarlo, model, schema, agent)
 
 
 def build_parser() -> Parser:

@@ -225,6 +225,28 @@ def add_zenoh(p: argparse.ArgumentParser) -> None:
     p.add_argument("--zenoh-config", default=None, metavar="FILE", help="a Zenoh config file, taken as it is")
 
 
+LIVE_PORT = 8765  # the Foxglove WebSocket protocol's usual port, where the app looks first
+
+
+def add_live(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--live-host", default=None, metavar="HOST",
+                   help="address the Foxglove WebSocket server listens on (default 127.0.0.1, loopback only)")
+    p.add_argument("--live-port", type=int, default=None, metavar="PORT",
+                   help=f"its port (default {LIVE_PORT}; 0: any free one)")
+
+
+def live_from(args: argparse.Namespace, serving: bool, flag: str) -> tuple[str, int] | None:
+    """(host, port) to serve a live view on, when serving; --live-host/--live-port without it is a usage error."""
+    if not serving:
+        if args.live_host is not None or args.live_port is not None:
+            raise InputError(f"--live-host and --live-port go with {flag}")
+        return None
+    port = LIVE_PORT if args.live_port is None else args.live_port
+    if not 0 <= port <= 65535:
+        raise InputError(f"--live-port must be in 0..65535, got {port}")
+    return (args.live_host or "127.0.0.1", port)
+
+
 def add_json(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object (see geomav schema)")
 

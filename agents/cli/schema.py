@@ -19,12 +19,13 @@ def kinds() -> dict[str, type]:
     from geomav.analysis.figure3 import Figure3
     from geomav.analysis.results import Info, RunResult
     from geomav.analysis.theory import ModelResult
+    from geomav.runtime.live import WatchReport
     from geomav.runtime.play import PlayReport
     from geomav.sim.whatif import WhatIf
     from geomav.studies.montecarlo import MonteCarloReport
     from geomav.studies.sweep import SweepReport
 
-    types = (RunResult, Info, AuditReport, CheckReport, WhatIf, PlayReport, SweepReport, MonteCarloReport, ModelResult,
+    types = (RunResult, Info, AuditReport, CheckReport, WhatIf, PlayReport, WatchReport, SweepReport, MonteCarloReport, ModelResult,
              Figure3, Error)
     return {t.__struct_config__.tag: t for t in types}
 
@@ -33,7 +34,7 @@ def add(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("schema", help="the JSON Schema of a verb's --json output",
                        description=f"The JSON Schema of every --json object (version {OUTPUT_VERSION}), "
                                    "generated from the Structs the verbs print; without a kind, the kinds.")
-    p.add_argument("kind", nargs="?", help="run (swarm), info, audit, check, whatif, play, sweep, montecarlo, model, figure3 or error")
+    p.add_argument("kind", nargs="?", help="run (swarm), info, audit, check, whatif, play, watch, sweep, montecarlo, model, figure3 or error")
     p.set_defaults(verb=run)
 
 

@@ -11,6 +11,7 @@ from geomav.cli.args import (
     add_faults,
     add_json,
     add_layers,
+    add_live,
     add_nemesis,
     add_recovery,
     add_world,
@@ -19,6 +20,7 @@ from geomav.cli.args import (
     faults_from,
     id_ranges,
     ids,
+    live_from,
     positive,
     world_from,
     writable,
@@ -63,6 +65,11 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                    help="extra Zenoh endpoint this host's first agent process listens on (repeatable), "
                         "e.g. tcp/10.0.0.1:7447")
+    p.add_argument("--telemetry", action="store_true",
+                   help="agents tell a live view what they do, on a key space of its own (see geomav watch)")
+    p.add_argument("--live", action="store_true",
+                   help="serve the run live over the Foxglove WebSocket protocol while it flies (implies --telemetry)")
+    add_live(p)
     p.add_argument("--run", default=None, help="run id (default: time, seed and algorithm)")
     p.add_argument("--out", default=None, help="recording path (default recordings/<run>.mcap)")
     p.add_argument("--timeout", type=positive, default=None, help="overall seconds before the run is stopped")
@@ -89,7 +96,9 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--survive counts agent deaths, and no process of several agents is struck: "
                          "drop it with --agents-per-process")
     options = {"timeout": args.timeout, "connect": args.connect, "listen": args.listen, "zenoh_config": args.zenoh_config,
-               "agents_per_process": args.agents_per_process, "ids": args.ids}
+               "agents_per_process": args.agents_per_process, "ids": args.ids, "telemetry": args.telemetry,
+               "live": live_from(args, args.live, "--live"),
+               "on_live": lambda said: print(f"geomav swarm: live view {'on ' * said.startswith('ws')}{said}", file=sys.stderr)}
     with progress(hidden=args.json) as bar:
         task = bar.add_task(f"{world.n} MAVs, algorithm {alg.label}", total=world.n * len(world.steps))
         result = run_swarm(world, params, out, **options, on_progress=lambda done, total: bar.update(task, completed=done))

@@ -1,5 +1,6 @@
 """Republishing a recording on the bus, like `ros2 bag play`: the sent messages, in order, with
-their recorded spacing scaled by a rate, optionally looped and filtered by kind or key."""
+their recorded spacing scaled by a rate, optionally looped and filtered by kind or key; or serving
+its view to Foxglove the same way."""
 
 from __future__ import annotations
 
@@ -15,6 +16,8 @@ from geomav.bus.topology import session_config
 from geomav.bus.zenoh_bus import close_session
 from geomav.errors import InputError
 from geomav.output import Output
+from geomav.present.live import told
+from geomav.runtime.live import Player, Server
 
 
 def stream(history: History, kinds: set[str] | None = None, key: str | None = None) -> list[tuple[int, str, bytes]]:
@@ -96,3 +99,24 @@ def play(messages: list[tuple[int, str, bytes]], listen: list[str], connect: lis
     finally:
         stop.set()
         close_session(session)
+
+
+def serve(history: History, live: tuple[str, int], rate: float, loop: bool, wait_subscriber_s: float,
+          on_sent: Callable[[int], None] = lambda count: None, on_serving: Callable[[str], None] = lambda url: None) -> int:
+    """Serve a recording's view over the Foxglove WebSocket protocol on live (host, port), as its
+    agents told it, with the recorded spacing / rate (the client may seek, pause and change the
+    speed); the samples shown. InputError for a recording with nothing to show."""
+    samples = told(history)
+    if not samples:
+        raise InputError(f"{history.path} holds nothing a live view shows (no fixes, decisions or lifecycle)")
+    player = Player(history.world, samples, rate, loop)
+    server = Server(history.world, *live, time_range=(player.start_ns, player.end_ns), on_control=player.control)
+    on_serving(server.url)
+    stop = threading.Event()
+    try:
+        if wait_subscriber_s > 0 and not server.wait_subscribed(wait_subscriber_s):
+            raise PlayFailed(f"no Foxglove client subscribed within {wait_subscriber_s:g} s")
+        return player.play(server, stop, on_sent)
+    finally:
+        stop.set()
+        server.close()

@@ -29,7 +29,7 @@ from geomav.bus.netns import PORT, Forwarder, address
 from geomav.bus.recording import PROVENANCE_METADATA, RUN_METADATA, Recorder, merge
 from geomav.bus.records import TOPIC_RELAY, TOPIC_WORLD, Exit, GeoJSON
 from geomav.bus.relay import Relays
-from geomav.bus.security import issue
+from geomav.bus.security import OBSERVER_FILE, issue, load_secret
 from geomav.bus.topology import (
     circulant_links,
     description,
@@ -43,6 +43,7 @@ from geomav.errors import InputError
 from geomav.mission import AgentSetup, Mission, RunParams, format_ids, metadata_of, record_of, save_mission
 from geomav.runtime.chaos import Chaos, Process
 from geomav.runtime.forkserver import Forked, ForkServer
+from geomav.runtime.live import Server, Watching
 from geomav.runtime.mav import SPAWNER_ENV
 from geomav.runtime.provenance import provenance
 from geomav.worldgen import World
@@ -50,6 +51,7 @@ from geomav.worldgen.geojson import world_geojson
 from geomav.worldgen.model import encode_world
 
 TERM_GRACE_S = 5.0
+OBSERVE_WITHIN_S = 5.0  # how long the others' start waits for the observer to reach the first process (--live)
 
 
 def default_timeout(world: World, params: RunParams) -> float:
@@ -125,7 +127,7 @@ def topology_of(params: RunParams, groups: list[tuple[int, ...]], n: int, listen
 
 def mission_of(world: World, params: RunParams, work: Path, groups: list[tuple[int, ...]], ports: list[int],
                connect: Sequence[str] = (), listen: Sequence[str] = (), zenoh_config: str | None = None,
-               relay_ports: dict[tuple[int, int], int] | None = None) -> Mission:
+               relay_ports: dict[tuple[int, int], int] | None = None, telemetry: bool = False) -> Mission:
     """Process p listens on its own loopback port (the first also on the user's endpoints), connects
     to its links (and the user's endpoints), and each of its agents u records to work/mav<u>.mcap;
     agents of other hosts have no setup here. Transport mode over UDP: each link through its
@@ -141,13 +143,20 @@ def mission_of(world: World, params: RunParams, work: Path, groups: list[tuple[i
         return endpoint(relay_ports[(p, q)], protocol=proto) if relay_ports else at(q)
 
     links = links_of(params, len(groups), world.n)
-    identities, secrets = issue(world.n, work) if params.secure else (None, [None] * world.n)
+    identities, secrets = issue(world.n, work, telemetry) if params.secure else (None, [None] * world.n)
     agents: list[AgentSetup | None] = [None] * world.n
     for p, group in enumerate(groups):
         for u in group:
             agents[u] = AgentSetup([at(p)] + list(listen) * (p == 0), [to(p, q) for (v, q) in links if v == p] + list(connect),
                                    str(work / f"mav{u}.mcap"), secrets[u])
-    return Mission(world, params, agents, zenoh_config, identities)
+    return Mission(world, params, agents, zenoh_config, identities, telemetry)
+
+
+def observed(mission: Mission, groups: list[tuple[int, ...]]) -> list[str]:
+    """Where an observer connects: the first, middle and last processes' own endpoints (it takes the
+    first that answers, and the next if that process dies)."""
+    firsts = [mission.agents[group[0]].listen[0] for group in groups]
+    return list(dict.fromkeys([firsts[0], firsts[len(firsts) // 2], firsts[-1]]))
 
 
 def _stop(procs: list[subprocess.Popen | Forked]) -> None:
@@ -253,7 +262,8 @@ def _failure(exits: list[Exit]) -> str | None:
 
 def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: float | None = None,
               connect: Sequence[str] = (), listen: Sequence[str] = (), zenoh_config: str | None = None,
-              agents_per_process: int = 1, ids: Sequence[int] | None = None,
+              agents_per_process: int = 1, ids: Sequence[int] | None = None, telemetry: bool = False,
+              live: tuple[str, int] | None = None, on_live: Callable[[str], None] = lambda url: None,
               on_progress: Callable[[int, int], None] = lambda done, total: None) -> RunResult:
     """Fly one mission with one process per MAV (or per agents_per_process MAVs, sharing its session);
     the result, from the merged recording.
@@ -261,6 +271,10 @@ def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: floa
     ids: the agents flown here, the others flown by other hosts' spawners with the same world and
     parameters, reached through the listen and connect endpoints (see parts); this host's
     recording is its part of the run.
+
+    telemetry: the agents tell what they do on the telemetry key space (see geomav.bus.telemetry);
+    live (host, port): and this spawner serves it over the Foxglove WebSocket protocol there (on_live
+    gets its URL), from an observer session on the swarm's routers.
 
     on_progress(steps completed by all agents together, total) is called as agents report. A run
     that itself failed (an agent crashed, startup timed out, the timeout passed, Ctrl-C) is merged
@@ -270,9 +284,13 @@ def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: floa
     params = params.check(world)
     ids = tuple(range(world.n)) if ids is None else tuple(sorted(ids))
     check_layout(params, agents_per_process, ids, world.n)
+    if (telemetry or live is not None) and params.loss_layer == "transport":
+        raise InputError("--telemetry and --live cannot go with --loss-layer transport: its loss acts on every "
+                         "packet of a link, the telemetry's too, which would change what the MAVs' packets meet")
     transport = params.loss_layer == "transport"
     relaying = transport and params.transport == "udp"
     forwarder = Forwarder(params.faults, params.seed, world.n) if transport and params.transport == "tcp" else None
+    viewer = None if live is None else Server(world, *live)  # a port taken: an input error, before anything starts
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     work = out.parent / f".{out.stem}.parts"
@@ -284,7 +302,8 @@ def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: floa
     links = links_of(params, len(groups), world.n)
     ports = free_ports(len(groups) + (len(links) if relaying else 0))
     relay_ports = dict(zip(links, ports[len(groups):])) if relaying else None
-    mission = mission_of(world, params, work, groups, ports[:len(groups)], connect, listen, zenoh_config, relay_ports)
+    mission = mission_of(world, params, work, groups, ports[:len(groups)], connect, listen, zenoh_config, relay_ports,
+                         telemetry or live is not None)
     save_mission(mission, work / "mission.json")
     relays = Relays(params.faults, params.seed, links, ports[:world.n], ports[world.n:]) if relaying else forwarder
     spawner = Recorder(work / "spawner.mcap")
@@ -306,11 +325,18 @@ def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: floa
 
     started = time.monotonic()
     relayed = []
+    watching = None
     try:
         if relays is not None:
             relays.start()
-        for group in groups:
+        for i, group in enumerate(groups):
             chaos.start(group)
+            if i == 0 and viewer is not None:  # observing before the others start, it sees the whole mission
+                login = load_secret(work / OBSERVER_FILE) if params.secure else None
+                watching = Watching(params.run, world, observed(mission, groups), viewer, zenoh_config, login)
+                if not watching.connected(OBSERVE_WITHIN_S):  # it keeps trying meanwhile
+                    on_live(f"not observed yet: no router answered in {OBSERVE_WITHIN_S:g} s ({watching.error})")
+                on_live(viewer.url)
         failure = watch.run(timeout, on_event, chaos.due, chaos.tick)
     except KeyboardInterrupt:
         failure = "interrupted"
@@ -318,6 +344,10 @@ def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: floa
         traceback.print_exc()
         failure = f"the spawner failed: {type(exc).__name__}: {exc}"
     finally:
+        if watching is not None:
+            on_live(f"served {watching.close()[0]} telemetry samples")
+        elif viewer is not None:
+            viewer.close()
         _stop([p.popen for p in chaos.processes])
         if server is not None:
             server.close()
