@@ -158,7 +158,7 @@ def told(history: History) -> list[Told]:
     votes (first copies), decisions and lifecycle, and their fates, tallied between the same points
     as an agent tallies them (see Mav._tell_fates), in time order. (An agent tells it finished as it
     declares itself done, before the swarm's last wait; a recording has it after, with what came
-    late meanwhile.)"""
+    late meanwhile. An agent interrupted or failed records it, and tells nothing of it.)"""
     events: list[tuple[int, int, int, str, object]] = []  # (time, agent, order, kind, record or (step, sender, fate))
     for agent, fixes in history.fixes.items():
         events += [(t, agent, 0, "fix", f) for t, f in fixes]

@@ -122,7 +122,7 @@ class Observer:
     def __init__(self, session: zenoh.Session, run: str, world: World, server: Server) -> None:
         self.view, self.server = View(world), server
         self.samples = self.bad = 0
-        self.ended: set[int] = set()  # agents that told they finished, or stopped
+        self.ended: set[int] = set()  # agents that told they finished
         self._lock = threading.Lock()
         server.show(self.view.start(), time.time_ns())
         self._sub = session.declare_subscriber(telemetry.key(run), self._on_sample)
@@ -137,7 +137,7 @@ class Observer:
             return
         with self._lock:
             self.samples += 1
-            if kind == "lifecycle" and record.event in ("finished", "interrupted", "failed"):
+            if kind == "lifecycle" and record.event == "finished":
                 self.ended.add(agent)
             items = self.view.feed(agent, kind, record)
         self.server.show(items, t)
