@@ -66,7 +66,6 @@ class Verifier:
 
 
 OBSERVER = "geomav-observer"  # the user of a live view's observer (swarm --live --secure)
-TELEMETRY_MESSAGES = ["put", "declare_subscriber", "query", "declare_queryable", "reply"]
 
 
 def credentials(n: int) -> list[tuple[str, str]]:
@@ -99,8 +98,10 @@ def secure_settings(user: str, password: str, dictionary_file: str | Path, users
     Every agent relays for the others, so each may carry every key of the run; the advanced
     publishers' and subscribers' keys (@adv chunks, which ** does not match) are added, and the
     subscription to all of geomav/** (data of other runs is still denied). The run's telemetry
-    (see geomav.bus.telemetry) is allowed too, and to the observer user, if any, nothing else.
+    (see geomav.bus.telemetry) is allowed too; the observer user, if any, may only subscribe to it
+    and ask for the world, and be sent samples and the answer.
     """
+    telemetry_keys = [f"{telemetry.ROOT}/{run}/**"]
     root = f"{keys.ROOT}/{keys.check_run_id(run)}"  # a wildcard in run would widen the rules
     flows = ["ingress", "egress"]
     return {
@@ -115,14 +116,19 @@ def secure_settings(user: str, password: str, dictionary_file: str | Path, users
                  "key_exprs": [f"{root}/**", f"{root}/**/@adv/**"]},
                 {"id": "watch", "permission": "allow", "flows": flows, "messages": ["declare_subscriber"],
                  "key_exprs": [keys.ALL]},
-                {"id": "telemetry", "permission": "allow", "flows": flows, "messages": TELEMETRY_MESSAGES,
-                 "key_exprs": [f"{telemetry.ROOT}/{run}/**"]},
+                {"id": "telemetry", "permission": "allow", "flows": flows,
+                 "messages": ["put", "declare_subscriber", "query", "declare_queryable", "reply"],
+                 "key_exprs": telemetry_keys},
+                {"id": "observe", "permission": "allow", "flows": ["ingress"], "messages": ["declare_subscriber", "query"],
+                 "key_exprs": telemetry_keys},
+                {"id": "observed", "permission": "allow", "flows": ["egress"], "messages": ["put", "reply"],
+                 "key_exprs": telemetry_keys},
             ],
             "subjects": [{"id": "members", "usernames": list(users)},
                          {"id": "routers", "zids": [router_id(run, u) for u in users]},
                          *([{"id": "observer", "usernames": [observer]}] if observer else [])],
             "policies": [{"rules": ["run", "watch", "telemetry"], "subjects": ["members", "routers"]},
-                         *([{"rules": ["telemetry"], "subjects": ["observer"]}] if observer else [])],
+                         *([{"rules": ["observe", "observed"], "subjects": ["observer"]}] if observer else [])],
         },
     }
 

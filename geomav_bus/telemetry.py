@@ -76,7 +76,7 @@ class BadSample(ValueError):
 def decode(key_expr: str, payload: bytes, attachment: bytes | None) -> tuple[int, str, msgspec.Struct, int]:
     """(agent, kind, record, time ns) of a sample; BadSample for anything else on the key space."""
     parts = key_expr.split("/")
-    if len(parts) != 4 or parts[3] not in _DECODERS or not parts[2].isdigit():
+    if len(parts) != 4 or parts[3] not in _DECODERS or not (parts[2].isascii() and parts[2].isdigit()):
         raise BadSample(f"unknown telemetry key {key_expr}")
     if attachment is None or len(attachment) != _TIME.size:
         raise BadSample(f"{key_expr}: no time attached")
@@ -113,12 +113,20 @@ class Teller:
         self._world = session.declare_queryable(world_key(run), lambda query: query.reply(world_key(run), world),
                                                 complete=True)
 
-    def tell(self, kind: str, payload: bytes, attachment: bytes) -> None:
-        self.session.put(key(self.run, self.agent, kind), payload, attachment=attachment,
-                         congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.BACKGROUND)
+    def tell(self, kind: str, payload: bytes, attachment: bytes) -> bool:
+        """Whether the sample went out: telemetry that fails (a session closing) fails no agent."""
+        try:
+            self.session.put(key(self.run, self.agent, kind), payload, attachment=attachment,
+                             congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.BACKGROUND)
+        except zenoh.ZError:
+            return False
+        return True
 
     def close(self) -> None:
-        self._world.undeclare()
+        try:
+            self._world.undeclare()
+        except zenoh.ZError:  # the session is closing
+            pass
 
 
 def worlds(session: zenoh.Session, run: str | None, timeout_s: float) -> dict[str, bytes]:

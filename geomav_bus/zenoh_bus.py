@@ -129,11 +129,9 @@ class ZenohBus:
     def telling(self) -> bool:
         return self._teller is not None
 
-    def tell(self, kind: str, payload: bytes, attachment: bytes) -> None:
-        """A telemetry sample (see geomav.bus.telemetry), if this bus tells any."""
-        if self._teller is not None:
-            with self._unless_shut():
-                self._teller.tell(kind, payload, attachment)
+    def tell(self, kind: str, payload: bytes, attachment: bytes) -> bool:
+        """Whether a telemetry sample (see geomav.bus.telemetry) went out."""
+        return self._teller is not None and self._teller.tell(kind, payload, attachment)
 
     def _on_local(self, sample: zenoh.Sample) -> None:
         """A co-resident agent's publication, or this bus's own (which a bus with a session of its own

@@ -22,7 +22,7 @@ from websockets.sync.client import connect
 import geomav as api
 from geomav.analysis.results import StepCounts, summarize
 from geomav.bus import telemetry
-from geomav.bus.records import TOPIC_DECISION, TOPIC_WORLD, fix_topic
+from geomav.bus.records import TOPIC_DECISION, TOPIC_WORLD, Lifecycle, fix_topic
 from geomav.bus.topology import free_ports
 from geomav.present.layout import layout_json
 from geomav.present.live import TOPIC_LATEST, TOPIC_STEPS, View, channels, told
@@ -203,6 +203,8 @@ def test_geomav_watch_observes_a_swarm_from_outside_and_leaves_garbage_out(tmp_p
     try:
         session.put(telemetry.key("outside", 0, "fix"), b"not json", attachment=struct.pack("<q", 0))
         session.put(telemetry.key("outside", 0, "nonsense"), b"{}")
+        payload, attachment = telemetry.sample(Lifecycle(99, "finished"), 0)
+        session.put(telemetry.key("outside", 99, "lifecycle"), payload, attachment=attachment)
     finally:
         session.close()
     client = Client(url)
@@ -211,7 +213,7 @@ def test_geomav_watch_observes_a_swarm_from_outside_and_leaves_garbage_out(tmp_p
     assert watcher.returncode == 0 and flown.wait(timeout=60) == 0
     report = json.loads(stdout)
     assert report["run"] == "outside" and report["stopped"] == "every MAV ended" and report["ended"] == list(range(5))
-    assert report["samples"] > 0 and report["bad"] == 2
+    assert report["samples"] > 0 and report["bad"] == 3  # no MAV 99 in the run
     history = api.load(out)
     assert not any(r.key.startswith(telemetry.ROOT) for _, r in history.received)  # not MAV traffic
 
@@ -234,7 +236,8 @@ def test_a_telemetry_sample_round_trips_and_anything_else_is_refused():
     payload, attachment = telemetry.sample(fates, 123)
     assert telemetry.decode(telemetry.key("r", 3, "fates"), payload, attachment) == (3, "fates", fates, 123)
     for key, data, att in ((telemetry.key("r", 3, "fates"), b"{", attachment), (telemetry.key("r", 3, "fates"), payload, None),
-                           (telemetry.key("r", "x", "fates"), payload, attachment), (telemetry.key("r", 3, "what"), payload, attachment)):
+                           (telemetry.key("r", "x", "fates"), payload, attachment), (telemetry.key("r", "²", "fates"), payload, attachment),
+                           (telemetry.key("r", 3, "what"), payload, attachment)):
         with pytest.raises(telemetry.BadSample):
             telemetry.decode(key, data, att)
 

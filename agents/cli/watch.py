@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
+import threading
 import time
 
 from geomav.cli.args import add_json, add_live, add_zenoh, live_from, positive
@@ -12,6 +13,7 @@ from geomav.errors import EXIT_INTERRUPTED, InputError
 from geomav.output import dumps
 
 CONNECT = "tcp/127.0.0.1:7447"  # Zenoh's usual port: where `swarm --listen tcp/127.0.0.1:7447` puts its first process
+GONE_S = 3.0  # how long the observer may be without a router before the swarm counts as gone
 
 
 def add(sub: argparse._SubParsersAction) -> None:
@@ -36,12 +38,9 @@ def _stop(signum: int, frame: object) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import zenoh
-
     from geomav.bus import telemetry
-    from geomav.bus.topology import zenoh_reason
     from geomav.bus.zenoh_bus import close_session
-    from geomav.runtime.live import Observer, Server, WatchReport, observer_config
+    from geomav.runtime.live import Observer, Server, WatchReport, observer_config, open_observer
     from geomav.worldgen import WorldError
     from geomav.worldgen.model import decode_world
 
@@ -54,14 +53,9 @@ def run(args: argparse.Namespace) -> int:
     code = 1
     try:
         end = time.monotonic() + args.wait
-        while session is None:
-            try:
-                session = zenoh.open(config)
-            except zenoh.ZError as exc:
-                if time.monotonic() >= end:
-                    raise _Failed(f"no Zenoh router answered at {', '.join(connect)} in {args.wait:g} s: "
-                                  f"{zenoh_reason(exc)}") from None
-                time.sleep(0.2)
+        session, error = open_observer(config, threading.Event(), end)
+        if session is None:
+            raise _Failed(f"no Zenoh router answered at {', '.join(connect)} in {args.wait:g} s: {error}")
         found: dict[str, bytes] = {}
         while not found and time.monotonic() < end:
             found = telemetry.worlds(session, args.run, max(0.5, min(2.0, end - time.monotonic())))
@@ -81,10 +75,15 @@ def run(args: argparse.Namespace) -> int:
         print(f"geomav watch: run {run_id} ({world.n} MAVs) on {server.url}; Ctrl-C to stop", file=sys.stderr, flush=True)
         stop_at = None if args.duration is None else time.monotonic() + args.duration
         stopped = "every MAV ended"
+        alone_since = None  # since when the session has had no router
         try:
             while len(observer.ended) < world.n:
                 if stop_at is not None and time.monotonic() >= stop_at:
                     stopped = f"--for {args.duration:g} s passed"
+                    break
+                alone_since = None if session.info.routers_zid() else alone_since or time.monotonic()
+                if alone_since is not None and time.monotonic() - alone_since >= GONE_S:
+                    stopped = f"the swarm's routers were gone for {GONE_S:g} s"
                     break
                 time.sleep(0.1)
             code = 0

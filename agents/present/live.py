@@ -158,7 +158,8 @@ def told(history: History) -> list[Told]:
     votes (first copies), decisions and lifecycle, and their fates, tallied between the same points
     as an agent tallies them (see Mav._tell_fates), in time order. (An agent tells it finished as it
     declares itself done, before the swarm's last wait; a recording has it after, with what came
-    late meanwhile. An agent interrupted or failed records it, and tells nothing of it.)"""
+    late meanwhile. An arrival is logged when it came and tallied when it was handled, so one near
+    a step's end may fall in the next sample live.)"""
     events: list[tuple[int, int, int, str, object]] = []  # (time, agent, order, kind, record or (step, sender, fate))
     for agent, fixes in history.fixes.items():
         events += [(t, agent, 0, "fix", f) for t, f in fixes]
@@ -176,6 +177,8 @@ def told(history: History) -> list[Told]:
         if kind == "received":
             tallies[agent].add(*record)
             continue
+        if kind == "lifecycle" and record.event == "started":  # a new incarnation counts afresh
+            tallies.pop(agent, None)
         flush = kind == "decision" or (kind == "lifecycle" and record.event in FLUSHED_AT)
         fates = tallies[agent].take(agent, record.step) if flush else None
         if fates is not None:

@@ -3,7 +3,7 @@ the bus (the spawner's observer, or `geomav watch`), or from a recording at any 
 
 The server latches: a client that subscribes to a topic gets its last message at once, so one that
 connects late sees the world and every MAV where it is. Nothing the server or a client does reaches
-the agents: an observer only subscribes, and asks once for the world.
+the agents: an observer only subscribes (and `geomav watch` asks for the world).
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ from foxglove.websocket import (
 from geomav.bus import telemetry
 from geomav.bus.security import Secret
 from geomav.bus.topology import zenoh_reason
+from geomav.bus.zenoh_bus import close_session
 from geomav.errors import InputError
 from geomav.output import Output
 from geomav.present.live import Told, View, channels
@@ -37,6 +38,7 @@ from geomav.worldgen import World
 _encode = msgspec.json.Encoder().encode
 SETTLE_S = 0.5  # a client's subscriptions are all in once it has made none for this long
 LINGER_S = 0.5  # what a server that stops gives its clients to receive what it sent last
+ENDED = ("finished", "interrupted", "failed")  # the lifecycle events an agent ends with
 
 
 class Server:
@@ -122,7 +124,7 @@ class Observer:
     def __init__(self, session: zenoh.Session, run: str, world: World, server: Server) -> None:
         self.view, self.server = View(world), server
         self.samples = self.bad = 0
-        self.ended: set[int] = set()  # agents that told they finished
+        self.ended: set[int] = set()  # agents that told they ended: finished, interrupted or failed
         self._lock = threading.Lock()
         server.show(self.view.start(), time.time_ns())
         self._sub = session.declare_subscriber(telemetry.key(run), self._on_sample)
@@ -131,19 +133,24 @@ class Observer:
         attachment = None if sample.attachment is None else sample.attachment.to_bytes()
         try:
             agent, kind, record, t = telemetry.decode(str(sample.key_expr), sample.payload.to_bytes(), attachment)
+            if agent >= self.view.world.n:
+                raise telemetry.BadSample(f"no MAV {agent} in this run")
         except telemetry.BadSample:
             with self._lock:
                 self.bad += 1
             return
         with self._lock:
             self.samples += 1
-            if kind == "lifecycle" and record.event == "finished":
+            if kind == "lifecycle" and record.event in ENDED:
                 self.ended.add(agent)
             items = self.view.feed(agent, kind, record)
         self.server.show(items, t)
 
     def close(self) -> None:
-        self._sub.undeclare()
+        try:
+            self._sub.undeclare()
+        except zenoh.ZError:  # its session is closing
+            pass
 
 
 def observer_config(connect: list[str], config_file: str | None = None, login: Secret | None = None) -> zenoh.Config:
@@ -163,31 +170,40 @@ def observer_config(connect: list[str], config_file: str | None = None, login: S
     return config
 
 
-class Watching:
-    """A run's observer, opened in the background as soon as one of the routers listens (a swarm's
-    processes are starting), closed with what it served."""
+def open_observer(config: zenoh.Config, stop: threading.Event, until: float | None = None) -> tuple[zenoh.Session | None, str | None]:
+    """A session on config, tried every 0.1 s until it opens (a swarm's processes may be starting),
+    stop is set or the monotonic clock passes until: (the session or None, the last error)."""
+    error = None
+    while not stop.is_set() and (until is None or time.monotonic() < until):
+        try:
+            return zenoh.open(config), None
+        except zenoh.ZError as exc:
+            error = zenoh_reason(exc)
+            stop.wait(0.1)
+    return None, error
 
-    def __init__(self, run: str, world: World, connect: list[str], server: Server, zenoh_config: str | None = None,
-                 login: Secret | None = None) -> None:
+
+class Watching:
+    """A run's observer on config, opened in the background as soon as a router answers, closed
+    with what it served."""
+
+    def __init__(self, run: str, world: World, config: zenoh.Config, server: Server) -> None:
         self.run, self.world, self.server = run, world, server
-        self.config = observer_config(connect, zenoh_config, login)
         self.session: zenoh.Session | None = None
         self.observer: Observer | None = None
         self.error: str | None = None
         self._stop = threading.Event()
-        self._opener = threading.Thread(target=self._open, daemon=True)
+        self._lock = threading.Lock()
+        self._opener = threading.Thread(target=self._open, args=(config,), daemon=True)
         self._opener.start()
 
-    def _open(self) -> None:
-        while not self._stop.is_set():
-            try:
-                session = zenoh.open(self.config)
-            except zenoh.ZError as exc:
-                self.error = zenoh_reason(exc)
-                self._stop.wait(0.1)
-                continue
-            self.session, self.observer, self.error = session, Observer(session, self.run, self.world, self.server), None
-            return
+    def _open(self, config: zenoh.Config) -> None:
+        session, self.error = open_observer(config, self._stop)
+        with self._lock:
+            if session is not None and self._stop.is_set():  # it opened as the watch was closed
+                close_session(session)
+            elif session is not None:
+                self.session, self.observer = session, Observer(session, self.run, self.world, self.server)
 
     def connected(self, timeout: float) -> bool:
         self._opener.join(timeout)
@@ -197,12 +213,13 @@ class Watching:
         """Stop observing and serving; (samples shown, bad samples)."""
         self._stop.set()
         self._opener.join(5.0)
-        served = (0, 0) if self.observer is None else (self.observer.samples, self.observer.bad)
-        if self.observer is not None:
-            self.observer.close()
-        if self.session is not None:
-            from geomav.bus.zenoh_bus import close_session
-            close_session(self.session)
+        with self._lock:
+            session, observer = self.session, self.observer
+        served = (0, 0) if observer is None else (observer.samples, observer.bad)
+        if observer is not None:
+            observer.close()
+        if session is not None:
+            close_session(session)
         self.server.close()
         return served
 
@@ -264,15 +281,23 @@ class Player:
             self.view.feed(agent, kind, record)
             self.index += 1
         self._anchor = (time.monotonic(), to_ns)
-        assert self.server is not None
-        self.server.forget()
-        self.server.show(self.view.now(), to_ns)
+        if self.server is not None:
+            self.server.forget()
+            self.server.show(self.view.now(), to_ns)
 
-    def play(self, server: Server, stop: threading.Event, on_shown: Callable[[int], None] = lambda count: None) -> int:
-        """Until the end (forever when looping) or stop; the samples shown (on_shown told each count)."""
-        self.server = server
+    def attach(self, server: Server) -> None:
+        """Serve through server, from the start: the world, at once."""
         with self._lock:
+            self.server = server
             self._seek(self.start_ns)
+
+    def play(self, stop: threading.Event, on_shown: Callable[[int], None] = lambda count: None) -> int:
+        """Until the end (forever when looping) or stop; the samples shown (on_shown told each count).
+        What the client asked while playback waited for it (a pause, a speed, a seek) holds."""
+        server = self.server
+        assert server is not None, "attach a server first"
+        with self._lock:
+            self._anchor = (time.monotonic(), self._anchor[1])  # the wait for a client did not count
         while not stop.is_set():
             with self._lock:
                 if self.index >= len(self.samples):
@@ -280,6 +305,7 @@ class Player:
                         server.ws.broadcast_playback_state(self._state(PlaybackStatus.Ended))
                         return self.shown
                     self._seek(self.start_ns)
+                    server.ws.broadcast_playback_state(self._state(did_seek=True))
                 t, agent, kind, record = self.samples[self.index]
                 wait = (t - self.now_ns()) / 1e9 / self.speed if self.playing else 0.1
                 if wait > 0:

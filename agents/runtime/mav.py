@@ -214,8 +214,8 @@ class Mav:
         """A telemetry sample of what this MAV just recorded, if its bus tells any (see geomav.bus.telemetry)."""
         if self.bus.telling:
             payload, attachment = telemetry.sample(record, time_ns)
-            self.bus.tell(kind, payload, attachment)
-            self.told = (self.told[0] + 1, self.told[1] + len(payload))
+            if self.bus.tell(kind, payload, attachment):
+                self.told = (self.told[0] + 1, self.told[1] + len(payload))
 
     def _tell_fates(self, step: int | None) -> None:
         """The fates recorded since the last such sample, as this MAV ends a step or the mission."""
@@ -838,17 +838,24 @@ def _fly(mav: Mav, joined_ns: int | None, resume: list[Path]) -> None:
     mav.finish()
 
 
-def _ended(me: int, recorder: Recorder, exc: Exception) -> int:
-    """The exit code of an agent whose flight raised exc; why, on record and (failed) on stderr."""
+def _ended(me: int, recorder: Recorder, exc: Exception, mav: Mav | None = None) -> int:
+    """The exit code of an agent whose flight raised exc; why, on record, told (mav: if it flew) and
+    (failed) on stderr."""
+    def milestone(event: str, detail: str) -> None:
+        if mav is None:
+            recorder.write(TOPIC_LIFECYCLE, Lifecycle(me, event, detail), time.time_ns())
+        else:
+            mav._lifecycle(event, detail)
+
     if isinstance(exc, Interrupted):
-        recorder.write(TOPIC_LIFECYCLE, Lifecycle(me, "interrupted", str(exc)), time.time_ns())
+        milestone("interrupted", str(exc))
         return EXIT_INTERRUPTED
     if isinstance(exc, StartupTimeout):
-        recorder.write(TOPIC_LIFECYCLE, Lifecycle(me, "failed", str(exc)), time.time_ns())
+        milestone("failed", str(exc))
         print(f"geomav agent {me}: {exc}", file=sys.stderr)
         return EXIT_STARTUP
     # a bug: the recording must survive it; one line for the spawner, then the traceback
-    recorder.write(TOPIC_LIFECYCLE, Lifecycle(me, "failed", f"{type(exc).__name__}: {exc}"), time.time_ns())
+    milestone("failed", f"{type(exc).__name__}: {exc}")
     print(f"geomav agent {me}: {type(exc).__name__}: {exc}", file=sys.stderr)
     traceback.print_exception(exc)
     return 1
@@ -947,7 +954,7 @@ def _alone(mission: Mission, me: int, recorder: Recorder, incarnation: int, join
         _fly(mav, joined_ns, [Path(record_of(setup, i)) for i in range(incarnation)])
         return 0
     except Exception as exc:
-        return _ended(me, recorder, exc)
+        return _ended(me, recorder, exc, mav)
     finally:
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
         signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -980,7 +987,7 @@ def _together(mission: Mission, recorders: dict[int, Recorder]) -> dict[int, int
                 _fly(mav, None, [])
                 codes[mav.me] = 0
             except Exception as exc:
-                codes[mav.me] = _ended(mav.me, mav.recorder, exc)
+                codes[mav.me] = _ended(mav.me, mav.recorder, exc, mav)
             finally:
                 _told_on_record(mav)
                 mav.recorder.flush()

@@ -111,12 +111,13 @@ def serve(history: History, live: tuple[str, int], rate: float, loop: bool, wait
         raise InputError(f"{history.path} holds nothing a live view shows (no fixes, decisions or lifecycle)")
     player = Player(history.world, samples, rate, loop)
     server = Server(history.world, *live, time_range=(player.start_ns, player.end_ns), on_control=player.control)
-    on_serving(server.url)
     stop = threading.Event()
     try:
+        player.attach(server)
+        on_serving(server.url)
         if wait_subscriber_s > 0 and not server.wait_subscribed(wait_subscriber_s):
             raise PlayFailed(f"no Foxglove client subscribed within {wait_subscriber_s:g} s")
-        return player.play(server, stop, on_sent)
+        return player.play(stop, on_sent)
     finally:
         stop.set()
         server.close()

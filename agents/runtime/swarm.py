@@ -43,7 +43,7 @@ from geomav.errors import InputError
 from geomav.mission import AgentSetup, Mission, RunParams, format_ids, metadata_of, record_of, save_mission
 from geomav.runtime.chaos import Chaos, Process
 from geomav.runtime.forkserver import Forked, ForkServer
-from geomav.runtime.live import Server, Watching
+from geomav.runtime.live import Server, Watching, observer_config
 from geomav.runtime.mav import SPAWNER_ENV
 from geomav.runtime.provenance import provenance
 from geomav.worldgen import World
@@ -291,28 +291,35 @@ def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: floa
     relaying = transport and params.transport == "udp"
     forwarder = Forwarder(params.faults, params.seed, world.n) if transport and params.transport == "tcp" else None
     viewer = None if live is None else Server(world, *live)  # a port taken: an input error, before anything starts
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    work = out.parent / f".{out.stem}.parts"
-    shutil.rmtree(work, ignore_errors=True)
-    work.mkdir()
-    steps = len(world.steps)
-    timeout = timeout or default_timeout(world, params)
-    groups = groups_of(ids, agents_per_process)
-    links = links_of(params, len(groups), world.n)
-    ports = free_ports(len(groups) + (len(links) if relaying else 0))
-    relay_ports = dict(zip(links, ports[len(groups):])) if relaying else None
-    mission = mission_of(world, params, work, groups, ports[:len(groups)], connect, listen, zenoh_config, relay_ports,
-                         telemetry or live is not None)
-    save_mission(mission, work / "mission.json")
-    relays = Relays(params.faults, params.seed, links, ports[:world.n], ports[world.n:]) if relaying else forwarder
-    spawner = Recorder(work / "spawner.mcap")
-    server = ForkServer(work / "forkserver.log") if forwarder is None else None  # netns agents exec in theirs
-    watch = Watch()
-    strikes = [s for s in plan(params.faults.nemesis, world.n, params.seed) if s.agent in ids]  # the others' are theirs
-    chaos = Chaos(strikes, world.n, len(ids), spawner,
-                  lambda agents, incarnation, joined: watch.add(_spawn(work / "mission.json", agents, incarnation, joined,
-                                                                        work, forwarder, server)))
+    try:  # what fails while setting up stops the server
+        out = Path(out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        work = out.parent / f".{out.stem}.parts"
+        shutil.rmtree(work, ignore_errors=True)
+        work.mkdir()
+        steps = len(world.steps)
+        timeout = timeout or default_timeout(world, params)
+        groups = groups_of(ids, agents_per_process)
+        links = links_of(params, len(groups), world.n)
+        ports = free_ports(len(groups) + (len(links) if relaying else 0))
+        relay_ports = dict(zip(links, ports[len(groups):])) if relaying else None
+        mission = mission_of(world, params, work, groups, ports[:len(groups)], connect, listen, zenoh_config, relay_ports,
+                             telemetry or live is not None)
+        save_mission(mission, work / "mission.json")
+        observing = None if viewer is None else observer_config(
+            observed(mission, groups), zenoh_config, load_secret(work / OBSERVER_FILE) if params.secure else None)
+        relays = Relays(params.faults, params.seed, links, ports[:world.n], ports[world.n:]) if relaying else forwarder
+        spawner = Recorder(work / "spawner.mcap")
+        server = ForkServer(work / "forkserver.log") if forwarder is None else None  # netns agents exec in theirs
+        watch = Watch()
+        strikes = [s for s in plan(params.faults.nemesis, world.n, params.seed) if s.agent in ids]  # the others' are theirs
+        chaos = Chaos(strikes, world.n, len(ids), spawner,
+                      lambda agents, incarnation, joined: watch.add(_spawn(work / "mission.json", agents, incarnation, joined,
+                                                                            work, forwarder, server)))
+    except BaseException:
+        if viewer is not None:
+            viewer.close()
+        raise
     done = 0
 
     def on_event(p: Process, agent: int, event: str, step: int | None, code: int | None) -> None:
@@ -331,9 +338,8 @@ def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: floa
             relays.start()
         for i, group in enumerate(groups):
             chaos.start(group)
-            if i == 0 and viewer is not None:  # observing before the others start, it sees the whole mission
-                login = load_secret(work / OBSERVER_FILE) if params.secure else None
-                watching = Watching(params.run, world, observed(mission, groups), viewer, zenoh_config, login)
+            if i == 0 and viewer is not None and observing is not None:  # before the others start: it sees them all
+                watching = Watching(params.run, world, observing, viewer)
                 if not watching.connected(OBSERVE_WITHIN_S):  # it keeps trying meanwhile
                     on_live(f"not observed yet: no router answered in {OBSERVE_WITHIN_S:g} s ({watching.error})")
                 on_live(viewer.url)
@@ -344,11 +350,11 @@ def run_swarm(world: World, params: RunParams, out: str | Path, *, timeout: floa
         traceback.print_exc()
         failure = f"the spawner failed: {type(exc).__name__}: {exc}"
     finally:
+        _stop([p.popen for p in chaos.processes])  # observed as they stop
         if watching is not None:
             on_live(f"served {watching.close()[0]} telemetry samples")
         elif viewer is not None:
             viewer.close()
-        _stop([p.popen for p in chaos.processes])
         if server is not None:
             server.close()
         if relays is not None:
