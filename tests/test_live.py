@@ -191,6 +191,27 @@ def test_play_foxglove_serves_the_recordings_positions_in_order():
     assert json.loads(stdout)["republished"] == len(told(history))
 
 
+def test_play_foxglove_follows_the_clients_seek():
+    history = api.load(GOLDEN)
+    times = sorted(t for fixes in history.fixes.values() for t, _ in fixes)
+    seek = times[len(times) * 2 // 3]
+    p, url = _serving(["play", GOLDEN, "--foxglove", "--live-port", "0", "--rate", "0.2", "--wait-subscriber", "30",
+                       "--json"])
+    client = Client(url)
+    client.pump(lambda c: any(t.startswith("/mav/") for t, _, _ in c.messages), timeout=30)  # it plays, slowly
+    request = b"seek-1"  # playback control: play at 20x from seek (the SDK's binary opcode 3)
+    client.ws.send(struct.pack("<BBfBQI", 3, 0, 20.0, 1, seek, len(request)) + request)
+    client.pump(timeout=60)
+    assert p.wait(timeout=30) == 0
+    marker = next(i for i, (_, t, _) in enumerate(client.messages) if t == seek)  # where things stood, at the seek
+    after = client.messages[marker:]
+    assert all(t >= seek for _, t, _ in after)
+    for u, fixes in history.fixes.items():
+        before = [f for t, f in fixes if t < seek][-1:]
+        expected = [(f.timestamp.sec, f.timestamp.nsec) for f in before + [f for t, f in fixes if t >= seek]]
+        assert [(m["timestamp"]["sec"], m["timestamp"]["nsec"]) for topic, _, m in after if topic == fix_topic(u)] == expected
+
+
 def test_geomav_watch_observes_a_swarm_from_outside_and_leaves_garbage_out(tmp_path):
     port, = free_ports(1)
     endpoint = f"tcp/127.0.0.1:{port}"

@@ -19,6 +19,7 @@ def outputs(tmp_path_factory):
     for kind, args in (("info", ["info", GOLDEN]), ("audit", ["audit", GOLDEN]), ("check", ["check", GOLDEN]),
                        ("whatif", ["whatif", GOLDEN, "--loss", "0.3"]),
                        ("play", ["play", GOLDEN, "--rate", "100", "--listen", "tcp/127.0.0.1:0"]),
+                       ("watch", ["watch", "--connect", "tcp/127.0.0.1:1", "--wait", "1", "--live-port", "0"]),
                        ("montecarlo", ["montecarlo", "--iterations", "2", "--n", "5", "-o", tmp / "mc.png"]),
                        ("model", ["model", "--n", "5", "--p", "0.1,0.2,0.3"]), ("error", ["info", "/nonexistent"]),
                        ("figure3", ["model", "--figure", "3", "--reading", "paper"])):
@@ -26,8 +27,8 @@ def outputs(tmp_path_factory):
     return tmp, {kind: json.loads(text) for kind, text in done.items()}
 
 
-@pytest.mark.parametrize("kind", ["run", "info", "audit", "check", "whatif", "play", "sweep", "montecarlo", "model",
-                                  "error", "figure3"])
+@pytest.mark.parametrize("kind", ["run", "info", "audit", "check", "whatif", "play", "watch", "sweep", "montecarlo",
+                                  "model", "error", "figure3"])
 def test_every_json_output_has_a_kind_a_version_and_validates_against_its_schema(outputs, capsys, kind):
     document = outputs[1][kind]
     code, text, _ = cli(capsys, "schema", kind)
@@ -47,6 +48,7 @@ def test_what_the_json_outputs_say(outputs):
     assert out["sweep"]["failed"] == [] and all((tmp / "sweep" / f).exists() for f in ("sweep.csv", "sweep.png"))
     assert out["info"]["run"] == "golden-v3" and out["audit"]["ok"] and out["audit"]["decisions"] == 8
     assert out["play"]["republished"] == 31 and out["play"]["failure"] is None
+    assert out["watch"]["failure"].startswith("no Zenoh router answered") and out["watch"]["samples"] == 0
     assert sum(p["missions"] for p in out["montecarlo"]["points"]) == 8  # 4 algorithms x 2 iterations
     assert json.loads((tmp / "mc.json").read_text()) == out["montecarlo"]  # the file holds the same report
     assert out["model"]["p"] == [0.1, 0.2, 0.3] and out["model"]["paper"] is None
