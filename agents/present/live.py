@@ -94,6 +94,7 @@ class View:
         self.fates: dict[int, Counter] = defaultdict(Counter)  # step -> fate -> transmissions
         self.latest: dict[int, Row] = {}
         self.fixes: dict[int, LocationFix] = {}
+        self.shown: dict[int, StepView] = {}  # each step told so far, as last computed (a decision recomputes its own)
 
     def start(self) -> list[tuple[str, msgspec.Struct]]:
         """What a client gets first: the world."""
@@ -109,7 +110,7 @@ class View:
         if kind == "fates":
             for link in record.links:
                 self.fates[link.step][link.fate] += link.count
-            return [(TOPIC_FATES, record), (TOPIC_STEPS, self.steps())]
+            return [(TOPIC_FATES, record), (TOPIC_STEPS, self._changed({link.step for link in record.links}))]
         return [({"round": TOPIC_ROUND, "vote": TOPIC_VOTE, "lifecycle": TOPIC_LIFECYCLE}[kind], record)]
 
     def _decided(self, d: Decision) -> list[tuple[str, msgspec.Struct]]:
@@ -122,11 +123,16 @@ class View:
         lat, lon = (None, None) if d.adopted is None else d.adopted
         self.latest[d.agent] = Row(d.agent, d.step, label, lat, lon, d.adopted_support, d.source, d.share_end,
                                    d.vote_end, d.area)
-        return [(TOPIC_STEPS, self.steps()), (TOPIC_LATEST, Latest([self.latest[u] for u in sorted(self.latest)]))]
+        return [(TOPIC_STEPS, self._changed({d.step})), (TOPIC_LATEST, Latest([self.latest[u] for u in sorted(self.latest)]))]
+
+    def _changed(self, steps: set[int]) -> Steps:
+        for s in steps:
+            if 1 <= s <= len(self.world.steps):
+                self.shown[s] = self.step(s)
+        return self.steps()
 
     def steps(self) -> Steps:
-        told = sorted(s for s in set(self.adopted) | set(self.fates) if 1 <= s <= len(self.world.steps))
-        return Steps([self.step(s) for s in told])
+        return Steps([self.shown[s] for s in sorted(self.shown)])
 
     def step(self, step: int) -> StepView:
         chosen = self.adopted.get(step, {})
