@@ -54,6 +54,8 @@ class Server:
                                                  message_encoding="json", context=self.context)
                          for topic, (name, data) in channels(world).items()}
         by_id = {channel.id(): topic for topic, channel in self.channels.items()}
+        self.host = host
+        self._subscribed_at: float | None = None  # when a client last subscribed to something (set by the SDK's thread)
         server = self
 
         class Listener(ServerListener):
@@ -69,8 +71,6 @@ class Server:
                                             playback_time_range=time_range)
         except Exception as exc:  # the SDK raises its own error types
             raise InputError(f"cannot serve Foxglove on {host}:{port}: {str(exc).splitlines()[0]}") from None
-        self.host = host
-        self._subscribed_at: float | None = None  # when a client last subscribed to something
 
     def wait_subscribed(self, timeout: float) -> bool:
         """Whether a client subscribed within timeout, then (bounded) went SETTLE_S without subscribing to
@@ -159,8 +159,8 @@ def observer_config(connect: list[str], config_file: str | None = None, login: S
     credentials in a secure run."""
     try:
         config = zenoh.Config.from_file(config_file) if config_file else zenoh.Config.from_json5(msgspec.json.encode({
-            "mode": "client", "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}}}).decode())
-        config.insert_json5("mode", '"client"')
+            "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}}}).decode())
+        config.insert_json5("mode", '"client"')  # a user's file too: an observer serves no one
         config.insert_json5("connect/endpoints", msgspec.json.encode(connect).decode())
         if login is not None:
             config.insert_json5("transport/auth/usrpwd", msgspec.json.encode({"user": login.user,

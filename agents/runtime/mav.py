@@ -223,9 +223,10 @@ class Mav:
         if fates is not None:
             self._tell("fates", fates, time.time_ns())
 
-    def told_record(self) -> Telemetry | None:
-        """What this MAV told, for its recording (None: it told nothing)."""
-        return Telemetry(self.me, *self.told) if self.bus.telling else None
+    def record_told(self) -> None:
+        """Record what this MAV told, if it tells any, as it ends."""
+        if self.bus.telling:
+            self.recorder.write(TOPIC_TELEMETRY, Telemetry(self.me, *self.told), time.time_ns())
 
     def _message(self, make: Callable[..., Message], step: int, **fields: object) -> Message:
         """This MAV's next message, numbered on."""
@@ -866,12 +867,6 @@ def _told(mission: Mission) -> bytes | None:
     return encode_world(mission.world) if mission.telemetry else None
 
 
-def _told_on_record(mav: Mav) -> None:
-    told = mav.told_record()
-    if told is not None:
-        mav.recorder.write(TOPIC_TELEMETRY, told, time.time_ns())
-
-
 def _open(config: zenoh.Config) -> zenoh.Session:
     """A new session, opened aside, so that a SIGTERM (the spawner gone, say) interrupts the wait for
     its links; StartupTimeout if Zenoh cannot open it."""
@@ -959,7 +954,7 @@ def _alone(mission: Mission, me: int, recorder: Recorder, incarnation: int, join
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         if mav is not None:
-            _told_on_record(mav)
+            mav.record_told()
         recorder.flush()
         if mav is not None:
             mav.bus.close()
@@ -989,7 +984,7 @@ def _together(mission: Mission, recorders: dict[int, Recorder]) -> dict[int, int
             except Exception as exc:
                 codes[mav.me] = _ended(mav.me, mav.recorder, exc, mav)
             finally:
-                _told_on_record(mav)
+                mav.record_told()
                 mav.recorder.flush()
                 mav.bus.close()
 
