@@ -1,5 +1,5 @@
-"""The one error a user can cause, bad input, and the exit codes. Anything else is a bug and shows
-its traceback."""
+"""geomav's exceptions, under one root, and the exit codes. Bad input, InputError, is the one error
+a user can cause; anything that is no GeomavError is a bug and shows its traceback."""
 
 from __future__ import annotations
 
@@ -10,9 +10,21 @@ EXIT_STARTUP = 3  # an agent did not see the whole swarm within its startup time
 EXIT_INTERRUPTED = 130  # Ctrl-C or SIGTERM, as shells report SIGINT
 
 
-class InputError(Exception):
+class GeomavError(Exception):
+    """The root of geomav's own exceptions: what a caller catches to tell geomav's errors from bugs."""
+
+
+class InputError(GeomavError):
     """Bad flags, unreadable or unwritable paths, malformed world, fault and mission files, corrupt
     or foreign recordings: the command stops with this one-line message and exit code 2."""
+
+
+class Interrupted(GeomavError):
+    """An agent's process was told to stop (SIGTERM, SIGINT): its flight ends, its recording stays."""
+
+
+class StartupTimeout(GeomavError):
+    """An agent could not open its session, or see the whole swarm, within its startup timeout."""
 
 
 def read_file(path: str | Path, what: str, error: type[InputError] = InputError) -> bytes:

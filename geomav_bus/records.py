@@ -9,6 +9,7 @@ every one of them tracked.
 from __future__ import annotations
 
 import functools
+from typing import Final, Literal
 
 import msgspec
 
@@ -35,6 +36,20 @@ from geomav.bus.messages import Estimate, Message, MsgId
 # per agent that published telemetry for a live view (`swarm --live`, `--telemetry`).
 RECORDS_VERSION = 9
 JSON_SCHEMA_DRAFT = "https://json-schema.org/draft/2020-12/schema"
+
+
+# What became of a transmission at a receiver (see Received), and an agent's milestones (see
+# Lifecycle): every value any records version wrote. The records hold them as strings, so the
+# schemas of the recordings stay as they were; the code names them by these types.
+Fate = Literal["delivered", "dropped", "late", "duplicate", "ignored", "refused", "malformed"]
+DELIVERED: Final = "delivered"
+DROPPED: Final = "dropped"
+LATE: Final = "late"
+DUPLICATE: Final = "duplicate"
+IGNORED: Final = "ignored"
+REFUSED: Final = "refused"
+MALFORMED: Final = "malformed"  # not a message of the protocol
+Milestone = Literal["started", "ready", "skipped", "reconnected", "finished", "interrupted", "failed"]
 
 
 class Sent(msgspec.Struct, frozen=True, gc=False):

@@ -1,11 +1,11 @@
-"""One agent's live Zenoh bus: publish, receive into a queue, track who is present and who is done;
+"""One agent's live Zenoh bus (a bus.Bus): publish, receive into a queue, track who is present and who is done;
 serve what it holds to pulls (a queryable) and pull from the others (get).
 
 Callbacks run on Zenoh's threads; they only enqueue, so the agent's loop reads one event stream and
 every wait on it has a deadline. A query is answered from that loop, later if need be: Zenoh ends
 the query for its requester when the loop drops it.
 
-Agents that share a process share its session (see mav.run): each bus still declares its own
+Agents that share a process share its session (see geomav.runtime.process): each bus still declares its own
 subscriber, queryable and tokens, and hears its co-residents' publications and queries through
 Zenoh's local delivery, all but its own.
 """
@@ -24,52 +24,38 @@ import zenoh
 from zenoh import ext
 
 from geomav.bus import keys
+from geomav.bus.bus import MEMBERSHIP, STOP, Arrival, Asked, Event, Miss, Replied
 from geomav.bus.telemetry import Teller
-
-
-class Arrival:
-    """Bytes that arrived on key at time_ns, with their attachment (streamed: through the advanced
-    subscriber)."""
-
-    __slots__ = ("key", "data", "attachment", "time_ns", "streamed")
-
-    def __init__(self, key: str, data: bytes, attachment: bytes | None, time_ns: int, streamed: bool = False) -> None:
-        self.key, self.data, self.attachment, self.time_ns, self.streamed = key, data, attachment, time_ns, streamed
 
 
 def _attachment(sample: zenoh.Sample) -> bytes | None:
     return None if sample.attachment is None else sample.attachment.to_bytes()
 
 
-class Miss:
-    """Samples the advanced subscriber reports lost for good."""
+class _Query:
+    """A Zenoh query as an agent answers it (see bus.Query)."""
 
-    __slots__ = ("source", "count", "time_ns")
+    __slots__ = ("query",)
 
-    def __init__(self, source: str, count: int, time_ns: int) -> None:
-        self.source, self.count, self.time_ns = source, count, time_ns
+    def __init__(self, query: zenoh.Query) -> None:
+        self.query = query
 
+    def reply(self, key: str, data: bytes, attachment: bytes | None) -> bool:
+        try:
+            self.query.reply(key, data, attachment=attachment)
+        except zenoh.ZError:  # the requester's query is over
+            return False
+        return True
 
-class Asked:
-    """A pull's query that reached this agent's queryable at time_ns: reply to it, then drop it."""
-
-    __slots__ = ("query", "key", "data", "time_ns")
-
-    def __init__(self, query: zenoh.Query, time_ns: int) -> None:
-        self.query, self.key, self.time_ns = query, str(query.key_expr), time_ns
-        self.data = b"" if query.payload is None else query.payload.to_bytes()
-
-
-class Replied:
-    """A reply to this agent's pull `tag`: bytes from key (the holder's), with its attachment, at time_ns."""
-
-    __slots__ = ("tag", "key", "data", "attachment", "time_ns")
-
-    def __init__(self, tag: object, key: str, data: bytes, attachment: bytes | None, time_ns: int) -> None:
-        self.tag, self.key, self.data, self.attachment, self.time_ns = tag, key, data, attachment, time_ns
+    def drop(self) -> None:
+        self.query.drop()
 
 
-MEMBERSHIP = "membership"  # the event enqueued when a membership the agent asked for, or the done set, changes
+def _asked(query: zenoh.Query) -> Asked:
+    return Asked(_Query(query), str(query.key_expr), b"" if query.payload is None else query.payload.to_bytes(),
+                 time.time_ns())
+
+
 CACHE = 100_000  # samples an advanced publisher keeps for recovery: a whole mission's
 
 
@@ -82,7 +68,7 @@ class ZenohBus:
     def __init__(self, session: zenoh.Session, run: str, agent: int, recovery_s: float | None = None,
                  owned: bool = True, world: bytes | None = None) -> None:
         self.run, self.agent, self.owned = run, agent, owned
-        self.events: queue.Queue[Arrival | Asked | Replied | Miss | str] = queue.Queue()
+        self._events: queue.Queue[Event] = queue.Queue()
         self._lock = threading.Lock()
         self._alive: dict[int, dict[str, int]] = {}  # sender -> its alive tokens (key: step)
         self._present: dict[int, frozenset[int]] = {}  # present(since), until a token comes or goes
@@ -111,9 +97,9 @@ class ZenohBus:
                 # their first sample arrives, so a lost first sample is recovered too
                 history=ext.HistoryConfig(detect_late_publishers=True),
                 recovery=ext.RecoveryConfig(periodic_queries=timedelta(seconds=recovery_s)))
-            self._streams.sample_miss_listener(lambda miss: self.events.put(Miss(str(miss.source), miss.nb, time.time_ns())))
+            self._streams.sample_miss_listener(lambda miss: self._events.put(Miss(str(miss.source), miss.nb, time.time_ns())))
         self._declared.append(self.session.declare_queryable(
-            keys.held(run, agent), lambda query: self.events.put(Asked(query, time.time_ns())),
+            keys.held(run, agent), lambda query: self._events.put(_asked(query)),
             allowed_origin=zenoh.Locality.REMOTE))
         if not owned:
             self._declared.append(self.session.declare_queryable(
@@ -124,6 +110,21 @@ class ZenohBus:
         self._step_token = live.declare_token(keys.alive(run, agent, 0, self._session))
         self._tokens: list[zenoh.LivelinessToken] = []
         self._teller = None if world is None else Teller(session, run, agent, world)
+
+    def next_event(self, timeout: float) -> Event | None:
+        try:
+            return self._events.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
+    def queued(self) -> list[Event]:
+        out = []
+        while not self._events.empty():
+            out.append(self._events.get_nowait())
+        return out
+
+    def stop(self) -> None:
+        self._events.put(STOP)
 
     @property
     def telling(self) -> bool:
@@ -143,7 +144,7 @@ class ZenohBus:
     def _on_local_query(self, query: zenoh.Query) -> None:
         if query.payload is not None and hash(query.payload.to_bytes()) in self._sent:
             return query.drop()
-        self.events.put(Asked(query, time.time_ns()))
+        self._events.put(_asked(query))
 
     def _on_sample(self, sample: zenoh.Sample, data: bytes | None = None) -> None:
         key, data = str(sample.key_expr), sample.payload.to_bytes() if data is None else data
@@ -151,10 +152,10 @@ class ZenohBus:
             with self._lock:
                 self._live.add(hash(data))
             return
-        self.events.put(Arrival(key, data, _attachment(sample), time.time_ns()))
+        self._events.put(Arrival(key, data, _attachment(sample), time.time_ns()))
 
     def _on_stream(self, sample: zenoh.Sample) -> None:
-        self.events.put(Arrival(str(sample.key_expr), sample.payload.to_bytes(), _attachment(sample), time.time_ns(),
+        self._events.put(Arrival(str(sample.key_expr), sample.payload.to_bytes(), _attachment(sample), time.time_ns(),
                                 streamed=True))
 
     def seen_live(self, data: bytes) -> bool:
@@ -184,7 +185,7 @@ class ZenohBus:
         # the agent waits only on answers it has asked for, so only a change to one of those wakes it:
         # not the other agents' every step (n^2 tokens come and go per step)
         if changed:
-            self.events.put(MEMBERSHIP)
+            self._events.put(MEMBERSHIP)
 
     def _on_done(self, sample: zenoh.Sample) -> None:
         try:
@@ -193,7 +194,7 @@ class ZenohBus:
             return
         with self._lock:
             (self._done.add if sample.kind == zenoh.SampleKind.PUT else self._done.discard)(sender)
-        self.events.put(MEMBERSHIP)
+        self._events.put(MEMBERSHIP)
 
     def at_step(self, step: int) -> None:
         """Say this agent has reached step: its token of the step first, then its last one withdrawn."""
@@ -267,7 +268,7 @@ class ZenohBus:
         def on_reply(reply: zenoh.Reply) -> None:
             sample = reply.ok
             if sample is not None:
-                self.events.put(Replied(tag, str(sample.key_expr), sample.payload.to_bytes(), _attachment(sample),
+                self._events.put(Replied(tag, str(sample.key_expr), sample.payload.to_bytes(), _attachment(sample),
                                         time.time_ns()))
         if not self.owned:
             self._sent.add(hash(payload))

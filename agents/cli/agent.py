@@ -24,7 +24,7 @@ def add(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from geomav.runtime.mav import run as fly
+    from geomav.runtime.process import run as fly
 
     mission = load_mission(args.mission)
     if not args.id or not all(0 <= u < mission.world.n for u in args.id) or len(set(args.id)) < len(args.id):

@@ -8,14 +8,8 @@ from __future__ import annotations
 from collections import defaultdict
 
 from geomav.bus.messages import Abstain, Message, MsgId, Points, RefPoint, Vote, msg_id
+from geomav.bus.records import DELIVERED, DUPLICATE, IGNORED, LATE, REFUSED, Fate
 from geomav.core.protocol import announced_by, refusal
-
-DELIVERED = "delivered"
-LATE = "late"
-DUPLICATE = "duplicate"
-IGNORED = "ignored"
-REFUSED = "refused"
-MALFORMED = "malformed"  # not a message of the protocol (the agent says so before offering it)
 
 
 class Inbox:
@@ -38,7 +32,7 @@ class Inbox:
         # step -> the senders whose share is whole: kept as it fills, since a round asks at every event
         self._shared: dict[int, set[int]] = defaultdict(set)
 
-    def offer(self, msg: Message) -> tuple[str, str]:
+    def offer(self, msg: Message) -> tuple[Fate, str]:
         """Keep msg if it counts; (fate, reason) either way."""
         if msg.run != self.run:
             return IGNORED, f"another run ({msg.run})"

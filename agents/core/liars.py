@@ -13,6 +13,9 @@ and in the engine.
   stuff        STUFF points on S' and STUFF votes for its waypoint in every round
   replay       honest, and re-sends every message of the step before (the shell does that)
   mimic        honest, and sends fake-circle points and a vote under the next MAV's id
+
+Each is a Strategy the agent and the engine call at the same points of a step, honest MAVs
+included (Strategy itself is the truth), so no caller asks which strategy it holds.
 """
 
 from __future__ import annotations
@@ -34,6 +37,8 @@ def most_per_step(m: int) -> int:
     """More messages than any MAV, liar or not, numbers in one step: a receiver takes a larger seq
     for garbage (and so never walks a link's loss chain that far)."""
     return 2 * max(STUFF, m + 1)
+
+
 _CENTRE, _POINT, _NOISE_R, _NOISE_A, _VOTE = range(5)
 
 
@@ -58,35 +63,100 @@ def _noise(seed: int, step: int, liar: int, i: int, around: Vec) -> Vec:
     return around[0] + r * c, around[1] + r * s
 
 
-def lying_share(strategy: str, world: World, seed: int, step: int, liar: int, honest: Share, alg: Algorithm,
-                per_mav: int, place: Vec) -> tuple[Share, bool]:
-    """What a liar shares at step instead of its honest share, and whether it says it votes: always,
-    where there is a vote round."""
-    if strategy == "fake-circle":
-        lie = Share(_on_fake(world, seed, step, liar, per_mav))
-    elif strategy == "stuff":
-        lie = Share(_on_fake(world, seed, step, liar, STUFF))
-    elif strategy == "random":
-        lie = Share([Reply(-1, _noise(seed, step, liar, i, place)) for i in range(per_mav)])
-    else:
-        lie = honest
-    return lie, alg.vote != "none"
+class Strategy:
+    """What a MAV shares, votes and sends at each step: the truth. A liar's strategy lies instead,
+    about what its name says; bound to the MAV (me) and its run's world and seed, whose draws
+    every lie is made of."""
+
+    name = "honest"
+    votes_per_round = 1  # votes it sends in a vote round
+    replays = False  # whether it re-sends, as they were, the messages of the step before (the shell does)
+
+    def __init__(self, world: World, seed: int, me: int) -> None:
+        self.world, self.seed, self.me = world, seed, me
+
+    def share(self, step: int, honest: Share, per_mav: int, place: Vec) -> Share:
+        """What it shares at step, its honest share being honest."""
+        return honest
+
+    def says_votes(self, alg: Algorithm, honest: bool) -> bool:
+        """Whether its share says it votes (honest: whether the algorithm makes it a voter)."""
+        return honest
+
+    def vote(self, step: int, honest: Decision | None, place: Vec) -> Decision | None:
+        """What it votes for at step, its honest decision being honest."""
+        return honest
+
+    def forgery(self, step: int, per_mav: int) -> tuple[Share, Decision] | None:
+        """What it sends under another MAV's id at step, besides its own (None: nothing)."""
+        return None
 
 
-def lying_vote(strategy: str, world: World, seed: int, step: int, liar: int, honest: Decision | None,
-               place: Vec) -> Decision | None:
-    """What a liar votes at step instead of its honest decision."""
-    if strategy in ("fake-circle", "wrong-vote", "stuff"):
-        fake = fake_circle(world, seed, step)
-        return Decision(fake, fake.along(world.steps[step - 1].v), (), False)
-    if strategy == "random":
-        waypoint = _noise(seed, step, liar, _VOTE, place)
+class _Liar(Strategy):
+    def says_votes(self, alg: Algorithm, honest: bool) -> bool:
+        return alg.vote != "none"  # always, where there is a vote round
+
+
+class FakeCircle(_Liar):
+    name = "fake-circle"
+
+    def share(self, step: int, honest: Share, per_mav: int, place: Vec) -> Share:
+        return Share(_on_fake(self.world, self.seed, step, self.me, per_mav))
+
+    def vote(self, step: int, honest: Decision | None, place: Vec) -> Decision | None:
+        return _fake_vote(self.world, self.seed, step)
+
+
+class Stuff(FakeCircle):
+    name = "stuff"
+    votes_per_round = STUFF
+
+    def share(self, step: int, honest: Share, per_mav: int, place: Vec) -> Share:
+        return Share(_on_fake(self.world, self.seed, step, self.me, STUFF))
+
+
+class Random(_Liar):
+    name = "random"
+
+    def share(self, step: int, honest: Share, per_mav: int, place: Vec) -> Share:
+        return Share([Reply(-1, _noise(self.seed, step, self.me, i, place)) for i in range(per_mav)])
+
+    def vote(self, step: int, honest: Decision | None, place: Vec) -> Decision | None:
+        waypoint = _noise(self.seed, step, self.me, _VOTE, place)
         return Decision(Circle(place, math.dist(place, waypoint)), waypoint, (), False)
-    return honest
 
 
-def votes_per_round(strategy: str | None) -> int:
-    return STUFF if strategy == "stuff" else 1
+class WrongVote(_Liar):
+    name = "wrong-vote"
+
+    def vote(self, step: int, honest: Decision | None, place: Vec) -> Decision | None:
+        return _fake_vote(self.world, self.seed, step)
+
+
+class Replay(_Liar):
+    name = "replay"
+    replays = True
+
+
+class Mimic(_Liar):
+    name = "mimic"
+
+    def forgery(self, step: int, per_mav: int) -> tuple[Share, Decision] | None:
+        """Fake-circle points and vote, to be sent under victim(me)'s id."""
+        return Share(_on_fake(self.world, self.seed, step, self.me, per_mav)), _fake_vote(self.world, self.seed, step)
+
+
+LIARS: dict[str, type[Strategy]] = {s.name: s for s in (FakeCircle, Random, WrongVote, Stuff, Replay, Mimic)}
+
+
+def strategy(name: str | None, world: World, seed: int, me: int) -> Strategy:
+    """MAV me's strategy: the liar's of that name, or (None) the truth."""
+    return (Strategy if name is None else LIARS[name])(world, seed, me)
+
+
+def _fake_vote(world: World, seed: int, step: int) -> Decision:
+    fake = fake_circle(world, seed, step)
+    return Decision(fake, fake.along(world.steps[step - 1].v), (), False)
 
 
 def victim(liar: int, n: int) -> int:
@@ -94,8 +164,17 @@ def victim(liar: int, n: int) -> int:
     return (liar + 1) % n
 
 
-def forged(world: World, seed: int, step: int, liar: int, per_mav: int) -> tuple[Share, Decision]:
-    """A mimic's forgery at step: fake-circle points and vote, to be sent under victim(liar)'s id."""
-    vote = lying_vote("fake-circle", world, seed, step, liar, None, (0.0, 0.0))
-    assert vote is not None
-    return Share(_on_fake(world, seed, step, liar, per_mav)), vote
+# TEMPORARY (the engine's callers move to Strategy next): the functions it called
+def lying_share(name: str, world: World, seed: int, step: int, liar: int, honest: Share, alg: Algorithm,
+                per_mav: int, place: Vec) -> tuple[Share, bool]:
+    lie = strategy(name, world, seed, liar)
+    return lie.share(step, honest, per_mav, place), lie.says_votes(alg, True)
+
+
+def lying_vote(name: str, world: World, seed: int, step: int, liar: int, honest: Decision | None,
+               place: Vec) -> Decision | None:
+    return strategy(name, world, seed, liar).vote(step, honest, place)
+
+
+def votes_per_round(name: str | None) -> int:
+    return STUFF if name == "stuff" else 1

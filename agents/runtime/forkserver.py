@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 from typing import IO
 
-from geomav.runtime.mav import SPAWNER_ENV
+from geomav.runtime.spawned import SPAWNER_ENV
 
 REQUEST_BYTES = 64 * 1024
 SERVER_FD_ENV = "GEOMAV_FORKSERVER_FD"

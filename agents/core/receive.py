@@ -1,0 +1,128 @@
+"""The receive path's judgement, as pure functions of what arrived and what the receiver knows.
+
+Admission: whether bytes are a message of this run, sent by the sender they name, in a
+transmission that can exist. What is admitted then meets the link model (geomav.bus.links) and
+the inbox; what is not is recorded with its fate and reason. No I/O here: the agent's shell
+(geomav.runtime.receiving) records the verdict and schedules the delivery.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple, Protocol
+
+import msgspec
+
+from geomav.bus import keys
+from geomav.bus.messages import (
+    Envelope,
+    MalformedMessage,
+    Message,
+    Points,
+    Request,
+    decode,
+    decode_envelope,
+    kind_of,
+    pulled_kind,
+    signed,
+)
+from geomav.bus.records import IGNORED, MALFORMED, REFUSED, Fate, Recovered
+
+RAW_CHARS = 200  # of bytes that are no message, what a record keeps
+
+
+class Verifier(Protocol):
+    """Checks signatures (geomav.bus.security.Verifier, which needs Zenoh's config: not imported here)."""
+
+    def check(self, sender: int, data: bytes, signature: bytes | None) -> str | None:
+        """None if signature is sender's over data, else why not."""
+
+
+class Rules(msgspec.Struct, frozen=True):
+    """What a receiver admits: messages of run, not its own (me), numbered up to most_seq (more
+    than any MAV numbers in a mission), in one of copies transmissions, signed when verifier is
+    set (--secure)."""
+
+    run: str
+    me: int
+    most_seq: int
+    copies: int
+    verifier: Verifier | None = None
+
+
+class Admitted(NamedTuple):
+    msg: Message
+    envelope: Envelope
+
+
+class Rejected(NamedTuple):
+    """Not a message to offer: fate malformed, ignored or refused, with why; msg or raw (what
+    arrived, cut) for its record."""
+
+    fate: Fate
+    reason: str
+    msg: Message | None = None
+    raw: str | None = None
+
+
+def _raw(data: bytes) -> str:
+    return data[:RAW_CHARS].decode("utf-8", "replace")
+
+
+def admit(key: str, data: bytes, attachment: bytes | None, rules: Rules) -> Admitted | Rejected:
+    """Judge bytes published on key: decodable, on the key of the sender they name, of this run, a
+    transmission that can exist, and from that sender."""
+    try:
+        msg = decode(data)
+        envelope = decode_envelope(attachment)
+    except MalformedMessage as exc:
+        return Rejected(MALFORMED, str(exc), raw=_raw(data))
+    try:
+        author: int | None = keys.sender_of(key)
+    except ValueError:
+        author = None
+    if key not in (keys.message(msg.run, kind_of(msg), msg.step, author), keys.stream(msg.run, author)):
+        return Rejected(MALFORMED, "key does not match payload", msg)
+    if msg.run != rules.run:
+        return Rejected(IGNORED, f"another run ({msg.run})", msg)
+    seqs = [msg.seq, *(p.seq for p in msg.points)] if isinstance(msg, Points) else [msg.seq]
+    if not all(1 <= seq <= rules.most_seq for seq in seqs) or not 0 <= msg.copy < rules.copies or msg.incarnation < 0:
+        return Rejected(MALFORMED, f"seq {msg.seq}, copy {msg.copy}, incarnation {msg.incarnation}: no such transmission",
+                        msg)
+    refused = impostor(msg, author, envelope, rules)
+    return Rejected(REFUSED, refused, msg) if refused else Admitted(msg, envelope)
+
+
+def admit_reply(key: str, data: bytes, attachment: bytes | None, request: Request,
+                rules: Rules) -> tuple[Admitted, int] | Rejected:
+    """Judge a reply to request, and name its holder (who replied): what was asked for, from the
+    origin it names."""
+    try:
+        msg = decode(data)
+        holder = keys.holder_of(key)
+        if (msg.run, msg.step, msg.sender, pulled_kind(msg)) != (request.run, request.step, request.origin, request.kind):
+            raise MalformedMessage("reply does not match the request")
+        envelope = decode_envelope(attachment)
+    except (MalformedMessage, ValueError, IndexError) as exc:
+        return Rejected(MALFORMED, str(exc), raw=_raw(data))
+    refused = impostor(msg, None, envelope, rules)
+    return Rejected(REFUSED, refused, msg) if refused else (Admitted(msg, envelope), holder)
+
+
+def impostor(msg: Message, author: int | None, envelope: Envelope, rules: Rules) -> str:
+    """Why a message is not its sender's: its key names another sender, it claims to be the
+    receiver's own, or (--secure) it does not bear its sender's signature; "" if it is."""
+    if author is not None and author != msg.sender:
+        return f"sender {msg.sender} in the payload, {author} in the key"
+    if msg.sender == rules.me:
+        return f"sender {msg.sender} is this MAV"
+    if rules.verifier is None:
+        return ""
+    return rules.verifier.check(msg.sender, signed(msg), envelope.signature) or ""
+
+
+def repeated(msg: Message, offsets_s: list[float], delays_ms: tuple[float, ...]) -> Recovered | None:
+    """How a further copy of a message came (repeat: offsets_s, when each copy went out); None for a
+    first send."""
+    if not msg.copy:
+        return None
+    return Recovered("repeat", msg.copy, msg.sender, offsets_s[msg.copy] * 1000 + (delays_ms or (0.0,))[0])

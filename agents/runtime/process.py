@@ -1,0 +1,245 @@
+"""An agent process: the harness around one MAV, or several sharing the process's Zenoh session.
+
+It owns what a process has: its signals (SIGTERM and SIGINT end the flights, the recordings stay
+readable), its death with the spawner (PDEATHSIG), the threads of co-resident agents, the freeze
+watchdog, and the exit codes each agent reports to the spawner.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+import sys
+import threading
+import time
+import traceback
+from pathlib import Path
+
+import zenoh
+
+from geomav.bus.records import TOPIC_LIFECYCLE, Lifecycle, Milestone
+from geomav.bus.recording import Recorder
+from geomav.bus.security import Signer, Verifier, load_secret, secure_settings, secured
+from geomav.bus.topology import lease_s, session_config, zenoh_reason
+from geomav.bus.zenoh_bus import ZenohBus, close_session
+from geomav.core.recovery import RETRY
+from geomav.errors import EXIT_INTERRUPTED, EXIT_STARTUP, Interrupted, StartupTimeout
+from geomav.mission import Mission, record_of
+from geomav.runtime.away import REOPEN_AFTER_S
+from geomav.runtime.mav import Mav
+from geomav.runtime.spawned import SPAWNER_ENV, say
+from geomav.worldgen.model import encode_world
+
+TICK_S = 0.05  # the watchdog's tick: a longer silence of the clock is a freeze
+STOP_WITHIN_S = 3.0  # how long a process's agents may take to stop on their threads (the spawner waits 5 s)
+
+
+def watchdog(mav: Mav, lease: float) -> None:
+    """Close a MAV's session the moment its process wakes from a freeze (the clock jumped by more
+    than 3/4 of the lease while this thread slept too), before Zenoh's own reconnection can lose its
+    race; the MAV's loop then opens a new one. Closing from the loop came too late in tests."""
+    last = time.monotonic()
+    while True:
+        time.sleep(TICK_S)
+        now = time.monotonic()
+        if now - last > 0.75 * lease and not mav.thawed.is_set():
+            mav.bus.shut()
+            mav.thawed.set()
+        last = now
+
+
+def _raise_interrupted(signum: int, frame: object) -> None:
+    raise Interrupted(signal.Signals(signum).name)
+
+
+def _ignore_signals() -> None:
+    """From here on the agent tidies up: a second signal must not cut that short."""
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _die_with_parent() -> None:
+    """Ask Linux to SIGTERM this agent if its spawner dies, even by SIGKILL: no orphans."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux: the spawner's own teardown still reaps agents
+        pass
+
+
+def _ended(me: int, recorder: Recorder, exc: Exception, mav: Mav | None = None) -> int:
+    """The exit code of an agent whose flight raised exc; why, on record, told (mav: if it flew) and
+    (failed) on stderr."""
+    def milestone(event: Milestone, detail: str) -> None:
+        if mav is None:
+            recorder.write(TOPIC_LIFECYCLE, Lifecycle(me, event, detail), time.time_ns())
+        else:
+            mav.journal.milestone(event, detail)
+
+    if isinstance(exc, Interrupted):
+        milestone("interrupted", str(exc))
+        return EXIT_INTERRUPTED
+    if isinstance(exc, StartupTimeout):
+        milestone("failed", str(exc))
+        print(f"geomav agent {me}: {exc}", file=sys.stderr)
+        return EXIT_STARTUP
+    # a bug: the recording must survive it; one line for the spawner, then the traceback
+    milestone("failed", f"{type(exc).__name__}: {exc}")
+    print(f"geomav agent {me}: {type(exc).__name__}: {exc}", file=sys.stderr)
+    traceback.print_exception(exc)
+    return 1
+
+
+def _told(mission: Mission) -> bytes | None:
+    """The world the agents serve to observers as they tell their telemetry (None: they tell none)."""
+    return encode_world(mission.world) if mission.telemetry else None
+
+
+def _open(config: zenoh.Config) -> zenoh.Session:
+    """A new session, opened aside, so that a SIGTERM (the spawner gone, say) interrupts the wait for
+    its links; StartupTimeout if Zenoh cannot open it."""
+    opened: list[zenoh.Session | zenoh.ZError] = []
+
+    def open_it() -> None:
+        try:
+            opened.append(zenoh.open(config))
+        except zenoh.ZError as exc:
+            opened.append(exc)
+
+    opener = threading.Thread(target=open_it, daemon=True)
+    opener.start()
+    while opener.is_alive():
+        opener.join(0.1)
+    if isinstance(opened[0], zenoh.ZError):
+        raise StartupTimeout(f"cannot open the Zenoh session: {zenoh_reason(opened[0])}")
+    return opened[0]
+
+
+def run(mission: Mission, ids: list[int], incarnation: int = 0, joined_ns: int | None = None) -> int:
+    """Fly the parts of agents ids in this process, in their incarnation (> 0: restarted after a crash,
+    the mission having started at joined_ns); one agent alone, on the main thread with a session of
+    its own, or several, each on its thread, sharing one. Each agent's exit code goes on stdout
+    ("exited"), and the process's is the first that is not 0: 0 done, 3 startup timed out, 130
+    interrupted, 1 failed."""
+    signal.signal(signal.SIGTERM, _raise_interrupted)
+    signal.signal(signal.SIGINT, _raise_interrupted)
+    parent = int(os.environ.get(SPAWNER_ENV, os.getppid()))  # the spawner may be gone before this runs
+    _die_with_parent()
+    if os.getppid() != parent:  # the parent died before the request took effect
+        return EXIT_INTERRUPTED
+    recorders = {}
+    for u in ids:
+        record = record_of(mission.agents[u], incarnation)
+        Path(record).parent.mkdir(parents=True, exist_ok=True)
+        recorders[u] = Recorder(record)
+    codes = dict.fromkeys(ids, 1)  # what an agent whose flight never told ends with
+    try:
+        if len(ids) == 1:
+            codes[ids[0]] = _alone(mission, ids[0], recorders[ids[0]], incarnation, joined_ns)
+        else:
+            codes = _together(mission, recorders)
+    finally:
+        _ignore_signals()
+        for u, recorder in recorders.items():
+            recorder.close()
+            say(agent=u, event="exited", code=codes[u])
+    return next((c for c in codes.values() if c), 0)
+
+
+def _keys(mission: Mission, me: int) -> tuple[dict[str, object] | None, Signer | None, Verifier | None]:
+    """Under --secure: the agent's access-control settings for its session, its signer and the
+    swarm's verifier (None, None, None without)."""
+    setup = mission.agents[me]
+    if setup.secret is None or mission.identities is None:
+        return None, None, None
+    secret, ids = load_secret(setup.secret), mission.identities
+    secure = secure_settings(secret.user, secret.password, ids.dictionary, ids.users, mission.params.run, ids.observer)
+    return secure, Signer(secret.private), Verifier(ids.public_keys)
+
+
+def _alone(mission: Mission, me: int, recorder: Recorder, incarnation: int, joined_ns: int | None) -> int:
+    """One agent with a session of its own, which a watchdog reopens as it wakes from a freeze."""
+    world, params, setup = mission.world, mission.params, mission.agents[me]
+    told = _told(mission)
+    bus = mav = None
+    try:
+        secure, signer, verifier = _keys(mission, me)
+
+        def open_bus(wait_for_links: bool) -> ZenohBus:
+            """The agent's bus; a first incarnation opens it only once its links are up, a restarted
+            or thawed agent at once, since a link's other end may be dead."""
+            config = session_config(setup.listen, setup.connect, mission.zenoh_config, params.startup_timeout,
+                                    lease_s(params.deadline), wait_for_links)
+            recovery_s = params.deadline * RETRY if params.recovery.strategy == "zenoh" else None
+            return ZenohBus(_open(config if secure is None else secured(config, secure)), params.run, me, recovery_s,
+                            world=told)
+
+        if incarnation:  # as a woken MAV does: the others drop the dead process's links first (see away.reconnect)
+            time.sleep(REOPEN_AFTER_S)
+        bus = open_bus(not incarnation)
+        mav = Mav(world, params, me, bus, recorder, incarnation=incarnation, signer=signer, verifier=verifier,
+                  reopen=lambda: open_bus(False))
+        threading.Thread(target=watchdog, args=(mav, lease_s(params.deadline)), daemon=True).start()
+        mav.fly_mission(joined_ns, [Path(record_of(setup, i)) for i in range(incarnation)])
+        return 0
+    except Exception as exc:
+        return _ended(me, recorder, exc, mav)
+    finally:
+        _ignore_signals()
+        if mav is not None:
+            mav.journal.told_so_far()
+        recorder.flush()
+        if mav is not None:
+            mav.bus.close()
+        elif bus is not None:
+            bus.close()
+
+
+def _together(mission: Mission, recorders: dict[int, Recorder]) -> dict[int, int]:
+    """Agents sharing this process's session (the first's endpoints), each flying on its own thread
+    with its own bus, state, link model and recording; no watchdog, since a reopened session would be
+    every agent's (and no nemesis freezes such a process). A SIGTERM stops them all."""
+    world, params, setup = mission.world, mission.params, mission.agents[next(iter(recorders))]
+    codes = dict.fromkeys(recorders, EXIT_INTERRUPTED)  # an agent's thread that never ends
+    session = None
+    try:
+        config = session_config(setup.listen, setup.connect, mission.zenoh_config, params.startup_timeout,
+                                lease_s(params.deadline))
+        session = _open(config)
+        told = _told(mission)
+        mavs = [Mav(world, params, u, ZenohBus(session, params.run, u, owned=False, world=told), recorder)
+                for u, recorder in recorders.items()]
+
+        def fly(mav: Mav) -> None:
+            try:
+                mav.fly_mission()
+                codes[mav.me] = 0
+            except Exception as exc:
+                codes[mav.me] = _ended(mav.me, mav.journal.recorder, exc, mav)
+            finally:
+                mav.journal.told_so_far()
+                mav.journal.flush()
+                mav.bus.close()
+
+        threads = [threading.Thread(target=fly, args=(mav,), daemon=True) for mav in mavs]
+        for thread in threads:
+            thread.start()
+        try:
+            for thread in threads:
+                while thread.is_alive():
+                    thread.join(0.1)
+        except Interrupted:
+            _ignore_signals()
+            for mav in mavs:
+                mav.bus.stop()
+            end = time.monotonic() + STOP_WITHIN_S
+            for thread in threads:
+                thread.join(max(0.0, end - time.monotonic()))
+    except Exception as exc:  # before any agent flies: the session did not open
+        for u, recorder in recorders.items():
+            codes[u] = _ended(u, recorder, exc)
+    finally:
+        if session is not None:
+            close_session(session)
+    return codes

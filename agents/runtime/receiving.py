@@ -1,0 +1,119 @@
+"""An agent's receive path, the shell around core.receive: what arrives is judged (admission),
+meets the link model (dropped, delayed, doubled), waits for its delivery time, and is offered to
+the inbox; each transmission's fate is recorded.
+
+The link model takes the distance between the sender's and this MAV's places at the message's
+step, so a message of a step whose place this MAV does not know yet waits (early) until it does.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import math
+from typing import TYPE_CHECKING
+
+import msgspec
+
+from geomav.bus.bus import Arrival, Asked, Replied
+from geomav.bus.messages import Message, decode, decode_envelope, pulled_kind
+from geomav.bus.records import DELIVERED, DROPPED, DUPLICATE, LATE, Recovered
+from geomav.core.receive import Rejected, Rules, admit, repeated
+
+if TYPE_CHECKING:
+    from geomav.runtime.mav import Mav
+
+LIVE_GRACE_S = 0.05  # how long a streamed sample may wait to be seen live before it counts as recovered
+# (due, order, what arrived, its message, the delay the link gave it, how it was recovered)
+Due = tuple[float, int, Arrival | Replied, Message, float, Recovered | None]
+
+
+class Receiving:
+    def __init__(self, mav: Mav, rules: Rules) -> None:
+        self.mav, self.rules = mav, rules
+        self.pending: list[Due] = []  # delayed deliveries, soonest first
+        self.early: dict[int, list[Arrival | Asked]] = {}  # events of steps whose place is not known yet
+        self._order = itertools.count()
+
+    def waits_for_place(self, step: int, event: Arrival | Asked) -> bool:
+        """Keep an event of a step whose place this MAV does not know yet until it knows it."""
+        mav = self.mav
+        if step not in mav.places and mav.inbox.step <= step <= len(mav.world.steps):
+            self.early.setdefault(step, []).append(event)
+            return True
+        return False
+
+    def take_early(self, step: int) -> list[Arrival | Asked]:
+        """The events that waited for step's place."""
+        return self.early.pop(step, [])
+
+    def drop_early_queries(self) -> None:
+        """End the queries that wait for a place (a MAV reopening its session answers none of them)."""
+        for events in self.early.values():
+            for asked in [e for e in events if isinstance(e, Asked)]:
+                events.remove(asked)
+                asked.query.drop()
+
+    def arrive(self, arrival: Arrival) -> None:
+        """Bytes from the bus: judged, then dropped, delayed or doubled by the link model."""
+        mav = self.mav
+        verdict = admit(arrival.key, arrival.data, arrival.attachment, self.rules)
+        if isinstance(verdict, Rejected):
+            return mav.journal.received(arrival, verdict.fate, verdict.reason, verdict.msg, raw=verdict.raw)
+        msg = verdict.msg
+        if self.waits_for_place(msg.step, arrival):
+            return None
+        fate = mav.links.fate(msg.sender, mav.me, msg.seq, msg.step, mav.elapsed(), mav.distance(msg.pos, msg.step),
+                              copy=msg.copy, incarnation=msg.incarnation)
+        recovered = None
+        if arrival.streamed and not mav.bus.seen_live(arrival.data):
+            if mav.clock.time_ns() - arrival.time_ns < LIVE_GRACE_S * 1e9:  # the plain subscriber may not have run yet
+                return mav.timers.later(LIVE_GRACE_S, lambda: self.arrive(arrival))
+            recovered = Recovered("zenoh", 0, msg.sender)  # it came back from the sender's cache
+        recovered = repeated(msg, mav.recovery.copy_offsets_s(mav.params.deadline), fate.delays_ms) or recovered
+        self.schedule(arrival, msg, fate.dropped, fate.delays_ms, recovered)
+
+    def schedule(self, arrival: Arrival | Replied, msg: Message, dropped: str | None, delays_ms: tuple[float, ...],
+                 recovered: Recovered | None) -> None:
+        """Record a drop now, or deliver each copy the link gives after its delay."""
+        if dropped is not None:
+            return self.mav.journal.received(arrival, DROPPED, dropped, msg, recovered=recovered)
+        now = self.mav.clock.monotonic()
+        for delay_ms in delays_ms:
+            heapq.heappush(self.pending, (now + delay_ms / 1000, next(self._order), arrival, msg, delay_ms, recovered))
+
+    def deliver_due(self) -> None:
+        """Offer the inbox what is due; what came from its origin is held for pulls (and a replaying
+        liar's to replay)."""
+        mav, clock = self.mav, self.mav.clock
+        while self.pending and self.pending[0][0] <= clock.monotonic():
+            _, _, arrival, msg, delay_ms, recovered = heapq.heappop(self.pending)
+            fate, reason = mav.inbox.offer(msg)
+            if fate in (DELIVERED, DUPLICATE, LATE) and isinstance(arrival, Arrival):
+                mav.pulls.hold(msgspec.structs.replace(msg, copy=0), decode_envelope(arrival.attachment).signature)
+                if mav.strategy.replays and fate == DELIVERED:
+                    mav.outbox.replays.append((arrival.key, arrival.data, arrival.attachment, msg))
+            if recovered is not None and recovered.strategy == "pull":
+                asked = mav.pulls.asked_at.get((msg.step, pulled_kind(msg), msg.sender), clock.monotonic())
+                recovered = msgspec.structs.replace(recovered, after_ms=(clock.monotonic() - asked) * 1000)
+            mav.journal.received(arrival, fate, reason, msg, delay_ms, time_ns=clock.time_ns(), recovered=recovered)
+
+    def next_due(self) -> float:
+        """When the next delivery is due (monotonic; inf: none)."""
+        return self.pending[0][0] if self.pending else math.inf
+
+    def too_late(self, why: str) -> None:
+        """Record every delivery still pending as late: the mission is over."""
+        for _, _, arrival, msg, delay_ms, recovered in sorted(self.pending, key=lambda due: due[:2]):
+            self.mav.journal.received(arrival, LATE, why, msg, delay_ms, time_ns=self.mav.clock.time_ns(),
+                                      recovered=recovered)
+        self.pending.clear()
+
+    def skipped(self, step: int) -> None:
+        """What came early for a step this MAV skips is late now (its queries end)."""
+        for event in self.take_early(step):
+            if isinstance(event, Asked):
+                self.mav.pulls.drop(event)
+            else:
+                self.mav.journal.received(event, LATE, f"step {step} skipped", decode(event.data),
+                                          time_ns=self.mav.clock.time_ns())
