@@ -10,7 +10,7 @@ come out the same.
 its support (the inlier set where the recording holds it, else its size), the tie flag, and the
 circle, waypoint and adopted waypoint to within TOLERANCE_M. A recording made on another CPU
 therefore audits here, and a decision that changed does not. Decisions are re-run with the RANSAC
-draws of their records version.
+draws their run made, and checked on what their recording holds (History.has).
 """
 
 from __future__ import annotations
@@ -76,8 +76,10 @@ def _apart(a: Vec | None, b: Vec | None) -> bool:
     return math.dist(a, b) > TOLERANCE_M
 
 
-def _own(d: DecisionRecord, decision: Decision | None, clues: Clues) -> list[tuple[str, object, object]]:
-    """(field, recorded, recomputed) for each field of the own decision that differs."""
+def _own(d: DecisionRecord, decision: Decision | None, clues: Clues,
+         has_inliers: bool) -> list[tuple[str, object, object]]:
+    """(field, recorded, recomputed) for each field of the own decision that differs (its inliers
+    where the recording names them)."""
     recorded: Estimate | None = d.estimate
     if (recorded is None) != (decision is None):
         return [("own decision", msgspec.to_builtins(recorded), None if decision is None else "a circle")]
@@ -85,7 +87,7 @@ def _own(d: DecisionRecord, decision: Decision | None, clues: Clues) -> list[tup
         return []
     out: list[tuple[str, object, object]] = []
     inliers = [tuple(d.points[i]) for i in decision.inliers]
-    if d.inliers is not None and [tuple(x) for x in d.inliers] != inliers:
+    if has_inliers and [tuple(x) for x in d.inliers or ()] != inliers:
         out.append(("inliers", d.inliers, inliers))
     if recorded.support != decision.support:
         out.append(("support", recorded.support, decision.support))
@@ -105,8 +107,9 @@ def _own(d: DecisionRecord, decision: Decision | None, clues: Clues) -> list[tup
 
 def _flown(d: DecisionRecord, view: Algorithm, mine: dict[MsgId, Message], own: list[Message],
            m: int, configured: Algorithm) -> list[tuple[str, object, object]]:
-    """(field, recorded, recomputed) for what a decision of records version 4 was taken with and that
-    differs: its N' and I', whether it voted (its share's flag, its vote), what its quorums expected."""
+    """(field, recorded, recomputed) for what a decision was taken with besides its messages (where the
+    recording holds it) and that differs: its N' and I', whether it voted (its share's flag, its
+    vote), what its quorums expected."""
     out: list[tuple[str, object, object]] = []
     subsets = [None if x is None else list(x) for x in (view.members, view.indicators)]
     if [d.n_prime, d.i_prime] != subsets:
@@ -124,6 +127,7 @@ def _flown(d: DecisionRecord, view: Algorithm, mine: dict[MsgId, Message], own: 
 
 def audit(history: History) -> AuditReport:
     world, clues, sampler, alg = history.world, history.world.clues(), history.sampler, history.params.algorithm
+    has = history.has
     held = holdings(history)
     sent_by: dict[tuple[int, int], list[Message]] = defaultdict(list)
     for _, s in history.sent:
@@ -149,8 +153,8 @@ def audit(history: History) -> AuditReport:
             decided[key] = decision_of(points, d.step, clues, sampler)
         decision = decided[key]
         lacked_points = decision is not None and not quorate(decision.support, d.expected_points or 0, alg.quorum)
-        differences = _own(d, None if lacked_points else decision, clues)
-        if history.records_version >= 4:
+        differences = _own(d, None if lacked_points else decision, clues, has.inliers)
+        if has.decision_inputs:
             differences += _flown(d, view, mine, sent_by[(d.agent, d.step)], world.m, alg)
         settled = settle(None if lacked_points else decision, votes, clues, alg, d.expected_votes or 0)
         differences += _adopted(d, settled, lacked_points, clues)

@@ -268,7 +268,8 @@ class _Checker:
     def agreement(self) -> dict[int, float | None]:
         h = self.h
         liars = h.liars()
-        on_course = {(d.agent, d.step) for _, d in h.decisions if d.area in (None, TRUE_AREA)}
+        flew = h.has.flights  # where none flew, each searched where the paper has it: the true area
+        on_course = {(d.agent, d.step) for _, d in h.decisions if not flew or d.area == TRUE_AREA}
         out: dict[int, float | None] = {}
         for step, chosen in sorted(h.adopted().items()):
             honest = {a: p for a, p in chosen.items() if a not in liars and (a, step) in on_course}

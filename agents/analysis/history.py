@@ -1,8 +1,16 @@
-"""A recording read back as history: the run's parameters, its world and every typed record."""
+"""A recording read back as history: the run's parameters, its world and every typed record.
+
+Recordings of every records version read, and this module is the one that knows what each version
+recorded: a History says what its recording can answer as named capabilities (History.has), and
+the rules that differ between versions (who reached the destination, the schedule, the draws) are
+History's. Readers ask those, never the version (its changelog: geomav.bus.records).
+"""
 
 from __future__ import annotations
 
+import functools
 from collections import defaultdict
+from collections.abc import Mapping
 from pathlib import Path
 
 import msgspec
@@ -34,7 +42,39 @@ from geomav.worldgen.frame import to_local
 from geomav.worldgen.model import decode_world
 
 
-class History(msgspec.Struct):
+class Capabilities(msgspec.Struct, frozen=True):
+    """What a recording can answer, each named for what a reader asks (from records version N on):
+
+    inliers (2)          each Decision names its inliers; before, the audit compares a circle's support
+    counter_draws (3)    the run drew its link fates and RANSAC triples from geomav.draws; before, from
+                         blake2b and PCG64
+    flights (4)          the MAVs flew and searched where they were, and each Decision says what area;
+                         before, none flew, each searched where the paper has it (the true area), and a
+                         MAV that once adopted a wrong waypoint was lost
+    decision_inputs (4)  a Decision records what it was taken with besides its messages: whether its MAV
+                         voted, N' and I', the live members and what its quorums expected
+    exits (6)            Exit records say how every agent process ended (if the spawner got to write them)
+    message_ids (7)      a Received record names its message by id and copy; its Sent record holds it
+    """
+
+    inliers: bool
+    counter_draws: bool
+    flights: bool
+    decision_inputs: bool
+    exits: bool
+    message_ids: bool
+
+    @classmethod
+    def of(cls, records_version: int, exits: bool) -> "Capabilities":
+        """A recording's, from its records version and whether it holds Exit records."""
+        v = records_version  # the one place that compares it
+        return cls(inliers=v >= 2, counter_draws=v >= 3, flights=v >= 4, decision_inputs=v >= 4, exits=v >= 6 and exits,
+                   message_ids=v >= 7)
+
+
+class History(msgspec.Struct, dict=True):  # dict: for the cached capabilities
+    """A recording as read: its run, its world, its records by kind (each with its log time)."""
+
     path: str
     params: RunParams
     outcome: str
@@ -58,16 +98,21 @@ class History(msgspec.Struct):
     rounds: list[tuple[int, Round]] = msgspec.field(default_factory=list)  # from records version 9
     telemetry: list[tuple[int, Telemetry]] = msgspec.field(default_factory=list)
 
+    @functools.cached_property
+    def has(self) -> Capabilities:
+        """What this recording can answer (read once its records are: exits come from them)."""
+        return Capabilities.of(self.records_version, bool(self.exits))
+
     def link_model(self, faults: Faults, copies: int = 1) -> LinkModel:
-        """A link model for this run's seed with the draws its records version made (blake2b
-        before version 3), so that the recorded faults drop again what they dropped."""
-        return (Blake2bLinkModel if self.records_version < 3 else LinkModel)(faults, self.params.seed, copies)
+        """A link model for this run's seed with the draws its run made (blake2b before counter-based
+        draws), so that the recorded faults drop again what they dropped."""
+        return (LinkModel if self.has.counter_draws else Blake2bLinkModel)(faults, self.params.seed, copies)
 
     @property
     def sampler(self) -> Sampler:
-        """The RANSAC draws this recording's decisions were made with (records versions 1 and 2 drew
-        PCG64 triples; see geometry.pcg64_triples)."""
-        return pcg64_triples if self.records_version < 3 else counter_triples
+        """The RANSAC draws this recording's decisions were made with (PCG64 triples before
+        counter-based draws; see geometry.pcg64_triples)."""
+        return counter_triples if self.has.counter_draws else pcg64_triples
 
     def adopted(self) -> dict[int, dict[int, Vec | None]]:
         """Per step, per agent that recorded it, the waypoint adopted (local frame; None: none)."""
@@ -82,20 +127,27 @@ class History(msgspec.Struct):
                 for agent, fixes in self.fixes.items() if fixes}
 
     def reached(self) -> set[int]:
-        """The agents whose final position is the destination. Before records version 4, MAVs did not
-        fly and a MAV that once adopted a wrong waypoint was lost: the agents right at every step."""
+        """The agents that reached the destination (see reached_from)."""
+        return self.reached_from(self.adopted(), self.final())
+
+    def reached_from(self, adopted: Mapping[int, Mapping[int, Vec | None]], final: Mapping[int, Vec]) -> set[int]:
+        """The agents that reached the destination as this recording's run counted it, given the
+        waypoints they adopted (per step, per agent) and where they ended (as recorded, or as a
+        what-if has them): those whose final position is the destination; where the MAVs did not
+        fly (a MAV that once adopted a wrong waypoint was lost), those right at every step."""
         last = len(self.world.steps)
-        if self.records_version < 4:
-            correct = self.correct()
-            return set(range(self.world.n)).intersection(*(correct.get(i, set()) for i in range(1, last + 1)))
-        return {agent for agent, at in self.final().items() if self.world.is_waypoint(last, at)}
+        if not self.has.flights:
+            right = (self._right(step, adopted.get(step, {})) for step in range(1, last + 1))
+            return set(range(self.world.n)).intersection(*right)
+        return {agent for agent, at in final.items() if self.world.is_waypoint(last, at)}
 
     def survivors(self) -> set[int]:
-        """The agents whose last process finished the mission."""
+        """The agents whose last process finished the mission (and, where the recording says how
+        processes ended, whose last process exited 0)."""
         last: dict[int, str] = {}
         for _, e in self.lifecycle:
             last[e.agent] = e.event if e.event != "skipped" else last.get(e.agent, "")
-        if not self.exits:  # before records version 6, or a spawner that did not get to record exits
+        if not self.has.exits:
             return {agent for agent, event in last.items() if event == "finished"}
         ended = {e.agent: e for _, e in self.exits}  # each agent's last incarnation
         return {agent for agent, e in ended.items() if e.code == 0 and last.get(agent) == "finished"}
@@ -105,10 +157,10 @@ class History(msgspec.Struct):
         return liars(self.params.faults.nemesis, self.world.n, self.params.seed)
 
     def schedule(self, deadline_s: float) -> Schedule:
-        """The run's schedule with another round deadline (before records version 4: no flights)."""
+        """The run's schedule with another round deadline (no flights where the MAVs did not fly)."""
         p = self.params
         flights = schedule(self.world.clues(), deadline_s, p.speed, p.time_scale)
-        if self.records_version >= 4:
+        if self.has.flights:
             return flights
         return msgspec.structs.replace(flights, flights_s=tuple(0.0 for _ in flights.flights_s), home_s=0.0)
 
@@ -121,8 +173,10 @@ class History(msgspec.Struct):
 
     def correct(self) -> dict[int, set[int]]:
         """Per step, the agents whose adopted waypoint is the true one."""
-        return {step: {a for a, p in chosen.items() if self.world.is_waypoint(step, p)}
-                for step, chosen in self.adopted().items()}
+        return {step: self._right(step, chosen) for step, chosen in self.adopted().items()}
+
+    def _right(self, step: int, chosen: Mapping[int, Vec | None]) -> set[int]:
+        return {a for a, p in chosen.items() if self.world.is_waypoint(step, p)}
 
 
 def load(path: str | Path) -> History:
@@ -153,7 +207,7 @@ def load(path: str | Path) -> History:
         elif type(record) in lists:  # the world's GeoJSON is for Foxglove; the world itself is attached
             lists[type(record)].append((raw.log_time, record))
     out.fixes, out.topics = dict(out.fixes), dict(out.topics)
-    out.received = _resolved(out.sent, out.received)
+    out.received = _resolved(out.sent, out.received, out.has.message_ids)
     versions = {m.version for m in [s.message for _, s in out.sent] + [r.message for _, r in out.received if r.message]}
     unreadable = sorted(v for v in versions if not readable(v))
     if unreadable:
@@ -163,10 +217,11 @@ def load(path: str | Path) -> History:
     return out
 
 
-def _resolved(sent: list[tuple[int, Sent]], received: list[tuple[int, Received]]) -> list[tuple[int, Received]]:
-    """Received records with their messages, which from records version 7 they name by id and copy
-    (one whose Sent record was lost, as a file cut short, stays without)."""
-    if not any(r.id is not None for _, r in received):
+def _resolved(sent: list[tuple[int, Sent]], received: list[tuple[int, Received]],
+              by_id: bool) -> list[tuple[int, Received]]:
+    """Received records with their messages, where they name them by id and copy (by_id; one whose
+    Sent record was lost, as a file cut short, stays without, as do those that keep their own)."""
+    if not by_id:
         return received
     messages = {(msg_id(s.message), s.message.copy): s.message for _, s in sent}
     replace = msgspec.structs.replace

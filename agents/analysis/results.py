@@ -49,7 +49,7 @@ class StepCounts(msgspec.Struct, frozen=True):
 
 
 class StepResult(StepCounts, frozen=True):
-    on_course: int | None  # MAVs that searched the true area (None: not recorded, before records version 4)
+    on_course: int | None  # MAVs that searched the true area (None: not recorded, the MAVs did not fly)
     sent: int
     bytes_sent: int  # every transmission: messages and their copies, pulls' queries and replies
     recovered: int = 0  # messages delivered through a copy or a pull
@@ -133,19 +133,44 @@ def choices_of(world: World, step: int, chosen: dict[int, Vec | None]) -> tuple[
 
 
 def summarize(history: History, wall_s: float | None = None) -> RunResult:
+    """What the run achieved, with its steps, its traffic and what the nemesis did."""
+    world, p = history.world, history.params
+    finished = sum(1 for _, e in history.lifecycle if e.event == "finished")
+    survivors = history.survivors()
+    liars = history.liars()
+    reached = history.reached() & survivors
+    honest = survivors - liars.keys()
+    refused = sum(1 for _, r in history.received if r.fate == "refused" and r.message is not None)
+
+    def struck(action: str) -> list[int]:
+        return sorted({n.agent for _, n in history.nemesis if n.action == action and n.carried_out})
+    return RunResult(
+        run=p.run, algorithm=p.algorithm.label, n=world.n, m=world.m, k=world.k, seed=p.seed, layout=world.layout,
+        recording=history.path, steps=_steps(history), reached=len(reached),
+        success=len(reached & honest) > len(honest) / 2, messages=sum(history.topics.values()),
+        agents_finished=finished, faults=p.faults, recovery=p.recovery.label,
+        loss_layer=p.loss_layer, transport=p.transport, datagrams=sum(r.datagrams for _, r in history.relayed),
+        datagrams_dropped=sum(r.dropped for _, r in history.relayed), missed=sum(m.count for _, m in history.missed),
+        survivors=len(survivors), killed=struck("kill"), paused=struck("pause"), restarted=struck("restart"),
+        liars=liars, failed=[e for _, e in history.exits if e.code != 0 and not e.scheduled],
+        refused=refused, wall_s=wall_s, warning=history.warning,
+    )
+
+
+def _steps(history: History) -> list[StepResult]:
+    """Each step's outcome, fates and costs (on course only where the MAVs flew, and so recorded it)."""
     world, origin = history.world, history.world.origin
     adopted, correct = history.adopted(), history.correct()
     tied, deadlines, voters, searched = Counter(), Counter(), Counter(), defaultdict(list)
-    for _, d in history.decisions:
+    ended: dict[int, int] = {}
+    for t, d in history.decisions:
         tied[d.step] += d.tied
         deadlines[d.step] += (d.share_end == "deadline") + (d.vote_end == "deadline")
         voters[d.step] += d.voter
         searched[d.step].append(d.area)
+        ended[d.step] = max(ended.get(d.step, t), t)
     sent, bytes_sent, recovered, requests, replies = Counter(), Counter(), Counter(), Counter(), Counter()
     began: dict[int, int] = {}
-    ended: dict[int, int] = {}
-    for t, d in history.decisions:
-        ended[d.step] = max(ended.get(d.step, t), t)
     fates: dict[str, Counter] = defaultdict(Counter)
     for t, s in history.sent:
         sent[s.message.step] += 1
@@ -168,7 +193,7 @@ def summarize(history: History, wall_s: float | None = None) -> RunResult:
             step=i, true_lat=lat, true_lon=lon, correct=len(correct.get(i, ())),
             agreement=agreement, choices=choices, tied=tied[i],
             deadlines=deadlines[i], voters=voters[i],
-            on_course=None if None in searched[i] else searched[i].count(TRUE_AREA),
+            on_course=searched[i].count(TRUE_AREA) if history.has.flights else None,
             sent=sent[i], received=sum(f[i] for f in fates.values()),
             delivered=fates["delivered"][i], dropped=fates["dropped"][i], late=fates["late"][i],
             duplicates=fates["duplicate"][i], ignored=fates["ignored"][i] + fates["malformed"][i] + fates["refused"][i],
@@ -176,25 +201,7 @@ def summarize(history: History, wall_s: float | None = None) -> RunResult:
             recovered=recovered[i], requests=requests[i], replies=replies[i],
             rounds_s=(ended[i] - began[i]) / 1e9 if i in began and i in ended else None,
         ))
-    finished = sum(1 for _, e in history.lifecycle if e.event == "finished")
-    survivors = history.survivors()
-    liars = history.liars()
-    reached = history.reached() & survivors
-    honest = survivors - liars.keys()
-    p = history.params
-
-    def struck(action: str) -> list[int]:
-        return sorted({n.agent for _, n in history.nemesis if n.action == action and n.carried_out})
-    return RunResult(
-        run=p.run, algorithm=p.algorithm.label, n=world.n, m=world.m, k=world.k, seed=p.seed, layout=world.layout,
-        recording=history.path, steps=steps, reached=len(reached), success=len(reached & honest) > len(honest) / 2,
-        messages=sum(history.topics.values()), agents_finished=finished, faults=p.faults, recovery=p.recovery.label,
-        loss_layer=p.loss_layer, transport=p.transport, datagrams=sum(r.datagrams for _, r in history.relayed),
-        datagrams_dropped=sum(r.dropped for _, r in history.relayed), missed=sum(m.count for _, m in history.missed),
-        survivors=len(survivors), killed=struck("kill"), paused=struck("pause"), restarted=struck("restart"),
-        liars=liars, failed=[e for _, e in history.exits if e.code != 0 and not e.scheduled],
-        refused=sum(fates["refused"].values()), wall_s=wall_s, warning=history.warning,
-    )
+    return steps
 
 
 class Info(RunResult, kw_only=True, frozen=True, tag="info"):

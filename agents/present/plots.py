@@ -3,16 +3,22 @@
 from __future__ import annotations
 
 import textwrap
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from geomav.core.algorithms import NAMES, VOTE_POLICIES  # noqa: E402
+from geomav.core.recognition import TRUE_AREA  # noqa: E402
+
+if TYPE_CHECKING:
+    from geomav.analysis.history import History
 
 COLOURS = {1: "tab:blue", 2: "tab:orange", 3: "tab:green", 4: "tab:red"}
 
@@ -110,6 +116,7 @@ def figure7(points: Sequence, path: str | Path, title: str, panels: bool = False
 
 
 STYLES = ["o:", "s--", "^-", "D-.", "v--", "P:"]  # one per variant (recovery strategy, or transport and strategy)
+Field = str | Callable[[Any], float]  # a row's attribute, or a function of the row
 
 
 def recovery_figure(rows: Sequence, path: str | Path, title: str, low: str = "low", high: str = "high") -> None:
@@ -122,66 +129,91 @@ def recovery_figure(rows: Sequence, path: str | Path, title: str, low: str = "lo
         largest = max(r.n for r in rows)
         rows = [r for r in rows if r.n == largest]
         title = f"n = {largest}, {title}"
-    algs = sorted({r.algorithm for r in rows}, key=str)
-    several = len({getattr(r, "transport", "") for r in rows}) > 1
-
-    def variant(r) -> str:
-        return f"{r.transport}, {r.recovery}" if several else r.recovery
-
-    strategies = list(dict.fromkeys(variant(r) for r in rows))
-    columns = max(3 + any(getattr(r, "datagrams_per_step", 0) for r in rows), len(algs))
+    lines = _Lines(rows)
+    below_zenoh = any(getattr(r, "datagrams_per_step", 0) for r in rows)  # loss below Zenoh: what went over the links
+    columns = max(3 + below_zenoh, len(lines.algs))
     fig, axes = plt.subplots(2, columns, figsize=(4.4 * columns, 8.4), squeeze=False)
+    _success_panels(lines, list(axes[0]), low, high)
+    _cost_panels(lines, list(axes[1]), below_zenoh)
+    fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
 
-    def line(ax, alg, strategy, field, lo=None, hi=None, label=None):
-        pts = sorted((r for r in rows if r.algorithm == alg and variant(r) == strategy), key=lambda r: r.loss)
+
+class _Lines:
+    """A recovery figure's lines: one per algorithm and variant (its recovery strategy, or its
+    transport and strategy where several transports are compared)."""
+
+    def __init__(self, rows: Sequence) -> None:
+        self.rows = rows
+        self.algs = sorted({r.algorithm for r in rows}, key=str)
+        self.several = len({getattr(r, "transport", "") for r in rows}) > 1
+        self.legend = "transport, recovery" if self.several else "recovery"
+        self.variants = list(dict.fromkeys(self.variant(r) for r in rows))
+
+    def variant(self, r: Any) -> str:
+        return f"{r.transport}, {r.recovery}" if self.several else r.recovery
+
+    def draw(self, ax: Axes, alg: int | str, variant: str, field: Field, lo: str | None = None, hi: str | None = None,
+             label: str | None = None) -> None:
+        """One line of field against loss, its interval between the attributes lo and hi if given."""
+        pts = sorted((r for r in self.rows if r.algorithm == alg and self.variant(r) == variant), key=lambda r: r.loss)
         x = [r.loss for r in pts]
-        style = STYLES[strategies.index(strategy) % len(STYLES)]
+        style = STYLES[self.variants.index(variant) % len(STYLES)]
         colour = COLOURS.get(alg, "tab:gray")
         ax.plot(x, [field(r) if callable(field) else getattr(r, field) for r in pts], style, color=colour,
                 ms=3.5, label=label)
         if lo is not None:
             ax.fill_between(x, [getattr(r, lo) for r in pts], [getattr(r, hi) for r in pts], color=colour, alpha=0.08)
 
-    for ax, alg in zip(axes[0], algs):
-        for strategy in strategies:
-            line(ax, alg, strategy, "success", low, high, label=strategy)
+    def every(self, ax: Axes, field: Field, labelled: bool = False) -> None:
+        """A line of field for every algorithm and variant."""
+        for alg in self.algs:
+            for variant in self.variants:
+                self.draw(ax, alg, variant, field, label=f"{alg}, {variant}" if labelled else None)
+
+
+def _loss_axis(ax: Axes) -> None:
+    ax.set_xlabel("loss rate on every link")
+    ax.grid(alpha=0.3)
+
+
+def _success_panels(lines: _Lines, row: list[Axes], low: str, high: str) -> None:
+    """The top row: success per algorithm, then (process swarms) what reached whom; the rest blank."""
+    for ax, alg in zip(row, lines.algs):
+        for variant in lines.variants:
+            lines.draw(ax, alg, variant, "success", low, high, label=variant)
         ax.set_title(f"algorithm {alg}: {NAMES.get(alg, alg)}", fontsize=10)
         ax.set_ylim(-0.03, 1.03)
         ax.set_ylabel("mission success rate")
-        ax.legend(fontsize=8, title="transport, recovery" if several else "recovery", title_fontsize=8)
-    spare = list(axes[0][len(algs):])
-    if spare and any(getattr(r, "delivered_per_step", 0) for r in rows):  # process swarms: what reached whom
+        ax.legend(fontsize=8, title=lines.legend, title_fontsize=8)
+        _loss_axis(ax)
+    spare = row[len(lines.algs):]
+    if spare and any(getattr(r, "delivered_per_step", 0) for r in lines.rows):  # process swarms: what reached whom
         ax = spare.pop(0)
-        for alg in algs:
-            for strategy in strategies:
-                line(ax, alg, strategy, "delivered_per_step")
+        lines.every(ax, "delivered_per_step")
         ax.set_title("deliveries per step ((message, receiver) pairs)", fontsize=10)
-        ax.set_xlabel("loss rate on every link")
-        ax.grid(alpha=0.3)
+        _loss_axis(ax)
     for ax in spare:
         ax.axis("off")
-    costs = [("transmissions per step (messages, copies, queries, replies)",
+
+
+def _cost_panels(lines: _Lines, row: list[Axes], below_zenoh: bool) -> None:
+    """The bottom row: what each variant costs per step (and, below Zenoh, the datagrams); the rest blank."""
+    costs: list[tuple[str, Field]] = [("transmissions per step (messages, copies, queries, replies)",
               lambda r: r.sent_per_step + r.requests_per_step + r.replies_per_step),
              ("bytes sent per step (messages, copies, queries, replies)", "bytes_per_step"),
              ("seconds of share and vote rounds per step", "rounds_s_per_step")]
-    if any(getattr(r, "datagrams_per_step", 0) for r in rows):  # loss below Zenoh: what went over the links
+    if below_zenoh:
         costs.append(("datagrams or IP packets per step (Zenoh's too)", "datagrams_per_step"))
-    for ax, (label, field) in zip(axes[1], costs):
-        for alg in algs:
-            for strategy in strategies:
-                line(ax, alg, strategy, field, label=f"{alg}, {strategy}")
+    for ax, (label, field) in zip(row, costs):
+        lines.every(ax, field, labelled=True)
         ax.set_title(label, fontsize=10)
-    axes[1][0].legend(fontsize=7, ncol=2, title="algorithm, " + ("transport, recovery" if several else "recovery"),
-                      title_fontsize=7)
-    for ax in axes[1][len(costs):]:
+        _loss_axis(ax)
+    row[0].legend(fontsize=7, ncol=2, title="algorithm, " + lines.legend, title_fontsize=7)
+    for ax in row[len(costs):]:
         ax.axis("off")
-    for ax in [*axes[0][:len(algs)], *axes[1][:len(costs)]]:
-        ax.set_xlabel("loss rate on every link")
-        ax.grid(alpha=0.3)
-    fig.suptitle(title, fontsize=11)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
 
 
 def liars_figure(rows: Sequence, path: str | Path, title: str, low: str = "low", high: str = "high") -> None:
@@ -215,18 +247,19 @@ def liars_figure(rows: Sequence, path: str | Path, title: str, low: str = "low",
     plt.close(fig)
 
 
-def _on_course(history):
+def _on_course(history: History) -> Callable[[int, int], bool]:
     """(agent, step) -> whether the agent flew to the true search area at step (the step after the
-    last: whether it adopted the destination). Before records version 4 a MAV that adopted one
-    wrong waypoint searched nothing ever after."""
+    last: whether it adopted the destination), as its decision recorded it. Where no decision did (the
+    MAVs did not fly, or the agent did not decide the step), a MAV that adopted one wrong waypoint is
+    taken to have searched nothing ever after."""
     correct, last = history.correct(), len(history.world.steps)
-    areas = {(d.agent, d.step): d.area for _, d in history.decisions}
+    areas = {(d.agent, d.step): d.area for _, d in history.decisions} if history.has.flights else {}
 
     def on_course(agent: int, step: int) -> bool:
         if step > last:
             return agent in correct.get(last, ())
-        if areas.get((agent, step)) is not None:
-            return areas[(agent, step)] == "true area"
+        if (agent, step) in areas:
+            return areas[(agent, step)] == TRUE_AREA
         return all(agent in correct.get(j, ()) for j in range(1, step))
 
     return on_course
