@@ -11,10 +11,12 @@ from __future__ import annotations
 
 import msgspec
 
+from geomav.errors import GeomavError
+
 SCHEMA_VERSION = 5  # 2: voter on RefPoint and Abstain. 3: copy; the pull Request. 4: incarnation. 5: points
 
 
-class MalformedMessage(ValueError):
+class MalformedMessage(GeomavError, ValueError):
     """Bytes on the bus that are not a geomav message of a version this build reads."""
 
 

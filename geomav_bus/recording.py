@@ -19,7 +19,7 @@ import zstandard
 from mcap.writer import CompressionType, Writer
 
 from geomav.bus.records import SCHEMA_NAMES, TYPES_BY_SCHEMA, schema_of
-from geomav.errors import InputError
+from geomav.errors import GeomavError, InputError
 
 PROFILE = "geomav"
 CHUNK_BYTES = 64 * 1024  # small chunks: a merged file cut short (a full disk) loses little
@@ -167,7 +167,7 @@ class Contents(msgspec.Struct):
     warning: str | None = None
 
 
-class _Damaged(Exception):
+class _Damaged(GeomavError):
     """Where a file stops being valid MCAP."""
 
 

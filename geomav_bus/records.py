@@ -15,25 +15,9 @@ import msgspec
 
 from geomav.bus.messages import Estimate, Message, MsgId
 
-# The version of the records and their schemas, written in each recording's run metadata.
-# 1: geomav 0.1.0. 2: Decision.inliers; every schema declares its JSON Schema draft.
-# 3 (geomav 0.2.0): the run metadata holds the run's parameters as geomav.mission.RunParams, and
-# the run drew its link fates and RANSAC triples from geomav.draws (before: blake2b, PCG64).
-# 4 (geomav 0.3.0): MAVs fly and search where they are; Decision.voter, source, lacking,
-# expected_points, expected_votes, area, n_prime, i_prime, abstains, alive; messages of schema version 2;
-# a LocationFix at every phase.
-# 5 (geomav 0.4.0): recovery strategies: RunParams.recovery, loss_layer, transport;
-# Received.recovered, Pull, Missed and Relayed records, a Sent record per transmission (copies
-# included); messages of schema version 3.
-# 6 (geomav 0.5.0): the nemesis: RunParams.faults.nemesis, Nemesis and Exit records; Received
-# fate "refused"; message ids (sender, seq, incarnation) for a restarted sender; Algorithm.caps;
-# messages of schema version 4.
-# 7 (geomav 0.6.0): a Received record names the message by id and copy (its Sent record holds it)
-# instead of embedding it again; malformed and foreign arrivals keep theirs, or their raw bytes.
-# 8 (geomav 0.7.0): a Sent or Received record may hold a batch of points (`--batch`, messages of
-# schema version 5).
-# 9 (geomav 0.8.0): Round records (when and how each round ended at each MAV); a Telemetry record
-# per agent that published telemetry for a live view (`swarm --live`, `--telemetry`).
+# The version of the records and their schemas, written in each recording's run metadata. What
+# each version changed, and its golden recording, is the table in docs/recordings.md ("Records
+# versions"); what a reader can ask of a recording of each is geomav.analysis.history.Capabilities.
 RECORDS_VERSION = 9
 JSON_SCHEMA_DRAFT = "https://json-schema.org/draft/2020-12/schema"
 

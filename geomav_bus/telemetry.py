@@ -17,6 +17,7 @@ import zenoh
 
 from geomav.bus.messages import Vote
 from geomav.bus.records import Decision, Lifecycle, LocationFix, Round
+from geomav.errors import GeomavError
 
 ROOT = "geomav-telemetry"
 _TIME = struct.Struct("<q")
@@ -69,7 +70,7 @@ def sample(record: msgspec.Struct, time_ns: int) -> tuple[bytes, bytes]:
     return _encode(record), _TIME.pack(time_ns)
 
 
-class BadSample(ValueError):
+class BadSample(GeomavError, ValueError):
     """A telemetry sample that is not one: one line."""
 
 

@@ -34,7 +34,7 @@ DEFAULT_ORIGIN = (43.6045, 1.4440)  # an open field's worth of Toulouse; any ori
 SCATTERED_DECOYS = 3
 MAX_TRIES = 2000
 
-# Error probabilities inside the ranges reported for each kind of place recognition (see README).
+# Error probabilities inside the ranges reported for each kind of place recognition (see docs/architecture.md, "The world").
 DEFAULT_INDICATORS = (
     Indicator("navigation system", 0.10, 0.95),
     Indicator("visual recognition", 0.15, 0.90),
@@ -45,7 +45,7 @@ DEFAULT_INDICATORS = (
 )
 
 
-# The wrong-place rates the literature reports for each kind (see README); Figure 7 draws p from them.
+# The wrong-place rates the literature reports for each kind (see docs/architecture.md, "The world"); Figure 7 draws p from them.
 P_RANGES = {
     "navigation system": (0.05, 0.15),
     "visual recognition": (0.05, 0.30),

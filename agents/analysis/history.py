@@ -3,7 +3,7 @@
 Recordings of every records version read, and this module is the one that knows what each version
 recorded: a History says what its recording can answer as named capabilities (History.has), and
 the rules that differ between versions (who reached the destination, the schedule, the draws) are
-History's. Readers ask those, never the version (its changelog: geomav.bus.records).
+History's. Readers ask those, never the version (its changelog: docs/recordings.md).
 """
 
 from __future__ import annotations

@@ -1,41 +1,36 @@
 """Benchmark: an agent's receive path without Zenoh, against msgspec decode alone.
 
-    python tests/benchmarks/bench_receive.py [--messages 100000] [--loss 0.2]
+    python tests/benchmarks/bench_receive.py [--messages 100000] [--loss 0.2] [--smoke]
 
 The real Mav handles each arrival as it does in a swarm (decode, key and sender checks, the link
-model's fate, the inbox, holding it for pulls, its Received record written to an MCAP file), fed
-from a bus that is only a queue. The messages are algorithm 3's reference points of step 1 from 89
-senders, as agent 0 of a 90-MAV swarm gets them, uncapped so that each is delivered.
+model's fate, the inbox, holding it for pulls, its Received record written to an MCAP file), on
+the in-memory bus of geomav.testing, with nobody else there. The messages are algorithm 3's
+reference points of step 1 from 89 senders, as agent 0 of a 90-MAV swarm gets them, uncapped so
+that each is delivered. --smoke: 2 000 messages, to see that it runs.
 """
 
 from __future__ import annotations
 
 import argparse
-import queue
+import sys
 import tempfile
 import time
+from collections import Counter
 from pathlib import Path
 
+import msgspec
+
 import geomav
-from geomav.bus import keys
+from geomav.bus import keys, recording
 from geomav.bus.messages import RefPoint, decode, encode, kind_of
 from geomav.bus.recording import Recorder
-from geomav.bus.zenoh_bus import Arrival
+from geomav.bus.records import Received
+from geomav.bus.bus import Arrival
 from geomav.core.algorithms import Algorithm
 from geomav.mission import RunParams
 from geomav.runtime.mav import Mav
+from geomav.testing import ManualClock, Network
 from geomav.worldgen.generate import default_indicators, generate
-
-
-class QueueBus:
-    """What Mav needs of a bus on the receive path: nobody else is there."""
-
-    def __init__(self, agent: int) -> None:
-        self.events: queue.Queue = queue.Queue()
-        self.agent = agent
-
-    def present(self, since: int = 0) -> frozenset[int]:
-        return frozenset({self.agent})
 
 
 def arrivals(run: str, n: int, m: int, count: int) -> list[Arrival]:
@@ -53,7 +48,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--messages", type=int, default=100_000)
     parser.add_argument("--loss", type=float, default=0.0)
+    parser.add_argument("--smoke", action="store_true", help="2 000 messages: seconds, to see that it runs")
     args = parser.parse_args()
+    if args.smoke:
+        args.messages = 2_000
     world = generate(seed=1, n=90, k=11, indicators=default_indicators(5), layout="coherent")
     params = RunParams("bench", 1, Algorithm(3, caps=False), geomav.Faults(geomav.Link(loss=args.loss))).check(world)
     incoming = arrivals(params.run, world.n, world.m, args.messages)
@@ -65,21 +63,25 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as tmp:
         recorder = Recorder(Path(tmp) / "mav0.mcap")
-        mav = Mav(world, params, 0, QueueBus(0), recorder)
+        mav = Mav(world, params, 0, Network(ManualClock(), params.run).bus(0), recorder)  # the host's clock
         mav.places[1] = mav.position
-        mav.most_seq = args.messages  # more of a sender's points than a mission has: the count, uncapped
+        receiving = mav.receiving  # more of a sender's points than a mission has: the count, uncapped
+        receiving.rules = msgspec.structs.replace(receiving.rules, most_seq=args.messages)
         started = time.perf_counter()
         for a in incoming:
-            mav._arrive(a)
-            mav._deliver_due()
+            receiving.arrive(a)
+            receiving.deliver_due()
         path_s = time.perf_counter() - started
         recorder.close()
         size = (Path(tmp) / "mav0.mcap").stat().st_size
+        fates = Counter(record.fate for record in map(recording.decode, recording.read(Path(tmp) / "mav0.mcap").records)
+                        if isinstance(record, Received))
     print(f"msgspec decode alone: {args.messages / decode_s:,.0f} msg/s")
-    assert mav.inbox.points(), "the benchmark's messages were not delivered"
+    if sum(fates.values()) != args.messages or not fates["delivered"] or (args.loss == 0 and fates["dropped"]):
+        sys.exit(f"the benchmark's messages did not take their fates: {dict(fates)} of {args.messages}")
     print(f"receive path (decode, fate, inbox, record), loss {args.loss:g}: {args.messages / path_s:,.0f} msg/s "
           f"({path_s / args.messages * 1e6:.1f} µs a message; {path_s / decode_s:.0f}x decode alone); "
-          f"recording {size / args.messages:.0f} B a message")
+          f"recording {size / args.messages:.0f} B a message; fates {dict(fates)}")
 
 
 if __name__ == "__main__":
