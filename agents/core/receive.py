@@ -120,9 +120,6 @@ def impostor(msg: Message, author: int | None, envelope: Envelope, rules: Rules)
     return rules.verifier.check(msg.sender, signed(msg), envelope.signature) or ""
 
 
-def repeated(msg: Message, offsets_s: list[float], delays_ms: tuple[float, ...]) -> Recovered | None:
-    """How a further copy of a message came (repeat: offsets_s, when each copy went out); None for a
-    first send."""
-    if not msg.copy:
-        return None
+def repeated(msg: Message, offsets_s: list[float], delays_ms: tuple[float, ...]) -> Recovered:
+    """How a further copy of a message came (offsets_s: when each copy went out)."""
     return Recovered("repeat", msg.copy, msg.sender, offsets_s[msg.copy] * 1000 + (delays_ms or (0.0,))[0])

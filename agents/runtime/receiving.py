@@ -34,6 +34,7 @@ class Receiving:
         self.pending: list[Due] = []  # delayed deliveries, soonest first
         self.early: dict[int, list[Arrival | Asked]] = {}  # events of steps whose place is not known yet
         self._order = itertools.count()
+        self._offsets_s = mav.recovery.copy_offsets_s(mav.params.deadline)  # when each copy of a message goes out
 
     def waits_for_place(self, step: int, event: Arrival | Asked) -> bool:
         """Keep an event of a step whose place this MAV does not know yet until it knows it."""
@@ -70,7 +71,8 @@ class Receiving:
             if mav.clock.time_ns() - arrival.time_ns < LIVE_GRACE_S * 1e9:  # the plain subscriber may not have run yet
                 return mav.timers.later(LIVE_GRACE_S, lambda: self.arrive(arrival))
             recovered = Recovered("zenoh", 0, msg.sender)  # it came back from the sender's cache
-        recovered = repeated(msg, mav.recovery.copy_offsets_s(mav.params.deadline), fate.delays_ms) or recovered
+        if msg.copy:
+            recovered = repeated(msg, self._offsets_s, fate.delays_ms)
         self.schedule(arrival, msg, fate.dropped, fate.delays_ms, recovered)
 
     def schedule(self, arrival: Arrival | Replied, msg: Message, dropped: str | None, delays_ms: tuple[float, ...],
