@@ -1,3 +1,5 @@
+import contextlib
+import importlib
 import json
 import math
 import subprocess
@@ -11,15 +13,89 @@ from geomav.worldgen import default_indicators, generate
 
 RECORDINGS = Path(__file__).parent.parent / "recordings"
 
+# -- tiers -----------------------------------------------------------------------------------------
+# Every case has exactly one (registered in pyproject.toml), so that `pytest -m fast` is the quick loop
+# and a case added later has to choose. Only swarm and netns cases may fly agent processes.
+TIERS = ("fast", "swarm", "netns", "packaging")
+FLYING = {"swarm", "netns"}
+FLYING_VERBS = {"swarm": "flies agent processes", "agent": "runs an agent process", "sweep": "flies swarms",
+                "router": "opens a Zenoh router"}
+_running: list[pytest.Item] = []  # the case being run; a stack, as pytester runs sessions inside a case
 
+
+def tiers_of(item: pytest.Item) -> set[str]:
+    return {mark.name for mark in item.iter_markers() if mark.name in TIERS}
+
+
+@pytest.hookimpl(tryfirst=True)  # before -m deselects: `pytest -m fast` refuses an untiered case too
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    wrong = [f"{item.nodeid}: {', '.join(sorted(tiers)) or 'none'}" for item in items
+             if len(tiers := tiers_of(item)) != 1]
+    if wrong:
+        raise pytest.UsageError(f"every test needs exactly one tier marker of {', '.join(TIERS)} (pytestmark for a "
+                                f"module, a mark per case where a module mixes them); these have none or several:\n  "
+                                + "\n  ".join(wrong))
+
+
+def refuse_to_fly(what: str) -> None:
+    """Fail the running case unless its tier flies, so that `pytest -m fast` never flies a swarm."""
+    item = _running[-1] if _running else None
+    tiers = set() if item is None else tiers_of(item)
+    if not tiers & FLYING:
+        marked = ", ".join(sorted(tiers)) or "with no tier"
+        where = "outside a test" if item is None else f"in {item.nodeid}, marked {marked}"
+        pytest.fail(f"{what} {where}: only a case marked swarm or netns may (see the markers in pyproject.toml)",
+                    pytrace=False)
+
+
+def _ground(patch: pytest.MonkeyPatch) -> None:
+    """run_swarm refuses, wherever it was imported from (the API, the CLI, the sweep's process path)."""
+    for name in ("geomav.runtime.swarm", "geomav.studies.sweep"):  # the sweep holds it under its own name
+        with contextlib.suppress(ImportError):  # a tree mid-edit: what does not import flies nothing
+            importlib.import_module(name)
+    if "geomav.runtime.swarm" not in sys.modules:
+        return
+    flying = sys.modules["geomav.runtime.swarm"].run_swarm
+
+    def grounded(*args: object, **kwargs: object) -> None:
+        refuse_to_fly("run_swarm flies agent processes")
+
+    for name, module in list(sys.modules.items()):
+        if name.split(".")[0] == "geomav" and getattr(module, "run_swarm", None) is flying:
+            patch.setattr(module, "run_swarm", grounded)
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_protocol(item: pytest.Item):
+    """Around the whole case, fixtures of every scope included (a module fixture that flies is set up
+    inside its first user's protocol, before any function fixture): an autouse fixture would be too late."""
+    _running.append(item)
+    patch = pytest.MonkeyPatch()
+    try:
+        if not tiers_of(item) & FLYING:
+            _ground(patch)
+        return (yield)
+    finally:
+        patch.undo()
+        _running.pop()
+
+
+# -- helpers ---------------------------------------------------------------------------------------
 def ring(centre, radius, angles_deg):
     return [(centre[0] + radius * math.cos(math.radians(a)), centre[1] + radius * math.sin(math.radians(a))) for a in angles_deg]
 
 
+def command(*args: object) -> list[str]:
+    """The command line of `geomav args` in a process of its own; a verb that flies only in a case that may."""
+    verb = str(args[0]) if args else ""
+    if verb in FLYING_VERBS:
+        refuse_to_fly(f"`geomav {verb}` {FLYING_VERBS[verb]}")
+    return [sys.executable, "-m", "geomav.cli", *map(str, args)]
+
+
 def geomav(*args, timeout=120, **kwargs):
     """The command line in its own process, as a user runs it."""
-    return subprocess.run([sys.executable, "-m", "geomav.cli", *map(str, args)], capture_output=True, text=True,
-                          timeout=timeout, **kwargs)
+    return subprocess.run(command(*args), capture_output=True, text=True, timeout=timeout, **kwargs)
 
 
 def swarm(tmp_path: Path, name: str, *args: str):

@@ -12,6 +12,8 @@ from geomav.core.recognition import Reply
 from geomav.core.voting import adopt
 from geomav.errors import InputError
 
+pytestmark = pytest.mark.fast
+
 S = ((0.0, 0.0), 100.0)
 V = (1.0, 0.0)  # waypoint on S: (100, 0)
 

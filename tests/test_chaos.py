@@ -19,6 +19,7 @@ def fates(history):
 
 
 @pytest.mark.parametrize("algorithm", [1, 2, 3, 4])
+@pytest.mark.swarm
 def test_every_message_receiver_pair_has_exactly_one_fate_at_30_percent_loss(tmp_path, algorithm):
     summary, history = swarm(tmp_path, f"chaos{algorithm}", *SMALL, "--loss", "0.3", "--duplicate", "0.1",
                              "--latency", "5ms", "--jitter", "5ms", "--algorithm", str(algorithm), "--seed", "3")
@@ -35,6 +36,7 @@ def test_every_message_receiver_pair_has_exactly_one_fate_at_30_percent_loss(tmp
     assert report.ok and report.reproduced == report.decisions == 5 * 2
 
 
+@pytest.mark.swarm
 def test_same_seed_same_drops_same_decisions(tmp_path):
     runs = [swarm(tmp_path, f"same{i}", *SMALL, "--loss", "0.3", "--seed", "5") for i in range(2)]
 
@@ -49,6 +51,7 @@ def test_same_seed_same_drops_same_decisions(tmp_path):
     assert decisions(a) == decisions(b)
 
 
+@pytest.mark.swarm
 def test_observed_delay_is_at_least_the_injected_latency(tmp_path):
     _, history = swarm(tmp_path, "delay", *SMALL, "--latency", "40ms", "--jitter", "10ms", "--distribution", "uniform")
     sent_at = {(s.message.sender, s.message.seq): t for t, s in history.sent}
@@ -59,6 +62,7 @@ def test_observed_delay_is_at_least_the_injected_latency(tmp_path):
         assert (t - sent_at[(r.message.sender, r.message.seq)]) / 1e6 >= r.delay_ms
 
 
+@pytest.mark.swarm
 def test_total_loss_every_agent_decides_alone_by_its_deadlines(tmp_path):
     summary, history = swarm(tmp_path, "deaf", *SMALL, "--loss", "1")
     assert summary["agents_finished"] == 5 and not summary["success"]
@@ -71,6 +75,7 @@ def test_total_loss_every_agent_decides_alone_by_its_deadlines(tmp_path):
     assert all(s["delivered"] == 0 and s["dropped"] == s["received"] > 0 for s in summary["steps"])
 
 
+@pytest.mark.swarm
 def test_a_partition_splits_the_swarm(tmp_path):
     faults = tmp_path / "split.toml"
     faults.write_text("[[partitions]]\ngroups = [[0, 1]]\n")
@@ -88,6 +93,7 @@ def test_a_partition_splits_the_swarm(tmp_path):
     ["--loss", "1.5"], ["--latency", "-5ms"], ["--distribution", "zipf"], ["--latency", "soon"],
     ["--faults", "/nonexistent.toml"],
 ])
+@pytest.mark.fast
 def test_bad_fault_flags_exit_2_and_start_nothing(tmp_path, capsys, args):
     out = tmp_path / "never.mcap"
     code, _, err = cli(capsys, "swarm", "--out", out, *args)
@@ -95,6 +101,7 @@ def test_bad_fault_flags_exit_2_and_start_nothing(tmp_path, capsys, args):
     assert not out.exists() and not (tmp_path / ".never.parts").exists()
 
 
+@pytest.mark.fast
 def test_unknown_agent_in_a_partition_file(tmp_path, capsys):
     faults = tmp_path / "f.toml"
     faults.write_text("[[partitions]]\ngroups = [[0, 42]]\n")

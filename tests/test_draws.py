@@ -1,8 +1,11 @@
 """The one counter-based generator: the same value for the same identifiers, one by one or in arrays."""
 
 import numpy as np
+import pytest
 
 from geomav import draws
+
+pytestmark = pytest.mark.fast
 
 
 def test_a_draw_is_the_same_alone_or_in_an_array():

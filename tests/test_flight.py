@@ -22,6 +22,7 @@ from geomav.worldgen.frame import to_geo, to_local
 needs_pgrep = pytest.mark.skipif(shutil.which("pgrep") is None, reason="needs pgrep to find the agent processes")
 
 
+@pytest.mark.fast
 def test_a_mav_once_off_course_comes_back_and_counts_as_reached():
     for seed in range(200):
         world = generate(seed, 10, 6, default_indicators(3, 0.3))
@@ -44,6 +45,7 @@ def test_a_mav_once_off_course_comes_back_and_counts_as_reached():
     assert mission.reached == sum(world.is_waypoint(last, p) for p in mission.final) and mission.reached >= 1
 
 
+@pytest.mark.fast
 def test_an_off_course_mav_senses_the_look_alikes_of_the_area_it_is_in():
     world = msgspec.structs.replace(generate(3, 6, 3, default_indicators(3, p=1.0, q=1.0)), lookalikes=1.0)
     true_area = world.search_area(2)
@@ -74,6 +76,7 @@ def _track(history, agent):
 
 
 @needs_pgrep
+@pytest.mark.swarm
 def test_flights_follow_d_and_the_places_and_are_the_same_in_two_runs(tmp_path):
     args = ("--n", "4", "--k", "3", "--m", "3", "--p", "0", "--q", "1", "--seed", "5")
     _, first = swarm(tmp_path, "fly-a", *args)
@@ -101,6 +104,7 @@ def test_flights_follow_d_and_the_places_and_are_the_same_in_two_runs(tmp_path):
 
 
 @needs_pgrep
+@pytest.mark.swarm
 def test_range_loss_drops_messages_between_on_course_mavs(tmp_path):
     faults = tmp_path / "range.toml"
     faults.write_text("[range]\nreliable_m = 40.0\nrange_m = 260.0\nexponent = 1.0\n")
@@ -128,6 +132,7 @@ def _vote_senders(history) -> dict[int, set[int]]:
 
 @needs_pgrep
 @pytest.mark.parametrize("algorithm, extra", [("4", ("--q", "0.6", "--threshold", "1")), ("3", ("--members", "0,2,3"))])
+@pytest.mark.swarm
 def test_under_the_paper_policy_only_the_algorithms_voters_vote(tmp_path, algorithm, extra):
     result, history = swarm(tmp_path, f"paper{algorithm}", "--n", "5", "--k", "3", "--m", "3", "--p", "0.2",
                             "--seed", "7", "--algorithm", algorithm, *extra)
@@ -145,6 +150,7 @@ def test_under_the_paper_policy_only_the_algorithms_voters_vote(tmp_path, algori
 
 
 @needs_pgrep
+@pytest.mark.swarm
 def test_without_a_vote_round_each_mav_keeps_its_own_decision(tmp_path):
     result, history = swarm(tmp_path, "novote", "--n", "5", "--k", "3", "--m", "3", "--p", "0.3", "--seed", "4",
                             "--vote", "none")
@@ -157,6 +163,7 @@ def test_without_a_vote_round_each_mav_keeps_its_own_decision(tmp_path):
     assert api.audit(history).ok and all(s["voters"] == 0 for s in result["steps"])
 
 
+@pytest.mark.fast
 def test_a_quorum_withholds_thin_decisions_and_says_so():
     world = generate(6, 9, 4, default_indicators(3, 0.3))
     loose = fly(world, Algorithm(2), 6, Faults(Link(loss=0.3)))
@@ -174,6 +181,7 @@ def _point(sender: int, indicator: int, at, origin) -> RefPoint:
                     count=1)
 
 
+@pytest.mark.fast
 def test_algorithm_3_updates_n_prime_and_i_prime_from_what_it_observed():
     world = generate(1, 6, 3, default_indicators(3))
     clues, circle = world.clues(), world.steps[0].circle
@@ -198,6 +206,7 @@ def test_algorithm_3_updates_n_prime_and_i_prime_from_what_it_observed():
     assert bounded.members == (0, 1, 2) and bounded.indicators == (0,)
 
 
+@pytest.mark.fast
 def test_reply_probabilities_follow_each_waypoints_conditions():
     world = generate(4, 10, 5, default_indicators(3, p=0.0, q=1.0), conditions="wind,night,calm")
     assert [s.condition for s in world.steps] == ["wind", "night", "calm", "wind"]

@@ -14,6 +14,8 @@ from geomav.core.geometry import (
     pcg64_triples,
 )
 
+pytestmark = pytest.mark.fast
+
 
 def test_fit_recovers_circle_under_gps_noise():
     rng = np.random.default_rng(3)

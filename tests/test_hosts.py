@@ -4,11 +4,10 @@
 import os
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
-from conftest import cli, geomav
+from conftest import cli, command, geomav
 
 import geomav as api
 from geomav.bus.topology import free_ports
@@ -17,8 +16,8 @@ FLIGHT = ("--n", "6", "--k", "3", "--m", "3", "--algorithm", "3", "--seed", "4")
 
 
 def _cli(*args: object, netns: str | None = None) -> list[str]:
-    command = [sys.executable, "-m", "geomav.cli", *map(str, args)]
-    return command if netns is None else ["ip", "netns", "exec", netns, *command]
+    argv = command(*args)
+    return argv if netns is None else ["ip", "netns", "exec", netns, *argv]
 
 
 def _fly_in_parts(tmp_path: Path, run: str, hosts: list[tuple[str | None, str, tuple[str, ...]]]) -> list[Path]:
@@ -47,6 +46,7 @@ def _joins_into_the_whole_run(tmp_path: Path, parts: list[Path]) -> api.History:
     return history
 
 
+@pytest.mark.swarm
 def test_a_run_flown_in_two_parts_joins_into_the_whole_run(tmp_path, capsys):
     port = free_ports(1)[0]
     parts = _fly_in_parts(tmp_path, "halves", [(None, "0-2", ("--listen", f"tcp/127.0.0.1:{port}")),
@@ -96,6 +96,7 @@ def two_hosts():
 
 
 @pytest.mark.parametrize("through", ["listen", "router"])
+@pytest.mark.netns
 def test_two_hosts_fly_one_run_and_join_it(tmp_path, two_hosts, through):
     (a, at_a), (b, _) = two_hosts
     hub = f"tcp/{at_a}:7447"
@@ -118,12 +119,14 @@ def test_two_hosts_fly_one_run_and_join_it(tmp_path, two_hosts, through):
 
 @pytest.mark.parametrize("args", [("swarm", "--n", "3", "--connect", "bogus"), ("swarm", "--n", "3", "--listen", "tcp"),
                                   ("router", "--listen", "nowhere", "--for", "1")])
+@pytest.mark.fast
 def test_an_endpoint_zenoh_does_not_take_is_an_input_error(tmp_path, capsys, args):
     code, _, err = cli(capsys, *args)
     assert code == 2 and err.startswith("geomav: error: bad Zenoh endpoint") and len(err.strip().splitlines()) == 1
     assert " at /" not in err  # Zenoh's Rust source locations are not the user's business
 
 
+@pytest.mark.swarm
 def test_a_router_on_a_taken_port_is_an_input_error(capsys):
     hub = f"tcp/127.0.0.1:{free_ports(1)[0]}"
     first = subprocess.Popen(_cli("router", "--listen", hub), stdout=subprocess.PIPE, text=True)

@@ -16,6 +16,8 @@ from geomav.bus.links import (
     parse_duration_ms,
 )
 
+pytestmark = pytest.mark.fast
+
 N = 20_000
 
 

@@ -8,14 +8,13 @@ import re
 import socket
 import struct
 import subprocess
-import sys
 import threading
 import time
 
 import msgspec
 import pytest
 import zenoh
-from conftest import RECORDINGS, geomav
+from conftest import RECORDINGS, cli, command, geomav
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
@@ -84,7 +83,7 @@ class Client:
 
 def _serving(args: list[str]) -> tuple[subprocess.Popen, str]:
     """A geomav command that serves a live view on a free port, and the URL it says it serves on."""
-    p = subprocess.Popen([sys.executable, "-m", "geomav.cli", *map(str, args)], stdout=subprocess.PIPE,
+    p = subprocess.Popen(command(*args), stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
     lines: queue.Queue[str] = queue.Queue()
     threading.Thread(target=lambda: [lines.put(line) for line in p.stderr], daemon=True).start()
@@ -121,6 +120,7 @@ def _decisions(history: api.History) -> list[tuple]:
 
 
 @pytest.mark.parametrize("flags", [(), ("--secure",)], ids=["plain", "secure"])
+@pytest.mark.swarm
 def test_swarm_live_serves_every_mav_the_world_and_the_steps_as_they_fly(tmp_path, flags):
     out = tmp_path / "live.mcap"
     p, url = _serving(["swarm", *FLIGHT, *flags, "--live", "--live-port", "0", "--out", out, "--json", "--run", "live"])
@@ -146,6 +146,7 @@ def test_swarm_live_serves_every_mav_the_world_and_the_steps_as_they_fly(tmp_pat
     assert {r.round for _, r in history.rounds} == {"share", "vote"}
 
 
+@pytest.mark.swarm
 def test_a_client_that_comes_late_or_leaves_mid_run_changes_nothing(tmp_path):
     def fly(name: str, *flags: str, watch=None) -> api.History:
         out = tmp_path / f"{name}.mcap"
@@ -177,6 +178,7 @@ def test_a_client_that_comes_late_or_leaves_mid_run_changes_nothing(tmp_path):
     assert not plain.telemetry and "/geomav/telemetry" not in plain.topics
 
 
+@pytest.mark.fast
 def test_play_foxglove_serves_the_recordings_positions_in_order():
     history = api.load(GOLDEN)
     p, url = _serving(["play", GOLDEN, "--foxglove", "--live-port", "0", "--rate", "20", "--wait-subscriber", "30",
@@ -191,6 +193,7 @@ def test_play_foxglove_serves_the_recordings_positions_in_order():
     assert json.loads(stdout)["republished"] == len(told(history))
 
 
+@pytest.mark.fast
 def test_play_foxglove_follows_the_clients_seek():
     history = api.load(GOLDEN)
     times = sorted(t for fixes in history.fixes.values() for t, _ in fixes)
@@ -212,12 +215,13 @@ def test_play_foxglove_follows_the_clients_seek():
         assert [(m["timestamp"]["sec"], m["timestamp"]["nsec"]) for topic, _, m in after if topic == fix_topic(u)] == expected
 
 
+@pytest.mark.swarm
 def test_geomav_watch_observes_a_swarm_from_outside_and_leaves_garbage_out(tmp_path):
     port, = free_ports(1)
     endpoint = f"tcp/127.0.0.1:{port}"
     out = tmp_path / "watched.mcap"
-    flown = subprocess.Popen([sys.executable, "-m", "geomav.cli", "swarm", *FLIGHT, "--telemetry", "--listen", endpoint,
-                              "--run", "outside", "--out", str(out), "--json"], stdout=subprocess.PIPE, text=True)
+    flown = subprocess.Popen(command("swarm", *FLIGHT, "--telemetry", "--listen", endpoint, "--run", "outside",
+                                     "--out", out, "--json"), stdout=subprocess.PIPE, text=True)
     watcher, url = _serving(["watch", "--connect", endpoint, "--run", "outside", "--live-port", "0", "--wait", "60",
                              "--json"])
     session = zenoh.open(observer_config([endpoint]))
@@ -240,6 +244,7 @@ def test_geomav_watch_observes_a_swarm_from_outside_and_leaves_garbage_out(tmp_p
 
 
 @pytest.mark.parametrize("name", ["golden-v9.mcap", "golden-v8.mcap", "golden-v4.mcap"])
+@pytest.mark.fast
 def test_the_view_of_a_recording_ends_with_its_result_table(name):
     history = api.load(RECORDINGS / name)
     view = View(history.world)
@@ -252,6 +257,7 @@ def test_the_view_of_a_recording_ends_with_its_result_table(name):
         [tuple(msgspec.to_builtins(getattr(s, f)) for f in fields) for s in result.steps]
 
 
+@pytest.mark.fast
 def test_a_telemetry_sample_round_trips_and_anything_else_is_refused():
     fates = telemetry.Fates(3, 2, [telemetry.LinkFate(2, 1, "delivered", 4)])
     payload, attachment = telemetry.sample(fates, 123)
@@ -263,6 +269,7 @@ def test_a_telemetry_sample_round_trips_and_anything_else_is_refused():
             telemetry.decode(key, data, att)
 
 
+@pytest.mark.fast
 def test_the_layout_in_the_repository_is_the_one_the_code_makes_and_shows_served_topics():
     assert LAYOUT.read_text() == layout_json()
     served = set(channels(api.load(GOLDEN).world))
@@ -270,14 +277,24 @@ def test_the_layout_in_the_repository_is_the_one_the_code_makes_and_shows_served
     assert named and named <= served
 
 
-def test_live_flags_refuse_what_cannot_be_served(tmp_path):
-    assert "go with --live" in geomav("swarm", "--live-port", "9000").stderr
-    result = geomav("swarm", "--live", "--live-port", "70000")
-    assert result.returncode == 2 and "--live-port must be in 0..65535" in result.stderr
+@pytest.mark.fast
+def test_live_flags_refuse_what_cannot_be_served(capsys):
+    code, _, err = cli(capsys, "swarm", "--live-port", "9000")
+    assert code == 2 and "go with --live" in err
+    code, _, err = cli(capsys, "swarm", "--live", "--live-port", "70000")
+    assert code == 2 and "--live-port must be in 0..65535" in err
+    code, _, err = cli(capsys, "play", GOLDEN, "--foxglove", "--kind", "vote")
+    assert code == 2 and "--foxglove serves the whole view" in err
+    port, = free_ports(1)
+    result = geomav("watch", "--connect", f"tcp/127.0.0.1:{port}", "--wait", "1", "--live-port", "0", "--json")
+    report = json.loads(result.stdout)
+    assert result.returncode == 1 and report["failure"].startswith("no Zenoh router answered")
+
+
+@pytest.mark.swarm  # the spawner refuses these before it flies, or would fly
+def test_the_spawner_refuses_a_live_view_it_cannot_serve(tmp_path):
     result = geomav("swarm", "--telemetry", "--loss-layer", "transport", "--transport", "udp")
     assert result.returncode == 2 and "cannot go with --loss-layer transport" in result.stderr
-    result = geomav("play", GOLDEN, "--foxglove", "--kind", "vote")
-    assert result.returncode == 2 and "--foxglove serves the whole view" in result.stderr
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))
         taken.listen()
@@ -285,7 +302,3 @@ def test_live_flags_refuse_what_cannot_be_served(tmp_path):
         result = geomav("swarm", "--n", "3", "--k", "2", "--live", "--live-port", port, "--out", tmp_path / "r.mcap")
         assert result.returncode == 2 and "cannot serve Foxglove on 127.0.0.1" in result.stderr
         assert "Traceback" not in result.stderr and not (tmp_path / ".r.parts").exists()
-    port, = free_ports(1)
-    result = geomav("watch", "--connect", f"tcp/127.0.0.1:{port}", "--wait", "1", "--live-port", "0", "--json")
-    report = json.loads(result.stdout)
-    assert result.returncode == 1 and report["failure"].startswith("no Zenoh router answered")

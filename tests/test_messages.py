@@ -19,6 +19,8 @@ from geomav.bus.records import SCHEMA_NAMES, schema_of
 from geomav.core.inbox import DELIVERED, DUPLICATE, IGNORED, LATE, Inbox
 from geomav.errors import InputError
 
+pytestmark = pytest.mark.fast
+
 
 def point(run="r", step=1, sender=0, seq=1, index=0, count=1):
     return RefPoint(run=run, step=step, sender=sender, seq=seq, lat=43.6, lon=1.44, indicator=2, index=index, count=count)

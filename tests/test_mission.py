@@ -11,6 +11,8 @@ import geomav as api
 from geomav.errors import InputError
 from geomav.mission import AgentSetup, Mission, RunParams, load_mission, save_mission
 
+pytestmark = pytest.mark.fast
+
 
 @pytest.fixture
 def mission(tmp_path):

@@ -27,6 +27,7 @@ from geomav.sim.engine import fly
 
 
 # -- the schedule ---------------------------------------------------------------------------------
+@pytest.mark.fast
 def test_flags_parse_to_actions_and_bad_ones_say_why():
     assert parse("kill", "2,3@4") == Action("kill", [2, 3], step=4)
     assert parse("kill", "minority@2.5s") == Action("kill", "minority", at_s=2.5)
@@ -39,6 +40,7 @@ def test_flags_parse_to_actions_and_bad_ones_say_why():
         Action("kill", [1], step=9).check(9, 5)
 
 
+@pytest.mark.fast
 def test_selectors_strike_as_many_agents_as_they_say_the_same_for_a_seed():
     assert [count(s, 9) for s in ("one", "minority", "majority", "all", "30%")] == [1, 4, 5, 9, 3]
     actions = [Action("kill", "minority", step=2), Action("liar", "one", strategy="random")]
@@ -48,6 +50,7 @@ def test_selectors_strike_as_many_agents_as_they_say_the_same_for_a_seed():
     assert len(drawn) > 10  # the seed chooses which agents, not their ids' order
 
 
+@pytest.mark.fast
 def test_the_topology_survives_any_minority_of_deaths():
     for n in (3, 4, 9, 10, 30):
         survive = survivable(n)
@@ -76,6 +79,7 @@ def _point(sender, seq, index, count=1, step=1):
                     count=count)
 
 
+@pytest.mark.fast
 def test_caps_take_a_stuffers_points_as_one_and_say_why_the_rest_are_refused():
     inbox = Inbox("r", 5, 3, cap=1)
     fates = [inbox.offer(_point(2, i + 1, i, count=STUFF)) for i in range(STUFF)]
@@ -87,6 +91,7 @@ def test_caps_take_a_stuffers_points_as_one_and_say_why_the_rest_are_refused():
     assert len(uncapped.points()) == STUFF
 
 
+@pytest.mark.fast
 def test_a_restarted_senders_fresh_numbers_are_not_duplicates():
     inbox = Inbox("r", 5, 3, cap=1)
     assert inbox.offer(_point(1, 1, 0))[0] == DELIVERED
@@ -95,6 +100,7 @@ def test_a_restarted_senders_fresh_numbers_are_not_duplicates():
     assert inbox.offer(again)[0] == DELIVERED
 
 
+@pytest.mark.fast
 def test_colluding_liars_share_one_circle_that_crosses_the_true_one():
     world = api.generate(3, 10, 5, api.default_indicators(3, 0.1))
     for step in (1, 2):
@@ -104,6 +110,7 @@ def test_colluding_liars_share_one_circle_that_crosses_the_true_one():
         assert 0 < ((fake.centre[0] - true.centre[0]) ** 2 + (fake.centre[1] - true.centre[1]) ** 2) ** 0.5 < 2 * true.radius
 
 
+@pytest.mark.fast
 def test_on_the_engine_the_caps_stop_two_stuffing_liars_that_win_without_them():
     world = api.generate(3, 10, 6, api.default_indicators(3, 0.05))
     stuffers = Faults(nemesis=[Action("liar", [0, 1], strategy="stuff")])
@@ -111,6 +118,7 @@ def test_on_the_engine_the_caps_stop_two_stuffing_liars_that_win_without_them():
     assert not fly(world, api.algorithm(3, caps=False), 3, stuffers).success
 
 
+@pytest.mark.fast
 def test_the_engine_loses_the_mission_to_a_colluding_majority_not_to_one_liar():
     world = api.generate(3, 10, 6, api.default_indicators(3, 0.05))
     honest = fly(world, api.algorithm(3), 3)
@@ -122,6 +130,7 @@ def test_the_engine_loses_the_mission_to_a_colluding_majority_not_to_one_liar():
 
 
 # -- real processes ---------------------------------------------------------------------------------
+@pytest.mark.swarm
 def test_killing_two_of_nine_mid_mission_goes_as_scheduled(tmp_path, capsys):
     result, history = swarm(tmp_path, "kill", "--n", "9", "--k", "16", "--deadline", "1", "--kill", "2,3@3")
     assert result["killed"] == [2, 3] and result["failed"] == [] and result["survivors"] == 7
@@ -142,6 +151,7 @@ def _steps_of(history, agent):
     return {d.step for _, d in history.decisions if d.agent == agent}, skipped
 
 
+@pytest.mark.swarm
 def test_an_agent_frozen_for_two_deadlines_reconnects_and_the_others_do_not_wait_for_it(tmp_path):
     result, history = swarm(tmp_path, "pause", "--n", "7", "--k", "10", "--p", "0.05", "--deadline", "2",
                             "--pause", "4@3:4")  # longer than the lease (3 s): its links are gone
@@ -153,6 +163,7 @@ def test_an_agent_frozen_for_two_deadlines_reconnects_and_the_others_do_not_wait
     assert check(history).invariants["termination"].violated == 0  # nobody waited past a deadline
 
 
+@pytest.mark.swarm
 def test_an_agent_frozen_past_its_step_skips_what_the_swarm_did_without_it(tmp_path):
     result, history = swarm(tmp_path, "frozen", "--n", "7", "--k", "30", "--p", "0.05", "--deadline", "1",
                             "--pause", "4@3:7")
@@ -170,6 +181,7 @@ def test_an_agent_frozen_past_its_step_skips_what_the_swarm_did_without_it(tmp_p
     assert check(history).invariants["termination"].violated == 0
 
 
+@pytest.mark.swarm
 def test_a_crashed_agent_restarts_in_its_next_incarnation(tmp_path):
     result, history = swarm(tmp_path, "restart", "--n", "5", "--k", "30", "--p", "0.1", "--deadline", "1",
                             "--crash-restart", "2@3")
@@ -192,6 +204,7 @@ def test_a_crashed_agent_restarts_in_its_next_incarnation(tmp_path):
     assert api.audit(history).ok
 
 
+@pytest.mark.swarm
 def test_a_stuffing_liars_hundred_points_count_as_one(tmp_path):
     _, history = swarm(tmp_path, "stuff", "--n", "5", "--k", "3", "--deadline", "1", "--liar", "1:stuff")
     stuffed = [s.message for _, s in history.sent if s.agent == 1 and isinstance(s.message, RefPoint)]
@@ -209,6 +222,7 @@ def test_a_stuffing_liars_hundred_points_count_as_one(tmp_path):
 
 
 @pytest.mark.parametrize("secure", [False, True])
+@pytest.mark.swarm
 def test_a_mimic_is_refused_where_key_payload_or_signature_give_it_away(tmp_path, secure):
     _, history = swarm(tmp_path, f"mimic-{secure}", "--n", "4", "--k", "3", "--deadline", "1", "--liar", "0:mimic",
                        *(["--secure"] if secure else []))
@@ -226,6 +240,7 @@ def test_a_mimic_is_refused_where_key_payload_or_signature_give_it_away(tmp_path
     assert check(history).ok
 
 
+@pytest.mark.swarm
 def test_an_outside_session_without_credentials_publishes_nothing_into_a_secure_swarm(tmp_path):
     out = tmp_path / "secure.mcap"
     done: dict = {}
@@ -262,6 +277,7 @@ def test_an_outside_session_without_credentials_publishes_nothing_into_a_secure_
     assert json.loads(result.stdout)["refused"] == 0
 
 
+@pytest.mark.swarm
 def test_the_chaos_run_at_30_percent_loss_with_a_kill_a_pause_and_a_liar_checks_out(tmp_path):
     result, history = swarm(tmp_path, "chaos", "--n", "9", "--k", "6", "--deadline", "1", "--loss", "0.3",
                             "--latency", "20ms", "--jitter", "10ms", "--duplicate", "0.05", "--reorder", "0.05",
@@ -299,6 +315,7 @@ def lossy(tmp_path_factory):
     return history
 
 
+@pytest.mark.swarm
 def test_check_finds_a_fate_removed(lossy, tmp_path):
     gone = next(r for _, r in lossy.received if r.fate == "dropped")
     on_record = msgspec.structs.replace(gone, message=None)  # records version 7 name the message by id
@@ -307,6 +324,7 @@ def test_check_finds_a_fate_removed(lossy, tmp_path):
     assert not report.ok and [f.invariant for f in report.findings] == ["fates"]
 
 
+@pytest.mark.swarm
 def test_check_finds_a_decision_that_used_an_undelivered_message(lossy, tmp_path):
     victim = next(r for _, r in lossy.received if r.fate == "dropped" and isinstance(r.message, RefPoint))
     ref = [victim.message.sender, victim.message.seq]
@@ -321,6 +339,7 @@ def test_check_finds_a_decision_that_used_an_undelivered_message(lossy, tmp_path
     assert any(f.invariant == "used" and "never delivered" in f.what for f in report.findings)
 
 
+@pytest.mark.swarm
 def test_check_finds_an_adopted_waypoint_nobody_proposed(lossy, tmp_path):
     def move(topic, r):
         if topic == TOPIC_DECISION and r.agent == 0 and r.step == 2 and r.adopted is not None:
@@ -331,6 +350,7 @@ def test_check_finds_an_adopted_waypoint_nobody_proposed(lossy, tmp_path):
     assert [f.invariant for f in check(load(tmp_path / "t.mcap")).findings] == ["validity"]
 
 
+@pytest.mark.fast
 def test_check_of_a_recording_that_is_not_one_is_an_input_error(tmp_path, capsys):
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"not an mcap")

@@ -29,6 +29,7 @@ def outputs(tmp_path_factory):
 
 @pytest.mark.parametrize("kind", ["run", "info", "audit", "check", "whatif", "play", "watch", "sweep", "montecarlo",
                                   "model", "error", "figure3"])
+@pytest.mark.swarm
 def test_every_json_output_has_a_kind_a_version_and_validates_against_its_schema(outputs, capsys, kind):
     document = outputs[1][kind]
     code, text, _ = cli(capsys, "schema", kind)
@@ -41,6 +42,7 @@ def test_every_json_output_has_a_kind_a_version_and_validates_against_its_schema
         validator.validate({**document, "kind": "something else"})
 
 
+@pytest.mark.swarm
 def test_what_the_json_outputs_say(outputs):
     tmp, out = outputs
     assert out["run"]["n"] == 3 and out["run"]["failure"] is None
@@ -56,6 +58,7 @@ def test_what_the_json_outputs_say(outputs):
                             "error": "cannot read /nonexistent: No such file or directory"}
 
 
+@pytest.mark.fast
 def test_schema_of_an_unknown_kind_is_an_input_error(capsys):
     code, _, err = cli(capsys, "schema", "nonsense")
     assert code == 2 and "no --json kind 'nonsense'" in err

@@ -13,6 +13,7 @@ HERE = Path(__file__).parent
 RULE = "rules:unanimous"
 
 
+@pytest.mark.fast
 def test_a_rule_that_agrees_with_algorithm_2_decides_as_it_does_on_the_engine():
     # without wrong replies every MAV's replies agree, so the rule shares what algorithm 2 shares
     world = api.generate(5, 7, 4, api.default_indicators(3, p=0.0, q=1.0))
@@ -20,6 +21,7 @@ def test_a_rule_that_agrees_with_algorithm_2_decides_as_it_does_on_the_engine():
     assert plugged.steps == api.fly(world, api.algorithm(2), seed=5).steps and plugged.success
 
 
+@pytest.mark.swarm
 def test_a_rule_runs_in_a_process_swarm_and_its_recording_audits(tmp_path, monkeypatch, capsys):
     out = tmp_path / "plugged.mcap"
     result = geomav("swarm", "--n", "5", "--k", "3", "--m", "3", "--p", "0.5", "--seed", "2", "--algorithm", RULE,
@@ -42,6 +44,7 @@ def test_a_rule_runs_in_a_process_swarm_and_its_recording_audits(tmp_path, monke
     ("rules:missing", "rules has no function missing"), ("no_such_rules:f", "cannot import no_such_rules"),
     (":f", "module:function"),
 ])
+@pytest.mark.fast
 def test_a_rule_that_cannot_be_had_is_an_input_error(tmp_path, monkeypatch, capsys, spec, message):
     monkeypatch.chdir(HERE)
     code, _, err = cli(capsys, "swarm", "--n", "3", "--k", "2", "--algorithm", spec, "--out", tmp_path / "x.mcap")

@@ -5,12 +5,11 @@ import contextlib
 import json
 import socket
 import subprocess
-import sys
 from collections import defaultdict
 
 import pytest
 import zenoh
-from conftest import cli, swarm, wait_for
+from conftest import cli, command, swarm, wait_for
 
 from geomav.analysis.audit import audit
 from geomav.analysis.history import load
@@ -29,6 +28,7 @@ from geomav.worldgen import default_indicators, generate
 SMALL = ["--n", "5", "--k", "4", "--m", "3", "--p", "0.3", "--deadline", "1"]
 
 
+@pytest.mark.swarm
 def test_repeat_3_delivers_at_least_one_copy_as_often_as_one_minus_loss_cubed(tmp_path):
     summary, history = swarm(tmp_path, "repeat3", *SMALL, "--seed", "4", "--loss", "0.3", "--recovery", "repeat:3")
     assert summary["recovery"] == "repeat:3"
@@ -48,6 +48,7 @@ def test_repeat_3_delivers_at_least_one_copy_as_often_as_one_minus_loss_cubed(tm
     assert audit(history).ok
 
 
+@pytest.mark.fast
 def test_repeat_copies_meet_the_link_on_their_own_draws():
     links, n = LinkModel(Faults(Link(loss=0.3)), seed=9, copies=3), 20_000
     lost = [[links.fate(0, 1, seq, 1, copy=c).dropped is not None for c in range(3)] for seq in range(1, n + 1)]
@@ -58,6 +59,7 @@ def test_repeat_copies_meet_the_link_on_their_own_draws():
                                     for s in range(1, n + 1)]  # the first copy is the send of a run without recovery
 
 
+@pytest.mark.fast
 def test_queries_and_replies_draw_apart_from_messages_and_from_each_other():
     links = LinkModel(Faults(Link(loss=0.5, latency_ms=10, jitter_ms=5, distribution="uniform")), seed=3)
     idents = [(7,), reply_id(2, 7, 0), reply_id(2, 7, 1), reply_id(3, 7, 0), query_id(2, 3, 1, 0), query_id(2, 3, 1, 1), query_id(2, 3, 2, 0)]
@@ -67,6 +69,7 @@ def test_queries_and_replies_draw_apart_from_messages_and_from_each_other():
     assert [links.exchange(2, 4, i, 3) for i in idents] == [again.exchange(2, 4, i, 3) for i in idents]  # by ids alone
 
 
+@pytest.mark.swarm
 def test_pull_brings_every_point_of_a_live_member_unless_its_requests_were_all_dropped(tmp_path):
     summary, history = swarm(tmp_path, "pull", *SMALL, "--seed", "6", "--algorithm", "3", "--loss", "0.3",
                              "--recovery", "pull")
@@ -107,6 +110,7 @@ def test_pull_brings_every_point_of_a_live_member_unless_its_requests_were_all_d
     assert audit(history).ok
 
 
+@pytest.mark.swarm
 def test_same_seed_same_recovery_decisions(tmp_path):
     runs = [swarm(tmp_path, f"again{i}", *SMALL, "--seed", "8", "--loss", "0.3", "--recovery", "pull")[1] for i in range(2)]
 
@@ -131,6 +135,7 @@ def test_same_seed_same_recovery_decisions(tmp_path):
 
 
 @pytest.mark.parametrize("strategy", ["repeat:2", "pull"])
+@pytest.mark.swarm
 def test_total_loss_with_recovery_ends_every_round_by_its_deadline(tmp_path, strategy):
     summary, history = swarm(tmp_path, f"deaf-{strategy}".replace(":", ""), *SMALL, "--k", "3", "--loss", "1",
                              "--recovery", strategy)
@@ -144,6 +149,7 @@ def test_total_loss_with_recovery_ends_every_round_by_its_deadline(tmp_path, str
 
 
 @pytest.mark.parametrize("strategy", ["none", "repeat:2", "pull"])
+@pytest.mark.fast
 def test_engine_repeats_itself_and_recovery_only_helps(strategy):
     world = generate(12, 9, 6, default_indicators(3, 0.3, 1.0), "coherent")
     faults = Faults(Link(loss=0.4))
@@ -163,6 +169,7 @@ def test_engine_repeats_itself_and_recovery_only_helps(strategy):
 
 @pytest.mark.parametrize("text, said", [("repeat:1", "2 <= R"), ("repeat:x", "2 <= R"), ("resend", "unknown recovery"),
                                         ("pull:3", "unknown recovery")])
+@pytest.mark.fast
 def test_bad_recovery_flags_exit_2_and_start_nothing(tmp_path, capsys, text, said):
     out = tmp_path / "never.mcap"
     code, _, err = cli(capsys, "swarm", "--out", out, "--recovery", text)
@@ -170,6 +177,7 @@ def test_bad_recovery_flags_exit_2_and_start_nothing(tmp_path, capsys, text, sai
     assert not out.exists()
 
 
+@pytest.mark.fast
 def test_engine_pulls_votes_of_a_round_nobody_voted_in():
     # algorithm 4 with t = m: no MAV gets more than t replies, so nobody votes, yet each expects the
     # votes of the members whose share it lost
@@ -215,6 +223,7 @@ def _through_relay(loss: float, seed: int, count: int = 2000) -> int:
     return got
 
 
+@pytest.mark.fast
 def test_relay_drops_the_datagrams_its_loss_says_and_the_same_ones_by_seed():
     got = _through_relay(0.2, seed=7)
     low, high = wilson(2000 - got, 2000, Z99)
@@ -222,6 +231,7 @@ def test_relay_drops_the_datagrams_its_loss_says_and_the_same_ones_by_seed():
     assert _through_relay(0.2, seed=7) == got  # by (seed, link, datagram counter)
 
 
+@pytest.mark.swarm
 def test_transport_loss_over_udp_completes_and_zenoh_recovers_misses(tmp_path):
     args = [*SMALL, "--k", "3", "--seed", "4", "--loss", "0.2", "--loss-layer", "transport", "--transport", "udp"]
     plain, plain_history = swarm(tmp_path, "udp-plain", *args)
@@ -239,6 +249,7 @@ def test_transport_loss_over_udp_completes_and_zenoh_recovers_misses(tmp_path):
     assert sum(s["delivered"] for s in recovered["steps"]) > sum(s["delivered"] for s in plain["steps"])
 
 
+@pytest.mark.swarm
 def test_total_transport_loss_ends_every_round_by_its_deadline(tmp_path):
     summary, history = swarm(tmp_path, "udp-deaf", *SMALL, "--k", "3", "--loss", "1", "--loss-layer", "transport",
                              "--transport", "udp", "--recovery", "zenoh")
@@ -256,6 +267,7 @@ def test_total_transport_loss_ends_every_round_by_its_deadline(tmp_path):
     (["--loss-layer", "transport"], "[[overrides]]\nreceiver = 1\nfrom_step = 2\nlink = { loss = 1.0 }\n",
      "an override with steps needs --loss-layer app"),
 ])
+@pytest.mark.fast
 def test_layers_that_do_not_fit_exit_2(tmp_path, capsys, args, faults, said):
     path = tmp_path / "faults.toml"
     path.write_text(faults)
@@ -266,6 +278,7 @@ def test_layers_that_do_not_fit_exit_2(tmp_path, capsys, args, faults, said):
 
 
 @pytest.mark.skipif(netns.usable() is not None, reason=f"agents in network namespaces: {netns.usable()}")
+@pytest.mark.netns
 def test_tcp_under_packet_loss_delivers_everything_late_and_leaves_no_namespace(tmp_path):
     summary, history = swarm(tmp_path, "tcp-lossy", *SMALL, "--k", "3", "--seed", "4", "--loss", "0.3",
                              "--loss-layer", "transport", "--transport", "tcp")
@@ -279,6 +292,7 @@ def test_tcp_under_packet_loss_delivers_everything_late_and_leaves_no_namespace(
     assert not [name for name in left if name.startswith(netns.PREFIX)]  # the spawner removed its namespaces
 
 
+@pytest.mark.fast
 def test_the_engine_refuses_the_zenoh_strategy_it_cannot_fly(capsys):
     world = generate(1, 5, 3, default_indicators(3, 0.3, 1.0), "coherent")
     with pytest.raises(InputError, match="zenoh strategy acts below"):
@@ -287,6 +301,7 @@ def test_the_engine_refuses_the_zenoh_strategy_it_cannot_fly(capsys):
     assert code == 2 and "zenoh strategy acts below" in err
 
 
+@pytest.mark.swarm
 def test_garbage_copies_and_pulls_on_the_bus_are_recorded_and_change_nothing(tmp_path):
     port = free_ports(1)[0]
     outside = zenoh.open(session_config([endpoint(port)], []))
@@ -296,9 +311,9 @@ def test_garbage_copies_and_pulls_on_the_bus_are_recorded_and_change_nothing(tmp
         tokens = outside.liveliness().declare_subscriber(
             keys.alive("garbage"), lambda s: alive.add(keys.alive_of(str(s.key_expr))[0]), history=True)
         proc = subprocess.Popen(
-            [sys.executable, "-m", "geomav.cli", "swarm", "--n", "3", "--k", "3", "--m", "3", "--deadline", "1",
-             "--recovery", "pull", "--loss", "0.2", "--run", "garbage", "--connect", endpoint(port), "--out", str(out),
-             "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            command("swarm", "--n", "3", "--k", "3", "--m", "3", "--deadline", "1", "--recovery", "pull", "--loss",
+                    "0.2", "--run", "garbage", "--connect", endpoint(port), "--out", out, "--json"),
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         wait_for(lambda: len(alive) == 3, 60, "the three agents")  # their ids
         forged = RefPoint(run="garbage", step=1, sender=1, seq=1, copy=-2, lat=43.6, lon=1.44, indicator=0, index=0,
                           count=1)

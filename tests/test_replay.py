@@ -39,6 +39,7 @@ def run(tmp_path_factory):
     ("golden-v8.mcap", "golden-v8", 15, 386, 8),  # --batch: a step's points in one message; repeat:2 at 20 % loss
     ("golden-v9.mcap", "golden-v9", 15, 271, 9),  # rounds' ends; what each agent told a live view (--telemetry)
 ])
+@pytest.mark.fast
 def test_golden_recordings_still_read_audit_and_check(capsys, name, run, decisions, records, version):
     code, out, _ = cli(capsys, "audit", RECORDINGS / name)
     assert code == 0 and f"{decisions}/{decisions} decisions reproduced" in out
@@ -77,6 +78,7 @@ def _radius(delta_m: float):
     return change
 
 
+@pytest.mark.fast
 def test_audit_names_the_field_that_differs_and_ignores_the_last_bits(tmp_path):
     golden = RECORDINGS / "golden-v2.mcap"
     assert tamper(golden, tmp_path / "bits.mcap", _radius(1e-9))
@@ -97,6 +99,7 @@ def test_audit_names_the_field_that_differs_and_ignores_the_last_bits(tmp_path):
     (lambda d: msgspec.structs.replace(d, source="own" if d.source == "votes" else "votes"), "adopted from"),
     (lambda d: msgspec.structs.replace(d, n_prime=[0, 1, 2]), "N' and I'"),
 ])
+@pytest.mark.fast
 def test_the_audit_checks_what_a_flying_mav_decided_with(tmp_path, change, finding):
     # records version 4: whether it voted, what its quorums expected, where its waypoint came from
     assert tamper(RECORDINGS / "golden-v4.mcap", tmp_path / "tampered.mcap", change)
@@ -104,6 +107,7 @@ def test_the_audit_checks_what_a_flying_mav_decided_with(tmp_path, change, findi
     assert not report["ok"] and finding in [f["what"] for f in report["findings"]]
 
 
+@pytest.mark.swarm
 def test_info_counts_what_the_mcap_file_holds(run, capsys):
     out, _ = run
     code, text, _ = cli(capsys, "info", out, "--json")
@@ -122,6 +126,7 @@ def test_info_counts_what_the_mcap_file_holds(run, capsys):
     assert info["topics"]["/geomav/decision"] == 10 and "/world/geojson" in info["topics"] and "/mav/4/fix" in info["topics"]
 
 
+@pytest.mark.swarm
 def test_info_table_is_printed_whole_through_a_pipe(run):
     out, summary = run
     result = geomav("info", str(out))
@@ -133,6 +138,7 @@ def test_info_table_is_printed_whole_through_a_pipe(run):
     assert "made with cpu:" in result.stdout and "made with blas:" in result.stdout
 
 
+@pytest.mark.swarm
 def test_every_record_validates_against_its_channels_schema(run):
     jsonschema = pytest.importorskip("jsonschema")
     out, _ = run
@@ -153,6 +159,7 @@ def test_every_record_validates_against_its_channels_schema(run):
         validators["geomav.Sent"].validate({"agent": "zero", "key": "k", "size": 1, "message": {"kind": "vote"}})
 
 
+@pytest.mark.swarm
 def test_audit_finds_a_tampered_decision(run, tmp_path):
     out, _ = run
     tampered = tmp_path / "tampered.mcap"
@@ -164,6 +171,7 @@ def test_audit_finds_a_tampered_decision(run, tmp_path):
     assert [f["what"] for f in report["findings"]] == ["adopted waypoint"]
 
 
+@pytest.mark.swarm
 def test_what_if_another_link_model_and_another_algorithm(run):
     out, summary = run
     same = json.loads(geomav("whatif", str(out), "--loss", "0.2", "--json").stdout)
@@ -174,6 +182,7 @@ def test_what_if_another_link_model_and_another_algorithm(run):
     assert other["source"] == "re-flown from world and seed" and "does not hold" in other["note"]
 
 
+@pytest.mark.swarm
 def test_what_if_from_a_flat_recording_derives_other_algorithms(tmp_path):
     out = tmp_path / "flat.mcap"
     assert geomav("swarm", "--n", "5", "--k", "3", "--m", "3", "--p", "0", "--q", "1", "--algorithm", "3",
@@ -182,6 +191,7 @@ def test_what_if_from_a_flat_recording_derives_other_algorithms(tmp_path):
     assert report["source"] == "recorded messages" and report["success"] and report["reached"] == 5
 
 
+@pytest.mark.swarm
 def test_bus_republishing_reaches_a_subscriber_in_order(run):
     out, _ = run
     history = load(out)
@@ -211,6 +221,7 @@ def test_bus_republishing_reaches_a_subscriber_in_order(run):
         session.close()
 
 
+@pytest.mark.swarm
 def test_plot_draws_a_map(run, tmp_path):
     out, _ = run
     png = tmp_path / "run.png"
@@ -218,6 +229,7 @@ def test_plot_draws_a_map(run, tmp_path):
     assert result.returncode == 0 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
 
 
+@pytest.mark.swarm
 def test_foxglove_schemas(run):
     out, _ = run
     contents = recording.read(out)
@@ -232,6 +244,7 @@ def test_foxglove_schemas(run):
     assert geo["type"] == "FeatureCollection" and any(f["properties"]["name"] == "true path" for f in geo["features"])
 
 
+@pytest.mark.swarm
 def test_a_truncated_recording_is_read_up_to_where_it_is_valid(run, tmp_path):
     out, _ = run
     cut = tmp_path / "cut.mcap"
@@ -245,6 +258,7 @@ def test_a_truncated_recording_is_read_up_to_where_it_is_valid(run, tmp_path):
     assert geomav("audit", str(cut)).returncode == 0  # what is left still audits
 
 
+@pytest.mark.swarm
 def test_a_killed_agents_file_is_read_with_a_warning(run, tmp_path):
     # an agent's own file, cut mid-record as a SIGKILL or a full disk would leave it
     out, _ = run
@@ -262,6 +276,7 @@ def test_a_killed_agents_file_is_read_with_a_warning(run, tmp_path):
 
 
 @pytest.mark.parametrize("content", [b"not an mcap file at all", b""])
+@pytest.mark.fast
 def test_not_mcap_exits_2(tmp_path, capsys, content):
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(content)
@@ -270,6 +285,7 @@ def test_not_mcap_exits_2(tmp_path, capsys, content):
         assert code == 2 and err.strip() == f"geomav: error: {bad} is not an MCAP file"
 
 
+@pytest.mark.fast
 def test_mcap_that_is_not_a_geomav_recording_exits_2(tmp_path, capsys):
     other = tmp_path / "other.mcap"
     rec = recording.Recorder(other)
@@ -278,6 +294,7 @@ def test_mcap_that_is_not_a_geomav_recording_exits_2(tmp_path, capsys):
     assert code == 2 and "not a geomav recording" in err
 
 
+@pytest.mark.fast
 def test_missing_file_exits_2_and_json_still_gives_one_object(capsys):
     code, out, err = cli(capsys, "audit", "/nonexistent/run.mcap", "--json")
     assert code == 2 and "cannot read" in err
@@ -285,6 +302,7 @@ def test_missing_file_exits_2_and_json_still_gives_one_object(capsys):
                                "error": "cannot read /nonexistent/run.mcap: No such file or directory"}
 
 
+@pytest.mark.fast
 def test_foreign_records_versions_are_named(tmp_path, capsys):
     future = tmp_path / "future.mcap"
     contents = recording.read(RECORDINGS / "golden-v3.mcap")
@@ -296,12 +314,14 @@ def test_foreign_records_versions_are_named(tmp_path, capsys):
 
 
 
+@pytest.mark.fast
 def test_what_if_of_a_run_the_nemesis_struck_says_it_cannot_replay_it(capsys):
     code, _, err = cli(capsys, "whatif", RECORDINGS / "golden-v6.mcap", "--algorithm", "3")
     assert code == 2 and "no processes to crash-restart, kill" in err
 
 
 @pytest.mark.parametrize("version", [1, 2, 3, 4, 5])
+@pytest.mark.fast
 def test_what_if_with_nothing_changed_replays_what_happened(capsys, version):
     # the recording's own link draws (blake2b before version 3) drop again what its run dropped
     code, text, _ = cli(capsys, "whatif", RECORDINGS / f"golden-v{version}.mcap", "--json")
@@ -311,6 +331,7 @@ def test_what_if_with_nothing_changed_replays_what_happened(capsys, version):
     assert report["reached"] == report["recorded_reached"]
 
 
+@pytest.mark.fast
 def test_what_if_derives_each_indicator_of_algorithm_1_from_a_flat_recording(capsys):
     import geomav as api
 
@@ -323,6 +344,7 @@ def test_what_if_derives_each_indicator_of_algorithm_1_from_a_flat_recording(cap
         assert json.loads(text)["steps"][0]["correct"] == flown.steps[0].correct  # step 1: everyone still on course
 
 
+@pytest.mark.fast
 def test_a_received_record_names_its_message_which_its_sent_record_holds():
     # records version 7: the message is on record once, in its Sent record
     raw = [json.loads(r.data) for r in recording.read(RECORDINGS / "golden-v7.mcap").records if r.topic == "/geomav/received"]
@@ -335,6 +357,7 @@ def test_a_received_record_names_its_message_which_its_sent_record_holds():
         assert m is not None and sent[(m.sender, m.seq, m.incarnation, m.copy)] == m and r.copy == m.copy
 
 
+@pytest.mark.fast
 def test_a_merge_is_the_same_whatever_the_order_of_its_parts(tmp_path):
     contents = recording.read(RECORDINGS / "golden-v7.mcap")
     by_agent: dict[int, list[recording.RawRecord]] = {}

@@ -69,6 +69,7 @@ def delivered(swarm, key: str, payload: bytes, timeout: float = 5.0) -> None:
     wait_for(arrived, timeout, f"{payload!r} on {key} from B at A")
 
 
+@pytest.mark.swarm
 def test_members_exchange_puts_queries_and_liveliness(swarm):
     delivered(swarm, f"geomav/{RUN}/x", b"from B")  # through A's subscription to all of geomav/**, as the bus has it
     inbox = Inbox()
@@ -96,6 +97,7 @@ def test_members_exchange_puts_queries_and_liveliness(swarm):
         watcher.undeclare()
 
 
+@pytest.mark.swarm
 def test_a_late_advanced_subscriber_gets_the_history(swarm):
     """The zenoh recovery strategy's keys carry @adv chunks, which geomav/<run>/** does not cover."""
     got = Inbox()
@@ -115,6 +117,7 @@ def test_a_late_advanced_subscriber_gets_the_history(swarm):
         publisher.undeclare()
 
 
+@pytest.mark.swarm
 def test_a_member_puts_nothing_off_the_run_s_keys(swarm):
     swarm["b"].put("geomav/other-run/x", b"off the run")
     swarm["b"].put("elsewhere/x", b"off the run")
@@ -124,6 +127,7 @@ def test_a_member_puts_nothing_off_the_run_s_keys(swarm):
 
 @pytest.mark.parametrize("mode", ["client", "router"])
 @pytest.mark.parametrize("password", [None, "wrong", "right"])
+@pytest.mark.swarm
 def test_only_credentials_get_a_put_through(swarm, mode, password):
     user, right = swarm["creds"][1]
     config = {"mode": mode, "connect": {"endpoints": [endpoint(swarm["port"])], "timeout_ms": 2000},
@@ -152,11 +156,13 @@ def test_only_credentials_get_a_put_through(swarm, mode, password):
     delivered(swarm, key, b"member")  # a member's put on the same key still arrives: A was listening
 
 
+@pytest.mark.fast
 def test_run_ids_with_wildcards_are_refused():
     with pytest.raises(InputError):
         secure_settings("geomav-0", "pw", "users.txt", ["geomav-0"], "*")
 
 
+@pytest.mark.fast
 def test_dictionary_is_one_user_password_a_line_for_its_owner_only(tmp_path):
     creds = credentials(3)
     assert len({user for user, _ in creds}) == 3 and len({pw for _, pw in creds}) == 3
@@ -166,6 +172,7 @@ def test_dictionary_is_one_user_password_a_line_for_its_owner_only(tmp_path):
     assert os.stat(path).st_mode & 0o777 == 0o600
 
 
+@pytest.mark.fast
 def test_signatures():
     pairs = new_keys(3)
     assert all(len(private) == 32 and len(public) == 32 for private, public in pairs)

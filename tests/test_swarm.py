@@ -10,7 +10,7 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from conftest import agents_of, cli, geomav, wait_for
+from conftest import agents_of, cli, command, geomav, wait_for
 
 import geomav as api
 from geomav.bus import recording
@@ -27,11 +27,12 @@ def swarm(tmp_path: Path, *args: str, timeout: float = 120) -> tuple[subprocess.
 
 
 def spawn(tmp_path: Path, *args: str, **popen) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "geomav.cli", "swarm", "--out", str(tmp_path / "run.mcap"), *args],
+    return subprocess.Popen(command("swarm", "--out", tmp_path / "run.mcap", *args),
                             text=True, **popen)
 
 
 @pytest.mark.parametrize("algorithm", [1, 2, 3, 4])
+@pytest.mark.swarm
 def test_error_free_swarm_is_correct_and_recorded(tmp_path, algorithm):
     result, out = swarm(tmp_path, "--n", "5", "--k", "3", "--m", "3", "--p", "0", "--q", "1",
                         "--algorithm", str(algorithm), "--seed", "11", "--run", f"e2e{algorithm}")
@@ -65,6 +66,7 @@ def test_error_free_swarm_is_correct_and_recorded(tmp_path, algorithm):
     assert history.reached() == set(range(5))
 
 
+@pytest.mark.swarm
 def test_recording_is_one_self_contained_mcap(tmp_path):
     result, out = swarm(tmp_path, "--n", "3", "--k", "2", "--run", "selfcontained", "--loss", "0.1")
     assert result.returncode == 0, result.stderr
@@ -80,6 +82,7 @@ def test_recording_is_one_self_contained_mcap(tmp_path):
     assert not (tmp_path / ".run.parts").exists()
 
 
+@pytest.mark.swarm
 def test_killed_agent_leaves_a_readable_recording(tmp_path):
     proc = spawn(tmp_path, "--n", "4", "--k", "80", "--json", "--deadline", "1",
                  stdout=subprocess.PIPE, stderr=subprocess.PIPE)
@@ -105,6 +108,7 @@ def _as_from_a_terminal() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
+@pytest.mark.swarm
 def test_ctrl_c_stops_every_agent_and_leaves_a_readable_recording(tmp_path):
     proc = spawn(tmp_path, "--n", "4", "--k", "60", "--json", stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                  preexec_fn=_as_from_a_terminal)
@@ -120,6 +124,7 @@ def test_ctrl_c_stops_every_agent_and_leaves_a_readable_recording(tmp_path):
     assert agents_of(work) == []
 
 
+@pytest.mark.swarm
 def test_startup_timeout_is_a_clear_failure(tmp_path):
     # an agent alone cannot see its 2 peers: it gives up at the startup timeout, cleanly
     world = api.generate(1, 3, 2, api.default_indicators(2))
@@ -133,6 +138,7 @@ def test_startup_timeout_is_a_clear_failure(tmp_path):
 
 
 @pytest.mark.skipif(sys.platform != "linux", reason="agents die with their spawner through Linux's PR_SET_PDEATHSIG")
+@pytest.mark.swarm
 def test_agents_die_with_a_killed_spawner(tmp_path):
     proc = spawn(tmp_path, "--n", "3", "--k", "80", "--json", stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     work = tmp_path / ".run.parts"
@@ -142,6 +148,7 @@ def test_agents_die_with_a_killed_spawner(tmp_path):
     wait_for(lambda: agents_of(work) == [], 15, "the agents of the killed spawner to exit")
 
 
+@pytest.mark.swarm
 def test_result_table_is_printed_whole_through_a_pipe(tmp_path):
     out = tmp_path / "piped.mcap"
     result = geomav("swarm", "--n", "3", "--k", "2", "--out", out)
@@ -156,6 +163,7 @@ def test_result_table_is_printed_whole_through_a_pipe(tmp_path):
 
 
 @pytest.mark.parametrize("target", ["/proc/nope.mcap", "/root", "{tmp}/file/run.mcap"])
+@pytest.mark.fast
 def test_unwritable_out_is_an_input_error_before_anything_starts(tmp_path, capsys, target):
     (tmp_path / "file").write_text("a file, not a folder")
     out = target.format(tmp=tmp_path)
@@ -164,6 +172,7 @@ def test_unwritable_out_is_an_input_error_before_anything_starts(tmp_path, capsy
     assert len(err.strip().splitlines()) == 1 and not list(tmp_path.glob(".*.parts"))
 
 
+@pytest.mark.swarm
 def test_the_api_flies_a_swarm_and_audits_it(tmp_path):
     world = api.generate(3, 4, 3, api.default_indicators(3, p=0.0, q=1.0))
     params = RunParams("api", 3, api.algorithm(4), api.Faults(api.Link(loss=0.2)), deadline=0.5)
@@ -183,6 +192,20 @@ def _decisions(out: Path) -> dict[tuple[int, int], tuple]:
             for _, d in api.load(out).decisions}
 
 
+def _delivered(history: api.History) -> Counter:
+    """(agent, sender, step) of every delivery. While its routes settle, Zenoh may carry a sample twice,
+    even back to its sender: a duplicate is a copy of a message delivered to the same agent, an agent's
+    own message is refused as its own, never taken, and nothing else befalls a message."""
+    received = [r for _, r in history.received]
+    own = [r for r in received if r.message.sender == r.agent]
+    assert all(r.fate == "refused" and r.reason == f"sender {r.agent} is this MAV" for r in own)
+    assert {r.fate for r in received if r.message.sender != r.agent} <= {"delivered", "duplicate"}
+    delivered = {(r.agent, r.message.sender, r.message.seq) for r in received if r.fate == "delivered"}
+    assert all((r.agent, r.message.sender, r.message.seq) in delivered for r in received if r.fate == "duplicate")
+    return Counter((r.agent, r.message.sender, r.message.step) for r in received if r.fate == "delivered")
+
+
+@pytest.mark.swarm
 def test_agents_sharing_processes_take_the_decisions_of_agents_alone(tmp_path):
     flags = ("--n", "20", "--k", "3", "--m", "3", "--algorithm", "3", "--seed", "5", "--run", "shared")
     alone, out_alone = swarm(tmp_path / "alone", *flags)
@@ -193,14 +216,12 @@ def test_agents_sharing_processes_take_the_decisions_of_agents_alone(tmp_path):
     assert decisions == _decisions(out_alone)
     history = api.load(out_together)
     assert history.topology.startswith("5 agents to a process") and "C_4(1..1)" in history.topology
-    # each got what it gets alone, through Zenoh, and never its own messages back
-    def got(history: api.History) -> Counter:
-        return Counter((r.agent, r.message.sender, r.message.step, r.fate) for _, r in history.received)
-    assert got(history) == got(api.load(out_alone)) and {r.fate for _, r in history.received} == {"delivered"}
-    assert not [r for _, r in history.received if r.message.sender == r.agent]
+    # each got what it gets alone, through Zenoh, and never took its own messages
+    assert _delivered(history) == _delivered(api.load(out_alone))
     assert {e.agent for _, e in history.exits} == set(range(20)) and all(e.code == 0 for _, e in history.exits)
 
 
+@pytest.mark.swarm
 def test_ctrl_c_stops_every_agent_of_a_shared_process(tmp_path):
     proc = spawn(tmp_path, "--n", "4", "--k", "60", "--agents-per-process", "2", "--json", stdout=subprocess.PIPE,
                  stderr=subprocess.PIPE, preexec_fn=_as_from_a_terminal)
@@ -222,6 +243,7 @@ def test_ctrl_c_stops_every_agent_of_a_shared_process(tmp_path):
                                    ("--agents-per-process", "2", "--kill", "1@2"),
                                    ("--agents-per-process", "2", "--survive", "1"),
                                    ("--agents-per-process", "2", "--loss-layer", "transport")])
+@pytest.mark.swarm  # most are refused by the spawner, run_swarm, which flies what it does not refuse
 def test_what_a_shared_process_cannot_do_is_an_input_error(tmp_path, capsys, flags):
     code, _, err = cli(capsys, "swarm", "--n", "3", "--k", "2", "--out", str(tmp_path / "r.mcap"), *flags)
     assert code == 2 and err.startswith("geomav: error: ") and len(err.strip().splitlines()) == 1, err
@@ -229,6 +251,7 @@ def test_what_a_shared_process_cannot_do_is_an_input_error(tmp_path, capsys, fla
 
 
 # -- a step's points in one message ---------------------------------------------------------------
+@pytest.mark.swarm
 def test_a_batch_carries_a_step_s_points_in_one_message_and_decides_the_same(tmp_path):
     flags = ("--n", "5", "--k", "3", "--m", "3", "--algorithm", "3", "--seed", "11", "--run", "batched")
     alone, out_alone = swarm(tmp_path / "points", *flags)
@@ -249,6 +272,7 @@ def test_a_batch_carries_a_step_s_points_in_one_message_and_decides_the_same(tmp
     assert refused.returncode == 2 and "--batch" in refused.stderr
 
 
+@pytest.mark.swarm
 def test_a_lost_batch_loses_all_its_points_and_only_them(tmp_path):
     result, out = swarm(tmp_path, "--n", "6", "--k", "4", "--m", "3", "--algorithm", "3", "--seed", "3", "--loss", "0.4",
                         "--deadline", "0.5", "--batch", "--run", "lossy-batch")
@@ -263,6 +287,7 @@ def test_a_lost_batch_loses_all_its_points_and_only_them(tmp_path):
     assert api.audit(history).ok and api.check(history).ok
 
 
+@pytest.mark.fast
 def test_a_batch_cannot_be_pulled(tmp_path, capsys):
     code, _, err = cli(capsys, "swarm", "--n", "3", "--k", "2", "--batch", "--recovery", "pull", "--out", tmp_path / "r.mcap")
     assert code == 2 and "--batch cannot go with --recovery pull" in err

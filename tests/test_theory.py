@@ -4,9 +4,9 @@ import itertools
 import json
 import math
 import subprocess
-import sys
 
 import pytest
+from conftest import command
 
 import geomav
 from geomav.analysis.history import load
@@ -33,6 +33,7 @@ def at_least(n, k, p):
     return sum(math.comb(n, j) * p**j * (1 - p) ** (n - j) for j in range(k, n + 1))
 
 
+@pytest.mark.fast
 def test_paper_equations_as_written():
     n, m, p = 5, 3, 0.2
     mav = at_least(m, 2, 1 - p)
@@ -42,23 +43,27 @@ def test_paper_equations_as_written():
     assert paper_error(4, n, m, p) == pytest.approx(1 - at_least(3, 2, mav))  # MATLAB's round(5/2) = 3 voters
 
 
+@pytest.mark.fast
 def test_exact_equals_paper_where_the_rules_coincide():
     # odd n >= 7, every indicator replies: no ties, no three-point ambiguity
     for alg, n, m, p in [(1, 7, 3, 0.3), (2, 9, 3, 0.25), (3, 7, 3, 0.4), (1, 21, 1, 0.45)]:
         assert exact_error(alg, n, [p] * m) == pytest.approx(paper_error(alg, n, m, p), rel=1e-9)
 
 
+@pytest.mark.fast
 def test_a_tie_is_a_coin_flip_not_a_success():
     n, p = 8, 0.3
     tie = math.comb(8, 4) * 0.7**4 * 0.3**4
     assert exact_error(1, n, [p]) == pytest.approx(paper_error(1, n, 1, p) + tie / 2)
 
 
+@pytest.mark.fast
 def test_circle_rule_table():
     assert circle_right(5, 2) == 1 and circle_right(2, 5) == 0 and circle_right(4, 4) == 0.5
     assert circle_right(3, 2) == pytest.approx(1 / 10) and circle_right(3, 0) == 1 and circle_right(2, 0) == 0
 
 
+@pytest.mark.fast
 def test_mav_share_against_brute_force():
     ps, qs, t = [0.1, 0.3, 0.2, 0.4], [0.9, 0.8, 1.0, 0.7], 1
     right = wrong = 0.0
@@ -75,12 +80,14 @@ def test_mav_share_against_brute_force():
     assert mav_share(ps, qs, t) == pytest.approx((right, wrong))
 
 
+@pytest.mark.fast
 def test_algorithm_4_without_voters_is_an_error():
     # nobody has more than t = 2 of 3 replies when q is tiny: no voter, no circle
     assert exact_error(4, 5, [0.0] * 3, 0.05, threshold=2) > 0.99
     assert exact_error(4, 30, [0.0] * 3, 1.0, threshold=2) == 0.0
 
 
+@pytest.mark.fast
 def test_heterogeneous_indicators():
     ps = [0.05, 0.3, 0.45]
     assert exact_error(1, 9, ps, indicator=1) == pytest.approx(exact_error(1, 9, [0.3]))
@@ -88,6 +95,7 @@ def test_heterogeneous_indicators():
     assert exact_error(3, 9, [0.05] * 3) < mixed < exact_error(3, 9, [0.45] * 3)
 
 
+@pytest.mark.fast
 def test_stable_up_to_a_thousand_points():
     for p in (0.01, 0.3, 0.49):
         e = exact_error(3, 200, [p] * 5)
@@ -98,6 +106,7 @@ def test_stable_up_to_a_thousand_points():
     assert binomial_pmf(1000, 0.5).sum() == pytest.approx(1.0)
 
 
+@pytest.mark.fast
 def test_lower_bound_is_a_lower_bound_and_proposes_t():
     for m, q, t in [(5, 0.9, 2), (10, 0.7, 4), (20, 0.5, 6), (3, 1.0, 0)]:
         true = sum(math.comb(m, j) * q**j * (1 - q) ** (m - j) for j in range(t + 1, m + 1))
@@ -106,6 +115,7 @@ def test_lower_bound_is_a_lower_bound_and_proposes_t():
     assert t is not None and lower_reply_bound(20, 0.9, t) >= 0.95 > lower_reply_bound(20, 0.9, t + 1)
 
 
+@pytest.mark.fast
 def test_eq5_is_the_papers_upper_bound():
     # by hand: lambda = 10 * 0.3 = 3, (3e/5)^5 e^-3 = 0.574573...
     assert eq5(10, 0.3, 5) == pytest.approx((3 * math.e / 5) ** 5 * math.exp(-3), rel=1e-12)
@@ -117,6 +127,7 @@ def test_eq5_is_the_papers_upper_bound():
     assert model(4, 5, [0.3] * 10, 0.3, 5).eq5 == pytest.approx(0.57457, abs=5e-6)
 
 
+@pytest.mark.fast
 def test_algorithm_4_rounds_its_voters_half_up_as_matlab_does():
     # n = 5, m = 3, p = 0.3: a MAV errs with 0.216, three voters err with 3 * 0.216^2 * 0.784 + 0.216^3
     assert paper_error(4, 5, 3, 0.3) == pytest.approx(0.11981, abs=5e-6)
@@ -124,6 +135,7 @@ def test_algorithm_4_rounds_its_voters_half_up_as_matlab_does():
 
 
 @pytest.mark.parametrize("algorithm", [1, 2, 3, 4])
+@pytest.mark.fast
 def test_emulated_step_error_inside_99_percent_interval_of_the_exact_model(algorithm):
     n, m, p, runs = 9, 3, 0.3, 1500
     alg = Algorithm(algorithm, threshold=1)
@@ -142,13 +154,14 @@ def test_emulated_step_error_inside_99_percent_interval_of_the_exact_model(algor
     ("2", "paper", None, None, "0.4", "repeat:2"), ("4", "paper", "0.5", None, "0.3", "pull"),
     ("3", "paper", None, None, "0.4", "pull"),
 ])
+@pytest.mark.swarm
 def test_engine_and_process_swarm_make_the_same_decisions(tmp_path, algorithm, vote, quorum, adapt, loss, recovery):
     out = tmp_path / "run.mcap"
     extra = (["--quorum", quorum] if quorum else []) + (["--adapt", adapt, "--conditions", "changing"] if adapt else [])
     result = subprocess.run(
-        [sys.executable, "-m", "geomav.cli", "swarm", "--n", "5", "--k", "4", "--m", "3", "--p", "0.3", "--seed", "21",
-         "--algorithm", algorithm, "--vote", vote, *extra, "--loss", loss, "--recovery", recovery, "--deadline", "1",
-         "--out", str(out), "--json"],
+        command("swarm", "--n", "5", "--k", "4", "--m", "3", "--p", "0.3", "--seed", "21", "--algorithm", algorithm,
+                "--vote", vote, *extra, "--loss", loss, "--recovery", recovery, "--deadline", "1", "--out", out,
+                "--json"),
         capture_output=True, text=True, timeout=120,
     )
     assert result.returncode == 0, result.stderr

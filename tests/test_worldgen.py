@@ -18,6 +18,8 @@ from geomav.worldgen import (
 from geomav.worldgen.frame import to_geo, to_local
 from geomav.worldgen.model import decode_world
 
+pytestmark = pytest.mark.fast
+
 
 def _off(point, circle):
     return abs(math.dist(point, circle.centre) - circle.radius)

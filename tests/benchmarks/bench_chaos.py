@@ -1,6 +1,6 @@
 """Benchmark: what the chaos defences cost a process swarm, as `geomav swarm` flies it.
 
-    python tests/benchmarks/bench_chaos.py [--n 10,30,90] [--secure-n 10,30] [--k 8]
+    python tests/benchmarks/bench_chaos.py [--n 10,30,90] [--secure-n 10,30] [--k 8] [--smoke]
 
 Topology: the default circulant (it survives floor((n-1)/2) deaths within a budget of links)
 against the ring (--survive 1, one link each way), in links opened and in start-up time (from the first agent's start to the last
@@ -17,6 +17,8 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
+
+from _smoke import check, parse
 
 from geomav.analysis.history import load
 from geomav.bus.topology import circulant_links, survivable
@@ -36,6 +38,7 @@ def fly(n: int, k: int, *flags: str) -> dict[str, float]:
     ready = max(t for t, e in history.lifecycle if e.event == "ready")
     rounds = sum(s["rounds_s"] or 0.0 for s in run["steps"])
     delivered = sum(s["delivered"] for s in run["steps"])
+    check(delivered and rounds, f"n={n} {flags}: {delivered} delivered in {rounds} s of rounds")
     return {"startup_s": (ready - started) / 1e9, "wall_s": run["wall_s"], "per_s": delivered / rounds if rounds else 0.0}
 
 
@@ -44,7 +47,7 @@ def main() -> None:
     parser.add_argument("--n", default="10,30,90")
     parser.add_argument("--secure-n", default="10,30")
     parser.add_argument("--k", type=int, default=8)
-    args = parser.parse_args()
+    args = parse(parser, n="5", secure_n="4", k=2)  # n = 5: the default survives 2 deaths, the ring 1
     for n in (int(x) for x in args.n.split(",") if x):
         for survive, name in ((1, "ring"), (survivable(n), "default")):
             links = sum(len(circulant_links(u, n, survive)) for u in range(n))

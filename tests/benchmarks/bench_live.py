@@ -1,6 +1,6 @@
 """Benchmark: what telemetry and the live view cost a mission, as `geomav swarm` flies it.
 
-    python tests/benchmarks/bench_live.py [--n 30] [--k 8] [--rounds 2]
+    python tests/benchmarks/bench_live.py [--n 30] [--k 8] [--rounds 2] [--smoke]
 
 Four ways to fly the same mission (algorithm 3, m 5, the same seed), in alternation, `rounds` times
 each: without telemetry; with --telemetry and nobody listening; with --live and no client; with
@@ -23,6 +23,7 @@ import threading
 import time
 from pathlib import Path
 
+from _smoke import check, parse
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
@@ -81,6 +82,8 @@ def fly(n: int, k: int, mode: str) -> dict[str, float]:
             raise SystemExit(f"{mode}: {stderr.strip()[-300:]}")
         result = json.loads(stdout)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    check(cpu > 0 and (got[0] > 0 or mode != "live + client"),
+          f"{mode}: {cpu:.2f} CPU s, the client got {got[0]} messages")
     return {"wall_s": wall, "cpu_s": cpu, "success": result["success"], "shown": got[0]}
 
 
@@ -89,7 +92,7 @@ def main() -> None:
     parser.add_argument("--n", type=int, default=30)
     parser.add_argument("--k", type=int, default=8)
     parser.add_argument("--rounds", type=int, default=2)
-    args = parser.parse_args()
+    args = parse(parser, n=3, k=2, rounds=1)
     runs: dict[str, list[dict[str, float]]] = {mode: [] for mode in MODES}
     for _ in range(args.rounds):
         for mode in MODES:

@@ -1,7 +1,7 @@
 """Benchmark: reading a recording (what audit, info, check and merge are bound by), against the mcap
 library's own reader of the same file.
 
-    python tests/benchmarks/bench_read.py [--recording RUN.mcap]
+    python tests/benchmarks/bench_read.py [--recording RUN.mcap] [--n 90] [--k 11] [--smoke]
 
 Without --recording it flies `geomav swarm --n 90 --algorithm 3 --m 5 --k 11` first (a minute or two).
 """
@@ -15,6 +15,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from _smoke import check, parse
 from mcap.reader import make_reader
 
 from geomav.analysis.audit import audit
@@ -33,14 +34,17 @@ def timed(what: str, count: int, action) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--recording", type=Path)
-    args = parser.parse_args()
+    parser.add_argument("--n", type=int, default=90, help="MAVs of the swarm flown without --recording")
+    parser.add_argument("--k", type=int, default=11, help="waypoints of the swarm flown without --recording")
+    args = parse(parser, n=5, k=3)
     with tempfile.TemporaryDirectory() as tmp:
         path = args.recording
         if path is None:
             path = Path(tmp) / "run.mcap"
-            subprocess.run([sys.executable, "-m", "geomav.cli", "swarm", "--n", "90", "--algorithm", "3", "--m", "5",
-                            "--k", "11", "--out", str(path)], check=True, capture_output=True)
+            subprocess.run([sys.executable, "-m", "geomav.cli", "swarm", "--n", str(args.n), "--algorithm", "3",
+                            "--m", "5", "--k", str(args.k), "--out", str(path)], check=True, capture_output=True)
         count = sum(1 for _ in Reader(path))
+        check(count, f"{path} holds no records")
         print(f"{path}: {count} records, {path.stat().st_size / 2**20:.1f} MiB")
 
         def with_mcap() -> None:
@@ -52,7 +56,10 @@ def main() -> None:
         raw = timed("geomav's reader, records undecoded", count, lambda: sum(1 for _ in Reader(path)))
         history = [None]
         decoded = timed("read as a history (decoded, messages resolved)", count, lambda: history.__setitem__(0, load(path)))
-        timed("audit of that history", count, lambda: audit(history[0]))
+        report = [None]
+        timed("audit of that history", count, lambda: report.__setitem__(0, audit(history[0])))
+        check(report[0].decisions and report[0].ok,
+              f"the audit reproduced {report[0].reproduced} of {report[0].decisions} decisions")
         print(f"  raw reading {baseline / raw:.1f}x the mcap reader's speed; a history {baseline / decoded:.1f}x")
 
 

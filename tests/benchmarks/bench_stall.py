@@ -5,7 +5,7 @@ Prints, per congestion control (block, drop): how long the longest put blocked, 
 returned and how many samples arrived during the stall, and how long after the link came back the
 first sample arrived (TCP's retransmission backoff). Needs root (see geomav.bus.netns).
 
-    python tests/benchmarks/bench_stall.py [--stall 3] [--rate 200] [--size 8192]
+    python tests/benchmarks/bench_stall.py [--stall 3] [--rate 200] [--size 8192] [--before 2] [--after 6] [--smoke]
 """
 
 from __future__ import annotations
@@ -16,10 +16,10 @@ import subprocess
 import sys
 import time
 
-from geomav.bus.links import Faults, Partition
-from geomav.bus.netns import PORT, Forwarder, address
+from _smoke import check, parse
 
-START_S = 2.0  # the stall begins this long after the forwarder is armed
+from geomav.bus.links import Faults, Partition
+from geomav.bus.netns import PORT, Forwarder, address, usable
 
 PUBLISHER = """
 import json, sys, time, zenoh
@@ -53,9 +53,10 @@ s.close()
 """
 
 
-def once(cc: str, stall_s: float, rate: float, size: int) -> dict[str, float]:
-    run_s = START_S + stall_s + 6.0
-    faults = Faults(partitions=[Partition(groups=[[0]], start_s=START_S, end_s=START_S + stall_s)])
+def once(cc: str, stall_s: float, rate: float, size: int, before_s: float, after_s: float) -> dict[str, float]:
+    """The stall begins before_s after the forwarder is armed; the puts go on until after_s after it."""
+    run_s = before_s + stall_s + after_s
+    faults = Faults(partitions=[Partition(groups=[[0]], start_s=before_s, end_s=before_s + stall_s)])
     forwarder = Forwarder(faults, 1, 2)
     forwarder.start()
     try:
@@ -80,14 +81,14 @@ def once(cc: str, stall_s: float, rate: float, size: int) -> dict[str, float]:
         sub.wait(10)
     finally:
         relayed = forwarder.close()
-    end = START_S + stall_s
+    end = before_s + stall_s
     after = [t for t in got if t >= end]
     return {
         "longest_put_s": max(d for _, d in puts),
         "puts": len(puts),
-        "puts_during_stall": sum(START_S <= t < end for t, _ in puts),
+        "puts_during_stall": sum(before_s <= t < end for t, _ in puts),
         "received": len(got),
-        "received_during_stall": sum(START_S <= t < end for t in got),
+        "received_during_stall": sum(before_s <= t < end for t in got),
         "first_after_stall_s": (after[0] - end) if after else float("nan"),
         "packets_dropped": sum(r.dropped for r in relayed),
     }
@@ -98,13 +99,18 @@ def main() -> None:
     p.add_argument("--stall", type=float, default=3.0, help="seconds every packet is dropped")
     p.add_argument("--rate", type=float, default=200.0, help="puts per second")
     p.add_argument("--size", type=int, default=8192, help="bytes per put")
-    args = p.parse_args()
+    p.add_argument("--before", type=float, default=2.0, help="seconds of puts before the stall")
+    p.add_argument("--after", type=float, default=6.0, help="seconds of puts after the stall")
+    args = parse(p, stall=0.5, rate=50.0, size=512, before=0.5, after=0.5)
+    check(usable() is None, f"needs network namespaces: {usable()}")
     for cc in ("block", "drop"):
-        r = once(cc, args.stall, args.rate, args.size)
+        r = once(cc, args.stall, args.rate, args.size, args.before, args.after)
         print(f"{cc:5}: stall {args.stall:g} s at {args.rate:g} puts/s of {args.size} B: longest put {r['longest_put_s']:.3f} s; "
               f"{r['puts']} puts ({r['puts_during_stall']} during the stall); {r['received']} received "
               f"({r['received_during_stall']} during it); first sample {r['first_after_stall_s']:.2f} s after the link "
               f"came back; {r['packets_dropped']} packets dropped")
+        check(r["packets_dropped"] and r["received"] > r["received_during_stall"] and r["first_after_stall_s"] >= 0,
+              f"{cc}: no stall, or nothing came through after it: {r}")
 
 
 if __name__ == "__main__":

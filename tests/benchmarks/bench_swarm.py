@@ -3,7 +3,7 @@ against a baseline of n bare Python processes that import zenoh and open their s
 same topology.
 
     python tests/benchmarks/bench_swarm.py [--n 90] [--algorithm 3] [--m 5] [--k 11] [--agents-per-process 1]
-                                           [-- more swarm flags]
+                                           [--smoke] [-- more swarm flags]
 
 Phases, from the recording's lifecycle: start-up (the spawner's start until every agent is ready:
 forks, Zenoh sessions and their links, everyone seen), flight (until the last agent finished), and
@@ -23,6 +23,8 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+
+from _smoke import check, parse
 
 from geomav.analysis.history import load
 from geomav.bus.topology import circulant_links, endpoint, free_ports, survivable
@@ -79,7 +81,7 @@ def main() -> None:
     parser.add_argument("--k", default="11")
     parser.add_argument("--agents-per-process", type=int, default=1)
     parser.add_argument("flags", nargs="*", help="more flags of geomav swarm (after --)")
-    args = parser.parse_args()
+    args = parse(parser, n=4, m="3", k="3")
     peak = [0, 0]
     stop = threading.Event()
     with tempfile.TemporaryDirectory() as tmp:
@@ -100,6 +102,7 @@ def main() -> None:
                                  "--out", str(out), "--json"], capture_output=True, text=True)
         wall = (time.time_ns() - started_ns) / 1e9
         stop.set()
+        check(result.stdout, f"geomav swarm printed no result: {result.stderr.strip()[-300:]}")
         report = json.loads(result.stdout)
         history = load(out)
         size = out.stat().st_size
@@ -116,6 +119,7 @@ def main() -> None:
     print(f"  memory peak: PSS {peak[0] / 2**30:.2f} GiB, RSS {peak[1] / 2**30:.2f} GiB; recording {size / 2**20:.1f} MiB")
     print(f"  baseline: {processes} bare Python processes import zenoh, numpy, msgspec and mcap and open their "
           f"sessions in {bare(processes):.1f} s")
+    check(result.returncode == 0 and peak[0] > 0, f"the swarm {status}; memory peak {peak[0]} B")
 
 
 if __name__ == "__main__":

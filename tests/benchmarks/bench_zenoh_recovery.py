@@ -10,7 +10,7 @@ missed). Periodic queries do not wait on the pending one. The last rows set the 
 `queries_default_timeout` to 0.5 s, which changes nothing: the advanced subscriber's queries do not
 take that default, and zenoh-python 1.10 exposes no timeout of their own.
 
-    python tests/benchmarks/bench_zenoh_recovery.py [--loss 0.2] [--puts 2000]
+    python tests/benchmarks/bench_zenoh_recovery.py [--loss 0.2] [--puts 2000] [--wait 4] [--smoke]
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import time
 from datetime import timedelta
 
 import zenoh
+from _smoke import check, parse
 from zenoh import ext
 
 from geomav.bus.links import Faults, Link
@@ -38,8 +39,8 @@ def config(listen: list[str], connect: list[str], query_timeout_ms: int | None) 
     return zenoh.Config.from_json5(json.dumps(conf))
 
 
-def once(variant: str, loss: float, puts: int, query_timeout_ms: int | None) -> tuple[int, int, int]:
-    """Samples received 4 s and 8 s after the last put, and misses reported."""
+def once(variant: str, loss: float, puts: int, query_timeout_ms: int | None, wait_s: float) -> tuple[int, int, int]:
+    """Samples received wait_s and twice wait_s after the last put, and misses reported."""
     a_port, b_port, relay_port = ports = free_ports(3)
     relays = Relays(Faults(Link(loss=loss)), 1, [(1, 0)], [a_port, b_port], [relay_port])
     relays.start()
@@ -69,10 +70,10 @@ def once(variant: str, loss: float, puts: int, query_timeout_ms: int | None) -> 
         for i in range(puts):
             pub.put(str(i).encode())
             time.sleep(0.001)
-        time.sleep(4.0)
+        time.sleep(wait_s)
         with lock:
             at4 = len(got)
-        time.sleep(4.0)
+        time.sleep(wait_s)
         with lock:
             at8 = len(got)
         del sub
@@ -88,13 +89,18 @@ def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--loss", type=float, default=0.2)
     p.add_argument("--puts", type=int, default=2000)
-    args = p.parse_args()
+    p.add_argument("--wait", type=float, default=4.0, help="seconds after the last put, twice, to count what came")
+    args = parse(p, puts=100, wait=0.4)
     for variant, timeout_ms in (("plain", None), ("periodic", None), ("heartbeat", None), ("heartbeat", 500),
                                 ("periodic", 500)):
-        at4, at8, missed = once(variant, args.loss, args.puts, timeout_ms)
+        at4, at8, missed = once(variant, args.loss, args.puts, timeout_ms, args.wait)
         when = "" if timeout_ms is None else f", query timeout {timeout_ms} ms"
-        print(f"{variant:9}{when:24}: {at4}/{args.puts} within 4 s, {at8} within 8 s; {missed} reported missed "
-              f"({args.loss:.0%} datagram loss)")
+        print(f"{variant:9}{when:24}: {at4}/{args.puts} within {args.wait:g} s, {at8} within {2 * args.wait:g} s; "
+              f"{missed} reported missed ({args.loss:.0%} datagram loss)")
+        if variant == "plain":  # the link lost some and carried the rest (the heartbeat variant may stall at once)
+            check(0 < at8 < args.puts, f"plain: {at8} of {args.puts} puts arrived at {args.loss:.0%} loss")
+        elif variant == "periodic":
+            check(at8, "periodic: nothing arrived")
 
 
 if __name__ == "__main__":
