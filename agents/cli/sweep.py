@@ -61,7 +61,7 @@ def add(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from geomav.present.plots import liars_figure, recovery_figure, sweep_figure
     from geomav.present.report import progress
-    from geomav.studies.sweep import SweepReport, sweep, write
+    from geomav.studies.sweep import SweepReport, SweepSettings, sweep, write
 
     for loss in args.loss:
         probability("loss", loss)
@@ -84,12 +84,14 @@ def run(args: argparse.Namespace) -> int:
         return world_from(argparse.Namespace(**{**vars(args), "seed": seed}))
 
     out = writable_dir(args.out)
-    total = len(algorithms) * len(variants) * len(args.liars) * len(args.defences) * len(args.loss) * args.runs
+    settings = SweepSettings(algorithms=tuple(algorithms), losses=tuple(args.loss), runs=args.runs, seed=args.seed,
+                             deadline=args.deadline, jobs=args.jobs, variants=tuple(variants), burst=args.burst,
+                             loss_layer=args.loss_layer, liars=tuple(args.liars), liar_strategy=args.liar_strategy,
+                             defences=tuple(args.defences))
+    total = len(settings.tasks())
     with progress(hidden=args.json) as bar:
         task = bar.add_task(f"sweep: {total} swarms of {first.n}", total=total)
-        rows = sweep(world_of, algorithms, list(args.loss), args.runs, args.seed, out, args.deadline, args.jobs,
-                     lambda: bar.advance(task), variants, args.burst, args.loss_layer, args.liars, args.liar_strategy,
-                     args.defences)
+        rows = sweep(settings, world_of, out, lambda: bar.advance(task))
     summary = write(rows, out)
     layer = "" if args.loss_layer == "app" else ", loss on the links below Zenoh"
     caption = (f"{first.n} MAV processes{layer}, m={first.m}, k={first.k}, {first.layout} decoys"

@@ -17,12 +17,12 @@ from collections.abc import Sequence
 import msgspec
 
 from geomav.bus.links import PERFECT, Faults, LinkModel, query_id, reply_id
-from geomav.bus.messages import PULLED, SHARE, VOTE, BusMessage, RefPoint, Request, Vote, encode
+from geomav.bus.messages import PULLED, SHARE, VOTE, BusMessage, Estimate, RefPoint, Request, Vote, encode
 from geomav.bus.nemesis import liars, plan
 from geomav.core.algorithms import Algorithm, Decision, cap, points_per_mav, queried, share, voter
 from geomav.core.flight import SPEED_M_S, TIME_SCALE, search_area, start_of
 from geomav.core.geometry import Sampler, counter_triples
-from geomav.core.liars import lying_share, lying_vote, votes_per_round
+from geomav.core.liars import Strategy, strategy
 from geomav.core.protocol import (
     Settled,
     announced_by,
@@ -71,118 +71,153 @@ class Flight(msgspec.Struct, frozen=True):
 
 
 class Exchange(msgspec.Struct, frozen=True):
-    """One round on the links, in logical time, counted as the process agents record it: per receiver
-    the messages (indices) it holds by the deadline, its own always; the transmissions of messages
-    (copies included), the pulls asked, all bytes sent (copies, queries, replies), the (message,
-    receiver) pairs held only through a copy or a reply, and when the round was over for the last
-    receiver (ms; the deadline if someone still missed something)."""
+    """One round on the links, in logical time, counted as the process agents record it."""
 
-    held: list[tuple[int, ...]]
-    sent: int
-    requests: int
+    held: list[tuple[int, ...]]  # per receiver, the messages (indices) it holds by the deadline, its own always
+    sent: int  # transmissions of messages, copies included
+    requests: int  # pulls asked
     replies: int
-    bytes_sent: int
-    recovered: int
-    end_ms: float
+    bytes_sent: int  # copies, queries and replies too
+    recovered: int  # (message, receiver) pairs held only through a copy or a reply
+    end_ms: float  # when the round was over for the last receiver (the deadline if someone still missed something)
 
 
-def exchange(links: LinkModel | None, kind: str, messages: Sequence[BusMessage], receivers: int, step: int,
-             deadline_ms: float, elapsed_s: float, places: Sequence[Vec], recovery: Recovery,
-             expected: Sequence[frozenset[int]], origin: tuple[float, float], run: str) -> Exchange:
-    """Deliver one round's messages (kind share or vote, in sender order) as the process agents do
-    under recovery: every copy meets the link at its offset; pulls go out at their attempts for
-    what each receiver expected (expected[v]: the senders whose share, or vote, v waits for) and
-    misses then, and a responder serves what it gets from the origin by push, as soon as it has it.
-    origin and run: for the requests' positions and so their size."""
-    copies = recovery.copy_offsets_s(deadline_ms / 1000)
-    sizes = [len(encode(msg)) for msg in messages]
-    sent = len(messages) * len(copies)
-    bytes_sent = sum(sizes) * len(copies)
-    if links is None:
-        everything = tuple(range(len(messages)))
-        return Exchange([everything] * receivers, sent, 0, 0, bytes_sent, 0, 0.0)
-    arrival = [[math.inf] * len(messages) for _ in range(receivers)]
-    first = [[math.inf] * len(messages) for _ in range(receivers)]  # of the first send
-    mine: dict[int, list[int]] = defaultdict(list)
-    for i, msg in enumerate(messages):
-        mine[msg.sender].append(i)
-    for v in range(receivers):
-        for i, msg in enumerate(messages):
-            if msg.sender == v:
-                arrival[v][i] = first[v][i] = 0.0
-                continue
-            distance = math.dist(places[msg.sender], places[v])
-            for c, offset_s in enumerate(copies):
-                fate = links.fate(msg.sender, v, msg.seq, step, elapsed_s, distance, copy=c)
-                if fate.dropped is None:
-                    at = offset_s * 1000 + fate.delays_ms[0]
-                    arrival[v][i] = min(arrival[v][i], at)
-                    if c == 0:
-                        first[v][i] = at
-    pushed = [row[:] for row in arrival]
-    requests = replies = 0
-    for attempt, at_s in enumerate(recovery.attempt_offsets_s(deadline_ms / 1000)):
-        at = at_s * 1000
-        for w in range(receivers):
-            for s in sorted(expected[w] - {w}):
-                theirs = mine.get(s, [])
-                missing = [i for i in theirs if arrival[w][i] > at]
-                if theirs and not missing:
+class RoundSettings(msgspec.Struct, frozen=True, kw_only=True):
+    """What every round of one mission is played under, the engine's or a what-if's."""
+
+    clues: Clues  # what decisions read; its origin places the requests
+    m: int
+    links: LinkModel | None  # None: the perfect network
+    sched: Schedule  # the deadline, and when each round starts
+    recovery: Recovery = NONE
+    run: str = "engine"  # the run id the messages carry
+    sampler: Sampler = counter_triples
+    liars: dict[int, Strategy] = {}
+    configured: Algorithm | None = None  # the algorithm whose caps every receiver keeps (None: the first view)
+
+
+class _Round:
+    """One round's messages (kind share or vote, in sender order) on the links, in logical time: when
+    each receiver holds each message (ms into the round; inf: never) by any copy (arrival) and by the
+    first send alone (first), each copy meeting the link at its offset; then the pulls and holdings."""
+
+    def __init__(self, rules: RoundSettings, links: LinkModel, kind: str, messages: Sequence[BusMessage], step: int,
+                 places: Sequence[Vec], copies: Sequence[float]) -> None:
+        self.rules, self.links, self.kind = rules, links, kind
+        self.messages, self.step, self.places = messages, step, places
+        self.deadline_ms = rules.sched.deadline_s * 1000
+        self.elapsed_s = rules.sched.share_start(step) if kind == SHARE else rules.sched.vote_start(step)
+        self.mine = by_sender(messages)
+        self.arrival = [[math.inf] * len(messages) for _ in places]
+        self.first = [[math.inf] * len(messages) for _ in places]
+        for v in range(len(places)):
+            for i, msg in enumerate(messages):
+                if msg.sender == v:
+                    self.arrival[v][i] = self.first[v][i] = 0.0
                     continue
-                requests += 1
-                have = [messages[i].seq for i in theirs if arrival[w][i] <= at]
-                bytes_sent += len(encode(Request(run=run, step=step, requester=w, origin=s, kind=kind,
-                                                 attempt=attempt, have=have, pos=to_geo(origin, places[w]))))
-                for r in [s] if attempt == 0 else [s, *(r for r in range(receivers) if r not in (w, s))]:
-                    distance = math.dist(places[w], places[r])
-                    query = links.exchange(w, r, query_id(s, step, PULLED[kind], attempt), step, elapsed_s, distance)
-                    if query.dropped is not None:
+                distance = math.dist(places[msg.sender], places[v])
+                for c, offset_s in enumerate(copies):
+                    fate = links.fate(msg.sender, v, msg.seq, step, self.elapsed_s, distance, copy=c)
+                    if fate.dropped is None:
+                        at = offset_s * 1000 + fate.delays_ms[0]
+                        self.arrival[v][i] = min(self.arrival[v][i], at)
+                        if c == 0:
+                            self.first[v][i] = at
+
+    def pulls(self, expected: Sequence[frozenset[int]], sizes: Sequence[int]) -> tuple[int, int, int]:
+        """The pulls, arrival advanced by their replies; (requests, replies, bytes of both)."""
+        messages, places, step, links, n = self.messages, self.places, self.step, self.links, len(self.places)
+        arrival, kind, elapsed_s, deadline_ms = self.arrival, self.kind, self.elapsed_s, self.deadline_ms
+        pushed = [row[:] for row in arrival]
+        requests = replies = bytes_sent = 0
+        for attempt, at_s in enumerate(self.rules.recovery.attempt_offsets_s(deadline_ms / 1000)):
+            at = at_s * 1000
+            for w in range(n):
+                for s in sorted(expected[w] - {w}):
+                    theirs = self.mine.get(s, [])
+                    missing = [i for i in theirs if arrival[w][i] > at]
+                    if theirs and not missing:
                         continue
-                    reached = at + query.delays_ms[0]
-                    for i in (i for i in missing if pushed[r][i] < deadline_ms):  # r serves it once it holds it
-                        bytes_sent += sizes[i]
-                        replies += 1
-                        reply = links.exchange(r, w, reply_id(s, messages[i].seq, attempt), step, elapsed_s, distance)
-                        if reply.dropped is None:
-                            arrival[w][i] = min(arrival[w][i], max(reached, pushed[r][i]) + reply.delays_ms[0])
-    held, recovered, end_ms = [], 0, 0.0
-    for w in range(receivers):
-        held.append(tuple(i for i in range(len(messages)) if arrival[w][i] < deadline_ms))
-        recovered += sum(first[w][i] > arrival[w][i] for i in held[-1])
-        others = expected[w] - {w}
-        waited = [i for s in others for i in mine.get(s, [])]
-        complete = all(mine.get(s) for s in others) and all(arrival[w][i] < deadline_ms for i in waited)
-        end_ms = max(end_ms, max((arrival[w][i] for i in waited), default=0.0) if complete else deadline_ms)
-    return Exchange(held, sent, requests, replies, bytes_sent, recovered, end_ms)
+                    requests += 1
+                    have = [messages[i].seq for i in theirs if arrival[w][i] <= at]
+                    pos = to_geo(self.rules.clues.origin, places[w])
+                    bytes_sent += len(encode(Request(run=self.rules.run, step=step, requester=w, origin=s, kind=kind,
+                                                     attempt=attempt, have=have, pos=pos)))
+                    for r in [s] if attempt == 0 else [s, *(r for r in range(n) if r not in (w, s))]:
+                        distance = math.dist(places[w], places[r])
+                        query = links.exchange(w, r, query_id(s, step, PULLED[kind], attempt), step, elapsed_s, distance)
+                        if query.dropped is not None:
+                            continue
+                        reached = at + query.delays_ms[0]
+                        for i in (i for i in missing if pushed[r][i] < deadline_ms):  # r serves it once it holds it
+                            bytes_sent += sizes[i]
+                            replies += 1
+                            reply = links.exchange(r, w, reply_id(s, messages[i].seq, attempt), step, elapsed_s, distance)
+                            if reply.dropped is None:
+                                arrival[w][i] = min(arrival[w][i], max(reached, pushed[r][i]) + reply.delays_ms[0])
+        return requests, replies, bytes_sent
+
+    def holdings(self, expected: Sequence[frozenset[int]]) -> tuple[list[tuple[int, ...]], int, float]:
+        """Per receiver the messages it holds by the deadline; the (message, receiver) pairs held only
+        through a copy or a reply; when the round was over for the last receiver."""
+        held, recovered, end_ms, arrival, first = [], 0, 0.0, self.arrival, self.first
+        for w in range(len(self.places)):
+            held.append(tuple(i for i in range(len(self.messages)) if arrival[w][i] < self.deadline_ms))
+            recovered += sum(first[w][i] > arrival[w][i] for i in held[-1])
+            others = expected[w] - {w}
+            waited = [i for s in others for i in self.mine.get(s, [])]
+            complete = all(self.mine.get(s) for s in others) and all(arrival[w][i] < self.deadline_ms for i in waited)
+            end_ms = max(end_ms, max((arrival[w][i] for i in waited), default=0.0) if complete else self.deadline_ms)
+        return held, recovered, end_ms
 
 
-def share_messages(views: Sequence[Algorithm], replies: dict[int, list[Reply]], clues: Clues, step: int,
-                   places: Sequence[Vec], seqs: list[int], run: str, lies: Lies | None = None) -> list[BusMessage]:
+def exchange(rules: RoundSettings, kind: str, messages: Sequence[BusMessage], step: int, places: Sequence[Vec],
+             expected: Sequence[frozenset[int]]) -> Exchange:
+    """Deliver one round's messages (kind share or vote, in sender order, from places) as the process
+    agents do under recovery: every copy meets the link at its offset; pulls go out at their attempts
+    for what each receiver expected (expected[v]: the senders whose share, or vote, v waits for) and
+    misses then, and a responder serves what it gets from the origin by push, as soon as it has it."""
+    deadline_ms = rules.sched.deadline_s * 1000
+    copies = rules.recovery.copy_offsets_s(deadline_ms / 1000)
+    sizes = [len(encode(msg)) for msg in messages]
+    sent, bytes_sent = len(messages) * len(copies), sum(sizes) * len(copies)
+    if rules.links is None:
+        everything = tuple(range(len(messages)))
+        return Exchange([everything] * len(places), sent, 0, 0, bytes_sent, 0, 0.0)
+    played = _Round(rules, rules.links, kind, messages, step, places, copies)
+    requests, replies, pulled_bytes = played.pulls(expected, sizes)
+    held, recovered, end_ms = played.holdings(expected)
+    return Exchange(held, sent, requests, replies, bytes_sent + pulled_bytes, recovered, end_ms)
+
+
+def share_messages(rules: RoundSettings, views: Sequence[Algorithm], replies: dict[int, list[Reply]], step: int,
+                   places: Sequence[Vec], seqs: list[int]) -> list[BusMessage]:
     """Every MAV's share messages under its view of the algorithm (a liar's lie), in sender order,
     numbered as the process agents number them (seqs, each MAV's last sequence number, is advanced)."""
-    shares: list[BusMessage] = []
+    clues, shares = rules.clues, []
     for u, view in enumerate(views):
         pos = to_geo(clues.origin, places[u])
         shared = share(view, u, replies.get(u, []), clues.sigma)
         votes = voter(view, u, bool(shared.points))
-        if lies is not None and u in lies.strategies:
-            shared, votes = lying_share(lies.strategies[u], lies.world, lies.seed, step, u, shared, view,
-                                        points_per_mav(view, lies.world.m), places[u])
+        lie = rules.liars.get(u)
+        if lie is not None:
+            shared = lie.share(step, shared, points_per_mav(view, rules.m), places[u])
+            votes = lie.says_votes(view, votes)
         for make, body in share_fields(shared, clues.origin, votes):
             seqs[u] += 1
-            shares.append(make(run=run, step=step, sender=u, seq=seqs[u], pos=pos, **body))
+            shares.append(make(run=rules.run, step=step, sender=u, seq=seqs[u], pos=pos, **body))
     return shares
 
 
-class Lies(msgspec.Struct, frozen=True):
-    """The liars of a mission (agent: strategy), and what they lie from."""
-
-    strategies: dict[int, str]
-    world: World
-    seed: int
-
-
 ENGINE_LIES = ("fake-circle", "random", "wrong-vote", "stuff")  # replay and mimic act on the bus itself
+
+
+def by_sender(messages: Sequence[BusMessage]) -> dict[int, list[int]]:
+    """Each sender's messages (indices)."""
+    mine: dict[int, list[int]] = defaultdict(list)
+    for i, msg in enumerate(messages):
+        mine[msg.sender].append(i)
+    return mine
 
 
 def distinct(rows: Sequence[tuple[int, ...]]) -> tuple[list[tuple[int, ...]], list[int]]:
@@ -205,9 +240,7 @@ def distinct(rows: Sequence[tuple[int, ...]]) -> tuple[list[tuple[int, ...]], li
 
 def delivered(messages: Sequence[BusMessage], kinds: Sequence[tuple[int, ...]], of: Sequence[int]) -> int:
     """The (message, receiver) pairs held, less each receiver's own messages; receiver v holds kinds[of[v]]."""
-    own: dict[int, list[int]] = defaultdict(list)
-    for i, msg in enumerate(messages):
-        own[msg.sender].append(i)
+    own = by_sender(messages)
     sets = [frozenset(k) for k in kinds]
     return sum(len(kinds[j]) - sum(i in sets[j] for i in own.get(v, ())) for v, j in enumerate(of))
 
@@ -246,21 +279,15 @@ class Rounds(msgspec.Struct, frozen=True):
     votes: Exchange
 
 
-def play_rounds(clues: Clues, views: Sequence[Algorithm], m: int, step: int, shares: Sequence[BusMessage],
-                links: LinkModel | None, sched: Schedule, places: Sequence[Vec], seqs: list[int], run: str,
-                sampler: Sampler = counter_triples, recovery: Recovery = NONE, lies: Lies | None = None,
-                configured: Algorithm | None = None) -> Rounds:
+def play_rounds(rules: RoundSettings, views: Sequence[Algorithm], step: int, shares: Sequence[BusMessage],
+                places: Sequence[Vec], seqs: list[int]) -> Rounds:
     """The share round on the given share messages (in sender order), then the vote round, each MAV
-    under its view of the algorithm (the same vote policy and quorum) and the recovery strategy,
-    the liars voting their lies, every receiver under the caps of the algorithm as configured;
-    seqs (each MAV's last sequence number) is advanced by the votes."""
-    n, alg = len(views), views[0]
-    limit = cap(configured or alg, m)
-    deadline_ms = sched.deadline_s * 1000
-    everyone = frozenset(range(n))
-    origin = clues.origin
-    shared = exchange(links, SHARE, shares, n, step, deadline_ms, sched.share_start(step), places, recovery,
-                      [everyone] * n, origin, run)
+    under its view of the algorithm (the same vote policy and quorum), the liars voting their lies,
+    every receiver under the caps of the algorithm as configured; seqs (each MAV's last sequence
+    number) is advanced by the votes."""
+    n, alg, clues, m = len(views), views[0], rules.clues, rules.m
+    limit = cap(rules.configured or alg, m)
+    shared = exchange(rules, SHARE, shares, step, places, [frozenset(range(n))] * n)
     kinds, of = distinct(shared.held)
     taken = [capped(shares, h, limit) for h in kinds]
     held = [taken[j] for j in of]
@@ -271,25 +298,26 @@ def play_rounds(clues: Clues, views: Sequence[Algorithm], m: int, step: int, sha
         if key not in decided:  # messages are in (sender, index) order already
             points = [shares[i] for i in held[v] if isinstance(shares[i], RefPoint)]
             expected_points, voters = expectations(announced_by((shares[i] for i in held[v]), limit), range(n), key[1])
-            decided[key] = own_decision(points, step, clues, alg, expected_points, sampler)[0], voters
+            decided[key] = own_decision(points, step, clues, alg, expected_points, rules.sampler)[0], voters
         decisions.append(decided[key][0])
         inputs.append(key)
     voting = sorted({msg.sender for msg in shares if msg.voter}) if alg.vote != "none" else []
     votes: list[BusMessage] = []
-    estimates: dict[int, tuple[float, float] | None] = {}  # by decision (the same object for every MAV that made it)
+    estimates: dict[int, Estimate | None] = {}  # by decision (the same object for every MAV that made it)
     for u in voting:
-        strategy = None if lies is None else lies.strategies.get(u)
-        mine = decisions[u] if strategy is None else lying_vote(strategy, lies.world, lies.seed, step, u, decisions[u],
-                                                                 places[u])
-        for _ in range(votes_per_round(strategy)):
+        lie = rules.liars.get(u)
+        if lie is not None:  # a lie, made afresh
+            estimate = estimate_of(lie.vote(step, decisions[u], places[u]), clues.origin)
+        elif id(decisions[u]) not in estimates:
+            estimate = estimates[id(decisions[u])] = estimate_of(decisions[u], clues.origin)
+        else:
+            estimate = estimates[id(decisions[u])]
+        for _ in range(1 if lie is None else lie.votes_per_round):
             seqs[u] += 1
-            estimate = estimates[id(mine)] if id(mine) in estimates else \
-                estimates.setdefault(id(mine), estimate_of(mine, clues.origin))
-            votes.append(Vote(run=run, step=step, sender=u, seq=seqs[u], pos=to_geo(clues.origin, places[u]),
+            votes.append(Vote(run=rules.run, step=step, sender=u, seq=seqs[u], pos=to_geo(clues.origin, places[u]),
                               estimate=estimate))
     awaited = [decided[inputs[v]][1] if alg.vote != "none" else frozenset() for v in range(n)]
-    balloted = exchange(links, VOTE, votes, n, step, deadline_ms, sched.vote_start(step), places, recovery, awaited,
-                        origin, run)
+    balloted = exchange(rules, VOTE, votes, step, places, awaited)
     ballot_kinds, ballot_of = distinct(balloted.held)
     ballot_taken = [capped(votes, b, limit) for b in ballot_kinds]
     ballots = [ballot_taken[j] for j in ballot_of]
@@ -313,7 +341,7 @@ def _sense(world: World, seed: int, step: int, areas: Sequence[Vec], views: Sequ
         groups[tuple(queried(view, world.m))].append(u)
     found: dict[int, tuple[Survey, list[Reply]]] = {}
     for indicators, mavs in groups.items():
-        found.update(zip(mavs, sense(world, seed, step, mavs, [areas[u] for u in mavs], indicators)))
+        found.update(zip(mavs, sense(world, seed, step, mavs, [areas[u] for u in mavs], indicators), strict=True))
     return [found[u] for u in range(len(views))]
 
 
@@ -325,9 +353,9 @@ def fly(world: World, alg: Algorithm, seed: int, faults: Faults = PERFECT, deadl
     strike processes (the engine has none: fly those with the swarm). reached and success count
     the honest MAVs: more than half of them reached the destination."""
     alg, n, clues, recovery = alg.check(world.n, world.m), world.n, world.clues(), in_logical_time(recovery)
-    lies = engine_lies(faults, n, seed, world)
     links = None if faults.perfect else LinkModel(faults, seed, recovery.copies)
-    sched = schedule(clues, deadline_ms / 1000, speed, time_scale)
+    rules = RoundSettings(clues=clues, m=world.m, links=links, sched=schedule(clues, deadline_ms / 1000, speed, time_scale),
+                          recovery=recovery, run=run, liars=engine_lies(faults, n, seed, world), configured=alg)
     views = [alg] * n
     here: list[Vec] = [world.waypoints[0]] * n
     adopted: list[Vec | None] = [None] * n
@@ -337,10 +365,8 @@ def fly(world: World, alg: Algorithm, seed: int, faults: Faults = PERFECT, deadl
         areas = [search_area(start_of(here[u], adopted[u]), clues, step) for u in range(n)]
         sensed = _sense(world, seed, step, areas, views)
         here = [survey.place for survey, _ in sensed]
-        shares = share_messages(views, {u: replies for u, (_, replies) in enumerate(sensed)}, clues, step, here, seqs, run,
-                                lies)
-        played = play_rounds(clues, views, world.m, step, shares, links, sched, here, seqs, run, recovery=recovery,
-                             lies=lies, configured=alg)
+        shares = share_messages(rules, views, {u: replies for u, (_, replies) in enumerate(sensed)}, step, here, seqs)
+        played = play_rounds(rules, views, step, shares, here, seqs)
         adopted = played.adopted
         if alg.adapt is not None:
             views = [adapted(views[v], alg, [shares[i] for i in played.held[v] if isinstance(shares[i], RefPoint)],
@@ -353,18 +379,19 @@ def fly(world: World, alg: Algorithm, seed: int, faults: Faults = PERFECT, deadl
             (played.shares.end_ms + (played.votes.end_ms if alg.vote != "none" else 0.0)) / 1000,
         ))
     final = [start_of(here[u], adopted[u]) for u in range(n)]
-    honest = [u for u in range(n) if lies is None or u not in lies.strategies]
+    honest = [u for u in range(n) if u not in rules.liars]
     reached = sum(world.is_waypoint(len(world.steps), final[u]) for u in honest)
     return Flight(n, outcomes, final, reached, reached > len(honest) / 2)
 
 
-def engine_lies(faults: Faults, n: int, seed: int, world: World) -> Lies | None:
-    """The liars of the faults' nemesis, as the engine models them; InputError for what it cannot."""
+def engine_lies(faults: Faults, n: int, seed: int, world: World) -> dict[int, Strategy]:
+    """The liars of the faults' nemesis (agent: strategy), as the engine models them; InputError for
+    what it cannot."""
     struck = sorted({s.action for s in plan(faults.nemesis, n, seed)} - {"liar"})
     if struck:
         raise InputError(f"the engine has no processes to {', '.join(struck)}: fly process faults with the swarm")
-    strategies = liars(faults.nemesis, n, seed)
-    bus = sorted(set(strategies.values()) - set(ENGINE_LIES))
+    names = liars(faults.nemesis, n, seed)
+    bus = sorted(set(names.values()) - set(ENGINE_LIES))
     if bus:
         raise InputError(f"liars that {' and '.join(bus)} act on the bus itself: fly them with the swarm")
-    return Lies(strategies, world, seed) if strategies else None
+    return {u: strategy(name, world, seed, u) for u, name in names.items()}

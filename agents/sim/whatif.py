@@ -25,7 +25,7 @@ from geomav.core.recognition import Reply
 from geomav.core.recovery import NONE, Recovery, in_logical_time
 from geomav.errors import InputError
 from geomav.output import Output
-from geomav.sim.engine import engine_lies, fly, play_rounds, share_messages
+from geomav.sim.engine import RoundSettings, engine_lies, fly, play_rounds, share_messages
 from geomav.worldgen import Vec
 from geomav.worldgen.frame import to_local
 
@@ -103,12 +103,13 @@ def _replayed(history: History, alg: Algorithm, same_shares: bool, faults: Fault
         if isinstance(s.message, (RefPoint, Abstain)) and s.message.copy == 0:
             shares_by_step[s.message.step].append(s.message)
     links = None if faults.perfect else history.link_model(faults, recovery.copies)
-    sched = history.schedule(deadline_ms / 1000)
+    rules = RoundSettings(clues=clues, m=world.m, links=links, sched=history.schedule(deadline_ms / 1000),
+                          recovery=recovery, run="what-if", sampler=history.sampler)
     places: list[Vec] = [world.waypoints[0]] * n
     adopted: list[Vec | None] = [None] * n
     seqs = [0] * n
     steps = []
-    always = set(range(n))  # right at every step so far
+    chosen: dict[int, dict[int, Vec | None]] = {}  # per step, per MAV, the waypoint adopted
     for step in (s.index for s in world.steps):
         shares = shares_by_step[step]
         for m in shares:  # each MAV's place: where it sent its share from
@@ -128,17 +129,13 @@ def _replayed(history: History, alg: Algorithm, same_shares: bool, faults: Fault
             for m in shares:
                 if isinstance(m, RefPoint) and m.indicator in wanted:
                     replies[m.sender].append(Reply(m.indicator, to_local(clues.origin, (m.lat, m.lon))))
-            shares = share_messages(views, replies, clues, step, places, seqs, "what-if")
-        played = play_rounds(clues, views, world.m, step, shares, links, sched, places, seqs, "what-if",
-                             history.sampler, recovery)
+            shares = share_messages(rules, views, replies, step, places, seqs)
+        played = play_rounds(rules, views, step, shares, places, seqs)
         adopted = played.adopted
-        always &= {v for v in range(n) if world.is_waypoint(step, adopted[v])}
+        chosen[step] = dict(enumerate(adopted))
         steps.append(WhatIfStep(step, before[step], sum(world.is_waypoint(step, p) for p in adopted)))
-    last = len(world.steps)
-    if history.records_version < 4:  # reached as that run counted it (see History.reached)
-        reached = len(always)
-    else:
-        reached = sum(world.is_waypoint(last, start_of(places[v], adopted[v])) for v in range(n))
+    final = {v: start_of(places[v], adopted[v]) for v in range(n)}
+    reached = len(history.reached_from(chosen, final))  # as that run counted it
     note = ("the recorded share messages went through the new link model from the places they were sent from; "
             "points are those the MAVs recorded, even where the what-if would have sent a MAV elsewhere")
     if history.params.loss_layer == "transport":

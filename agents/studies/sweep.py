@@ -7,9 +7,10 @@ policy, transport, recovery strategy, number of colluding liars, defence and los
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import Literal
 
 import msgspec
 
@@ -131,33 +132,73 @@ def cells(rows: list[RunRow]) -> list[Cell]:
     return out
 
 
-def sweep(worlds: Callable[[int], World], algorithms: list[Algorithm], losses: list[float], runs: int, base_seed: int,
-          out_dir: Path, deadline: float, jobs: int, on_done: Callable[[], None] = lambda: None,
-          variants: Sequence[tuple[str, Recovery]] = (("tcp", NONE),), burst: float | None = None,
-          loss_layer: str = "app", liars: Sequence[int] = (0,), liar_strategy: str = "fake-circle",
-          defences: Sequence[str] = ("caps",)) -> list[RunRow]:
-    """Fly every run, for each (transport, recovery) variant, number of liars and defence; a run
-    that fails is kept as a row with its reason, not silently dropped."""
+class SweepSettings(msgspec.Struct, frozen=True, kw_only=True):
+    """A sweep's grid and how its swarms fly: plain data, the same for every run of the study."""
+
+    algorithms: tuple[Algorithm, ...]
+    losses: tuple[float, ...]
+    runs: int  # runs per cell: run r flies the world of seed + r
+    seed: int
+    deadline: float  # seconds a round waits at most
+    jobs: int = 1  # swarms flown at once
+    variants: tuple[tuple[Literal["tcp", "udp"], Recovery], ...] = (("tcp", NONE),)  # (Zenoh transport, recovery)
+    burst: float | None = None  # mean loss-burst length (> 1: Gilbert-Elliott)
+    loss_layer: Literal["app", "transport"] = "app"
+    liars: tuple[int, ...] = (0,)  # numbers of colluding liars
+    liar_strategy: str = "fake-circle"
+    defences: tuple[str, ...] = ("caps",)
+
+    def tasks(self) -> list[Task]:
+        """Every run of the sweep, cell by cell."""
+        return [Task(alg, transport, rec, count, defence, loss, self.seed + r) for alg in self.algorithms
+                for transport, rec in self.variants for count in self.liars for defence in self.defences
+                for loss in self.losses for r in range(self.runs)]
+
+
+class Task(msgspec.Struct, frozen=True):
+    """One run of a sweep: its cell, and the seed of its world and run."""
+
+    algorithm: Algorithm
+    transport: Literal["tcp", "udp"]
+    recovery: Recovery
+    liars: int
+    defence: str
+    loss: float
+    seed: int
+
+    @property
+    def name(self) -> str:
+        return (f"sweep-a{self.algorithm.label}-v{self.algorithm.vote}-{self.transport}-r{self.recovery.label}"
+                f"-x{self.liars}-d{self.defence}-l{self.loss:g}-s{self.seed}").replace(":", "-").replace("+", "-")
+
+
+def fly_task(settings: SweepSettings, task: Task, world: World, out_dir: Path) -> RunRow:
+    """One run of the sweep on a real process swarm, recorded in out_dir/runs; a run that fails is a
+    row with its reason."""
+    alg, name = task.algorithm, task.name
+    faults = with_liars(Faults(Link(loss=task.loss, burst=settings.burst)), task.liars, settings.liar_strategy)
+    params = RunParams(name, task.seed, defended(alg, task.defence), faults, settings.deadline, recovery=task.recovery,
+                       loss_layer=settings.loss_layer, transport=task.transport)
+    result = run_swarm(world, params, out_dir / "runs" / f"{name}.mcap")
+    if result.failure is not None:
+        return RunRow(alg.label, alg.vote, task.transport, task.recovery.label, task.liars, task.defence, task.loss,
+                      task.seed, name, False, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0.0, failed=result.failure)
+    return row_of(result, alg.vote, task.defence, task.loss)
+
+
+def sweep(settings: SweepSettings, worlds: Callable[[int], World], out_dir: Path,
+          on_done: Callable[[], None] = lambda: None) -> list[RunRow]:
+    """Fly every run of the settings' grid, worlds(seed) the world of each seed; a run that fails is
+    kept as a row with its reason, not silently dropped."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    tasks = [(alg, variant, count, defence, loss, base_seed + r) for alg in algorithms for variant in variants
-             for count in liars for defence in defences for loss in losses for r in range(runs)]
 
-    def one(task: tuple[Algorithm, tuple[str, Recovery], int, str, float, int]) -> RunRow:
-        alg, (transport, rec), count, defence, loss, seed = task
-        name = (f"sweep-a{alg.label}-v{alg.vote}-{transport}-r{rec.label}-x{count}-d{defence}-l{loss:g}-s{seed}"
-                .replace(":", "-").replace("+", "-"))
-        faults = with_liars(Faults(Link(loss=loss, burst=burst)), count, liar_strategy)
-        params = RunParams(name, seed, defended(alg, defence), faults, deadline, recovery=rec, loss_layer=loss_layer,
-                           transport=transport)
-        result = run_swarm(worlds(seed), params, out_dir / "runs" / f"{name}.mcap")
+    def one(task: Task) -> RunRow:
+        row = fly_task(settings, task, worlds(task.seed), out_dir)
         on_done()
-        if result.failure is not None:
-            return RunRow(alg.label, alg.vote, transport, rec.label, count, defence, loss, seed, name, False, 0, 0.0,
-                          0.0, 0.0, 0.0, 0.0, 0.0, 0, 0.0, failed=result.failure)
-        return row_of(result, alg.vote, defence, loss)
+        return row
 
-    with ThreadPoolExecutor(max_workers=jobs) as pool:
-        futures = [pool.submit(one, task) for task in tasks]
+    with ThreadPoolExecutor(max_workers=settings.jobs) as pool:
+        futures = [pool.submit(one, task) for task in settings.tasks()]
         try:
             return [f.result() for f in futures]
         except KeyboardInterrupt:  # the swarms in flight finish (bounded); the queued ones never start

@@ -1,0 +1,141 @@
+"""How a swarm is laid out on this host: the options of a spawner beside the world and the
+parameters, which agents each process flies, who connects to whom, and the mission file that
+tells each process where it listens, connects and records."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import msgspec
+
+from geomav.bus.netns import PORT, address
+from geomav.bus.security import issue
+from geomav.bus.topology import circulant_links, description, endpoint, mesh_links, survivable
+from geomav.errors import InputError
+from geomav.mission import AgentSetup, Mission, RunParams, format_ids
+from geomav.worldgen import World
+
+
+class SwarmOptions(msgspec.Struct, frozen=True, kw_only=True):
+    """How this host flies its part of a swarm (see run_swarm); plain data, the same for every run of
+    a study."""
+
+    timeout: float | None = None  # overall seconds (None: default_timeout)
+    connect: Sequence[str] = ()  # endpoints every process connects to, besides its links
+    listen: Sequence[str] = ()  # endpoints the first process listens on, besides its own
+    zenoh_config: str | None = None  # a Zenoh config file for every session
+    agents_per_process: int = 1  # agents flown by each process, on its one session
+    ids: Sequence[int] | None = None  # the agents flown here (None: all; the others by other hosts' spawners)
+    telemetry: bool = False  # the agents tell what they do on the telemetry key space
+    live: tuple[str, int] | None = None  # (host, port): and the spawner serves it there over Foxglove's protocol
+
+    @property
+    def tells(self) -> bool:
+        """Whether the agents tell a live view what they do."""
+        return self.telemetry or self.live is not None
+
+
+def default_timeout(world: World, params: RunParams) -> float:
+    """Seconds a whole run may take: the startup (an agent may take one startup timeout to connect,
+    then one to see the others), the whole schedule, and slack for a loaded machine (5 s a step,
+    30 s to finish), so that an agent's own startup error is what the run reports."""
+    steps = len(world.steps)
+    return 2 * params.startup_timeout + params.schedule(world).closing_end() + 5 * steps + 30
+
+
+# the topologies of transport mode, as recordings name them
+MESHES = {"udp": "full mesh, every link through a UDP relay",
+          "tcp": "full mesh, each agent in a network namespace, IP packets through a forwarder"}
+
+
+def groups_of(ids: Sequence[int], per_process: int) -> list[tuple[int, ...]]:
+    """The agents each process flies: per_process of the ids at a time, in order (the last process
+    may have fewer)."""
+    return [tuple(ids[first:first + per_process]) for first in range(0, len(ids), per_process)]
+
+
+def check_layout(params: RunParams, per_process: int, ids: Sequence[int], n: int) -> None:
+    """What this host flies (ids, per_process to a process) against what acts on more than that:
+    several agents per process share its session and its fate, and a run split across hosts shares
+    no machine; what cannot hold is refused (InputError)."""
+    if not ids or not set(ids) <= set(range(n)) or len(set(ids)) < len(ids):
+        raise InputError(f"--ids takes distinct ids in 0..{n - 1}, got {format_ids(ids) if ids else 'none'}")
+    if len(ids) < n and (params.secure or params.loss_layer == "transport"):
+        raise InputError(f"--ids {format_ids(ids)} (a part of the swarm) cannot go with "
+                         f"{'--secure (its identities are issued by one spawner)' if params.secure else '--loss-layer transport (its relays or namespaces are on one host)'}")
+    if not 1 <= per_process <= len(ids):
+        raise InputError(f"--agents-per-process must be in 1..{len(ids)}, got {per_process}")
+    if per_process == 1:
+        return
+    struck = sorted({a.action for a in params.faults.nemesis} - {"liar"})
+    why = ("--secure (a session authenticates as one agent)" if params.secure else
+           "--loss-layer transport (it drops a link's datagrams, and co-resident agents share no link)"
+           if params.loss_layer == "transport" else
+           f"nemesis {', '.join(struck)} (it strikes a process, which is every agent in it)" if struck else "")
+    if why:
+        raise InputError(f"--agents-per-process {per_process} cannot go with {why}")
+
+
+def _survived(params: RunParams, processes: int, n: int) -> int:
+    """The deaths the topology of this many processes survives: as asked with a process an agent,
+    else as many as by default among that many (several to a process, or a part of the swarm here)."""
+    return params.survive if processes == n else survivable(processes)
+
+
+def links_of(params: RunParams, processes: int, n: int) -> list[tuple[int, int]]:
+    """(p, q): process p connects to process q. Transport mode: every pair, one relay each (see
+    relay)."""
+    if params.loss_layer == "transport":
+        return [(p, q) for p in range(processes) for q in mesh_links(p)]
+    survive = _survived(params, processes, n)
+    return [(p, q) for p in range(processes) for q in circulant_links(p, processes, survive)]
+
+
+def topology_of(params: RunParams, groups: list[tuple[int, ...]], n: int, options: SwarmOptions) -> str:
+    """The topology as recordings name it."""
+    if params.loss_layer == "transport":
+        return MESHES[params.transport]
+    processes, here = len(groups), [u for group in groups for u in group]
+    between = description(processes, _survived(params, processes, n))
+    per_process = len(groups[0])
+    topology = between if per_process == 1 else f"{per_process} agents to a process and its session; between processes, {between}"
+    if len(here) == n:
+        return topology
+    listen, connect = options.listen, options.connect
+    ends = [f"listening on {', '.join(listen)}"] * bool(listen) + [f"connected to {', '.join(connect)}"] * bool(connect)
+    return f"agents {format_ids(here)} of {n} on this host ({'; '.join(ends) or 'no endpoint of its own'}): {topology}"
+
+
+def mission_of(world: World, params: RunParams, work: Path, groups: list[tuple[int, ...]], ports: list[int],
+               options: SwarmOptions, relay_ports: dict[tuple[int, int], int] | None = None) -> Mission:
+    """Process p listens on its own loopback port (the first also on the user's endpoints), connects
+    to its links (and the user's endpoints), and each of its agents u records to work/mav<u>.mcap;
+    agents of other hosts have no setup here. Transport mode over UDP: each link through its
+    relay's port (relay_ports); over TCP: every agent on its namespace's address (see netns).
+    --secure: fresh identities, each agent's secret in its own file in work."""
+    proto, listen = params.transport, options.listen
+
+    def at(p: int) -> str:
+        return endpoint(PORT, address(p)) if params.loss_layer == "transport" and proto == "tcp" else \
+            endpoint(ports[p], protocol=proto)
+
+    def to(p: int, q: int) -> str:
+        return endpoint(relay_ports[(p, q)], protocol=proto) if relay_ports else at(q)
+
+    links = links_of(params, len(groups), world.n)
+    identities, secrets = issue(world.n, work, options.tells) if params.secure else (None, [None] * world.n)
+    agents: list[AgentSetup | None] = [None] * world.n
+    for p, group in enumerate(groups):
+        for u in group:
+            agents[u] = AgentSetup([at(p)] + list(listen) * (p == 0),
+                                   [to(p, q) for (v, q) in links if v == p] + list(options.connect),
+                                   str(work / f"mav{u}.mcap"), secrets[u])
+    return Mission(world, params, agents, options.zenoh_config, identities, options.tells)
+
+
+def observed(mission: Mission, groups: list[tuple[int, ...]]) -> list[str]:
+    """Where an observer connects: the first, middle and last processes' own endpoints (it takes the
+    first that answers, and the next if that process dies)."""
+    firsts = [mission.agents[group[0]].listen[0] for group in groups]
+    return list(dict.fromkeys([firsts[0], firsts[len(firsts) // 2], firsts[-1]]))
