@@ -142,6 +142,13 @@ class Mission(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise InputError("a secure mission gives identities and every agent its secret, and only a secure one")
         return msgspec.structs.replace(self, params=self.params.check(self.world))
 
+    def setup(self, agent: int) -> AgentSetup:
+        """The setup of an agent this host flies (the agent verb refuses the others, see cli.agent)."""
+        setup = self.agents[agent]
+        if setup is None:
+            raise InputError(f"agent {agent} is flown by another host: the mission file sets it up no endpoints")
+        return setup
+
 
 def save_mission(mission: Mission, path: str | Path) -> None:
     Path(path).write_bytes(msgspec.json.encode(mission))

@@ -87,16 +87,19 @@ class ZenohBus:
                 keys.ALL, self._on_local, allowed_origin=zenoh.Locality.SESSION_LOCAL))
         self._stream = self._streams = None
         if recovery_s is not None:
+            # zenoh.ext's stubs give these configs no defaults and take seconds as numbers; the
+            # runtime has the defaults and takes a timedelta
+            misses = ext.MissDetectionConfig()  # type: ignore[call-arg]
+            recovery = ext.RecoveryConfig(periodic_queries=timedelta(seconds=recovery_s))  # type: ignore[call-arg, arg-type]
             self._stream = ext.declare_advanced_publisher(
                 self.session, keys.stream(run, agent), cache=ext.CacheConfig(max_samples=CACHE),
-                sample_miss_detection=ext.MissDetectionConfig(), publisher_detection=True,
-                congestion_control=zenoh.CongestionControl.BLOCK)
+                sample_miss_detection=misses, publisher_detection=True, congestion_control=zenoh.CongestionControl.BLOCK)
             self._streams = ext.declare_advanced_subscriber(
                 self.session, keys.stream(run), self._on_stream, allowed_origin=zenoh.Locality.REMOTE,
                 # publishers found through liveliness get their state (and periodic queries) before
                 # their first sample arrives, so a lost first sample is recovered too
                 history=ext.HistoryConfig(detect_late_publishers=True),
-                recovery=ext.RecoveryConfig(periodic_queries=timedelta(seconds=recovery_s)))
+                recovery=recovery)
             self._streams.sample_miss_listener(lambda miss: self._events.put(Miss(str(miss.source), miss.nb, time.time_ns())))
         self._declared.append(self.session.declare_queryable(
             keys.held(run, agent), lambda query: self._events.put(_asked(query)),

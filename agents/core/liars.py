@@ -163,18 +163,3 @@ def victim(liar: int, n: int) -> int:
     """Whose id a mimic claims."""
     return (liar + 1) % n
 
-
-# TEMPORARY (the engine's callers move to Strategy next): the functions it called
-def lying_share(name: str, world: World, seed: int, step: int, liar: int, honest: Share, alg: Algorithm,
-                per_mav: int, place: Vec) -> tuple[Share, bool]:
-    lie = strategy(name, world, seed, liar)
-    return lie.share(step, honest, per_mav, place), lie.says_votes(alg, True)
-
-
-def lying_vote(name: str, world: World, seed: int, step: int, liar: int, honest: Decision | None,
-               place: Vec) -> Decision | None:
-    return strategy(name, world, seed, liar).vote(step, honest, place)
-
-
-def votes_per_round(name: str | None) -> int:
-    return STUFF if name == "stuff" else 1

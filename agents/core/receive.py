@@ -80,7 +80,7 @@ def admit(key: str, data: bytes, attachment: bytes | None, rules: Rules) -> Admi
         author: int | None = keys.sender_of(key)
     except ValueError:
         author = None
-    if key not in (keys.message(msg.run, kind_of(msg), msg.step, author), keys.stream(msg.run, author)):
+    if author is None or key not in (keys.message(msg.run, kind_of(msg), msg.step, author), keys.stream(msg.run, author)):
         return Rejected(MALFORMED, "key does not match payload", msg)
     if msg.run != rules.run:
         return Rejected(IGNORED, f"another run ({msg.run})", msg)

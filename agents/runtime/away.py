@@ -35,7 +35,7 @@ def resume(mav: Mav, paths: list[Path]) -> None:
             if isinstance(record, LocationFix):
                 mav.position = to_local(origin, (record.latitude, record.longitude))
             elif isinstance(record, Decision):
-                mav.adopted = None if record.adopted is None else to_local(origin, tuple(record.adopted))
+                mav.adopted = None if record.adopted is None else to_local(origin, record.adopted)
                 mav.decided_before = record.step
 
 

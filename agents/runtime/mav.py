@@ -40,7 +40,7 @@ from geomav.runtime.journal import Journal
 from geomav.runtime.outbox import Outbox
 from geomav.runtime.pulls import Pulls
 from geomav.runtime.receiving import Receiving
-from geomav.runtime.spawned import SPAWNER_ENV, say  # noqa: F401  SPAWNER_ENV: TEMPORARY, for swarm.py
+from geomav.runtime.spawned import say
 from geomav.worldgen import Vec, World
 from geomav.worldgen.frame import to_geo, to_local
 

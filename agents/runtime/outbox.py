@@ -4,6 +4,8 @@ a forgery under its victim's id)."""
 
 from __future__ import annotations
 
+import functools
+
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
@@ -17,6 +19,7 @@ from geomav.worldgen.frame import to_geo
 if TYPE_CHECKING:
     from geomav.runtime.mav import Mav
 
+UNSIGNED = Envelope()  # what a message carries beside it without --secure
 Replayed = tuple[str, bytes, bytes | None, Message]  # key, data and attachment as they went, and the message
 
 
@@ -37,7 +40,7 @@ class Outbox:
         signer = self.mav.signer
         return Envelope(None if signer is None else signer.sign(signed(msg)))
 
-    def send(self, key: str, msg: Message, envelope: Envelope = Envelope(), data: bytes | None = None,
+    def send(self, key: str, msg: Message, envelope: Envelope = UNSIGNED, data: bytes | None = None,
              attachment: bytes | None = None) -> None:
         """Record and publish msg (data and attachment: its bytes as they were, for a replay)."""
         data = encode(msg) if data is None else data
@@ -56,9 +59,10 @@ class Outbox:
     def share(self, step: int, fields: list[tuple[type, dict[str, object]]]) -> None:
         """Publish a share: its points, or under --batch all of them in one message; or its abstain."""
         messages = [self.message(make, step, **body) for make, body in fields]
-        if self.mav.params.batch and isinstance(messages[0], RefPoint):
+        points = [m for m in messages if isinstance(m, RefPoint)]  # all of them, or an abstain alone
+        if self.mav.params.batch and points:
             self.seq += 1
-            messages = [Points.of(messages, self.seq)]
+            messages = [Points.of(points, self.seq)]
         for msg in messages:
             self.publish(msg)
 
@@ -76,7 +80,7 @@ class Outbox:
         self.send(key, msg, envelope)
         for c, offset_s in enumerate(mav.recovery.copy_offsets_s(mav.params.deadline)[1:], 1):
             self.unsent += 1
-            mav.timers.later(offset_s, lambda copy=msgspec.structs.replace(msg, copy=c): send_later(copy))
+            mav.timers.later(offset_s, functools.partial(send_later, msgspec.structs.replace(msg, copy=c)))
         mav.inbox.offer(msg)
         mav.pulls.hold(msg, envelope.signature)
         if mav.strategy.replays:

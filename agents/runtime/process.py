@@ -130,7 +130,7 @@ def run(mission: Mission, ids: list[int], incarnation: int = 0, joined_ns: int |
         return EXIT_INTERRUPTED
     recorders = {}
     for u in ids:
-        record = record_of(mission.agents[u], incarnation)
+        record = record_of(mission.setup(u), incarnation)
         Path(record).parent.mkdir(parents=True, exist_ok=True)
         recorders[u] = Recorder(record)
     codes = dict.fromkeys(ids, 1)  # what an agent whose flight never told ends with
@@ -150,7 +150,7 @@ def run(mission: Mission, ids: list[int], incarnation: int = 0, joined_ns: int |
 def _keys(mission: Mission, me: int) -> tuple[dict[str, object] | None, Signer | None, Verifier | None]:
     """Under --secure: the agent's access-control settings for its session, its signer and the
     swarm's verifier (None, None, None without)."""
-    setup = mission.agents[me]
+    setup = mission.setup(me)
     if setup.secret is None or mission.identities is None:
         return None, None, None
     secret, ids = load_secret(setup.secret), mission.identities
@@ -160,7 +160,7 @@ def _keys(mission: Mission, me: int) -> tuple[dict[str, object] | None, Signer |
 
 def _alone(mission: Mission, me: int, recorder: Recorder, incarnation: int, joined_ns: int | None) -> int:
     """One agent with a session of its own, which a watchdog reopens as it wakes from a freeze."""
-    world, params, setup = mission.world, mission.params, mission.agents[me]
+    world, params, setup = mission.world, mission.params, mission.setup(me)
     told = _told(mission)
     bus = mav = None
     try:
@@ -200,7 +200,7 @@ def _together(mission: Mission, recorders: dict[int, Recorder]) -> dict[int, int
     """Agents sharing this process's session (the first's endpoints), each flying on its own thread
     with its own bus, state, link model and recording; no watchdog, since a reopened session would be
     every agent's (and no nemesis freezes such a process). A SIGTERM stops them all."""
-    world, params, setup = mission.world, mission.params, mission.agents[next(iter(recorders))]
+    world, params, setup = mission.world, mission.params, mission.setup(next(iter(recorders)))
     codes = dict.fromkeys(recorders, EXIT_INTERRUPTED)  # an agent's thread that never ends
     session = None
     try:

@@ -9,7 +9,9 @@ quicker. Queries and replies meet the link model as messages do.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+import functools
+
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from geomav.bus import keys
 from geomav.bus.bus import Asked, Replied
@@ -36,6 +38,13 @@ if TYPE_CHECKING:
     from geomav.runtime.mav import Mav
 
 What = tuple[int, str, int]  # (step, kind, origin): what a pull asks for
+Keyed = TypeVar("Keyed", bound=tuple[Any, ...])  # a key whose first item is a step
+
+
+def _forget(store: dict[Keyed, Any], before: int) -> None:
+    """Delete what store keeps of the steps before `before`."""
+    for key in [k for k in store if k[0] < before]:
+        del store[key]
 
 
 class Pulls:
@@ -52,7 +61,7 @@ class Pulls:
         """A round begins: pull what is missing at each attempt while it lasts."""
         mav = self.mav
         for attempt, at_s in enumerate(mav.recovery.attempt_offsets_s(mav.params.deadline)):
-            mav.timers.later(at_s, lambda attempt=attempt: self.pull(step, kind, attempt))
+            mav.timers.later(at_s, functools.partial(self.pull, step, kind, attempt))
 
     def pull(self, step: int, kind: str, attempt: int) -> None:
         """Ask for every share (or awaited vote) of a live member this MAV still misses."""
@@ -186,5 +195,4 @@ class Pulls:
             for asked, _, _ in self.open.pop(what):
                 self.drop(asked)
         for store in (self.holding, self.asked_at, self.signatures):
-            for key in [k for k in store if k[0] < before]:
-                del store[key]
+            _forget(store, before)

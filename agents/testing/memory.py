@@ -9,6 +9,7 @@ or asks is kept (published, questions), so the test can see it and answer.
 
 from __future__ import annotations
 
+import functools
 import heapq
 import itertools
 from collections import deque
@@ -89,11 +90,11 @@ class Network:
     def join(self, *agents: int, step: int = 0, at: float | None = None) -> None:
         """The agents' tokens, at step: they are present (at: from then on)."""
         for u in agents:
-            self.at(at, lambda u=u: self._token(u, step))
+            self.at(at, functools.partial(self._token, u, step))
 
     def leave(self, *agents: int, at: float | None = None) -> None:
         for u in agents:
-            self.at(at, lambda u=u: self._token(u, None))
+            self.at(at, functools.partial(self._token, u, None))
 
     def finish(self, *agents: int) -> None:
         self.finished.update(agents)
