@@ -82,7 +82,8 @@ def pytest_runtest_protocol(item: pytest.Item):
 
 # -- helpers ---------------------------------------------------------------------------------------
 def ring(centre, radius, angles_deg):
-    return [(centre[0] + radius * math.cos(math.radians(a)), centre[1] + radius * math.sin(math.radians(a))) for a in angles_deg]
+    return [(centre[0] + radius * math.cos(math.radians(a)), centre[1] + radius * math.sin(math.radians(a)))
+            for a in angles_deg]
 
 
 def command(*args: object) -> list[str]:

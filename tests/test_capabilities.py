@@ -81,7 +81,8 @@ def test_reached_of_a_recording_without_flights_is_the_agents_right_at_every_ste
     always = set(range(history.world.n)).intersection(*correct.values())
     assert history.reached() == always and len(history.reached()) == summarize(history).reached
     flown = golden(4)
-    assert flown.reached() == {a for a, at in flown.final().items() if flown.world.is_waypoint(len(flown.world.steps), at)}
+    assert flown.reached() == {a for a, at in flown.final().items()
+                               if flown.world.is_waypoint(len(flown.world.steps), at)}
 
 
 def test_the_schedule_has_flights_only_where_the_mavs_flew():
@@ -92,7 +93,8 @@ def test_the_schedule_has_flights_only_where_the_mavs_flew():
     assert not any(golden(3).schedule(1.0).flights_s)
 
 
-@pytest.mark.parametrize("version, model, sampler", [(2, Blake2bLinkModel, pcg64_triples), (3, LinkModel, counter_triples)])
+@pytest.mark.parametrize("version, model, sampler", [(2, Blake2bLinkModel, pcg64_triples),
+                                                     (3, LinkModel, counter_triples)])
 def test_the_draws_are_those_the_run_made(version, model, sampler):
     history = golden(version)
     assert type(history.link_model(history.params.faults)) is model and history.sampler is sampler

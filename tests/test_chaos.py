@@ -41,7 +41,8 @@ def test_same_seed_same_drops_same_decisions(tmp_path):
     runs = [swarm(tmp_path, f"same{i}", *SMALL, "--loss", "0.3", "--seed", "5") for i in range(2)]
 
     def dropped(history):
-        return {(r.agent, r.message.sender, r.message.seq, r.reason) for _, r in history.received if r.fate == "dropped"}
+        return {(r.agent, r.message.sender, r.message.seq, r.reason) for _, r in history.received
+                if r.fate == "dropped"}
 
     def decisions(history):
         return {(d.agent, d.step): (d.points, d.votes, d.adopted) for _, d in history.decisions}

@@ -66,7 +66,8 @@ def test_an_off_course_mav_senses_the_look_alikes_of_the_area_it_is_in():
     honest = msgspec.structs.replace(world, indicators=default_indicators(3, p=0.0, q=1.0))
     assert all(not replies for _, replies in sense(honest, 5, 2, range(6), [wrong] * 6, [0, 1, 2]))
     empty = msgspec.structs.replace(world, lookalikes=0.0)
-    assert all(s.kind == NOTHING and s.place == wrong and not r for s, r in sense(empty, 5, 2, range(6), [wrong] * 6, [0]))
+    assert all(s.kind == NOTHING and s.place == wrong and not r
+               for s, r in sense(empty, 5, 2, range(6), [wrong] * 6, [0]))
     # in the true area, a MAV finds its own place
     assert [s.kind for s, _ in sense(world, 5, 2, range(6), [true_area] * 6, [0])] == [TRUE_AREA] * 6
 
@@ -94,9 +95,10 @@ def test_flights_follow_d_and_the_places_and_are_the_same_in_two_runs(tmp_path):
                          world.steps[i - 1].places[u].position]  # its own place: it searched the true area
         expected.append(adopted[(u, 2)])  # home
         got = _track(first, u)
-        assert len(got) == len(expected) and all(math.dist(a, b) < 1e-3 for a, b in zip(got, expected))
+        assert len(got) == len(expected) and all(math.dist(a, b) < 1e-3 for a, b in zip(got, expected, strict=True))
         assert math.dist(got[1], world.search_area(1)) < 1e-6 and world.is_waypoint(2, got[-1])
-        assert all(math.dist(a, b) < 1e-6 for a, b in zip(got, _track(second, u)))
+        again = _track(second, u)
+        assert len(again) == len(got) and all(math.dist(a, b) < 1e-6 for a, b in zip(got, again, strict=True))
     # every message carries its sender's place at its step
     for _, s in first.sent:
         place = world.steps[s.message.step - 1].places[s.message.sender].position

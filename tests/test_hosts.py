@@ -23,9 +23,10 @@ def _cli(*args: object, netns: str | None = None) -> list[str]:
 def _fly_in_parts(tmp_path: Path, run: str, hosts: list[tuple[str | None, str, tuple[str, ...]]]) -> list[Path]:
     """Fly the run's parts at once, one spawner per (namespace, ids, endpoint flags); their recordings."""
     outs = [tmp_path / f"part{i}.mcap" for i in range(len(hosts))]
-    procs = [subprocess.Popen(_cli("swarm", *FLIGHT, "--run", run, "--ids", ids, *flags, "--out", out, "--json", netns=ns),
+    procs = [subprocess.Popen(_cli("swarm", *FLIGHT, "--run", run, "--ids", ids, *flags, "--out", out, "--json",
+                                   netns=ns),
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-             for (ns, ids, flags), out in zip(hosts, outs)]
+             for (ns, ids, flags), out in zip(hosts, outs, strict=True)]
     for p in procs:
         _, err = p.communicate(timeout=120)
         assert p.returncode == 0, err
@@ -57,7 +58,8 @@ def test_a_run_flown_in_two_parts_joins_into_the_whole_run(tmp_path, capsys):
     _joins_into_the_whole_run(tmp_path, parts)
     # what is not a part of this run, or holds its agents twice, is refused
     for others, said in (([parts[0], parts[0]], "both hold agents 0-2"),
-                         ([parts[0], Path(__file__).parent.parent / "recordings" / "golden-v7.mcap"], "not a part of the run")):
+                         ([parts[0], Path(__file__).parent.parent / "recordings" / "golden-v7.mcap"],
+                          "not a part of the run")):
         result = geomav("merge", *others, "-o", tmp_path / "bad.mcap")
         assert result.returncode == 2 and said in result.stderr and len(result.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "bad.mcap").exists()
@@ -84,12 +86,12 @@ def two_hosts():
         for name in names:
             ip("netns", "add", name)
         ip("link", "add", links[0], "type", "veth", "peer", "name", links[1])
-        for name, link, address in zip(names, links, addresses):
+        for name, link, address in zip(names, links, addresses, strict=True):
             ip("link", "set", link, "netns", name)
             ip("-n", name, "addr", "add", f"{address}/24", "dev", link)
             ip("-n", name, "link", "set", link, "up")
             ip("-n", name, "link", "set", "lo", "up")
-        yield list(zip(names, addresses))
+        yield list(zip(names, addresses, strict=True))
     finally:
         for name in names:  # the veth pair goes with them
             subprocess.run(["ip", "netns", "del", name], capture_output=True, timeout=10)

@@ -31,7 +31,8 @@ def source(tmp_path_factory) -> Path:
     """A copy of the tree, so that the build leaves nothing in the checkout, with a subpackage nobody
     listed anywhere, holding a module and a data file, as a new one would."""
     source = tmp_path_factory.mktemp("source") / "geomav"
-    shutil.copytree(ROOT, source, ignore=shutil.ignore_patterns(".*", "build", "recordings", "*.egg-info", "__pycache__"))
+    shutil.copytree(ROOT, source,
+                    ignore=shutil.ignore_patterns(".*", "build", "recordings", "*.egg-info", "__pycache__"))
     (source / "agents" / "unlisted" / "deeper").mkdir(parents=True)
     (source / "agents" / "unlisted" / "__init__.py").write_text('"""A subpackage nobody listed."""\n')
     (source / "agents" / "unlisted" / "deeper" / "table.json").write_text("{}\n")
@@ -82,6 +83,7 @@ def test_a_plain_install_imports_and_runs(wheel, tmp_path):
 def test_the_core_and_the_world_need_no_bus_runtime(tmp_path):
     # layers import downwards only: the decision core and the world import neither Zenoh nor MCAP
     code = ("import sys, geomav.core.protocol, geomav.core.algorithms, geomav.worldgen, geomav.bus.links;"
-            "print(sorted(m for m in ('zenoh', 'mcap', 'geomav.runtime', 'geomav.sim', 'geomav.analysis') if m in sys.modules))")
+            "print(sorted(m for m in ('zenoh', 'mcap', 'geomav.runtime', 'geomav.sim', 'geomav.analysis')"
+            " if m in sys.modules))")
     result = python(code, tmp_path)
     assert result.returncode == 0 and result.stdout.strip() == "[]", result.stderr

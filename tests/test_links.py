@@ -148,7 +148,8 @@ def test_fault_files(tmp_path):
     )
     faults = load_faults(good)
     assert faults.link.distribution == "pareto" and faults.overrides[0].receiver == 3 and faults.range.range_m == 800
-    for text, expected in [('[link]\ndistribution = "zipf"\n', "zipf"), ("[link\n", "f.toml|bad.toml"), ("[link]\nspeed = 3\n", "speed")]:
+    for text, expected in [('[link]\ndistribution = "zipf"\n', "zipf"), ("[link\n", "f.toml|bad.toml"),
+                           ("[link]\nspeed = 3\n", "speed")]:
         bad = tmp_path / "bad.toml"
         bad.write_text(text)
         with pytest.raises(FaultError, match=expected):

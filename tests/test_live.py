@@ -173,7 +173,8 @@ def test_a_client_that_comes_late_or_leaves_mid_run_changes_nothing(tmp_path):
     plain = fly("plain")
     assert _decisions(watched) == _decisions(unwatched) == _decisions(plain)
     assert watched.topics == unwatched.topics
-    fates = [sorted((r.agent, r.message.sender, r.message.step, r.fate) for _, r in h.received) for h in (watched, unwatched)]
+    fates = [sorted((r.agent, r.message.sender, r.message.step, r.fate) for _, r in h.received)
+             for h in (watched, unwatched)]
     assert fates[0] == fates[1]
     assert not plain.telemetry and "/geomav/telemetry" not in plain.topics
 
@@ -212,7 +213,8 @@ def test_play_foxglove_follows_the_clients_seek():
     for u, fixes in history.fixes.items():
         before = [f for t, f in fixes if t < seek][-1:]
         expected = [(f.timestamp.sec, f.timestamp.nsec) for f in before + [f for t, f in fixes if t >= seek]]
-        assert [(m["timestamp"]["sec"], m["timestamp"]["nsec"]) for topic, _, m in after if topic == fix_topic(u)] == expected
+        assert [(m["timestamp"]["sec"], m["timestamp"]["nsec"])
+                for topic, _, m in after if topic == fix_topic(u)] == expected
 
 
 @pytest.mark.swarm
@@ -262,8 +264,10 @@ def test_a_telemetry_sample_round_trips_and_anything_else_is_refused():
     fates = telemetry.Fates(3, 2, [telemetry.LinkFate(2, 1, "delivered", 4)])
     payload, attachment = telemetry.sample(fates, 123)
     assert telemetry.decode(telemetry.key("r", 3, "fates"), payload, attachment) == (3, "fates", fates, 123)
-    for key, data, att in ((telemetry.key("r", 3, "fates"), b"{", attachment), (telemetry.key("r", 3, "fates"), payload, None),
-                           (telemetry.key("r", "x", "fates"), payload, attachment), (telemetry.key("r", "²", "fates"), payload, attachment),
+    for key, data, att in ((telemetry.key("r", 3, "fates"), b"{", attachment),
+                           (telemetry.key("r", 3, "fates"), payload, None),
+                           (telemetry.key("r", "x", "fates"), payload, attachment),
+                           (telemetry.key("r", "²", "fates"), payload, attachment),
                            (telemetry.key("r", 3, "what"), payload, attachment)):
         with pytest.raises(telemetry.BadSample):
             telemetry.decode(key, data, att)

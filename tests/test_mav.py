@@ -66,7 +66,8 @@ class Swarm:
         self.seqs = [0] * N
 
     def make(self, incarnation: int) -> Mav:
-        return Mav(self.world, self.params, 0, self.net.bus(0), self.recorder, clock=self.clock, incarnation=incarnation)
+        return Mav(self.world, self.params, 0, self.net.bus(0), self.recorder, clock=self.clock,
+                   incarnation=incarnation)
 
     @property
     def bus(self) -> MemoryBus:
@@ -93,8 +94,8 @@ class Swarm:
             out[u] = []
             for make, body in share_fields(shared, clues.origin, voter(alg, u, bool(shared.points))):
                 self.seqs[u] += 1
-                out[u].append(make(run=RUN, step=step, sender=u, seq=self.seqs[u], pos=to_geo(clues.origin, surveyed.place),
-                                   **body))
+                out[u].append(make(run=RUN, step=step, sender=u, seq=self.seqs[u],
+                                   pos=to_geo(clues.origin, surveyed.place), **body))
         return out
 
     def vote(self, u: int, step: int, points: list[RefPoint]) -> Vote:
@@ -105,7 +106,8 @@ class Swarm:
                     estimate=estimate_of(decision, clues.origin))
 
     def put(self, msg: Message, at: float | None = None, key: str | None = None) -> None:
-        self.net.put(key or keys.message(RUN, kind_of(msg), msg.step, msg.sender), encode(msg), at=at, sender=msg.sender)
+        self.net.put(key or keys.message(RUN, kind_of(msg), msg.step, msg.sender), encode(msg), at=at,
+                     sender=msg.sender)
 
     def play_step(self, step: int, senders: range | list[int] = range(1, N), votes: bool = True,
                   vote_for: list[RefPoint] | None = None) -> dict[int, list[Message]]:
@@ -137,7 +139,8 @@ def test_a_step_with_every_share_and_vote_on_time_ends_both_rounds_complete(worl
     [decision] = s.of(Decision)
     theirs = {(m.sender, m.seq) for u in range(1, N) for m in shares[u] if isinstance(m, RefPoint)}
     assert theirs <= {tuple(p) for p in decision.points}
-    assert (decision.share_end, decision.vote_end, decision.members, decision.source) == ("complete", "complete", N, "votes")
+    assert ((decision.share_end, decision.vote_end, decision.members, decision.source)
+            == ("complete", "complete", N, "votes"))
     assert world.is_waypoint(1, s.mav.adopted) and len(decision.votes) == N
     # what it sent went on the message keys, its share first, then its vote, each on disk first
     sent = [(key, decode(data)) for agent, key, data, _ in s.net.published]
@@ -189,7 +192,8 @@ def test_the_receive_path_judges_what_arrives(world, tmp_path):
     garbage = Arrival(keys.message(RUN, "refpoint", 1, 1), b"\xffnot json", None, s.clock.time_ns())
     arrivals = [
         garbage,
-        Arrival(keys.message("other", kind_of(point), 1, 1), encode(msgspec.structs.replace(point, run="other")), None, 0),
+        Arrival(keys.message("other", kind_of(point), 1, 1), encode(msgspec.structs.replace(point, run="other")),
+                None, 0),
         Arrival(keys.message(RUN, kind_of(point), 1, 2), encode(point), None, 0),  # sender 1 on sender 2's key
         Arrival(keys.message(RUN, kind_of(point), 1, 1), encode(msgspec.structs.replace(point, seq=10**9)), None, 0),
         Arrival(keys.message(RUN, kind_of(point), 1, 0), encode(msgspec.structs.replace(point, sender=0)), None, 0),

@@ -23,7 +23,8 @@ pytestmark = pytest.mark.fast
 
 
 def point(run="r", step=1, sender=0, seq=1, index=0, count=1):
-    return RefPoint(run=run, step=step, sender=sender, seq=seq, lat=43.6, lon=1.44, indicator=2, index=index, count=count)
+    return RefPoint(run=run, step=step, sender=sender, seq=seq, lat=43.6, lon=1.44, indicator=2, index=index,
+                    count=count)
 
 
 def vote(run="r", step=1, sender=0, seq=9):

@@ -61,9 +61,12 @@ def test_an_agent_id_outside_the_swarm_is_an_input_error(tmp_path, capsys, missi
 @pytest.mark.parametrize("name, expected", [
     # the commands in recordings/README.md that made them
     ("golden-v1.mcap", RunParams("golden", 5, api.Algorithm(2, 0, 1, vote="all"), api.Faults(api.Link(loss=0.2)), 0.5)),
-    ("golden-v2.mcap", RunParams("golden-v2", 5, api.Algorithm(3, 0, 1, vote="all"), api.Faults(api.Link(loss=0.2)), 0.5)),
-    ("golden-v3.mcap", RunParams("golden-v3", 5, api.Algorithm(3, 0, 1, vote="all"), api.Faults(api.Link(loss=0.2)), 0.5)),
-    ("golden-v4.mcap", RunParams("golden-v4", 5, api.Algorithm(4, 0, 1, quorum=0.5), api.Faults(api.Link(loss=0.2)), 0.5)),
+    ("golden-v2.mcap", RunParams("golden-v2", 5, api.Algorithm(3, 0, 1, vote="all"), api.Faults(api.Link(loss=0.2)),
+                                 0.5)),
+    ("golden-v3.mcap", RunParams("golden-v3", 5, api.Algorithm(3, 0, 1, vote="all"), api.Faults(api.Link(loss=0.2)),
+                                 0.5)),
+    ("golden-v4.mcap", RunParams("golden-v4", 5, api.Algorithm(4, 0, 1, quorum=0.5), api.Faults(api.Link(loss=0.2)),
+                                 0.5)),
     ("golden-v5.mcap", RunParams("golden-v5", 5, api.Algorithm(2, 0, 1), api.Faults(api.Link(loss=0.3)), 0.5,
                                  recovery=api.recovery("pull"))),
     ("golden-v6.mcap", RunParams("golden-v6", 5, api.Algorithm(2, 0, 1), api.Faults(api.Link(loss=0.2), nemesis=[
@@ -73,7 +76,8 @@ def test_an_agent_id_outside_the_swarm_is_an_input_error(tmp_path, capsys, missi
         api.Action("crash-restart", [2], step=2)]), 0.5, recovery=api.recovery("repeat:2"), survive=2)),
     ("golden-v8.mcap", RunParams("golden-v8", 5, api.Algorithm(3, 0, 1), api.Faults(api.Link(loss=0.2)), 0.5,
                                  recovery=api.recovery("repeat:2"), survive=2, batch=True)),
-    ("golden-v9.mcap", RunParams("golden-v9", 5, api.Algorithm(2, 0, 1), api.Faults(api.Link(loss=0.2)), 0.5, survive=2)),
+    ("golden-v9.mcap", RunParams("golden-v9", 5, api.Algorithm(2, 0, 1), api.Faults(api.Link(loss=0.2)), 0.5,
+                                 survive=2)),
 ])
 def test_the_run_parameters_of_every_records_version_read_as_run_params(name, expected):
     history = api.load(RECORDINGS / name)

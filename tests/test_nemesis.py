@@ -107,7 +107,8 @@ def test_colluding_liars_share_one_circle_that_crosses_the_true_one():
         fake, true = fake_circle(world, 3, step), world.steps[step - 1].circle
         assert fake == fake_circle(world, 3, step) and fake != true
         assert abs(fake.radius - true.radius) < 1e-9
-        assert 0 < ((fake.centre[0] - true.centre[0]) ** 2 + (fake.centre[1] - true.centre[1]) ** 2) ** 0.5 < 2 * true.radius
+        assert 0 < ((fake.centre[0] - true.centre[0]) ** 2
+                    + (fake.centre[1] - true.centre[1]) ** 2) ** 0.5 < 2 * true.radius
 
 
 @pytest.mark.fast
@@ -216,7 +217,8 @@ def test_a_stuffing_liars_hundred_points_count_as_one(tmp_path):
     taken = Counter((r.agent, r.message.step) for _, r in history.received
                     if r.fate == "delivered" and isinstance(r.message, RefPoint) and r.message.sender == 1)
     assert set(taken.values()) == {1}  # one point from it, at each receiver and step
-    others = [r for _, r in history.received if r.fate != "delivered" and r.message is not None and r.message.sender == 1]
+    others = [r for _, r in history.received
+              if r.fate != "delivered" and r.message is not None and r.message.sender == 1]
     assert all(r.fate in ("refused", "late") for r in others)  # over the caps, or after the round they stuffed
     assert api.audit(history).ok and check(history).ok
 
@@ -235,7 +237,8 @@ def test_a_mimic_is_refused_where_key_payload_or_signature_give_it_away(tmp_path
     others = [r for r in on_victims if r.agent != 1]
     if secure:  # signed with the mimic's own key, not the victim's
         assert others and all(r.fate == "refused" and r.reason == "bad signature" for r in others)
-    else:  # the one forgery nothing but signatures can tell: taken, unless the victim's own or the round's end came first
+    else:  # the one forgery nothing but signatures can tell: taken, unless the victim's own or the round's end
+        # came first
         assert others and all(r.fate in ("delivered", "late") or r.reason.startswith("a second") for r in others)
     assert check(history).ok
 

@@ -62,7 +62,8 @@ def test_repeat_copies_meet_the_link_on_their_own_draws():
 @pytest.mark.fast
 def test_queries_and_replies_draw_apart_from_messages_and_from_each_other():
     links = LinkModel(Faults(Link(loss=0.5, latency_ms=10, jitter_ms=5, distribution="uniform")), seed=3)
-    idents = [(7,), reply_id(2, 7, 0), reply_id(2, 7, 1), reply_id(3, 7, 0), query_id(2, 3, 1, 0), query_id(2, 3, 1, 1), query_id(2, 3, 2, 0)]
+    idents = [(7,), reply_id(2, 7, 0), reply_id(2, 7, 1), reply_id(3, 7, 0),
+              query_id(2, 3, 1, 0), query_id(2, 3, 1, 1), query_id(2, 3, 2, 0)]
     draws = [links.uniforms(2, 4, *ident)(0) for ident in idents]
     assert len(set(draws)) == len(draws)
     again = LinkModel(links.faults, 3)
@@ -96,10 +97,12 @@ def test_pull_brings_every_point_of_a_live_member_unless_its_requests_were_all_d
             if (u, m.sender, m.seq) in held:
                 continue
             missed += 1
-            assert (u, m.sender, m.step) in first_asked, f"agent {u} never asked {m.sender} for its share of step {m.step}"
+            assert (u, m.sender, m.step) in first_asked, (
+                f"agent {u} never asked {m.sender} for its share of step {m.step}")
             # the origin holds its own points: asked, it answers, unless the query or the reply was dropped
             assert ((u, m.sender, m.step, 0) in dropped_queries
-                    or (u, m.sender, m.seq, m.sender, 0) in dropped_replies), f"{m.sender}'s point {m.seq} never reached {u}"
+                    or (u, m.sender, m.seq, m.sender, 0) in dropped_replies), (
+                f"{m.sender}'s point {m.seq} never reached {u}")
     pulled = [r for _, r in history.received if r.fate == "delivered" and r.recovered is not None]
     assert pulled and all(r.recovered.strategy == "pull" and 0 <= r.recovered.attempt < ATTEMPTS for r in pulled)
     assert all(r.recovered.after_ms is not None and r.recovered.after_ms >= 0 for r in pulled)
@@ -112,7 +115,8 @@ def test_pull_brings_every_point_of_a_live_member_unless_its_requests_were_all_d
 
 @pytest.mark.swarm
 def test_same_seed_same_recovery_decisions(tmp_path):
-    runs = [swarm(tmp_path, f"again{i}", *SMALL, "--seed", "8", "--loss", "0.3", "--recovery", "pull")[1] for i in range(2)]
+    runs = [swarm(tmp_path, f"again{i}", *SMALL, "--seed", "8", "--loss", "0.3", "--recovery", "pull")[1]
+            for i in range(2)]
 
     def fates(history):
         """Each transmission's fate by its identifiers: first sends, replies (by responder and attempt), queries."""
@@ -240,7 +244,8 @@ def test_transport_loss_over_udp_completes_and_zenoh_recovers_misses(tmp_path):
     low, high = wilson(plain["datagrams_dropped"], plain["datagrams"], Z99)
     assert low <= 0.2 <= high
     assert sum(s["dropped"] for s in plain["steps"]) == 0  # nothing dropped above Zenoh: the relays did it
-    assert {(r.sender, r.receiver) for _, r in plain_history.relayed} == {(a, b) for a in range(5) for b in range(5) if a != b}
+    assert ({(r.sender, r.receiver) for _, r in plain_history.relayed}
+            == {(a, b) for a in range(5) for b in range(5) if a != b})
     recovered, history = swarm(tmp_path, "udp-zenoh", *args, "--recovery", "zenoh")
     assert recovered["agents_finished"] == 5 and recovered["recovery"] == "zenoh"
     came_back = [r for _, r in history.received if r.fate == "delivered" and r.recovered is not None]
@@ -263,7 +268,8 @@ def test_total_transport_loss_ends_every_round_by_its_deadline(tmp_path):
 
 @pytest.mark.parametrize("args, faults, said", [
     (["--recovery", "zenoh"], "", "needs --loss-layer transport"),
-    (["--loss-layer", "transport", "--transport", "udp"], "[range]\nrange_m = 500\n", "distance-based loss needs --loss-layer app"),
+    (["--loss-layer", "transport", "--transport", "udp"], "[range]\nrange_m = 500\n",
+     "distance-based loss needs --loss-layer app"),
     (["--loss-layer", "transport"], "[[overrides]]\nreceiver = 1\nfrom_step = 2\nlink = { loss = 1.0 }\n",
      "an override with steps needs --loss-layer app"),
 ])

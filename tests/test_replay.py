@@ -74,7 +74,8 @@ def _radius(delta_m: float):
     def change(d: Decision) -> Decision | None:
         if d.estimate is None:
             return None
-        return msgspec.structs.replace(d, estimate=msgspec.structs.replace(d.estimate, radius=d.estimate.radius + delta_m))
+        estimate = msgspec.structs.replace(d.estimate, radius=d.estimate.radius + delta_m)
+        return msgspec.structs.replace(d, estimate=estimate)
     return change
 
 
@@ -114,8 +115,10 @@ def test_info_counts_what_the_mcap_file_holds(run, capsys):
     info = json.loads(text)
     assert code == 0 and info["kind"] == "info" and info["version"] == 1
     # what the swarm was asked (see the run fixture)
-    assert (info["run"], info["algorithm"], info["n"], info["m"], info["k"], info["seed"]) == ("inspected", 2, 5, 3, 3, 4)
-    assert info["faults"]["link"] == {"loss": 0.2} and info["params"]["deadline"] == 0.5 and info["outcome"] == "completed"
+    assert ((info["run"], info["algorithm"], info["n"], info["m"], info["k"], info["seed"])
+            == ("inspected", 2, 5, 3, 3, 4))
+    assert (info["faults"]["link"] == {"loss": 0.2} and info["params"]["deadline"] == 0.5
+            and info["outcome"] == "completed")
     # counted with the mcap library itself, not with geomav's reader
     with open(out, "rb") as f:
         raw = [(channel.topic, json.loads(message.data)) for _, channel, message in make_reader(f).iter_messages()]
@@ -123,7 +126,8 @@ def test_info_counts_what_the_mcap_file_holds(run, capsys):
     for step in info["steps"]:
         sent = [m for topic, m in raw if topic == "/geomav/sent" and m["message"]["step"] == step["step"]]
         assert step["sent"] == len(sent) and step["bytes_sent"] == sum(m["size"] for m in sent)
-    assert info["topics"]["/geomav/decision"] == 10 and "/world/geojson" in info["topics"] and "/mav/4/fix" in info["topics"]
+    assert (info["topics"]["/geomav/decision"] == 10 and "/world/geojson" in info["topics"]
+            and "/mav/4/fix" in info["topics"])
 
 
 @pytest.mark.swarm
@@ -132,7 +136,8 @@ def test_info_table_is_printed_whole_through_a_pipe(run):
     result = geomav("info", str(out))
     assert result.returncode == 0 and "/geomav/sent" in result.stdout and "received by fate" in result.stdout
     header = next(line for line in result.stdout.splitlines() if "true waypoint" in line)
-    assert all(word in header for word in ("step", "adopted", "correct", "agree", "sent", "recv", "deliv", "drop", "late", "dup"))
+    assert all(word in header
+               for word in ("step", "adopted", "correct", "agree", "sent", "recv", "deliv", "drop", "late", "dup"))
     assert "…" not in result.stdout and "\x1b[" not in result.stdout  # nothing cut, no terminal codes
     assert f"{summary['steps'][0]['true_lat']:.5f},{summary['steps'][0]['true_lon']:.5f}" in result.stdout
     assert "made with cpu:" in result.stdout and "made with blas:" in result.stdout
@@ -175,7 +180,8 @@ def test_audit_finds_a_tampered_decision(run, tmp_path):
 def test_what_if_another_link_model_and_another_algorithm(run):
     out, summary = run
     same = json.loads(geomav("whatif", str(out), "--loss", "0.2", "--json").stdout)
-    assert same["source"] == "recorded messages" and [s["correct"] for s in same["steps"]] == [s["correct"] for s in summary["steps"]]
+    assert (same["source"] == "recorded messages"
+            and [s["correct"] for s in same["steps"]] == [s["correct"] for s in summary["steps"]])
     total = json.loads(geomav("whatif", str(out), "--loss", "1", "--json").stdout)
     assert all(s["correct"] == 0 for s in total["steps"]) and not total["success"]
     other = json.loads(geomav("whatif", str(out), "--algorithm", "3", "--json").stdout)
@@ -215,7 +221,8 @@ def test_bus_republishing_reaches_a_subscriber_in_order(run):
         assert got == expected
         votes = geomav("play", str(out), "--rate", "50", "--kind", "vote", "--connect", endpoint(port),
                        "--listen", endpoint(0), "--wait-subscriber", "10")
-        assert votes.returncode == 0 and f"republished {sum(k.split('/')[2] == 'vote' for k in expected)}" in votes.stdout
+        assert (votes.returncode == 0
+                and f"republished {sum(k.split('/')[2] == 'vote' for k in expected)}" in votes.stdout)
     finally:
         sub.undeclare()
         session.close()
@@ -339,19 +346,21 @@ def test_what_if_derives_each_indicator_of_algorithm_1_from_a_flat_recording(cap
     for indicator in range(history.world.m):
         _, text, _ = cli(capsys, "whatif", RECORDINGS / "golden-v3.mcap", "--algorithm", "1", "--indicator", indicator,
                          "--json")
-        flown = api.fly(history.world, api.Algorithm(1, indicator=indicator), history.params.seed, history.params.faults,
-                        history.params.deadline * 1000)
+        flown = api.fly(history.world, api.Algorithm(1, indicator=indicator), history.params.seed,
+                        history.params.faults, history.params.deadline * 1000)
         assert json.loads(text)["steps"][0]["correct"] == flown.steps[0].correct  # step 1: everyone still on course
 
 
 @pytest.mark.fast
 def test_a_received_record_names_its_message_which_its_sent_record_holds():
     # records version 7: the message is on record once, in its Sent record
-    raw = [json.loads(r.data) for r in recording.read(RECORDINGS / "golden-v7.mcap").records if r.topic == "/geomav/received"]
+    raw = [json.loads(r.data) for r in recording.read(RECORDINGS / "golden-v7.mcap").records
+           if r.topic == "/geomav/received"]
     assert raw and all(r["message"] is None and r["id"] for r in raw)
     assert {r["copy"] for r in raw} == {0, 1} and any(len(r["id"]) == 3 for r in raw)  # repeat copies; incarnation 1
     history = load(RECORDINGS / "golden-v7.mcap")
-    sent = {(s.message.sender, s.message.seq, s.message.incarnation, s.message.copy): s.message for _, s in history.sent}
+    sent = {(s.message.sender, s.message.seq, s.message.incarnation, s.message.copy): s.message
+            for _, s in history.sent}
     for _, r in history.received:
         m = r.message
         assert m is not None and sent[(m.sender, m.seq, m.incarnation, m.copy)] == m and r.copy == m.copy
@@ -379,5 +388,6 @@ def test_a_merge_is_the_same_whatever_the_order_of_its_parts(tmp_path):
         merged.append(out.read_bytes())
     assert merged[0] == merged[1] == merged[2]
     records = recording.read(tmp_path / "merged0.mcap").records
-    assert sorted((r.log_time, r.data) for r in records) == sorted((r.log_time, r.data) for rs in by_agent.values() for r in rs)
+    assert (sorted((r.log_time, r.data) for r in records)
+            == sorted((r.log_time, r.data) for rs in by_agent.values() for r in rs))
     assert [r.log_time for r in records] == sorted(r.log_time for r in records)

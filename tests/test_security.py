@@ -76,10 +76,12 @@ def test_members_exchange_puts_queries_and_liveliness(swarm):
     subscriber = swarm["b"].declare_subscriber(f"geomav/{RUN}/**", inbox)  # the other way: B opened the link
     queryable = swarm["b"].declare_queryable(keys.held(RUN, 1), lambda query: query.reply(query.key_expr, b"held"))
     try:
-        wait_for(lambda: swarm["a"].put(f"geomav/{RUN}/x", b"from A") or (f"geomav/{RUN}/x", b"from A") in inbox.items(),
+        wait_for(lambda: (swarm["a"].put(f"geomav/{RUN}/x", b"from A")
+                          or (f"geomav/{RUN}/x", b"from A") in inbox.items()),
                  5, "A's put at B")
         key = keys.held(RUN, 1, "vote", 3, 0)
-        wait_for(lambda: [r.ok.payload.to_bytes() for r in swarm["a"].get(key, timeout=1) if r.ok is not None] == [b"held"],
+        wait_for(lambda: [r.ok.payload.to_bytes() for r in swarm["a"].get(key, timeout=1)
+                          if r.ok is not None] == [b"held"],
                  5, "B's reply to A's query")
     finally:
         queryable.undeclare()
@@ -133,7 +135,8 @@ def test_only_credentials_get_a_put_through(swarm, mode, password):
     config = {"mode": mode, "connect": {"endpoints": [endpoint(swarm["port"])], "timeout_ms": 2000},
               "listen": {"endpoints": [endpoint(0)] if mode == "router" else []}, "scouting": SCOUTING}
     if password is not None:
-        config["transport"] = {"auth": {"usrpwd": {"user": user, "password": right if password == "right" else password}}}
+        config["transport"] = {"auth": {"usrpwd": {"user": user,
+                                                   "password": right if password == "right" else password}}}
     payload = f"outsider {mode} {password}".encode()
     key = f"geomav/{RUN}/x/{mode}-{password}"
     started = time.monotonic()

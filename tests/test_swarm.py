@@ -73,7 +73,8 @@ def test_recording_is_one_self_contained_mcap(tmp_path):
     contents = recording.read(out)
     assert contents.warning is None
     meta = {k: json.loads(v) for k, v in recording.run_metadata(contents, out).items()}
-    assert meta["run"] == "selfcontained" and meta["records_version"] == RECORDS_VERSION and meta["outcome"] == "completed"
+    assert (meta["run"] == "selfcontained" and meta["records_version"] == RECORDS_VERSION
+            and meta["outcome"] == "completed")
     assert meta["algorithm"]["number"] == 2 and meta["faults"]["link"] == {"loss": 0.1} and meta["seed"] == 1
     assert meta["recovery"] == {"strategy": "none", "copies": 1}
     assert recording.WORLD_ATTACHMENT in contents.attachments
@@ -228,7 +229,8 @@ def test_ctrl_c_stops_every_agent_of_a_shared_process(tmp_path):
     work = tmp_path / ".run.parts"
     wait_for(lambda: len(agents_of(work)) == 2, 30, "2 agent processes")
     parts = [work / f"mav{u}.mcap" for u in range(4)]
-    wait_for(lambda: all(p.exists() and p.stat().st_size >= 20_000 for p in parts), 60, "every agent to record a few steps")
+    wait_for(lambda: all(p.exists() and p.stat().st_size >= 20_000 for p in parts), 60,
+             "every agent to record a few steps")
     proc.send_signal(signal.SIGINT)
     _, stderr = proc.communicate(timeout=60)
     assert proc.returncode != 0 and "interrupted" in stderr
@@ -274,8 +276,8 @@ def test_a_batch_carries_a_step_s_points_in_one_message_and_decides_the_same(tmp
 
 @pytest.mark.swarm
 def test_a_lost_batch_loses_all_its_points_and_only_them(tmp_path):
-    result, out = swarm(tmp_path, "--n", "6", "--k", "4", "--m", "3", "--algorithm", "3", "--seed", "3", "--loss", "0.4",
-                        "--deadline", "0.5", "--batch", "--run", "lossy-batch")
+    result, out = swarm(tmp_path, "--n", "6", "--k", "4", "--m", "3", "--algorithm", "3", "--seed", "3",
+                        "--loss", "0.4", "--deadline", "0.5", "--batch", "--run", "lossy-batch")
     assert result.returncode == 0, result.stderr
     history = api.load(out)
     assert sum(s["dropped"] for s in json.loads(result.stdout)["steps"]) > 0
@@ -289,5 +291,6 @@ def test_a_lost_batch_loses_all_its_points_and_only_them(tmp_path):
 
 @pytest.mark.fast
 def test_a_batch_cannot_be_pulled(tmp_path, capsys):
-    code, _, err = cli(capsys, "swarm", "--n", "3", "--k", "2", "--batch", "--recovery", "pull", "--out", tmp_path / "r.mcap")
+    code, _, err = cli(capsys, "swarm", "--n", "3", "--k", "2", "--batch", "--recovery", "pull", "--out",
+                       tmp_path / "r.mcap")
     assert code == 2 and "--batch cannot go with --recovery pull" in err

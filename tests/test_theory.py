@@ -68,7 +68,8 @@ def test_mav_share_against_brute_force():
     ps, qs, t = [0.1, 0.3, 0.2, 0.4], [0.9, 0.8, 1.0, 0.7], 1
     right = wrong = 0.0
     for outcome in itertools.product((None, True, False), repeat=4):
-        prob = math.prod((1 - q) if o is None else q * (1 - p if o else p) for o, p, q in zip(outcome, ps, qs))
+        prob = math.prod((1 - q) if o is None else q * (1 - p if o else p)
+                         for o, p, q in zip(outcome, ps, qs, strict=True))
         replies = [o for o in outcome if o is not None]
         if len(replies) <= t:
             continue
@@ -169,7 +170,8 @@ def test_engine_and_process_swarm_make_the_same_decisions(tmp_path, algorithm, v
     world = history.world
     alg = geomav.algorithm(algorithm, vote=vote, quorum=None if quorum is None else float(quorum),
                            adapt=None if adapt is None else float(adapt))
-    mission = geomav.fly(world, alg, 21, geomav.Faults(geomav.Link(loss=float(loss))), recovery=geomav.recovery(recovery))
+    mission = geomav.fly(world, alg, 21, geomav.Faults(geomav.Link(loss=float(loss))),
+                         recovery=geomav.recovery(recovery))
     swarm = {(d.agent, d.step): d for _, d in history.decisions}
     assert all(d.share_end == "complete" or float(loss) for d in swarm.values())
     sent_from = {(s.message.sender, s.message.step): s.message.pos for _, s in history.sent}

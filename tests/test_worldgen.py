@@ -116,7 +116,8 @@ def test_world_and_sensed_points_are_pinned():
     world = generate(7, 4, 3, default_indicators(3))
     np.testing.assert_allclose(world.waypoints, [(0.0, 0.0), (-12.493945236784754, -512.3631853748045),
                                                  (493.1573282918057, -834.9402822120801)], rtol=0, atol=1e-9)
-    fixes = [[(r.indicator, r.point) for r in replies] for _, replies in sense(world, 7, 1, [0, 1, 2, 3], [world.search_area(1)] * 4, [0, 1, 2])]
+    fixes = [[(r.indicator, r.point) for r in replies]
+             for _, replies in sense(world, 7, 1, [0, 1, 2, 3], [world.search_area(1)] * 4, [0, 1, 2])]
     expected = [
         [(0, (170.86740756890038, -617.0308536518927)), (1, (166.87063002978286, -618.1392810321836))],
         [(0, (184.61722432466254, -478.3073455917841)), (1, (184.46816854749207, -478.7647175879096)),
@@ -126,11 +127,12 @@ def test_world_and_sensed_points_are_pinned():
          (2, (-15.8763208744848, -569.8392432931918))],
     ]
     assert [[i for i, _ in mav] for mav in fixes] == [[i for i, _ in mav] for mav in expected]
-    for got, want in zip(fixes, expected):
+    for got, want in zip(fixes, expected, strict=True):
         np.testing.assert_allclose([p for _, p in got], [p for _, p in want], rtol=0, atol=1e-9)
 
 
-@pytest.mark.parametrize("x", [1e-300, 2.0 ** -53, 1e-6, 0.1, 0.5, 0.7, 0.7071067811865476, 1.0 - 2.0 ** -53, 1.0, 2.0, 1e10])
+@pytest.mark.parametrize("x", [1e-300, 2.0 ** -53, 1e-6, 0.1, 0.5, 0.7, 0.7071067811865476, 1.0 - 2.0 ** -53, 1.0,
+                               2.0, 1e10])
 def test_portable_log_is_accurate(x):
     assert float(portable.log(x)) == pytest.approx(math.log(x), rel=4e-16, abs=4e-16)
 

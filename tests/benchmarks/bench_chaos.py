@@ -3,10 +3,11 @@
     python tests/benchmarks/bench_chaos.py [--n 10,30,90] [--secure-n 10,30] [--k 8] [--smoke]
 
 Topology: the default circulant (it survives floor((n-1)/2) deaths within a budget of links)
-against the ring (--survive 1, one link each way), in links opened and in start-up time (from the first agent's start to the last
-agent's ready, as their recordings say). --secure: start-up time, and messages delivered per second
-of rounds (the (message, receiver) pairs delivered, over the seconds from each step's first share
-to its last decision), signatures and authentication against none, on the same seeds.
+against the ring (--survive 1, one link each way), in links opened and in start-up time (from the
+first agent's start to the last agent's ready, as their recordings say). --secure: start-up time,
+and messages delivered per second of rounds (the (message, receiver) pairs delivered, over the
+seconds from each step's first share to its last decision), signatures and authentication against
+none, on the same seeds.
 """
 
 from __future__ import annotations
@@ -28,7 +29,8 @@ def fly(n: int, k: int, *flags: str) -> dict[str, float]:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run.mcap"
         result = subprocess.run([sys.executable, "-m", "geomav.cli", "swarm", "--n", str(n), "--k", str(k),
-                                 "--algorithm", "3", "--m", "5", "--deadline", "3", "--out", str(out), "--json", *flags],
+                                 "--algorithm", "3", "--m", "5", "--deadline", "3", "--out", str(out), "--json",
+                                 *flags],
                                 capture_output=True, text=True)
         if result.returncode != 0:
             raise SystemExit(f"n={n} {flags}: {result.stderr.strip()[:300]}")
@@ -39,7 +41,8 @@ def fly(n: int, k: int, *flags: str) -> dict[str, float]:
     rounds = sum(s["rounds_s"] or 0.0 for s in run["steps"])
     delivered = sum(s["delivered"] for s in run["steps"])
     check(delivered and rounds, f"n={n} {flags}: {delivered} delivered in {rounds} s of rounds")
-    return {"startup_s": (ready - started) / 1e9, "wall_s": run["wall_s"], "per_s": delivered / rounds if rounds else 0.0}
+    return {"startup_s": (ready - started) / 1e9, "wall_s": run["wall_s"],
+            "per_s": delivered / rounds if rounds else 0.0}
 
 
 def main() -> None:

@@ -101,7 +101,8 @@ def main() -> None:
     print(f"n={args.n}, k={args.k}, algorithm 3, m 5, {args.rounds} runs each (medians; ratios to no telemetry)")
     for mode, rs in runs.items():
         wall, cpu = (statistics.median(r[what] for r in rs) for what in ("wall_s", "cpu_s"))
-        shown = f", the client got {statistics.median(r['shown'] for r in rs):.0f} messages" if mode.endswith("client") else ""
+        shown = (f", the client got {statistics.median(r['shown'] for r in rs):.0f} messages"
+                 if mode.endswith("client") else "")
         print(f"  {mode:14s} wall {wall:6.1f} s ({wall / base['wall_s']:.2f}x), CPU {cpu:6.1f} s "
               f"({cpu / base['cpu_s']:.2f}x), success {sum(r['success'] for r in rs)}/{len(rs)}{shown}")
 

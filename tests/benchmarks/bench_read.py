@@ -55,7 +55,8 @@ def main() -> None:
         baseline = timed("mcap's reader (baseline)", count, with_mcap)
         raw = timed("geomav's reader, records undecoded", count, lambda: sum(1 for _ in Reader(path)))
         history = [None]
-        decoded = timed("read as a history (decoded, messages resolved)", count, lambda: history.__setitem__(0, load(path)))
+        decoded = timed("read as a history (decoded, messages resolved)", count,
+                        lambda: history.__setitem__(0, load(path)))
         report = [None]
         timed("audit of that history", count, lambda: report.__setitem__(0, audit(history[0])))
         check(report[0].decisions and report[0].ok,

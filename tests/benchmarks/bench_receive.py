@@ -22,10 +22,10 @@ import msgspec
 
 import geomav
 from geomav.bus import keys, recording
+from geomav.bus.bus import Arrival
 from geomav.bus.messages import RefPoint, decode, encode, kind_of
 from geomav.bus.recording import Recorder
 from geomav.bus.records import Received
-from geomav.bus.bus import Arrival
 from geomav.core.algorithms import Algorithm
 from geomav.mission import RunParams
 from geomav.runtime.mav import Mav

@@ -60,8 +60,8 @@ def once(cc: str, stall_s: float, rate: float, size: int, before_s: float, after
     forwarder = Forwarder(faults, 1, 2)
     forwarder.start()
     try:
-        pub = subprocess.Popen(forwarder.command(0, [sys.executable, "-c", PUBLISHER, cc, str(rate), str(size), str(run_s),
-                                                     f"tcp/{address(0)}:{PORT}"]),
+        pub = subprocess.Popen(forwarder.command(0, [sys.executable, "-c", PUBLISHER, cc, str(rate), str(size),
+                                                     str(run_s), f"tcp/{address(0)}:{PORT}"]),
                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         json.loads(pub.stdout.readline())
         sub = subprocess.Popen(forwarder.command(1, [sys.executable, "-c", SUBSCRIBER, f"tcp/{address(0)}:{PORT}",
@@ -105,7 +105,8 @@ def main() -> None:
     check(usable() is None, f"needs network namespaces: {usable()}")
     for cc in ("block", "drop"):
         r = once(cc, args.stall, args.rate, args.size, args.before, args.after)
-        print(f"{cc:5}: stall {args.stall:g} s at {args.rate:g} puts/s of {args.size} B: longest put {r['longest_put_s']:.3f} s; "
+        print(f"{cc:5}: stall {args.stall:g} s at {args.rate:g} puts/s of {args.size} B: "
+              f"longest put {r['longest_put_s']:.3f} s; "
               f"{r['puts']} puts ({r['puts_during_stall']} during the stall); {r['received']} received "
               f"({r['received_during_stall']} during it); first sample {r['first_after_stall_s']:.2f} s after the link "
               f"came back; {r['packets_dropped']} packets dropped")

@@ -59,7 +59,8 @@ def bare(n: int) -> float:
     """Seconds for n fresh interpreters that import what an agent imports to open their Zenoh
     sessions in the agents' topology, each once its links are up."""
     ports = free_ports(n)
-    configs = [json.dumps([[endpoint(ports[u])], [endpoint(ports[j]) for j in circulant_links(u, n, survivable(n))]]) for u in range(n)]
+    configs = [json.dumps([[endpoint(ports[u])], [endpoint(ports[j]) for j in circulant_links(u, n, survivable(n))]])
+               for u in range(n)]
     started = time.monotonic()
     procs = [subprocess.Popen([sys.executable, "-c", BARE, c], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                               text=True) for c in configs]
@@ -90,7 +91,8 @@ def main() -> None:
 
         def sample() -> None:
             while not stop.wait(0.5):
-                pss, rss = (a + b for a, b in zip(memory_of(f"--mission {work}/"), memory_of("geomav.runtime.forkserver")))
+                pss, rss = (a + b for a, b in zip(memory_of(f"--mission {work}/"),
+                                                  memory_of("geomav.runtime.forkserver"), strict=True))
                 peak[:] = max(peak[0], pss), max(peak[1], rss)
 
         sampler = threading.Thread(target=sample, daemon=True)
@@ -116,7 +118,8 @@ def main() -> None:
           f"success {report.get('success')}, {report.get('messages')} records")
     print(f"  wall {wall:.1f} s = start-up {startup:.1f} s + flight {flight:.1f} s + exit, merge and result "
           f"{wall - startup - flight:.1f} s")
-    print(f"  memory peak: PSS {peak[0] / 2**30:.2f} GiB, RSS {peak[1] / 2**30:.2f} GiB; recording {size / 2**20:.1f} MiB")
+    print(f"  memory peak: PSS {peak[0] / 2**30:.2f} GiB, RSS {peak[1] / 2**30:.2f} GiB; "
+          f"recording {size / 2**20:.1f} MiB")
     print(f"  baseline: {processes} bare Python processes import zenoh, numpy, msgspec and mcap and open their "
           f"sessions in {bare(processes):.1f} s")
     check(result.returncode == 0 and peak[0] > 0, f"the swarm {status}; memory peak {peak[0]} B")

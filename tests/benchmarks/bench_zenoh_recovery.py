@@ -55,7 +55,8 @@ def once(variant: str, loss: float, puts: int, query_timeout_ms: int | None, wai
     try:
         pub = ext.declare_advanced_publisher(
             a, "bench/recovery", cache=ext.CacheConfig(max_samples=puts),
-            sample_miss_detection=ext.MissDetectionConfig(heartbeat=0.1) if variant == "heartbeat" else ext.MissDetectionConfig(),
+            sample_miss_detection=(ext.MissDetectionConfig(heartbeat=0.1) if variant == "heartbeat"
+                                   else ext.MissDetectionConfig()),
             publisher_detection=True)
         if variant == "plain":
             sub = b.declare_subscriber("bench/recovery", on_sample)

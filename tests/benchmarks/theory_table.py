@@ -42,7 +42,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--missions", type=int, default=2000)
     args = parse(parser, missions=10)
-    print("| n | m | p | q | alg | paper (Eq. 1-4) | exact | emulated, coherent | emulated, fig3 | emulated, scattered |")
+    print("| n | m | p | q | alg | paper (Eq. 1-4) | exact "
+          "| emulated, coherent | emulated, fig3 | emulated, scattered |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for n, m, p, q in CASES:
         for alg in (1, 2, 3, 4):
@@ -51,7 +52,8 @@ def main() -> None:
             check(all(math.isfinite(e) and 0 <= e <= 1 for e in (paper, exact)),
                   f"errors {paper}, {exact} of n={n}, m={m}, p={p}, q={q}")
             cells = [emulate(alg, n, m, p, q, layout, args.missions) for layout in ("coherent", "fig3", "scattered")]
-            print(f"| {n} | {m} | {p} | {q} | {alg} | {paper:.3f} | {exact:.3f} | " + " | ".join(cells) + " |", flush=True)
+            print(f"| {n} | {m} | {p} | {q} | {alg} | {paper:.3f} | {exact:.3f} | " + " | ".join(cells) + " |",
+                  flush=True)
 
 
 if __name__ == "__main__":
