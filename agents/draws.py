@@ -10,7 +10,7 @@ draws, broadcast over the counters).
 
 from __future__ import annotations
 
-from typing import TypeVar
+from typing import Any, overload
 
 import numpy as np
 
@@ -28,10 +28,12 @@ DATAGRAMS = 0xDA7A  # the transport relays' fates
 NEMESIS = 0x4E3E  # which agents a nemesis selector strikes
 LIES = 0x11E5  # what liars make up
 
-Word = TypeVar("Word", int, np.ndarray)
+Words = int | np.ndarray  # one word, or an array of them
+# The array overloads return Any: a mix of int and array counters broadcasts to an array, but a
+# signature that took both and promised an ndarray would overlap the all-int one unsoundly.
 
 
-def _mix(x: Word) -> Word:
+def _mix(x: Words) -> Words:
     """SplitMix64's finaliser: a bijection of 64-bit words that scrambles every bit."""
     x = ((x ^ (x >> 30)) * _M1) & MASK
     x = ((x ^ (x >> 27)) * _M2) & MASK
@@ -43,7 +45,11 @@ def words(values: object) -> np.ndarray:
     return np.asarray(values, dtype=np.uint64)
 
 
-def extend(h: Word, *counters: Word) -> Word:
+@overload
+def extend(h: int, *counters: int) -> int: ...
+@overload
+def extend(h: Words, *counters: Words) -> Any: ...
+def extend(h: Words, *counters: Words) -> Words:
     """The hash continued over more counters: extend(hash64(s, t, a), b) == hash64(s, t, a, b), so a
     caller that draws many values under one prefix hashes the prefix once."""
     for c in counters:
@@ -51,16 +57,28 @@ def extend(h: Word, *counters: Word) -> Word:
     return h
 
 
-def hash64(seed: int, stream: int, *counters: Word) -> Word:
+@overload
+def hash64(seed: int, stream: int, *counters: int) -> int: ...
+@overload
+def hash64(seed: int, stream: int, *counters: Words) -> Any: ...
+def hash64(seed: int, stream: int, *counters: Words) -> Words:
     """A 64-bit hash of (seed, stream, counters...), broadcast over array counters."""
     return extend(_mix((seed ^ stream) & MASK), *counters)
 
 
-def to_unit(h: Word) -> Word:
+@overload
+def to_unit(h: int) -> float: ...
+@overload
+def to_unit(h: np.ndarray) -> np.ndarray: ...
+def to_unit(h: Words) -> float | np.ndarray:
     """A hash as a uniform in [0, 1): its top 53 bits, a multiple of 2**-53."""
     return (h >> 11) * _UNIT
 
 
-def uniform(seed: int, stream: int, *counters: Word) -> Word:
+@overload
+def uniform(seed: int, stream: int, *counters: int) -> float: ...
+@overload
+def uniform(seed: int, stream: int, *counters: Words) -> Any: ...
+def uniform(seed: int, stream: int, *counters: Words) -> float | np.ndarray:
     """A uniform in [0, 1) for each combination of the counters."""
     return to_unit(hash64(seed, stream, *counters))

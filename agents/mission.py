@@ -189,7 +189,8 @@ def recorded(meta: dict[str, str], path: str | Path) -> Recorded:
         values = {name: json.loads(value) for name, value in meta.items()}
         version = values.get("records_version", 1)  # version 1 did not write it
         if not isinstance(version, int) or not 1 <= version <= RECORDS_VERSION:
-            raise RecordingError(f"{path} holds records of version {version!r}; this geomav reads versions 1 to {RECORDS_VERSION}")
+            raise RecordingError(f"{path} holds records of version {version!r}; this geomav reads versions 1 to "
+                                 f"{RECORDS_VERSION}")
         if version < 3:  # the algorithm's number and its options were two entries, beside copies of n, m, k
             values["algorithm"] = values.pop("algorithm_options")
         if version < 4:  # every MAV voted

@@ -15,7 +15,7 @@ import math
 import struct
 from collections.abc import Callable
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import msgspec
 
@@ -53,11 +53,31 @@ class Link(msgspec.Struct, frozen=True, forbid_unknown_fields=True, omit_default
 
     def over(self, base: "Link") -> "Link":
         """self's settings on top of base's."""
-        return Link(**{f: getattr(base, f) if getattr(self, f) is None else getattr(self, f) for f in self.__struct_fields__})
+        return Link(**self._on(base))
+
+    def resolved(self, base: "Resolved") -> "Resolved":
+        """self's settings on top of a link's whole settings: none left to inherit."""
+        return Resolved(**self._on(base))
+
+    def _on(self, base: "Link | Resolved") -> dict[str, Any]:
+        return {f: getattr(base, f) if getattr(self, f) is None else getattr(self, f) for f in self.__struct_fields__}
 
 
-NO_FAULTS = Link(loss=0.0, burst=1.0, latency_ms=0.0, jitter_ms=0.0, distribution="constant", duplicate=0.0,
-                 reorder=0.0, reorder_ms=50.0)
+class Resolved(msgspec.Struct, frozen=True):
+    """A link's settings with every layer applied (see Link): what the link model meets messages with."""
+
+    loss: float
+    burst: float
+    latency_ms: float
+    jitter_ms: float
+    distribution: Distribution
+    duplicate: float
+    reorder: float
+    reorder_ms: float
+
+
+NO_FAULTS = Resolved(loss=0.0, burst=1.0, latency_ms=0.0, jitter_ms=0.0, distribution="constant", duplicate=0.0,
+                    reorder=0.0, reorder_ms=50.0)
 
 
 class Override(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -105,7 +125,7 @@ class Faults(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     def perfect(self) -> bool:
         """Whether every message arrives at once, exactly once: the paper's perfect network (the
         nemesis aside)."""
-        link = self.link.over(NO_FAULTS)
+        link = self.link.resolved(NO_FAULTS)
         lossless = link.loss == link.duplicate == link.reorder == link.latency_ms == link.jitter_ms == 0
         return lossless and not self.overrides and not self.partitions and self.range is None
 
@@ -181,7 +201,7 @@ class Fate(msgspec.Struct, frozen=True):
 _LOSS, _DELAY, _DELAY2, _DUP, _DUP_DELAY, _REORDER, _RANGE = range(7)
 
 
-def _delay(link: Link, u: Callable[[int], float], first: int, second: int) -> float:
+def _delay(link: Resolved, u: Callable[[int], float], first: int, second: int) -> float:
     """A delay from the uniforms of purposes first (and second), drawn only if the law needs them."""
     mean, jitter = link.latency_ms, link.jitter_ms
     if link.distribution == "constant" or jitter == 0:
@@ -211,7 +231,7 @@ class LinkModel:
 
     def __init__(self, faults: Faults, seed: int, copies: int = 1, stream: int = draws.LINKS) -> None:
         self.faults, self.seed, self.copies, self.stream = faults, seed, copies, stream
-        self._base = faults.link.over(NO_FAULTS)
+        self._base = faults.link.resolved(NO_FAULTS)
         self._chains: dict[tuple[int, int, int], list[bool]] = {}
         self._keys: dict[tuple[int, int], int] = {}
 
@@ -224,19 +244,20 @@ class LinkModel:
         message = draws.extend(key, *ident)
         return lambda purpose: draws.to_unit(draws.extend(message, purpose))
 
-    def link(self, sender: int, receiver: int, step: int) -> Link:
+    def link(self, sender: int, receiver: int, step: int) -> Resolved:
         link = self._base
         for o in self.faults.overrides:
             if (o.sender in (None, sender) and o.receiver in (None, receiver)
                     and o.from_step <= step and (o.to_step is None or step <= o.to_step)):
-                link = o.link.over(link)
+                link = o.link.resolved(link)
         return link
 
     def partitioned(self, sender: int, receiver: int, step: int, elapsed_s: float | None) -> bool:
         for p in self.faults.partitions:
             in_steps = p.from_step <= step and (p.to_step is None or step <= p.to_step)
             timed = p.start_s is not None or p.end_s is not None
-            in_window = elapsed_s is not None and (p.start_s or 0.0) <= elapsed_s and (p.end_s is None or elapsed_s < p.end_s)
+            in_window = (elapsed_s is not None and (p.start_s or 0.0) <= elapsed_s
+                         and (p.end_s is None or elapsed_s < p.end_s))
             if in_steps and (not timed or in_window):
                 group = {x: g for g, members in enumerate(p.groups) for x in members}
                 if group.get(sender, -1) != group.get(receiver, -1):
@@ -259,9 +280,10 @@ class LinkModel:
     def fate(self, sender: int, receiver: int, seq: int, step: int, elapsed_s: float | None = None,
              distance_m: float | None = None, copy: int = 0, incarnation: int = 0) -> Fate:
         """What becomes of transmission copy of message seq (0: its first send) of the sender's incarnation."""
-        def bursty(link: Link) -> bool:
+        def bursty(link: Resolved) -> bool:
             return self._bad(sender, receiver, (seq - 1) * self.copies + copy + 1, link.loss, link.burst, incarnation)
-        return self._fate(sender, receiver, step, elapsed_s, distance_m, transmission_id(seq, copy, incarnation), bursty)
+        return self._fate(sender, receiver, step, elapsed_s, distance_m, transmission_id(seq, copy, incarnation),
+                          bursty)
 
     def exchange(self, sender: int, receiver: int, ident: tuple[int, ...], step: int, elapsed_s: float | None = None,
                  distance_m: float | None = None) -> Fate:
@@ -271,7 +293,7 @@ class LinkModel:
         return self._fate(sender, receiver, step, elapsed_s, distance_m, ident, None)
 
     def _fate(self, sender: int, receiver: int, step: int, elapsed_s: float | None, distance_m: float | None,
-              ident: tuple[int, ...], bursty: Callable[[Link], bool] | None) -> Fate:
+              ident: tuple[int, ...], bursty: Callable[[Resolved], bool] | None) -> Fate:
         if self.partitioned(sender, receiver, step, elapsed_s):
             return Fate("partition")
         link = self.link(sender, receiver, step)

@@ -3,11 +3,15 @@
 Each message is a tagged msgspec Struct (tag field "kind") carrying the schema version, the run id,
 the step, the sender, the sender's incarnation and its sequence number; (sender, seq, incarnation)
 identifies a message in a run, whichever copy of it arrives (a sender restarted after a crash
-numbers its messages from 1 again, in its next incarnation). Messages of every version from 1 on decode (a field added since has a
-default). A pull's Request is not a message of the rounds: it travels as a Zenoh query's payload.
+numbers its messages from 1 again, in its next incarnation). Messages of every version from 1 on
+decode (a field added since has a default). A pull's Request is not a message of the rounds: it
+travels as a Zenoh query's payload.
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
 
 import msgspec
 
@@ -96,8 +100,8 @@ class Points(BusMessage, tag="points", frozen=True):
 
     def refpoints(self) -> list[RefPoint]:
         """The points as the RefPoints they stand for, each the sender's first copy."""
-        header = {"version": self.version, "run": self.run, "step": self.step, "sender": self.sender, "pos": self.pos,
-                  "incarnation": self.incarnation}
+        header: dict[str, Any] = {"version": self.version, "run": self.run, "step": self.step, "sender": self.sender,
+                                  "pos": self.pos, "incarnation": self.incarnation}
         return [RefPoint(**header, **msgspec.structs.asdict(p)) for p in self.points]
 
     @staticmethod
@@ -111,6 +115,7 @@ class Points(BusMessage, tag="points", frozen=True):
 
 Message = RefPoint | Abstain | Vote | Points
 KINDS: dict[str, type[BusMessage]] = {"refpoint": RefPoint, "abstain": Abstain, "vote": Vote, "points": Points}
+_KIND_OF = {t: kind for kind, t in KINDS.items()}  # each message type's tag
 SHARE, VOTE = "share", "vote"  # what a pull asks for: a sender's share (its points or abstain), or its vote
 PULLED = {SHARE: 1, VOTE: 2}  # as a word of the query's draws
 
@@ -119,7 +124,7 @@ def pulled_kind(message: BusMessage) -> str:
     return VOTE if isinstance(message, Vote) else SHARE
 
 
-def carried(message: Message) -> list[Message]:
+def carried(message: Message) -> Sequence[Message]:
     """The messages a transmission carries: a batch's points, else the message itself."""
     return message.refpoints() if isinstance(message, Points) else [message]
 
@@ -160,7 +165,7 @@ def msg_id(message: BusMessage) -> MsgId:
 
 def kind_of(message: BusMessage) -> str:
     """The message's tag: its kind in keys and recordings."""
-    return type(message).__struct_config__.tag
+    return _KIND_OF[type(message)]
 
 
 def encode(message: Message | Request) -> bytes:
@@ -214,7 +219,7 @@ class Envelope(msgspec.Struct, frozen=True, omit_defaults=True):
 _envelope = msgspec.json.Decoder(Envelope)
 
 
-def signed(message: BusMessage) -> bytes:
+def signed(message: Message) -> bytes:
     """The bytes a sender signs: the message as its first copy, so one signature serves every
     copy of it, and a holder can pass it on with the message it serves."""
     return encode(msgspec.structs.replace(message, copy=0))

@@ -117,7 +117,12 @@ def plan(actions: list[Action], n: int, seed: int) -> list[Strike]:
 
 def liars(actions: list[Action], n: int, seed: int) -> dict[int, str]:
     """agent -> its lying strategy (the last one named for it)."""
-    return {s.agent: s.strategy for s in plan(actions, n, seed) if s.action == "liar"}
+    out: dict[int, str] = {}
+    for s in plan(actions, n, seed):
+        if s.action == "liar":
+            assert s.strategy is not None  # Action.check refuses a liar without one
+            out[s.agent] = s.strategy
+    return out
 
 
 def _targets(text: str) -> list[int] | str:

@@ -71,7 +71,8 @@ def remove_stale() -> None:
         return
     for entry in _NETNS_DIR.iterdir():
         parts = entry.name.removeprefix(PREFIX).split("-")
-        if entry.name.startswith(PREFIX) and len(parts) == 3 and parts[0].isdigit() and not Path(f"/proc/{parts[0]}").exists():
+        if (entry.name.startswith(PREFIX) and len(parts) == 3 and parts[0].isdigit()
+                and not Path(f"/proc/{parts[0]}").exists()):
             subprocess.run(["ip", "netns", "del", entry.name], capture_output=True, timeout=10)
 
 
@@ -127,7 +128,7 @@ class Forwarder:
             wait = 0.2 if not later else max(0.0, min(0.2, later[0][0] - time.monotonic()))
             for key, _ in selector.select(wait):
                 try:
-                    packet = os.read(key.fileobj, 65535)
+                    packet = os.read(key.fd, 65535)
                 except (BlockingIOError, OSError):
                     continue
                 if len(packet) < 20 or packet[0] >> 4 != 4:

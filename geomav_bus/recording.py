@@ -333,7 +333,7 @@ def merge(parts: Iterable[Path], out: Path, metadata: dict[str, dict[str, str]],
             warnings.append(reader.warning)
     columns = [np.concatenate(c) if c else np.zeros(0, np.uint32) for c in (index, of_part, crcs, times)]
     order = np.lexsort(columns)  # by time, then content, then part and place (the same content)
-    keys = zip(columns[1][order].tolist(), columns[0][order].tolist())
+    keys = zip(columns[1][order].tolist(), columns[0][order].tolist(), strict=True)
     streams = {p: iter(Reader(parts[p])) for p in readable}
     ahead: dict[int, dict[int, RawRecord]] = {p: {} for p in readable}  # read, not yet written
     next_index = dict.fromkeys(readable, 0)

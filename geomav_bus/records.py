@@ -261,7 +261,7 @@ class GeoJSON(msgspec.Struct, frozen=True, gc=False):
 
 
 # MCAP schema name of every record type; the topics they are written on.
-SCHEMA_NAMES: dict[type, str] = {
+SCHEMA_NAMES: dict[type[msgspec.Struct], str] = {
     Sent: "geomav.Sent",
     Received: "geomav.Received",
     Decision: "geomav.Decision",

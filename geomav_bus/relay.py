@@ -15,9 +15,10 @@ every agent is ready, so loss starts with the mission.
 from __future__ import annotations
 
 import asyncio
+import functools
 import socket
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import msgspec
 
@@ -101,13 +102,18 @@ class _Upstream(asyncio.DatagramProtocol):
         self.link.from_b(data)
 
 
+def _serving(link: _Link) -> Callable[[], _Link]:
+    """The protocol factory of a link's front: the link itself, bound now (not at the loop's next turn)."""
+    return lambda: link
+
+
 class Relays:
     """Every link's relay on one asyncio loop in a thread of the spawner."""
 
     def __init__(self, faults: Faults, seed: int, links: Sequence[tuple[int, int]], listen_ports: Sequence[int],
                  relay_ports: Sequence[int]) -> None:
         self.model = LinkModel(check_transport(faults), seed, stream=draws.DATAGRAMS)
-        self.links_wanted = list(zip(links, relay_ports))
+        self.links_wanted = list(zip(links, relay_ports, strict=True))
         self.listen_ports = listen_ports
         self.armed_at: float | None = None
         self.loop = asyncio.new_event_loop()
@@ -122,10 +128,10 @@ class Relays:
         for (a, b), port in self.links_wanted:
             link = _Link(self, a, b, self.listen_ports[b])
             self.links.append(link)  # before its sockets, so that close() closes whichever were opened
-            await self.loop.create_datagram_endpoint(lambda link=link: link, local_addr=(LOOPBACK, port),
+            await self.loop.create_datagram_endpoint(_serving(link), local_addr=(LOOPBACK, port),
                                                      family=socket.AF_INET)
             link.upstream, _ = await self.loop.create_datagram_endpoint(
-                lambda link=link: _Upstream(link), remote_addr=(LOOPBACK, link.b_port), family=socket.AF_INET)
+                functools.partial(_Upstream, link), remote_addr=(LOOPBACK, link.b_port), family=socket.AF_INET)
 
     def arm(self) -> None:
         """From now on every datagram meets the link model."""

@@ -119,8 +119,8 @@ def secure_settings(user: str, password: str, dictionary_file: str | Path, users
                 {"id": "telemetry", "permission": "allow", "flows": flows,
                  "messages": ["put", "declare_subscriber", "query", "declare_queryable", "reply"],
                  "key_exprs": telemetry_keys},
-                {"id": "observe", "permission": "allow", "flows": ["ingress"], "messages": ["declare_subscriber", "query"],
-                 "key_exprs": telemetry_keys},
+                {"id": "observe", "permission": "allow", "flows": ["ingress"],
+                 "messages": ["declare_subscriber", "query"], "key_exprs": telemetry_keys},
                 {"id": "observed", "permission": "allow", "flows": ["egress"], "messages": ["put", "reply"],
                  "key_exprs": telemetry_keys},
             ],
@@ -179,7 +179,7 @@ def issue(n: int, folder: Path, observer: bool = False) -> tuple[Identities, lis
     if observer:
         _private_file(folder / OBSERVER_FILE, msgspec.json.encode(Secret(b"", *watcher)))
     paths = []
-    for u, ((user, password), (private, _)) in enumerate(zip(creds, pairs)):
+    for u, ((user, password), (private, _)) in enumerate(zip(creds, pairs, strict=True)):
         paths.append(str(folder / f"mav{u}.secret"))
         _private_file(Path(paths[-1]), msgspec.json.encode(Secret(private, user, password)))
     return Identities([public for _, public in pairs], [user for user, _ in creds], str(dictionary),

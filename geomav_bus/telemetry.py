@@ -42,8 +42,8 @@ class Fates(msgspec.Struct, frozen=True, gc=False):
 
 
 # kind -> what its samples hold; the kinds a live view shows, in the order it names them
-KINDS: dict[str, type] = {"fix": LocationFix, "round": Round, "vote": Vote, "decision": Decision, "fates": Fates,
-                          "lifecycle": Lifecycle}
+KINDS: dict[str, type[msgspec.Struct]] = {"fix": LocationFix, "round": Round, "vote": Vote, "decision": Decision,
+                                          "fates": Fates, "lifecycle": Lifecycle}
 _DECODERS = {kind: msgspec.json.Decoder(t) for kind, t in KINDS.items()}
 _encode = msgspec.json.Encoder().encode
 

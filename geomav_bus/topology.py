@@ -171,6 +171,7 @@ def _generated(listen: list[str], connect: list[str], connect_timeout: float, le
         "transport": {
             "link": {"tx": {"lease": int(lease * 1000), "keep_alive": 4}},
             # a UDP open whose peer was not listening yet is not refused, only unanswered: retry soon
-            **({"unicast": {"open_timeout": UDP_OPEN_TIMEOUT_MS}} if any(e.startswith("udp/") for e in connect) else {}),
+            **({"unicast": {"open_timeout": UDP_OPEN_TIMEOUT_MS}} if any(e.startswith("udp/") for e in connect)
+               else {}),
         },
     }))

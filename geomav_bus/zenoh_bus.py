@@ -93,14 +93,16 @@ class ZenohBus:
             recovery = ext.RecoveryConfig(periodic_queries=timedelta(seconds=recovery_s))  # type: ignore[call-arg, arg-type]
             self._stream = ext.declare_advanced_publisher(
                 self.session, keys.stream(run, agent), cache=ext.CacheConfig(max_samples=CACHE),
-                sample_miss_detection=misses, publisher_detection=True, congestion_control=zenoh.CongestionControl.BLOCK)
+                sample_miss_detection=misses, publisher_detection=True,
+                congestion_control=zenoh.CongestionControl.BLOCK)
             self._streams = ext.declare_advanced_subscriber(
                 self.session, keys.stream(run), self._on_stream, allowed_origin=zenoh.Locality.REMOTE,
                 # publishers found through liveliness get their state (and periodic queries) before
                 # their first sample arrives, so a lost first sample is recovered too
                 history=ext.HistoryConfig(detect_late_publishers=True),
                 recovery=recovery)
-            self._streams.sample_miss_listener(lambda miss: self._events.put(Miss(str(miss.source), miss.nb, time.time_ns())))
+            self._streams.sample_miss_listener(
+                lambda miss: self._events.put(Miss(str(miss.source), miss.nb, time.time_ns())))
         self._declared.append(self.session.declare_queryable(
             keys.held(run, agent), lambda query: self._events.put(_asked(query)),
             allowed_origin=zenoh.Locality.REMOTE))

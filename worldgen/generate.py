@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Container, Sequence
 
 import msgspec
 import numpy as np
@@ -34,7 +34,8 @@ DEFAULT_ORIGIN = (43.6045, 1.4440)  # an open field's worth of Toulouse; any ori
 SCATTERED_DECOYS = 3
 MAX_TRIES = 2000
 
-# Error probabilities inside the ranges reported for each kind of place recognition (see docs/architecture.md, "The world").
+# Error probabilities inside the ranges reported for each kind of place recognition (see
+# docs/architecture.md, "The world").
 DEFAULT_INDICATORS = (
     Indicator("navigation system", 0.10, 0.95),
     Indicator("visual recognition", 0.15, 0.90),
@@ -45,7 +46,8 @@ DEFAULT_INDICATORS = (
 )
 
 
-# The wrong-place rates the literature reports for each kind (see docs/architecture.md, "The world"); Figure 7 draws p from them.
+# The wrong-place rates the literature reports for each kind (see docs/architecture.md, "The world");
+# Figure 7 draws p from them.
 P_RANGES = {
     "navigation system": (0.05, 0.15),
     "visual recognition": (0.05, 0.30),
@@ -105,7 +107,7 @@ def _on(circle: Circle, angle: float) -> Vec:
 def _units(angles: Sequence[float]) -> list[Vec]:
     """Unit vectors at the given angles, in one vectorised call (worlds have hundreds)."""
     cos, sin = cos_sin(np.asarray(angles, dtype=float).reshape(-1))
-    return list(zip(cos.tolist(), sin.tolist()))
+    return list(zip(cos.tolist(), sin.tolist(), strict=True))
 
 
 def _all_on(circle: Circle, angles: Sequence[float]) -> list[Vec]:
@@ -124,7 +126,7 @@ def _spread(rng: np.random.Generator, count: int) -> list[float]:
 
 
 def _clear(rng: np.random.Generator, angles: list[float], circle: Circle, away: list[Circle], margin: float,
-           keep: set[int] = frozenset()) -> list[Vec]:
+           keep: Container[int] = frozenset()) -> list[Vec]:
     """Points on circle at the given angles, each moved (at random) until it is clear of every
     circle in away by margin; indices in keep stay where they are."""
     points = []
@@ -178,9 +180,9 @@ def _step(rng: np.random.Generator, index: int, start: Vec, heading: float, n: i
             r, a = area * math.sqrt(rng.uniform()), rng.uniform(0, 2 * math.pi)
             if abs(r - s.radius) > margin:  # clear of S
                 polar.append((r, a))
-        decoys = [Circle(s.centre, r).along(u) for (r, _), u in zip(polar, _units([a for _, a in polar]))]
+        decoys = [Circle(s.centre, r).along(u) for (r, _), u in zip(polar, _units([a for _, a in polar]), strict=True)]
         grouped = [decoys[j * SCATTERED_DECOYS:(j + 1) * SCATTERED_DECOYS] for j in range(n)]
-        return Step(index, s, [Place(p, ds) for p, ds in zip(places, grouped)], v, d)
+        return Step(index, s, [Place(p, ds) for p, ds in zip(places, grouped, strict=True)], v, d)
     for _ in range(MAX_TRIES):
         s2, shared = _decoy_circle(rng, s, angles, layout, margin)
         if math.dist(s2.along(v), waypoint) > 3 * tolerance:
@@ -189,7 +191,7 @@ def _step(rng: np.random.Generator, index: int, start: Vec, heading: float, n: i
         raise WorldError(f"could not lay out {layout} decoys at step {index}; try another seed")
     places = _clear(rng, angles, s, [s2], margin, keep=shared)
     decoys = _clear(rng, _spread(rng, n), s2, [s], margin)  # clear of S is clear of every place on it
-    return Step(index, s, [Place(p, [q]) for p, q in zip(places, decoys)], v, d, s2)
+    return Step(index, s, [Place(p, [q]) for p, q in zip(places, decoys, strict=True)], v, d, s2)
 
 
 def generate(
@@ -229,6 +231,7 @@ def generate(
         steps.append(step)
         waypoints.append(step.circle.along(step.v))
     weather = conditions_of(conditions, k - 1, np.random.default_rng([seed, 0xC0D1]))
-    steps = [msgspec.structs.replace(s, condition=c, q=reply_probabilities(indicators, c)) for s, c in zip(steps, weather)]
+    steps = [msgspec.structs.replace(s, condition=c, q=reply_probabilities(indicators, c))
+             for s, c in zip(steps, weather, strict=True)]
     world = World(seed, layout, origin, sigma, tolerance, list(indicators), waypoints, steps)
     return validate(world)

@@ -138,11 +138,13 @@ class World(msgspec.Struct, frozen=True):
 def validate(world: World) -> World:
     """Check the invariants that generated worlds hold, so a hand-edited file cannot mislead a run."""
     if not 1 <= world.version <= WORLD_VERSION:
-        raise WorldError(f"world version {world.version} is not supported (this geomav reads versions 1 to {WORLD_VERSION})")
+        raise WorldError(f"world version {world.version} is not supported "
+                         f"(this geomav reads versions 1 to {WORLD_VERSION})")
     if len(world.waypoints) < 2:
         raise WorldError("a world needs at least 2 waypoints")
     if len(world.steps) != len(world.waypoints) - 1:
-        raise WorldError(f"{len(world.waypoints)} waypoints need {len(world.waypoints) - 1} steps, found {len(world.steps)}")
+        raise WorldError(f"{len(world.waypoints)} waypoints need {len(world.waypoints) - 1} steps, "
+                         f"found {len(world.steps)}")
     if not world.indicators:
         raise WorldError("a world needs at least 1 indicator")
     for ind in world.indicators:

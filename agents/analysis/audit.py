@@ -17,12 +17,12 @@ from __future__ import annotations
 
 import math
 from collections import defaultdict
-from typing import Any
+from typing import Any, cast
 
 import msgspec
 
 from geomav.analysis.history import History
-from geomav.bus.messages import Estimate, Message, RefPoint, Vote, carried, msg_id
+from geomav.bus.messages import Abstain, Estimate, Message, RefPoint, Vote, carried, msg_id
 from geomav.bus.records import Decision as DecisionRecord
 from geomav.bus.records import MsgId
 from geomav.core.algorithms import Algorithm, Decision, cap, points_per_mav
@@ -114,11 +114,12 @@ def _flown(d: DecisionRecord, view: Algorithm, mine: dict[MsgId, Message], own: 
     subsets = [None if x is None else list(x) for x in (view.members, view.indicators)]
     if [d.n_prime, d.i_prime] != subsets:
         out.append(("N' and I'", [d.n_prime, d.i_prime], subsets))
-    flags = {msg.voter for msg in own if not isinstance(msg, Vote)}
+    flags = {msg.voter for msg in own if isinstance(msg, (RefPoint, Abstain))}  # carried: never a batch
     voted = any(isinstance(msg, Vote) for msg in own)
     if flags != {d.voter} or voted != d.voter:
         out.append(("voter", d.voter, {"share says": sorted(flags), "voted": voted}))
-    shares = [mine[tuple(ref)] for ref in d.points + d.abstains]
+    # the points were checked RefPoints (see audit); an agent names only its Abstains among abstains
+    shares = cast(list[RefPoint | Abstain], [mine[tuple(ref)] for ref in d.points + d.abstains])
     points, voters = expectations(announced_by(shares, cap(configured, m)), d.alive or [], points_per_mav(view, m))
     if [points, len(voters)] != [d.expected_points, d.expected_votes]:
         out.append(("expected points and votes", [d.expected_points, d.expected_votes], [points, len(voters)]))
@@ -143,9 +144,11 @@ def audit(history: History) -> AuditReport:
         if missing:
             findings.append(Finding(d.agent, d.step, "messages used but not in the recording", None, missing[:5]))
             continue
-        points = [mine[tuple(ref)] for ref in d.points]
-        votes = {mine[tuple(ref)].sender: mine[tuple(ref)] for ref in d.votes}
-        if not all(isinstance(p, RefPoint) for p in points) or not all(isinstance(v, Vote) for v in votes.values()):
+        used_points = [mine[tuple(ref)] for ref in d.points]
+        used_votes = {mine[tuple(ref)].sender: mine[tuple(ref)] for ref in d.votes}
+        points = [p for p in used_points if isinstance(p, RefPoint)]
+        votes = {sender: v for sender, v in used_votes.items() if isinstance(v, Vote)}
+        if len(points) < len(used_points) or len(votes) < len(used_votes):
             findings.append(Finding(d.agent, d.step, "a used message is of the wrong kind", None, None))
             continue
         key = (d.step, tuple(tuple(ref) for ref in d.points))
@@ -164,11 +167,12 @@ def audit(history: History) -> AuditReport:
     return AuditReport(len(history.decisions), reproduced, findings, not findings)
 
 
-def _adopted(d: DecisionRecord, settled: Settled, lacked_points: bool, clues: Clues) -> list[tuple[str, object, object]]:
+def _adopted(d: DecisionRecord, settled: Settled, lacked_points: bool,
+             clues: Clues) -> list[tuple[str, object, object]]:
     """(field, recorded, recomputed) for each part of the adoption that differs."""
     out: list[tuple[str, object, object]] = []
     adoption = settled.adoption
-    recorded_adopted = None if d.adopted is None else to_local(clues.origin, tuple(d.adopted))
+    recorded_adopted = None if d.adopted is None else to_local(clues.origin, d.adopted)
     if _apart(recorded_adopted, adoption.waypoint):
         out.append(("adopted waypoint", recorded_adopted, adoption.waypoint))
     if adoption.support != d.adopted_support:

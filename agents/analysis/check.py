@@ -96,7 +96,8 @@ class _Checker:
     def fates(self) -> None:
         h = self.h
         if h.params.loss_layer == "transport":
-            self.not_checked.append("fates: the loss acts below Zenoh, where a dropped datagram has no outcome per message")
+            self.not_checked.append("fates: the loss acts below Zenoh, where a dropped datagram has no outcome per "
+                                    "message")
             return
         windows, thawed = self.struck(), self.frozen
         if thawed:
@@ -120,17 +121,18 @@ class _Checker:
             origins.setdefault(msg_id(m), (m.sender, m.step, t))
         for ident, sent in copies.items():
             sender, step, first = origins[ident]
-            for r in range(h.world.n):
-                if r == sender or not self.live(r, step) or first >= thawed.get(r, math.inf):
+            for receiver in range(h.world.n):
+                if receiver == sender or not self.live(receiver, step) or first >= thawed.get(receiver, math.inf):
                     continue
                 self.checked["fates"] += 1
-                got = records.get((ident, r), [])
+                got = records.get((ident, receiver), [])
                 missing = sorted(c for c in sent if not any(x.message.copy == c and _first(x) for x in got))
                 delivered = sum(x.fate == "delivered" for x in got)
                 if missing:
-                    self.find("fates", r, step, f"message {list(ident)}: no outcome for its transmission(s) {missing}")
+                    self.find("fates", receiver, step,
+                              f"message {list(ident)}: no outcome for its transmission(s) {missing}")
                 elif delivered > 1:
-                    self.find("fates", r, step, f"message {list(ident)} delivered {delivered} times")
+                    self.find("fates", receiver, step, f"message {list(ident)} delivered {delivered} times")
         if excused:
             self.not_checked.append(f"fates of {excused} transmission(s) sent while the nemesis struck")
         served = {(q.requester, q.agent, tuple(ref)) for _, q in h.pulls if q.role == "served" for ref in q.replies}
@@ -138,8 +140,8 @@ class _Checker:
             if r.recovered is not None and r.recovered.strategy == "pull" and r.message is not None:
                 self.checked["fates"] += 1
                 if (r.agent, r.recovered.source, (r.message.sender, r.message.seq)) not in served:
-                    self.find("fates", r.agent, r.message.step,
-                              f"message {list(msg_id(r.message))} pulled from {r.recovered.source}, who served no such reply")
+                    self.find("fates", r.agent, r.message.step, f"message {list(msg_id(r.message))} pulled from "
+                              f"{r.recovered.source}, who served no such reply")
 
     def struck(self) -> list[tuple[int, int]]:
         """(from, to) log times around the nemesis's strikes, while a process was dead or frozen unnoticed."""
@@ -160,7 +162,8 @@ class _Checker:
             elif n.action == "crash":
                 out.append((t - slack, after(t, n.agent, "ready") + slack))
             elif n.action == "pause":
-                woke = min((u for u, r in h.nemesis if r.agent == n.agent and r.action == "resume" and u >= t), default=t)
+                woke = min((u for u, r in h.nemesis if r.agent == n.agent and r.action == "resume" and u >= t),
+                           default=t)
                 out.append((t - slack, max(woke + notice, after(woke, n.agent, "reconnected") + slack)))
         return out
 
@@ -225,7 +228,7 @@ class _Checker:
             if d.adopted is None:
                 continue
             self.checked["validity"] += 1
-            adopted = to_local(origin, tuple(d.adopted))
+            adopted = to_local(origin, d.adopted)
             mine = [] if d.estimate is None else [to_local(origin, (d.estimate.lat, d.estimate.lon))]
             if not any(math.dist(adopted, p) <= TOLERANCE_M for p in mine + proposed[d.step]):
                 self.find("validity", d.agent, d.step, f"adopted {list(d.adopted)}, which no agent proposed")
@@ -251,14 +254,17 @@ class _Checker:
                 continue
             n = records[0]
             if strike.step is not None and n.step != strike.step:
-                self.find("nemesis", strike.agent, n.step, f"{strike.action} due at step {strike.step}, struck at {n.step}")
+                self.find("nemesis", strike.agent, n.step,
+                          f"{strike.action} due at step {strike.step}, struck at {n.step}")
             elif strike.at_s is not None and (n.at_s is None or abs(n.at_s - strike.at_s) > SLACK_S):
-                self.find("nemesis", strike.agent, n.step, f"{strike.action} due at {strike.at_s:g} s, struck at {n.at_s}")
+                self.find("nemesis", strike.agent, n.step,
+                          f"{strike.action} due at {strike.at_s:g} s, struck at {n.at_s}")
         for t, n in h.nemesis:
             if n.action not in ("kill", "crash", "pause") or not n.carried_out:
                 continue
             ends = {"pause": "resume", "crash": "restart"}.get(n.action)  # when it could send again
-            until = min((u for u, r in h.nemesis if r.agent == n.agent and r.action == ends and u >= t), default=math.inf)
+            until = min((u for u, r in h.nemesis if r.agent == n.agent and r.action == ends and u >= t),
+                        default=math.inf)
             quiet = [s for u, s in h.sent if s.agent == n.agent and t + SLACK_S * 1e9 < u < until - SLACK_S * 1e9]
             self.checked["nemesis"] += 1
             if quiet:
@@ -274,7 +280,8 @@ class _Checker:
         for step, chosen in sorted(h.adopted().items()):
             honest = {a: p for a, p in chosen.items() if a not in liars and (a, step) in on_course}
             found = groups(honest, h.world.tolerance)
-            out[step] = max((len(agents) for p, agents in found if p is not None), default=0) / len(honest) if honest else None
+            out[step] = (max((len(agents) for p, agents in found if p is not None), default=0) / len(honest)
+                         if honest else None)
         return out
 
 
@@ -287,7 +294,7 @@ def check(history: History) -> CheckReport:
     c = _Checker(history)
     for invariant in INVARIANTS:
         getattr(c, invariant)()
-    violated = defaultdict(int)
+    violated: dict[str, int] = defaultdict(int)
     for f in c.findings:
         violated[f.invariant] += 1
     return CheckReport(

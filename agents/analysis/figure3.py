@@ -79,6 +79,7 @@ def panel(name: str, n: int, faulty: int, reading: str) -> Panel:
         return Panel(name, n, faulty, for_s, for_s_prime, "S" if for_s > for_s_prime else "S'", for_s == for_s_prime)
     points = reliable + wrong_points
     decision = decide(points, V, SIGMA)
+    assert decision is not None  # the figure's points make a circle (S's reliable ones alone do)
     on_s = math.dist(decision.circle.centre, S.centre) < math.dist(decision.circle.centre, wrong.centre)
     tol = inlier_tolerance(SIGMA)
     for_s, for_s_prime = (sum(abs(math.dist(p, c.centre) - c.radius) <= tol for p in points) for c in (S, wrong))

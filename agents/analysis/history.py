@@ -118,7 +118,7 @@ class History(msgspec.Struct, dict=True):  # dict: for the cached capabilities
         """Per step, per agent that recorded it, the waypoint adopted (local frame; None: none)."""
         out: dict[int, dict[int, Vec | None]] = defaultdict(dict)
         for _, d in self.decisions:
-            out[d.step][d.agent] = None if d.adopted is None else to_local(self.world.origin, tuple(d.adopted))
+            out[d.step][d.agent] = None if d.adopted is None else to_local(self.world.origin, d.adopted)
         return out
 
     def final(self) -> dict[int, Vec]:
@@ -190,12 +190,12 @@ def load(path: str | Path) -> History:
         world = decode_world(world_json)
     except WorldError as exc:
         raise recording.RecordingError(f"{path}: bad world: {exc}") from None
-    out = History(str(path), run.params, run.outcome, run.records_version, world, [], [], [], [], [], [], [], [], [], defaultdict(list),
-                  defaultdict(int), contents.metadata.get(recording.PROVENANCE_METADATA, {}), contents.warning,
-                  run.topology, run.agents)
-    lists: dict[type, list] = {Sent: out.sent, Received: out.received, Decision: out.decisions, Lifecycle: out.lifecycle,
-                               Pull: out.pulls, Missed: out.missed, Relayed: out.relayed, Nemesis: out.nemesis,
-                               Exit: out.exits, Round: out.rounds, Telemetry: out.telemetry}
+    out = History(str(path), run.params, run.outcome, run.records_version, world, [], [], [], [], [], [], [], [], [],
+                  defaultdict(list), defaultdict(int), contents.metadata.get(recording.PROVENANCE_METADATA, {}),
+                  contents.warning, run.topology, run.agents)
+    lists: dict[type, list] = {Sent: out.sent, Received: out.received, Decision: out.decisions,
+                               Lifecycle: out.lifecycle, Pull: out.pulls, Missed: out.missed, Relayed: out.relayed,
+                               Nemesis: out.nemesis, Exit: out.exits, Round: out.rounds, Telemetry: out.telemetry}
     for raw in contents.records:
         out.topics[raw.topic] += 1
         try:

@@ -161,7 +161,10 @@ def _steps(history: History) -> list[StepResult]:
     """Each step's outcome, fates and costs (on course only where the MAVs flew, and so recorded it)."""
     world, origin = history.world, history.world.origin
     adopted, correct = history.adopted(), history.correct()
-    tied, deadlines, voters, searched = Counter(), Counter(), Counter(), defaultdict(list)
+    tied: Counter[int] = Counter()
+    deadlines: Counter[int] = Counter()
+    voters: Counter[int] = Counter()
+    searched = defaultdict(list)
     ended: dict[int, int] = {}
     for t, d in history.decisions:
         tied[d.step] += d.tied
@@ -169,7 +172,11 @@ def _steps(history: History) -> list[StepResult]:
         voters[d.step] += d.voter
         searched[d.step].append(d.area)
         ended[d.step] = max(ended.get(d.step, t), t)
-    sent, bytes_sent, recovered, requests, replies = Counter(), Counter(), Counter(), Counter(), Counter()
+    sent: Counter[int] = Counter()
+    bytes_sent: Counter[int] = Counter()
+    recovered: Counter[int] = Counter()
+    requests: Counter[int] = Counter()
+    replies: Counter[int] = Counter()
     began: dict[int, int] = {}
     fates: dict[str, Counter] = defaultdict(Counter)
     for t, s in history.sent:

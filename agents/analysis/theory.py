@@ -115,7 +115,7 @@ def mav_share(ps: Sequence[float], qs: Sequence[float], threshold: int = 0) -> t
     m = len(ps)
     dist = np.zeros((m + 1, m + 1, 3))
     dist[0, 0, 0] = 1.0
-    for p, q in zip(ps, qs):
+    for p, q in zip(ps, qs, strict=True):
         new = dist * (1 - q)
         right, wrong = q * (1 - p), q * p
         new[1:, :, 1:] += dist[:-1, :, 1:] * right

@@ -31,7 +31,8 @@ from geomav.cli.args import Parser
 from geomav.errors import EXIT_INPUT, EXIT_INTERRUPTED, InputError
 from geomav.output import Error, dumps
 
-VERBS = (swarm, world, info, audit, check, whatif, play, watch, plot, merge, router, sweep, montecarlo, model, schema, agent)
+VERBS = (swarm, world, info, audit, check, whatif, play, watch, plot, merge, router, sweep, montecarlo, model, schema,
+         agent)
 
 
 def build_parser() -> Parser:

@@ -7,12 +7,14 @@ from __future__ import annotations
 
 import argparse
 import math
+from collections.abc import Callable
 from pathlib import Path
+from typing import NoReturn
 
 import msgspec
 
 from geomav.bus.links import PERFECT, FaultError, Faults, Link, load_faults, parse_duration_ms
-from geomav.bus.nemesis import STRATEGIES, Action, NemesisError, parse
+from geomav.bus.nemesis import STRATEGIES, Action, Kind, NemesisError, parse
 from geomav.core.algorithms import VOTE_POLICIES, Algorithm, algorithm
 from geomav.core.recovery import NONE, Recovery, recovery
 from geomav.errors import InputError
@@ -23,7 +25,7 @@ TRANSPORTS = ("tcp", "udp")
 
 
 class Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, not argparse's usage dump
+    def error(self, message: str) -> NoReturn:  # one line, not argparse's usage dump
         raise InputError(f"{message} (see {self.prog} --help)")
 
 
@@ -159,7 +161,7 @@ def add_faults(p: argparse.ArgumentParser) -> None:
     g.add_argument("--reorder", type=float, default=None, help="probability a message is held back (reordered)")
 
 
-def nemesis_spec(kind: str):
+def nemesis_spec(kind: Kind) -> Callable[[str], Action]:
     def convert(text: str) -> Action:
         try:
             return parse(kind, text)
@@ -173,11 +175,12 @@ def add_nemesis(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("the nemesis (faults of the agents themselves; or [[nemesis]] in the fault file)",
                              "AGENTS: ids (2 or 1,4), one, minority, majority, all, or a share (30%%), drawn from "
                              "the seed; WHEN: a step (5) or seconds into the mission (2.5s)")
-    for kind, metavar, text in (
-            ("kill", "AGENTS@WHEN", "SIGKILL the agents (repeatable)"),
-            ("pause", "AGENTS@WHEN:SECONDS", "freeze the agents (SIGSTOP) for that long, then SIGCONT"),
-            ("crash-restart", "AGENTS@WHEN", "SIGKILL the agents, then start each again in its next incarnation"),
-            ("liar", "AGENTS:STRATEGY", f"Byzantine agents: {', '.join(STRATEGIES)}")):
+    flags: tuple[tuple[Kind, str, str], ...] = (
+        ("kill", "AGENTS@WHEN", "SIGKILL the agents (repeatable)"),
+        ("pause", "AGENTS@WHEN:SECONDS", "freeze the agents (SIGSTOP) for that long, then SIGCONT"),
+        ("crash-restart", "AGENTS@WHEN", "SIGKILL the agents, then start each again in its next incarnation"),
+        ("liar", "AGENTS:STRATEGY", f"Byzantine agents: {', '.join(STRATEGIES)}"))
+    for kind, metavar, text in flags:
         g.add_argument(f"--{kind}", dest="nemesis", action="append", type=nemesis_spec(kind), default=[],
                        metavar=metavar, help=text)
 

@@ -31,7 +31,8 @@ def run(args: argparse.Namespace) -> int:
         print(dumps(report))
     else:
         for f in report.findings:
-            print(f"agent {f.agent} step {f.step}: {f.what} not reproduced: recorded {f.recorded}, recomputed {f.recomputed}")
+            print(f"agent {f.agent} step {f.step}: {f.what} not reproduced: recorded {f.recorded}, "
+                  f"recomputed {f.recomputed}")
         print(f"audit: {report.reproduced}/{report.decisions} decisions reproduced (same inliers and tie flag, "
               f"positions within {report.tolerance_m * 1000:g} mm) in {report.wall_s:.2f} s"
               + ("" if report.ok else f"; {len(report.findings)} finding(s)"))

@@ -37,7 +37,8 @@ def add(sub: argparse._SubParsersAction) -> None:
                         "with more than one, or more than one loss rate at one n, the figure is against loss")
     p.add_argument("--liars", type=ids, default=(0,), metavar="L,...",
                    help="comma-separated numbers of colluding liars (agents 0..L-1), each flown on every mission")
-    p.add_argument("--liar-strategy", default="fake-circle", help="what they do: fake-circle, random, wrong-vote, stuff")
+    p.add_argument("--liar-strategy", default="fake-circle",
+                   help="what they do: fake-circle, random, wrong-vote, stuff")
     p.add_argument("--defences", type=names, default=("caps",), metavar="D,...",
                    help="comma-separated defences of the honest MAVs: none, caps, quorum, caps+quorum (quorum 0.5)")
     p.add_argument("--decoys", default="coherent", help=f"decoy layout: {', '.join(LAYOUTS)}")

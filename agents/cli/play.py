@@ -22,7 +22,8 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("recording")
     p.add_argument("--rate", type=positive, default=1.0, help="speed factor")
     p.add_argument("--loop", action="store_true", help="start again at the end, until Ctrl-C")
-    p.add_argument("--kind", type=lambda t: set(t.split(",")), default=None, help="only these kinds (refpoint,abstain,vote)")
+    p.add_argument("--kind", type=lambda t: set(t.split(",")), default=None,
+                   help="only these kinds (refpoint,abstain,vote)")
     p.add_argument("--key", default=None, help="only messages whose key matches this key expression")
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                    help=f"Zenoh endpoint to listen on (default {LISTEN}, Zenoh's usual port, unless --zenoh-config)")
@@ -51,7 +52,8 @@ def run(args: argparse.Namespace) -> int:
                                                                      file=sys.stderr)), None)
     messages = stream(history_of(args.recording), args.kind, args.key)
     listen = args.listen or ([] if args.zenoh_config else [LISTEN])  # a config file is taken as it is
-    where = ", ".join(listen or [f"the endpoints of {args.zenoh_config}"]) + "".join(f", connected to {c}" for c in args.connect)
+    where = (", ".join(listen or [f"the endpoints of {args.zenoh_config}"])
+             + "".join(f", connected to {c}" for c in args.connect))
     print(f"geomav play: {len(messages)} messages on {where}", file=sys.stderr)
     return _report(args, lambda on_sent: play(messages, listen, args.connect, args.zenoh_config, args.rate, args.loop,
                                                args.wait_subscriber, on_sent), len(messages))

@@ -25,16 +25,17 @@ def kinds() -> dict[str, type]:
     from geomav.studies.montecarlo import MonteCarloReport
     from geomav.studies.sweep import SweepReport
 
-    types = (RunResult, Info, AuditReport, CheckReport, WhatIf, PlayReport, WatchReport, SweepReport, MonteCarloReport, ModelResult,
-             Figure3, Error)
-    return {t.__struct_config__.tag: t for t in types}
+    types = (RunResult, Info, AuditReport, CheckReport, WhatIf, PlayReport, WatchReport, SweepReport, MonteCarloReport,
+             ModelResult, Figure3, Error)
+    return {str(t.__struct_config__.tag): t for t in types}  # each tag is a kind's name
 
 
 def add(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("schema", help="the JSON Schema of a verb's --json output",
                        description=f"The JSON Schema of every --json object (version {OUTPUT_VERSION}), "
                                    "generated from the Structs the verbs print; without a kind, the kinds.")
-    p.add_argument("kind", nargs="?", help="run (swarm), info, audit, check, whatif, play, watch, sweep, montecarlo, model, figure3 or error")
+    p.add_argument("kind", nargs="?", help="run (swarm), info, audit, check, whatif, play, watch, sweep, montecarlo, "
+                                          "model, figure3 or error")
     p.set_defaults(verb=run)
 
 

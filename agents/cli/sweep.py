@@ -30,7 +30,8 @@ from geomav.worldgen import World, default_indicators, generate
 def policies(text: str) -> tuple[str, ...]:
     names = tuple(x.strip() for x in text.split(",") if x.strip())
     if not names or any(x not in VOTE_POLICIES for x in names):
-        raise argparse.ArgumentTypeError(f"expected comma-separated vote policies ({', '.join(VOTE_POLICIES)}), got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected comma-separated vote policies ({', '.join(VOTE_POLICIES)}), "
+                                         f"got {text!r}")
     return names
 
 
@@ -39,12 +40,14 @@ def add(sub: argparse._SubParsersAction) -> None:
                        description="Fly real process swarms for every (algorithm, loss) cell; CSV, JSON and a plot.")
     p.add_argument("--algorithms", type=ids, default=(1, 2, 3, 4), help="comma-separated algorithms")
     p.add_argument("--loss", type=floats, default=(0.0, 0.1, 0.2, 0.3, 0.4, 0.5), help="comma-separated loss rates")
-    p.add_argument("--votes", type=policies, default=("paper",), help="comma-separated vote policies: paper, all, none")
+    p.add_argument("--votes", type=policies, default=("paper",),
+                   help="comma-separated vote policies: paper, all, none")
     p.add_argument("--recovery", type=recoveries, default=None, metavar="S,...",
                    help="comma-separated recovery strategies: none, repeat:R, pull (default none)")
     p.add_argument("--burst", type=float, default=None, help="mean loss-burst length (> 1: Gilbert-Elliott)")
     p.add_argument("--liars", type=ids, default=(0,), metavar="L,...",
-                   help="comma-separated numbers of colluding liars (agents 0..L-1); with several, the figure is against them")
+                   help="comma-separated numbers of colluding liars (agents 0..L-1); with several, the figure is "
+                        "against them")
     p.add_argument("--liar-strategy", default="fake-circle", help="what they do (see swarm --liar)")
     p.add_argument("--defences", type=names, default=("caps",), metavar="D,...",
                    help="comma-separated defences of the honest MAVs: none, caps, quorum, caps+quorum (quorum 0.5)")
@@ -78,7 +81,8 @@ def run(args: argparse.Namespace) -> int:
                   transport=transport).check(generate(1, 3, 2, default_indicators(1)))
     first = world_from(args)  # checks the world flags once, before anything starts
     check_liars(args.liars, args.liar_strategy, args.defences, first.n)
-    algorithms = [algorithm(number, vote=vote).check(first.n, first.m) for number in args.algorithms for vote in args.votes]
+    algorithms = [algorithm(number, vote=vote).check(first.n, first.m)
+                  for number in args.algorithms for vote in args.votes]
 
     def world_of(seed: int) -> World:
         return world_from(argparse.Namespace(**{**vars(args), "seed": seed}))
@@ -95,7 +99,8 @@ def run(args: argparse.Namespace) -> int:
     summary = write(rows, out)
     layer = "" if args.loss_layer == "app" else ", loss on the links below Zenoh"
     caption = (f"{first.n} MAV processes{layer}, m={first.m}, k={first.k}, {first.layout} decoys"
-               + (f", loss bursts of {args.burst:g}" if args.burst else "") + f", {args.runs} runs per point (95 % intervals)")
+               + (f", loss bursts of {args.burst:g}" if args.burst else "")
+               + f", {args.runs} runs per point (95 % intervals)")
     if len(args.liars) > 1:
         liars_figure(summary, out / "sweep.png", caption, low="success_low", high="success_high")
     elif len(variants) > 1:
@@ -109,8 +114,8 @@ def run(args: argparse.Namespace) -> int:
         return 1 if failed else 0
     for c in summary:
         print(f"algorithm {c.algorithm} vote {c.vote} {c.transport} recovery {c.recovery} liars {c.liars} {c.defence} "
-              f"loss {c.loss:.2f}: success {c.success:.2f} "
-              f"[{c.success_low:.2f}, {c.success_high:.2f}]  agreement {c.agreement:.2f}  sent/step {c.sent_per_step:.1f}"
-              f"  pulls/step {c.requests_per_step:.1f}  bytes/step {c.bytes_per_step:.0f}  rounds s/step {c.rounds_s_per_step:.2f}")
+              f"loss {c.loss:.2f}: success {c.success:.2f} [{c.success_low:.2f}, {c.success_high:.2f}]  "
+              f"agreement {c.agreement:.2f}  sent/step {c.sent_per_step:.1f}  pulls/step {c.requests_per_step:.1f}  "
+              f"bytes/step {c.bytes_per_step:.0f}  rounds s/step {c.rounds_s_per_step:.2f}")
     print(f"wrote {', '.join(files)}; {len(failed)} run(s) failed")
     return 1 if failed else 0

@@ -37,9 +37,11 @@ def _stop(signum: int, frame: object) -> None:
 def run(args: argparse.Namespace) -> int:
     from geomav.runtime.watch import WatchOptions, watch
 
+    live = live_from(args, True, "watch")
+    assert live is not None  # serving, live_from always gives an address
     options = WatchOptions(connect=args.connect or ([] if args.zenoh_config else [CONNECT]),
                            zenoh_config=args.zenoh_config, run=args.run, wait=args.wait, duration=args.duration,
-                           live=live_from(args, True, "watch"))
+                           live=live)
     signal.signal(signal.SIGTERM, _stop)  # stops the watch as Ctrl-C does
 
     def serving(run_id: str, n: int, url: str) -> None:

@@ -28,7 +28,8 @@ def add(sub: argparse._SubParsersAction) -> None:
                                    "and deadline; the rest is as recorded.")
     p.add_argument("recording")
     add_algorithm(p, default=None)
-    p.add_argument("--deadline", type=positive, default=None, help="seconds a round lasts (logical time; default: as recorded)")
+    p.add_argument("--deadline", type=positive, default=None,
+                   help="seconds a round lasts (logical time; default: as recorded)")
     add_faults(p)
     add_recovery(p)
     p.set_defaults(recovery=None)

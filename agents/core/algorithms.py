@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from typing import Any, cast
 
 import msgspec
 
@@ -85,12 +86,13 @@ class Algorithm(msgspec.Struct, frozen=True):
         if self.threshold < 0:
             raise InputError(f"--threshold must be >= 0, got {self.threshold}")
         for name, values, bound in (("MAV", self.members, n), ("indicator", self.indicators, m)):
-            if values is not None and (not values or len(set(values)) < len(values) or any(not 0 <= x < bound for x in values)):
+            if values is not None and (not values or len(set(values)) < len(values)
+                                       or any(not 0 <= x < bound for x in values)):
                 raise InputError(f"algorithm 3's {name} subset must be distinct ids in 0..{bound - 1}, not empty")
         return self
 
 
-def algorithm(spec: int | str, threshold: int | None = None, **options: object) -> Algorithm:
+def algorithm(spec: int | str, threshold: int | None = None, **options: Any) -> Algorithm:
     """The algorithm a user names (1-4, or "module:function"); check(n, m) fits it to a world."""
     if isinstance(spec, str) and not spec.isdigit():
         return Algorithm(0, threshold=threshold, rule=spec, **options)
@@ -141,7 +143,7 @@ def own_majority(replies: Sequence[Reply], sigma: float) -> tuple[Vec, int] | No
     cluster = largest_cluster([r.point for r in ordered], 2 * inlier_tolerance(sigma))
     if not cluster:
         return None
-    xs, ys = zip(*(ordered[i].point for i in cluster))
+    xs, ys = zip(*(ordered[i].point for i in cluster), strict=True)
     return (math.fsum(xs) / len(xs), math.fsum(ys) / len(ys)), len(cluster)
 
 
@@ -166,6 +168,7 @@ def _flat(alg: Algorithm, mav: int, replies: Sequence[Reply], sigma: float) -> S
 
 
 def _threshold(alg: Algorithm, mav: int, replies: Sequence[Reply], sigma: float) -> Share:
+    assert alg.threshold is not None  # check resolves it
     if len(replies) <= alg.threshold:
         return Share([], f"{len(replies)} replies, not more than t={alg.threshold}")
     return _majority_point(replies, sigma)
@@ -181,7 +184,7 @@ def share(alg: Algorithm, mav: int, replies: Sequence[Reply], sigma: float) -> S
     if not replies:
         return Share([], "no reply")
     if alg.rule is not None:
-        return plugins.rule(alg.rule)(mav, list(replies), sigma)
+        return cast(Share, plugins.rule(alg.rule)(mav, list(replies), sigma))  # a rule returns a Share (see plugins)
     return BUILT_IN[alg.number](alg, mav, replies, sigma)
 
 

@@ -58,7 +58,7 @@ def timed(here: Vec, legs: list[Vec], window_s: float) -> list[tuple[float, Vec]
         at = leg
     total = math.fsum(lengths)
     out, elapsed = [], 0.0
-    for leg, length in zip(legs, lengths):
+    for leg, length in zip(legs, lengths, strict=True):
         elapsed += length
         out.append((window_s * (elapsed / total if total > 0 else 1.0), leg))
     return out

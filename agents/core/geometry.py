@@ -58,7 +58,8 @@ def counter_triples(points: np.ndarray) -> Iterator[np.ndarray]:
     """RANSAC's triples as counter-based draws keyed by the points to 1 µm (records version 3 on)."""
     count = len(points)
     micro = np.rint(points * 1e6).astype(np.int64).view(np.uint64)  # the input to 1 µm, as integers
-    seed = int(np.bitwise_xor.reduce(draws.hash64(0, draws.RANSAC, draws.words(range(count)), micro[:, 0], micro[:, 1])))
+    seed = int(np.bitwise_xor.reduce(draws.hash64(0, draws.RANSAC, draws.words(range(count)),
+                                                  micro[:, 0], micro[:, 1])))
     slots = draws.words(range(BATCH))[:, None], draws.words(range(3))[None, :]
     for batch in range(MAX_TRIPLES // BATCH):
         yield np.minimum((draws.uniform(seed, draws.RANSAC, batch, *slots) * count).astype(np.intp), count - 1)
@@ -68,7 +69,8 @@ def pcg64_triples(points: np.ndarray) -> Iterator[np.ndarray]:
     """RANSAC's triples as records versions 1 and 2 drew them (PCG64 seeded by a blake2b hash of the
     points to 1 µm), kept so that those recordings' decisions still audit: with few points on any
     circle, which triples were drawn can decide between near-equal circles."""
-    rng = np.random.default_rng(int.from_bytes(hashlib.blake2b(np.round(points, 6).tobytes(), digest_size=8).digest(), "little"))
+    rng = np.random.default_rng(int.from_bytes(
+        hashlib.blake2b(np.round(points, 6).tobytes(), digest_size=8).digest(), "little"))
     for _ in range(MAX_TRIPLES // BATCH):
         yield rng.integers(0, len(points), size=(BATCH, 3))
 
@@ -175,7 +177,6 @@ def _residuals(points: np.ndarray, centre: np.ndarray, radius: float) -> np.ndar
 
 def _refine(points: np.ndarray, inliers: np.ndarray, tol: float) -> tuple[np.ndarray, float, np.ndarray] | None:
     """Least squares on the inliers, re-select the inliers, repeat until they settle."""
-    centre = radius = None
     for _ in range(REFINE_ROUNDS):
         fit = least_squares_circle(points[inliers])
         if fit is None:
@@ -212,7 +213,8 @@ def best_circle(points: Sequence[Vec], sigma: float, sampler: Sampler = counter_
     support = members.sum(axis=1)
     order = np.flatnonzero(support >= top - 1)
     order = order[np.argsort(-support[order], kind="stable")]
-    scored, settled = [], []
+    scored = []
+    settled: list[np.ndarray] = []
     for i in order:
         mask = members[i]
         if any(not (mask & ~done).any() for done in settled):  # refining a subset finds the same circle
@@ -227,7 +229,8 @@ def best_circle(points: Sequence[Vec], sigma: float, sampler: Sampler = counter_
         res = _residuals(pts[inl], centre, radius)
         rms = math.sqrt(_sum(res * res) / len(inl))
         tightness = round(rms / RMS_RESOLUTION)
-        scored.append((-len(inl), tightness, float(centre[0]), float(centre[1]), radius, tuple(int(i) for i in inl), rms))
+        scored.append((-len(inl), tightness, float(centre[0]), float(centre[1]), radius,
+                       tuple(int(i) for i in inl), rms))
     if not scored:
         return None
     scored.sort()

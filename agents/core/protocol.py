@@ -41,7 +41,8 @@ def share_fields(shared: Share, origin: tuple[float, float], voter: bool) -> lis
     return out
 
 
-def decision_of(points: Sequence[RefPoint], step: int, clues: Clues, sampler: Sampler = counter_triples) -> Decision | None:
+def decision_of(points: Sequence[RefPoint], step: int, clues: Clues,
+                sampler: Sampler = counter_triples) -> Decision | None:
     """A MAV's own decision from the points it holds, ordered by (sender, index)."""
     return decide([to_local(clues.origin, (p.lat, p.lon)) for p in points], clues.v[step], clues.sigma, sampler)
 
@@ -73,7 +74,8 @@ def refusal(msg: Message, points: Mapping[int, RefPoint], abstained: bool, voted
     return ""
 
 
-def expectations(announced: Mapping[int, tuple[int, bool]], members: Iterable[int], per_mav: int) -> tuple[int, frozenset[int]]:
+def expectations(announced: Mapping[int, tuple[int, bool]], members: Iterable[int],
+                 per_mav: int) -> tuple[int, frozenset[int]]:
     """The points a MAV expects this step, and the members whose vote it expects: each member's share
     as announced, or per_mav points and a vote where none of it arrived."""
     points, voters = 0, set()
@@ -108,7 +110,8 @@ class Settled(msgspec.Struct, frozen=True):
     lacked_votes: bool = False
 
 
-def settle(own: Decision | None, votes: Mapping[int, Vote], clues: Clues, alg: Algorithm, expected_votes: int) -> Settled:
+def settle(own: Decision | None, votes: Mapping[int, Vote], clues: Clues, alg: Algorithm,
+           expected_votes: int) -> Settled:
     """The waypoint a MAV adopts from its own decision and the votes it holds (see the module doc)."""
     mine = Adoption(None if own is None else own.waypoint, 0, 0)
     circle = None if own is None else own.circle
@@ -121,6 +124,7 @@ def settle(own: Decision | None, votes: Mapping[int, Vote], clues: Clues, alg: A
         return Settled(adoption, VOTES)
     if not quorate(adoption.support, expected_votes, alg.quorum):
         return Settled(msgspec.structs.replace(mine, votes=adoption.votes), OWN, circle, lacked_votes=True)
+    assert adoption.sender is not None  # an adopted waypoint is a sender's vote
     estimate = votes[adoption.sender].estimate
     assert estimate is not None  # an adopted vote is a decided one
     centre = to_local(clues.origin, (estimate.centre_lat, estimate.centre_lon))

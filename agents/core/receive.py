@@ -80,14 +80,16 @@ def admit(key: str, data: bytes, attachment: bytes | None, rules: Rules) -> Admi
         author: int | None = keys.sender_of(key)
     except ValueError:
         author = None
-    if author is None or key not in (keys.message(msg.run, kind_of(msg), msg.step, author), keys.stream(msg.run, author)):
+    if author is None or key not in (keys.message(msg.run, kind_of(msg), msg.step, author),
+                                     keys.stream(msg.run, author)):
         return Rejected(MALFORMED, "key does not match payload", msg)
     if msg.run != rules.run:
         return Rejected(IGNORED, f"another run ({msg.run})", msg)
     seqs = [msg.seq, *(p.seq for p in msg.points)] if isinstance(msg, Points) else [msg.seq]
-    if not all(1 <= seq <= rules.most_seq for seq in seqs) or not 0 <= msg.copy < rules.copies or msg.incarnation < 0:
-        return Rejected(MALFORMED, f"seq {msg.seq}, copy {msg.copy}, incarnation {msg.incarnation}: no such transmission",
-                        msg)
+    if (not all(1 <= seq <= rules.most_seq for seq in seqs) or not 0 <= msg.copy < rules.copies
+            or msg.incarnation < 0):
+        return Rejected(MALFORMED,
+                        f"seq {msg.seq}, copy {msg.copy}, incarnation {msg.incarnation}: no such transmission", msg)
     refused = impostor(msg, author, envelope, rules)
     return Rejected(REFUSED, refused, msg) if refused else Admitted(msg, envelope)
 
@@ -99,7 +101,8 @@ def admit_reply(key: str, data: bytes, attachment: bytes | None, request: Reques
     try:
         msg = decode(data)
         holder = keys.holder_of(key)
-        if (msg.run, msg.step, msg.sender, pulled_kind(msg)) != (request.run, request.step, request.origin, request.kind):
+        if ((msg.run, msg.step, msg.sender, pulled_kind(msg))
+                != (request.run, request.step, request.origin, request.kind)):
             raise MalformedMessage("reply does not match the request")
         envelope = decode_envelope(attachment)
     except (MalformedMessage, ValueError, IndexError) as exc:

@@ -53,7 +53,8 @@ class Survey(msgspec.Struct, frozen=True):
     kind: str  # TRUE_AREA, LOOKALIKES or NOTHING
 
 
-def uniforms(seed: int, step: int, mavs: Sequence[int], indicators: Sequence[int]) -> np.ndarray:
+def uniforms(seed: int, step: int, mavs: Sequence[int] | np.ndarray,
+             indicators: Sequence[int] | np.ndarray) -> np.ndarray:
     """Uniforms in [0, 1) of shape (len(mavs), len(indicators), 5), one per purpose."""
     return draws.uniform(seed, draws.SENSE, step, draws.words(mavs)[:, None, None],
                          draws.words(indicators)[None, :, None], draws.words(range(5))[None, None, :])
@@ -98,7 +99,7 @@ def sense(world: World, seed: int, step: int, mavs: Sequence[int], areas: Sequen
     The GPS fix adds isotropic Gaussian noise sigma (Box-Muller, on the portable log, cos and sin,
     so that a fix has the same bits on every machine).
     """
-    surveys = [survey(world, step, u, a) for u, a in zip(mavs, areas)]
+    surveys = [survey(world, step, u, a) for u, a in zip(mavs, areas, strict=True)]
     if not mavs or not indicators:
         return [(s, []) for s in surveys]
     u = uniforms(seed, step, np.asarray(mavs), np.asarray(indicators))
@@ -111,7 +112,7 @@ def sense(world: World, seed: int, step: int, mavs: Sequence[int], areas: Sequen
     dx, dy = radius * cos, radius * sin
     places = world.steps[step - 1].places
     out = []
-    for a, (mav, surveyed) in enumerate(zip(mavs, surveys)):
+    for a, (mav, surveyed) in enumerate(zip(mavs, surveys, strict=True)):
         replies = []
         for b, ind in enumerate(indicators):
             if not heard[a, b] or surveyed.kind == NOTHING or (surveyed.kind == LOOKALIKES and not wrong[a, b]):

@@ -38,6 +38,7 @@ SOFT = 0.25  # the first pull, as a fraction of the round
 RETRY = 0.125  # between pull attempts
 ATTEMPTS = 3  # origin, then holders twice
 STRATEGIES = ("none", "repeat", "pull", "zenoh")
+_BARE: tuple[Literal["none", "pull", "zenoh"], ...] = ("none", "pull", "zenoh")  # the ones that take no argument
 MAX_COPIES = 16
 
 
@@ -74,7 +75,7 @@ NONE = Recovery()
 def recovery(text: str) -> Recovery:
     """none, repeat:R (2 <= R <= MAX_COPIES), pull or zenoh; InputError (one line) otherwise."""
     name, _, arg = text.strip().partition(":")
-    if name in ("none", "pull", "zenoh") and not arg:
+    if name in _BARE and not arg:
         return Recovery(name)
     if name == "repeat":
         try:

@@ -30,8 +30,10 @@ def layout() -> fl.Layout:
         fl.SplitItem(proportion=2, content=fl.TablePanel(title="latest decisions",
                                                         config=fl.TableConfig(topic_path=f"{TOPIC_LATEST}.rows"))),
         fl.SplitItem(proportion=1, content=fl.TabContainer(tabs=[
-            fl.TabItem(title="fates", content=fl.RawMessagesPanel(config=fl.RawMessagesConfig(topic_path=TOPIC_FATES))),
-            fl.TabItem(title="rounds", content=fl.RawMessagesPanel(config=fl.RawMessagesConfig(topic_path=TOPIC_ROUND))),
+            fl.TabItem(title="fates",
+                       content=fl.RawMessagesPanel(config=fl.RawMessagesConfig(topic_path=TOPIC_FATES))),
+            fl.TabItem(title="rounds",
+                       content=fl.RawMessagesPanel(config=fl.RawMessagesConfig(topic_path=TOPIC_ROUND))),
         ])),
     ])
     return fl.Layout(content=fl.SplitContainer(direction="row", items=[

@@ -103,11 +103,14 @@ class View:
     def feed(self, agent: int, kind: str, record: msgspec.Struct) -> list[tuple[str, msgspec.Struct]]:
         """(topic, message) to show for one sample of an agent."""
         if kind == "fix":
+            assert isinstance(record, LocationFix)
             self.fixes[agent] = record
             return [(fix_topic(agent), record)]
         if kind == "decision":
+            assert isinstance(record, Decision)
             return [(TOPIC_DECISION, record), *self._decided(record)]
         if kind == "fates":
+            assert isinstance(record, Fates)
             for link in record.links:
                 self.fates[link.step][link.fate] += link.count
             return [(TOPIC_FATES, record), (TOPIC_STEPS, self._changed({link.step for link in record.links}))]
@@ -116,14 +119,15 @@ class View:
     def _decided(self, d: Decision) -> list[tuple[str, msgspec.Struct]]:
         if not 1 <= d.step <= len(self.world.steps):
             return []
-        point = None if d.adopted is None else to_local(self.world.origin, tuple(d.adopted))
+        point = None if d.adopted is None else to_local(self.world.origin, d.adopted)
         self.adopted[d.step][d.agent] = point
         self.decisions[d.step].append(d)
         label = label_of(self.world, d.step, point)
         lat, lon = (None, None) if d.adopted is None else d.adopted
         self.latest[d.agent] = Row(d.agent, d.step, label, lat, lon, d.adopted_support, d.source, d.share_end,
                                    d.vote_end, d.area)
-        return [(TOPIC_STEPS, self._changed({d.step})), (TOPIC_LATEST, Latest([self.latest[u] for u in sorted(self.latest)]))]
+        return [(TOPIC_STEPS, self._changed({d.step})),
+                (TOPIC_LATEST, Latest([self.latest[u] for u in sorted(self.latest)]))]
 
     def _changed(self, steps: set[int]) -> Steps:
         for s in steps:
@@ -151,7 +155,8 @@ class View:
     def now(self) -> list[tuple[str, msgspec.Struct]]:
         """Where things stand, for a client after a seek: the world, each MAV's last fix, the steps so
         far, the latest decisions."""
-        out = self.start() + [(fix_topic(u), fix) for u, fix in sorted(self.fixes.items())] + [(TOPIC_STEPS, self.steps())]
+        out = (self.start() + [(fix_topic(u), fix) for u, fix in sorted(self.fixes.items())]
+               + [(TOPIC_STEPS, self.steps())])
         return out + ([(TOPIC_LATEST, Latest([self.latest[u] for u in sorted(self.latest)]))] if self.latest else [])
 
 
@@ -166,7 +171,8 @@ def told(history: History) -> list[Told]:
     declares itself done, before the swarm's last wait; a recording has it after, with what came
     late meanwhile. An arrival is logged when it came and tallied when it was handled, so one near
     a step's end may fall in the next sample live.)"""
-    events: list[tuple[int, int, int, str, object]] = []  # (time, agent, order, kind, record or (step, sender, fate))
+    # (time, agent, order, kind, record or (step, sender, fate))
+    events: list[tuple[int, int, int, str, msgspec.Struct | tuple[int, int, str]]] = []
     for agent, fixes in history.fixes.items():
         events += [(t, agent, 0, "fix", f) for t, f in fixes]
     events += [(t, r.agent, 0, "round", r) for t, r in history.rounds]
@@ -180,15 +186,15 @@ def told(history: History) -> list[Told]:
     tallies: dict[int, Tally] = defaultdict(Tally)
     out: list[Told] = []
     for t, agent, _, kind, record in events:
-        if kind == "received":
+        if isinstance(record, tuple):  # received
             tallies[agent].add(*record)
             continue
-        if kind == "lifecycle" and record.event == "started":  # a new incarnation counts afresh
+        if isinstance(record, Lifecycle) and record.event == "started":  # a new incarnation counts afresh
             tallies.pop(agent, None)
-        flush = kind == "decision" or (kind == "lifecycle" and record.event in FLUSHED_AT)
-        fates = tallies[agent].take(agent, record.step) if flush else None
-        if fates is not None:
-            out.append((t, agent, "fates", fates))
+        if isinstance(record, Decision) or (isinstance(record, Lifecycle) and record.event in FLUSHED_AT):
+            fates = tallies[agent].take(agent, record.step)
+            if fates is not None:
+                out.append((t, agent, "fates", fates))
         out.append((t, agent, kind, record))
     return out
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import textwrap
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -20,7 +20,7 @@ from geomav.core.recognition import TRUE_AREA  # noqa: E402
 if TYPE_CHECKING:
     from geomav.analysis.history import History
 
-COLOURS = {1: "tab:blue", 2: "tab:orange", 3: "tab:green", 4: "tab:red"}
+COLOURS: dict[int | str, str] = {1: "tab:blue", 2: "tab:orange", 3: "tab:green", 4: "tab:red"}
 
 
 def sweep_figure(cells: Sequence, path: str | Path, title: str) -> None:
@@ -32,15 +32,15 @@ def sweep_figure(cells: Sequence, path: str | Path, title: str) -> None:
         ("messages sent per step", "sent_per_step", "sent_low", "sent_high"),
     ]
     votes = sorted({c.vote for c in cells}, key=VOTE_POLICIES.index)
-    for ax, (label, mid, low, high) in zip(axes, panels):
+    for ax, (label, mid, low, high) in zip(axes, panels, strict=True):
         for alg in sorted({c.algorithm for c in cells}):
             for j, vote in enumerate(votes):
                 rows = sorted((c for c in cells if c.algorithm == alg and c.vote == vote), key=lambda c: c.loss)
                 x = [c.loss + (alg - 2.5 + j / 4) * 0.004 for c in rows]  # dodged, so equal lines stay visible
                 name = f"{alg}: {NAMES[alg]}" + (f", vote {vote}" if len(votes) > 1 else "")
                 ax.plot(x, [getattr(c, mid) for c in rows], "o" + ("-", "--", ":")[j], color=COLOURS[alg], label=name)
-                ax.fill_between(x, [getattr(c, low) for c in rows], [getattr(c, high) for c in rows], color=COLOURS[alg],
-                                alpha=0.15 / len(votes))
+                ax.fill_between(x, [getattr(c, low) for c in rows], [getattr(c, high) for c in rows],
+                                color=COLOURS[alg], alpha=0.15 / len(votes))
         ax.set_xlabel("message loss rate on every link")
         ax.set_title(label, fontsize=10)
         ax.grid(alpha=0.3)
@@ -63,7 +63,7 @@ def figure6(path: str | Path) -> None:
 
     ps = [i / 100 for i in range(0, 51)]
     fig, axes = plt.subplots(1, 4, figsize=(17, 4.2), sharey=True)
-    for ax, (m, n, q) in zip(axes, FIGURE6_PANELS):
+    for ax, (m, n, q) in zip(axes, FIGURE6_PANELS, strict=True):
         for alg in (1, 2, 3, 4):
             ax.plot(ps, [paper_error(alg, n, m, p) for p in ps], "-", color=COLOURS[alg], label=f"{alg}: {NAMES[alg]}")
             ax.plot(ps, [exact_error(alg, n, [p] * m, q) for p in ps], "--", color=COLOURS[alg])
@@ -81,12 +81,15 @@ def figure7(points: Sequence, path: str | Path, title: str, panels: bool = False
     """Mission success against swarm size: emulation (95 % intervals), exact and paper models; one
     panel per algorithm (the paper's layout, each with its own m) or all on one."""
     algs = sorted({pt.algorithm for pt in points})
-    fig, axes = plt.subplots(1, len(algs), figsize=(4.6 * len(algs), 4.6), sharey=True) if panels else \
-        plt.subplots(figsize=(9, 5.5))
-    axes = list(axes) if panels else [axes] * len(algs)
+    if panels:
+        fig, row = plt.subplots(1, len(algs), figsize=(4.6 * len(algs), 4.6), sharey=True)
+        axes = list(row)
+    else:
+        fig, one = plt.subplots(figsize=(9, 5.5))
+        axes = [one] * len(algs)
     losses = sorted({pt.loss for pt in points})
     styles = ["-", "--", ":"]
-    for letter, ax, alg in zip("abcd", axes, algs):
+    for letter, ax, alg in zip("abcd", axes, algs, strict=False):  # fewer algorithms than letters, often
         for j, loss in enumerate(losses):
             rows = sorted((pt for pt in points if pt.algorithm == alg and pt.loss == loss), key=lambda pt: pt.n)
             x = [pt.n + (0 if panels else (alg - 2.5) * 0.6) for pt in rows]
@@ -165,6 +168,7 @@ class _Lines:
         ax.plot(x, [field(r) if callable(field) else getattr(r, field) for r in pts], style, color=colour,
                 ms=3.5, label=label)
         if lo is not None:
+            assert hi is not None  # an interval is given by both its attributes
             ax.fill_between(x, [getattr(r, lo) for r in pts], [getattr(r, hi) for r in pts], color=colour, alpha=0.08)
 
     def every(self, ax: Axes, field: Field, labelled: bool = False) -> None:
@@ -181,7 +185,7 @@ def _loss_axis(ax: Axes) -> None:
 
 def _success_panels(lines: _Lines, row: list[Axes], low: str, high: str) -> None:
     """The top row: success per algorithm, then (process swarms) what reached whom; the rest blank."""
-    for ax, alg in zip(row, lines.algs):
+    for ax, alg in zip(row, lines.algs, strict=False):  # the row may be longer: blanks
         for variant in lines.variants:
             lines.draw(ax, alg, variant, "success", low, high, label=variant)
         ax.set_title(f"algorithm {alg}: {NAMES.get(alg, alg)}", fontsize=10)
@@ -207,7 +211,7 @@ def _cost_panels(lines: _Lines, row: list[Axes], below_zenoh: bool) -> None:
              ("seconds of share and vote rounds per step", "rounds_s_per_step")]
     if below_zenoh:
         costs.append(("datagrams or IP packets per step (Zenoh's too)", "datagrams_per_step"))
-    for ax, (label, field) in zip(row, costs):
+    for ax, (label, field) in zip(row, costs, strict=False):  # the row may be longer: blanks
         lines.every(ax, field, labelled=True)
         ax.set_title(label, fontsize=10)
         _loss_axis(ax)
@@ -223,10 +227,11 @@ def liars_figure(rows: Sequence, path: str | Path, title: str, low: str = "low",
     sizes = sorted({getattr(r, "n", 0) for r in rows})
     defences = list(dict.fromkeys(r.defence for r in rows))
     fig, axes = plt.subplots(1, len(sizes), figsize=(5.6 * len(sizes), 4.6), squeeze=False)
-    for ax, n in zip(axes[0], sizes):
+    for ax, n in zip(axes[0], sizes, strict=True):
         for alg in sorted({r.algorithm for r in rows}, key=str):
             for j, defence in enumerate(defences):
-                pts = sorted((r for r in rows if getattr(r, "n", 0) == n and r.algorithm == alg and r.defence == defence),
+                pts = sorted((r for r in rows
+                              if getattr(r, "n", 0) == n and r.algorithm == alg and r.defence == defence),
                              key=lambda r: r.liars)
                 x = [r.liars for r in pts]
                 colour = COLOURS.get(alg, "tab:gray")
@@ -265,6 +270,12 @@ def _on_course(history: History) -> Callable[[int, int], bool]:
     return on_course
 
 
+def _xy(points: Iterable[tuple[float, float]]) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """The points' x and y coordinates, as scatter and plot take them."""
+    xs, ys = zip(*points, strict=True)
+    return xs, ys
+
+
 def run_map(history, result, path: str | Path) -> None:
     """A map of one run: true and decoy circles, the true path, every agent's flight coloured by
     whether it was on course, and per step how the swarm voted."""
@@ -280,10 +291,11 @@ def run_map(history, result, path: str | Path) -> None:
     for step in world.steps:
         ax.add_patch(Disc(step.circle.centre, step.circle.radius, fill=False, color="tab:blue", lw=1.2))
         if step.decoy_circle is not None:
-            ax.add_patch(Disc(step.decoy_circle.centre, step.decoy_circle.radius, fill=False, color="tab:red", lw=1, ls="--"))
-        ax.scatter(*zip(*(p.position for p in step.places)), s=8, color="tab:blue", zorder=3)
-        ax.scatter(*zip(*(q for p in step.places for q in p.decoys)), s=10, marker="x", color="tab:red", lw=0.8, zorder=3)
-    ax.plot(*zip(*world.waypoints), "-", color="black", lw=2.5, alpha=0.35, zorder=2)
+            ax.add_patch(Disc(step.decoy_circle.centre, step.decoy_circle.radius, fill=False, color="tab:red", lw=1,
+                              ls="--"))
+        ax.scatter(*_xy(p.position for p in step.places), s=8, color="tab:blue", zorder=3)
+        ax.scatter(*_xy(q for p in step.places for q in p.decoys), s=10, marker="x", color="tab:red", lw=0.8, zorder=3)
+    ax.plot(*_xy(world.waypoints), "-", color="black", lw=2.5, alpha=0.35, zorder=2)
     for i, p in enumerate(world.waypoints):
         ax.annotate(f"p{i}", p, textcoords="offset points", xytext=(6, 6), fontsize=9, weight="bold")
     correct_by_step = {s.step: s for s in result.steps}
@@ -292,7 +304,7 @@ def run_map(history, result, path: str | Path) -> None:
         jitter = 2.5 * math.cos(agent * 2.4), 2.5 * math.sin(agent * 2.4)
         decided = sorted((d.step, t) for t, d in history.decisions if d.agent == agent)
         track = [(t, to_local(world.origin, (f.latitude, f.longitude))) for t, f in fixes]
-        for (_, (x0, y0)), (t1, (x1, y1)) in zip(track, track[1:]):
+        for (_, (x0, y0)), (t1, (x1, y1)) in zip(track, track[1:], strict=False):  # legs: pairs of fixes
             step = next((s for s, t in decided if t1 <= t), len(world.steps) + 1)  # the step this leg flies
             ax.plot([x0 + jitter[0], x1 + jitter[0]], [y0 + jitter[1], y1 + jitter[1]], "-", lw=1.2, alpha=0.85,
                     color="tab:green" if on_course(agent, step) else "tab:orange", zorder=4)

@@ -66,7 +66,8 @@ def print_result(result: RunResult, console: Console | None = None) -> None:
         console.print(f"nemesis: {'; '.join(struck) or 'none'}; {result.survivors} survivors; "
                       f"{result.refused} messages refused")
     for e in result.failed:
-        console.print(f"[red]agent {e.agent} failed[/] (incarnation {e.incarnation}, exit code {e.code}): {e.last_words}")
+        console.print(f"[red]agent {e.agent} failed[/] (incarnation {e.incarnation}, exit code {e.code}): "
+                      f"{e.last_words}")
     if result.loss_layer == "transport":
         console.print(f"loss below Zenoh ({result.transport}): {result.datagrams_dropped} of {result.datagrams} "
                       f"{'datagrams' if result.transport == 'udp' else 'IP packets'} dropped"

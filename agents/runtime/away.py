@@ -47,7 +47,8 @@ def rejoin(mav: Mav, joined_ns: int) -> None:
     clock = mav.clock
     mav.ready_at = clock.monotonic() - (clock.time_ns() - joined_ns) / 1e9
     left = mav.ready_at + mav.schedule.closing_end() - clock.monotonic()
-    if mav.wait(lambda: len(mav.bus.alive) > 1, clock.monotonic() + min(mav.params.startup_timeout, left)) == "complete":
+    if mav.wait(lambda: len(mav.bus.alive) > 1,
+                clock.monotonic() + min(mav.params.startup_timeout, left)) == "complete":
         # the others' links to its new session come up on their next try, and Zenoh's routes with
         # them: what it sent meanwhile went astray (seen: its own points came back to it, and two
         # of four never got them), so it rejoins once they are up

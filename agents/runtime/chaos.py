@@ -12,6 +12,7 @@ import signal
 import subprocess
 import time
 from collections.abc import Callable
+from typing import IO
 
 from geomav.bus.nemesis import RECORDED, Strike
 from geomav.bus.recording import Recorder
@@ -29,6 +30,12 @@ class Process:
         self.agents, self.incarnation, self.popen = agents, incarnation, popen
         self.scheduled = False
         self.exited: dict[int, int] = {}
+
+    @property
+    def out(self) -> IO[bytes]:
+        """Its progress lines: its stdout, a pipe to the spawner."""
+        assert self.popen.stdout is not None  # started with stdout=PIPE, or the fork server's pipe
+        return self.popen.stdout
 
 
 class Chaos:
@@ -104,7 +111,8 @@ class Chaos:
     def _strike(self, s: Strike, now: float) -> None:
         p = self.current[s.agent]
         if p.popen.poll() is not None:
-            return self._record(s, RECORDED[s.action], p, f"{NOT_CARRIED_OUT}: the process had exited ({p.popen.returncode})")
+            return self._record(s, RECORDED[s.action], p,
+                                f"{NOT_CARRIED_OUT}: the process had exited ({p.popen.returncode})")
         if s.action == "pause":
             p.popen.send_signal(signal.SIGSTOP)
             self._record(s, "pause", p, f"{s.duration_s:g} s")
@@ -132,6 +140,7 @@ class Chaos:
         for p in self.processes:
             for agent in p.agents:
                 code = p.exited.get(agent, p.popen.returncode)
+                assert code is not None  # every process is reaped by now
                 out.append(Exit(agent, p.incarnation, code, p.scheduled, "" if code == 0 else last_words(p, agent)))
                 self.recorder.write(TOPIC_EXIT, out[-1], time.time_ns())
         return out

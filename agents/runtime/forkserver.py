@@ -87,7 +87,8 @@ def serve(sock: socket.socket) -> None:
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the spawner stops the agents; a Ctrl-C is its to handle
     children: set[int] = set()
-    buffer, fds = b"", []
+    buffer = b""
+    fds: list[int] = []
     while True:
         readable, _, _ = select.select([sock], [], [], 0.05)
         while children:
@@ -135,13 +136,13 @@ class Forked:
 
     def wait(self, timeout: float | None = None) -> int:
         end = None if timeout is None else time.monotonic() + timeout
-        while self.poll() is None:
+        while (code := self.poll()) is None:
             left = None if end is None else end - time.monotonic()
             if left is not None and left <= 0:
                 raise subprocess.TimeoutExpired(f"agent {self.pid}", timeout or 0.0)
             if not self.server.collect(0.5 if left is None else min(0.5, left)):  # the server is gone
                 self.returncode = self.server.codes.setdefault(self.pid, -signal.SIGKILL)
-        return self.returncode
+        return code
 
     def send_signal(self, sig: int) -> None:
         if self.poll() is None:  # not reaped: the pid is still this agent's
@@ -162,8 +163,8 @@ class ForkServer:
         self.sock, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
         with open(log, "wb") as err:
             self.process = subprocess.Popen(
-                [sys.executable, "-m", "geomav.runtime.forkserver", " " * TITLE_ROOM], stdin=subprocess.DEVNULL, stdout=err,
-                stderr=err, pass_fds=[theirs.fileno()], start_new_session=True,
+                [sys.executable, "-m", "geomav.runtime.forkserver", " " * TITLE_ROOM], stdin=subprocess.DEVNULL,
+                stdout=err, stderr=err, pass_fds=[theirs.fileno()], start_new_session=True,
                 # one BLAS thread: a fork carries none, and an agent's fits are small
                 env={**os.environ, SERVER_FD_ENV: str(theirs.fileno()), "OPENBLAS_NUM_THREADS": "1"})
         theirs.close()

@@ -62,8 +62,9 @@ def check_layout(params: RunParams, per_process: int, ids: Sequence[int], n: int
     if not ids or not set(ids) <= set(range(n)) or len(set(ids)) < len(ids):
         raise InputError(f"--ids takes distinct ids in 0..{n - 1}, got {format_ids(ids) if ids else 'none'}")
     if len(ids) < n and (params.secure or params.loss_layer == "transport"):
-        raise InputError(f"--ids {format_ids(ids)} (a part of the swarm) cannot go with "
-                         f"{'--secure (its identities are issued by one spawner)' if params.secure else '--loss-layer transport (its relays or namespaces are on one host)'}")
+        why = ("--secure (its identities are issued by one spawner)" if params.secure else
+               "--loss-layer transport (its relays or namespaces are on one host)")
+        raise InputError(f"--ids {format_ids(ids)} (a part of the swarm) cannot go with {why}")
     if not 1 <= per_process <= len(ids):
         raise InputError(f"--agents-per-process must be in 1..{len(ids)}, got {per_process}")
     if per_process == 1:
@@ -80,7 +81,10 @@ def check_layout(params: RunParams, per_process: int, ids: Sequence[int], n: int
 def _survived(params: RunParams, processes: int, n: int) -> int:
     """The deaths the topology of this many processes survives: as asked with a process an agent,
     else as many as by default among that many (several to a process, or a part of the swarm here)."""
-    return params.survive if processes == n else survivable(processes)
+    if processes != n:
+        return survivable(processes)
+    assert params.survive is not None  # RunParams.check sets it
+    return params.survive
 
 
 def links_of(params: RunParams, processes: int, n: int) -> list[tuple[int, int]]:
@@ -99,7 +103,8 @@ def topology_of(params: RunParams, groups: list[tuple[int, ...]], n: int, option
     processes, here = len(groups), [u for group in groups for u in group]
     between = description(processes, _survived(params, processes, n))
     per_process = len(groups[0])
-    topology = between if per_process == 1 else f"{per_process} agents to a process and its session; between processes, {between}"
+    topology = (between if per_process == 1 else
+                f"{per_process} agents to a process and its session; between processes, {between}")
     if len(here) == n:
         return topology
     listen, connect = options.listen, options.connect
@@ -137,5 +142,5 @@ def mission_of(world: World, params: RunParams, work: Path, groups: list[tuple[i
 def observed(mission: Mission, groups: list[tuple[int, ...]]) -> list[str]:
     """Where an observer connects: the first, middle and last processes' own endpoints (it takes the
     first that answers, and the next if that process dies)."""
-    firsts = [mission.agents[group[0]].listen[0] for group in groups]
+    firsts = [mission.setup(group[0]).listen[0] for group in groups]
     return list(dict.fromkeys([firsts[0], firsts[len(firsts) // 2], firsts[-1]]))

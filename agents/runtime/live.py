@@ -27,6 +27,7 @@ from foxglove.websocket import (
 )
 
 from geomav.bus import telemetry
+from geomav.bus.records import Lifecycle
 from geomav.bus.security import Secret
 from geomav.bus.topology import zenoh_reason
 from geomav.bus.zenoh_bus import close_session
@@ -50,7 +51,8 @@ class Server:
         self.context = foxglove.Context()
         self._lock = threading.Lock()
         self._last: dict[str, tuple[bytes, int]] = {}  # topic -> its last message and time, for late subscribers
-        self.channels = {topic: foxglove.Channel(topic, schema=foxglove.Schema(name=name, encoding="jsonschema", data=data),
+        self.channels = {topic: foxglove.Channel(topic,
+                                                 schema=foxglove.Schema(name=name, encoding="jsonschema", data=data),
                                                  message_encoding="json", context=self.context)
                          for topic, (name, data) in channels(world).items()}
         by_id = {channel.id(): topic for topic, channel in self.channels.items()}
@@ -141,7 +143,7 @@ class Observer:
             return
         with self._lock:
             self.samples += 1
-            if kind == "lifecycle" and record.event in ENDED:
+            if isinstance(record, Lifecycle) and record.event in ENDED:
                 self.ended.add(agent)
             items = self.view.feed(agent, kind, record)
         self.server.show(items, t)
@@ -170,7 +172,8 @@ def observer_config(connect: list[str], config_file: str | None = None, login: S
     return config
 
 
-def open_observer(config: zenoh.Config, stop: threading.Event, until: float | None = None) -> tuple[zenoh.Session | None, str | None]:
+def open_observer(config: zenoh.Config, stop: threading.Event,
+                  until: float | None = None) -> tuple[zenoh.Session | None, str | None]:
     """A session on config, tried every 0.1 s until it opens (a swarm's processes may be starting),
     stop is set or the monotonic clock passes until: (the session or None, the last error)."""
     error = None
@@ -256,7 +259,8 @@ class Player:
         wall, at = self._anchor
         return at + int((time.monotonic() - wall) * 1e9 * self.speed) if self.playing else at
 
-    def _state(self, status: PlaybackStatus | None = None, did_seek: bool = False, request_id: str | None = None) -> PlaybackState:
+    def _state(self, status: PlaybackStatus | None = None, did_seek: bool = False,
+               request_id: str | None = None) -> PlaybackState:
         status = status or (PlaybackStatus.Playing if self.playing else PlaybackStatus.Paused)
         return PlaybackState(status, min(self.now_ns(), self.end_ns), self.speed, did_seek, request_id)
 

@@ -99,7 +99,8 @@ class Mav:
 
     def distance(self, pos: tuple[float, float] | None, step: int) -> float | None:
         """From pos to where this MAV is at step (where it is now, if it does not know yet)."""
-        return None if pos is None else math.dist(to_local(self.clues.origin, pos), self.places.get(step, self.position))
+        return None if pos is None else math.dist(to_local(self.clues.origin, pos),
+                                                  self.places.get(step, self.position))
 
     def where(self, step: int) -> tuple[float, float]:
         """Where this MAV is at step, as GPS (where it is now, if it does not know yet)."""
@@ -185,7 +186,8 @@ class Mav:
         everyone = frozenset(range(self.world.n))
         if self.wait(lambda: self.bus.alive >= everyone, self.clock.monotonic() + timeout) != "complete":
             missing = sorted(everyone - self.bus.alive)
-            raise StartupTimeout(f"{len(missing)} of {self.world.n} agents not present after {timeout:g} s: {missing[:10]}")
+            raise StartupTimeout(f"{len(missing)} of {self.world.n} agents not present after {timeout:g} s: "
+                                 f"{missing[:10]}")
         self.ready_at = self.clock.monotonic()
         self.journal.milestone("ready")
         self.fix()
@@ -196,7 +198,8 @@ class Mav:
         round it missed, and takes the next one from where it is; the swarm's votes bring it back.
         What came early for the step is late now."""
         self.receiving.skipped(step)
-        self.journal.milestone("skipped", why or f"step {step}: its {what} round was over when this MAV came to it", step)
+        self.journal.milestone("skipped", why or f"step {step}: its {what} round was over when this MAV came to it",
+                               step)
         self._end_step(step)
 
     def step(self, step: int) -> None:
@@ -226,7 +229,8 @@ class Mav:
         """Fly to the step's search area, sense there, and fly on to the place this MAV found."""
         self.bus.at_step(step)
         area = search_area(start_of(self.position, self.adopted), self.clues, step)
-        surveyed, replies = sense(self.world, self.params.seed, step, [self.me], [area], queried(self.alg, self.world.m))[0]
+        surveyed, replies = sense(self.world, self.params.seed, step, [self.me], [area],
+                                  queried(self.alg, self.world.m))[0]
         self.places[step] = surveyed.place
         for event in self.receiving.take_early(step):
             self.handle(event)

@@ -5,7 +5,6 @@ a forgery under its victim's id)."""
 from __future__ import annotations
 
 import functools
-
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 

@@ -50,7 +50,8 @@ def _check(parts: list[Part]) -> None:
     """Whether the parts are of one run, each agent in one of them; InputError naming what is not."""
     first = parts[0]
     for other in parts[1:]:
-        for what, ours, theirs in (("parameters", first.run.params, other.run.params), ("world", first.world, other.world),
+        for what, ours, theirs in (("parameters", first.run.params, other.run.params),
+                                   ("world", first.world, other.world),
                                    ("records version", first.run.records_version, other.run.records_version)):
             if ours != theirs:
                 raise InputError(f"{other.path} is not a part of the run of {first.path}: their {what} differ")
@@ -78,7 +79,7 @@ def join(paths: Sequence[str | Path], out: Path) -> list[str]:
     topology = "; ".join(f"{p.path.name}: {p.run.topology}" for p in parts)
     provenance = {key: " | ".join(dict.fromkeys(p.provenance.get(key, "") for p in parts))
                   for key in dict.fromkeys(k for p in parts for k in p.provenance)}
-    metadata = {RUN_METADATA: metadata_of(first.run.params, outcome, topology, None if len(held) == n else held,
+    metadata = {RUN_METADATA: metadata_of(first.run.params, outcome, topology, None if len(held) == n else sorted(held),
                                           first.run.records_version),
                 PROVENANCE_METADATA: provenance}
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -45,7 +45,8 @@ def wait_for_subscriber(session: zenoh.Session, key: str, timeout: float) -> boo
     try:
         end = time.monotonic() + timeout
         while time.monotonic() < end:
-            if publisher.matching_status.matching:
+            # zenoh's stub says matching_status is a bool; at run time it is a MatchingStatus
+            if publisher.matching_status.matching:  # type: ignore[attr-defined]
                 return True
             time.sleep(0.02)
         return False
@@ -102,7 +103,8 @@ def play(messages: list[tuple[int, str, bytes]], listen: list[str], connect: lis
 
 
 def serve(history: History, live: tuple[str, int], rate: float, loop: bool, wait_subscriber_s: float,
-          on_sent: Callable[[int], None] = lambda count: None, on_serving: Callable[[str], None] = lambda url: None) -> int:
+          on_sent: Callable[[int], None] = lambda count: None,
+          on_serving: Callable[[str], None] = lambda url: None) -> int:
     """Serve a recording's view over the Foxglove WebSocket protocol on live (host, port), as its
     agents told it, with the recorded spacing / rate (the client may seek, pause and change the
     speed); the samples shown. InputError for a recording with nothing to show."""

@@ -18,8 +18,8 @@ from pathlib import Path
 
 import zenoh
 
-from geomav.bus.records import TOPIC_LIFECYCLE, Lifecycle, Milestone
 from geomav.bus.recording import Recorder
+from geomav.bus.records import TOPIC_LIFECYCLE, Lifecycle, Milestone
 from geomav.bus.security import Signer, Verifier, load_secret, secure_settings, secured
 from geomav.bus.topology import lease_s, session_config, zenoh_reason
 from geomav.bus.zenoh_bus import ZenohBus, close_session

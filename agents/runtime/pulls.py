@@ -10,7 +10,6 @@ quicker. Queries and replies meet the link model as messages do.
 from __future__ import annotations
 
 import functools
-
 from typing import TYPE_CHECKING, Any, TypeVar
 
 from geomav.bus import keys
@@ -32,7 +31,6 @@ from geomav.bus.messages import (
 )
 from geomav.bus.records import Pull, Recovered
 from geomav.core.receive import Rejected, admit_reply
-from geomav.worldgen.frame import to_geo
 
 if TYPE_CHECKING:
     from geomav.runtime.mav import Mav
@@ -95,7 +93,8 @@ class Pulls:
         (msg, envelope), holder = verdict
         fate = mav.links.exchange(holder, mav.me, reply_id(msg.sender, msg.seq, request.attempt), msg.step,
                                   mav.elapsed(), mav.distance(envelope.pos, msg.step))
-        mav.receiving.schedule(replied, msg, fate.dropped, fate.delays_ms[:1], Recovered("pull", request.attempt, holder))
+        mav.receiving.schedule(replied, msg, fate.dropped, fate.delays_ms[:1],
+                               Recovered("pull", request.attempt, holder))
 
     # -- the server ------------------------------------------------------------------------------
     def hold(self, msg: Message, signature: bytes | None) -> None:
@@ -165,7 +164,8 @@ class Pulls:
         size = 0
         for m in fresh:
             data = encode(m)
-            if not asked.query.reply(key, data, encode_envelope(Envelope(self.signatures.get((m.step, msg_id(m))), where))):
+            envelope = Envelope(self.signatures.get((m.step, msg_id(m))), where)
+            if not asked.query.reply(key, data, encode_envelope(envelope)):
                 break  # the requester's query is over: nothing more goes to it
             size += len(data)
             replied.add(m.seq)
@@ -194,5 +194,6 @@ class Pulls:
         for what in [w for w in self.open if w[0] < before]:
             for asked, _, _ in self.open.pop(what):
                 self.drop(asked)
-        for store in (self.holding, self.asked_at, self.signatures):
-            _forget(store, before)
+        _forget(self.holding, before)
+        _forget(self.asked_at, before)
+        _forget(self.signatures, before)

@@ -56,8 +56,8 @@ from geomav.runtime.layout import (
     topology_of,
 )
 from geomav.runtime.live import Server, Watching, observer_config
-from geomav.runtime.spawned import SPAWNER_ENV
 from geomav.runtime.provenance import provenance
+from geomav.runtime.spawned import SPAWNER_ENV
 from geomav.worldgen import World
 from geomav.worldgen.geojson import world_geojson
 from geomav.worldgen.model import encode_world
@@ -98,7 +98,7 @@ class Watch:
         self.buffers: dict[Process, bytes] = {}
 
     def add(self, p: Process) -> Process:
-        self.selector.register(p.popen.stdout, selectors.EVENT_READ, p)
+        self.selector.register(p.out, selectors.EVENT_READ, p)
         self.buffers[p] = b""
         return p
 
@@ -113,8 +113,8 @@ class Watch:
                 return f"overall timeout of {timeout:g} s passed"
             wake = min(deadline, now + 1.0, due() or math.inf)
             for key, _ in self.selector.select(timeout=max(0.0, wake - now)):
-                p = key.data
-                chunk = key.fileobj.read()
+                p: Process = key.data
+                chunk = p.out.read()
                 if not chunk:
                     self.selector.unregister(key.fileobj)
                     del self.buffers[p]
@@ -125,7 +125,8 @@ class Watch:
                         event = json.loads(line)
                     except ValueError:
                         continue
-                    if isinstance(event, dict) and isinstance(event.get("event"), str) and event.get("agent") in p.agents:
+                    if (isinstance(event, dict) and isinstance(event.get("event"), str)
+                            and event.get("agent") in p.agents):
                         step, code = event.get("step"), event.get("code")
                         on_event(p, event["agent"], event["event"], step if isinstance(step, int) else None,
                                  code if isinstance(code, int) else None)
@@ -157,6 +158,7 @@ class _Launcher:
             p = subprocess.Popen(argv if self.forwarder is None else self.forwarder.command(agents[0], argv),
                                  stdout=subprocess.PIPE, stderr=log, stdin=subprocess.DEVNULL, start_new_session=True,
                                  env={**os.environ, **env, SPAWNER_ENV: str(os.getpid())})
+        assert p.stdout is not None  # stdout=PIPE
         os.set_blocking(p.stdout.fileno(), False)
         return self.watch.add(Process(agents, incarnation, p))
 
@@ -245,7 +247,7 @@ def _close_pipes(watch: Watch, processes: list[Process]) -> None:
     """Stop watching the processes' progress lines, and close their pipes."""
     watch.close()
     for p in processes:
-        p.popen.stdout.close()
+        p.out.close()
 
 
 def _reap(chaos: Chaos, work: Path, exits: list[Exit]) -> None:
@@ -339,7 +341,7 @@ def _merged(swarm: _Prepared, failure: str | None, wall: float) -> RunResult:
     metadata = {RUN_METADATA: metadata_of(params, failure or "completed", topology,
                                           None if len(swarm.ids) == world.n else swarm.ids),
                 PROVENANCE_METADATA: provenance()}
-    parts = [work / "spawner.mcap"] + [Path(record_of(swarm.mission.agents[u], p.incarnation))
+    parts = [work / "spawner.mcap"] + [Path(record_of(swarm.mission.setup(u), p.incarnation))
                                        for p in swarm.chaos.processes for u in p.agents]
     warnings = merge(parts, out, metadata, encode_world(world), time.time_ns(),
                      [(TOPIC_WORLD, GeoJSON(world_geojson(world))), *((TOPIC_RELAY, r) for r in swarm.relayed)])

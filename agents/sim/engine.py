@@ -4,8 +4,8 @@ Each step runs the process agent's flight and two rounds for every MAV at once. 
 decides each (message, receiver) with the same seed, message ids and positions as in the process
 swarm (the same seq numbering, the senders' places); in logical time a round lasts `deadline_ms`,
 and a message delayed that long or more is late. The recovery strategy's copies and pulls go out
-at the same fractions of the round as the agents send them (see core.recovery). Receivers that hold the same messages reach the
-same decision, so each distinct input is decided once.
+at the same fractions of the round as the agents send them (see core.recovery). Receivers that hold
+the same messages reach the same decision, so each distinct input is decided once.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from collections.abc import Sequence
 import msgspec
 
 from geomav.bus.links import PERFECT, Faults, LinkModel, query_id, reply_id
-from geomav.bus.messages import PULLED, SHARE, VOTE, BusMessage, Estimate, RefPoint, Request, Vote, encode
+from geomav.bus.messages import PULLED, SHARE, VOTE, Abstain, Estimate, Message, RefPoint, Request, Vote, encode
 from geomav.bus.nemesis import liars, plan
 from geomav.core.algorithms import Algorithm, Decision, cap, points_per_mav, queried, share, voter
 from geomav.core.flight import SPEED_M_S, TIME_SCALE, search_area, start_of
@@ -101,7 +101,7 @@ class _Round:
     each receiver holds each message (ms into the round; inf: never) by any copy (arrival) and by the
     first send alone (first), each copy meeting the link at its offset; then the pulls and holdings."""
 
-    def __init__(self, rules: RoundSettings, links: LinkModel, kind: str, messages: Sequence[BusMessage], step: int,
+    def __init__(self, rules: RoundSettings, links: LinkModel, kind: str, messages: Sequence[Message], step: int,
                  places: Sequence[Vec], copies: Sequence[float]) -> None:
         self.rules, self.links, self.kind = rules, links, kind
         self.messages, self.step, self.places = messages, step, places
@@ -145,14 +145,16 @@ class _Round:
                                                      attempt=attempt, have=have, pos=pos)))
                     for r in [s] if attempt == 0 else [s, *(r for r in range(n) if r not in (w, s))]:
                         distance = math.dist(places[w], places[r])
-                        query = links.exchange(w, r, query_id(s, step, PULLED[kind], attempt), step, elapsed_s, distance)
+                        query = links.exchange(w, r, query_id(s, step, PULLED[kind], attempt), step, elapsed_s,
+                                               distance)
                         if query.dropped is not None:
                             continue
                         reached = at + query.delays_ms[0]
                         for i in (i for i in missing if pushed[r][i] < deadline_ms):  # r serves it once it holds it
                             bytes_sent += sizes[i]
                             replies += 1
-                            reply = links.exchange(r, w, reply_id(s, messages[i].seq, attempt), step, elapsed_s, distance)
+                            reply = links.exchange(r, w, reply_id(s, messages[i].seq, attempt), step, elapsed_s,
+                                                   distance)
                             if reply.dropped is None:
                                 arrival[w][i] = min(arrival[w][i], max(reached, pushed[r][i]) + reply.delays_ms[0])
         return requests, replies, bytes_sent
@@ -171,7 +173,7 @@ class _Round:
         return held, recovered, end_ms
 
 
-def exchange(rules: RoundSettings, kind: str, messages: Sequence[BusMessage], step: int, places: Sequence[Vec],
+def exchange(rules: RoundSettings, kind: str, messages: Sequence[Message], step: int, places: Sequence[Vec],
              expected: Sequence[frozenset[int]]) -> Exchange:
     """Deliver one round's messages (kind share or vote, in sender order, from places) as the process
     agents do under recovery: every copy meets the link at its offset; pulls go out at their attempts
@@ -182,8 +184,7 @@ def exchange(rules: RoundSettings, kind: str, messages: Sequence[BusMessage], st
     sizes = [len(encode(msg)) for msg in messages]
     sent, bytes_sent = len(messages) * len(copies), sum(sizes) * len(copies)
     if rules.links is None:
-        everything = tuple(range(len(messages)))
-        return Exchange([everything] * len(places), sent, 0, 0, bytes_sent, 0, 0.0)
+        return Exchange([tuple(range(len(messages)))] * len(places), sent, 0, 0, bytes_sent, 0, 0.0)
     played = _Round(rules, rules.links, kind, messages, step, places, copies)
     requests, replies, pulled_bytes = played.pulls(expected, sizes)
     held, recovered, end_ms = played.holdings(expected)
@@ -191,7 +192,7 @@ def exchange(rules: RoundSettings, kind: str, messages: Sequence[BusMessage], st
 
 
 def share_messages(rules: RoundSettings, views: Sequence[Algorithm], replies: dict[int, list[Reply]], step: int,
-                   places: Sequence[Vec], seqs: list[int]) -> list[BusMessage]:
+                   places: Sequence[Vec], seqs: list[int]) -> list[RefPoint | Abstain]:
     """Every MAV's share messages under its view of the algorithm (a liar's lie), in sender order,
     numbered as the process agents number them (seqs, each MAV's last sequence number, is advanced)."""
     clues, shares = rules.clues, []
@@ -212,7 +213,7 @@ def share_messages(rules: RoundSettings, views: Sequence[Algorithm], replies: di
 ENGINE_LIES = ("fake-circle", "random", "wrong-vote", "stuff")  # replay and mimic act on the bus itself
 
 
-def by_sender(messages: Sequence[BusMessage]) -> dict[int, list[int]]:
+def by_sender(messages: Sequence[Message]) -> dict[int, list[int]]:
     """Each sender's messages (indices)."""
     mine: dict[int, list[int]] = defaultdict(list)
     for i, msg in enumerate(messages):
@@ -238,22 +239,21 @@ def distinct(rows: Sequence[tuple[int, ...]]) -> tuple[list[tuple[int, ...]], li
     return kinds, of
 
 
-def delivered(messages: Sequence[BusMessage], kinds: Sequence[tuple[int, ...]], of: Sequence[int]) -> int:
+def delivered(messages: Sequence[Message], kinds: Sequence[tuple[int, ...]], of: Sequence[int]) -> int:
     """The (message, receiver) pairs held, less each receiver's own messages; receiver v holds kinds[of[v]]."""
     own = by_sender(messages)
     sets = [frozenset(k) for k in kinds]
     return sum(len(kinds[j]) - sum(i in sets[j] for i in own.get(v, ())) for v, j in enumerate(of))
 
 
-def capped(messages: Sequence[BusMessage], held: Sequence[int], cap: int | None) -> tuple[int, ...]:
+def capped(messages: Sequence[Message], held: Sequence[int], cap: int | None) -> tuple[int, ...]:
     """What a receiver takes of the messages it holds (indices, in sender order) under the caps, as
     the agents' inbox takes them (see protocol.refusal): a sender's first share, points of index
     below the cap, its first vote."""
     if cap is None:
         return tuple(held)
     points: dict[int, dict[int, RefPoint]] = defaultdict(dict)
-    abstained, voted = set(), set()
-    out = []
+    abstained, voted, out = set(), set(), []
     for i in held:
         msg = messages[i]
         if refusal(msg, points[msg.sender], msg.sender in abstained, msg.sender in voted, cap):
@@ -279,7 +279,7 @@ class Rounds(msgspec.Struct, frozen=True):
     votes: Exchange
 
 
-def play_rounds(rules: RoundSettings, views: Sequence[Algorithm], step: int, shares: Sequence[BusMessage],
+def play_rounds(rules: RoundSettings, views: Sequence[Algorithm], step: int, shares: Sequence[RefPoint | Abstain],
                 places: Sequence[Vec], seqs: list[int]) -> Rounds:
     """The share round on the given share messages (in sender order), then the vote round, each MAV
     under its view of the algorithm (the same vote policy and quorum), the liars voting their lies,
@@ -296,13 +296,13 @@ def play_rounds(rules: RoundSettings, views: Sequence[Algorithm], step: int, sha
     for v in range(n):
         key = (of[v], points_per_mav(views[v], m))
         if key not in decided:  # messages are in (sender, index) order already
-            points = [shares[i] for i in held[v] if isinstance(shares[i], RefPoint)]
+            points = [msg for i in held[v] if isinstance(msg := shares[i], RefPoint)]
             expected_points, voters = expectations(announced_by((shares[i] for i in held[v]), limit), range(n), key[1])
             decided[key] = own_decision(points, step, clues, alg, expected_points, rules.sampler)[0], voters
         decisions.append(decided[key][0])
         inputs.append(key)
     voting = sorted({msg.sender for msg in shares if msg.voter}) if alg.vote != "none" else []
-    votes: list[BusMessage] = []
+    votes: list[Vote] = []
     estimates: dict[int, Estimate | None] = {}  # by decision (the same object for every MAV that made it)
     for u in voting:
         lie = rules.liars.get(u)
@@ -324,17 +324,18 @@ def play_rounds(rules: RoundSettings, views: Sequence[Algorithm], step: int, sha
     adoptions: dict[tuple, Settled] = {}
     settled = []
     for v in range(n):
-        key = (inputs[v], ballot_of[v])
-        if key not in adoptions:
+        both = (inputs[v], ballot_of[v])
+        if both not in adoptions:
             own, voters = decided[inputs[v]]
             held_votes = {votes[i].sender: votes[i] for i in ballots[v]}
-            adoptions[key] = settle(own, held_votes, clues, alg, len(voters))
-        settled.append(adoptions[key])
+            adoptions[both] = settle(own, held_votes, clues, alg, len(voters))
+        settled.append(adoptions[both])
     return Rounds(decisions, [s.adoption.waypoint for s in settled], [s.circle for s in settled], held, len(voting),
                   delivered(shares, taken, of) + delivered(votes, ballot_taken, ballot_of), shared, balloted)
 
 
-def _sense(world: World, seed: int, step: int, areas: Sequence[Vec], views: Sequence[Algorithm]) -> list[tuple[Survey, list[Reply]]]:
+def _sense(world: World, seed: int, step: int, areas: Sequence[Vec],
+           views: Sequence[Algorithm]) -> list[tuple[Survey, list[Reply]]]:
     """Every MAV's survey and replies, MAVs that query the same indicators in one vectorised call."""
     groups: dict[tuple[int, ...], list[int]] = defaultdict(list)
     for u, view in enumerate(views):
@@ -354,7 +355,8 @@ def fly(world: World, alg: Algorithm, seed: int, faults: Faults = PERFECT, deadl
     the honest MAVs: more than half of them reached the destination."""
     alg, n, clues, recovery = alg.check(world.n, world.m), world.n, world.clues(), in_logical_time(recovery)
     links = None if faults.perfect else LinkModel(faults, seed, recovery.copies)
-    rules = RoundSettings(clues=clues, m=world.m, links=links, sched=schedule(clues, deadline_ms / 1000, speed, time_scale),
+    rules = RoundSettings(clues=clues, m=world.m, links=links,
+                          sched=schedule(clues, deadline_ms / 1000, speed, time_scale),
                           recovery=recovery, run=run, liars=engine_lies(faults, n, seed, world), configured=alg)
     views = [alg] * n
     here: list[Vec] = [world.waypoints[0]] * n
@@ -369,13 +371,14 @@ def fly(world: World, alg: Algorithm, seed: int, faults: Faults = PERFECT, deadl
         played = play_rounds(rules, views, step, shares, here, seqs)
         adopted = played.adopted
         if alg.adapt is not None:
-            views = [adapted(views[v], alg, [shares[i] for i in played.held[v] if isinstance(shares[i], RefPoint)],
+            views = [adapted(views[v], alg, [msg for i in played.held[v] if isinstance(msg := shares[i], RefPoint)],
                              played.circles[v], clues, n, world.m) for v in range(n)]
         outcomes.append(StepOutcome(
-            step, sum(survey.kind == TRUE_AREA for survey, _ in sensed), sum(world.is_waypoint(step, p) for p in adopted),
-            adopted, played.decisions, here, played.voters, played.shares.sent + played.votes.sent, played.delivered,
-            played.shares.recovered + played.votes.recovered, played.shares.requests + played.votes.requests,
-            played.shares.replies + played.votes.replies, played.shares.bytes_sent + played.votes.bytes_sent,
+            step, sum(survey.kind == TRUE_AREA for survey, _ in sensed),
+            sum(world.is_waypoint(step, p) for p in adopted), adopted, played.decisions, here, played.voters,
+            played.shares.sent + played.votes.sent, played.delivered, played.shares.recovered + played.votes.recovered,
+            played.shares.requests + played.votes.requests, played.shares.replies + played.votes.replies,
+            played.shares.bytes_sent + played.votes.bytes_sent,
             (played.shares.end_ms + (played.votes.end_ms if alg.vote != "none" else 0.0)) / 1000,
         ))
     final = [start_of(here[u], adopted[u]) for u in range(n)]

@@ -18,7 +18,7 @@ import msgspec
 
 from geomav.analysis.history import History
 from geomav.bus.links import Faults
-from geomav.bus.messages import Abstain, BusMessage, RefPoint
+from geomav.bus.messages import Abstain, RefPoint
 from geomav.core.algorithms import Algorithm, algorithm, queried, voter
 from geomav.core.flight import start_of
 from geomav.core.recognition import Reply
@@ -56,7 +56,8 @@ def alternative(recorded: Algorithm, spec: int | str | None, m: int, indicator: 
     defaults, with the indicator (algorithm 1), threshold (algorithm 4), adaptation (algorithm 3),
     vote policy and quorum the user gave."""
     base = recorded if spec is None or str(spec) == str(recorded.label) else algorithm(spec)
-    changes = {"indicator": indicator if base.number == 1 else None, "threshold": threshold if base.number == 4 else None,
+    changes = {"indicator": indicator if base.number == 1 else None,
+               "threshold": threshold if base.number == 4 else None,
                "vote": vote, "quorum": quorum, "adapt": adapt if base.number == 3 else None}
     return msgspec.structs.replace(base, **{name: value for name, value in changes.items() if value is not None})
 
@@ -76,8 +77,8 @@ def what_if(history: History, alg: Algorithm, faults: Faults, deadline_ms: float
     was = history.correct()
     before = {s.index: len(was.get(s.index, ())) for s in world.steps}
     recorded_reached = len(history.reached())
-    full_flat = (recorded.rule is None and recorded.number == 3 and recorded.members is None and recorded.indicators is None
-                 and recorded.adapt is None and alg.adapt is None)
+    full_flat = (recorded.rule is None and recorded.number == 3 and recorded.members is None
+                 and recorded.indicators is None and recorded.adapt is None and alg.adapt is None)
     same_shares = msgspec.structs.replace(alg, vote=recorded.vote, quorum=recorded.quorum) == recorded
     if same_shares or full_flat:
         return _replayed(history, alg, same_shares, faults, deadline_ms, recovery, before, recorded_reached)
@@ -98,7 +99,7 @@ def _replayed(history: History, alg: Algorithm, same_shares: bool, faults: Fault
     world, clues, n, params = history.world, history.world.clues(), history.world.n, history.params
     recorded_views = history.views()
     wanted = set(queried(alg, world.m))
-    shares_by_step: dict[int, list[BusMessage]] = defaultdict(list)
+    shares_by_step: dict[int, list[RefPoint | Abstain]] = defaultdict(list)
     for _, s in sorted(history.sent, key=lambda x: (x[1].message.step, x[1].message.sender, x[1].message.seq)):
         if isinstance(s.message, (RefPoint, Abstain)) and s.message.copy == 0:
             shares_by_step[s.message.step].append(s.message)
@@ -142,4 +143,5 @@ def _replayed(history: History, alg: Algorithm, same_shares: bool, faults: Fault
         note += "; the run's faults acted on datagrams below Zenoh, the what-if's act on messages"
     if history.params.recovery.strategy == "zenoh":
         note += "; the run's zenoh recovery acted below the messages and is not replayed"
-    return WhatIf("recorded messages", note, alg.label, recovery.label, steps, recorded_reached, reached, reached > n / 2)
+    return WhatIf("recorded messages", note, alg.label, recovery.label, steps, recorded_reached, reached,
+                  reached > n / 2)

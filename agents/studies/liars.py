@@ -24,7 +24,8 @@ def with_liars(faults: Faults, count: int, strategy: str) -> Faults:
     """faults with agents 0..count-1 lying by strategy (the worlds are random: which ids lie is not)."""
     if not count:
         return faults
-    return msgspec.structs.replace(faults, nemesis=[*faults.nemesis, Action("liar", list(range(count)), strategy=strategy)])
+    return msgspec.structs.replace(faults,
+                                   nemesis=[*faults.nemesis, Action("liar", list(range(count)), strategy=strategy)])
 
 
 def check(liars: tuple[int, ...], strategy: str, defences: tuple[str, ...], largest_n: int) -> None:

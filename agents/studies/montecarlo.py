@@ -75,7 +75,8 @@ class Setup(msgspec.Struct, frozen=True):
             in_logical_time(recovery(text))
         liars.check(self.liars, self.liar_strategy, self.defences, max(self.ns))
         for j, number in enumerate(self.algorithms):
-            world = generate(self.seed, min(self.ns), self.k, default_indicators(self.m_of(j), self.p, self.q), self.layout)
+            world = generate(self.seed, min(self.ns), self.k, default_indicators(self.m_of(j), self.p, self.q),
+                             self.layout)
             algorithm(number, self.threshold, vote=self.vote).check(world.n, world.m)
         engine_lies(liars.with_liars(Faults(), 1, self.liar_strategy), world.n, self.seed, world)  # one it can model
         return self
@@ -137,7 +138,8 @@ ROW = 14
 
 def _block(setup: Setup, n: int, start: int, stop: int) -> Counts:
     counts: Counts = {}
-    algs = [(algorithm(number, setup.threshold, vote=setup.vote), setup.m_of(j)) for j, number in enumerate(setup.algorithms)]
+    algs = [(algorithm(number, setup.threshold, vote=setup.vote), setup.m_of(j))
+            for j, number in enumerate(setup.algorithms)]
     strategies = {text: recovery(text) for text in setup.recoveries}
     for i in range(start, stop):
         seed = setup.seed + i
@@ -217,8 +219,8 @@ def _point(setup: Setup, key: Key, row: Sequence[float]) -> Point:
         if mean_p is not None:
             paper = (1 - paper_error(alg, n, m, mean_p)) ** (setup.k - 1)
     flown = max(1.0, row[8])
-    return Point(alg, n, loss, strategy, count, defence, missions, wins, wins / missions, low, high, steps, errors, exact, paper, m,
-                 mean_p, *(x / flown for x in row[9:14]))
+    return Point(alg, n, loss, strategy, count, defence, missions, wins, wins / missions, low, high, steps, errors,
+                 exact, paper, m, mean_p, *(x / flown for x in row[9:14]))
 
 
 def write(report: MonteCarloReport, out: Path) -> list[Path]:

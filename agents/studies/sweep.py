@@ -103,7 +103,8 @@ def row_of(result: RunResult, vote: str, defence: str, loss: float) -> RunRow:
         sent_per_step=sum(s.sent for s in steps) / count, delivered_per_step=sum(s.delivered for s in steps) / count,
         dropped_per_step=sum(s.dropped for s in steps) / count, bytes_per_step=sum(s.bytes_sent for s in steps) / count,
         deadlines=sum(s.deadlines for s in steps), wall_s=result.wall_s or 0.0,
-        recovered_per_step=sum(s.recovered for s in steps) / count, requests_per_step=sum(s.requests for s in steps) / count,
+        recovered_per_step=sum(s.recovered for s in steps) / count,
+        requests_per_step=sum(s.requests for s in steps) / count,
         replies_per_step=sum(s.replies for s in steps) / count,
         rounds_s_per_step=sum(s.rounds_s or 0.0 for s in steps) / count, datagrams_per_step=result.datagrams / count,
     )
@@ -113,10 +114,11 @@ def cells(rows: list[RunRow]) -> list[Cell]:
     out = []
     order = {v: j for j, v in enumerate(dict.fromkeys((r.transport, r.recovery, r.defence) for r in rows))}
 
-    def key_of(r: RunRow) -> tuple:
+    def key_of(r: RunRow) -> tuple[int | str, str, str, str, int, str, float]:
         return r.algorithm, r.vote, r.transport, r.recovery, r.liars, r.defence, r.loss
 
-    for key in sorted({key_of(r) for r in rows}, key=lambda k: (str(k[0]), k[1], order[(k[2], k[3], k[5])], k[4], k[6])):
+    for key in sorted({key_of(r) for r in rows},
+                      key=lambda k: (str(k[0]), k[1], order[(k[2], k[3], k[5])], k[4], k[6])):
         group = [r for r in rows if key_of(r) == key and not r.failed]
         if not group:  # every run of the cell failed: the report lists them, the figure has no point
             continue

@@ -119,7 +119,8 @@ class Network:
                at: float | None = None) -> None:
         """A reply from holder to a bus's question, with holder's reply key."""
         reply_key = question.key.replace("/held/*/", f"/held/{holder}/", 1)
-        self.at(at, lambda: question.bus.enqueue(Replied(question.tag, reply_key, data, attachment, self.clock.time_ns())))
+        self.at(at, lambda: question.bus.enqueue(Replied(question.tag, reply_key, data, attachment,
+                                                         self.clock.time_ns())))
 
     def stop(self, agent: int, at: float | None = None) -> None:
         self.at(at, lambda: self.buses[agent].enqueue(STOP))
