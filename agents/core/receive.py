@@ -49,9 +49,7 @@ class Rules(msgspec.Struct, frozen=True):
     verifier: Verifier | None = None
 
 
-class Admitted(NamedTuple):
-    msg: Message
-    envelope: Envelope
+Admitted = tuple[Message, Envelope]  # a plain tuple: a NamedTuple costs 0.2 µs an arrival to build
 
 
 class Rejected(NamedTuple):
@@ -91,7 +89,7 @@ def admit(key: str, data: bytes, attachment: bytes | None, rules: Rules) -> Admi
         return Rejected(MALFORMED,
                         f"seq {msg.seq}, copy {msg.copy}, incarnation {msg.incarnation}: no such transmission", msg)
     refused = impostor(msg, author, envelope, rules)
-    return Rejected(REFUSED, refused, msg) if refused else Admitted(msg, envelope)
+    return Rejected(REFUSED, refused, msg) if refused else (msg, envelope)
 
 
 def admit_reply(key: str, data: bytes, attachment: bytes | None, request: Request,
@@ -108,7 +106,7 @@ def admit_reply(key: str, data: bytes, attachment: bytes | None, request: Reques
     except (MalformedMessage, ValueError, IndexError) as exc:
         return Rejected(MALFORMED, str(exc), raw=_raw(data))
     refused = impostor(msg, None, envelope, rules)
-    return Rejected(REFUSED, refused, msg) if refused else (Admitted(msg, envelope), holder)
+    return Rejected(REFUSED, refused, msg) if refused else ((msg, envelope), holder)
 
 
 def impostor(msg: Message, author: int | None, envelope: Envelope, rules: Rules) -> str:

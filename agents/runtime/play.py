@@ -14,7 +14,7 @@ from geomav.analysis.history import History
 from geomav.bus.messages import encode, kind_of
 from geomav.bus.topology import session_config
 from geomav.bus.zenoh_bus import close_session
-from geomav.errors import InputError
+from geomav.errors import GeomavError, InputError
 from geomav.output import Output
 from geomav.present.live import told
 from geomav.runtime.live import Player, Server
@@ -81,7 +81,7 @@ class PlayReport(Output, frozen=True, tag="play"):
     failure: str | None = None
 
 
-class PlayFailed(Exception):
+class PlayFailed(GeomavError):
     """The republishing could not take place (no session, no subscriber); one line."""
 
 

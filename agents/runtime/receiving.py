@@ -61,7 +61,7 @@ class Receiving:
         verdict = admit(arrival.key, arrival.data, arrival.attachment, self.rules)
         if isinstance(verdict, Rejected):
             return mav.journal.received(arrival, verdict.fate, verdict.reason, verdict.msg, raw=verdict.raw)
-        msg = verdict.msg
+        msg, _ = verdict
         if self.waits_for_place(msg.step, arrival):
             return None
         fate = mav.links.fate(msg.sender, mav.me, msg.seq, msg.step, mav.elapsed(), mav.distance(msg.pos, msg.step),

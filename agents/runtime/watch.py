@@ -14,7 +14,7 @@ import zenoh
 
 from geomav.bus import telemetry
 from geomav.bus.zenoh_bus import close_session
-from geomav.errors import InputError
+from geomav.errors import GeomavError, InputError
 from geomav.runtime.live import Observer, Server, WatchReport, observer_config, open_observer
 from geomav.worldgen import World, WorldError
 from geomav.worldgen.model import decode_world
@@ -33,7 +33,7 @@ class WatchOptions(msgspec.Struct, frozen=True, kw_only=True):
     live: tuple[str, int]  # (host, port) to serve on
 
 
-class _Failed(Exception):
+class _Failed(GeomavError):
     """The watch could not start (no router, no run); one line."""
 
 

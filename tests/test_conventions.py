@@ -1,0 +1,42 @@
+"""What holds across the package: one root for its exceptions, and the Literal types of fates and
+milestones covering every value any recording holds."""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+import pkgutil
+from pathlib import Path
+from typing import get_args
+
+import pytest
+
+import geomav
+from geomav.analysis.history import load
+from geomav.bus.records import Fate, Milestone
+from geomav.errors import GeomavError, InputError
+
+pytestmark = pytest.mark.fast
+
+RECORDINGS = Path(__file__).parent.parent / "recordings"
+
+
+def modules() -> list[str]:
+    return [m.name for m in pkgutil.walk_packages(geomav.__path__, "geomav.") if not m.name.endswith("__main__")]
+
+
+def test_every_exception_of_the_package_is_a_geomav_error():
+    found = {}
+    for name in modules():
+        for _, value in inspect.getmembers(importlib.import_module(name), inspect.isclass):
+            if issubclass(value, BaseException) and value.__module__.startswith("geomav."):
+                found[f"{value.__module__}.{value.__qualname__}"] = value
+    assert len(found) >= 10 and issubclass(InputError, GeomavError)
+    assert [name for name, cls in found.items() if not issubclass(cls, GeomavError)] == []
+
+
+@pytest.mark.parametrize("golden", sorted(RECORDINGS.glob("golden-v*.mcap")), ids=lambda p: p.stem)
+def test_the_fates_and_milestones_of_every_recording_are_of_their_types(golden):
+    history = load(golden)
+    assert {r.fate for _, r in history.received} <= set(get_args(Fate))
+    assert {e.event for _, e in history.lifecycle} <= set(get_args(Milestone))
