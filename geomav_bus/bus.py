@@ -8,6 +8,7 @@ with a deadline, so every wait is bounded.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from typing import Protocol
 
 
@@ -56,6 +57,13 @@ class Miss:
 
     def __init__(self, source: str, count: int, time_ns: int) -> None:
         self.source, self.count, self.time_ns = source, count, time_ns
+
+
+def majority_step(latest: Iterable[int]) -> int:
+    """The step more than half of the other members have reached, from each one's latest (0: none
+    known): one member, or a minority, cannot make the others think the swarm is ahead."""
+    steps = sorted(latest, reverse=True)
+    return steps[len(steps) // 2] if steps else 0
 
 
 MEMBERSHIP = "membership"  # a membership the agent asked for, or the done set, changed

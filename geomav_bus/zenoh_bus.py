@@ -24,7 +24,7 @@ import zenoh
 from zenoh import ext
 
 from geomav.bus import keys
-from geomav.bus.bus import MEMBERSHIP, STOP, Arrival, Asked, Event, Miss, Replied
+from geomav.bus.bus import MEMBERSHIP, STOP, Arrival, Asked, Event, Miss, Replied, majority_step
 from geomav.bus.telemetry import Teller
 
 
@@ -241,11 +241,9 @@ class ZenohBus:
             return members
 
     def swarm_step(self) -> int:
-        """The step more than half of the other members have reached, by their tokens (0: none known):
-        one member, or a minority, cannot make the others think the swarm is ahead."""
+        """The step more than half of the other members have reached, by their tokens (see bus.majority_step)."""
         with self._lock:
-            latest = sorted((max(t.values()) for u, t in self._alive.items() if u != self.agent), reverse=True)
-        return latest[len(latest) // 2] if latest else 0
+            return majority_step(max(t.values()) for u, t in self._alive.items() if u != self.agent)
 
     @property
     def alive(self) -> frozenset[int]:

@@ -16,7 +16,7 @@ from collections import deque
 from collections.abc import Callable
 
 from geomav.bus import keys
-from geomav.bus.bus import MEMBERSHIP, STOP, Arrival, Asked, Event, Replied
+from geomav.bus.bus import MEMBERSHIP, STOP, Arrival, Asked, Event, Replied, majority_step
 from geomav.testing.clock import ManualClock
 
 
@@ -212,8 +212,7 @@ class MemoryBus:
         return frozenset({u for u, step in self.network.steps.items() if step >= since} | {self.agent})
 
     def swarm_step(self) -> int:
-        latest = sorted((s for u, s in self.network.steps.items() if u != self.agent), reverse=True)
-        return latest[len(latest) // 2] if latest else 0
+        return majority_step(s for u, s in self.network.steps.items() if u != self.agent)
 
     @property
     def alive(self) -> frozenset[int]:
