@@ -31,6 +31,7 @@ _API = {
     "geomav.core.recovery": ("Recovery", "recovery"),
     "geomav.errors": ("InputError",),
     "geomav.mission": ("RunParams",),
+    "geomav.runtime.layout": ("SwarmOptions",),
     "geomav.runtime.swarm": ("run_swarm",),
     "geomav.sim.engine": ("Flight", "fly"),
     "geomav.worldgen": ("World", "default_indicators", "generate", "load_world"),

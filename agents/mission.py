@@ -143,7 +143,7 @@ class Mission(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         return msgspec.structs.replace(self, params=self.params.check(self.world))
 
     def setup(self, agent: int) -> AgentSetup:
-        """The setup of an agent this host flies (the agent verb refuses the others, see cli.agent)."""
+        """The setup of an agent this host flies; InputError for one another host flies."""
         setup = self.agents[agent]
         if setup is None:
             raise InputError(f"agent {agent} is flown by another host: the mission file sets it up no endpoints")

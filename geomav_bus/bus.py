@@ -77,7 +77,6 @@ class Bus(Protocol):
 
     agent: int
     step: int  # the last step the agent said it reached
-    shut_down: bool  # closed under the agent by its watchdog: what it does on it is lost
 
     @property
     def telling(self) -> bool:

@@ -190,8 +190,9 @@ def parse_duration_ms(text: str) -> float:
     return value
 
 
-class Fate(msgspec.Struct, frozen=True):
-    """None dropped: delivered after delays_ms[0], with one more copy per further entry."""
+class Passage(msgspec.Struct, frozen=True):
+    """What a link does to one transmission: dropped (why), or (None) delivered after delays_ms[0],
+    with one more copy per further entry. The Received record's fate follows from it and the inbox."""
 
     dropped: str | None
     delays_ms: tuple[float, ...] = ()
@@ -278,7 +279,7 @@ class LinkModel:
         return states[transmission - 1]
 
     def fate(self, sender: int, receiver: int, seq: int, step: int, elapsed_s: float | None = None,
-             distance_m: float | None = None, copy: int = 0, incarnation: int = 0) -> Fate:
+             distance_m: float | None = None, copy: int = 0, incarnation: int = 0) -> Passage:
         """What becomes of transmission copy of message seq (0: its first send) of the sender's incarnation."""
         def bursty(link: Resolved) -> bool:
             return self._bad(sender, receiver, (seq - 1) * self.copies + copy + 1, link.loss, link.burst, incarnation)
@@ -286,36 +287,36 @@ class LinkModel:
                           bursty)
 
     def exchange(self, sender: int, receiver: int, ident: tuple[int, ...], step: int, elapsed_s: float | None = None,
-                 distance_m: float | None = None) -> Fate:
+                 distance_m: float | None = None) -> Passage:
         """What becomes of a pull's query or reply (ident: see COPY, REPLY, QUERY). It meets the
         link's mean loss on its own draw even where the loss is bursty: queries and replies go out
         later than the messages whose bursts the chains follow."""
         return self._fate(sender, receiver, step, elapsed_s, distance_m, ident, None)
 
     def _fate(self, sender: int, receiver: int, step: int, elapsed_s: float | None, distance_m: float | None,
-              ident: tuple[int, ...], bursty: Callable[[Resolved], bool] | None) -> Fate:
+              ident: tuple[int, ...], bursty: Callable[[Resolved], bool] | None) -> Passage:
         if self.partitioned(sender, receiver, step, elapsed_s):
-            return Fate("partition")
+            return Passage("partition")
         link = self.link(sender, receiver, step)
         u = self.uniforms(sender, receiver, *ident)
         rng = self.faults.range
         if rng is not None and distance_m is not None and distance_m > rng.reliable_m:
             p_range = min(1.0, ((distance_m - rng.reliable_m) / (rng.range_m - rng.reliable_m)) ** rng.exponent)
             if u(_RANGE) < p_range:
-                return Fate("distance")
+                return Passage("distance")
         if link.loss > 0:
             if link.burst > 1 and bursty is not None:
                 if bursty(link):
-                    return Fate("burst")
+                    return Passage("burst")
             elif u(_LOSS) < link.loss:
-                return Fate("loss")
+                return Passage("loss")
         delay = _delay(link, u, _DELAY, _DELAY2)
         if link.reorder > 0 and u(_REORDER) < link.reorder:
             delay += link.reorder_ms
         delays = [delay]
         if link.duplicate > 0 and u(_DUP) < link.duplicate:
             delays.append(delay + _delay(link, u, _DUP_DELAY, _DELAY))
-        return Fate(None, tuple(delays))
+        return Passage(None, tuple(delays))
 
 
 def transmission_id(seq: int, copy: int = 0, incarnation: int = 0) -> tuple[int, ...]:

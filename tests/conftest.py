@@ -49,20 +49,23 @@ def refuse_to_fly(what: str) -> None:
 
 
 def _ground(patch: pytest.MonkeyPatch) -> None:
-    """run_swarm refuses, wherever it was imported from (the API, the CLI, the sweep's process path)."""
-    for name in ("geomav.runtime.swarm", "geomav.studies.sweep"):  # the sweep holds it under its own name
+    """run_swarm refuses, wherever it was imported from (the API, the CLI, the sweep's process path),
+    and so does an agent's flight in this process (the agent verb, in process)."""
+    for name in ("geomav.runtime.swarm", "geomav.studies.sweep", "geomav.runtime.process"):
         with contextlib.suppress(ImportError):  # a tree mid-edit: what does not import flies nothing
             importlib.import_module(name)
-    if "geomav.runtime.swarm" not in sys.modules:
-        return
-    flying = sys.modules["geomav.runtime.swarm"].run_swarm
+    if "geomav.runtime.swarm" in sys.modules:
+        flying = sys.modules["geomav.runtime.swarm"].run_swarm
 
-    def grounded(*args: object, **kwargs: object) -> None:
-        refuse_to_fly("run_swarm flies agent processes")
+        def grounded(*args: object, **kwargs: object) -> None:
+            refuse_to_fly("run_swarm flies agent processes")
 
-    for name, module in list(sys.modules.items()):
-        if name.split(".")[0] == "geomav" and getattr(module, "run_swarm", None) is flying:
-            patch.setattr(module, "run_swarm", grounded)
+        for name, module in list(sys.modules.items()):
+            if name.split(".")[0] == "geomav" and getattr(module, "run_swarm", None) is flying:
+                patch.setattr(module, "run_swarm", grounded)
+    if "geomav.runtime.process" in sys.modules:
+        patch.setattr(sys.modules["geomav.runtime.process"], "run",
+                      lambda *args, **kwargs: refuse_to_fly("an agent's flight (geomav.runtime.process.run)"))
 
 
 @pytest.hookimpl(wrapper=True)

@@ -12,17 +12,22 @@ from typing import get_args
 import pytest
 
 import geomav
+import geomav.bus
+import geomav.worldgen
 from geomav.analysis.history import load
 from geomav.bus.records import Fate, Milestone
-from geomav.errors import GeomavError, InputError
+from geomav.errors import GeomavError
 
 pytestmark = pytest.mark.fast
 
 RECORDINGS = Path(__file__).parent.parent / "recordings"
 
 
-def modules() -> list[str]:
-    return [m.name for m in pkgutil.walk_packages(geomav.__path__, "geomav.") if not m.name.endswith("__main__")]
+def modules() -> set[str]:
+    """Every module of the package: the three folders walked one by one, since the default editable
+    install maps geomav.bus and geomav.worldgen onto folders that geomav's own path does not hold."""
+    return {m.name for package in (geomav, geomav.bus, geomav.worldgen)
+            for m in pkgutil.walk_packages(package.__path__, f"{package.__name__}.") if not m.name.endswith("__main__")}
 
 
 def test_every_exception_of_the_package_is_a_geomav_error():
@@ -31,7 +36,9 @@ def test_every_exception_of_the_package_is_a_geomav_error():
         for _, value in inspect.getmembers(importlib.import_module(name), inspect.isclass):
             if issubclass(value, BaseException) and value.__module__.startswith("geomav."):
                 found[f"{value.__module__}.{value.__qualname__}"] = value
-    assert len(found) >= 10 and issubclass(InputError, GeomavError)
+    # the three folders' own, whatever the install maps them with
+    assert {"geomav.bus.telemetry.BadSample", "geomav.worldgen.model.WorldError", "geomav.errors.InputError"} \
+        <= set(found)
     assert [name for name, cls in found.items() if not issubclass(cls, GeomavError)] == []
 
 

@@ -9,7 +9,8 @@ import pytest
 from conftest import cli, swarm
 
 import geomav as api
-from geomav.mission import RunParams
+from geomav.mission import RunParams, save_mission
+from geomav.runtime.layout import SwarmOptions, mission_of
 
 pytestmark = pytest.mark.fast
 pytest_plugins = ["pytester"]
@@ -92,6 +93,9 @@ def test_a_fast_case_that_flies_fails_before_anything_flies(tmp_path, capsys):
 
     world = api.generate(1, 3, 2, api.default_indicators(2))
     params = RunParams("grounded", 1, api.algorithm(2))
+    mission_file = tmp_path / "mission.json"  # a mission the agent verb takes, as the spawner writes it
+    save_mission(mission_of(world, params.check(world), tmp_path, [(0,), (1,), (2,)], [1, 2, 3], SwarmOptions()),
+                 mission_file)
     attempts = [  # the conftest helper, the API, the CLI in this process, the sweep's process path, the sweep
         ("`geomav swarm`", lambda: swarm(tmp_path, "grounded", "--n", "3", "--k", "2")),
         ("run_swarm", lambda: api.run_swarm(world, params, tmp_path / "api.mcap")),
@@ -99,6 +103,7 @@ def test_a_fast_case_that_flies_fails_before_anything_flies(tmp_path, capsys):
         ("run_swarm", lambda: sweep.run_swarm(world, params, tmp_path / "sweep.mcap")),
         ("run_swarm", lambda: cli(capsys, "sweep", "--algorithms", "2", "--loss", "0", "--runs", "1", "--n", "3",
                                   "--k", "2", "-o", tmp_path / "sweep")),
+        ("an agent's flight", lambda: cli(capsys, "agent", "--mission", mission_file, "--id", "0")),
     ]
     for what, attempt in attempts:
         with pytest.raises(pytest.fail.Exception, match=f"^{what} .*marked fast: only a case marked swarm"):

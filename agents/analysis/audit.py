@@ -23,9 +23,8 @@ import msgspec
 
 from geomav.analysis.history import History
 from geomav.bus.messages import Abstain, Estimate, Message, RefPoint, Vote, carried, msg_id
-from geomav.bus.records import Decision as DecisionRecord
-from geomav.bus.records import MsgId
-from geomav.core.algorithms import Algorithm, Decision, cap, points_per_mav
+from geomav.bus.records import DELIVERED, Decision, MsgId
+from geomav.core.algorithms import Algorithm, OwnDecision, cap, points_per_mav
 from geomav.core.protocol import POINTS, VOTES, Settled, announced_by, decision_of, expectations, quorate, settle
 from geomav.core.subsets import adapted
 from geomav.output import Output
@@ -35,7 +34,7 @@ from geomav.worldgen.frame import to_local
 TOLERANCE_M = 1e-3
 
 
-class Finding(msgspec.Struct, frozen=True):
+class Difference(msgspec.Struct, frozen=True):
     """One field of one decision that did not reproduce."""
 
     agent: int
@@ -50,7 +49,7 @@ class AuditReport(Output, frozen=True, tag="audit"):
 
     decisions: int
     reproduced: int
-    findings: list[Finding]
+    findings: list[Difference]
     ok: bool
     tolerance_m: float = TOLERANCE_M
     wall_s: float | None = None
@@ -63,7 +62,7 @@ def holdings(history: History) -> dict[int, dict[MsgId, Message]]:
         for m in carried(s.message):
             held[s.agent][msg_id(m)] = m
     for _, r in history.received:
-        if r.fate == "delivered" and r.message is not None:
+        if r.fate == DELIVERED and r.message is not None:
             for m in carried(r.message):
                 held[r.agent][msg_id(m)] = m
     return held
@@ -76,7 +75,7 @@ def _apart(a: Vec | None, b: Vec | None) -> bool:
     return math.dist(a, b) > TOLERANCE_M
 
 
-def _own(d: DecisionRecord, decision: Decision | None, clues: Clues,
+def _own(d: Decision, decision: OwnDecision | None, clues: Clues,
          has_inliers: bool) -> list[tuple[str, object, object]]:
     """(field, recorded, recomputed) for each field of the own decision that differs (its inliers
     where the recording names them)."""
@@ -105,7 +104,7 @@ def _own(d: DecisionRecord, decision: Decision | None, clues: Clues,
     return out
 
 
-def _flown(d: DecisionRecord, view: Algorithm, mine: dict[MsgId, Message], own: list[Message],
+def _flown(d: Decision, view: Algorithm, mine: dict[MsgId, Message], own: list[Message],
            m: int, configured: Algorithm) -> list[tuple[str, object, object]]:
     """(field, recorded, recomputed) for what a decision was taken with besides its messages (where the
     recording holds it) and that differs: its N' and I', whether it voted (its share's flag, its
@@ -134,22 +133,22 @@ def audit(history: History) -> AuditReport:
     for _, s in history.sent:
         if s.message.sender == s.agent:  # not a liar's forgeries or replays of others' messages
             sent_by[(s.agent, s.message.step)] += carried(s.message)
-    findings: list[Finding] = []
-    decided: dict[tuple[int, tuple[MsgId, ...]], Decision | None] = {}
+    findings: list[Difference] = []
+    decided: dict[tuple[int, tuple[MsgId, ...]], OwnDecision | None] = {}
     views: dict[int, Algorithm] = {}  # each agent's N' and I' as they adapt
     reproduced = 0
     for d in sorted((d for _, d in history.decisions), key=lambda d: (d.agent, d.step)):
         mine, view = held.get(d.agent, {}), views.get(d.agent, alg)
         missing = [ref for ref in d.points + d.votes + d.abstains if tuple(ref) not in mine]
         if missing:
-            findings.append(Finding(d.agent, d.step, "messages used but not in the recording", None, missing[:5]))
+            findings.append(Difference(d.agent, d.step, "messages used but not in the recording", None, missing[:5]))
             continue
         used_points = [mine[tuple(ref)] for ref in d.points]
         used_votes = {mine[tuple(ref)].sender: mine[tuple(ref)] for ref in d.votes}
         points = [p for p in used_points if isinstance(p, RefPoint)]
         votes = {sender: v for sender, v in used_votes.items() if isinstance(v, Vote)}
         if len(points) < len(used_points) or len(votes) < len(used_votes):
-            findings.append(Finding(d.agent, d.step, "a used message is of the wrong kind", None, None))
+            findings.append(Difference(d.agent, d.step, "a used message is of the wrong kind", None, None))
             continue
         key = (d.step, tuple(tuple(ref) for ref in d.points))
         if key not in decided:
@@ -162,12 +161,12 @@ def audit(history: History) -> AuditReport:
         settled = settle(None if lacked_points else decision, votes, clues, alg, d.expected_votes or 0)
         differences += _adopted(d, settled, lacked_points, clues)
         views[d.agent] = adapted(view, alg, points, settled.circle, clues, world.n, world.m)
-        findings += [Finding(d.agent, d.step, what, was, now) for what, was, now in differences]
+        findings += [Difference(d.agent, d.step, what, was, now) for what, was, now in differences]
         reproduced += not differences
     return AuditReport(len(history.decisions), reproduced, findings, not findings)
 
 
-def _adopted(d: DecisionRecord, settled: Settled, lacked_points: bool,
+def _adopted(d: Decision, settled: Settled, lacked_points: bool,
              clues: Clues) -> list[tuple[str, object, object]]:
     """(field, recorded, recomputed) for each part of the adoption that differs."""
     out: list[tuple[str, object, object]] = []

@@ -37,7 +37,7 @@ from geomav.analysis.history import History
 from geomav.analysis.results import groups
 from geomav.bus.messages import MsgId, Vote, carried, msg_id
 from geomav.bus.nemesis import RECORDED, plan
-from geomav.bus.records import NOT_CARRIED_OUT
+from geomav.bus.records import DELIVERED, NOT_CARRIED_OUT
 from geomav.bus.topology import lease_s
 from geomav.core.recognition import TRUE_AREA
 from geomav.output import Output
@@ -48,7 +48,7 @@ SLACK_S = 0.5  # what the checker allows beyond a deadline or a strike's time: p
 FINDINGS_SHOWN = 100
 
 
-class Finding(msgspec.Struct, frozen=True):
+class Violation(msgspec.Struct, frozen=True):
     invariant: str
     agent: int | None
     step: int | None
@@ -68,7 +68,7 @@ class CheckReport(Output, frozen=True, tag="check"):
     recording: str
     ok: bool
     invariants: dict[str, Tally]
-    findings: list[Finding]
+    findings: list[Violation]
     agreement: dict[int, float | None]
     not_checked: list[str] = []
 
@@ -76,7 +76,7 @@ class CheckReport(Output, frozen=True, tag="check"):
 class _Checker:
     def __init__(self, history: History) -> None:
         self.h = history
-        self.findings: list[Finding] = []
+        self.findings: list[Violation] = []
         self.checked: dict[str, int] = defaultdict(int)
         self.not_checked: list[str] = []
         self.steps = len(history.world.steps)
@@ -87,7 +87,7 @@ class _Checker:
         self.restarted = {n.agent for _, n in struck if n.action == "restart"}
 
     def find(self, invariant: str, agent: int | None, step: int | None, what: str) -> None:
-        self.findings.append(Finding(invariant, agent, step, what))
+        self.findings.append(Violation(invariant, agent, step, what))
 
     def live(self, agent: int, step: int) -> bool:
         """Whether agent decided step and got past it."""
@@ -127,7 +127,7 @@ class _Checker:
                 self.checked["fates"] += 1
                 got = records.get((ident, receiver), [])
                 missing = sorted(c for c in sent if not any(x.message.copy == c and _first(x) for x in got))
-                delivered = sum(x.fate == "delivered" for x in got)
+                delivered = sum(x.fate == DELIVERED for x in got)
                 if missing:
                     self.find("fates", receiver, step,
                               f"message {list(ident)}: no outcome for its transmission(s) {missing}")
@@ -175,7 +175,7 @@ class _Checker:
                 own[s.agent].update(msg_id(m) for m in carried(s.message))
         delivered: dict[tuple[int, MsgId], int] = {}
         for t, r in h.received:
-            if r.fate == "delivered" and r.message is not None:
+            if r.fate == DELIVERED and r.message is not None:
                 for m in carried(r.message):  # a batch's points with it
                     delivered.setdefault((r.agent, msg_id(m)), t)
         steps = {msg_id(s.message): s.message.step for _, s in h.sent}
@@ -220,7 +220,7 @@ class _Checker:
         h = self.h
         origin = h.world.origin
         proposed: dict[int, list[tuple[float, float]]] = defaultdict(list)
-        votes = [s.message for _, s in h.sent] + [r.message for _, r in h.received if r.fate == "delivered"]
+        votes = [s.message for _, s in h.sent] + [r.message for _, r in h.received if r.fate == DELIVERED]
         for m in votes:  # delivered ones too: a process killed mid-vote may not have flushed its Sent record
             if isinstance(m, Vote) and m.estimate is not None:
                 proposed[m.step].append(to_local(origin, (m.estimate.lat, m.estimate.lon)))

@@ -10,7 +10,7 @@ import msgspec
 from geomav.analysis.history import History
 from geomav.bus.links import Faults
 from geomav.bus.messages import Vote
-from geomav.bus.records import Exit
+from geomav.bus.records import DELIVERED, DROPPED, DUPLICATE, IGNORED, LATE, MALFORMED, REFUSED, Exit
 from geomav.core.geometry import largest_cluster
 from geomav.core.recognition import TRUE_AREA
 from geomav.mission import RunParams
@@ -140,7 +140,7 @@ def summarize(history: History, wall_s: float | None = None) -> RunResult:
     liars = history.liars()
     reached = history.reached() & survivors
     honest = survivors - liars.keys()
-    refused = sum(1 for _, r in history.received if r.fate == "refused" and r.message is not None)
+    refused = sum(1 for _, r in history.received if r.fate == REFUSED and r.message is not None)
 
     def struck(action: str) -> list[int]:
         return sorted({n.agent for _, n in history.nemesis if n.action == action and n.carried_out})
@@ -187,7 +187,7 @@ def _steps(history: History) -> list[StepResult]:
     for _, r in history.received:
         if r.message is not None:
             fates[r.fate][r.message.step] += 1
-            recovered[r.message.step] += r.fate == "delivered" and r.recovered is not None
+            recovered[r.message.step] += r.fate == DELIVERED and r.recovered is not None
     for _, q in history.pulls:
         bytes_sent[q.step] += q.size if q.role in ("asked", "served") else 0
         requests[q.step] += q.role == "asked"
@@ -202,8 +202,8 @@ def _steps(history: History) -> list[StepResult]:
             deadlines=deadlines[i], voters=voters[i],
             on_course=searched[i].count(TRUE_AREA) if history.has.flights else None,
             sent=sent[i], received=sum(f[i] for f in fates.values()),
-            delivered=fates["delivered"][i], dropped=fates["dropped"][i], late=fates["late"][i],
-            duplicates=fates["duplicate"][i], ignored=fates["ignored"][i] + fates["malformed"][i] + fates["refused"][i],
+            delivered=fates[DELIVERED][i], dropped=fates[DROPPED][i], late=fates[LATE][i],
+            duplicates=fates[DUPLICATE][i], ignored=fates[IGNORED][i] + fates[MALFORMED][i] + fates[REFUSED][i],
             bytes_sent=bytes_sent[i],
             recovered=recovered[i], requests=requests[i], replies=replies[i],
             rounds_s=(ended[i] - began[i]) / 1e9 if i in began and i in ended else None,

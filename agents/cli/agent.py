@@ -31,9 +31,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--id takes distinct ids in 0..{mission.world.n - 1}, got {','.join(map(str, args.id))}")
     if args.incarnation < 0 or (args.incarnation > 0) != (args.joined is not None):
         raise InputError("--incarnation N > 0 (a restart) goes with --joined, and only it does")
-    elsewhere = [u for u in args.id if mission.agents[u] is None]
-    if elsewhere:
-        raise InputError(f"agent(s) {elsewhere} are flown by another host: the mission file sets them up no endpoints")
+    for u in args.id:
+        mission.setup(u)  # InputError for an agent another host flies
     if args.incarnation and len(args.id) > 1:
         raise InputError("a restart (--incarnation) is of one agent's process: give one --id")
     code = fly(mission, list(args.id), args.incarnation, args.joined)

@@ -80,6 +80,7 @@ def add(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from geomav.bus.topology import session_config
     from geomav.present.report import print_result, progress
+    from geomav.runtime.layout import SwarmOptions
     from geomav.runtime.swarm import run_swarm
 
     world = world_from(args)
@@ -95,14 +96,14 @@ def run(args: argparse.Namespace) -> int:
     if args.agents_per_process > 1 and args.survive is not None:
         raise InputError("--survive counts agent deaths, and no process of several agents is struck: "
                          "drop it with --agents-per-process")
-    options = {"timeout": args.timeout, "connect": args.connect, "listen": args.listen,
-               "zenoh_config": args.zenoh_config, "agents_per_process": args.agents_per_process, "ids": args.ids,
-               "telemetry": args.telemetry, "live": live_from(args, args.live, "--live"),
-               "on_live": lambda said: print(f"geomav swarm: live view {'on ' * said.startswith('ws')}{said}",
-                                             file=sys.stderr)}
+    options = SwarmOptions(timeout=args.timeout, connect=args.connect, listen=args.listen,
+                           zenoh_config=args.zenoh_config, agents_per_process=args.agents_per_process, ids=args.ids,
+                           telemetry=args.telemetry, live=live_from(args, args.live, "--live"))
     with progress(hidden=args.json) as bar:
         task = bar.add_task(f"{world.n} MAVs, algorithm {alg.label}", total=world.n * len(world.steps))
-        result = run_swarm(world, params, out, **options,
+        result = run_swarm(world, params, out, options,
+                           on_live=lambda said: print(f"geomav swarm: live view {'on ' * said.startswith('ws')}{said}",
+                                                      file=sys.stderr),
                            on_progress=lambda done, total: bar.update(task, completed=done))
     if args.json:
         print(dumps(result))

@@ -99,7 +99,7 @@ def algorithm(spec: int | str, threshold: int | None = None, **options: Any) -> 
     return Algorithm(int(spec), threshold=threshold, **options)
 
 
-class Decision(msgspec.Struct, frozen=True):
+class OwnDecision(msgspec.Struct, frozen=True):
     """A MAV's own answer for a step: the circle it found, the waypoint on it, and the indices of
     the points on the circle (its support)."""
 
@@ -205,9 +205,9 @@ def voter(alg: Algorithm, mav: int, sharing: bool) -> bool:
     return True
 
 
-def decide(points: Sequence[Vec], v: Vec, sigma: float, sampler: Sampler = counter_triples) -> Decision | None:
+def decide(points: Sequence[Vec], v: Vec, sigma: float, sampler: Sampler = counter_triples) -> OwnDecision | None:
     """The circle most points lie on and its waypoint c + R v, or None when no circle can be found."""
     fit: Fit | None = best_circle(points, sigma, sampler)
     if fit is None:
         return None
-    return Decision(fit.circle, fit.circle.along(v), fit.inliers, fit.tied)
+    return OwnDecision(fit.circle, fit.circle.along(v), fit.inliers, fit.tied)

@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 
 from geomav import draws
-from geomav.core.algorithms import Algorithm, Decision, Share
+from geomav.core.algorithms import Algorithm, OwnDecision, Share
 from geomav.core.flight import SEARCH_RADIUS_M
 from geomav.core.recognition import Reply
 from geomav.worldgen import Circle, Vec, World
@@ -83,11 +83,11 @@ class Strategy:
         """Whether its share says it votes (honest: whether the algorithm makes it a voter)."""
         return honest
 
-    def vote(self, step: int, honest: Decision | None, place: Vec) -> Decision | None:
+    def vote(self, step: int, honest: OwnDecision | None, place: Vec) -> OwnDecision | None:
         """What it votes for at step, its honest decision being honest."""
         return honest
 
-    def forgery(self, step: int, per_mav: int) -> tuple[Share, Decision] | None:
+    def forgery(self, step: int, per_mav: int) -> tuple[Share, OwnDecision] | None:
         """What it sends under another MAV's id at step, besides its own (None: nothing)."""
         return None
 
@@ -103,7 +103,7 @@ class FakeCircle(_Liar):
     def share(self, step: int, honest: Share, per_mav: int, place: Vec) -> Share:
         return Share(_on_fake(self.world, self.seed, step, self.me, per_mav))
 
-    def vote(self, step: int, honest: Decision | None, place: Vec) -> Decision | None:
+    def vote(self, step: int, honest: OwnDecision | None, place: Vec) -> OwnDecision | None:
         return _fake_vote(self.world, self.seed, step)
 
 
@@ -121,15 +121,15 @@ class Random(_Liar):
     def share(self, step: int, honest: Share, per_mav: int, place: Vec) -> Share:
         return Share([Reply(-1, _noise(self.seed, step, self.me, i, place)) for i in range(per_mav)])
 
-    def vote(self, step: int, honest: Decision | None, place: Vec) -> Decision | None:
+    def vote(self, step: int, honest: OwnDecision | None, place: Vec) -> OwnDecision | None:
         waypoint = _noise(self.seed, step, self.me, _VOTE, place)
-        return Decision(Circle(place, math.dist(place, waypoint)), waypoint, (), False)
+        return OwnDecision(Circle(place, math.dist(place, waypoint)), waypoint, (), False)
 
 
 class WrongVote(_Liar):
     name = "wrong-vote"
 
-    def vote(self, step: int, honest: Decision | None, place: Vec) -> Decision | None:
+    def vote(self, step: int, honest: OwnDecision | None, place: Vec) -> OwnDecision | None:
         return _fake_vote(self.world, self.seed, step)
 
 
@@ -141,7 +141,7 @@ class Replay(_Liar):
 class Mimic(_Liar):
     name = "mimic"
 
-    def forgery(self, step: int, per_mav: int) -> tuple[Share, Decision] | None:
+    def forgery(self, step: int, per_mav: int) -> tuple[Share, OwnDecision] | None:
         """Fake-circle points and vote, to be sent under victim(me)'s id."""
         return Share(_on_fake(self.world, self.seed, step, self.me, per_mav)), _fake_vote(self.world, self.seed, step)
 
@@ -154,9 +154,9 @@ def strategy(name: str | None, world: World, seed: int, me: int) -> Strategy:
     return (Strategy if name is None else LIARS[name])(world, seed, me)
 
 
-def _fake_vote(world: World, seed: int, step: int) -> Decision:
+def _fake_vote(world: World, seed: int, step: int) -> OwnDecision:
     fake = fake_circle(world, seed, step)
-    return Decision(fake, fake.along(world.steps[step - 1].v), (), False)
+    return OwnDecision(fake, fake.along(world.steps[step - 1].v), (), False)
 
 
 def victim(liar: int, n: int) -> int:

@@ -19,7 +19,7 @@ from collections.abc import Iterable, Mapping, Sequence
 import msgspec
 
 from geomav.bus.messages import Abstain, Estimate, Message, RefPoint, Vote
-from geomav.core.algorithms import Algorithm, Decision, Share, decide
+from geomav.core.algorithms import Algorithm, OwnDecision, Share, decide
 from geomav.core.geometry import Sampler, counter_triples
 from geomav.core.voting import Adoption, adopt
 from geomav.worldgen import Circle, Clues, Vec
@@ -42,7 +42,7 @@ def share_fields(shared: Share, origin: tuple[float, float], voter: bool) -> lis
 
 
 def decision_of(points: Sequence[RefPoint], step: int, clues: Clues,
-                sampler: Sampler = counter_triples) -> Decision | None:
+                sampler: Sampler = counter_triples) -> OwnDecision | None:
     """A MAV's own decision from the points it holds, ordered by (sender, index)."""
     return decide([to_local(clues.origin, (p.lat, p.lon)) for p in points], clues.v[step], clues.sigma, sampler)
 
@@ -92,7 +92,7 @@ def quorate(support: int, expected: int, quorum: float | None) -> bool:
 
 
 def own_decision(points: Sequence[RefPoint], step: int, clues: Clues, alg: Algorithm, expected_points: int,
-                 sampler: Sampler = counter_triples) -> tuple[Decision | None, bool]:
+                 sampler: Sampler = counter_triples) -> tuple[OwnDecision | None, bool]:
     """The MAV's own decision, None without a point quorum; and whether it lacked one."""
     decision = decision_of(points, step, clues, sampler)
     if decision is not None and not quorate(decision.support, expected_points, alg.quorum):
@@ -110,7 +110,7 @@ class Settled(msgspec.Struct, frozen=True):
     lacked_votes: bool = False
 
 
-def settle(own: Decision | None, votes: Mapping[int, Vote], clues: Clues, alg: Algorithm,
+def settle(own: OwnDecision | None, votes: Mapping[int, Vote], clues: Clues, alg: Algorithm,
            expected_votes: int) -> Settled:
     """The waypoint a MAV adopts from its own decision and the votes it holds (see the module doc)."""
     mine = Adoption(None if own is None else own.waypoint, 0, 0)
@@ -131,7 +131,7 @@ def settle(own: Decision | None, votes: Mapping[int, Vote], clues: Clues, alg: A
     return Settled(adoption, VOTES, Circle(centre, estimate.radius))
 
 
-def estimate_of(decision: Decision | None, origin: tuple[float, float]) -> Estimate | None:
+def estimate_of(decision: OwnDecision | None, origin: tuple[float, float]) -> Estimate | None:
     if decision is None:
         return None
     lat, lon = to_geo(origin, decision.waypoint)

@@ -1,9 +1,11 @@
 """The receive path's judgement, as pure functions of what arrived and what the receiver knows.
 
 Admission: whether bytes are a message of this run, sent by the sender they name, in a
-transmission that can exist. What is admitted then meets the link model (geomav.bus.links) and
-the inbox; what is not is recorded with its fate and reason. No I/O here: the agent's shell
-(geomav.runtime.receiving) records the verdict and schedules the delivery.
+transmission that can exist; what is not is recorded with its fate and reason. Passage: what the
+link model (geomav.bus.links, a function of the seed and the message's ids) does to an admitted
+message on its way to this receiver, and how a further copy of it was recovered; the inbox then
+gives the rest of its fate. No I/O here: the agent's shell (geomav.runtime.receiving) reads the
+clock and the places these take, records the verdict and schedules the delivery.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from typing import NamedTuple, Protocol
 import msgspec
 
 from geomav.bus import keys
+from geomav.bus.links import LinkModel, Passage
 from geomav.bus.messages import (
     Envelope,
     MalformedMessage,
@@ -30,8 +33,8 @@ from geomav.bus.records import IGNORED, MALFORMED, REFUSED, Fate, Recovered
 RAW_CHARS = 200  # of bytes that are no message, what a record keeps
 
 
-class Verifier(Protocol):
-    """Checks signatures (geomav.bus.security.Verifier, which needs Zenoh's config: not imported here)."""
+class SignatureCheck(Protocol):
+    """What checks signatures (geomav.bus.security.Verifier, which imports Zenoh: not imported here)."""
 
     def check(self, sender: int, data: bytes, signature: bytes | None) -> str | None:
         """None if signature is sender's over data, else why not."""
@@ -46,7 +49,7 @@ class Rules(msgspec.Struct, frozen=True):
     me: int
     most_seq: int
     copies: int
-    verifier: Verifier | None = None
+    verifier: SignatureCheck | None = None
 
 
 Admitted = tuple[Message, Envelope]  # a plain tuple: a NamedTuple costs 0.2 µs an arrival to build
@@ -121,6 +124,15 @@ def impostor(msg: Message, author: int | None, envelope: Envelope, rules: Rules)
     return rules.verifier.check(msg.sender, signed(msg), envelope.signature) or ""
 
 
+def passage(msg: Message, me: int, links: LinkModel, elapsed_s: float | None, distance_m: float | None,
+            offsets_s: list[float]) -> tuple[Passage, Recovered | None]:
+    """What the link does to an admitted message on its way to me (elapsed_s into the mission, from
+    distance_m away), and how it came if it is a further copy (offsets_s: when each copy went out)."""
+    passed = links.fate(msg.sender, me, msg.seq, msg.step, elapsed_s, distance_m, copy=msg.copy,
+                        incarnation=msg.incarnation)
+    return passed, repeated(msg, offsets_s, passed.delays_ms) if msg.copy else None
+
+
 def repeated(msg: Message, offsets_s: list[float], delays_ms: tuple[float, ...]) -> Recovered:
-    """How a further copy of a message came (offsets_s: when each copy went out)."""
+    """How a further copy of a message came."""
     return Recovered("repeat", msg.copy, msg.sender, offsets_s[msg.copy] * 1000 + (delays_ms or (0.0,))[0])

@@ -16,6 +16,13 @@ from geomav.analysis.history import History
 from geomav.analysis.results import StepCounts, choices_of, label_of
 from geomav.bus.messages import Vote
 from geomav.bus.records import (
+    DELIVERED,
+    DROPPED,
+    DUPLICATE,
+    IGNORED,
+    LATE,
+    MALFORMED,
+    REFUSED,
     TOPIC_DECISION,
     TOPIC_LIFECYCLE,
     TOPIC_ROUND,
@@ -37,7 +44,7 @@ TOPIC_VOTE = "/geomav/vote"
 TOPIC_FATES = "/geomav/fates"
 TOPIC_STEPS = "/geomav/steps"
 TOPIC_LATEST = "/geomav/latest"
-IGNORED = ("ignored", "malformed", "refused")
+NOT_OFFERED = (IGNORED, MALFORMED, REFUSED)  # the fates the table counts as ignored
 
 
 class StepView(StepCounts, frozen=True):
@@ -148,9 +155,9 @@ class View:
             correct=sum(self.world.is_waypoint(step, p) for p in chosen.values()), agreement=agreement,
             choices=choices, tied=sum(d.tied for d in decisions),
             deadlines=sum((d.share_end == "deadline") + (d.vote_end == "deadline") for d in decisions),
-            voters=sum(d.voter for d in decisions), received=sum(fates.values()), delivered=fates["delivered"],
-            dropped=fates["dropped"], late=fates["late"], duplicates=fates["duplicate"],
-            ignored=sum(fates[f] for f in IGNORED))
+            voters=sum(d.voter for d in decisions), received=sum(fates.values()), delivered=fates[DELIVERED],
+            dropped=fates[DROPPED], late=fates[LATE], duplicates=fates[DUPLICATE],
+            ignored=sum(fates[f] for f in NOT_OFFERED))
 
     def now(self) -> list[tuple[str, msgspec.Struct]]:
         """Where things stand, for a client after a seek: the world, each MAV's last fix, the steps so
@@ -167,9 +174,9 @@ FLUSHED_AT = ("skipped", "finished")  # the lifecycle events before which an age
 def told(history: History) -> list[Told]:
     """What the recorded agents told, or would have told, as they recorded it: their fixes, rounds,
     votes (first copies), decisions and lifecycle, and their fates, tallied between the same points
-    as an agent tallies them (see Mav._tell_fates), in time order. (An agent tells it finished as it
-    declares itself done, before the swarm's last wait; a recording has it after, with what came
-    late meanwhile. An arrival is logged when it came and tallied when it was handled, so one near
+    as an agent tallies them (see runtime.journal.Journal.tell_fates), in time order. (An agent tells
+    it finished as it declares itself done, before the swarm's last wait; a recording has it after,
+    with what came late meanwhile. An arrival is logged when it came and tallied when it was handled, so one near
     a step's end may fall in the next sample live.)"""
     # (time, agent, order, kind, record or (step, sender, fate))
     events: list[tuple[int, int, int, str, msgspec.Struct | tuple[int, int, str]]] = []

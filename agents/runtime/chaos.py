@@ -24,7 +24,7 @@ RESTART_WAIT_S = 5.0  # how long a crashed process may take to be reaped before 
 
 class Process:
     """One agent process, of one agent or several (agents), in one incarnation; scheduled: the
-    nemesis killed it; exited: each agent's exit code, as it said (see mav.run)."""
+    nemesis killed it; exited: each agent's exit code, as it said (see runtime.process.run)."""
 
     def __init__(self, agents: tuple[int, ...], incarnation: int, popen: subprocess.Popen | Forked) -> None:
         self.agents, self.incarnation, self.popen = agents, incarnation, popen

@@ -21,9 +21,9 @@ from geomav.bus.links import LinkModel
 from geomav.bus.messages import SHARE, VOTE, RefPoint, Vote, msg_id
 from geomav.bus.nemesis import liars
 from geomav.bus.recording import Recorder
-from geomav.bus.records import Decision as DecisionRecord
+from geomav.bus.records import Decision
 from geomav.bus.security import Signer, Verifier
-from geomav.core.algorithms import Decision, Share, cap, points_per_mav, queried, share, voter
+from geomav.core.algorithms import OwnDecision, Share, cap, points_per_mav, queried, share, voter
 from geomav.core.flight import outbound, search_area, start_of, timed
 from geomav.core.inbox import Inbox
 from geomav.core.liars import most_per_step, strategy
@@ -53,7 +53,7 @@ class _Shared(NamedTuple):
     alive: list[int]
     end: str
     votes_too: bool
-    forgery: tuple[Share, Decision] | None
+    forgery: tuple[Share, OwnDecision] | None
 
 
 class Mav:
@@ -156,12 +156,14 @@ class Mav:
             raise Interrupted("SIGTERM")
 
     def drain(self, bus: Bus, handle: bool) -> None:
-        """Empty a bus's events: its queries end, the rest is handled (handle) or let go."""
-        for event in bus.queued():
-            if isinstance(event, Asked):
-                event.query.drop()
-            elif handle:
-                self.handle(event)
+        """Empty a bus's events, those that come meanwhile too: its queries end, the rest is handled
+        (handle) or let go."""
+        while events := bus.queued():
+            for event in events:
+                if isinstance(event, Asked):
+                    event.query.drop()
+                elif handle:
+                    self.handle(event)
 
     def fly(self, legs: list[Vec], window_s: float) -> None:
         """Fly the legs in the window (handling arrivals meanwhile), a LocationFix at the end of each."""
@@ -267,7 +269,7 @@ class Mav:
         self.journal.round(step, SHARE, end, len(points), len(alive))
         return _Shared(points, alive, end, votes_too, forgery)
 
-    def _vote_round(self, step: int, decision: Decision | None, voters: frozenset[int], shared: _Shared, place: Vec,
+    def _vote_round(self, step: int, decision: OwnDecision | None, voters: frozenset[int], shared: _Shared, place: Vec,
                     thaws: int) -> tuple[dict[int, Vote], str] | None:
         """Vote (if this MAV said it would) and hear the awaited voters, until they are all heard or
         the deadline: the votes held and how the round ended ("none": no vote round); None if it
@@ -295,7 +297,7 @@ class Mav:
         self.journal.round(step, VOTE, end, len(votes), len(voters & self.members()))
         return votes, end
 
-    def _adopt(self, step: int, surveyed: Survey, shared: _Shared, decision: Decision | None, lacked_points: bool,
+    def _adopt(self, step: int, surveyed: Survey, shared: _Shared, decision: OwnDecision | None, lacked_points: bool,
                voted: tuple[dict[int, Vote], str], voters: frozenset[int], expected_points: int) -> None:
         """Take the votes' majority (or this MAV's own decision), adapt the view of the algorithm, and
         record the step."""
@@ -307,7 +309,7 @@ class Mav:
                            self.world.m)
         self.journal.tell_fates(step)
         points = shared.points
-        self.journal.decision(DecisionRecord(
+        self.journal.decision(Decision(
             agent=self.me, step=step, points=[msg_id(p) for p in points],
             estimate=estimate_of(decision, origin), tied=decision is not None and decision.tied,
             votes=[msg_id(v) for v in votes.values()],

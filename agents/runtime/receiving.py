@@ -18,7 +18,7 @@ import msgspec
 from geomav.bus.bus import Arrival, Asked, Replied
 from geomav.bus.messages import Message, decode, decode_envelope, pulled_kind
 from geomav.bus.records import DELIVERED, DROPPED, DUPLICATE, LATE, Recovered
-from geomav.core.receive import Rejected, Rules, admit, repeated
+from geomav.core.receive import Rejected, Rules, admit, passage
 
 if TYPE_CHECKING:
     from geomav.runtime.mav import Mav
@@ -64,16 +64,13 @@ class Receiving:
         msg, _ = verdict
         if self.waits_for_place(msg.step, arrival):
             return None
-        fate = mav.links.fate(msg.sender, mav.me, msg.seq, msg.step, mav.elapsed(), mav.distance(msg.pos, msg.step),
-                              copy=msg.copy, incarnation=msg.incarnation)
-        recovered = None
+        passed, recovered = passage(msg, mav.me, mav.links, mav.elapsed(), mav.distance(msg.pos, msg.step),
+                                    self._offsets_s)
         if arrival.streamed and not mav.bus.seen_live(arrival.data):
             if mav.clock.time_ns() - arrival.time_ns < LIVE_GRACE_S * 1e9:  # the plain subscriber may not have run yet
                 return mav.timers.later(LIVE_GRACE_S, lambda: self.arrive(arrival))
-            recovered = Recovered("zenoh", 0, msg.sender)  # it came back from the sender's cache
-        if msg.copy:
-            recovered = repeated(msg, self._offsets_s, fate.delays_ms)
-        self.schedule(arrival, msg, fate.dropped, fate.delays_ms, recovered)
+            recovered = recovered or Recovered("zenoh", 0, msg.sender)  # it came back from the sender's cache
+        self.schedule(arrival, msg, passed.dropped, passed.delays_ms, recovered)
 
     def schedule(self, arrival: Arrival | Replied, msg: Message, dropped: str | None, delays_ms: tuple[float, ...],
                  recovered: Recovered | None) -> None:

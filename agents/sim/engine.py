@@ -1,4 +1,4 @@
-"""The in-process engine: the agents' own decision code, one process, an in-memory bus, logical time.
+"""The in-process engine: the agents' own decision code, one process, messages in memory, logical time.
 
 Each step runs the process agent's flight and two rounds for every MAV at once. The link model
 decides each (message, receiver) with the same seed, message ids and positions as in the process
@@ -19,7 +19,7 @@ import msgspec
 from geomav.bus.links import PERFECT, Faults, LinkModel, query_id, reply_id
 from geomav.bus.messages import PULLED, SHARE, VOTE, Abstain, Estimate, Message, RefPoint, Request, Vote, encode
 from geomav.bus.nemesis import liars, plan
-from geomav.core.algorithms import Algorithm, Decision, cap, points_per_mav, queried, share, voter
+from geomav.core.algorithms import Algorithm, OwnDecision, cap, points_per_mav, queried, share, voter
 from geomav.core.flight import SPEED_M_S, TIME_SCALE, search_area, start_of
 from geomav.core.geometry import Sampler, counter_triples
 from geomav.core.liars import Strategy, strategy
@@ -47,7 +47,7 @@ class StepOutcome(msgspec.Struct, frozen=True):
     on_course: int  # MAVs that searched the true area
     correct: int  # MAVs whose adopted waypoint is the true one
     adopted: list[Vec | None]
-    decisions: list[Decision | None]
+    decisions: list[OwnDecision | None]
     places: list[Vec]  # where each MAV queried, shared and voted
     voters: int
     sent: int  # transmissions of messages, copies included
@@ -269,7 +269,7 @@ def capped(messages: Sequence[Message], held: Sequence[int], cap: int | None) ->
 
 
 class Rounds(msgspec.Struct, frozen=True):
-    decisions: list[Decision | None]
+    decisions: list[OwnDecision | None]
     adopted: list[Vec | None]
     circles: list[Circle | None]  # the circle of each adopted waypoint
     held: list[tuple[int, ...]]  # per receiver, the share messages it held (indices)
@@ -291,7 +291,7 @@ def play_rounds(rules: RoundSettings, views: Sequence[Algorithm], step: int, sha
     kinds, of = distinct(shared.held)
     taken = [capped(shares, h, limit) for h in kinds]
     held = [taken[j] for j in of]
-    decided: dict[tuple[int, int], tuple[Decision | None, frozenset[int]]] = {}  # by (holding, points per MAV)
+    decided: dict[tuple[int, int], tuple[OwnDecision | None, frozenset[int]]] = {}  # by (holding, points per MAV)
     decisions, inputs = [], []
     for v in range(n):
         key = (of[v], points_per_mav(views[v], m))

@@ -57,8 +57,8 @@ class MemoryQuery:
 class Question:
     """A pull a bus asked: its key, payload and tag, for the test to answer (see Network.answer)."""
 
-    def __init__(self, bus: MemoryBus, key: str, payload: bytes, tag: object, until: float) -> None:
-        self.bus, self.key, self.payload, self.tag, self.until = bus, key, payload, tag, until
+    def __init__(self, bus: MemoryBus, key: str, payload: bytes, tag: object) -> None:
+        self.bus, self.key, self.payload, self.tag = bus, key, payload, tag
 
 
 class Network:
@@ -161,7 +161,7 @@ class MemoryBus:
     def __init__(self, network: Network, agent: int, telling: bool = False) -> None:
         self.network, self.agent, self._telling = network, agent, telling
         self.step = 0
-        self.shut_down = self.closed = False
+        self.closed = False
         self._events: deque[Event] = deque()
 
     def enqueue(self, event: Event) -> None:
@@ -196,7 +196,7 @@ class MemoryBus:
 
     def ask(self, key: str, payload: bytes, timeout_s: float, tag: object) -> None:
         network = self.network
-        question = Question(self, key, payload, tag, network.clock.monotonic() + timeout_s)
+        question = Question(self, key, payload, tag)
         network.questions.append(question)
         query = MemoryQuery(lambda k, d, a: self.enqueue(Replied(tag, k, d, a, network.clock.time_ns())))
         network._ask(key, payload, query, asker=self.agent)
@@ -226,7 +226,7 @@ class MemoryBus:
         self.network.finish(self.agent)
 
     def shut(self) -> None:
-        self.shut_down = True
+        self.closed = True
 
     def close(self, timeout: float = 3.0) -> bool:
         self.closed = True

@@ -12,13 +12,13 @@ that each is delivered. --smoke: 2 000 messages, to see that it runs.
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from collections import Counter
 from pathlib import Path
 
 import msgspec
+from _smoke import check, parse
 
 import geomav
 from geomav.bus import keys, recording
@@ -48,10 +48,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--messages", type=int, default=100_000)
     parser.add_argument("--loss", type=float, default=0.0)
-    parser.add_argument("--smoke", action="store_true", help="2 000 messages: seconds, to see that it runs")
-    args = parser.parse_args()
-    if args.smoke:
-        args.messages = 2_000
+    args = parse(parser, messages=2_000)
     world = generate(seed=1, n=90, k=11, indicators=default_indicators(5), layout="coherent")
     params = RunParams("bench", 1, Algorithm(3, caps=False), geomav.Faults(geomav.Link(loss=args.loss))).check(world)
     incoming = arrivals(params.run, world.n, world.m, args.messages)
@@ -77,8 +74,8 @@ def main() -> None:
         fates = Counter(record.fate for record in map(recording.decode, recording.read(Path(tmp) / "mav0.mcap").records)
                         if isinstance(record, Received))
     print(f"msgspec decode alone: {args.messages / decode_s:,.0f} msg/s")
-    if sum(fates.values()) != args.messages or not fates["delivered"] or (args.loss == 0 and fates["dropped"]):
-        sys.exit(f"the benchmark's messages did not take their fates: {dict(fates)} of {args.messages}")
+    check(sum(fates.values()) == args.messages and fates["delivered"] and (args.loss or not fates["dropped"]),
+          f"the messages did not take their fates: {dict(fates)} of {args.messages}")
     print(f"receive path (decode, fate, inbox, record), loss {args.loss:g}: {args.messages / path_s:,.0f} msg/s "
           f"({path_s / args.messages * 1e6:.1f} µs a message; {path_s / decode_s:.0f}x decode alone); "
           f"recording {size / args.messages:.0f} B a message; fates {dict(fates)}")

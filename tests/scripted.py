@@ -1,0 +1,113 @@
+"""A real Mav (agent 0) on geomav.testing's in-memory bus, in logical time, with the rest of the
+swarm played by the test: what the others share and vote, when, and who is present."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import msgspec
+
+from geomav.bus import keys
+from geomav.bus.messages import (
+    Message,
+    RefPoint,
+    Vote,
+    encode,
+    kind_of,
+)
+from geomav.bus.recording import Recorder, read
+from geomav.bus.recording import decode as decode_record
+from geomav.core.algorithms import Algorithm, algorithm, queried, share, voter
+from geomav.core.flight import search_area, start_of
+from geomav.core.protocol import estimate_of, own_decision, share_fields
+from geomav.core.recognition import sense
+from geomav.mission import RunParams
+from geomav.runtime.mav import Mav
+from geomav.testing import ManualClock, MemoryBus, Network
+from geomav.worldgen import World, default_indicators, generate
+from geomav.worldgen.frame import to_geo
+
+N = 5
+RUN = "unit"
+
+
+def small_world() -> World:
+    return generate(seed=7, n=N, k=3, indicators=default_indicators(3))
+
+
+class Swarm:
+    """One real Mav (agent 0) on a Network, and the others' messages as the test scripts them."""
+
+    def __init__(self, world: World, tmp_path: Path, alg: Algorithm | None = None, **params: object) -> None:
+        self.world, self.path = world, tmp_path / "mav0.mcap"
+        self.params = RunParams(RUN, 7, alg or algorithm(2), deadline=1.0, **params).check(world)
+        self.clock = ManualClock()
+        self.net = Network(self.clock, RUN)
+        self.recorder = Recorder(self.path)
+        self.mav = self.make(0)
+        self.seqs = [0] * N
+
+    def make(self, incarnation: int, telling: bool = False) -> Mav:
+        return Mav(self.world, self.params, 0, self.net.bus(0, telling), self.recorder, clock=self.clock,
+                   incarnation=incarnation)
+
+    @property
+    def bus(self) -> MemoryBus:
+        return self.net.buses[0]
+
+    def start(self) -> None:
+        self.net.join(*range(1, N))
+        self.mav.start()
+
+    def mission_at(self, seconds: float) -> float:
+        """The monotonic time `seconds` into the mission."""
+        assert self.mav.ready_at is not None
+        return self.mav.ready_at + seconds
+
+    def shares(self, step: int) -> dict[int, list[Message]]:
+        """Every MAV's share of step, on course, numbered on from its last message."""
+        clues, alg = self.world.clues(), self.params.algorithm
+        start = self.world.waypoints[step - 1]
+        area = search_area(start_of(start, None if step == 1 else start), clues, step)
+        out = {}
+        for u, (surveyed, replies) in enumerate(sense(self.world, self.params.seed, step, range(N), [area] * N,
+                                                      queried(alg, self.world.m))):
+            shared = share(alg, u, replies, clues.sigma)
+            out[u] = []
+            for make, body in share_fields(shared, clues.origin, voter(alg, u, bool(shared.points))):
+                self.seqs[u] += 1
+                out[u].append(make(run=RUN, step=step, sender=u, seq=self.seqs[u],
+                                   pos=to_geo(clues.origin, surveyed.place), **body))
+        return out
+
+    def vote(self, u: int, step: int, points: list[RefPoint]) -> Vote:
+        clues = self.world.clues()
+        decision = own_decision(points, step, clues, self.params.algorithm, len(points))[0]
+        self.seqs[u] += 1
+        return Vote(run=RUN, step=step, sender=u, seq=self.seqs[u], pos=points[0].pos,
+                    estimate=estimate_of(decision, clues.origin))
+
+    def put(self, msg: Message, at: float | None = None, key: str | None = None) -> None:
+        self.net.put(key or keys.message(RUN, kind_of(msg), msg.step, msg.sender), encode(msg), at=at,
+                     sender=msg.sender)
+
+    def play_step(self, step: int, senders: range | list[int] = range(1, N), votes: bool = True,
+                  vote_for: list[RefPoint] | None = None) -> dict[int, list[Message]]:
+        """The others share (and vote) at step, a tenth of a deadline into each round."""
+        schedule = self.params.schedule(self.world)
+        shares = self.shares(step)
+        for u in senders:
+            for msg in shares[u]:
+                self.put(msg, at=self.mission_at(schedule.share_start(step) + 0.1))
+        if votes:
+            points = vote_for or [p for u in range(N) for p in shares[u] if isinstance(p, RefPoint)]
+            for u in senders:
+                self.put(self.vote(u, step, points), at=self.mission_at(schedule.vote_start(step) + 0.1))
+        return shares
+
+    def records(self) -> list[msgspec.Struct]:
+        self.recorder.flush()
+        return [decode_record(r) for r in read(self.path).records]
+
+    def of(self, kind: type) -> list:
+        return [r for r in self.records() if isinstance(r, kind)]

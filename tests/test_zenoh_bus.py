@@ -1,0 +1,62 @@
+"""The Zenoh bus of agents that share a process's session: each hears its co-residents through
+Zenoh's local delivery, never what it published or asked itself (the echo a swarm test cannot
+tell from Zenoh carrying a sample back while its routes settle). One session, in this process."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+import zenoh
+
+from geomav.bus import keys
+from geomav.bus.bus import Arrival, Asked, Event, Replied
+from geomav.bus.topology import endpoint, free_ports, release_ports, session_config
+from geomav.bus.zenoh_bus import ZenohBus, close_session
+
+pytestmark = pytest.mark.fast
+
+RUN = "echo"
+
+
+@pytest.fixture
+def session():
+    ports = free_ports(1)
+    opened = zenoh.open(session_config([endpoint(ports[0])], [], lease=2.0))
+    yield opened
+    close_session(opened)
+    release_ports(ports)
+
+
+def events(bus: ZenohBus, within_s: float = 0.5) -> list[Event]:
+    """What reaches the bus within the time (after the first event, only what follows at once)."""
+    got, end = [], time.monotonic() + within_s
+    while time.monotonic() < end:
+        event = bus.next_event(0.05)
+        if event is not None:
+            got.append(event)
+    return got
+
+
+def test_a_co_resident_hears_what_another_publishes_and_the_publisher_does_not(session):
+    a, b = ZenohBus(session, RUN, 0, owned=False), ZenohBus(session, RUN, 1, owned=False)
+    key = keys.message(RUN, "vote", 1, 0)
+    a.publish(key, b"a's vote")
+    heard_by_b = [e for e in events(b) if isinstance(e, Arrival)]
+    heard_by_a = [e for e in events(a, 0.2) if isinstance(e, Arrival)]
+    assert [(e.key, e.data) for e in heard_by_b] == [(key, b"a's vote")]
+    assert heard_by_a == []
+    a.close(), b.close()
+
+
+def test_a_pull_reaches_a_co_residents_queryable_not_its_own_and_the_reply_comes_back(session):
+    a, b = ZenohBus(session, RUN, 0, owned=False), ZenohBus(session, RUN, 1, owned=False)
+    a.ask(keys.held(RUN, None, "share", 1, 2), b"a's request", 1.0, "tag")
+    asked = [e for e in events(b) if isinstance(e, Asked)]
+    assert [e.data for e in asked] == [b"a's request"]
+    assert not [e for e in events(a, 0.2) if isinstance(e, Asked)]
+    assert asked[0].query.reply(keys.held(RUN, 1, "share", 1, 2), b"b's copy", None)
+    asked[0].query.drop()
+    replies = [e for e in events(a) if isinstance(e, Replied)]
+    assert [(r.tag, r.data) for r in replies] == [("tag", b"b's copy")]
+    a.close(), b.close()
