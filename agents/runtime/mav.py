@@ -216,10 +216,10 @@ class Mav:
         if self.late_for(self.schedule.share_end(step)):
             return self.skip(step, SHARE)
         thaws = self.thaws  # a freeze inside a round: the rule applies when it wakes, too
-        shared = self._share_round(step, replies, surveyed.place, thaws)
+        per_mav = points_per_mav(self.alg, self.world.m)
+        shared = self._share_round(step, replies, surveyed.place, per_mav, thaws)
         if shared is None:
             return None
-        per_mav = points_per_mav(self.alg, self.world.m)
         expected_points, voters = expectations(self.inbox.announced(), shared.alive, per_mav)
         decision, lacked_points = own_decision(shared.points, step, self.clues, self.alg, expected_points)
         voted = self._vote_round(step, decision, voters, shared, surveyed.place, thaws)
@@ -243,11 +243,10 @@ class Mav:
         self.round, self.round_end = (step, kind), deadline
         self.pulls.start(step, kind)
 
-    def _share_round(self, step: int, replies: list[Reply], place: Vec, thaws: int) -> _Shared | None:
+    def _share_round(self, step: int, replies: list[Reply], place: Vec, per_mav: int, thaws: int) -> _Shared | None:
         """Share (as this MAV's strategy has it) and hear the others' shares, until every live member's
         is whole or the deadline; None if it skipped the step, having slept through the round."""
         alg, origin = self.alg, self.clues.origin
-        per_mav = points_per_mav(alg, self.world.m)
         honest = share(alg, self.me, replies, self.clues.sigma)
         shared = self.strategy.share(step, honest, per_mav, place)
         votes_too = self.strategy.says_votes(alg, voter(alg, self.me, bool(honest.points)))

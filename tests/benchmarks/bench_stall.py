@@ -5,7 +5,8 @@ Prints, per congestion control (block, drop): how long the longest put blocked, 
 returned and how many samples arrived during the stall, and how long after the link came back the
 first sample arrived (TCP's retransmission backoff). Needs root (see geomav.bus.netns).
 
-    python tests/benchmarks/bench_stall.py [--stall 3] [--rate 200] [--size 8192] [--before 2] [--after 6] [--smoke]
+    python tests/benchmarks/bench_stall.py [--stall 3] [--rate 200] [--size 8192] [--before 2] [--after 6]
+                                           [--settle 1] [--smoke]
 """
 
 from __future__ import annotations
@@ -53,8 +54,10 @@ s.close()
 """
 
 
-def once(cc: str, stall_s: float, rate: float, size: int, before_s: float, after_s: float) -> dict[str, float]:
-    """The stall begins before_s after the forwarder is armed; the puts go on until after_s after it."""
+def once(cc: str, stall_s: float, rate: float, size: int, before_s: float, after_s: float,
+         settle_s: float) -> dict[str, float]:
+    """The stall begins before_s after the forwarder is armed; the puts go on until after_s after it
+    (settle_s before: for the subscription to reach the publisher)."""
     run_s = before_s + stall_s + after_s
     faults = Faults(partitions=[Partition(groups=[[0]], start_s=before_s, end_s=before_s + stall_s)])
     forwarder = Forwarder(faults, 1, 2)
@@ -68,7 +71,7 @@ def once(cc: str, stall_s: float, rate: float, size: int, before_s: float, after
                                                      str(run_s + 1)]),
                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         json.loads(sub.stdout.readline())
-        time.sleep(1.0)  # the subscription reaches the publisher
+        time.sleep(settle_s)  # the subscription reaches the publisher
         forwarder.arm()
         begin = time.monotonic()
         sub.stdin.write(f"{begin}\n")
@@ -101,10 +104,11 @@ def main() -> None:
     p.add_argument("--size", type=int, default=8192, help="bytes per put")
     p.add_argument("--before", type=float, default=2.0, help="seconds of puts before the stall")
     p.add_argument("--after", type=float, default=6.0, help="seconds of puts after the stall")
-    args = parse(p, stall=0.5, rate=50.0, size=512, before=0.5, after=0.5)
+    p.add_argument("--settle", type=float, default=1.0, help="seconds for the subscription to reach the publisher")
+    args = parse(p, stall=0.5, rate=50.0, size=512, before=0.5, after=0.5, settle=0.3)
     check(usable() is None, f"needs network namespaces: {usable()}")
     for cc in ("block", "drop"):
-        r = once(cc, args.stall, args.rate, args.size, args.before, args.after)
+        r = once(cc, args.stall, args.rate, args.size, args.before, args.after, args.settle)
         print(f"{cc:5}: stall {args.stall:g} s at {args.rate:g} puts/s of {args.size} B: "
               f"longest put {r['longest_put_s']:.3f} s; "
               f"{r['puts']} puts ({r['puts_during_stall']} during the stall); {r['received']} received "

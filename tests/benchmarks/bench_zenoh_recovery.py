@@ -10,7 +10,7 @@ missed). Periodic queries do not wait on the pending one. The last rows set the 
 `queries_default_timeout` to 0.5 s, which changes nothing: the advanced subscriber's queries do not
 take that default, and zenoh-python 1.10 exposes no timeout of their own.
 
-    python tests/benchmarks/bench_zenoh_recovery.py [--loss 0.2] [--puts 2000] [--wait 4] [--smoke]
+    python tests/benchmarks/bench_zenoh_recovery.py [--loss 0.2] [--puts 2000] [--wait 4] [--settle 1] [--smoke]
 """
 
 from __future__ import annotations
@@ -39,8 +39,10 @@ def config(listen: list[str], connect: list[str], query_timeout_ms: int | None) 
     return zenoh.Config.from_json5(json.dumps(conf))
 
 
-def once(variant: str, loss: float, puts: int, query_timeout_ms: int | None, wait_s: float) -> tuple[int, int, int]:
-    """Samples received wait_s and twice wait_s after the last put, and misses reported."""
+def once(variant: str, loss: float, puts: int, query_timeout_ms: int | None, wait_s: float,
+         settle_s: float) -> tuple[int, int, int]:
+    """Samples received wait_s and twice wait_s after the last put, and misses reported (settle_s: for
+    the subscription to reach the publisher first)."""
     a_port, b_port, relay_port = ports = free_ports(3)
     relays = Relays(Faults(Link(loss=loss)), 1, [(1, 0)], [a_port, b_port], [relay_port])
     relays.start()
@@ -66,7 +68,7 @@ def once(variant: str, loss: float, puts: int, query_timeout_ms: int | None, wai
             sub = ext.declare_advanced_subscriber(b, "bench/recovery", on_sample, recovery=recovery,
                                                   history=ext.HistoryConfig(detect_late_publishers=True))
             sub.sample_miss_listener(lambda miss: misses.__setitem__(0, misses[0] + miss.nb))
-        time.sleep(1.0)
+        time.sleep(settle_s)
         relays.arm()
         for i in range(puts):
             pub.put(str(i).encode())
@@ -91,10 +93,13 @@ def main() -> None:
     p.add_argument("--loss", type=float, default=0.2)
     p.add_argument("--puts", type=int, default=2000)
     p.add_argument("--wait", type=float, default=4.0, help="seconds after the last put, twice, to count what came")
-    args = parse(p, puts=100, wait=0.4)
-    for variant, timeout_ms in (("plain", None), ("periodic", None), ("heartbeat", None), ("heartbeat", 500),
-                                ("periodic", 500)):
-        at4, at8, missed = once(variant, args.loss, args.puts, timeout_ms, args.wait)
+    p.add_argument("--settle", type=float, default=1.0, help="seconds for the subscription to reach the publisher")
+    p.add_argument("--query-timeouts", action=argparse.BooleanOptionalAction, default=True,
+                   help="also recover with a 500 ms query timeout (the same paths, a shorter timeout)")
+    args = parse(p, puts=100, wait=0.4, settle=0.3, query_timeouts=False)
+    variants = [("plain", None), ("periodic", None), ("heartbeat", None)]
+    for variant, timeout_ms in variants + [("heartbeat", 500), ("periodic", 500)] * args.query_timeouts:
+        at4, at8, missed = once(variant, args.loss, args.puts, timeout_ms, args.wait, args.settle)
         when = "" if timeout_ms is None else f", query timeout {timeout_ms} ms"
         print(f"{variant:9}{when:24}: {at4}/{args.puts} within {args.wait:g} s, {at8} within {2 * args.wait:g} s; "
               f"{missed} reported missed ({args.loss:.0%} datagram loss)")
