@@ -124,6 +124,11 @@ def pulled_kind(message: BusMessage) -> str:
     return VOTE if isinstance(message, Vote) else SHARE
 
 
+def round_of(message: BusMessage) -> tuple[int, str]:
+    """The round a message counts in: its step's vote round, or its share round."""
+    return message.step, pulled_kind(message)
+
+
 def carried(message: Message) -> Sequence[Message]:
     """The messages a transmission carries: a batch's points, else the message itself."""
     return message.refpoints() if isinstance(message, Points) else [message]
@@ -209,11 +214,14 @@ def decode_request(data: bytes) -> Request:
 
 class Envelope(msgspec.Struct, frozen=True, omit_defaults=True):
     """What travels beside a message as its Zenoh attachment: the signature of its sender (--secure;
-    over `signed`'s bytes), and on a pull's reply the holder's (lat, lon) at the step, so that the
-    requester's link model can take the distance."""
+    over `signed`'s bytes), on a pull's reply the holder's (lat, lon) at the step, so that the
+    requester's link model can take the distance, and the model time it went at (mission seconds of
+    its sender, see geomav.core.timing; from geomav 0.9), which the receiver measures the host's lag
+    against. Not signed: it decides nothing."""
 
     signature: bytes | None = None
     pos: tuple[float, float] | None = None
+    at: float | None = None
 
 
 _envelope = msgspec.json.Decoder(Envelope)

@@ -18,7 +18,7 @@ from geomav.bus.messages import Estimate, Message, MsgId
 # The version of the records and their schemas, written in each recording's run metadata. What
 # each version changed, and its golden recording, is the table in docs/recordings.md ("Records
 # versions"); what a reader can ask of a recording of each is geomav.analysis.history.Capabilities.
-RECORDS_VERSION = 9
+RECORDS_VERSION = 10
 JSON_SCHEMA_DRAFT = "https://json-schema.org/draft/2020-12/schema"
 
 
@@ -70,6 +70,9 @@ class Received(msgspec.Struct, frozen=True, gc=False):
     From version 7 a message of this run is named by id and copy, and message is left out on
     record (the Sent record holds it; geomav.analysis.history puts it back); an ignored, malformed
     or refused one, which may have no Sent record or not be what it claims, keeps its message or raw.
+    From version 10 a message handed over (delivered, duplicate, late) has lag_ms, how long after the
+    model had it arrive the receiver got it (the host's lag, see geomav.core.timing), and model_late,
+    whether the model has it late too: a late fate it has not is the host's doing.
     """
 
     agent: int
@@ -83,6 +86,8 @@ class Received(msgspec.Struct, frozen=True, gc=False):
     recovered: Recovered | None = None
     id: MsgId | None = None
     copy: int = 0
+    lag_ms: float | None = None
+    model_late: bool | None = None
 
 
 class Pull(msgspec.Struct, frozen=True, gc=False):

@@ -9,10 +9,12 @@ import msgspec
 
 from geomav.bus import keys
 from geomav.bus.messages import (
+    Envelope,
     Message,
     RefPoint,
     Vote,
     encode,
+    encode_envelope,
     kind_of,
 )
 from geomav.bus.recording import Recorder, read
@@ -87,8 +89,11 @@ class Swarm:
         return Vote(run=RUN, step=step, sender=u, seq=self.seqs[u], pos=points[0].pos,
                     estimate=estimate_of(decision, clues.origin))
 
-    def put(self, msg: Message, at: float | None = None, key: str | None = None) -> None:
-        self.net.put(key or keys.message(RUN, kind_of(msg), msg.step, msg.sender), encode(msg), at=at,
+    def put(self, msg: Message, at: float | None = None, key: str | None = None, sent: float | None = None) -> None:
+        """Publish msg at `at` (monotonic; None: now), stamped as sent at `sent` on the model's clock
+        (mission seconds; None: unstamped, as before geomav 0.9)."""
+        attachment = None if sent is None else encode_envelope(Envelope(at=sent))
+        self.net.put(key or keys.message(RUN, kind_of(msg), msg.step, msg.sender), encode(msg), attachment, at=at,
                      sender=msg.sender)
 
     def play_step(self, step: int, senders: range | list[int] = range(1, N), votes: bool = True,
@@ -98,11 +103,13 @@ class Swarm:
         shares = self.shares(step)
         for u in senders:
             for msg in shares[u]:
-                self.put(msg, at=self.mission_at(schedule.share_start(step) + 0.1))
+                went = schedule.share_start(step) + 0.1
+                self.put(msg, at=self.mission_at(went), sent=went)
         if votes:
             points = vote_for or [p for u in range(N) for p in shares[u] if isinstance(p, RefPoint)]
             for u in senders:
-                self.put(self.vote(u, step, points), at=self.mission_at(schedule.vote_start(step) + 0.1))
+                went = schedule.vote_start(step) + 0.1
+                self.put(self.vote(u, step, points), at=self.mission_at(went), sent=went)
         return shares
 
     def records(self) -> list[msgspec.Struct]:

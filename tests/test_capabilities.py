@@ -14,17 +14,19 @@ from geomav.present.plots import _on_course
 
 pytestmark = pytest.mark.fast
 
-# version: inliers, counter_draws, flights, decision_inputs, exits, message_ids (each golden's spawner wrote its exits)
+# version: inliers, counter_draws, flights, decision_inputs, exits, message_ids, timing (each golden's spawner
+# wrote its exits)
 EXPECTED = {
-    1: (False, False, False, False, False, False),
-    2: (True, False, False, False, False, False),
-    3: (True, True, False, False, False, False),
-    4: (True, True, True, True, False, False),
-    5: (True, True, True, True, False, False),
-    6: (True, True, True, True, True, False),
-    7: (True, True, True, True, True, True),
-    8: (True, True, True, True, True, True),
-    9: (True, True, True, True, True, True),
+    1: (False, False, False, False, False, False, False),
+    2: (True, False, False, False, False, False, False),
+    3: (True, True, False, False, False, False, False),
+    4: (True, True, True, True, False, False, False),
+    5: (True, True, True, True, False, False, False),
+    6: (True, True, True, True, True, False, False),
+    7: (True, True, True, True, True, True, False),
+    8: (True, True, True, True, True, True, False),
+    9: (True, True, True, True, True, True, False),
+    10: (True, True, True, True, True, True, True),
 }
 
 

@@ -143,3 +143,51 @@ def test_the_pull_server_serves_what_it_holds_and_then_what_arrives(world, tmp_p
 ])
 def test_key_expressions_meet_as_zenohs_do(a, b, meet):
     assert intersects(a, b) is meet and intersects(b, a) is meet
+
+
+def test_a_late_message_says_whether_the_host_or_the_model_made_it_late(world, tmp_path):
+    s = Swarm(world, tmp_path)
+    s.start()
+    schedule = s.params.schedule(world)
+    start, end = schedule.share_start(1), schedule.share_end(1)
+    shares = s.shares(1)
+    for u in (1, 2):  # on time
+        for msg in shares[u]:
+            s.put(msg, at=s.mission_at(start + 0.1), sent=start + 0.1)
+    for msg in shares[3]:  # sent on time in the model, held back by the host past the deadline
+        s.put(msg, at=s.mission_at(end + 0.2), sent=start + 0.1)
+    for msg in shares[4]:  # sent after the deadline in the model too
+        s.put(msg, at=s.mission_at(end + 0.2), sent=end + 0.1)
+    s.mav.step(1)
+    by_sender = {r.id[0]: r for r in s.of(Received)}
+    on_time, held, sent_late = by_sender[1], by_sender[3], by_sender[4]
+    assert on_time.fate == "delivered" and on_time.model_late is False and on_time.lag_ms == pytest.approx(0, abs=1)
+    assert held.fate == "late" and held.model_late is False and held.lag_ms == pytest.approx(1100, abs=1)
+    assert sent_late.fate == "late" and sent_late.model_late is True and sent_late.lag_ms == pytest.approx(100, abs=1)
+
+
+def test_a_delayed_message_arrives_its_delay_after_it_went_in_the_model_however_late_the_host_got_it(world, tmp_path):
+    s = Swarm(world, tmp_path, faults=Faults(Link(latency_ms=200.0)))
+    s.start()
+    s.mav.places[1] = s.mav.position
+    point = s.shares(1)[1][0]
+    went = s.clock.monotonic() - s.mav.ready_at
+    s.put(point, at=s.clock.monotonic() + 0.15, sent=went)  # the host took 150 of the model's 200 ms
+    s.mav.wait(lambda: False, s.clock.monotonic() + 0.19)
+    assert s.of(Received) == []
+    s.mav.wait(lambda: False, s.clock.monotonic() + 0.02)
+    [received] = s.of(Received)
+    assert received.fate == "delivered" and received.delay_ms == 200.0 and received.lag_ms == pytest.approx(0, abs=1)
+
+
+def test_a_round_does_not_take_what_the_model_has_arrive_after_its_deadline(world, tmp_path):
+    s = Swarm(world, tmp_path, faults=Faults(Link(latency_ms=300.0)))
+    s.start()
+    schedule = s.params.schedule(world)
+    s.play_step(1, senders=[1, 2, 3])
+    for msg in s.shares(1)[4]:  # due 0.1 s after the share round's deadline
+        s.put(msg, sent=schedule.share_end(1) - 0.2)
+    s.net.at(s.mission_at(schedule.share_end(1) - 0.05), lambda: s.clock.advance(0.3))  # the host stalls past both
+    s.mav.step(1)
+    late = [r for r in s.of(Received) if r.id[0] == 4]
+    assert late and {(r.fate, r.model_late) for r in late} == {("late", True)}

@@ -33,6 +33,7 @@ from collections import defaultdict
 import msgspec
 
 from geomav.analysis.audit import TOLERANCE_M
+from geomav.analysis.fidelity import UNKNOWN, Fidelity, fidelity
 from geomav.analysis.history import History
 from geomav.analysis.results import groups
 from geomav.bus.messages import MsgId, Vote, carried, msg_id
@@ -43,7 +44,7 @@ from geomav.core.recognition import TRUE_AREA
 from geomav.output import Output
 from geomav.worldgen.frame import to_local
 
-INVARIANTS = ("fates", "used", "termination", "validity", "nemesis")
+INVARIANTS = ("fates", "used", "termination", "validity", "nemesis", "fidelity")
 SLACK_S = 0.5  # what the checker allows beyond a deadline or a strike's time: process scheduling
 FINDINGS_SHOWN = 100
 
@@ -71,6 +72,7 @@ class CheckReport(Output, frozen=True, tag="check"):
     findings: list[Violation]
     agreement: dict[int, float | None]
     not_checked: list[str] = []
+    fidelity: Fidelity | None = None
 
 
 class _Checker:
@@ -79,6 +81,7 @@ class _Checker:
         self.findings: list[Violation] = []
         self.checked: dict[str, int] = defaultdict(int)
         self.not_checked: list[str] = []
+        self.judged: Fidelity | None = None
         self.steps = len(history.world.steps)
         self.decided: dict[tuple[int, int], int] = {(d.agent, d.step): t for t, d in history.decisions}
         self.finished = {e.agent for _, e in history.lifecycle if e.event == "finished"}
@@ -92,6 +95,17 @@ class _Checker:
     def live(self, agent: int, step: int) -> bool:
         """Whether agent decided step and got past it."""
         return (agent, step) in self.decided and ((agent, step + 1) in self.decided or agent in self.finished)
+
+    def fidelity(self) -> None:
+        """The host kept up with the model: a degraded run's outcomes are not the model's to report."""
+        judged = self.judged = fidelity(self.h)
+        if judged.verdict == UNKNOWN:
+            self.not_checked.append("fidelity: the recording did not measure the host's lag (records before version "
+                                    "10)")
+            return
+        self.checked["fidelity"] += 1
+        for finding in judged.findings:
+            self.find("fidelity", None, None, f"host lag: {finding}")
 
     def fates(self) -> None:
         h = self.h
@@ -300,4 +314,4 @@ def check(history: History) -> CheckReport:
     return CheckReport(
         recording=history.path, ok=not c.findings,
         invariants={i: Tally(c.checked[i], violated[i]) for i in INVARIANTS},
-        findings=c.findings[:FINDINGS_SHOWN], agreement=c.agreement(), not_checked=c.not_checked)
+        findings=c.findings[:FINDINGS_SHOWN], agreement=c.agreement(), not_checked=c.not_checked, fidelity=c.judged)

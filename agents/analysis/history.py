@@ -55,6 +55,8 @@ class Capabilities(msgspec.Struct, frozen=True):
                          voted, N' and I', the live members and what its quorums expected
     exits (6)            Exit records say how every agent process ended (if the spawner got to write them)
     message_ids (7)      a Received record names its message by id and copy; its Sent record holds it
+    timing (10)          a Received record of a message handed over says the host's lag and whether the
+                         model has it late (see geomav.analysis.fidelity); before, nothing was measured
     """
 
     inliers: bool
@@ -63,13 +65,14 @@ class Capabilities(msgspec.Struct, frozen=True):
     decision_inputs: bool
     exits: bool
     message_ids: bool
+    timing: bool
 
     @classmethod
     def of(cls, records_version: int, exits: bool) -> "Capabilities":
         """A recording's, from its records version and whether it holds Exit records."""
         v = records_version  # the one place that compares it
         return cls(inliers=v >= 2, counter_draws=v >= 3, flights=v >= 4, decision_inputs=v >= 4, exits=v >= 6 and exits,
-                   message_ids=v >= 7)
+                   message_ids=v >= 7, timing=v >= 10)
 
 
 class History(msgspec.Struct, dict=True):  # dict: for the cached capabilities

@@ -7,6 +7,7 @@ from collections import Counter, defaultdict
 
 import msgspec
 
+from geomav.analysis.fidelity import Fidelity, fidelity
 from geomav.analysis.history import History
 from geomav.bus.links import Faults
 from geomav.bus.messages import Vote
@@ -93,6 +94,7 @@ class RunResult(Output, frozen=True, tag="run"):
     failed: list[Exit] = []
     refused: int = 0  # messages refused: over the caps, or not their named sender's
     wall_s: float | None = None
+    fidelity: Fidelity | None = None  # whether the host kept up with the model (None: the run did not fly)
     warning: str | None = None
     failure: str | None = None
 
@@ -153,7 +155,7 @@ def summarize(history: History, wall_s: float | None = None) -> RunResult:
         datagrams_dropped=sum(r.dropped for _, r in history.relayed), missed=sum(m.count for _, m in history.missed),
         survivors=len(survivors), killed=struck("kill"), paused=struck("pause"), restarted=struck("restart"),
         liars=liars, failed=[e for _, e in history.exits if e.code != 0 and not e.scheduled],
-        refused=refused, wall_s=wall_s, warning=history.warning,
+        refused=refused, wall_s=wall_s, fidelity=fidelity(history), warning=history.warning,
     )
 
 

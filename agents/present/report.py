@@ -72,6 +72,9 @@ def print_result(result: RunResult, console: Console | None = None) -> None:
         console.print(f"loss below Zenoh ({result.transport}): {result.datagrams_dropped} of {result.datagrams} "
                       f"{'datagrams' if result.transport == 'udp' else 'IP packets'} dropped"
                       + (f"; {result.missed} samples missed for good" if result.recovery == "zenoh" else ""))
+    if result.fidelity is not None:
+        console.print(("fidelity: " if result.fidelity.verdict != "degraded" else "[red]fidelity:[/] ")
+                      + result.fidelity.line())
     if result.warning:
         console.print(f"[yellow]warning:[/] {result.warning}")
 

@@ -46,6 +46,7 @@ def rejoin(mav: Mav, joined_ns: int) -> None:
     what is left."""
     clock = mav.clock
     mav.ready_at = clock.monotonic() - (clock.time_ns() - joined_ns) / 1e9
+    mav.synced(mav.elapsed() or 0.0)  # the model's MAV was away as long
     left = mav.ready_at + mav.schedule.closing_end() - clock.monotonic()
     if mav.wait(lambda: len(mav.bus.alive) > 1,
                 clock.monotonic() + min(mav.params.startup_timeout, left)) == "complete":

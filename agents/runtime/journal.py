@@ -70,12 +70,14 @@ class Journal:
 
     def received(self, arrival: Arrival | Replied, fate: Fate, reason: str = "", msg: Message | None = None,
                  delay_ms: float | None = None, raw: str | None = None, time_ns: int | None = None,
-                 recovered: Recovered | None = None) -> None:
-        """What became of one transmission here (time_ns: when, if not as it arrived)."""
+                 recovered: Recovered | None = None, lag_ms: float | None = None,
+                 model_late: bool | None = None) -> None:
+        """What became of one transmission here (time_ns: when, if not as it arrived; lag_ms and
+        model_late: see Received)."""
         size = len(arrival.data)
         if msg is not None and fate not in (IGNORED, MALFORMED, REFUSED):  # its Sent record holds it
             record = Received(self.me, arrival.key, size, fate, reason, None, raw, delay_ms, recovered, msg_id(msg),
-                              msg.copy)
+                              msg.copy, lag_ms, model_late)
         else:
             record = Received(self.me, arrival.key, size, fate, reason, msg, raw, delay_ms, recovered)
         self.recorder.write(TOPIC_RECEIVED, record, time_ns or arrival.time_ns)

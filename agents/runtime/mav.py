@@ -31,6 +31,7 @@ from geomav.core.protocol import POINTS, VOTES, estimate_of, expectations, own_d
 from geomav.core.receive import Rules
 from geomav.core.recognition import Reply, Survey, sense
 from geomav.core.subsets import adapted
+from geomav.core.timing import ModelClock
 from geomav.errors import Interrupted, StartupTimeout
 from geomav.mission import RunParams
 from geomav.runtime.away import reconnect, rejoin, resume
@@ -85,6 +86,8 @@ class Mav:
         self.round: tuple[int, str] = (0, SHARE)  # the step and kind of the round this MAV is in
         self.round_end = 0.0  # its deadline (monotonic)
         self.awaited: frozenset[int] = frozenset()  # the voters whose vote this round waits for
+        ends = {SHARE: self.schedule.share_end, VOTE: self.schedule.vote_end}
+        self.model = ModelClock(lambda step, kind: ends[kind](step), params.deadline * self.recovery.shortest_round)
         self.journal = Journal(me, recorder, bus, clock)
         self.timers = Timers(clock)
         self.outbox = Outbox(self)
@@ -96,6 +99,23 @@ class Mav:
     def elapsed(self) -> float | None:
         """Seconds since the mission started (None: not yet)."""
         return None if self.ready_at is None else self.clock.monotonic() - self.ready_at
+
+    def model_now(self) -> float | None:
+        """The model's time now (mission seconds; None: the mission has not started)."""
+        elapsed = self.elapsed()
+        return None if elapsed is None else self.model.now(elapsed)
+
+    def synced(self, model_s: float) -> None:
+        """A phase boundary: the model is at model_s now."""
+        elapsed = self.elapsed()
+        assert elapsed is not None
+        self.model.sync(model_s, elapsed)
+
+    def closed(self, step: int, kind: str, end: str) -> None:
+        """A round closed: the model's clock goes on from where the round ended in the model."""
+        elapsed = self.elapsed()
+        assert elapsed is not None
+        self.model.close((step, kind), end == "complete", elapsed)
 
     def distance(self, pos: tuple[float, float] | None, step: int) -> float | None:
         """From pos to where this MAV is at step (where it is now, if it does not know yet)."""
@@ -132,7 +152,7 @@ class Mav:
             if self.thawed.is_set() and self.reopen is not None:
                 reconnect(self)
             self.timers.run_due()
-            self.receiving.deliver_due()
+            self.receiving.deliver_due(deadline)
             if done():
                 return "complete"
             now = self.clock.monotonic()
@@ -167,11 +187,12 @@ class Mav:
 
     def fly(self, legs: list[Vec], window_s: float) -> None:
         """Fly the legs in the window (handling arrivals meanwhile), a LocationFix at the end of each."""
-        setoff = self.clock.monotonic()
+        setoff, model_s = self.clock.monotonic(), self.model.model_s
         for at_s, end in timed(self.position, legs, window_s):
             self.wait(lambda: False, setoff + at_s)
             self.position = end
             self.fix()
+        self.synced(model_s + window_s)
 
     def fix(self) -> None:
         self.journal.fix(*to_geo(self.clues.origin, self.position), self.clues.sigma)
@@ -191,6 +212,7 @@ class Mav:
             raise StartupTimeout(f"{len(missing)} of {self.world.n} agents not present after {timeout:g} s: "
                                  f"{missing[:10]}")
         self.ready_at = self.clock.monotonic()
+        self.synced(0.0)
         self.journal.milestone("ready")
         self.fix()
         say(agent=self.me, event="ready")
@@ -200,6 +222,7 @@ class Mav:
         round it missed, and takes the next one from where it is; the swarm's votes bring it back.
         What came early for the step is late now."""
         self.receiving.skipped(step)
+        self.synced(self.elapsed() or 0.0)  # the model's MAV was away as long: its clock takes up the host's
         self.journal.milestone("skipped", why or f"step {step}: its {what} round was over when this MAV came to it",
                                step)
         self._end_step(step)
@@ -260,6 +283,7 @@ class Mav:
             for make, body in share_fields(forgery[0], origin, True):
                 self.outbox.forge(make, step, **body)
         end = self.wait(lambda: self.inbox.share_complete(self.members()), deadline)
+        self.closed(step, SHARE, end)
         if self.thaws != thaws and self.late_for(self.schedule.share_end(step)):
             self.skip(step, SHARE)
             return None
@@ -289,6 +313,7 @@ class Mav:
         if shared.forgery is not None:
             self.outbox.forge(Vote, step, estimate=estimate_of(shared.forgery[1], origin))
         end = self.wait(lambda: self.inbox.votes_complete(voters & self.members()), deadline)
+        self.closed(step, VOTE, end)
         if self.thaws != thaws and self.late_for(self.schedule.vote_end(step)):
             self.skip(step, VOTE)
             return None

@@ -11,7 +11,17 @@ from typing import TYPE_CHECKING
 import msgspec
 
 from geomav.bus import keys
-from geomav.bus.messages import Envelope, Message, Points, RefPoint, encode, encode_envelope, kind_of, signed
+from geomav.bus.messages import (
+    Envelope,
+    Message,
+    Points,
+    RefPoint,
+    decode_envelope,
+    encode,
+    encode_envelope,
+    kind_of,
+    signed,
+)
 from geomav.core.liars import FORGED, victim
 from geomav.worldgen.frame import to_geo
 
@@ -35,9 +45,10 @@ class Outbox:
             keys.message(run, kind_of(msg), msg.step, sender)
 
     def envelope(self, msg: Message) -> Envelope:
-        """What msg carries beside it: this MAV's signature of it, under --secure."""
+        """What msg carries beside it: this MAV's signature of it, under --secure, and the model time
+        it goes at."""
         signer = self.mav.signer
-        return Envelope(None if signer is None else signer.sign(signed(msg)))
+        return Envelope(None if signer is None else signer.sign(signed(msg)), at=self.stamp())
 
     def send(self, key: str, msg: Message, envelope: Envelope = UNSIGNED, data: bytes | None = None,
              attachment: bytes | None = None) -> None:
@@ -72,14 +83,15 @@ class Outbox:
         key = self.key(msg, mav.me)
         envelope = self.envelope(msg)
 
-        def send_later(copy: Message) -> None:
+        def send_later(copy: Message, envelope: Envelope) -> None:
             self.unsent -= 1
             self.send(key, copy, envelope)
 
         self.send(key, msg, envelope)
         for c, offset_s in enumerate(mav.recovery.copy_offsets_s(mav.params.deadline)[1:], 1):
             self.unsent += 1
-            mav.timers.later(offset_s, functools.partial(send_later, msgspec.structs.replace(msg, copy=c)))
+            mav.timers.later(offset_s, functools.partial(send_later, msgspec.structs.replace(msg, copy=c),
+                                                         msgspec.structs.replace(envelope, at=self.stamp(offset_s))))
         mav.inbox.offer(msg)
         mav.pulls.hold(msg, envelope.signature)
         if mav.strategy.replays:
@@ -97,9 +109,15 @@ class Outbox:
         for sender in (mav.me, msg.sender):
             self.send(self.key(msg, sender), msg, envelope)
 
+    def stamp(self, later_s: float = 0.0) -> float | None:
+        """The model time a transmission later_s from now goes at (None: before the mission)."""
+        now = self.mav.model_now()
+        return None if now is None else now + later_s
+
     def replay(self) -> None:
         """A replaying liar re-sends, as they were, the messages it sent and was delivered since it
-        last replayed: in the step before."""
+        last replayed: in the step before (stamped with when they go again: the model replays them too)."""
         replays, self.replays = self.replays, []
         for key, data, attachment, msg in replays:
-            self.send(key, msg, data=data, attachment=attachment)
+            envelope = msgspec.structs.replace(decode_envelope(attachment), at=self.stamp())
+            self.send(key, msg, data=data, attachment=encode_envelope(envelope))

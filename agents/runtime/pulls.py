@@ -94,7 +94,7 @@ class Pulls:
         fate = mav.links.exchange(holder, mav.me, reply_id(msg.sender, msg.seq, request.attempt), msg.step,
                                   mav.elapsed(), mav.distance(envelope.pos, msg.step))
         mav.receiving.schedule(replied, msg, fate.dropped, fate.delays_ms[:1],
-                               Recovered("pull", request.attempt, holder))
+                               Recovered("pull", request.attempt, holder), envelope.at)
 
     # -- the server ------------------------------------------------------------------------------
     def hold(self, msg: Message, signature: bytes | None) -> None:
@@ -164,7 +164,7 @@ class Pulls:
         size = 0
         for m in fresh:
             data = encode(m)
-            envelope = Envelope(self.signatures.get((m.step, msg_id(m))), where)
+            envelope = Envelope(self.signatures.get((m.step, msg_id(m))), where, mav.outbox.stamp())
             if not asked.query.reply(key, data, encode_envelope(envelope)):
                 break  # the requester's query is over: nothing more goes to it
             size += len(data)

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 import msgspec
 
 from geomav.bus.bus import Arrival, Asked, Replied
-from geomav.bus.messages import Message, decode, decode_envelope, pulled_kind
+from geomav.bus.messages import Message, decode, decode_envelope, pulled_kind, round_of
 from geomav.bus.records import DELIVERED, DROPPED, DUPLICATE, LATE, Recovered
 from geomav.core.receive import Rejected, Rules, admit, passage
 
@@ -24,8 +24,9 @@ if TYPE_CHECKING:
     from geomav.runtime.mav import Mav
 
 LIVE_GRACE_S = 0.05  # how long a streamed sample may wait to be seen live before it counts as recovered
-# (due, order, what arrived, its message, the delay the link gave it, how it was recovered)
-Due = tuple[float, int, Arrival | Replied, Message, float, Recovered | None]
+# (due, order, what arrived, its message, the delay the link gave it, how it was recovered, when it
+# arrives in the model: mission seconds, None if its sender stamped no time)
+Due = tuple[float, int, Arrival | Replied, Message, float, Recovered | None, float | None]
 
 
 class Receiving:
@@ -61,33 +62,44 @@ class Receiving:
         verdict = admit(arrival.key, arrival.data, arrival.attachment, self.rules)
         if isinstance(verdict, Rejected):
             return mav.journal.received(arrival, verdict.fate, verdict.reason, verdict.msg, raw=verdict.raw)
-        msg, _ = verdict
+        msg, envelope = verdict
         if self.waits_for_place(msg.step, arrival):
             return None
-        passed, recovered = passage(msg, mav.me, mav.links, mav.elapsed(), mav.distance(msg.pos, msg.step),
-                                    self._offsets_s)
+        went = mav.elapsed() if envelope.at is None else envelope.at  # a partition cuts what went during it
+        passed, recovered = passage(msg, mav.me, mav.links, went, mav.distance(msg.pos, msg.step), self._offsets_s)
         if arrival.streamed and not mav.bus.seen_live(arrival.data):
             if mav.clock.time_ns() - arrival.time_ns < LIVE_GRACE_S * 1e9:  # the plain subscriber may not have run yet
                 return mav.timers.later(LIVE_GRACE_S, lambda: self.arrive(arrival))
             recovered = recovered or Recovered("zenoh", 0, msg.sender)  # it came back from the sender's cache
-        self.schedule(arrival, msg, passed.dropped, passed.delays_ms, recovered)
+        self.schedule(arrival, msg, passed.dropped, passed.delays_ms, recovered, envelope.at)
 
     def schedule(self, arrival: Arrival | Replied, msg: Message, dropped: str | None, delays_ms: tuple[float, ...],
-                 recovered: Recovered | None) -> None:
-        """Record a drop now, or deliver each copy the link gives after its delay."""
+                 recovered: Recovered | None, sent_at: float | None) -> None:
+        """Record a drop now, or deliver each copy the link gives when the model has it arrive: its
+        delay after it went (sent_at, model time; None: after now), and not before it is here."""
+        mav = self.mav
         if dropped is not None:
-            return self.mav.journal.received(arrival, DROPPED, dropped, msg, recovered=recovered)
-        now = self.mav.clock.monotonic()
+            return mav.journal.received(arrival, DROPPED, dropped, msg, recovered=recovered)
+        now = mav.clock.monotonic()
         for delay_ms in delays_ms:
-            heapq.heappush(self.pending, (now + delay_ms / 1000, next(self._order), arrival, msg, delay_ms, recovered))
+            if sent_at is None or mav.ready_at is None:
+                due, arrives = now + delay_ms / 1000, None
+            else:
+                arrives = sent_at + delay_ms / 1000
+                due = max(now, mav.ready_at + mav.model.real(arrives))
+            heapq.heappush(self.pending, (due, next(self._order), arrival, msg, delay_ms, recovered, arrives))
 
-    def deliver_due(self) -> None:
-        """Offer the inbox what is due; what came from its origin is held for pulls (and a replaying
-        liar's to replay)."""
+    def deliver_due(self, by: float) -> None:
+        """Offer the inbox what is due, but not what is due after `by` (a round's deadline: what the
+        model has come after it is late, however soon the host gets to it); what came from its origin
+        is held for pulls (and a replaying liar's to replay)."""
         mav, clock = self.mav, self.mav.clock
-        while self.pending and self.pending[0][0] <= clock.monotonic():
-            _, _, arrival, msg, delay_ms, recovered = heapq.heappop(self.pending)
+        while self.pending and self.pending[0][0] <= min(clock.monotonic(), by):
+            _, _, arrival, msg, delay_ms, recovered, arrives = heapq.heappop(self.pending)
             fate, reason = mav.inbox.offer(msg)
+            lag_ms, model_late = self.timing(msg, arrives)
+            if fate == DELIVERED and arrives is not None:
+                mav.model.counted(round_of(msg), arrives)
             if fate in (DELIVERED, DUPLICATE, LATE) and isinstance(arrival, Arrival):
                 mav.pulls.hold(msgspec.structs.replace(msg, copy=0), decode_envelope(arrival.attachment).signature)
                 if mav.strategy.replays and fate == DELIVERED:
@@ -95,7 +107,16 @@ class Receiving:
             if recovered is not None and recovered.strategy == "pull":
                 asked = mav.pulls.asked_at.get((msg.step, pulled_kind(msg), msg.sender), clock.monotonic())
                 recovered = msgspec.structs.replace(recovered, after_ms=(clock.monotonic() - asked) * 1000)
-            mav.journal.received(arrival, fate, reason, msg, delay_ms, time_ns=clock.time_ns(), recovered=recovered)
+            mav.journal.received(arrival, fate, reason, msg, delay_ms, time_ns=clock.time_ns(), recovered=recovered,
+                                 lag_ms=lag_ms, model_late=model_late)
+
+    def timing(self, msg: Message, arrives: float | None) -> tuple[float | None, bool | None]:
+        """How long after the model had msg arrive it is handed over (ms), and whether the model has
+        it late (None, None: unstamped)."""
+        elapsed = self.mav.elapsed()
+        if arrives is None or elapsed is None:
+            return None, None
+        return (elapsed - arrives) * 1000, self.mav.model.late(round_of(msg), arrives)
 
     def next_due(self) -> float:
         """When the next delivery is due (monotonic; inf: none)."""
@@ -103,9 +124,10 @@ class Receiving:
 
     def too_late(self, why: str) -> None:
         """Record every delivery still pending as late: the mission is over."""
-        for _, _, arrival, msg, delay_ms, recovered in sorted(self.pending, key=lambda due: due[:2]):
+        for _, _, arrival, msg, delay_ms, recovered, arrives in sorted(self.pending, key=lambda due: due[:2]):
+            lag_ms, model_late = self.timing(msg, arrives)
             self.mav.journal.received(arrival, LATE, why, msg, delay_ms, time_ns=self.mav.clock.time_ns(),
-                                      recovered=recovered)
+                                      recovered=recovered, lag_ms=lag_ms, model_late=model_late)
         self.pending.clear()
 
     def skipped(self, step: int) -> None:

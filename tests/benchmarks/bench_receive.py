@@ -12,6 +12,7 @@ that each is delivered. --smoke: 2 000 messages, to see that it runs.
 from __future__ import annotations
 
 import argparse
+import math
 import tempfile
 import time
 from collections import Counter
@@ -67,7 +68,7 @@ def main() -> None:
         started = time.perf_counter()
         for a in incoming:
             receiving.arrive(a)
-            receiving.deliver_due()
+            receiving.deliver_due(math.inf)
         path_s = time.perf_counter() - started
         recorder.close()
         size = (Path(tmp) / "mav0.mcap").stat().st_size

@@ -1,0 +1,55 @@
+"""A swarm beside a deliberate CPU hog: its verdict is honest. Run faithful, it took the decisions
+the unloaded run took; where the host's slowness changed one, the run says it was degraded."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import geomav
+
+import geomav as api
+
+pytestmark = pytest.mark.swarm
+
+# 20 % loss (rounds ended at their deadline by the model's doing) and up to 0.1 s of latency against a
+# 0.5 s deadline: a host that keeps up has all the room it needs
+ARGS = ("--n", "8", "--k", "3", "--m", "3", "--algorithm", "2", "--seed", "4", "--loss", "0.2", "--latency", "50ms",
+        "--jitter", "50ms", "--distribution", "uniform", "--deadline", "0.5")
+HOG = "import time\nend = time.monotonic() + 120\nwhile time.monotonic() < end:\n    pass"  # bounded, if left behind
+
+
+def fly(out: Path) -> tuple[dict, dict]:
+    """The run's result, and each (agent, step)'s decision: the messages it took, where it went."""
+    result = geomav("swarm", "--out", out, "--json", *ARGS, timeout=180)
+    assert result.returncode == 0, result.stderr
+    decisions = {(d.agent, d.step): (sorted(map(tuple, d.points)), sorted(map(tuple, d.votes)),
+                                     None if d.adopted is None else tuple(round(x, 7) for x in d.adopted))
+                 for _, d in api.load(out).decisions}
+    return json.loads(result.stdout), decisions
+
+
+def test_a_swarm_beside_a_cpu_hog_says_whether_the_host_kept_up(tmp_path):
+    quiet, reference = fly(tmp_path / "quiet.mcap")
+    assert quiet["fidelity"]["verdict"] == "faithful", quiet["fidelity"]["findings"]
+    assert quiet["fidelity"]["model_deadline_rounds"] > 0 and quiet["fidelity"]["host_late"] == 0
+    hogs = [subprocess.Popen([sys.executable, "-c", HOG]) for _ in range(3 * (os.cpu_count() or 1))]
+    try:
+        loaded, decisions = fly(tmp_path / "loaded.mcap")
+    finally:
+        for hog in hogs:
+            hog.kill()
+            hog.wait(timeout=10)
+    fidelity = loaded["fidelity"]
+    if fidelity["verdict"] == "faithful":
+        assert decisions == reference
+    else:
+        assert fidelity["verdict"] == "degraded" and fidelity["findings"] and fidelity["at_risk"]
+        assert fidelity["host_late"] + fidelity["host_deadline_rounds"] + fidelity["host_skips"] \
+            + fidelity["host_admitted"] > 0
+        changed = [step for (agent, step) in reference if decisions.get((agent, step)) != reference[(agent, step)]]
+        assert min(changed, default=99) >= min(step for _, step in fidelity["at_risk"])  # nothing changed earlier
