@@ -166,27 +166,14 @@ def test_a_late_message_says_whether_the_host_or_the_model_made_it_late(world, t
     assert sent_late.fate == "late" and sent_late.model_late is True and sent_late.lag_ms == pytest.approx(100, abs=1)
 
 
-def test_a_delayed_message_arrives_its_delay_after_it_went_in_the_model_however_late_the_host_got_it(world, tmp_path):
-    s = Swarm(world, tmp_path, faults=Faults(Link(latency_ms=200.0)))
-    s.start()
-    s.mav.places[1] = s.mav.position
-    point = s.shares(1)[1][0]
-    went = s.clock.monotonic() - s.mav.ready_at
-    s.put(point, at=s.clock.monotonic() + 0.15, sent=went)  # the host took 150 of the model's 200 ms
-    s.mav.wait(lambda: False, s.clock.monotonic() + 0.19)
-    assert s.of(Received) == []
-    s.mav.wait(lambda: False, s.clock.monotonic() + 0.02)
-    [received] = s.of(Received)
-    assert received.fate == "delivered" and received.delay_ms == 200.0 and received.lag_ms == pytest.approx(0, abs=1)
-
-
 def test_a_round_does_not_take_what_the_model_has_arrive_after_its_deadline(world, tmp_path):
     s = Swarm(world, tmp_path, faults=Faults(Link(latency_ms=300.0)))
     s.start()
     schedule = s.params.schedule(world)
     s.play_step(1, senders=[1, 2, 3])
     for msg in s.shares(1)[4]:  # due 0.1 s after the share round's deadline
-        s.put(msg, sent=schedule.share_end(1) - 0.2)
+        went = schedule.share_end(1) - 0.2
+        s.put(msg, at=s.mission_at(went), sent=went)
     s.net.at(s.mission_at(schedule.share_end(1) - 0.05), lambda: s.clock.advance(0.3))  # the host stalls past both
     s.mav.step(1)
     late = [r for r in s.of(Received) if r.id[0] == 4]

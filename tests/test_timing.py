@@ -27,7 +27,7 @@ def clock() -> ModelClock:
 def test_the_model_clock_runs_with_the_hosts_between_boundaries_and_keeps_the_lag():
     c = clock()
     c.sync(2.0, 2.5)  # the host got to the round half a second after the model
-    assert c.now(3.5) == 3.0 and c.behind() == 0.5 and c.real(4.0) == 4.5
+    assert c.now(3.5) == 3.0
 
 
 def test_a_complete_round_ends_in_the_model_when_its_last_message_arrived_there():
@@ -36,7 +36,7 @@ def test_a_complete_round_ends_in_the_model_when_its_last_message_arrived_there(
     c.counted((1, "share"), 2.4)
     c.counted((1, "share"), 2.2)
     c.close((1, "share"), complete=True, real_s=3.9)
-    assert c.ends[(1, "share")] == 2.4 and c.model_s == 2.4 and c.behind() == pytest.approx(1.5)
+    assert c.ends[(1, "share")] == 2.4 and c.now(3.9) == 2.4 and c.now(4.0) == pytest.approx(2.5)
     assert not c.late((1, "share"), 2.4) and c.late((1, "share"), 2.41)
 
 

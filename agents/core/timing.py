@@ -34,14 +34,6 @@ class ModelClock:
     def now(self, real_s: float) -> float:
         return self.model_s + (real_s - self.real_s)
 
-    def behind(self) -> float:
-        """How far the host is behind the model (seconds)."""
-        return self.real_s - self.model_s
-
-    def real(self, model_s: float) -> float:
-        """The real mission time that stands for model_s here."""
-        return model_s + self.behind()
-
     def deadline(self, step: int, kind: str) -> float:
         """The round's deadline in the model, had it started at the last boundary."""
         return max(self.end_of(step, kind), self.model_s + self.slack)

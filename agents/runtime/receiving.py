@@ -75,19 +75,18 @@ class Receiving:
 
     def schedule(self, arrival: Arrival | Replied, msg: Message, dropped: str | None, delays_ms: tuple[float, ...],
                  recovered: Recovered | None, sent_at: float | None) -> None:
-        """Record a drop now, or deliver each copy the link gives when the model has it arrive: its
-        delay after it went (sent_at, model time; None: after now), and not before it is here."""
+        """Record a drop now, or deliver each copy the link gives after its delay from now; when the
+        model has it arrive (sent_at, the model's time on the sender's clock, plus the delay) is
+        kept to measure the host's lag against. (Delivered at that time instead, on the receiver's
+        clock, it could come sooner than it went plus its delay: the agents' clocks start apart.)"""
         mav = self.mav
         if dropped is not None:
             return mav.journal.received(arrival, DROPPED, dropped, msg, recovered=recovered)
         now = mav.clock.monotonic()
         for delay_ms in delays_ms:
-            if sent_at is None or mav.ready_at is None:
-                due, arrives = now + delay_ms / 1000, None
-            else:
-                arrives = sent_at + delay_ms / 1000
-                due = max(now, mav.ready_at + mav.model.real(arrives))
-            heapq.heappush(self.pending, (due, next(self._order), arrival, msg, delay_ms, recovered, arrives))
+            arrives = None if sent_at is None else sent_at + delay_ms / 1000
+            heapq.heappush(self.pending, (now + delay_ms / 1000, next(self._order), arrival, msg, delay_ms, recovered,
+                                          arrives))
 
     def deliver_due(self, by: float) -> None:
         """Offer the inbox what is due, but not what is due after `by` (a round's deadline: what the
