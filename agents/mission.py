@@ -42,7 +42,8 @@ class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     transport the agents' links run; how many agent deaths their topology survives (None: as many
     as a majority outlives, see topology); whether the agents sign what they send and authenticate
     their Zenoh sessions (see security); whether each sends its points of a step in one message
-    (before records version 8: one message a point)."""
+    (before records version 8: one message a point); how many times slower than the wall clock the
+    mission's clock ran (time dilation, before records version 10: 1; see runtime.clock)."""
 
     run: str
     seed: int
@@ -58,6 +59,7 @@ class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     survive: int | None = None
     secure: bool = False
     batch: bool = False
+    dilation: float = 1.0
 
     @property
     def app_faults(self) -> Faults:
@@ -72,6 +74,8 @@ class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
                             ("speed", self.speed), ("time scale", self.time_scale)):
             if not (math.isfinite(value) and value > 0):
                 raise InputError(f"the {name} must be a positive finite number, got {value}")
+        if not (math.isfinite(self.dilation) and self.dilation >= 1):
+            raise InputError(f"--dilation must be a finite number >= 1, got {self.dilation}")
         if recovery(self.recovery.label) != self.recovery:  # a hand-written mission file, judged as the flag is
             raise InputError(f"recovery {self.recovery.strategy} takes no copies ({self.recovery.copies} given)")
         for action in self.faults.nemesis:
@@ -129,6 +133,7 @@ class Mission(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     zenoh_config: str | None = None  # a Zenoh config file, taken as it is, with the endpoints added
     identities: Identities | None = None  # --secure
     telemetry: bool = False  # the agents tell a live view what they do (see geomav.bus.telemetry)
+    epoch_ns: int = 0  # the wall clock at which a dilated run's modelled clock starts (see runtime.clock)
     version: int = MISSION_VERSION
 
     def check(self) -> "Mission":

@@ -17,7 +17,7 @@ import queue
 import secrets
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from datetime import timedelta
 
 import zenoh
@@ -51,9 +51,9 @@ class _Query:
         self.query.drop()
 
 
-def _asked(query: zenoh.Query) -> Asked:
+def _asked(query: zenoh.Query, time_ns: int) -> Asked:
     return Asked(_Query(query), str(query.key_expr), b"" if query.payload is None else query.payload.to_bytes(),
-                 time.time_ns())
+                 time_ns)
 
 
 CACHE = 100_000  # samples an advanced publisher keeps for recovery: a whole mission's
@@ -66,8 +66,9 @@ class ZenohBus:
     run's world, which the agent serves to observers as it tells them its telemetry (None: it does not)."""
 
     def __init__(self, session: zenoh.Session, run: str, agent: int, recovery_s: float | None = None,
-                 owned: bool = True, world: bytes | None = None) -> None:
-        self.run, self.agent, self.owned = run, agent, owned
+                 owned: bool = True, world: bytes | None = None, now_ns: Callable[[], int] = time.time_ns) -> None:
+        """now_ns: the clock events are stamped on (the mission's, under --dilation)."""
+        self.run, self.agent, self.owned, self.now_ns = run, agent, owned, now_ns
         self._events: queue.Queue[Event] = queue.Queue()
         self._lock = threading.Lock()
         self._alive: dict[int, dict[str, int]] = {}  # sender -> its alive tokens (key: step)
@@ -102,9 +103,9 @@ class ZenohBus:
                 history=ext.HistoryConfig(detect_late_publishers=True),
                 recovery=recovery)
             self._streams.sample_miss_listener(
-                lambda miss: self._events.put(Miss(str(miss.source), miss.nb, time.time_ns())))
+                lambda miss: self._events.put(Miss(str(miss.source), miss.nb, self.now_ns())))
         self._declared.append(self.session.declare_queryable(
-            keys.held(run, agent), lambda query: self._events.put(_asked(query)),
+            keys.held(run, agent), lambda query: self._events.put(_asked(query, self.now_ns())),
             allowed_origin=zenoh.Locality.REMOTE))
         if not owned:
             self._declared.append(self.session.declare_queryable(
@@ -149,7 +150,7 @@ class ZenohBus:
     def _on_local_query(self, query: zenoh.Query) -> None:
         if query.payload is not None and hash(query.payload.to_bytes()) in self._sent:
             return query.drop()
-        self._events.put(_asked(query))
+        self._events.put(_asked(query, self.now_ns()))
 
     def _on_sample(self, sample: zenoh.Sample, data: bytes | None = None) -> None:
         key, data = str(sample.key_expr), sample.payload.to_bytes() if data is None else data
@@ -157,10 +158,10 @@ class ZenohBus:
             with self._lock:
                 self._live.add(hash(data))
             return
-        self._events.put(Arrival(key, data, _attachment(sample), time.time_ns()))
+        self._events.put(Arrival(key, data, _attachment(sample), self.now_ns()))
 
     def _on_stream(self, sample: zenoh.Sample) -> None:
-        self._events.put(Arrival(str(sample.key_expr), sample.payload.to_bytes(), _attachment(sample), time.time_ns(),
+        self._events.put(Arrival(str(sample.key_expr), sample.payload.to_bytes(), _attachment(sample), self.now_ns(),
                                 streamed=True))
 
     def seen_live(self, data: bytes) -> bool:
@@ -272,7 +273,7 @@ class ZenohBus:
             sample = reply.ok
             if sample is not None:
                 self._events.put(Replied(tag, str(sample.key_expr), sample.payload.to_bytes(), _attachment(sample),
-                                        time.time_ns()))
+                                        self.now_ns()))
         if not self.owned:
             self._sent.add(hash(payload))
         with self._unless_shut():

@@ -30,10 +30,12 @@ class Fidelity(msgspec.Struct, frozen=True):
     at their deadline, the host's if it held back what they waited for; host_skips: steps MAVs
     skipped, left behind by the host; at_risk: the (agent, step) decisions the host could have
     changed (or kept from being taken). Where the nemesis paused, crashed or killed an agent, what
-    it saw and sent counts as the model's."""
+    it saw and sent counts as the model's. dilation: how many times slower than the wall clock the
+    run's clock went; a degraded run's dilation_needed: the factor likely to make it faithful."""
 
     verdict: str
     dilation: float = 1.0
+    dilation_needed: float | None = None
     measured: int = 0
     lag_p50_ms: float | None = None
     lag_p99_ms: float | None = None
@@ -55,12 +57,13 @@ class Fidelity(msgspec.Struct, frozen=True):
             f"host lag p50 {self.lag_p50_ms:.1f} / p99 {self.lag_p99_ms:.1f} / max {self.lag_max_ms:.1f} ms"
         if self.verdict == FAITHFUL:
             return f"faithful: the host kept up with the model ({lag or 'nothing measured'})"
-        return f"DEGRADED by the host: {'; '.join(self.findings)}; {len(self.at_risk)} decisions at risk ({lag})"
+        return (f"DEGRADED by the host: {'; '.join(self.findings)}; {len(self.at_risk)} decisions at risk ({lag}); "
+                f"fly it again with --dilation {self.dilation_needed:g}")
 
 
 def fidelity(history: History) -> Fidelity:
     if not history.has.timing:
-        return Fidelity(UNKNOWN)
+        return Fidelity(UNKNOWN, history.params.dilation)
     struck = {n.agent for _, n in history.nemesis if n.action != "liar" and n.carried_out}
     host_skipped = {(e.agent, e.step) for _, e in history.lifecycle
                     if e.event == "skipped" and e.step is not None and e.agent not in struck}
@@ -82,8 +85,20 @@ def fidelity(history: History) -> Fidelity:
         behind = further
     risk = host_skipped | tally.risk | {(agent, step) for agent, step, _ in rounds[True]}
     lags = [r.lag_ms for r in handed if r.lag_ms is not None]
-    return _verdict(lags, tally.late, tally.admitted, {k: len(v) for k, v in rounds.items()}, len(host_skipped),
-                    sorted(risk))
+    judged = _verdict(lags, tally.late, tally.admitted, {k: len(v) for k, v in rounds.items()}, len(host_skipped),
+                      sorted(risk))
+    dilation = history.params.dilation
+    if judged.verdict == FAITHFUL:
+        return msgspec.structs.replace(judged, dilation=dilation)
+    return msgspec.structs.replace(judged, dilation=dilation, dilation_needed=needed(
+        dilation, (judged.lag_p99_ms or 0.0) / 1000, history.params.deadline))
+
+
+def needed(dilation: float, lag_s: float, deadline_s: float) -> float:
+    """A factor likely to do where `dilation` left a lag of lag_s against rounds of deadline_s: at
+    least twice as slow, and as much slower as the lag is deadlines long (rounded up to a half)."""
+    factor = dilation * max(2.0, 1 + lag_s / deadline_s)
+    return -(-factor // 0.5) * 0.5
 
 
 class _Tally(NamedTuple):

@@ -6,6 +6,8 @@ import argparse
 import sys
 import time
 
+import msgspec
+
 from geomav.cli.args import (
     add_algorithm,
     add_faults,
@@ -31,6 +33,16 @@ from geomav.mission import RunParams, format_ids
 from geomav.output import dumps
 
 
+def dilation(text: str) -> float | None:
+    """--dilation: auto (None), or a factor >= 1."""
+    if text == "auto":
+        return None
+    value = positive(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected auto or a number >= 1, got {text!r}")
+    return value
+
+
 def add(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("swarm", help="spawn a swarm of agent processes and fly a mission",
                        description="Spawn one process per MAV, fly the mission over Zenoh, record it to MCAP.")
@@ -45,7 +57,10 @@ def add(sub: argparse._SubParsersAction) -> None:
                    help="agent deaths the Zenoh topology is built to survive (default floor((n-1)/2))")
     p.add_argument("--speed", type=positive, default=SPEED_M_S, help="cruise speed of the MAVs, m/s")
     p.add_argument("--time-scale", type=positive, default=TIME_SCALE,
-                   help="mission seconds of flight per wall second (the rounds run in wall time)")
+                   help="mission seconds of flight per wall second of the mission's clock")
+    p.add_argument("--dilation", type=dilation, default=None, metavar="D|auto",
+                   help="run the mission's clock D times slower than the wall clock (D >= 1), so that the host "
+                        "keeps up with the model; auto (the default) picks D from the run's load and this host")
     add_faults(p)
     add_nemesis(p)
     add_recovery(p)
@@ -80,6 +95,7 @@ def add(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from geomav.bus.topology import session_config
     from geomav.present.report import print_result, progress
+    from geomav.runtime.dilation import auto, cores
     from geomav.runtime.layout import SwarmOptions
     from geomav.runtime.swarm import run_swarm
 
@@ -89,13 +105,17 @@ def run(args: argparse.Namespace) -> int:
     run_id = args.run or f"{time.strftime('%Y%m%d-%H%M%S')}-s{args.seed}-a{alg.label}".replace(":", "-")
     params = RunParams(run_id, args.seed, alg, faults_from(args), args.deadline, args.startup_timeout, args.speed,
                        args.time_scale, args.recovery, args.loss_layer, args.transport, args.survive,
-                       args.secure, args.batch).check(world)
+                       args.secure, args.batch, args.dilation or 1.0).check(world)
     out = writable(args.out or f"recordings/{run_id}.mcap")
     if args.ids is not None and args.run is None:
         raise InputError("--ids flies a part of a run: give it its --run, the same on every host")
     if args.agents_per_process > 1 and args.survive is not None:
         raise InputError("--survive counts agent deaths, and no process of several agents is struck: "
                          "drop it with --agents-per-process")
+    if args.dilation is None:
+        params = msgspec.structs.replace(params, dilation=auto(world, params, args.agents_per_process))
+        print(f"geomav swarm: dilation {params.dilation:g} (auto: for {world.n} MAVs, {args.agents_per_process} a "
+              f"process, on {cores()} cores of this host)", file=sys.stderr)
     options = SwarmOptions(timeout=args.timeout, connect=args.connect, listen=args.listen,
                            zenoh_config=args.zenoh_config, agents_per_process=args.agents_per_process, ids=args.ids,
                            telemetry=args.telemetry, live=live_from(args, args.live, "--live"))

@@ -30,7 +30,9 @@ class Inbox:
         self._abstains: dict[int, dict[int, Abstain]] = defaultdict(dict)
         self._votes: dict[int, dict[int, Vote]] = defaultdict(dict)
         # step -> the senders whose share is whole: kept as it fills, since a round asks at every event
+        # (and, with those whose vote came, past the step, to tell whether a late message would have counted)
         self._shared: dict[int, set[int]] = defaultdict(set)
+        self._voted: dict[int, set[int]] = defaultdict(set)
 
     def offer(self, msg: Message) -> tuple[Fate, str]:
         """Keep msg if it counts; (fate, reason) either way."""
@@ -67,7 +69,13 @@ class Inbox:
             self._shared[msg.step].add(msg.sender)
         else:
             self._votes[msg.step][msg.sender] = msg
+            self._voted[msg.step].add(msg.sender)
         return DELIVERED, ""
+
+    def would_count(self, msg: Message) -> bool:
+        """Whether a late message would have counted in its round: its sender's share (or vote) of
+        the step was not whole without it."""
+        return msg.sender not in (self._voted if isinstance(msg, Vote) else self._shared).get(msg.step, ())
 
     def has_shared(self, sender: int) -> bool:
         """Whether sender's share of this step is whole: an abstain, or every point its first one
@@ -107,6 +115,6 @@ class Inbox:
         return dict(sorted(self._votes[self.step].items()))
 
     def next_step(self) -> None:
-        for store in (self._points, self._abstains, self._votes, self._shared):
+        for store in (self._points, self._abstains, self._votes):
             store.pop(self.step, None)
         self.step, self.voting = self.step + 1, False

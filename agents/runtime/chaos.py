@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import signal
 import subprocess
-import time
 from collections.abc import Callable
 from typing import IO
 
 from geomav.bus.nemesis import RECORDED, Strike
 from geomav.bus.recording import Recorder
 from geomav.bus.records import NOT_CARRIED_OUT, TOPIC_EXIT, TOPIC_NEMESIS, Exit, Nemesis
+from geomav.runtime.clock import SYSTEM, Clock
 from geomav.runtime.forkserver import Forked
 
 RESTART_WAIT_S = 5.0  # how long a crashed process may take to be reaped before its successor starts
@@ -43,9 +43,11 @@ class Chaos:
     process of one agent is struck: the spawner refuses strikes on processes shared by several."""
 
     def __init__(self, strikes: list[Strike], n: int, here: int, recorder: Recorder,
-                 spawn: Callable[[tuple[int, ...], int, int | None], Process]) -> None:
-        """n agents in the swarm, of which this spawner starts `here`; strikes on those only."""
+                 spawn: Callable[[tuple[int, ...], int, int | None], Process], clock: Clock = SYSTEM) -> None:
+        """n agents in the swarm, of which this spawner starts `here`; strikes on those only; clock:
+        the mission's (a strike's time, a pause's length and the records are on it)."""
         self.strikes, self.n, self.here, self.recorder, self.spawn = list(strikes), n, here, recorder, spawn
+        self.clock = clock
         self.current: dict[int, Process] = {}  # each agent's live incarnation
         self.processes: list[Process] = []  # every incarnation ever started
         self.beginning = [1] * n  # the step each agent is beginning, as it reported
@@ -62,9 +64,9 @@ class Chaos:
         return p
 
     def _record(self, strike: Strike, action: str, p: Process, detail: str = "") -> None:
-        at_s = None if self.started is None else time.monotonic() - self.started
+        at_s = None if self.started is None else self.clock.monotonic() - self.started
         record = Nemesis(strike.agent, action, strike.when, self.beginning[strike.agent], at_s, p.incarnation, detail)
-        self.recorder.write(TOPIC_NEMESIS, record, time.time_ns())
+        self.recorder.write(TOPIC_NEMESIS, record, self.clock.time_ns())
         self.recorder.flush()
 
     def on_event(self, p: Process, agent: int, event: str, step: int | None, code: int | None) -> bool:
@@ -76,7 +78,7 @@ class Chaos:
         elif event == "ready" and p.incarnation == 0:
             self.ready += 1
             if self.ready == self.here:
-                self.started, self.joined_ns, starts = time.monotonic(), time.time_ns(), True
+                self.started, self.joined_ns, starts = self.clock.monotonic(), self.clock.time_ns(), True
                 for s in [s for s in self.strikes if s.action == "liar"]:
                     self._record(s, "liar", self.current[s.agent], s.strategy or "")
                     self.strikes.remove(s)
@@ -84,18 +86,18 @@ class Chaos:
             self.beginning[agent] = step + 1
         return starts
 
-    def due(self) -> float | None:
-        """When (monotonic) the next timed strike or wake-up is due, if any is."""
+    def due_in(self) -> float | None:
+        """In how many of the host's seconds the next timed strike or wake-up is due, if any is."""
         if self.started is None:
             return None
         times = [self.started + s.at_s for s in self.strikes if s.at_s is not None] + [x[0] for x in self.resume]
-        return min(times, default=None)
+        return None if not times else self.clock.wall_s(max(0.0, min(times) - self.clock.monotonic()))
 
     def tick(self) -> None:
-        """Strike whatever is due now (after every batch of progress lines, and when due() says)."""
+        """Strike whatever is due now (after every batch of progress lines, and when due_in says)."""
         if self.started is None:
             return
-        now = time.monotonic()
+        now = self.clock.monotonic()
         for wake in [x for x in self.resume if x[0] <= now]:
             self.resume.remove(wake)
             _, p, strike = wake
@@ -142,5 +144,5 @@ class Chaos:
                 code = p.exited.get(agent, p.popen.returncode)
                 assert code is not None  # every process is reaped by now
                 out.append(Exit(agent, p.incarnation, code, p.scheduled, "" if code == 0 else last_words(p, agent)))
-                self.recorder.write(TOPIC_EXIT, out[-1], time.time_ns())
+                self.recorder.write(TOPIC_EXIT, out[-1], self.clock.time_ns())
         return out

@@ -39,9 +39,10 @@ class SwarmOptions(msgspec.Struct, frozen=True, kw_only=True):
 def default_timeout(world: World, params: RunParams) -> float:
     """Seconds a whole run may take: the startup (an agent may take one startup timeout to connect,
     then one to see the others), the whole schedule, and slack for a loaded machine (5 s a step,
-    30 s to finish), so that an agent's own startup error is what the run reports."""
+    30 s to finish), so that an agent's own startup error is what the run reports; under --dilation,
+    that many mission seconds."""
     steps = len(world.steps)
-    return 2 * params.startup_timeout + params.schedule(world).closing_end() + 5 * steps + 30
+    return (2 * params.startup_timeout + params.schedule(world).closing_end() + 5 * steps + 30) * params.dilation
 
 
 # the topologies of transport mode, as recordings name them
@@ -113,7 +114,8 @@ def topology_of(params: RunParams, groups: list[tuple[int, ...]], n: int, option
 
 
 def mission_of(world: World, params: RunParams, work: Path, groups: list[tuple[int, ...]], ports: list[int],
-               options: SwarmOptions, relay_ports: dict[tuple[int, int], int] | None = None) -> Mission:
+               options: SwarmOptions, relay_ports: dict[tuple[int, int], int] | None = None,
+               epoch_ns: int = 0) -> Mission:
     """Process p listens on its own loopback port (the first also on the user's endpoints), connects
     to its links (and the user's endpoints), and each of its agents u records to work/mav<u>.mcap;
     agents of other hosts have no setup here. Transport mode over UDP: each link through its
@@ -136,7 +138,7 @@ def mission_of(world: World, params: RunParams, work: Path, groups: list[tuple[i
             agents[u] = AgentSetup([at(p)] + list(listen) * (p == 0),
                                    [to(p, q) for (v, q) in links if v == p] + list(options.connect),
                                    str(work / f"mav{u}.mcap"), secrets[u])
-    return Mission(world, params, agents, options.zenoh_config, identities, options.tells)
+    return Mission(world, params, agents, options.zenoh_config, identities, options.tells, epoch_ns)
 
 
 def observed(mission: Mission, groups: list[tuple[int, ...]]) -> list[str]:

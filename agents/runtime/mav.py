@@ -159,7 +159,7 @@ class Mav:
             if now >= deadline:
                 return "deadline"
             wake = min(deadline, self.timers.next_due(), self.receiving.next_due())
-            event = self.bus.next_event(max(0.0, wake - now))
+            event = self.bus.next_event(self.clock.wall_s(max(0.0, wake - now)))
             if event is not None:
                 self.handle(event)
 

@@ -27,6 +27,7 @@ from geomav.core.recovery import RETRY
 from geomav.errors import EXIT_INTERRUPTED, EXIT_STARTUP, Interrupted, StartupTimeout
 from geomav.mission import Mission, record_of
 from geomav.runtime.away import REOPEN_AFTER_S
+from geomav.runtime.clock import clock_of
 from geomav.runtime.mav import Mav
 from geomav.runtime.spawned import SPAWNER_ENV, say
 from geomav.worldgen.model import encode_world
@@ -162,6 +163,7 @@ def _alone(mission: Mission, me: int, recorder: Recorder, incarnation: int, join
     """One agent with a session of its own, which a watchdog reopens as it wakes from a freeze."""
     world, params, setup = mission.world, mission.params, mission.setup(me)
     told = _told(mission)
+    clock, lease = clock_of(params.dilation, mission.epoch_ns), lease_s(params.deadline) * params.dilation
     bus = mav = None
     try:
         secure, signer, verifier = _keys(mission, me)
@@ -170,17 +172,17 @@ def _alone(mission: Mission, me: int, recorder: Recorder, incarnation: int, join
             """The agent's bus; a first incarnation opens it only once its links are up, a restarted
             or thawed agent at once, since a link's other end may be dead."""
             config = session_config(setup.listen, setup.connect, mission.zenoh_config, params.startup_timeout,
-                                    lease_s(params.deadline), wait_for_links)
-            recovery_s = params.deadline * RETRY if params.recovery.strategy == "zenoh" else None
+                                    lease, wait_for_links)
+            recovery_s = params.deadline * params.dilation * RETRY if params.recovery.strategy == "zenoh" else None
             return ZenohBus(_open(config if secure is None else secured(config, secure)), params.run, me, recovery_s,
-                            world=told)
+                            world=told, now_ns=clock.time_ns)
 
         if incarnation:  # as a woken MAV does: the others drop the dead process's links first (see away.reconnect)
             time.sleep(REOPEN_AFTER_S)
         bus = open_bus(not incarnation)
-        mav = Mav(world, params, me, bus, recorder, incarnation=incarnation, signer=signer, verifier=verifier,
-                  reopen=lambda: open_bus(False))
-        threading.Thread(target=watchdog, args=(mav, lease_s(params.deadline)), daemon=True).start()
+        mav = Mav(world, params, me, bus, recorder, clock=clock, incarnation=incarnation, signer=signer,
+                  verifier=verifier, reopen=lambda: open_bus(False))
+        threading.Thread(target=watchdog, args=(mav, lease), daemon=True).start()
         mav.fly_mission(joined_ns, [Path(record_of(setup, i)) for i in range(incarnation)])
         return 0
     except Exception as exc:
@@ -205,11 +207,12 @@ def _together(mission: Mission, recorders: dict[int, Recorder]) -> dict[int, int
     session = None
     try:
         config = session_config(setup.listen, setup.connect, mission.zenoh_config, params.startup_timeout,
-                                lease_s(params.deadline))
+                                lease_s(params.deadline) * params.dilation)
         session = _open(config)
         told = _told(mission)
-        mavs = [Mav(world, params, u, ZenohBus(session, params.run, u, owned=False, world=told), recorder)
-                for u, recorder in recorders.items()]
+        clock = clock_of(params.dilation, mission.epoch_ns)
+        mavs = [Mav(world, params, u, ZenohBus(session, params.run, u, owned=False, world=told, now_ns=clock.time_ns),
+                    recorder, clock=clock) for u, recorder in recorders.items()]
 
         def fly(mav: Mav) -> None:
             try:

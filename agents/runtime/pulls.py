@@ -78,7 +78,8 @@ class Pulls:
                               attempt=attempt, have=have, pos=mav.where(step))
             data = encode(request)
             responder = origin if attempt == 0 else None
-            mav.bus.ask(keys.held(mav.params.run, responder, kind, step, origin), data, mav.round_end - now, request)
+            mav.bus.ask(keys.held(mav.params.run, responder, kind, step, origin), data,
+                        mav.clock.wall_s(mav.round_end - now), request)
             self.asked_at.setdefault((step, kind, origin), now)
             mav.journal.pull(Pull(mav.me, "asked", mav.me, responder, origin, kind, step, attempt, len(data)))
 

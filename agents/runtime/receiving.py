@@ -17,7 +17,7 @@ import msgspec
 
 from geomav.bus.bus import Arrival, Asked, Replied
 from geomav.bus.messages import Message, decode, decode_envelope, pulled_kind, round_of
-from geomav.bus.records import DELIVERED, DROPPED, DUPLICATE, LATE, Recovered
+from geomav.bus.records import DELIVERED, DROPPED, DUPLICATE, LATE, Fate, Recovered
 from geomav.core.receive import Rejected, Rules, admit, passage
 
 if TYPE_CHECKING:
@@ -34,6 +34,7 @@ class Receiving:
         self.mav, self.rules = mav, rules
         self.pending: list[Due] = []  # delayed deliveries, soonest first
         self.early: dict[int, list[Arrival | Asked]] = {}  # events of steps whose place is not known yet
+        self.placed: dict[int, float] = {}  # step -> when this MAV knew its place there, on the model's clock
         self._order = itertools.count()
         self._offsets_s = mav.recovery.copy_offsets_s(mav.params.deadline)  # when each copy of a message goes out
 
@@ -46,7 +47,8 @@ class Receiving:
         return False
 
     def take_early(self, step: int) -> list[Arrival | Asked]:
-        """The events that waited for step's place."""
+        """The events that waited for step's place (known now: in the model, where the last phase ended)."""
+        self.placed[step] = self.mav.model.model_s
         return self.early.pop(step, [])
 
     def drop_early_queries(self) -> None:
@@ -83,8 +85,8 @@ class Receiving:
         if dropped is not None:
             return mav.journal.received(arrival, DROPPED, dropped, msg, recovered=recovered)
         now = mav.clock.monotonic()
-        for delay_ms in delays_ms:
-            arrives = None if sent_at is None else sent_at + delay_ms / 1000
+        for delay_ms in delays_ms:  # the model too holds a message until the place of its step is known
+            arrives = None if sent_at is None else max(sent_at + delay_ms / 1000, self.placed.get(msg.step, 0.0))
             heapq.heappush(self.pending, (now + delay_ms / 1000, next(self._order), arrival, msg, delay_ms, recovered,
                                           arrives))
 
@@ -96,7 +98,7 @@ class Receiving:
         while self.pending and self.pending[0][0] <= min(clock.monotonic(), by):
             _, _, arrival, msg, delay_ms, recovered, arrives = heapq.heappop(self.pending)
             fate, reason = mav.inbox.offer(msg)
-            lag_ms, model_late = self.timing(msg, arrives)
+            lag_ms, model_late = self.timing(msg, arrives, fate)
             if fate == DELIVERED and arrives is not None:
                 mav.model.counted(round_of(msg), arrives)
             if fate in (DELIVERED, DUPLICATE, LATE) and isinstance(arrival, Arrival):
@@ -109,13 +111,14 @@ class Receiving:
             mav.journal.received(arrival, fate, reason, msg, delay_ms, time_ns=clock.time_ns(), recovered=recovered,
                                  lag_ms=lag_ms, model_late=model_late)
 
-    def timing(self, msg: Message, arrives: float | None) -> tuple[float | None, bool | None]:
+    def timing(self, msg: Message, arrives: float | None, fate: Fate) -> tuple[float | None, bool | None]:
         """How long after the model had msg arrive it is handed over (ms), and whether the model has
-        it late (None, None: unstamped)."""
-        elapsed = self.mav.elapsed()
+        it late too, or (late) would not have counted it either (None, None: unstamped)."""
+        mav, elapsed = self.mav, self.mav.elapsed()
         if arrives is None or elapsed is None:
             return None, None
-        return (elapsed - arrives) * 1000, self.mav.model.late(round_of(msg), arrives)
+        moot = fate == LATE and not mav.inbox.would_count(msg)
+        return (elapsed - arrives) * 1000, mav.model.late(round_of(msg), arrives) or moot
 
     def next_due(self) -> float:
         """When the next delivery is due (monotonic; inf: none)."""
@@ -124,7 +127,7 @@ class Receiving:
     def too_late(self, why: str) -> None:
         """Record every delivery still pending as late: the mission is over."""
         for _, _, arrival, msg, delay_ms, recovered, arrives in sorted(self.pending, key=lambda due: due[:2]):
-            lag_ms, model_late = self.timing(msg, arrives)
+            lag_ms, model_late = self.timing(msg, arrives, LATE)
             self.mav.journal.received(arrival, LATE, why, msg, delay_ms, time_ns=self.mav.clock.time_ns(),
                                       recovered=recovered, lag_ms=lag_ms, model_late=model_late)
         self.pending.clear()

@@ -44,6 +44,7 @@ from geomav.bus.topology import free_ports, release_ports
 from geomav.errors import InputError
 from geomav.mission import Mission, RunParams, metadata_of, record_of, save_mission
 from geomav.runtime.chaos import Chaos, Process
+from geomav.runtime.clock import clock_of
 from geomav.runtime.forkserver import ForkServer
 from geomav.runtime.layout import (
     SwarmOptions,
@@ -103,15 +104,16 @@ class Watch:
         return p
 
     def run(self, timeout: float, on_event: Callable[[Process, int, str, int | None, int | None], None],
-            due: Callable[[], float | None], tick: Callable[[], None]) -> str | None:
+            due_in: Callable[[], float | None], tick: Callable[[], None]) -> str | None:
         """Why the run failed, if it did; on_event(process, agent, event, step, code) for each progress
-        line of one of its agents, tick after each wake, due: when to wake next at the latest."""
+        line of one of its agents, tick after each wake, due_in: the host's seconds until it must wake."""
         deadline = time.monotonic() + timeout
         while self.buffers:
             now = time.monotonic()
             if now >= deadline:
                 return f"overall timeout of {timeout:g} s passed"
-            wake = min(deadline, now + 1.0, due() or math.inf)
+            due = due_in()
+            wake = min(deadline, now + 1.0, math.inf if due is None else now + due)
             for key, _ in self.selector.select(timeout=max(0.0, wake - now)):
                 p: Process = key.data
                 chunk = p.out.read()
@@ -277,7 +279,8 @@ def _prepare(world: World, params: RunParams, out: Path, options: SwarmOptions, 
         watch = Watch()
         launcher = _Launcher(work, forwarder, watch)
         strikes = [s for s in plan(params.faults.nemesis, world.n, params.seed) if s.agent in ids]  # others': theirs
-        chaos = Chaos(strikes, world.n, len(ids), spawner, launcher)
+        epoch_ns = time.time_ns()  # a dilated run's modelled clock starts here, in every process
+        chaos = Chaos(strikes, world.n, len(ids), spawner, launcher, clock_of(params.dilation, epoch_ns))
         stack.callback(_reap, chaos, work, exits)
         stack.callback(_close_pipes, watch, chaos.processes)  # every process started, when it closes
         groups = groups_of(ids, options.agents_per_process)
@@ -285,7 +288,7 @@ def _prepare(world: World, params: RunParams, out: Path, options: SwarmOptions, 
         ports = free_ports(len(groups) + (len(links) if relaying else 0))
         stack.callback(release_ports, ports)
         mission = mission_of(world, params, work, groups, ports[:len(groups)], options,
-                             dict(zip(links, ports[len(groups):], strict=True)) if relaying else None)
+                             dict(zip(links, ports[len(groups):], strict=True)) if relaying else None, epoch_ns)
         save_mission(mission, work / "mission.json")
         login = load_secret(work / OBSERVER_FILE) if params.secure and live is not None else None
         observing = None if live is None else observer_config(observed(mission, groups), options.zenoh_config, login)
@@ -323,7 +326,7 @@ def _fly(swarm: _Prepared, stack: ExitStack, on_progress: Callable[[int, int], N
             chaos.start(group)
             if i == 0 and swarm.live is not None and swarm.observing is not None:
                 swarm.live.observe(swarm.params.run, swarm.observing)
-        return swarm.watch.run(swarm.options.timeout or default_timeout(world, swarm.params), on_event, chaos.due,
+        return swarm.watch.run(swarm.options.timeout or default_timeout(world, swarm.params), on_event, chaos.due_in,
                                chaos.tick)
     except KeyboardInterrupt:
         return "interrupted"
@@ -343,7 +346,7 @@ def _merged(swarm: _Prepared, failure: str | None, wall: float) -> RunResult:
                 PROVENANCE_METADATA: provenance()}
     parts = [work / "spawner.mcap"] + [Path(record_of(swarm.mission.setup(u), p.incarnation))
                                        for p in swarm.chaos.processes for u in p.agents]
-    warnings = merge(parts, out, metadata, encode_world(world), time.time_ns(),
+    warnings = merge(parts, out, metadata, encode_world(world), swarm.chaos.clock.time_ns(),
                      [(TOPIC_WORLD, GeoJSON(world_geojson(world))), *((TOPIC_RELAY, r) for r in swarm.relayed)])
     if failure is None:
         shutil.rmtree(work, ignore_errors=True)

@@ -18,5 +18,9 @@ class ManualClock:
     def sleep(self, seconds: float) -> None:
         self.advance(seconds)
 
+    @staticmethod
+    def wall_s(seconds: float) -> float:
+        return seconds
+
     def advance(self, seconds: float) -> None:
         self.now += max(0.0, seconds)

@@ -1,0 +1,73 @@
+"""How much to slow a run's clock so that its host keeps up with its model (--dilation auto).
+
+A round's messages all arrive at once in the model; the host takes a while to carry and handle
+them, and a round it has not handled by its deadline ends there, by the host's doing. So the
+factor is what brings the host's time for the busiest round under a share of the deadline, from
+the round's receptions (n (n - 1) times what each MAV sends in it, copies included), what a
+reception costs a host of this kind (measured here, with one agent a process and with ten) and a
+short calibration of this host's speed against the one it was measured on.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+from geomav.bus.messages import RefPoint, decode, encode
+from geomav.core.algorithms import points_per_mav
+from geomav.mission import RunParams
+from geomav.worldgen import World
+
+# CPU seconds a reception costs, on the machine the figures of docs/performance.md were measured
+# on: with one agent a process (Zenoh routes through every process's router) and with several
+RECEPTION_S = {1: 180e-6, 10: 110e-6}
+CALIBRATION_S = 0.011  # what `calibration_s` took there
+SHARE_OF_DEADLINE = 0.5  # the busiest round is handled in at most this share of the deadline
+STEP = 0.5  # factors are rounded up to a multiple of this
+
+
+def receptions(world: World, params: RunParams) -> int:
+    """The messages the busiest round of a step has received, by every MAV."""
+    alg = params.algorithm
+    share = 1 if params.batch else points_per_mav(alg, world.m)
+    per_sender = max(share, 1 if alg.vote != "none" else 0) * params.recovery.copies
+    return world.n * (world.n - 1) * per_sender
+
+
+def reception_s(agents_per_process: int) -> float:
+    """What a reception costs on the reference machine (between its two measured layouts, by the
+    share of a process's receptions that stay inside it)."""
+    if agents_per_process <= 1:
+        return RECEPTION_S[1]
+    inside = min(1.0, (agents_per_process - 1) / 9)
+    return RECEPTION_S[1] + inside * (RECEPTION_S[10] - RECEPTION_S[1])
+
+
+def needed(world: World, params: RunParams, agents_per_process: int, cores: int, speed: float) -> float:
+    """The factor for a run on `cores` cores of a host `speed` times as slow as the reference one."""
+    busiest_s = receptions(world, params) * reception_s(agents_per_process) * speed / max(1, cores)
+    factor = busiest_s / (SHARE_OF_DEADLINE * params.deadline)
+    return max(1.0, -(-factor // STEP) * STEP)
+
+
+def calibration_s() -> float:
+    """A short measure of this host's speed at what a reception does in Python: encode, decode,
+    (the median of 5 runs of 10 000 encodes and decodes)."""
+    point = RefPoint(run="calibration", step=1, sender=1, seq=1, pos=(43.6, 1.44), lat=43.6, lon=1.44, indicator=0,
+                     index=0, count=1)
+    times = []
+    for _ in range(5):
+        started = time.perf_counter()
+        for _ in range(10_000):
+            decode(encode(point))
+        times.append(time.perf_counter() - started)
+    return sorted(times)[2]
+
+
+def cores() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+def auto(world: World, params: RunParams, agents_per_process: int) -> float:
+    """The factor this host needs for the run, from its expected load and a calibration."""
+    return needed(world, params, agents_per_process, cores(), calibration_s() / CALIBRATION_S)
