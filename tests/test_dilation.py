@@ -74,8 +74,8 @@ def test_a_bad_dilation_is_a_usage_error(capsys, flag):
 @pytest.mark.swarm
 def test_a_dilated_run_speaks_modelled_seconds_and_keeps_its_factor(tmp_path):
     out = tmp_path / "slow.mcap"
-    result = geomav("swarm", "--n", "4", "--k", "3", "--seed", "2", "--loss", "1", "--deadline", "0.4", "--dilation", "3",
-                    "--out", out, "--json", timeout=120)
+    result = geomav("swarm", "--n", "4", "--k", "3", "--seed", "2", "--loss", "1", "--deadline", "0.4",
+                    "--dilation", "3", "--out", out, "--json", timeout=120)
     assert result.returncode == 0, result.stderr
     summary = json.loads(result.stdout)
     assert summary["fidelity"]["dilation"] == 3.0 and summary["fidelity"]["verdict"] == "faithful"
