@@ -7,6 +7,7 @@
     geomav/<run>/stream/<sender>          every message of a sender, under the zenoh recovery strategy
     geomav/<run>/held/<holder>/<kind>/<step>/<origin>
                                           queryable: what holder holds of origin's share or vote (pull)
+    geomav/<run>/hello/<sender>           a MAV's greeting as its mission starts (see messages.Hello)
 
 Agents subscribe to geomav/** so that messages of other runs are seen, and recorded as ignored.
 """
@@ -50,6 +51,16 @@ def held(run: str, holder: int | None, kind: str = "**", step: int | None = None
     """A pull's key: holder None asks every holder; kind "**" is a holder's whole queryable."""
     where = f"{ROOT}/{run}/held/{'*' if holder is None else holder}/{kind}"
     return where if step is None else f"{where}/{step}/{origin}"
+
+
+def hello(run: str, sender: int) -> str:
+    return f"{ROOT}/{run}/hello/{sender}"
+
+
+def is_hello(key: str) -> bool:
+    """Whether key is a greeting's, of any run."""
+    parts = key.split("/")
+    return len(parts) == 4 and parts[0] == ROOT and parts[2] == "hello"
 
 
 def holder_of(key: str) -> int:

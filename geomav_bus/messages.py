@@ -150,9 +150,22 @@ class Request(msgspec.Struct, tag="request", kw_only=True, frozen=True, forbid_u
     pos: tuple[float, float] | None = None
 
 
+class Hello(msgspec.Struct, tag="hello", kw_only=True, frozen=True):
+    """A MAV's greeting as its mission starts (from geomav 0.9; not a message of the rounds, and not
+    recorded): once it sees every member's token, and again while it has not heard every member,
+    naming those it misses (missing), who then greet again. Step 1 starts once a MAV has heard
+    every member: the routes between them carry data, not only tokens."""
+
+    version: int = SCHEMA_VERSION
+    run: str
+    sender: int
+    missing: list[int] = []
+
+
 _encoder = msgspec.json.Encoder()
 _decoder = msgspec.json.Decoder(Message)
 _request = msgspec.json.Decoder(Request)
+_hello = msgspec.json.Decoder(Hello)
 _place = msgspec.json.Decoder(tuple[float, float])
 _version = msgspec.json.Decoder(dict[str, object])
 
@@ -173,7 +186,7 @@ def kind_of(message: BusMessage) -> str:
     return _KIND_OF[type(message)]
 
 
-def encode(message: Message | Request) -> bytes:
+def encode(message: Message | Request | Hello) -> bytes:
     return _encoder.encode(message)
 
 
@@ -210,6 +223,14 @@ def decode_request(data: bytes) -> Request:
     if not readable(request.version) or request.kind not in PULLED:
         raise MalformedMessage(f"request of version {request.version!r} for {request.kind!r}")
     return request
+
+
+def decode_hello(data: bytes) -> Hello | None:
+    """A greeting's payload (None: not one this build reads)."""
+    try:
+        return _hello.decode(data)
+    except msgspec.DecodeError:
+        return None
 
 
 class Envelope(msgspec.Struct, frozen=True, omit_defaults=True):

@@ -10,6 +10,7 @@ import msgspec
 from geomav.bus import keys
 from geomav.bus.messages import (
     Envelope,
+    Hello,
     Message,
     RefPoint,
     Vote,
@@ -58,8 +59,18 @@ class Swarm:
         return self.net.buses[0]
 
     def start(self) -> None:
+        """The others are there and greet; the mission starts."""
         self.net.join(*range(1, N))
+        for u in range(1, N):
+            self.greet(u)
         self.mav.start()
+
+    def hello(self, u: int, missing: list[int] | None = None) -> Hello:
+        return Hello(run=RUN, sender=u, missing=missing or [])
+
+    def greet(self, u: int, missing: list[int] | None = None, at: float | None = None) -> None:
+        """Member u greets (at: then), missing those it names."""
+        self.net.put(keys.hello(RUN, u), encode(self.hello(u, missing)), at=at, sender=u)
 
     def mission_at(self, seconds: float) -> float:
         """The monotonic time `seconds` into the mission."""
@@ -111,6 +122,10 @@ class Swarm:
                 went = schedule.vote_start(step) + 0.1
                 self.put(self.vote(u, step, points), at=self.mission_at(went), sent=went)
         return shares
+
+    def published(self) -> list[tuple[int, str, bytes, bytes | None]]:
+        """What the MAVs published, greetings left out: (agent, key, data, attachment)."""
+        return [p for p in self.net.published if not keys.is_hello(p[1])]
 
     def records(self) -> list[msgspec.Struct]:
         self.recorder.flush()

@@ -46,7 +46,7 @@ def test_a_step_with_every_share_and_vote_on_time_ends_both_rounds_complete(worl
             == ("complete", "complete", N, "votes"))
     assert world.is_waypoint(1, s.mav.adopted) and len(decision.votes) == N
     # what it sent went on the message keys, its share first, then its vote, each on disk first
-    sent = [(key, decode(data)) for agent, key, data, _ in s.net.published]
+    sent = [(key, decode(data)) for agent, key, data, _ in s.published()]
     assert [type(m) for _, m in sent] == [type(m) for m in shares[0]] + [Vote]
     assert all(key == keys.message(RUN, kind_of(m), 1, 0) for key, m in sent)
     # the two rounds took logical time only: about a tenth of a deadline each, on the mission's clock
@@ -112,7 +112,7 @@ def test_a_restarted_mav_rejoins_at_the_swarms_step_and_skips_what_it_missed(wor
     # its messages are of its new incarnation
     s.play_step(2)
     s.mav.step(2)
-    assert {decode(data).incarnation for _, _, data, _ in s.net.published} == {1}
+    assert {decode(data).incarnation for _, _, data, _ in s.published()} == {1}
 
 
 @pytest.mark.parametrize("strategy", ["stuff", "mimic", "replay", "wrong-vote"])
@@ -123,7 +123,7 @@ def test_a_liar_sends_what_its_strategy_says(world, tmp_path, strategy):
     for step in (1, 2):
         played[step] = s.play_step(step)
         s.mav.step(step)
-    sent = [(key, decode(data)) for _, key, data, _ in s.net.published]
+    sent = [(key, decode(data)) for _, key, data, _ in s.published()]
     votes = [m for _, m in sent if isinstance(m, Vote)]
     if strategy == "stuff":
         assert len(votes) == 2 * STUFF and sum(isinstance(m, RefPoint) for _, m in sent) == 2 * STUFF

@@ -16,6 +16,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
 
+from geomav.bus import keys
 from geomav.bus.bus import STOP, Arrival, Asked, Bus, Event, Miss, Replied
 from geomav.bus.links import LinkModel
 from geomav.bus.messages import SHARE, VOTE, RefPoint, Vote, msg_id
@@ -37,6 +38,7 @@ from geomav.mission import RunParams
 from geomav.runtime.away import reconnect, rejoin, resume
 from geomav.runtime.clock import SYSTEM, Clock
 from geomav.runtime.events import Timers
+from geomav.runtime.greeting import Greeting
 from geomav.runtime.journal import Journal
 from geomav.runtime.outbox import Outbox
 from geomav.runtime.pulls import Pulls
@@ -94,6 +96,7 @@ class Mav:
         most_seq = (most_per_step(world.m) + params.batch) * len(world.steps)  # a batch is numbered too
         self.receiving = Receiving(self, Rules(params.run, me, most_seq, params.recovery.copies, verifier))
         self.pulls = Pulls(self)
+        self.greeting = Greeting(self)
 
     # -- where and when ------------------------------------------------------------------------
     def elapsed(self) -> float | None:
@@ -165,6 +168,8 @@ class Mav:
 
     def handle(self, event: Event) -> None:
         if isinstance(event, Arrival):
+            if keys.is_hello(event.key):
+                return self.greeting.greeted(event)
             self.receiving.arrive(event)
         elif isinstance(event, Asked):
             self.pulls.asked(event)
@@ -210,6 +215,11 @@ class Mav:
         if self.wait(lambda: self.bus.alive >= everyone, self.clock.monotonic() + timeout) != "complete":
             missing = sorted(everyone - self.bus.alive)
             raise StartupTimeout(f"{len(missing)} of {self.world.n} agents not present after {timeout:g} s: "
+                                 f"{missing[:10]}")
+        self.greeting.until_heard()
+        if self.wait(lambda: not self.greeting.missing(), self.clock.monotonic() + timeout) != "complete":
+            missing = self.greeting.missing()
+            raise StartupTimeout(f"{len(missing)} of {self.world.n} agents present but not heard after {timeout:g} s: "
                                  f"{missing[:10]}")
         self.ready_at = self.clock.monotonic()
         self.synced(0.0)

@@ -1,0 +1,59 @@
+"""Step 1 starts once the mesh carries data: a real Mav greets, waits to hear every member, and
+greets again for those who miss it (see geomav.runtime.greeting), in logical time."""
+
+from __future__ import annotations
+
+import pytest
+from scripted import RUN, N, Swarm, small_world
+
+from geomav.bus import keys
+from geomav.bus.messages import decode_hello, encode
+from geomav.errors import StartupTimeout
+from geomav.runtime.greeting import AGAIN_S
+
+pytestmark = pytest.mark.fast
+
+
+def greetings(s: Swarm) -> list[list[int]]:
+    """What the MAV's greetings said it missed, in order."""
+    return [decode_hello(data).missing for _, key, data, _ in s.net.published if keys.is_hello(key)]
+
+
+def test_a_mav_greets_once_it_sees_every_token_and_starts_once_it_heard_everyone(tmp_path):
+    s = Swarm(small_world(), tmp_path)
+    s.net.join(*range(1, N))
+    for u in range(1, N - 1):
+        s.greet(u)
+    s.greet(N - 1, at=s.clock.monotonic() + 2.5)  # the last member's greeting takes a while
+    s.mav.start()
+    assert s.mav.ready_at == pytest.approx(s.clock.monotonic()) and s.mav.ready_at >= 1000.0 + 2.5
+    said = greetings(s)
+    assert said[0] == [] and said[1:] and all(m == [N - 1] for m in said[1:])  # then again, naming who it missed
+    assert len(said) == 1 + int(2.5 // AGAIN_S)
+
+
+def test_a_mav_that_hears_no_greeting_from_a_present_member_does_not_start(tmp_path):
+    s = Swarm(small_world(), tmp_path, startup_timeout=5.0)
+    s.net.join(*range(1, N))
+    for u in range(1, N - 1):
+        s.greet(u)
+    with pytest.raises(StartupTimeout, match=f"1 of {N} agents present but not heard after 5 s: \\[{N - 1}\\]"):
+        s.mav.start()
+    assert s.mav.ready_at is None
+
+
+def test_a_member_that_missed_this_mav_gets_its_greeting_again_at_most_once_a_second(tmp_path):
+    s = Swarm(small_world(), tmp_path)
+    s.start()
+    before = len(greetings(s))
+    s.greet(2, missing=[0])  # it never heard agent 0
+    s.greet(3, missing=[0])  # a second in the same second
+    s.greet(4, missing=[1])  # not agent 0's business
+    s.net.put(keys.hello(RUN, 1), b"garbage", sender=1)
+    s.net.put(keys.hello("other", 1), encode(s.hello(1, [0])), sender=1)
+    s.mav.wait(lambda: False, s.clock.monotonic() + AGAIN_S / 2)
+    assert len(greetings(s)) == before  # it greeted less than a second ago, at the start
+    s.mav.wait(lambda: False, s.clock.monotonic() + AGAIN_S)
+    s.greet(2, missing=[0])
+    s.mav.wait(lambda: False, s.clock.monotonic() + 0.01)
+    assert greetings(s)[before:] == [[]]
