@@ -154,11 +154,13 @@ class Hello(msgspec.Struct, tag="hello", kw_only=True, frozen=True):
     """A MAV's greeting as its mission starts (from geomav 0.9; not a message of the rounds, and not
     recorded): once it sees every member's token, and again while it has not heard every member,
     naming those it misses (missing), who then greet again. Step 1 starts once a MAV has heard
-    every member: the routes between them carry data, not only tokens."""
+    every member: the routes between them carry data, not only tokens. first_ns: when its first
+    greeting went (the mission's wall clock); the mission starts at the last of them, for all alike."""
 
     version: int = SCHEMA_VERSION
     run: str
     sender: int
+    first_ns: int
     missing: list[int] = []
 
 

@@ -27,6 +27,7 @@ from geomav.core.recognition import sense
 from geomav.mission import RunParams
 from geomav.runtime.mav import Mav
 from geomav.testing import ManualClock, MemoryBus, Network
+from geomav.testing.clock import EPOCH_NS
 from geomav.worldgen import World, default_indicators, generate
 from geomav.worldgen.frame import to_geo
 
@@ -65,12 +66,14 @@ class Swarm:
             self.greet(u)
         self.mav.start()
 
-    def hello(self, u: int, missing: list[int] | None = None) -> Hello:
-        return Hello(run=RUN, sender=u, missing=missing or [])
+    def hello(self, u: int, missing: list[int] | None = None, at: float | None = None) -> Hello:
+        """Member u's greeting, its first at `at` (monotonic; None: now)."""
+        first = self.clock.time_ns() if at is None else EPOCH_NS + round(at * 1e9)
+        return Hello(run=RUN, sender=u, first_ns=first, missing=missing or [])
 
     def greet(self, u: int, missing: list[int] | None = None, at: float | None = None) -> None:
-        """Member u greets (at: then), missing those it names."""
-        self.net.put(keys.hello(RUN, u), encode(self.hello(u, missing)), at=at, sender=u)
+        """Member u greets (at: then, its first greeting), missing those it names."""
+        self.net.put(keys.hello(RUN, u), encode(self.hello(u, missing, at)), at=at, sender=u)
 
     def mission_at(self, seconds: float) -> float:
         """The monotonic time `seconds` into the mission."""

@@ -9,7 +9,7 @@ from scripted import RUN, N, Swarm, small_world
 from geomav.bus import keys
 from geomav.bus.messages import decode_hello, encode
 from geomav.errors import StartupTimeout
-from geomav.runtime.greeting import AGAIN_S
+from geomav.runtime.greeting import AGAIN_S, START_AFTER_S
 
 pytestmark = pytest.mark.fast
 
@@ -26,7 +26,7 @@ def test_a_mav_greets_once_it_sees_every_token_and_starts_once_it_heard_everyone
         s.greet(u)
     s.greet(N - 1, at=s.clock.monotonic() + 2.5)  # the last member's greeting takes a while
     s.mav.start()
-    assert s.mav.ready_at == pytest.approx(s.clock.monotonic()) and s.mav.ready_at >= 1000.0 + 2.5
+    assert s.mav.ready_at == pytest.approx(s.clock.monotonic()) == pytest.approx(1000.0 + 2.5 + START_AFTER_S)
     said = greetings(s)
     assert said[0] == [] and said[1:] and all(m == [N - 1] for m in said[1:])  # then again, naming who it missed
     assert len(said) == 1 + int(2.5 // AGAIN_S)
@@ -42,18 +42,32 @@ def test_a_mav_that_hears_no_greeting_from_a_present_member_does_not_start(tmp_p
     assert s.mav.ready_at is None
 
 
-def test_a_member_that_missed_this_mav_gets_its_greeting_again_at_most_once_a_second(tmp_path):
+def test_a_member_that_missed_this_mav_gets_its_greeting_again_at_most_every_so_often(tmp_path):
     s = Swarm(small_world(), tmp_path)
     s.start()
     before = len(greetings(s))
     s.greet(2, missing=[0])  # it never heard agent 0
-    s.greet(3, missing=[0])  # a second in the same second
+    s.greet(3, missing=[0])  # another, at once
     s.greet(4, missing=[1])  # not agent 0's business
     s.net.put(keys.hello(RUN, 1), b"garbage", sender=1)
     s.net.put(keys.hello("other", 1), encode(s.hello(1, [0])), sender=1)
     s.mav.wait(lambda: False, s.clock.monotonic() + AGAIN_S / 2)
-    assert len(greetings(s)) == before  # it greeted less than a second ago, at the start
+    assert greetings(s)[before:] == [[]]  # once
+    s.greet(2, missing=[0])
     s.mav.wait(lambda: False, s.clock.monotonic() + AGAIN_S)
+    assert greetings(s)[before:] == [[]]  # not again so soon
     s.greet(2, missing=[0])
     s.mav.wait(lambda: False, s.clock.monotonic() + 0.01)
-    assert greetings(s)[before:] == [[]]
+    assert greetings(s)[before:] == [[], []]
+
+
+def test_the_mission_starts_a_margin_after_the_last_first_greeting_not_when_this_mav_heard_it(tmp_path):
+    s = Swarm(small_world(), tmp_path)
+    s.net.join(*range(1, N))
+    start = s.clock.monotonic()
+    for u in range(1, N - 1):
+        s.greet(u)
+    late = s.hello(N - 1, at=start + 1.0)  # it went a second in, and took longer than the margin to come
+    s.net.put(keys.hello(RUN, N - 1), encode(late), at=start + 1.0 + START_AFTER_S + 0.1, sender=N - 1)
+    s.mav.start()
+    assert s.mav.ready_at == pytest.approx(start + 1.0 + START_AFTER_S) and s.mav.elapsed() == pytest.approx(0.1)

@@ -79,7 +79,7 @@ def test_an_agent_id_outside_the_swarm_is_an_input_error(tmp_path, capsys, missi
     ("golden-v9.mcap", RunParams("golden-v9", 5, api.Algorithm(2, 0, 1), api.Faults(api.Link(loss=0.2)), 0.5,
                                  survive=2)),
     ("golden-v10.mcap", RunParams("golden-v10", 5, api.Algorithm(2, 0, 1), api.Faults(api.Link(
-        loss=0.2, latency_ms=400.0, jitter_ms=200.0, distribution="uniform")), 0.5, survive=2)),
+        loss=0.2, latency_ms=400.0, jitter_ms=200.0, distribution="uniform")), 0.5, survive=2, dilation=2.0)),
 ])
 def test_the_run_parameters_of_every_records_version_read_as_run_params(name, expected):
     history = api.load(RECORDINGS / name)

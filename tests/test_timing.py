@@ -72,8 +72,8 @@ def test_late_fates_the_model_does_not_have_degrade_the_run_and_fail_the_check()
     assert 0 < judged.host_deadline_rounds <= deadline_rounds and judged.at_risk
     assert judged.findings[0] == f"{late} deliveries late because of the host"
     report = check(history)
-    assert not report.ok and report.invariants["fidelity"].violated == len(judged.findings)
-    assert [f.what for f in report.findings if f.invariant == "fidelity"][0].startswith("host lag: ")
+    assert not report.ok and report.invariants["fidelity"].violated == 1
+    assert report.findings[0].invariant == "fidelity" and report.findings[0].what.startswith(f"host lag: {late} ")
     assert "DEGRADED by the host" in judged.line()
 
 

@@ -42,9 +42,10 @@ from geomav.bus.records import DELIVERED, NOT_CARRIED_OUT
 from geomav.bus.topology import lease_s
 from geomav.core.recognition import TRUE_AREA
 from geomav.output import Output
+from geomav.sim.ground import EngineCheck
 from geomav.worldgen.frame import to_local
 
-INVARIANTS = ("fates", "used", "termination", "validity", "nemesis", "fidelity")
+INVARIANTS = ("fidelity", "fates", "used", "termination", "validity", "nemesis")  # the host's lag first: it explains
 SLACK_S = 0.5  # what the checker allows beyond a deadline or a strike's time: process scheduling
 FINDINGS_SHOWN = 100
 
@@ -73,6 +74,7 @@ class CheckReport(Output, frozen=True, tag="check"):
     agreement: dict[int, float | None]
     not_checked: list[str] = []
     fidelity: Fidelity | None = None
+    engine: EngineCheck | None = None  # check --engine: the decisions against the in-process engine's
 
 
 class _Checker:
@@ -104,8 +106,9 @@ class _Checker:
                                     "10)")
             return
         self.checked["fidelity"] += 1
-        for finding in judged.findings:
-            self.find("fidelity", None, None, f"host lag: {finding}")
+        if judged.findings:
+            self.find("fidelity", None, None, f"host lag: {'; '.join(judged.findings)} (fly it again with --dilation "
+                                              f"{judged.dilation_needed:g})")
 
     def fates(self) -> None:
         h = self.h

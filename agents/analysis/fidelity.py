@@ -16,6 +16,7 @@ import numpy as np
 from geomav.analysis.history import History
 from geomav.bus.messages import round_of
 from geomav.bus.records import DELIVERED, DUPLICATE, LATE, Decision, Received
+from geomav.core.timing import SHARE_OF_DEADLINE
 
 FAITHFUL, DEGRADED, UNKNOWN = "faithful", "degraded", "unknown"
 HANDED = (DELIVERED, DUPLICATE, LATE)  # the fates of a message the receiver handed over, its lag measured
@@ -87,17 +88,19 @@ def fidelity(history: History) -> Fidelity:
     lags = [r.lag_ms for r in handed if r.lag_ms is not None]
     judged = _verdict(lags, tally.late, tally.admitted, {k: len(v) for k, v in rounds.items()}, len(host_skipped),
                       sorted(risk))
-    dilation = history.params.dilation
+    p = history.params
     if judged.verdict == FAITHFUL:
-        return msgspec.structs.replace(judged, dilation=dilation)
-    return msgspec.structs.replace(judged, dilation=dilation, dilation_needed=needed(
-        dilation, (judged.lag_p99_ms or 0.0) / 1000, history.params.deadline))
+        return msgspec.structs.replace(judged, dilation=p.dilation)
+    played = len(history.world.steps) * (1 if p.algorithm.vote == "none" else 2)  # rounds the lag built up over
+    return msgspec.structs.replace(judged, dilation=p.dilation, dilation_needed=needed(
+        p.dilation, (judged.lag_max_ms or 0.0) / 1000 / played, p.deadline))
 
 
 def needed(dilation: float, lag_s: float, deadline_s: float) -> float:
-    """A factor likely to do where `dilation` left a lag of lag_s against rounds of deadline_s: at
-    least twice as slow, and as much slower as the lag is deadlines long (rounded up to a half)."""
-    factor = dilation * max(2.0, 1 + lag_s / deadline_s)
+    """A factor likely to do where `dilation` left the host lag_s behind the model a round: one that
+    makes a round's lag half a deadline at most (as --dilation auto aims), and at least twice as
+    slow; rounded up to a half."""
+    factor = dilation * max(2.0, 1 + lag_s / (SHARE_OF_DEADLINE * deadline_s))
     return -(-factor // 0.5) * 0.5
 
 

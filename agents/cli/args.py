@@ -59,6 +59,22 @@ def names(text: str) -> tuple[str, ...]:
     return tuple(dict.fromkeys(x.strip() for x in text.split(",") if x.strip()))
 
 
+def dilation(text: str) -> float | None:
+    """--dilation: auto (None), or a factor >= 1."""
+    if text == "auto":
+        return None
+    value = positive(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected auto or a number >= 1, got {text!r}")
+    return value
+
+
+def add_dilation(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--dilation", type=dilation, default=None, metavar="D|auto",
+                   help="run the mission's clock D times slower than the wall clock (D >= 1), so that the host "
+                        "keeps up with the model; auto (the default) picks D from the run's load and this host")
+
+
 def positive(text: str) -> float:
     try:
         value = float(text)

@@ -10,6 +10,7 @@ import msgspec
 
 from geomav.cli.args import (
     add_algorithm,
+    add_dilation,
     add_faults,
     add_json,
     add_layers,
@@ -33,16 +34,6 @@ from geomav.mission import RunParams, format_ids
 from geomav.output import dumps
 
 
-def dilation(text: str) -> float | None:
-    """--dilation: auto (None), or a factor >= 1."""
-    if text == "auto":
-        return None
-    value = positive(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected auto or a number >= 1, got {text!r}")
-    return value
-
-
 def add(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("swarm", help="spawn a swarm of agent processes and fly a mission",
                        description="Spawn one process per MAV, fly the mission over Zenoh, record it to MCAP.")
@@ -58,9 +49,7 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--speed", type=positive, default=SPEED_M_S, help="cruise speed of the MAVs, m/s")
     p.add_argument("--time-scale", type=positive, default=TIME_SCALE,
                    help="mission seconds of flight per wall second of the mission's clock")
-    p.add_argument("--dilation", type=dilation, default=None, metavar="D|auto",
-                   help="run the mission's clock D times slower than the wall clock (D >= 1), so that the host "
-                        "keeps up with the model; auto (the default) picks D from the run's load and this host")
+    add_dilation(p)
     add_faults(p)
     add_nemesis(p)
     add_recovery(p)

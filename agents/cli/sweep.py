@@ -6,6 +6,7 @@ import argparse
 
 from geomav.bus.links import PERFECT, Faults, Link
 from geomav.cli.args import (
+    add_dilation,
     add_json,
     add_layers,
     add_world,
@@ -57,6 +58,7 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--deadline", type=positive, default=1.0, help="seconds a round waits at most")
     p.add_argument("--jobs", type=int, default=1, help="swarms flown at once")
     p.add_argument("-o", "--out", default="recordings/sweep", help="output folder")
+    add_dilation(p)
     add_json(p)
     p.set_defaults(verb=run)
 
@@ -91,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
     settings = SweepSettings(algorithms=tuple(algorithms), losses=tuple(args.loss), runs=args.runs, seed=args.seed,
                              deadline=args.deadline, jobs=args.jobs, variants=tuple(variants), burst=args.burst,
                              loss_layer=args.loss_layer, liars=tuple(args.liars), liar_strategy=args.liar_strategy,
-                             defences=tuple(args.defences))
+                             defences=tuple(args.defences), dilation=args.dilation)
     total = len(settings.tasks())
     with progress(hidden=args.json) as bar:
         task = bar.add_task(f"sweep: {total} swarms of {first.n}", total=total)
@@ -100,7 +102,8 @@ def run(args: argparse.Namespace) -> int:
     layer = "" if args.loss_layer == "app" else ", loss on the links below Zenoh"
     caption = (f"{first.n} MAV processes{layer}, m={first.m}, k={first.k}, {first.layout} decoys"
                + (f", loss bursts of {args.burst:g}" if args.burst else "")
-               + f", {args.runs} runs per point (95 % intervals)")
+               + f", {args.runs} runs per point (95 % intervals)"
+               + ("; red ×: a run the host degraded" if any(c.degraded for c in summary) else ""))
     if len(args.liars) > 1:
         liars_figure(summary, out / "sweep.png", caption, low="success_low", high="success_high")
     elif len(variants) > 1:
@@ -116,6 +119,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"algorithm {c.algorithm} vote {c.vote} {c.transport} recovery {c.recovery} liars {c.liars} {c.defence} "
               f"loss {c.loss:.2f}: success {c.success:.2f} [{c.success_low:.2f}, {c.success_high:.2f}]  "
               f"agreement {c.agreement:.2f}  sent/step {c.sent_per_step:.1f}  pulls/step {c.requests_per_step:.1f}  "
-              f"bytes/step {c.bytes_per_step:.0f}  rounds s/step {c.rounds_s_per_step:.2f}")
+              f"bytes/step {c.bytes_per_step:.0f}  rounds s/step {c.rounds_s_per_step:.2f}"
+              + (f"  DEGRADED by the host in {c.degraded} of {c.runs} runs" if c.degraded else ""))
     print(f"wrote {', '.join(files)}; {len(failed)} run(s) failed")
     return 1 if failed else 0

@@ -14,6 +14,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 Round = tuple[int, str]  # (step, "share" or "vote")
+SHARE_OF_DEADLINE = 0.5  # the most of a round's deadline the host may take to handle the round (--dilation aims)
 
 
 class ModelClock:

@@ -23,6 +23,13 @@ if TYPE_CHECKING:
 COLOURS: dict[int | str, str] = {1: "tab:blue", 2: "tab:orange", 3: "tab:green", 4: "tab:red"}
 
 
+def _mark_degraded(ax: Axes, x: Sequence[float], y: Sequence[float], rows: Sequence) -> None:
+    """A red cross on every point whose cell holds a run the host degraded (see analysis.fidelity)."""
+    marked = [(a, b) for a, b, r in zip(x, y, rows, strict=True) if getattr(r, "degraded", 0)]
+    if marked:
+        ax.plot(*zip(*marked, strict=True), "x", color="red", ms=9, mew=2, zorder=5)
+
+
 def sweep_figure(cells: Sequence, path: str | Path, title: str) -> None:
     """Success, agreement and messages per step against loss, one line per algorithm, 95 % intervals."""
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.6))
@@ -39,6 +46,7 @@ def sweep_figure(cells: Sequence, path: str | Path, title: str) -> None:
                 x = [c.loss + (alg - 2.5 + j / 4) * 0.004 for c in rows]  # dodged, so equal lines stay visible
                 name = f"{alg}: {NAMES[alg]}" + (f", vote {vote}" if len(votes) > 1 else "")
                 ax.plot(x, [getattr(c, mid) for c in rows], "o" + ("-", "--", ":")[j], color=COLOURS[alg], label=name)
+                _mark_degraded(ax, x, [getattr(c, mid) for c in rows], rows)
                 ax.fill_between(x, [getattr(c, low) for c in rows], [getattr(c, high) for c in rows],
                                 color=COLOURS[alg], alpha=0.15 / len(votes))
         ax.set_xlabel("message loss rate on every link")
@@ -165,8 +173,9 @@ class _Lines:
         x = [r.loss for r in pts]
         style = STYLES[self.variants.index(variant) % len(STYLES)]
         colour = COLOURS.get(alg, "tab:gray")
-        ax.plot(x, [field(r) if callable(field) else getattr(r, field) for r in pts], style, color=colour,
-                ms=3.5, label=label)
+        y = [field(r) if callable(field) else getattr(r, field) for r in pts]
+        ax.plot(x, y, style, color=colour, ms=3.5, label=label)
+        _mark_degraded(ax, x, y, pts)
         if lo is not None:
             assert hi is not None  # an interval is given by both its attributes
             ax.fill_between(x, [getattr(r, lo) for r in pts], [getattr(r, hi) for r in pts], color=colour, alpha=0.08)
@@ -237,6 +246,7 @@ def liars_figure(rows: Sequence, path: str | Path, title: str, low: str = "low",
                 colour = COLOURS.get(alg, "tab:gray")
                 ax.plot(x, [r.success for r in pts], STYLES[j % len(STYLES)], color=colour, ms=3.5,
                         label=f"{alg}: {NAMES.get(alg, alg)}, {defence}")
+                _mark_degraded(ax, x, [r.success for r in pts], pts)
                 ax.fill_between(x, [getattr(r, low) for r in pts], [getattr(r, high) for r in pts], color=colour,
                                 alpha=0.08)
         ax.set_title(f"n = {n}" if n else "", fontsize=10)

@@ -15,6 +15,7 @@ import time
 
 from geomav.bus.messages import RefPoint, decode, encode
 from geomav.core.algorithms import points_per_mav
+from geomav.core.timing import SHARE_OF_DEADLINE
 from geomav.mission import RunParams
 from geomav.worldgen import World
 
@@ -22,7 +23,6 @@ from geomav.worldgen import World
 # on: with one agent a process (Zenoh routes through every process's router) and with several
 RECEPTION_S = {1: 180e-6, 10: 110e-6}
 CALIBRATION_S = 0.011  # what `calibration_s` took there
-SHARE_OF_DEADLINE = 0.5  # the busiest round is handled in at most this share of the deadline
 STEP = 0.5  # factors are rounded up to a multiple of this
 
 
@@ -68,6 +68,7 @@ def cores() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
-def auto(world: World, params: RunParams, agents_per_process: int) -> float:
-    """The factor this host needs for the run, from its expected load and a calibration."""
-    return needed(world, params, agents_per_process, cores(), calibration_s() / CALIBRATION_S)
+def auto(world: World, params: RunParams, agents_per_process: int, swarms: int = 1) -> float:
+    """The factor this host needs for the run, one of `swarms` flown at once, from its expected load
+    and a calibration."""
+    return needed(world, params, agents_per_process, max(1, cores() // swarms), calibration_s() / CALIBRATION_S)

@@ -2,7 +2,9 @@
 there, but a token's route is not yet a data route, and what a MAV sends before the others'
 subscriptions reach it is lost (at n = 90, 43 rounds of step 1 ended at their deadline for it).
 So each MAV greets once it sees every token, and starts once it has heard every member greet; one
-that misses some greets again, naming them, and they greet again (see messages.Hello)."""
+that misses some greets again, naming them, and they greet again (see messages.Hello). The mission
+starts, for every MAV alike, a little after the last first greeting went (time for a greeting to
+be missed and sent again): on one clock, not when each MAV happened to hear the last of them."""
 
 from __future__ import annotations
 
@@ -16,29 +18,37 @@ from geomav.bus.messages import Hello, decode_hello, encode
 if TYPE_CHECKING:
     from geomav.runtime.mav import Mav
 
-AGAIN_S = 1.0  # how soon a MAV that misses members greets again, and a missed one answers at most
+AGAIN_S = 0.2  # how soon a MAV that misses members greets again, and a missed one answers at most
+START_AFTER_S = 2 * AGAIN_S  # the mission starts this long after the last first greeting
 
 
 class Greeting:
     def __init__(self, mav: Mav) -> None:
         self.mav = mav
-        self.heard: set[int] = set()
+        self.firsts: dict[int, int] = {}  # member -> when its first greeting went (ns): those heard
         self._greeted_at = -math.inf
 
     def missing(self) -> list[int]:
         mav = self.mav
-        return sorted(set(range(mav.world.n)) - self.heard - {mav.me})
+        return sorted(set(range(mav.world.n)) - self.firsts.keys() - {mav.me})
+
+    def start_ns(self) -> int:
+        """When the mission starts: START_AFTER_S after the last first greeting (this MAV's own included)."""
+        return max(self.firsts.values(), default=self.mav.clock.time_ns()) + round(START_AFTER_S * 1e9)
 
     def greet(self, missing: list[int] | None = None) -> None:
         mav = self.mav
         self._greeted_at = mav.clock.monotonic()
+        first = self.firsts.setdefault(mav.me, mav.clock.time_ns())
         mav.bus.publish(keys.hello(mav.params.run, mav.me), encode(Hello(run=mav.params.run, sender=mav.me,
-                                                                         missing=missing or [])))
+                                                                         first_ns=first, missing=missing or [])))
 
     def until_heard(self) -> None:
-        """Greet, and again every AGAIN_S while some member is not heard."""
-        if self.missing():
-            self.greet(self.missing() if self._greeted_at > -math.inf else None)
+        """Greet (if this MAV has not yet), and again every AGAIN_S while some member is not heard."""
+        missing = self.missing()
+        if self.mav.me not in self.firsts or missing:
+            self.greet(missing if self.mav.me in self.firsts else None)
+        if missing:
             self.mav.timers.later(AGAIN_S, self.until_heard)
 
     def greeted(self, arrival: Arrival) -> None:
@@ -48,6 +58,6 @@ class Greeting:
         hello = decode_hello(arrival.data)
         if hello is None or hello.run != mav.params.run or not 0 <= hello.sender < mav.world.n:
             return
-        self.heard.add(hello.sender)
+        self.firsts.setdefault(hello.sender, hello.first_ns)
         if mav.me in hello.missing and mav.clock.monotonic() - self._greeted_at >= AGAIN_S:
             self.greet()

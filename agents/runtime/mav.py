@@ -221,7 +221,9 @@ class Mav:
             missing = self.greeting.missing()
             raise StartupTimeout(f"{len(missing)} of {self.world.n} agents present but not heard after {timeout:g} s: "
                                  f"{missing[:10]}")
-        self.ready_at = self.clock.monotonic()
+        start_ns = self.greeting.start_ns()
+        self.wait(lambda: False, self.clock.monotonic() + (start_ns - self.clock.time_ns()) / 1e9)
+        self.ready_at = self.clock.monotonic() - max(0, self.clock.time_ns() - start_ns) / 1e9
         self.synced(0.0)
         self.journal.milestone("ready")
         self.fix()

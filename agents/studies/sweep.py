@@ -14,6 +14,7 @@ from typing import Literal
 
 import msgspec
 
+from geomav.analysis.fidelity import DEGRADED
 from geomav.analysis.results import RunResult
 from geomav.analysis.stats import mean_interval, wilson
 from geomav.bus.links import Faults, Link
@@ -21,6 +22,7 @@ from geomav.core.algorithms import Algorithm
 from geomav.core.recovery import NONE, Recovery
 from geomav.mission import RunParams
 from geomav.output import Output
+from geomav.runtime.dilation import auto
 from geomav.runtime.swarm import run_swarm
 from geomav.studies.files import write_csv, write_json
 from geomav.studies.liars import defended, with_liars
@@ -53,6 +55,8 @@ class RunRow(msgspec.Struct, frozen=True):
     rounds_s_per_step: float = 0.0
     datagrams_per_step: float = 0.0  # datagrams or IP packets on the links (transport layer), Zenoh's own included
     failed: str = ""
+    fidelity: str = ""  # faithful or degraded (see analysis.fidelity); "" for a run that failed
+    dilation: float = 1.0
 
 
 class Cell(msgspec.Struct, frozen=True):
@@ -80,6 +84,7 @@ class Cell(msgspec.Struct, frozen=True):
     rounds_s_per_step: float
     datagrams_per_step: float
     delivered_per_step: float = 0.0
+    degraded: int = 0  # runs of the cell the host degraded: their outcomes are not the model's alone
 
 
 class SweepReport(Output, frozen=True, tag="sweep"):
@@ -107,6 +112,8 @@ def row_of(result: RunResult, vote: str, defence: str, loss: float) -> RunRow:
         requests_per_step=sum(s.requests for s in steps) / count,
         replies_per_step=sum(s.replies for s in steps) / count,
         rounds_s_per_step=sum(s.rounds_s or 0.0 for s in steps) / count, datagrams_per_step=result.datagrams / count,
+        fidelity="" if result.fidelity is None else result.fidelity.verdict,
+        dilation=1.0 if result.fidelity is None else result.fidelity.dilation,
     )
 
 
@@ -127,10 +134,11 @@ def cells(rows: list[RunRow]) -> list[Cell]:
         agree, alo, ahi = mean_interval([r.agreement for r in group])
         alo, ahi = max(0.0, alo), min(1.0, ahi)  # a fraction's interval stays inside [0, 1]
         sent, slo, shi = mean_interval([r.sent_per_step for r in group])
-        costs = [sum(getattr(r, f) for r in group) / len(group) for f in
+        costs = {f: sum(getattr(r, f) for r in group) / len(group) for f in
                  ("bytes_per_step", "recovered_per_step", "requests_per_step", "replies_per_step", "rounds_s_per_step",
-                  "datagrams_per_step", "delivered_per_step")]
-        out.append(Cell(*key, len(group), wins / max(1, len(group)), lo, hi, agree, alo, ahi, sent, slo, shi, *costs))
+                  "datagrams_per_step", "delivered_per_step")}
+        out.append(Cell(*key, len(group), wins / max(1, len(group)), lo, hi, agree, alo, ahi, sent, slo, shi, **costs,
+                        degraded=sum(r.fidelity == DEGRADED for r in group)))
     return out
 
 
@@ -149,6 +157,7 @@ class SweepSettings(msgspec.Struct, frozen=True, kw_only=True):
     liars: tuple[int, ...] = (0,)  # numbers of colluding liars
     liar_strategy: str = "fake-circle"
     defences: tuple[str, ...] = ("caps",)
+    dilation: float | None = None  # None: each run's own --dilation auto, the host shared by `jobs` swarms
 
     def tasks(self) -> list[Task]:
         """Every run of the sweep, cell by cell."""
@@ -180,7 +189,9 @@ def fly_task(settings: SweepSettings, task: Task, world: World, out_dir: Path) -
     alg, name = task.algorithm, task.name
     faults = with_liars(Faults(Link(loss=task.loss, burst=settings.burst)), task.liars, settings.liar_strategy)
     params = RunParams(name, task.seed, defended(alg, task.defence), faults, settings.deadline, recovery=task.recovery,
-                       loss_layer=settings.loss_layer, transport=task.transport)
+                       loss_layer=settings.loss_layer, transport=task.transport).check(world)
+    dilation = settings.dilation or auto(world, params, 1, swarms=settings.jobs)
+    params = msgspec.structs.replace(params, dilation=dilation)
     result = run_swarm(world, params, out_dir / "runs" / f"{name}.mcap")
     if result.failure is not None:
         return RunRow(alg.label, alg.vote, task.transport, task.recovery.label, task.liars, task.defence, task.loss,
