@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from typing import TYPE_CHECKING
 
 import msgspec
 
@@ -32,6 +33,10 @@ from geomav.core.flight import SPEED_M_S, TIME_SCALE
 from geomav.errors import InputError
 from geomav.mission import RunParams, format_ids
 from geomav.output import dumps
+
+if TYPE_CHECKING:
+    from geomav.runtime.layout import SwarmOptions
+    from geomav.worldgen import World
 
 
 def add(sub: argparse._SubParsersAction) -> None:
@@ -81,10 +86,23 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(verb=run)
 
 
+def _dilated(world: World, params: RunParams, options: SwarmOptions) -> RunParams:
+    """The run at the dilation --dilation auto picks for this host (said on stderr), once the
+    layout is known to be one that can be flown."""
+    from geomav.runtime.dilation import auto, cores
+    from geomav.runtime.layout import check_layout
+
+    ids = tuple(range(world.n)) if options.ids is None else tuple(sorted(options.ids))
+    check_layout(params, options.agents_per_process, ids, world.n)
+    params = msgspec.structs.replace(params, dilation=auto(world, params, options.agents_per_process))
+    print(f"geomav swarm: dilation {params.dilation:g} (auto: for {world.n} MAVs, {options.agents_per_process} a "
+          f"process, on {cores()} cores of this host)", file=sys.stderr)
+    return params
+
+
 def run(args: argparse.Namespace) -> int:
     from geomav.bus.topology import session_config
     from geomav.present.report import print_result, progress
-    from geomav.runtime.dilation import auto, cores
     from geomav.runtime.layout import SwarmOptions
     from geomav.runtime.swarm import run_swarm
 
@@ -101,13 +119,10 @@ def run(args: argparse.Namespace) -> int:
     if args.agents_per_process > 1 and args.survive is not None:
         raise InputError("--survive counts agent deaths, and no process of several agents is struck: "
                          "drop it with --agents-per-process")
-    if args.dilation is None:
-        params = msgspec.structs.replace(params, dilation=auto(world, params, args.agents_per_process))
-        print(f"geomav swarm: dilation {params.dilation:g} (auto: for {world.n} MAVs, {args.agents_per_process} a "
-              f"process, on {cores()} cores of this host)", file=sys.stderr)
     options = SwarmOptions(timeout=args.timeout, connect=args.connect, listen=args.listen,
                            zenoh_config=args.zenoh_config, agents_per_process=args.agents_per_process, ids=args.ids,
                            telemetry=args.telemetry, live=live_from(args, args.live, "--live"))
+    params = _dilated(world, params, options) if args.dilation is None else params
     with progress(hidden=args.json) as bar:
         task = bar.add_task(f"{world.n} MAVs, algorithm {alg.label}", total=world.n * len(world.steps))
         result = run_swarm(world, params, out, options,
