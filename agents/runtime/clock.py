@@ -58,6 +58,11 @@ class DilatedClock:
         return seconds * self.factor
 
 
+SPLIT_EPOCH_NS = 1_767_225_600 * 10**9  # 2026-01-01T00:00Z: the epoch of a run split across hosts, the same on each
+# without their agreeing on one (a whole run's is when its spawner starts; a split run's modelled wall
+# clock reads the earlier the more it is dilated)
+
+
 def clock_of(dilation: float, epoch_ns: int) -> Clock:
     """The clock a run at this dilation goes by (the host's own at 1)."""
     return SYSTEM if dilation == 1 else DilatedClock(dilation, epoch_ns)

@@ -44,7 +44,7 @@ from geomav.bus.topology import free_ports, release_ports
 from geomav.errors import InputError
 from geomav.mission import Mission, RunParams, metadata_of, record_of, save_mission
 from geomav.runtime.chaos import Chaos, Process
-from geomav.runtime.clock import clock_of
+from geomav.runtime.clock import SPLIT_EPOCH_NS, clock_of
 from geomav.runtime.forkserver import ForkServer
 from geomav.runtime.layout import (
     SwarmOptions,
@@ -279,7 +279,7 @@ def _prepare(world: World, params: RunParams, out: Path, options: SwarmOptions, 
         watch = Watch()
         launcher = _Launcher(work, forwarder, watch)
         strikes = [s for s in plan(params.faults.nemesis, world.n, params.seed) if s.agent in ids]  # others': theirs
-        epoch_ns = time.time_ns()  # a dilated run's modelled clock starts here, in every process
+        epoch_ns = time.time_ns() if options.ids is None else SPLIT_EPOCH_NS  # see runtime.clock
         chaos = Chaos(strikes, world.n, len(ids), spawner, launcher, clock_of(params.dilation, epoch_ns))
         stack.callback(_reap, chaos, work, exits)
         stack.callback(_close_pipes, watch, chaos.processes)  # every process started, when it closes
