@@ -25,6 +25,15 @@ UDP_OPEN_TIMEOUT_MS = 500
 RETRY_MAX_S = 0.5  # the longest a session waits between two tries of a link: a restarted agent's links are up by then
 
 
+# Zenoh's runtimes in an agent process (ZENOH_RUNTIME, unless set): every role handed over to one
+# runtime of one worker thread, a process's traffic being one MAV's or a few; Zenoh's own has five
+# runtimes and six workers, and 90 such processes ran 1 200 threads on 2 cores
+AGENT_RUNTIME = ("(rx: (handover: app), acc: (handover: app), tx: (handover: app), net: (handover: app), "
+                 "app: (worker_threads: 1))")
+ZENOH_RUNTIME = ("(app: (worker_threads: 1), acc: (worker_threads: 1), tx: (worker_threads: 1), "
+                 "rx: (worker_threads: 2), net: (worker_threads: 1))")  # Zenoh 1.x's own, for comparison
+
+
 def lease_s(deadline_s: float) -> float:
     """Zenoh's transport lease: how long a frozen agent's links, and its liveliness token, outlast
     it. One round deadline, so a frozen MAV leaves the membership before the next round has waited

@@ -1,5 +1,6 @@
 """A swarm beside a deliberate CPU hog: its verdict is honest. Run faithful, it took the decisions
-the unloaded run took; where the host's slowness changed one, the run says it was degraded."""
+the unloaded run took; where the host's slowness changed one, the run says it was degraded. And
+what keeps faithful runs cheap: an agent process's threads."""
 
 from __future__ import annotations
 
@@ -7,12 +8,14 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
-from conftest import geomav
+from conftest import agents_of, command, geomav, wait_for
 
 import geomav as api
+from geomav.bus.topology import ZENOH_RUNTIME
 
 pytestmark = pytest.mark.swarm
 
@@ -53,3 +56,29 @@ def test_a_swarm_beside_a_cpu_hog_says_whether_the_host_kept_up(tmp_path):
             + fidelity["host_admitted"] > 0
         changed = [step for (agent, step) in reference if decisions.get((agent, step)) != reference[(agent, step)]]
         assert min(changed, default=99) >= min(step for _, step in fidelity["at_risk"])  # nothing changed earlier
+
+
+def threads_while_flying(tmp_path: Path, runtime: str | None) -> int:
+    """The most threads an agent process of a small swarm ran (ZENOH_RUNTIME as given; None: unset)."""
+    env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"} | ({} if runtime is None else
+                                                                           {"ZENOH_RUNTIME": runtime})
+    out = tmp_path / f"threads-{runtime is None}.mcap"
+    flying = subprocess.Popen(command("swarm", "--n", "3", "--k", "3", "--loss", "1", "--deadline", "1",
+                                      "--dilation", "1", "--out", out), env=env, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)
+    try:
+        work = out.parent / f".{out.stem}.parts"
+        wait_for(lambda: len(agents_of(work)) == 3, 60, "three agent processes")
+        most = 0
+        for _ in range(10):
+            most = max([most] + [len(list(Path(f"/proc/{p}/task").glob("*"))) for p in agents_of(work)
+                                 if Path(f"/proc/{p}/task").exists()])
+            time.sleep(0.2)
+        return most
+    finally:
+        assert flying.wait(timeout=120) == 0
+
+
+def test_an_agent_process_runs_zenoh_on_one_runtime_thread_unless_told_otherwise(tmp_path):
+    ours, zenohs = threads_while_flying(tmp_path, None), threads_while_flying(tmp_path, ZENOH_RUNTIME)
+    assert 0 < ours <= zenohs - 5  # Zenoh's own runtimes run five workers more

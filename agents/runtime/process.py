@@ -21,7 +21,7 @@ import zenoh
 from geomav.bus.recording import Recorder
 from geomav.bus.records import TOPIC_LIFECYCLE, Lifecycle, Milestone
 from geomav.bus.security import Signer, Verifier, load_secret, secure_settings, secured
-from geomav.bus.topology import lease_s, session_config, zenoh_reason
+from geomav.bus.topology import AGENT_RUNTIME, lease_s, session_config, zenoh_reason
 from geomav.bus.zenoh_bus import ZenohBus, close_session
 from geomav.core.recovery import RETRY
 from geomav.errors import EXIT_INTERRUPTED, EXIT_STARTUP, Interrupted, StartupTimeout
@@ -125,6 +125,7 @@ def run(mission: Mission, ids: list[int], incarnation: int = 0, joined_ns: int |
     interrupted, 1 failed."""
     signal.signal(signal.SIGTERM, _raise_interrupted)
     signal.signal(signal.SIGINT, _raise_interrupted)
+    os.environ.setdefault("ZENOH_RUNTIME", AGENT_RUNTIME)  # read as Zenoh first runs, when a session opens
     parent = int(os.environ.get(SPAWNER_ENV, os.getppid()))  # the spawner may be gone before this runs
     _die_with_parent()
     if os.getppid() != parent:  # the parent died before the request took effect
