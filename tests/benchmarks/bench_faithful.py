@@ -61,7 +61,8 @@ def main() -> None:
             for name, runtime in SETTINGS.items():
                 wall, cpu, result = fly(args, runtime, Path(tmp) / f"{name}-{r}.mcap")
                 fidelity = result["fidelity"]
-                print(f"{name:8s} run {r + 1}: {wall:6.1f} s wall, {cpu:6.1f} CPU-s, dilation {fidelity['dilation']:g}, "
+                print(f"{name:8s} run {r + 1}: {wall:6.1f} s wall, {cpu:6.1f} CPU-s, "
+                      f"dilation {fidelity['dilation']:g}, "
                       f"{fidelity['verdict']}, {result['reached']}/{result['n']} reached", flush=True)
                 check(fidelity["verdict"] in ("faithful", "degraded"), f"no verdict: {fidelity}")
                 times[name].append((wall, cpu))

@@ -5,8 +5,9 @@ same topology.
     python tests/benchmarks/bench_swarm.py [--n 90] [--algorithm 3] [--m 5] [--k 11] [--agents-per-process 1]
                                            [--smoke] [-- more swarm flags]
 
-Phases, from the recording's lifecycle: start-up (the spawner's start until every agent is ready:
-forks, Zenoh sessions and their links, everyone seen), flight (until the last agent finished), and
+Phases, from the recording's lifecycle (its modelled times taken back to the host's, --dilation):
+start-up (the spawner's start until every agent is ready: forks, Zenoh sessions and their links,
+everyone seen and heard), flight (until the last agent finished), and
 the rest (the agents' exit, the merge and the result). Memory is sampled every 0.5 s over the
 agent processes and the fork server: PSS (shared pages split between the processes that share
 them, what the machine pays) and RSS (each process counted whole). With several agents per process,
@@ -110,7 +111,10 @@ def main() -> None:
         size = out.stat().st_size
     ready = max(t for t, e in history.lifecycle if e.event == "ready")
     finished = max(t for t, e in history.lifecycle if e.event == "finished")
-    startup, flight = (ready - started_ns) / 1e9, (finished - ready) / 1e9
+    # records speak modelled time, from the spawner's start on (--dilation): back to the host's
+    # seconds, with the benchmark's start for the spawner's (a fraction of a second before it)
+    dilation = history.params.dilation
+    startup, flight = (ready - started_ns) * dilation / 1e9, (finished - ready) * dilation / 1e9
     status = "completed" if result.returncode == 0 else f"failed: {report.get('failure')}"
     processes = -(-args.n // args.agents_per_process)
     print(f"swarm --n {args.n} --algorithm {args.algorithm} --m {args.m} --k {args.k} --agents-per-process "
