@@ -17,7 +17,8 @@ import msgspec
 
 from geomav.errors import GeomavError
 
-SCHEMA_VERSION = 5  # 2: voter on RefPoint and Abstain. 3: copy; the pull Request. 4: incarnation. 5: points
+SCHEMA_VERSION = 6  # 2: voter on RefPoint and Abstain. 3: copy; the pull Request. 4: incarnation. 5: points.
+# 6: the model time in the attachment (Envelope.at); the greeting (Hello)
 
 
 class MalformedMessage(GeomavError, ValueError):

@@ -9,7 +9,7 @@ from scripted import RUN, N, Swarm, small_world
 from geomav.bus import keys
 from geomav.bus.messages import decode_hello, encode
 from geomav.errors import StartupTimeout
-from geomav.runtime.greeting import AGAIN_S, START_AFTER_S
+from geomav.runtime.greeting import again_s, start_after_s
 
 pytestmark = pytest.mark.fast
 
@@ -24,12 +24,13 @@ def test_a_mav_greets_once_it_sees_every_token_and_starts_once_it_heard_everyone
     s.net.join(*range(1, N))
     for u in range(1, N - 1):
         s.greet(u)
-    s.greet(N - 1, at=s.clock.monotonic() + 2.5)  # the last member's greeting takes a while
+    s.greet(N - 1, at=s.clock.monotonic() + 2.3)  # the last member's greeting takes a while
     s.mav.start()
-    assert s.mav.ready_at == pytest.approx(s.clock.monotonic()) == pytest.approx(1000.0 + 2.5 + START_AFTER_S)
+    after = start_after_s(s.params.deadline)
+    assert s.mav.ready_at == pytest.approx(s.clock.monotonic()) == pytest.approx(1000.0 + 2.3 + after)
     said = greetings(s)
     assert said[0] == [] and said[1:] and all(m == [N - 1] for m in said[1:])  # then again, naming who it missed
-    assert len(said) == 1 + int(2.5 // AGAIN_S)
+    assert len(said) == 1 + int(2.3 // again_s(s.params.deadline))
 
 
 def test_a_mav_that_hears_no_greeting_from_a_present_member_does_not_start(tmp_path):
@@ -51,10 +52,10 @@ def test_a_member_that_missed_this_mav_gets_its_greeting_again_at_most_every_so_
     s.greet(4, missing=[1])  # not agent 0's business
     s.net.put(keys.hello(RUN, 1), b"garbage", sender=1)
     s.net.put(keys.hello("other", 1), encode(s.hello(1, [0])), sender=1)
-    s.mav.wait(lambda: False, s.clock.monotonic() + AGAIN_S / 2)
+    s.mav.wait(lambda: False, s.clock.monotonic() + again_s(s.params.deadline) / 2)
     assert greetings(s)[before:] == [[]]  # once
     s.greet(2, missing=[0])
-    s.mav.wait(lambda: False, s.clock.monotonic() + AGAIN_S)
+    s.mav.wait(lambda: False, s.clock.monotonic() + again_s(s.params.deadline))
     assert greetings(s)[before:] == [[]]  # not again so soon
     s.greet(2, missing=[0])
     s.mav.wait(lambda: False, s.clock.monotonic() + 0.01)
@@ -68,6 +69,7 @@ def test_the_mission_starts_a_margin_after_the_last_first_greeting_not_when_this
     for u in range(1, N - 1):
         s.greet(u)
     late = s.hello(N - 1, at=start + 1.0)  # it went a second in, and took longer than the margin to come
-    s.net.put(keys.hello(RUN, N - 1), encode(late), at=start + 1.0 + START_AFTER_S + 0.1, sender=N - 1)
+    after = start_after_s(s.params.deadline)
+    s.net.put(keys.hello(RUN, N - 1), encode(late), at=start + 1.0 + after + 0.1, sender=N - 1)
     s.mav.start()
-    assert s.mav.ready_at == pytest.approx(start + 1.0 + START_AFTER_S) and s.mav.elapsed() == pytest.approx(0.1)
+    assert s.mav.ready_at == pytest.approx(start + 1.0 + after) and s.mav.elapsed() == pytest.approx(0.1)

@@ -1,10 +1,11 @@
 """How a MAV knows the swarm's mesh is up before step 1: every member's liveliness token says it is
-there, but a token's route is not yet a data route, and what a MAV sends before the others'
-subscriptions reach it is lost (at n = 90, 43 rounds of step 1 ended at their deadline for it).
-So each MAV greets once it sees every token, and starts once it has heard every member greet; one
-that misses some greets again, naming them, and they greet again (see messages.Hello). The mission
-starts, for every MAV alike, a little after the last first greeting went (time for a greeting to
-be missed and sent again): on one clock, not when each MAV happened to hear the last of them."""
+there, but a token's route is not yet a data route: what a MAV sends before the others'
+subscriptions reach it is lost (in 5-MAV runs, a first greeting mostly was). So each MAV greets
+once it sees every token, and starts once it has heard every member greet; one that misses some
+greets again, naming them, and they greet again (see messages.Hello). The mission starts, for
+every MAV alike, a while after the last first greeting went (time for the host to handle the
+greetings, and for a missed one to be sent again): on one clock, not when each MAV happened to
+hear the last of them."""
 
 from __future__ import annotations
 
@@ -14,12 +15,26 @@ from typing import TYPE_CHECKING
 from geomav.bus import keys
 from geomav.bus.bus import Arrival
 from geomav.bus.messages import Hello, decode_hello, encode
+from geomav.core.timing import SHARE_OF_DEADLINE
 
 if TYPE_CHECKING:
     from geomav.runtime.mav import Mav
 
-AGAIN_S = 0.2  # how soon a MAV that misses members greets again, and a missed one answers at most
-START_AFTER_S = 2 * AGAIN_S  # the mission starts this long after the last first greeting
+LEAST_AGAIN_S = 0.2
+
+
+def again_s(deadline_s: float) -> float:
+    """How soon a MAV that misses members greets again, and a missed one answers at most: once the
+    host has had time to handle every greeting (n (n - 1) of them, as many as the busiest round has
+    messages, to which --dilation auto gives a share of the deadline). Sooner, at n = 300, every
+    MAV greeted again before the first greetings were handled, and again, and the start drowned."""
+    return max(LEAST_AGAIN_S, SHARE_OF_DEADLINE * deadline_s)
+
+
+def start_after_s(deadline_s: float) -> float:
+    """How long after the last first greeting the mission starts: time for the greetings to be
+    handled, and for a missed one to be sent again and handled."""
+    return 2 * again_s(deadline_s)
 
 
 class Greeting:
@@ -33,8 +48,9 @@ class Greeting:
         return sorted(set(range(mav.world.n)) - self.firsts.keys() - {mav.me})
 
     def start_ns(self) -> int:
-        """When the mission starts: START_AFTER_S after the last first greeting (this MAV's own included)."""
-        return max(self.firsts.values(), default=self.mav.clock.time_ns()) + round(START_AFTER_S * 1e9)
+        """When the mission starts: start_after_s after the last first greeting (this MAV's own included)."""
+        last = max(self.firsts.values(), default=self.mav.clock.time_ns())
+        return last + round(start_after_s(self.mav.params.deadline) * 1e9)
 
     def greet(self, missing: list[int] | None = None) -> None:
         mav = self.mav
@@ -44,20 +60,20 @@ class Greeting:
                                                                          first_ns=first, missing=missing or [])))
 
     def until_heard(self) -> None:
-        """Greet (if this MAV has not yet), and again every AGAIN_S while some member is not heard."""
+        """Greet (if this MAV has not yet), and again every again_s while some member is not heard."""
         missing = self.missing()
         if self.mav.me not in self.firsts or missing:
             self.greet(missing if self.mav.me in self.firsts else None)
         if missing:
-            self.mav.timers.later(AGAIN_S, self.until_heard)
+            self.mav.timers.later(again_s(self.mav.params.deadline), self.until_heard)
 
     def greeted(self, arrival: Arrival) -> None:
         """A greeting: its sender is heard; one that misses this MAV gets its greeting again (if it
-        did not greet within AGAIN_S). Another run's, or garbage, is let go."""
+        did not greet within again_s). Another run's, or garbage, is let go."""
         mav = self.mav
         hello = decode_hello(arrival.data)
         if hello is None or hello.run != mav.params.run or not 0 <= hello.sender < mav.world.n:
             return
         self.firsts.setdefault(hello.sender, hello.first_ns)
-        if mav.me in hello.missing and mav.clock.monotonic() - self._greeted_at >= AGAIN_S:
+        if mav.me in hello.missing and mav.clock.monotonic() - self._greeted_at >= again_s(mav.params.deadline):
             self.greet()
