@@ -26,11 +26,11 @@ def test_a_mav_greets_once_it_sees_every_token_and_starts_once_it_heard_everyone
         s.greet(u)
     s.greet(N - 1, at=s.clock.monotonic() + 2.3)  # the last member's greeting takes a while
     s.mav.start()
-    after = start_after_s(s.params.deadline)
+    after = start_after_s(N, s.params)
     assert s.mav.ready_at == pytest.approx(s.clock.monotonic()) == pytest.approx(1000.0 + 2.3 + after)
     said = greetings(s)
     assert said[0] == [] and said[1:] and all(m == [N - 1] for m in said[1:])  # then again, naming who it missed
-    assert len(said) == 1 + int(2.3 // again_s(s.params.deadline))
+    assert len(said) == 1 + int(2.3 // again_s(N, s.params))
 
 
 def test_a_mav_that_hears_no_greeting_from_a_present_member_does_not_start(tmp_path):
@@ -52,10 +52,10 @@ def test_a_member_that_missed_this_mav_gets_its_greeting_again_at_most_every_so_
     s.greet(4, missing=[1])  # not agent 0's business
     s.net.put(keys.hello(RUN, 1), b"garbage", sender=1)
     s.net.put(keys.hello("other", 1), encode(s.hello(1, [0])), sender=1)
-    s.mav.wait(lambda: False, s.clock.monotonic() + again_s(s.params.deadline) / 2)
+    s.mav.wait(lambda: False, s.clock.monotonic() + again_s(N, s.params) / 2)
     assert greetings(s)[before:] == [[]]  # once
     s.greet(2, missing=[0])
-    s.mav.wait(lambda: False, s.clock.monotonic() + again_s(s.params.deadline))
+    s.mav.wait(lambda: False, s.clock.monotonic() + again_s(N, s.params))
     assert greetings(s)[before:] == [[]]  # not again so soon
     s.greet(2, missing=[0])
     s.mav.wait(lambda: False, s.clock.monotonic() + 0.01)
@@ -69,7 +69,7 @@ def test_the_mission_starts_a_margin_after_the_last_first_greeting_not_when_this
     for u in range(1, N - 1):
         s.greet(u)
     late = s.hello(N - 1, at=start + 1.0)  # it went a second in, and took longer than the margin to come
-    after = start_after_s(s.params.deadline)
+    after = start_after_s(N, s.params)
     s.net.put(keys.hello(RUN, N - 1), encode(late), at=start + 1.0 + after + 0.1, sender=N - 1)
     s.mav.start()
     assert s.mav.ready_at == pytest.approx(start + 1.0 + after) and s.mav.elapsed() == pytest.approx(0.1)

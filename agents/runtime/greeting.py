@@ -16,6 +16,8 @@ from geomav.bus import keys
 from geomav.bus.bus import Arrival
 from geomav.bus.messages import Hello, decode_hello, encode
 from geomav.core.timing import SHARE_OF_DEADLINE
+from geomav.mission import RunParams
+from geomav.runtime.dilation import RECEPTION_S
 
 if TYPE_CHECKING:
     from geomav.runtime.mav import Mav
@@ -23,18 +25,21 @@ if TYPE_CHECKING:
 LEAST_AGAIN_S = 0.2
 
 
-def again_s(deadline_s: float) -> float:
+def again_s(n: int, params: RunParams) -> float:
     """How soon a MAV that misses members greets again, and a missed one answers at most: once the
-    host has had time to handle every greeting (n (n - 1) of them, as many as the busiest round has
-    messages, to which --dilation auto gives a share of the deadline). Sooner, at n = 300, every
-    MAV greeted again before the first greetings were handled, and again, and the start drowned."""
-    return max(LEAST_AGAIN_S, SHARE_OF_DEADLINE * deadline_s)
+    host has had time to handle every greeting, n (n - 1) of them at what a reception costs on one
+    core of the reference host (the same figure on every host of a run), in mission seconds; no
+    more than --dilation auto gives the busiest round, which has as many messages. Sooner, at
+    n = 300, every MAV greeted again before the first greetings were handled, and again, and the
+    start drowned."""
+    handled_s = n * (n - 1) * RECEPTION_S[1] / params.dilation
+    return max(LEAST_AGAIN_S, min(SHARE_OF_DEADLINE * params.deadline, handled_s))
 
 
-def start_after_s(deadline_s: float) -> float:
+def start_after_s(n: int, params: RunParams) -> float:
     """How long after the last first greeting the mission starts: time for the greetings to be
     handled, and for a missed one to be sent again and handled."""
-    return 2 * again_s(deadline_s)
+    return 2 * again_s(n, params)
 
 
 class Greeting:
@@ -50,7 +55,7 @@ class Greeting:
     def start_ns(self) -> int:
         """When the mission starts: start_after_s after the last first greeting (this MAV's own included)."""
         last = max(self.firsts.values(), default=self.mav.clock.time_ns())
-        return last + round(start_after_s(self.mav.params.deadline) * 1e9)
+        return last + round(start_after_s(self.mav.world.n, self.mav.params) * 1e9)
 
     def greet(self, missing: list[int] | None = None) -> None:
         mav = self.mav
@@ -65,7 +70,7 @@ class Greeting:
         if self.mav.me not in self.firsts or missing:
             self.greet(missing if self.mav.me in self.firsts else None)
         if missing:
-            self.mav.timers.later(again_s(self.mav.params.deadline), self.until_heard)
+            self.mav.timers.later(again_s(self.mav.world.n, self.mav.params), self.until_heard)
 
     def greeted(self, arrival: Arrival) -> None:
         """A greeting: its sender is heard; one that misses this MAV gets its greeting again (if it
@@ -75,5 +80,5 @@ class Greeting:
         if hello is None or hello.run != mav.params.run or not 0 <= hello.sender < mav.world.n:
             return
         self.firsts.setdefault(hello.sender, hello.first_ns)
-        if mav.me in hello.missing and mav.clock.monotonic() - self._greeted_at >= again_s(mav.params.deadline):
+        if mav.me in hello.missing and mav.clock.monotonic() - self._greeted_at >= again_s(mav.world.n, mav.params):
             self.greet()
