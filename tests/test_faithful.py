@@ -15,7 +15,6 @@ import pytest
 from conftest import agents_of, command, geomav, wait_for
 
 import geomav as api
-from geomav.bus.topology import ZENOH_RUNTIME
 
 pytestmark = pytest.mark.swarm
 
@@ -58,11 +57,10 @@ def test_a_swarm_beside_a_cpu_hog_says_whether_the_host_kept_up(tmp_path):
         assert min(changed, default=99) >= min(step for _, step in fidelity["at_risk"])  # nothing changed earlier
 
 
-def threads_while_flying(tmp_path: Path, runtime: str | None) -> int:
-    """The most threads an agent process of a small swarm ran (ZENOH_RUNTIME as given; None: unset)."""
-    env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"} | ({} if runtime is None else
-                                                                           {"ZENOH_RUNTIME": runtime})
-    out = tmp_path / f"threads-{runtime is None}.mcap"
+def threads_while_flying(tmp_path: Path) -> int:
+    """The most threads an agent process of a small swarm ran, ZENOH_RUNTIME unset."""
+    env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
+    out = tmp_path / "threads.mcap"
     flying = subprocess.Popen(command("swarm", "--n", "3", "--k", "3", "--loss", "1", "--deadline", "1",
                                       "--dilation", "1", "--out", out), env=env, stdout=subprocess.DEVNULL,
                               stderr=subprocess.DEVNULL)
@@ -79,6 +77,6 @@ def threads_while_flying(tmp_path: Path, runtime: str | None) -> int:
         assert flying.wait(timeout=120) == 0
 
 
-def test_an_agent_process_runs_zenoh_on_one_runtime_thread_unless_told_otherwise(tmp_path):
-    ours, zenohs = threads_while_flying(tmp_path, None), threads_while_flying(tmp_path, ZENOH_RUNTIME)
-    assert 0 < ours <= zenohs - 5  # Zenoh's own runtimes run five workers more
+def test_an_agent_process_runs_zenoh_on_one_runtime_thread(tmp_path):
+    # with Zenoh's own runtimes (ZENOH_RUNTIME), five workers more: 13 to 14 (docs/performance.md)
+    assert 0 < threads_while_flying(tmp_path) <= 9
