@@ -30,6 +30,7 @@ def _fly_in_parts(tmp_path: Path, run: str, hosts: list[tuple[str | None, str, t
     for p in procs:
         _, err = p.communicate(timeout=120)
         assert p.returncode == 0, err
+        assert "dilation 1 (auto: a run split across hosts goes by the --dilation it is given" in err  # hosts alike
     return outs
 
 

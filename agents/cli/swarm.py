@@ -94,6 +94,10 @@ def _dilated(world: World, params: RunParams, options: SwarmOptions) -> RunParam
 
     ids = tuple(range(world.n)) if options.ids is None else tuple(sorted(options.ids))
     check_layout(params, options.agents_per_process, ids, world.n)
+    if len(ids) < world.n:  # each host would pick its own: their clocks must go alike
+        print("geomav swarm: dilation 1 (auto: a run split across hosts goes by the --dilation it is given, the "
+              "same on every host)", file=sys.stderr)
+        return params
     params = msgspec.structs.replace(params, dilation=auto(world, params, options.agents_per_process))
     print(f"geomav swarm: dilation {params.dilation:g} (auto: for {world.n} MAVs, {options.agents_per_process} a "
           f"process, on {cores()} cores of this host)", file=sys.stderr)
