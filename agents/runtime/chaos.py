@@ -16,7 +16,7 @@ from typing import IO
 from geomav.bus.nemesis import RECORDED, Strike
 from geomav.bus.recording import Recorder
 from geomav.bus.records import NOT_CARRIED_OUT, TOPIC_EXIT, TOPIC_NEMESIS, Exit, Nemesis
-from geomav.runtime.clock import SYSTEM, Clock
+from geomav.runtime.clock import Clock
 from geomav.runtime.forkserver import Forked
 
 RESTART_WAIT_S = 5.0  # how long a crashed process may take to be reaped before its successor starts
@@ -43,7 +43,7 @@ class Chaos:
     process of one agent is struck: the spawner refuses strikes on processes shared by several."""
 
     def __init__(self, strikes: list[Strike], n: int, here: int, recorder: Recorder,
-                 spawn: Callable[[tuple[int, ...], int, int | None], Process], clock: Clock = SYSTEM) -> None:
+                 spawn: Callable[[tuple[int, ...], int, int | None], Process], clock: Clock) -> None:
         """n agents in the swarm, of which this spawner starts `here`; strikes on those only; clock:
         the mission's (a strike's time, a pause's length and the records are on it)."""
         self.strikes, self.n, self.here, self.recorder, self.spawn = list(strikes), n, here, recorder, spawn

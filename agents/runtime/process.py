@@ -27,7 +27,7 @@ from geomav.core.recovery import RETRY
 from geomav.errors import EXIT_INTERRUPTED, EXIT_STARTUP, Interrupted, StartupTimeout
 from geomav.mission import Mission, record_of
 from geomav.runtime.away import REOPEN_AFTER_S
-from geomav.runtime.clock import clock_of
+from geomav.runtime.clock import Clock, clock_of
 from geomav.runtime.mav import Mav
 from geomav.runtime.spawned import SPAWNER_ENV, say
 from geomav.worldgen.model import encode_world
@@ -160,11 +160,17 @@ def _keys(mission: Mission, me: int) -> tuple[dict[str, object] | None, Signer |
     return secure, Signer(secret.private), Verifier(ids.public_keys)
 
 
+def _mission_time(mission: Mission) -> tuple[Clock, float]:
+    """The clock the mission goes by (--dilation), and Zenoh's lease on it (in the host's seconds)."""
+    params = mission.params
+    return clock_of(params.dilation, mission.epoch_ns), lease_s(params.deadline) * params.dilation
+
+
 def _alone(mission: Mission, me: int, recorder: Recorder, incarnation: int, joined_ns: int | None) -> int:
     """One agent with a session of its own, which a watchdog reopens as it wakes from a freeze."""
     world, params, setup = mission.world, mission.params, mission.setup(me)
     told = _told(mission)
-    clock, lease = clock_of(params.dilation, mission.epoch_ns), lease_s(params.deadline) * params.dilation
+    clock, lease = _mission_time(mission)
     bus = mav = None
     try:
         secure, signer, verifier = _keys(mission, me)
@@ -207,11 +213,10 @@ def _together(mission: Mission, recorders: dict[int, Recorder]) -> dict[int, int
     codes = dict.fromkeys(recorders, EXIT_INTERRUPTED)  # an agent's thread that never ends
     session = None
     try:
-        config = session_config(setup.listen, setup.connect, mission.zenoh_config, params.startup_timeout,
-                                lease_s(params.deadline) * params.dilation)
+        clock, lease = _mission_time(mission)
+        config = session_config(setup.listen, setup.connect, mission.zenoh_config, params.startup_timeout, lease)
         session = _open(config)
         told = _told(mission)
-        clock = clock_of(params.dilation, mission.epoch_ns)
         mavs = [Mav(world, params, u, ZenohBus(session, params.run, u, owned=False, world=told, now_ns=clock.time_ns),
                     recorder, clock=clock) for u, recorder in recorders.items()]
 
