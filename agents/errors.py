@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+EXIT_FAILED = 1  # the run or the command failed (a WriteError, say)
 EXIT_INPUT = 2  # bad input (an InputError)
 EXIT_STARTUP = 3  # an agent did not see the whole swarm within its startup timeout
 EXIT_INTERRUPTED = 130  # Ctrl-C or SIGTERM, as shells report SIGINT
@@ -17,6 +18,12 @@ class GeomavError(Exception):
 class InputError(GeomavError):
     """Bad flags, unreadable or unwritable paths, malformed world, fault and mission files, corrupt
     or foreign recordings: the command stops with this one-line message and exit code 2."""
+
+
+class WriteError(GeomavError):
+    """A file geomav records to could not be written (a full disk, a vanished folder, a read-only
+    mount): not a bug, but the run failed; the command says the path and the cause in one line and
+    exits 1, and what was written before stays readable."""
 
 
 class Interrupted(GeomavError):

@@ -108,6 +108,15 @@ def format_ids(ids: Sequence[int]) -> str:
     return ",".join(str(r[0]) if len(r) == 1 else f"{r[0]}-{r[-1]}" for r in runs)
 
 
+def ids_of(text: str) -> tuple[int, ...]:
+    """Ids as format_ids writes them, or as a user gives them (0-5 or 0,2,4-6); ValueError if not."""
+    out: list[int] = []
+    for part in filter(None, (x.strip() for x in text.split(","))):
+        first, _, last = part.partition("-")
+        out += range(int(first), int(last or first) + 1)
+    return tuple(out)
+
+
 class AgentSetup(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Where one agent listens, which endpoints it connects to, the file it records to, and (--secure)
     the file of its secret."""
@@ -134,12 +143,16 @@ class Mission(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     identities: Identities | None = None  # --secure
     telemetry: bool = False  # the agents tell a live view what they do (see geomav.bus.telemetry)
     epoch_ns: int = 0  # the wall clock at which a dilated run's modelled clock starts (see runtime.clock)
+    flush_s: float = 1.0  # the host's seconds an agent's records may wait in its buffer (see runtime.parts)
+    recording: str = ""  # the recording its parts are merged into (said by each part: see runtime.recover)
     version: int = MISSION_VERSION
 
     def check(self) -> "Mission":
         if self.version != MISSION_VERSION:
             raise InputError(f"mission version {self.version} (this geomav reads version {MISSION_VERSION})")
         validate(self.world)
+        if not (math.isfinite(self.flush_s) and self.flush_s > 0):
+            raise InputError(f"--flush-s must be a positive finite number of seconds, got {self.flush_s}")
         if len(self.agents) != self.world.n:
             raise InputError(f"the mission sets up {len(self.agents)} agents for a world of {self.world.n} MAVs")
         if self.params.secure != (self.identities is not None) or any(

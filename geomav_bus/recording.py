@@ -1,31 +1,33 @@
-"""MCAP recordings: per-agent files written as the run goes, merged into one file at the end.
+"""MCAP recordings: the writer and the reader of geomav's files (merge joins them, see geomav.bus.merge).
 
-Agent files are unchunked and flushed every step, so an agent killed mid-run leaves a file that is
-valid up to its last complete record; the reader reads such a file up to there and says what was lost.
+Agent files are unchunked and flushed at every step's end and every --flush-s, so an agent killed
+mid-run leaves a file that is valid up to its last complete record; the reader reads such a file up
+to there and says what was lost.
 """
 
 from __future__ import annotations
 
 import mmap
 import struct
-import zlib
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO
 
 import msgspec
-import numpy as np
 import zstandard
 from mcap.writer import CompressionType, Writer
 
 from geomav.bus.records import SCHEMA_NAMES, TYPES_BY_SCHEMA, schema_of
-from geomav.errors import GeomavError, InputError
+from geomav.errors import GeomavError, InputError, WriteError
 
 PROFILE = "geomav"
 CHUNK_BYTES = 64 * 1024  # small chunks: a merged file cut short (a full disk) loses little
 RUN_METADATA = "geomav.run"
 PROVENANCE_METADATA = "geomav.provenance"  # software and machine (version 2 on)
+PART_METADATA = "geomav.part"  # an unmerged part of a run in its parts folder: whose (version 11 on)
+RECOVERED_METADATA = "geomav.recovered"  # a run recovered from its parts: what the cut left unknown (11 on)
 WORLD_ATTACHMENT = "world.json"
+WORLD_ZSTD_ATTACHMENT = "world.json.zst"  # an agent's part: the world, compressed (it is in every part)
 
 _encoder = msgspec.json.Encoder()
 
@@ -105,24 +107,52 @@ class _Plain:
 
 class Recorder:
     """Writes records to one MCAP file, registering each schema and topic once: chunked, compressed
-    and indexed by mcap's writer (a merged recording), or plain (an agent's, see _Plain)."""
+    and indexed by mcap's writer (a merged recording), or plain (an agent's, see _Plain).
 
-    def __init__(self, path: str | Path, chunked: bool = False) -> None:
-        self._file: IO[bytes] = open(path, "wb")
-        self._writer: Writer | _Plain = Writer(self._file, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD) \
-            if chunked else _Plain(self._file)
-        self._writer.start(profile=PROFILE, library="geomav")
+    A write that fails (a full disk, a read-only remount) is a WriteError naming the path, raised by
+    that write and every later one (an agent stops: what it records is the run); lenient, it is kept
+    in `error` and later writes are dropped (the spawner's: it must still stop, reap and report).
+    Either way the file is closed at once, valid up to its last whole record."""
+
+    def __init__(self, path: str | Path, chunked: bool = False, lenient: bool = False) -> None:
+        self.path, self.lenient = Path(path), lenient
+        self.error: WriteError | None = None
+        self.closed = False
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._sequence = 0
-        self.closed = False
+        try:
+            self._file: IO[bytes] = open(path, "wb")
+            self._writer: Writer | _Plain = Writer(self._file, chunk_size=CHUNK_BYTES,
+                                                   compression=CompressionType.ZSTD) if chunked else _Plain(self._file)
+            self._writer.start(profile=PROFILE, library="geomav")
+        except OSError as exc:
+            self._failed(exc)
+
+    def _failed(self, exc: OSError | None = None) -> None:
+        """Keep the first failure (exc), close the file (what reached it stays); raise it unless lenient."""
+        if self.error is None:
+            assert exc is not None  # a first failure has its cause
+            self.error = WriteError(f"cannot write {self.path}: {exc.strerror or exc}")
+            self.closed = True
+            file = getattr(self, "_file", None)
+            if file is not None:
+                try:
+                    file.close()  # its buffer cannot be written either; the descriptor is closed all the same
+                except OSError:
+                    pass
+        if not self.lenient:
+            raise self.error from None
 
     def channel(self, topic: str, schema_name: str, schema: bytes) -> int:
         if topic not in self._channels:
-            if schema_name not in self._schemas:
-                self._schemas[schema_name] = self._writer.register_schema(schema_name, "jsonschema", schema)
-            self._channels[topic] = self._writer.register_channel(topic, "json", self._schemas[schema_name])
-        return self._channels[topic]
+            self._guarded(self._register, topic, schema_name, schema)
+        return self._channels.get(topic, 0)  # 0: none, once failed (lenient), and nothing is written
+
+    def _register(self, topic: str, schema_name: str, schema: bytes) -> None:
+        if schema_name not in self._schemas:
+            self._schemas[schema_name] = self._writer.register_schema(schema_name, "jsonschema", schema)
+        self._channels[topic] = self._writer.register_channel(topic, "json", self._schemas[schema_name])
 
     def write(self, topic: str, record: msgspec.Struct, log_time: int) -> None:
         channel = self._channels.get(topic)
@@ -131,23 +161,44 @@ class Recorder:
         self.write_raw(channel, _encoder.encode(record), log_time)
 
     def write_raw(self, channel: int, data: bytes, log_time: int) -> None:
+        if self.error is not None:
+            return self._failed()
         self._sequence += 1
-        self._writer.add_message(channel, log_time, data, log_time, self._sequence)
+        try:
+            self._writer.add_message(channel, log_time, data, log_time, self._sequence)
+        except OSError as exc:
+            self._failed(exc)
+        return None
 
     def metadata(self, name: str, data: dict[str, str]) -> None:
-        self._writer.add_metadata(name, data)
+        self._guarded(self._writer.add_metadata, name, data)
 
     def attach(self, name: str, data: bytes, log_time: int, media_type: str = "application/json") -> None:
-        self._writer.add_attachment(log_time, log_time, name, media_type, data)
+        self._guarded(self._writer.add_attachment, log_time, log_time, name, media_type, data)
 
     def flush(self) -> None:
-        self._file.flush()
+        """Hand what is written so far to the OS (it then outlives this process); nothing once failed
+        (the write that failed said so)."""
+        if self.error is None:
+            self._guarded(self._file.flush)
 
     def close(self) -> None:
         if not self.closed:
             self.closed = True
-            self._writer.finish()
-            self._file.close()
+            try:
+                self._writer.finish()
+                self._file.close()
+            except OSError as exc:
+                self._failed(exc)
+
+    def _guarded(self, action: Callable[..., object], *args: object) -> None:
+        if self.error is not None:
+            return self._failed()
+        try:
+            action(*args)
+        except OSError as exc:
+            self._failed(exc)
+        return None
 
 
 class RawRecord(msgspec.Struct, frozen=True, gc=False):
@@ -208,8 +259,8 @@ class Reader:
     A reader of its own rather than mcap's: a geomav recording is read whole by audit, info and
     merge, and mcap's stream reader spent 18 us a record in Python (this one, 2 to 3)."""
 
-    def __init__(self, path: str | Path) -> None:
-        self.path = path
+    def __init__(self, path: str | Path, attachments: bool = True) -> None:
+        self.path, self._attached = path, attachments  # attachments: kept (a merge writes its own: not)
         self.metadata: dict[str, dict[str, str]] = {}
         self.attachments: dict[str, bytes] = {}
         self.warning: str | None = None
@@ -279,7 +330,7 @@ class Reader:
                 key, at = _string(buf, at)
                 entries[key], at = _string(buf, at)
             self.metadata[name] = entries
-        elif op == OP_ATTACHMENT:
+        elif op == OP_ATTACHMENT and self._attached:
             name, at = _string(buf, pos + 16)
             _, at = _string(buf, at)  # media type
             (n,) = _U64.unpack_from(buf, at)
@@ -293,6 +344,17 @@ def read(path: str | Path) -> Contents:
     return Contents(records, reader.metadata, reader.attachments, reader.warning)
 
 
+def world_of(attachments: dict[str, bytes]) -> bytes | None:
+    """The world a recording holds, as JSON (an agent's part holds it compressed); None: none."""
+    if WORLD_ATTACHMENT in attachments:
+        return attachments[WORLD_ATTACHMENT]
+    packed = attachments.get(WORLD_ZSTD_ATTACHMENT)
+    try:
+        return None if packed is None else zstandard.ZstdDecompressor().decompress(packed)
+    except zstandard.ZstdError:
+        return None
+
+
 _decoders = {name: msgspec.json.Decoder(record_type) for name, record_type in TYPES_BY_SCHEMA.items()}
 
 
@@ -300,61 +362,6 @@ def decode(record: RawRecord) -> msgspec.Struct | None:
     """The typed record, or None for a schema this build does not know."""
     decoder = _decoders.get(record.schema)
     return None if decoder is None else decoder.decode(record.data)
-
-
-def merge(parts: Iterable[Path], out: Path, metadata: dict[str, dict[str, str]], world: bytes, log_time: int,
-          extra: Iterable[tuple[str, msgspec.Struct]] = (), leave: frozenset[str] = frozenset()) -> list[str]:
-    """Merge agent files (or recordings: parts of one run) into one chunked, indexed recording in
-    log-time order, with the metadata (by name) and the extra (topic, record) pairs written first at
-    log_time, the parts' records on the topics to leave not carried over; returns warnings.
-
-    Two passes over the parts, never all of them in memory: the first reads when each record was
-    logged, the second writes them in that order, each part read in its own order as far ahead as
-    the order needs (an agent logs nearly in time order: a dropped message at its arrival, a late
-    delivery at its delivery). Ties go by content, so the merge is the same whatever the parts' order."""
-    parts = list(parts)
-    warnings: list[str] = []
-    times, crcs, of_part, index = [], [], [], []  # per part: each record's log time, content's crc, place
-    readable = []
-    for p, part in enumerate(parts):
-        try:
-            reader = Reader(part)
-        except RecordingError as exc:
-            warnings.append(str(exc))
-            continue
-        readable.append(p)
-        logged = [(r.log_time, zlib.crc32(r.data, zlib.crc32(r.topic.encode())), r.topic in leave) for r in reader]
-        kept = np.array([not left for _, _, left in logged], dtype=bool)
-        times.append(np.array([t for t, _, _ in logged], dtype=np.uint64)[kept])
-        crcs.append(np.array([c for _, c, _ in logged], dtype=np.uint32)[kept])
-        of_part.append(np.full(int(kept.sum()), p, dtype=np.uint32))
-        index.append(np.arange(len(logged), dtype=np.uint32)[kept])
-        if reader.warning:
-            warnings.append(reader.warning)
-    columns = [np.concatenate(c) if c else np.zeros(0, np.uint32) for c in (index, of_part, crcs, times)]
-    order = np.lexsort(columns)  # by time, then content, then part and place (the same content)
-    keys = zip(columns[1][order].tolist(), columns[0][order].tolist(), strict=True)
-    streams = {p: iter(Reader(parts[p])) for p in readable}
-    ahead: dict[int, dict[int, RawRecord]] = {p: {} for p in readable}  # read, not yet written
-    next_index = dict.fromkeys(readable, 0)
-    recorder = Recorder(out, chunked=True)
-    try:
-        for name, data in metadata.items():
-            recorder.metadata(name, data)
-        recorder.attach(WORLD_ATTACHMENT, world, log_time)
-        for topic, record in extra:
-            recorder.write(topic, record, log_time)
-        for p, i in keys:
-            while i not in ahead[p]:
-                r = next(streams[p])
-                if r.topic not in leave:
-                    ahead[p][next_index[p]] = r
-                next_index[p] += 1
-            r = ahead[p].pop(i)
-            recorder.write_raw(recorder.channel(r.topic, r.schema, r.schema_data), r.data, r.log_time)
-    finally:
-        recorder.close()
-    return warnings
 
 
 def run_metadata(contents: Contents, path: str | Path) -> dict[str, str]:

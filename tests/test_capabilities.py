@@ -15,7 +15,7 @@ from geomav.present.plots import _on_course
 pytestmark = pytest.mark.fast
 
 # version: inliers, counter_draws, flights, decision_inputs, exits, message_ids, timing (each golden's spawner
-# wrote its exits)
+# from 6 on wrote its exits, but v11's, killed)
 EXPECTED = {
     1: (False, False, False, False, False, False, False),
     2: (True, False, False, False, False, False, False),
@@ -27,6 +27,7 @@ EXPECTED = {
     8: (True, True, True, True, True, True, False),
     9: (True, True, True, True, True, True, False),
     10: (True, True, True, True, True, True, True),
+    11: (True, True, True, True, False, True, True),  # recovered: its spawner died before it wrote the exits
 }
 
 

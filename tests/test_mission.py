@@ -80,7 +80,12 @@ def test_an_agent_id_outside_the_swarm_is_an_input_error(tmp_path, capsys, missi
                                  survive=2)),
     ("golden-v10.mcap", RunParams("golden-v10", 5, api.Algorithm(2, 0, 1), api.Faults(api.Link(
         loss=0.2, latency_ms=400.0, jitter_ms=200.0, distribution="uniform")), 0.5, survive=2, dilation=2.0)),
+    ("golden-v11.mcap", RunParams("golden-v11", 5, api.Algorithm(2, 0, 1), api.Faults(api.Link(
+        loss=0.2, latency_ms=100.0), nemesis=[api.Action("kill", [3], step=10)]), 0.5, survive=2)),
 ])
 def test_the_run_parameters_of_every_records_version_read_as_run_params(name, expected):
     history = api.load(RECORDINGS / name)
-    assert history.params == expected and history.outcome == "completed"
+    recovered = name == "golden-v11.mcap"  # its spawner was killed midway
+    assert history.params == expected
+    assert history.outcome == ("recovered from its parts: the spawner stopped before it merged them" if recovered
+                               else "completed")

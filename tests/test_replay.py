@@ -13,7 +13,7 @@ from conftest import RECORDINGS, cli, geomav
 from mcap.reader import make_reader
 
 from geomav.analysis.history import load
-from geomav.bus import recording
+from geomav.bus import merge, recording
 from geomav.bus.records import RECORDS_VERSION, TOPIC_DECISION, Decision
 from geomav.bus.topology import endpoint, free_ports, session_config
 
@@ -39,6 +39,7 @@ def run(tmp_path_factory):
     ("golden-v8.mcap", "golden-v8", 15, 386, 8),  # --batch: a step's points in one message; repeat:2 at 20 % loss
     ("golden-v9.mcap", "golden-v9", 15, 271, 9),  # rounds' ends; what each agent told a live view (--telemetry)
     ("golden-v10.mcap", "golden-v10", 15, 266, 10),  # the host's lag; late fates the model has (latency 400±200 ms)
+    ("golden-v11.mcap", "golden-v11", 30, 542, 11),  # recovered after its spawner was SIGKILLed midway
 ])
 @pytest.mark.fast
 def test_golden_recordings_still_read_audit_and_check(capsys, name, run, decisions, records, version):
@@ -384,7 +385,7 @@ def test_a_merge_is_the_same_whatever_the_order_of_its_parts(tmp_path):
     merged = []
     for order in (parts, parts[::-1], parts[1:] + parts[:1]):
         out = tmp_path / f"merged{len(merged)}.mcap"
-        assert recording.merge(order, out, {recording.RUN_METADATA: contents.metadata[recording.RUN_METADATA]},
+        assert merge.merge(order, out, {recording.RUN_METADATA: contents.metadata[recording.RUN_METADATA]},
                                contents.attachments[recording.WORLD_ATTACHMENT], 0) == []
         merged.append(out.read_bytes())
     assert merged[0] == merged[1] == merged[2]

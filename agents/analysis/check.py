@@ -41,6 +41,7 @@ from geomav.bus.nemesis import RECORDED, plan
 from geomav.bus.records import DELIVERED, NOT_CARRIED_OUT
 from geomav.bus.topology import lease_s
 from geomav.core.recognition import TRUE_AREA
+from geomav.mission import format_ids, ids_of
 from geomav.output import Output
 from geomav.sim.ground import EngineCheck
 from geomav.worldgen.frame import to_local
@@ -90,6 +91,7 @@ class _Checker:
         struck = [(t, n) for t, n in history.nemesis if n.carried_out]
         self.frozen = {n.agent: t for t, n in reversed(struck) if n.action == "pause"}  # agent: when it first froze
         self.restarted = {n.agent for _, n in struck if n.action == "restart"}
+        self.ended = _ended(history)
 
     def find(self, invariant: str, agent: int | None, step: int | None, what: str) -> None:
         self.findings.append(Violation(invariant, agent, step, what))
@@ -222,16 +224,23 @@ class _Checker:
                      if n.action == "kill" and n.step is not None and n.carried_out}
         skipped = {(e.agent, e.step) for _, e in h.lifecycle if e.event == "skipped"}
         away = self.frozen.keys() | self.restarted  # may skip, by the rule
+        cut = 0
         for agent in range(h.world.n):
             for step in range(1, min(self.steps, dead_from.get(agent, self.steps + 1) - 1) + 1):
-                self.checked["termination"] += 1
                 t = self.decided.get((agent, step))
+                if t is None and start + (ends(step) + slack) * 1e9 > self.ended.get(agent, math.inf):
+                    cut += 1
+                    continue
+                self.checked["termination"] += 1
                 if t is None and not ((agent, step) in skipped and agent in away):
                     self.find("termination", agent, step, "skipped the step" if (agent, step) in skipped
                               else "recorded no decision")
                 elif t is not None and (t - start) / 1e9 > ends(step) + slack:
                     late = (t - start) / 1e9 - ends(step)
                     self.find("termination", agent, step, f"decided {late:.2f} s after the round's deadline")
+        if cut:
+            self.not_checked.append(f"termination of {cut} step(s) due after their agent's recording ended (agents "
+                                    f"{format_ids(sorted(self.ended))}: interrupted, or cut short)")
 
     def validity(self) -> None:
         h = self.h
@@ -255,6 +264,7 @@ class _Checker:
         done = defaultdict(list)
         for t, n in h.nemesis:
             done[(n.agent, n.action)].append((t, n))
+        unknown: list[int] = []  # a recovered run's strikes the spawner died before recording
         for strike in plan(h.params.faults.nemesis, h.world.n, h.params.seed):
             self.checked["nemesis"] += 1
             expected = [RECORDED[strike.action]] + (["restart"] if strike.action == "crash-restart" else [])
@@ -265,6 +275,9 @@ class _Checker:
                     records.append(mine[0])
                     done[(strike.agent, action)] = [x for x in done[(strike.agent, action)] if x[1] is not mine[0]]
             failed = [n.detail for n in records if not n.carried_out]
+            if len(records) < len(expected) and not failed and h.recovered:
+                unknown.append(strike.agent)
+                continue
             if len(records) < len(expected) or failed:
                 why = failed[0] if failed else NOT_CARRIED_OUT
                 self.find("nemesis", strike.agent, strike.step, f"{strike.action} ({strike.when}): {why}")
@@ -276,6 +289,10 @@ class _Checker:
             elif strike.at_s is not None and (n.at_s is None or abs(n.at_s - strike.at_s) > SLACK_S):
                 self.find("nemesis", strike.agent, n.step,
                           f"{strike.action} due at {strike.at_s:g} s, struck at {n.at_s}")
+        if unknown:
+            self.checked["nemesis"] -= len(unknown)
+            self.not_checked.append(f"nemesis: the strikes on agent(s) {format_ids(unknown)}, which the spawner died "
+                                    "before it recorded (a recovered run)")
         for t, n in h.nemesis:
             if n.action not in ("kill", "crash", "pause") or not n.carried_out:
                 continue
@@ -300,6 +317,23 @@ class _Checker:
             out[step] = (max((len(agents) for p, agents in found if p is not None), default=0) / len(honest)
                          if honest else None)
         return out
+
+
+def _ended(h: History) -> dict[int, int]:
+    """When the recording of each agent that did not fly to the end ended: its last process was
+    interrupted (the spawner stopped it: Ctrl-C, SIGTERM, the spawner's death), or its part was cut
+    short (a recovered run). What it would have done after is no violation."""
+    last: dict[int, tuple[int, str]] = {}
+    for t, e in h.lifecycle:
+        last[e.agent] = (t, e.event)
+    ended = {agent: t for agent, (t, event) in last.items() if event == "interrupted"}
+    cut = set(ids_of(h.recovered.get("cut", "")))
+    if cut:
+        for records in (h.sent, h.received, h.decisions, h.lifecycle, h.rounds):
+            for t, r in records:
+                if r.agent in cut:
+                    ended[r.agent] = max(t, ended.get(r.agent, 0))
+    return ended
 
 
 def _first(record) -> bool:

@@ -100,6 +100,8 @@ class History(msgspec.Struct, dict=True):  # dict: for the cached capabilities
     agents: list[int] | None = None  # a part of a run (swarm --ids): the agents it holds; None: every one
     rounds: list[tuple[int, Round]] = msgspec.field(default_factory=list)  # from records version 9
     telemetry: list[tuple[int, Telemetry]] = msgspec.field(default_factory=list)
+    part: dict[str, str] = {}  # an unmerged part of a run (11 on): whose (kind, agents, incarnation, recording)
+    recovered: dict[str, str] = {}  # a run recovered from its parts (11 on): what its cut left unknown
 
     @functools.cached_property
     def has(self) -> Capabilities:
@@ -186,7 +188,7 @@ def load(path: str | Path) -> History:
     """Read a geomav recording of any records version; RecordingError (one line) if it is not one."""
     contents = recording.read(path)
     run = recorded(recording.run_metadata(contents, path), path)
-    world_json = contents.attachments.get(recording.WORLD_ATTACHMENT)
+    world_json = recording.world_of(contents.attachments)
     if world_json is None:
         raise recording.RecordingError(f"{path} holds no {recording.WORLD_ATTACHMENT} attachment")
     try:
@@ -195,7 +197,9 @@ def load(path: str | Path) -> History:
         raise recording.RecordingError(f"{path}: bad world: {exc}") from None
     out = History(str(path), run.params, run.outcome, run.records_version, world, [], [], [], [], [], [], [], [], [],
                   defaultdict(list), defaultdict(int), contents.metadata.get(recording.PROVENANCE_METADATA, {}),
-                  contents.warning, run.topology, run.agents)
+                  contents.warning, run.topology, run.agents,
+                  part=contents.metadata.get(recording.PART_METADATA, {}),
+                  recovered=contents.metadata.get(recording.RECOVERED_METADATA, {}))
     lists: dict[type, list] = {Sent: out.sent, Received: out.received, Decision: out.decisions,
                                Lifecycle: out.lifecycle, Pull: out.pulls, Missed: out.missed, Relayed: out.relayed,
                                Nemesis: out.nemesis, Exit: out.exits, Round: out.rounds, Telemetry: out.telemetry}

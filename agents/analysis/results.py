@@ -222,9 +222,13 @@ class Info(RunResult, kw_only=True, frozen=True, tag="info"):
     topology: str
     topics: dict[str, int]
     provenance: dict[str, str]
+    agents: list[int] | None = None  # a part of a run: the agents it holds
+    part: dict[str, str] = {}  # an unmerged file of a run's parts folder: whose (see runtime.recover)
+    recovered: dict[str, str] = {}  # a run recovered from its parts: what the cut left unknown
 
 
 def info(history: History) -> Info:
     result = msgspec.structs.asdict(summarize(history))
     return Info(**result, params=history.params, outcome=history.outcome, records_version=history.records_version,
-                topology=history.topology, topics=history.topics, provenance=history.provenance)
+                topology=history.topology, topics=history.topics, provenance=history.provenance,
+                agents=history.agents, part=history.part, recovered=history.recovered)

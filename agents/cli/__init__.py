@@ -1,7 +1,8 @@
 """The geomav command line: one module per verb, each parsing its flags and calling the package.
 
-Only an InputError (bad flags or files, see geomav.errors) ends a command with a one-line message and
-exit code 2; anything else is a bug and shows its traceback.
+An InputError (bad flags or files, see geomav.errors) ends a command with a one-line message and exit
+code 2, a WriteError (a file that cannot be written) with one and exit code 1; anything else is a bug
+and shows its traceback.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from geomav.cli import (
     montecarlo,
     play,
     plot,
+    recover,
     router,
     schema,
     swarm,
@@ -28,11 +30,11 @@ from geomav.cli import (
     world,
 )
 from geomav.cli.args import Parser
-from geomav.errors import EXIT_INPUT, EXIT_INTERRUPTED, InputError
+from geomav.errors import EXIT_FAILED, EXIT_INPUT, EXIT_INTERRUPTED, InputError, WriteError
 from geomav.output import Error, dumps
 
-VERBS = (swarm, world, info, audit, check, whatif, play, watch, plot, merge, router, sweep, montecarlo, model, schema,
-         agent)
+VERBS = (swarm, world, info, audit, check, whatif, play, watch, plot, merge, recover, router, sweep, montecarlo, model,
+         schema, agent)
 
 
 def build_parser() -> Parser:
@@ -52,6 +54,8 @@ def main(argv: list[str] | None = None) -> int:
         return args.verb(args)
     except InputError as exc:
         return _error(argv, str(exc), EXIT_INPUT)
+    except WriteError as exc:  # a full disk, a vanished folder: what was recorded before stays readable
+        return _error(argv, str(exc), EXIT_FAILED)
     except KeyboardInterrupt:
         return _error(argv, "interrupted", EXIT_INTERRUPTED)
 

@@ -18,6 +18,7 @@ from geomav.bus.nemesis import STRATEGIES, Action, Kind, NemesisError, parse
 from geomav.core.algorithms import VOTE_POLICIES, Algorithm, algorithm
 from geomav.core.recovery import NONE, Recovery, recovery
 from geomav.errors import InputError
+from geomav.mission import ids_of
 from geomav.worldgen import CONDITIONS, LAYOUTS, World, default_indicators, generate, load_world
 
 WORLD_DEFAULTS = {"n": 10, "k": 6, "m": 5}
@@ -38,14 +39,10 @@ def ids(text: str) -> tuple[int, ...]:
 
 def id_ranges(text: str) -> tuple[int, ...]:
     """Ids as ranges and single ids: 0-5 or 0,2,4-6."""
-    out: list[int] = []
     try:
-        for part in filter(None, (x.strip() for x in text.split(","))):
-            first, _, last = part.partition("-")
-            out += range(int(first), int(last or first) + 1)
+        return ids_of(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected ids and ranges such as 0-5,8, got {text!r}") from None
-    return tuple(out)
 
 
 def floats(text: str) -> tuple[float, ...]:

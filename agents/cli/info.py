@@ -27,6 +27,10 @@ def history_of(path: str, whole: bool = False):
     history = load(path)
     if history.warning:
         print(f"geomav: warning: {history.warning}", file=sys.stderr)
+    if whole and history.part:
+        from geomav.present.report import part_of
+
+        raise InputError(f"{path} is {part_of(history)}")
     if whole and history.agents is not None:
         raise InputError(f"{path} holds agents {format_ids(history.agents)} of {history.world.n}, a part of run "
                          f"{history.params.run}: join it with the others' parts (geomav merge) and give the whole run")

@@ -82,6 +82,9 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--run", default=None, help="run id (default: time, seed and algorithm)")
     p.add_argument("--out", default=None, help="recording path (default recordings/<run>.mcap)")
     p.add_argument("--timeout", type=positive, default=None, help="overall seconds before the run is stopped")
+    p.add_argument("--flush-s", type=positive, default=1.0, metavar="S",
+                   help="seconds at most an agent's records wait in its buffer before they reach the OS (besides "
+                        "every step's end): what a crash of every process at once may cost each agent (default 1)")
     add_json(p)
     p.set_defaults(verb=run)
 
@@ -125,14 +128,16 @@ def run(args: argparse.Namespace) -> int:
                          "drop it with --agents-per-process")
     options = SwarmOptions(timeout=args.timeout, connect=args.connect, listen=args.listen,
                            zenoh_config=args.zenoh_config, agents_per_process=args.agents_per_process, ids=args.ids,
-                           telemetry=args.telemetry, live=live_from(args, args.live, "--live"))
+                           telemetry=args.telemetry, live=live_from(args, args.live, "--live"), flush_s=args.flush_s)
     params = _dilated(world, params, options) if args.dilation is None else params
     with progress(hidden=args.json) as bar:
         task = bar.add_task(f"{world.n} MAVs, algorithm {alg.label}", total=world.n * len(world.steps))
         result = run_swarm(world, params, out, options,
                            on_live=lambda said: print(f"geomav swarm: live view {'on ' * said.startswith('ws')}{said}",
                                                       file=sys.stderr),
-                           on_progress=lambda done, total: bar.update(task, completed=done))
+                           on_progress=lambda done, total: bar.update(task, completed=done),
+                           on_parts=lambda folder: print(f"geomav swarm: recording the parts in {folder}/ (if this "
+                                                         f"spawner dies: geomav recover {out})", file=sys.stderr))
     if args.json:
         print(dumps(result))
     else:

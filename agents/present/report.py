@@ -79,6 +79,16 @@ def print_result(result: RunResult, console: Console | None = None) -> None:
         console.print(f"[yellow]warning:[/] {result.warning}")
 
 
+def part_of(history: History) -> str:
+    """What an unmerged file of a run's parts folder is, and what to do with it."""
+    part = history.part
+    whose = ("the spawner's part" if part.get("kind") == "spawner" else
+             f"agent {part.get('agents')}'s part" + (f", incarnation {part['incarnation']}"
+                                                      if part.get("incarnation", "0") != "0" else ""))
+    return (f"{whose} of run {history.params.run}, not merged: geomav recover {part.get('recording') or 'RUN.mcap'} "
+            "joins its parts folder into the run")
+
+
 def print_info(history: History, console: Console | None = None) -> None:
     """geomav info: the run's parameters, world, message counts, then the result table."""
     console = console or default_console()
@@ -89,8 +99,13 @@ def print_info(history: History, console: Console | None = None) -> None:
     console.print(f"  outcome: {history.outcome}; records version {history.records_version}")
     if history.topology:
         console.print(f"  topology: {history.topology}")
-    if history.agents is not None:
+    if history.part:
+        console.print(f"  part: {part_of(history)}")
+    elif history.agents is not None:
         console.print(f"  agents: {len(history.agents)} of {world.n}, a part of the run (geomav merge joins the parts)")
+    if history.recovered:
+        console.print(f"  recovered: agents cut short: {history.recovered.get('cut') or 'none'}; unknown: "
+                      f"{history.recovered.get('unknown') or 'nothing'}")
     for key, value in history.provenance.items():
         console.print(f"  made with {key}: {value or '-'}")
     console.print(f"  world: seed {world.seed}, {world.n} MAVs, {world.k} waypoints, {world.m} indicators "

@@ -9,7 +9,8 @@ process group and recording; the server only forks and reaps them, and reports h
 The spawner talks to it over a Unix socket: a request is one JSON line (argv of `geomav`, extra
 environment) with the agent's stdout and stderr as file descriptors; the server answers
 {"pid": ...} for it, and {"exit": pid, "code": ...} (negative: the signal) when a child ends. When
-the spawner goes (its end of the socket closes), the server kills what is left and ends.
+the spawner goes (its end of the socket closes; killed, it leaves its agents), the server stops what
+is left as the spawner would have (SIGTERM, SIGKILL after STOP_WITHIN_S), and ends.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from geomav.runtime.spawned import SPAWNER_ENV
 REQUEST_BYTES = 64 * 1024
 SERVER_FD_ENV = "GEOMAV_FORKSERVER_FD"
 START_TIMEOUT_S = 30.0  # for the server to import and answer its first request
+STOP_WITHIN_S = 4.0  # what agents left by a dead spawner have to end their recordings (theirs: 3 s)
 TITLE_ROOM = 4096  # bytes of the server's command line an agent's own is written over (see _retitle)
 
 
@@ -115,6 +117,22 @@ def serve(sock: socket.socket) -> None:
             os.close(stderr)
             children.add(pid)
             sock.sendall(json.dumps({"pid": pid}).encode() + b"\n")
+    _end(children)
+
+
+def _end(children: set[int]) -> None:
+    """The spawner is gone (killed, say): stop what is left as it would have, SIGTERM (a paused one
+    woken first) so that each agent ends its recording, then SIGKILL after a bound; reap all."""
+    for pid in children:
+        for sig in (signal.SIGCONT, signal.SIGTERM):
+            os.kill(pid, sig)
+    end = time.monotonic() + STOP_WITHIN_S
+    while children and time.monotonic() < end:
+        pid, _ = os.waitpid(-1, os.WNOHANG)
+        if pid:
+            children.discard(pid)
+        else:
+            time.sleep(0.05)
     for pid in children:
         os.kill(pid, signal.SIGKILL)
     for pid in children:

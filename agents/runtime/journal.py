@@ -129,7 +129,7 @@ class Journal:
 
     def told_so_far(self) -> None:
         """Record what the agent told, if it tells any, as it ends."""
-        if self.bus.telling:
+        if self.bus.telling and self.recorder.error is None:
             self.recorder.write(TOPIC_TELEMETRY, Telemetry(self.me, *self.told), self.clock.time_ns())
 
     def _tell(self, kind: str, record: msgspec.Struct, time_ns: int) -> None:

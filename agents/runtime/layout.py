@@ -29,6 +29,7 @@ class SwarmOptions(msgspec.Struct, frozen=True, kw_only=True):
     ids: Sequence[int] | None = None  # the agents flown here (None: all; the others by other hosts' spawners)
     telemetry: bool = False  # the agents tell what they do on the telemetry key space
     live: tuple[str, int] | None = None  # (host, port): and the spawner serves it there over Foxglove's protocol
+    flush_s: float = 1.0  # the host's seconds an agent's records may wait in its buffer (--flush-s)
 
     @property
     def tells(self) -> bool:
@@ -115,7 +116,7 @@ def topology_of(params: RunParams, groups: list[tuple[int, ...]], n: int, option
 
 def mission_of(world: World, params: RunParams, work: Path, groups: list[tuple[int, ...]], ports: list[int],
                options: SwarmOptions, relay_ports: dict[tuple[int, int], int] | None = None,
-               epoch_ns: int = 0) -> Mission:
+               epoch_ns: int = 0, recording: str = "") -> Mission:
     """Process p listens on its own loopback port (the first also on the user's endpoints), connects
     to its links (and the user's endpoints), and each of its agents u records to work/mav<u>.mcap;
     agents of other hosts have no setup here. Transport mode over UDP: each link through its
@@ -138,7 +139,8 @@ def mission_of(world: World, params: RunParams, work: Path, groups: list[tuple[i
             agents[u] = AgentSetup([at(p)] + list(listen) * (p == 0),
                                    [to(p, q) for (v, q) in links if v == p] + list(options.connect),
                                    str(work / f"mav{u}.mcap"), secrets[u])
-    return Mission(world, params, agents, options.zenoh_config, identities, options.tells, epoch_ns)
+    return Mission(world, params, agents, options.zenoh_config, identities, options.tells, epoch_ns, options.flush_s,
+                   recording)
 
 
 def observed(mission: Mission, groups: list[tuple[int, ...]]) -> list[str]:

@@ -12,7 +12,8 @@ from pathlib import Path
 
 import msgspec
 
-from geomav.bus.recording import PROVENANCE_METADATA, RUN_METADATA, WORLD_ATTACHMENT, Reader, RecordingError, merge
+from geomav.bus.merge import merge
+from geomav.bus.recording import PART_METADATA, PROVENANCE_METADATA, RUN_METADATA, Reader, RecordingError, world_of
 from geomav.bus.records import TOPIC_WORLD, GeoJSON
 from geomav.errors import InputError
 from geomav.mission import Recorded, format_ids, metadata_of, recorded
@@ -22,7 +23,9 @@ from geomav.worldgen.model import decode_world
 
 class Part(msgspec.Struct, frozen=True):
     """What a part says of itself: its run, its agents, its world (as recorded), where it was made,
-    and when its world was written (the joined run's world is written then)."""
+    when its world was written (the joined run's world is written then), whose part of its parts
+    folder it is (an unmerged spawner's or agent's, see runtime.recover), when its last record was
+    logged, and whether it was cut short."""
 
     path: Path
     run: Recorded
@@ -30,24 +33,35 @@ class Part(msgspec.Struct, frozen=True):
     world: bytes
     provenance: dict[str, str]
     world_time: int
+    folder: dict[str, str] = {}
+    end: int = 0
+    warning: str | None = None
+    topics: frozenset[str] = frozenset()
 
 
 def part(path: Path) -> Part:
     """A recording read as a part of a run (a damaged one as far as it goes: the join says so);
     RecordingError (an InputError) if it is none."""
     reader = Reader(path)
-    world_time = max((r.log_time for r in reader if r.topic == TOPIC_WORLD), default=0)
-    if RUN_METADATA not in reader.metadata or WORLD_ATTACHMENT not in reader.attachments:
+    world_time = end = 0
+    topics = set()
+    for r in reader:
+        end = max(end, r.log_time)
+        topics.add(r.topic)
+        if r.topic == TOPIC_WORLD:
+            world_time = max(world_time, r.log_time)
+    world = world_of(reader.attachments)
+    if RUN_METADATA not in reader.metadata or world is None:
         raise RecordingError(f"{path} is not a geomav recording (no run metadata or world)")
     run = recorded(reader.metadata[RUN_METADATA], path)
-    n = decode_world(reader.attachments[WORLD_ATTACHMENT]).n
+    n = decode_world(world).n
     agents = frozenset(range(n) if run.agents is None else run.agents)
-    return Part(path, run, agents, reader.attachments[WORLD_ATTACHMENT], reader.metadata.get(PROVENANCE_METADATA, {}),
-                world_time)
+    return Part(path, run, agents, world, reader.metadata.get(PROVENANCE_METADATA, {}), world_time,
+                reader.metadata.get(PART_METADATA, {}), end, reader.warning, frozenset(topics))
 
 
-def _check(parts: list[Part]) -> None:
-    """Whether the parts are of one run, each agent in one of them; InputError naming what is not."""
+def same_run(parts: list[Part]) -> None:
+    """Whether the parts are of one run; InputError naming the first that is not."""
     first = parts[0]
     for other in parts[1:]:
         for what, ours, theirs in (("parameters", first.run.params, other.run.params),
@@ -55,6 +69,11 @@ def _check(parts: list[Part]) -> None:
                                    ("records version", first.run.records_version, other.run.records_version)):
             if ours != theirs:
                 raise InputError(f"{other.path} is not a part of the run of {first.path}: their {what} differ")
+
+
+def _check(parts: list[Part]) -> None:
+    """Whether the parts are of one run, each agent in one of them; InputError naming what is not."""
+    same_run(parts)
     for i, a in enumerate(parts):
         for b in parts[i + 1:]:
             if a.agents & b.agents:
@@ -68,6 +87,10 @@ def join(paths: Sequence[str | Path], out: Path) -> list[str]:
     if any(Path(p).resolve() == out.resolve() for p in paths):
         raise InputError(f"the joined run {out} would overwrite one of its parts")
     parts = sorted((part(Path(p)) for p in paths), key=lambda x: min(x.agents))
+    unmerged = next((p for p in parts if p.folder), None)
+    if unmerged is not None:
+        raise InputError(f"{unmerged.path} is one file of a run's parts folder, not a host's part: geomav recover "
+                         f"{unmerged.folder.get('recording') or 'RUN.mcap'} rebuilds the run from the whole folder")
     _check(parts)
     first = parts[0]
     world = decode_world(first.world)

@@ -24,11 +24,12 @@ from geomav.bus.security import Signer, Verifier, load_secret, secure_settings, 
 from geomav.bus.topology import AGENT_RUNTIME, lease_s, session_config, zenoh_reason
 from geomav.bus.zenoh_bus import ZenohBus, close_session
 from geomav.core.recovery import RETRY
-from geomav.errors import EXIT_INTERRUPTED, EXIT_STARTUP, Interrupted, StartupTimeout
+from geomav.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_STARTUP, Interrupted, StartupTimeout, WriteError
 from geomav.mission import Mission, record_of
 from geomav.runtime.away import REOPEN_AFTER_S
 from geomav.runtime.clock import Clock, clock_of
 from geomav.runtime.mav import Mav
+from geomav.runtime.recover import begin_part
 from geomav.runtime.spawned import SPAWNER_ENV, say
 from geomav.worldgen.model import encode_world
 
@@ -73,6 +74,8 @@ def _ended(me: int, recorder: Recorder, exc: Exception, mav: Mav | None = None) 
     """The exit code of an agent whose flight raised exc; why, on record, told (mav: if it flew) and
     (failed) on stderr."""
     def milestone(event: Milestone, detail: str) -> None:
+        if recorder.error is not None:  # a write failed: nothing more goes on record
+            return
         if mav is None:
             recorder.write(TOPIC_LIFECYCLE, Lifecycle(me, event, detail), time.time_ns())
         else:
@@ -81,6 +84,9 @@ def _ended(me: int, recorder: Recorder, exc: Exception, mav: Mav | None = None) 
     if isinstance(exc, Interrupted):
         milestone("interrupted", str(exc))
         return EXIT_INTERRUPTED
+    if isinstance(exc, WriteError):  # its recording is what it flies for; the others fly on without it
+        print(f"geomav agent {me}: {exc}; it stopped flying", file=sys.stderr)
+        return EXIT_FAILED
     if isinstance(exc, StartupTimeout):
         milestone("failed", str(exc))
         print(f"geomav agent {me}: {exc}", file=sys.stderr)
@@ -130,23 +136,64 @@ def run(mission: Mission, ids: list[int], incarnation: int = 0, joined_ns: int |
     _die_with_parent()
     if os.getppid() != parent:  # the parent died before the request took effect
         return EXIT_INTERRUPTED
-    recorders = {}
-    for u in ids:
-        record = record_of(mission.setup(u), incarnation)
-        Path(record).parent.mkdir(parents=True, exist_ok=True)
-        recorders[u] = Recorder(record)
-    codes = dict.fromkeys(ids, 1)  # what an agent whose flight never told ends with
+    recorders: dict[int, Recorder] = {}
+    codes = dict.fromkeys(ids, EXIT_FAILED)  # what an agent whose flight never told ends with
+    flusher = None
     try:
+        for u in ids:
+            recorders[u] = _part(mission, u, incarnation)
+        flusher = Flusher(list(recorders.values()), mission.flush_s)
         if len(ids) == 1:
             codes[ids[0]] = _alone(mission, ids[0], recorders[ids[0]], incarnation, joined_ns)
         else:
             codes = _together(mission, recorders)
+    except WriteError as exc:  # a part could not begin: no agent here flies
+        print(f"geomav agent {ids[0]}: {exc}", file=sys.stderr)
     finally:
         _ignore_signals()
-        for u, recorder in recorders.items():
-            recorder.close()
+        if flusher is not None:
+            flusher.stop()
+        for u in ids:
+            if u in recorders:
+                recorders[u].close()
             say(agent=u, event="exited", code=codes[u])
     return next((c for c in codes.values() if c), 0)
+
+
+def _part(mission: Mission, me: int, incarnation: int) -> Recorder:
+    """An agent's part of the run, a recording from its first bytes (see runtime.recover)."""
+    record = Path(record_of(mission.setup(me), incarnation))
+    try:
+        record.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise WriteError(f"cannot write {record}: {exc.strerror}") from None
+    recorder = Recorder(record)
+    begin_part(recorder, mission, [me], incarnation)
+    return recorder
+
+
+class Flusher:
+    """Hands each recorder's buffer to the OS every every_s of the host's seconds, whatever its agent
+    is doing (a round waiting for the network writes nothing for seconds): a SIGKILL of every
+    process then costs each agent at most that much. A write that fails is raised by the agent's
+    next one."""
+
+    def __init__(self, recorders: list[Recorder], every_s: float) -> None:
+        self._stopped = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(recorders, every_s), daemon=True)
+        self._thread.start()
+
+    def _run(self, recorders: list[Recorder], every_s: float) -> None:
+        while not self._stopped.wait(every_s):
+            for recorder in recorders:
+                try:
+                    recorder.flush()
+                except WriteError:  # kept by the recorder, raised on the agent's thread
+                    pass
+
+    def stop(self) -> None:
+        self._stopped.set()
+        self._thread.join(STOP_WITHIN_S)
 
 
 def _keys(mission: Mission, me: int) -> tuple[dict[str, object] | None, Signer | None, Verifier | None]:

@@ -14,18 +14,16 @@ the exits, the spawner's recorder.
 
 from __future__ import annotations
 
-import json
-import math
 import os
-import selectors
 import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 import traceback
-from collections.abc import Callable
-from contextlib import ExitStack
+from collections.abc import Callable, Iterator
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,14 +32,15 @@ import zenoh
 
 from geomav.analysis.history import load
 from geomav.analysis.results import RunResult, summarize
+from geomav.bus.merge import merge
 from geomav.bus.nemesis import plan
 from geomav.bus.netns import Forwarder
-from geomav.bus.recording import PROVENANCE_METADATA, RUN_METADATA, Recorder, merge
+from geomav.bus.recording import PROVENANCE_METADATA, RUN_METADATA, Recorder
 from geomav.bus.records import TOPIC_RELAY, TOPIC_WORLD, Exit, GeoJSON, Relayed
 from geomav.bus.relay import Relays
 from geomav.bus.security import OBSERVER_FILE, load_secret
 from geomav.bus.topology import free_ports, release_ports
-from geomav.errors import InputError
+from geomav.errors import InputError, WriteError
 from geomav.mission import Mission, RunParams, metadata_of, record_of, save_mission
 from geomav.runtime.chaos import Chaos, Process
 from geomav.runtime.clock import SPLIT_EPOCH_NS, clock_of
@@ -58,12 +57,14 @@ from geomav.runtime.layout import (
 )
 from geomav.runtime.live import Server, Watching, observer_config
 from geomav.runtime.provenance import provenance
-from geomav.runtime.spawned import SPAWNER_ENV
+from geomav.runtime.recover import begin_part, parts_folder, save_world
+from geomav.runtime.spawned import SPAWNER_ENV, Watch
 from geomav.worldgen import World
 from geomav.worldgen.geojson import world_geojson
 from geomav.worldgen.model import encode_world
 
 TERM_GRACE_S = 5.0
+STOPPING = (signal.SIGTERM, signal.SIGHUP)  # besides SIGINT: they stop a run as Ctrl-C does
 OBSERVE_WITHIN_S = 5.0  # how long the others' start waits for the observer to reach the first process (--live)
 
 
@@ -89,54 +90,6 @@ def _log(work: Path, agents: tuple[int, ...], incarnation: int) -> Path:
     """A process's stderr: mav3.log, mav3.1.log after a restart; mav0-9.log for agents 0 to 9."""
     name = f"mav{agents[0]}" if len(agents) == 1 else f"mav{agents[0]}-{agents[-1]}"
     return work / (f"{name}.log" if not incarnation else f"{name}.{incarnation}.log")
-
-
-class Watch:
-    """Reads the agents' progress lines (ready, step, finished, exited) until every pipe closes."""
-
-    def __init__(self) -> None:
-        self.selector = selectors.DefaultSelector()
-        self.buffers: dict[Process, bytes] = {}
-
-    def add(self, p: Process) -> Process:
-        self.selector.register(p.out, selectors.EVENT_READ, p)
-        self.buffers[p] = b""
-        return p
-
-    def run(self, timeout: float, on_event: Callable[[Process, int, str, int | None, int | None], None],
-            due_in: Callable[[], float | None], tick: Callable[[], None]) -> str | None:
-        """Why the run failed, if it did; on_event(process, agent, event, step, code) for each progress
-        line of one of its agents, tick after each wake, due_in: the host's seconds until it must wake."""
-        deadline = time.monotonic() + timeout
-        while self.buffers:
-            now = time.monotonic()
-            if now >= deadline:
-                return f"overall timeout of {timeout:g} s passed"
-            due = due_in()
-            wake = min(deadline, now + 1.0, math.inf if due is None else now + due)
-            for key, _ in self.selector.select(timeout=max(0.0, wake - now)):
-                p: Process = key.data
-                chunk = p.out.read()
-                if not chunk:
-                    self.selector.unregister(key.fileobj)
-                    del self.buffers[p]
-                    continue
-                *lines, self.buffers[p] = (self.buffers[p] + chunk).split(b"\n")
-                for line in lines:
-                    try:
-                        event = json.loads(line)
-                    except ValueError:
-                        continue
-                    if (isinstance(event, dict) and isinstance(event.get("event"), str)
-                            and event.get("agent") in p.agents):
-                        step, code = event.get("step"), event.get("code")
-                        on_event(p, event["agent"], event["event"], step if isinstance(step, int) else None,
-                                 code if isinstance(code, int) else None)
-            tick()
-        return None
-
-    def close(self) -> None:
-        self.selector.close()
 
 
 class _Launcher:
@@ -238,10 +191,13 @@ def _checked(world: World, params: RunParams, options: SwarmOptions) -> tuple[Ru
 
 def _parts_folder(out: Path) -> Path:
     """Where the spawner and the agents record their parts of the run: emptied."""
-    out.parent.mkdir(parents=True, exist_ok=True)
-    work = out.parent / f".{out.stem}.parts"
-    shutil.rmtree(work, ignore_errors=True)
-    work.mkdir()
+    work = parts_folder(out)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        shutil.rmtree(work, ignore_errors=True)
+        work.mkdir()
+    except OSError as exc:
+        raise WriteError(f"cannot write {work}: {exc.strerror}") from None
     return work
 
 
@@ -272,7 +228,7 @@ def _prepare(world: World, params: RunParams, out: Path, options: SwarmOptions, 
         if live is not None:
             viewing.callback(live.close)
         work = _parts_folder(out)
-        spawner = Recorder(work / "spawner.mcap")
+        spawner = Recorder(work / "spawner.mcap", lenient=True)  # it must stop, reap and report all the same
         stack.callback(spawner.close)
         exits: list[Exit] = []
         relayed: list[Relayed] = []
@@ -288,8 +244,11 @@ def _prepare(world: World, params: RunParams, out: Path, options: SwarmOptions, 
         ports = free_ports(len(groups) + (len(links) if relaying else 0))
         stack.callback(release_ports, ports)
         mission = mission_of(world, params, work, groups, ports[:len(groups)], options,
-                             dict(zip(links, ports[len(groups):], strict=True)) if relaying else None, epoch_ns)
+                             dict(zip(links, ports[len(groups):], strict=True)) if relaying else None, epoch_ns,
+                             str(out))
         save_mission(mission, work / "mission.json")
+        save_world(work, mission)
+        begin_part(spawner, mission, ids, None, topology_of(params, groups, world.n, options), provenance())
         login = load_secret(work / OBSERVER_FILE) if params.secure and live is not None else None
         observing = None if live is None else observer_config(observed(mission, groups), options.zenoh_config, login)
         relays = Relays(params.faults, params.seed, links, ports[:world.n], ports[world.n:]) if relaying else forwarder
@@ -328,8 +287,8 @@ def _fly(swarm: _Prepared, stack: ExitStack, on_progress: Callable[[int, int], N
                 swarm.live.observe(swarm.params.run, swarm.observing)
         return swarm.watch.run(swarm.options.timeout or default_timeout(world, swarm.params), on_event, chaos.due_in,
                                chaos.tick)
-    except KeyboardInterrupt:
-        return "interrupted"
+    except KeyboardInterrupt as exc:
+        return f"interrupted by {exc}" if str(exc) else "interrupted"
     except Exception as exc:  # a bug in the spawner
         traceback.print_exc()
         return f"the spawner failed: {type(exc).__name__}: {exc}"
@@ -339,15 +298,20 @@ def _merged(swarm: _Prepared, failure: str | None, wall: float) -> RunResult:
     """The result, from the spawner's and the agents' parts merged (their folder removed unless the
     run failed)."""
     world, params, out, work = swarm.world, swarm.params, swarm.out, swarm.work
-    failure = failure or _failure(swarm.exits)
+    failure = failure or _failure(swarm.exits) or (None if swarm.chaos.recorder.error is None else
+                                                   f"the spawner's part: {swarm.chaos.recorder.error}")
     topology = topology_of(params, swarm.groups, world.n, swarm.options)
     metadata = {RUN_METADATA: metadata_of(params, failure or "completed", topology,
                                           None if len(swarm.ids) == world.n else swarm.ids),
                 PROVENANCE_METADATA: provenance()}
     parts = [work / "spawner.mcap"] + [Path(record_of(swarm.mission.setup(u), p.incarnation))
                                        for p in swarm.chaos.processes for u in p.agents]
-    warnings = merge(parts, out, metadata, encode_world(world), swarm.chaos.clock.time_ns(),
-                     [(TOPIC_WORLD, GeoJSON(world_geojson(world))), *((TOPIC_RELAY, r) for r in swarm.relayed)])
+    try:
+        warnings = merge(parts, out, metadata, encode_world(world), swarm.chaos.clock.time_ns(),
+                         [(TOPIC_WORLD, GeoJSON(world_geojson(world))), *((TOPIC_RELAY, r) for r in swarm.relayed)])
+    except WriteError as exc:  # the parts are whole: a merge once there is room gives the run
+        out.unlink(missing_ok=True)
+        raise WriteError(f"{exc}; the parts are kept in {work}: geomav recover {out} merges them") from None
     if failure is None:
         shutil.rmtree(work, ignore_errors=True)
     else:
@@ -358,7 +322,8 @@ def _merged(swarm: _Prepared, failure: str | None, wall: float) -> RunResult:
 
 def run_swarm(world: World, params: RunParams, out: str | Path, options: SwarmOptions | None = None, *,
               on_live: Callable[[str], None] = lambda url: None,
-              on_progress: Callable[[int, int], None] = lambda done, total: None, **settings: object) -> RunResult:
+              on_progress: Callable[[int, int], None] = lambda done, total: None,
+              on_parts: Callable[[Path], None] = lambda folder: None, **settings: object) -> RunResult:
     """Fly one mission with one process per MAV (or per agents_per_process MAVs, sharing its session);
     the result, from the merged recording.
 
@@ -370,14 +335,43 @@ def run_swarm(world: World, params: RunParams, out: str | Path, options: SwarmOp
     Foxglove WebSocket protocol there (on_live gets its URL), from an observer session on the
     swarm's routers.
 
-    on_progress(steps completed by all agents together, total) is called as agents report. A run
-    that itself failed (an agent crashed, startup timed out, the timeout passed, Ctrl-C) is merged
-    and reaped all the same, and its result says why in `failure`. Bad parameters are an InputError,
-    before anything starts.
+    on_parts(folder) is told where the parts are recorded before any agent starts (see
+    runtime.recover), on_progress(steps completed by all agents together, total) as agents report.
+    A run that itself failed (an agent crashed or could not write, startup timed out, the timeout
+    passed, Ctrl-C, SIGTERM or SIGHUP) is merged and reaped all the same, and its result says why in
+    `failure`. Bad parameters are an InputError, before anything starts; a recording that cannot be
+    written, a WriteError (its parts are kept).
     """
     options = msgspec.structs.replace(options or SwarmOptions(), **settings)
-    with ExitStack() as stack:
-        swarm = _prepare(world, params, Path(out), options, stack, on_live)
-        started = time.monotonic()
-        failure = _fly(swarm, stack, on_progress)
-    return _merged(swarm, failure, time.monotonic() - started)
+    with _stopped_by_signals() as calm:
+        with ExitStack() as stack:
+            swarm = _prepare(world, params, Path(out), options, stack, on_live)
+            on_parts(swarm.work)
+            started = time.monotonic()
+            failure = _fly(swarm, stack, on_progress)
+            calm()
+        return _merged(swarm, failure, time.monotonic() - started)
+
+
+@contextmanager
+def _stopped_by_signals() -> Iterator[Callable[[], None]]:
+    """SIGTERM and SIGHUP (a CI job's timeout, a terminal closed) stop a run as Ctrl-C does, until
+    calm() is called; from then on (the agents being stopped, the merge) they are ignored, so that
+    the recording is merged and the result told. Outside the main thread (a sweep's jobs): nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield lambda: None
+        return
+
+    def interrupt(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    def calm() -> None:
+        for s in STOPPING:
+            signal.signal(s, signal.SIG_IGN)
+
+    before = {s: signal.signal(s, interrupt) for s in STOPPING}
+    try:
+        yield calm
+    finally:
+        for s, handler in before.items():
+            signal.signal(s, handler)
