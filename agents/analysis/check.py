@@ -127,7 +127,7 @@ class _Checker:
         for _, r in h.received:
             if r.message is not None:
                 records[(msg_id(r.message), r.agent)].append(r)
-        copies: dict[MsgId, set[int]] = defaultdict(set)
+        copies: dict[MsgId, dict[int, int]] = defaultdict(dict)  # each transmission's copy: when it went out
         origins: dict[MsgId, tuple[int, int, int]] = {}  # sender, step, when its first transmission went out
         for t, s in h.sent:
             m = s.message
@@ -136,8 +136,11 @@ class _Checker:
             if any(start <= t <= end for start, end in windows):
                 excused += 1
                 continue
-            copies[msg_id(m)].add(m.copy)
+            copies[msg_id(m)].setdefault(m.copy, t)
             origins.setdefault(msg_id(m), (m.sender, m.step, t))
+        # what a receiver's recording could not hold: sent too late to reach it before its recording ended
+        grace = int((h.params.deadline + max((r.delay_ms or 0.0 for _, r in h.received), default=0.0) / 1e3) * 1e9)
+        unheard = 0
         for ident, sent in copies.items():
             sender, step, first = origins[ident]
             for receiver in range(h.world.n):
@@ -145,7 +148,9 @@ class _Checker:
                     continue
                 self.checked["fates"] += 1
                 got = records.get((ident, receiver), [])
-                missing = sorted(c for c in sent if not any(x.message.copy == c and _first(x) for x in got))
+                heard = {c for c, t in sent.items() if t < self.ended.get(receiver, math.inf) - grace}
+                unheard += len(sent) - len(heard)
+                missing = sorted(c for c in heard if not any(x.message.copy == c and _first(x) for x in got))
                 delivered = sum(x.fate == DELIVERED for x in got)
                 if missing:
                     self.find("fates", receiver, step,
@@ -154,6 +159,9 @@ class _Checker:
                     self.find("fates", receiver, step, f"message {list(ident)} delivered {delivered} times")
         if excused:
             self.not_checked.append(f"fates of {excused} transmission(s) sent while the nemesis struck")
+        if unheard:
+            self.not_checked.append(f"fates of {unheard} transmission(s) sent within {grace / 1e9:.2f} s (a deadline "
+                                    "and the longest delay) of their receiver's recording's end")
         served = {(q.requester, q.agent, tuple(ref)) for _, q in h.pulls if q.role == "served" for ref in q.replies}
         for _, r in h.received:
             if r.recovered is not None and r.recovered.strategy == "pull" and r.message is not None:
