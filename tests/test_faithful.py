@@ -78,5 +78,5 @@ def threads_while_flying(tmp_path: Path) -> int:
 
 
 def test_an_agent_process_runs_zenoh_on_one_runtime_thread(tmp_path):
-    # with Zenoh's own runtimes (ZENOH_RUNTIME), five workers more: 13 to 14 (docs/performance.md)
-    assert 0 < threads_while_flying(tmp_path) <= 9
+    # 8 and the flusher; with Zenoh's own runtimes (ZENOH_RUNTIME), five workers more: 13 to 14 (docs/performance.md)
+    assert 0 < threads_while_flying(tmp_path) <= 10

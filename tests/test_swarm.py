@@ -89,7 +89,7 @@ def test_killed_agent_leaves_a_readable_recording(tmp_path):
                  stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     work = tmp_path / ".run.parts"
     part = work / "mav2.mcap"
-    wait_for(lambda: part.exists() and part.stat().st_size >= 5_000, 60, "agent 2 to record a few steps")
+    wait_for(lambda: part.exists() and len(api.load(part).decisions) >= 3, 60, "agent 2 to record a few steps")
     victims = [p for p in agents_of(work) if Path(f"/proc/{p}/cmdline").read_text().replace("\0", " ").split()[-2:]
                == ["--id", "2"]]
     assert victims, "agent 2's process"
@@ -115,7 +115,7 @@ def test_ctrl_c_stops_every_agent_and_leaves_a_readable_recording(tmp_path):
                  preexec_fn=_as_from_a_terminal)
     work = tmp_path / ".run.parts"
     part = work / "mav0.mcap"
-    wait_for(lambda: part.exists() and part.stat().st_size >= 20_000, 60, "agent 0 to record a few steps")
+    wait_for(lambda: part.exists() and len(api.load(part).decisions) >= 3, 60, "agent 0 to record a few steps")
     proc.send_signal(signal.SIGINT)
     _, stderr = proc.communicate(timeout=60)
     assert proc.returncode != 0 and "interrupted" in stderr
@@ -229,7 +229,7 @@ def test_ctrl_c_stops_every_agent_of_a_shared_process(tmp_path):
     work = tmp_path / ".run.parts"
     wait_for(lambda: len(agents_of(work)) == 2, 30, "2 agent processes")
     parts = [work / f"mav{u}.mcap" for u in range(4)]
-    wait_for(lambda: all(p.exists() and p.stat().st_size >= 20_000 for p in parts), 60,
+    wait_for(lambda: all(p.exists() and len(api.load(p).decisions) >= 3 for p in parts), 60,
              "every agent to record a few steps")
     proc.send_signal(signal.SIGINT)
     _, stderr = proc.communicate(timeout=60)

@@ -2,7 +2,9 @@
 loopback Zenoh topology, watched, reaped, merged.
 
 Agents run in their own process group so that a Ctrl-C reaches the spawner first, which then stops
-every agent (SIGTERM, then SIGKILL after a bound), merges what they recorded and reports.
+every agent (SIGTERM, then SIGKILL after a bound), merges what they recorded and reports; SIGTERM and
+SIGHUP do the same. Each process records its part in the parts folder (see runtime.recover), so a
+spawner that dies leaves a run that `geomav recover` rebuilds.
 
 A run has three phases: prepare (check, then the parts folder, the ports, the mission file, the
 relays or forwarder, the fork server, the live view), fly (start the processes, watch them, strike
