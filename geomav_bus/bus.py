@@ -33,12 +33,13 @@ class Query(Protocol):
 
 
 class Asked:
-    """A pull's query that reached this agent's queryable at time_ns: reply to it, then drop it."""
+    """A pull's query that reached this agent's queryable at time_ns, with its attachment: reply to
+    it, then drop it."""
 
-    __slots__ = ("query", "key", "data", "time_ns")
+    __slots__ = ("query", "key", "data", "time_ns", "attachment")
 
-    def __init__(self, query: Query, key: str, data: bytes, time_ns: int) -> None:
-        self.query, self.key, self.data, self.time_ns = query, key, data, time_ns
+    def __init__(self, query: Query, key: str, data: bytes, time_ns: int, attachment: bytes | None = None) -> None:
+        self.query, self.key, self.data, self.time_ns, self.attachment = query, key, data, time_ns, attachment
 
 
 class Replied:
@@ -96,8 +97,9 @@ class Bus(Protocol):
 
     def publish(self, key: str, data: bytes, attachment: bytes | None = None) -> None: ...
 
-    def ask(self, key: str, payload: bytes, timeout_s: float, tag: object) -> None:
-        """Query every holder on key but this agent; each reply becomes a Replied event with tag."""
+    def ask(self, key: str, payload: bytes, timeout_s: float, tag: object, attachment: bytes | None = None) -> None:
+        """Query every holder on key but this agent (attachment beside the payload); each reply
+        becomes a Replied event with tag."""
 
     def seen_live(self, data: bytes) -> bool:
         """Whether streamed bytes arrived live, not through Zenoh's recovery."""

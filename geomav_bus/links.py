@@ -325,9 +325,10 @@ def transmission_id(seq: int, copy: int = 0, incarnation: int = 0) -> tuple[int,
     return (seq,) + ((COPY, copy) if copy else ()) + ((INCARNATION, incarnation) if incarnation else ())
 
 
-def reply_id(origin: int, seq: int, attempt: int) -> tuple[int, ...]:
-    """A reply carrying origin's message seq: a holder's replies for two origins draw apart."""
-    return (REPLY, origin, seq, attempt)
+def reply_id(origin: int, seq: int, attempt: int, incarnation: int = 0) -> tuple[int, ...]:
+    """A reply carrying origin's message seq: a holder's replies for two origins draw apart, and for
+    two incarnations of one (a first incarnation's as before records version 11)."""
+    return (REPLY, origin, seq, attempt) + ((incarnation,) if incarnation else ())
 
 
 def query_id(origin: int, step: int, kind: int, attempt: int) -> tuple[int, ...]:

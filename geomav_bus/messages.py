@@ -17,8 +17,9 @@ import msgspec
 
 from geomav.errors import GeomavError
 
-SCHEMA_VERSION = 6  # 2: voter on RefPoint and Abstain. 3: copy; the pull Request. 4: incarnation. 5: points.
-# 6: the model time in the attachment (Envelope.at); the greeting (Hello)
+SCHEMA_VERSION = 7  # 2: voter on RefPoint and Abstain. 3: copy; the pull Request. 4: incarnation. 5: points.
+# 6: the model time in the attachment (Envelope.at); the greeting (Hello). 7: Request.have by id (with the
+# incarnation); a pull's query and reply signed by their senders (Envelope.served)
 
 
 class MalformedMessage(GeomavError, ValueError):
@@ -135,10 +136,14 @@ def carried(message: Message) -> Sequence[Message]:
     return message.refpoints() if isinstance(message, Points) else [message]
 
 
+MsgId = tuple[int, ...]  # (sender, seq), or (sender, seq, incarnation) for a restarted sender's
+
+
 class Request(msgspec.Struct, tag="request", kw_only=True, frozen=True, forbid_unknown_fields=True):
     """A pull: requester asks for origin's share or vote of step, at attempt (0: of the origin
-    itself; then of every holder). have: the seqs of it the requester holds, so that only the rest
-    comes back. pos: the requester's place, for the distance-based loss."""
+    itself; then of every holder). have: the ids of it the requester holds (sender, seq and, for a
+    restarted origin, incarnation: two incarnations' seqs of one step are apart; schema version 7),
+    so that only the rest comes back. pos: the requester's place, for the distance-based loss."""
 
     version: int = SCHEMA_VERSION
     run: str
@@ -147,7 +152,7 @@ class Request(msgspec.Struct, tag="request", kw_only=True, frozen=True, forbid_u
     origin: int
     kind: str
     attempt: int
-    have: list[int] = []
+    have: list[MsgId] = []
     pos: tuple[float, float] | None = None
 
 
@@ -171,9 +176,6 @@ _request = msgspec.json.Decoder(Request)
 _hello = msgspec.json.Decoder(Hello)
 _place = msgspec.json.Decoder(tuple[float, float])
 _version = msgspec.json.Decoder(dict[str, object])
-
-
-MsgId = tuple[int, ...]  # (sender, seq), or (sender, seq, incarnation) for a restarted sender's
 
 
 def msg_id(message: BusMessage) -> MsgId:
@@ -238,17 +240,25 @@ def decode_hello(data: bytes) -> Hello | None:
 
 class Envelope(msgspec.Struct, frozen=True, omit_defaults=True):
     """What travels beside a message as its Zenoh attachment: the signature of its sender (--secure;
-    over `signed`'s bytes), on a pull's reply the holder's (lat, lon) at the step, so that the
-    requester's link model can take the distance, and the model time it went at (mission seconds of
-    its sender, see geomav.core.timing; from geomav 0.9), which the receiver measures the host's lag
-    against. Not signed: it decides nothing."""
+    over `signed`'s bytes; of a pull's query, its requester's over the request), on a pull's reply
+    the holder's (lat, lon) at the step, so that the requester's link model can take the distance,
+    and the holder's own signature of the reply (over `served`'s bytes), and the model time it went
+    at (mission seconds of its sender, see geomav.core.timing; from geomav 0.9), which the receiver
+    measures the host's lag against. Position and time are not signed: they decide nothing."""
 
     signature: bytes | None = None
     pos: tuple[float, float] | None = None
     at: float | None = None
+    holder: bytes | None = None  # a pull's reply: its holder's signature of it (--secure; schema version 7)
 
 
 _envelope = msgspec.json.Decoder(Envelope)
+
+
+def served(key: str, data: bytes) -> bytes:
+    """The bytes a holder signs as it serves a pull's reply: its key (which names the holder) and
+    payload, so that a reply is the holder's it names, whoever relayed it."""
+    return key.encode() + b"\0" + data
 
 
 def signed(message: Message) -> bytes:

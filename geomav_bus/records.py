@@ -94,7 +94,8 @@ class Pull(msgspec.Struct, frozen=True, gc=False):
     """One pull as its requester asked it (role "asked": of responder, None for every holder; size:
     the query's bytes) or as a responder handled it ("served": replies, the messages it sent back,
     size their bytes; "dropped": the link dropped the query, reason why; "malformed": a query that
-    is not a Request, reason why)."""
+    is not a Request, reason why; "refused", from records version 11: a query not signed by the
+    requester it names, under --secure, reason why)."""
 
     agent: int
     role: str

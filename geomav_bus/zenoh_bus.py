@@ -53,7 +53,7 @@ class _Query:
 
 def _asked(query: zenoh.Query, time_ns: int) -> Asked:
     return Asked(_Query(query), str(query.key_expr), b"" if query.payload is None else query.payload.to_bytes(),
-                 time_ns)
+                 time_ns, None if query.attachment is None else query.attachment.to_bytes())
 
 
 CACHE = 100_000  # samples an advanced publisher keeps for recovery: a whole mission's
@@ -267,7 +267,7 @@ class ZenohBus:
             else:
                 self.session.put(key, data, attachment=attachment, congestion_control=zenoh.CongestionControl.BLOCK)
 
-    def ask(self, key: str, payload: bytes, timeout_s: float, tag: object) -> None:
+    def ask(self, key: str, payload: bytes, timeout_s: float, tag: object, attachment: bytes | None = None) -> None:
         """A pull of every queryable on key but this agent's own; each reply becomes a Replied event."""
         def on_reply(reply: zenoh.Reply) -> None:
             sample = reply.ok
@@ -278,7 +278,7 @@ class ZenohBus:
             self._sent.add(hash(payload))
         with self._unless_shut():
             self.session.get(key, on_reply, target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
-                             timeout=max(0.01, timeout_s), payload=payload,
+                             timeout=max(0.01, timeout_s), payload=payload, attachment=attachment,
                              allowed_destination=zenoh.Locality.REMOTE if self.owned else zenoh.Locality.ANY)
 
     def declare_done(self) -> None:

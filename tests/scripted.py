@@ -20,6 +20,7 @@ from geomav.bus.messages import (
 )
 from geomav.bus.recording import Recorder, read
 from geomav.bus.recording import decode as decode_record
+from geomav.bus.security import Signer, Verifier, new_keys
 from geomav.core.algorithms import Algorithm, algorithm, queried, share, voter
 from geomav.core.flight import search_area, start_of
 from geomav.core.protocol import estimate_of, own_decision, share_fields
@@ -48,12 +49,15 @@ class Swarm:
         self.clock = ManualClock()
         self.net = Network(self.clock, RUN)
         self.recorder = Recorder(self.path)
+        pairs = new_keys(N) if self.params.secure else []  # --secure: every MAV's keys, the others' to sign with
+        self.signers = [Signer(private) for private, _ in pairs]
+        self.verifier = Verifier([public for _, public in pairs]) if pairs else None
         self.mav = self.make(0)
         self.seqs = [0] * N
 
     def make(self, incarnation: int, telling: bool = False) -> Mav:
         return Mav(self.world, self.params, 0, self.net.bus(0, telling), self.recorder, clock=self.clock,
-                   incarnation=incarnation)
+                   incarnation=incarnation, signer=self.signers[0] if self.signers else None, verifier=self.verifier)
 
     @property
     def bus(self) -> MemoryBus:

@@ -14,20 +14,20 @@ from geomav.present.plots import _on_course
 
 pytestmark = pytest.mark.fast
 
-# version: inliers, counter_draws, flights, decision_inputs, exits, message_ids, timing (each golden's spawner
-# from 6 on wrote its exits, but v11's, killed)
+# version: inliers, counter_draws, flights, decision_inputs, exits, message_ids, timing, reply_ids (each
+# golden's spawner from 6 on wrote its exits, but v11's, killed)
 EXPECTED = {
-    1: (False, False, False, False, False, False, False),
-    2: (True, False, False, False, False, False, False),
-    3: (True, True, False, False, False, False, False),
-    4: (True, True, True, True, False, False, False),
-    5: (True, True, True, True, False, False, False),
-    6: (True, True, True, True, True, False, False),
-    7: (True, True, True, True, True, True, False),
-    8: (True, True, True, True, True, True, False),
-    9: (True, True, True, True, True, True, False),
-    10: (True, True, True, True, True, True, True),
-    11: (True, True, True, True, False, True, True),  # recovered: its spawner died before it wrote the exits
+    1: (False, False, False, False, False, False, False, False),
+    2: (True, False, False, False, False, False, False, False),
+    3: (True, True, False, False, False, False, False, False),
+    4: (True, True, True, True, False, False, False, False),
+    5: (True, True, True, True, False, False, False, False),
+    6: (True, True, True, True, True, False, False, False),
+    7: (True, True, True, True, True, True, False, False),
+    8: (True, True, True, True, True, True, False, False),
+    9: (True, True, True, True, True, True, False, False),
+    10: (True, True, True, True, True, True, True, False),
+    11: (True, True, True, True, False, True, True, True),  # recovered: its spawner died before it wrote the exits
 }
 
 

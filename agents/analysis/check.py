@@ -166,7 +166,8 @@ class _Checker:
         for _, r in h.received:
             if r.recovered is not None and r.recovered.strategy == "pull" and r.message is not None:
                 self.checked["fates"] += 1
-                if (r.agent, r.recovered.source, (r.message.sender, r.message.seq)) not in served:
+                ident = msg_id(r.message) if h.has.reply_ids else (r.message.sender, r.message.seq)
+                if (r.agent, r.recovered.source, ident) not in served:
                     self.find("fates", r.agent, r.message.step, f"message {list(msg_id(r.message))} pulled from "
                               f"{r.recovered.source}, who served no such reply")
 

@@ -57,6 +57,8 @@ class Capabilities(msgspec.Struct, frozen=True):
     message_ids (7)      a Received record names its message by id and copy; its Sent record holds it
     timing (10)          a Received record of a message handed over says the host's lag and whether the
                          model has it late (see geomav.analysis.fidelity); before, nothing was measured
+    reply_ids (11)       a served pull names its replies by their whole ids, a restarted origin's with its
+                         incarnation; before, by (sender, seq)
     """
 
     inliers: bool
@@ -66,13 +68,14 @@ class Capabilities(msgspec.Struct, frozen=True):
     exits: bool
     message_ids: bool
     timing: bool
+    reply_ids: bool
 
     @classmethod
     def of(cls, records_version: int, exits: bool) -> "Capabilities":
         """A recording's, from its records version and whether it holds Exit records."""
         v = records_version  # the one place that compares it
         return cls(inliers=v >= 2, counter_draws=v >= 3, flights=v >= 4, decision_inputs=v >= 4, exits=v >= 6 and exits,
-                   message_ids=v >= 7, timing=v >= 10)
+                   message_ids=v >= 7, timing=v >= 10, reply_ids=v >= 11)
 
 
 class History(msgspec.Struct, dict=True):  # dict: for the cached capabilities

@@ -91,13 +91,14 @@ class Inbox:
                              *(next(iter(points.values())) for points in self._points[self.step].values() if points)],
                             self.cap)
 
-    def seqs(self, step: int, kind: str, sender: int) -> set[int]:
-        """The seqs of sender's share ("share") or vote ("vote") of step held: what a pull need not bring."""
+    def held(self, step: int, kind: str, sender: int) -> set[MsgId]:
+        """The ids of sender's share ("share") or vote ("vote") of step held, incarnations apart: what
+        a pull need not bring."""
         if kind == "vote":
             vote = self._votes[step].get(sender)
-            return set() if vote is None else {vote.seq}
+            return set() if vote is None else {msg_id(vote)}
         shares = [*self._points[step].get(sender, {}).values(), *filter(None, [self._abstains[step].get(sender)])]
-        return {m.seq for m in shares}
+        return {msg_id(m) for m in shares}
 
     def votes_complete(self, voters: frozenset[int]) -> bool:
         return voters <= self._votes[self.step].keys()

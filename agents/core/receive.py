@@ -26,6 +26,7 @@ from geomav.bus.messages import (
     decode_envelope,
     kind_of,
     pulled_kind,
+    served,
     signed,
 )
 from geomav.bus.records import IGNORED, MALFORMED, REFUSED, Fate, Recovered
@@ -109,6 +110,9 @@ def admit_reply(key: str, data: bytes, attachment: bytes | None, request: Reques
     except (MalformedMessage, ValueError, IndexError) as exc:
         return Rejected(MALFORMED, str(exc), raw=_raw(data))
     refused = impostor(msg, None, envelope, rules)
+    if not refused and rules.verifier is not None:  # and the reply is the holder's its key names
+        why = rules.verifier.check(holder, served(key, data), envelope.holder)
+        refused = f"holder {holder}: {why}" if why else ""
     return Rejected(REFUSED, refused, msg) if refused else ((msg, envelope), holder)
 
 

@@ -1,10 +1,10 @@
 """The pull strategy's client and server (see geomav.core.recovery), with what they hold.
 
 Client: at each attempt of a round, ask for every share (or awaited vote) of a live member this
-MAV still misses, naming the seqs it has. Server: answer from what this MAV holds of the origin
-(what came from the origin itself, or its own), and keep the query open, answering as what it
-asks for arrives, until its step is over, so that what a pull brings does not hang on who was
-quicker. Queries and replies meet the link model as messages do.
+MAV still misses, naming the ids it has (an origin's incarnations apart). Server: answer from what
+this MAV holds of the origin (what came from the origin itself, or its own), and keep the query
+open, answering as what it asks for arrives, until its step is over, so that what a pull brings
+does not hang on who was quicker. Queries and replies meet the link model as messages do.
 """
 
 from __future__ import annotations
@@ -23,11 +23,13 @@ from geomav.bus.messages import (
     Message,
     MsgId,
     Request,
+    decode_envelope,
     decode_request,
     encode,
     encode_envelope,
     msg_id,
     pulled_kind,
+    served,
 )
 from geomav.bus.records import Pull, Recovered
 from geomav.core.receive import Rejected, admit_reply
@@ -48,9 +50,9 @@ def _forget(store: dict[Keyed, Any], before: int) -> None:
 class Pulls:
     def __init__(self, mav: Mav) -> None:
         self.mav = mav
-        self.holding: dict[What, dict[int, Message]] = {}  # seq -> message: from the origin itself, or its own
+        self.holding: dict[What, dict[MsgId, Message]] = {}  # id -> message: from the origin itself, or its own
         self.signatures: dict[tuple[int, MsgId], bytes] = {}  # (step, id): of what it holds, to pass on (--secure)
-        self.open: dict[What, list[tuple[Asked, Request, set[int]]]] = {}  # answered as it arrives: seqs replied
+        self.open: dict[What, list[tuple[Asked, Request, set[MsgId]]]] = {}  # answered as it arrives: ids replied
         self.answering: set[Asked] = set()  # queries not yet ended: open, or waiting out their delay
         self.asked_at: dict[What, float] = {}  # when it first pulled (monotonic)
 
@@ -73,13 +75,14 @@ class Pulls:
             missing = sorted((mav.awaited & alive) - inbox.votes().keys())
         now = mav.clock.monotonic()
         for origin in missing:
-            have = sorted(inbox.seqs(step, kind, origin))
+            have = sorted(inbox.held(step, kind, origin))
             request = Request(run=mav.params.run, step=step, requester=mav.me, origin=origin, kind=kind,
                               attempt=attempt, have=have, pos=mav.where(step))
             data = encode(request)
             responder = origin if attempt == 0 else None
+            signature = None if mav.signer is None else encode_envelope(Envelope(mav.signer.sign(data)))
             mav.bus.ask(keys.held(mav.params.run, responder, kind, step, origin), data,
-                        mav.clock.wall_s(mav.round_end - now), request)
+                        mav.clock.wall_s(mav.round_end - now), request, signature)
             self.asked_at.setdefault((step, kind, origin), now)
             mav.journal.pull(Pull(mav.me, "asked", mav.me, responder, origin, kind, step, attempt, len(data)))
 
@@ -92,8 +95,8 @@ class Pulls:
         if isinstance(verdict, Rejected):
             return mav.journal.received(replied, verdict.fate, verdict.reason, verdict.msg, raw=verdict.raw)
         (msg, envelope), holder = verdict
-        fate = mav.links.exchange(holder, mav.me, reply_id(msg.sender, msg.seq, request.attempt), msg.step,
-                                  mav.elapsed(), mav.distance(envelope.pos, msg.step))
+        ident = reply_id(msg.sender, msg.seq, request.attempt, msg.incarnation)
+        fate = mav.links.exchange(holder, mav.me, ident, msg.step, mav.elapsed(), mav.distance(envelope.pos, msg.step))
         mav.receiving.schedule(replied, msg, fate.dropped, fate.delays_ms[:1],
                                Recovered("pull", request.attempt, holder), envelope.at)
 
@@ -102,7 +105,7 @@ class Pulls:
         """Keep a message from its origin (or its own) to serve to pulls, with its signature, and
         serve the open queries for it."""
         what = (msg.step, pulled_kind(msg), msg.sender)
-        self.holding.setdefault(what, {})[msg.seq] = msg
+        self.holding.setdefault(what, {})[msg_id(msg)] = msg
         if signature is not None:
             self.signatures[(msg.step, msg_id(msg))] = signature
         for asked, request, replied in self.open.get(what, []):
@@ -116,6 +119,10 @@ class Pulls:
         except MalformedMessage as exc:
             mav.journal.pull(Pull(mav.me, "malformed", -1, mav.me, -1, "", 0, 0, len(asked.data), reason=str(exc)),
                              asked.time_ns)
+            return self.drop(asked)
+        refused = self._unsigned(asked, request)
+        if refused:
+            mav.journal.pull(self._record(request, "refused", [], 0, refused), asked.time_ns)
             return self.drop(asked)
         if mav.receiving.waits_for_place(request.step, asked):
             return None
@@ -141,6 +148,18 @@ class Pulls:
             raise MalformedMessage(f"no origin {request.origin} or step {request.step} in this mission")
         return request
 
+    def _unsigned(self, asked: Asked, request: Request) -> str:
+        """Why a query is not its requester's (--secure: it bears no signature of the requester it
+        names), "" if it is."""
+        verifier = self.mav.receiving.rules.verifier
+        if verifier is None:
+            return ""
+        try:
+            signature = decode_envelope(asked.attachment).signature
+        except MalformedMessage as exc:
+            return str(exc)
+        return verifier.check(request.requester, asked.data, signature) or ""
+
     def _serve(self, asked: Asked, request: Request) -> None:
         """Reply with what this MAV holds of the request from its origin, but what the requester has;
         then, until its next step is over, with what arrives of it (its own share or vote, once sent;
@@ -148,35 +167,37 @@ class Pulls:
         if asked not in self.answering:  # ended meanwhile (this MAV reopened its session)
             return
         what = (request.step, request.kind, request.origin)
-        replied: set[int] = set()
+        replied: set[MsgId] = set()
         self._reply(asked, request, replied, list((self.holding.get(what) or {}).values()), always=True)
         if request.step >= self.mav.inbox.step - 1:
             self.open.setdefault(what, []).append((asked, request, replied))
         else:
             self.drop(asked)
 
-    def _reply(self, asked: Asked, request: Request, replied: set[int], messages: list[Message],
+    def _reply(self, asked: Asked, request: Request, replied: set[MsgId], messages: list[Message],
                always: bool = False) -> None:
         """Send the messages the requester lacks and has not been sent; record what went (always: even nothing)."""
         mav = self.mav
-        fresh = [m for m in sorted(messages, key=lambda m: m.seq) if m.seq not in request.have and m.seq not in replied]
+        have = {tuple(ident) for ident in request.have} | replied
+        fresh = [m for m in sorted(messages, key=msg_id) if msg_id(m) not in have]
         key = keys.held(mav.params.run, mav.me, request.kind, request.step, request.origin)
         where = mav.where(request.step)
         size = 0
         for m in fresh:
             data = encode(m)
-            envelope = Envelope(self.signatures.get((m.step, msg_id(m))), where, mav.outbox.stamp())
+            envelope = Envelope(self.signatures.get((m.step, msg_id(m))), where, mav.outbox.stamp(),
+                                None if mav.signer is None else mav.signer.sign(served(key, data)))
             if not asked.query.reply(key, data, encode_envelope(envelope)):
                 break  # the requester's query is over: nothing more goes to it
             size += len(data)
-            replied.add(m.seq)
-        fresh = [m for m in fresh if m.seq in replied]
+            replied.add(msg_id(m))
+        fresh = [m for m in fresh if msg_id(m) in replied]
         if fresh or always:
             mav.journal.pull(self._record(request, "served", fresh, size))
 
     def _record(self, request: Request, role: str, replies: list[Message], size: int, reason: str = "") -> Pull:
         return Pull(self.mav.me, role, request.requester, self.mav.me, request.origin, request.kind, request.step,
-                    request.attempt, size, [(m.sender, m.seq) for m in replies], reason)
+                    request.attempt, size, [msg_id(m) for m in replies], reason)
 
     def drop(self, asked: Asked) -> None:
         """End a query for its requester (the bus sends the final reply)."""

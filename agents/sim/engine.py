@@ -17,7 +17,7 @@ from collections.abc import Sequence
 import msgspec
 
 from geomav.bus.links import PERFECT, Faults, LinkModel, query_id, reply_id
-from geomav.bus.messages import PULLED, SHARE, VOTE, Abstain, Estimate, Message, RefPoint, Request, Vote, encode
+from geomav.bus.messages import PULLED, SHARE, VOTE, Abstain, Estimate, Message, RefPoint, Request, Vote, encode, msg_id
 from geomav.bus.nemesis import liars, plan
 from geomav.core.algorithms import Algorithm, OwnDecision, cap, points_per_mav, queried, share, voter
 from geomav.core.flight import SPEED_M_S, TIME_SCALE, search_area, start_of
@@ -139,7 +139,7 @@ class _Round:
                     if theirs and not missing:
                         continue
                     requests += 1
-                    have = [messages[i].seq for i in theirs if arrival[w][i] <= at]
+                    have = [msg_id(messages[i]) for i in theirs if arrival[w][i] <= at]
                     pos = to_geo(self.rules.clues.origin, places[w])
                     bytes_sent += len(encode(Request(run=self.rules.run, step=step, requester=w, origin=s, kind=kind,
                                                      attempt=attempt, have=have, pos=pos)))

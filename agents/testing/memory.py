@@ -109,10 +109,10 @@ class Network:
                     bus.enqueue(Arrival(key, data, attachment, self.clock.time_ns()))
         self.at(at, deliver)
 
-    def query(self, key: str, payload: bytes, at: float | None = None) -> MemoryQuery:
+    def query(self, key: str, payload: bytes, at: float | None = None, attachment: bytes | None = None) -> MemoryQuery:
         """Ask every bus whose queryable is on key; the query keeps what they reply."""
         query = MemoryQuery()
-        self.at(at, lambda: self._ask(key, payload, query, asker=None))
+        self.at(at, lambda: self._ask(key, payload, query, asker=None, attachment=attachment))
         return query
 
     def answer(self, question: Question, holder: int, data: bytes, attachment: bytes | None = None,
@@ -149,10 +149,11 @@ class Network:
         for bus in self.buses.values():
             bus.enqueue(MEMBERSHIP)
 
-    def _ask(self, key: str, payload: bytes, query: MemoryQuery, asker: int | None) -> None:
+    def _ask(self, key: str, payload: bytes, query: MemoryQuery, asker: int | None,
+             attachment: bytes | None = None) -> None:
         for u, bus in self.buses.items():
             if u != asker and not bus.closed and intersects(key, keys.held(self.run, u)):
-                bus.enqueue(Asked(query, key, payload, self.clock.time_ns()))
+                bus.enqueue(Asked(query, key, payload, self.clock.time_ns(), attachment))
 
 
 class MemoryBus:
@@ -194,12 +195,12 @@ class MemoryBus:
         self.network.published.append((self.agent, key, data, attachment))
         self.network.put(key, data, attachment, sender=self.agent)
 
-    def ask(self, key: str, payload: bytes, timeout_s: float, tag: object) -> None:
+    def ask(self, key: str, payload: bytes, timeout_s: float, tag: object, attachment: bytes | None = None) -> None:
         network = self.network
         question = Question(self, key, payload, tag)
         network.questions.append(question)
         query = MemoryQuery(lambda k, d, a: self.enqueue(Replied(tag, k, d, a, network.clock.time_ns())))
-        network._ask(key, payload, query, asker=self.agent)
+        network._ask(key, payload, query, asker=self.agent, attachment=attachment)
 
     def seen_live(self, data: bytes) -> bool:
         return True  # nothing here comes through Zenoh's recovery
