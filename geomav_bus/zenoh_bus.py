@@ -76,6 +76,7 @@ class ZenohBus:
         self._session = secrets.token_hex(4)  # in this session's token keys: a late delete of another's spares them
         self._done: set[int] = set()
         self._live: set[int] = set()  # hashes of the streamed payloads a plain subscriber saw arrive live
+        self._unsourced: set[int] = set()  # of those put on a stream key by no advanced publisher (a forgery)
         self._streamed = keys.stream(run).removesuffix("*")  # the keys they come on
         self._sent: set[int] = set()  # hashes of what this bus published or asked: a co-resident's are not
         self.shut_down = False
@@ -157,12 +158,27 @@ class ZenohBus:
         if self._streams is not None and key.startswith(self._streamed):  # the advanced subscriber's to deliver
             with self._lock:
                 self._live.add(hash(data))
-            return
+            if not self._unsourced_first(sample, data):
+                return
         self._events.put(Arrival(key, data, _attachment(sample), self.now_ns()))
 
     def _on_stream(self, sample: zenoh.Sample) -> None:
-        self._events.put(Arrival(str(sample.key_expr), sample.payload.to_bytes(), _attachment(sample), self.now_ns(),
-                                streamed=True))
+        data = sample.payload.to_bytes()
+        if sample.source_info is None and not self._unsourced_first(sample, data):
+            return  # the plain subscriber's, which handed it over first
+        self._events.put(Arrival(str(sample.key_expr), data, _attachment(sample), self.now_ns(), streamed=True))
+
+    def _unsourced_first(self, sample: zenoh.Sample, data: bytes) -> bool:
+        """Whether a sample on a stream key that no advanced publisher sent (a plain put: a forgery
+        under the victim's key, say) is seen here first. Such a sample is handed over once, by
+        whichever subscriber sees it first, so that the receive path judges it and it goes on
+        record (refused, under --secure), whether or not the advanced subscriber delivers it."""
+        if sample.source_info is not None:
+            return False
+        with self._lock:
+            first = hash(data) not in self._unsourced
+            self._unsourced.add(hash(data))
+        return first
 
     def seen_live(self, data: bytes) -> bool:
         """Whether streamed bytes arrived live, not through the advanced subscriber's recovery."""

@@ -60,3 +60,25 @@ def test_a_pull_reaches_a_co_residents_queryable_not_its_own_and_the_reply_comes
     replies = [e for e in events(a) if isinstance(e, Replied)]
     assert [(r.tag, r.data) for r in replies] == [("tag", b"b's copy")]
     a.close(), b.close()
+
+
+def test_a_plain_put_on_a_stream_key_is_handed_over_once_to_be_judged(session):
+    """--recovery zenoh: a sample on a member's stream key that its advanced publisher did not send
+    (a forgery under the victim's key) reaches the receive path once, to be judged and recorded,
+    beside the victim's own samples."""
+    ports = free_ports(1)
+    listening = session_config([endpoint(ports[0])], [], lease=2.0)
+    peer = zenoh.open(listening)
+    connected = session_config([], [endpoint(ports[0])], lease=2.0)
+    try:
+        victim, receiver = ZenohBus(peer, RUN, 0, 0.5), ZenohBus(zenoh.open(connected), RUN, 1, 0.5)
+        forger = zenoh.open(connected)
+        time.sleep(1.0)  # the advanced subscriber finds the publisher
+        victim.publish(keys.stream(RUN, 0), b"genuine")
+        forger.put(keys.stream(RUN, 0), b"forged", attachment=b"{}")
+        heard = [(e.data, e.streamed) for e in events(receiver, 2.0) if isinstance(e, Arrival)]
+        assert sorted(heard) == [(b"forged", False), (b"genuine", True)]
+        forger.close()
+        receiver.close(), victim.close()
+    finally:
+        release_ports(ports)
