@@ -84,6 +84,8 @@ class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             return msgspec.structs.replace(self, survive=survivable(world.n)).check(world)
         if not 0 <= self.survive < world.n:
             raise InputError(f"--survive must be in 0..{world.n - 1}, got {self.survive}")
+        if self.secure and self.transport == "udp":
+            raise InputError("--secure runs every link over TLS, which needs TCP: it cannot go with --transport udp")
         if self.loss_layer == "transport":
             check_transport(self.faults)
         elif self.recovery.strategy == "zenoh":

@@ -1,22 +1,31 @@
 """The --secure mode: who may join a run's Zenoh network, what they may say there, who wrote what.
 
-Zenoh's usrpwd authentication keeps every session without the run's credentials out of its
-routers; access control confines every link to the run's keys; Ed25519 signatures tell a receiver
-which agent wrote a message, whatever routers relayed it (a relay could otherwise rewrite it).
+Every link runs over Zenoh's TLS transport with mutual authentication: the spawner makes a
+certificate authority for the run (its key never leaves its memory) and a certificate per agent
+and for the observer. A session without a certificate of the run's CA cannot open a link to the
+swarm. Access control confines every link to the run's keys, naming its subjects by the common
+names of their certificates, which the handshake proved (not ids a session claims). Ed25519
+signatures tell a receiver which agent wrote a message, whatever routers relayed it (a relay could
+otherwise rewrite it).
 """
 
 from __future__ import annotations
 
-import hashlib
+import base64
+import datetime
+import ipaddress
 import json
 import os
-import secrets
 from pathlib import Path
 
 import msgspec
 import zenoh
+from cryptography import x509
 from cryptography.exceptions import InvalidSignature
+from cryptography.hazmat.primitives import hashes, serialization
+from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
+from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from geomav.bus import keys, telemetry
 from geomav.errors import InputError, read_file
@@ -65,49 +74,89 @@ class Verifier:
         return None
 
 
-OBSERVER = "geomav-observer"  # the user of a live view's observer (swarm --live --secure)
+OBSERVER = "geomav-observer"  # the name of a live view's observer (swarm --live --secure)
+CA_NAME = "geomav-run-ca"
+BOTH_WAYS = [ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]  # each agent listens and connects
+VALID_DAYS = 7  # a run's certificates: far longer than any run, and useless after (their CA is gone)
 
 
-def credentials(n: int) -> list[tuple[str, str]]:
-    """A (user, password) per agent, the passwords fresh for each run."""
-    return [(f"geomav-{u}", secrets.token_hex(16)) for u in range(n)]
+def name_of(agent: int) -> str:
+    """An agent's name: its certificate's common name, which access control names it by."""
+    return f"geomav-{agent}"
 
 
-def write_dictionary(path: str | Path, creds: list[tuple[str, str]]) -> None:
-    """The file of every user:password a router accepts, one a line as Zenoh reads it.
-
-    Readable by its owner only: it holds every agent's password.
-    """
-    with open(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600), "w") as out:
-        out.writelines(f"{user}:{password}\n" for user, password in creds)
+def _pem(key: ec.EllipticCurvePrivateKey) -> bytes:
+    return key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+                             serialization.NoEncryption())
 
 
-def router_id(run: str, user: str) -> str:
-    """The Zenoh id of user's router in run, so that the other routers' access control can name it."""
-    return "1" + hashlib.sha256(f"{run}/{user}".encode()).hexdigest()[:31]  # Zenoh refuses ids with a leading 0
+def certificates(names: list[str], hosts: list[list[str]]) -> tuple[bytes, list[tuple[bytes, bytes]]]:
+    """A fresh certificate authority (its key kept in memory only: nobody can issue more) and, per
+    name, a P-256 key and a certificate it signed (PEM): the name as its common name, valid for TLS
+    servers and clients (each agent listens and connects with one), for the addresses and DNS names
+    in hosts (plus loopback), which a connecting side verifies its peer's endpoint against."""
+    now = datetime.datetime.now(datetime.timezone.utc)
+    since, until = now - datetime.timedelta(minutes=5), now + datetime.timedelta(days=VALID_DAYS)
+    ca_key = ec.generate_private_key(ec.SECP256R1())
+    ca_name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, CA_NAME)])
+    ca = (x509.CertificateBuilder().subject_name(ca_name).issuer_name(ca_name).public_key(ca_key.public_key())
+          .serial_number(x509.random_serial_number()).not_valid_before(since).not_valid_after(until)
+          .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+          .add_extension(x509.SubjectKeyIdentifier.from_public_key(ca_key.public_key()), critical=False)
+          .sign(ca_key, hashes.SHA256()))
+    issued = []
+    for name, where in zip(names, hosts, strict=True):
+        key = ec.generate_private_key(ec.SECP256R1())
+        sans: list[x509.GeneralName] = []
+        for host in dict.fromkeys(["127.0.0.1", "localhost", *where]):
+            try:
+                sans.append(x509.IPAddress(ipaddress.ip_address(host)))
+            except ValueError:
+                sans.append(x509.DNSName(host))
+        cert = (x509.CertificateBuilder().subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, name)]))
+                .issuer_name(ca_name).public_key(key.public_key()).serial_number(x509.random_serial_number())
+                .not_valid_before(since).not_valid_after(until)
+                .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+                .add_extension(x509.ExtendedKeyUsage(BOTH_WAYS), critical=False)
+                .add_extension(x509.SubjectAlternativeName(sans), critical=False)
+                .sign(ca_key, hashes.SHA256()))
+        issued.append((_pem(key), cert.public_bytes(serialization.Encoding.PEM)))
+    return ca.public_bytes(serialization.Encoding.PEM), issued
 
 
-def secure_settings(user: str, password: str, dictionary_file: str | Path, users: list[str],
-                    run: str, observer: str | None = None) -> dict:
-    """What to merge into user's router config (keys id, transport/auth, access_control).
+def host_of(endpoint: str) -> str:
+    """The address or name of a Zenoh endpoint (tls/127.0.0.1:7447 -> 127.0.0.1)."""
+    return endpoint.split("/", 1)[-1].rsplit(":", 1)[0].strip("[]")
 
-    The router proves itself as user to the routers it connects to, and accepts only the users of
-    dictionary_file. usrpwd authenticates the connecting side only: a router knows the user behind
-    a link it accepted but not behind one it opened, so access control names the latter by the
-    Zenoh id of a run's router (claimed, not proven; authentication is what keeps outsiders out).
+
+def tls_settings(key: bytes, certificate: bytes, ca: bytes) -> dict[str, object]:
+    """Zenoh's TLS transport with mutual authentication: this side proves itself with its key and
+    certificate, and takes only peers whose certificate the run's CA signed (both ways: a router
+    asks every session for one, and checks the endpoint it connects to against its peer's)."""
+    def b64(data: bytes) -> str:
+        return base64.b64encode(data).decode()
+    return {"root_ca_certificate_base64": b64(ca), "listen_private_key_base64": b64(key),
+            "listen_certificate_base64": b64(certificate), "connect_private_key_base64": b64(key),
+            "connect_certificate_base64": b64(certificate), "enable_mtls": True, "verify_name_on_connect": True}
+
+
+def secure_settings(secret: Secret, identities: Identities, run: str) -> dict[str, object]:
+    """What to merge into an agent's router config (see secured): TLS with its certificate, and
+    access control with default deny whose subjects are the certificates' common names, which the
+    TLS handshake proved (on links a router accepted and those it opened alike).
+
     Every agent relays for the others, so each may carry every key of the run; the advanced
     publishers' and subscribers' keys (@adv chunks, which ** does not match) are added, and the
     subscription to all of geomav/** (data of other runs is still denied). The run's telemetry
-    (see geomav.bus.telemetry) is allowed too; the observer user, if any, may only subscribe to it
-    and ask for the world, and be sent samples and the answer.
+    (see geomav.bus.telemetry) is allowed too; the observer, if any, may only subscribe to it and
+    ask for the world, and be sent samples and the answer.
     """
     telemetry_keys = [f"{telemetry.ROOT}/{run}/**"]
     root = f"{keys.ROOT}/{keys.check_run_id(run)}"  # a wildcard in run would widen the rules
     flows = ["ingress", "egress"]
+    observer = identities.observer
     return {
-        "id": router_id(run, user),
-        "transport": {"auth": {"usrpwd": {"user": user, "password": password,
-                                          "dictionary_file": str(dictionary_file)}}},
+        "transport/link/tls": tls_settings(secret.key, secret.certificate, identities.ca),
         "access_control": {
             "enabled": True,
             "default_permission": "deny",
@@ -124,43 +173,44 @@ def secure_settings(user: str, password: str, dictionary_file: str | Path, users
                 {"id": "observed", "permission": "allow", "flows": ["egress"], "messages": ["put", "reply"],
                  "key_exprs": telemetry_keys},
             ],
-            "subjects": [{"id": "members", "usernames": list(users)},
-                         {"id": "routers", "zids": [router_id(run, u) for u in users]},
-                         *([{"id": "observer", "usernames": [observer]}] if observer else [])],
-            "policies": [{"rules": ["run", "watch", "telemetry"], "subjects": ["members", "routers"]},
+            "subjects": [{"id": "members", "cert_common_names": list(identities.names)},
+                         *([{"id": "observer", "cert_common_names": [observer]}] if observer else [])],
+            "policies": [{"rules": ["run", "watch", "telemetry"], "subjects": ["members"]},
                          *([{"rules": ["observe", "observed"], "subjects": ["observer"]}] if observer else [])],
         },
     }
 
 
-def secured(config: zenoh.Config, settings: dict) -> zenoh.Config:
-    """config with secure_settings merged in, key by key (a whole "transport" would replace the
-    transport settings already there)."""
-    config.insert_json5("id", json.dumps(settings["id"]))
-    config.insert_json5("transport/auth", json.dumps(settings["transport"]["auth"]))
-    config.insert_json5("access_control", json.dumps(settings["access_control"]))
+def secured(config: zenoh.Config, settings: dict[str, object]) -> zenoh.Config:
+    """config with settings (by key path) merged in, key by key (a whole "transport" would replace
+    the transport settings already there)."""
+    for key, value in settings.items():
+        config.insert_json5(key, json.dumps(value))
     return config
 
 
 class Identities(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """What every agent of a secure run knows of the others: their public keys and Zenoh users (by
-    agent id), and the file of every user's password its router accepts."""
+    """What every agent of a secure run knows of the others: their public signing keys and names
+    (by agent id), the run's CA certificate (PEM), and the name of its observer, if any, which may
+    only watch its telemetry."""
 
     public_keys: list[bytes]
-    users: list[str]
-    dictionary: str
-    observer: str | None = None  # the user of the run's observer, which may only watch its telemetry
+    names: list[str]
+    ca: bytes
+    observer: str | None = None
 
 
 OBSERVER_FILE = "observer.secret"
 
 
 class Secret(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """What only one agent knows: its private key and its Zenoh password."""
+    """What only one agent (or the observer) knows: its private signing key, its name, and its TLS
+    key and certificate (PEM)."""
 
     private: bytes
-    user: str
-    password: str
+    name: str
+    key: bytes
+    certificate: bytes
 
 
 def _private_file(path: Path, data: bytes) -> None:
@@ -168,22 +218,20 @@ def _private_file(path: Path, data: bytes) -> None:
         out.write(data)
 
 
-def issue(n: int, folder: Path, observer: bool = False) -> tuple[Identities, list[str]]:
-    """Fresh identities for a run of n agents in folder: the dictionary, and one secret file per
-    agent (its path returned), each readable by its owner only; observer: and OBSERVER_FILE, the
-    credentials of the run's observer (no key: it signs nothing)."""
-    creds, pairs = credentials(n), new_keys(n)
-    dictionary = folder / "users.txt"
-    watcher = (OBSERVER, secrets.token_hex(16))
-    write_dictionary(dictionary, creds + [watcher] * observer)
+def issue(n: int, folder: Path, hosts: list[list[str]], observer: bool = False) -> tuple[Identities, list[str]]:
+    """Fresh identities for a run of n agents in folder, agent u's certificate valid for hosts[u]
+    (where it listens): one secret file per agent (its path returned), readable by its owner only;
+    observer: and OBSERVER_FILE, the observer's (no signing key: it signs nothing)."""
+    names = [name_of(u) for u in range(n)] + [OBSERVER] * observer
+    ca, issued = certificates(names, hosts + [[]] * observer)
+    pairs = new_keys(n)
     if observer:
-        _private_file(folder / OBSERVER_FILE, msgspec.json.encode(Secret(b"", *watcher)))
+        _private_file(folder / OBSERVER_FILE, msgspec.json.encode(Secret(b"", OBSERVER, *issued[n])))
     paths = []
-    for u, ((user, password), (private, _)) in enumerate(zip(creds, pairs, strict=True)):
+    for u, ((private, _), tls) in enumerate(zip(pairs, issued[:n], strict=True)):
         paths.append(str(folder / f"mav{u}.secret"))
-        _private_file(Path(paths[-1]), msgspec.json.encode(Secret(private, user, password)))
-    return Identities([public for _, public in pairs], [user for user, _ in creds], str(dictionary),
-                      OBSERVER if observer else None), paths
+        _private_file(Path(paths[-1]), msgspec.json.encode(Secret(private, names[u], *tls)))
+    return Identities([public for _, public in pairs], names[:n], ca, OBSERVER if observer else None), paths
 
 
 def load_secret(path: str | Path) -> Secret:

@@ -1,6 +1,6 @@
-"""The --secure mode on real Zenoh routers (loopback only): members exchange a run's messages and
-liveliness, outsiders without the run's credentials deliver nothing, members nothing off the run's
-keys; and the Ed25519 signatures."""
+"""The --secure mode on real Zenoh routers (loopback only, over TLS): members exchange a run's
+messages and liveliness, outsiders without a member's certificate deliver nothing, members nothing
+off the run's keys; the certificates; and the Ed25519 signatures."""
 
 import json
 import os
@@ -10,10 +10,25 @@ import time
 import pytest
 import zenoh
 from conftest import wait_for
+from cryptography import x509
+from cryptography.x509.oid import NameOID
 from zenoh import ext
 
 from geomav.bus import keys
-from geomav.bus.security import Signer, Verifier, credentials, new_keys, secure_settings, secured, write_dictionary
+from geomav.bus.security import (
+    OBSERVER_FILE,
+    Identities,
+    Secret,
+    Signer,
+    Verifier,
+    certificates,
+    issue,
+    load_secret,
+    new_keys,
+    secure_settings,
+    secured,
+    tls_settings,
+)
 from geomav.bus.topology import endpoint, free_ports, release_ports, session_config
 from geomav.errors import InputError
 
@@ -38,23 +53,31 @@ class Inbox:
             return list(self._items)
 
 
+def _identities(folder, names: list[str], members: int):
+    """Certificates of one CA for names, the first members of them the run's members; the secrets
+    and identities as issue() writes them."""
+    ca, issued = certificates(names, [[] for _ in names])
+    secrets = [Secret(b"", name, *tls) for name, tls in zip(names, issued, strict=True)]
+    return Identities([b""] * members, names[:members], ca), secrets
+
+
 @pytest.fixture(scope="module")
 def swarm(tmp_path_factory):
-    """Secure routers A (listening) and B (connected to A), A's subscriber on geomav/** as the bus has it."""
-    creds = credentials(2)
-    dictionary = tmp_path_factory.mktemp("secure") / "users.txt"
-    write_dictionary(dictionary, creds)
-    users = [user for user, _ in creds]
+    """Secure routers A (listening) and B (connected to A) over TLS, A's subscriber on geomav/** as
+    the bus has it; a third certificate of the run's CA, whose name is no member's."""
+    identities, secrets = _identities(tmp_path_factory.mktemp("secure"), ["geomav-0", "geomav-1", "geomav-x"], 2)
     ports = free_ports(2)
     sessions: list[zenoh.Session] = []
     try:
-        configs = [secured(session_config([endpoint(ports[i])], [endpoint(ports[0])] if i else [], connect_timeout=10),
-                           secure_settings(*creds[i], dictionary, users, RUN)) for i in range(2)]
+        configs = [secured(session_config([endpoint(ports[i], protocol="tls")],
+                                          [endpoint(ports[0], protocol="tls")] if i else [], connect_timeout=10),
+                           secure_settings(secrets[i], identities, RUN)) for i in range(2)]
         for config in configs:
             sessions.append(zenoh.open(config))
         inbox = Inbox()
         sessions[0].declare_subscriber(keys.ALL, inbox, allowed_origin=zenoh.Locality.REMOTE)
-        yield {"a": sessions[0], "b": sessions[1], "inbox": inbox, "creds": creds, "port": ports[0]}
+        yield {"a": sessions[0], "b": sessions[1], "inbox": inbox, "secrets": secrets, "ca": identities.ca,
+               "port": ports[0]}
     finally:
         for session in reversed(sessions):
             session.close()
@@ -127,26 +150,39 @@ def test_a_member_puts_nothing_off_the_run_s_keys(swarm):
     assert all(payload != b"off the run" for _, payload in swarm["inbox"].items())
 
 
+def _outsider(swarm, mode: str, who: str) -> dict:
+    """The config of a session that connects to A over TLS (or plain TCP) as who: a member's
+    certificate, another name's of the run's CA, one of another CA, none."""
+    protocol = "tcp" if who == "tcp" else "tls"
+    config = {"mode": mode, "connect": {"endpoints": [endpoint(swarm["port"], protocol=protocol)], "timeout_ms": 2000},
+              "listen": {"endpoints": [endpoint(0, protocol=protocol)] if mode == "router" else []},
+              "scouting": SCOUTING}
+    if who in ("member", "stranger", "foreign"):
+        ca, secret = swarm["ca"], swarm["secrets"][{"member": 1, "stranger": 2}.get(who, 0)]
+        if who == "foreign":  # a member's name, signed by another CA
+            ca, [(key, certificate)] = certificates(["geomav-1"], [[]])
+            secret = Secret(b"", "geomav-1", key, certificate)
+        config["transport"] = {"link": {"tls": tls_settings(secret.key, secret.certificate, ca)}}
+    return config
+
+
 @pytest.mark.parametrize("mode", ["client", "router"])
-@pytest.mark.parametrize("password", [None, "wrong", "right"])
+@pytest.mark.parametrize("who", ["tcp", "none", "foreign", "stranger", "member"])
 @pytest.mark.swarm
-def test_only_credentials_get_a_put_through(swarm, mode, password):
-    user, right = swarm["creds"][1]
-    config = {"mode": mode, "connect": {"endpoints": [endpoint(swarm["port"])], "timeout_ms": 2000},
-              "listen": {"endpoints": [endpoint(0)] if mode == "router" else []}, "scouting": SCOUTING}
-    if password is not None:
-        config["transport"] = {"auth": {"usrpwd": {"user": user,
-                                                   "password": right if password == "right" else password}}}
-    payload = f"outsider {mode} {password}".encode()
-    key = f"geomav/{RUN}/x/{mode}-{password}"
+def test_only_a_members_certificate_gets_a_put_through(swarm, mode, who):
+    """No certificate (or plain TCP), one of another CA, or one of the run's CA whose name is no
+    member's: nothing arrives. A member's: it does."""
+    config = _outsider(swarm, mode, who)
+    payload = f"outsider {mode} {who}".encode()
+    key = f"geomav/{RUN}/x/{mode}-{who}"
     started = time.monotonic()
     try:
         outsider = zenoh.open(zenoh.Config.from_json5(json.dumps(config)))
     except zenoh.ZError:
-        assert password != "right", "the right credentials were refused"
-        print(f"{mode} with password {password}: open() raised after {time.monotonic() - started:.2f} s")
+        assert who != "member", "a member's certificate was refused"
+        print(f"{mode} as {who}: open() raised after {time.monotonic() - started:.2f} s")
         return
-    print(f"{mode} with password {password}: open() returned after {time.monotonic() - started:.2f} s")
+    print(f"{mode} as {who}: open() returned after {time.monotonic() - started:.2f} s")
     try:
         end = time.monotonic() + QUIET
         while time.monotonic() < end and (key, payload) not in swarm["inbox"].items():
@@ -155,24 +191,33 @@ def test_only_credentials_get_a_put_through(swarm, mode, password):
     finally:
         outsider.close()
     arrived = (key, payload) in swarm["inbox"].items()
-    assert arrived == (password == "right")
+    assert arrived == (who == "member")
     delivered(swarm, key, b"member")  # a member's put on the same key still arrives: A was listening
 
 
 @pytest.mark.fast
 def test_run_ids_with_wildcards_are_refused():
+    identities, secrets = _identities(None, ["geomav-0"], 1)
     with pytest.raises(InputError):
-        secure_settings("geomav-0", "pw", "users.txt", ["geomav-0"], "*")
+        secure_settings(secrets[0], identities, "*")
 
 
 @pytest.mark.fast
-def test_dictionary_is_one_user_password_a_line_for_its_owner_only(tmp_path):
-    creds = credentials(3)
-    assert len({user for user, _ in creds}) == 3 and len({pw for _, pw in creds}) == 3
-    path = tmp_path / "users.txt"
-    write_dictionary(path, creds)
-    assert path.read_text().splitlines() == [f"{user}:{pw}" for user, pw in creds]
-    assert os.stat(path).st_mode & 0o777 == 0o600
+def test_each_agent_gets_a_certificate_of_the_runs_ca_for_where_it_listens_in_a_file_of_its_own(tmp_path):
+    identities, paths = issue(3, tmp_path, [["127.0.0.1"], ["10.213.0.2"], ["127.0.0.1"]], observer=True)
+    assert identities.names == ["geomav-0", "geomav-1", "geomav-2"] and identities.observer == "geomav-observer"
+    ca = x509.load_pem_x509_certificate(identities.ca)
+    for u, path in enumerate(paths):
+        assert os.stat(path).st_mode & 0o777 == 0o600
+        secret = load_secret(path)
+        cert = x509.load_pem_x509_certificate(secret.certificate)
+        cert.verify_directly_issued_by(ca)
+        assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == secret.name == f"geomav-{u}"
+        addresses = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+        assert str(addresses.get_values_for_type(x509.IPAddress)[-1]) == ("10.213.0.2" if u == 1 else "127.0.0.1")
+    observer = load_secret(tmp_path / OBSERVER_FILE)
+    assert observer.name == "geomav-observer" and observer.private == b""
+    assert not any("PRIVATE" in p.read_text() for p in tmp_path.iterdir() if "secret" not in p.name)
 
 
 @pytest.mark.fast

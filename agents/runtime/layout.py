@@ -10,7 +10,7 @@ from pathlib import Path
 import msgspec
 
 from geomav.bus.netns import PORT, address
-from geomav.bus.security import issue
+from geomav.bus.security import host_of, issue
 from geomav.bus.topology import circulant_links, description, endpoint, mesh_links, survivable
 from geomav.errors import InputError
 from geomav.mission import AgentSetup, Mission, RunParams, format_ids
@@ -121,8 +121,8 @@ def mission_of(world: World, params: RunParams, work: Path, groups: list[tuple[i
     to its links (and the user's endpoints), and each of its agents u records to work/mav<u>.mcap;
     agents of other hosts have no setup here. Transport mode over UDP: each link through its
     relay's port (relay_ports); over TCP: every agent on its namespace's address (see netns).
-    --secure: fresh identities, each agent's secret in its own file in work."""
-    proto, listen = params.transport, options.listen
+    --secure: every link over TLS, fresh identities, each agent's secret in its own file in work."""
+    proto, listen = "tls" if params.secure else params.transport, options.listen
 
     def at(p: int) -> str:
         return endpoint(PORT, address(p)) if params.loss_layer == "transport" and proto == "tcp" else \
@@ -132,12 +132,13 @@ def mission_of(world: World, params: RunParams, work: Path, groups: list[tuple[i
         return endpoint(relay_ports[(p, q)], protocol=proto) if relay_ports else at(q)
 
     links = links_of(params, len(groups), world.n)
-    identities, secrets = issue(world.n, work, options.tells) if params.secure else (None, [None] * world.n)
+    heard = {u: [at(p)] + list(listen) * (p == 0) for p, group in enumerate(groups) for u in group}
+    identities, secrets = (issue(world.n, work, [[host_of(e) for e in heard.get(u, [])] for u in range(world.n)],
+                                 options.tells) if params.secure else (None, [None] * world.n))
     agents: list[AgentSetup | None] = [None] * world.n
     for p, group in enumerate(groups):
         for u in group:
-            agents[u] = AgentSetup([at(p)] + list(listen) * (p == 0),
-                                   [to(p, q) for (v, q) in links if v == p] + list(options.connect),
+            agents[u] = AgentSetup(heard[u], [to(p, q) for (v, q) in links if v == p] + list(options.connect),
                                    str(work / f"mav{u}.mcap"), secrets[u])
     return Mission(world, params, agents, options.zenoh_config, identities, options.tells, epoch_ns, options.flush_s,
                    recording)

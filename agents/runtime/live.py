@@ -28,7 +28,7 @@ from foxglove.websocket import (
 
 from geomav.bus import telemetry
 from geomav.bus.records import Lifecycle
-from geomav.bus.security import Secret
+from geomav.bus.security import Secret, secured, tls_settings
 from geomav.bus.topology import zenoh_reason
 from geomav.bus.zenoh_bus import close_session
 from geomav.errors import InputError
@@ -155,18 +155,18 @@ class Observer:
             pass
 
 
-def observer_config(connect: list[str], config_file: str | None = None, login: Secret | None = None) -> zenoh.Config:
+def observer_config(connect: list[str], config_file: str | None = None, login: Secret | None = None,
+                    ca: bytes | None = None) -> zenoh.Config:
     """A client session on the given routers (the first that answers; the next if it goes), multicast
     scouting off; a user's config file is taken as it is, the endpoints added. login: the observer's
-    credentials in a secure run."""
+    key and certificate in a secure run, and ca the run's CA certificate."""
     try:
         config = zenoh.Config.from_file(config_file) if config_file else zenoh.Config.from_json5(msgspec.json.encode({
             "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}}}).decode())
         config.insert_json5("mode", '"client"')  # a user's file too: an observer serves no one
         config.insert_json5("connect/endpoints", msgspec.json.encode(connect).decode())
-        if login is not None:
-            config.insert_json5("transport/auth/usrpwd", msgspec.json.encode({"user": login.user,
-                                                                              "password": login.password}).decode())
+        if login is not None and ca is not None:
+            secured(config, {"transport/link/tls": tls_settings(login.key, login.certificate, ca)})
     except Exception as exc:  # zenoh raises its own error types for files and endpoints
         raise InputError(f"bad Zenoh endpoint or config: {zenoh_reason(exc)}") from None
     return config

@@ -203,8 +203,7 @@ def _keys(mission: Mission, me: int) -> tuple[dict[str, object] | None, Signer |
     if setup.secret is None or mission.identities is None:
         return None, None, None
     secret, ids = load_secret(setup.secret), mission.identities
-    secure = secure_settings(secret.user, secret.password, ids.dictionary, ids.users, mission.params.run, ids.observer)
-    return secure, Signer(secret.private), Verifier(ids.public_keys)
+    return secure_settings(secret, ids, mission.params.run), Signer(secret.private), Verifier(ids.public_keys)
 
 
 def _mission_time(mission: Mission) -> tuple[Clock, float]:

@@ -252,7 +252,9 @@ def _prepare(world: World, params: RunParams, out: Path, options: SwarmOptions, 
         save_world(work, mission)
         begin_part(spawner, mission, ids, None, topology_of(params, groups, world.n, options), provenance())
         login = load_secret(work / OBSERVER_FILE) if params.secure and live is not None else None
-        observing = None if live is None else observer_config(observed(mission, groups), options.zenoh_config, login)
+        ca = None if mission.identities is None else mission.identities.ca
+        observing = None if live is None else observer_config(observed(mission, groups), options.zenoh_config,
+                                                              login, ca)
         relays = Relays(params.faults, params.seed, links, ports[:world.n], ports[world.n:]) if relaying else forwarder
         if relays is not None:
             stack.callback(lambda: relayed.extend(relays.close()))
