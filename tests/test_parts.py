@@ -141,3 +141,15 @@ def test_the_checker_excuses_what_the_cut_explains_and_nothing_else():
     # not recovered, a strike the spawner never recorded is a finding
     assert any(f.invariant == "nemesis" for f in check(msgspec.structs.replace(golden, recovered={})).findings)
 
+
+
+def test_a_recovered_runs_metadata_that_does_not_parse_is_exit_2(tmp_path, capsys):
+    contents = recording.read(RECORDINGS / "golden-v11.mcap")
+    bad = tmp_path / "bad.mcap"
+    rec = recording.Recorder(bad, chunked=True)
+    rec.metadata(recording.RUN_METADATA, contents.metadata[recording.RUN_METADATA])
+    rec.metadata(recording.RECOVERED_METADATA, {"cut": "three"})
+    rec.attach(recording.WORLD_ATTACHMENT, contents.attachments[recording.WORLD_ATTACHMENT], 0)
+    rec.close()
+    code, _, err = cli(capsys, "check", bad)
+    assert code == 2 and err.strip() == f"geomav: error: {bad}: bad geomav.recovered metadata: agents cut short 'three'"

@@ -36,7 +36,7 @@ from geomav.bus.records import (
 from geomav.core.algorithms import Algorithm
 from geomav.core.geometry import Sampler, counter_triples, pcg64_triples
 from geomav.core.rounds import Schedule, schedule
-from geomav.mission import RunParams, recorded
+from geomav.mission import RunParams, ids_of, recorded
 from geomav.worldgen import Vec, World, WorldError
 from geomav.worldgen.frame import to_local
 from geomav.worldgen.model import decode_world
@@ -198,11 +198,17 @@ def load(path: str | Path) -> History:
         world = decode_world(world_json)
     except WorldError as exc:
         raise recording.RecordingError(f"{path}: bad world: {exc}") from None
+    recovered = contents.metadata.get(recording.RECOVERED_METADATA, {})
+    try:
+        ids_of(recovered.get("cut", ""))
+    except ValueError:
+        raise recording.RecordingError(f"{path}: bad {recording.RECOVERED_METADATA} metadata: agents cut short "
+                                       f"{recovered['cut']!r}") from None
     out = History(str(path), run.params, run.outcome, run.records_version, world, [], [], [], [], [], [], [], [], [],
                   defaultdict(list), defaultdict(int), contents.metadata.get(recording.PROVENANCE_METADATA, {}),
                   contents.warning, run.topology, run.agents,
                   part=contents.metadata.get(recording.PART_METADATA, {}),
-                  recovered=contents.metadata.get(recording.RECOVERED_METADATA, {}))
+                  recovered=recovered)
     lists: dict[type, list] = {Sent: out.sent, Received: out.received, Decision: out.decisions,
                                Lifecycle: out.lifecycle, Pull: out.pulls, Missed: out.missed, Relayed: out.relayed,
                                Nemesis: out.nemesis, Exit: out.exits, Round: out.rounds, Telemetry: out.telemetry}
