@@ -76,7 +76,6 @@ class ZenohBus:
         self._session = secrets.token_hex(4)  # in this session's token keys: a late delete of another's spares them
         self._done: set[int] = set()
         self._live: set[int] = set()  # hashes of the streamed payloads a plain subscriber saw arrive live
-        self._unsourced: set[int] = set()  # of those put on a stream key by no advanced publisher (a forgery)
         self._streamed = keys.stream(run).removesuffix("*")  # the keys they come on
         self._sent: set[int] = set()  # hashes of what this bus published or asked: a co-resident's are not
         self.shut_down = False
@@ -155,30 +154,21 @@ class ZenohBus:
 
     def _on_sample(self, sample: zenoh.Sample, data: bytes | None = None) -> None:
         key, data = str(sample.key_expr), sample.payload.to_bytes() if data is None else data
-        if self._streams is not None and key.startswith(self._streamed):  # the advanced subscriber's to deliver
+        # on a stream key, what an advanced publisher sent is the advanced subscriber's to deliver;
+        # what none did (a plain put: a forgery under a member's key, say) is this one's, so that the
+        # receive path judges it and it goes on record (refused, under --secure), whatever the
+        # advanced subscriber makes of it
+        if self._streams is not None and key.startswith(self._streamed) and sample.source_info is not None:
             with self._lock:
                 self._live.add(hash(data))
-            if not self._unsourced_first(sample, data):
-                return
+            return
         self._events.put(Arrival(key, data, _attachment(sample), self.now_ns()))
 
     def _on_stream(self, sample: zenoh.Sample) -> None:
-        data = sample.payload.to_bytes()
-        if sample.source_info is None and not self._unsourced_first(sample, data):
-            return  # the plain subscriber's, which handed it over first
-        self._events.put(Arrival(str(sample.key_expr), data, _attachment(sample), self.now_ns(), streamed=True))
-
-    def _unsourced_first(self, sample: zenoh.Sample, data: bytes) -> bool:
-        """Whether a sample on a stream key that no advanced publisher sent (a plain put: a forgery
-        under the victim's key, say) is seen here first. Such a sample is handed over once, by
-        whichever subscriber sees it first, so that the receive path judges it and it goes on
-        record (refused, under --secure), whether or not the advanced subscriber delivers it."""
-        if sample.source_info is not None:
-            return False
-        with self._lock:
-            first = hash(data) not in self._unsourced
-            self._unsourced.add(hash(data))
-        return first
+        if sample.source_info is None:  # no advanced publisher's: the plain subscriber handed it over
+            return
+        self._events.put(Arrival(str(sample.key_expr), sample.payload.to_bytes(), _attachment(sample), self.now_ns(),
+                                streamed=True))
 
     def seen_live(self, data: bytes) -> bool:
         """Whether streamed bytes arrived live, not through the advanced subscriber's recovery."""

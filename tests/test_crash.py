@@ -3,6 +3,7 @@ disk, SIGTERM and SIGHUP; each run is recovered or merged, and audits and checks
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import time
@@ -119,22 +120,36 @@ def _mounted(tmp_path: Path, size: str) -> Path:
 
 
 def test_a_full_disk_is_one_line_exit_1_and_the_json_error_and_its_parts_recover(tmp_path):
+    # (a read-only remount mid-run cannot be made here: Linux refuses it while the parts are open for
+    # writing; its EROFS takes the same path as this ENOSPC)
     disk = _mounted(tmp_path, "600k")
     try:
-        out = disk / "full.mcap"
-        result = geomav("swarm", *FLIGHT, "--run", "full", "--out", out, "--json", timeout=180)
-        assert result.returncode == 1 and "Traceback" not in result.stderr
-        lines = result.stderr.strip().splitlines()
+        out = disk / "disk.mcap"
+        spawner = _spawn(out)
+        text, err = spawner.communicate(timeout=180)
+        assert spawner.returncode == 1 and "Traceback" not in err
         said = f"cannot write {out}: No space left on device; the parts are kept in {parts_folder(out)}"
-        assert lines[-1].startswith(f"geomav: {said}")
-        error = json.loads(result.stdout)
+        assert err.strip().splitlines()[-1].startswith(f"geomav: {said}")
+        error = json.loads(text)
         assert error["kind"] == "error" and error["exit_code"] == 1 and error["error"].startswith(said)
         assert not any("Traceback" in log.read_text() for log in parts_folder(out).glob("*.log"))
-        subprocess.run(["mount", "-o", "remount,size=8m", disk], check=True)  # room again
+        subprocess.run(["mount", "-o", "remount,rw,size=8m", disk], check=True)  # room again
         history, _ = _recovered(out)
         assert history.decisions and history.recovered["cut"]  # each part as far as the disk took it
     finally:
         subprocess.run(["umount", "-l", disk])
+
+
+def test_a_parts_folder_removed_as_the_run_flies_fails_the_run_saying_what_it_lost(tmp_path):
+    out = tmp_path / "vanished.mcap"
+    spawner = _spawn(out)
+    _midway(out, steps=2)
+    shutil.rmtree(parts_folder(out))
+    text, err = spawner.communicate(timeout=180)
+    assert spawner.returncode == 1 and "Traceback" not in err
+    result = json.loads(text)
+    assert result["failure"].startswith(f"{parts_folder(out)} lost spawner.mcap, mav0.mcap")
+    assert "as the run flew" in err.strip().splitlines()[-1]
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])

@@ -145,7 +145,10 @@ class _LiveView:
 
 def _last_words(work: Path, p: Process, agent: int) -> str:
     """The line its process's stderr says why the agent failed in, else the process's last line."""
-    log = _log(work, p.agents, p.incarnation).read_text(errors="replace").strip().splitlines()
+    try:
+        log = _log(work, p.agents, p.incarnation).read_text(errors="replace").strip().splitlines()
+    except OSError:  # its folder removed, or a disk that took nothing
+        return ""
     said = [line for line in log if line.startswith((f"geomav agent {agent}:", "geomav: error:"))]
     return (said or log or [""])[0 if said else -1][:300]
 
@@ -302,14 +305,16 @@ def _merged(swarm: _Prepared, failure: str | None, wall: float) -> RunResult:
     """The result, from the spawner's and the agents' parts merged (their folder removed unless the
     run failed)."""
     world, params, out, work = swarm.world, swarm.params, swarm.out, swarm.work
-    failure = failure or _failure(swarm.exits) or (None if swarm.chaos.recorder.error is None else
-                                                   f"the spawner's part: {swarm.chaos.recorder.error}")
+    parts = [work / "spawner.mcap"] + [Path(record_of(swarm.mission.setup(u), p.incarnation))
+                                       for p in swarm.chaos.processes for u in p.agents]
+    lost = [p.name for p in parts if not p.exists()]  # the folder removed as the run flew, say
+    failure = (failure or _failure(swarm.exits)
+               or (None if swarm.chaos.recorder.error is None else f"the spawner's part: {swarm.chaos.recorder.error}")
+               or (f"{work} lost {', '.join(lost)} as the run flew" if lost else None))
     topology = topology_of(params, swarm.groups, world.n, swarm.options)
     metadata = {RUN_METADATA: metadata_of(params, failure or "completed", topology,
                                           None if len(swarm.ids) == world.n else swarm.ids),
                 PROVENANCE_METADATA: provenance()}
-    parts = [work / "spawner.mcap"] + [Path(record_of(swarm.mission.setup(u), p.incarnation))
-                                       for p in swarm.chaos.processes for u in p.agents]
     try:
         warnings = merge(parts, out, metadata, encode_world(world), swarm.chaos.clock.time_ns(),
                          [(TOPIC_WORLD, GeoJSON(world_geojson(world))), *((TOPIC_RELAY, r) for r in swarm.relayed)])
