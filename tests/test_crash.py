@@ -142,7 +142,7 @@ def test_a_full_disk_is_one_line_exit_1_and_the_json_error_and_its_parts_recover
 
 def test_a_parts_folder_removed_as_the_run_flies_fails_the_run_saying_what_it_lost(tmp_path):
     out = tmp_path / "vanished.mcap"
-    spawner = _spawn(out)
+    spawner = _spawn(out, "--k", "8")  # flown to its end
     _midway(out, steps=2)
     shutil.rmtree(parts_folder(out))
     text, err = spawner.communicate(timeout=180)

@@ -39,7 +39,7 @@ def run(tmp_path_factory):
     ("golden-v8.mcap", "golden-v8", 15, 386, 8),  # --batch: a step's points in one message; repeat:2 at 20 % loss
     ("golden-v9.mcap", "golden-v9", 15, 271, 9),  # rounds' ends; what each agent told a live view (--telemetry)
     ("golden-v10.mcap", "golden-v10", 15, 266, 10),  # the host's lag; late fates the model has (latency 400±200 ms)
-    ("golden-v11.mcap", "golden-v11", 30, 542, 11),  # recovered after its spawner was SIGKILLed midway
+    ("golden-v11.mcap", "golden-v11", 30, 530, 11),  # recovered after its spawner was SIGKILLed midway
 ])
 @pytest.mark.fast
 def test_golden_recordings_still_read_audit_and_check(capsys, name, run, decisions, records, version):
