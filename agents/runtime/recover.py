@@ -44,9 +44,13 @@ def parts_folder(out: Path) -> Path:
     return out.parent / f".{out.stem}.parts"
 
 
+def _packed(mission: Mission) -> bytes:
+    return zstandard.ZstdCompressor().compress(encode_world(mission.world))
+
+
 def save_world(folder: Path, mission: Mission) -> None:
     """The world, compressed once for every part (at n = 300 a part's copy is 1.4 MB, not 7.4)."""
-    (folder / WORLD_FILE).write_bytes(zstandard.ZstdCompressor().compress(encode_world(mission.world)))
+    (folder / WORLD_FILE).write_bytes(_packed(mission))
 
 
 def begin_part(recorder: Recorder, mission: Mission, agents: Sequence[int], incarnation: int | None,
@@ -57,8 +61,7 @@ def begin_part(recorder: Recorder, mission: Mission, agents: Sequence[int], inca
     disk at once."""
     folder = Path(recorder.path).parent
     packed = folder / WORLD_FILE
-    world = packed.read_bytes() if packed.exists() else zstandard.ZstdCompressor().compress(
-        encode_world(mission.world))  # a mission flown by hand (geomav agent) has no spawner to compress it
+    world = packed.read_bytes() if packed.exists() else _packed(mission)  # geomav agent by hand: no spawner made it
     recorder.metadata(RUN_METADATA, metadata_of(mission.params, UNMERGED, topology, agents))
     recorder.metadata(PART_METADATA, {"kind": SPAWNER if incarnation is None else AGENT, "agents": format_ids(agents),
                                       "incarnation": str(incarnation or 0), "recording": mission.recording,
