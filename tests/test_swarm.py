@@ -26,6 +26,18 @@ def swarm(tmp_path: Path, *args: str, timeout: float = 120) -> tuple[subprocess.
     return geomav("swarm", "--out", out, "--json", *args, timeout=timeout), out
 
 
+def faithful(tmp_path: Path, *args: str) -> tuple[subprocess.CompletedProcess, Path]:
+    """A swarm whose decisions the host did not change: one its verdict says the host degraded is
+    flown again, once, at the dilation the verdict names, as a user would (a busy CI host starved an
+    agent process for seconds: it skipped a step and the two runs differed there)."""
+    result, out = swarm(tmp_path, *args)
+    fidelity = json.loads(result.stdout)["fidelity"] if result.returncode == 0 else None
+    if fidelity is not None and fidelity["verdict"] == "degraded":
+        (tmp_path / "again").mkdir()
+        result, out = swarm(tmp_path / "again", *args, "--dilation", str(fidelity["dilation_needed"]))
+    return result, out
+
+
 def spawn(tmp_path: Path, *args: str, **popen) -> subprocess.Popen:
     return subprocess.Popen(command("swarm", "--out", tmp_path / "run.mcap", *args),
                             text=True, **popen)
@@ -209,8 +221,8 @@ def _delivered(history: api.History) -> Counter:
 @pytest.mark.swarm
 def test_agents_sharing_processes_take_the_decisions_of_agents_alone(tmp_path):
     flags = ("--n", "20", "--k", "3", "--m", "3", "--algorithm", "3", "--seed", "5", "--run", "shared")
-    alone, out_alone = swarm(tmp_path / "alone", *flags)
-    together, out_together = swarm(tmp_path / "together", *flags, "--agents-per-process", "5")
+    alone, out_alone = faithful(tmp_path / "alone", *flags)
+    together, out_together = faithful(tmp_path / "together", *flags, "--agents-per-process", "5")
     assert alone.returncode == 0 and together.returncode == 0, together.stderr
     decisions = _decisions(out_together)
     assert set(decisions) == {(u, i) for u in range(20) for i in (1, 2)}
@@ -256,8 +268,8 @@ def test_what_a_shared_process_cannot_do_is_an_input_error(tmp_path, capsys, fla
 @pytest.mark.swarm
 def test_a_batch_carries_a_step_s_points_in_one_message_and_decides_the_same(tmp_path):
     flags = ("--n", "5", "--k", "3", "--m", "3", "--algorithm", "3", "--seed", "11", "--run", "batched")
-    alone, out_alone = swarm(tmp_path / "points", *flags)
-    batched, out_batched = swarm(tmp_path / "batch", *flags, "--batch")
+    alone, out_alone = faithful(tmp_path / "points", *flags)
+    batched, out_batched = faithful(tmp_path / "batch", *flags, "--batch")
     assert alone.returncode == 0 and batched.returncode == 0, batched.stderr
     def decided(decisions: dict) -> dict:  # a batch takes a seq of its own, so later seqs move on: by sender
         return {key: ([p[0] for p in points], [p[0] for p in inliers], [v[0] for v in votes], *rest)
