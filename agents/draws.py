@@ -27,6 +27,8 @@ PRIORS = 0xF1607  # a Monte Carlo mission's indicator error probabilities
 DATAGRAMS = 0xDA7A  # the transport relays' fates
 NEMESIS = 0x4E3E  # which agents a nemesis selector strikes
 LIES = 0x11E5  # what liars make up
+SPREAD = 0x5B7EAD  # each MAV's own p of each indicator, around the indicator's
+STEPS = 0x57E95  # the authors' Figure 7: each step's p and its success by the model
 
 Words = int | np.ndarray  # one word, or an array of them
 # The array overloads return Any: a mix of int and array counters broadcasts to an array, but a

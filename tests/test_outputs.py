@@ -21,6 +21,9 @@ def outputs(tmp_path_factory):
                        ("play", ["play", GOLDEN, "--rate", "100", "--listen", "tcp/127.0.0.1:0"]),
                        ("watch", ["watch", "--connect", "tcp/127.0.0.1:1", "--wait", "1", "--live-port", "0"]),
                        ("montecarlo", ["montecarlo", "--iterations", "2", "--n", "5", "-o", tmp / "mc.png"]),
+                       ("figure7-authors", ["montecarlo", "--figure", "7", "--p-draw", "authors", "--n", "5",
+                                            "--repetitions", "3", "--iterations", "4", "--emulated", "1",
+                                            "-o", tmp / "a7.png"]),
                        ("model", ["model", "--n", "5", "--p", "0.1,0.2,0.3"]), ("error", ["info", "/nonexistent"]),
                        ("figure3", ["model", "--figure", "3", "--reading", "paper"])):
         done[kind] = geomav(*args, "--json").stdout
@@ -28,7 +31,7 @@ def outputs(tmp_path_factory):
 
 
 @pytest.mark.parametrize("kind", ["run", "info", "audit", "check", "whatif", "play", "watch", "sweep", "montecarlo",
-                                  "model", "error", "figure3"])
+                                  "figure7-authors", "model", "error", "figure3"])
 @pytest.mark.swarm
 def test_every_json_output_has_a_kind_a_version_and_validates_against_its_schema(outputs, capsys, kind):
     document = outputs[1][kind]

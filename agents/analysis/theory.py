@@ -68,6 +68,19 @@ def paper_error(algorithm: int, n: int, m: int, p: float) -> float:
     raise ValueError(f"unknown algorithm {algorithm}")
 
 
+def voting_q(m: int, t: int) -> float:
+    """The reply probability q at which a MAV votes (more than t of its m indicators reply) with
+    probability 1/2: algorithm 4 then has about round(n/2) voters, the paper's model (its
+    supplementary code's v = round(n/2)), where q = 1 would make every MAV a voter."""
+    if not 0 <= t < m:
+        raise ValueError(f"no q makes half the MAVs vote with t = {t} of m = {m}")
+    low, high = 0.0, 1.0
+    for _ in range(60):  # P[B(m, q) > t] grows with q: bisect to 1e-18
+        mid = (low + high) / 2
+        low, high = (mid, high) if binomial_pmf(m, mid)[t + 1:].sum() < 0.5 else (low, mid)
+    return round((low + high) / 2, 12)
+
+
 def eq5(m: int, q: float, t: int) -> float | None:
     """The paper's Eq. 5, a Chernoff bound on the upper tail: Pr[I_u > t] <= (e lambda / t)^t e^-lambda
     for I_u ~ B(m, q), lambda = mq and t > lambda; None where it does not apply (t <= lambda)."""
@@ -75,6 +88,20 @@ def eq5(m: int, q: float, t: int) -> float | None:
     if t <= lam:
         return None
     return math.exp(t * (1 + math.log(lam) - math.log(t)) - lam) if lam > 0 else 0.0
+
+
+def chernoff_threshold(m: int, q: float, eps: float) -> int | None:
+    """Algorithm 4's t from Eq. 5, as §4.3 proposes: the largest t for which Eq. 5 bounds the
+    share of MAVs it leaves out of the vote, Pr[I_u <= t], by eps. Eq. 5 bounds an upper tail, for
+    t > lambda only, so it is applied to the silent indicators m - I_u ~ B(m, 1 - q):
+    Pr[I_u <= t] = Pr[m - I_u > m - 1 - t] <= eq5(m, 1 - q, m - 1 - t). None: no t in 0..m-1 is
+    bounded so (the bound is loose: at m = 10, q = 0.5, none is below 0.276)."""
+    picked = None
+    for t in range(m):
+        bound = eq5(m, 1 - q, m - 1 - t)
+        if bound is not None and bound <= eps:
+            picked = t
+    return picked
 
 
 def lower_reply_bound(m: int, q: float, t: int) -> float:
@@ -152,19 +179,23 @@ def _points(draws: Sequence[tuple[int, float, float]]) -> np.ndarray:
 
 
 def exact_error(algorithm: int, n: int, ps: Sequence[float], qs: Sequence[float] | float = 1.0,
-                threshold: int | None = None, indicator: int = 0, subset: Sequence[int] | None = None) -> float:
+                threshold: int | None = None, indicator: int = 0, subset: Sequence[int] | None = None,
+                by_mav: Sequence[Sequence[float]] | None = None) -> float:
     """P[the swarm adopts a wrong waypoint (or none)] at one step, every MAV on course and every
-    message delivered, under the rules as implemented (see the module docstring)."""
+    message delivered, under the rules as implemented (see the module docstring); by_mav: each
+    MAV's own p of each indicator, in place of ps for all."""
     qs = [qs] * len(ps) if isinstance(qs, (int, float)) else list(qs)
     t = default_threshold(len(ps)) if threshold is None else threshold
+    rows = [tuple(ps)] * n if by_mav is None else [tuple(row) for row in by_mav]
     if algorithm == 1:
-        draws = [(n, qs[indicator] * (1 - ps[indicator]), qs[indicator] * ps[indicator])]
+        i = indicator
+        draws = [(1, qs[i] * (1 - row[i]), qs[i] * row[i]) for row in rows]
     elif algorithm in (2, 4):
-        a, b = mav_share(ps, qs, t if algorithm == 4 else 0)
-        draws = [(n, a, b)]
+        shares = {row: mav_share(row, qs, t if algorithm == 4 else 0) for row in set(rows)}
+        draws = [(1, *shares[row]) for row in rows]
     elif algorithm == 3:
         chosen = range(len(ps)) if subset is None else subset
-        draws = [(n, qs[i] * (1 - ps[i]), qs[i] * ps[i]) for i in chosen]
+        draws = [(1, qs[i] * (1 - row[i]), qs[i] * row[i]) for row in rows for i in chosen]
     else:
         raise ValueError(f"unknown algorithm {algorithm}")
     dist = _points(draws)
@@ -175,7 +206,9 @@ def exact_error(algorithm: int, n: int, ps: Sequence[float], qs: Sequence[float]
 class ModelResult(Output, frozen=True, tag="model"):
     """What `geomav model --json` prints: one step's error probability by the paper's equations
     (homogeneous p only) and by the exact model; the paper's Eq. 5 bound on Pr[I_u > t] (None unless
-    t > mq); the threshold the lower bound proposes."""
+    t > mq); the threshold the lower bound proposes; chernoff, the eps at which Eq. 5 picked t (None:
+    t given, or the default); by_mav: the exact model took each MAV's own p (a world's), p is their
+    mean per indicator and the paper's equations are taken at the mean over all."""
 
     algorithm: int
     n: int
@@ -187,13 +220,18 @@ class ModelResult(Output, frozen=True, tag="model"):
     exact: float
     proposed_t: int | None
     eq5: float | None = None
+    chernoff: float | None = None
+    by_mav: bool = False
 
 
-def model(algorithm: int, n: int, ps: Sequence[float], q: float, threshold: int | None = None) -> ModelResult:
+def model(algorithm: int, n: int, ps: Sequence[float], q: float, threshold: int | None = None,
+          chernoff: float | None = None, by_mav: Sequence[Sequence[float]] | None = None) -> ModelResult:
     t = default_threshold(len(ps)) if threshold is None else threshold
     homogeneous = len(set(ps)) == 1
+    at = ps[0] if homogeneous else math.fsum(ps) / len(ps) if by_mav is not None else None  # the paper knows one p
     return ModelResult(
         algorithm, n, len(ps), ps[0] if homogeneous else list(ps), q, t,
-        paper_error(algorithm, n, len(ps), ps[0]) if homogeneous else None,
-        exact_error(algorithm, n, ps, q, threshold=t), propose_threshold(len(ps), q), eq5(len(ps), q, t),
+        None if at is None else paper_error(algorithm, n, len(ps), at),
+        exact_error(algorithm, n, ps, q, threshold=t, by_mav=by_mav), propose_threshold(len(ps), q),
+        eq5(len(ps), q, t), chernoff, by_mav is not None,
     )

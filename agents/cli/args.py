@@ -7,9 +7,11 @@ from __future__ import annotations
 
 import argparse
 import math
+import statistics
+import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import NoReturn
+from typing import NamedTuple, NoReturn
 
 import msgspec
 
@@ -54,6 +56,46 @@ def floats(text: str) -> tuple[float, ...]:
 
 def names(text: str) -> tuple[str, ...]:
     return tuple(dict.fromkeys(x.strip() for x in text.split(",") if x.strip()))
+
+
+class Chernoff(NamedTuple):
+    """--threshold chernoff:EPS: algorithm 4's t picked by Eq. 5 at EPS (theory.chernoff_threshold)."""
+
+    eps: float
+
+
+def threshold_spec(text: str) -> int | Chernoff:
+    """--threshold: t, or chernoff:EPS with EPS in (0, 1)."""
+    kind, _, eps = text.partition(":")
+    try:
+        if kind != "chernoff":
+            return int(text)
+        if 0 < (value := float(eps)) < 1:
+            return Chernoff(value)
+    except ValueError:
+        pass
+    raise argparse.ArgumentTypeError(f"expected a t (an integer) or chernoff:EPS with EPS in (0, 1), got {text!r}")
+
+
+def threshold_of(spec: int | Chernoff | None, m: int, q: float) -> tuple[int | None, float | None]:
+    """The t a --threshold names, and the eps Eq. 5 picked it at (None: a given t, or the default);
+    a pick is said on stderr, as --dilation auto is."""
+    if not isinstance(spec, Chernoff):
+        return spec, None
+    from geomav.analysis.theory import chernoff_threshold
+
+    t = chernoff_threshold(m, q, spec.eps)
+    if t is None:
+        raise InputError(f"Eq. 5 bounds no t in 0..{m - 1} by eps {spec.eps:g} at m = {m}, q = {q:.4g}: "
+                         "give a larger eps, or a t")
+    print(f"geomav: algorithm 4's t = {t}, picked by Eq. 5 at eps {spec.eps:g} (m = {m}, q = {q:.4g})",
+          file=sys.stderr)
+    return t, spec.eps
+
+
+def mean_q(world: World) -> float:
+    """The world's mean reply probability, over its indicators and steps: Eq. 5's q."""
+    return statistics.fmean(q for step in range(1, world.k) for q in world.reply_probabilities(step))
 
 
 def dilation(text: str) -> float | None:
@@ -141,6 +183,8 @@ def add_world(p: argparse.ArgumentParser, defaults: bool) -> None:
     p.add_argument("--decoys", default="coherent", help=f"decoy layout: {', '.join(LAYOUTS)}")
     p.add_argument("--p", type=float, default=None, help="homogeneous error probability of every indicator")
     p.add_argument("--q", type=float, default=None, help="reply probability of every indicator")
+    p.add_argument("--p-spread", type=float, default=0.0, metavar="S",
+                   help="each MAV's own p of each indicator, drawn (seeded) within S of the indicator's p")
     p.add_argument("--sigma", type=float, default=2.0, help="GPS noise, metres (per axis)")
     p.add_argument("--conditions", default="steady",
                    help=f"per waypoint: steady, changing (seeded), or a list of {', '.join(CONDITIONS)}")
@@ -150,8 +194,9 @@ def add_algorithm(p: argparse.ArgumentParser, default: int | None = 2) -> None:
     p.add_argument("--algorithm", type=algorithm_spec, default=default, metavar="A",
                    help="1 single indicator, 2 hierarchical, 3 flat, 4 threshold, or a plug-in module:function")
     p.add_argument("--indicator", type=int, default=None, help="algorithm 1: the indicator used (default 0)")
-    p.add_argument("--threshold", "--t", dest="threshold", type=int, default=None,
-                   help="algorithm 4: a MAV with more than t replies votes (default floor(m/2))")
+    p.add_argument("--threshold", "--t", dest="threshold", type=threshold_spec, default=None, metavar="T",
+                   help="algorithm 4: a MAV with more than t replies votes (default floor(m/2)); chernoff:EPS "
+                        "picks the largest t Eq. 5 keeps from leaving out more than EPS of the MAVs")
     p.add_argument("--vote", choices=VOTE_POLICIES, default=None,
                    help="who votes: paper (each algorithm's text; the default), all, or none (no vote round)")
     p.add_argument("--quorum", type=fraction, default=None, metavar="F",
@@ -274,19 +319,21 @@ def world_from(args: argparse.Namespace) -> World:
     if getattr(args, "world", None):
         given = [f"--{f}" for f in ("n", "k", "m") if getattr(args, f) is not None]
         given += ["--conditions"] if args.conditions != "steady" else []
+        given += ["--p-spread"] if args.p_spread else []
         if given:
             raise InputError(f"{', '.join(given)} cannot be combined with --world")
         return load_world(args.world)
     n, k, m = (getattr(args, f) if getattr(args, f) is not None else WORLD_DEFAULTS[f] for f in ("n", "k", "m"))
     return generate(args.seed, n, k, default_indicators(m, args.p, args.q), args.decoys, args.sigma,
-                    conditions=args.conditions)
+                    conditions=args.conditions, p_spread=args.p_spread)
 
 
 def algorithm_from(args: argparse.Namespace, world: World) -> Algorithm:
     """The algorithm the flags name, with algorithm 3's N' and I' if the verb has them (RunParams.check
     checks it)."""
     options = {"members": getattr(args, "members", None), "indicators": getattr(args, "subset", None)}
-    return algorithm(args.algorithm, args.threshold, indicator=args.indicator or 0, vote=args.vote or "paper",
+    t, eps = threshold_of(args.threshold, world.m, mean_q(world))
+    return algorithm(args.algorithm, t, chernoff=eps, indicator=args.indicator or 0, vote=args.vote or "paper",
                      quorum=args.quorum, adapt=args.adapt, caps=getattr(args, "caps", True), **options)
 
 

@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
 
-from geomav.cli.args import add_json, floats, probability, writable
+from geomav.cli.args import add_json, floats, mean_q, probability, threshold_of, threshold_spec, writable
 from geomav.errors import InputError
+
+if TYPE_CHECKING:
+    from geomav.analysis.theory import ModelResult
 from geomav.output import dumps
 
 
@@ -19,43 +23,67 @@ def add(sub: argparse._SubParsersAction) -> None:
                    help="Figure 3: count points on each circle (geomav's rule) or MAVs as the paper does")
     p.add_argument("-o", "--out", default="fig6.png", help="figure file (with --figure 6)")
     p.add_argument("--algorithm", type=int, choices=(1, 2, 3, 4), default=2)
-    p.add_argument("--n", type=int, default=10)
-    p.add_argument("--m", type=int, default=3)
-    p.add_argument("--p", type=floats, default=(0.2,), help="error probability, or one per indicator (comma-separated)")
-    p.add_argument("--q", type=float, default=1.0, help="reply probability")
-    p.add_argument("--t", "--threshold", dest="t", type=int, default=None, help="algorithm 4's t (default floor(m/2))")
+    p.add_argument("--n", type=int, default=None, help="swarm size (default 10)")
+    p.add_argument("--m", type=int, default=None, help="indicators (default 3)")
+    p.add_argument("--p", type=floats, default=None,
+                   help="error probability, or one per indicator (comma-separated; default 0.2)")
+    p.add_argument("--q", type=float, default=None, help="reply probability (default 1)")
+    p.add_argument("--world", default=None, metavar="FILE",
+                   help="n, m, q (its mean) and each MAV's own p from a world file: the exact model over every "
+                        "MAV's p, the paper's at their mean")
+    p.add_argument("--t", "--threshold", dest="t", type=threshold_spec, default=None, metavar="T",
+                   help="algorithm 4's t (default floor(m/2)), or chernoff:EPS: the largest t Eq. 5 keeps from "
+                        "leaving out more than EPS of the MAVs")
     add_json(p)
     p.set_defaults(verb=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from geomav.analysis.theory import model
-
     if args.figure == 3:
         return _figure3(args)
     if args.figure == 6 and args.json:
         raise InputError("--figure 6 draws a file; --json has nothing to print with it")
     if args.figure == 6:
-        from geomav.present.plots import figure6
+        from geomav.present.paper_figures import figure6
 
         figure6(writable(args.out))
         print(f"wrote {args.out}")
         return 0
-    ps = list(args.p) * args.m if len(args.p) == 1 else list(args.p)
-    if len(ps) != args.m:
-        raise InputError(f"--p gives {len(ps)} probabilities for --m {args.m} indicators")
-    for value in ps + [args.q]:
-        probability("p/q", value)
-    if args.n < 1 or args.m < 1 or (args.t is not None and args.t < 0):
-        raise InputError("--n and --m must be at least 1, --t at least 0")
-    result = model(args.algorithm, args.n, ps, args.q, args.t)
+    result = _model(args)
     if args.json:
         print(dumps(result))
     else:
         paper = "n/a (heterogeneous p)" if result.paper is None else f"{result.paper:.6g}"
-        print(f"algorithm {args.algorithm}, n={args.n}, m={args.m}, p={result.p}, q={args.q}, t={result.t}: "
-              f"step error, paper {paper}; exact (implemented rules) {result.exact:.6g}")
+        at = " at the MAVs' mean p" if result.by_mav else ""
+        print(f"algorithm {args.algorithm}, n={result.n}, m={result.m}, p={result.p}, q={result.q}, t={result.t}: "
+              f"step error, paper{at} {paper}; exact (implemented rules) {result.exact:.6g}")
     return 0
+
+
+def _model(args: argparse.Namespace) -> ModelResult:
+    """One step's error by the flags, or by a world (--world) and its MAVs' own p."""
+    from geomav.analysis.theory import model
+    from geomav.worldgen import load_world
+
+    by_mav = None
+    if args.world is not None:
+        given = [f"--{name}" for name in ("n", "m", "p", "q") if getattr(args, name) is not None]
+        if given:
+            raise InputError(f"{', '.join(given)} cannot be combined with --world")
+        world = load_world(args.world)
+        n, m, ps, q, by_mav = world.n, world.m, world.mean_p(), mean_q(world), world.p_by_mav
+    else:
+        n, m, q = args.n or 10, args.m or 3, 1.0 if args.q is None else args.q
+        p = args.p or (0.2,)
+        ps = list(p) * m if len(p) == 1 else list(p)
+    if len(ps) != m:
+        raise InputError(f"--p gives {len(ps)} probabilities for --m {m} indicators")
+    for value in ps + [q]:
+        probability("p/q", value)
+    if n < 1 or m < 1 or (isinstance(args.t, int) and args.t < 0):
+        raise InputError("--n and --m must be at least 1, --t at least 0")
+    t, eps = threshold_of(args.t, m, q)
+    return model(args.algorithm, n, ps, q, t, eps, by_mav)
 
 
 def _figure3(args: argparse.Namespace) -> int:

@@ -21,8 +21,15 @@ def add(sub: argparse._SubParsersAction) -> None:
                        description="Fly thousands of missions in one process (the agents' own decision code) "
                                    "and redraw the paper's Figure 7.")
     p.add_argument("--figure", type=int, choices=(7,), default=None,
-                   help="the paper's Figure 7: algorithms 1-4 with m = 1, 5, 7, 10, p drawn from literature ranges, "
-                        "q = 1 (sets --algorithms, --m, --p and --q)")
+                   help="the paper's Figure 7: algorithms 1-4 with m = 1, 5, 7, 10, q = 1 (algorithm 4: the q where "
+                        "about half the MAVs vote); sets --algorithms, --m, --p and --q")
+    p.add_argument("--p-draw", choices=("literature", "authors"), default="literature",
+                   help="Figure 7: p per mission from each indicator's literature range (missions succeed), or as "
+                        "the authors' simulation: per step from 0, 0.05, ..., 0.5, per-step success as box plots")
+    p.add_argument("--repetitions", type=int, default=100,
+                   help="--p-draw authors: the model's repetitions of --iterations steps per swarm size")
+    p.add_argument("--emulated", type=int, default=2,
+                   help="--p-draw authors: how many of those repetitions the engine flies, a mission a step")
     p.add_argument("--algorithms", type=ids, default=(1, 2, 3, 4))
     p.add_argument("--n", type=ids, default=tuple(range(10, 100, 10)), help="comma-separated swarm sizes")
     p.add_argument("--iterations", type=int, default=1000)
@@ -52,13 +59,18 @@ def add(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from geomav.present.plots import figure7, liars_figure, recovery_figure
+    from geomav.present.paper_figures import figure7
+    from geomav.present.plots import liars_figure, recovery_figure
     from geomav.present.report import progress
     from geomav.studies.montecarlo import BLOCK, FIGURE7, MonteCarloReport, Setup, write
     from geomav.studies.montecarlo import run as fly_all
 
     if args.jobs < 1:
         raise InputError("--jobs must be >= 1")
+    if args.p_draw == "authors":
+        return _authors(args)
+    if (args.repetitions, args.emulated) != (100, 2):
+        raise InputError("--repetitions and --emulated are --p-draw authors' (with --figure 7)")
     strategies = tuple(dict.fromkeys(r.label for r in args.recovery or ()))
     setup = Setup(tuple(args.algorithms), tuple(args.n), tuple(args.loss), args.iterations, args.m, args.k, args.p,
                   args.q, args.decoys, None, args.seed, vote=args.vote, recoveries=strategies or ("none",),
@@ -78,7 +90,9 @@ def run(args: argparse.Namespace) -> int:
         points = fly_all(setup, args.jobs, lambda done: bar.update(task, completed=done))
     report = MonteCarloReport(setup, time.monotonic() - started, points)
     what = "p drawn per mission from literature ranges" if setup.drawn else f"m={args.m}, p={args.p}"
-    caption = (f"{what}, q={setup.q}, k={args.k}, {args.decoys} decoys, vote {args.vote}"
+    own_q = [(a, setup.q_of(j)) for j, a in enumerate(setup.algorithms) if setup.q_of(j) != setup.q]
+    qs = f" ({', '.join(f'algorithm {a}: q={q:.3f}' for a, q in own_q)})" if own_q else ""
+    caption = (f"{what}, q={setup.q}{qs}, k={args.k}, {args.decoys} decoys, vote {args.vote}"
                + (f", loss bursts of {args.burst:g}" if args.burst else "")
                + f", {args.iterations} missions per point (95 % intervals)")
     if len(setup.liars) > 1:
@@ -94,4 +108,44 @@ def run(args: argparse.Namespace) -> int:
     missions = sum(pt.missions for pt in points)
     print(f"{missions} missions in {report.wall_s:.1f} s ({missions / report.wall_s:.0f}/s); wrote {out}, "
           f"{', '.join(map(str, written))}")
+    return 0
+
+
+AUTHORS_FIXED = {"algorithms": (1, 2, 3, 4), "m": 3, "k": 6, "p": 0.4, "q": 1.0, "loss": (0.0,), "burst": None,
+                 "recovery": None, "liars": (0,), "defences": ("caps",), "decoys": "coherent", "vote": "paper"}
+
+
+def _authors(args: argparse.Namespace) -> int:
+    """--p-draw authors: the paper's Figure 7 as the authors' simulation made it (studies.authors)."""
+    from geomav.present.paper_figures import figure7_authors
+    from geomav.present.report import progress
+    from geomav.studies.authors import MS, AuthorsReport, AuthorsSetup, run
+
+    if args.figure != 7:
+        raise InputError("--p-draw authors draws the paper's Figure 7: give --figure 7")
+    changed = [f"--{name.replace('_', '-')}" for name, value in AUTHORS_FIXED.items() if getattr(args, name) != value]
+    if changed:
+        raise InputError(f"--p-draw authors flies the authors' simulation as it was: {', '.join(changed)} "
+                         "does not apply")
+    setup = AuthorsSetup(tuple(args.n), args.repetitions, args.iterations, args.emulated, args.seed).check()
+    out = Path(args.out)
+    for path in (out, out.with_suffix(".json")):
+        writable(path)
+    started = time.monotonic()
+    with progress(hidden=args.json) as bar:
+        task = bar.add_task(f"{len(MS) * len(setup.ns) * setup.emulated * setup.iterations} one-step missions",
+                            total=len(MS) * len(setup.ns) * setup.emulated)
+        points = run(setup, args.jobs, lambda done: bar.update(task, completed=done))
+    report = AuthorsReport(setup, time.monotonic() - started, points)
+    figure7_authors(points, out, f"black boxes: the paper's model (the authors' simulation), {setup.repetitions} "
+                                 f"repetitions of {setup.iterations} steps, p drawn per step from 0, 0.05, ..., 0.5; "
+                                 f"coloured: the emulation on the engine, {setup.emulated} of those repetitions, "
+                                 f"a one-step mission a step (diamond: pooled, 95 % interval); dash-dot: the exact "
+                                 f"model of the implemented rules")
+    out.with_suffix(".json").write_bytes(msgspec.json.format(msgspec.json.encode(report)))
+    if args.json:
+        print(dumps(report))
+        return 0
+    print(f"{len(points)} points, {sum(pt.steps for pt in points)} steps flown in {report.wall_s:.1f} s; "
+          f"wrote {out}, {out.with_suffix('.json')}")
     return 0

@@ -1,4 +1,4 @@
-"""Figures: the loss sweep, the paper's Figures 6 and 7 redrawn, and (beside them) a run's map."""
+"""Figures: the loss sweep, recovery and liar studies, and a run's map (the paper's own: paper_figures)."""
 
 from __future__ import annotations
 
@@ -56,71 +56,6 @@ def sweep_figure(cells: Sequence, path: str | Path, title: str) -> None:
     axes[1].set_ylim(-0.05, 1.05)
     axes[0].legend(fontsize=8)
     fig.suptitle(title, fontsize=11)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-FIGURE6_PANELS = ((3, 5, 1.0), (3, 7, 1.0), (5, 5, 1.0), (3, 5, 0.9))
-
-
-def figure6(path: str | Path) -> None:
-    """The paper's Figure 6 redrawn: error probability against p, paper's equations (solid) and the
-    exact models of the implemented rules (dashed); the last panel adds no-reply probability 0.1."""
-    from geomav.analysis.theory import exact_error, paper_error
-
-    ps = [i / 100 for i in range(0, 51)]
-    fig, axes = plt.subplots(1, 4, figsize=(17, 4.2), sharey=True)
-    for ax, (m, n, q) in zip(axes, FIGURE6_PANELS, strict=True):
-        for alg in (1, 2, 3, 4):
-            ax.plot(ps, [paper_error(alg, n, m, p) for p in ps], "-", color=COLOURS[alg], label=f"{alg}: {NAMES[alg]}")
-            ax.plot(ps, [exact_error(alg, n, [p] * m, q) for p in ps], "--", color=COLOURS[alg])
-        ax.set_title(f"m = {m}, n = {n}" + (f", q = {q}" if q < 1 else ""), fontsize=10)
-        ax.set_xlabel("indicator error probability p")
-        ax.grid(alpha=0.3)
-    axes[0].set_ylabel("error probability of a step")
-    axes[0].legend(fontsize=8, title="solid: paper, dashed: exact", title_fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def figure7(points: Sequence, path: str | Path, title: str, panels: bool = False) -> None:
-    """Mission success against swarm size: emulation (95 % intervals), exact and paper models; one
-    panel per algorithm (the paper's layout, each with its own m) or all on one."""
-    algs = sorted({pt.algorithm for pt in points})
-    if panels:
-        fig, row = plt.subplots(1, len(algs), figsize=(4.6 * len(algs), 4.6), sharey=True)
-        axes = list(row)
-    else:
-        fig, one = plt.subplots(figsize=(9, 5.5))
-        axes = [one] * len(algs)
-    losses = sorted({pt.loss for pt in points})
-    styles = ["-", "--", ":"]
-    for letter, ax, alg in zip("abcd", axes, algs, strict=False):  # fewer algorithms than letters, often
-        for j, loss in enumerate(losses):
-            rows = sorted((pt for pt in points if pt.algorithm == alg and pt.loss == loss), key=lambda pt: pt.n)
-            x = [pt.n + (0 if panels else (alg - 2.5) * 0.6) for pt in rows]
-            y = [pt.success for pt in rows]
-            err = [[max(0.0, pt.success - pt.low) for pt in rows], [max(0.0, pt.high - pt.success) for pt in rows]]
-            label = f"{alg}: {NAMES[alg]}" + (f", loss {loss:g}" if loss else "")
-            ax.errorbar(x, y, yerr=err, fmt="o" + styles[j % 3], color=COLOURS[alg], ms=4, capsize=2, label=label,
-                        alpha=1.0 if loss == 0 else 0.6)
-            if loss == 0 and rows and rows[0].paper_success is not None:
-                ns = [pt.n for pt in rows]
-                ax.plot(ns, [pt.paper_success for pt in rows], color=COLOURS[alg], lw=1, alpha=0.5, ls=(0, (1, 2)))
-                if all(pt.exact_success is not None for pt in rows):
-                    ax.plot(ns, [pt.exact_success for pt in rows], color=COLOURS[alg], lw=0.8, alpha=0.6, ls="-.")
-        if panels:
-            ax.set_title(f"({letter}) Algorithm {alg}, m = {rows[0].m}", fontsize=10)
-    for ax in axes[:len(algs) if panels else 1]:
-        ax.set_xlabel("swarm size n")
-        ax.set_ylim(-0.03, 1.03)
-        ax.grid(alpha=0.3)
-    axes[0].set_ylabel("mission success rate")
-    axes[0].legend(fontsize=7, ncol=1 if panels else 2, title_fontsize=7,
-                   title="points: emulation; thin dotted: paper's model; thin dash-dot: exact model")
-    (fig.suptitle if panels else axes[0].set_title)(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -22,9 +22,9 @@ import msgspec
 
 from geomav import draws
 from geomav.analysis.stats import wilson
-from geomav.analysis.theory import exact_error, paper_error
+from geomav.analysis.theory import exact_error, paper_error, voting_q
 from geomav.bus.links import Faults, Link
-from geomav.core.algorithms import algorithm
+from geomav.core.algorithms import algorithm, default_threshold
 from geomav.core.recovery import in_logical_time, recovery
 from geomav.errors import InputError
 from geomav.output import Output
@@ -52,6 +52,7 @@ class Setup(msgspec.Struct, frozen=True):
     seed: int = 1
     deadline_ms: float = 1000.0
     ms: tuple[int, ...] | None = None  # one m per algorithm (else m for all)
+    qs: tuple[float, ...] | None = None  # one q per algorithm (else q for all)
     drawn: bool = False  # each mission draws each indicator's p from its literature range
     vote: str = "paper"
     recoveries: tuple[str, ...] = ("none",)  # every mission flies under each recovery strategy
@@ -63,31 +64,38 @@ class Setup(msgspec.Struct, frozen=True):
     def m_of(self, index: int) -> int:
         return self.m if self.ms is None else self.ms[index]
 
+    def q_of(self, index: int) -> float | None:
+        return self.q if self.qs is None else self.qs[index]
+
     def check(self) -> "Setup":
         """This setup, or InputError (one line) for one that cannot be flown, before any work starts."""
         if self.iterations < 1 or not self.ns or any(n < 3 for n in self.ns):
             raise InputError("--iterations must be >= 1, every --n >= 3")
-        if self.ms is not None and len(self.ms) != len(self.algorithms):
-            raise InputError(f"{len(self.ms)} values of m for {len(self.algorithms)} algorithms")
+        for name, values in (("m", self.ms), ("q", self.qs)):
+            if values is not None and len(values) != len(self.algorithms):
+                raise InputError(f"{len(values)} values of {name} for {len(self.algorithms)} algorithms")
         for loss in self.losses:
             Faults(Link(loss=loss, burst=self.burst)).check()
         for text in self.recoveries:
             in_logical_time(recovery(text))
         liars.check(self.liars, self.liar_strategy, self.defences, max(self.ns))
         for j, number in enumerate(self.algorithms):
-            world = generate(self.seed, min(self.ns), self.k, default_indicators(self.m_of(j), self.p, self.q),
-                             self.layout)
+            world = generate(self.seed, min(self.ns), self.k,
+                             default_indicators(self.m_of(j), self.p, self.q_of(j)), self.layout)
             algorithm(number, self.threshold, vote=self.vote).check(world.n, world.m)
         engine_lies(liars.with_liars(Faults(), 1, self.liar_strategy), world.n, self.seed, world)  # one it can model
         return self
 
 
-FIGURE7 = {"algorithms": (1, 2, 3, 4), "ms": (1, 5, 7, 10), "drawn": True, "p": None, "q": 1.0}  # the caption's
+# the caption's algorithms and m; q = 1 as Eq. 1-3 assume, and for algorithm 4 the q at which about
+# half the MAVs vote, the round(n/2) voters its model assumes (with q = 1 every MAV would vote)
+FIGURE7 = {"algorithms": (1, 2, 3, 4), "ms": (1, 5, 7, 10), "drawn": True, "p": None, "q": 1.0,
+           "qs": (1.0, 1.0, 1.0, voting_q(10, default_threshold(10)))}
 
 
-def indicators_of(setup: Setup, m: int, seed: int) -> list[Indicator]:
+def indicators_of(setup: Setup, m: int, q: float | None, seed: int) -> list[Indicator]:
     """The mission's indicators: their p drawn from the literature ranges if the setup says so."""
-    indicators = default_indicators(m, setup.p, setup.q)
+    indicators = default_indicators(m, setup.p, q)
     if not setup.drawn:
         return indicators
     out = []
@@ -138,16 +146,16 @@ ROW = 14
 
 def _block(setup: Setup, n: int, start: int, stop: int) -> Counts:
     counts: Counts = {}
-    algs = [(algorithm(number, setup.threshold, vote=setup.vote), setup.m_of(j))
+    algs = [(algorithm(number, setup.threshold, vote=setup.vote), setup.m_of(j), setup.q_of(j))
             for j, number in enumerate(setup.algorithms)]
     strategies = {text: recovery(text) for text in setup.recoveries}
     for i in range(start, stop):
         seed = setup.seed + i
-        worlds: dict[int, World] = {}  # by m: the algorithms of one m fly one world
-        for alg, m in algs:
-            if m not in worlds:
-                worlds[m] = generate(seed, n, setup.k, indicators_of(setup, m, seed), setup.layout)
-            world = worlds[m]
+        worlds: dict[tuple[int, float | None], World] = {}  # the algorithms of one m and q fly one world
+        for alg, m, q in algs:
+            if (m, q) not in worlds:
+                worlds[m, q] = generate(seed, n, setup.k, indicators_of(setup, m, q, seed), setup.layout)
+            world = worlds[m, q]
             for loss, strategy, count, defence in itertools.product(setup.losses, setup.recoveries, setup.liars,
                                                                     setup.defences):
                 if count >= n:  # more liars than this swarm has MAVs
@@ -168,13 +176,13 @@ def _block(setup: Setup, n: int, start: int, stop: int) -> Counts:
                     row[4] += math.fsum(ind.p for ind in world.indicators)
                     row[5] += m
                     if i < EXACT_SAMPLE and loss == 0:
-                        row[6] += _exact_success(setup, alg.number, n, [ind.p for ind in world.indicators])
+                        row[6] += _exact_success(setup, alg.number, n, [ind.p for ind in world.indicators], q)
                         row[7] += 1
     return counts
 
 
-def _exact_success(setup: Setup, number: int, n: int, ps: Sequence[float]) -> float:
-    q = 1.0 if setup.q is None else setup.q
+def _exact_success(setup: Setup, number: int, n: int, ps: Sequence[float], q: float | None) -> float:
+    q = 1.0 if q is None else q
     return (1 - exact_error(number, n, ps, q, threshold=setup.threshold)) ** (setup.k - 1)
 
 
@@ -215,7 +223,7 @@ def _point(setup: Setup, key: Key, row: Sequence[float]) -> Point:
             exact = row[6] / row[7] if row[7] else None
         elif setup.p is not None:
             mean_p = setup.p
-            exact = _exact_success(setup, alg, n, [setup.p] * m)
+            exact = _exact_success(setup, alg, n, [setup.p] * m, setup.q_of(setup.algorithms.index(alg)))
         if mean_p is not None:
             paper = (1 - paper_error(alg, n, m, mean_p)) ** (setup.k - 1)
     flown = max(1.0, row[8])
