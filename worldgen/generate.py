@@ -8,6 +8,7 @@ from collections.abc import Container, Sequence
 import msgspec
 import numpy as np
 
+from geomav import draws
 from geomav.worldgen.model import (
     Circle,
     Indicator,
@@ -203,6 +204,7 @@ def generate(
     sigma: float = 2.0,
     origin: tuple[float, float] = DEFAULT_ORIGIN,
     conditions: str = "steady",
+    p_spread: float = 0.0,
 ) -> World:
     """A world of k waypoints for n MAVs. Decoys stay clear of the curve they must not support by
     a margin of 8 sigma (at least 10 m), so a reply is unambiguously right or wrong. conditions: see
@@ -233,5 +235,18 @@ def generate(
     weather = conditions_of(conditions, k - 1, np.random.default_rng([seed, 0xC0D1]))
     steps = [msgspec.structs.replace(s, condition=c, q=reply_probabilities(indicators, c))
              for s, c in zip(steps, weather, strict=True)]
-    world = World(seed, layout, origin, sigma, tolerance, list(indicators), waypoints, steps)
+    world = World(seed, layout, origin, sigma, tolerance, list(indicators), waypoints, steps,
+                  p_by_mav=spread_p(seed, n, indicators, p_spread))
     return validate(world)
+
+
+def spread_p(seed: int, n: int, indicators: Sequence[Indicator], spread: float) -> list[list[float]] | None:
+    """Each MAV's p of each indicator, drawn uniformly within spread of the indicator's p (clipped to
+    [0, 1]), by MAV and indicator from the world's seed; None for no spread."""
+    if not (0.0 <= spread <= 1.0):
+        raise WorldError(f"--p-spread must lie in [0, 1], got {spread}")
+    if spread == 0:
+        return None
+    u = draws.uniform(seed, draws.SPREAD, draws.words(range(n))[:, None], draws.words(range(len(indicators)))[None, :])
+    p = np.array([ind.p for ind in indicators])[None, :] + spread * (2 * u - 1)
+    return np.clip(p, 0.0, 1.0).tolist()

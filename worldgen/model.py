@@ -9,7 +9,7 @@ import msgspec
 
 from geomav.errors import InputError, read_file
 
-WORLD_VERSION = 2  # 2: lookalikes, Step.condition and Step.q; version 1 worlds read with their defaults
+WORLD_VERSION = 3  # 2: lookalikes, Step.condition and Step.q; 3: p_by_mav. Older worlds read with their defaults
 
 Vec = tuple[float, float]
 
@@ -80,6 +80,8 @@ class World(msgspec.Struct, frozen=True):
     origin is the (latitude, longitude) of the local frame's (0, 0); sigma is the GPS noise (metres,
     per axis); tolerance is how far from p_i a waypoint may be and still count as p_i. lookalikes is
     the probability that a wrong search area holds look-alikes of a step's places (see recognition).
+    p_by_mav, when given, is each MAV's own error probability of each indicator (n rows of m), in
+    place of the indicators' p: "the probability p may depend on the MAV u and/or indicator i" (4.1).
     """
 
     seed: int
@@ -92,6 +94,7 @@ class World(msgspec.Struct, frozen=True):
     steps: list[Step]
     version: int = WORLD_VERSION
     lookalikes: float = 0.5
+    p_by_mav: list[list[float]] | None = None
 
     @property
     def n(self) -> int:
@@ -108,6 +111,16 @@ class World(msgspec.Struct, frozen=True):
     def is_waypoint(self, step: int, point: Vec | None) -> bool:
         """Whether point is p_step, to within the world's tolerance (None, no waypoint, is not)."""
         return point is not None and math.dist(point, self.waypoints[step]) <= self.tolerance
+
+    def error_probabilities(self) -> list[list[float]]:
+        """Each MAV's p of each indicator (n rows of m): its own, else the indicators'."""
+        if self.p_by_mav is not None:
+            return self.p_by_mav
+        return [[ind.p for ind in self.indicators]] * self.n
+
+    def mean_p(self) -> list[float]:
+        """Each indicator's p over the MAVs: where a model that knows one p per indicator is taken."""
+        return [math.fsum(row[i] for row in self.error_probabilities()) / self.n for i in range(self.m)]
 
     def reply_probabilities(self, step: int) -> list[float]:
         """Each indicator's q at step: the step's conditions, else the indicator's own."""
@@ -157,6 +170,9 @@ def validate(world: World) -> World:
     n = len(world.steps[0].places)
     if n < 3:
         raise WorldError(f"a world needs at least 3 MAVs, found {n}")
+    if world.p_by_mav is not None and (len(world.p_by_mav) != n or any(
+            len(row) != len(world.indicators) or not all(0.0 <= p <= 1.0 for p in row) for row in world.p_by_mav)):
+        raise WorldError(f"p_by_mav needs {n} rows (one a MAV) of {len(world.indicators)} probabilities in [0, 1]")
     for i, step in enumerate(world.steps, start=1):
         if step.index != i:
             raise WorldError(f"step {i} is numbered {step.index}")

@@ -12,7 +12,9 @@ from geomav.cli.args import (
     add_json,
     add_recovery,
     faults_from,
+    mean_q,
     positive,
+    threshold_of,
 )
 from geomav.cli.info import history_of
 from geomav.core.recovery import NONE
@@ -42,8 +44,9 @@ def run(args: argparse.Namespace) -> int:
 
     history = history_of(args.recording, whole=True)
     world = history.world
-    alg = alternative(history.params.algorithm, args.algorithm, world.m, args.indicator, args.threshold, args.vote,
-                      args.quorum, args.adapt)
+    t, eps = threshold_of(args.threshold, world.m, mean_q(world))
+    alg = alternative(history.params.algorithm, args.algorithm, world.m, args.indicator, t, args.vote,
+                      args.quorum, args.adapt, eps)
     faults = faults_from(args, history.params.faults)
     recorded = history.params.recovery
     report = what_if(history, alg, faults, (args.deadline or history.params.deadline) * 1000,

@@ -48,6 +48,7 @@ class Algorithm(msgspec.Struct, frozen=True):
     fraction F; a decision then needs more than F of the expected points or votes (see protocol).
     adapt: a fraction F; algorithm 3 then updates N' and I' at every waypoint (see subsets).
     caps: a receiver takes no more of a sender a step than an honest MAV sends (see protocol.refusal).
+    chernoff: the eps at which Eq. 5 picked the threshold (None: given, or the default).
     """
 
     number: int = 2
@@ -60,6 +61,7 @@ class Algorithm(msgspec.Struct, frozen=True):
     quorum: float | None = None
     adapt: float | None = None
     caps: bool = True
+    chernoff: float | None = None
 
     @property
     def label(self) -> int | str:

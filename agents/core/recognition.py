@@ -3,7 +3,8 @@
 A MAV searches where it is. Flying reach_i along d_i from where the previous step left it, it reaches
 a search area. Within the world's tolerance of the true one (it started from p_(i-1)), it finds its
 own place there and queries its indicators: each replies with probability q_i (as the conditions at
-the waypoint have it), with the place, or, with probability p_i, one of the place's decoys.
+the waypoint have it), with the place, or, with probability p_i (the MAV's own, where the world
+gives one per MAV), one of the place's decoys.
 Anywhere else it is in a wrong area, which holds, with the world's `lookalikes` probability,
 look-alikes of the step's places: one circle of them, so the wrong points of MAVs searching there
 agree with each other. There a MAV flies to the look-alike
@@ -103,7 +104,7 @@ def sense(world: World, seed: int, step: int, mavs: Sequence[int], areas: Sequen
     if not mavs or not indicators:
         return [(s, []) for s in surveys]
     u = uniforms(seed, step, np.asarray(mavs), np.asarray(indicators))
-    p = np.array([world.indicators[i].p for i in indicators])
+    p = np.array(world.error_probabilities())[np.asarray(mavs)][:, np.asarray(indicators)]  # each MAV's own
     qs = world.reply_probabilities(step)
     q = np.array([qs[i] for i in indicators])
     heard, wrong = u[..., _HEARD] < q, u[..., _WRONG] < p

@@ -108,8 +108,11 @@ def print_info(history: History, console: Console | None = None) -> None:
                       f"{history.recovered.get('unknown') or 'nothing'}")
     for key, value in history.provenance.items():
         console.print(f"  made with {key}: {value or '-'}")
+    own = "" if world.p_by_mav is None else ", each MAV its own p: the mean here"
+    ps = world.mean_p()
     console.print(f"  world: seed {world.seed}, {world.n} MAVs, {world.k} waypoints, {world.m} indicators "
-                  f"({', '.join(f'{i.name} p={i.p:g} q={i.q:g}' for i in world.indicators)}), sigma {world.sigma:g} m")
+                  f"({', '.join(f'{i.name} p={p:.3g} q={i.q:g}' for i, p in zip(world.indicators, ps, strict=True))}"
+                  f"{own}), sigma {world.sigma:g} m")
     kinds: dict[str, int] = {}
     for _, s in history.sent:
         kinds[type(s.message).__name__] = kinds.get(type(s.message).__name__, 0) + 1

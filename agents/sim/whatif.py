@@ -51,15 +51,18 @@ class WhatIf(Output, frozen=True, tag="whatif"):
 
 def alternative(recorded: Algorithm, spec: int | str | None, m: int, indicator: int | None = None,
                 threshold: int | None = None, vote: str | None = None, quorum: float | None = None,
-                adapt: float | None = None) -> Algorithm:
+                adapt: float | None = None, chernoff: float | None = None) -> Algorithm:
     """The algorithm a what-if asks for: the recorded one (spec None or the same) or another with its
-    defaults, with the indicator (algorithm 1), threshold (algorithm 4), adaptation (algorithm 3),
-    vote policy and quorum the user gave."""
+    defaults, with the indicator (algorithm 1), threshold (algorithm 4, and the eps Eq. 5 picked it
+    at), adaptation (algorithm 3), vote policy and quorum the user gave."""
     base = recorded if spec is None or str(spec) == str(recorded.label) else algorithm(spec)
     changes = {"indicator": indicator if base.number == 1 else None,
                "threshold": threshold if base.number == 4 else None,
                "vote": vote, "quorum": quorum, "adapt": adapt if base.number == 3 else None}
-    return msgspec.structs.replace(base, **{name: value for name, value in changes.items() if value is not None})
+    if changes["threshold"] is not None:  # a t given, or picked by Eq. 5 (chernoff: at which eps)
+        changes["chernoff"] = chernoff
+    return msgspec.structs.replace(base, **{name: value for name, value in changes.items()
+                                            if value is not None or name == "chernoff"})
 
 
 def what_if(history: History, alg: Algorithm, faults: Faults, deadline_ms: float, recovery: Recovery = NONE) -> WhatIf:
