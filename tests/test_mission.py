@@ -82,6 +82,8 @@ def test_an_agent_id_outside_the_swarm_is_an_input_error(tmp_path, capsys, missi
         loss=0.2, latency_ms=400.0, jitter_ms=200.0, distribution="uniform")), 0.5, survive=2, dilation=2.0)),
     ("golden-v11.mcap", RunParams("golden-v11", 5, api.Algorithm(2, 0, 1), api.Faults(api.Link(
         loss=0.2, latency_ms=100.0), nemesis=[api.Action("kill", [3], step=10)]), 0.5, survive=2)),
+    ("golden-v12.mcap", RunParams("golden-v12", 5, api.Algorithm(4, 0, 1, chernoff=0.1), api.Faults(api.Link(loss=0.2)),
+                                  0.5, survive=2)),
 ])
 def test_the_run_parameters_of_every_records_version_read_as_run_params(name, expected):
     history = api.load(RECORDINGS / name)
