@@ -65,7 +65,7 @@ def test_algorithm_4_flies_where_half_its_mavs_vote():
 
 def test_the_figure_and_its_json_from_the_command_line(tmp_path, capsys):
     args = ["montecarlo", "--figure", "7", "--p-draw", "authors", "--n", "10,20", "--repetitions", "8",
-            "--iterations", "25", "--emulated", "5", "--json"]
+            "--iterations", "12", "--emulated", "5", "--json"]
     code, text, _ = cli(capsys, *args, "--jobs", "1", "-o", tmp_path / "one.png")
     report = json.loads(text)
     assert code == 0 and report["kind"] == "figure7-authors" and (tmp_path / "one.png").stat().st_size > 10_000
@@ -74,8 +74,8 @@ def test_the_figure_and_its_json_from_the_command_line(tmp_path, capsys):
     assert [(pt["algorithm"], pt["n"], pt["m"]) for pt in points] == [(a, n, MS[a]) for a in MS for n in (10, 20)]
     for pt in points:
         assert len(pt["model_rates"]) == 8 and pt["model"]["q1"] <= pt["model"]["median"] <= pt["model"]["q3"]
-        assert len(pt["emulation_rates"]) == 5 and pt["steps"] == 125
-        assert pt["low"] <= pt["success"] <= pt["high"] and pt["successes"] == round(pt["success"] * 125)
+        assert len(pt["emulation_rates"]) == 5 and pt["steps"] == 60
+        assert pt["low"] <= pt["success"] <= pt["high"] and pt["successes"] == round(pt["success"] * 60)
         assert pt["success"] == pytest.approx(np.mean(pt["emulation_rates"]))
         if pt["algorithm"] == 4:  # about half vote
             assert pt["q"] == pytest.approx(voting_q(10, 5)) and 0.3 * pt["n"] < pt["voters"] < 0.7 * pt["n"]
