@@ -17,9 +17,9 @@ import msgspec
 
 from geomav.errors import GeomavError
 
-SCHEMA_VERSION = 7  # 2: voter on RefPoint and Abstain. 3: copy; the pull Request. 4: incarnation. 5: points.
+SCHEMA_VERSION = 8  # 2: voter on RefPoint and Abstain. 3: copy; the pull Request. 4: incarnation. 5: points.
 # 6: the model time in the attachment (Envelope.at); the greeting (Hello). 7: Request.have by id (with the
-# incarnation); a pull's query and reply signed by their senders (Envelope.served)
+# incarnation); a pull's query and reply signed by their senders (Envelope.served). 8: Hello.heard_ns, ask
 
 
 class MalformedMessage(GeomavError, ValueError):
@@ -159,15 +159,20 @@ class Request(msgspec.Struct, tag="request", kw_only=True, frozen=True, forbid_u
 class Hello(msgspec.Struct, tag="hello", kw_only=True, frozen=True):
     """A MAV's greeting as its mission starts (from geomav 0.9; not a message of the rounds, and not
     recorded): once it sees every member's token, and again while it has not heard every member,
-    naming those it misses (missing), who then greet again. Step 1 starts once a MAV has heard
-    every member: the routes between them carry data, not only tokens. first_ns: when its first
-    greeting went (the mission's wall clock); the mission starts at the last of them, for all alike."""
+    naming those it misses (missing), or while it does not know that every member has heard every
+    other, naming those (ask): both greet again. first_ns: when its first greeting went (the
+    mission's wall clock); heard_ns (schema 8): when it had heard every member (None: not yet). The
+    mission starts once every member has heard every member, at the last heard_ns, for all alike:
+    a MAV that hears the others late (their data routes to it came up late) is waited for, not
+    left to skip step 1."""
 
     version: int = SCHEMA_VERSION
     run: str
     sender: int
     first_ns: int
     missing: list[int] = []
+    heard_ns: int | None = None
+    ask: list[int] = []
 
 
 _encoder = msgspec.json.Encoder()

@@ -71,9 +71,10 @@ class Swarm:
         self.mav.start()
 
     def hello(self, u: int, missing: list[int] | None = None, at: float | None = None) -> Hello:
-        """Member u's greeting, its first at `at` (monotonic; None: now)."""
+        """Member u's greeting, its first at `at` (monotonic; None: now): missing none, it says it had
+        heard every member by then."""
         first = self.clock.time_ns() if at is None else EPOCH_NS + round(at * 1e9)
-        return Hello(run=RUN, sender=u, first_ns=first, missing=missing or [])
+        return Hello(run=RUN, sender=u, first_ns=first, missing=missing or [], heard_ns=None if missing else first)
 
     def greet(self, u: int, missing: list[int] | None = None, at: float | None = None) -> None:
         """Member u greets (at: then, its first greeting), missing those it names."""

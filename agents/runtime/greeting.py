@@ -1,11 +1,12 @@
 """How a MAV knows the swarm's mesh is up before step 1: every member's liveliness token says it is
 there, but a token's route is not yet a data route: what a MAV sends before the others'
 subscriptions reach it is lost (in 5-MAV runs, a first greeting mostly was). So each MAV greets
-once it sees every token, and starts once it has heard every member greet; one that misses some
-greets again, naming them, and they greet again (see messages.Hello). The mission starts, for
-every MAV alike, a while after the last first greeting went (time for the host to handle the
-greetings, and for a missed one to be sent again): on one clock, not when each MAV happened to
-hear the last of them."""
+once it sees every token; one that misses some greets again, naming them, and they greet again
+(see messages.Hello). Routes come up one way at a time: a MAV the others all hear may itself hear
+them 20 s later (seen on a loaded 2-core host: it then skipped the steps the others had flown
+without it). So a MAV that has heard every member says when (heard_ns), and the mission starts
+once every member has: a while after the last of them (time for the host to handle the greetings,
+and for a missed one to be sent again), on one clock, for every MAV alike."""
 
 from __future__ import annotations
 
@@ -37,7 +38,7 @@ def again_s(n: int, params: RunParams) -> float:
 
 
 def start_after_s(n: int, params: RunParams) -> float:
-    """How long after the last first greeting the mission starts: time for the greetings to be
+    """How long after the last member heard every member the mission starts: time for the greetings to be
     handled, and for a missed one to be sent again and handled."""
     return 2 * again_s(n, params)
 
@@ -46,39 +47,70 @@ class Greeting:
     def __init__(self, mav: Mav) -> None:
         self.mav = mav
         self.firsts: dict[int, int] = {}  # member -> when its first greeting went (ns): those heard
+        self.heard: dict[int, int] = {}  # member -> when it had heard every member (ns), this MAV's own too
         self._greeted_at = -math.inf
 
     def missing(self) -> list[int]:
+        """The members this MAV has not heard."""
         mav = self.mav
         return sorted(set(range(mav.world.n)) - self.firsts.keys() - {mav.me})
 
+    def unsettled(self) -> list[int]:
+        """The members not known to have heard every member (this MAV among them, until it has)."""
+        return sorted(set(range(self.mav.world.n)) - self.heard.keys())
+
     def start_ns(self) -> int:
-        """When the mission starts: start_after_s after the last first greeting (this MAV's own included)."""
-        last = max(self.firsts.values(), default=self.mav.clock.time_ns())
+        """When the mission starts: start_after_s after the last member had heard every member."""
+        last = max(self.heard.values(), default=self.mav.clock.time_ns())
         return last + round(start_after_s(self.mav.world.n, self.mav.params) * 1e9)
 
-    def greet(self, missing: list[int] | None = None) -> None:
+    def greet(self, again: bool = False) -> None:
+        """Greet; again: naming the members it misses, and those it heard but does not know to have
+        heard every member."""
         mav = self.mav
         self._greeted_at = mav.clock.monotonic()
         first = self.firsts.setdefault(mav.me, mav.clock.time_ns())
-        mav.bus.publish(keys.hello(mav.params.run, mav.me), encode(Hello(run=mav.params.run, sender=mav.me,
-                                                                         first_ns=first, missing=missing or [])))
+        missing = self.missing() if again else []
+        ask = sorted(set(self.unsettled()) - set(missing) - {mav.me}) if again else []
+        mav.bus.publish(keys.hello(mav.params.run, mav.me), encode(Hello(
+            run=mav.params.run, sender=mav.me, first_ns=first, missing=missing, heard_ns=self.heard.get(mav.me),
+            ask=ask)))
+
+    def settled(self) -> bool:
+        """Whether every member, this MAV too, has heard every member: the mission can start."""
+        return not self.unsettled()
 
     def until_heard(self) -> None:
-        """Greet (if this MAV has not yet), and again every again_s while some member is not heard."""
-        missing = self.missing()
-        if self.mav.me not in self.firsts or missing:
-            self.greet(missing if self.mav.me in self.firsts else None)
-        if missing:
+        """Greet (if this MAV has not yet), and again every again_s while it misses a member or does
+        not know that every member heard every member."""
+        self._settle()
+        if self.mav.me not in self.firsts or self.unsettled():
+            self.greet(again=self.mav.me in self.firsts)
+        if self.unsettled():
             self.mav.timers.later(again_s(self.mav.world.n, self.mav.params), self.until_heard)
 
+    def _settle(self) -> bool:
+        """Whether this MAV has just heard its last member: then it knows when (heard_ns)."""
+        me = self.mav.me
+        if me in self.heard or self.missing() or me not in self.firsts:
+            return False
+        self.heard[me] = self.mav.clock.time_ns()
+        return True
+
     def greeted(self, arrival: Arrival) -> None:
-        """A greeting: its sender is heard; one that misses this MAV gets its greeting again (if it
-        did not greet within again_s). Another run's, or garbage, is let go."""
+        """A greeting: its sender is heard (and, with heard_ns, known to have heard every member); one
+        that misses or asks for this MAV gets its greeting again (if it did not greet within
+        again_s); so does every member at once, when this MAV has just heard its last. Another
+        run's, or garbage, is let go."""
         mav = self.mav
         hello = decode_hello(arrival.data)
         if hello is None or hello.run != mav.params.run or not 0 <= hello.sender < mav.world.n:
             return
         self.firsts.setdefault(hello.sender, hello.first_ns)
-        if mav.me in hello.missing and mav.clock.monotonic() - self._greeted_at >= again_s(mav.world.n, mav.params):
+        if hello.heard_ns is not None:
+            self.heard.setdefault(hello.sender, hello.heard_ns)
+        asked = mav.me in hello.missing or mav.me in hello.ask
+        if self._settle():
+            self.greet(again=True)
+        elif asked and mav.clock.monotonic() - self._greeted_at >= again_s(mav.world.n, mav.params):
             self.greet()

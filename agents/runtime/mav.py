@@ -217,10 +217,11 @@ class Mav:
             raise StartupTimeout(f"{len(missing)} of {self.world.n} agents not present after {timeout:g} s: "
                                  f"{missing[:10]}")
         self.greeting.until_heard()
-        if self.wait(lambda: not self.greeting.missing(), self.clock.monotonic() + timeout) != "complete":
-            missing = self.greeting.missing()
+        if self.wait(self.greeting.settled, self.clock.monotonic() + timeout) != "complete":
+            missing, unsettled = self.greeting.missing(), self.greeting.unsettled()
             raise StartupTimeout(f"{len(missing)} of {self.world.n} agents present but not heard after {timeout:g} s: "
-                                 f"{missing[:10]}")
+                                 f"{missing[:10]}" if missing else f"{len(unsettled)} of {self.world.n} agents not "
+                                 f"known to have heard every member after {timeout:g} s: {unsettled[:10]}")
         start_ns = self.greeting.start_ns()
         self.wait(lambda: False, self.clock.monotonic() + (start_ns - self.clock.time_ns()) / 1e9)
         self.ready_at = self.clock.monotonic() - max(0, self.clock.time_ns() - start_ns) / 1e9
