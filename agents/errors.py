@@ -26,6 +26,11 @@ class WriteError(GeomavError):
     exits 1, and what was written before stays readable."""
 
 
+class ClusterLost(GeomavError):
+    """A study's Dask scheduler went away midway: the study stops, exit 1, its finished cells kept
+    for the same command to resume from."""
+
+
 class Interrupted(GeomavError):
     """An agent's process was told to stop (SIGTERM, SIGINT): its flight ends, its recording stays."""
 

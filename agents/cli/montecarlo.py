@@ -4,16 +4,24 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import msgspec
 
 from geomav.cli.args import add_json, floats, ids, names, recoveries, writable
 from geomav.core.algorithms import VOTE_POLICIES
-from geomav.errors import InputError
+from geomav.errors import ClusterLost, InputError
 from geomav.output import dumps
 from geomav.worldgen import LAYOUTS
+
+if TYPE_CHECKING:
+    from geomav.studies.cells import Store
+    from geomav.studies.cluster import Cluster
 
 
 def add(sub: argparse._SubParsersAction) -> None:
@@ -52,7 +60,10 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--vote", choices=VOTE_POLICIES, default="paper", help="who votes: paper, all or none")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
-                   help=f"processes flying missions at once (default: one per core, {os.cpu_count() or 1} here)")
+                   help="worker processes of the embedded Dask cluster (default: one per core, "
+                        f"{os.cpu_count() or 1} here; 1: no cluster, in this process)")
+    p.add_argument("--cluster", default=None, metavar="tcp://HOST:8786",
+                   help="run the cells on a running Dask scheduler's workers instead (geomav of this version)")
     p.add_argument("-o", "--out", default="fig7.png", help="figure file; .csv and .json beside it")
     add_json(p)
     p.set_defaults(verb=run)
@@ -62,6 +73,7 @@ def run(args: argparse.Namespace) -> int:
     from geomav.present.paper_figures import figure7
     from geomav.present.plots import liars_figure, recovery_figure
     from geomav.present.report import progress
+    from geomav.studies.cells import Store
     from geomav.studies.montecarlo import BLOCK, FIGURE7, MonteCarloReport, Setup, write
     from geomav.studies.montecarlo import run as fly_all
 
@@ -82,13 +94,15 @@ def run(args: argparse.Namespace) -> int:
     for path in (out, out.with_suffix(".csv"), out.with_suffix(".json")):
         writable(path)
     blocks = len(args.n) * -(-args.iterations // BLOCK)
+    store = Store(out.with_suffix(".cells"))
     started = time.monotonic()
     with progress(hidden=args.json) as bar:
         total = (len(setup.algorithms) * len(args.n) * len(args.loss) * len(setup.recoveries) * len(setup.liars)
                  * len(setup.defences) * args.iterations)
         task = bar.add_task(f"{total} missions", total=blocks)
-        points = fly_all(setup, args.jobs, lambda done: bar.update(task, completed=done))
-    report = MonteCarloReport(setup, time.monotonic() - started, points)
+        with cluster(args, store) as where:
+            points = fly_all(setup, where, lambda done: bar.update(task, completed=done), store)
+    report = MonteCarloReport(setup, time.monotonic() - started, points, blocks, store.reused)
     what = "p drawn per mission from literature ranges" if setup.drawn else f"m={args.m}, p={args.p}"
     own_q = [(a, setup.q_of(j)) for j, a in enumerate(setup.algorithms) if setup.q_of(j) != setup.q]
     qs = f" ({', '.join(f'algorithm {a}: q={q:.3f}' for a, q in own_q)})" if own_q else ""
@@ -106,7 +120,8 @@ def run(args: argparse.Namespace) -> int:
         print(dumps(report))
         return 0
     missions = sum(pt.missions for pt in points)
-    print(f"{missions} missions in {report.wall_s:.1f} s ({missions / report.wall_s:.0f}/s); wrote {out}, "
+    reused = f", {store.reused} of {blocks} cells reused from {store.folder}" if store.reused else ""
+    print(f"{missions} missions in {report.wall_s:.1f} s ({missions / report.wall_s:.0f}/s){reused}; wrote {out}, "
           f"{', '.join(map(str, written))}")
     return 0
 
@@ -120,6 +135,7 @@ def _authors(args: argparse.Namespace) -> int:
     from geomav.present.paper_figures import figure7_authors
     from geomav.present.report import progress
     from geomav.studies.authors import MS, AuthorsReport, AuthorsSetup, run
+    from geomav.studies.cells import Store
 
     if args.figure != 7:
         raise InputError("--p-draw authors draws the paper's Figure 7: give --figure 7")
@@ -131,12 +147,13 @@ def _authors(args: argparse.Namespace) -> int:
     out = Path(args.out)
     for path in (out, out.with_suffix(".json")):
         writable(path)
+    store, cells = Store(out.with_suffix(".cells")), len(MS) * len(setup.ns) * setup.emulated
     started = time.monotonic()
     with progress(hidden=args.json) as bar:
-        task = bar.add_task(f"{len(MS) * len(setup.ns) * setup.emulated * setup.iterations} one-step missions",
-                            total=len(MS) * len(setup.ns) * setup.emulated)
-        points = run(setup, args.jobs, lambda done: bar.update(task, completed=done))
-    report = AuthorsReport(setup, time.monotonic() - started, points)
+        task = bar.add_task(f"{cells * setup.iterations} one-step missions", total=cells)
+        with cluster(args, store) as where:
+            points = run(setup, where, lambda done: bar.update(task, completed=done), store)
+    report = AuthorsReport(setup, time.monotonic() - started, points, cells, store.reused)
     figure7_authors(points, out, f"black boxes: the paper's model (the authors' simulation), {setup.repetitions} "
                                  f"repetitions of {setup.iterations} steps, p drawn per step from 0, 0.05, ..., 0.5; "
                                  f"coloured: the emulation on the engine, {setup.emulated} of those repetitions, "
@@ -146,6 +163,23 @@ def _authors(args: argparse.Namespace) -> int:
     if args.json:
         print(dumps(report))
         return 0
-    print(f"{len(points)} points, {sum(pt.steps for pt in points)} steps flown in {report.wall_s:.1f} s; "
+    reused = f", {store.reused} of {cells} cells reused from {store.folder}" if store.reused else ""
+    print(f"{len(points)} points, {sum(pt.steps for pt in points)} steps flown in {report.wall_s:.1f} s{reused}; "
           f"wrote {out}, {out.with_suffix('.json')}")
     return 0
+
+
+@contextmanager
+def cluster(args: argparse.Namespace, store: Store) -> Iterator[Cluster]:
+    """Where the study's cells run (--cluster, --jobs), its dashboard said; if it is lost midway,
+    the one line says where the finished cells are and how to resume."""
+    from geomav.studies.cluster import Cluster
+
+    with Cluster(args.cluster, args.jobs) as where:
+        if where.dashboard:
+            print(f"geomav montecarlo: the Dask dashboard is at {where.dashboard}", file=sys.stderr)
+        try:
+            yield where
+        except ClusterLost as exc:
+            raise ClusterLost(f"{exc}: the finished cells are kept in {store.folder}; run the same command to "
+                              "resume") from None

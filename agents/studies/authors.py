@@ -17,7 +17,6 @@ about half the MAVs vote (theory.voting_q), the voters the model assumes.
 from __future__ import annotations
 
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
 
 import msgspec
 import numpy as np
@@ -29,6 +28,8 @@ from geomav.core.algorithms import algorithm, default_threshold
 from geomav.errors import InputError
 from geomav.output import Output
 from geomav.sim.engine import fly
+from geomav.studies.cells import Store
+from geomav.studies.cluster import Cluster
 from geomav.worldgen import default_indicators, generate
 
 P_VALUES = tuple(j / 20 for j in range(11))  # the authors' p: 0, 0.05, ..., 0.5, each as likely
@@ -107,6 +108,8 @@ class AuthorsReport(Output, frozen=True, tag="figure7-authors"):
     setup: AuthorsSetup
     wall_s: float
     points: list[AuthorsPoint]
+    cells: int = 0  # the emulated repetitions the study is made of
+    reused: int = 0  # of them, those an earlier run had finished (see studies.cells)
 
 
 def reply_q(number: int) -> float:
@@ -145,23 +148,32 @@ def emulated(setup: AuthorsSetup, number: int, n: int, repetition: int) -> tuple
     return successes, voters
 
 
-def run(setup: AuthorsSetup, jobs: int = 1, on_task: Callable[[int], None] = lambda done: None) -> list[AuthorsPoint]:
-    """Every (algorithm, n) point; the emulated repetitions spread over jobs processes (the result
-    does not depend on how)."""
+def run(setup: AuthorsSetup, where: Cluster | None = None, on_task: Callable[[int], None] = lambda done: None,
+        store: Store | None = None) -> list[AuthorsPoint]:
+    """Every (algorithm, n) point; the emulated repetitions run on `where` (an entered Cluster;
+    None: in this process), those the store holds reused (the result does not depend on either)."""
     tasks = [(number, n, r) for number in MS for n in setup.ns for r in range(setup.emulated)]
     flown: dict[tuple[int, int, int], tuple[int, int]] = {}
-    if jobs <= 1:
-        for done, task in enumerate(tasks, 1):
-            flown[task] = emulated(setup, *task)
-            on_task(done)
-    else:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = {pool.submit(emulated, setup, *task): task for task in tasks}
-            for done, future in enumerate(as_completed(futures), 1):
-                flown[futures[future]] = future.result()
-                on_task(done)
+    for task in tasks:
+        if store is not None and (data := store.get(store.key(_cell(setup, task)))) is not None:
+            flown[task] = msgspec.json.decode(data, type=tuple[int, int])
+    if store is not None:
+        store.reused = len(flown)
+    on_task(len(flown))
+    for (_, number, n, r), result in (where or Cluster(None, 1)).run(emulated, [(setup, *t) for t in tasks
+                                                                               if t not in flown]):
+        key = (number, n, r)
+        flown[key] = result
+        if store is not None:
+            store.put(store.key(_cell(setup, key)), msgspec.json.encode(result))
+        on_task(len(flown))
     return [_point(setup, number, n, [flown[(number, n, r)] for r in range(setup.emulated)])
             for number in MS for n in setup.ns]
+
+
+def _cell(setup: AuthorsSetup, task: tuple[int, int, int]) -> tuple[AuthorsSetup, tuple[int, int, int]]:
+    """What an emulated repetition depends on: the setup but for its sizes and counts, and the task."""
+    return msgspec.structs.replace(setup, ns=(), repetitions=0, emulated=0), task
 
 
 def _point(setup: AuthorsSetup, number: int, n: int, flown: list[tuple[int, int]]) -> AuthorsPoint:

@@ -15,7 +15,6 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import msgspec
@@ -30,6 +29,8 @@ from geomav.errors import InputError
 from geomav.output import Output
 from geomav.sim.engine import engine_lies, fly
 from geomav.studies import liars
+from geomav.studies.cells import Store
+from geomav.studies.cluster import Cluster
 from geomav.studies.files import write_csv
 from geomav.worldgen import Indicator, World, default_indicators, generate
 from geomav.worldgen.generate import p_range
@@ -131,11 +132,15 @@ class Point(msgspec.Struct, frozen=True):
 
 
 class MonteCarloReport(Output, frozen=True, tag="montecarlo"):
-    """What `geomav montecarlo --json` prints (and its .json file holds): the setup, every point."""
+    """What `geomav montecarlo --json` prints (and its .json file holds): the setup, every point;
+    cells: the blocks of missions the study is made of, reused: how many of them an earlier run of
+    it had finished (see studies.cells)."""
 
     setup: Setup
     wall_s: float
     points: list[Point]
+    cells: int = 0
+    reused: int = 0
 
 
 Key = tuple[int, int, float, str, int, str]  # (alg, n, loss, recovery, liars, defence)
@@ -186,29 +191,54 @@ def _exact_success(setup: Setup, number: int, n: int, ps: Sequence[float], q: fl
     return (1 - exact_error(number, n, ps, q, threshold=setup.threshold)) ** (setup.k - 1)
 
 
-def run(setup: Setup, jobs: int = 1, on_block: Callable[[int], None] = lambda done: None) -> list[Point]:
-    blocks = [(n, s, min(s + BLOCK, setup.iterations)) for n in setup.ns for s in range(0, setup.iterations, BLOCK)]
-    totals: Counts = {}
+Block = tuple[int, int, int]  # (n, first iteration, end)
 
-    def add(counts: Counts, done: int) -> None:
-        for key, row in counts.items():
+
+def run(setup: Setup, where: Cluster | None = None, on_block: Callable[[int], None] = lambda done: None,
+        store: Store | None = None) -> list[Point]:
+    """Every point: the blocks of missions run on `where` (an entered Cluster; None: in this
+    process), those the store holds reused, each new one stored as it finishes; added up in the
+    blocks' order."""
+    blocks = [(n, s, min(s + BLOCK, setup.iterations)) for n in setup.ns for s in range(0, setup.iterations, BLOCK)]
+    done: dict[Block, Counts] = {}
+    for b in blocks:
+        if store is not None and (cached := _stored(store, setup, b)) is not None:
+            done[b] = cached
+    if store is not None:
+        store.reused = len(done)
+    on_block(len(done))
+    for task, counts in (where or Cluster(None, 1)).run(_block, [(setup, *b) for b in blocks if b not in done]):
+        b = task[1:]
+        done[b] = counts
+        if store is not None:
+            store.put(store.key(_cell(setup, b)), msgspec.json.encode(list(counts.items())))
+        on_block(len(done))
+    totals: Counts = {}
+    for b in blocks:
+        for key, row in done[b].items():
             acc = totals.setdefault(key, [0.0] * ROW)
             for j, x in enumerate(row):
                 acc[j] += x
-        on_block(done)
-
-    if jobs <= 1:
-        for done, b in enumerate(blocks, 1):
-            add(_block(setup, *b), done)
-    else:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = [pool.submit(_block, setup, *b) for b in blocks]
-            for done, future in enumerate(as_completed(futures), 1):
-                add(future.result(), done)
     strategies = {text: j for j, text in enumerate(setup.recoveries)}
     defences = {text: j for j, text in enumerate(setup.defences)}
     return [_point(setup, key, totals[key])
             for key in sorted(totals, key=lambda k: (*k[:3], strategies[k[3]], k[4], defences[k[5]]))]
+
+
+def _cell(setup: Setup, b: Block) -> tuple[Setup, Block]:
+    """What a block's result depends on: the setup but for which sizes and how many iterations it
+    has, and the block."""
+    return msgspec.structs.replace(setup, ns=(), iterations=0), b
+
+
+def _stored(store: Store, setup: Setup, b: Block) -> Counts | None:
+    data = store.get(store.key(_cell(setup, b)))
+    if data is None:
+        return None
+    try:
+        return dict(msgspec.json.decode(data, type=list[tuple[Key, list[float]]]))
+    except msgspec.DecodeError:  # not a cell this study wrote: flown again
+        return None
 
 
 def _point(setup: Setup, key: Key, row: Sequence[float]) -> Point:

@@ -15,6 +15,7 @@ from pathlib import Path
 from _smoke import check, parse
 
 import geomav
+from geomav.studies.cluster import Cluster
 from geomav.studies.montecarlo import Setup, run
 
 
@@ -27,9 +28,10 @@ def main() -> None:
     args = parse(parser, iterations=2, swarm_missions=1, n=4)
 
     setup = Setup((1, 2, 3, 4), tuple(range(10, 100, 10)), (0.0,), args.iterations, m=3, k=6, p=0.4, q=1.0)
-    started = time.monotonic()
-    points = run(setup, args.jobs)
-    engine_s = time.monotonic() - started
+    with Cluster(None, args.jobs) as where:  # its start is not the engine's time
+        started = time.monotonic()
+        points = run(setup, where)
+        engine_s = time.monotonic() - started
     engine_missions = sum(p.missions for p in points)
     expected = 4 * 9 * args.iterations
     check(engine_missions == expected, f"the engine flew {engine_missions} of {expected} missions")

@@ -1,0 +1,141 @@
+"""Studies on Dask: the embedded cluster, a running scheduler and its workers on loopback, a worker
+killed midway, a study stopped and resumed, a scheduler unreachable or lost: the same numbers."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import command, wait_for
+
+pytestmark = pytest.mark.swarm  # process clusters: the heavy tier
+STUDY = ("montecarlo", "--algorithms", "2", "--n", "5,6", "--iterations", "150", "--k", "3", "--loss", "0,0.2")
+CELLS = 2 * 3  # sizes x blocks of 50 iterations
+
+
+def study(out: Path, *flags: str, timeout: float = 300) -> tuple[subprocess.CompletedProcess, dict]:
+    result = subprocess.run(command(*STUDY, "-o", out, "--json", *flags), capture_output=True, text=True,
+                            timeout=timeout)
+    return result, json.loads(result.stdout)
+
+
+def same(a: dict, b: dict) -> bool:
+    """Two reports alike but for the wall-clock time and the cells reused."""
+    return {**a, "wall_s": 0, "reused": 0} == {**b, "wall_s": 0, "reused": 0}
+
+
+def dask(*args: str | Path, log: Path) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", f"distributed.cli.dask_{args[0]}", *map(str, args[1:])],
+                            stdout=subprocess.DEVNULL, stderr=open(log, "wb"), start_new_session=True)
+
+
+def start_cluster(tmp_path: Path, workers: int, *worker_flags: str) -> list[subprocess.Popen]:
+    """A scheduler on loopback (first) and its one-thread workers, all joined; its address is in
+    tmp_path / "scheduler.json"."""
+    file = tmp_path / "scheduler.json"
+    procs = [dask("scheduler", "--host", "127.0.0.1", "--port", "0", "--dashboard-address", "127.0.0.1:0",
+                  "--scheduler-file", file,
+                  log=tmp_path / "scheduler.log")]
+    wait_for(file.exists, 30, "the scheduler's file")
+    address = json.loads(file.read_text())["address"]
+    procs += [dask("worker", address, "--nthreads", "1", "--host", "127.0.0.1", "--no-dashboard", *worker_flags,
+                   log=tmp_path / f"worker{i}.log") for i in range(workers)]
+    from distributed import Client
+
+    with Client(address, timeout=30) as client:
+        client.wait_for_workers(workers, timeout=60)
+    return procs
+
+
+def stop(procs: list[subprocess.Popen]) -> None:
+    for p in procs:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+        p.wait(timeout=30)
+
+
+@pytest.fixture
+def scheduler(tmp_path):
+    """A running scheduler with two workers: its address, the workers, the scheduler's process."""
+    procs = start_cluster(tmp_path, 2)
+    yield json.loads((tmp_path / "scheduler.json").read_text())["address"], procs[1:], procs[0]
+    stop(procs)
+
+
+def test_a_study_on_the_embedded_cluster_is_the_one_flown_in_this_process(tmp_path):
+    one, alone = study(tmp_path / "one.png", "--jobs", "1")
+    two, cluster = study(tmp_path / "two.png", "--jobs", "2")
+    assert one.returncode == two.returncode == 0, two.stderr
+    assert same(alone, cluster) and cluster["cells"] == CELLS and cluster["reused"] == 0
+    assert (tmp_path / "one.csv").read_bytes() == (tmp_path / "two.csv").read_bytes()
+    assert len(list((tmp_path / "two.cells").glob("*.json"))) == CELLS
+
+
+def test_a_running_scheduler_s_workers_give_the_same_numbers_even_with_one_killed_midway(tmp_path, scheduler):
+    address, workers, _ = scheduler
+    _, alone = study(tmp_path / "alone.png", "--jobs", "1")
+    flying = subprocess.Popen(command(*STUDY, "-o", tmp_path / "there.png", "--json", "--cluster", address),
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    wait_for(lambda: len(list((tmp_path / "there.cells").glob("*.json"))) >= 1, 120, "a first cell")
+    os.killpg(workers[0].pid, signal.SIGKILL)  # its tasks go to the other worker
+    out, err = flying.communicate(timeout=300)
+    assert flying.returncode == 0, err
+    assert same(json.loads(out), alone)
+    assert (tmp_path / "there.csv").read_bytes() == (tmp_path / "alone.csv").read_bytes()
+
+
+def test_a_study_stopped_midway_resumes_running_only_what_it_had_not_finished(tmp_path):
+    _, whole = study(tmp_path / "whole.png", "--jobs", "1")
+    stopped = subprocess.Popen(command(*STUDY, "-o", tmp_path / "s.png", "--json", "--jobs", "1"),
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    cells = tmp_path / "s.cells"
+    wait_for(lambda: len(list(cells.glob("*.json"))) >= 2, 120, "two cells")
+    stopped.send_signal(signal.SIGINT)
+    stopped.communicate(timeout=60)
+    kept = len(list(cells.glob("*.json")))
+    assert stopped.returncode == 130 and 2 <= kept < CELLS
+    result, resumed = study(tmp_path / "s.png", "--jobs", "1")
+    assert result.returncode == 0 and resumed["reused"] == kept and same(resumed, whole)
+    text = subprocess.run(command(*STUDY, "-o", tmp_path / "s.png"), capture_output=True, text=True, timeout=120)
+    assert f"{CELLS} of {CELLS} cells reused from {cells}" in text.stdout
+    # a changed setting runs its own cells: another seed shares none
+    _, other = study(tmp_path / "s.png", "--jobs", "1", "--seed", "2")
+    assert other["reused"] == 0
+
+
+def test_an_unreachable_scheduler_is_one_line_and_exit_2(tmp_path):
+    result = subprocess.run(command(*STUDY, "-o", tmp_path / "x.png", "--cluster", "tcp://127.0.0.1:9"),
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1, result.stderr
+    assert result.stderr.startswith("geomav: error: no Dask scheduler answered at tcp://127.0.0.1:9")
+
+
+def test_a_scheduler_lost_midway_stops_the_study_keeping_its_cells(tmp_path, scheduler):
+    address, _, scheduler_process = scheduler
+    flying = subprocess.Popen(command(*STUDY, "-o", tmp_path / "lost.png", "--json", "--cluster", address),
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    wait_for(lambda: len(list((tmp_path / "lost.cells").glob("*.json"))) >= 1, 120, "a first cell")
+    os.killpg(scheduler_process.pid, signal.SIGKILL)
+    out, err = flying.communicate(timeout=120)
+    error = json.loads(out)
+    assert flying.returncode == 1 and error["kind"] == "error" and error["exit_code"] == 1
+    lines = [line for line in err.splitlines() if not line.startswith("geomav montecarlo: the Dask dashboard")]
+    assert len(lines) == 1 and "the Dask scheduler was lost" in lines[0], err
+    assert "run the same command to resume" in lines[0]
+    assert list((tmp_path / "lost.cells").glob("*.json"))
+
+
+def test_workers_of_another_geomav_version_are_refused(tmp_path):
+    (tmp_path / "older.py").write_text("import geomav\ngeomav.__version__ = '0.0.1'  # a worker of another install\n")
+    procs = start_cluster(tmp_path, 1, "--preload", str(tmp_path / "older.py"))
+    try:
+        address = json.loads((tmp_path / "scheduler.json").read_text())["address"]
+        result = subprocess.run(command(*STUDY, "-o", tmp_path / "x.png", "--json", "--cluster", address),
+                                capture_output=True, text=True, timeout=120)
+        assert result.returncode == 2 and json.loads(result.stdout)["exit_code"] == 2
+        assert "must run geomav" in result.stderr and "has 0.0.1" in result.stderr
+    finally:
+        stop(procs)
