@@ -2,6 +2,8 @@ import contextlib
 import importlib
 import json
 import math
+import os
+import shutil
 import subprocess
 import sys
 import time
@@ -141,3 +143,29 @@ def agents_of(work: Path) -> list[int]:
 @pytest.fixture
 def world():
     return generate(seed=7, n=10, k=4, indicators=default_indicators(5), layout="coherent")
+
+
+@pytest.fixture
+def two_hosts():
+    """Two network namespaces, each with its own address on a veth pair between them: two hosts."""
+    if os.geteuid() != 0 or shutil.which("ip") is None:
+        pytest.skip("two hosts as network namespaces need root and iproute2")
+    names, links = [f"gmhost{os.getpid()}{x}" for x in "ab"], [f"gmv{os.getpid()}{x}" for x in "ab"]
+    addresses = ["10.214.0.1", "10.214.0.2"]
+
+    def ip(*args: str) -> None:
+        subprocess.run(["ip", *args], check=True, capture_output=True, timeout=10)
+
+    try:
+        for name in names:
+            ip("netns", "add", name)
+        ip("link", "add", links[0], "type", "veth", "peer", "name", links[1])
+        for name, link, address in zip(names, links, addresses, strict=True):
+            ip("link", "set", link, "netns", name)
+            ip("-n", name, "addr", "add", f"{address}/24", "dev", link)
+            ip("-n", name, "link", "set", link, "up")
+            ip("-n", name, "link", "set", "lo", "up")
+        yield list(zip(names, addresses, strict=True))
+    finally:
+        for name in names:  # the veth pair goes with them
+            subprocess.run(["ip", "netns", "del", name], capture_output=True, timeout=10)

@@ -11,15 +11,17 @@ from pathlib import Path
 import pytest
 from conftest import command, wait_for
 
-pytestmark = pytest.mark.swarm  # process clusters: the heavy tier
 STUDY = ("montecarlo", "--algorithms", "2", "--n", "5,6", "--iterations", "150", "--k", "3", "--loss", "0,0.2")
 CELLS = 2 * 3  # sizes x blocks of 50 iterations
 
 
-def study(out: Path, *flags: str, timeout: float = 300) -> tuple[subprocess.CompletedProcess, dict]:
-    result = subprocess.run(command(*STUDY, "-o", out, "--json", *flags), capture_output=True, text=True,
-                            timeout=timeout)
+def study_of(args: tuple[str, ...], out: Path, *flags: str) -> tuple[subprocess.CompletedProcess, dict]:
+    result = subprocess.run(command(*args, "-o", out, "--json", *flags), capture_output=True, text=True, timeout=300)
     return result, json.loads(result.stdout)
+
+
+def study(out: Path, *flags: str) -> tuple[subprocess.CompletedProcess, dict]:
+    return study_of(STUDY, out, *flags)
 
 
 def same(a: dict, b: dict) -> bool:
@@ -65,6 +67,7 @@ def scheduler(tmp_path):
     stop(procs)
 
 
+@pytest.mark.swarm  # process clusters: the heavy tier
 def test_a_study_on_the_embedded_cluster_is_the_one_flown_in_this_process(tmp_path):
     one, alone = study(tmp_path / "one.png", "--jobs", "1")
     two, cluster = study(tmp_path / "two.png", "--jobs", "2")
@@ -74,6 +77,7 @@ def test_a_study_on_the_embedded_cluster_is_the_one_flown_in_this_process(tmp_pa
     assert len(list((tmp_path / "two.cells").glob("*.json"))) == CELLS
 
 
+@pytest.mark.swarm
 def test_a_running_scheduler_s_workers_give_the_same_numbers_even_with_one_killed_midway(tmp_path, scheduler):
     address, workers, _ = scheduler
     _, alone = study(tmp_path / "alone.png", "--jobs", "1")
@@ -87,6 +91,7 @@ def test_a_running_scheduler_s_workers_give_the_same_numbers_even_with_one_kille
     assert (tmp_path / "there.csv").read_bytes() == (tmp_path / "alone.csv").read_bytes()
 
 
+@pytest.mark.swarm
 def test_a_study_stopped_midway_resumes_running_only_what_it_had_not_finished(tmp_path):
     _, whole = study(tmp_path / "whole.png", "--jobs", "1")
     stopped = subprocess.Popen(command(*STUDY, "-o", tmp_path / "s.png", "--json", "--jobs", "1"),
@@ -106,6 +111,7 @@ def test_a_study_stopped_midway_resumes_running_only_what_it_had_not_finished(tm
     assert other["reused"] == 0
 
 
+@pytest.mark.swarm
 def test_an_unreachable_scheduler_is_one_line_and_exit_2(tmp_path):
     result = subprocess.run(command(*STUDY, "-o", tmp_path / "x.png", "--cluster", "tcp://127.0.0.1:9"),
                             capture_output=True, text=True, timeout=120)
@@ -113,6 +119,7 @@ def test_an_unreachable_scheduler_is_one_line_and_exit_2(tmp_path):
     assert result.stderr.startswith("geomav: error: no Dask scheduler answered at tcp://127.0.0.1:9")
 
 
+@pytest.mark.swarm
 def test_a_scheduler_lost_midway_stops_the_study_keeping_its_cells(tmp_path, scheduler):
     address, _, scheduler_process = scheduler
     flying = subprocess.Popen(command(*STUDY, "-o", tmp_path / "lost.png", "--json", "--cluster", address),
@@ -128,6 +135,7 @@ def test_a_scheduler_lost_midway_stops_the_study_keeping_its_cells(tmp_path, sch
     assert list((tmp_path / "lost.cells").glob("*.json"))
 
 
+@pytest.mark.swarm
 def test_workers_of_another_geomav_version_are_refused(tmp_path):
     (tmp_path / "older.py").write_text("import geomav\ngeomav.__version__ = '0.0.1'  # a worker of another install\n")
     procs = start_cluster(tmp_path, 1, "--preload", str(tmp_path / "older.py"))
@@ -137,5 +145,36 @@ def test_workers_of_another_geomav_version_are_refused(tmp_path):
                                 capture_output=True, text=True, timeout=120)
         assert result.returncode == 2 and json.loads(result.stdout)["exit_code"] == 2
         assert "must run geomav" in result.stderr and "has 0.0.1" in result.stderr
+    finally:
+        stop(procs)
+
+
+@pytest.mark.netns
+def test_figure_7_on_two_workers_in_two_hosts_is_the_one_flown_here_even_with_one_killed(tmp_path, two_hosts):
+    """A scheduler and a worker on host a, a worker on host b (network namespaces joined by a veth
+    pair), the study run from host a; host b's worker is SIGKILLed once the first cell is in."""
+    (a, at_a), (b, at_b) = two_hosts
+    figure = ("montecarlo", "--figure", "7", "--iterations", "100", "--n", "10,20")
+    _, alone = study_of(figure, tmp_path / "alone.png", "--jobs", "1")
+    address = f"tcp://{at_a}:8786"
+
+    def inside(ns: str, *args: str) -> subprocess.Popen:
+        return subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", f"distributed.cli.dask_{args[0]}",
+                                 *args[1:]], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                start_new_session=True)
+
+    procs = [inside(a, "scheduler", "--host", at_a, "--port", "8786", "--dashboard-address", f"{at_a}:0")]
+    try:
+        procs += [inside(a, "worker", address, "--nthreads", "1", "--host", at_a, "--no-dashboard"),
+                  inside(b, "worker", address, "--nthreads", "1", "--host", at_b, "--no-dashboard")]
+        flying = subprocess.Popen(["ip", "netns", "exec", a, *command(*figure, "-o", tmp_path / "there.png", "--json",
+                                                                     "--cluster", address)],
+                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        wait_for(lambda: len(list((tmp_path / "there.cells").glob("*.json"))) >= 1, 120, "a first cell")
+        os.killpg(procs[2].pid, signal.SIGKILL)
+        out, err = flying.communicate(timeout=300)
+        assert flying.returncode == 0, err
+        assert same(json.loads(out), alone) and (tmp_path / "there.csv").read_bytes() == \
+            (tmp_path / "alone.csv").read_bytes()
     finally:
         stop(procs)

@@ -1,8 +1,6 @@
 """A run across hosts: each host's spawner flies a part of the swarm (--ids), reached through
 --listen / --connect or a geomav router, and the parts join into the whole run."""
 
-import os
-import shutil
 import subprocess
 from pathlib import Path
 
@@ -70,32 +68,6 @@ def test_a_run_flown_in_two_parts_joins_into_the_whole_run(tmp_path, capsys):
     result = geomav("merge", parts[0], cut, "-o", tmp_path / "partial.mcap")
     assert result.returncode == 0 and "cut.mcap is truncated or damaged" in result.stderr
     assert {d.agent for _, d in api.load(tmp_path / "partial.mcap").decisions} >= {0, 1, 2}
-
-
-@pytest.fixture
-def two_hosts():
-    """Two network namespaces, each with its own address on a veth pair between them: two hosts."""
-    if os.geteuid() != 0 or shutil.which("ip") is None:
-        pytest.skip("two hosts as network namespaces need root and iproute2")
-    names, links = [f"gmhost{os.getpid()}{x}" for x in "ab"], [f"gmv{os.getpid()}{x}" for x in "ab"]
-    addresses = ["10.214.0.1", "10.214.0.2"]
-
-    def ip(*args: str) -> None:
-        subprocess.run(["ip", *args], check=True, capture_output=True, timeout=10)
-
-    try:
-        for name in names:
-            ip("netns", "add", name)
-        ip("link", "add", links[0], "type", "veth", "peer", "name", links[1])
-        for name, link, address in zip(names, links, addresses, strict=True):
-            ip("link", "set", link, "netns", name)
-            ip("-n", name, "addr", "add", f"{address}/24", "dev", link)
-            ip("-n", name, "link", "set", link, "up")
-            ip("-n", name, "link", "set", "lo", "up")
-        yield list(zip(names, addresses, strict=True))
-    finally:
-        for name in names:  # the veth pair goes with them
-            subprocess.run(["ip", "netns", "del", name], capture_output=True, timeout=10)
 
 
 @pytest.mark.parametrize("through", ["listen", "router"])
