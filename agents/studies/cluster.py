@@ -33,7 +33,7 @@ def _version() -> str:
 
 
 class Cluster(AbstractContextManager):
-    """Runs fn over tasks; yields (task, result) as each finishes."""
+    """Where a study runs its cells: entered, run(fn, tasks) yields (task, fn(*task)) as each finishes."""
 
     def __init__(self, address: str | None, jobs: int) -> None:
         self.address, self.jobs = address, jobs
