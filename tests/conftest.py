@@ -123,6 +123,18 @@ def cli(capsys, *args) -> tuple[int, str, str]:
     return code, out, err
 
 
+def decided(part: Path) -> int:
+    """The decisions an agent's part holds so far: 0 until it is there and readable (an agent opens
+    its part, then writes its first bytes; a poll can come in between)."""
+    from geomav.analysis.history import load
+    from geomav.bus.recording import RecordingError
+
+    try:
+        return len(load(part).decisions)
+    except RecordingError:
+        return 0
+
+
 def wait_for(condition, timeout: float, what: str, interval: float = 0.1):
     """Poll until condition() is true; fail naming what was waited for when the timeout passes."""
     end = time.monotonic() + timeout

@@ -167,10 +167,16 @@ def test_figure_7_on_two_workers_in_two_hosts_is_the_one_flown_here_even_with_on
     try:
         procs += [inside(a, "worker", address, "--nthreads", "1", "--host", at_a, "--no-dashboard"),
                   inside(b, "worker", address, "--nthreads", "1", "--host", at_b, "--no-dashboard")]
+        joined = subprocess.run(["ip", "netns", "exec", a, sys.executable, "-c", "import distributed, sys; "
+                                 f"distributed.Client('{address}', timeout=60).wait_for_workers(2, timeout=60)"],
+                                capture_output=True, text=True, timeout=150)  # a loaded host starts them slowly
+        assert joined.returncode == 0, joined.stderr[-2000:]
         flying = subprocess.Popen(["ip", "netns", "exec", a, *command(*figure, "-o", tmp_path / "there.png", "--json",
                                                                      "--cluster", address)],
                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        wait_for(lambda: len(list((tmp_path / "there.cells").glob("*.json"))) >= 1, 120, "a first cell")
+        wait_for(lambda: flying.poll() is not None or any((tmp_path / "there.cells").glob("*.json")), 120,
+                 "a first cell")
+        assert flying.poll() is None, flying.communicate()
         os.killpg(procs[2].pid, signal.SIGKILL)
         out, err = flying.communicate(timeout=300)
         assert flying.returncode == 0, err

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import agents_of, command, geomav, wait_for
+from conftest import agents_of, command, decided, geomav, wait_for
 
 import geomav as api
 from geomav.bus.messages import msg_id
@@ -29,14 +29,13 @@ def _spawn(out: Path, *args: str) -> subprocess.Popen:
 
 def _decided(work: Path) -> dict[int, int]:
     """The steps each agent's part holds decided, as far as it reached the disk."""
-    return {u: len(api.load(work / f"mav{u}.mcap").decisions) for u in range(N)}
+    return {u: decided(work / f"mav{u}.mcap") for u in range(N)}
 
 
 def _midway(out: Path, steps: int = 4) -> dict[int, int]:
     """Wait until every agent's part holds steps decisions; what each holds then."""
     work = parts_folder(out)
-    wait_for(lambda: all((work / f"mav{u}.mcap").exists() for u in range(N)) and min(_decided(work).values()) >= steps,
-             60, f"{steps} steps decided by every agent")
+    wait_for(lambda: min(_decided(work).values()) >= steps, 60, f"{steps} steps decided by every agent")
     return _decided(work)
 
 

@@ -10,7 +10,7 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from conftest import agents_of, cli, command, geomav, wait_for
+from conftest import agents_of, cli, command, decided, geomav, wait_for
 
 import geomav as api
 from geomav.bus import recording
@@ -101,7 +101,7 @@ def test_killed_agent_leaves_a_readable_recording(tmp_path):
                  stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     work = tmp_path / ".run.parts"
     part = work / "mav2.mcap"
-    wait_for(lambda: part.exists() and len(api.load(part).decisions) >= 3, 60, "agent 2 to record a few steps")
+    wait_for(lambda: decided(part) >= 3, 60, "agent 2 to record a few steps")
     victims = [p for p in agents_of(work) if Path(f"/proc/{p}/cmdline").read_text().replace("\0", " ").split()[-2:]
                == ["--id", "2"]]
     assert victims, "agent 2's process"
@@ -127,7 +127,7 @@ def test_ctrl_c_stops_every_agent_and_leaves_a_readable_recording(tmp_path):
                  preexec_fn=_as_from_a_terminal)
     work = tmp_path / ".run.parts"
     part = work / "mav0.mcap"
-    wait_for(lambda: part.exists() and len(api.load(part).decisions) >= 3, 60, "agent 0 to record a few steps")
+    wait_for(lambda: decided(part) >= 3, 60, "agent 0 to record a few steps")
     proc.send_signal(signal.SIGINT)
     _, stderr = proc.communicate(timeout=60)
     assert proc.returncode != 0 and "interrupted" in stderr
@@ -241,7 +241,7 @@ def test_ctrl_c_stops_every_agent_of_a_shared_process(tmp_path):
     work = tmp_path / ".run.parts"
     wait_for(lambda: len(agents_of(work)) == 2, 30, "2 agent processes")
     parts = [work / f"mav{u}.mcap" for u in range(4)]
-    wait_for(lambda: all(p.exists() and len(api.load(p).decisions) >= 3 for p in parts), 60,
+    wait_for(lambda: all(decided(p) >= 3 for p in parts), 60,
              "every agent to record a few steps")
     proc.send_signal(signal.SIGINT)
     _, stderr = proc.communicate(timeout=60)
@@ -271,10 +271,10 @@ def test_a_batch_carries_a_step_s_points_in_one_message_and_decides_the_same(tmp
     alone, out_alone = faithful(tmp_path / "points", *flags)
     batched, out_batched = faithful(tmp_path / "batch", *flags, "--batch")
     assert alone.returncode == 0 and batched.returncode == 0, batched.stderr
-    def decided(decisions: dict) -> dict:  # a batch takes a seq of its own, so later seqs move on: by sender
+    def by_sender(decisions: dict) -> dict:  # a batch takes a seq of its own, so later seqs move on: by sender
         return {key: ([p[0] for p in points], [p[0] for p in inliers], [v[0] for v in votes], *rest)
                 for key, (points, inliers, votes, *rest) in decisions.items()}
-    assert decided(_decisions(out_batched)) == decided(_decisions(out_alone))
+    assert by_sender(_decisions(out_batched)) == by_sender(_decisions(out_alone))
     steps = [(s["sent"], s["delivered"]) for s in json.loads(batched.stdout)["steps"]]
     assert steps == [(5 + 5, 5 * 4 * 2)] * 2  # a batch and a vote from each, to the 4 others
     assert sum(s["bytes_sent"] for s in json.loads(batched.stdout)["steps"]) < \
