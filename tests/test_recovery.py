@@ -286,8 +286,10 @@ def test_layers_that_do_not_fit_exit_2(tmp_path, capsys, args, faults, said):
 @pytest.mark.skipif(netns.usable() is not None, reason=f"agents in network namespaces: {netns.usable()}")
 @pytest.mark.netns
 def test_tcp_under_packet_loss_delivers_everything_late_and_leaves_no_namespace(tmp_path):
+    # a 2 s deadline: a segment lost three times running waits out 0.2 + 0.4 + 0.8 s of retransmission
+    # timeouts, past a 1 s round (CI saw 48 of 68 deliveries in their rounds, once)
     summary, history = swarm(tmp_path, "tcp-lossy", *SMALL, "--k", "3", "--seed", "4", "--loss", "0.3",
-                             "--loss-layer", "transport", "--transport", "tcp")
+                             "--loss-layer", "transport", "--transport", "tcp", "--deadline", "2")
     assert summary["agents_finished"] == 5 and summary["failure"] is None and summary["transport"] == "tcp"
     low, high = wilson(summary["datagrams_dropped"], summary["datagrams"], Z99)
     assert low <= 0.3 <= high  # IP packets, dropped by the forwarder
