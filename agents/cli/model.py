@@ -73,7 +73,8 @@ def _model(args: argparse.Namespace) -> ModelResult:
         world = load_world(args.world)
         n, m, ps, q, by_mav = world.n, world.m, world.mean_p(), mean_q(world), world.p_by_mav
     else:
-        n, m, q = args.n or 10, args.m or 3, 1.0 if args.q is None else args.q
+        n, m = (default if value is None else value for value, default in ((args.n, 10), (args.m, 3)))
+        q = 1.0 if args.q is None else args.q
         p = args.p or (0.2,)
         ps = list(p) * m if len(p) == 1 else list(p)
     if len(ps) != m:

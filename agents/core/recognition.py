@@ -104,7 +104,8 @@ def sense(world: World, seed: int, step: int, mavs: Sequence[int], areas: Sequen
     if not mavs or not indicators:
         return [(s, []) for s in surveys]
     u = uniforms(seed, step, np.asarray(mavs), np.asarray(indicators))
-    p = np.array(world.error_probabilities())[np.asarray(mavs)][:, np.asarray(indicators)]  # each MAV's own
+    rows = world.error_probabilities()
+    p = np.array([[rows[mav][i] for i in indicators] for mav in mavs])  # each MAV's own
     qs = world.reply_probabilities(step)
     q = np.array([qs[i] for i in indicators])
     heard, wrong = u[..., _HEARD] < q, u[..., _WRONG] < p

@@ -28,7 +28,7 @@ from geomav.core.algorithms import algorithm, default_threshold
 from geomav.errors import InputError
 from geomav.output import Output
 from geomav.sim.engine import fly
-from geomav.studies.cells import Store
+from geomav.studies.cells import Store, results
 from geomav.studies.cluster import Cluster
 from geomav.worldgen import default_indicators, generate
 
@@ -151,29 +151,13 @@ def emulated(setup: AuthorsSetup, number: int, n: int, repetition: int) -> tuple
 def run(setup: AuthorsSetup, where: Cluster | None = None, on_task: Callable[[int], None] = lambda done: None,
         store: Store | None = None) -> list[AuthorsPoint]:
     """Every (algorithm, n) point; the emulated repetitions run on `where` (an entered Cluster;
-    None: in this process), those the store holds reused (the result does not depend on either)."""
+    None: in this process), those the store holds reused (the result does not depend on either). A
+    repetition depends on the setup but for its sizes and counts."""
     tasks = [(number, n, r) for number in MS for n in setup.ns for r in range(setup.emulated)]
-    flown: dict[tuple[int, int, int], tuple[int, int]] = {}
-    for task in tasks:
-        if store is not None and (data := store.get(store.key(_cell(setup, task)))) is not None:
-            flown[task] = msgspec.json.decode(data, type=tuple[int, int])
-    if store is not None:
-        store.reused = len(flown)
-    on_task(len(flown))
-    for (_, number, n, r), result in (where or Cluster(None, 1)).run(emulated, [(setup, *t) for t in tasks
-                                                                               if t not in flown]):
-        key = (number, n, r)
-        flown[key] = result
-        if store is not None:
-            store.put(store.key(_cell(setup, key)), msgspec.json.encode(result))
-        on_task(len(flown))
+    flown = results(emulated, setup, tasks, msgspec.structs.replace(setup, ns=(), repetitions=0, emulated=0),
+                    tuple[int, int], where, store, on_task)
     return [_point(setup, number, n, [flown[(number, n, r)] for r in range(setup.emulated)])
             for number in MS for n in setup.ns]
-
-
-def _cell(setup: AuthorsSetup, task: tuple[int, int, int]) -> tuple[AuthorsSetup, tuple[int, int, int]]:
-    """What an emulated repetition depends on: the setup but for its sizes and counts, and the task."""
-    return msgspec.structs.replace(setup, ns=(), repetitions=0, emulated=0), task
 
 
 def _point(setup: AuthorsSetup, number: int, n: int, flown: list[tuple[int, int]]) -> AuthorsPoint:

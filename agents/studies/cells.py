@@ -8,11 +8,14 @@ from __future__ import annotations
 
 import hashlib
 import os
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import msgspec
 
 from geomav import __version__
+from geomav.studies.cluster import Cluster
 
 
 class Store:
@@ -37,3 +40,29 @@ class Store:
         partial = self.folder / f".{key}.{os.getpid()}.partial"
         partial.write_bytes(data)
         partial.replace(self.folder / f"{key}.json")
+
+
+def results(fn: Callable[..., Any], setup: msgspec.Struct, cells: Sequence[tuple], alike: msgspec.Struct,
+            kind: Any, where: Cluster | None = None, store: Store | None = None,
+            on_done: Callable[[int], None] = lambda done: None) -> dict[tuple, Any]:
+    """fn(setup, *cell) of every cell: those the store holds read back (as kind), the others run on
+    `where` (an entered Cluster; None: in this process) and stored as each finishes. A cell's name
+    is the hash of alike (the setup but for what only says which cells there are) and the cell."""
+    done: dict[tuple, Any] = {}
+    for cell in cells:
+        data = None if store is None else store.get(store.key((alike, cell)))
+        if data is not None:
+            try:
+                done[cell] = msgspec.json.decode(data, type=kind)
+            except msgspec.DecodeError:  # not a cell this study wrote: run again
+                pass
+    if store is not None:
+        store.reused = len(done)
+    on_done(len(done))
+    for (_, *rest), result in (where or Cluster(None, 1)).run(fn, [(setup, *c) for c in cells if c not in done]):
+        cell = tuple(rest)
+        done[cell] = result
+        if store is not None:
+            store.put(store.key((alike, cell)), msgspec.json.encode(result))
+        on_done(len(done))
+    return done

@@ -29,7 +29,7 @@ from geomav.errors import InputError
 from geomav.output import Output
 from geomav.sim.engine import engine_lies, fly
 from geomav.studies import liars
-from geomav.studies.cells import Store
+from geomav.studies.cells import Store, results
 from geomav.studies.cluster import Cluster
 from geomav.studies.files import write_csv
 from geomav.worldgen import Indicator, World, default_indicators, generate
@@ -192,30 +192,20 @@ def _exact_success(setup: Setup, number: int, n: int, ps: Sequence[float], q: fl
 
 
 Block = tuple[int, int, int]  # (n, first iteration, end)
+Rows = list[tuple[Key, list[float]]]  # a block's counts, as stored
 
 
 def run(setup: Setup, where: Cluster | None = None, on_block: Callable[[int], None] = lambda done: None,
         store: Store | None = None) -> list[Point]:
     """Every point: the blocks of missions run on `where` (an entered Cluster; None: in this
     process), those the store holds reused, each new one stored as it finishes; added up in the
-    blocks' order."""
+    blocks' order. A block depends on the setup but for which sizes and how many iterations it has."""
     blocks = [(n, s, min(s + BLOCK, setup.iterations)) for n in setup.ns for s in range(0, setup.iterations, BLOCK)]
-    done: dict[Block, Counts] = {}
-    for b in blocks:
-        if store is not None and (cached := _stored(store, setup, b)) is not None:
-            done[b] = cached
-    if store is not None:
-        store.reused = len(done)
-    on_block(len(done))
-    for task, counts in (where or Cluster(None, 1)).run(_block, [(setup, *b) for b in blocks if b not in done]):
-        b = task[1:]
-        done[b] = counts
-        if store is not None:
-            store.put(store.key(_cell(setup, b)), msgspec.json.encode(list(counts.items())))
-        on_block(len(done))
+    done = results(_rows, setup, blocks, msgspec.structs.replace(setup, ns=(), iterations=0), Rows, where, store,
+                   on_block)
     totals: Counts = {}
     for b in blocks:
-        for key, row in done[b].items():
+        for key, row in done[b]:
             acc = totals.setdefault(key, [0.0] * ROW)
             for j, x in enumerate(row):
                 acc[j] += x
@@ -225,20 +215,8 @@ def run(setup: Setup, where: Cluster | None = None, on_block: Callable[[int], No
             for key in sorted(totals, key=lambda k: (*k[:3], strategies[k[3]], k[4], defences[k[5]]))]
 
 
-def _cell(setup: Setup, b: Block) -> tuple[Setup, Block]:
-    """What a block's result depends on: the setup but for which sizes and how many iterations it
-    has, and the block."""
-    return msgspec.structs.replace(setup, ns=(), iterations=0), b
-
-
-def _stored(store: Store, setup: Setup, b: Block) -> Counts | None:
-    data = store.get(store.key(_cell(setup, b)))
-    if data is None:
-        return None
-    try:
-        return dict(msgspec.json.decode(data, type=list[tuple[Key, list[float]]]))
-    except msgspec.DecodeError:  # not a cell this study wrote: flown again
-        return None
+def _rows(setup: Setup, n: int, start: int, stop: int) -> Rows:
+    return list(_block(setup, n, start, stop).items())
 
 
 def _point(setup: Setup, key: Key, row: Sequence[float]) -> Point:
