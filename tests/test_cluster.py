@@ -1,18 +1,25 @@
 """Studies on Dask: the embedded cluster, a running scheduler and its workers on loopback, a worker
 killed midway, a study stopped and resumed, a scheduler unreachable or lost: the same numbers."""
 
+import contextlib
+import csv
 import json
 import os
 import signal
 import subprocess
 import sys
+from itertools import pairwise
 from pathlib import Path
 
 import pytest
 from conftest import command, wait_for
+from mcap.reader import make_reader
 
 STUDY = ("montecarlo", "--algorithms", "2", "--n", "5,6", "--iterations", "150", "--k", "3", "--loss", "0,0.2")
 CELLS = 2 * 3  # sizes x blocks of 50 iterations
+SWEEP = ("sweep", "--algorithms", "2", "--loss", "0,0.3", "--n", "4", "--k", "2", "--deadline", "0.5",
+         "--dilation", "2")
+WHERE_AND_WHEN = {"wall_s", "rounds_s_per_step", "datagrams_per_step", "fidelity", "dilation", "worker"}
 
 
 def study_of(args: tuple[str, ...], out: Path, *flags: str) -> tuple[subprocess.CompletedProcess, dict]:
@@ -27,6 +34,16 @@ def study(out: Path, *flags: str) -> tuple[subprocess.CompletedProcess, dict]:
 def same(a: dict, b: dict) -> bool:
     """Two reports alike but for the wall-clock time and the cells reused."""
     return {**a, "wall_s": 0, "reused": 0} == {**b, "wall_s": 0, "reused": 0}
+
+
+def outcomes(folder: Path) -> list[dict]:
+    """A sweep's runs, every column but where and how fast they flew."""
+    with open(folder / "sweep.csv", newline="") as f:
+        return [{k: v for k, v in row.items() if k not in WHERE_AND_WHEN} for row in csv.DictReader(f)]
+
+
+def sweep(out: Path, *flags: str, runs: int = 2) -> tuple[subprocess.CompletedProcess, dict]:
+    return study_of((*SWEEP, "--runs", str(runs)), out, *flags)
 
 
 def dask(*args: str | Path, log: Path) -> subprocess.Popen:
@@ -80,6 +97,10 @@ def test_a_study_on_the_embedded_cluster_is_the_one_flown_in_this_process(tmp_pa
 @pytest.mark.swarm
 def test_a_running_scheduler_s_workers_give_the_same_numbers_even_with_one_killed_midway(tmp_path, scheduler):
     address, workers, _ = scheduler
+    refused = subprocess.run(command(*SWEEP, "-o", tmp_path / "sweep", "--cluster", address), capture_output=True,
+                             text=True, timeout=120)  # its workers offer no swarm
+    assert refused.returncode == 2 and len(refused.stderr.strip().splitlines()) == 1, refused.stderr
+    assert "offers swarm=1" in refused.stderr and "--resources swarm=1" in refused.stderr
     _, alone = study(tmp_path / "alone.png", "--jobs", "1")
     flying = subprocess.Popen(command(*STUDY, "-o", tmp_path / "there.png", "--json", "--cluster", address),
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -109,6 +130,25 @@ def test_a_study_stopped_midway_resumes_running_only_what_it_had_not_finished(tm
     # a changed setting runs its own cells: another seed shares none
     _, other = study(tmp_path / "s.png", "--jobs", "1", "--seed", "2")
     assert other["reused"] == 0
+
+
+@pytest.mark.swarm
+def test_a_sweep_on_the_embedded_cluster_flies_what_this_process_flies_and_resumes(tmp_path):
+    alone, here = sweep(tmp_path / "alone", "--jobs", "1")
+    two, there = sweep(tmp_path / "two", "--jobs", "2")
+    assert alone.returncode == two.returncode == 0, two.stderr
+    assert here["runs"] == there["runs"] == 4 and here["reused"] == there["reused"] == 0
+    assert outcomes(tmp_path / "alone") == outcomes(tmp_path / "two")
+    workers = {row["worker"] for row in csv.DictReader(open(tmp_path / "two" / "sweep.csv"))}
+    assert len(workers) == 2 and all(w.startswith("tcp://127.0.0.1:") for w in workers)
+    assert len(list((tmp_path / "two" / "runs").glob("*.mcap"))) == 4
+    # a third run per cell: only those are flown
+    more, grown = sweep(tmp_path / "alone", "--jobs", "1", runs=3)
+    assert more.returncode == 0 and grown["runs"] == 6 and grown["reused"] == 4
+    assert [row for row in outcomes(tmp_path / "alone") if row["seed"] != "3"] == outcomes(tmp_path / "two")
+    text = subprocess.run(command(*SWEEP, "--runs", "3", "-o", tmp_path / "alone"), capture_output=True, text=True,
+                          timeout=120)
+    assert f"6 of 6 runs reused from {tmp_path / 'alone' / 'cells'}" in text.stdout
 
 
 @pytest.mark.swarm
@@ -149,13 +189,12 @@ def test_workers_of_another_geomav_version_are_refused(tmp_path):
         stop(procs)
 
 
-@pytest.mark.netns
-def test_figure_7_on_two_workers_in_two_hosts_is_the_one_flown_here_even_with_one_killed(tmp_path, two_hosts):
+@contextlib.contextmanager
+def two_host_cluster(two_hosts, *worker_flags: str):
     """A scheduler and a worker on host a, a worker on host b (network namespaces joined by a veth
-    pair), the study run from host a; host b's worker is SIGKILLed once the first cell is in."""
+    pair), all joined: the scheduler's address, the processes (host b's worker last), a command
+    running on host a."""
     (a, at_a), (b, at_b) = two_hosts
-    figure = ("montecarlo", "--figure", "7", "--iterations", "100", "--n", "10,20")
-    _, alone = study_of(figure, tmp_path / "alone.png", "--jobs", "1")
     address = f"tcp://{at_a}:8786"
 
     def inside(ns: str, *args: str) -> subprocess.Popen:
@@ -163,24 +202,68 @@ def test_figure_7_on_two_workers_in_two_hosts_is_the_one_flown_here_even_with_on
                                  *args[1:]], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                 start_new_session=True)
 
+    def at_host_a(*args: object) -> subprocess.Popen:
+        return subprocess.Popen(["ip", "netns", "exec", a, *command(*args, "--cluster", address)],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
     procs = [inside(a, "scheduler", "--host", at_a, "--port", "8786", "--dashboard-address", f"{at_a}:0")]
     try:
-        procs += [inside(a, "worker", address, "--nthreads", "1", "--host", at_a, "--no-dashboard"),
-                  inside(b, "worker", address, "--nthreads", "1", "--host", at_b, "--no-dashboard")]
+        procs += [inside(a, "worker", address, "--host", at_a, "--no-dashboard", *worker_flags),
+                  inside(b, "worker", address, "--host", at_b, "--no-dashboard", *worker_flags)]
         joined = subprocess.run(["ip", "netns", "exec", a, sys.executable, "-c", "import distributed, sys; "
                                  f"distributed.Client('{address}', timeout=60).wait_for_workers(2, timeout=60)"],
                                 capture_output=True, text=True, timeout=150)  # a loaded host starts them slowly
         assert joined.returncode == 0, joined.stderr[-2000:]
-        flying = subprocess.Popen(["ip", "netns", "exec", a, *command(*figure, "-o", tmp_path / "there.png", "--json",
-                                                                     "--cluster", address)],
-                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        wait_for(lambda: flying.poll() is not None or any((tmp_path / "there.cells").glob("*.json")), 120,
-                 "a first cell")
-        assert flying.poll() is None, flying.communicate()
-        os.killpg(procs[2].pid, signal.SIGKILL)
-        out, err = flying.communicate(timeout=300)
-        assert flying.returncode == 0, err
-        assert same(json.loads(out), alone) and (tmp_path / "there.csv").read_bytes() == \
-            (tmp_path / "alone.csv").read_bytes()
+        yield address, procs, at_host_a
     finally:
         stop(procs)
+
+
+def kill_once_a_cell_is_in(flying: subprocess.Popen, cells: Path, worker: subprocess.Popen) -> None:
+    wait_for(lambda: flying.poll() is not None or any(cells.glob("*.json")), 120, "a first cell")
+    assert flying.poll() is None, flying.communicate()
+    os.killpg(worker.pid, signal.SIGKILL)  # its tasks go to the other worker
+
+
+@pytest.mark.netns
+def test_figure_7_on_two_workers_in_two_hosts_is_the_one_flown_here_even_with_one_killed(tmp_path, two_hosts):
+    """The study run from host a; host b's worker is SIGKILLed once the first cell is in."""
+    figure = ("montecarlo", "--figure", "7", "--iterations", "100", "--n", "10,20")
+    _, alone = study_of(figure, tmp_path / "alone.png", "--jobs", "1")
+    with two_host_cluster(two_hosts, "--nthreads", "1") as (_, procs, at_host_a):
+        flying = at_host_a(*figure, "-o", tmp_path / "there.png", "--json")
+        kill_once_a_cell_is_in(flying, tmp_path / "there.cells", procs[-1])
+        out, err = flying.communicate(timeout=300)
+    assert flying.returncode == 0, err
+    assert same(json.loads(out), alone) and (tmp_path / "there.csv").read_bytes() == \
+        (tmp_path / "alone.csv").read_bytes()
+
+
+def spans(runs: Path) -> dict[str, tuple[int, int]]:
+    """Each recording's first and last message times (ns)."""
+    out = {}
+    for path in runs.glob("*.mcap"):
+        with open(path, "rb") as f:
+            stats = make_reader(f).get_summary().statistics
+        out[path.stem] = (stats.message_start_time, stats.message_end_time)
+    return out
+
+
+@pytest.mark.netns
+def test_a_sweep_on_two_hosts_flies_one_swarm_per_worker_at_a_time_and_the_outcomes_flown_here(tmp_path, two_hosts):
+    """Each worker has two threads but one swarm; host b's worker is SIGKILLed once a run is in, its
+    swarm in flight (if any) flown again by host a's."""
+    alone, _ = sweep(tmp_path / "alone", "--jobs", "1", runs=3)
+    assert alone.returncode == 0, alone.stderr
+    with two_host_cluster(two_hosts, "--nthreads", "2", "--resources", "swarm=1") as (_, procs, at_host_a):
+        flying = at_host_a(*SWEEP, "--runs", "3", "-o", tmp_path / "there", "--json")
+        kill_once_a_cell_is_in(flying, tmp_path / "there" / "cells", procs[-1])
+        out, err = flying.communicate(timeout=300)
+    assert flying.returncode == 0, err
+    assert json.loads(out)["failed"] == [] and outcomes(tmp_path / "there") == outcomes(tmp_path / "alone")
+    rows = list(csv.DictReader(open(tmp_path / "there" / "sweep.csv")))
+    flown = spans(tmp_path / "there" / "runs")
+    assert len(flown) == 6  # every recording given back, the worker's disk being another host's
+    for worker in {row["worker"] for row in rows}:
+        times = sorted(flown[row["run"]] for row in rows if row["worker"] == worker)
+        assert all(end <= start for (_, end), (start, _) in pairwise(times)), (worker, times)

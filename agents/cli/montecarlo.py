@@ -4,24 +4,17 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import msgspec
 
 from geomav.cli.args import add_json, floats, ids, names, recoveries, writable
+from geomav.cli.where import add_where, cluster
 from geomav.core.algorithms import VOTE_POLICIES
-from geomav.errors import ClusterLost, InputError
+from geomav.errors import InputError
 from geomav.output import dumps
 from geomav.worldgen import LAYOUTS
-
-if TYPE_CHECKING:
-    from geomav.studies.cells import Store
-    from geomav.studies.cluster import Cluster
 
 
 def add(sub: argparse._SubParsersAction) -> None:
@@ -59,11 +52,9 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--decoys", default="coherent", help=f"decoy layout: {', '.join(LAYOUTS)}")
     p.add_argument("--vote", choices=VOTE_POLICIES, default="paper", help="who votes: paper, all or none")
     p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
-                   help="worker processes of the embedded Dask cluster (default: one per core, "
-                        f"{os.cpu_count() or 1} here; 1: no cluster, in this process)")
-    p.add_argument("--cluster", default=None, metavar="tcp://HOST:8786",
-                   help="run the cells on a running Dask scheduler's workers instead (geomav of this version)")
+    add_where(p, os.cpu_count() or 1, "worker processes of the embedded Dask cluster (default: one per core, "
+              f"{os.cpu_count() or 1} here; 1: no cluster, in this process)",
+              "run the cells on a running Dask scheduler's workers instead (geomav of this version)")
     p.add_argument("-o", "--out", default="fig7.png", help="figure file; .csv and .json beside it")
     add_json(p)
     p.set_defaults(verb=run)
@@ -77,8 +68,6 @@ def run(args: argparse.Namespace) -> int:
     from geomav.studies.montecarlo import BLOCK, FIGURE7, MonteCarloReport, Setup, write
     from geomav.studies.montecarlo import run as fly_all
 
-    if args.jobs < 1:
-        raise InputError("--jobs must be >= 1")
     if args.p_draw == "authors":
         return _authors(args)
     if (args.repetitions, args.emulated) != (100, 2):
@@ -167,19 +156,3 @@ def _authors(args: argparse.Namespace) -> int:
     print(f"{len(points)} points, {sum(pt.steps for pt in points)} steps flown in {report.wall_s:.1f} s{reused}; "
           f"wrote {out}, {out.with_suffix('.json')}")
     return 0
-
-
-@contextmanager
-def cluster(args: argparse.Namespace, store: Store) -> Iterator[Cluster]:
-    """Where the study's cells run (--cluster, --jobs), its dashboard said; if it is lost midway,
-    the one line says where the finished cells are and how to resume."""
-    from geomav.studies.cluster import Cluster
-
-    with Cluster(args.cluster, args.jobs) as where:
-        if where.dashboard:
-            print(f"geomav montecarlo: the Dask dashboard is at {where.dashboard}", file=sys.stderr)
-        try:
-            yield where
-        except ClusterLost as exc:
-            raise ClusterLost(f"{exc}: the finished cells are kept in {store.folder}; run the same command to "
-                              "resume") from None

@@ -19,6 +19,7 @@ from geomav.cli.args import (
     world_from,
     writable_dir,
 )
+from geomav.cli.where import add_where, cluster
 from geomav.core.algorithms import VOTE_POLICIES, algorithm
 from geomav.core.recovery import NONE
 from geomav.errors import InputError
@@ -56,7 +57,10 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--runs", type=int, default=5, help="runs per cell (seeds seed..seed+runs-1)")
     add_world(p, defaults=False)
     p.add_argument("--deadline", type=positive, default=1.0, help="seconds a round waits at most")
-    p.add_argument("--jobs", type=int, default=1, help="swarms flown at once")
+    add_where(p, 1, "swarms flown at once on this host, each by a worker of an embedded Dask cluster (default 1: "
+                    "one at a time, in this process, as a swarm takes the whole host)",
+              "fly the runs on a running Dask scheduler's workers instead (geomav of this version), one swarm at a "
+              "time on each worker started with --resources swarm=1")
     p.add_argument("-o", "--out", default="recordings/sweep", help="output folder")
     add_dilation(p)
     add_json(p)
@@ -66,12 +70,13 @@ def add(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from geomav.present.plots import liars_figure, recovery_figure, sweep_figure
     from geomav.present.report import progress
-    from geomav.studies.sweep import SweepReport, SweepSettings, sweep, write
+    from geomav.studies.cells import Store
+    from geomav.studies.sweep import SWARM, SweepReport, SweepSettings, sweep, write
 
     for loss in args.loss:
         probability("loss", loss)
-    if args.runs < 1 or args.jobs < 1:
-        raise InputError("--runs and --jobs must be at least 1")
+    if args.runs < 1:
+        raise InputError("--runs must be at least 1")
     strategies = list({r.label: r for r in args.recovery or ()}.values()) or [NONE]
     variants = [(t, r) for t in args.transport for r in strategies]
     if len(variants) > 1 and len(args.votes) > 1:
@@ -91,13 +96,15 @@ def run(args: argparse.Namespace) -> int:
 
     out = writable_dir(args.out)
     settings = SweepSettings(algorithms=tuple(algorithms), losses=tuple(args.loss), runs=args.runs, seed=args.seed,
-                             deadline=args.deadline, jobs=args.jobs, variants=tuple(variants), burst=args.burst,
-                             loss_layer=args.loss_layer, liars=tuple(args.liars), liar_strategy=args.liar_strategy,
-                             defences=tuple(args.defences), dilation=args.dilation)
-    total = len(settings.tasks())
+                             deadline=args.deadline, jobs=1 if args.cluster else args.jobs,  # swarms on one host
+                             variants=tuple(variants), burst=args.burst, loss_layer=args.loss_layer,
+                             liars=tuple(args.liars), liar_strategy=args.liar_strategy, defences=tuple(args.defences),
+                             dilation=args.dilation)
+    total, store = len(settings.tasks()), Store(out / "cells")
     with progress(hidden=args.json) as bar:
         task = bar.add_task(f"sweep: {total} swarms of {first.n}", total=total)
-        rows = sweep(settings, world_of, out, lambda: bar.advance(task))
+        with cluster(args, store, SWARM) as where:
+            rows = sweep(settings, world_of, out, where, store, lambda done: bar.update(task, completed=done))
     summary = write(rows, out)
     layer = "" if args.loss_layer == "app" else ", loss on the links below Zenoh"
     caption = (f"{first.n} MAV processes{layer}, m={first.m}, k={first.k}, {first.layout} decoys"
@@ -113,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
     failed = [r for r in rows if r.failed]
     files = [str(out / name) for name in ("sweep.csv", "sweep.json", "sweep.png")]
     if args.json:
-        print(dumps(SweepReport(summary, failed, files)))
+        print(dumps(SweepReport(summary, failed, files, total, store.reused)))
         return 1 if failed else 0
     for c in summary:
         print(f"algorithm {c.algorithm} vote {c.vote} {c.transport} recovery {c.recovery} liars {c.liars} {c.defence} "
@@ -121,5 +128,6 @@ def run(args: argparse.Namespace) -> int:
               f"agreement {c.agreement:.2f}  sent/step {c.sent_per_step:.1f}  pulls/step {c.requests_per_step:.1f}  "
               f"bytes/step {c.bytes_per_step:.0f}  rounds s/step {c.rounds_s_per_step:.2f}"
               + (f"  DEGRADED by the host in {c.degraded} of {c.runs} runs" if c.degraded else ""))
-    print(f"wrote {', '.join(files)}; {len(failed)} run(s) failed")
+    reused = f"{store.reused} of {total} runs reused from {store.folder}; " if store.reused else ""
+    print(f"{reused}wrote {', '.join(files)}; {len(failed)} run(s) failed")
     return 1 if failed else 0

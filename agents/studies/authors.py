@@ -154,8 +154,9 @@ def run(setup: AuthorsSetup, where: Cluster | None = None, on_task: Callable[[in
     None: in this process), those the store holds reused (the result does not depend on either). A
     repetition depends on the setup but for its sizes and counts."""
     tasks = [(number, n, r) for number in MS for n in setup.ns for r in range(setup.emulated)]
-    flown = results(emulated, setup, tasks, msgspec.structs.replace(setup, ns=(), repetitions=0, emulated=0),
-                    tuple[int, int], where, store, on_task)
+    alike = msgspec.structs.replace(setup, ns=(), repetitions=0, emulated=0)
+    flown = dict(zip(tasks, results(emulated, setup, tasks, alike, tuple[int, int], where, store, on_task),
+                     strict=True))
     return [_point(setup, number, n, [flown[(number, n, r)] for r in range(setup.emulated)])
             for number in MS for n in setup.ns]
 

@@ -42,27 +42,35 @@ class Store:
         partial.replace(self.folder / f"{key}.json")
 
 
-def results(fn: Callable[..., Any], setup: msgspec.Struct, cells: Sequence[tuple], alike: msgspec.Struct,
-            kind: Any, where: Cluster | None = None, store: Store | None = None,
-            on_done: Callable[[int], None] = lambda done: None) -> dict[tuple, Any]:
-    """fn(setup, *cell) of every cell: those the store holds read back (as kind), the others run on
-    `where` (an entered Cluster; None: in this process) and stored as each finishes. A cell's name
-    is the hash of alike (the setup but for what only says which cells there are) and the cell."""
-    done: dict[tuple, Any] = {}
-    for cell in cells:
-        data = None if store is None else store.get(store.key((alike, cell)))
-        if data is not None:
-            try:
-                done[cell] = msgspec.json.decode(data, type=kind)
-            except msgspec.DecodeError:  # not a cell this study wrote: run again
-                pass
+Finish = Callable[[int, Any], tuple[Any, bool]]  # (cell's index, what fn gave) -> (its result, finished for good)
+
+
+def results(fn: Callable[..., Any], setup: object, cells: Sequence[tuple], alike: object, kind: Any,
+            where: Cluster | None = None, store: Store | None = None,
+            on_done: Callable[[int], None] = lambda done: None,
+            finish: Finish = lambda index, result: (result, True)) -> list[Any]:
+    """fn(setup, *cell) of every cell, in the cells' order: those the store holds read back (as kind),
+    the others run on `where` (an entered Cluster; None: in this process) and, once finish says
+    they are finished for good (a run that failed is not: it runs again next time), stored as each
+    comes back. A cell's name is the hash of alike (the setup but for what only says which cells
+    there are) and the cell."""
+    done: dict[int, Any] = {}
+    keys = [store.key((alike, cell)) for cell in cells] if store is not None else []
     if store is not None:
+        for index, key in enumerate(keys):
+            data = store.get(key)
+            if data is not None:
+                try:
+                    done[index] = msgspec.json.decode(data, type=kind)
+                except msgspec.DecodeError:  # not a cell this study wrote: run again
+                    pass
         store.reused = len(done)
     on_done(len(done))
-    for (_, *rest), result in (where or Cluster(None, 1)).run(fn, [(setup, *c) for c in cells if c not in done]):
-        cell = tuple(rest)
-        done[cell] = result
-        if store is not None:
-            store.put(store.key((alike, cell)), msgspec.json.encode(result))
+    todo = [index for index in range(len(cells)) if index not in done]
+    for j, flown in (where or Cluster(None, 1)).run(fn, [(setup, *cells[index]) for index in todo]):
+        index = todo[j]
+        done[index], final = finish(index, flown)
+        if store is not None and final:
+            store.put(keys[index], msgspec.json.encode(done[index]))
         on_done(len(done))
-    return done
+    return [done[index] for index in range(len(cells))]

@@ -204,8 +204,8 @@ def run(setup: Setup, where: Cluster | None = None, on_block: Callable[[int], No
     done = results(_rows, setup, blocks, msgspec.structs.replace(setup, ns=(), iterations=0), Rows, where, store,
                    on_block)
     totals: Counts = {}
-    for b in blocks:
-        for key, row in done[b]:
+    for rows in done:
+        for key, row in rows:
             acc = totals.setdefault(key, [0.0] * ROW)
             for j, x in enumerate(row):
                 acc[j] += x

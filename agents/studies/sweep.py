@@ -3,12 +3,19 @@ recovery, liars, defence, loss) cell, paired by seed.
 
 Run r of every cell flies the world of seed base + r, so cells differ only by algorithm, vote
 policy, transport, recovery strategy, number of colluding liars, defence and loss.
+
+Runs are a study's cells (see studies.cells and studies.cluster): one at a time in this process,
+or as Dask tasks that each take a worker's `swarm` resource, so that a worker flies one swarm at a
+time with its agents on that worker's host; every finished run is kept, and a study run again
+flies only the runs it lacks.
 """
 
 from __future__ import annotations
 
+import os
+import tempfile
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Literal
 
@@ -24,6 +31,8 @@ from geomav.mission import RunParams
 from geomav.output import Output
 from geomav.runtime.dilation import auto
 from geomav.runtime.swarm import run_swarm
+from geomav.studies.cells import Store, results
+from geomav.studies.cluster import Cluster
 from geomav.studies.files import write_csv, write_json
 from geomav.studies.liars import defended, with_liars
 from geomav.worldgen import World
@@ -57,6 +66,7 @@ class RunRow(msgspec.Struct, frozen=True):
     failed: str = ""
     fidelity: str = ""  # faithful or degraded (see analysis.fidelity); "" for a run that failed
     dilation: float = 1.0
+    worker: str = ""  # the Dask worker that flew it ("": this process)
 
 
 class Cell(msgspec.Struct, frozen=True):
@@ -88,11 +98,14 @@ class Cell(msgspec.Struct, frozen=True):
 
 
 class SweepReport(Output, frozen=True, tag="sweep"):
-    """What `geomav sweep --json` prints: every cell, the runs that failed and why, the files written."""
+    """What `geomav sweep --json` prints: every cell, the runs that failed and why, the files
+    written; runs: how many the study has, reused: how many of them an earlier run of it had flown."""
 
     cells: list[Cell]
     failed: list[RunRow]
     files: list[str]
+    runs: int = 0
+    reused: int = 0
 
 
 def row_of(result: RunResult, vote: str, defence: str, loss: float) -> RunRow:
@@ -150,7 +163,7 @@ class SweepSettings(msgspec.Struct, frozen=True, kw_only=True):
     runs: int  # runs per cell: run r flies the world of seed + r
     seed: int
     deadline: float  # seconds a round waits at most
-    jobs: int = 1  # swarms flown at once
+    jobs: int = 1  # swarms flown at once on one host
     variants: tuple[tuple[Literal["tcp", "udp"], Recovery], ...] = (("tcp", NONE),)  # (Zenoh transport, recovery)
     burst: float | None = None  # mean loss-burst length (> 1: Gilbert-Elliott)
     loss_layer: Literal["app", "transport"] = "app"
@@ -183,40 +196,80 @@ class Task(msgspec.Struct, frozen=True):
                 f"-x{self.liars}-d{self.defence}-l{self.loss:g}-s{self.seed}").replace(":", "-").replace("+", "-")
 
 
-def fly_task(settings: SweepSettings, task: Task, world: World, out_dir: Path) -> RunRow:
-    """One run of the sweep on a real process swarm, recorded in out_dir/runs; a run that fails is a
-    row with its reason."""
+SWARM = {"swarm": 1.0}  # the Dask worker resource a process swarm takes
+
+
+class Flown(msgspec.Struct, frozen=True):
+    """A run as a worker gives it back: its row, and its recording if it was made on the worker's
+    own disk (None: it is in the study's folder already, or there is none)."""
+
+    row: RunRow
+    recording: bytes | None = None
+
+
+def fly_task(job: tuple[SweepSettings, str | None], task: Task, world: World) -> Flown:
+    """One run of the sweep on a real process swarm, recorded in the job's folder of runs (None: in
+    a temporary folder of this host, and given back); a run that fails is a row with its reason."""
+    settings, runs = job
+    with tempfile.TemporaryDirectory(prefix="geomav-sweep-") if runs is None else nullcontext(runs) as folder:
+        path = Path(folder) / f"{task.name}.mcap"
+        row = _flown_row(settings, task, world, path)
+        recording = path.read_bytes() if runs is None and path.exists() else None
+    return Flown(msgspec.structs.replace(row, worker=_worker()), recording)
+
+
+def _flown_row(settings: SweepSettings, task: Task, world: World, path: Path) -> RunRow:
     alg, name = task.algorithm, task.name
     faults = with_liars(Faults(Link(loss=task.loss, burst=settings.burst)), task.liars, settings.liar_strategy)
     params = RunParams(name, task.seed, defended(alg, task.defence), faults, settings.deadline, recovery=task.recovery,
                        loss_layer=settings.loss_layer, transport=task.transport).check(world)
     dilation = settings.dilation or auto(world, params, 1, swarms=settings.jobs)
     params = msgspec.structs.replace(params, dilation=dilation)
-    result = run_swarm(world, params, out_dir / "runs" / f"{name}.mcap")
-    if result.failure is not None:
-        return RunRow(alg.label, alg.vote, task.transport, task.recovery.label, task.liars, task.defence, task.loss,
-                      task.seed, name, False, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0.0, failed=result.failure)
-    return row_of(result, alg.vote, task.defence, task.loss)
+    result = run_swarm(world, params, path)
+    if result.failure is None:
+        return row_of(result, alg.vote, task.defence, task.loss)
+    if result.failure.startswith("interrupted"):  # Ctrl-C (or SIGTERM) of the study itself: it stops
+        raise KeyboardInterrupt(result.failure)
+    return RunRow(alg.label, alg.vote, task.transport, task.recovery.label, task.liars, task.defence, task.loss,
+                  task.seed, name, False, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0.0, failed=result.failure)
 
 
-def sweep(settings: SweepSettings, worlds: Callable[[int], World], out_dir: Path,
-          on_done: Callable[[], None] = lambda: None) -> list[RunRow]:
-    """Fly every run of the settings' grid, worlds(seed) the world of each seed; a run that fails is
-    kept as a row with its reason, not silently dropped."""
-    out_dir.mkdir(parents=True, exist_ok=True)
+def _worker() -> str:
+    from distributed import get_worker
 
-    def one(task: Task) -> RunRow:
-        row = fly_task(settings, task, worlds(task.seed), out_dir)
-        on_done()
-        return row
+    try:
+        return str(get_worker().address)
+    except ValueError:  # not in a Dask worker
+        return ""
 
-    with ThreadPoolExecutor(max_workers=settings.jobs) as pool:
-        futures = [pool.submit(one, task) for task in settings.tasks()]
-        try:
-            return [f.result() for f in futures]
-        except KeyboardInterrupt:  # the swarms in flight finish (bounded); the queued ones never start
-            pool.shutdown(cancel_futures=True)
-            raise
+
+def sweep(settings: SweepSettings, worlds: Callable[[int], World], out_dir: Path, where: Cluster | None = None,
+          store: Store | None = None, on_done: Callable[[int], None] = lambda done: None) -> list[RunRow]:
+    """Every run of the settings' grid, in the grid's order, worlds(seed) the world of each seed:
+    flown on `where` (an entered Cluster; None: in this process) or, if the store has it, as it was
+    flown before. Recordings go to out_dir/runs; a run that fails is kept as a row with its reason,
+    not silently dropped (and is flown again by the next run of the study)."""
+    runs = out_dir / "runs"
+    runs.mkdir(parents=True, exist_ok=True)
+    tasks = settings.tasks()
+    shared = where is None or where.address is None  # this host's disk: the runs are recorded where they belong
+    alike = msgspec.structs.replace(settings, algorithms=(), losses=(), runs=0, jobs=1, variants=(), liars=(),
+                                    defences=())
+
+    def finish(index: int, flown: Flown) -> tuple[RunRow, bool]:
+        if flown.recording is not None:
+            _write(runs / f"{tasks[index].name}.mcap", flown.recording)
+        return flown.row, not flown.row.failed
+
+    cells = [(task, worlds(task.seed)) for task in tasks]
+    return results(fly_task, (settings, str(runs) if shared else None), cells, alike, RunRow, where, store, on_done,
+                   finish)
+
+
+def _write(path: Path, data: bytes) -> None:
+    partial = path.with_name(f".{path.name}.{os.getpid()}.partial")
+    partial.write_bytes(data)
+    partial.replace(path)
 
 
 def write(rows: list[RunRow], out_dir: Path) -> list[Cell]:
