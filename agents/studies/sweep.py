@@ -261,7 +261,8 @@ def sweep(settings: SweepSettings, worlds: Callable[[int], World], out_dir: Path
             _write(runs / f"{tasks[index].name}.mcap", flown.recording)
         return flown.row, not flown.row.failed
 
-    cells = [(task, worlds(task.seed)) for task in tasks]
+    world_of = {seed: worlds(seed) for seed in dict.fromkeys(task.seed for task in tasks)}
+    cells = [(task, world_of[task.seed]) for task in tasks]
     return results(fly_task, (settings, str(runs) if shared else None), cells, alike, RunRow, where, store, on_done,
                    finish)
 
