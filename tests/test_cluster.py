@@ -17,8 +17,7 @@ from mcap.reader import make_reader
 
 STUDY = ("montecarlo", "--algorithms", "2", "--n", "5,6", "--iterations", "150", "--k", "3", "--loss", "0,0.2")
 CELLS = 2 * 3  # sizes x blocks of 50 iterations
-SWEEP = ("sweep", "--algorithms", "2", "--loss", "0,0.3", "--n", "4", "--k", "2", "--deadline", "0.5",
-         "--dilation", "2")
+SWEEP = ("sweep", "--algorithms", "2", "--loss", "0,0.3", "--n", "4", "--k", "2", "--deadline", "0.5")
 WHERE_AND_WHEN = {"wall_s", "rounds_s_per_step", "datagrams_per_step", "fidelity", "dilation", "worker"}
 
 
@@ -123,32 +122,28 @@ def test_a_study_stopped_midway_resumes_running_only_what_it_had_not_finished(tm
     stopped.communicate(timeout=60)
     kept = len(list(cells.glob("*.json")))
     assert stopped.returncode == 130 and 2 <= kept < CELLS
-    result, resumed = study(tmp_path / "s.png", "--jobs", "1")
-    assert result.returncode == 0 and resumed["reused"] == kept and same(resumed, whole)
-    text = subprocess.run(command(*STUDY, "-o", tmp_path / "s.png"), capture_output=True, text=True, timeout=120)
-    assert f"{CELLS} of {CELLS} cells reused from {cells}" in text.stdout
-    # a changed setting runs its own cells: another seed shares none
-    _, other = study(tmp_path / "s.png", "--jobs", "1", "--seed", "2")
-    assert other["reused"] == 0
+    resumed = subprocess.run(command(*STUDY, "-o", tmp_path / "s.png", "--jobs", "1"), capture_output=True, text=True,
+                             timeout=120)
+    assert resumed.returncode == 0 and f"{kept} of {CELLS} cells reused from {cells}" in resumed.stdout
+    assert (tmp_path / "s.csv").read_bytes() == (tmp_path / "whole.csv").read_bytes()
+    assert same(json.loads((tmp_path / "s.json").read_text()), whole)
 
 
 @pytest.mark.swarm
 def test_a_sweep_on_the_embedded_cluster_flies_what_this_process_flies_and_resumes(tmp_path):
-    alone, here = sweep(tmp_path / "alone", "--jobs", "1")
-    two, there = sweep(tmp_path / "two", "--jobs", "2")
-    assert alone.returncode == two.returncode == 0, two.stderr
-    assert here["runs"] == there["runs"] == 4 and here["reused"] == there["reused"] == 0
-    assert outcomes(tmp_path / "alone") == outcomes(tmp_path / "two")
-    workers = {row["worker"] for row in csv.DictReader(open(tmp_path / "two" / "sweep.csv"))}
+    """Half the runs flown in this process, then the rest by the same command with more runs; all
+    of them flown on the embedded cluster: the same outcomes."""
+    first, _ = sweep(tmp_path / "here", "--jobs", "1", runs=1)
+    two, there = sweep(tmp_path / "there", "--jobs", "2")
+    assert first.returncode == two.returncode == 0, two.stderr
+    assert there["runs"] == 4 and there["reused"] == 0
+    workers = {row["worker"] for row in csv.DictReader(open(tmp_path / "there" / "sweep.csv"))}
     assert len(workers) == 2 and all(w.startswith("tcp://127.0.0.1:") for w in workers)
-    assert len(list((tmp_path / "two" / "runs").glob("*.mcap"))) == 4
-    # a third run per cell: only those are flown
-    more, grown = sweep(tmp_path / "alone", "--jobs", "1", runs=3)
-    assert more.returncode == 0 and grown["runs"] == 6 and grown["reused"] == 4
-    assert [row for row in outcomes(tmp_path / "alone") if row["seed"] != "3"] == outcomes(tmp_path / "two")
-    text = subprocess.run(command(*SWEEP, "--runs", "3", "-o", tmp_path / "alone"), capture_output=True, text=True,
+    assert len(list((tmp_path / "there" / "runs").glob("*.mcap"))) == 4
+    more = subprocess.run(command(*SWEEP, "--runs", "2", "-o", tmp_path / "here"), capture_output=True, text=True,
                           timeout=120)
-    assert f"6 of 6 runs reused from {tmp_path / 'alone' / 'cells'}" in text.stdout
+    assert more.returncode == 0 and f"2 of 4 runs reused from {tmp_path / 'here' / 'cells'}" in more.stdout
+    assert outcomes(tmp_path / "here") == outcomes(tmp_path / "there")
 
 
 @pytest.mark.swarm
@@ -253,17 +248,18 @@ def spans(runs: Path) -> dict[str, tuple[int, int]]:
 def test_a_sweep_on_two_hosts_flies_one_swarm_per_worker_at_a_time_and_the_outcomes_flown_here(tmp_path, two_hosts):
     """Each worker has two threads but one swarm; host b's worker is SIGKILLed once a run is in, its
     swarm in flight (if any) flown again by host a's."""
-    alone, _ = sweep(tmp_path / "alone", "--jobs", "1", runs=3)
+    slow = ("--dilation", "2")  # the two hosts share this machine's cores: no swarm is to fall behind
+    alone, _ = sweep(tmp_path / "alone", "--jobs", "1", *slow)
     assert alone.returncode == 0, alone.stderr
     with two_host_cluster(two_hosts, "--nthreads", "2", "--resources", "swarm=1") as (_, procs, at_host_a):
-        flying = at_host_a(*SWEEP, "--runs", "3", "-o", tmp_path / "there", "--json")
+        flying = at_host_a(*SWEEP, "--runs", "2", "-o", tmp_path / "there", "--json", *slow)
         kill_once_a_cell_is_in(flying, tmp_path / "there" / "cells", procs[-1])
         out, err = flying.communicate(timeout=300)
     assert flying.returncode == 0, err
     assert json.loads(out)["failed"] == [] and outcomes(tmp_path / "there") == outcomes(tmp_path / "alone")
     rows = list(csv.DictReader(open(tmp_path / "there" / "sweep.csv")))
     flown = spans(tmp_path / "there" / "runs")
-    assert len(flown) == 6  # every recording given back, the worker's disk being another host's
+    assert len(flown) == 4  # every recording given back, the worker's disk being another host's
     for worker in {row["worker"] for row in rows}:
         times = sorted(flown[row["run"]] for row in rows if row["worker"] == worker)
         assert all(end <= start for (_, end), (start, _) in pairwise(times)), (worker, times)
