@@ -161,9 +161,12 @@ def mav_share(ps: Sequence[float], qs: Sequence[float], threshold: int = 0) -> t
 def _points(draws: Sequence[tuple[int, float, float]]) -> np.ndarray:
     """Joint (c, w) distribution of independent points, count of each kind right a / wrong b.
 
-    One point at a time, a convex mix of shifted copies: no large binomials, no cancellation.
+    One point at a time, a convex mix of shifted copies: no large binomials, no cancellation; when
+    every point is alike (one p for all), the trinomial in log space at once.
     """
     total = sum(count for count, _, _ in draws)
+    if len({(a, b) for _, a, b in draws}) == 1:
+        return _alike(total, draws[0][1], draws[0][2])
     dist = np.zeros((total + 1, total + 1))
     dist[0, 0] = 1.0
     size = 1
@@ -176,6 +179,20 @@ def _points(draws: Sequence[tuple[int, float, float]]) -> np.ndarray:
             dist[:size, 1:size + 1] += old * b
             size += 1
     return dist
+
+
+def _alike(n: int, a: float, b: float) -> np.ndarray:
+    """_points of n points each right with probability a and wrong with b."""
+    c, w = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+    rest = n - c - w
+    log_factorial = np.array([math.lgamma(k + 1) for k in range(n + 1)])
+
+    def times_log(k: np.ndarray, x: float) -> np.ndarray:  # k log x, 0 where k = 0 (even for x = 0)
+        return k * math.log(x) if x > 0 else np.where(k > 0, -np.inf, 0.0)
+
+    log = (log_factorial[n] - log_factorial[c] - log_factorial[w] - log_factorial[np.maximum(rest, 0)]
+           + times_log(c, a) + times_log(w, b) + times_log(rest, max(0.0, 1.0 - a - b)))
+    return np.exp(np.where(rest >= 0, log, -np.inf))
 
 
 def exact_error(algorithm: int, n: int, ps: Sequence[float], qs: Sequence[float] | float = 1.0,
