@@ -30,7 +30,7 @@ from geomav.runtime.live import observer_config
 GOLDEN = RECORDINGS / "golden-v9.mcap"
 LAYOUT = RECORDINGS / "geomav.foxglove-layout.json"
 # flights twenty times slower than by default: a step lasts long enough for a client to see it
-FLIGHT = ("--n", "5", "--k", "4", "--m", "3", "--seed", "3", "--time-scale", "50")
+FLIGHT = ("--n", "5", "--k", "4", "--m", "3", "--seed", "3", "--time-scale", "120")
 STEPS = 3  # k waypoints, k - 1 steps
 
 
