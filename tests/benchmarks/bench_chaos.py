@@ -13,6 +13,7 @@ none, on the same seeds.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import subprocess
 import sys
@@ -25,6 +26,7 @@ from geomav.analysis.history import load
 from geomav.bus.topology import circulant_links, survivable
 
 
+@functools.cache  # the default topology's flight is the plain one --secure is compared with
 def fly(n: int, k: int, *flags: str) -> dict[str, float]:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run.mcap"
@@ -50,11 +52,11 @@ def main() -> None:
     parser.add_argument("--n", default="10,30,90")
     parser.add_argument("--secure-n", default="10,30")
     parser.add_argument("--k", type=int, default=8)
-    args = parse(parser, n="5", secure_n="4", k=2)  # n = 5: the default survives 2 deaths, the ring 1
+    args = parse(parser, n="5", secure_n="5", k=2)  # n = 5: the default survives 2 deaths, the ring 1
     for n in (int(x) for x in args.n.split(",") if x):
-        for survive, name in ((1, "ring"), (survivable(n), "default")):
+        for survive, name, flags in ((1, "ring", ("--survive", "1")), (survivable(n), "default", ())):
             links = sum(len(circulant_links(u, n, survive)) for u in range(n))
-            got = fly(n, args.k, "--survive", str(survive))
+            got = fly(n, args.k, *flags)
             print(f"n={n} {name} (survives {survive}, {links} links): start-up {got['startup_s']:.2f} s, "
                   f"wall {got['wall_s']:.1f} s, {got['per_s']:.0f} deliveries per second of rounds")
     for n in (int(x) for x in args.secure_n.split(",") if x):
