@@ -20,9 +20,10 @@ def outputs(tmp_path_factory):
                        ("whatif", ["whatif", GOLDEN, "--loss", "0.3"]),
                        ("play", ["play", GOLDEN, "--rate", "100", "--listen", "tcp/127.0.0.1:0"]),
                        ("watch", ["watch", "--connect", "tcp/127.0.0.1:1", "--wait", "1", "--live-port", "0"]),
-                       ("montecarlo", ["montecarlo", "--iterations", "2", "--n", "5", "-o", tmp / "mc.png"]),
+                       ("montecarlo", ["montecarlo", "--iterations", "2", "--n", "5", "--jobs", "1",
+                                       "-o", tmp / "mc.png"]),
                        ("figure7-authors", ["montecarlo", "--figure", "7", "--p-draw", "authors", "--n", "5",
-                                            "--repetitions", "3", "--iterations", "4", "--emulated", "1",
+                                            "--repetitions", "3", "--iterations", "4", "--emulated", "1", "--jobs", "1",
                                             "-o", tmp / "a7.png"]),
                        ("model", ["model", "--n", "5", "--p", "0.1,0.2,0.3"]), ("error", ["info", "/nonexistent"]),
                        ("figure3", ["model", "--figure", "3", "--reading", "paper"])):
