@@ -1,4 +1,5 @@
 import contextlib
+import fcntl
 import importlib
 import json
 import math
@@ -79,10 +80,52 @@ def pytest_runtest_protocol(item: pytest.Item):
     try:
         if not tiers_of(item) & FLYING:
             _ground(patch)
-        return (yield)
+        with _sharing_the_host(item):
+            return (yield)
     finally:
         patch.undo()
         _running.pop()
+
+
+# -- sharing the host ------------------------------------------------------------------------------
+# pytest-xdist runs two cases at once (`-n 2` in pyproject.toml): most swarms mostly wait, on their
+# deadlines and flights. A case marked `alone` (it asserts that the host kept up, or loads the host
+# itself) has the host to itself: every case holds a shared lock on one file, an `alone` case an
+# exclusive one; each passes a turnstile first, which an `alone` case holds while it waits for the
+# others to end, so that no case starts meanwhile.
+HOST_WAIT_S = 1800  # the longest a case waits for its turn (a stuck case fails; none waits forever)
+
+
+@contextlib.contextmanager
+def _sharing_the_host(item: pytest.Item):
+    factory = getattr(item.config, "_tmp_path_factory", None)
+    if not hasattr(item.config, "workerinput") or factory is None:  # one case at a time: nothing to share
+        yield
+        return
+    folder = factory.getbasetemp().parent  # the run's, shared by its workers
+    alone = item.get_closest_marker("alone") is not None
+    with open(folder / "host.turnstile", "a") as turnstile, open(folder / "host.lock", "a") as host:
+        _lock(turnstile, fcntl.LOCK_EX, item)
+        try:
+            _lock(host, fcntl.LOCK_EX if alone else fcntl.LOCK_SH, item)
+        finally:
+            fcntl.flock(turnstile, fcntl.LOCK_UN)
+        try:
+            yield
+        finally:
+            fcntl.flock(host, fcntl.LOCK_UN)
+
+
+def _lock(file, how: int, item: pytest.Item) -> None:
+    end = time.monotonic() + HOST_WAIT_S
+    while True:
+        try:
+            fcntl.flock(file, how | fcntl.LOCK_NB)
+            return
+        except BlockingIOError:
+            if time.monotonic() > end:
+                pytest.fail(f"{item.nodeid} waited {HOST_WAIT_S} s for its turn on the host", pytrace=False)
+            time.sleep(0.05)
 
 
 # -- helpers ---------------------------------------------------------------------------------------

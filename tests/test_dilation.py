@@ -72,6 +72,7 @@ def test_a_bad_dilation_is_a_usage_error(capsys, flag):
 
 
 @pytest.mark.swarm
+@pytest.mark.alone  # it asserts the host kept up
 def test_a_dilated_run_speaks_modelled_seconds_and_keeps_its_factor(tmp_path):
     out = tmp_path / "slow.mcap"
     result = geomav("swarm", "--n", "4", "--k", "3", "--seed", "2", "--loss", "1", "--deadline", "0.4",

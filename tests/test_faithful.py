@@ -35,6 +35,7 @@ def fly(out: Path) -> tuple[dict, dict]:
     return json.loads(result.stdout), decisions
 
 
+@pytest.mark.alone  # its quiet run must be quiet, and its hogs would load the other case
 def test_a_swarm_beside_a_cpu_hog_says_whether_the_host_kept_up(tmp_path):
     quiet, reference = fly(tmp_path / "quiet.mcap")
     assert quiet["fidelity"]["verdict"] == "faithful", quiet["fidelity"]["findings"]

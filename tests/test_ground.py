@@ -48,6 +48,7 @@ def test_a_decision_the_engine_did_not_take_is_a_difference(capsys):
 
 
 @pytest.mark.swarm
+@pytest.mark.alone  # it asserts the host kept up
 def test_a_faithful_swarm_at_20_percent_loss_takes_the_engines_decisions(tmp_path):
     out = tmp_path / "lossy.mcap"
     result = geomav("swarm", "--n", "30", "--k", "4", "--seed", "4", "--loss", "0.2", "--deadline", "1", "--out", out,
