@@ -37,7 +37,7 @@ def _version() -> str:
 
 
 class Cluster(AbstractContextManager):
-    """Where a study runs its cells: entered, run(fn, tasks) yields (task, fn(*task)) as each finishes."""
+    """Where a study runs its cells: entered, run(fn, tasks) yields (index, fn(*task)) as each task finishes."""
 
     def __init__(self, address: str | None, jobs: int, resources: dict[str, float] | None = None) -> None:
         self.address, self.jobs, self.resources = address, jobs, resources
