@@ -13,6 +13,7 @@ flies only the runs it lacks.
 from __future__ import annotations
 
 import os
+import sys
 import tempfile
 from collections.abc import Callable
 from contextlib import nullcontext
@@ -235,10 +236,10 @@ def _flown_row(settings: SweepSettings, task: Task, world: World, path: Path) ->
 
 
 def _worker() -> str:
-    from distributed import get_worker
-
+    """The address of the Dask worker this runs in, or "" (a process that never imported Dask is none)."""
+    distributed = sys.modules.get("distributed")
     try:
-        return str(get_worker().address)
+        return "" if distributed is None else str(distributed.get_worker().address)
     except ValueError:  # not in a Dask worker
         return ""
 

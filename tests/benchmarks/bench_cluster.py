@@ -1,16 +1,19 @@
 """Benchmark: a study on two Dask workers against one, each worker a host of its own.
 
     python tests/benchmarks/bench_cluster.py [--sizes 10,20] [--iterations 100] [--runs 4] [--losses 0,0.3]
-                                             [--mavs 5] [--workers 1,2] [--hosts netns|embedded] [--smoke]
+                                             [--mavs 5] [--k 3] [--workers 1,2] [--sweep-workers 1,2]
+                                             [--hosts netns|embedded] [--smoke]
 
 --hosts netns (the default; root and iproute2): a scheduler and a worker in one network namespace,
 a second worker in another, joined by a veth pair, as tests/test_cluster.py's two hosts; the study is
 run from the first. --hosts embedded: the embedded cluster, --jobs 1 (in this process) against
 --jobs 2, on this host. The studies: `montecarlo --figure 7 --n SIZES` (--iterations missions a
-point) and a sweep of algorithm 2 at --losses, --runs runs a cell, swarms of --mavs (on the
-namespaces each worker has `--resources swarm=1`). Each prints its wall time on each number of
---workers, the speed-up over the first, and whether the results agree (the montecarlo CSV byte for
-byte; the sweep's outcome columns). The namespaces share this machine's cores: the ratio is bounded by them.
+point) and a sweep of algorithm 2 at --losses, --runs runs a cell, swarms of --mavs flying --k
+waypoints (on the namespaces each worker has `--resources swarm=1`). Each prints its wall time on
+each number of --workers (the sweep: --sweep-workers, by default the same), the speed-up over the
+first, and whether the results agree (the montecarlo CSV byte for byte; the sweep's outcome
+columns). The namespaces share this machine's cores: the ratio is bounded by them. --smoke: the
+montecarlo on an embedded cluster of two, the sweep in this process.
 """
 
 from __future__ import annotations
@@ -114,11 +117,15 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=4)
     parser.add_argument("--losses", default="0,0.3")
     parser.add_argument("--mavs", type=int, default=5)
+    parser.add_argument("--k", type=int, default=3)
     parser.add_argument("--workers", default="1,2", help="comma-separated numbers of workers (at most 2 on netns)")
+    parser.add_argument("--sweep-workers", default=None, help="the same for the sweep (default: --workers)")
     parser.add_argument("--hosts", choices=("netns", "embedded"), default="netns")
-    args = parse(parser, sizes="10", iterations=10, runs=1, losses="0", mavs=3, workers="2", hosts="embedded")
+    args = parse(parser, sizes="10", iterations=10, runs=1, losses="0", mavs=3, k=2, workers="2", sweep_workers="1",
+                 hosts="embedded")
     counts = [int(x) for x in args.workers.split(",")]
-    if args.hosts == "netns" and max(counts) > len(HOSTS):
+    swarms = [int(x) for x in (args.sweep_workers or args.workers).split(",")]
+    if args.hosts == "netns" and max(counts + swarms) > len(HOSTS):
         raise SystemExit(f"bench_cluster.py: --hosts netns has {len(HOSTS)} hosts, a worker each")
     if args.hosts == "netns" and os.geteuid() != 0:
         raise SystemExit("bench_cluster.py: --hosts netns needs root (and iproute2); try --hosts embedded")
@@ -131,13 +138,13 @@ def main() -> None:
         check(same, "the montecarlo CSVs differ between numbers of workers")
         print(f"montecarlo --figure 7 --n {args.sizes} --iterations {args.iterations} ({args.hosts}): "
               f"{said(counts, walls)}; the same CSV: {same}")
-        sweep = ["sweep", "--algorithms", "2", "--loss", args.losses, "--n", str(args.mavs), "--k", "3", "--runs",
-                 str(args.runs)]
-        walls = [on(args.hosts, w, [*sweep, "-o", str(out / f"sweep-{w}")]) for w in counts]
-        same = all(outcomes(out / f"sweep-{w}" / "sweep.csv") == outcomes(out / f"sweep-{counts[0]}" / "sweep.csv")
-                   for w in counts)
+        sweep = ["sweep", "--algorithms", "2", "--loss", args.losses, "--n", str(args.mavs), "--k", str(args.k),
+                 "--runs", str(args.runs)]
+        walls = [on(args.hosts, w, [*sweep, "-o", str(out / f"sweep-{w}")]) for w in swarms]
+        same = all(outcomes(out / f"sweep-{w}" / "sweep.csv") == outcomes(out / f"sweep-{swarms[0]}" / "sweep.csv")
+                   for w in swarms)
         print(f"sweep of {len(args.losses.split(',')) * args.runs} swarms of {args.mavs} ({args.hosts}): "
-              f"{said(counts, walls)}; the same outcome columns: {same}")
+              f"{said(swarms, walls)}; the same outcome columns: {same}")
 
 
 def said(counts: list[int], walls: list[float]) -> str:
