@@ -46,7 +46,7 @@ def endpoint(port: int, host: str = LOOPBACK, protocol: str = "tcp") -> str:
     return f"{protocol}/{host}:{port}"
 
 
-_handed_out: set[int] = set()
+_held: dict[int, socket.socket] = {}  # port -> this process's claim on it (see free_ports)
 _lock = threading.Lock()
 
 
@@ -58,12 +58,25 @@ def _ephemeral_range() -> tuple[int, int]:
         return 32768, 60999
 
 
+def _claim(port: int) -> socket.socket | None:
+    """This host's claim on a port for geomav, held until closed (or this process ends): an abstract
+    Unix socket named after it, which a second spawner cannot bind while the first holds it."""
+    claim = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        claim.bind(f"\0geomav-port-{port}")
+    except OSError:
+        claim.close()
+        return None
+    return claim
+
+
 def free_ports(count: int) -> list[int]:
     """count distinct free loopback ports for agents to listen on.
 
-    They are drawn below the kernel's ephemeral range, so that no outgoing connection (of this
-    swarm or of another one flown beside it) takes a port between its choice and its use, and
-    never twice in one process.
+    They are drawn below the kernel's ephemeral range, so that no outgoing connection takes a port
+    between its choice and its use, and each is claimed on this host until release_ports: another
+    spawner (a sweep's other worker, a second swarm) never picks it in the while before its agent
+    listens on it.
     """
     low = 10_000
     high = min(_ephemeral_range()[0], 65_536)
@@ -74,25 +87,33 @@ def free_ports(count: int) -> list[int]:
             if len(ports) == count:
                 break
             port = rng.randrange(low, high)
-            if port in _handed_out:
+            if port in _held or not _free(port) or (claim := _claim(port)) is None:
                 continue
-            try:  # free for TCP and UDP alike: a port may carry either
-                for kind in (socket.SOCK_STREAM, socket.SOCK_DGRAM):
-                    with socket.socket(socket.AF_INET, kind) as s:
-                        s.bind((LOOPBACK, port))
-            except OSError:
-                continue
-            _handed_out.add(port)
+            _held[port] = claim
             ports.append(port)
     if len(ports) < count:
+        release_ports(ports)
         raise OSError(f"could not find {count} free loopback ports")
     return ports
+
+
+def _free(port: int) -> bool:
+    try:  # free for TCP and UDP alike: a port may carry either
+        for kind in (socket.SOCK_STREAM, socket.SOCK_DGRAM):
+            with socket.socket(socket.AF_INET, kind) as s:
+                s.bind((LOOPBACK, port))
+    except OSError:
+        return False
+    return True
 
 
 def release_ports(ports: list[int]) -> None:
     """Hand ports back once the agents that listened on them are gone."""
     with _lock:
-        _handed_out.difference_update(ports)
+        for port in ports:
+            claim = _held.pop(port, None)
+            if claim is not None:
+                claim.close()
 
 
 # What the default topology may cost: C_30(1..8), 240 links, started in 3.7 s here, C_90(1..3), 270

@@ -8,6 +8,7 @@ import shutil
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -147,12 +148,25 @@ def geomav(*args, timeout=120, **kwargs):
     return subprocess.run(command(*args), capture_output=True, text=True, timeout=timeout, **kwargs)
 
 
+def faithfully(fly: Callable[[tuple[str, ...]], subprocess.CompletedProcess]) -> subprocess.CompletedProcess:
+    """A swarm whose decisions the host did not change: fly(()) (a `swarm --json`), and if its
+    verdict says the host degraded it, fly(("--dilation", D)) once more at the dilation D it names,
+    as a user would (two cases run at once, and a busy host can starve an agent process for
+    seconds: it skips a step, and the run is no longer the model's alone)."""
+    result = fly(())
+    fidelity = json.loads(result.stdout).get("fidelity") if result.returncode == 0 else None
+    if fidelity is not None and fidelity["verdict"] == "degraded":
+        result = fly(("--dilation", str(fidelity["dilation_needed"])))
+    return result
+
+
 def swarm(tmp_path: Path, name: str, *args: str):
-    """A swarm flown by the command line as run `name`: its --json result and its recording read back."""
+    """A swarm flown by the command line as run `name` (faithfully): its --json result and its
+    recording read back."""
     from geomav.analysis.history import load
 
     out = tmp_path / f"{name}.mcap"
-    result = geomav("swarm", "--out", out, "--json", "--run", name, *args)
+    result = faithfully(lambda more: geomav("swarm", "--out", out, "--json", "--run", name, *args, *more))
     assert result.returncode == 0, result.stderr
     return json.loads(result.stdout), load(out)
 

@@ -6,6 +6,7 @@ import json
 import socket
 import subprocess
 from collections import defaultdict
+from pathlib import Path
 
 import pytest
 import zenoh
@@ -296,8 +297,10 @@ def test_tcp_under_packet_loss_delivers_everything_late_and_leaves_no_namespace(
     sent = [s for _, s in history.sent]
     assert not [r for _, r in history.received if r.fate == "dropped"]  # TCP lost no message: it retransmitted
     assert sum(s["delivered"] for s in summary["steps"]) >= 0.8 * 4 * len(sent)  # most of them within their round
-    left = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout.split()
-    assert not [name for name in left if name.startswith(netns.PREFIX)]  # the spawner removed its namespaces
+    listed = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout.split()
+    left = [name for name in listed if name.startswith(netns.PREFIX)
+            and not Path(f"/proc/{name.removeprefix(netns.PREFIX).split('-')[0]}").exists()]
+    assert not left  # the spawner removed its namespaces (those of spawners still flying are others')
 
 
 @pytest.mark.fast

@@ -10,7 +10,7 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from conftest import agents_of, cli, command, decided, geomav, wait_for
+from conftest import agents_of, cli, command, decided, faithfully, geomav, wait_for
 
 import geomav as api
 from geomav.bus import recording
@@ -27,15 +27,9 @@ def swarm(tmp_path: Path, *args: str, timeout: float = 120) -> tuple[subprocess.
 
 
 def faithful(tmp_path: Path, *args: str) -> tuple[subprocess.CompletedProcess, Path]:
-    """A swarm whose decisions the host did not change: one its verdict says the host degraded is
-    flown again, once, at the dilation the verdict names, as a user would (a busy CI host starved an
-    agent process for seconds: it skipped a step and the two runs differed there)."""
-    result, out = swarm(tmp_path, *args)
-    fidelity = json.loads(result.stdout)["fidelity"] if result.returncode == 0 else None
-    if fidelity is not None and fidelity["verdict"] == "degraded":
-        (tmp_path / "again").mkdir()
-        result, out = swarm(tmp_path / "again", *args, "--dilation", str(fidelity["dilation_needed"]))
-    return result, out
+    """A swarm whose decisions the host did not change (see conftest.faithfully)."""
+    out = tmp_path / "run.mcap"
+    return faithfully(lambda more: geomav("swarm", "--out", out, "--json", *args, *more)), out
 
 
 def spawn(tmp_path: Path, *args: str, **popen) -> subprocess.Popen:

@@ -6,7 +6,7 @@ import math
 import subprocess
 
 import pytest
-from conftest import command
+from conftest import command, faithfully
 
 import geomav
 from geomav.analysis.history import load
@@ -159,12 +159,12 @@ def test_emulated_step_error_inside_99_percent_interval_of_the_exact_model(algor
 def test_engine_and_process_swarm_make_the_same_decisions(tmp_path, algorithm, vote, quorum, adapt, loss, recovery):
     out = tmp_path / "run.mcap"
     extra = (["--quorum", quorum] if quorum else []) + (["--adapt", adapt, "--conditions", "changing"] if adapt else [])
-    result = subprocess.run(
+    result = faithfully(lambda more: subprocess.run(
         command("swarm", "--n", "5", "--k", "4", "--m", "3", "--p", "0.3", "--seed", "21", "--algorithm", algorithm,
                 "--vote", vote, *extra, "--loss", loss, "--recovery", recovery, "--deadline", "1", "--out", out,
-                "--json"),
+                "--json", *more),
         capture_output=True, text=True, timeout=120,
-    )
+    ))
     assert result.returncode == 0, result.stderr
     history = load(out)
     world = history.world

@@ -4,6 +4,8 @@ tell from Zenoh carrying a sample back while its routes settle). One session, in
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import time
 
 import pytest
@@ -82,3 +84,18 @@ def test_a_plain_put_on_a_stream_key_is_handed_over_once_to_be_judged(session):
         receiver.close(), victim.close()
     finally:
         release_ports(ports)
+
+
+def test_a_port_handed_out_is_claimed_on_the_host_until_released():
+    """Another spawner (another process) never picks a port this one holds for an agent yet to listen."""
+    ports = free_ports(4)
+    probe = ("import sys; from geomav.bus.topology import _claim; "
+             "print(sum(_claim(int(p)) is None for p in sys.argv[1:]))")
+    try:
+        held = subprocess.run([sys.executable, "-c", probe, *map(str, ports)], capture_output=True, text=True,
+                              timeout=60)
+        assert held.stdout.strip() == "4", held.stderr
+    finally:
+        release_ports(ports)
+    freed = subprocess.run([sys.executable, "-c", probe, *map(str, ports)], capture_output=True, text=True, timeout=60)
+    assert freed.stdout.strip() == "0", freed.stderr
