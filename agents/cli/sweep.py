@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 from geomav.bus.links import PERFECT, Faults, Link
 from geomav.cli.args import (
@@ -27,6 +29,9 @@ from geomav.mission import RunParams
 from geomav.output import dumps
 from geomav.studies.liars import check as check_liars
 from geomav.worldgen import World, default_indicators, generate
+
+if TYPE_CHECKING:
+    from geomav.studies.sweep import Cell
 
 
 def policies(text: str) -> tuple[str, ...]:
@@ -68,7 +73,6 @@ def add(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from geomav.present.plots import liars_figure, recovery_figure, sweep_figure
     from geomav.present.report import progress
     from geomav.studies.cells import Store
     from geomav.studies.sweep import SWARM, SweepReport, SweepSettings, sweep, write
@@ -106,17 +110,7 @@ def run(args: argparse.Namespace) -> int:
         with cluster(args, store, SWARM) as where:
             rows = sweep(settings, world_of, out, where, store, lambda done: bar.update(task, completed=done))
     summary = write(rows, out)
-    layer = "" if args.loss_layer == "app" else ", loss on the links below Zenoh"
-    caption = (f"{first.n} MAV processes{layer}, m={first.m}, k={first.k}, {first.layout} decoys"
-               + (f", loss bursts of {args.burst:g}" if args.burst else "")
-               + f", {args.runs} runs per point (95 % intervals)"
-               + ("; red ×: a run the host degraded" if any(c.degraded for c in summary) else ""))
-    if len(args.liars) > 1:
-        liars_figure(summary, out / "sweep.png", caption, low="success_low", high="success_high")
-    elif len(variants) > 1:
-        recovery_figure(summary, out / "sweep.png", caption, low="success_low", high="success_high")
-    else:
-        sweep_figure(summary, out / "sweep.png", caption)
+    _figure(args, summary, first, several_variants=len(variants) > 1, path=out / "sweep.png")
     failed = [r for r in rows if r.failed]
     files = [str(out / name) for name in ("sweep.csv", "sweep.json", "sweep.png")]
     if args.json:
@@ -131,3 +125,20 @@ def run(args: argparse.Namespace) -> int:
     reused = f"{store.reused} of {total} runs reused from {store.folder}; " if store.reused else ""
     print(f"{reused}wrote {', '.join(files)}; {len(failed)} run(s) failed")
     return 1 if failed else 0
+
+
+def _figure(args: argparse.Namespace, summary: list[Cell], first: World, several_variants: bool, path: Path) -> None:
+    """The sweep's figure: against liars, against recovery strategies and transports, or against loss."""
+    from geomav.present.plots import liars_figure, recovery_figure, sweep_figure
+
+    layer = "" if args.loss_layer == "app" else ", loss on the links below Zenoh"
+    caption = (f"{first.n} MAV processes{layer}, m={first.m}, k={first.k}, {first.layout} decoys"
+               + (f", loss bursts of {args.burst:g}" if args.burst else "")
+               + f", {args.runs} runs per point (95 % intervals)"
+               + ("; red ×: a run the host degraded" if any(c.degraded for c in summary) else ""))
+    if len(args.liars) > 1:
+        liars_figure(summary, path, caption, low="success_low", high="success_high")
+    elif several_variants:
+        recovery_figure(summary, path, caption, low="success_low", high="success_high")
+    else:
+        sweep_figure(summary, path, caption)
