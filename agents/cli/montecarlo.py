@@ -109,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
         print(dumps(report))
         return 0
     missions = sum(pt.missions for pt in points)
-    reused = f", {store.reused} of {blocks} cells reused from {store.folder}" if store.reused else ""
+    reused = f", {store.said(blocks)}" if store.reused else ""
     print(f"{missions} missions in {report.wall_s:.1f} s ({missions / report.wall_s:.0f}/s){reused}; wrote {out}, "
           f"{', '.join(map(str, written))}")
     return 0
@@ -152,7 +152,7 @@ def _authors(args: argparse.Namespace) -> int:
     if args.json:
         print(dumps(report))
         return 0
-    reused = f", {store.reused} of {cells} cells reused from {store.folder}" if store.reused else ""
+    reused = f", {store.said(cells)}" if store.reused else ""
     print(f"{len(points)} points, {sum(pt.steps for pt in points)} steps flown in {report.wall_s:.1f} s{reused}; "
           f"wrote {out}, {out.with_suffix('.json')}")
     return 0

@@ -122,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
               f"agreement {c.agreement:.2f}  sent/step {c.sent_per_step:.1f}  pulls/step {c.requests_per_step:.1f}  "
               f"bytes/step {c.bytes_per_step:.0f}  rounds s/step {c.rounds_s_per_step:.2f}"
               + (f"  DEGRADED by the host in {c.degraded} of {c.runs} runs" if c.degraded else ""))
-    reused = f"{store.reused} of {total} runs reused from {store.folder}; " if store.reused else ""
+    reused = f"{store.said(total, 'runs')}; " if store.reused else ""
     print(f"{reused}wrote {', '.join(files)}; {len(failed)} run(s) failed")
     return 1 if failed else 0
 

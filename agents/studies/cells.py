@@ -23,6 +23,10 @@ class Store:
         self.folder = folder
         self.reused = 0  # how many cells the study took from here (set by the study)
 
+    def said(self, total: int, what: str = "cells") -> str:
+        """How many of the study's total cells it reused, for its last line ("" when none)."""
+        return f"{self.reused} of {total} {what} reused from {self.folder}" if self.reused else ""
+
     def key(self, settings: object) -> str:
         data = msgspec.json.encode([__version__, settings])
         return hashlib.sha256(data).hexdigest()[:32]
