@@ -318,14 +318,15 @@ def test_garbage_copies_and_pulls_on_the_bus_are_recorded_and_change_nothing(tmp
     outside = zenoh.open(session_config([endpoint(port)], []))
     out = tmp_path / "garbage.mcap"
     try:
-        alive = set()
-        tokens = outside.liveliness().declare_subscriber(
-            keys.alive("garbage"), lambda s: alive.add(keys.alive_of(str(s.key_expr))[0]), history=True)
+        heard = set()  # who flies step 1 already, the routes between the routers settled
+        points = outside.declare_subscriber(f"{keys.ROOT}/garbage/refpoint/**",
+                                            lambda s: heard.add(keys.sender_of(str(s.key_expr))))
         proc = subprocess.Popen(
             command("swarm", "--n", "3", "--k", "3", "--m", "3", "--deadline", "1", "--recovery", "pull", "--loss",
                     "0.2", "--run", "garbage", "--connect", endpoint(port), "--out", out, "--json"),
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        wait_for(lambda: len(alive) == 3, 60, "the three agents")  # their ids
+        # not their tokens: while the routers' routes converge, a put may miss an agent or reach one twice
+        wait_for(lambda: len(heard) == 3, 60, "the three agents' points")
         forged = RefPoint(run="garbage", step=1, sender=1, seq=1, copy=-2, lat=43.6, lon=1.44, indicator=0, index=0,
                           count=1)
         outside.put(keys.message("garbage", "refpoint", 1, 1), encode(forged))
@@ -334,14 +335,14 @@ def test_garbage_copies_and_pulls_on_the_bus_are_recorded_and_change_nothing(tmp
             outside.get(keys.held("garbage", None, "share", step, 0), lambda reply: None, payload=payload, timeout=1.0,
                         target=zenoh.QueryTarget.ALL)
         stdout, stderr = proc.communicate(timeout=120)
-        del tokens
+        points.undeclare()
     finally:
         outside.close()
     assert proc.returncode == 0, stderr
     assert json.loads(stdout)["agents_finished"] == 3
     history = load(out)
     forged_seen = [r for _, r in history.received if r.fate == "malformed" and "no such transmission" in r.reason]
-    assert len(forged_seen) == 3  # every agent heard it and refused it
+    assert sorted(r.agent for r in forged_seen) == [0, 1, 2], [(r.agent, r.reason) for r in forged_seen]  # each, once
     refused = [q for _, q in history.pulls if q.role == "malformed"]
     assert len(refused) == 2 * 3 and any("step 99" in q.reason for q in refused)
     assert audit(history).ok
