@@ -8,12 +8,15 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 from itertools import pairwise
 from pathlib import Path
 
 import pytest
 from conftest import command, wait_for
 from mcap.reader import make_reader
+
+from geomav.studies.sweep import TEMP, own_folder
 
 STUDY = ("montecarlo", "--algorithms", "2", "--n", "5,6", "--iterations", "150", "--k", "3", "--loss", "0,0.2")
 CELLS = 2 * 3  # sizes x blocks of 50 iterations
@@ -234,6 +237,25 @@ def test_figure_7_on_two_workers_in_two_hosts_is_the_one_flown_here_even_with_on
         (tmp_path / "alone.csv").read_bytes()
 
 
+def stale_folders(root: Path) -> list[Path]:
+    """Sweep tasks' temporary folders whose process is gone."""
+    return [p for p in root.glob(f"{TEMP}*-*") if not Path(f"/proc/{p.name.removeprefix(TEMP).split('-')[0]}").exists()]
+
+
+@pytest.mark.fast
+def test_a_sweep_task_s_folder_is_named_by_its_process_and_outlives_no_process(tmp_path, monkeypatch):
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    gone = subprocess.Popen(["true"])
+    gone.wait()
+    (tmp_path / f"{TEMP}{gone.pid}-abc").mkdir()
+    (tmp_path / f"{TEMP}{gone.pid}-abc" / "run.mcap").write_bytes(b"a killed worker's part")
+    (tmp_path / f"{TEMP}1-def").mkdir()  # pid 1 lives
+    with own_folder() as folder:
+        assert Path(folder).name.startswith(f"{TEMP}{os.getpid()}-")
+        assert sorted(p.name for p in tmp_path.iterdir()) == sorted([f"{TEMP}1-def", Path(folder).name])
+    assert [p.name for p in tmp_path.iterdir()] == [f"{TEMP}1-def"] and stale_folders(tmp_path) == []
+
+
 def spans(runs: Path) -> dict[str, tuple[int, int]]:
     """Each recording's first and last message times (ns)."""
     out = {}
@@ -263,3 +285,4 @@ def test_a_sweep_on_two_hosts_flies_one_swarm_per_worker_at_a_time_and_the_outco
     for worker in {row["worker"] for row in rows}:
         times = sorted(flown[row["run"]] for row in rows if row["worker"] == worker)
         assert all(end <= start for (_, end), (start, _) in pairwise(times)), (worker, times)
+    assert stale_folders(Path(tempfile.gettempdir())) == []  # host b's, if it was flying, went with its rerun

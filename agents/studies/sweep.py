@@ -13,6 +13,7 @@ flies only the runs it lacks.
 from __future__ import annotations
 
 import os
+import shutil
 import sys
 import tempfile
 from collections.abc import Callable
@@ -208,11 +209,24 @@ class Flown(msgspec.Struct, frozen=True):
     recording: bytes | None = None
 
 
+TEMP = "geomav-sweep-"  # and the pid of the process whose folder it is
+
+
+def own_folder() -> tempfile.TemporaryDirectory[str]:
+    """A temporary folder named by this process, once those of processes gone are removed: a worker
+    SIGKILLed mid-run leaves its folder, and the next run on its host takes it away."""
+    for entry in Path(tempfile.gettempdir()).glob(f"{TEMP}*-*"):
+        pid = entry.name.removeprefix(TEMP).split("-")[0]
+        if pid.isdigit() and not Path(f"/proc/{pid}").exists():
+            shutil.rmtree(entry, ignore_errors=True)
+    return tempfile.TemporaryDirectory(prefix=f"{TEMP}{os.getpid()}-")
+
+
 def fly_task(job: tuple[SweepSettings, str | None], task: Task, world: World) -> Flown:
     """One run of the sweep on a real process swarm, recorded in the job's folder of runs (None: in
     a temporary folder of this host, and given back); a run that fails is a row with its reason."""
     settings, runs = job
-    with tempfile.TemporaryDirectory(prefix="geomav-sweep-") if runs is None else nullcontext(runs) as folder:
+    with own_folder() if runs is None else nullcontext(runs) as folder:
         path = Path(folder) / f"{task.name}.mcap"
         row = _flown_row(settings, task, world, path)
         recording = path.read_bytes() if runs is None and path.exists() else None
