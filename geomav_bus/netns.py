@@ -26,6 +26,7 @@ from pathlib import Path
 
 from geomav import draws
 from geomav.bus.links import Faults, LinkModel
+from geomav.bus.pids import gone
 from geomav.bus.records import Relayed
 from geomav.bus.relay import Direction, check_transport
 from geomav.errors import InputError
@@ -71,8 +72,7 @@ def remove_stale() -> None:
         return
     for entry in _NETNS_DIR.iterdir():
         parts = entry.name.removeprefix(PREFIX).split("-")
-        if (entry.name.startswith(PREFIX) and len(parts) == 3 and parts[0].isdigit()
-                and not Path(f"/proc/{parts[0]}").exists()):
+        if entry.name.startswith(PREFIX) and len(parts) == 3 and parts[0].isdigit() and gone(int(parts[0])):
             subprocess.run(["ip", "netns", "del", entry.name], capture_output=True, timeout=10)
 
 

@@ -16,6 +16,7 @@ import pytest
 from conftest import command, wait_for
 from mcap.reader import make_reader
 
+from geomav.bus.pids import gone
 from geomav.studies.sweep import TEMP, own_folder
 
 STUDY = ("montecarlo", "--algorithms", "2", "--n", "5,6", "--iterations", "150", "--k", "3", "--loss", "0,0.2")
@@ -239,21 +240,25 @@ def test_figure_7_on_two_workers_in_two_hosts_is_the_one_flown_here_even_with_on
 
 def stale_folders(root: Path) -> list[Path]:
     """Sweep tasks' temporary folders whose process is gone."""
-    return [p for p in root.glob(f"{TEMP}*-*") if not Path(f"/proc/{p.name.removeprefix(TEMP).split('-')[0]}").exists()]
+    return [p for p in root.glob(f"{TEMP}*-*") if gone(int(p.name.removeprefix(TEMP).split("-")[0]))]
 
 
 @pytest.mark.fast
 def test_a_sweep_task_s_folder_is_named_by_its_process_and_outlives_no_process(tmp_path, monkeypatch):
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
-    gone = subprocess.Popen(["true"])
-    gone.wait()
-    (tmp_path / f"{TEMP}{gone.pid}-abc").mkdir()
-    (tmp_path / f"{TEMP}{gone.pid}-abc" / "run.mcap").write_bytes(b"a killed worker's part")
+    reaped, zombie = subprocess.Popen(["true"]), subprocess.Popen(["sleep", "60"])
+    reaped.wait()
+    zombie.kill()  # and not reaped yet, as a worker SIGKILLed with its nanny may stay a while
+    wait_for(lambda: Path(f"/proc/{zombie.pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z", 10, "a zombie")
+    for pid in (reaped.pid, zombie.pid):
+        (tmp_path / f"{TEMP}{pid}-abc").mkdir()
+        (tmp_path / f"{TEMP}{pid}-abc" / "run.mcap").write_bytes(b"a killed worker's part")
     (tmp_path / f"{TEMP}1-def").mkdir()  # pid 1 lives
     with own_folder() as folder:
         assert Path(folder).name.startswith(f"{TEMP}{os.getpid()}-")
         assert sorted(p.name for p in tmp_path.iterdir()) == sorted([f"{TEMP}1-def", Path(folder).name])
     assert [p.name for p in tmp_path.iterdir()] == [f"{TEMP}1-def"] and stale_folders(tmp_path) == []
+    zombie.wait()
 
 
 def spans(runs: Path) -> dict[str, tuple[int, int]]:

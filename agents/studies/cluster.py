@@ -120,6 +120,7 @@ class Cluster(AbstractContextManager):
                 raise ClusterLost(f"the Dask scheduler was lost ({type(exc).__name__})") from None
             except KilledWorker as exc:  # Dask gave a task up after it had ended several workers
                 raise ClusterLost(f"a cell's workers kept dying ({exc})") from None
+            future.release()  # taken: the scheduler is not to run it again if the worker holding it dies
             yield futures[future], result
 
     def _completed(self, futures: list[Any]) -> Iterator[Any]:

@@ -27,6 +27,7 @@ from geomav.analysis.fidelity import DEGRADED
 from geomav.analysis.results import RunResult
 from geomav.analysis.stats import mean_interval, wilson
 from geomav.bus.links import Faults, Link
+from geomav.bus.pids import gone
 from geomav.core.algorithms import Algorithm
 from geomav.core.recovery import NONE, Recovery
 from geomav.mission import RunParams
@@ -217,7 +218,7 @@ def own_folder() -> tempfile.TemporaryDirectory[str]:
     SIGKILLed mid-run leaves its folder, and the next run on its host takes it away."""
     for entry in Path(tempfile.gettempdir()).glob(f"{TEMP}*-*"):
         pid = entry.name.removeprefix(TEMP).split("-")[0]
-        if pid.isdigit() and not Path(f"/proc/{pid}").exists():
+        if pid.isdigit() and gone(int(pid)):
             shutil.rmtree(entry, ignore_errors=True)
     return tempfile.TemporaryDirectory(prefix=f"{TEMP}{os.getpid()}-")
 
