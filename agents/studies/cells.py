@@ -7,7 +7,6 @@ renamed) or not at all."""
 from __future__ import annotations
 
 import hashlib
-import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -16,6 +15,7 @@ import msgspec
 
 from geomav import __version__
 from geomav.studies.cluster import Cluster
+from geomav.studies.files import write_whole
 
 
 class Store:
@@ -41,9 +41,7 @@ class Store:
 
     def put(self, key: str, data: bytes) -> None:
         self.folder.mkdir(parents=True, exist_ok=True)
-        partial = self.folder / f".{key}.{os.getpid()}.partial"
-        partial.write_bytes(data)
-        partial.replace(self.folder / f"{key}.json")
+        write_whole(self.folder / f"{key}.json", data)
 
 
 Finish = Callable[[int, Any], tuple[Any, bool]]  # (cell's index, what fn gave) -> (its result, finished for good)

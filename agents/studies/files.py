@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -20,3 +21,11 @@ def write_csv(path: Path, rows: Sequence[msgspec.Struct], row_type: type[msgspec
 
 def write_json(path: Path, document: dict[str, object]) -> None:
     path.write_text(json.dumps(msgspec.to_builtins(document), indent=1))
+
+
+def write_whole(path: Path, data: bytes) -> None:
+    """The file whole or not at all (a study stopped midway leaves no half of it): written beside,
+    then renamed."""
+    partial = path.with_name(f".{path.name}.{os.getpid()}.partial")
+    partial.write_bytes(data)
+    partial.replace(path)

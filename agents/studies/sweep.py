@@ -36,7 +36,7 @@ from geomav.runtime.dilation import auto
 from geomav.runtime.swarm import run_swarm
 from geomav.studies.cells import Store, results
 from geomav.studies.cluster import Cluster
-from geomav.studies.files import write_csv, write_json
+from geomav.studies.files import write_csv, write_json, write_whole
 from geomav.studies.liars import defended, with_liars
 from geomav.worldgen import World
 
@@ -274,19 +274,13 @@ def sweep(settings: SweepSettings, worlds: Callable[[int], World], out_dir: Path
 
     def finish(index: int, flown: Flown) -> tuple[RunRow, bool]:
         if flown.recording is not None:
-            _write(runs / f"{tasks[index].name}.mcap", flown.recording)
+            write_whole(runs / f"{tasks[index].name}.mcap", flown.recording)
         return flown.row, not flown.row.failed
 
     world_of = {seed: worlds(seed) for seed in dict.fromkeys(task.seed for task in tasks)}
     cells = [(task, world_of[task.seed]) for task in tasks]
     return results(fly_task, (settings, str(runs) if shared else None), cells, alike, RunRow, where, store, on_done,
                    finish)
-
-
-def _write(path: Path, data: bytes) -> None:
-    partial = path.with_name(f".{path.name}.{os.getpid()}.partial")
-    partial.write_bytes(data)
-    partial.replace(path)
 
 
 def write(rows: list[RunRow], out_dir: Path) -> list[Cell]:
