@@ -10,11 +10,12 @@ import struct
 import subprocess
 import threading
 import time
+from collections.abc import Callable
 
 import msgspec
 import pytest
 import zenoh
-from conftest import RECORDINGS, cli, command, geomav
+from conftest import RECORDINGS, cli, command, faithfully, geomav
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
@@ -100,6 +101,14 @@ def _serving(args: list[str]) -> tuple[subprocess.Popen, str]:
     pytest.fail(f"no URL said; exit {p.wait()}")
 
 
+def _served(args: list[str], watch: Callable[[str], None]) -> subprocess.CompletedProcess:
+    """A geomav command that serves a live view, watched by watch(url): how it ended."""
+    p, url = _serving(args)
+    watch(url)
+    stdout, stderr = p.communicate(timeout=60)
+    return subprocess.CompletedProcess(p.args, p.returncode, stdout, stderr)
+
+
 def _steps_seen(client: Client) -> set[tuple[int, int]]:
     """(MAV, step) for every fix the client got while the MAV was at that step (after its decision of
     the step before)."""
@@ -123,11 +132,16 @@ def _decisions(history: api.History) -> list[tuple]:
 @pytest.mark.swarm
 def test_swarm_live_serves_every_mav_the_world_and_the_steps_as_they_fly(tmp_path, flags):
     out = tmp_path / "live.mcap"
-    p, url = _serving(["swarm", *FLIGHT, *flags, "--live", "--live-port", "0", "--out", out, "--json", "--run", "live"])
-    client = Client(url)
-    client.pump(timeout=120)  # until the run ends and the server with it
-    stdout, stderr = p.communicate(timeout=60)
-    assert p.returncode == 0, stderr
+    clients: list[Client] = []
+
+    def watch(url: str) -> None:
+        clients.append(Client(url))
+        clients[-1].pump(timeout=120)  # until the run ends and the server with it
+
+    flown = faithfully(lambda more: _served(["swarm", *FLIGHT, *flags, "--live", "--live-port", "0", "--out", out,
+                                             "--json", "--run", "live", *more], watch))
+    assert flown.returncode == 0, flown.stderr
+    client = clients[-1]
     advertised = {c["topic"]: c for c in client.channels.values()}
     for u in range(5):
         assert advertised[fix_topic(u)]["schemaName"] == "foxglove.LocationFix"
@@ -136,7 +150,7 @@ def test_swarm_live_serves_every_mav_the_world_and_the_steps_as_they_fly(tmp_pat
     world, = client.of(TOPIC_WORLD)
     assert json.loads(world["geojson"])["type"] == "FeatureCollection"
     assert _steps_seen(client) >= {(u, s) for u in range(5) for s in range(1, STEPS + 1)}  # a position per MAV per step
-    result = json.loads(stdout)
+    result = json.loads(flown.stdout)
     final = client.of(TOPIC_STEPS)[-1]["steps"]  # the result table's numbers, as they came
     assert [(s["step"], s["decided"], s["correct"], s["agreement"], s["delivered"]) for s in final] == \
         [(s["step"], 5, s["correct"], s["agreement"], s["delivered"]) for s in result["steps"]]
@@ -151,12 +165,8 @@ def test_a_client_that_comes_late_or_leaves_mid_run_changes_nothing(tmp_path):
     def fly(name: str, *flags: str, watch=None) -> api.History:
         out = tmp_path / f"{name}.mcap"
         args = ["swarm", *FLIGHT, "--out", out, "--json", "--run", "same", *flags]
-        if watch is None:
-            assert geomav(*args).returncode == 0
-        else:
-            p, url = _serving(args)
-            watch(url)
-            assert p.wait(timeout=120) == 0
+        flown = faithfully(lambda more: geomav(*args, *more) if watch is None else _served([*args, *more], watch))
+        assert flown.returncode == 0, flown.stderr
         return api.load(out)
 
     def come_and_go(url: str) -> None:
