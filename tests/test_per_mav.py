@@ -6,7 +6,7 @@ import math
 import msgspec
 import numpy as np
 import pytest
-from conftest import cli, geomav
+from conftest import cli, faithfully, geomav
 
 from geomav.analysis.history import load
 from geomav.analysis.theory import binomial_pmf, chernoff_threshold, eq5, exact_error
@@ -113,8 +113,9 @@ def test_a_per_mav_world_flies_in_the_swarm_as_on_the_engine_with_its_t_picked_a
     world = generate(5, 6, 4, default_indicators(5, p=0.25, q=0.9), p_spread=0.2)
     save_world(world, tmp_path / "w.json")
     out = tmp_path / "run.mcap"
-    flown = geomav("swarm", "--world", tmp_path / "w.json", "--algorithm", "4", "--threshold", "chernoff:0.3",
-                   "--loss", "0.2", "--deadline", "0.5", "--seed", "5", "--out", out, "--json")
+    flown = faithfully(lambda more: geomav("swarm", "--world", tmp_path / "w.json", "--algorithm", "4", "--threshold",
+                                           "chernoff:0.3", "--loss", "0.2", "--deadline", "0.5", "--seed", "5",
+                                           "--out", out, "--json", *more))
     assert flown.returncode == 0, flown.stderr
     picked = chernoff_threshold(5, 0.9, 0.3)
     assert f"algorithm 4's t = {picked}, picked by Eq. 5 at eps 0.3 (m = 5, q = 0.9)" in flown.stderr

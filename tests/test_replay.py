@@ -9,7 +9,7 @@ from pathlib import Path
 import msgspec
 import pytest
 import zenoh
-from conftest import RECORDINGS, cli, geomav
+from conftest import RECORDINGS, cli, faithfully, geomav
 from mcap.reader import make_reader
 
 from geomav.analysis.history import load
@@ -21,8 +21,9 @@ from geomav.bus.topology import endpoint, free_ports, session_config
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     out = tmp_path_factory.mktemp("run") / "run.mcap"
-    result = geomav("swarm", "--n", "5", "--k", "3", "--m", "3", "--p", "0.2", "--loss", "0.2", "--deadline", "0.5",
-                    "--seed", "4", "--out", str(out), "--json", "--run", "inspected")
+    result = faithfully(lambda more: geomav("swarm", "--n", "5", "--k", "3", "--m", "3", "--p", "0.2", "--loss", "0.2",
+                                            "--deadline", "0.5", "--seed", "4", "--out", str(out), "--json", "--run",
+                                            "inspected", *more))
     assert result.returncode == 0, result.stderr
     return out, json.loads(result.stdout)
 
@@ -194,8 +195,8 @@ def test_what_if_another_link_model_and_another_algorithm(run):
 @pytest.mark.swarm
 def test_what_if_from_a_flat_recording_derives_other_algorithms(tmp_path):
     out = tmp_path / "flat.mcap"
-    assert geomav("swarm", "--n", "5", "--k", "3", "--m", "3", "--p", "0", "--q", "1", "--algorithm", "3",
-                  "--out", str(out), "--json").returncode == 0
+    assert faithfully(lambda more: geomav("swarm", "--n", "5", "--k", "3", "--m", "3", "--p", "0", "--q", "1",
+                                          "--algorithm", "3", "--out", str(out), "--json", *more)).returncode == 0
     report = json.loads(geomav("whatif", str(out), "--algorithm", "1", "--json").stdout)
     assert report["source"] == "recorded messages" and report["success"] and report["reached"] == 5
 

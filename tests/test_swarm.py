@@ -40,8 +40,8 @@ def spawn(tmp_path: Path, *args: str, **popen) -> subprocess.Popen:
 @pytest.mark.parametrize("algorithm", [1, 2, 3, 4])
 @pytest.mark.swarm
 def test_error_free_swarm_is_correct_and_recorded(tmp_path, algorithm):
-    result, out = swarm(tmp_path, "--n", "5", "--k", "3", "--m", "3", "--p", "0", "--q", "1",
-                        "--algorithm", str(algorithm), "--seed", "11", "--run", f"e2e{algorithm}")
+    result, out = faithful(tmp_path, "--n", "5", "--k", "3", "--m", "3", "--p", "0", "--q", "1",
+                           "--algorithm", str(algorithm), "--seed", "11", "--run", f"e2e{algorithm}")
     assert result.returncode == 0, result.stderr
     summary = json.loads(result.stdout)
     assert summary["kind"] == "run" and summary["version"] == 1 and summary["failure"] is None
