@@ -15,7 +15,7 @@ from collections.abc import Callable
 import msgspec
 import pytest
 import zenoh
-from conftest import RECORDINGS, cli, command, faithfully, geomav
+from conftest import RECORDINGS, cli, command, faithfully, geomav, wait_for
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
@@ -236,17 +236,21 @@ def test_geomav_watch_observes_a_swarm_from_outside_and_leaves_garbage_out(tmp_p
                                      "--out", out, "--json"), stdout=subprocess.PIPE, text=True)
     watcher, url = _serving(["watch", "--connect", endpoint, "--run", "outside", "--live-port", "0", "--wait", "60",
                              "--json"])
+    garbage = [(telemetry.key("outside", 0, "fix"), b"not json", struct.pack("<q", 0)),
+               (telemetry.key("outside", 0, "nonsense"), b"{}", None),
+               (telemetry.key("outside", 99, "lifecycle"), *telemetry.sample(Lifecycle(99, "finished"), 0))]
     session = zenoh.open(observer_config([endpoint]))
     try:
-        session.put(telemetry.key("outside", 0, "fix"), b"not json", attachment=struct.pack("<q", 0))
-        session.put(telemetry.key("outside", 0, "nonsense"), b"{}")
-        payload, attachment = telemetry.sample(Lifecycle(99, "finished"), 0)
-        session.put(telemetry.key("outside", 99, "lifecycle"), payload, attachment=attachment)
+        publishers = [session.declare_publisher(key) for key, _, _ in garbage]
+        # a put this session makes before it knows of the watcher's subscription goes nowhere
+        wait_for(lambda: all(p.matching_status.matching for p in publishers), 30, "the watcher's subscription")
+        for publisher, (_, payload, attachment) in zip(publishers, garbage, strict=True):
+            publisher.put(payload, attachment=attachment)
+        client = Client(url)
+        client.pump(timeout=120)
+        stdout, _ = watcher.communicate(timeout=60)
     finally:
-        session.close()
-    client = Client(url)
-    client.pump(timeout=120)
-    stdout, _ = watcher.communicate(timeout=60)
+        session.close()  # once the watcher has ended, not right after the puts
     assert watcher.returncode == 0 and flown.wait(timeout=60) == 0
     report = json.loads(stdout)
     assert report["run"] == "outside" and report["stopped"] == "every MAV ended" and report["ended"] == list(range(5))
