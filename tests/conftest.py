@@ -5,6 +5,7 @@ import json
 import math
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -146,6 +147,12 @@ def command(*args: object) -> list[str]:
 def geomav(*args, timeout=120, **kwargs):
     """The command line in its own process, as a user runs it."""
     return subprocess.run(command(*args), capture_output=True, text=True, timeout=timeout, **kwargs)
+
+
+def as_from_a_terminal() -> None:
+    """A child's preexec_fn: Ctrl-C reaches it as it does from a terminal, even when the suite itself
+    runs with SIGINT ignored (a background job of a non-interactive shell), which it would inherit."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def faithfully(fly: Callable[[tuple[str, ...]], subprocess.CompletedProcess]) -> subprocess.CompletedProcess:

@@ -13,7 +13,7 @@ from itertools import pairwise
 from pathlib import Path
 
 import pytest
-from conftest import command, wait_for
+from conftest import as_from_a_terminal, command, wait_for
 from mcap.reader import make_reader
 
 from geomav.bus.pids import gone
@@ -119,7 +119,7 @@ def test_a_running_scheduler_s_workers_give_the_same_numbers_even_with_one_kille
 def test_a_study_stopped_midway_resumes_running_only_what_it_had_not_finished(tmp_path):
     _, whole = study(tmp_path / "whole.png", "--jobs", "1")
     stopped = subprocess.Popen(command(*STUDY, "-o", tmp_path / "s.png", "--json", "--jobs", "1"),
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=as_from_a_terminal)
     cells = tmp_path / "s.cells"
     wait_for(lambda: len(list(cells.glob("*.json"))) >= 2, 120, "two cells")
     stopped.send_signal(signal.SIGINT)

@@ -10,7 +10,7 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from conftest import agents_of, cli, command, decided, faithfully, geomav, wait_for
+from conftest import agents_of, as_from_a_terminal, cli, command, decided, faithfully, geomav, wait_for
 
 import geomav as api
 from geomav.bus import recording
@@ -109,16 +109,10 @@ def test_killed_agent_leaves_a_readable_recording(tmp_path):
     assert agents_of(work) == []
 
 
-def _as_from_a_terminal() -> None:
-    """Ctrl-C reaches the spawner as it does from a terminal, even when the suite itself runs with
-    SIGINT ignored (a background job of a non-interactive shell), which the spawner would inherit."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
 @pytest.mark.swarm
 def test_ctrl_c_stops_every_agent_and_leaves_a_readable_recording(tmp_path):
     proc = spawn(tmp_path, "--n", "4", "--k", "60", "--json", stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                 preexec_fn=_as_from_a_terminal)
+                 preexec_fn=as_from_a_terminal)
     work = tmp_path / ".run.parts"
     part = work / "mav0.mcap"
     wait_for(lambda: decided(part) >= 3, 60, "agent 0 to record a few steps")
@@ -231,7 +225,7 @@ def test_agents_sharing_processes_take_the_decisions_of_agents_alone(tmp_path):
 @pytest.mark.swarm
 def test_ctrl_c_stops_every_agent_of_a_shared_process(tmp_path):
     proc = spawn(tmp_path, "--n", "4", "--k", "60", "--agents-per-process", "2", "--json", stdout=subprocess.PIPE,
-                 stderr=subprocess.PIPE, preexec_fn=_as_from_a_terminal)
+                 stderr=subprocess.PIPE, preexec_fn=as_from_a_terminal)
     work = tmp_path / ".run.parts"
     wait_for(lambda: len(agents_of(work)) == 2, 30, "2 agent processes")
     parts = [work / f"mav{u}.mcap" for u in range(4)]
