@@ -66,14 +66,19 @@ def usable() -> str | None:
     return None
 
 
+def stale() -> list[str]:
+    """The namespaces of spawners that are gone (each named by its spawner's pid first)."""
+    if not _NETNS_DIR.is_dir():
+        return []
+    names = [entry.name for entry in _NETNS_DIR.iterdir() if entry.name.startswith(PREFIX)]
+    return [name for name in names if len(parts := name.removeprefix(PREFIX).split("-")) == 3
+            and parts[0].isdigit() and gone(int(parts[0]))]
+
+
 def remove_stale() -> None:
     """Remove the namespaces of spawners that are gone."""
-    if not _NETNS_DIR.is_dir():
-        return
-    for entry in _NETNS_DIR.iterdir():
-        parts = entry.name.removeprefix(PREFIX).split("-")
-        if entry.name.startswith(PREFIX) and len(parts) == 3 and parts[0].isdigit() and gone(int(parts[0])):
-            subprocess.run(["ip", "netns", "del", entry.name], capture_output=True, timeout=10)
+    for name in stale():
+        subprocess.run(["ip", "netns", "del", name], capture_output=True, timeout=10)
 
 
 class Forwarder:

@@ -17,7 +17,7 @@ from conftest import as_from_a_terminal, command, wait_for
 from mcap.reader import make_reader
 
 from geomav.bus.pids import gone
-from geomav.studies.sweep import TEMP, own_folder
+from geomav.studies.sweep import TEMP, own_folder, stale_folders
 
 STUDY = ("montecarlo", "--algorithms", "2", "--n", "5,6", "--iterations", "150", "--k", "3", "--loss", "0,0.2")
 CELLS = 2 * 3  # sizes x blocks of 50 iterations
@@ -238,18 +238,13 @@ def test_figure_7_on_two_workers_in_two_hosts_is_the_one_flown_here_even_with_on
         (tmp_path / "alone.csv").read_bytes()
 
 
-def stale_folders(root: Path) -> list[Path]:
-    """Sweep tasks' temporary folders whose process is gone."""
-    return [p for p in root.glob(f"{TEMP}*-*") if gone(int(p.name.removeprefix(TEMP).split("-")[0]))]
-
-
 @pytest.mark.fast
 def test_a_sweep_task_s_folder_is_named_by_its_process_and_outlives_no_process(tmp_path, monkeypatch):
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
     reaped, zombie = subprocess.Popen(["true"]), subprocess.Popen(["sleep", "60"])
     reaped.wait()
     zombie.kill()  # and not reaped yet, as a worker SIGKILLed with its nanny may stay a while
-    wait_for(lambda: Path(f"/proc/{zombie.pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z", 10, "a zombie")
+    wait_for(lambda: gone(zombie.pid), 10, "a zombie")  # only this process can reap it, and it does not yet
     for pid in (reaped.pid, zombie.pid):
         (tmp_path / f"{TEMP}{pid}-abc").mkdir()
         (tmp_path / f"{TEMP}{pid}-abc" / "run.mcap").write_bytes(b"a killed worker's part")

@@ -17,7 +17,6 @@ from geomav.analysis.stats import Z99, wilson
 from geomav.bus import keys, netns
 from geomav.bus.links import Faults, Link, LinkModel, query_id, reply_id
 from geomav.bus.messages import RefPoint, Request, encode
-from geomav.bus.pids import gone
 from geomav.bus.relay import Relays
 from geomav.bus.topology import endpoint, free_ports, session_config
 from geomav.core.algorithms import algorithm
@@ -297,10 +296,7 @@ def test_tcp_under_packet_loss_delivers_everything_late_and_leaves_no_namespace(
     sent = [s for _, s in history.sent]
     assert not [r for _, r in history.received if r.fate == "dropped"]  # TCP lost no message: it retransmitted
     assert sum(s["delivered"] for s in summary["steps"]) >= 0.8 * 4 * len(sent)  # most of them within their round
-    listed = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout.split()
-    left = [name for name in listed if name.startswith(netns.PREFIX)
-            and gone(int(name.removeprefix(netns.PREFIX).split("-")[0]))]
-    assert not left  # the spawner removed its namespaces (those of spawners still flying are others')
+    assert netns.stale() == []  # the spawner removed its namespaces (those of spawners still flying are others')
 
 
 @pytest.mark.fast

@@ -213,13 +213,17 @@ class Flown(msgspec.Struct, frozen=True):
 TEMP = "geomav-sweep-"  # and the pid of the process whose folder it is
 
 
+def stale_folders(root: Path) -> list[Path]:
+    """The temporary folders in root of sweep tasks whose process is gone."""
+    entries = [(entry, entry.name.removeprefix(TEMP).split("-")[0]) for entry in root.glob(f"{TEMP}*-*")]
+    return [entry for entry, pid in entries if pid.isdigit() and gone(int(pid))]
+
+
 def own_folder() -> tempfile.TemporaryDirectory[str]:
     """A temporary folder named by this process, once those of processes gone are removed: a worker
     SIGKILLed mid-run leaves its folder, and the next run on its host takes it away."""
-    for entry in Path(tempfile.gettempdir()).glob(f"{TEMP}*-*"):
-        pid = entry.name.removeprefix(TEMP).split("-")[0]
-        if pid.isdigit() and gone(int(pid)):
-            shutil.rmtree(entry, ignore_errors=True)
+    for entry in stale_folders(Path(tempfile.gettempdir())):
+        shutil.rmtree(entry, ignore_errors=True)
     return tempfile.TemporaryDirectory(prefix=f"{TEMP}{os.getpid()}-")
 
 
