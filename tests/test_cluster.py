@@ -17,12 +17,11 @@ from conftest import as_from_a_terminal, command, wait_for
 from mcap.reader import make_reader
 
 from geomav.bus.pids import gone
-from geomav.studies.sweep import TEMP, own_folder, stale_folders
+from geomav.studies.sweep import TEMP, outcomes, own_folder, stale_folders
 
 STUDY = ("montecarlo", "--algorithms", "2", "--n", "5,6", "--iterations", "150", "--k", "3", "--loss", "0,0.2")
 CELLS = 2 * 3  # sizes x blocks of 50 iterations
 SWEEP = ("sweep", "--algorithms", "2", "--loss", "0,0.3", "--n", "4", "--k", "2", "--deadline", "0.5")
-WHERE_AND_WHEN = {"wall_s", "rounds_s_per_step", "datagrams_per_step", "fidelity", "dilation", "worker"}
 
 
 def study_of(args: tuple[str, ...], out: Path, *flags: str) -> tuple[subprocess.CompletedProcess, dict]:
@@ -37,12 +36,6 @@ def study(out: Path, *flags: str) -> tuple[subprocess.CompletedProcess, dict]:
 def same(a: dict, b: dict) -> bool:
     """Two reports alike but for the wall-clock time and the cells reused."""
     return {**a, "wall_s": 0, "reused": 0} == {**b, "wall_s": 0, "reused": 0}
-
-
-def outcomes(folder: Path) -> list[dict]:
-    """A sweep's runs, every column but where and how fast they flew."""
-    with open(folder / "sweep.csv", newline="") as f:
-        return [{k: v for k, v in row.items() if k not in WHERE_AND_WHEN} for row in csv.DictReader(f)]
 
 
 def sweep(out: Path, *flags: str, runs: int = 2) -> tuple[subprocess.CompletedProcess, dict]:
@@ -147,7 +140,7 @@ def test_a_sweep_on_the_embedded_cluster_flies_what_this_process_flies_and_resum
     more = subprocess.run(command(*SWEEP, "--runs", "2", "-o", tmp_path / "here"), capture_output=True, text=True,
                           timeout=120)
     assert more.returncode == 0 and f"2 of 4 runs reused from {tmp_path / 'here' / 'cells'}" in more.stdout
-    assert outcomes(tmp_path / "here") == outcomes(tmp_path / "there")
+    assert outcomes(tmp_path / "here" / "sweep.csv") == outcomes(tmp_path / "there" / "sweep.csv")
 
 
 @pytest.mark.swarm
@@ -278,7 +271,8 @@ def test_a_sweep_on_two_hosts_flies_one_swarm_per_worker_at_a_time_and_the_outco
         kill_once_a_cell_is_in(flying, tmp_path / "there" / "cells", procs[-1])
         out, err = flying.communicate(timeout=300)
     assert flying.returncode == 0, err
-    assert json.loads(out)["failed"] == [] and outcomes(tmp_path / "there") == outcomes(tmp_path / "alone")
+    assert json.loads(out)["failed"] == []
+    assert outcomes(tmp_path / "there" / "sweep.csv") == outcomes(tmp_path / "alone" / "sweep.csv")
     rows = list(csv.DictReader(open(tmp_path / "there" / "sweep.csv")))
     flown = spans(tmp_path / "there" / "runs")
     assert len(flown) == 4  # every recording given back, the worker's disk being another host's

@@ -12,6 +12,7 @@ flies only the runs it lacks.
 
 from __future__ import annotations
 
+import csv
 import os
 import shutil
 import sys
@@ -70,6 +71,17 @@ class RunRow(msgspec.Struct, frozen=True):
     fidelity: str = ""  # faithful or degraded (see analysis.fidelity); "" for a run that failed
     dilation: float = 1.0
     worker: str = ""  # the Dask worker that flew it ("": this process)
+
+
+# the columns that say where and how fast a run flew: every other one is the same wherever it flew
+WHERE_AND_WHEN = frozenset({"wall_s", "rounds_s_per_step", "datagrams_per_step", "fidelity", "dilation", "worker"})
+
+
+def outcomes(csv_path: Path) -> list[dict[str, str]]:
+    """A sweep.csv's runs, every column but where and how fast they flew: what two studies of the
+    same runs agree on, wherever they flew."""
+    with open(csv_path, newline="") as f:
+        return [{k: v for k, v in row.items() if k not in WHERE_AND_WHEN} for row in csv.DictReader(f)]
 
 
 class Cell(msgspec.Struct, frozen=True):

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import csv
 import json
 import os
 import signal
@@ -33,8 +32,9 @@ from pathlib import Path
 
 from _smoke import check, parse
 
+from geomav.studies.sweep import outcomes
+
 HOSTS = [("gmbench_a", "gmbva", "10.216.0.1"), ("gmbench_b", "gmbvb", "10.216.0.2")]
-WHERE_AND_WHEN = {"wall_s", "rounds_s_per_step", "datagrams_per_step", "fidelity", "dilation", "worker"}
 
 
 def ip(*args: str) -> None:
@@ -103,11 +103,6 @@ def on(hosts: str, workers: int, study: list[str]) -> float:
         return timed([*geomav, "--jobs", str(workers)])
     with cluster(workers) as address:
         return timed(inside(0, *geomav, "--cluster", address))
-
-
-def outcomes(path: Path) -> list[dict]:
-    with open(path, newline="") as f:
-        return [{k: v for k, v in row.items() if k not in WHERE_AND_WHEN} for row in csv.DictReader(f)]
 
 
 def main() -> None:
