@@ -76,8 +76,12 @@ class Bus(Protocol):
     """One agent's view of the swarm: what it publishes and asks, what arrives, who is present
     (a liveliness token per member and step) and who is done."""
 
-    agent: int
-    step: int  # the last step the agent said it reached
+    @property
+    def agent(self) -> int: ...
+
+    @property
+    def step(self) -> int:
+        """The last step the agent said it reached."""
 
     @property
     def telling(self) -> bool:

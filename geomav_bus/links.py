@@ -13,7 +13,7 @@ from __future__ import annotations
 import hashlib
 import math
 import struct
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -198,6 +198,8 @@ class Passage(msgspec.Struct, frozen=True):
     delays_ms: tuple[float, ...] = ()
 
 
+OWN = Passage(None, (0.0,))  # a sender's own transmission, which it holds as it sends it
+
 # purposes of the uniforms drawn for one (message, receiver)
 _LOSS, _DELAY, _DELAY2, _DUP, _DUP_DELAY, _REORDER, _RANGE = range(7)
 
@@ -242,8 +244,13 @@ class LinkModel:
         key = self._keys.get((sender, receiver))
         if key is None:
             key = self._keys[(sender, receiver)] = draws.hash64(self.seed, self.stream, sender, receiver)
-        message = draws.extend(key, *ident)
-        return lambda purpose: draws.to_unit(draws.extend(message, purpose))
+        message: list[int] = []  # hashed at the first draw: a fault-free link draws nothing
+
+        def u(purpose: int) -> float:
+            if not message:
+                message.append(draws.extend(key, *ident))
+            return draws.to_unit(draws.extend(message[0], purpose))
+        return u
 
     def link(self, sender: int, receiver: int, step: int) -> Resolved:
         link = self._base
@@ -285,6 +292,26 @@ class LinkModel:
             return self._bad(sender, receiver, (seq - 1) * self.copies + copy + 1, link.loss, link.burst, incarnation)
         return self._fate(sender, receiver, step, elapsed_s, distance_m, transmission_id(seq, copy, incarnation),
                           bursty)
+
+    horizon_s = 0.0  # each transmission is decided alone, as it comes (see geomav.bus.medium)
+
+    def fates(self, sent: Sequence[Any], to: Sequence[Any]) -> list[list[Passage]]:
+        """The medium's answer (geomav.bus.medium.Medium): each transmission on each link on its own."""
+        out = []
+        for t in sent:
+            row = []
+            for listener in to:
+                if listener.agent == t.sender:
+                    row.append(OWN)
+                    continue
+                distance = None if t.pos is None or listener.pos is None else math.dist(t.pos, listener.pos)
+                if t.chain is None:
+                    row.append(self.exchange(t.sender, listener.agent, t.ident, t.step, t.at, distance))
+                else:
+                    seq, copy, incarnation = t.chain
+                    row.append(self.fate(t.sender, listener.agent, seq, t.step, t.at, distance, copy, incarnation))
+            out.append(row)
+        return out
 
     def exchange(self, sender: int, receiver: int, ident: tuple[int, ...], step: int, elapsed_s: float | None = None,
                  distance_m: float | None = None) -> Passage:

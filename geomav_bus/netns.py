@@ -25,7 +25,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from geomav import draws
-from geomav.bus.links import Faults, LinkModel
+from geomav.bus.links import Faults
+from geomav.bus.medium import medium_of
 from geomav.bus.pids import gone
 from geomav.bus.records import Relayed
 from geomav.bus.relay import Direction, check_transport
@@ -88,7 +89,7 @@ class Forwarder:
         why = usable()
         if why is not None:
             raise InputError(f"TCP under transport loss puts each agent in a network namespace: {why}")
-        self.model = LinkModel(check_transport(faults), seed, stream=draws.DATAGRAMS)
+        self.model = medium_of(check_transport(faults), seed, stream=draws.DATAGRAMS)
         self.n = n
         self.swarm = next(_swarms) % 256  # swarms flown at once by one spawner (a sweep) keep apart
         self.names = [f"{PREFIX}{os.getpid()}-{self.swarm}-{u}" for u in range(n)]

@@ -23,7 +23,8 @@ from collections.abc import Callable, Sequence
 import msgspec
 
 from geomav import draws
-from geomav.bus.links import FaultError, Faults, LinkModel
+from geomav.bus.links import FaultError, Faults, transmission_id
+from geomav.bus.medium import Listener, Medium, Transmission, decide, medium_of
 from geomav.bus.records import Relayed
 from geomav.bus.topology import LOOPBACK
 
@@ -54,14 +55,15 @@ class Direction:
     def add(self, **more: int) -> None:
         self.counts = msgspec.structs.replace(self.counts, **{k: getattr(self.counts, k) + v for k, v in more.items()})
 
-    def delays(self, model: LinkModel, size: int, elapsed_s: float | None) -> tuple[float, ...]:
+    def delays(self, medium: Medium, size: int, elapsed_s: float | None) -> tuple[float, ...]:
         """The delays (ms) of the copies of one datagram to forward, none if it is dropped; elapsed_s
         None: not armed yet, forward it at once."""
         if elapsed_s is None:
             self.add(before_armed=1)
             return (0.0,)
         self.counter += 1
-        fate = model.fate(self.sender, self.receiver, self.counter, 1, elapsed_s)
+        fate = decide(medium, Transmission(self.sender, 1, transmission_id(self.counter), elapsed_s, None, size,
+                                           (self.counter, 0, 0)), Listener(self.receiver))
         self.add(datagrams=1, bytes=size)
         if fate.dropped is not None:
             self.add(dropped=1)
@@ -112,7 +114,7 @@ class Relays:
 
     def __init__(self, faults: Faults, seed: int, links: Sequence[tuple[int, int]], listen_ports: Sequence[int],
                  relay_ports: Sequence[int]) -> None:
-        self.model = LinkModel(check_transport(faults), seed, stream=draws.DATAGRAMS)
+        self.model = medium_of(check_transport(faults), seed, stream=draws.DATAGRAMS)
         self.links_wanted = list(zip(links, relay_ports, strict=True))
         self.listen_ports = listen_ports
         self.armed_at: float | None = None

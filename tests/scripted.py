@@ -82,8 +82,7 @@ class Swarm:
 
     def mission_at(self, seconds: float) -> float:
         """The monotonic time `seconds` into the mission."""
-        assert self.mav.ready_at is not None
-        return self.mav.ready_at + seconds
+        return self.mav.time.at(seconds)
 
     def shares(self, step: int) -> dict[int, list[Message]]:
         """Every MAV's share of step, on course, numbered on from its last message."""

@@ -100,7 +100,7 @@ def test_the_schedule_has_flights_only_where_the_mavs_flew():
                                                      (3, LinkModel, counter_triples)])
 def test_the_draws_are_those_the_run_made(version, model, sampler):
     history = golden(version)
-    assert type(history.link_model(history.params.faults)) is model and history.sampler is sampler
+    assert type(history.medium(history.params.faults)) is model and history.sampler is sampler
 
 
 def test_received_records_named_by_id_get_their_messages_back():

@@ -27,7 +27,7 @@ def test_a_mav_greets_once_it_sees_every_token_and_starts_once_it_heard_everyone
     s.greet(N - 1, at=s.clock.monotonic() + 2.3)  # the last member's greeting takes a while
     s.mav.start()
     after = start_after_s(N, s.params)
-    assert s.mav.ready_at == pytest.approx(s.clock.monotonic()) == pytest.approx(1000.0 + 2.3 + after)
+    assert s.mav.time.ready_at == pytest.approx(s.clock.monotonic()) == pytest.approx(1000.0 + 2.3 + after)
     said = greetings(s)
     assert said[0] == [] and said[1:-1] and all(m == [N - 1] for m in said[1:-1])  # again, naming who it missed
     assert len(said) == 2 + int(2.3 // again_s(N, s.params))
@@ -42,7 +42,7 @@ def test_a_mav_that_hears_no_greeting_from_a_present_member_does_not_start(tmp_p
         s.greet(u)
     with pytest.raises(StartupTimeout, match=f"1 of {N} agents present but not heard after 5 s: \\[{N - 1}\\]"):
         s.mav.start()
-    assert s.mav.ready_at is None
+    assert s.mav.time.ready_at is None
 
 
 def test_a_member_that_missed_this_mav_gets_its_greeting_again_at_most_every_so_often(tmp_path):
@@ -75,7 +75,7 @@ def test_the_mission_starts_a_margin_after_the_last_member_heard_every_member_fo
     s.net.put(keys.hello(RUN, N - 1), encode(late), at=start + 1.0 + after + 0.1, sender=N - 1)
     s.mav.start()
     # this MAV heard its last member then: the others, told so, wait for it as it waits for them
-    assert s.mav.ready_at == pytest.approx(start + 1.0 + after + 0.1 + after) and s.mav.elapsed() == 0.0
+    assert s.mav.time.ready_at == pytest.approx(start + 1.0 + after + 0.1 + after) and s.mav.time.elapsed() == 0.0
 
 
 def test_a_member_this_mav_hears_but_that_has_not_heard_everyone_is_waited_for_and_asked(tmp_path):
@@ -91,7 +91,7 @@ def test_a_member_this_mav_hears_but_that_has_not_heard_everyone_is_waited_for_a
     late = Hello(run=RUN, sender=N - 1, first_ns=s.hello(N - 1).first_ns, heard_ns=heard)
     s.net.put(keys.hello(RUN, N - 1), encode(late), at=start + 5.0, sender=N - 1)
     s.mav.start()
-    assert s.mav.ready_at == pytest.approx(start + 5.0 + start_after_s(N, s.params))
+    assert s.mav.time.ready_at == pytest.approx(start + 5.0 + start_after_s(N, s.params))
     said = [decode_hello(data) for _, key, data, _ in s.net.published if keys.is_hello(key)]
     asked = [h for h in said if h.ask]
     assert asked and all(h.ask == [N - 1] and h.missing == [] for h in asked)  # it asked the one, again and again

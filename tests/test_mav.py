@@ -106,7 +106,7 @@ def test_a_restarted_mav_rejoins_at_the_swarms_step_and_skips_what_it_missed(wor
     s.net.join(1, 2, 3, 4, step=2)  # the others are at step 2
     joined_ns = s.clock.time_ns() - int(1.5e9)  # the mission started 1.5 s ago
     s.mav.start(joined_ns)
-    assert s.mav.first_step == 2 and "at step 2" in s.of(Lifecycle)[-1].detail
+    assert s.mav.away.first_step == 2 and "at step 2" in s.of(Lifecycle)[-1].detail
     s.mav.step(1)
     assert s.of(Lifecycle)[-1].event == "skipped" and "the swarm was past it" in s.of(Lifecycle)[-1].detail
     # its messages are of its new incarnation

@@ -61,7 +61,7 @@ def test_the_receive_path_judges_what_arrives(world, tmp_path):
 def test_a_delayed_message_is_delivered_after_its_latency_and_a_second_copy_is_a_duplicate(world, tmp_path):
     s = Swarm(world, tmp_path, faults=Faults(Link(latency_ms=200.0)))
     s.start()
-    s.mav.places[1] = s.mav.position  # it knows where it is at step 1
+    s.mav.where.arrive(1, s.mav.where.position)  # it knows where it is at step 1
     point = s.shares(1)[1][0]
     s.put(point)
     s.put(point)  # Zenoh carried it twice
@@ -113,7 +113,7 @@ def test_the_pull_client_asks_for_a_missing_share_and_takes_the_reply(world, tmp
 def test_the_pull_server_serves_what_it_holds_and_then_what_arrives(world, tmp_path):
     s = Swarm(world, tmp_path, recovery=recovery("pull"))
     s.start()
-    s.mav.places[1] = s.mav.position
+    s.mav.where.arrive(1, s.mav.where.position)
     shares = s.shares(1)
     first, *rest = shares[1]
     s.put(first)

@@ -20,7 +20,7 @@ pytestmark = pytest.mark.fast
 def s(tmp_path):
     swarm = Swarm(small_world(), tmp_path, recovery=recovery("pull"), secure=True)
     swarm.start()
-    swarm.mav.places[1] = swarm.mav.position
+    swarm.mav.where.arrive(1, swarm.mav.where.position)
     return swarm
 
 

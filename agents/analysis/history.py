@@ -16,7 +16,8 @@ from pathlib import Path
 import msgspec
 
 from geomav.bus import recording
-from geomav.bus.links import Blake2bLinkModel, Faults, LinkModel
+from geomav.bus.links import Faults
+from geomav.bus.medium import Medium, medium_of
 from geomav.bus.messages import SCHEMA_VERSION, msg_id, readable
 from geomav.bus.nemesis import liars
 from geomav.bus.records import (
@@ -111,10 +112,10 @@ class History(msgspec.Struct, dict=True):  # dict: for the cached capabilities
         """What this recording can answer (read once its records are: exits come from them)."""
         return Capabilities.of(self.records_version, bool(self.exits))
 
-    def link_model(self, faults: Faults, copies: int = 1) -> LinkModel:
-        """A link model for this run's seed with the draws its run made (blake2b before counter-based
+    def medium(self, faults: Faults, copies: int = 1) -> Medium:
+        """The medium of this run's seed with the draws its run made (blake2b before counter-based
         draws), so that the recorded faults drop again what they dropped."""
-        return (LinkModel if self.has.counter_draws else Blake2bLinkModel)(faults, self.params.seed, copies)
+        return medium_of(faults, self.params.seed, copies, blake2b=not self.has.counter_draws)
 
     @property
     def sampler(self) -> Sampler:

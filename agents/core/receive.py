@@ -1,11 +1,12 @@
 """The receive path's judgement, as pure functions of what arrived and what the receiver knows.
 
 Admission: whether bytes are a message of this run, sent by the sender they name, in a
-transmission that can exist; what is not is recorded with its fate and reason. Passage: what the
-link model (geomav.bus.links, a function of the seed and the message's ids) does to an admitted
-message on its way to this receiver, and how a further copy of it was recovered; the inbox then
-gives the rest of its fate. No I/O here: the agent's shell (geomav.runtime.receiving) reads the
-clock and the places these take, records the verdict and schedules the delivery.
+transmission that can exist; what is not is recorded with its fate and reason. What is admitted
+is decoded once, into an Incoming, which carries the message and its envelope from there on:
+through the medium (geomav.bus.medium: what the network does to it on its way to this receiver),
+the wait for its delivery time, the inbox (the rest of its fate) and its record. No I/O here: the
+agent's shell (geomav.runtime.receiving) reads the clock and the places these take, records the
+verdict and schedules the delivery.
 """
 
 from __future__ import annotations
@@ -15,13 +16,14 @@ from typing import NamedTuple, Protocol
 import msgspec
 
 from geomav.bus import keys
-from geomav.bus.links import LinkModel, Passage
+from geomav.bus.bus import Arrival, Replied
+from geomav.bus.links import reply_id, transmission_id
+from geomav.bus.medium import Transmission, Vec
 from geomav.bus.messages import (
     Envelope,
     MalformedMessage,
     Message,
     Points,
-    Request,
     decode,
     decode_envelope,
     kind_of,
@@ -30,6 +32,7 @@ from geomav.bus.messages import (
     signed,
 )
 from geomav.bus.records import IGNORED, MALFORMED, REFUSED, Fate, Recovered
+from geomav.core.recovery import Ask
 
 RAW_CHARS = 200  # of bytes that are no message, what a record keeps
 
@@ -53,7 +56,35 @@ class Rules(msgspec.Struct, frozen=True):
     verifier: SignatureCheck | None = None
 
 
-Admitted = tuple[Message, Envelope]  # a plain tuple: a NamedTuple costs 0.2 µs an arrival to build
+class Incoming:
+    """One transmission of a message as its receiver holds it, decoded once: what came off the bus
+    (came: its key, bytes and arrival time), its message and envelope, how it came when it is not a
+    first send (recovered; since: when the pull that brought it first asked, monotonic), and, once
+    the medium has decided it, this delivery's delay (delay_ms), when it is due on the receiver's
+    clock (due) and when the model has it arrive (arrives: mission seconds; None if its sender
+    stamped no time). Ordered by when it is due, then as it came."""
+
+    __slots__ = ("came", "msg", "envelope", "recovered", "since", "delay_ms", "due", "arrives", "order")
+
+    def __init__(self, came: Arrival | Replied, msg: Message, envelope: Envelope,
+                 recovered: Recovered | None = None, since: float | None = None) -> None:
+        self.came, self.msg, self.envelope, self.recovered, self.since = came, msg, envelope, recovered, since
+        self.delay_ms = 0.0
+        self.due = 0.0
+        self.arrives: float | None = None
+        self.order = 0
+
+    def __lt__(self, other: Incoming) -> bool:
+        return (self.due, self.order) < (other.due, other.order)
+
+    def again(self) -> Incoming:
+        """The same transmission, to be delivered once more (a link that doubles it)."""
+        return Incoming(self.came, self.msg, self.envelope, self.recovered, self.since)
+
+    @property
+    def from_origin(self) -> bool:
+        """Whether it came from its sender itself (not as a holder's reply to a pull)."""
+        return isinstance(self.came, Arrival)
 
 
 class Rejected(NamedTuple):
@@ -70,50 +101,53 @@ def _raw(data: bytes) -> str:
     return data[:RAW_CHARS].decode("utf-8", "replace")
 
 
-def admit(key: str, data: bytes, attachment: bytes | None, rules: Rules) -> Admitted | Rejected:
-    """Judge bytes published on key: decodable, on the key of the sender they name, of this run, a
+def admit(arrival: Arrival, rules: Rules) -> Incoming | Rejected:
+    """Judge bytes published on a key: decodable, on the key of the sender they name, of this run, a
     transmission that can exist, and from that sender."""
+    key = arrival.key
     try:
-        msg = decode(data)
-        envelope = decode_envelope(attachment)
+        msg = decode(arrival.data)
+        envelope = decode_envelope(arrival.attachment)
     except MalformedMessage as exc:
-        return Rejected(MALFORMED, str(exc), raw=_raw(data))
+        return Rejected(MALFORMED, str(exc), raw=_raw(arrival.data))
     try:
         author: int | None = keys.sender_of(key)
     except ValueError:
         author = None
-    if author is None or key not in (keys.message(msg.run, kind_of(msg), msg.step, author),
-                                     keys.stream(msg.run, author)):
+    if author is None or (key != keys.message(msg.run, kind_of(msg), msg.step, author)
+                          and key != keys.stream(msg.run, author)):
         return Rejected(MALFORMED, "key does not match payload", msg)
     if msg.run != rules.run:
         return Rejected(IGNORED, f"another run ({msg.run})", msg)
-    seqs = [msg.seq, *(p.seq for p in msg.points)] if isinstance(msg, Points) else [msg.seq]
-    if (not all(1 <= seq <= rules.most_seq for seq in seqs) or not 0 <= msg.copy < rules.copies
-            or msg.incarnation < 0):
+    most = rules.most_seq
+    if (not 1 <= msg.seq <= most or (isinstance(msg, Points) and not all(1 <= p.seq <= most for p in msg.points))
+            or not 0 <= msg.copy < rules.copies or msg.incarnation < 0):
         return Rejected(MALFORMED,
                         f"seq {msg.seq}, copy {msg.copy}, incarnation {msg.incarnation}: no such transmission", msg)
     refused = impostor(msg, author, envelope, rules)
-    return Rejected(REFUSED, refused, msg) if refused else (msg, envelope)
+    return Rejected(REFUSED, refused, msg) if refused else Incoming(arrival, msg, envelope)
 
 
-def admit_reply(key: str, data: bytes, attachment: bytes | None, request: Request,
-                rules: Rules) -> tuple[Admitted, int] | Rejected:
-    """Judge a reply to request, and name its holder (who replied): what was asked for, from the
+def admit_reply(replied: Replied, ask: Ask, rules: Rules) -> tuple[Incoming, int] | Rejected:
+    """Judge a reply to a pull, and name its holder (who replied): what was asked for, from the
     origin it names."""
+    request = ask.request
     try:
-        msg = decode(data)
-        holder = keys.holder_of(key)
+        msg = decode(replied.data)
+        holder = keys.holder_of(replied.key)
         if ((msg.run, msg.step, msg.sender, pulled_kind(msg))
                 != (request.run, request.step, request.origin, request.kind)):
             raise MalformedMessage("reply does not match the request")
-        envelope = decode_envelope(attachment)
+        envelope = decode_envelope(replied.attachment)
     except (MalformedMessage, ValueError, IndexError) as exc:
-        return Rejected(MALFORMED, str(exc), raw=_raw(data))
+        return Rejected(MALFORMED, str(exc), raw=_raw(replied.data))
     refused = impostor(msg, None, envelope, rules)
     if not refused and rules.verifier is not None:  # and the reply is the holder's its key names
-        why = rules.verifier.check(holder, served(key, data), envelope.holder)
+        why = rules.verifier.check(holder, served(replied.key, replied.data), envelope.holder)
         refused = f"holder {holder}: {why}" if why else ""
-    return Rejected(REFUSED, refused, msg) if refused else ((msg, envelope), holder)
+    if refused:
+        return Rejected(REFUSED, refused, msg)
+    return Incoming(replied, msg, envelope, Recovered("pull", request.attempt, holder), ask.since), holder
 
 
 def impostor(msg: Message, author: int | None, envelope: Envelope, rules: Rules) -> str:
@@ -128,13 +162,16 @@ def impostor(msg: Message, author: int | None, envelope: Envelope, rules: Rules)
     return rules.verifier.check(msg.sender, signed(msg), envelope.signature) or ""
 
 
-def passage(msg: Message, me: int, links: LinkModel, elapsed_s: float | None, distance_m: float | None,
-            offsets_s: list[float]) -> tuple[Passage, Recovered | None]:
-    """What the link does to an admitted message on its way to me (elapsed_s into the mission, from
-    distance_m away), and how it came if it is a further copy (offsets_s: when each copy went out)."""
-    passed = links.fate(msg.sender, me, msg.seq, msg.step, elapsed_s, distance_m, copy=msg.copy,
-                        incarnation=msg.incarnation)
-    return passed, repeated(msg, offsets_s, passed.delays_ms) if msg.copy else None
+def sent(incoming: Incoming, at: float | None, pos: Vec | None) -> Transmission:
+    """The transmission an admitted message was, for the medium: from pos (its sender's place, or
+    for a pull's reply its holder's) at the model's time at (mission seconds)."""
+    msg, size = incoming.msg, len(incoming.came.data)
+    if incoming.from_origin:
+        return Transmission(msg.sender, msg.step, transmission_id(msg.seq, msg.copy, msg.incarnation), at, pos, size,
+                            (msg.seq, msg.copy, msg.incarnation))
+    assert incoming.recovered is not None  # a reply: from its holder, keyed by the pull's attempt
+    return Transmission(incoming.recovered.source, msg.step,
+                        reply_id(msg.sender, msg.seq, incoming.recovered.attempt, msg.incarnation), at, pos, size)
 
 
 def repeated(msg: Message, offsets_s: list[float], delays_ms: tuple[float, ...]) -> Recovered:

@@ -22,15 +22,19 @@ that on a lossy link, at a price in messages, bytes and time:
 
 The times are fractions of the round so that the process agents (on their clocks) and the engine
 (in logical time) act at the same points of a round, and a round can end as soon as nothing is
-missing: long before its deadline once the pulls are answered.
+missing: long before its deadline once the pulls are answered. What a strategy sends (the copies'
+offsets), asks (of whom, for what) and serves is said here once: the agents (runtime.outbox,
+runtime.pulls) and the engine (sim.engine) only drive it, on a clock or in logical time.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Collection, Iterable
 from typing import Literal
 
 import msgspec
 
+from geomav.bus.messages import Message, MsgId, Request, msg_id
 from geomav.errors import InputError
 
 REPEAT_SPAN = 0.5  # the copies of a message go out in the first half of its round
@@ -70,6 +74,38 @@ class Recovery(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
 
 NONE = Recovery()
+
+
+class Ask(msgspec.Struct, frozen=True):
+    """A pull as its requester asked it: the request, and when (on its clock) it first asked for
+    what it asks (a later attempt's replies are timed from the first)."""
+
+    request: Request
+    since: float
+
+
+def wanted(expected: Iterable[int], me: int, whole: Callable[[int], bool]) -> list[int]:
+    """The origins a MAV pulls from at an attempt: the members it expects (their shares, or their
+    votes), but itself and those it holds whole, in order."""
+    return [s for s in sorted(expected) if s != me and not whole(s)]
+
+
+def responder(attempt: int, origin: int) -> int | None:
+    """Whom an attempt asks: the origin itself first, then every holder (None)."""
+    return origin if attempt == 0 else None
+
+
+def responders(attempt: int, origin: int, requester: int, n: int) -> list[int]:
+    """The MAVs an attempt's query reaches (see responder)."""
+    if responder(attempt, origin) is not None:
+        return [origin]
+    return [origin, *(r for r in range(n) if r not in (requester, origin))]
+
+
+def fresh(held: Iterable[Message], have: Collection[MsgId]) -> list[Message]:
+    """What a holder sends back to a pull: what it holds of the origin but what the requester has
+    (or was sent already), in id order."""
+    return [m for m in sorted(held, key=msg_id) if msg_id(m) not in have]
 
 
 def recovery(text: str) -> Recovery:

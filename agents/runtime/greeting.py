@@ -11,17 +11,15 @@ and for a missed one to be sent again), on one clock, for every MAV alike."""
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 from geomav.bus import keys
-from geomav.bus.bus import Arrival
+from geomav.bus.bus import Arrival, Bus
 from geomav.bus.messages import Hello, decode_hello, encode
 from geomav.core.timing import SHARE_OF_DEADLINE
 from geomav.mission import RunParams
+from geomav.runtime.clock import Clock
 from geomav.runtime.dilation import RECEPTION_S
-
-if TYPE_CHECKING:
-    from geomav.runtime.mav import Mav
+from geomav.runtime.events import Timers
 
 LEAST_AGAIN_S = 0.2
 
@@ -44,37 +42,37 @@ def start_after_s(n: int, params: RunParams) -> float:
 
 
 class Greeting:
-    def __init__(self, mav: Mav) -> None:
-        self.mav = mav
+    """me and params: this MAV and its run (n MAVs); bus: what it greets on; timers: when it greets again."""
+
+    def __init__(self, me: int, n: int, params: RunParams, clock: Clock, bus: Bus, timers: Timers) -> None:
+        self.me, self.n, self.params, self.clock, self.bus, self.timers = me, n, params, clock, bus, timers
         self.firsts: dict[int, int] = {}  # member -> when its first greeting went (ns): those heard
         self.heard: dict[int, int] = {}  # member -> when it had heard every member (ns), this MAV's own too
         self._greeted_at = -math.inf
 
     def missing(self) -> list[int]:
         """The members this MAV has not heard."""
-        mav = self.mav
-        return sorted(set(range(mav.world.n)) - self.firsts.keys() - {mav.me})
+        return sorted(set(range(self.n)) - self.firsts.keys() - {self.me})
 
     def unsettled(self) -> list[int]:
         """The members not known to have heard every member (this MAV among them, until it has)."""
-        return sorted(set(range(self.mav.world.n)) - self.heard.keys())
+        return sorted(set(range(self.n)) - self.heard.keys())
 
     def start_ns(self) -> int:
         """When the mission starts: start_after_s after the last member had heard every member."""
-        last = max(self.heard.values(), default=self.mav.clock.time_ns())
-        return last + round(start_after_s(self.mav.world.n, self.mav.params) * 1e9)
+        last = max(self.heard.values(), default=self.clock.time_ns())
+        return last + round(start_after_s(self.n, self.params) * 1e9)
 
     def greet(self, again: bool = False) -> None:
         """Greet; again: naming the members it misses, and those it heard but does not know to have
         heard every member."""
-        mav = self.mav
-        self._greeted_at = mav.clock.monotonic()
-        first = self.firsts.setdefault(mav.me, mav.clock.time_ns())
+        me = self.me
+        self._greeted_at = self.clock.monotonic()
+        first = self.firsts.setdefault(me, self.clock.time_ns())
         missing = self.missing() if again else []
-        ask = sorted(set(self.unsettled()) - set(missing) - {mav.me}) if again else []
-        mav.bus.publish(keys.hello(mav.params.run, mav.me), encode(Hello(
-            run=mav.params.run, sender=mav.me, first_ns=first, missing=missing, heard_ns=self.heard.get(mav.me),
-            ask=ask)))
+        ask = sorted(set(self.unsettled()) - set(missing) - {me}) if again else []
+        self.bus.publish(keys.hello(self.params.run, me), encode(Hello(
+            run=self.params.run, sender=me, first_ns=first, missing=missing, heard_ns=self.heard.get(me), ask=ask)))
 
     def settled(self) -> bool:
         """Whether every member, this MAV too, has heard every member: the mission can start."""
@@ -84,17 +82,16 @@ class Greeting:
         """Greet (if this MAV has not yet), and again every again_s while it misses a member or does
         not know that every member heard every member."""
         self._settle()
-        if self.mav.me not in self.firsts or self.unsettled():
-            self.greet(again=self.mav.me in self.firsts)
+        if self.me not in self.firsts or self.unsettled():
+            self.greet(again=self.me in self.firsts)
         if self.unsettled():
-            self.mav.timers.later(again_s(self.mav.world.n, self.mav.params), self.until_heard)
+            self.timers.later(again_s(self.n, self.params), self.until_heard)
 
     def _settle(self) -> bool:
         """Whether this MAV has just heard its last member: then it knows when (heard_ns)."""
-        me = self.mav.me
-        if me in self.heard or self.missing() or me not in self.firsts:
+        if self.me in self.heard or self.missing() or self.me not in self.firsts:
             return False
-        self.heard[me] = self.mav.clock.time_ns()
+        self.heard[self.me] = self.clock.time_ns()
         return True
 
     def greeted(self, arrival: Arrival) -> None:
@@ -102,15 +99,14 @@ class Greeting:
         that misses or asks for this MAV gets its greeting again (if it did not greet within
         again_s); so does every member at once, when this MAV has just heard its last. Another
         run's, or garbage, is let go."""
-        mav = self.mav
         hello = decode_hello(arrival.data)
-        if hello is None or hello.run != mav.params.run or not 0 <= hello.sender < mav.world.n:
+        if hello is None or hello.run != self.params.run or not 0 <= hello.sender < self.n:
             return
         self.firsts.setdefault(hello.sender, hello.first_ns)
         if hello.heard_ns is not None:
             self.heard.setdefault(hello.sender, hello.heard_ns)
-        asked = mav.me in hello.missing or mav.me in hello.ask
+        asked = self.me in hello.missing or self.me in hello.ask
         if self._settle():
             self.greet(again=True)
-        elif asked and mav.clock.monotonic() - self._greeted_at >= again_s(mav.world.n, mav.params):
+        elif asked and self.clock.monotonic() - self._greeted_at >= again_s(self.n, self.params):
             self.greet()

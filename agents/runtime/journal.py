@@ -14,9 +14,6 @@ from geomav.bus.bus import Arrival, Bus, Replied
 from geomav.bus.messages import Message, Vote, msg_id
 from geomav.bus.recording import Recorder
 from geomav.bus.records import (
-    IGNORED,
-    MALFORMED,
-    REFUSED,
     TOPIC_DECISION,
     TOPIC_LIFECYCLE,
     TOPIC_MISSED,
@@ -33,19 +30,18 @@ from geomav.bus.records import (
     Missed,
     Pull,
     Received,
-    Recovered,
     Round,
     Sent,
     Telemetry,
     Time,
     fix_topic,
 )
+from geomav.core.receive import Incoming, Rejected
 from geomav.runtime.clock import Clock
 
 
 class Journal:
-    """One agent's recording and telemetry. bus: the agent's current one (a MAV woken from a
-    freeze replaces it)."""
+    """One agent's recording and telemetry, told on its bus."""
 
     def __init__(self, me: int, recorder: Recorder, bus: Bus, clock: Clock) -> None:
         self.me, self.recorder, self.bus, self.clock = me, recorder, bus, clock
@@ -68,21 +64,24 @@ class Journal:
         if isinstance(msg, Vote) and msg.copy == 0:
             self._tell("vote", msg, time_ns)
 
-    def received(self, arrival: Arrival | Replied, fate: Fate, reason: str = "", msg: Message | None = None,
-                 delay_ms: float | None = None, raw: str | None = None, time_ns: int | None = None,
-                 recovered: Recovered | None = None, lag_ms: float | None = None,
-                 model_late: bool | None = None) -> None:
-        """What became of one transmission here (time_ns: when, if not as it arrived; lag_ms and
-        model_late: see Received)."""
-        size = len(arrival.data)
-        if msg is not None and fate not in (IGNORED, MALFORMED, REFUSED):  # its Sent record holds it
-            record = Received(self.me, arrival.key, size, fate, reason, None, raw, delay_ms, recovered, msg_id(msg),
-                              msg.copy, lag_ms, model_late)
-        else:
-            record = Received(self.me, arrival.key, size, fate, reason, msg, raw, delay_ms, recovered)
-        self.recorder.write(TOPIC_RECEIVED, record, time_ns or arrival.time_ns)
-        if msg is not None and self.bus.telling:
+    def received(self, incoming: Incoming, fate: Fate, reason: str = "", delay_ms: float | None = None,
+                 time_ns: int | None = None, lag_ms: float | None = None, model_late: bool | None = None) -> None:
+        """What became of one transmission of a message here (time_ns: when, if not as it arrived;
+        lag_ms and model_late: see Received); its Sent record holds the message."""
+        msg, came = incoming.msg, incoming.came
+        self.recorder.write(TOPIC_RECEIVED, Received(self.me, came.key, len(came.data), fate, reason, None, None,
+                                                     delay_ms, incoming.recovered, msg_id(msg), msg.copy, lag_ms,
+                                                     model_late), time_ns or came.time_ns)
+        if self.bus.telling:
             self.tally.add(msg.step, msg.sender, fate)
+
+    def rejected(self, came: Arrival | Replied, rejected: Rejected) -> None:
+        """Bytes that are no message to offer (malformed, ignored, refused): its message or what
+        arrived is kept, since it may have no Sent record or not be what it claims."""
+        self.recorder.write(TOPIC_RECEIVED, Received(self.me, came.key, len(came.data), rejected.fate, rejected.reason,
+                                                     rejected.msg, rejected.raw), came.time_ns)
+        if rejected.msg is not None and self.bus.telling:
+            self.tally.add(rejected.msg.step, rejected.msg.sender, rejected.fate)
 
     def pull(self, record: Pull, time_ns: int | None = None) -> None:
         self.recorder.write(TOPIC_PULL, record, time_ns or self.clock.time_ns())

@@ -45,9 +45,8 @@ def watchdog(mav: Mav, lease: float) -> None:
     while True:
         time.sleep(TICK_S)
         now = time.monotonic()
-        if now - last > 0.75 * lease and not mav.thawed.is_set():
-            mav.bus.shut()
-            mav.thawed.set()
+        if now - last > 0.75 * lease and not mav.away.thawed.is_set():
+            mav.away.woke()
         last = now
 
 
@@ -246,7 +245,7 @@ def _alone(mission: Mission, me: int, recorder: Recorder, incarnation: int, join
             mav.journal.told_so_far()
         recorder.flush()
         if mav is not None:
-            mav.bus.close()
+            mav.membership.close()
         elif bus is not None:
             bus.close()
 
@@ -275,7 +274,7 @@ def _together(mission: Mission, recorders: dict[int, Recorder]) -> dict[int, int
             finally:
                 mav.journal.told_so_far()
                 mav.journal.flush()
-                mav.bus.close()
+                mav.membership.close()
 
         threads = [threading.Thread(target=fly, args=(mav,), daemon=True) for mav in mavs]
         for thread in threads:
@@ -287,7 +286,7 @@ def _together(mission: Mission, recorders: dict[int, Recorder]) -> dict[int, int
         except Interrupted:
             _ignore_signals()
             for mav in mavs:
-                mav.bus.stop()
+                mav.membership.stop()
             end = time.monotonic() + STOP_WITHIN_S
             for thread in threads:
                 thread.join(max(0.0, end - time.monotonic()))

@@ -1,20 +1,23 @@
-"""The pull strategy's client and server (see geomav.core.recovery), with what they hold.
+"""The pull strategy's client and server (what they ask, of whom and when, and what they serve:
+geomav.core.recovery), with what they hold.
 
 Client: at each attempt of a round, ask for every share (or awaited vote) of a live member this
 MAV still misses, naming the ids it has (an origin's incarnations apart). Server: answer from what
 this MAV holds of the origin (what came from the origin itself, or its own), and keep the query
 open, answering as what it asks for arrives, until its step is over, so that what a pull brings
-does not hang on who was quicker. Queries and replies meet the link model as messages do.
+does not hang on who was quicker. Queries meet the medium as messages do; the replies come back
+through the receive path (geomav.runtime.receiving).
 """
 
 from __future__ import annotations
 
 import functools
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import Any, TypeVar
 
 from geomav.bus import keys
-from geomav.bus.bus import Asked, Replied
-from geomav.bus.links import query_id, reply_id
+from geomav.bus.bus import Asked
+from geomav.bus.links import query_id
+from geomav.bus.medium import Listener, Medium, Transmission, decide
 from geomav.bus.messages import (
     PULLED,
     SHARE,
@@ -31,11 +34,16 @@ from geomav.bus.messages import (
     pulled_kind,
     served,
 )
-from geomav.bus.records import Pull, Recovered
-from geomav.core.receive import Rejected, admit_reply
-
-if TYPE_CHECKING:
-    from geomav.runtime.mav import Mav
+from geomav.bus.records import Pull
+from geomav.bus.security import Signer
+from geomav.core.inbox import Inbox
+from geomav.core.receive import SignatureCheck
+from geomav.core.recovery import Ask, Recovery, fresh, responder, wanted
+from geomav.runtime.events import Timers
+from geomav.runtime.journal import Journal
+from geomav.runtime.membership import Membership
+from geomav.runtime.missiontime import MissionTime
+from geomav.runtime.whereabouts import Whereabouts
 
 What = tuple[int, str, int]  # (step, kind, origin): what a pull asks for
 Keyed = TypeVar("Keyed", bound=tuple[Any, ...])  # a key whose first item is a step
@@ -48,57 +56,54 @@ def _forget(store: dict[Keyed, Any], before: int) -> None:
 
 
 class Pulls:
-    def __init__(self, mav: Mav) -> None:
-        self.mav = mav
+    """me, run, n and steps: this MAV, its run and mission; deadline_s: a round's; signer and
+    verifier: the --secure signatures (None: off)."""
+
+    def __init__(self, me: int, run: str, n: int, steps: int, recovery: Recovery, deadline_s: float, inbox: Inbox,
+                 membership: Membership, time: MissionTime, where: Whereabouts, medium: Medium, journal: Journal,
+                 timers: Timers, signer: Signer | None, verifier: SignatureCheck | None) -> None:
+        self.me, self.run, self.n, self.steps, self.recovery, self.deadline_s = me, run, n, steps, recovery, deadline_s
+        self.inbox, self.membership, self.time, self.where, self.medium = inbox, membership, time, where, medium
+        self.journal, self.timers, self.signer, self.verifier = journal, timers, signer, verifier
+        self.round: tuple[int, str] = (0, SHARE)  # the round this MAV pulls for, its deadline and awaited voters
+        self.round_end = 0.0
+        self.awaited: frozenset[int] = frozenset()
         self.holding: dict[What, dict[MsgId, Message]] = {}  # id -> message: from the origin itself, or its own
         self.signatures: dict[tuple[int, MsgId], bytes] = {}  # (step, id): of what it holds, to pass on (--secure)
         self.open: dict[What, list[tuple[Asked, Request, set[MsgId]]]] = {}  # answered as it arrives: ids replied
         self.answering: set[Asked] = set()  # queries not yet ended: open, or waiting out their delay
+        self.early: dict[int, list[tuple[Asked, Request]]] = {}  # queries of steps whose place is not known yet
         self.asked_at: dict[What, float] = {}  # when it first pulled (monotonic)
 
     # -- the client ------------------------------------------------------------------------------
-    def start(self, step: int, kind: str) -> None:
-        """A round begins: pull what is missing at each attempt while it lasts."""
-        mav = self.mav
-        for attempt, at_s in enumerate(mav.recovery.attempt_offsets_s(mav.params.deadline)):
-            mav.timers.later(at_s, functools.partial(self.pull, step, kind, attempt))
+    def start(self, step: int, kind: str, deadline: float, awaited: frozenset[int] = frozenset()) -> None:
+        """A round begins (ending at deadline, monotonic; a vote round awaiting those voters): pull
+        what is missing at each attempt while it lasts."""
+        self.round, self.round_end, self.awaited = (step, kind), deadline, awaited
+        for attempt, at_s in enumerate(self.recovery.attempt_offsets_s(self.deadline_s)):
+            self.timers.later(at_s, functools.partial(self.pull, step, kind, attempt))
 
     def pull(self, step: int, kind: str, attempt: int) -> None:
         """Ask for every share (or awaited vote) of a live member this MAV still misses."""
-        mav, inbox = self.mav, self.mav.inbox
-        if mav.round != (step, kind) or inbox.step != step or (kind == SHARE and inbox.voting):
+        inbox = self.inbox
+        if self.round != (step, kind) or inbox.step != step or (kind == SHARE and inbox.voting):
             return
-        alive = mav.members() - {mav.me}
+        alive = self.membership.members(step)
         if kind == SHARE:
-            missing = [s for s in sorted(alive) if not inbox.has_shared(s)]
+            missing = wanted(alive, self.me, inbox.has_shared)
         else:
-            missing = sorted((mav.awaited & alive) - inbox.votes().keys())
-        now = mav.clock.monotonic()
+            missing = wanted(self.awaited & alive, self.me, inbox.votes().__contains__)
+        now = self.time.clock.monotonic()
         for origin in missing:
-            have = sorted(inbox.held(step, kind, origin))
-            request = Request(run=mav.params.run, step=step, requester=mav.me, origin=origin, kind=kind,
-                              attempt=attempt, have=have, pos=mav.where(step))
+            request = Request(run=self.run, step=step, requester=self.me, origin=origin, kind=kind, attempt=attempt,
+                              have=sorted(inbox.held(step, kind, origin)), pos=self.where.where(step))
             data = encode(request)
-            responder = origin if attempt == 0 else None
-            signature = None if mav.signer is None else encode_envelope(Envelope(mav.signer.sign(data)))
-            mav.bus.ask(keys.held(mav.params.run, responder, kind, step, origin), data,
-                        mav.clock.wall_s(mav.round_end - now), request, signature)
-            self.asked_at.setdefault((step, kind, origin), now)
-            mav.journal.pull(Pull(mav.me, "asked", mav.me, responder, origin, kind, step, attempt, len(data)))
-
-    def replied(self, replied: Replied) -> None:
-        """A reply to a pull: the link model decides whether it arrives, and when."""
-        mav = self.mav
-        request = replied.tag  # what this MAV asked it with
-        assert isinstance(request, Request)
-        verdict = admit_reply(replied.key, replied.data, replied.attachment, request, mav.receiving.rules)
-        if isinstance(verdict, Rejected):
-            return mav.journal.received(replied, verdict.fate, verdict.reason, verdict.msg, raw=verdict.raw)
-        (msg, envelope), holder = verdict
-        ident = reply_id(msg.sender, msg.seq, request.attempt, msg.incarnation)
-        fate = mav.links.exchange(holder, mav.me, ident, msg.step, mav.elapsed(), mav.distance(envelope.pos, msg.step))
-        mav.receiving.schedule(replied, msg, fate.dropped, fate.delays_ms[:1],
-                               Recovered("pull", request.attempt, holder), envelope.at)
+            signature = None if self.signer is None else encode_envelope(Envelope(self.signer.sign(data)))
+            since = self.asked_at.setdefault((step, kind, origin), now)
+            self.membership.ask(keys.held(self.run, responder(attempt, origin), kind, step, origin), data,
+                                self.time.clock.wall_s(self.round_end - now), Ask(request, since), signature)
+            self.journal.pull(Pull(self.me, "asked", self.me, responder(attempt, origin), origin, kind, step, attempt,
+                                   len(data)))
 
     # -- the server ------------------------------------------------------------------------------
     def hold(self, msg: Message, signature: bytes | None) -> None:
@@ -112,53 +117,66 @@ class Pulls:
             self._reply(asked, request, replied, [msg])
 
     def asked(self, asked: Asked) -> None:
-        """A pull reached this MAV: the link model decides whether the query arrives, and when."""
-        mav = self.mav
+        """A pull reached this MAV: judged, then (once its step's place is known) the medium decides
+        whether the query arrives, and when."""
         try:
             request = self._request(asked)
         except MalformedMessage as exc:
-            mav.journal.pull(Pull(mav.me, "malformed", -1, mav.me, -1, "", 0, 0, len(asked.data), reason=str(exc)),
-                             asked.time_ns)
+            self.journal.pull(Pull(self.me, "malformed", -1, self.me, -1, "", 0, 0, len(asked.data), reason=str(exc)),
+                              asked.time_ns)
             return self.drop(asked)
         refused = self._unsigned(asked, request)
         if refused:
-            mav.journal.pull(self._record(request, "refused", [], 0, refused), asked.time_ns)
+            self.journal.pull(self._record(request, "refused", [], 0, refused), asked.time_ns)
             return self.drop(asked)
-        if mav.receiving.waits_for_place(request.step, asked):
+        if not self.where.knows(request.step) and self.inbox.step <= request.step <= self.steps:
+            self.early.setdefault(request.step, []).append((asked, request))
             return None
-        ident = query_id(request.origin, request.step, PULLED[request.kind], request.attempt)
-        fate = mav.links.exchange(request.requester, mav.me, ident, request.step, mav.elapsed(),
-                                  mav.distance(request.pos, request.step))
+        self._meet(asked, request)
+
+    def place_known(self, step: int) -> None:
+        """This MAV knows its place of step now: the queries that waited for it go on."""
+        for asked, request in self.early.pop(step, []):
+            self._meet(asked, request)
+
+    def skipped(self, step: int) -> None:
+        """The queries that waited for a step this MAV skips end."""
+        for asked, _ in self.early.pop(step, []):
+            self.drop(asked)
+
+    def _meet(self, asked: Asked, request: Request) -> None:
+        query = Transmission(request.requester, request.step,
+                             query_id(request.origin, request.step, PULLED[request.kind], request.attempt),
+                             self.time.elapsed(), self.where.local(request.pos), len(asked.data))
+        fate = decide(self.medium, query, Listener(self.me, self.where.at(request.step)))
         if fate.dropped is not None:
-            mav.journal.pull(self._record(request, "dropped", [], 0, fate.dropped), asked.time_ns)
+            self.journal.pull(self._record(request, "dropped", [], 0, fate.dropped), asked.time_ns)
             return self.drop(asked)
         self.answering.add(asked)
-        mav.timers.later(fate.delays_ms[0] / 1000, lambda: self._serve(asked, request))
+        self.timers.later(fate.delays_ms[0] / 1000, lambda: self._serve(asked, request))
 
     def _request(self, asked: Asked) -> Request:
         """The request a query carries, if it is one of this run, for this MAV, of a mission's step."""
-        mav, n = self.mav, self.mav.world.n
         request = decode_request(asked.data)
-        if request.run != mav.params.run or asked.key not in (
-                keys.held(request.run, h, request.kind, request.step, request.origin) for h in (mav.me, None)):
+        if request.run != self.run or asked.key not in (
+                keys.held(request.run, h, request.kind, request.step, request.origin) for h in (self.me, None)):
             raise MalformedMessage("key does not match payload")
-        if not 0 <= request.requester < n or request.requester == mav.me:
+        if not 0 <= request.requester < self.n or request.requester == self.me:
             raise MalformedMessage(f"unknown requester {request.requester}")
-        if not (0 <= request.origin < n and 1 <= request.step <= len(mav.world.steps)):
+        if not (0 <= request.origin < self.n and 1 <= request.step <= self.steps):
             raise MalformedMessage(f"no origin {request.origin} or step {request.step} in this mission")
         return request
 
     def _unsigned(self, asked: Asked, request: Request) -> str:
         """Why a query is not its requester's (--secure: it bears no signature of the requester it
         names), "" if it is."""
-        verifier = self.mav.receiving.rules.verifier
-        if verifier is None:
+        if self.verifier is None:
             return ""
         try:
             signature = decode_envelope(asked.attachment).signature
         except MalformedMessage as exc:
             return str(exc)
-        return verifier.check(request.requester, asked.data, signature) or ""
+        return self.verifier.check(request.requester, asked.data, signature) or ""
 
     def _serve(self, asked: Asked, request: Request) -> None:
         """Reply with what this MAV holds of the request from its origin, but what the requester has;
@@ -169,7 +187,7 @@ class Pulls:
         what = (request.step, request.kind, request.origin)
         replied: set[MsgId] = set()
         self._reply(asked, request, replied, list((self.holding.get(what) or {}).values()), always=True)
-        if request.step >= self.mav.inbox.step - 1:
+        if request.step >= self.inbox.step - 1:
             self.open.setdefault(what, []).append((asked, request, replied))
         else:
             self.drop(asked)
@@ -177,26 +195,24 @@ class Pulls:
     def _reply(self, asked: Asked, request: Request, replied: set[MsgId], messages: list[Message],
                always: bool = False) -> None:
         """Send the messages the requester lacks and has not been sent; record what went (always: even nothing)."""
-        mav = self.mav
-        have = {tuple(ident) for ident in request.have} | replied
-        fresh = [m for m in sorted(messages, key=msg_id) if msg_id(m) not in have]
-        key = keys.held(mav.params.run, mav.me, request.kind, request.step, request.origin)
-        where = mav.where(request.step)
+        key = keys.held(self.run, self.me, request.kind, request.step, request.origin)
+        where = self.where.where(request.step)
         size = 0
-        for m in fresh:
+        sent = []
+        for m in fresh(messages, {tuple(ident) for ident in request.have} | replied):
             data = encode(m)
-            envelope = Envelope(self.signatures.get((m.step, msg_id(m))), where, mav.outbox.stamp(),
-                                None if mav.signer is None else mav.signer.sign(served(key, data)))
+            envelope = Envelope(self.signatures.get((m.step, msg_id(m))), where, self.time.stamp(),
+                                None if self.signer is None else self.signer.sign(served(key, data)))
             if not asked.query.reply(key, data, encode_envelope(envelope)):
                 break  # the requester's query is over: nothing more goes to it
             size += len(data)
             replied.add(msg_id(m))
-        fresh = [m for m in fresh if msg_id(m) in replied]
-        if fresh or always:
-            mav.journal.pull(self._record(request, "served", fresh, size))
+            sent.append(m)
+        if sent or always:
+            self.journal.pull(self._record(request, "served", sent, size))
 
     def _record(self, request: Request, role: str, replies: list[Message], size: int, reason: str = "") -> Pull:
-        return Pull(self.mav.me, role, request.requester, self.mav.me, request.origin, request.kind, request.step,
+        return Pull(self.me, role, request.requester, self.me, request.origin, request.kind, request.step,
                     request.attempt, size, [msg_id(m) for m in replies], reason)
 
     def drop(self, asked: Asked) -> None:
@@ -205,10 +221,13 @@ class Pulls:
         asked.query.drop()
 
     def end_queries(self) -> None:
-        """End every query this MAV answers: open, or still waiting out their delay."""
+        """End every query this MAV answers: open, waiting out their delay, or waiting for a place
+        (a MAV reopening its session answers none of them)."""
         for asked in list(self.answering):
             self.drop(asked)
         self.open.clear()
+        for step in list(self.early):
+            self.skipped(step)
 
     def close(self, before: int) -> None:
         """End the open pulls of steps before `before`, and forget what they held: nothing more of

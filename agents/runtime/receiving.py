@@ -1,9 +1,11 @@
-"""An agent's receive path, the shell around core.receive: what arrives is judged (admission),
-meets the link model (dropped, delayed, doubled), waits for its delivery time, and is offered to
-the inbox; each transmission's fate is recorded.
+"""An agent's receive path, the shell around core.receive: what arrives is judged and decoded once
+(admission), meets the medium (dropped, delayed, doubled), waits for its delivery time, and is
+offered to the inbox; each transmission's fate is recorded.
 
-The link model takes the distance between the sender's and this MAV's places at the message's
-step, so a message of a step whose place this MAV does not know yet waits (early) until it does.
+The medium takes the distance between the sender's and this MAV's places at the message's step,
+so a message of a step whose place this MAV does not know yet waits (early) until it does; a
+medium that must know every transmission that could overlap one before it decides it (its
+horizon) has the arrivals held until the model is that far past them.
 """
 
 from __future__ import annotations
@@ -11,132 +13,180 @@ from __future__ import annotations
 import heapq
 import itertools
 import math
-from typing import TYPE_CHECKING
+from collections.abc import Callable
 
-import msgspec
+from msgspec.structs import replace
 
-from geomav.bus.bus import Arrival, Asked, Replied
-from geomav.bus.messages import Message, decode, decode_envelope, pulled_kind, round_of
+from geomav.bus.bus import Arrival, Bus, Replied
+from geomav.bus.medium import Listener, Medium, Passage, Transmission, decide
+from geomav.bus.messages import round_of
 from geomav.bus.records import DELIVERED, DROPPED, DUPLICATE, LATE, Fate, Recovered
-from geomav.core.receive import Rejected, Rules, admit, passage
-
-if TYPE_CHECKING:
-    from geomav.runtime.mav import Mav
+from geomav.core.inbox import Inbox
+from geomav.core.receive import Incoming, Rejected, Rules, admit, admit_reply, repeated, sent
+from geomav.core.recovery import Ask
+from geomav.runtime.events import Timers
+from geomav.runtime.journal import Journal
+from geomav.runtime.missiontime import MissionTime
+from geomav.runtime.whereabouts import Whereabouts
 
 LIVE_GRACE_S = 0.05  # how long a streamed sample may wait to be seen live before it counts as recovered
-# (due, order, what arrived, its message, the delay the link gave it, how it was recovered, when it
-# arrives in the model: mission seconds, None if its sender stamped no time)
-Due = tuple[float, int, Arrival | Replied, Message, float, Recovered | None, float | None]
+HANDED_OVER = (DELIVERED, DUPLICATE, LATE)  # the fates of a message that reached this MAV's inbox
 
 
 class Receiving:
-    def __init__(self, mav: Mav, rules: Rules) -> None:
-        self.mav, self.rules = mav, rules
-        self.pending: list[Due] = []  # delayed deliveries, soonest first
-        self.early: dict[int, list[Arrival | Asked]] = {}  # events of steps whose place is not known yet
+    """rules: what is admitted; offsets_s: when each copy of a message goes out (repeat); steps: the
+    mission's; handed: what else becomes of a message from its origin once it is handed over
+    (delivered, duplicate or late): held for pulls, kept for a replay."""
+
+    def __init__(self, rules: Rules, inbox: Inbox, medium: Medium, time: MissionTime, where: Whereabouts,
+                 journal: Journal, timers: Timers, bus: Bus, steps: int, offsets_s: list[float],
+                 handed: Callable[[Incoming, Fate], None]) -> None:
+        self.rules, self.inbox, self.medium, self.time, self.where = rules, inbox, medium, time, where
+        self.journal, self.timers, self.bus, self.steps, self.handed = journal, timers, bus, steps, handed
+        self.offsets_s = offsets_s
+        self.pending: list[Incoming] = []  # deliveries on their way, soonest first
+        self.early: dict[int, list[Incoming]] = {}  # arrivals of steps whose place is not known yet
+        self.undecided: list[tuple[Incoming, Transmission]] = []  # held for the medium's horizon
         self.placed: dict[int, float] = {}  # step -> when this MAV knew its place there, on the model's clock
-        self._order = itertools.count()
-        self._offsets_s = mav.recovery.copy_offsets_s(mav.params.deadline)  # when each copy of a message goes out
+        self._order = itertools.count(1)
 
-    def waits_for_place(self, step: int, event: Arrival | Asked) -> bool:
-        """Keep an event of a step whose place this MAV does not know yet until it knows it."""
-        mav = self.mav
-        if step not in mav.places and mav.inbox.step <= step <= len(mav.world.steps):
-            self.early.setdefault(step, []).append(event)
-            return True
-        return False
-
-    def take_early(self, step: int) -> list[Arrival | Asked]:
-        """The events that waited for step's place (known now: in the model, where the last phase ended)."""
-        self.placed[step] = self.mav.model.model_s
-        return self.early.pop(step, [])
-
-    def drop_early_queries(self) -> None:
-        """End the queries that wait for a place (a MAV reopening its session answers none of them)."""
-        for events in self.early.values():
-            for asked in [e for e in events if isinstance(e, Asked)]:
-                events.remove(asked)
-                asked.query.drop()
+    def waits_for_place(self, step: int) -> bool:
+        """Whether what comes for step waits: a step to come whose place this MAV does not know yet."""
+        return not self.where.knows(step) and self.inbox.step <= step <= self.steps
 
     def arrive(self, arrival: Arrival) -> None:
-        """Bytes from the bus: judged, then dropped, delayed or doubled by the link model."""
-        mav = self.mav
-        verdict = admit(arrival.key, arrival.data, arrival.attachment, self.rules)
-        if isinstance(verdict, Rejected):
-            return mav.journal.received(arrival, verdict.fate, verdict.reason, verdict.msg, raw=verdict.raw)
-        msg, envelope = verdict
-        if self.waits_for_place(msg.step, arrival):
+        """Bytes from the bus: judged and decoded, then on to the medium (once the step's place is known)."""
+        got = admit(arrival, self.rules)
+        if isinstance(got, Rejected):
+            return self.journal.rejected(arrival, got)
+        if self.waits_for_place(got.msg.step):
+            self.early.setdefault(got.msg.step, []).append(got)
             return None
-        went = mav.elapsed() if envelope.at is None else envelope.at  # a partition cuts what went during it
-        passed, recovered = passage(msg, mav.me, mav.links, went, mav.distance(msg.pos, msg.step), self._offsets_s)
-        if arrival.streamed and not mav.bus.seen_live(arrival.data):
-            if mav.clock.time_ns() - arrival.time_ns < LIVE_GRACE_S * 1e9:  # the plain subscriber may not have run yet
-                return mav.timers.later(LIVE_GRACE_S, lambda: self.arrive(arrival))
-            recovered = recovered or Recovered("zenoh", 0, msg.sender)  # it came back from the sender's cache
-        self.schedule(arrival, msg, passed.dropped, passed.delays_ms, recovered, envelope.at)
+        self._meet(got)
 
-    def schedule(self, arrival: Arrival | Replied, msg: Message, dropped: str | None, delays_ms: tuple[float, ...],
-                 recovered: Recovered | None, sent_at: float | None) -> None:
-        """Record a drop now, or deliver each copy the link gives after its delay from now; when the
-        model has it arrive (sent_at, the model's time on the sender's clock, plus the delay) is
+    def replied(self, replied: Replied) -> None:
+        """A reply to a pull (its tag the Ask): judged, then on to the medium from its holder."""
+        assert isinstance(replied.tag, Ask)
+        got = admit_reply(replied, replied.tag, self.rules)
+        if isinstance(got, Rejected):
+            return self.journal.rejected(replied, got)
+        incoming, _ = got
+        transmission = sent(incoming, self.time.elapsed(), self.where.local(incoming.envelope.pos))
+        passage = decide(self.medium, transmission, Listener(self.rules.me, self.where.at(incoming.msg.step)))
+        self.schedule(incoming, passage.dropped, passage.delays_ms[:1])
+
+    def place_known(self, step: int) -> None:
+        """This MAV knows its place of step now (in the model, where its last phase ended): what
+        waited for it goes on."""
+        self.placed[step] = self.time.model.model_s
+        for incoming in self.early.pop(step, []):
+            self._meet(incoming)
+
+    def _meet(self, incoming: Incoming) -> None:
+        """An admitted message meets the medium, as sent at its stamp (a partition cuts what went
+        during it) or, unstamped, now."""
+        msg, came = incoming.msg, incoming.came
+        if isinstance(came, Arrival) and came.streamed and not self.bus.seen_live(came.data):
+            if self.time.clock.time_ns() - came.time_ns < LIVE_GRACE_S * 1e9:  # the plain subscriber may not have run
+                return self.timers.later(LIVE_GRACE_S, lambda: self._meet(incoming))
+            incoming.recovered = incoming.recovered or self._streamed(incoming)  # it came back from the sender's cache
+        went = self.time.elapsed() if incoming.envelope.at is None else incoming.envelope.at
+        transmission = sent(incoming, went, self.where.local(msg.pos))
+        if self.medium.horizon_s > 0:
+            self.undecided.append((incoming, transmission))
+            return self.decide_due()
+        self._decided(incoming, decide(self.medium, transmission, Listener(self.rules.me, self.where.at(msg.step))))
+
+    @staticmethod
+    def _streamed(incoming: Incoming) -> Recovered:
+        return Recovered("zenoh", 0, incoming.msg.sender)
+
+    def _decided(self, incoming: Incoming, passage: Passage) -> None:
+        msg = incoming.msg
+        if msg.copy and incoming.recovered is None:
+            incoming.recovered = repeated(msg, self.offsets_s, passage.delays_ms)
+        self.schedule(incoming, passage.dropped, passage.delays_ms)
+
+    def decide_due(self) -> None:
+        """Decide what the medium can decide: the held arrivals the model is a horizon past, each
+        against every transmission this MAV knows that went within a horizon of it."""
+        horizon, now = self.medium.horizon_s, self.time.model_now()
+        ready = [(i, t) for i, t in self.undecided if now is None or t.at is None or t.at + horizon <= now]
+        if not ready:
+            return
+        known = [t for _, t in self.undecided]
+        for incoming, transmission in ready:
+            self.undecided.remove((incoming, transmission))
+        for incoming, transmission in ready:
+            went = transmission.at
+            near = [t for t in known if t.at is None or went is None or abs(t.at - went) <= horizon]
+            fates = self.medium.fates(near, [Listener(self.rules.me, self.where.at(incoming.msg.step))])
+            self._decided(incoming, fates[near.index(transmission)][0])
+
+    def schedule(self, incoming: Incoming, dropped: str | None, delays_ms: tuple[float, ...]) -> None:
+        """Record a drop now, or deliver each copy the medium gives after its delay from now; when the
+        model has it arrive (its stamp, the model's time on the sender's clock, plus the delay) is
         kept to measure the host's lag against. (Delivered at that time instead, on the receiver's
         clock, it could come sooner than it went plus its delay: the agents' clocks start apart.)"""
-        mav = self.mav
         if dropped is not None:
-            return mav.journal.received(arrival, DROPPED, dropped, msg, recovered=recovered)
-        now = mav.clock.monotonic()
-        for delay_ms in delays_ms:  # the model too holds a message until the place of its step is known
-            arrives = None if sent_at is None else max(sent_at + delay_ms / 1000, self.placed.get(msg.step, 0.0))
-            heapq.heappush(self.pending, (now + delay_ms / 1000, next(self._order), arrival, msg, delay_ms, recovered,
-                                          arrives))
+            return self.journal.received(incoming, DROPPED, dropped)
+        now, sent_at = self.time.clock.monotonic(), incoming.envelope.at
+        for copy, delay_ms in enumerate(delays_ms):  # the model too holds a message until its step's place is known
+            delivery = incoming if copy == 0 else incoming.again()
+            delivery.delay_ms, delivery.due, delivery.order = delay_ms, now + delay_ms / 1000, next(self._order)
+            delivery.arrives = (None if sent_at is None
+                                else max(sent_at + delay_ms / 1000, self.placed.get(incoming.msg.step, 0.0)))
+            heapq.heappush(self.pending, delivery)
 
     def deliver_due(self, by: float) -> None:
         """Offer the inbox what is due, but not what is due after `by` (a round's deadline: what the
-        model has come after it is late, however soon the host gets to it); what came from its origin
-        is held for pulls (and a replaying liar's to replay)."""
-        mav, clock = self.mav, self.mav.clock
-        while self.pending and self.pending[0][0] <= min(clock.monotonic(), by):
-            _, _, arrival, msg, delay_ms, recovered, arrives = heapq.heappop(self.pending)
-            fate, reason = mav.inbox.offer(msg)
-            lag_ms, model_late = self.timing(msg, arrives, fate)
-            if fate == DELIVERED and arrives is not None:
-                mav.model.counted(round_of(msg), arrives)
-            if fate in (DELIVERED, DUPLICATE, LATE) and isinstance(arrival, Arrival):
-                mav.pulls.hold(msgspec.structs.replace(msg, copy=0), decode_envelope(arrival.attachment).signature)
-                if mav.strategy.replays and fate == DELIVERED:
-                    mav.outbox.replays.append((arrival.key, arrival.data, arrival.attachment, msg))
-            if recovered is not None and recovered.strategy == "pull":
-                asked = mav.pulls.asked_at.get((msg.step, pulled_kind(msg), msg.sender), clock.monotonic())
-                recovered = msgspec.structs.replace(recovered, after_ms=(clock.monotonic() - asked) * 1000)
-            mav.journal.received(arrival, fate, reason, msg, delay_ms, time_ns=clock.time_ns(), recovered=recovered,
-                                 lag_ms=lag_ms, model_late=model_late)
+        model has come after it is late, however soon the host gets to it)."""
+        if self.undecided:
+            self.decide_due()
+        pending, clock = self.pending, self.time.clock
+        while pending and pending[0].due <= min(clock.monotonic(), by):
+            self._deliver(heapq.heappop(pending))
 
-    def timing(self, msg: Message, arrives: float | None, fate: Fate) -> tuple[float | None, bool | None]:
-        """How long after the model had msg arrive it is handed over (ms), and whether the model has
+    def _deliver(self, incoming: Incoming) -> None:
+        msg, clock = incoming.msg, self.time.clock
+        fate, reason = self.inbox.offer(msg)
+        lag_ms, model_late = self.timing(incoming, fate)
+        if fate == DELIVERED and incoming.arrives is not None:
+            self.time.model.counted(round_of(msg), incoming.arrives)
+        if fate in HANDED_OVER and incoming.from_origin:
+            self.handed(incoming, fate)
+        if incoming.since is not None and incoming.recovered is not None:  # a pull's: timed from its first ask
+            incoming.recovered = replace(incoming.recovered, after_ms=(clock.monotonic() - incoming.since) * 1000)
+        self.journal.received(incoming, fate, reason, incoming.delay_ms, clock.time_ns(), lag_ms, model_late)
+
+    def timing(self, incoming: Incoming, fate: Fate) -> tuple[float | None, bool | None]:
+        """How long after the model had it arrive it is handed over (ms), and whether the model has
         it late too, or (late) would not have counted it either (None, None: unstamped)."""
-        mav, elapsed = self.mav, self.mav.elapsed()
+        elapsed, arrives = self.time.elapsed(), incoming.arrives
         if arrives is None or elapsed is None:
             return None, None
-        moot = fate == LATE and not mav.inbox.would_count(msg)
-        return (elapsed - arrives) * 1000, mav.model.late(round_of(msg), arrives) or moot
+        moot = fate == LATE and not self.inbox.would_count(incoming.msg)
+        return (elapsed - arrives) * 1000, self.time.model.late(round_of(incoming.msg), arrives) or moot
 
     def next_due(self) -> float:
-        """When the next delivery is due (monotonic; inf: none)."""
-        return self.pending[0][0] if self.pending else math.inf
+        """When the next delivery is due, or a held arrival can be decided (monotonic; inf: none)."""
+        due = self.pending[0].due if self.pending else math.inf
+        if self.undecided:
+            soonest = min((t.at for _, t in self.undecided if t.at is not None), default=None)
+            if soonest is not None:
+                due = min(due, self.time.at(soonest + self.medium.horizon_s))
+        return due
 
     def too_late(self, why: str) -> None:
         """Record every delivery still pending as late: the mission is over."""
-        for _, _, arrival, msg, delay_ms, recovered, arrives in sorted(self.pending, key=lambda due: due[:2]):
-            lag_ms, model_late = self.timing(msg, arrives, LATE)
-            self.mav.journal.received(arrival, LATE, why, msg, delay_ms, time_ns=self.mav.clock.time_ns(),
-                                      recovered=recovered, lag_ms=lag_ms, model_late=model_late)
+        now = self.time.clock.time_ns()
+        for incoming in sorted(self.pending):
+            lag_ms, model_late = self.timing(incoming, LATE)
+            self.journal.received(incoming, LATE, why, incoming.delay_ms, now, lag_ms, model_late)
         self.pending.clear()
 
     def skipped(self, step: int) -> None:
-        """What came early for a step this MAV skips is late now (its queries end)."""
-        for event in self.take_early(step):
-            if isinstance(event, Asked):
-                self.mav.pulls.drop(event)
-            else:
-                self.mav.journal.received(event, LATE, f"step {step} skipped", decode(event.data),
-                                          time_ns=self.mav.clock.time_ns())
+        """What came early for a step this MAV skips is late now."""
+        self.placed[step] = self.time.model.model_s
+        for incoming in self.early.pop(step, []):
+            self.journal.received(incoming, LATE, f"step {step} skipped", time_ns=self.time.clock.time_ns())

@@ -16,7 +16,8 @@ from collections.abc import Sequence
 
 import msgspec
 
-from geomav.bus.links import PERFECT, Faults, LinkModel, query_id, reply_id
+from geomav.bus.links import PERFECT, Faults, query_id, reply_id, transmission_id
+from geomav.bus.medium import Listener, Medium, Passage, Transmission, decide, medium_of
 from geomav.bus.messages import PULLED, SHARE, VOTE, Abstain, Estimate, Message, RefPoint, Request, Vote, encode, msg_id
 from geomav.bus.nemesis import liars, plan
 from geomav.core.algorithms import Algorithm, OwnDecision, cap, points_per_mav, queried, share, voter
@@ -34,7 +35,7 @@ from geomav.core.protocol import (
     share_fields,
 )
 from geomav.core.recognition import TRUE_AREA, Reply, Survey, sense
-from geomav.core.recovery import NONE, Recovery, in_logical_time
+from geomav.core.recovery import NONE, Recovery, fresh, in_logical_time, responders, wanted
 from geomav.core.rounds import Schedule, schedule
 from geomav.core.subsets import adapted
 from geomav.errors import InputError
@@ -71,7 +72,7 @@ class Flight(msgspec.Struct, frozen=True):
 
 
 class Exchange(msgspec.Struct, frozen=True):
-    """One round on the links, in logical time, counted as the process agents record it."""
+    """One round on the medium, in logical time, counted as the process agents record it."""
 
     held: list[tuple[int, ...]]  # per receiver, the messages (indices) it holds by the deadline, its own always
     sent: int  # transmissions of messages, copies included
@@ -87,7 +88,7 @@ class RoundSettings(msgspec.Struct, frozen=True, kw_only=True):
 
     clues: Clues  # what decisions read; its origin places the requests
     m: int
-    links: LinkModel | None  # None: the perfect network
+    medium: Medium | None  # None: the perfect network
     sched: Schedule  # the deadline, and when each round starts
     recovery: Recovery = NONE
     run: str = "engine"  # the run id the messages carry
@@ -97,64 +98,67 @@ class RoundSettings(msgspec.Struct, frozen=True, kw_only=True):
 
 
 class _Round:
-    """One round's messages (kind share or vote, in sender order) on the links, in logical time: when
+    """One round's messages (kind share or vote, in sender order) on the medium, in logical time: when
     each receiver holds each message (ms into the round; inf: never) by any copy (arrival) and by the
-    first send alone (first), each copy meeting the link at its offset; then the pulls and holdings."""
+    first send alone (first), each copy meeting the medium at its offset; then the pulls (what
+    core.recovery has each MAV ask, of whom, and serve) and holdings."""
 
-    def __init__(self, rules: RoundSettings, links: LinkModel, kind: str, messages: Sequence[Message], step: int,
-                 places: Sequence[Vec], copies: Sequence[float]) -> None:
-        self.rules, self.links, self.kind = rules, links, kind
-        self.messages, self.step, self.places = messages, step, places
+    def __init__(self, rules: RoundSettings, medium: Medium, kind: str, messages: Sequence[Message], step: int,
+                 places: Sequence[Vec], copies: Sequence[float], sizes: Sequence[int]) -> None:
+        self.rules, self.medium, self.kind = rules, medium, kind
+        self.messages, self.step, self.places, self.sizes = messages, step, places, sizes
         self.deadline_ms = rules.sched.deadline_s * 1000
         self.elapsed_s = rules.sched.share_start(step) if kind == SHARE else rules.sched.vote_start(step)
         self.mine = by_sender(messages)
+        self.listeners = [Listener(v, place) for v, place in enumerate(places)]
         self.arrival = [[math.inf] * len(messages) for _ in places]
         self.first = [[math.inf] * len(messages) for _ in places]
-        for v in range(len(places)):
-            for i, msg in enumerate(messages):
-                if msg.sender == v:
+        sent = [Transmission(msg.sender, step, transmission_id(msg.seq, c), self.elapsed_s, places[msg.sender],
+                             sizes[i], (msg.seq, c, 0)) for i, msg in enumerate(messages) for c in range(len(copies))]
+        fates = medium.fates(sent, self.listeners)
+        for t, transmission in enumerate(sent):
+            i, c = divmod(t, len(copies))
+            for v, fate in enumerate(fates[t]):
+                if v == transmission.sender:
                     self.arrival[v][i] = self.first[v][i] = 0.0
-                    continue
-                distance = math.dist(places[msg.sender], places[v])
-                for c, offset_s in enumerate(copies):
-                    fate = links.fate(msg.sender, v, msg.seq, step, self.elapsed_s, distance, copy=c)
-                    if fate.dropped is None:
-                        at = offset_s * 1000 + fate.delays_ms[0]
-                        self.arrival[v][i] = min(self.arrival[v][i], at)
-                        if c == 0:
-                            self.first[v][i] = at
+                elif fate.dropped is None:
+                    at = copies[c] * 1000 + fate.delays_ms[0]
+                    self.arrival[v][i] = min(self.arrival[v][i], at)
+                    if c == 0:
+                        self.first[v][i] = at
 
-    def pulls(self, expected: Sequence[frozenset[int]], sizes: Sequence[int]) -> tuple[int, int, int]:
+    def _exchange(self, sender: int, receiver: int, ident: tuple[int, ...], size: int) -> Passage:
+        """A pull's query or reply on the medium, from sender's place to receiver's."""
+        return decide(self.medium, Transmission(sender, self.step, ident, self.elapsed_s, self.places[sender], size),
+                      self.listeners[receiver])
+
+    def pulls(self, expected: Sequence[frozenset[int]]) -> tuple[int, int, int]:
         """The pulls, arrival advanced by their replies; (requests, replies, bytes of both)."""
-        messages, places, step, links, n = self.messages, self.places, self.step, self.links, len(self.places)
-        arrival, kind, elapsed_s, deadline_ms = self.arrival, self.kind, self.elapsed_s, self.deadline_ms
+        messages, step, n, kind, deadline_ms = self.messages, self.step, len(self.places), self.kind, self.deadline_ms
+        arrival, mine, index = self.arrival, self.mine, {msg_id(m): i for i, m in enumerate(messages)}
         pushed = [row[:] for row in arrival]
         requests = replies = bytes_sent = 0
         for attempt, at_s in enumerate(self.rules.recovery.attempt_offsets_s(deadline_ms / 1000)):
             at = at_s * 1000
             for w in range(n):
-                for s in sorted(expected[w] - {w}):
-                    theirs = self.mine.get(s, [])
-                    missing = [i for i in theirs if arrival[w][i] > at]
-                    if theirs and not missing:
-                        continue
-                    requests += 1
+                def whole(s: int, w: int = w, at: float = at) -> bool:
+                    return bool(mine.get(s)) and all(arrival[w][i] <= at for i in mine[s])
+                for s in wanted(expected[w], w, whole):
+                    theirs = mine.get(s, [])
                     have = [msg_id(messages[i]) for i in theirs if arrival[w][i] <= at]
-                    pos = to_geo(self.rules.clues.origin, places[w])
-                    bytes_sent += len(encode(Request(run=self.rules.run, step=step, requester=w, origin=s, kind=kind,
-                                                     attempt=attempt, have=have, pos=pos)))
-                    for r in [s] if attempt == 0 else [s, *(r for r in range(n) if r not in (w, s))]:
-                        distance = math.dist(places[w], places[r])
-                        query = links.exchange(w, r, query_id(s, step, PULLED[kind], attempt), step, elapsed_s,
-                                               distance)
+                    request = Request(run=self.rules.run, step=step, requester=w, origin=s, kind=kind, attempt=attempt,
+                                      have=have, pos=to_geo(self.rules.clues.origin, self.places[w]))
+                    size = len(encode(request))
+                    requests, bytes_sent = requests + 1, bytes_sent + size
+                    for r in responders(attempt, s, w, n):
+                        query = self._exchange(w, r, query_id(s, step, PULLED[kind], attempt), size)
                         if query.dropped is not None:
                             continue
                         reached = at + query.delays_ms[0]
-                        for i in (i for i in missing if pushed[r][i] < deadline_ms):  # r serves it once it holds it
-                            bytes_sent += sizes[i]
-                            replies += 1
-                            reply = links.exchange(r, w, reply_id(s, messages[i].seq, attempt), step, elapsed_s,
-                                                   distance)
+                        for m in fresh((messages[i] for i in theirs if pushed[r][i] < deadline_ms), have):
+                            i = index[msg_id(m)]  # r serves it once it holds it
+                            bytes_sent, replies = bytes_sent + self.sizes[i], replies + 1
+                            reply = self._exchange(r, w, reply_id(s, m.seq, attempt), self.sizes[i])
                             if reply.dropped is None:
                                 arrival[w][i] = min(arrival[w][i], max(reached, pushed[r][i]) + reply.delays_ms[0])
         return requests, replies, bytes_sent
@@ -183,10 +187,10 @@ def exchange(rules: RoundSettings, kind: str, messages: Sequence[Message], step:
     copies = rules.recovery.copy_offsets_s(deadline_ms / 1000)
     sizes = [len(encode(msg)) for msg in messages]
     sent, bytes_sent = len(messages) * len(copies), sum(sizes) * len(copies)
-    if rules.links is None:
+    if rules.medium is None:
         return Exchange([tuple(range(len(messages)))] * len(places), sent, 0, 0, bytes_sent, 0, 0.0)
-    played = _Round(rules, rules.links, kind, messages, step, places, copies)
-    requests, replies, pulled_bytes = played.pulls(expected, sizes)
+    played = _Round(rules, rules.medium, kind, messages, step, places, copies, sizes)
+    requests, replies, pulled_bytes = played.pulls(expected)
     held, recovered, end_ms = played.holdings(expected)
     return Exchange(held, sent, requests, replies, bytes_sent + pulled_bytes, recovered, end_ms)
 
@@ -354,8 +358,8 @@ def fly(world: World, alg: Algorithm, seed: int, faults: Faults = PERFECT, deadl
     strike processes (the engine has none: fly those with the swarm). reached and success count
     the honest MAVs: more than half of them reached the destination."""
     alg, n, clues, recovery = alg.check(world.n, world.m), world.n, world.clues(), in_logical_time(recovery)
-    links = None if faults.perfect else LinkModel(faults, seed, recovery.copies)
-    rules = RoundSettings(clues=clues, m=world.m, links=links,
+    medium = None if faults.perfect else medium_of(faults, seed, recovery.copies)
+    rules = RoundSettings(clues=clues, m=world.m, medium=medium,
                           sched=schedule(clues, deadline_ms / 1000, speed, time_scale),
                           recovery=recovery, run=run, liars=engine_lies(faults, n, seed, world), configured=alg)
     views = [alg] * n

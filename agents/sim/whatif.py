@@ -106,8 +106,8 @@ def _replayed(history: History, alg: Algorithm, same_shares: bool, faults: Fault
     for _, s in sorted(history.sent, key=lambda x: (x[1].message.step, x[1].message.sender, x[1].message.seq)):
         if isinstance(s.message, (RefPoint, Abstain)) and s.message.copy == 0:
             shares_by_step[s.message.step].append(s.message)
-    links = None if faults.perfect else history.link_model(faults, recovery.copies)
-    rules = RoundSettings(clues=clues, m=world.m, links=links, sched=history.schedule(deadline_ms / 1000),
+    medium = None if faults.perfect else history.medium(faults, recovery.copies)
+    rules = RoundSettings(clues=clues, m=world.m, medium=medium, sched=history.schedule(deadline_ms / 1000),
                           recovery=recovery, run="what-if", sampler=history.sampler)
     places: list[Vec] = [world.waypoints[0]] * n
     adopted: list[Vec | None] = [None] * n

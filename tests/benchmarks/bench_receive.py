@@ -62,7 +62,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         recorder = Recorder(Path(tmp) / "mav0.mcap")
         mav = Mav(world, params, 0, Network(ManualClock(), params.run).bus(0), recorder)  # the host's clock
-        mav.places[1] = mav.position
+        mav.where.arrive(1, mav.where.position)
         receiving = mav.receiving  # more of a sender's points than a mission has: the count, uncapped
         receiving.rules = msgspec.structs.replace(receiving.rules, most_seq=args.messages)
         started = time.perf_counter()

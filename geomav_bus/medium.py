@@ -1,0 +1,74 @@
+"""The medium: what the network does to the transmissions of a swarm, as one pure function.
+
+Given a set of transmissions (who sent what, when in the model, from where, how many bytes, which
+copy) and the receivers (who, and where), a medium returns each (transmission, receiver) fate: the
+reason it is lost, or the delays of the copies that arrive. It is the one seam through which every
+part of geomav meets the network: the agents (one receiver, its arrivals), the engine (a round at
+once), what-if, check and the history (again from a recording), and the transport relays (one
+datagram). The link model (geomav.bus.links: loss, bursts, latency, duplicates, reorder,
+partitions, range; each link on its own) is its first implementation, and is built here, in one
+place, for all of them.
+
+A medium may need to know every transmission that could overlap one before it can decide it (a
+shared radio channel): its horizon, in model seconds past a transmission's instant. A receiver
+holds its arrivals that long; the link model decides each as it comes (horizon 0).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Protocol
+
+import msgspec
+
+from geomav import draws
+from geomav.bus.links import OWN, Blake2bLinkModel, Faults, LinkModel, Passage
+
+Vec = tuple[float, float]  # local metres east and north of the world's origin
+__all__ = ["OWN", "Listener", "Medium", "Passage", "Transmission", "decide", "medium_of"]
+
+
+class Transmission(msgspec.Struct, frozen=True, gc=False):
+    """One transmission on the medium: its sender, the step it belongs to, what keys its draws
+    (ident: see links.transmission_id, reply_id, query_id), when it went (at: mission seconds of the
+    model; None before the mission), from where (pos; None: unknown), how many bytes (size), and for
+    a message's transmission its place on the link's chain of messages (chain: seq, copy,
+    incarnation; None for a pull's query or reply)."""
+
+    sender: int
+    step: int
+    ident: tuple[int, ...]
+    at: float | None = None
+    pos: Vec | None = None
+    size: int = 0
+    chain: tuple[int, int, int] | None = None
+
+
+class Listener(msgspec.Struct, frozen=True, gc=False):
+    """A receiver, and where it is (None: unknown)."""
+
+    agent: int
+    pos: Vec | None = None
+
+
+class Medium(Protocol):
+    """What every medium answers. horizon_s: how long past a transmission's instant (model seconds)
+    every transmission that could change its fate is known; 0 for a medium that decides each alone."""
+
+    horizon_s: float
+
+    def fates(self, sent: Sequence[Transmission], to: Sequence[Listener]) -> list[list[Passage]]:
+        """Per transmission, per listener, what becomes of it there (OWN at its own sender)."""
+
+
+def medium_of(faults: Faults, seed: int, copies: int = 1, *, stream: int = draws.LINKS,
+              blake2b: bool = False) -> Medium:
+    """The medium of a run: its link model on the faults, drawn from stream (the relays draw their
+    datagrams' fates from a stream of their own), by the counter-based draws or (blake2b) by those
+    of records versions 1 and 2, so that a what-if of those recordings drops what their runs did."""
+    return (Blake2bLinkModel if blake2b else LinkModel)(faults, seed, copies, stream)
+
+
+def decide(medium: Medium, sent: Transmission, to: Listener) -> Passage:
+    """One transmission's fate at one listener (a medium of horizon 0 decides it alone)."""
+    return medium.fates((sent,), (to,))[0][0]
