@@ -15,13 +15,12 @@ from typing import Literal
 
 import msgspec
 
+from geomav.bus.io.recording import RecordingError
+from geomav.bus.io.security import Identities
+from geomav.bus.io.topology import survivable
 from geomav.bus.keys import check_run_id
-from geomav.bus.links import PERFECT, Faults
-from geomav.bus.recording import RecordingError
+from geomav.bus.links import PERFECT, Faults, check_transport
 from geomav.bus.records import RECORDS_VERSION
-from geomav.bus.relay import check_transport
-from geomav.bus.security import Identities
-from geomav.bus.topology import survivable
 from geomav.core.algorithms import Algorithm
 from geomav.core.flight import SPEED_M_S, TIME_SCALE
 from geomav.core.recovery import NONE, Recovery, recovery
@@ -143,7 +142,7 @@ class Mission(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     agents: list[AgentSetup | None]  # by id; None: an agent another host flies
     zenoh_config: str | None = None  # a Zenoh config file, taken as it is, with the endpoints added
     identities: Identities | None = None  # --secure
-    telemetry: bool = False  # the agents tell a live view what they do (see geomav.bus.telemetry)
+    telemetry: bool = False  # the agents tell a live view what they do (see geomav.bus.io.telemetry)
     epoch_ns: int = 0  # the wall clock at which a dilated run's modelled clock starts (see runtime.clock)
     flush_s: float = 1.0  # the host's seconds an agent's records may wait in its buffer (see runtime.parts)
     recording: str = ""  # the recording its parts are merged into (said by each part: see runtime.recover)

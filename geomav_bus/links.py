@@ -14,14 +14,13 @@ import hashlib
 import math
 import struct
 from collections.abc import Callable, Sequence
-from pathlib import Path
 from typing import Any, Literal
 
 import msgspec
 
 from geomav import draws
 from geomav.bus.nemesis import Action
-from geomav.errors import InputError, read_file
+from geomav.errors import InputError
 
 Distribution = Literal["constant", "uniform", "normal", "pareto"]
 PARETO_SHAPE = 2.5  # finite variance, heavy right tail
@@ -161,15 +160,30 @@ class Faults(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 PERFECT = Faults()  # the paper's assumption: no loss, no delay
 
 
-def load_faults(path: str | Path) -> Faults:
-    """A fault file, TOML (or JSON by its .json suffix), decoded; Faults.check judges its values."""
-    data = read_file(path, "fault file", FaultError)
+def decode_faults(data: bytes, name: str) -> Faults:
+    """A fault file's bytes, TOML (or JSON, by name's .json suffix), decoded; FaultError (one line,
+    naming it) if they are not faults. Faults.check judges its values."""
     try:
-        if str(path).endswith(".json"):
+        if name.endswith(".json"):
             return msgspec.json.decode(data, type=Faults)
         return msgspec.toml.decode(data, type=Faults)
     except msgspec.DecodeError as exc:
-        raise FaultError(f"{path}: {exc}") from None
+        raise FaultError(f"{name}: {exc}") from None
+
+
+def check_transport(faults: Faults) -> Faults:
+    """Faults a relay can apply below Zenoh: per-link settings, overrides by sender and receiver,
+    partitions in time. Steps and distances are the application's: a datagram knows neither
+    (FaultError)."""
+    for o in faults.overrides:
+        if o.from_step != 1 or o.to_step is not None:
+            raise FaultError("an override with steps needs --loss-layer app: a datagram knows no step")
+    for p in faults.partitions:
+        if p.from_step != 1 or p.to_step is not None or (p.start_s is None and p.end_s is None):
+            raise FaultError("at the transport layer a partition needs start_s/end_s and no steps")
+    if faults.range is not None:
+        raise FaultError("distance-based loss needs --loss-layer app: a datagram knows no position")
+    return faults
 
 
 def parse_duration_ms(text: str) -> float:

@@ -191,7 +191,7 @@ def decided(part: Path) -> int:
     """The decisions an agent's part holds so far: 0 until it is there and readable (an agent opens
     its part, then writes its first bytes; a poll can come in between)."""
     from geomav.analysis.history import load
-    from geomav.bus.recording import RecordingError
+    from geomav.bus.io.recording import RecordingError
 
     try:
         return len(load(part).decisions)

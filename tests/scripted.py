@@ -8,6 +8,9 @@ from pathlib import Path
 import msgspec
 
 from geomav.bus import keys
+from geomav.bus.io.recording import Recorder, read
+from geomav.bus.io.recording import decode as decode_record
+from geomav.bus.io.security import Signer, Verifier, new_keys
 from geomav.bus.messages import (
     Envelope,
     Hello,
@@ -18,9 +21,6 @@ from geomav.bus.messages import (
     encode_envelope,
     kind_of,
 )
-from geomav.bus.recording import Recorder, read
-from geomav.bus.recording import decode as decode_record
-from geomav.bus.security import Signer, Verifier, new_keys
 from geomav.core.algorithms import Algorithm, algorithm, queried, share, voter
 from geomav.core.flight import search_area, start_of
 from geomav.core.protocol import estimate_of, own_decision, share_fields

@@ -16,7 +16,7 @@ import pytest
 from conftest import as_from_a_terminal, command, wait_for
 from mcap.reader import make_reader
 
-from geomav.bus.pids import gone
+from geomav.bus.io.pids import gone
 from geomav.studies.sweep import TEMP, outcomes, own_folder, stale_folders
 
 STUDY = ("montecarlo", "--algorithms", "2", "--n", "5,6", "--iterations", "150", "--k", "3", "--loss", "0,0.2")

@@ -37,7 +37,7 @@ def test_every_exception_of_the_package_is_a_geomav_error():
             if issubclass(value, BaseException) and value.__module__.startswith("geomav."):
                 found[f"{value.__module__}.{value.__qualname__}"] = value
     # the three folders' own, whatever the install maps them with
-    assert {"geomav.bus.telemetry.BadSample", "geomav.worldgen.model.WorldError", "geomav.errors.InputError"} \
+    assert {"geomav.bus.io.telemetry.BadSample", "geomav.worldgen.model.WorldError", "geomav.errors.InputError"} \
         <= set(found)
     assert [name for name, cls in found.items() if not issubclass(cls, GeomavError)] == []
 

@@ -8,7 +8,7 @@ import pytest
 from conftest import cli, command, geomav
 
 import geomav as api
-from geomav.bus.topology import free_ports
+from geomav.bus.io.topology import free_ports
 
 FLIGHT = ("--n", "6", "--k", "3", "--m", "3", "--algorithm", "3", "--seed", "4")
 

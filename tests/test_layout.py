@@ -1,5 +1,6 @@
 """One import name: installing geomav adds geomav and nothing another distribution could own."""
 
+import ast
 import shutil
 import subprocess
 import sys
@@ -79,11 +80,92 @@ def test_a_plain_install_imports_and_runs(wheel, tmp_path):
     assert python("import agents", tmp_path, PYTHONPATH=str(site)).returncode == 1
 
 
+# The layers, top to bottom (docs/architecture.md): a module imports its own layer and those below.
+LAYERS = ("cli", "studies", "runtime", "testing", "sim", "present", "analysis", "mission", "core", "bus.io", "bus",
+          "worldgen", "shared")
+SHARED = ("errors", "output", "draws", "plugins")  # shared by all
+PURE_BUS = ("bus", "keys", "links", "medium", "messages", "nemesis", "records")  # geomav.bus's own modules
+# what the pure part may import: pure computation, no I/O (no socket, file, process, Zenoh or MCAP)
+PURE_IMPORTS = {"__future__", "collections", "collections.abc", "typing", "math", "hashlib", "struct", "functools",
+                "itertools", "heapq", "msgspec", "numpy", "geomav", "geomav.errors", "geomav.draws",
+                *(f"geomav.bus.{m}" for m in PURE_BUS)}
+
+
+def _modules() -> dict[str, Path]:
+    """Every module of the package by its import name, from the three folders."""
+    out = {}
+    for folder, name in IMPORT_PATHS.items():
+        for path in (ROOT / folder).rglob("*.py"):
+            parts = [p for p in path.relative_to(ROOT / folder).with_suffix("").parts if p != "__init__"]
+            out[".".join([name.replace("/", "."), *parts])] = path
+    return out
+
+
+def _imports(path: Path) -> set[str]:
+    """The modules a file imports anywhere in it (a function's lazy imports too), with the names it
+    takes from a package (from geomav.bus import keys: geomav.bus.keys)."""
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            found |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            found.add(node.module)
+            found |= {f"{node.module}.{a.name}" for a in node.names if node.module in ("geomav", "geomav.bus")}
+    return found
+
+
+def _layer(module: str) -> str | None:
+    """A module's layer (None: the public API, geomav itself, which names everything lazily)."""
+    rest = module.removeprefix("geomav").lstrip(".")
+    first = rest.split(".")[0]
+    if not rest or first == "__version__":
+        return None
+    if rest.startswith("bus.io"):
+        return "bus.io"
+    return "shared" if first in SHARED else first
+
+
+@pytest.mark.fast
+def test_no_import_runs_back_up():
+    upward = []
+    for module, path in _modules().items():
+        mine = _layer(module)
+        if mine is None:
+            continue
+        for name in _imports(path):
+            theirs = _layer(name) if name.startswith("geomav.") else None
+            if theirs in LAYERS and LAYERS.index(theirs) < LAYERS.index(mine):
+                upward.append(f"{module} ({mine}) imports {name} ({theirs})")
+    assert sorted(upward) == []
+
+
+@pytest.mark.fast
+def test_the_pure_part_of_the_bus_imports_no_io_and_the_core_only_the_pure_part():
+    modules = _modules()
+    pure = {f"geomav.bus.{m}" for m in PURE_BUS} | {"geomav.draws"}
+    assert pure | {"geomav.bus"} <= modules.keys() and "geomav.bus.io.zenoh_bus" in modules
+    for module in pure:
+        tree = ast.parse(modules[module].read_text())
+        assert _imports(modules[module]) <= PURE_IMPORTS, module
+        called = {n.func.id for n in ast.walk(tree) if isinstance(n, ast.Call) and isinstance(n.func, ast.Name)}
+        assert not called & {"open", "Path", "exec", "eval", "__import__"}, module
+    # every module the bus holds besides the pure ones is its I/O, under geomav.bus.io
+    assert {m for m in modules if m.startswith("geomav.bus.") and not m.startswith("geomav.bus.io")} == pure - {
+        "geomav.draws"}
+    core = {m: p for m, p in modules.items() if m.startswith("geomav.core.")}
+    for module, path in core.items():
+        bus = {n for n in _imports(path) if n.startswith("geomav.bus.")}
+        assert bus <= PURE_IMPORTS, (module, bus - PURE_IMPORTS)
+
+
 @pytest.mark.fast
 def test_the_core_and_the_world_need_no_bus_runtime(tmp_path):
-    # layers import downwards only: the decision core and the world import neither Zenoh nor MCAP
-    code = ("import sys, geomav.core.protocol, geomav.core.algorithms, geomav.worldgen, geomav.bus.links;"
-            "print(sorted(m for m in ('zenoh', 'mcap', 'geomav.runtime', 'geomav.sim', 'geomav.analysis')"
-            " if m in sys.modules))")
+    # layers import downwards only: the decision core, the world and the bus's pure part import no
+    # I/O at all, Zenoh, MCAP, sockets or processes
+    pure = ", ".join([*(f"geomav.bus.{m}" for m in PURE_BUS), "geomav.core.protocol", "geomav.core.algorithms",
+                      "geomav.core.receive", "geomav.core.recovery", "geomav.core.inbox", "geomav.worldgen"])
+    code = (f"import sys, {pure};"
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('zenoh', 'mcap', 'socket', 'subprocess',"
+            " 'asyncio') or m.startswith(('geomav.runtime', 'geomav.sim', 'geomav.analysis', 'geomav.bus.io'))))")
     result = python(code, tmp_path)
     assert result.returncode == 0 and result.stdout.strip() == "[]", result.stderr

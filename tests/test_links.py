@@ -12,9 +12,9 @@ from geomav.bus.links import (
     Override,
     Partition,
     Range,
-    load_faults,
     parse_duration_ms,
 )
+from geomav.cli.args import load_faults
 
 pytestmark = pytest.mark.fast
 

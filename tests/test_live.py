@@ -21,9 +21,9 @@ from websockets.sync.client import connect
 
 import geomav as api
 from geomav.analysis.results import StepCounts, summarize
-from geomav.bus import telemetry
+from geomav.bus.io import telemetry
+from geomav.bus.io.topology import free_ports
 from geomav.bus.records import TOPIC_DECISION, TOPIC_WORLD, Lifecycle, fix_topic
-from geomav.bus.topology import free_ports
 from geomav.present.layout import layout_json
 from geomav.present.live import TOPIC_LATEST, TOPIC_STEPS, View, channels, told
 from geomav.runtime.live import observer_config

@@ -9,6 +9,8 @@ from scripted import RUN, N, Swarm, small_world
 
 from geomav.analysis.history import load
 from geomav.bus import keys
+from geomav.bus.io.recording import RecordingError, read
+from geomav.bus.io.recording import decode as decode_record
 from geomav.bus.links import Faults, Link
 from geomav.bus.messages import (
     Abstain,
@@ -19,8 +21,6 @@ from geomav.bus.messages import (
     msg_id,
 )
 from geomav.bus.nemesis import Action
-from geomav.bus.recording import RecordingError, read
-from geomav.bus.recording import decode as decode_record
 from geomav.bus.records import Decision, Lifecycle, Received
 from geomav.core.liars import FORGED, STUFF
 from geomav.worldgen import World

@@ -14,12 +14,13 @@ from conftest import cli, geomav, swarm, wait_for
 import geomav as api
 from geomav.analysis.check import check
 from geomav.analysis.history import load
-from geomav.bus import keys, recording
+from geomav.bus import keys
+from geomav.bus.io import recording
+from geomav.bus.io.topology import circulant_links, reach, survivable
 from geomav.bus.links import Faults
 from geomav.bus.messages import RefPoint, encode
 from geomav.bus.nemesis import Action, NemesisError, count, parse, plan
 from geomav.bus.records import TOPIC_DECISION
-from geomav.bus.topology import circulant_links, reach, survivable
 from geomav.core.inbox import DELIVERED, REFUSED, Inbox
 from geomav.core.liars import FORGED, STUFF, fake_circle
 from geomav.mission import load_mission

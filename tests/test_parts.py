@@ -11,7 +11,7 @@ from conftest import RECORDINGS, cli, wait_for
 
 import geomav as api
 from geomav.analysis.check import check
-from geomav.bus import recording
+from geomav.bus.io import recording
 from geomav.bus.records import TOPIC_LIFECYCLE, Lifecycle
 from geomav.errors import WriteError
 from geomav.mission import AgentSetup, Mission, RunParams

@@ -14,11 +14,12 @@ from conftest import cli, command, swarm, wait_for
 from geomav.analysis.audit import audit
 from geomav.analysis.history import load
 from geomav.analysis.stats import Z99, wilson
-from geomav.bus import keys, netns
+from geomav.bus import keys
+from geomav.bus.io import netns
+from geomav.bus.io.relay import Relays
+from geomav.bus.io.topology import endpoint, free_ports, session_config
 from geomav.bus.links import Faults, Link, LinkModel, query_id, reply_id
 from geomav.bus.messages import RefPoint, Request, encode
-from geomav.bus.relay import Relays
-from geomav.bus.topology import endpoint, free_ports, session_config
 from geomav.core.algorithms import algorithm
 from geomav.core.recovery import ATTEMPTS, recovery
 from geomav.errors import InputError

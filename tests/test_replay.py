@@ -13,9 +13,9 @@ from conftest import RECORDINGS, cli, faithfully, geomav
 from mcap.reader import make_reader
 
 from geomav.analysis.history import load
-from geomav.bus import merge, recording
+from geomav.bus.io import merge, recording
+from geomav.bus.io.topology import endpoint, free_ports, session_config
 from geomav.bus.records import RECORDS_VERSION, TOPIC_DECISION, Decision
-from geomav.bus.topology import endpoint, free_ports, session_config
 
 
 @pytest.fixture(scope="module")

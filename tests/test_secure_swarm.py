@@ -13,9 +13,9 @@ from conftest import geomav, wait_for
 
 from geomav.analysis.history import load
 from geomav.bus import keys
+from geomav.bus.io.security import Signer, load_secret, tls_settings
 from geomav.bus.messages import Envelope, RefPoint, Request, decode_request, encode, encode_envelope, served
 from geomav.bus.records import REFUSED
-from geomav.bus.security import Signer, load_secret, tls_settings
 from geomav.mission import load_mission
 
 pytestmark = pytest.mark.swarm

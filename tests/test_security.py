@@ -15,7 +15,7 @@ from cryptography.x509.oid import NameOID
 from zenoh import ext
 
 from geomav.bus import keys
-from geomav.bus.security import (
+from geomav.bus.io.security import (
     OBSERVER_FILE,
     Identities,
     Secret,
@@ -29,7 +29,7 @@ from geomav.bus.security import (
     secured,
     tls_settings,
 )
-from geomav.bus.topology import endpoint, free_ports, release_ports, session_config
+from geomav.bus.io.topology import endpoint, free_ports, release_ports, session_config
 from geomav.errors import InputError
 
 RUN = "sec"

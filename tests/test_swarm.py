@@ -13,7 +13,7 @@ import pytest
 from conftest import agents_of, as_from_a_terminal, cli, command, decided, faithfully, geomav, wait_for
 
 import geomav as api
-from geomav.bus import recording
+from geomav.bus.io import recording
 from geomav.bus.records import RECORDS_VERSION
 from geomav.mission import AgentSetup, Mission, RunParams, save_mission
 from geomav.worldgen.frame import to_geo

@@ -9,7 +9,7 @@ import pytest
 from conftest import cli
 
 import geomav.runtime.watch as watching
-from geomav.bus import telemetry
+from geomav.bus.io import telemetry
 from geomav.errors import EXIT_INTERRUPTED, InputError
 from geomav.worldgen import default_indicators, generate
 from geomav.worldgen.model import encode_world

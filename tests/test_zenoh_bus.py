@@ -13,8 +13,8 @@ import zenoh
 
 from geomav.bus import keys
 from geomav.bus.bus import Arrival, Asked, Event, Replied
-from geomav.bus.topology import endpoint, free_ports, release_ports, session_config
-from geomav.bus.zenoh_bus import ZenohBus, close_session
+from geomav.bus.io.topology import endpoint, free_ports, release_ports, session_config
+from geomav.bus.io.zenoh_bus import ZenohBus, close_session
 
 pytestmark = pytest.mark.fast
 
@@ -89,7 +89,7 @@ def test_a_plain_put_on_a_stream_key_is_handed_over_once_to_be_judged(session):
 def test_a_port_handed_out_is_claimed_on_the_host_until_released():
     """Another spawner (another process) never picks a port this one holds for an agent yet to listen."""
     ports = free_ports(4)
-    probe = ("import sys; from geomav.bus.topology import _claim; "
+    probe = ("import sys; from geomav.bus.io.topology import _claim; "
              "print(sum(_claim(int(p)) is None for p in sys.argv[1:]))")
     try:
         held = subprocess.run([sys.executable, "-c", probe, *map(str, ports)], capture_output=True, text=True,

@@ -33,17 +33,17 @@ from collections import defaultdict
 import msgspec
 
 from geomav.analysis.audit import TOLERANCE_M
+from geomav.analysis.engine import EngineCheck
 from geomav.analysis.fidelity import UNKNOWN, Fidelity, fidelity
 from geomav.analysis.history import History
 from geomav.analysis.results import groups
+from geomav.bus.io.topology import lease_s
 from geomav.bus.messages import MsgId, Vote, carried, msg_id
 from geomav.bus.nemesis import RECORDED, plan
 from geomav.bus.records import DELIVERED, NOT_CARRIED_OUT
-from geomav.bus.topology import lease_s
 from geomav.core.recognition import TRUE_AREA
 from geomav.mission import format_ids, ids_of
 from geomav.output import Output
-from geomav.sim.ground import EngineCheck
 from geomav.worldgen.frame import to_local
 
 INVARIANTS = ("fidelity", "fates", "used", "termination", "validity", "nemesis")  # the host's lag first: it explains

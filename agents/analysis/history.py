@@ -15,7 +15,7 @@ from pathlib import Path
 
 import msgspec
 
-from geomav.bus import recording
+from geomav.bus.io import recording
 from geomav.bus.links import Faults
 from geomav.bus.medium import Medium, medium_of
 from geomav.bus.messages import SCHEMA_VERSION, msg_id, readable

@@ -7,8 +7,6 @@ import os
 import sys
 
 from geomav.cli.args import ids
-from geomav.errors import InputError
-from geomav.mission import load_mission
 
 
 def add(sub: argparse._SubParsersAction) -> None:
@@ -24,18 +22,9 @@ def add(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from geomav.runtime.process import run as fly
+    from geomav.runtime.process import agent
 
-    mission = load_mission(args.mission)
-    if not args.id or not all(0 <= u < mission.world.n for u in args.id) or len(set(args.id)) < len(args.id):
-        raise InputError(f"--id takes distinct ids in 0..{mission.world.n - 1}, got {','.join(map(str, args.id))}")
-    if args.incarnation < 0 or (args.incarnation > 0) != (args.joined is not None):
-        raise InputError("--incarnation N > 0 (a restart) goes with --joined, and only it does")
-    for u in args.id:
-        mission.setup(u)  # InputError for an agent another host flies
-    if args.incarnation and len(args.id) > 1:
-        raise InputError("a restart (--incarnation) is of one agent's process: give one --id")
-    code = fly(mission, list(args.id), args.incarnation, args.joined)
+    code = agent(args.mission, list(args.id), args.incarnation, args.joined)
     # Zenoh's threads may still call into Python when the agent is done (a late sample over a lossy
     # TCP link, a session still closing): an interpreter finalizing under them aborts the process
     # ("FATAL: exception not rethrown", seen in 6 of 54 swarms at 20-40 % packet loss). The

@@ -15,11 +15,11 @@ from typing import NamedTuple, NoReturn
 
 import msgspec
 
-from geomav.bus.links import PERFECT, FaultError, Faults, Link, load_faults, parse_duration_ms
+from geomav.bus.links import PERFECT, FaultError, Faults, Link, decode_faults, parse_duration_ms
 from geomav.bus.nemesis import STRATEGIES, Action, Kind, NemesisError, parse
 from geomav.core.algorithms import VOTE_POLICIES, Algorithm, algorithm
 from geomav.core.recovery import NONE, Recovery, recovery
-from geomav.errors import InputError
+from geomav.errors import InputError, read_file
 from geomav.mission import ids_of
 from geomav.worldgen import CONDITIONS, LAYOUTS, World, default_indicators, generate, load_world
 
@@ -335,6 +335,12 @@ def algorithm_from(args: argparse.Namespace, world: World) -> Algorithm:
     t, eps = threshold_of(args.threshold, world.m, mean_q(world))
     return algorithm(args.algorithm, t, chernoff=eps, indicator=args.indicator or 0, vote=args.vote or "paper",
                      quorum=args.quorum, adapt=args.adapt, caps=getattr(args, "caps", True), **options)
+
+
+def load_faults(path: str | Path) -> Faults:
+    """A fault file, TOML (or JSON by its .json suffix); FaultError (one line) if it cannot be read
+    or is not one."""
+    return decode_faults(read_file(path, "fault file", FaultError), str(path))
 
 
 def faults_from(args: argparse.Namespace, base: Faults = PERFECT) -> Faults:

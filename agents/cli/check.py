@@ -6,10 +6,10 @@ import argparse
 
 import msgspec
 
+from geomav.analysis.engine import EngineCheck
 from geomav.cli.args import add_json
 from geomav.cli.info import history_of
 from geomav.output import dumps
-from geomav.sim.ground import EngineCheck
 
 
 def add(sub: argparse._SubParsersAction) -> None:

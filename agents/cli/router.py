@@ -32,8 +32,8 @@ def _stop(signum: int, frame: object) -> None:
 def run(args: argparse.Namespace) -> int:
     import zenoh
 
-    from geomav.bus.topology import endpoint, session_config, zenoh_reason
-    from geomav.bus.zenoh_bus import close_session
+    from geomav.bus.io.topology import endpoint, session_config, zenoh_reason
+    from geomav.bus.io.zenoh_bus import close_session
 
     listen = args.listen or [endpoint(DEFAULT_PORT)]
     config = session_config(listen, args.connect, args.zenoh_config, wait_for_links=False)

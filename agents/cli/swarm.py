@@ -108,7 +108,7 @@ def _dilated(world: World, params: RunParams, options: SwarmOptions) -> RunParam
 
 
 def run(args: argparse.Namespace) -> int:
-    from geomav.bus.topology import session_config
+    from geomav.bus.io.topology import session_config
     from geomav.present.report import print_result, progress
     from geomav.runtime.layout import SwarmOptions
     from geomav.runtime.swarm import run_swarm

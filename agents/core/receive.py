@@ -38,7 +38,7 @@ RAW_CHARS = 200  # of bytes that are no message, what a record keeps
 
 
 class SignatureCheck(Protocol):
-    """What checks signatures (geomav.bus.security.Verifier, which imports Zenoh: not imported here)."""
+    """What checks signatures (geomav.bus.io.security.Verifier, which imports Zenoh: not imported here)."""
 
     def check(self, sender: int, data: bytes, signature: bytes | None) -> str | None:
         """None if signature is sender's over data, else why not."""

@@ -1,5 +1,5 @@
 """A run as a live view shows it: the topics a Foxglove client gets, computed from what the agents
-tell (see geomav.bus.telemetry), whether they tell it now or a recording tells it again.
+tell (see geomav.bus.io.telemetry), whether they tell it now or a recording tells it again.
 
 The view is a function of the samples in the order they come, so a live run and the playback of
 its recording show the same panels, and a seek replays the samples before it without showing them.
@@ -14,6 +14,7 @@ import msgspec
 
 from geomav.analysis.history import History
 from geomav.analysis.results import StepCounts, choices_of, label_of
+from geomav.bus.io.telemetry import Fates, Tally
 from geomav.bus.messages import Vote
 from geomav.bus.records import (
     DELIVERED,
@@ -35,7 +36,6 @@ from geomav.bus.records import (
     fix_topic,
     schema_of,
 )
-from geomav.bus.telemetry import Fates, Tally
 from geomav.worldgen import Vec, World
 from geomav.worldgen.frame import to_geo, to_local
 from geomav.worldgen.geojson import world_geojson

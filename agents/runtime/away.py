@@ -8,10 +8,10 @@ import threading
 from collections.abc import Callable
 from pathlib import Path
 
-from geomav.bus import recording
 from geomav.bus.bus import Bus
+from geomav.bus.io import recording
+from geomav.bus.io.topology import RETRY_MAX_S
 from geomav.bus.records import Decision, LocationFix
-from geomav.bus.topology import RETRY_MAX_S
 from geomav.mission import RunParams
 from geomav.runtime.clock import Clock
 from geomav.runtime.journal import Journal

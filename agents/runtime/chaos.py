@@ -13,8 +13,8 @@ import subprocess
 from collections.abc import Callable
 from typing import IO
 
+from geomav.bus.io.recording import Recorder
 from geomav.bus.nemesis import RECORDED, Strike
-from geomav.bus.recording import Recorder
 from geomav.bus.records import NOT_CARRIED_OUT, TOPIC_EXIT, TOPIC_NEMESIS, Exit, Nemesis
 from geomav.runtime.clock import Clock
 from geomav.runtime.forkserver import Forked

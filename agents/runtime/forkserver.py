@@ -6,8 +6,9 @@ runtime and no threads, which a fork cannot carry), that imports the agent's cod
 agent for each request. Each agent is still an independent process with its own session, pipe, log,
 process group and recording; the server only forks and reaps them, and reports how they ended.
 
-The spawner talks to it over a Unix socket: a request is one JSON line (argv of `geomav`, extra
-environment) with the agent's stdout and stderr as file descriptors; the server answers
+The spawner talks to it over a Unix socket: a request is one JSON line (the agent's part of the
+mission, as runtime.process.agent takes it; its command line, which ps shows; extra environment)
+with the agent's stdout and stderr as file descriptors; the server answers
 {"pid": ...} for it, and {"exit": pid, "code": ...} (negative: the signal) when a child ends. When
 the spawner goes (its end of the socket closes; killed, it leaves its agents), the server stops what
 is left as the spawner would have (SIGTERM, SIGKILL after STOP_WITHIN_S), and ends.
@@ -26,6 +27,7 @@ import time
 from pathlib import Path
 from typing import IO
 
+from geomav.errors import EXIT_INPUT, InputError
 from geomav.runtime.spawned import SPAWNER_ENV
 
 REQUEST_BYTES = 64 * 1024
@@ -53,13 +55,12 @@ def _retitle(argv: list[str]) -> None:
         pass
 
 
-def _child(argv: list[str], env: dict[str, str], stdout: int, stderr: int, sock: socket.socket) -> None:
-    """In the forked agent: its own session, standard streams and title, then the command line;
-    never returns."""
+def _child(request: dict, env: dict[str, str], stdout: int, stderr: int, sock: socket.socket) -> None:
+    """In the forked agent: its own session, standard streams and title, then its flight; never returns."""
     code = 1
     try:
         os.setsid()
-        _retitle(argv)
+        _retitle(request["argv"])
         sock.close()
         devnull = os.open(os.devnull, os.O_RDONLY)
         for fd, target in ((devnull, 0), (stdout, 1), (stderr, 2)):
@@ -68,9 +69,12 @@ def _child(argv: list[str], env: dict[str, str], stdout: int, stderr: int, sock:
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGCHLD):
             signal.signal(sig, signal.SIG_DFL)
         os.environ.update(env)
-        from geomav.cli import main
+        from geomav.runtime.process import agent
 
-        code = main(argv)
+        code = agent(**request["agent"])
+    except InputError as exc:  # as the agent verb says it
+        print(f"geomav: error: {exc}", file=sys.stderr)
+        code = EXIT_INPUT
     except SystemExit as exc:
         code = exc.code if isinstance(exc.code, int) else 1
     except BaseException:  # the agent's own errors are its to report; this is a failure to start it
@@ -85,7 +89,7 @@ def _child(argv: list[str], env: dict[str, str], stdout: int, stderr: int, sock:
 
 def serve(sock: socket.socket) -> None:
     """Fork an agent per request until the spawner closes the socket; then kill and reap the rest."""
-    import geomav.cli  # noqa: F401  (what every agent runs, imported once, before the first fork)
+    import geomav.runtime.process  # noqa: F401  (what every agent runs, imported once, before the first fork)
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the spawner stops the agents; a Ctrl-C is its to handle
     children: set[int] = set()
@@ -112,7 +116,7 @@ def serve(sock: socket.socket) -> None:
             (stdout, stderr), fds = fds[:2], fds[2:]
             pid = os.fork()
             if pid == 0:
-                _child(request["argv"], env, stdout, stderr, sock)
+                _child(request, env, stdout, stderr, sock)
             os.close(stdout)
             os.close(stderr)
             children.add(pid)
@@ -210,12 +214,12 @@ class ForkServer:
                     self.codes[said["exit"]] = said["code"]
         return True
 
-    def fork(self, argv: list[str], env: dict[str, str], stderr: IO[bytes]) -> Forked:
-        """An agent running `geomav argv` with env added, its stderr to the file given; OSError if the
-        server cannot start it."""
+    def fork(self, agent: dict[str, object], argv: list[str], env: dict[str, str], stderr: IO[bytes]) -> Forked:
+        """An agent flying agent (runtime.process.agent's arguments; argv: the same as a command line,
+        for ps) with env added, its stderr to the file given; OSError if the server cannot start it."""
         r, w = os.pipe()
         try:
-            request = json.dumps({"argv": argv, "env": env}).encode() + b"\n"
+            request = json.dumps({"agent": agent, "argv": argv, "env": env}).encode() + b"\n"
             socket.send_fds(self.sock, [request], [w, stderr.fileno()])
         except OSError:
             os.close(r)

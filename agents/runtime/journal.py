@@ -1,5 +1,5 @@
 """What an agent records and tells: each record goes to its recording, and, when its bus tells
-telemetry, a sample of it to a live view (see geomav.bus.telemetry).
+telemetry, a sample of it to a live view (see geomav.bus.io.telemetry).
 
 The recording is the history the audit and the checker read, so a Sent record is on disk before its
 message goes out (a receiver's record names it), and a milestone as it happens.
@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import msgspec
 
-from geomav.bus import telemetry
 from geomav.bus.bus import Arrival, Bus, Replied
+from geomav.bus.io import telemetry
+from geomav.bus.io.recording import Recorder
 from geomav.bus.messages import Message, Vote, msg_id
-from geomav.bus.recording import Recorder
 from geomav.bus.records import (
     TOPIC_DECISION,
     TOPIC_LIFECYCLE,

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import msgspec
 
-from geomav.bus.netns import PORT, address
-from geomav.bus.security import host_of, issue
-from geomav.bus.topology import circulant_links, description, endpoint, mesh_links, survivable
+from geomav.bus.io.netns import PORT, address
+from geomav.bus.io.security import host_of, issue
+from geomav.bus.io.topology import circulant_links, description, endpoint, mesh_links, survivable
 from geomav.errors import InputError
 from geomav.mission import AgentSetup, Mission, RunParams, format_ids
 from geomav.worldgen import World

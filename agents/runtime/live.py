@@ -26,11 +26,11 @@ from foxglove.websocket import (
     ServerListener,
 )
 
-from geomav.bus import telemetry
+from geomav.bus.io import telemetry
+from geomav.bus.io.security import Secret, secured, tls_settings
+from geomav.bus.io.topology import zenoh_reason
+from geomav.bus.io.zenoh_bus import close_session
 from geomav.bus.records import Lifecycle
-from geomav.bus.security import Secret, secured, tls_settings
-from geomav.bus.topology import zenoh_reason
-from geomav.bus.zenoh_bus import close_session
 from geomav.errors import InputError
 from geomav.output import Output
 from geomav.present.live import Told, View, channels

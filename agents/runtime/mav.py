@@ -20,12 +20,12 @@ import msgspec
 
 from geomav.bus import keys
 from geomav.bus.bus import STOP, Arrival, Asked, Bus, Event, Miss, Replied
+from geomav.bus.io.recording import Recorder
+from geomav.bus.io.security import Signer, Verifier
 from geomav.bus.medium import medium_of
 from geomav.bus.messages import SHARE, VOTE, RefPoint, Vote, msg_id
 from geomav.bus.nemesis import liars
-from geomav.bus.recording import Recorder
 from geomav.bus.records import DELIVERED, Decision, Fate
-from geomav.bus.security import Signer, Verifier
 from geomav.core.algorithms import OwnDecision, Share, cap, points_per_mav, queried, share, voter
 from geomav.core.flight import outbound, search_area, start_of, timed
 from geomav.core.inbox import Inbox

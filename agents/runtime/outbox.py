@@ -11,6 +11,7 @@ import msgspec
 
 from geomav.bus import keys
 from geomav.bus.bus import Bus
+from geomav.bus.io.security import Signer
 from geomav.bus.messages import (
     Envelope,
     Message,
@@ -21,7 +22,6 @@ from geomav.bus.messages import (
     kind_of,
     signed,
 )
-from geomav.bus.security import Signer
 from geomav.core.inbox import Inbox
 from geomav.core.liars import FORGED, victim
 from geomav.core.receive import Incoming

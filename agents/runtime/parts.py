@@ -12,8 +12,8 @@ from pathlib import Path
 
 import msgspec
 
-from geomav.bus.merge import merge
-from geomav.bus.recording import PART_METADATA, PROVENANCE_METADATA, RUN_METADATA, Reader, RecordingError, world_of
+from geomav.bus.io.merge import merge
+from geomav.bus.io.recording import PART_METADATA, PROVENANCE_METADATA, RUN_METADATA, Reader, RecordingError, world_of
 from geomav.bus.records import TOPIC_WORLD, GeoJSON
 from geomav.errors import InputError
 from geomav.mission import Recorded, format_ids, metadata_of, recorded

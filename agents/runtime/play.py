@@ -11,9 +11,9 @@ from collections.abc import Callable
 import zenoh
 
 from geomav.analysis.history import History
+from geomav.bus.io.topology import session_config
+from geomav.bus.io.zenoh_bus import close_session
 from geomav.bus.messages import encode, kind_of
-from geomav.bus.topology import session_config
-from geomav.bus.zenoh_bus import close_session
 from geomav.errors import GeomavError, InputError
 from geomav.output import Output
 from geomav.present.live import told

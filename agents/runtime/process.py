@@ -18,14 +18,22 @@ from pathlib import Path
 
 import zenoh
 
-from geomav.bus.recording import Recorder
+from geomav.bus.io.recording import Recorder
+from geomav.bus.io.security import Signer, Verifier, load_secret, secure_settings, secured
+from geomav.bus.io.topology import AGENT_RUNTIME, lease_s, session_config, zenoh_reason
+from geomav.bus.io.zenoh_bus import ZenohBus, close_session
 from geomav.bus.records import TOPIC_LIFECYCLE, Lifecycle, Milestone
-from geomav.bus.security import Signer, Verifier, load_secret, secure_settings, secured
-from geomav.bus.topology import AGENT_RUNTIME, lease_s, session_config, zenoh_reason
-from geomav.bus.zenoh_bus import ZenohBus, close_session
 from geomav.core.recovery import RETRY
-from geomav.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_STARTUP, Interrupted, StartupTimeout, WriteError
-from geomav.mission import Mission, record_of
+from geomav.errors import (
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_STARTUP,
+    InputError,
+    Interrupted,
+    StartupTimeout,
+    WriteError,
+)
+from geomav.mission import Mission, load_mission, record_of
 from geomav.runtime.away import REOPEN_AFTER_S
 from geomav.runtime.clock import Clock, clock_of
 from geomav.runtime.mav import Mav
@@ -120,6 +128,22 @@ def _open(config: zenoh.Config) -> zenoh.Session:
     if isinstance(opened[0], zenoh.ZError):
         raise StartupTimeout(f"cannot open the Zenoh session: {zenoh_reason(opened[0])}")
     return opened[0]
+
+
+def agent(mission_file: str, ids: list[int], incarnation: int = 0, joined_ns: int | None = None) -> int:
+    """The agent process's entry point (the `agent` verb's, and the fork server's for each agent it
+    forks): fly agents ids of the mission file in this process (see run); InputError for ids it
+    does not hold, or a restart that is not one agent's."""
+    mission = load_mission(mission_file)
+    if not ids or not all(0 <= u < mission.world.n for u in ids) or len(set(ids)) < len(ids):
+        raise InputError(f"--id takes distinct ids in 0..{mission.world.n - 1}, got {','.join(map(str, ids))}")
+    if incarnation < 0 or (incarnation > 0) != (joined_ns is not None):
+        raise InputError("--incarnation N > 0 (a restart) goes with --joined, and only it does")
+    for u in ids:
+        mission.setup(u)  # InputError for an agent another host flies
+    if incarnation and len(ids) > 1:
+        raise InputError("a restart (--incarnation) is of one agent's process: give one --id")
+    return run(mission, ids, incarnation, joined_ns)
 
 
 def run(mission: Mission, ids: list[int], incarnation: int = 0, joined_ns: int | None = None) -> int:

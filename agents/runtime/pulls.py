@@ -16,6 +16,7 @@ from typing import Any, TypeVar
 
 from geomav.bus import keys
 from geomav.bus.bus import Asked
+from geomav.bus.io.security import Signer
 from geomav.bus.links import query_id
 from geomav.bus.medium import Listener, Medium, Transmission, decide
 from geomav.bus.messages import (
@@ -35,7 +36,6 @@ from geomav.bus.messages import (
     served,
 )
 from geomav.bus.records import Pull
-from geomav.bus.security import Signer
 from geomav.core.inbox import Inbox
 from geomav.core.receive import SignatureCheck
 from geomav.core.recovery import Ask, Recovery, fresh, responder, wanted

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import zstandard
 
-from geomav.bus.merge import merge
-from geomav.bus.recording import (
+from geomav.bus.io.merge import merge
+from geomav.bus.io.recording import (
     PART_METADATA,
     PROVENANCE_METADATA,
     RECOVERED_METADATA,

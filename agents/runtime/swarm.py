@@ -34,14 +34,14 @@ import zenoh
 
 from geomav.analysis.history import load
 from geomav.analysis.results import RunResult, summarize
-from geomav.bus.merge import merge
+from geomav.bus.io.merge import merge
+from geomav.bus.io.netns import Forwarder
+from geomav.bus.io.recording import PROVENANCE_METADATA, RUN_METADATA, Recorder
+from geomav.bus.io.relay import Relays
+from geomav.bus.io.security import OBSERVER_FILE, load_secret
+from geomav.bus.io.topology import free_ports, release_ports
 from geomav.bus.nemesis import plan
-from geomav.bus.netns import Forwarder
-from geomav.bus.recording import PROVENANCE_METADATA, RUN_METADATA, Recorder
 from geomav.bus.records import TOPIC_RELAY, TOPIC_WORLD, Exit, GeoJSON, Relayed
-from geomav.bus.relay import Relays
-from geomav.bus.security import OBSERVER_FILE, load_secret
-from geomav.bus.topology import free_ports, release_ports
 from geomav.errors import InputError, WriteError
 from geomav.mission import Mission, RunParams, metadata_of, record_of, save_mission
 from geomav.runtime.chaos import Chaos, Process
@@ -104,13 +104,16 @@ class _Launcher:
         self.server: ForkServer | None = None
 
     def __call__(self, agents: tuple[int, ...], incarnation: int, joined_ns: int | None) -> Process:
-        args = ["agent", "--mission", str(self.work / "mission.json"), "--id", ",".join(map(str, agents))]
+        mission = str(self.work / "mission.json")
+        args = ["agent", "--mission", mission, "--id", ",".join(map(str, agents))]
         if incarnation:
             args += ["--incarnation", str(incarnation), "--joined", str(joined_ns)]
         env = {"RUST_BACKTRACE": "0"}
         with open(_log(self.work, agents, incarnation), "wb") as log:
             if self.server is not None:
-                return self.watch.add(Process(agents, incarnation, self.server.fork(args, env, log)))
+                flight = {"mission_file": mission, "ids": list(agents), "incarnation": incarnation,
+                          "joined_ns": joined_ns}
+                return self.watch.add(Process(agents, incarnation, self.server.fork(flight, args, env, log)))
             argv = [sys.executable, "-m", "geomav.cli", *args]
             p = subprocess.Popen(argv if self.forwarder is None else self.forwarder.command(agents[0], argv),
                                  stdout=subprocess.PIPE, stderr=log, stdin=subprocess.DEVNULL, start_new_session=True,
@@ -340,7 +343,7 @@ def run_swarm(world: World, params: RunParams, out: str | Path, options: SwarmOp
     ids, the agents flown here, the others flown by other hosts' spawners with the same world and
     parameters, reached through the listen and connect endpoints (see parts); this host's
     recording is its part of the run. telemetry: the agents tell what they do on the telemetry key
-    space (see geomav.bus.telemetry); live (host, port): and this spawner serves it over the
+    space (see geomav.bus.io.telemetry); live (host, port): and this spawner serves it over the
     Foxglove WebSocket protocol there (on_live gets its URL), from an observer session on the
     swarm's routers.
 

@@ -12,8 +12,8 @@ from contextlib import ExitStack
 import msgspec
 import zenoh
 
-from geomav.bus import telemetry
-from geomav.bus.zenoh_bus import close_session
+from geomav.bus.io import telemetry
+from geomav.bus.io.zenoh_bus import close_session
 from geomav.errors import GeomavError, InputError
 from geomav.runtime.live import Observer, Server, WatchReport, observer_config, open_observer
 from geomav.worldgen import World, WorldError

@@ -8,35 +8,13 @@ from __future__ import annotations
 
 import math
 
-import msgspec
-
 from geomav.analysis.audit import TOLERANCE_M
+from geomav.analysis.engine import Difference, EngineCheck
 from geomav.analysis.history import History
 from geomav.errors import InputError
 from geomav.sim.engine import engine_lies, fly
 from geomav.worldgen import Vec
 from geomav.worldgen.frame import to_local
-
-
-class Difference(msgspec.Struct, frozen=True):
-    agent: int
-    step: int
-    recorded: tuple[float, float] | None  # the waypoint the agent adopted, local metres (None: none)
-    engine: tuple[float, float] | None
-
-
-class EngineCheck(msgspec.Struct, frozen=True):
-    """compared: the (agent, step) decisions of honest agents set side by side; differences: those
-    the engine took otherwise; not_modelled: why the engine cannot fly this run (then nothing is
-    compared)."""
-
-    compared: int = 0
-    differences: list[Difference] = []
-    not_modelled: str = ""
-
-    @property
-    def ok(self) -> bool:
-        return not self.differences
 
 
 def unmodelled(history: History) -> str:

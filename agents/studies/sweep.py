@@ -27,8 +27,8 @@ import msgspec
 from geomav.analysis.fidelity import DEGRADED
 from geomav.analysis.results import RunResult
 from geomav.analysis.stats import mean_interval, wilson
+from geomav.bus.io.pids import gone
 from geomav.bus.links import Faults, Link
-from geomav.bus.pids import gone
 from geomav.core.algorithms import Algorithm
 from geomav.core.recovery import NONE, Recovery
 from geomav.mission import RunParams

@@ -23,7 +23,7 @@ from pathlib import Path
 from _smoke import check, parse
 
 from geomav.analysis.history import load
-from geomav.bus.topology import circulant_links, survivable
+from geomav.bus.io.topology import circulant_links, survivable
 
 
 @functools.cache  # the default topology's flight is the plain one --secure is compared with

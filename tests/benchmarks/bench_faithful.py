@@ -24,7 +24,7 @@ from pathlib import Path
 
 from _smoke import check, parse
 
-from geomav.bus.topology import AGENT_RUNTIME, ZENOH_RUNTIME
+from geomav.bus.io.topology import AGENT_RUNTIME, ZENOH_RUNTIME
 
 SETTINGS = {"default": AGENT_RUNTIME, "zenoh": ZENOH_RUNTIME}
 

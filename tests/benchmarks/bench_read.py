@@ -20,7 +20,7 @@ from mcap.reader import make_reader
 
 from geomav.analysis.audit import audit
 from geomav.analysis.history import load
-from geomav.bus.recording import Reader
+from geomav.bus.io.recording import Reader
 
 
 def timed(what: str, count: int, action) -> float:

@@ -22,10 +22,11 @@ import msgspec
 from _smoke import check, parse
 
 import geomav
-from geomav.bus import keys, recording
+from geomav.bus import keys
 from geomav.bus.bus import Arrival
+from geomav.bus.io import recording
+from geomav.bus.io.recording import Recorder
 from geomav.bus.messages import RefPoint, decode, encode, kind_of
-from geomav.bus.recording import Recorder
 from geomav.bus.records import Received
 from geomav.core.algorithms import Algorithm
 from geomav.mission import RunParams

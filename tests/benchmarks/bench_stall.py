@@ -3,7 +3,7 @@ namespace, joined by geomav's IP forwarder, which drops every packet between the
 
 Prints, per congestion control (block, drop): how long the longest put blocked, how many puts
 returned and how many samples arrived during the stall, and how long after the link came back the
-first sample arrived (TCP's retransmission backoff). Needs root (see geomav.bus.netns).
+first sample arrived (TCP's retransmission backoff). Needs root (see geomav.bus.io.netns).
 
     python tests/benchmarks/bench_stall.py [--stall 3] [--rate 200] [--size 8192] [--before 2] [--after 6]
                                            [--settle 1] [--smoke]
@@ -19,8 +19,8 @@ import time
 
 from _smoke import check, parse
 
+from geomav.bus.io.netns import PORT, Forwarder, address, usable
 from geomav.bus.links import Faults, Partition
-from geomav.bus.netns import PORT, Forwarder, address, usable
 
 PUBLISHER = """
 import json, sys, time, zenoh

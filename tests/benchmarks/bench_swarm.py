@@ -28,11 +28,11 @@ from pathlib import Path
 from _smoke import check, parse
 
 from geomav.analysis.history import load
-from geomav.bus.topology import circulant_links, endpoint, free_ports, survivable
+from geomav.bus.io.topology import circulant_links, endpoint, free_ports, survivable
 
 BARE = """
 import json, sys, zenoh, numpy, msgspec, mcap
-from geomav.bus.topology import session_config
+from geomav.bus.io.topology import session_config
 session = zenoh.open(session_config(*json.loads(sys.argv[1])))
 print("open", flush=True)
 sys.stdin.read()

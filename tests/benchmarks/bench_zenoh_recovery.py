@@ -25,9 +25,9 @@ import zenoh
 from _smoke import check, parse
 from zenoh import ext
 
+from geomav.bus.io.relay import Relays
+from geomav.bus.io.topology import free_ports, release_ports
 from geomav.bus.links import Faults, Link
-from geomav.bus.relay import Relays
-from geomav.bus.topology import free_ports, release_ports
 
 
 def config(listen: list[str], connect: list[str], query_timeout_ms: int | None) -> zenoh.Config:

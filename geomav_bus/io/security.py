@@ -27,7 +27,8 @@ from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-from geomav.bus import keys, telemetry
+from geomav.bus import keys
+from geomav.bus.io import telemetry
 from geomav.errors import InputError, read_file
 
 # every message kind a run's agents exchange, as Zenoh 1.x access control names them
@@ -148,7 +149,7 @@ def secure_settings(secret: Secret, identities: Identities, run: str) -> dict[st
     Every agent relays for the others, so each may carry every key of the run; the advanced
     publishers' and subscribers' keys (@adv chunks, which ** does not match) are added, and the
     subscription to all of geomav/** (data of other runs is still denied). The run's telemetry
-    (see geomav.bus.telemetry) is allowed too; the observer, if any, may only subscribe to it and
+    (see geomav.bus.io.telemetry) is allowed too; the observer, if any, may only subscribe to it and
     ask for the world, and be sent samples and the answer.
     """
     telemetry_keys = [f"{telemetry.ROOT}/{run}/**"]

@@ -1,4 +1,4 @@
-"""MCAP recordings: the writer and the reader of geomav's files (merge joins them, see geomav.bus.merge).
+"""MCAP recordings: the writer and the reader of geomav's files (merge joins them, see geomav.bus.io.merge).
 
 Agent files are unchunked and flushed at every step's end and every --flush-s, so an agent killed
 mid-run leaves a file that is valid up to its last complete record; the reader reads such a file up

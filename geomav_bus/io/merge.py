@@ -11,7 +11,7 @@ from pathlib import Path
 import msgspec
 import numpy as np
 
-from geomav.bus.recording import WORLD_ATTACHMENT, RawRecord, Reader, Recorder, RecordingError
+from geomav.bus.io.recording import WORLD_ATTACHMENT, RawRecord, Reader, Recorder, RecordingError
 
 
 def merge(parts: Iterable[Path], out: Path, metadata: dict[str, dict[str, str]], world: bytes, log_time: int,

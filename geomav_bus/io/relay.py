@@ -23,26 +23,12 @@ from collections.abc import Callable, Sequence
 import msgspec
 
 from geomav import draws
-from geomav.bus.links import FaultError, Faults, transmission_id
+from geomav.bus.io.topology import LOOPBACK
+from geomav.bus.links import Faults, check_transport, transmission_id
 from geomav.bus.medium import Listener, Medium, Transmission, decide, medium_of
 from geomav.bus.records import Relayed
-from geomav.bus.topology import LOOPBACK
 
 LOOP_TIMEOUT_S = 5.0  # for the relays' loop to open or close its sockets
-
-
-def check_transport(faults: Faults) -> Faults:
-    """Faults a relay can apply: per-link settings, overrides by sender and receiver, partitions in
-    time. Steps and distances are the application's: a datagram knows neither (FaultError)."""
-    for o in faults.overrides:
-        if o.from_step != 1 or o.to_step is not None:
-            raise FaultError("an override with steps needs --loss-layer app: a datagram knows no step")
-    for p in faults.partitions:
-        if p.from_step != 1 or p.to_step is not None or (p.start_s is None and p.end_s is None):
-            raise FaultError("at the transport layer a partition needs start_s/end_s and no steps")
-    if faults.range is not None:
-        raise FaultError("distance-based loss needs --loss-layer app: a datagram knows no position")
-    return faults
 
 
 class Direction:

@@ -25,7 +25,7 @@ from zenoh import ext
 
 from geomav.bus import keys
 from geomav.bus.bus import MEMBERSHIP, STOP, Arrival, Asked, Event, Miss, Replied, majority_step
-from geomav.bus.telemetry import Teller
+from geomav.bus.io.telemetry import Teller
 
 
 def _attachment(sample: zenoh.Sample) -> bytes | None:
@@ -137,7 +137,7 @@ class ZenohBus:
         return self._teller is not None
 
     def tell(self, kind: str, payload: bytes, attachment: bytes) -> bool:
-        """Whether a telemetry sample (see geomav.bus.telemetry) went out."""
+        """Whether a telemetry sample (see geomav.bus.io.telemetry) went out."""
         return self._teller is not None and self._teller.tell(kind, payload, attachment)
 
     def _on_local(self, sample: zenoh.Sample) -> None:

@@ -25,11 +25,11 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from geomav import draws
-from geomav.bus.links import Faults
+from geomav.bus.io.pids import gone
+from geomav.bus.io.relay import Direction
+from geomav.bus.links import Faults, check_transport
 from geomav.bus.medium import medium_of
-from geomav.bus.pids import gone
 from geomav.bus.records import Relayed
-from geomav.bus.relay import Direction, check_transport
 from geomav.errors import InputError
 
 PREFIX = "geomav-"
