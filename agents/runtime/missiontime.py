@@ -33,6 +33,10 @@ class MissionTime:
         assert self.ready_at is not None
         return self.ready_at + seconds
 
+    def when(self, model_s: float) -> float:
+        """The monotonic time the model reaches model_s, as the model's clock runs now."""
+        return self.at(self.model.real_s + model_s - self.model.model_s)
+
     def model_now(self) -> float | None:
         """The model's time now (mission seconds; None: the mission has not started)."""
         elapsed = self.elapsed()

@@ -47,6 +47,7 @@ class Receiving:
         self.pending: list[Incoming] = []  # deliveries on their way, soonest first
         self.early: dict[int, list[Incoming]] = {}  # arrivals of steps whose place is not known yet
         self.undecided: list[tuple[Incoming, Transmission]] = []  # held for the medium's horizon
+        self.heard: list[Transmission] = []  # every transmission within a horizon of one still to decide
         self.placed: dict[int, float] = {}  # step -> when this MAV knew its place there, on the model's clock
         self._order = itertools.count(1)
 
@@ -94,6 +95,7 @@ class Receiving:
         transmission = sent(incoming, went, self.where.local(msg.pos))
         if self.medium.horizon_s > 0:
             self.undecided.append((incoming, transmission))
+            self.heard.append(transmission)
             return self.decide_due()
         self._decided(incoming, decide(self.medium, transmission, Listener(self.rules.me, self.where.at(msg.step))))
 
@@ -109,19 +111,21 @@ class Receiving:
 
     def decide_due(self) -> None:
         """Decide what the medium can decide: the held arrivals the model is a horizon past, each
-        against every transmission this MAV knows that went within a horizon of it."""
-        horizon, now = self.medium.horizon_s, self.time.model_now()
-        ready = [(i, t) for i, t in self.undecided if now is None or t.at is None or t.at + horizon <= now]
+        against every transmission this MAV heard that went within a horizon of it."""
+        horizon, now = self.medium.horizon_s, self.time.clock.monotonic()
+        ready = [(i, t) for i, t in self.undecided if t.at is None or self.time.when(t.at + horizon) <= now]
         if not ready:
             return
-        known = [t for _, t in self.undecided]
-        for incoming, transmission in ready:
-            self.undecided.remove((incoming, transmission))
+        for held in ready:
+            self.undecided.remove(held)
         for incoming, transmission in ready:
             went = transmission.at
-            near = [t for t in known if t.at is None or went is None or abs(t.at - went) <= horizon]
+            near = [t for t in self.heard if t.at is None or went is None or abs(t.at - went) <= horizon]
             fates = self.medium.fates(near, [Listener(self.rules.me, self.where.at(incoming.msg.step))])
             self._decided(incoming, fates[near.index(transmission)][0])
+        # what no transmission still to decide (nor any to come in time) can overlap is forgotten
+        since = min([t.at for _, t in self.undecided if t.at is not None] + [self.time.model_now() or 0.0]) - horizon
+        self.heard = [t for t in self.heard if t.at is None or t.at >= since - horizon]
 
     def schedule(self, incoming: Incoming, dropped: str | None, delays_ms: tuple[float, ...]) -> None:
         """Record a drop now, or deliver each copy the medium gives after its delay from now; when the
@@ -174,7 +178,7 @@ class Receiving:
         if self.undecided:
             soonest = min((t.at for _, t in self.undecided if t.at is not None), default=None)
             if soonest is not None:
-                due = min(due, self.time.at(soonest + self.medium.horizon_s))
+                due = min(due, self.time.when(soonest + self.medium.horizon_s))
         return due
 
     def too_late(self, why: str) -> None:

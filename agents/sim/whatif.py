@@ -25,7 +25,8 @@ from geomav.core.recognition import Reply
 from geomav.core.recovery import NONE, Recovery, in_logical_time
 from geomav.errors import InputError
 from geomav.output import Output
-from geomav.sim.engine import RoundSettings, engine_lies, fly, play_rounds, share_messages
+from geomav.sim.engine import engine_lies, fly, play_rounds, share_messages
+from geomav.sim.exchange import RoundSettings
 from geomav.worldgen import Vec
 from geomav.worldgen.frame import to_local
 

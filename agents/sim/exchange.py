@@ -1,0 +1,156 @@
+"""One round's messages on the medium, in logical time: when each MAV holds each message, every
+copy meeting the medium at its offset and the pulls going out at their attempts (what each asks,
+of whom, and what it serves: core.recovery), as the process agents do on their clocks. The engine
+(sim.engine) and the what-if play their rounds through it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from collections.abc import Sequence
+
+import msgspec
+
+from geomav.bus.links import query_id, reply_id, transmission_id
+from geomav.bus.medium import Listener, Medium, Passage, Transmission, decide
+from geomav.bus.messages import PULLED, SHARE, Message, Request, encode, msg_id
+from geomav.core.algorithms import Algorithm
+from geomav.core.geometry import Sampler, counter_triples
+from geomav.core.liars import Strategy
+from geomav.core.recovery import NONE, Recovery, fresh, responders, wanted
+from geomav.core.rounds import Schedule
+from geomav.worldgen import Clues, Vec
+from geomav.worldgen.frame import to_geo
+
+
+class Exchange(msgspec.Struct, frozen=True):
+    """One round on the medium, in logical time, counted as the process agents record it."""
+
+    held: list[tuple[int, ...]]  # per receiver, the messages (indices) it holds by the deadline, its own always
+    sent: int  # transmissions of messages, copies included
+    requests: int  # pulls asked
+    replies: int
+    bytes_sent: int  # copies, queries and replies too
+    recovered: int  # (message, receiver) pairs held only through a copy or a reply
+    end_ms: float  # when the round was over for the last receiver (the deadline if someone still missed something)
+
+
+class RoundSettings(msgspec.Struct, frozen=True, kw_only=True):
+    """What every round of one mission is played under, the engine's or a what-if's."""
+
+    clues: Clues  # what decisions read; its origin places the requests
+    m: int
+    medium: Medium | None  # None: the perfect network
+    sched: Schedule  # the deadline, and when each round starts
+    recovery: Recovery = NONE
+    run: str = "engine"  # the run id the messages carry
+    sampler: Sampler = counter_triples
+    liars: dict[int, Strategy] = {}
+    configured: Algorithm | None = None  # the algorithm whose caps every receiver keeps (None: the first view)
+
+
+class _Round:
+    """One round's messages (kind share or vote, in sender order) on the medium, in logical time: when
+    each receiver holds each message (ms into the round; inf: never) by any copy (arrival) and by the
+    first send alone (first), each copy meeting the medium at its offset; then the pulls (what
+    core.recovery has each MAV ask, of whom, and serve) and holdings."""
+
+    def __init__(self, rules: RoundSettings, medium: Medium, kind: str, messages: Sequence[Message], step: int,
+                 places: Sequence[Vec], copies: Sequence[float], sizes: Sequence[int]) -> None:
+        self.rules, self.medium, self.kind = rules, medium, kind
+        self.messages, self.step, self.places, self.sizes = messages, step, places, sizes
+        self.deadline_ms = rules.sched.deadline_s * 1000
+        self.elapsed_s = rules.sched.share_start(step) if kind == SHARE else rules.sched.vote_start(step)
+        self.mine = by_sender(messages)
+        self.listeners = [Listener(v, place) for v, place in enumerate(places)]
+        self.arrival = [[math.inf] * len(messages) for _ in places]
+        self.first = [[math.inf] * len(messages) for _ in places]
+        sent = [Transmission(msg.sender, step, transmission_id(msg.seq, c), self.elapsed_s, places[msg.sender],
+                             sizes[i], (msg.seq, c, 0)) for i, msg in enumerate(messages) for c in range(len(copies))]
+        fates = medium.fates(sent, self.listeners)
+        for t, transmission in enumerate(sent):
+            i, c = divmod(t, len(copies))
+            for v, fate in enumerate(fates[t]):
+                if v == transmission.sender:
+                    self.arrival[v][i] = self.first[v][i] = 0.0
+                elif fate.dropped is None:
+                    at = copies[c] * 1000 + fate.delays_ms[0]
+                    self.arrival[v][i] = min(self.arrival[v][i], at)
+                    if c == 0:
+                        self.first[v][i] = at
+
+    def _exchange(self, sender: int, receiver: int, ident: tuple[int, ...], size: int) -> Passage:
+        """A pull's query or reply on the medium, from sender's place to receiver's."""
+        return decide(self.medium, Transmission(sender, self.step, ident, self.elapsed_s, self.places[sender], size),
+                      self.listeners[receiver])
+
+    def pulls(self, expected: Sequence[frozenset[int]]) -> tuple[int, int, int]:
+        """The pulls, arrival advanced by their replies; (requests, replies, bytes of both)."""
+        messages, step, n, kind, deadline_ms = self.messages, self.step, len(self.places), self.kind, self.deadline_ms
+        arrival, mine, index = self.arrival, self.mine, {msg_id(m): i for i, m in enumerate(messages)}
+        pushed = [row[:] for row in arrival]
+        requests = replies = bytes_sent = 0
+        for attempt, at_s in enumerate(self.rules.recovery.attempt_offsets_s(deadline_ms / 1000)):
+            at = at_s * 1000
+            for w in range(n):
+                def whole(s: int, w: int = w, at: float = at) -> bool:
+                    return bool(mine.get(s)) and all(arrival[w][i] <= at for i in mine[s])
+                for s in wanted(expected[w], w, whole):
+                    theirs = mine.get(s, [])
+                    have = [msg_id(messages[i]) for i in theirs if arrival[w][i] <= at]
+                    request = Request(run=self.rules.run, step=step, requester=w, origin=s, kind=kind, attempt=attempt,
+                                      have=have, pos=to_geo(self.rules.clues.origin, self.places[w]))
+                    size = len(encode(request))
+                    requests, bytes_sent = requests + 1, bytes_sent + size
+                    for r in responders(attempt, s, w, n):
+                        query = self._exchange(w, r, query_id(s, step, PULLED[kind], attempt), size)
+                        if query.dropped is not None:
+                            continue
+                        reached = at + query.delays_ms[0]
+                        for m in fresh((messages[i] for i in theirs if pushed[r][i] < deadline_ms), have):
+                            i = index[msg_id(m)]  # r serves it once it holds it
+                            bytes_sent, replies = bytes_sent + self.sizes[i], replies + 1
+                            reply = self._exchange(r, w, reply_id(s, m.seq, attempt), self.sizes[i])
+                            if reply.dropped is None:
+                                arrival[w][i] = min(arrival[w][i], max(reached, pushed[r][i]) + reply.delays_ms[0])
+        return requests, replies, bytes_sent
+
+    def holdings(self, expected: Sequence[frozenset[int]]) -> tuple[list[tuple[int, ...]], int, float]:
+        """Per receiver the messages it holds by the deadline; the (message, receiver) pairs held only
+        through a copy or a reply; when the round was over for the last receiver."""
+        held, recovered, end_ms, arrival, first = [], 0, 0.0, self.arrival, self.first
+        for w in range(len(self.places)):
+            held.append(tuple(i for i in range(len(self.messages)) if arrival[w][i] < self.deadline_ms))
+            recovered += sum(first[w][i] > arrival[w][i] for i in held[-1])
+            others = expected[w] - {w}
+            waited = [i for s in others for i in self.mine.get(s, [])]
+            complete = all(self.mine.get(s) for s in others) and all(arrival[w][i] < self.deadline_ms for i in waited)
+            end_ms = max(end_ms, max((arrival[w][i] for i in waited), default=0.0) if complete else self.deadline_ms)
+        return held, recovered, end_ms
+
+
+def exchange(rules: RoundSettings, kind: str, messages: Sequence[Message], step: int, places: Sequence[Vec],
+             expected: Sequence[frozenset[int]]) -> Exchange:
+    """Deliver one round's messages (kind share or vote, in sender order, from places) as the process
+    agents do under recovery: every copy meets the link at its offset; pulls go out at their attempts
+    for what each receiver expected (expected[v]: the senders whose share, or vote, v waits for) and
+    misses then, and a responder serves what it gets from the origin by push, as soon as it has it."""
+    deadline_ms = rules.sched.deadline_s * 1000
+    copies = rules.recovery.copy_offsets_s(deadline_ms / 1000)
+    sizes = [len(encode(msg)) for msg in messages]
+    sent, bytes_sent = len(messages) * len(copies), sum(sizes) * len(copies)
+    if rules.medium is None:
+        return Exchange([tuple(range(len(messages)))] * len(places), sent, 0, 0, bytes_sent, 0, 0.0)
+    played = _Round(rules, rules.medium, kind, messages, step, places, copies, sizes)
+    requests, replies, pulled_bytes = played.pulls(expected)
+    held, recovered, end_ms = played.holdings(expected)
+    return Exchange(held, sent, requests, replies, bytes_sent + pulled_bytes, recovered, end_ms)
+
+
+def by_sender(messages: Sequence[Message]) -> dict[int, list[int]]:
+    """Each sender's messages (indices)."""
+    mine: dict[int, list[int]] = defaultdict(list)
+    for i, msg in enumerate(messages):
+        mine[msg.sender].append(i)
+    return mine
