@@ -14,6 +14,8 @@ Agents subscribe to geomav/** so that messages of other runs are seen, and recor
 
 from __future__ import annotations
 
+import functools
+
 from geomav.errors import InputError
 
 ROOT = "geomav"
@@ -66,6 +68,23 @@ def is_hello(key: str) -> bool:
 def holder_of(key: str) -> int:
     """The holder in a pull's reply key."""
     return int(key.split("/")[3])
+
+
+@functools.lru_cache(maxsize=4096)  # a swarm's message keys repeat: each sender's, per kind and step
+def message_of(key: str) -> tuple[str, str, int | None, int] | None:
+    """(run, kind, step, sender) of a message's key as `message` writes it, or (run, "stream", None,
+    sender) of a stream's; None for any other key."""
+    parts = key.split("/")
+    try:
+        if len(parts) == 5 and parts[0] == ROOT:
+            named = parts[1], parts[2], int(parts[3]), int(parts[4])
+            return named if message(*named) == key else None
+        if len(parts) == 4 and parts[0] == ROOT and parts[2] == "stream":
+            sender = int(parts[3])
+            return (parts[1], "stream", None, sender) if stream(parts[1], sender) == key else None
+    except ValueError:
+        pass
+    return None
 
 
 def sender_of(key: str) -> int:

@@ -10,6 +10,7 @@ the scheduling, and an offline tool can recompute every fate.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 import struct
@@ -212,7 +213,7 @@ class Passage(msgspec.Struct, frozen=True):
     delays_ms: tuple[float, ...] = ()
 
 
-OWN = Passage(None, (0.0,))  # a sender's own transmission, which it holds as it sends it
+OWN = Passage(None, (0.0,))  # at once: a sender's own (it holds it as it sends it), and all on the perfect network
 
 # purposes of the uniforms drawn for one (message, receiver)
 _LOSS, _DELAY, _DELAY2, _DUP, _DUP_DELAY, _REORDER, _RANGE = range(7)
@@ -249,6 +250,7 @@ class LinkModel:
     def __init__(self, faults: Faults, seed: int, copies: int = 1, stream: int = draws.LINKS) -> None:
         self.faults, self.seed, self.copies, self.stream = faults, seed, copies, stream
         self._base = faults.link.resolved(NO_FAULTS)
+        self._perfect = faults.perfect
         self._chains: dict[tuple[int, int, int], list[bool]] = {}
         self._keys: dict[tuple[int, int], int] = {}
 
@@ -302,30 +304,36 @@ class LinkModel:
     def fate(self, sender: int, receiver: int, seq: int, step: int, elapsed_s: float | None = None,
              distance_m: float | None = None, copy: int = 0, incarnation: int = 0) -> Passage:
         """What becomes of transmission copy of message seq (0: its first send) of the sender's incarnation."""
-        def bursty(link: Resolved) -> bool:
-            return self._bad(sender, receiver, (seq - 1) * self.copies + copy + 1, link.loss, link.burst, incarnation)
         return self._fate(sender, receiver, step, elapsed_s, distance_m, transmission_id(seq, copy, incarnation),
-                          bursty)
+                          functools.partial(self._chained, sender, receiver, seq, copy, incarnation))
 
     horizon_s = 0.0  # each transmission is decided alone, as it comes (see geomav.bus.medium)
 
     def fates(self, sent: Sequence[Any], to: Sequence[Any]) -> list[list[Passage]]:
-        """The medium's answer (geomav.bus.medium.Medium): each transmission on each link on its own."""
+        """The medium's answer (geomav.bus.medium.Medium): each transmission on each link on its own
+        (on the perfect network, every one at once)."""
+        if self._perfect:
+            return [[OWN] * len(to) for _ in sent]
         out = []
         for t in sent:
             row = []
             for listener in to:
-                if listener.agent == t.sender:
+                receiver = listener.agent
+                if receiver == t.sender:
                     row.append(OWN)
                     continue
                 distance = None if t.pos is None or listener.pos is None else math.dist(t.pos, listener.pos)
-                if t.chain is None:
-                    row.append(self.exchange(t.sender, listener.agent, t.ident, t.step, t.at, distance))
-                else:
+                bursty = None
+                if t.chain is not None:
                     seq, copy, incarnation = t.chain
-                    row.append(self.fate(t.sender, listener.agent, seq, t.step, t.at, distance, copy, incarnation))
+                    bursty = functools.partial(self._chained, t.sender, receiver, seq, copy, incarnation)
+                row.append(self._fate(t.sender, receiver, t.step, t.at, distance, t.ident, bursty))
             out.append(row)
         return out
+
+    def _chained(self, sender: int, receiver: int, seq: int, copy: int, incarnation: int, link: Resolved) -> bool:
+        """Whether a message's transmission falls in a burst of its link's chain."""
+        return self._bad(sender, receiver, (seq - 1) * self.copies + copy + 1, link.loss, link.burst, incarnation)
 
     def exchange(self, sender: int, receiver: int, ident: tuple[int, ...], step: int, elapsed_s: float | None = None,
                  distance_m: float | None = None) -> Passage:

@@ -213,7 +213,7 @@ def decode(data: bytes) -> Message:
             raise MalformedMessage(str(exc)) from None
     else:
         version = message.version
-        if readable(version):
+        if 1 <= version <= SCHEMA_VERSION:  # an int, as its Struct has it
             if isinstance(message, Points) and not message.points:
                 raise MalformedMessage("a batch of no points")
             return message
@@ -276,9 +276,12 @@ def encode_envelope(envelope: Envelope) -> bytes | None:
     return _encoder.encode(envelope) if envelope != Envelope() else None
 
 
+NO_ENVELOPE = Envelope()  # what a message without an attachment carries beside it
+
+
 def decode_envelope(data: bytes | None) -> Envelope:
     if data is None:
-        return Envelope()
+        return NO_ENVELOPE
     try:
         return _envelope.decode(data)
     except msgspec.DecodeError as exc:

@@ -36,40 +36,41 @@ class Inbox:
 
     def offer(self, msg: Message) -> tuple[Fate, str]:
         """Keep msg if it counts; (fate, reason) either way."""
+        step, sender = msg.step, msg.sender
         if msg.run != self.run:
             return IGNORED, f"another run ({msg.run})"
-        if not 0 <= msg.sender < self.n:
-            return IGNORED, f"unknown sender {msg.sender}"
-        if not 1 <= msg.step <= self.steps:
-            return IGNORED, f"no step {msg.step}"
+        if not 0 <= sender < self.n:
+            return IGNORED, f"unknown sender {sender}"
+        if not 1 <= step <= self.steps:
+            return IGNORED, f"no step {step}"
         ident = msg_id(msg)
         if ident in self._seen:
             return DUPLICATE, ""
         self._seen.add(ident)
-        if msg.step < self.step:
-            return LATE, f"step {msg.step} is finished"
-        if msg.step == self.step and self.voting and not isinstance(msg, Vote):
-            return LATE, f"share round of step {msg.step} is over"
+        if step < self.step:
+            return LATE, f"step {step} is finished"
+        if step == self.step and self.voting and not isinstance(msg, Vote):
+            return LATE, f"share round of step {step} is over"
         if isinstance(msg, Points):  # its points count one by one, under the caps
             fates = [self.offer(p) for p in msg.refpoints()]
             return next((f for f in fates if f[0] == DELIVERED), fates[0])
         if self.cap is not None:
-            why = refusal(msg, self._points[msg.step].get(msg.sender, {}), msg.sender in self._abstains[msg.step],
-                          msg.sender in self._votes[msg.step], self.cap)
+            why = refusal(msg, self._points[step].get(sender, {}), sender in self._abstains[step],
+                          sender in self._votes[step], self.cap)
             if why:
                 return REFUSED, why
         if isinstance(msg, RefPoint):
-            points = self._points[msg.step][msg.sender]
+            points = self._points[step][sender]
             points[msg.index] = msg
             count = next(iter(points.values())).count  # as its first point announced it
             if len(points) >= (count if self.cap is None else min(count, self.cap)):
-                self._shared[msg.step].add(msg.sender)
+                self._shared[step].add(sender)
         elif isinstance(msg, Abstain):
-            self._abstains[msg.step][msg.sender] = msg
-            self._shared[msg.step].add(msg.sender)
+            self._abstains[step][sender] = msg
+            self._shared[step].add(sender)
         else:
-            self._votes[msg.step][msg.sender] = msg
-            self._voted[msg.step].add(msg.sender)
+            self._votes[step][sender] = msg
+            self._voted[step].add(sender)
         return DELIVERED, ""
 
     def would_count(self, msg: Message) -> bool:

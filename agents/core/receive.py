@@ -56,30 +56,28 @@ class Rules(msgspec.Struct, frozen=True):
     verifier: SignatureCheck | None = None
 
 
-class Incoming:
+class Incoming(msgspec.Struct, kw_only=True, order=True, gc=False):
     """One transmission of a message as its receiver holds it, decoded once: what came off the bus
     (came: its key, bytes and arrival time), its message and envelope, how it came when it is not a
     first send (recovered; since: when the pull that brought it first asked, monotonic), and, once
     the medium has decided it, this delivery's delay (delay_ms), when it is due on the receiver's
     clock (due) and when the model has it arrive (arrives: mission seconds; None if its sender
-    stamped no time). Ordered by when it is due, then as it came."""
+    stamped no time). Ordered by when it is due, then as it came (order: a receiver's count)."""
 
-    __slots__ = ("came", "msg", "envelope", "recovered", "since", "delay_ms", "due", "arrives", "order")
-
-    def __init__(self, came: Arrival | Replied, msg: Message, envelope: Envelope,
-                 recovered: Recovered | None = None, since: float | None = None) -> None:
-        self.came, self.msg, self.envelope, self.recovered, self.since = came, msg, envelope, recovered, since
-        self.delay_ms = 0.0
-        self.due = 0.0
-        self.arrives: float | None = None
-        self.order = 0
-
-    def __lt__(self, other: Incoming) -> bool:
-        return (self.due, self.order) < (other.due, other.order)
+    due: float = 0.0
+    order: int = 0
+    came: Arrival | Replied
+    msg: Message
+    envelope: Envelope
+    recovered: Recovered | None = None
+    since: float | None = None
+    delay_ms: float = 0.0
+    arrives: float | None = None
 
     def again(self) -> Incoming:
         """The same transmission, to be delivered once more (a link that doubles it)."""
-        return Incoming(self.came, self.msg, self.envelope, self.recovered, self.since)
+        return Incoming(came=self.came, msg=self.msg, envelope=self.envelope, recovered=self.recovered,
+                        since=self.since)
 
     @property
     def from_origin(self) -> bool:
@@ -104,19 +102,16 @@ def _raw(data: bytes) -> str:
 def admit(arrival: Arrival, rules: Rules) -> Incoming | Rejected:
     """Judge bytes published on a key: decodable, on the key of the sender they name, of this run, a
     transmission that can exist, and from that sender."""
-    key = arrival.key
     try:
         msg = decode(arrival.data)
         envelope = decode_envelope(arrival.attachment)
     except MalformedMessage as exc:
         return Rejected(MALFORMED, str(exc), raw=_raw(arrival.data))
-    try:
-        author: int | None = keys.sender_of(key)
-    except ValueError:
-        author = None
-    if author is None or (key != keys.message(msg.run, kind_of(msg), msg.step, author)
-                          and key != keys.stream(msg.run, author)):
+    named = keys.message_of(arrival.key)
+    if named is None or named[0] != msg.run or (named[1] != "stream" and (named[1] != kind_of(msg)
+                                                                         or named[2] != msg.step)):
         return Rejected(MALFORMED, "key does not match payload", msg)
+    author = named[3]
     if msg.run != rules.run:
         return Rejected(IGNORED, f"another run ({msg.run})", msg)
     most = rules.most_seq
@@ -125,7 +120,7 @@ def admit(arrival: Arrival, rules: Rules) -> Incoming | Rejected:
         return Rejected(MALFORMED,
                         f"seq {msg.seq}, copy {msg.copy}, incarnation {msg.incarnation}: no such transmission", msg)
     refused = impostor(msg, author, envelope, rules)
-    return Rejected(REFUSED, refused, msg) if refused else Incoming(arrival, msg, envelope)
+    return Rejected(REFUSED, refused, msg) if refused else Incoming(came=arrival, msg=msg, envelope=envelope)
 
 
 def admit_reply(replied: Replied, ask: Ask, rules: Rules) -> tuple[Incoming, int] | Rejected:
@@ -147,7 +142,8 @@ def admit_reply(replied: Replied, ask: Ask, rules: Rules) -> tuple[Incoming, int
         refused = f"holder {holder}: {why}" if why else ""
     if refused:
         return Rejected(REFUSED, refused, msg)
-    return Incoming(replied, msg, envelope, Recovered("pull", request.attempt, holder), ask.since), holder
+    return Incoming(came=replied, msg=msg, envelope=envelope, recovered=Recovered("pull", request.attempt, holder),
+                    since=ask.since), holder
 
 
 def impostor(msg: Message, author: int | None, envelope: Envelope, rules: Rules) -> str:
@@ -163,15 +159,19 @@ def impostor(msg: Message, author: int | None, envelope: Envelope, rules: Rules)
 
 
 def sent(incoming: Incoming, at: float | None, pos: Vec | None) -> Transmission:
-    """The transmission an admitted message was, for the medium: from pos (its sender's place, or
-    for a pull's reply its holder's) at the model's time at (mission seconds)."""
-    msg, size = incoming.msg, len(incoming.came.data)
-    if incoming.from_origin:
-        return Transmission(msg.sender, msg.step, transmission_id(msg.seq, msg.copy, msg.incarnation), at, pos, size,
-                            (msg.seq, msg.copy, msg.incarnation))
-    assert incoming.recovered is not None  # a reply: from its holder, keyed by the pull's attempt
-    return Transmission(incoming.recovered.source, msg.step,
-                        reply_id(msg.sender, msg.seq, incoming.recovered.attempt, msg.incarnation), at, pos, size)
+    """The transmission a message from its sender was, for the medium: from pos (its sender's
+    place) at the model's time at (mission seconds), on its link's chain."""
+    msg = incoming.msg
+    chain = msg.seq, msg.copy, msg.incarnation
+    return Transmission(msg.sender, msg.step, transmission_id(*chain), at, pos, len(incoming.came.data), chain)
+
+
+def served_back(incoming: Incoming, holder: int, at: float | None, pos: Vec | None) -> Transmission:
+    """The transmission a pull's reply was, for the medium: from its holder's place pos, keyed by
+    the pull's attempt."""
+    msg, attempt = incoming.msg, incoming.recovered.attempt if incoming.recovered else 0
+    return Transmission(holder, msg.step, reply_id(msg.sender, msg.seq, attempt, msg.incarnation), at, pos,
+                        len(incoming.came.data))
 
 
 def repeated(msg: Message, offsets_s: list[float], delays_ms: tuple[float, ...]) -> Recovered:

@@ -54,4 +54,5 @@ class ModelClock:
     def late(self, round_: Round, arrival_s: float) -> bool:
         """Whether the model has a message arriving at arrival_s late for round_: after the round
         ended (or, for a round not closed yet, after its deadline on the schedule)."""
-        return arrival_s > self.ends.get(round_, self.end_of(*round_))
+        end = self.ends.get(round_)
+        return arrival_s > (self.end_of(*round_) if end is None else end)

@@ -45,6 +45,7 @@ class Journal:
 
     def __init__(self, me: int, recorder: Recorder, bus: Bus, clock: Clock) -> None:
         self.me, self.recorder, self.bus, self.clock = me, recorder, bus, clock
+        self.telling = bus.telling  # whether it tells a live view (a bus reopened after a freeze tells alike)
         self.tally = telemetry.Tally()  # the fates of its next telemetry sample of them
         self.told = (0, 0)  # telemetry samples and bytes
 
@@ -72,7 +73,7 @@ class Journal:
         self.recorder.write(TOPIC_RECEIVED, Received(self.me, came.key, len(came.data), fate, reason, None, None,
                                                      delay_ms, incoming.recovered, msg_id(msg), msg.copy, lag_ms,
                                                      model_late), time_ns or came.time_ns)
-        if self.bus.telling:
+        if self.telling:
             self.tally.add(msg.step, msg.sender, fate)
 
     def rejected(self, came: Arrival | Replied, rejected: Rejected) -> None:
@@ -80,7 +81,7 @@ class Journal:
         arrived is kept, since it may have no Sent record or not be what it claims."""
         self.recorder.write(TOPIC_RECEIVED, Received(self.me, came.key, len(came.data), rejected.fate, rejected.reason,
                                                      rejected.msg, rejected.raw), came.time_ns)
-        if rejected.msg is not None and self.bus.telling:
+        if rejected.msg is not None and self.telling:
             self.tally.add(rejected.msg.step, rejected.msg.sender, rejected.fate)
 
     def pull(self, record: Pull, time_ns: int | None = None) -> None:
@@ -128,11 +129,11 @@ class Journal:
 
     def told_so_far(self) -> None:
         """Record what the agent told, if it tells any, as it ends."""
-        if self.bus.telling and self.recorder.error is None:
+        if self.telling and self.recorder.error is None:
             self.recorder.write(TOPIC_TELEMETRY, Telemetry(self.me, *self.told), self.clock.time_ns())
 
     def _tell(self, kind: str, record: msgspec.Struct, time_ns: int) -> None:
-        if self.bus.telling:
+        if self.telling:
             payload, attachment = telemetry.sample(record, time_ns)
             if self.bus.tell(kind, payload, attachment):
                 self.told = (self.told[0] + 1, self.told[1] + len(payload))

@@ -93,7 +93,8 @@ class Mav:
         most_seq = (most_per_step(world.m) + params.batch) * steps  # a batch is numbered too
         self.receiving = Receiving(Rules(run, me, most_seq, recovery.copies, verifier), self.inbox, medium, self.time,
                                    self.where, self.journal, self.timers, self.membership, steps,
-                                   recovery.copy_offsets_s(params.deadline), self._handed)
+                                   recovery.copy_offsets_s(params.deadline),
+                                   self._handed if held is not None or self.strategy.replays else None)
         self.greeting = Greeting(me, world.n, params, clock, self.membership, self.timers)
         self.away = Away(params, steps, clock, self.time, self.membership, self.pulls, self.journal)
 

@@ -3,6 +3,8 @@ core.timing), which every room that stamps, delays or times out a message asks."
 
 from __future__ import annotations
 
+import functools
+
 from geomav.bus.messages import SHARE, VOTE
 from geomav.core.rounds import Schedule
 from geomav.core.timing import ModelClock
@@ -17,7 +19,7 @@ class MissionTime:
         self.clock, self.schedule, self.slack = clock, schedule, slack
         self.ready_at: float | None = None  # when the mission started (monotonic)
         ends = {SHARE: schedule.share_end, VOTE: schedule.vote_end}
-        self.model = ModelClock(lambda step, kind: ends[kind](step), slack)
+        self.model = ModelClock(functools.cache(lambda step, kind: ends[kind](step)), slack)
 
     def start(self, ready_at: float, model_s: float = 0.0) -> None:
         """The mission started at ready_at (monotonic), and the model is at model_s now."""

@@ -22,7 +22,7 @@ from geomav.bus.medium import Listener, Medium, Passage, Transmission, decide
 from geomav.bus.messages import round_of
 from geomav.bus.records import DELIVERED, DROPPED, DUPLICATE, LATE, Fate, Recovered
 from geomav.core.inbox import Inbox
-from geomav.core.receive import Incoming, Rejected, Rules, admit, admit_reply, repeated, sent
+from geomav.core.receive import Incoming, Rejected, Rules, admit, admit_reply, repeated, sent, served_back
 from geomav.core.recovery import Ask
 from geomav.runtime.events import Timers
 from geomav.runtime.journal import Journal
@@ -36,11 +36,11 @@ HANDED_OVER = (DELIVERED, DUPLICATE, LATE)  # the fates of a message that reache
 class Receiving:
     """rules: what is admitted; offsets_s: when each copy of a message goes out (repeat); steps: the
     mission's; handed: what else becomes of a message from its origin once it is handed over
-    (delivered, duplicate or late): held for pulls, kept for a replay."""
+    (delivered, duplicate or late): held for pulls, kept for a replay (None: nothing)."""
 
     def __init__(self, rules: Rules, inbox: Inbox, medium: Medium, time: MissionTime, where: Whereabouts,
                  journal: Journal, timers: Timers, bus: Bus, steps: int, offsets_s: list[float],
-                 handed: Callable[[Incoming, Fate], None]) -> None:
+                 handed: Callable[[Incoming, Fate], None] | None) -> None:
         self.rules, self.inbox, self.medium, self.time, self.where = rules, inbox, medium, time, where
         self.journal, self.timers, self.bus, self.steps, self.handed = journal, timers, bus, steps, handed
         self.offsets_s = offsets_s
@@ -49,6 +49,8 @@ class Receiving:
         self.undecided: list[tuple[Incoming, Transmission]] = []  # held for the medium's horizon
         self.heard: list[Transmission] = []  # every transmission within a horizon of one still to decide
         self.placed: dict[int, float] = {}  # step -> when this MAV knew its place there, on the model's clock
+        self.by = -math.inf  # the bound deliver_due was last given: what comes due by it meanwhile goes at once
+        self._listeners: dict[int, Listener] = {}  # this MAV where it is at each step it knows its place of
         self._order = itertools.count(1)
 
     def waits_for_place(self, step: int) -> bool:
@@ -71,10 +73,20 @@ class Receiving:
         got = admit_reply(replied, replied.tag, self.rules)
         if isinstance(got, Rejected):
             return self.journal.rejected(replied, got)
-        incoming, _ = got
-        transmission = sent(incoming, self.time.elapsed(), self.where.local(incoming.envelope.pos))
-        passage = decide(self.medium, transmission, Listener(self.rules.me, self.where.at(incoming.msg.step)))
-        self.schedule(incoming, passage.dropped, passage.delays_ms[:1])
+        incoming, holder = got
+        transmission = served_back(incoming, holder, self.time.elapsed(), self.where.local(incoming.envelope.pos))
+        passage = decide(self.medium, transmission, self._listener(incoming.msg.step))
+        self.schedule(incoming, Passage(passage.dropped, passage.delays_ms[:1]))  # a reply comes once
+
+    def _listener(self, step: int) -> Listener:
+        """This MAV as the medium hears it at step: where it is then (where it is now, if it does not
+        know yet)."""
+        listener = self._listeners.get(step)
+        if listener is None:
+            listener = Listener(self.rules.me, self.where.at(step))
+            if self.where.knows(step):
+                self._listeners[step] = listener
+        return listener
 
     def place_known(self, step: int) -> None:
         """This MAV knows its place of step now (in the model, where its last phase ended): what
@@ -90,24 +102,14 @@ class Receiving:
         if isinstance(came, Arrival) and came.streamed and not self.bus.seen_live(came.data):
             if self.time.clock.time_ns() - came.time_ns < LIVE_GRACE_S * 1e9:  # the plain subscriber may not have run
                 return self.timers.later(LIVE_GRACE_S, lambda: self._meet(incoming))
-            incoming.recovered = incoming.recovered or self._streamed(incoming)  # it came back from the sender's cache
+            incoming.recovered = incoming.recovered or Recovered("zenoh", 0, msg.sender)  # from the sender's cache
         went = self.time.elapsed() if incoming.envelope.at is None else incoming.envelope.at
         transmission = sent(incoming, went, self.where.local(msg.pos))
         if self.medium.horizon_s > 0:
             self.undecided.append((incoming, transmission))
             self.heard.append(transmission)
             return self.decide_due()
-        self._decided(incoming, decide(self.medium, transmission, Listener(self.rules.me, self.where.at(msg.step))))
-
-    @staticmethod
-    def _streamed(incoming: Incoming) -> Recovered:
-        return Recovered("zenoh", 0, incoming.msg.sender)
-
-    def _decided(self, incoming: Incoming, passage: Passage) -> None:
-        msg = incoming.msg
-        if msg.copy and incoming.recovered is None:
-            incoming.recovered = repeated(msg, self.offsets_s, passage.delays_ms)
-        self.schedule(incoming, passage.dropped, passage.delays_ms)
+        self.schedule(incoming, self.medium.fates((transmission,), (self._listener(msg.step),))[0][0])
 
     def decide_due(self) -> None:
         """Decide what the medium can decide: the held arrivals the model is a horizon past, each
@@ -121,26 +123,33 @@ class Receiving:
         for incoming, transmission in ready:
             went = transmission.at
             near = [t for t in self.heard if t.at is None or went is None or abs(t.at - went) <= horizon]
-            fates = self.medium.fates(near, [Listener(self.rules.me, self.where.at(incoming.msg.step))])
-            self._decided(incoming, fates[near.index(transmission)][0])
+            fates = self.medium.fates(near, [self._listener(incoming.msg.step)])
+            self.schedule(incoming, fates[near.index(transmission)][0])
         # what no transmission still to decide (nor any to come in time) can overlap is forgotten
         since = min([t.at for _, t in self.undecided if t.at is not None] + [self.time.model_now() or 0.0]) - horizon
         self.heard = [t for t in self.heard if t.at is None or t.at >= since - horizon]
 
-    def schedule(self, incoming: Incoming, dropped: str | None, delays_ms: tuple[float, ...]) -> None:
+    def schedule(self, incoming: Incoming, passage: Passage) -> None:
         """Record a drop now, or deliver each copy the medium gives after its delay from now; when the
         model has it arrive (its stamp, the model's time on the sender's clock, plus the delay) is
         kept to measure the host's lag against. (Delivered at that time instead, on the receiver's
-        clock, it could come sooner than it went plus its delay: the agents' clocks start apart.)"""
-        if dropped is not None:
-            return self.journal.received(incoming, DROPPED, dropped)
+        clock, it could come sooner than it went plus its delay: the agents' clocks start apart.) A
+        repeat's further copy says how it came."""
+        msg, delays_ms = incoming.msg, passage.delays_ms
+        if msg.copy and incoming.recovered is None:
+            incoming.recovered = repeated(msg, self.offsets_s, delays_ms)
+        if passage.dropped is not None:
+            return self.journal.received(incoming, DROPPED, passage.dropped)
         now, sent_at = self.time.clock.monotonic(), incoming.envelope.at
         for copy, delay_ms in enumerate(delays_ms):  # the model too holds a message until its step's place is known
             delivery = incoming if copy == 0 else incoming.again()
             delivery.delay_ms, delivery.due, delivery.order = delay_ms, now + delay_ms / 1000, next(self._order)
             delivery.arrives = (None if sent_at is None
-                                else max(sent_at + delay_ms / 1000, self.placed.get(incoming.msg.step, 0.0)))
-            heapq.heappush(self.pending, delivery)
+                                else max(sent_at + delay_ms / 1000, self.placed.get(msg.step, 0.0)))
+            if delivery.due <= self.by and not self.pending:  # due now, in the wait it came in: as deliver_due would
+                self._deliver(delivery)
+            else:
+                heapq.heappush(self.pending, delivery)
 
     def deliver_due(self, by: float) -> None:
         """Offer the inbox what is due, but not what is due after `by` (a round's deadline: what the
@@ -148,6 +157,7 @@ class Receiving:
         if self.undecided:
             self.decide_due()
         pending, clock = self.pending, self.time.clock
+        self.by = by
         while pending and pending[0].due <= min(clock.monotonic(), by):
             self._deliver(heapq.heappop(pending))
 
@@ -157,7 +167,7 @@ class Receiving:
         lag_ms, model_late = self.timing(incoming, fate)
         if fate == DELIVERED and incoming.arrives is not None:
             self.time.model.counted(round_of(msg), incoming.arrives)
-        if fate in HANDED_OVER and incoming.from_origin:
+        if self.handed is not None and fate in HANDED_OVER and incoming.from_origin:
             self.handed(incoming, fate)
         if incoming.since is not None and incoming.recovered is not None:  # a pull's: timed from its first ask
             incoming.recovered = replace(incoming.recovered, after_ms=(clock.monotonic() - incoming.since) * 1000)

@@ -14,6 +14,7 @@ class Whereabouts:
         self.origin = origin
         self.position: Vec = start
         self.places: dict[int, Vec] = {}  # step -> where this MAV queries, shares and votes
+        self._local: dict[tuple[float, float], Vec] = {}  # the GPS places others gave, in the local frame
 
     def move(self, position: Vec) -> None:
         self.position = position
@@ -40,4 +41,11 @@ class Whereabouts:
 
     def local(self, pos: tuple[float, float] | None) -> Vec | None:
         """A GPS position another MAV gave, in the local frame (None: none given)."""
-        return None if pos is None else to_local(self.origin, pos)
+        if pos is None:
+            return None
+        local = self._local.get(pos)
+        if local is None:  # each sender gives one place a step: each converted once
+            if len(self._local) > 100_000:
+                self._local.clear()
+            local = self._local[pos] = to_local(self.origin, pos)
+        return local

@@ -1,18 +1,24 @@
 """Benchmark: an agent's receive path without Zenoh, against msgspec decode alone.
 
-    python tests/benchmarks/bench_receive.py [--messages 100000] [--loss 0.2] [--smoke]
+    python tests/benchmarks/bench_receive.py [--messages 100000] [--loss 0.2] [--instructions] [--smoke]
 
 The real Mav handles each arrival as it does in a swarm (decode, key and sender checks, the link
 model's fate, the inbox, holding it for pulls, its Received record written to an MCAP file), on
 the in-memory bus of geomav.testing, with nobody else there. The messages are algorithm 3's
 reference points of step 1 from 89 senders, as agent 0 of a 90-MAV swarm gets them, uncapped so
-that each is delivered. --smoke: 2 000 messages, to see that it runs.
+that each is delivered. --smoke: 2 000 messages, to see that it runs. --instructions: also the
+instructions a message costs, counted by callgrind (valgrind), which the machine's noise does not
+touch: four runs, the path and the arrivals alone at 2 000 and 6 000 messages, and the difference.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
+import re
+import subprocess
+import sys
 import tempfile
 import time
 from collections import Counter
@@ -46,14 +52,58 @@ def arrivals(run: str, n: int, m: int, count: int) -> list[Arrival]:
     return out
 
 
+def receiver(params: RunParams, world: geomav.World, recorder: Recorder, most_seq: int) -> Mav:
+    """Agent 0 of the swarm, at its place of step 1, on the host's clock."""
+    mav = Mav(world, params, 0, Network(ManualClock(), params.run).bus(0), recorder)  # the host's clock
+    mav.where.arrive(1, mav.where.position)
+    receiving = mav.receiving  # more of a sender's points than a mission has: the count, uncapped
+    receiving.rules = msgspec.structs.replace(receiving.rules, most_seq=most_seq)
+    return mav
+
+
+def instructions(loss: float, sizes: tuple[int, int] = (2_000, 6_000)) -> float:
+    """Instructions a message costs on the receive path: callgrind's count of runs of this script at
+    two sizes, less that of building the arrivals alone, by the difference in messages."""
+    counted = {}
+    for what in ("path", "arrivals"):
+        for size in sizes:
+            run = subprocess.run(["valgrind", "--tool=callgrind", "--callgrind-out-file=/dev/null", sys.executable,
+                                  __file__, "--messages", str(size), "--loss", str(loss), "--only", what],
+                                 capture_output=True, text=True, timeout=1800,
+                                 env={**os.environ, "PYTHONHASHSEED": "0", "OPENBLAS_NUM_THREADS": "1"})  # runs alike
+            found = re.search(r"Collected : (\d+)", run.stderr)
+            check(run.returncode == 0 and found, f"callgrind counted nothing: {run.stderr.strip()[-300:]}")
+            assert found is not None
+            counted[what, size] = int(found.group(1))
+    low, high = sizes
+    return ((counted["path", high] - counted["path", low]) - (counted["arrivals", high] - counted["arrivals", low])) \
+        / (high - low)
+
+
+def only(what: str, params: RunParams, world: geomav.World, incoming: list[Arrival]) -> None:
+    """Under callgrind: the receive path over the arrivals (path), or nothing more (arrivals)."""
+    if what == "path":
+        with tempfile.TemporaryDirectory() as tmp:
+            recorder = Recorder(Path(tmp) / "mav0.mcap")
+            receiving = receiver(params, world, recorder, len(incoming)).receiving
+            for a in incoming:
+                receiving.arrive(a)
+                receiving.deliver_due(math.inf)
+            recorder.close()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--messages", type=int, default=100_000)
     parser.add_argument("--loss", type=float, default=0.0)
+    parser.add_argument("--instructions", action="store_true", help="count instructions a message (valgrind)")
+    parser.add_argument("--only", choices=("path", "arrivals"), help=argparse.SUPPRESS)  # what callgrind counts
     args = parse(parser, messages=2_000)
     world = generate(seed=1, n=90, k=11, indicators=default_indicators(5), layout="coherent")
     params = RunParams("bench", 1, Algorithm(3, caps=False), geomav.Faults(geomav.Link(loss=args.loss))).check(world)
     incoming = arrivals(params.run, world.n, world.m, args.messages)
+    if args.only:
+        return only(args.only, params, world, incoming)
 
     started = time.perf_counter()
     for a in incoming:
@@ -62,10 +112,7 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as tmp:
         recorder = Recorder(Path(tmp) / "mav0.mcap")
-        mav = Mav(world, params, 0, Network(ManualClock(), params.run).bus(0), recorder)  # the host's clock
-        mav.where.arrive(1, mav.where.position)
-        receiving = mav.receiving  # more of a sender's points than a mission has: the count, uncapped
-        receiving.rules = msgspec.structs.replace(receiving.rules, most_seq=args.messages)
+        receiving = receiver(params, world, recorder, args.messages).receiving
         started = time.perf_counter()
         for a in incoming:
             receiving.arrive(a)
@@ -81,6 +128,9 @@ def main() -> None:
     print(f"receive path (decode, fate, inbox, record), loss {args.loss:g}: {args.messages / path_s:,.0f} msg/s "
           f"({path_s / args.messages * 1e6:.1f} µs a message; {path_s / decode_s:.0f}x decode alone); "
           f"recording {size / args.messages:.0f} B a message; fates {dict(fates)}")
+    if args.instructions:
+        print(f"instructions a message on the receive path (callgrind): {instructions(args.loss):,.0f}")
+    return None
 
 
 if __name__ == "__main__":
