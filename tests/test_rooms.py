@@ -16,7 +16,18 @@ from geomav.bus.io.recording import decode as decode_record
 from geomav.bus.links import PERFECT, Faults, Link, Passage
 from geomav.bus.medium import OWN, medium_of
 from geomav.bus.messages import Envelope, RefPoint, Request, Vote, decode, encode, encode_envelope, kind_of, msg_id
-from geomav.bus.records import TOPIC_DECISION, Decision, Lifecycle, LocationFix, Pull, Received, Sent, Time, fix_topic
+from geomav.bus.records import (
+    TOPIC_DECISION,
+    TOPIC_RECEIVED,
+    Decision,
+    Lifecycle,
+    LocationFix,
+    Pull,
+    Received,
+    Sent,
+    Time,
+    fix_topic,
+)
 from geomav.core.algorithms import algorithm
 from geomav.core.inbox import Inbox
 from geomav.core.receive import Rules
@@ -137,6 +148,17 @@ def test_the_receive_path_decodes_each_arrival_once_whatever_becomes_of_it(tmp_p
     assert len(envelopes.seen) == 4  # the four attachments (the reply came without one)
     assert r.handed == [((1, 1), "delivered"), ((1, 1), "duplicate"), ((2, 1), "delivered"),
                         ((2, 1), "duplicate")]  # what came from its origin and reached the inbox
+
+
+def test_an_arrival_waits_out_its_delay_even_in_a_wait_that_lasts_longer(tmp_path):
+    r = Rooms(tmp_path, Faults(Link(latency_ms=50.0)))
+    r.where.arrive(1, r.where.position)
+    came = r.clock.time_ns() + 10_000_000
+    r.net.put(keys.message(RUN, "refpoint", 1, 1), encode(r.point(1, 1)), sender=1, at=r.clock.monotonic() + 0.01)
+    r.spin(0.1, arrived=r.receiving.arrive)  # it came 0.01 s in, in a wait that lasts 0.1 s
+    r.recorder.flush()
+    [(when, got)] = [(x.log_time, decode_record(x)) for x in read(r.path).records if x.topic == TOPIC_RECEIVED]
+    assert got.fate == "delivered" and got.delay_ms == 50.0 and when - came == pytest.approx(50e6, abs=1e3)
 
 
 def test_what_is_no_message_is_recorded_and_offered_to_nobody(tmp_path):

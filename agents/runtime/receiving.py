@@ -146,8 +146,8 @@ class Receiving:
             delivery.delay_ms, delivery.due, delivery.order = delay_ms, now + delay_ms / 1000, next(self._order)
             delivery.arrives = (None if sent_at is None
                                 else max(sent_at + delay_ms / 1000, self.placed.get(msg.step, 0.0)))
-            if delivery.due <= self.by and not self.pending:  # due now, in the wait it came in: as deliver_due would
-                self._deliver(delivery)
+            if delivery.due <= min(now, self.by) and not self.pending:  # due now, in the wait it came in, as
+                self._deliver(delivery)  # deliver_due would deliver it next
             else:
                 heapq.heappush(self.pending, delivery)
 
