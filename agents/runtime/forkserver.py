@@ -90,6 +90,10 @@ def _child(request: dict, env: dict[str, str], stdout: int, stderr: int, sock: s
 def serve(sock: socket.socket) -> None:
     """Fork an agent per request until the spawner closes the socket; then kill and reap the rest."""
     import geomav.runtime.process  # noqa: F401  (what every agent runs, imported once, before the first fork)
+    from geomav.bus.records import SCHEMA_NAMES, schema_of
+
+    for record_type in SCHEMA_NAMES:  # and the schemas every recording registers: 50 ms an agent, made once
+        schema_of(record_type)
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the spawner stops the agents; a Ctrl-C is its to handle
     children: set[int] = set()

@@ -1,9 +1,9 @@
-"""One agent's live Zenoh bus (a bus.Bus): publish, receive into a queue, track who is present and who is done;
+"""One agent's live Zenoh bus (a bus.Bus): publish, receive, track who is present and who is done;
 serve what it holds to pulls (a queryable) and pull from the others (get).
 
-Callbacks run on Zenoh's threads; they only enqueue, so the agent's loop reads one event stream and
-every wait on it has a deadline. A query is answered from that loop, later if need be: Zenoh ends
-the query for its requester when the loop drops it.
+Callbacks run on Zenoh's threads; they only append to the agent's events (see _Events), so the
+agent's loop reads one event stream and every wait on it has a deadline. A query is answered from
+that loop, later if need be: Zenoh ends the query for its requester when the loop drops it.
 
 Agents that share a process share its session (see geomav.runtime.process): each bus still declares its own
 subscriber, queryable and tokens, and hears its co-residents' publications and queries through
@@ -13,10 +13,10 @@ Zenoh's local delivery, all but its own.
 from __future__ import annotations
 
 import contextlib
-import queue
 import secrets
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Iterator
 from datetime import timedelta
 
@@ -59,6 +59,43 @@ def _asked(query: zenoh.Query, time_ns: int) -> Asked:
 CACHE = 100_000  # samples an advanced publisher keeps for recovery: a whole mission's
 
 
+class _Events:
+    """What Zenoh's threads hand the agent's loop: appended as they come, taken in order, the loop
+    woken only if it waits for them. A queue.Queue takes a lock and notifies a condition for every
+    sample; an append to a deque is atomic, and a busy loop, which rarely waits, is rarely woken
+    (measured at n = 90: 6-9 µs of CPU a reception all-in, against 8-14 with a queue)."""
+
+    def __init__(self) -> None:
+        self._items: deque[Event] = deque()
+        self._wake = threading.Event()
+        self._waiting = False
+
+    def put(self, event: Event) -> None:
+        self._items.append(event)
+        if self._waiting:
+            self._wake.set()
+
+    def get(self, timeout: float) -> Event | None:
+        """The next event, waiting at most timeout seconds for one."""
+        if not self._items:
+            self._waiting = True
+            if not self._items:  # one put before the flag was up is in the deque by now
+                self._wake.wait(timeout)
+            self._waiting = False
+            self._wake.clear()
+        return self._items.popleft() if self._items else None
+
+    def empty(self) -> bool:
+        return not self._items
+
+    def take(self) -> list[Event]:
+        """Every event there is, taken."""
+        out = []
+        while self._items:
+            out.append(self._items.popleft())
+        return out
+
+
 class ZenohBus:
     """An agent's bus on a session: its own (owned, closed with the bus) or one its process's agents
     share. recovery_s: carry the messages through Zenoh advanced publishers and subscribers, which
@@ -69,7 +106,7 @@ class ZenohBus:
                  owned: bool = True, world: bytes | None = None, now_ns: Callable[[], int] = time.time_ns) -> None:
         """now_ns: the clock events are stamped on (the mission's, under --dilation)."""
         self.run, self.agent, self.owned, self.now_ns = run, agent, owned, now_ns
-        self._events: queue.Queue[Event] = queue.Queue()
+        self._events = _Events()
         self._lock = threading.Lock()
         self._alive: dict[int, dict[str, int]] = {}  # sender -> its alive tokens (key: step)
         self._present: dict[int, frozenset[int]] = {}  # present(since), until a token comes or goes
@@ -118,16 +155,10 @@ class ZenohBus:
         self._teller = None if world is None else Teller(session, run, agent, world)
 
     def next_event(self, timeout: float) -> Event | None:
-        try:
-            return self._events.get(timeout=timeout)
-        except queue.Empty:
-            return None
+        return self._events.get(timeout)
 
     def queued(self) -> list[Event]:
-        out = []
-        while not self._events.empty():
-            out.append(self._events.get_nowait())
-        return out
+        return self._events.take()
 
     def stop(self) -> None:
         self._events.put(STOP)
