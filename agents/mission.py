@@ -17,7 +17,7 @@ import msgspec
 
 from geomav.bus.io.recording import RecordingError
 from geomav.bus.io.security import Identities
-from geomav.bus.io.topology import survivable
+from geomav.bus.io.topology import DEFAULT_ROUTERS, survivable
 from geomav.bus.keys import check_run_id
 from geomav.bus.links import PERFECT, Faults, check_transport
 from geomav.bus.records import RECORDS_VERSION
@@ -30,6 +30,7 @@ from geomav.worldgen import World
 from geomav.worldgen.model import validate
 
 MISSION_VERSION = 1
+MOST_ROUTERS = 16
 
 
 class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -38,8 +39,10 @@ class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     and how many mission seconds a wall second of flight stands for; what they do about lost
     messages (before records version 5: nothing); where the link model drops them (app: at the
     receiver, per message; transport: in relays, per datagram, below Zenoh) and over which Zenoh
-    transport the agents' links run; how many agent deaths their topology survives (None: as many
-    as a majority outlives, see topology); whether the agents sign what they send and authenticate
+    transport the agents' links run; how many router processes the agents are clients of (routers,
+    the hub; 0: every agent a router, in the circulant; before records version 13: 0) or, in the
+    circulant, how many agent deaths it survives (None: as many as a majority outlives, see
+    topology); whether the agents sign what they send and authenticate
     their Zenoh sessions (see security); whether each sends its points of a step in one message
     (before records version 8: one message a point); how many times slower than the wall clock the
     mission's clock ran (time dilation, before records version 10: 1; see runtime.clock)."""
@@ -59,6 +62,7 @@ class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     secure: bool = False
     batch: bool = False
     dilation: float = 1.0
+    routers: int | None = None
 
     @property
     def app_faults(self) -> Faults:
@@ -78,10 +82,21 @@ class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         if recovery(self.recovery.label) != self.recovery:  # a hand-written mission file, judged as the flag is
             raise InputError(f"recovery {self.recovery.strategy} takes no copies ({self.recovery.copies} given)")
         for action in self.faults.nemesis:
-            action.check(world.n, len(world.steps))
-        if self.survive is None:
+            action.check(world.n, len(world.steps), self.routers)
+        if self.routers is None:  # the hub, unless the loss acts below Zenoh on every link of the circulant
+            return msgspec.structs.replace(self, routers=0 if self.loss_layer == "transport" else DEFAULT_ROUTERS
+                                           ).check(world)
+        if not 0 <= self.routers <= MOST_ROUTERS:
+            raise InputError(f"--routers must be in 0..{MOST_ROUTERS}, got {self.routers}")
+        if self.routers and self.loss_layer == "transport":
+            raise InputError("--loss-layer transport drops a link's datagrams between agent routers: it needs "
+                             "--routers 0")
+        if self.routers and self.survive is not None:
+            raise InputError("--survive counts the deaths the circulant of agent routers survives (--routers 0); "
+                             "the hub survives any agent's death, and all routers' but one")
+        if not self.routers and self.survive is None:
             return msgspec.structs.replace(self, survive=survivable(world.n)).check(world)
-        if not 0 <= self.survive < world.n:
+        if self.survive is not None and not 0 <= self.survive < world.n:
             raise InputError(f"--survive must be in 0..{world.n - 1}, got {self.survive}")
         if self.secure and self.transport == "udp":
             raise InputError("--secure runs every link over TLS, which needs TCP: it cannot go with --transport udp")
@@ -136,6 +151,15 @@ def record_of(setup: AgentSetup, incarnation: int) -> str:
     return str(path.with_name(f"{path.stem}.{incarnation}{path.suffix}"))
 
 
+class RouterSetup(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Where one of the hub's routers listens, which endpoints it connects to (the routers before it,
+    and the user's), and (--secure) the file of its secret."""
+
+    listen: list[str]
+    connect: list[str]
+    secret: str | None = None
+
+
 class Mission(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     world: World
     params: RunParams
@@ -146,6 +170,7 @@ class Mission(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     epoch_ns: int = 0  # the wall clock at which a dilated run's modelled clock starts (see runtime.clock)
     flush_s: float = 1.0  # the host's seconds an agent's records may wait in its buffer (see runtime.parts)
     recording: str = ""  # the recording its parts are merged into (said by each part: see runtime.recover)
+    routers: list[RouterSetup] = []  # the hub's routers this host runs (see params.routers)
     version: int = MISSION_VERSION
 
     def check(self) -> "Mission":
@@ -214,6 +239,8 @@ def recorded(meta: dict[str, str], path: str | Path) -> Recorded:
             values["algorithm"] = values.pop("algorithm_options")
         if version < 4:  # every MAV voted
             values["algorithm"] = {**values["algorithm"], "vote": "all"}
+        if version < 13:  # every agent was a router, in the circulant
+            values.setdefault("routers", 0)
         params = msgspec.convert({f: values[f] for f in RunParams.__struct_fields__ if f in values}, RunParams)
         agents = values.get("agents")
         if agents is not None and not (isinstance(agents, list) and all(isinstance(u, int) for u in agents)):

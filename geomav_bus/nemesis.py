@@ -1,11 +1,14 @@
-"""The nemesis: faults of the agent processes themselves, scheduled like the link faults.
+"""The nemesis: faults of the agent processes themselves, and of the hub's routers, scheduled like
+the link faults.
 
 kill: SIGKILL. pause: SIGSTOP, then SIGCONT after duration_s. crash-restart: SIGKILL, then a new
 process with the same id in its next incarnation. liar: a Byzantine MAV from the start (see
-geomav.core.liars). An action names its agents by id, or by a selector as Jepsen's nemesis does:
-"one", "minority" (floor((n-1)/2)), "majority" (floor(n/2)+1), "all", or a share such as "30%",
-whose agents are drawn from the run seed, so the same seed strikes the same MAVs. A process fault
-strikes when its agent begins step `step`, or `at_s` seconds into the mission (all agents ready).
+geomav.core.liars). kill-router: SIGKILL to one of the hub's router processes, named by its index,
+whose clients carry on through the others. An action names its agents by id, or by a selector as
+Jepsen's nemesis does: "one", "minority" (floor((n-1)/2)), "majority" (floor(n/2)+1), "all", or a
+share such as "30%", whose agents are drawn from the run seed, so the same seed strikes the same
+MAVs. A process fault strikes when its agent begins step `step` (a router's, when the first agent
+does), or `at_s` seconds into the mission (all agents ready).
 """
 
 from __future__ import annotations
@@ -18,10 +21,12 @@ import msgspec
 from geomav import draws
 from geomav.errors import InputError
 
-Kind = Literal["kill", "pause", "crash-restart", "liar"]
+Kind = Literal["kill", "pause", "crash-restart", "liar", "kill-router"]
 STRATEGIES = ("fake-circle", "random", "wrong-vote", "stuff", "replay", "mimic")
 SELECTORS = ("one", "minority", "majority", "all")
-RECORDED = {"kill": "kill", "pause": "pause", "crash-restart": "crash", "liar": "liar"}  # as its first record says
+RECORDED = {"kill": "kill", "pause": "pause", "crash-restart": "crash", "liar": "liar",  # as its first record says
+            "kill-router": "kill-router"}
+ON_ROUTERS = ("kill-router",)  # what strikes a router process: its agents are the routers' indices
 
 
 class NemesisError(InputError):
@@ -38,9 +43,13 @@ class Action(msgspec.Struct, frozen=True, forbid_unknown_fields=True, omit_defau
     duration_s: float | None = None
     strategy: str | None = None
 
-    def check(self, n: int | None = None, steps: int | None = None) -> "Action":
+    def check(self, n: int | None = None, steps: int | None = None, routers: int | None = None) -> "Action":
+        """Raise NemesisError (one line) unless it can be carried out in a swarm of n agents and
+        `routers` routers, over steps steps (None: not known here)."""
         what = f"nemesis {self.action}"
-        if isinstance(self.agents, str):
+        if self.action in ON_ROUTERS:
+            self._check_routers(routers)
+        elif isinstance(self.agents, str):
             if n is not None and not count(self.agents, n):
                 raise NemesisError(f"{what}: {self.agents} of {n} agents is none of them")
             count(self.agents, n or 1)
@@ -50,6 +59,20 @@ class Action(msgspec.Struct, frozen=True, forbid_unknown_fields=True, omit_defau
             for u in self.agents:
                 if u < 0 or (n is not None and u >= n):
                     raise NemesisError(f"{what} names agent {u}, but the swarm has agents 0..{(n or 1) - 1}")
+        return self._check_timing(steps)
+
+    def _check_routers(self, routers: int | None) -> None:
+        what = f"nemesis {self.action}"
+        if isinstance(self.agents, str) or not self.agents:
+            raise NemesisError(f"{what} names routers by their index (0, 1, ...), got {self.agents!r}")
+        if routers == 0:
+            raise NemesisError(f"{what}: the swarm has no routers of its own (--routers 0: every agent a router)")
+        for r in self.agents:
+            if r < 0 or (routers is not None and r >= routers):
+                raise NemesisError(f"{what} names router {r}, but the swarm has routers 0..{(routers or 1) - 1}")
+
+    def _check_timing(self, steps: int | None) -> "Action":
+        what = f"nemesis {self.action}"
         timed = (self.step is not None) + (self.at_s is not None)
         if self.action == "liar":
             if timed or self.duration_s is not None:
@@ -142,7 +165,8 @@ def _seconds(text: str) -> float:
 
 
 def parse(action: Kind, text: str) -> Action:
-    """A flag's value: U@STEP or U@SECONDSs (kill, crash-restart), U@WHEN:SECONDS (pause), U:STRATEGY (liar)."""
+    """A flag's value: U@STEP or U@SECONDSs (kill, crash-restart; kill-router: R@...), U@WHEN:SECONDS
+    (pause), U:STRATEGY (liar)."""
     if action == "liar":
         who, _, strategy = text.partition(":")
         return Action("liar", _targets(who), strategy=strategy or None)

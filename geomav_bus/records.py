@@ -18,7 +18,7 @@ from geomav.bus.messages import Estimate, Message, MsgId
 # The version of the records and their schemas, written in each recording's run metadata. What
 # each version changed, and its golden recording, is the table in docs/recordings.md ("Records
 # versions"); what a reader can ask of a recording of each is geomav.analysis.history.Capabilities.
-RECORDS_VERSION = 12
+RECORDS_VERSION = 13
 JSON_SCHEMA_DRAFT = "https://json-schema.org/draft/2020-12/schema"
 
 
@@ -154,6 +154,20 @@ class Nemesis(msgspec.Struct, frozen=True, gc=False):
         return not self.detail.startswith(NOT_CARRIED_OUT)
 
 
+class Router(msgspec.Struct, frozen=True, gc=False):
+    """One of the hub's router processes, as the spawner saw it (records version 13): "up", listening
+    on endpoint, or "down": it exited (code; negative: the signal), killed by the nemesis
+    (scheduled) or not, its last line on stderr (last_words). Its clients carry on through the
+    other routers; what was in flight through it is lost."""
+
+    router: int
+    event: str
+    endpoint: str = ""
+    code: int | None = None
+    scheduled: bool = False
+    last_words: str = ""
+
+
 class Exit(msgspec.Struct, frozen=True, gc=False):
     """How an agent process ended (written by the spawner): its exit code (negative: the signal),
     whether the nemesis killed it, and the last line it wrote to stderr."""
@@ -277,6 +291,7 @@ SCHEMA_NAMES: dict[type[msgspec.Struct], str] = {
     Relayed: "geomav.Relayed",
     Nemesis: "geomav.Nemesis",
     Exit: "geomav.Exit",
+    Router: "geomav.Router",
     Round: "geomav.Round",
     Telemetry: "geomav.Telemetry",
     LocationFix: "foxglove.LocationFix",
@@ -293,6 +308,7 @@ TOPIC_MISSED = "/geomav/missed"
 TOPIC_RELAY = "/geomav/relay"
 TOPIC_NEMESIS = "/geomav/nemesis"
 TOPIC_EXIT = "/geomav/exit"
+TOPIC_ROUTER = "/geomav/router"
 TOPIC_ROUND = "/geomav/round"
 TOPIC_TELEMETRY = "/geomav/telemetry"
 TOPIC_WORLD = "/world/geojson"

@@ -88,6 +88,7 @@ def test_an_agent_id_outside_the_swarm_is_an_input_error(tmp_path, capsys, missi
 def test_the_run_parameters_of_every_records_version_read_as_run_params(name, expected):
     history = api.load(RECORDINGS / name)
     recovered = name == "golden-v11.mcap"  # its spawner was killed midway
-    assert history.params == expected
+    # before records version 13 every agent was a router, in the circulant: no routers of the swarm's own
+    assert history.params == msgspec.structs.replace(expected, routers=0)
     assert history.outcome == ("recovered from its parts: the spawner stopped before it merged them" if recovered
                                else "completed")

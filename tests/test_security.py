@@ -203,9 +203,16 @@ def test_run_ids_with_wildcards_are_refused():
 
 
 @pytest.mark.fast
-def test_each_agent_gets_a_certificate_of_the_runs_ca_for_where_it_listens_in_a_file_of_its_own(tmp_path):
-    identities, paths = issue(3, tmp_path, [["127.0.0.1"], ["10.213.0.2"], ["127.0.0.1"]], observer=True)
+def test_each_agent_and_router_gets_a_certificate_of_the_runs_ca_for_where_it_listens_in_a_file_of_its_own(tmp_path):
+    identities, paths, routers = issue(3, tmp_path, [["127.0.0.1"], ["10.213.0.2"], ["127.0.0.1"]], observer=True,
+                                       routers=[["10.213.0.9"]])
     assert identities.names == ["geomav-0", "geomav-1", "geomav-2"] and identities.observer == "geomav-observer"
+    assert identities.routers == ["geomav-router-0"] and len(routers) == 1
+    router = load_secret(routers[0])
+    cert = x509.load_pem_x509_certificate(router.certificate)
+    assert router.name == "geomav-router-0" and router.private == b"" and os.stat(routers[0]).st_mode & 0o777 == 0o600
+    assert "10.213.0.9" in map(str, cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+                               .get_values_for_type(x509.IPAddress))
     ca = x509.load_pem_x509_certificate(identities.ca)
     for u, path in enumerate(paths):
         assert os.stat(path).st_mode & 0o777 == 0o600

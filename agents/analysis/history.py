@@ -31,6 +31,7 @@ from geomav.bus.records import (
     Received,
     Relayed,
     Round,
+    Router,
     Sent,
     Telemetry,
 )
@@ -104,6 +105,7 @@ class History(msgspec.Struct, dict=True):  # dict: for the cached capabilities
     agents: list[int] | None = None  # a part of a run (swarm --ids): the agents it holds; None: every one
     rounds: list[tuple[int, Round]] = msgspec.field(default_factory=list)  # from records version 9
     telemetry: list[tuple[int, Telemetry]] = msgspec.field(default_factory=list)
+    routers: list[tuple[int, Router]] = msgspec.field(default_factory=list)  # from records version 13: the hub's
     part: dict[str, str] = {}  # an unmerged part of a run (11 on): whose (kind, agents, incarnation, recording)
     recovered: dict[str, str] = {}  # a run recovered from its parts (11 on): what its cut left unknown
 
@@ -212,7 +214,8 @@ def load(path: str | Path) -> History:
                   recovered=recovered)
     lists: dict[type, list] = {Sent: out.sent, Received: out.received, Decision: out.decisions,
                                Lifecycle: out.lifecycle, Pull: out.pulls, Missed: out.missed, Relayed: out.relayed,
-                               Nemesis: out.nemesis, Exit: out.exits, Round: out.rounds, Telemetry: out.telemetry}
+                               Nemesis: out.nemesis, Exit: out.exits, Round: out.rounds, Telemetry: out.telemetry,
+                               Router: out.routers}
     for raw in contents.records:
         out.topics[raw.topic] += 1
         try:

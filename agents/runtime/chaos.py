@@ -1,9 +1,11 @@
-"""The nemesis at work in a swarm: it strikes agent processes as the schedule says and records it.
+"""The nemesis at work in a swarm: it strikes agent processes, and the hub's routers, as the
+schedule says and records it.
 
 A strike at step S hits an agent when it reports the step before done (so it never shares at S),
-a strike at a time that many seconds after the mission started (every agent ready), and nothing
-before the mission has started: a swarm short of a member never starts. What the spawner sees of
-each strike, and of every process's end, goes on record.
+a router when the first agent does, a strike at a time that many seconds after the mission
+started (every agent ready), and nothing before the mission has started: a swarm short of a
+member never starts. What the spawner sees of each strike, and of every process's end (a
+router's: see runtime.routers), goes on record.
 """
 
 from __future__ import annotations
@@ -11,13 +13,16 @@ from __future__ import annotations
 import signal
 import subprocess
 from collections.abc import Callable
-from typing import IO
+from typing import IO, TYPE_CHECKING
 
 from geomav.bus.io.recording import Recorder
-from geomav.bus.nemesis import RECORDED, Strike
+from geomav.bus.nemesis import ON_ROUTERS, RECORDED, Strike
 from geomav.bus.records import NOT_CARRIED_OUT, TOPIC_EXIT, TOPIC_NEMESIS, Exit, Nemesis
 from geomav.runtime.clock import Clock
 from geomav.runtime.forkserver import Forked
+
+if TYPE_CHECKING:  # the spawner's, which imports both
+    from geomav.runtime.routers import Routers
 
 RESTART_WAIT_S = 5.0  # how long a crashed process may take to be reaped before its successor starts
 
@@ -55,6 +60,7 @@ class Chaos:
         self.started: float | None = None  # monotonic, once every agent here is ready (so all are)
         self.joined_ns: int | None = None  # the same on the wall clock, for restarted agents
         self.resume: list[tuple[float, Process, Strike]] = []  # paused processes, when they wake, and why
+        self.routers: Routers | None = None  # the hub's, if this spawner runs them
 
     def start(self, agents: tuple[int, ...], incarnation: int = 0) -> Process:
         """Start a process of agents in its incarnation (> 0: a restart, told when the mission started)."""
@@ -63,9 +69,12 @@ class Chaos:
         self.processes.append(p)
         return p
 
-    def _record(self, strike: Strike, action: str, p: Process, detail: str = "") -> None:
+    def _record(self, strike: Strike, action: str, p: Process | None, detail: str = "") -> None:
+        """A strike on record: on an agent's process p, or (None) on a router (its index as the
+        agent, the step the swarm was beginning as the step)."""
         at_s = None if self.started is None else self.clock.monotonic() - self.started
-        record = Nemesis(strike.agent, action, strike.when, self.beginning[strike.agent], at_s, p.incarnation, detail)
+        step = self._begun() if p is None else self.beginning[strike.agent]
+        record = Nemesis(strike.agent, action, strike.when, step, at_s, 0 if p is None else p.incarnation, detail)
         self.recorder.write(TOPIC_NEMESIS, record, self.clock.time_ns())
         self.recorder.flush()
 
@@ -86,6 +95,10 @@ class Chaos:
             self.beginning[agent] = step + 1
         return starts
 
+    def _begun(self) -> int:
+        """The step the first of this host's agents is beginning."""
+        return max(self.beginning)
+
     def due_in(self) -> float | None:
         """In how many of the host's seconds the next timed strike or wake-up is due, if any is."""
         if self.started is None:
@@ -95,6 +108,8 @@ class Chaos:
 
     def tick(self) -> None:
         """Strike whatever is due now (after every batch of progress lines, and when due_in says)."""
+        if self.routers is not None:
+            self.routers.watch()
         if self.started is None:
             return
         now = self.clock.monotonic()
@@ -105,12 +120,15 @@ class Chaos:
                 p.popen.send_signal(signal.SIGCONT)
                 self._record(strike, "resume", p)
         for s in list(self.strikes):
-            if (s.step is not None and self.beginning[s.agent] >= s.step) or \
-                    (s.at_s is not None and now >= self.started + s.at_s):
+            begun = self._begun() if s.action in ON_ROUTERS else self.beginning[s.agent]
+            if (s.step is not None and begun >= s.step) or (s.at_s is not None and now >= self.started + s.at_s):
                 self.strikes.remove(s)
                 self._strike(s, now)
 
     def _strike(self, s: Strike, now: float) -> None:
+        if s.action in ON_ROUTERS:
+            why = "no router of this spawner's" if self.routers is None else self.routers.kill(s.agent)
+            return self._record(s, RECORDED[s.action], None, f"{NOT_CARRIED_OUT}: {why}" if why else "")
         p = self.current[s.agent]
         if p.popen.poll() is not None:
             return self._record(s, RECORDED[s.action], p,
@@ -136,7 +154,8 @@ class Chaos:
         """Every agent's end in every process, recorded (its own exit code, else its process's: killed,
         say), and every strike that never came due (call once all are reaped)."""
         for s in self.strikes:
-            self._record(s, RECORDED[s.action], self.current[s.agent], f"{NOT_CARRIED_OUT}: the mission ended first")
+            self._record(s, RECORDED[s.action], None if s.action in ON_ROUTERS else self.current[s.agent],
+                         f"{NOT_CARRIED_OUT}: the mission ended first")
         self.strikes = []
         out = []
         for p in self.processes:

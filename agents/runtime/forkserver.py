@@ -6,9 +6,9 @@ runtime and no threads, which a fork cannot carry), that imports the agent's cod
 agent for each request. Each agent is still an independent process with its own session, pipe, log,
 process group and recording; the server only forks and reaps them, and reports how they ended.
 
-The spawner talks to it over a Unix socket: a request is one JSON line (the agent's part of the
-mission, as runtime.process.agent takes it; its command line, which ps shows; extra environment)
-with the agent's stdout and stderr as file descriptors; the server answers
+The spawner talks to it over a Unix socket: a request is one JSON line (what the process runs, an
+agent or one of the hub's routers, with the arguments its entry point takes; its command line,
+which ps shows; extra environment) with its stdout and stderr as file descriptors; the server answers
 {"pid": ...} for it, and {"exit": pid, "code": ...} (negative: the signal) when a child ends. When
 the spawner goes (its end of the socket closes; killed, it leaves its agents), the server stops what
 is left as the spawner would have (SIGTERM, SIGKILL after STOP_WITHIN_S), and ends.
@@ -16,6 +16,7 @@ is left as the spawner would have (SIGTERM, SIGKILL after STOP_WITHIN_S), and en
 
 from __future__ import annotations
 
+import importlib
 import json
 import os
 import select
@@ -29,6 +30,8 @@ from typing import IO
 
 from geomav.errors import EXIT_INPUT, InputError
 from geomav.runtime.spawned import SPAWNER_ENV
+
+ENTRIES = {"agent": "geomav.runtime.process:agent", "router": "geomav.runtime.routers:serve"}  # what a child runs
 
 REQUEST_BYTES = 64 * 1024
 SERVER_FD_ENV = "GEOMAV_FORKSERVER_FD"
@@ -69,9 +72,8 @@ def _child(request: dict, env: dict[str, str], stdout: int, stderr: int, sock: s
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGCHLD):
             signal.signal(sig, signal.SIG_DFL)
         os.environ.update(env)
-        from geomav.runtime.process import agent
-
-        code = agent(**request["agent"])
+        module, _, function = ENTRIES[request["entry"]].partition(":")
+        code = getattr(importlib.import_module(module), function)(**request["arguments"])
     except InputError as exc:  # as the agent verb says it
         print(f"geomav: error: {exc}", file=sys.stderr)
         code = EXIT_INPUT
@@ -218,12 +220,13 @@ class ForkServer:
                     self.codes[said["exit"]] = said["code"]
         return True
 
-    def fork(self, agent: dict[str, object], argv: list[str], env: dict[str, str], stderr: IO[bytes]) -> Forked:
-        """An agent flying agent (runtime.process.agent's arguments; argv: the same as a command line,
+    def fork(self, entry: str, arguments: dict[str, object], argv: list[str], env: dict[str, str],
+             stderr: IO[bytes]) -> Forked:
+        """A process running entry (see ENTRIES) on its arguments (argv: the same as a command line,
         for ps) with env added, its stderr to the file given; OSError if the server cannot start it."""
         r, w = os.pipe()
         try:
-            request = json.dumps({"agent": agent, "argv": argv, "env": env}).encode() + b"\n"
+            request = json.dumps({"entry": entry, "arguments": arguments, "argv": argv, "env": env}).encode() + b"\n"
             socket.send_fds(self.sock, [request], [w, stderr.fileno()])
         except OSError:
             os.close(r)

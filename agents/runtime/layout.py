@@ -10,10 +10,19 @@ from pathlib import Path
 import msgspec
 
 from geomav.bus.io.netns import PORT, address
-from geomav.bus.io.security import host_of, issue
-from geomav.bus.io.topology import circulant_links, description, endpoint, mesh_links, survivable
+from geomav.bus.io.security import Identities, host_of, issue
+from geomav.bus.io.topology import (
+    circulant_links,
+    description,
+    endpoint,
+    home_routers,
+    hub_description,
+    mesh_links,
+    survivable,
+)
+from geomav.bus.nemesis import ON_ROUTERS
 from geomav.errors import InputError
-from geomav.mission import AgentSetup, Mission, RunParams, format_ids
+from geomav.mission import AgentSetup, Mission, RouterSetup, RunParams, format_ids
 from geomav.worldgen import World
 
 
@@ -71,7 +80,7 @@ def check_layout(params: RunParams, per_process: int, ids: Sequence[int], n: int
         raise InputError(f"--agents-per-process must be in 1..{len(ids)}, got {per_process}")
     if per_process == 1:
         return
-    struck = sorted({a.action for a in params.faults.nemesis} - {"liar"})
+    struck = sorted({a.action for a in params.faults.nemesis} - {"liar", *ON_ROUTERS})
     why = ("--secure (a session authenticates as one agent)" if params.secure else
            "--loss-layer transport (it drops a link's datagrams, and co-resident agents share no link)"
            if params.loss_layer == "transport" else
@@ -89,9 +98,20 @@ def _survived(params: RunParams, processes: int, n: int) -> int:
     return params.survive
 
 
+def ports_needed(params: RunParams, processes: int, n: int) -> int:
+    """The loopback ports this host's swarm listens on: the hub's routers', or each agent process's
+    in the circulant, and a relay's a link in transport mode over UDP."""
+    if params.routers:
+        return params.routers
+    relaying = params.loss_layer == "transport" and params.transport == "udp"
+    return processes + (len(links_of(params, processes, n)) if relaying else 0)
+
+
 def links_of(params: RunParams, processes: int, n: int) -> list[tuple[int, int]]:
-    """(p, q): process p connects to process q. Transport mode: every pair, one relay each (see
-    relay)."""
+    """(p, q): process p connects to process q, in the circulant (none in the hub: each process
+    is a client of the routers). Transport mode: every pair, one relay each (see relay)."""
+    if params.routers:
+        return []
     if params.loss_layer == "transport":
         return [(p, q) for p in range(processes) for q in mesh_links(p)]
     survive = _survived(params, processes, n)
@@ -103,7 +123,8 @@ def topology_of(params: RunParams, groups: list[tuple[int, ...]], n: int, option
     if params.loss_layer == "transport":
         return MESHES[params.transport]
     processes, here = len(groups), [u for group in groups for u in group]
-    between = description(processes, _survived(params, processes, n))
+    between = (hub_description(params.routers, processes) if params.routers else
+               description(processes, _survived(params, processes, n)))
     per_process = len(groups[0])
     topology = (between if per_process == 1 else
                 f"{per_process} agents to a process and its session; between processes, {between}")
@@ -117,11 +138,16 @@ def topology_of(params: RunParams, groups: list[tuple[int, ...]], n: int, option
 def mission_of(world: World, params: RunParams, work: Path, groups: list[tuple[int, ...]], ports: list[int],
                options: SwarmOptions, relay_ports: dict[tuple[int, int], int] | None = None,
                epoch_ns: int = 0, recording: str = "") -> Mission:
-    """Process p listens on its own loopback port (the first also on the user's endpoints), connects
-    to its links (and the user's endpoints), and each of its agents u records to work/mav<u>.mcap;
-    agents of other hosts have no setup here. Transport mode over UDP: each link through its
-    relay's port (relay_ports); over TCP: every agent on its namespace's address (see netns).
-    --secure: every link over TLS, fresh identities, each agent's secret in its own file in work."""
+    """The hub: router r listens on ports[r] (the first also on the user's endpoints) and connects
+    to the routers before it (and the user's endpoints); process p is a client of its home router,
+    then the others (see topology.home_routers). The circulant: process p listens on ports[p] (the
+    first also on the user's endpoints), connects to its links (and the user's endpoints). Each
+    agent u records to work/mav<u>.mcap; agents of other hosts have no setup here. Transport mode
+    over UDP: each link through its relay's port (relay_ports); over TCP: every agent on its
+    namespace's address (see netns). --secure: every link over TLS, fresh identities, each agent's
+    and router's secret in its own file in work."""
+    if params.routers:
+        return _hub(world, params, work, groups, ports, options, epoch_ns, recording)
     proto, listen = "tls" if params.secure else params.transport, options.listen
 
     def at(p: int) -> str:
@@ -133,8 +159,8 @@ def mission_of(world: World, params: RunParams, work: Path, groups: list[tuple[i
 
     links = links_of(params, len(groups), world.n)
     heard = {u: [at(p)] + list(listen) * (p == 0) for p, group in enumerate(groups) for u in group}
-    identities, secrets = (issue(world.n, work, [[host_of(e) for e in heard.get(u, [])] for u in range(world.n)],
-                                 options.tells) if params.secure else (None, [None] * world.n))
+    identities, secrets, _ = _identities(params, world.n, work, [[host_of(e) for e in heard.get(u, [])]
+                                                                 for u in range(world.n)], options.tells, [])
     agents: list[AgentSetup | None] = [None] * world.n
     for p, group in enumerate(groups):
         for u in group:
@@ -144,8 +170,39 @@ def mission_of(world: World, params: RunParams, work: Path, groups: list[tuple[i
                    recording)
 
 
+def _identities(params: RunParams, n: int, work: Path, hosts: list[list[str]], observer: bool,
+                routers: list[list[str]]) -> tuple[Identities | None, list[str | None], list[str | None]]:
+    """--secure: fresh identities and the secret files of the agents and the routers (see
+    security.issue); without: none."""
+    if not params.secure:
+        return None, [None] * n, [None] * len(routers)
+    identities, agents, routing = issue(n, work, hosts, observer, routers)
+    secrets: list[str | None] = list(agents)
+    return identities, secrets, list(routing)
+
+
+def _hub(world: World, params: RunParams, work: Path, groups: list[tuple[int, ...]], ports: list[int],
+         options: SwarmOptions, epoch_ns: int, recording: str) -> Mission:
+    """The mission of a hub (see mission_of)."""
+    proto, routers = "tls" if params.secure else params.transport, params.routers or 0
+    ends = [endpoint(ports[r], protocol=proto) for r in range(routers)]
+    listening = [[ends[r]] + list(options.listen) * (r == 0) for r in range(routers)]
+    identities, secrets, routing = _identities(params, world.n, work, [[] for _ in range(world.n)], options.tells,
+                                               [[host_of(e) for e in ends] for ends in listening])
+    agents: list[AgentSetup | None] = [None] * world.n
+    for p, group in enumerate(groups):
+        for u in group:
+            agents[u] = AgentSetup([], [ends[r] for r in home_routers(p, routers)], str(work / f"mav{u}.mcap"),
+                                   secrets[u])
+    hub = [RouterSetup(listening[r], ends[:r] + list(options.connect), routing[r]) for r in range(routers)]
+    return Mission(world, params, agents, options.zenoh_config, identities, options.tells, epoch_ns, options.flush_s,
+                   recording, hub)
+
+
 def observed(mission: Mission, groups: list[tuple[int, ...]]) -> list[str]:
-    """Where an observer connects: the first, middle and last processes' own endpoints (it takes the
-    first that answers, and the next if that process dies)."""
+    """Where an observer connects: the hub's routers, or in the circulant the first, middle and
+    last processes' own endpoints (it takes the first that answers, and the next if it dies)."""
+    if mission.routers:
+        return [router.listen[0] for router in mission.routers]
     firsts = [mission.setup(group[0]).listen[0] for group in groups]
     return list(dict.fromkeys([firsts[0], firsts[len(firsts) // 2], firsts[-1]]))

@@ -20,7 +20,7 @@ import zenoh
 
 from geomav.bus.io.recording import Recorder
 from geomav.bus.io.security import Signer, Verifier, load_secret, secure_settings, secured
-from geomav.bus.io.topology import AGENT_RUNTIME, lease_s, session_config, zenoh_reason
+from geomav.bus.io.topology import AGENT_RUNTIME, connect_client, lease_s, session_config, zenoh_reason
 from geomav.bus.io.zenoh_bus import ZenohBus, close_session
 from geomav.bus.records import TOPIC_LIFECYCLE, Lifecycle, Milestone
 from geomav.core.recovery import RETRY
@@ -110,22 +110,38 @@ def _told(mission: Mission) -> bytes | None:
     return encode_world(mission.world) if mission.telemetry else None
 
 
-def _open(config: zenoh.Config) -> zenoh.Session:
+def _config(mission: Mission, me: int, lease: float, wait_for_links: bool = True) -> zenoh.Config:
+    """The Zenoh config of agent me's session: a hub's client, or a router of the circulant."""
+    setup, params = mission.setup(me), mission.params
+    return session_config(setup.listen, setup.connect, mission.zenoh_config, params.startup_timeout, lease,
+                          wait_for_links, "client" if params.routers else "router")
+
+
+def _open(config: zenoh.Config, client_within_s: float | None = None) -> zenoh.Session:
     """A new session, opened aside, so that a SIGTERM (the spawner gone, say) interrupts the wait for
-    its links; StartupTimeout if Zenoh cannot open it."""
+    its links; a hub's client (client_within_s: how long it tries its routers); StartupTimeout if
+    Zenoh cannot open it."""
     opened: list[zenoh.Session | zenoh.ZError] = []
+    interrupted = threading.Event()
 
     def open_it() -> None:
         try:
-            opened.append(zenoh.open(config))
+            opened.append(zenoh.open(config) if client_within_s is None else
+                          connect_client(config, client_within_s, interrupted.is_set))
         except zenoh.ZError as exc:
             opened.append(exc)
 
     opener = threading.Thread(target=open_it, daemon=True)
     opener.start()
-    while opener.is_alive():
-        opener.join(0.1)
+    try:
+        while opener.is_alive():
+            opener.join(0.1)
+    finally:
+        interrupted.set()
     if isinstance(opened[0], zenoh.ZError):
+        if client_within_s is not None:
+            raise StartupTimeout(f"reached none of its routers within {client_within_s:g} s: "
+                                 f"{zenoh_reason(opened[0])}")
         raise StartupTimeout(f"cannot open the Zenoh session: {zenoh_reason(opened[0])}")
     return opened[0]
 
@@ -229,6 +245,12 @@ def _keys(mission: Mission, me: int) -> tuple[dict[str, object] | None, Signer |
     return secure_settings(secret, ids, mission.params.run), Signer(secret.private), Verifier(ids.public_keys)
 
 
+def _client_within(mission: Mission) -> float | None:
+    """How long a hub's client tries its routers (the host's seconds); None: not a client."""
+    params = mission.params
+    return params.startup_timeout * params.dilation if params.routers else None
+
+
 def _mission_time(mission: Mission) -> tuple[Clock, float]:
     """The clock the mission goes by (--dilation), and Zenoh's lease on it (in the host's seconds)."""
     params = mission.params
@@ -245,13 +267,13 @@ def _alone(mission: Mission, me: int, recorder: Recorder, incarnation: int, join
         secure, signer, verifier = _keys(mission, me)
 
         def open_bus(wait_for_links: bool) -> ZenohBus:
-            """The agent's bus; a first incarnation opens it only once its links are up, a restarted
-            or thawed agent at once, since a link's other end may be dead."""
-            config = session_config(setup.listen, setup.connect, mission.zenoh_config, params.startup_timeout,
-                                    lease, wait_for_links)
+            """The agent's bus; in the circulant, a first incarnation opens it only once its links are
+            up, a restarted or thawed agent at once, since a link's other end may be dead."""
+            config = _config(mission, me, lease, wait_for_links)
             recovery_s = params.deadline * params.dilation * RETRY if params.recovery.strategy == "zenoh" else None
-            return ZenohBus(_open(config if secure is None else secured(config, secure)), params.run, me, recovery_s,
-                            world=told, now_ns=clock.time_ns)
+            session = _open(config if secure is None else secured(config, secure), _client_within(mission))
+            return ZenohBus(session, params.run, me, recovery_s, world=told, now_ns=clock.time_ns,
+                            block=not params.routers)
 
         if incarnation:  # as a woken MAV does: the others drop the dead process's links first (see away.reconnect)
             time.sleep(REOPEN_AFTER_S)
@@ -278,16 +300,16 @@ def _together(mission: Mission, recorders: dict[int, Recorder]) -> dict[int, int
     """Agents sharing this process's session (the first's endpoints), each flying on its own thread
     with its own bus, state, link model and recording; no watchdog, since a reopened session would be
     every agent's (and no nemesis freezes such a process). A SIGTERM stops them all."""
-    world, params, setup = mission.world, mission.params, mission.setup(next(iter(recorders)))
+    world, params = mission.world, mission.params
     codes = dict.fromkeys(recorders, EXIT_INTERRUPTED)  # an agent's thread that never ends
     session = None
     try:
         clock, lease = _mission_time(mission)
-        config = session_config(setup.listen, setup.connect, mission.zenoh_config, params.startup_timeout, lease)
-        session = _open(config)
+        session = _open(_config(mission, next(iter(recorders)), lease), _client_within(mission))
         told = _told(mission)
-        mavs = [Mav(world, params, u, ZenohBus(session, params.run, u, owned=False, world=told, now_ns=clock.time_ns),
-                    recorder, clock=clock) for u, recorder in recorders.items()]
+        mavs = [Mav(world, params, u, ZenohBus(session, params.run, u, owned=False, world=told, now_ns=clock.time_ns,
+                                               block=not params.routers), recorder, clock=clock)
+                for u, recorder in recorders.items()]
 
         def fly(mav: Mav) -> None:
             try:

@@ -40,7 +40,7 @@ from geomav.bus.io.recording import PROVENANCE_METADATA, RUN_METADATA, Recorder
 from geomav.bus.io.relay import Relays
 from geomav.bus.io.security import OBSERVER_FILE, load_secret
 from geomav.bus.io.topology import free_ports, release_ports
-from geomav.bus.nemesis import plan
+from geomav.bus.nemesis import ON_ROUTERS, plan
 from geomav.bus.records import TOPIC_RELAY, TOPIC_WORLD, Exit, GeoJSON, Relayed
 from geomav.errors import InputError, WriteError
 from geomav.mission import Mission, RunParams, metadata_of, record_of, save_mission
@@ -55,11 +55,13 @@ from geomav.runtime.layout import (
     links_of,
     mission_of,
     observed,
+    ports_needed,
     topology_of,
 )
 from geomav.runtime.live import Server, Watching, observer_config
 from geomav.runtime.provenance import provenance
 from geomav.runtime.recover import begin_part, parts_folder, save_world
+from geomav.runtime.routers import Routers
 from geomav.runtime.spawned import SPAWNER_ENV, Watch
 from geomav.worldgen import World
 from geomav.worldgen.geojson import world_geojson
@@ -113,7 +115,7 @@ class _Launcher:
             if self.server is not None:
                 flight = {"mission_file": mission, "ids": list(agents), "incarnation": incarnation,
                           "joined_ns": joined_ns}
-                return self.watch.add(Process(agents, incarnation, self.server.fork(flight, args, env, log)))
+                return self.watch.add(Process(agents, incarnation, self.server.fork("agent", flight, args, env, log)))
             argv = [sys.executable, "-m", "geomav.cli", *args]
             p = subprocess.Popen(argv if self.forwarder is None else self.forwarder.command(agents[0], argv),
                                  stdout=subprocess.PIPE, stderr=log, stdin=subprocess.DEVNULL, start_new_session=True,
@@ -178,6 +180,7 @@ class _Prepared:
     mission: Mission
     watch: Watch
     chaos: Chaos
+    routers: Routers | None  # the hub's
     relays: Relays | Forwarder | None
     live: _LiveView | None
     observing: zenoh.Config | None  # where the live view's observer connects
@@ -242,16 +245,18 @@ def _prepare(world: World, params: RunParams, out: Path, options: SwarmOptions, 
         relayed: list[Relayed] = []
         watch = Watch()
         launcher = _Launcher(work, forwarder, watch)
-        strikes = [s for s in plan(params.faults.nemesis, world.n, params.seed) if s.agent in ids]  # others': theirs
+        strikes = [s for s in plan(params.faults.nemesis, world.n, params.seed)
+                   if s.agent in ids or s.action in ON_ROUTERS]  # others' agents: theirs; the routers: this host's
         epoch_ns = time.time_ns() if options.ids is None else SPLIT_EPOCH_NS  # see runtime.clock
-        chaos = Chaos(strikes, world.n, len(ids), spawner, launcher, clock_of(params.dilation, epoch_ns))
+        clock = clock_of(params.dilation, epoch_ns)
+        chaos = Chaos(strikes, world.n, len(ids), spawner, launcher, clock)
         stack.callback(_reap, chaos, work, exits)
         stack.callback(_close_pipes, watch, chaos.processes)  # every process started, when it closes
         groups = groups_of(ids, options.agents_per_process)
         links = links_of(params, len(groups), world.n)
-        ports = free_ports(len(groups) + (len(links) if relaying else 0))
+        ports = free_ports(ports_needed(params, len(groups), world.n))
         stack.callback(release_ports, ports)
-        mission = mission_of(world, params, work, groups, ports[:len(groups)], options,
+        mission = mission_of(world, params, work, groups, ports, options,
                              dict(zip(links, ports[len(groups):], strict=True)) if relaying else None, epoch_ns,
                              str(out))
         save_mission(mission, work / "mission.json")
@@ -267,9 +272,12 @@ def _prepare(world: World, params: RunParams, out: Path, options: SwarmOptions, 
         if forwarder is None:  # netns agents exec in theirs
             launcher.server = ForkServer(work / "forkserver.log")
             stack.callback(launcher.server.close)
+        routers = None if not mission.routers or launcher.server is None else \
+            Routers(launcher.server, work / "mission.json", work, spawner, clock)
+        chaos.routers = routers
         stack.enter_context(viewing.pop_all())  # it closes right after the agents
-    return _Prepared(world, params, options, ids, out, work, groups, mission, watch, chaos, relays, live, observing,
-                     exits, relayed)
+    return _Prepared(world, params, options, ids, out, work, groups, mission, watch, chaos, routers, relays, live,
+                     observing, exits, relayed)
 
 
 def _fly(swarm: _Prepared, stack: ExitStack, on_progress: Callable[[int, int], None]) -> str | None:
@@ -287,10 +295,16 @@ def _fly(swarm: _Prepared, stack: ExitStack, on_progress: Callable[[int, int], N
         if chaos.on_event(p, agent, event, step, code) and relays is not None:  # loss starts with the mission
             relays.arm()
 
+    if swarm.routers is not None:  # stopped once the agents are (they carry the agents' last words)
+        stack.callback(swarm.routers.stop)
     stack.callback(_stop, chaos.processes)  # every process started, when it closes (observed as they stop)
     try:
         if relays is not None:
             relays.start()
+        if swarm.routers is not None:
+            why = swarm.routers.start([r.listen[0] for r in swarm.mission.routers], swarm.params.startup_timeout)
+            if why is not None:
+                return why
         for i, group in enumerate(swarm.groups):
             chaos.start(group)
             if i == 0 and swarm.live is not None and swarm.observing is not None:

@@ -86,6 +86,11 @@ def name_of(agent: int) -> str:
     return f"geomav-{agent}"
 
 
+def router_name(index: int) -> str:
+    """A hub router's name, likewise."""
+    return f"geomav-router-{index}"
+
+
 def _pem(key: ec.EllipticCurvePrivateKey) -> bytes:
     return key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
                              serialization.NoEncryption())
@@ -174,12 +179,18 @@ def secure_settings(secret: Secret, identities: Identities, run: str) -> dict[st
                 {"id": "observed", "permission": "allow", "flows": ["egress"], "messages": ["put", "reply"],
                  "key_exprs": telemetry_keys},
             ],
-            "subjects": [{"id": "members", "cert_common_names": list(identities.names)},
+            "subjects": [{"id": "members", "cert_common_names": [*identities.names, *identities.routers]},
                          *([{"id": "observer", "cert_common_names": [observer]}] if observer else [])],
             "policies": [{"rules": ["run", "watch", "telemetry"], "subjects": ["members"]},
                          *([{"rules": ["observe", "observed"], "subjects": ["observer"]}] if observer else [])],
         },
     }
+
+
+def router_settings(secret: Secret, identities: Identities, run: str) -> dict[str, object]:
+    """A hub router's: as an agent's router (see secure_settings), for it carries every member's
+    traffic alike."""
+    return secure_settings(secret, identities, run)
 
 
 def secured(config: zenoh.Config, settings: dict[str, object]) -> zenoh.Config:
@@ -199,6 +210,7 @@ class Identities(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     names: list[str]
     ca: bytes
     observer: str | None = None
+    routers: list[str] = []  # the hub's routers' names, which relay for every member
 
 
 OBSERVER_FILE = "observer.secret"
@@ -219,20 +231,28 @@ def _private_file(path: Path, data: bytes) -> None:
         out.write(data)
 
 
-def issue(n: int, folder: Path, hosts: list[list[str]], observer: bool = False) -> tuple[Identities, list[str]]:
+def issue(n: int, folder: Path, hosts: list[list[str]], observer: bool = False,
+          routers: list[list[str]] | None = None) -> tuple[Identities, list[str], list[str]]:
     """Fresh identities for a run of n agents in folder, agent u's certificate valid for hosts[u]
     (where it listens): one secret file per agent (its path returned), readable by its owner only;
-    observer: and OBSERVER_FILE, the observer's (no signing key: it signs nothing)."""
-    names = [name_of(u) for u in range(n)] + [OBSERVER] * observer
-    ca, issued = certificates(names, hosts + [[]] * observer)
+    observer: and OBSERVER_FILE, the observer's (no signing key: it signs nothing); routers: and
+    one per router of the hub, valid for the hosts it listens on (their paths returned too)."""
+    routers = routers or []
+    names = [name_of(u) for u in range(n)] + [router_name(r) for r in range(len(routers))] + [OBSERVER] * observer
+    ca, issued = certificates(names, hosts + routers + [[]] * observer)
     pairs = new_keys(n)
     if observer:
-        _private_file(folder / OBSERVER_FILE, msgspec.json.encode(Secret(b"", OBSERVER, *issued[n])))
-    paths = []
+        _private_file(folder / OBSERVER_FILE, msgspec.json.encode(Secret(b"", OBSERVER, *issued[-1])))
+    paths, routing = [], []
     for u, ((private, _), tls) in enumerate(zip(pairs, issued[:n], strict=True)):
         paths.append(str(folder / f"mav{u}.secret"))
         _private_file(Path(paths[-1]), msgspec.json.encode(Secret(private, names[u], *tls)))
-    return Identities([public for _, public in pairs], names[:n], ca, OBSERVER if observer else None), paths
+    for r in range(len(routers)):
+        routing.append(str(folder / f"router{r}.secret"))
+        _private_file(Path(routing[-1]), msgspec.json.encode(Secret(b"", names[n + r], *issued[n + r])))
+    identities = Identities([public for _, public in pairs], names[:n], ca, OBSERVER if observer else None,
+                            names[n:n + len(routers)])
+    return identities, paths, routing
 
 
 def load_secret(path: str | Path) -> Secret:

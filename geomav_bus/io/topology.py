@@ -1,11 +1,20 @@
 """How the agents' Zenoh sessions find each other, loopback only unless told otherwise.
 
-Each agent is a Zenoh router listening on its own tcp/127.0.0.1 port. The links form the circulant
-graph C_n(1..r): agent i is linked to i +- 1, ..., i +- r (mod n), each link opened by the later of
-its two agents. Its connectivity is 2r, so with r = ceil((f + 1) / 2) any f agents may die and the
-survivors still reach each other through the router mesh; by default f = floor((n - 1) / 2), as
-many as a majority can outlive, within a budget of links (see survivable). Multicast scouting and
-gossip are off: on these machines a 90-peer gossip mesh did not converge in 25 s.
+The hub (the default): a few router processes of the swarm's own, about one a core, each listening
+on its own tcp/127.0.0.1 port and linked to the others, and every agent process a Zenoh client of
+them: it connects to its home router (routers in turn) and, if that one dies, to the next that
+answers (Zenoh's client reconnects by itself, within a quarter second here). No agent carries
+another's traffic, so any agent may die, and any router but one. A reception costs a router one
+send and its client one read: 6-9 µs of CPU all-in at n = 90 on 2 cores, against 14-29 µs through
+the circulant of agent routers (docs/performance.md).
+
+The circulant (--routers 0, and transport mode's mesh): each agent is a Zenoh router listening on
+its own port. The links form the circulant graph C_n(1..r): agent i is linked to i +- 1, ..., i +-
+r (mod n), each link opened by the later of its two agents. Its connectivity is 2r, so with r =
+ceil((f + 1) / 2) any f agents may die and the survivors still reach each other through the router
+mesh; by default f = floor((n - 1) / 2), as many as a majority can outlive, within a budget of links
+(see survivable). Multicast scouting and gossip are off: on these machines a 90-peer gossip mesh
+did not converge in 25 s.
 """
 
 from __future__ import annotations
@@ -14,7 +23,10 @@ import json
 import random
 import socket
 import threading
+import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Literal
 
 import zenoh
 
@@ -23,6 +35,14 @@ from geomav.errors import InputError
 LOOPBACK = "127.0.0.1"
 UDP_OPEN_TIMEOUT_MS = 500
 RETRY_MAX_S = 0.5  # the longest a session waits between two tries of a link: a restarted agent's links are up by then
+DEFAULT_ROUTERS = 2  # a hub's router processes: about one a core here, and one to carry on if the other dies
+# A hub router's send queue to each session: 16 batches, and 50 ms before a message is dropped. With
+# Zenoh's own (2 batches of 64 kB, 1 ms) a client's round (90 MAVs' points, 134 kB) overflowed its
+# router's queue whenever the client was briefly descheduled, and the router dropped messages.
+ROUTER_QUEUE = {"size": {"data": 16}, "congestion_control": {"drop": {"wait_before_drop": 50_000}}}
+# How long a client waits for a router to answer a new link: a frozen router's accepted socket stays
+# silent, and Zenoh's own 10 s left its clients with no router for lease + 10 s
+CLIENT_OPEN_TIMEOUT_MS = 1000
 
 
 # Zenoh's runtimes in an agent process (ZENOH_RUNTIME, unless set): every role handed over to one
@@ -139,8 +159,21 @@ def circulant_links(agent: int, n: int, survive: int) -> list[int]:
 
 
 def description(n: int, survive: int) -> str:
-    """The topology as recordings name it."""
+    """The circulant topology as recordings name it."""
     return f"router circulant C_{n}(1..{reach(n, survive)}), survives {survive} deaths"
+
+
+def hub_description(routers: int, processes: int) -> str:
+    """The hub topology as recordings name it."""
+    return (f"hub: {routers} router process{'es' * (routers > 1)}, each of the {processes} agent processes their "
+            f"client; survives any agent's death" + (f" and {routers - 1} router's" if routers > 1 else ""))
+
+
+def home_routers(process: int, routers: int) -> list[int]:
+    """The routers an agent process connects to, in order: its home (the processes in turn), then
+    the others, which its client reaches if its home dies."""
+    home = process % routers
+    return [home] + [r for r in range(routers) if r != home]
 
 
 def mesh_links(agent: int) -> list[int]:
@@ -155,14 +188,22 @@ def zenoh_reason(exc: Exception) -> str:
     return str(exc).splitlines()[0].split(" at /")[0]
 
 
-def session_config(listen: list[str], connect: list[str], config_file: str | Path | None = None,
-                   connect_timeout: float = 60.0, lease: float = 10.0, wait_for_links: bool = True) -> zenoh.Config:
-    """A router-mode config on the given endpoints with multicast scouting and gossip off, and the
-    transport lease (seconds; a keep-alive every quarter of it). wait_for_links: open only once every
-    connect endpoint is up (within connect_timeout), else at once, the links retried meanwhile.
+Role = Literal["router", "hub", "client"]  # an agent's router (circulant), a hub's router, a hub's client
 
-    A user's Zenoh config file, if given, is taken as it is (for runs across real hosts); endpoints
-    given as well are added to it. InputError for a file or an endpoint Zenoh does not take.
+
+def session_config(listen: list[str], connect: list[str], config_file: str | Path | None = None,
+                   connect_timeout: float = 60.0, lease: float = 10.0, wait_for_links: bool = True,
+                   role: Role = "router") -> zenoh.Config:
+    """A config on the given endpoints with multicast scouting and gossip off, and the transport
+    lease (seconds; a keep-alive every quarter of it). role: a router (an agent's in the circulant,
+    or a hub's, whose send queues are deeper), or a hub's client (it listens nowhere and connects to
+    the first of its routers that answers: see connect_client). wait_for_links (a router): open
+    only once every connect endpoint is up (within connect_timeout), else at once, the links
+    retried meanwhile.
+
+    A user's Zenoh config file, if given, is taken as it is (for runs across real hosts; a hub's
+    client in client mode); endpoints given as well are added to it. InputError for a file or an
+    endpoint Zenoh does not take.
     """
     if config_file is not None:
         try:
@@ -170,6 +211,8 @@ def session_config(listen: list[str], connect: list[str], config_file: str | Pat
         except Exception as exc:  # zenoh raises its own error types for unreadable files
             raise InputError(f"cannot load Zenoh config {config_file}: {zenoh_reason(exc)}") from None
         try:
+            if role == "client":
+                config.insert_json5("mode", json.dumps("client"))
             if listen:
                 config.insert_json5("listen/endpoints", json.dumps(listen))
             if connect:
@@ -178,30 +221,49 @@ def session_config(listen: list[str], connect: list[str], config_file: str | Pat
             raise InputError(f"bad Zenoh endpoint: {zenoh_reason(exc)}") from None
         return config
     try:
-        return _generated(listen, connect, connect_timeout, lease, wait_for_links)
+        return zenoh.Config.from_json5(json.dumps(_generated(listen, connect, connect_timeout, lease, wait_for_links,
+                                                             role)))
     except zenoh.ZError as exc:
         raise InputError(f"bad Zenoh endpoint: {zenoh_reason(exc)}") from None
 
 
-def _generated(listen: list[str], connect: list[str], connect_timeout: float, lease: float,
-               wait_for_links: bool) -> zenoh.Config:
-    return zenoh.Config.from_json5(json.dumps({
-        "mode": "router",
-        "listen": {"endpoints": listen or [endpoint(0)]},
-        # open() returns only once every connect endpoint is up (retrying quickly while the earlier
-        # agents start), so an agent announces itself only when its links exist.
+def _generated(listen: list[str], connect: list[str], connect_timeout: float, lease: float, wait_for_links: bool,
+               role: Role) -> dict[str, object]:
+    client = role == "client"
+    unicast = {"open_timeout": CLIENT_OPEN_TIMEOUT_MS} if client else \
+        {"open_timeout": UDP_OPEN_TIMEOUT_MS} if any(e.startswith("udp/") for e in connect) else {}
+    return {
+        "mode": "client" if client else "router",
+        "listen": {"endpoints": [] if client else listen or [endpoint(0)]},
+        # a router's open() returns only once every connect endpoint is up (retrying quickly while the
+        # earlier agents start), so an agent announces itself only when its links exist. A client's
+        # tries each of its routers once: with a wait, Zenoh 1.10 retries the first one only
         "connect": {
             "endpoints": connect,
-            "timeout_ms": int(connect_timeout * 1000) if wait_for_links else 0,
-            "exit_on_failure": wait_for_links,
+            "timeout_ms": int(connect_timeout * 1000) if wait_for_links and not client else 0,
+            "exit_on_failure": wait_for_links or client,
             "retry": {"period_init_ms": 50, "period_max_ms": int(RETRY_MAX_S * 1000), "period_increase_factor": 1.5},
         },
         # no scouting, and so no wait for it (open() would take 0.5 s more)
         "scouting": {"delay": 0, "multicast": {"enabled": False}, "gossip": {"enabled": False}},
         "transport": {
-            "link": {"tx": {"lease": int(lease * 1000), "keep_alive": 4}},
+            "link": {"tx": {"lease": int(lease * 1000), "keep_alive": 4,
+                            **({"queue": ROUTER_QUEUE} if role == "hub" else {})}},
             # a UDP open whose peer was not listening yet is not refused, only unanswered: retry soon
-            **({"unicast": {"open_timeout": UDP_OPEN_TIMEOUT_MS}} if any(e.startswith("udp/") for e in connect)
-               else {}),
+            **({"unicast": unicast} if unicast else {}),
         },
-    }))
+    }
+
+
+def connect_client(config: zenoh.Config, within_s: float, gone: Callable[[], bool] = lambda: False) -> zenoh.Session:
+    """A hub client's session: zenoh.open tries each router once, so it is tried again (every 0.1 s,
+    for within_s, or until gone() says to give up) while none answers; zenoh.ZError, naming the
+    routers, if none did."""
+    end = time.monotonic() + within_s
+    while True:
+        try:
+            return zenoh.open(config)
+        except zenoh.ZError:
+            if time.monotonic() >= end or gone():
+                raise
+        time.sleep(0.1)

@@ -103,9 +103,15 @@ class ZenohBus:
     run's world, which the agent serves to observers as it tells them its telemetry (None: it does not)."""
 
     def __init__(self, session: zenoh.Session, run: str, agent: int, recovery_s: float | None = None,
-                 owned: bool = True, world: bytes | None = None, now_ns: Callable[[], int] = time.time_ns) -> None:
-        """now_ns: the clock events are stamped on (the mission's, under --dilation)."""
+                 owned: bool = True, world: bytes | None = None, now_ns: Callable[[], int] = time.time_ns,
+                 block: bool = True) -> None:
+        """now_ns: the clock events are stamped on (the mission's, under --dilation). block: a put
+        waits for room in a full send queue (the circulant of agent routers, whose queues are
+        small); else (a hub's client) it is dropped once a router's deep queue has waited 50 ms for
+        room, which only a client that reads nothing for many rounds (a frozen one) comes to, where
+        a blocked router would hold up its every client."""
         self.run, self.agent, self.owned, self.now_ns = run, agent, owned, now_ns
+        self._congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
         self._events = _Events()
         self._lock = threading.Lock()
         self._alive: dict[int, dict[str, int]] = {}  # sender -> its alive tokens (key: step)
@@ -302,7 +308,7 @@ class ZenohBus:
             if self._stream is not None and key == keys.stream(self.run, self.agent):
                 self._stream.put(data, attachment=attachment)
             else:
-                self.session.put(key, data, attachment=attachment, congestion_control=zenoh.CongestionControl.BLOCK)
+                self.session.put(key, data, attachment=attachment, congestion_control=self._congestion)
 
     def ask(self, key: str, payload: bytes, timeout_s: float, tag: object, attachment: bytes | None = None) -> None:
         """A pull of every queryable on key but this agent's own; each reply becomes a Replied event."""

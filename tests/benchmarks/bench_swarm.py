@@ -9,15 +9,18 @@ Phases, from the recording's lifecycle (its modelled times taken back to the hos
 start-up (the spawner's start until every agent is ready: forks, Zenoh sessions and their links,
 everyone seen and heard), flight (until the last agent finished), and
 the rest (the agents' exit, the merge and the result). Memory is sampled every 0.5 s over the
-agent processes and the fork server: PSS (shared pages split between the processes that share
-them, what the machine pays) and RSS (each process counted whole). With several agents per process,
-the baseline is as many bare processes as the swarm has.
+agent processes, the hub's routers and the fork server: PSS (shared pages split between the
+processes that share them, what the machine pays) and RSS (each process counted whole); so is the
+CPU they used (user and system, every thread), which, over the receptions the recording holds,
+gives what a reception costs all-in (start-up included). With several agents per process, the
+baseline is as many bare processes as the swarm has.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -40,8 +43,12 @@ session.close()
 """
 
 
-def memory_of(pattern: str) -> tuple[int, int]:
-    """(PSS, RSS) in bytes summed over the processes whose command line matches pattern."""
+TICKS = os.sysconf("SC_CLK_TCK")
+
+
+def memory_of(pattern: str, cpu: dict[str, float]) -> tuple[int, int]:
+    """(PSS, RSS) in bytes summed over the processes whose command line matches pattern; the CPU
+    seconds each has used so far go into cpu (by pid)."""
     pids = subprocess.run(["pgrep", "-f", "--", pattern], capture_output=True, text=True).stdout.split()
     pss = rss = 0
     for pid in pids:
@@ -51,7 +58,9 @@ def memory_of(pattern: str) -> tuple[int, int]:
                     pss += int(line.split()[1]) * 1024
                 elif line.startswith("Rss:"):
                     rss += int(line.split()[1]) * 1024
-        except OSError:
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+            cpu[pid] = max(cpu.get(pid, 0.0), (int(fields[11]) + int(fields[12])) / TICKS)  # utime, stime
+        except (OSError, IndexError, ValueError):
             pass
     return pss, rss
 
@@ -85,6 +94,7 @@ def main() -> None:
     parser.add_argument("flags", nargs="*", help="more flags of geomav swarm (after --)")
     args = parse(parser, n=4, m="3", k="3")
     peak = [0, 0]
+    cpu: dict[str, float] = {}
     stop = threading.Event()
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run.mcap"
@@ -92,8 +102,8 @@ def main() -> None:
 
         def sample() -> None:
             while not stop.wait(0.5):
-                pss, rss = (a + b for a, b in zip(memory_of(f"--mission {work}/"),
-                                                  memory_of("geomav.runtime.forkserver"), strict=True))
+                pss, rss = (a + b for a, b in zip(memory_of(f"--mission {work}/", cpu),
+                                                  memory_of("geomav.runtime.forkserver", cpu), strict=True))
                 peak[:] = max(peak[0], pss), max(peak[1], rss)
 
         sampler = threading.Thread(target=sample, daemon=True)
@@ -109,6 +119,7 @@ def main() -> None:
         report = json.loads(result.stdout)
         history = load(out)
         size = out.stat().st_size
+    receptions = sum(1 for _, r in history.received if r.message is not None)
     ready = max(t for t, e in history.lifecycle if e.event == "ready")
     finished = max(t for t, e in history.lifecycle if e.event == "finished")
     # records speak modelled time, from the spawner's start on (--dilation): back to the host's
@@ -124,6 +135,9 @@ def main() -> None:
           f"{wall - startup - flight:.1f} s")
     print(f"  memory peak: PSS {peak[0] / 2**30:.2f} GiB, RSS {peak[1] / 2**30:.2f} GiB; "
           f"recording {size / 2**20:.1f} MiB")
+    total_cpu = sum(cpu.values())
+    print(f"  CPU of the agents, routers and fork server: {total_cpu:.1f} s for {receptions} receptions, "
+          f"{total_cpu / max(1, receptions) * 1e6:.0f} µs a reception all-in (start-up included; sampled every 0.5 s)")
     print(f"  baseline: {processes} bare Python processes import zenoh, numpy, msgspec and mcap and open their "
           f"sessions in {bare(processes):.1f} s")
     check(result.returncode == 0 and peak[0] > 0, f"the swarm {status}; memory peak {peak[0]} B")
