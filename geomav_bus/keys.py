@@ -59,6 +59,7 @@ def hello(run: str, sender: int) -> str:
     return f"{ROOT}/{run}/hello/{sender}"
 
 
+@functools.lru_cache(maxsize=4096)  # asked of every arrival
 def is_hello(key: str) -> bool:
     """Whether key is a greeting's, of any run."""
     parts = key.split("/")

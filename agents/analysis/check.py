@@ -19,7 +19,8 @@ correct swarm could have made, whatever the network and the nemesis did:
 decided the next one or finished). `fates` excuses what was sent while the nemesis struck: from
 just before a process died or froze until Zenoh noticed (its lease) and, after a restart, until the
 new process was back, a message in flight through that router, to it or from it, may be lost with
-it. It leaves out the agents the nemesis froze, from their freeze on: a woken agent opens a new
+it; likewise around the death of one of the hub's routers (records version 13), until its clients
+are through to another. It leaves out the agents the nemesis froze, from their freeze on: a woken agent opens a new
 session, and Zenoh 1.10 did not always route that session's publications to every subscriber (a
 receiver then got them only through pulls). Where the loss acts below Zenoh, a dropped datagram has
 no per-message outcome, and `fates` is not checked.
@@ -34,10 +35,10 @@ import msgspec
 
 from geomav.analysis.audit import TOLERANCE_M
 from geomav.analysis.engine import EngineCheck
-from geomav.analysis.fidelity import UNKNOWN, Fidelity, fidelity
+from geomav.analysis.fidelity import UNKNOWN, WHY_UNKNOWN, Fidelity, fidelity
 from geomav.analysis.history import History
 from geomav.analysis.results import groups
-from geomav.bus.io.topology import lease_s
+from geomav.bus.io.topology import RETRY_MAX_S, lease_s
 from geomav.bus.messages import MsgId, Vote, carried, msg_id
 from geomav.bus.nemesis import RECORDED, plan
 from geomav.bus.records import DELIVERED, NOT_CARRIED_OUT
@@ -104,8 +105,7 @@ class _Checker:
         """The host kept up with the model: a degraded run's outcomes are not the model's to report."""
         judged = self.judged = fidelity(self.h)
         if judged.verdict == UNKNOWN:
-            self.not_checked.append("fidelity: the recording did not measure the host's lag (records before version "
-                                    "10)")
+            self.not_checked.append(f"fidelity: {'; '.join(judged.findings) or WHY_UNKNOWN}")
             return
         self.checked["fidelity"] += 1
         if judged.findings:
@@ -172,9 +172,11 @@ class _Checker:
                               f"{r.recovered.source}, who served no such reply")
 
     def struck(self) -> list[tuple[int, int]]:
-        """(from, to) log times around the nemesis's strikes, while a process was dead or frozen unnoticed."""
+        """(from, to) log times around the nemesis's strikes, while a process was dead or frozen unnoticed
+        (a router's too)."""
         h = self.h
         slack, notice = int(SLACK_S * 1e9), int((lease_s(h.params.deadline) + SLACK_S) * 1e9)
+        rerouted = int((2 * RETRY_MAX_S + SLACK_S) * 1e9)  # a client's next try of another router, and a margin
 
         def after(t: int, agent: int, event: str) -> int:
             """When agent's process next recorded event (restarted: ready again; woken: reconnected)."""
@@ -193,6 +195,13 @@ class _Checker:
                 woke = min((u for u, r in h.nemesis if r.agent == n.agent and r.action == "resume" and u >= t),
                            default=t)
                 out.append((t - slack, max(woke + notice, after(woke, n.agent, "reconnected") + slack)))
+            elif n.action == "kill-router":
+                out.append((t - slack, t + rerouted))
+        # a hub router's death: what was in flight through it is lost until its clients are through to
+        # another router (they see its links close at once); the spawner notices one the nemesis did
+        # not kill within a second of its end
+        out += [(t - slack - int(1e9), t + rerouted) for t, r in h.routers
+                if r.event == "down" and r.code != 0 and not r.scheduled]
         return out
 
     def used(self) -> None:

@@ -19,20 +19,22 @@ from geomav.bus.records import DELIVERED, DUPLICATE, LATE, Decision, Received
 from geomav.core.timing import SHARE_OF_DEADLINE
 
 FAITHFUL, DEGRADED, UNKNOWN = "faithful", "degraded", "unknown"
+WHY_UNKNOWN = "this recording did not measure the host's lag (records before version 10)"
 HANDED = (DELIVERED, DUPLICATE, LATE)  # the fates of a message the receiver handed over, its lag measured
 Place = tuple[int, int]  # (agent, step)
 
 
 class Fidelity(msgspec.Struct, frozen=True):
     """verdict: faithful, degraded (findings say why) or unknown (a recording before records version
-    10 measured nothing). lag_*_ms: how long after the model had a message arrive its receiver got
-    it, over the `measured` ones. host_late / model_late: late fates by whose doing; host_admitted:
-    deliveries the model has late (a round the host let run long); *_deadline_rounds: rounds ended
-    at their deadline, the host's if it held back what they waited for; host_skips: steps MAVs
-    skipped, left behind by the host; at_risk: the (agent, step) decisions the host could have
-    changed (or kept from being taken). Where the nemesis paused, crashed or killed an agent, what
-    it saw and sent counts as the model's. dilation: how many times slower than the wall clock the
-    run's clock went; a degraded run's dilation_needed: the factor likely to make it faithful."""
+    10 measured nothing, or the run ended before its first round: findings say which). lag_*_ms:
+    how long after the model had a message arrive its receiver got it, over the `measured` ones.
+    host_late / model_late: late fates by whose doing; host_admitted: deliveries the model has late
+    (a round the host let run long); *_deadline_rounds: rounds ended at their deadline, the host's
+    if it held back what they waited for; host_skips: steps MAVs skipped, left behind by the host;
+    at_risk: the (agent, step) decisions the host could have changed (or kept from being taken).
+    Where the nemesis paused, crashed or killed an agent, what it saw and sent counts as the
+    model's. dilation: how many times slower than the wall clock the run's clock went; a degraded
+    run's dilation_needed: the factor likely to make it faithful."""
 
     verdict: str
     dilation: float = 1.0
@@ -53,7 +55,7 @@ class Fidelity(msgspec.Struct, frozen=True):
     def line(self) -> str:
         """The verdict in one line, as the text output has it."""
         if self.verdict == UNKNOWN:
-            return "fidelity unknown: this recording did not measure the host's lag (records before version 10)"
+            return f"fidelity unknown: {'; '.join(self.findings) or WHY_UNKNOWN}"
         lag = "" if self.lag_max_ms is None else \
             f"host lag p50 {self.lag_p50_ms:.1f} / p99 {self.lag_p99_ms:.1f} / max {self.lag_max_ms:.1f} ms"
         if self.verdict == FAITHFUL:
@@ -62,9 +64,14 @@ class Fidelity(msgspec.Struct, frozen=True):
                 f"fly it again with --dilation {self.dilation_needed:g}")
 
 
+NOTHING_MEASURED = "the run ended before any MAV played a round: nothing of the host was measured"
+
+
 def fidelity(history: History) -> Fidelity:
     if not history.has.timing:
         return Fidelity(UNKNOWN, history.params.dilation)
+    if not history.rounds and not history.decisions:  # it failed before its first round (startup, say)
+        return Fidelity(UNKNOWN, history.params.dilation, findings=[NOTHING_MEASURED])
     struck = {n.agent for _, n in history.nemesis if n.action != "liar" and n.carried_out}
     host_skipped = {(e.agent, e.step) for _, e in history.lifecycle
                     if e.event == "skipped" and e.step is not None and e.agent not in struck}

@@ -95,6 +95,7 @@ class RunResult(Output, frozen=True, tag="run"):
     refused: int = 0  # messages refused: over the caps, or not their named sender's
     wall_s: float | None = None
     fidelity: Fidelity | None = None  # whether the host kept up with the model (None: the run did not fly)
+    dilation_auto: str | None = None  # why --dilation auto picked the run's factor (None: it was given)
     warning: str | None = None
     failure: str | None = None
 

@@ -237,7 +237,9 @@ def add_nemesis(p: argparse.ArgumentParser) -> None:
         ("kill", "AGENTS@WHEN", "SIGKILL the agents (repeatable)"),
         ("pause", "AGENTS@WHEN:SECONDS", "freeze the agents (SIGSTOP) for that long, then SIGCONT"),
         ("crash-restart", "AGENTS@WHEN", "SIGKILL the agents, then start each again in its next incarnation"),
-        ("liar", "AGENTS:STRATEGY", f"Byzantine agents: {', '.join(STRATEGIES)}"))
+        ("liar", "AGENTS:STRATEGY", f"Byzantine agents: {', '.join(STRATEGIES)}"),
+        ("kill-router", "ROUTERS@WHEN", "SIGKILL the hub's routers (by index, 0 to --routers - 1): their clients "
+                                        "carry on through the others"))
     for kind, metavar, text in flags:
         g.add_argument(f"--{kind}", dest="nemesis", action="append", type=nemesis_spec(kind), default=[],
                        metavar=metavar, help=text)

@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
     from geomav.bus.io.zenoh_bus import close_session
 
     listen = args.listen or [endpoint(DEFAULT_PORT)]
-    config = session_config(listen, args.connect, args.zenoh_config, wait_for_links=False)
+    config = session_config(listen, args.connect, args.zenoh_config, wait_for_links=False, role="hub")
     try:
         session = zenoh.open(config)
     except zenoh.ZError as exc:

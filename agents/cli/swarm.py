@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 
 import msgspec
 
+from geomav.bus.io.topology import DEFAULT_ROUTERS
 from geomav.cli.args import (
     add_algorithm,
     add_dilation,
@@ -49,8 +50,12 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--subset", type=ids, default=None, help="algorithm 3: the indicators I' used (default all)")
     p.add_argument("--deadline", type=positive, default=3.0, help="seconds a round waits at most")
     p.add_argument("--startup-timeout", type=positive, default=60.0, help="seconds to wait for all agents")
+    p.add_argument("--routers", type=int, default=None, metavar="R",
+                   help="router processes of the swarm's own, every agent process a Zenoh client of them "
+                        f"(default {DEFAULT_ROUTERS}); 0: every agent a router, linked in a circulant (as before "
+                        "geomav 0.13, and always with --loss-layer transport)")
     p.add_argument("--survive", type=int, default=None, metavar="F",
-                   help="agent deaths the Zenoh topology is built to survive (default floor((n-1)/2))")
+                   help="with --routers 0: agent deaths the circulant is built to survive (default floor((n-1)/2))")
     p.add_argument("--speed", type=positive, default=SPEED_M_S, help="cruise speed of the MAVs, m/s")
     p.add_argument("--time-scale", type=positive, default=TIME_SCALE,
                    help="mission seconds of flight per wall second of the mission's clock")
@@ -89,10 +94,10 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(verb=run)
 
 
-def _dilated(world: World, params: RunParams, options: SwarmOptions) -> RunParams:
-    """The run at the dilation --dilation auto picks for this host (said on stderr), once the
-    layout is known to be one that can be flown."""
-    from geomav.runtime.dilation import auto, cores
+def _dilated(world: World, params: RunParams, options: SwarmOptions) -> tuple[RunParams, str | None]:
+    """The run at the dilation --dilation auto picks for this host (said on stderr, and why), once
+    the layout is known to be one that can be flown."""
+    from geomav.runtime.dilation import auto
     from geomav.runtime.layout import check_layout
 
     ids = tuple(range(world.n)) if options.ids is None else tuple(sorted(options.ids))
@@ -100,11 +105,11 @@ def _dilated(world: World, params: RunParams, options: SwarmOptions) -> RunParam
     if len(ids) < world.n:  # each host would pick its own: their clocks must go alike
         print("geomav swarm: dilation 1 (auto: a run split across hosts goes by the --dilation it is given, the "
               "same on every host)", file=sys.stderr)
-        return params
-    params = msgspec.structs.replace(params, dilation=auto(world, params, options.agents_per_process))
-    print(f"geomav swarm: dilation {params.dilation:g} (auto: for {world.n} MAVs, {options.agents_per_process} a "
-          f"process, on {cores()} cores of this host)", file=sys.stderr)
-    return params
+        return params, None
+    picked = auto(world, params, options.agents_per_process)
+    why = f"for {world.n} MAVs, {options.agents_per_process} a process: {picked.line()}"
+    print(f"geomav swarm: dilation {picked.factor:g} (auto: {why})", file=sys.stderr)
+    return msgspec.structs.replace(params, dilation=picked.factor), why
 
 
 def run(args: argparse.Namespace) -> int:
@@ -119,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
     run_id = args.run or f"{time.strftime('%Y%m%d-%H%M%S')}-s{args.seed}-a{alg.label}".replace(":", "-")
     params = RunParams(run_id, args.seed, alg, faults_from(args), args.deadline, args.startup_timeout, args.speed,
                        args.time_scale, args.recovery, args.loss_layer, args.transport, args.survive,
-                       args.secure, args.batch, args.dilation or 1.0).check(world)
+                       args.secure, args.batch, args.dilation or 1.0, args.routers).check(world)
     out = writable(args.out or f"recordings/{run_id}.mcap")
     if args.ids is not None and args.run is None:
         raise InputError("--ids flies a part of a run: give it its --run, the same on every host")
@@ -129,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
     options = SwarmOptions(timeout=args.timeout, connect=args.connect, listen=args.listen,
                            zenoh_config=args.zenoh_config, agents_per_process=args.agents_per_process, ids=args.ids,
                            telemetry=args.telemetry, live=live_from(args, args.live, "--live"), flush_s=args.flush_s)
-    params = _dilated(world, params, options) if args.dilation is None else params
+    params, why = _dilated(world, params, options) if args.dilation is None else (params, None)
     with progress(hidden=args.json) as bar:
         task = bar.add_task(f"{world.n} MAVs, algorithm {alg.label}", total=world.n * len(world.steps))
         result = run_swarm(world, params, out, options,
@@ -138,6 +143,7 @@ def run(args: argparse.Namespace) -> int:
                            on_progress=lambda done, total: bar.update(task, completed=done),
                            on_parts=lambda folder: print(f"geomav swarm: recording the parts in {folder}/ (if this "
                                                          f"spawner dies: geomav recover {out})", file=sys.stderr))
+    result = msgspec.structs.replace(result, dilation_auto=why)
     if args.json:
         print(dumps(result))
     else:

@@ -33,6 +33,7 @@ class Inbox:
         # (and, with those whose vote came, past the step, to tell whether a late message would have counted)
         self._shared: dict[int, set[int]] = defaultdict(set)
         self._voted: dict[int, set[int]] = defaultdict(set)
+        self._answered: dict[str, tuple[object, int, bool]] = {}  # round kind -> (its question, heard, answer)
 
     def offer(self, msg: Message) -> tuple[Fate, str]:
         """Keep msg if it counts; (fate, reason) either way."""
@@ -84,7 +85,16 @@ class Inbox:
         return sender in self._shared[self.step]
 
     def share_complete(self, members: frozenset[int]) -> bool:
-        return members <= self._shared[self.step]
+        """Whether every member's share of this step is whole (asked at every event of a round: the
+        answer is kept until the members, or who was heard, change)."""
+        return self._complete("share", members, self._shared[self.step])
+
+    def _complete(self, kind: str, awaited: frozenset[int], heard: set[int] | dict[int, Vote]) -> bool:
+        question, count, answer = self._answered.get(kind, (None, -1, False))
+        if question is not awaited or count != len(heard):
+            answer = awaited <= heard.keys() if isinstance(heard, dict) else awaited <= heard
+            self._answered[kind] = (awaited, len(heard), answer)
+        return answer
 
     def announced(self) -> dict[int, tuple[int, bool]]:
         """What each sender's share of this step announced so far (see protocol.announced_by)."""
@@ -102,7 +112,8 @@ class Inbox:
         return {msg_id(m) for m in shares}
 
     def votes_complete(self, voters: frozenset[int]) -> bool:
-        return voters <= self._votes[self.step].keys()
+        """Whether every voter's vote of this step was heard (its answer kept, as share_complete's)."""
+        return self._complete("vote", voters, self._votes[self.step])
 
     def points(self) -> list[RefPoint]:
         """The current step's points, by sender then index; ends the share round."""
@@ -120,3 +131,4 @@ class Inbox:
         for store in (self._points, self._abstains, self._votes):
             store.pop(self.step, None)
         self.step, self.voting = self.step + 1, False
+        self._answered.clear()

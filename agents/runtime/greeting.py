@@ -18,7 +18,7 @@ from geomav.bus.messages import Hello, decode_hello, encode
 from geomav.core.timing import SHARE_OF_DEADLINE
 from geomav.mission import RunParams
 from geomav.runtime.clock import Clock
-from geomav.runtime.dilation import RECEPTION_S
+from geomav.runtime.dilation import reception_s
 from geomav.runtime.events import Timers
 
 LEAST_AGAIN_S = 0.2
@@ -31,7 +31,7 @@ def again_s(n: int, params: RunParams) -> float:
     more than --dilation auto gives the busiest round, which has as many messages. Sooner, at
     n = 300, every MAV greeted again before the first greetings were handled, and again, and the
     start drowned."""
-    handled_s = n * (n - 1) * RECEPTION_S[1] / params.dilation
+    handled_s = n * (n - 1) * reception_s(1, bool(params.routers)) / params.dilation
     return max(LEAST_AGAIN_S, min(SHARE_OF_DEADLINE * params.deadline, handled_s))
 
 

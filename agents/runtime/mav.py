@@ -76,6 +76,7 @@ class Mav:
         self.schedule = params.schedule(world)
         self.alg = params.algorithm  # this MAV's view of it: algorithm 3's N' and I' may adapt per waypoint
         self.adopted: Vec | None = None  # what the last step adopted
+        self._voting: tuple[frozenset[int], frozenset[int], frozenset[int]] | None = None  # see _awaited
         steps, recovery, run = len(world.steps), params.recovery, params.run
         self.strategy = strategy(liars(params.faults.nemesis, world.n, params.seed).get(me), world, params.seed, me)
         self.membership = Membership(bus, reopen)
@@ -294,12 +295,20 @@ class Mav:
                 outbox.publish(outbox.message(Vote, step, estimate=estimate_of(mine, origin)))
         if shared.forgery is not None:
             outbox.forge(Vote, step, estimate=estimate_of(shared.forgery[1], origin))
-        end = self.wait(lambda: self.inbox.votes_complete(voters & self.membership.members(step)), deadline)
+        end = self.wait(lambda: self.inbox.votes_complete(self._awaited(voters, step)), deadline)
         if self._closed(step, VOTE, end, thaws):
             return None
         votes = self.inbox.votes()
         self.journal.round(step, VOTE, end, len(votes), len(voters & self.membership.members(step)))
         return votes, end
+
+    def _awaited(self, voters: frozenset[int], step: int) -> frozenset[int]:
+        """The voters still members: kept, as the membership is, until it changes (a round asks at
+        every event)."""
+        members = self.membership.members(step)
+        if self._voting is None or self._voting[0] is not voters or self._voting[1] is not members:
+            self._voting = voters, members, voters & members
+        return self._voting[2]
 
     def _adopt(self, step: int, surveyed: Survey, shared: _Shared, decision: OwnDecision | None, lacked_points: bool,
                voted: tuple[dict[int, Vote], str], voters: frozenset[int], expected_points: int) -> None:

@@ -272,8 +272,7 @@ def _alone(mission: Mission, me: int, recorder: Recorder, incarnation: int, join
             config = _config(mission, me, lease, wait_for_links)
             recovery_s = params.deadline * params.dilation * RETRY if params.recovery.strategy == "zenoh" else None
             session = _open(config if secure is None else secured(config, secure), _client_within(mission))
-            return ZenohBus(session, params.run, me, recovery_s, world=told, now_ns=clock.time_ns,
-                            block=not params.routers)
+            return ZenohBus(session, params.run, me, recovery_s, world=told, now_ns=clock.time_ns)
 
         if incarnation:  # as a woken MAV does: the others drop the dead process's links first (see away.reconnect)
             time.sleep(REOPEN_AFTER_S)
@@ -307,9 +306,8 @@ def _together(mission: Mission, recorders: dict[int, Recorder]) -> dict[int, int
         clock, lease = _mission_time(mission)
         session = _open(_config(mission, next(iter(recorders)), lease), _client_within(mission))
         told = _told(mission)
-        mavs = [Mav(world, params, u, ZenohBus(session, params.run, u, owned=False, world=told, now_ns=clock.time_ns,
-                                               block=not params.routers), recorder, clock=clock)
-                for u, recorder in recorders.items()]
+        mavs = [Mav(world, params, u, ZenohBus(session, params.run, u, owned=False, world=told, now_ns=clock.time_ns),
+                    recorder, clock=clock) for u, recorder in recorders.items()]
 
         def fly(mav: Mav) -> None:
             try:

@@ -16,11 +16,8 @@ the exits, the spawner's recorder.
 
 from __future__ import annotations
 
-import os
 import shutil
 import signal
-import subprocess
-import sys
 import threading
 import time
 import traceback
@@ -47,6 +44,7 @@ from geomav.mission import Mission, RunParams, metadata_of, record_of, save_miss
 from geomav.runtime.chaos import Chaos, Process
 from geomav.runtime.clock import SPLIT_EPOCH_NS, clock_of
 from geomav.runtime.forkserver import ForkServer
+from geomav.runtime.launcher import Launcher, last_words, stop
 from geomav.runtime.layout import (
     SwarmOptions,
     check_layout,
@@ -62,67 +60,13 @@ from geomav.runtime.live import Server, Watching, observer_config
 from geomav.runtime.provenance import provenance
 from geomav.runtime.recover import begin_part, parts_folder, save_world
 from geomav.runtime.routers import Routers
-from geomav.runtime.spawned import SPAWNER_ENV, Watch
+from geomav.runtime.spawned import Watch
 from geomav.worldgen import World
 from geomav.worldgen.geojson import world_geojson
 from geomav.worldgen.model import encode_world
 
-TERM_GRACE_S = 5.0
 STOPPING = (signal.SIGTERM, signal.SIGHUP)  # besides SIGINT: they stop a run as Ctrl-C does
 OBSERVE_WITHIN_S = 5.0  # how long the others' start waits for the observer to reach the first process (--live)
-
-
-def _stop(processes: list[Process]) -> None:
-    """SIGTERM every live agent process (woken first, if paused), wait a bounded time, SIGKILL the
-    rest, reap all."""
-    procs = [p.popen for p in processes]
-    for p in procs:
-        if p.poll() is None:
-            p.send_signal(signal.SIGCONT)
-            p.send_signal(signal.SIGTERM)
-    end = time.monotonic() + TERM_GRACE_S
-    for p in procs:
-        try:
-            p.wait(timeout=max(0.0, end - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            p.kill()
-    for p in procs:
-        p.wait()
-
-
-def _log(work: Path, agents: tuple[int, ...], incarnation: int) -> Path:
-    """A process's stderr: mav3.log, mav3.1.log after a restart; mav0-9.log for agents 0 to 9."""
-    name = f"mav{agents[0]}" if len(agents) == 1 else f"mav{agents[0]}-{agents[-1]}"
-    return work / (f"{name}.log" if not incarnation else f"{name}.{incarnation}.log")
-
-
-class _Launcher:
-    """Starts a process of agents for the nemesis's chaos, and watches it: forked by the fork server,
-    or, in a network namespace, a fresh interpreter. Chaos holds it before the fork server starts
-    (the server closes before the ports, the processes' pipes after them): prepare sets the server."""
-
-    def __init__(self, work: Path, forwarder: Forwarder | None, watch: Watch) -> None:
-        self.work, self.forwarder, self.watch = work, forwarder, watch
-        self.server: ForkServer | None = None
-
-    def __call__(self, agents: tuple[int, ...], incarnation: int, joined_ns: int | None) -> Process:
-        mission = str(self.work / "mission.json")
-        args = ["agent", "--mission", mission, "--id", ",".join(map(str, agents))]
-        if incarnation:
-            args += ["--incarnation", str(incarnation), "--joined", str(joined_ns)]
-        env = {"RUST_BACKTRACE": "0"}
-        with open(_log(self.work, agents, incarnation), "wb") as log:
-            if self.server is not None:
-                flight = {"mission_file": mission, "ids": list(agents), "incarnation": incarnation,
-                          "joined_ns": joined_ns}
-                return self.watch.add(Process(agents, incarnation, self.server.fork("agent", flight, args, env, log)))
-            argv = [sys.executable, "-m", "geomav.cli", *args]
-            p = subprocess.Popen(argv if self.forwarder is None else self.forwarder.command(agents[0], argv),
-                                 stdout=subprocess.PIPE, stderr=log, stdin=subprocess.DEVNULL, start_new_session=True,
-                                 env={**os.environ, **env, SPAWNER_ENV: str(os.getpid())})
-        assert p.stdout is not None  # stdout=PIPE
-        os.set_blocking(p.stdout.fileno(), False)
-        return self.watch.add(Process(agents, incarnation, p))
 
 
 class _LiveView:
@@ -146,16 +90,6 @@ class _LiveView:
             self.on_live(f"served {self.watching.close()[0]} telemetry samples")
         else:
             self.server.close()
-
-
-def _last_words(work: Path, p: Process, agent: int) -> str:
-    """The line its process's stderr says why the agent failed in, else the process's last line."""
-    try:
-        log = _log(work, p.agents, p.incarnation).read_text(errors="replace").strip().splitlines()
-    except OSError:  # its folder removed, or a disk that took nothing
-        return ""
-    said = [line for line in log if line.startswith((f"geomav agent {agent}:", "geomav: error:"))]
-    return (said or log or [""])[0 if said else -1][:300]
 
 
 def _failure(exits: list[Exit]) -> str | None:
@@ -222,7 +156,7 @@ def _close_pipes(watch: Watch, processes: list[Process]) -> None:
 def _reap(chaos: Chaos, work: Path, exits: list[Exit]) -> None:
     """Every agent's exit, recorded once all are reaped, into exits (none if no process started)."""
     if chaos.processes:
-        exits.extend(chaos.exits(lambda p, agent: _last_words(work, p, agent)))
+        exits.extend(chaos.exits(lambda p, agent: last_words(work, p, agent)))
 
 
 def _prepare(world: World, params: RunParams, out: Path, options: SwarmOptions, stack: ExitStack,
@@ -244,7 +178,7 @@ def _prepare(world: World, params: RunParams, out: Path, options: SwarmOptions, 
         exits: list[Exit] = []
         relayed: list[Relayed] = []
         watch = Watch()
-        launcher = _Launcher(work, forwarder, watch)
+        launcher = Launcher(work, forwarder, watch)
         strikes = [s for s in plan(params.faults.nemesis, world.n, params.seed)
                    if s.agent in ids or s.action in ON_ROUTERS]  # others' agents: theirs; the routers: this host's
         epoch_ns = time.time_ns() if options.ids is None else SPLIT_EPOCH_NS  # see runtime.clock
@@ -297,7 +231,7 @@ def _fly(swarm: _Prepared, stack: ExitStack, on_progress: Callable[[int, int], N
 
     if swarm.routers is not None:  # stopped once the agents are (they carry the agents' last words)
         stack.callback(swarm.routers.stop)
-    stack.callback(_stop, chaos.processes)  # every process started, when it closes (observed as they stop)
+    stack.callback(stop, chaos.processes)  # every process started, when it closes (observed as they stop)
     try:
         if relays is not None:
             relays.start()

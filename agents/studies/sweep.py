@@ -255,7 +255,7 @@ def _flown_row(settings: SweepSettings, task: Task, world: World, path: Path) ->
     faults = with_liars(Faults(Link(loss=task.loss, burst=settings.burst)), task.liars, settings.liar_strategy)
     params = RunParams(name, task.seed, defended(alg, task.defence), faults, settings.deadline, recovery=task.recovery,
                        loss_layer=settings.loss_layer, transport=task.transport).check(world)
-    dilation = settings.dilation or auto(world, params, 1, swarms=settings.jobs)
+    dilation = settings.dilation or auto(world, params, 1, swarms=settings.jobs).factor
     params = msgspec.structs.replace(params, dilation=dilation)
     result = run_swarm(world, params, path)
     if result.failure is None:

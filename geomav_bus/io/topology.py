@@ -36,10 +36,12 @@ LOOPBACK = "127.0.0.1"
 UDP_OPEN_TIMEOUT_MS = 500
 RETRY_MAX_S = 0.5  # the longest a session waits between two tries of a link: a restarted agent's links are up by then
 DEFAULT_ROUTERS = 2  # a hub's router processes: about one a core here, and one to carry on if the other dies
-# A hub router's send queue to each session: 16 batches, and 50 ms before a message is dropped. With
-# Zenoh's own (2 batches of 64 kB, 1 ms) a client's round (90 MAVs' points, 134 kB) overflowed its
-# router's queue whenever the client was briefly descheduled, and the router dropped messages.
-ROUTER_QUEUE = {"size": {"data": 16}, "congestion_control": {"drop": {"wait_before_drop": 50_000}}}
+# A hub router's send queue to each session: 16 batches (Zenoh's own: 2). The agents' puts block
+# rather than drop (see ZenohBus.publish), so a router whose queue to a client is full waits, and
+# every client with it: a deeper queue lets a client the host left unscheduled for a while (a round
+# to it is 90 MAVs' points, 134 kB) catch up without holding up the others. (Puts that drop lost
+# thousands of messages a run at n = 90 on 2 cores, with this queue and 50 ms of waiting.)
+ROUTER_QUEUE = {"size": {"data": 16}}
 # How long a client waits for a router to answer a new link: a frozen router's accepted socket stays
 # silent, and Zenoh's own 10 s left its clients with no router for lease + 10 s
 CLIENT_OPEN_TIMEOUT_MS = 1000

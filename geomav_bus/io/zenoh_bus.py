@@ -103,15 +103,9 @@ class ZenohBus:
     run's world, which the agent serves to observers as it tells them its telemetry (None: it does not)."""
 
     def __init__(self, session: zenoh.Session, run: str, agent: int, recovery_s: float | None = None,
-                 owned: bool = True, world: bytes | None = None, now_ns: Callable[[], int] = time.time_ns,
-                 block: bool = True) -> None:
-        """now_ns: the clock events are stamped on (the mission's, under --dilation). block: a put
-        waits for room in a full send queue (the circulant of agent routers, whose queues are
-        small); else (a hub's client) it is dropped once a router's deep queue has waited 50 ms for
-        room, which only a client that reads nothing for many rounds (a frozen one) comes to, where
-        a blocked router would hold up its every client."""
+                 owned: bool = True, world: bytes | None = None, now_ns: Callable[[], int] = time.time_ns) -> None:
+        """now_ns: the clock events are stamped on (the mission's, under --dilation)."""
         self.run, self.agent, self.owned, self.now_ns = run, agent, owned, now_ns
-        self._congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
         self._events = _Events()
         self._lock = threading.Lock()
         self._alive: dict[int, dict[str, int]] = {}  # sender -> its alive tokens (key: step)
@@ -308,7 +302,10 @@ class ZenohBus:
             if self._stream is not None and key == keys.stream(self.run, self.agent):
                 self._stream.put(data, attachment=attachment)
             else:
-                self.session.put(key, data, attachment=attachment, congestion_control=self._congestion)
+                # a put waits for room rather than drop: on a hub, a router's queue to a client the host
+                # left unscheduled fills, and a dropped message would be a loss the model did not make
+                # (seen at n = 90, 2 cores: thousands a run)
+                self.session.put(key, data, attachment=attachment, congestion_control=zenoh.CongestionControl.BLOCK)
 
     def ask(self, key: str, payload: bytes, timeout_s: float, tag: object, attachment: bytes | None = None) -> None:
         """A pull of every queryable on key but this agent's own; each reply becomes a Replied event."""
