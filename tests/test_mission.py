@@ -84,11 +84,13 @@ def test_an_agent_id_outside_the_swarm_is_an_input_error(tmp_path, capsys, missi
         loss=0.2, latency_ms=100.0), nemesis=[api.Action("kill", [3], step=10)]), 0.5, survive=2)),
     ("golden-v12.mcap", RunParams("golden-v12", 5, api.Algorithm(4, 0, 1, chernoff=0.1), api.Faults(api.Link(loss=0.2)),
                                   0.5, survive=2)),
+    ("golden-v13.mcap", RunParams("golden-v13", 5, api.Algorithm(2, 0, 1), api.Faults(api.Link(loss=0.2), nemesis=[
+        api.Action("kill-router", [0], step=3)]), 0.5, time_scale=100.0, routers=2)),
 ])
 def test_the_run_parameters_of_every_records_version_read_as_run_params(name, expected):
     history = api.load(RECORDINGS / name)
     recovered = name == "golden-v11.mcap"  # its spawner was killed midway
     # before records version 13 every agent was a router, in the circulant: no routers of the swarm's own
-    assert history.params == msgspec.structs.replace(expected, routers=0)
+    assert history.params == (expected if expected.routers else msgspec.structs.replace(expected, routers=0))
     assert history.outcome == ("recovered from its parts: the spawner stopped before it merged them" if recovered
                                else "completed")

@@ -42,6 +42,21 @@ def test_flags_parse_to_actions_and_bad_ones_say_why():
 
 
 @pytest.mark.fast
+def test_a_router_kill_names_routers_of_a_hub():
+    assert parse("kill-router", "1@3") == Action("kill-router", [1], step=3)
+    Action("kill-router", [1], step=3).check(9, 5, routers=2)
+    for action, routers, why in ((Action("kill-router", [2], step=3), 2, "routers 0..1"),
+                                 (Action("kill-router", "one", step=3), 2, "by their index"),
+                                 (Action("kill-router", [0], step=3), 0, "no routers of its own"),
+                                 (Action("kill-router", [0]), 2, "a step or a time")):
+        with pytest.raises(NemesisError, match=why):
+            action.check(9, 5, routers)
+    world = api.generate(1, 9, 5, api.default_indicators(3))
+    with pytest.raises(NemesisError, match="routers 0..1"):
+        api.RunParams("r", 1, api.algorithm(2), Faults(nemesis=[Action("kill-router", [3], step=2)])).check(world)
+
+
+@pytest.mark.fast
 def test_selectors_strike_as_many_agents_as_they_say_the_same_for_a_seed():
     assert [count(s, 9) for s in ("one", "minority", "majority", "all", "30%")] == [1, 4, 5, 9, 3]
     actions = [Action("kill", "minority", step=2), Action("liar", "one", strategy="random")]
@@ -145,6 +160,24 @@ def test_killing_two_of_nine_mid_mission_goes_as_scheduled(tmp_path, capsys):
     assert report.invariants["nemesis"].checked >= 2 and report.invariants["fates"].checked > 0
     code, out, _ = cli(capsys, "check", history.path, "--json")
     assert code == 0 and json.loads(out)["ok"]
+
+
+@pytest.mark.swarm
+def test_a_router_killed_mid_mission_leaves_its_clients_to_the_other_and_the_run_checks_out(tmp_path):
+    # slower flights (--time-scale 100): the steps after the kill outlast what the check excuses around it
+    result, history = swarm(tmp_path, "killrouter", "--n", "8", "--k", "8", "--deadline", "1", "--time-scale",
+                            "100", "--kill-router", "0@3")
+    assert result["success"] and result["failure"] is None and result["agents_finished"] == 8
+    assert all(step["correct"] == 8 for step in result["steps"])  # the swarm went on, every MAV in it
+    [(killed_at, struck)] = [(t, n) for t, n in history.nemesis if n.action == "kill-router"]
+    assert struck.agent == 0 and struck.carried_out
+    downs = {r.router: r for _, r in history.routers if r.event == "down"}
+    assert downs[0].scheduled and downs[0].code == -9 and not downs[1].scheduled and downs[1].code == 0
+    after = {(d.agent, d.step) for t, d in history.decisions if t > killed_at}
+    assert {agent for agent, _ in after} == set(range(8))  # the dead router's clients too decided after it
+    report = check(history)
+    assert report.ok, report.findings
+    assert report.invariants["fates"].checked > 100 and report.invariants["nemesis"].checked == 1
 
 
 def _steps_of(history, agent):

@@ -42,6 +42,7 @@ def run(tmp_path_factory):
     ("golden-v10.mcap", "golden-v10", 15, 266, 10),  # the host's lag; late fates the model has (latency 400±200 ms)
     ("golden-v11.mcap", "golden-v11", 30, 530, 11),  # recovered after its spawner was SIGKILLed midway
     ("golden-v12.mcap", "golden-v12", 15, 266, 12),  # each MAV its own p; algorithm 4's t picked by Eq. 5
+    ("golden-v13.mcap", "golden-v13", 25, 431, 13),  # the hub: two routers of the swarm's, one killed at step 3
 ])
 @pytest.mark.fast
 def test_golden_recordings_still_read_audit_and_check(capsys, name, run, decisions, records, version):

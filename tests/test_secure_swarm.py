@@ -45,7 +45,7 @@ def test_a_compromised_members_queries_and_forged_replies_are_refused_and_outsid
     assert mission.identities is not None
     endpoints = [e for u in range(4) for e in mission.setup(u).listen + mission.setup(u).connect]
     assert endpoints and all(e.startswith("tls/127.0.0.1:") for e in endpoints)  # every link over TLS
-    plain = {"mode": "client", "connect": {"endpoints": mission.setup(0).listen, "timeout_ms": 2000},
+    plain = {"mode": "client", "connect": {"endpoints": mission.routers[0].listen, "timeout_ms": 2000},
              "scouting": SCOUTING}
     with pytest.raises(zenoh.ZError):  # no certificate: no link
         zenoh.open(zenoh.Config.from_json5(json.dumps(plain)))

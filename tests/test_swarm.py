@@ -14,6 +14,7 @@ from conftest import agents_of, as_from_a_terminal, cli, command, decided, faith
 
 import geomav as api
 from geomav.bus.io import recording
+from geomav.bus.io.topology import free_ports, release_ports
 from geomav.bus.records import RECORDS_VERSION
 from geomav.mission import AgentSetup, Mission, RunParams, save_mission
 from geomav.worldgen.frame import to_geo
@@ -126,10 +127,25 @@ def test_ctrl_c_stops_every_agent_and_leaves_a_readable_recording(tmp_path):
 
 
 @pytest.mark.swarm
+def test_a_client_that_reaches_none_of_its_routers_says_so(tmp_path):
+    world = api.generate(1, 3, 2, api.default_indicators(2))
+    params = RunParams("unreached", 1, api.algorithm(2), startup_timeout=1)  # the hub: every agent a client
+    ports = free_ports(2)  # claimed, so nothing listens there
+    setups = [AgentSetup([], [f"tcp/127.0.0.1:{port}" for port in ports], str(tmp_path / f"a{u}.mcap"))
+              for u in range(3)]
+    save_mission(Mission(world, params, setups), tmp_path / "mission.json")
+    result = geomav("agent", "--mission", tmp_path / "mission.json", "--id", "0", timeout=30)
+    release_ports(ports)
+    assert result.returncode == 3 and "reached none of its routers within 1 s" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+    assert recording.read(tmp_path / "a0.mcap").records  # its part says why
+
+
+@pytest.mark.swarm
 def test_startup_timeout_is_a_clear_failure(tmp_path):
     # an agent alone cannot see its 2 peers: it gives up at the startup timeout, cleanly
     world = api.generate(1, 3, 2, api.default_indicators(2))
-    params = RunParams("lonely", 1, api.algorithm(2), startup_timeout=1)
+    params = RunParams("lonely", 1, api.algorithm(2), startup_timeout=1, routers=0)
     setups = [AgentSetup(["tcp/127.0.0.1:0"], [], str(tmp_path / f"a{u}.mcap")) for u in range(3)]
     save_mission(Mission(world, params, setups), tmp_path / "mission.json")
     result = geomav("agent", "--mission", tmp_path / "mission.json", "--id", "0", timeout=30)
@@ -216,7 +232,7 @@ def test_agents_sharing_processes_take_the_decisions_of_agents_alone(tmp_path):
     assert set(decisions) == {(u, i) for u in range(20) for i in (1, 2)}
     assert decisions == _decisions(out_alone)
     history = api.load(out_together)
-    assert history.topology.startswith("5 agents to a process") and "C_4(1..1)" in history.topology
+    assert history.topology.startswith("5 agents to a process") and "each of the 4 agent processes" in history.topology
     # each got what it gets alone, through Zenoh, and never took its own messages
     assert _delivered(history) == _delivered(api.load(out_alone))
     assert {e.agent for _, e in history.exits} == set(range(20)) and all(e.code == 0 for _, e in history.exits)

@@ -41,7 +41,7 @@ def opened(monkeypatch) -> Opened:
 
         logging = type(name, (base,), {"__init__": init, "close": _logged(log, label, base.close)})
         monkeypatch.setattr(swarm, name, logging)
-    for name, label in [("_stop", "agents"), ("release_ports", "ports"), ("_close_pipes", "pipes"), ("_reap", "exits")]:
+    for name, label in [("stop", "agents"), ("release_ports", "ports"), ("_close_pipes", "pipes"), ("_reap", "exits")]:
         monkeypatch.setattr(swarm, name, _logged(log, label, getattr(swarm, name)))
     free_ports = swarm.free_ports
     monkeypatch.setattr(swarm, "free_ports", lambda count: log.ports.extend(free_ports(count)) or list(log.ports))
