@@ -25,7 +25,7 @@ from geomav.worldgen import World
 # machine the figures of docs/performance.md were measured on, by topology: the hub (every agent
 # process a client of the swarm's routers) and the circulant of agent routers (through which Zenoh
 # routes every message); with one agent a process, and with ten
-RECEPTION_S = {"hub": {1: 110e-6, 10: 45e-6}, "circulant": {1: 180e-6, 10: 110e-6}}
+RECEPTION_S = {"hub": {1: 110e-6, 10: 110e-6}, "circulant": {1: 180e-6, 10: 110e-6}}
 CALIBRATION_S = 0.011  # what `calibration_s` took there
 STEP = 0.5  # factors are rounded up to a multiple of this
 

@@ -2,9 +2,10 @@
 
     python tests/benchmarks/bench_chaos.py [--n 10,30,90] [--secure-n 10,30] [--k 8] [--smoke]
 
-Topology: the default circulant (it survives floor((n-1)/2) deaths within a budget of links)
-against the ring (--survive 1, one link each way), in links opened and in start-up time (from the
-first agent's start to the last agent's ready, as their recordings say). --secure: start-up time,
+Topology: the default hub (two routers of the swarm's, every agent process their client) against
+the circulant of agent routers (--routers 0: it survives floor((n-1)/2) deaths within a budget of
+links) and its ring (--survive 1, one link each way), in links opened and in start-up time (from
+the first agent's start to the last agent's ready, as their recordings say). --secure: start-up time,
 and messages delivered per second of rounds (the (message, receiver) pairs delivered, over the
 seconds from each step's first share to its last decision), signatures and authentication against
 none, on the same seeds.
@@ -54,9 +55,12 @@ def main() -> None:
     parser.add_argument("--k", type=int, default=8)
     args = parse(parser, n="5", secure_n="5", k=2)  # n = 5: the default survives 2 deaths, the ring 1
     for n in (int(x) for x in args.n.split(",") if x):
-        for survive, name, flags in ((1, "ring", ("--survive", "1")), (survivable(n), "default", ())):
+        got = fly(n, args.k)
+        print(f"n={n} hub (2 routers, {n + 1} links): start-up {got['startup_s']:.2f} s, wall {got['wall_s']:.1f} s, "
+              f"{got['per_s']:.0f} deliveries per second of rounds")
+        for survive, name, flags in ((1, "ring", ("--survive", "1")), (survivable(n), "circulant", ())):
             links = sum(len(circulant_links(u, n, survive)) for u in range(n))
-            got = fly(n, args.k, *flags)
+            got = fly(n, args.k, "--routers", "0", *flags)
             print(f"n={n} {name} (survives {survive}, {links} links): start-up {got['startup_s']:.2f} s, "
                   f"wall {got['wall_s']:.1f} s, {got['per_s']:.0f} deliveries per second of rounds")
     for n in (int(x) for x in args.secure_n.split(",") if x):
