@@ -209,6 +209,25 @@ def wait_for(condition, timeout: float, what: str, interval: float = 0.1):
     return value
 
 
+def busy_neighbours(window_s: float = 1.0, share: float = 0.2) -> list[str]:
+    """Processes outside this test that used more than share of a core over window_s: what to name when a
+    run that should have had the host to itself was not faithful (another job on a shared machine)."""
+    def ticks() -> dict[int, tuple[str, int]]:
+        seen = {}
+        for stat in Path("/proc").glob("[0-9]*/stat"):
+            with contextlib.suppress(OSError, ValueError, IndexError):
+                text = stat.read_text()
+                name, fields = text[text.index("(") + 1:text.rindex(")")], text[text.rindex(")") + 2:].split()
+                seen[int(stat.parent.name)] = (name, int(fields[11]) + int(fields[12]))
+        return seen
+    before = ticks()
+    time.sleep(window_s)
+    after, hz, mine = ticks(), os.sysconf("SC_CLK_TCK"), os.getpid()
+    return [f"{name} (pid {pid}, {100 * (used - before[pid][1]) / hz / window_s:.0f} % of a core)"
+            for pid, (name, used) in after.items()
+            if pid != mine and pid in before and (used - before[pid][1]) / hz / window_s > share]
+
+
 def agents_of(work: Path) -> list[int]:
     """The pids of the agent processes flying the mission in the parts folder work."""
     found = subprocess.run(["pgrep", "-f", "--", f"geomav.cli agent --mission {work}/"], capture_output=True,

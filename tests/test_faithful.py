@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import agents_of, command, geomav, wait_for
+from conftest import agents_of, busy_neighbours, command, geomav, wait_for
 
 import geomav as api
 
@@ -38,7 +38,7 @@ def fly(out: Path) -> tuple[dict, dict]:
 @pytest.mark.alone  # its quiet run must be quiet, and its hogs would load the other case
 def test_a_swarm_beside_a_cpu_hog_says_whether_the_host_kept_up(tmp_path):
     quiet, reference = fly(tmp_path / "quiet.mcap")
-    assert quiet["fidelity"]["verdict"] == "faithful", quiet["fidelity"]["findings"]
+    assert quiet["fidelity"]["verdict"] == "faithful", (quiet["fidelity"]["findings"], busy_neighbours())
     assert quiet["fidelity"]["model_deadline_rounds"] > 0 and quiet["fidelity"]["host_late"] == 0
     hogs = [subprocess.Popen([sys.executable, "-c", HOG]) for _ in range(3 * (os.cpu_count() or 1))]
     try:
