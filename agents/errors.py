@@ -26,6 +26,11 @@ class WriteError(GeomavError):
     exits 1, and what was written before stays readable."""
 
 
+class HostExhausted(GeomavError):
+    """This host ran out of what a run needs before it began (free loopback ports): not bad input, not a
+    bug; the command says which in one line and exits 1, nothing started."""
+
+
 class ClusterLost(GeomavError):
     """A study's Dask scheduler went away midway: the study stops, exit 1, its finished cells kept
     for the same command to resume from."""

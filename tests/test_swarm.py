@@ -142,6 +142,18 @@ def test_a_client_that_reaches_none_of_its_routers_says_so(tmp_path):
 
 
 @pytest.mark.swarm
+def test_an_exhausted_port_range_is_a_one_line_failure_before_anything_starts(tmp_path, capsys, monkeypatch):
+    from geomav.bus.io import topology
+
+    monkeypatch.setattr(topology, "_free", lambda port: False)  # every port taken
+    code, out, err = cli(capsys, "swarm", "--n", "3", "--k", "2", "--dilation", "1", "--out", tmp_path / "r.mcap",
+                         "--json")
+    assert code == 1 and "could not find" in err and "free loopback ports" in err
+    assert len(err.strip().splitlines()) == 1 and json.loads(out)["exit_code"] == 1
+    assert not topology._held and not list(tmp_path.iterdir())  # nothing claimed is kept, nothing written
+
+
+@pytest.mark.swarm
 def test_startup_timeout_is_a_clear_failure(tmp_path):
     # an agent alone cannot see its 2 peers: it gives up at the startup timeout, cleanly
     world = api.generate(1, 3, 2, api.default_indicators(2))

@@ -30,7 +30,7 @@ from geomav.cli import (
     world,
 )
 from geomav.cli.args import Parser
-from geomav.errors import EXIT_FAILED, EXIT_INPUT, EXIT_INTERRUPTED, ClusterLost, InputError, WriteError
+from geomav.errors import EXIT_FAILED, EXIT_INPUT, EXIT_INTERRUPTED, ClusterLost, HostExhausted, InputError, WriteError
 from geomav.output import Error, dumps
 
 VERBS = (swarm, world, info, audit, check, whatif, play, watch, plot, merge, recover, router, sweep, montecarlo, model,
@@ -54,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
         return args.verb(args)
     except InputError as exc:
         return _error(argv, str(exc), EXIT_INPUT)
-    except (WriteError, ClusterLost) as exc:  # a full disk, a lost cluster: what was done before stays
+    except (WriteError, ClusterLost, HostExhausted) as exc:  # a full disk, a lost cluster: what was done stays
         return _error(argv, str(exc), EXIT_FAILED)
     except KeyboardInterrupt:
         return _error(argv, "interrupted", EXIT_INTERRUPTED)

@@ -165,6 +165,10 @@ def _prepare(world: World, params: RunParams, out: Path, options: SwarmOptions, 
     closes in (the live view, opened first, is moved up once the rest is set up); InputError for
     bad parameters, before anything starts."""
     params, ids = _checked(world, params, options)
+    groups = groups_of(ids, options.agents_per_process)
+    links = links_of(params, len(groups), world.n)
+    ports = free_ports(ports_needed(params, len(groups), world.n))  # HostExhausted: nothing started, no folder
+    stack.callback(release_ports, ports)
     transport = params.loss_layer == "transport"
     relaying = transport and params.transport == "udp"
     forwarder = Forwarder(params.faults, params.seed, world.n) if transport and params.transport == "tcp" else None
@@ -186,10 +190,6 @@ def _prepare(world: World, params: RunParams, out: Path, options: SwarmOptions, 
         chaos = Chaos(strikes, world.n, len(ids), spawner, launcher, clock)
         stack.callback(_reap, chaos, work, exits)
         stack.callback(_close_pipes, watch, chaos.processes)  # every process started, when it closes
-        groups = groups_of(ids, options.agents_per_process)
-        links = links_of(params, len(groups), world.n)
-        ports = free_ports(ports_needed(params, len(groups), world.n))
-        stack.callback(release_ports, ports)
         mission = mission_of(world, params, work, groups, ports, options,
                              dict(zip(links, ports[len(groups):], strict=True)) if relaying else None, epoch_ns,
                              str(out))
@@ -299,8 +299,8 @@ def run_swarm(world: World, params: RunParams, out: str | Path, options: SwarmOp
     runtime.recover), on_progress(steps completed by all agents together, total) as agents report.
     A run that itself failed (an agent crashed or could not write, startup timed out, the timeout
     passed, Ctrl-C, SIGTERM or SIGHUP) is merged and reaped all the same, and its result says why in
-    `failure`. Bad parameters are an InputError, before anything starts; a recording that cannot be
-    written, a WriteError (its parts are kept).
+    `failure`. Bad parameters are an InputError, before anything starts, and so is HostExhausted (no
+    free ports for it); a recording that cannot be written, a WriteError (its parts are kept).
     """
     options = msgspec.structs.replace(options or SwarmOptions(), **settings)
     with _stopped_by_signals() as calm:

@@ -30,7 +30,7 @@ from typing import Literal
 
 import zenoh
 
-from geomav.errors import InputError
+from geomav.errors import HostExhausted, InputError
 
 LOOPBACK = "127.0.0.1"
 UDP_OPEN_TIMEOUT_MS = 500
@@ -115,7 +115,8 @@ def free_ports(count: int) -> list[int]:
             ports.append(port)
     if len(ports) < count:
         release_ports(ports)
-        raise OSError(f"could not find {count} free loopback ports")
+        raise HostExhausted(f"could not find {count} free loopback ports in {low}-{high - 1} "
+                            f"(below the ephemeral range): too many runs or listeners on this host")
     return ports
 
 
