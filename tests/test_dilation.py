@@ -50,14 +50,17 @@ def test_a_dilated_clock_runs_d_times_slower_from_the_runs_epoch(monkeypatch):
 
 @pytest.mark.fast
 def test_auto_dilation_grows_with_the_load_and_shrinks_with_the_deadline():
-    def factor(n: int, per_process: int = 1, deadline: float = 3.0, alg: int = 2, speed: float = 1.0) -> float:
+    def factor(n: int, per_process: int = 1, deadline: float = 3.0, alg: int = 2, speed: float = 1.0,
+               routers: int | None = None) -> float:
         world = generate(seed=1, n=n, k=3, indicators=default_indicators(5))
-        params = RunParams("auto", 1, algorithm(alg), deadline=deadline).check(world)
+        hub = {} if routers is None else {"routers": routers}
+        params = RunParams("auto", 1, algorithm(alg), deadline=deadline, **hub).check(world)
         return needed(world, params, per_process, 2, speed)
 
     assert factor(5) == factor(30) == 1.0  # a light run needs none
     assert factor(300, 10) > 1 and factor(300, 10) % 0.5 == 0
-    assert factor(300, 10) < factor(300, 1)  # a reception inside a process costs less
+    assert factor(300, 10, routers=0) < factor(300, 1, routers=0)  # through agent routers, inside a process is cheaper
+    assert factor(300, 10) == factor(300, 1) < factor(300, 1, routers=0)  # the hub: as cheap either way
     assert factor(90, alg=3) > factor(90, alg=2)  # five points a MAV, not one
     assert factor(300, 10, deadline=12.0) < factor(300, 10) and factor(300, 10, speed=2.0) > factor(300, 10)
     world = generate(seed=1, n=10, k=3, indicators=default_indicators(5))

@@ -1,6 +1,7 @@
 """run_swarm's phases own what they open on one ExitStack: whatever fails where, every resource opened
-is closed, in the order the spawner always closed them (the agents, the live view, the fork server,
-the relays, the ports, the pipes, the exits, the spawner's recorder), and no agent is left behind."""
+is closed, in the order the spawner always closes them (the agents, the live view, the fork server,
+the relays, the pipes, the exits, the spawner's recorder, and last the ports, claimed first, so that
+no other run takes one while something here may still listen on it), and no agent is left behind."""
 
 import socket
 
@@ -14,7 +15,7 @@ from geomav.mission import RunParams
 
 pytestmark = pytest.mark.swarm
 
-EVERYTHING = ["agents", "live", "fork server", "relays", "ports", "pipes", "exits", "spawner"]
+EVERYTHING = ["agents", "live", "fork server", "relays", "pipes", "exits", "spawner", "ports"]
 
 
 class Opened:
@@ -115,7 +116,7 @@ def test_a_failing_preparation_closes_what_it_had_opened(tmp_path, opened, monke
     monkeypatch.setattr(swarm, "observer_config" if where == "observer config" else "_Prepared", fail)
     with pytest.raises(InputError, match="made up"):  # itself, not what closing met
         swarm.run_swarm(_world(), _params("prepare"), tmp_path / "run.mcap", live=("127.0.0.1", 0))
-    opened_by_then = ["live", "ports", "pipes", "exits", "spawner"]
+    opened_by_then = ["live", "pipes", "exits", "spawner", "ports"]
     if where == "end of prepare":
         opened_by_then.insert(1, "fork server")
     assert opened.closed == opened_by_then and len(opened.servers) == (where == "end of prepare")
