@@ -26,13 +26,14 @@ def outputs(tmp_path_factory):
                                             "--repetitions", "3", "--iterations", "4", "--emulated", "1", "--jobs", "1",
                                             "-o", tmp / "a7.png"]),
                        ("model", ["model", "--n", "5", "--p", "0.1,0.2,0.3"]), ("error", ["info", "/nonexistent"]),
+                       ("channel", ["channel", "--n", "5", "--bursts", "2"]),
                        ("figure3", ["model", "--figure", "3", "--reading", "paper"])):
         done[kind] = geomav(*args, "--json").stdout
     return tmp, {kind: json.loads(text) for kind, text in done.items()}
 
 
 @pytest.mark.parametrize("kind", ["run", "info", "audit", "check", "whatif", "play", "watch", "sweep", "montecarlo",
-                                  "figure7-authors", "model", "error", "figure3"])
+                                  "figure7-authors", "model", "error", "figure3", "channel"])
 @pytest.mark.swarm
 def test_every_json_output_has_a_kind_a_version_and_validates_against_its_schema(outputs, capsys, kind):
     document = outputs[1][kind]

@@ -13,6 +13,7 @@ from geomav import __version__
 from geomav.cli import (
     agent,
     audit,
+    channel,
     check,
     info,
     merge,
@@ -34,7 +35,7 @@ from geomav.errors import EXIT_FAILED, EXIT_INPUT, EXIT_INTERRUPTED, ClusterLost
 from geomav.output import Error, dumps
 
 VERBS = (swarm, world, info, audit, check, whatif, play, watch, plot, merge, recover, router, sweep, montecarlo, model,
-         schema, agent)
+         channel, schema, agent)
 
 
 def build_parser() -> Parser:

@@ -21,13 +21,14 @@ def kinds() -> dict[str, type]:
     from geomav.analysis.theory import ModelResult
     from geomav.runtime.live import WatchReport
     from geomav.runtime.play import PlayReport
+    from geomav.sim.probe import ChannelReport
     from geomav.sim.whatif import WhatIf
     from geomav.studies.authors import AuthorsReport
     from geomav.studies.montecarlo import MonteCarloReport
     from geomav.studies.sweep import SweepReport
 
     types = (RunResult, Info, AuditReport, CheckReport, WhatIf, PlayReport, WatchReport, SweepReport, MonteCarloReport,
-             AuthorsReport, ModelResult, Figure3, Error)
+             AuthorsReport, ModelResult, Figure3, ChannelReport, Error)
     return {str(t.__struct_config__.tag): t for t in types}  # each tag is a kind's name
 
 
@@ -36,7 +37,7 @@ def add(sub: argparse._SubParsersAction) -> None:
                        description=f"The JSON Schema of every --json object (version {OUTPUT_VERSION}), "
                                    "generated from the Structs the verbs print; without a kind, the kinds.")
     p.add_argument("kind", nargs="?", help="run (swarm), info, audit, check, whatif, play, watch, sweep, montecarlo, "
-                                          "figure7-authors, model, figure3 or error")
+                                          "figure7-authors, model, figure3, channel or error")
     p.set_defaults(verb=run)
 
 

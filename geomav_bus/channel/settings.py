@@ -1,0 +1,107 @@
+"""The settings of the shared radio medium: a fault file's `[channel]` table, validated.
+
+Defaults are ns-3 3.44's (YansWifiChannelHelper::Default, WifiPhy and the preamble detection model,
+a non-QoS ad hoc station at 6 Mb/s), so that a user can build the same scenario in ns-3 and compare.
+The `uav` preset is for air-to-air links between multirotors: about free-space path loss (exponent
+2.0, Erdemir et al., arXiv 2306.08474; 2.0-2.6 measured air-to-ground, Yanmaz et al.) with
+Nakagami-m fading of m = 1.5 (fitted air-to-ground at 5 GHz, Yanmaz, Kuschnig and Bettstetter,
+INFOCOM 2013); see docs/channel.md.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Literal
+
+import msgspec
+
+from geomav.bus.channel.phy import OVERHEAD_BYTES, PHYS
+from geomav.errors import InputError
+
+Propagation = Literal["log-distance", "free-space", "two-ray"]
+Fading = Literal["none", "nakagami"]
+
+
+class ChannelError(InputError):
+    """A `[channel]` table or flag that cannot be used; its message is one line."""
+
+
+class Channel(msgspec.Struct, frozen=True, forbid_unknown_fields=True, omit_defaults=True):
+    """One shared 802.11 broadcast channel: the PHY (standard, rate, power, noise figure), the
+    propagation (path loss, then fading), the receivers (preamble detection, carrier sense, SINR,
+    capture) and the MAC (contention window, AIFSN, queue). Distances in m, powers in dBm."""
+
+    standard: str = "80211a"
+    rate_mbps: float = 6.0
+    tx_power_dbm: float = 16.0206
+    noise_figure_db: float = 7.0
+    propagation: Propagation = "log-distance"
+    exponent: float = 3.0
+    reference_distance_m: float = 1.0
+    reference_loss_db: float = 46.6777
+    altitude_m: float = 30.0  # every MAV's antenna height, for two-ray ground reflection
+    fading: Fading = "none"
+    nakagami_m: tuple[float, float, float] = (1.5, 0.75, 0.75)  # ns-3's m0, m1, m2
+    nakagami_distances_m: tuple[float, float] = (80.0, 200.0)  # ns-3's Distance1, Distance2
+    preamble_dbm: float = -82.0  # the weakest frame a receiver detects (ns-3's MinimumRssi)
+    preamble_snr_db: float = 4.0
+    energy_dbm: float = -62.0  # carrier sense by energy, of what a receiver is not locked on
+    sinr_db: float | None = None  # what a frame needs to be decoded; None: the rate's (reception.SINR_DB)
+    capture: bool = False
+    capture_margin_db: float = 5.0
+    cw_min: int | None = None  # None: the standard's (15 OFDM, 31 DSSS)
+    aifsn: int = 2  # DCF: DIFS = SIFS + 2 slots
+    overhead_bytes: int = OVERHEAD_BYTES
+    queue_frames: int = 500  # ns-3's WifiMacQueue MaxSize
+    max_delay_ms: float = 500.0  # ns-3's WifiMacQueue MaxDelay: a frame older than this is dropped
+
+    @property
+    def cw(self) -> int:
+        return PHYS[self.standard].cw_min if self.cw_min is None else self.cw_min
+
+    def check(self) -> Channel:
+        """Raise ChannelError (one line) on any value that makes no sense."""
+        if self.standard not in PHYS:
+            raise ChannelError(f"channel: unknown standard {self.standard!r} (one of {', '.join(PHYS)})")
+        rates = PHYS[self.standard].rates
+        if self.rate_mbps not in rates:
+            raise ChannelError(f"channel: {self.standard} has no rate {self.rate_mbps:g} Mb/s "
+                               f"(one of {', '.join(f'{r:g}' for r in rates)})")
+        finite = {k: v for k, v in msgspec.structs.asdict(self).items() if isinstance(v, float)}
+        for name, value in finite.items():
+            if not math.isfinite(value):
+                raise ChannelError(f"channel: {name} must be finite, got {value}")
+        positive = {"reference_distance_m": self.reference_distance_m, "altitude_m": self.altitude_m,
+                    "max_delay_ms": self.max_delay_ms, "queue_frames": self.queue_frames}
+        for name, value in positive.items():
+            if value <= 0:
+                raise ChannelError(f"channel: {name} must be positive, got {value}")
+        if self.exponent < 1:
+            raise ChannelError(f"channel: exponent must be >= 1, got {self.exponent}")
+        if min(self.nakagami_m) < 0.5:
+            raise ChannelError(f"channel: Nakagami m must be >= 0.5, got {min(self.nakagami_m)}")
+        d1, d2 = self.nakagami_distances_m
+        if not 0 < d1 <= d2:
+            raise ChannelError(f"channel: nakagami_distances_m must be 0 < d1 <= d2, got {d1}, {d2}")
+        if self.cw < 1 or self.aifsn < 1 or self.overhead_bytes < 0 or self.capture_margin_db < 0:
+            raise ChannelError("channel: need cw_min >= 1, aifsn >= 1, overhead_bytes >= 0, capture_margin_db >= 0")
+        return self
+
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "ns3": {},
+    "uav": {"exponent": 2.0, "fading": "nakagami", "nakagami_m": (1.5, 1.5, 1.5)},
+}
+
+
+def channel_of(table: dict[str, Any], where: str = "channel") -> Channel:
+    """A channel from a table (a fault file's `[channel]`, or flags), on top of its `preset`
+    (ns3, the default, or uav); ChannelError, one line naming where, if it is not one."""
+    table = dict(table)
+    preset = table.pop("preset", "ns3")
+    if preset not in PRESETS:
+        raise ChannelError(f"{where}: unknown preset {preset!r} (one of {', '.join(PRESETS)})")
+    try:
+        return msgspec.convert({**PRESETS[preset], **table}, Channel).check()
+    except msgspec.ValidationError as exc:
+        raise ChannelError(f"{where}: {exc}") from None

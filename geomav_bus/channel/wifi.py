@@ -1,0 +1,115 @@
+"""The shared 802.11 medium, composed: positions to powers (propagation), enqueue instants to
+on-air intervals (mac) while every station's receiver follows the air (reception), then each
+(transmission, listener) pair's verdict and delivery time. A pure function of the seed and the
+transmissions (sender, step and ident, instant, position, size): every receiver that knows the same
+transmissions computes the same schedule, so the swarm needs no central medium."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from geomav import draws
+from geomav.bus.channel.mac import Mac
+from geomav.bus.channel.phy import PHYS, Phy, airtime_us, noise_dbm
+from geomav.bus.channel.propagation import SPEED_OF_LIGHT_M_S, received_dbm
+from geomav.bus.channel.reception import CAUSES, DELIVERED, Radios, sinr_threshold_db, verdicts
+from geomav.bus.channel.settings import Channel
+from geomav.bus.links import OWN, Passage
+from geomav.bus.medium import Listener, Transmission
+
+CHANNEL = 0xC4A77E1  # the stream of the medium's draws: fading and backoffs
+_FADE, _BACKOFF = 0, 1
+MAX_MSDU = 2304  # the largest frame an 802.11 station sends, for the horizon
+
+
+class Air:
+    """What the medium made of a set of transmissions (frames) at its listeners: cause[f, l] (an
+    index into CAUSES; own frames: delivered), by[f, l] the frame that cost it (-1: none),
+    delivered_s[f, l] (model seconds; NaN if lost), each frame's start_s and end_s on the air (NaN:
+    never sent) and airtime_us, and the time the medium was busy, busy_s."""
+
+    def __init__(self, cause: np.ndarray, by: np.ndarray, delivered_s: np.ndarray, start_s: np.ndarray,
+                 end_s: np.ndarray, airtime: np.ndarray) -> None:
+        self.cause, self.by, self.delivered_s = cause, by, delivered_s
+        self.start_s, self.end_s, self.airtime_us = start_s, end_s, airtime
+        self.busy_s = _union(start_s, end_s)
+
+    def causes(self, mask: np.ndarray) -> dict[str, float]:
+        """The share of the pairs in mask by cause, every cause named."""
+        total = max(1, int(mask.sum()))
+        return {name: int(((self.cause == i) & mask).sum()) / total for i, name in enumerate(CAUSES)}
+
+
+def _union(start: np.ndarray, end: np.ndarray) -> float:
+    """The length of the union of the intervals (NaN ones left out)."""
+    sent = ~np.isnan(start)
+    busy, reach = 0.0, -np.inf
+    for s, e in sorted(zip(start[sent], end[sent], strict=True)):
+        busy += max(0.0, e - max(s, reach))
+        reach = max(reach, e)
+    return busy
+
+
+class WifiMedium:
+    """802.11 broadcast on one shared channel (settings.Channel), drawn from seed."""
+
+    def __init__(self, channel: Channel, seed: int) -> None:
+        self.channel, self.seed = channel.check(), seed
+        self.phy: Phy = PHYS[channel.standard]
+        self.bits_per_symbol = self.phy.rates[channel.rate_mbps]
+        self.horizon_s = (channel.max_delay_ms * 1e3 + self.airtime_us(MAX_MSDU)) / 1e6
+
+    def airtime_us(self, size: int) -> float:
+        return airtime_us(self.phy, self.channel.rate_mbps, size, self.channel.overhead_bytes)
+
+    def air(self, sent: Sequence[Transmission], to: Sequence[Listener]) -> Air:
+        """Run the medium over these transmissions: each one's fate at each listener."""
+        if any(t.at is None or t.pos is None for t in sent) or any(lst.pos is None for lst in to):
+            raise ValueError("the wifi medium needs when and where each transmission went and where each "
+                             "listener is")
+        ids = sorted({t.sender for t in sent} | {lst.agent for lst in to})
+        station = {a: i for i, a in enumerate(ids)}
+        where = {t.sender: t.pos for t in reversed(sent)} | {lst.agent: lst.pos for lst in to}
+        positions = np.array([where[a] for a in ids], dtype=float)
+        sender = np.array([station[t.sender] for t in sent], dtype=np.int64)
+        origin = np.array([t.pos for t in sent], dtype=float).reshape(len(sent), 2)
+        d = np.linalg.norm(origin[:, None, :] - positions[None, :, :], axis=2)
+        keys = draws.words([draws.hash64(self.seed, CHANNEL, t.sender, t.step, *t.ident) for t in sent])
+        fade = draws.extend(keys[:, None], _FADE, draws.words(ids)[None, :])
+        mean, rx = received_dbm(self.channel, self.phy.frequency_hz, d, fade)
+        own = sender[:, None] == np.arange(len(ids))[None, :]
+        rx[own] = mean[own] = -np.inf
+        t0 = min((t.at for t in sent if t.at is not None), default=0.0)
+        enqueue = np.array([(t.at or 0.0) - t0 for t in sent]) * 1e6
+        airtime = np.array([self.airtime_us(t.size) for t in sent])
+        radios = Radios(self.channel, rx, noise_dbm(self.phy, self.channel.noise_figure_db))
+        mac = Mac(sender, enqueue, airtime, lambda f, p: float(draws.to_unit(draws.extend(int(keys[f]), _BACKOFF, p))),
+                  radios, slot_us=self.phy.slot_us, difs_us=self.phy.difs_us(self.channel.aifsn), cw=self.channel.cw,
+                  queue_frames=self.channel.queue_frames, max_delay_us=self.channel.max_delay_ms * 1e3).run()
+        cause, by = verdicts(radios, mac.start_us, mac.end_us, mean, sinr_threshold_db(self.channel,
+                                                                                         self.bits_per_symbol))
+        cause[own] = DELIVERED
+        listeners = [station[lst.agent] for lst in to]
+        arrive = t0 + (mac.end_us[:, None] + d / SPEED_OF_LIGHT_M_S * 1e6) / 1e6
+        delivered = np.where(cause == DELIVERED, arrive, np.nan)[:, listeners]
+        delivered[own[:, listeners]] = np.array([t.at for t in sent])[:, None].repeat(len(to), 1)[own[:, listeners]]
+        return Air(cause[:, listeners], by[:, listeners], delivered, t0 + mac.start_us / 1e6, t0 + mac.end_us / 1e6,
+                   airtime)
+
+    def fates(self, sent: Sequence[Transmission], to: Sequence[Listener]) -> list[list[Passage]]:
+        """Per transmission, per listener, what becomes of it there (OWN at its own sender)."""
+        air = self.air(sent, to)
+        out = []
+        for f, t in enumerate(sent):
+            row = []
+            for j, lst in enumerate(to):
+                if lst.agent == t.sender:
+                    row.append(OWN)
+                elif air.cause[f, j] == DELIVERED:
+                    row.append(Passage(None, (float(air.delivered_s[f, j] - (t.at or 0.0)) * 1e3,)))
+                else:
+                    row.append(Passage(CAUSES[int(air.cause[f, j])]))
+            out.append(row)
+        return out
