@@ -40,7 +40,8 @@ def _midway(out: Path, steps: int = 4) -> dict[int, int]:
 
 
 def _descendants(pid: int) -> list[int]:
-    """pid's processes and theirs (the fork server, the agents it forked), from /proc."""
+    """pid and its processes and theirs (the fork server, the routers and agents it forked), from /proc,
+    each before its children."""
     children: dict[int, list[int]] = {}
     for entry in Path("/proc").iterdir():
         if entry.name.isdigit():
@@ -96,8 +97,8 @@ def test_every_process_killed_at_once_loses_at_most_its_flush_interval(tmp_path)
     everyone = _descendants(spawner.pid)
     assert len(everyone) >= N + 2  # the spawner, its fork server, its agents
     killed_ns = time.time_ns()
-    for pid in everyone:
-        os.kill(pid, signal.SIGKILL)
+    for pid in reversed(everyone):  # the agents before their parents, whose death would SIGTERM them (PDEATHSIG):
+        os.kill(pid, signal.SIGKILL)  # given the CPU in between, they would end their parts, not be cut
     spawner.communicate(timeout=30)
     history, _ = _recovered(out)
     assert history.recovered["cut"] == f"0-{N - 1}"  # none ended its part
