@@ -12,6 +12,7 @@ import pytest
 from conftest import cli
 
 from geomav import draws
+from geomav.bus.channel.decoding import QUANTILES, decoder
 from geomav.bus.channel.phy import PHYS, airtime_us, noise_dbm
 from geomav.bus.channel.propagation import gamma_unit, mean_dbm
 from geomav.bus.channel.reception import CAUSES, COLLIDED, DELIVERED, FADED, WEAK
@@ -155,10 +156,51 @@ def _disc_burst(n: int, seed: int, jitter_s: float = 0.005) -> float:
     return pdr(air, list(range(n)))
 
 
-@pytest.mark.parametrize(("n", "ns3"), [(10, 0.953), (20, 0.759), (30, 0.603), (60, 0.303)])
+@pytest.mark.parametrize(("n", "ns3"), [(10, 0.954), (20, 0.775), (30, 0.584), (60, 0.300)])
 def test_jittered_bursts_deliver_what_ns3_measured(n, ns3):
-    # channel-notes.md: ns-3 3.44, 802.11a 6 Mb/s, the mean of 10 runs (sd 0.02-0.08)
-    assert np.mean([_disc_burst(n, seed) for seed in range(20)]) == pytest.approx(ns3, abs=0.04)
+    # ns-3 3.44 here (tests/benchmarks/ns3_oracle.py), 802.11a 6 Mb/s: the mean of 100 runs
+    # (standard error 0.002-0.009); channel-notes.md's 10 runs gave 0.953, 0.759, 0.603, 0.303
+    assert np.mean([_disc_burst(n, seed) for seed in range(20)]) == pytest.approx(ns3, abs=0.03)
+
+
+def _crossing(distances: np.ndarray, pdrs: list[float], level: float = 0.5) -> float:
+    """Where a line fitted to the points between 0.2 and 0.8 crosses level (noise-proof)."""
+    y = np.asarray(pdrs)
+    near = (y > 0.2) & (y < 0.8)
+    slope, intercept = np.polyfit(distances[near], y[near], 1)
+    return float((level - intercept) / slope)
+
+
+@pytest.mark.parametrize(("fading", "ns3_m", "around", "count"), [
+    ("none", 131.4, np.arange(122.0, 142.0, 2.0), 400), ("nakagami", 110.5, np.arange(98.0, 124.0, 3.0), 1500)])
+def test_without_preamble_detection_pdr_crosses_half_where_ns3_does(fading, ns3_m, around, count):
+    # ns-3 3.44 here, 2 nodes, 1000 broadcasts of 200 B: the decoding curve alone, and with fading
+    pdrs = [float((_pair(d, count, preamble_detection=False, fading=fading).cause == DELIVERED).mean())
+            for d in around]
+    assert _crossing(around, pdrs) == pytest.approx(ns3_m, rel=0.03)
+
+
+@pytest.mark.parametrize(("sir_db", "ns3"), [(-1.0, 0.07), (-0.5, 0.36), (0.0, 0.76), (0.5, 0.92), (1.0, 0.97)])
+def test_an_overlapping_frame_is_interference_as_ns3_counts_it(sir_db, ns3):
+    # ns-3 3.44 here: two senders that cannot hear each other (60 m apart, -84 dBm), frames 100 us
+    # apart; the receiver between them decodes the first with the chance of its chunks, never the second
+    near = 60 / (1 + 10 ** (sir_db / 30))  # the first sender's distance: SIR = 30 log10(far / near)
+    got = []
+    for trial in range(300):
+        sent = [Transmission(0, trial, (0,), 1.0, (-near, 0.0), 200), Transmission(1, trial, (0,), 1.0001,
+                                                                                (60 - near, 0.0), 200)]
+        air = WifiMedium(Channel(), 1).air(sent, [Listener(2, (0.0, 0.0))])
+        assert air.cause[1, 0] == COLLIDED and air.start_s[1] - air.start_s[0] == pytest.approx(1e-4)
+        got.append(air.cause[0, 0] == DELIVERED)
+    assert np.mean(got) == pytest.approx(ns3, abs=0.08)
+
+
+def test_the_decoding_curve_passes_through_what_ns3_measured():
+    for rate, bits in ((6.0, 24), (54.0, 216), (1.0, 0)):
+        curve = decoder(rate, bits)
+        assert curve.success(curve.snr) == pytest.approx(QUANTILES, abs=1e-9)
+        assert curve.success(np.array([-30.0]))[0] < 1e-6 and curve.success(np.array([40.0]))[0] > 1 - 1e-6
+    assert decoder(6.0, 24, threshold_db=3.0).success(np.array([2.9, 3.0])).tolist() == [0.0, 1.0]
 
 
 def test_the_medium_is_a_pure_function_of_the_seed_and_the_transmissions():

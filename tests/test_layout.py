@@ -84,8 +84,9 @@ def test_a_plain_install_imports_and_runs(wheel, tmp_path):
 LAYERS = ("cli", "studies", "runtime", "testing", "sim", "present", "analysis", "mission", "core", "bus.io", "bus",
           "worldgen", "shared")
 SHARED = ("errors", "output", "draws", "plugins")  # shared by all
+CHANNEL = ("phy", "propagation", "settings", "decoding", "reception", "mac", "wifi")
 PURE_BUS = ("bus", "keys", "links", "medium", "messages", "nemesis", "records",  # geomav.bus's own modules
-            *(f"channel.{m}" for m in ("phy", "propagation", "settings", "reception", "mac", "wifi")), "channel")
+            "channel", *(f"channel.{m}" for m in CHANNEL))
 # what the pure part may import: pure computation, no I/O (no socket, file, process, Zenoh or MCAP)
 PURE_IMPORTS = {"__future__", "collections", "collections.abc", "typing", "math", "hashlib", "struct", "functools",
                 "itertools", "heapq", "msgspec", "numpy", "geomav", "geomav.errors", "geomav.draws",

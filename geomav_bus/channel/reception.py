@@ -11,27 +11,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from geomav.bus.channel.decoding import Decoder
 from geomav.bus.channel.settings import Channel
 
 # why a (frame, receiver) pair ended as it did
 DELIVERED, WEAK, FADED, COLLIDED, TRANSMITTING, OVERFLOW = range(6)
 CAUSES = ("delivered", "too weak", "faded", "collided", "receiver transmitting", "queue overflow")
 _LOCKED, _UNDECIDED = -2, -1
-
-# The SINR (dB) a frame needs to be decoded, by modulation and coding: OFDM by its data bits per
-# 20 MHz symbol (the same codes at 10 MHz), DSSS by its rate; about where ns-3's table-based error
-# model decodes half the frames of a few hundred bytes.
-SINR_DB: dict[str, dict[float, float]] = {
-    "ofdm": {24: 1.0, 36: 3.0, 48: 4.0, 72: 6.5, 96: 9.5, 144: 12.5, 192: 17.0, 216: 18.5},
-    "dsss": {1.0: -2.0, 2.0: 1.0, 5.5: 4.0, 11.0: 7.0}}
-
-
-def sinr_threshold_db(channel: Channel, bits_per_symbol: int) -> float:
-    """What a frame needs at this channel's rate (bits_per_symbol: 0 for DSSS)."""
-    if channel.sinr_db is not None:
-        return channel.sinr_db
-    return SINR_DB["dsss"][channel.rate_mbps] if bits_per_symbol == 0 else SINR_DB["ofdm"][bits_per_symbol]
-
 
 def mw(dbm: np.ndarray | float) -> np.ndarray:
     return np.power(10.0, np.asarray(dbm, dtype=float) / 10)
@@ -46,8 +32,10 @@ class Radios:
         self.rx = mw(rx_dbm)
         frames, stations = self.rx.shape
         self.noise = float(mw(noise_dbm))
-        self.preamble, self.energy_busy = float(mw(channel.preamble_dbm)), float(mw(channel.energy_dbm))
-        self.snr = float(mw(channel.preamble_snr_db))
+        detecting = channel.preamble_detection  # without, ns-3 syncs on whatever reaches its sensitivity
+        self.preamble = float(mw(channel.preamble_dbm if detecting else channel.sensitivity_dbm))
+        self.snr = float(mw(channel.preamble_snr_db)) if detecting else 0.0
+        self.energy_busy = float(mw(channel.energy_dbm))
         self.capture = float(mw(channel.capture_margin_db)) if channel.capture else None
         self.energy = np.zeros(stations)
         self.locked = np.full(stations, -1)
@@ -113,14 +101,15 @@ class Radios:
         self.on_air.remove(f)
 
 
-def verdicts(radios: Radios, start: np.ndarray, end: np.ndarray, mean_dbm: np.ndarray, sinr_db: float
-             ) -> tuple[np.ndarray, np.ndarray]:
+def verdicts(radios: Radios, start: np.ndarray, end: np.ndarray, mean_dbm: np.ndarray, decoder: Decoder,
+             u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Each (frame, station) pair's cause (CAUSES) and the frame that cost it (-1: none), once the
-    MAC has run: a locked frame is delivered if its SINR stays above sinr_db against the frames that
-    overlap it, else it collided with the strongest of them; a frame never sent overflowed."""
+    MAC has run. A locked frame is decoded if u[f, s] falls below its chance (decoding: the product
+    over its chunks of the decoder's curve at each chunk's SINR); if not, it collided with the
+    strongest frame that overlapped it, unless it would have been lost to noise alone (too weak). A
+    frame never sent overflowed."""
     fate, by = radios.fate.copy(), radios.by.copy()
     fate[(fate == WEAK) & (mean_dbm >= 10 * np.log10(radios.preamble))] = FADED
-    need = float(mw(sinr_db))
     sent = np.flatnonzero(~np.isnan(start))
     fate[np.isnan(start)] = OVERFLOW
     for f in sent:
@@ -128,16 +117,26 @@ def verdicts(radios: Radios, start: np.ndarray, end: np.ndarray, mean_dbm: np.nd
         if locked.size == 0:
             continue
         overlap = sent[(start[sent] < end[f]) & (end[sent] > start[f]) & (sent != f)]
-        if overlap.size == 0:
-            fate[f, locked] = DELIVERED
-            continue
-        instants = np.concatenate(([start[f]], start[overlap][start[overlap] > start[f]]))
-        active = (start[overlap][None, :] <= instants[:, None]) & (end[overlap][None, :] > instants[:, None])
-        powers = radios.rx[np.ix_(overlap, locked)]
-        worst = (active.astype(float) @ powers).max(axis=0)
-        ok = radios.rx[f, locked] >= need * (radios.noise + worst)
-        fate[f, locked[ok]] = DELIVERED
-        fate[f, locked[~ok]] = COLLIDED
-        by[f, locked[~ok]] = overlap[np.argmax(powers[:, ~ok], axis=0)]
+        signal = radios.rx[f, locked]
+        alone = decoder.success(10 * np.log10(signal / radios.noise))
+        chance = alone if overlap.size == 0 else _chance(radios, decoder, f, overlap, locked, start, end)
+        ok, quiet = u[f, locked] < chance, u[f, locked] < alone
+        fate[f, locked] = np.where(ok, DELIVERED, np.where(quiet, COLLIDED, WEAK))
+        if overlap.size:
+            hit = ~ok & quiet
+            by[f, locked[hit]] = overlap[np.argmax(radios.rx[np.ix_(overlap, locked[hit])], axis=0)]
     fate[fate == _UNDECIDED] = WEAK  # never reached (a station that is no receiver of it)
     return fate, by
+
+
+def _chance(radios: Radios, decoder: Decoder, f: int, overlap: np.ndarray, locked: np.ndarray, start: np.ndarray,
+            end: np.ndarray) -> np.ndarray:
+    """Frame f's chance at each locked station, chunk by chunk against the frames that overlap it."""
+    edges = np.concatenate((start[overlap], end[overlap]))
+    instants = np.unique(np.concatenate(([start[f]], edges[(edges > start[f]) & (edges < end[f])])))
+    share = np.diff(np.append(instants, end[f])) / (end[f] - start[f])
+    active = (start[overlap][None, :] <= instants[:, None]) & (end[overlap][None, :] > instants[:, None])
+    interference = active.astype(float) @ radios.rx[np.ix_(overlap, locked)]  # chunks x stations
+    sinr = radios.rx[f, locked][None, :] / (radios.noise + interference)
+    success = decoder.success(10 * np.log10(sinr))
+    return np.exp((share[:, None] * np.log(np.maximum(success, 1e-300))).sum(axis=0))

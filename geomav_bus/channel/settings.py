@@ -43,10 +43,12 @@ class Channel(msgspec.Struct, frozen=True, forbid_unknown_fields=True, omit_defa
     fading: Fading = "none"
     nakagami_m: tuple[float, float, float] = (1.5, 0.75, 0.75)  # ns-3's m0, m1, m2
     nakagami_distances_m: tuple[float, float] = (80.0, 200.0)  # ns-3's Distance1, Distance2
+    preamble_detection: bool = True  # False: ns-3's DisablePreambleDetectionModel
     preamble_dbm: float = -82.0  # the weakest frame a receiver detects (ns-3's MinimumRssi)
     preamble_snr_db: float = 4.0
+    sensitivity_dbm: float = -101.0  # without preamble detection, the weakest it syncs on (RxSensitivity)
     energy_dbm: float = -62.0  # carrier sense by energy, of what a receiver is not locked on
-    sinr_db: float | None = None  # what a frame needs to be decoded; None: the rate's (reception.SINR_DB)
+    sinr_db: float | None = None  # a hard SINR threshold for decoding; None: the rate's curve (decoding)
     capture: bool = False
     capture_margin_db: float = 5.0
     cw_min: int | None = None  # None: the standard's (15 OFDM, 31 DSSS)

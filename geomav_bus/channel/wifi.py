@@ -11,16 +11,17 @@ from collections.abc import Sequence
 import numpy as np
 
 from geomav import draws
+from geomav.bus.channel.decoding import decoder
 from geomav.bus.channel.mac import Mac
 from geomav.bus.channel.phy import PHYS, Phy, airtime_us, noise_dbm
 from geomav.bus.channel.propagation import SPEED_OF_LIGHT_M_S, received_dbm
-from geomav.bus.channel.reception import CAUSES, DELIVERED, Radios, sinr_threshold_db, verdicts
+from geomav.bus.channel.reception import CAUSES, DELIVERED, Radios, verdicts
 from geomav.bus.channel.settings import Channel
 from geomav.bus.links import OWN, Passage
 from geomav.bus.medium import Listener, Transmission
 
 CHANNEL = 0xC4A77E1  # the stream of the medium's draws: fading and backoffs
-_FADE, _BACKOFF = 0, 1
+_FADE, _BACKOFF, _DECODE = 0, 1, 2
 MAX_MSDU = 2304  # the largest frame an 802.11 station sends, for the horizon
 
 
@@ -58,7 +59,7 @@ class WifiMedium:
     def __init__(self, channel: Channel, seed: int) -> None:
         self.channel, self.seed = channel.check(), seed
         self.phy: Phy = PHYS[channel.standard]
-        self.bits_per_symbol = self.phy.rates[channel.rate_mbps]
+        self.decoder = decoder(channel.rate_mbps, self.phy.rates[channel.rate_mbps], channel.sinr_db)
         self.horizon_s = (channel.max_delay_ms * 1e3 + self.airtime_us(MAX_MSDU)) / 1e6
 
     def airtime_us(self, size: int) -> float:
@@ -88,8 +89,8 @@ class WifiMedium:
         mac = Mac(sender, enqueue, airtime, lambda f, p: float(draws.to_unit(draws.extend(int(keys[f]), _BACKOFF, p))),
                   radios, slot_us=self.phy.slot_us, difs_us=self.phy.difs_us(self.channel.aifsn), cw=self.channel.cw,
                   queue_frames=self.channel.queue_frames, max_delay_us=self.channel.max_delay_ms * 1e3).run()
-        cause, by = verdicts(radios, mac.start_us, mac.end_us, mean, sinr_threshold_db(self.channel,
-                                                                                         self.bits_per_symbol))
+        u = draws.to_unit(draws.extend(keys[:, None], _DECODE, draws.words(ids)[None, :]))
+        cause, by = verdicts(radios, mac.start_us, mac.end_us, mean, self.decoder, u)
         cause[own] = DELIVERED
         listeners = [station[lst.agent] for lst in to]
         arrive = t0 + (mac.end_us[:, None] + d / SPEED_OF_LIGHT_M_S * 1e6) / 1e6
