@@ -119,7 +119,7 @@ def verdicts(radios: Radios, start: np.ndarray, end: np.ndarray, mean_dbm: np.nd
         overlap = sent[(start[sent] < end[f]) & (end[sent] > start[f]) & (sent != f)]
         signal = radios.rx[f, locked]
         alone = decoder.success(10 * np.log10(signal / radios.noise))
-        chance = alone if overlap.size == 0 else _chance(radios, decoder, f, overlap, locked, start, end)
+        chance = alone if overlap.size == 0 else _chance(radios, decoder, int(f), overlap, locked, start, end)
         ok, quiet = u[f, locked] < chance, u[f, locked] < alone
         fate[f, locked] = np.where(ok, DELIVERED, np.where(quiet, COLLIDED, WEAK))
         if overlap.size:
