@@ -49,15 +49,22 @@ def _pairs(air: Air, senders: list[int], listeners: list[int]) -> np.ndarray:
     return np.asarray(senders)[:, None] != np.asarray(listeners)[None, :]
 
 
-def _burst(medium: WifiMedium, n: int, size: int, window_s: float, radius_m: float, seed: int,
-           burst: int) -> tuple[Air, np.ndarray]:
+def burst(n: int, size: int, window_s: float, radius_m: float, seed: int,
+          index: int) -> tuple[list[Transmission], list[Listener]]:
+    """Burst index of a probe: n senders uniform in a disc, each sending once at 1 s + U[0, window_s]."""
     ids = draws.words(np.arange(n))
-    r = radius_m * np.sqrt(draws.uniform(seed, PROBE, burst, ids, _RADIUS))
-    a = 2 * math.pi * draws.uniform(seed, PROBE, burst, ids, _ANGLE)
-    at = 1.0 + window_s * draws.uniform(seed, PROBE, burst, ids, _WHEN)
+    r = radius_m * np.sqrt(draws.uniform(seed, PROBE, index, ids, _RADIUS))
+    a = 2 * math.pi * draws.uniform(seed, PROBE, index, ids, _ANGLE)
+    at = 1.0 + window_s * draws.uniform(seed, PROBE, index, ids, _WHEN)
     pos = [(float(x), float(y)) for x, y in zip(r * np.cos(a), r * np.sin(a), strict=True)]
-    sent = [Transmission(i, burst, (0,), float(at[i]), pos[i], size) for i in range(n)]
-    air = medium.air(sent, [Listener(i, pos[i]) for i in range(n)])
+    return [Transmission(i, index, (0,), float(at[i]), pos[i], size) for i in range(n)], \
+        [Listener(i, pos[i]) for i in range(n)]
+
+
+def _burst(medium: WifiMedium, n: int, size: int, window_s: float, radius_m: float, seed: int,
+           index: int) -> tuple[Air, np.ndarray]:
+    sent, to = burst(n, size, window_s, radius_m, seed, index)
+    air = medium.air(sent, to)
     return air, _pairs(air, list(range(n)), list(range(n)))
 
 
