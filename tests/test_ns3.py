@@ -19,7 +19,8 @@ from geomav.bus.medium import Listener, Transmission  # noqa: E402
 from geomav.sim.probe import burst  # noqa: E402
 
 PYTHON = ns3_python()
-pytestmark = [pytest.mark.ns3, pytest.mark.skipif(PYTHON is None, reason="no interpreter with the ns3 wheel")]
+pytestmark = [pytest.mark.ns3, pytest.mark.alone,  # ns-3 loads the host
+              pytest.mark.skipif(PYTHON is None, reason="no interpreter with the ns3 wheel")]
 
 
 def _pdr(air, sent, to) -> float:
