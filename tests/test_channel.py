@@ -269,3 +269,25 @@ def test_the_probe_verb_gives_one_object_with_every_cause_and_a_curve(capsys):
 def test_a_bad_probe_is_a_one_line_usage_error(capsys, flags):
     code, out, err = cli(capsys, "channel", *flags, "--json")
     assert code == 2 and len(err.strip().splitlines()) == 1 and json.loads(out)["exit_code"] == 2
+
+
+def test_after_a_frame_it_could_not_decode_a_station_waits_eifs():
+    # C locks on A's long frame; B's short one, hidden from A, lands inside it and spoils it; C, which
+    # queued a frame meanwhile, counts down from EIFS (DIFS + SIFS + an ACK at 6 Mb/s: 94 us) after A's end
+    sent = [Transmission(0, 0, (0,), 1.0, (-32.0, 0.0), 1000), Transmission(1, 0, (0,), 1.0001, (22.0, 0.0), 100),
+            Transmission(2, 0, (0,), 1.00015, (0.0, 0.0), 200)]
+    medium = WifiMedium(Channel(), 1)
+    air = medium.air(sent, [Listener(a, pos) for a, pos in ((0, (-32.0, 0.0)), (1, (22.0, 0.0)), (2, (0.0, 0.0)))])
+    assert air.cause[0, 2] == COLLIDED and air.by[0, 2] == 1 and air.end_s[1] < air.end_s[0]
+    assert medium.eifs_us == 94.0
+    waited = (air.start_s[2] - air.end_s[0]) * 1e6 - 94.0
+    assert waited >= -1e-6 and waited / 9 == pytest.approx(round(waited / 9), abs=1e-6)
+
+
+def test_transmissions_at_one_instant_have_the_same_fates_in_any_order():
+    pos = [(0.0, 0.0), (3.0, 0.0), (0.0, 4.0), (8.0, 8.0)]
+    sent = [Transmission(s, 0, (0,), 1.0, pos[s], 200) for s in range(3)]
+    to = [Listener(a, p) for a, p in enumerate(pos)]
+    first, again = (WifiMedium(Channel(), 2).air(order, to) for order in (sent, sent[::-1]))
+    assert np.array_equal(first.cause, again.cause[::-1])
+    assert np.array_equal(first.by, np.where(again.by[::-1] >= 0, 2 - again.by[::-1], -1))

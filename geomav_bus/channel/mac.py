@@ -5,7 +5,8 @@ contention window stays at CWmin.
 A frame queued at a station whose queue was empty and whose backoff counter is 0 goes at once if the
 medium is idle: DIFS later, if the medium stays idle that long (immediate access). Otherwise the
 station draws a backoff uniform in {0, ..., CW} slots; it counts them down while the medium has been
-idle for DIFS, frozen while it is busy, and sends when it reaches 0. After each transmission it
+idle for DIFS (EIFS after a frame it locked on but could not decode), frozen while it is busy, and
+sends when it reaches 0. After each transmission it
 draws a new backoff (post-backoff), which counts down whether it has frames or not. Each station
 senses the medium through its own receiver (reception.Radios), PREAMBLE_US after a frame starts.
 A frame queued behind queue_frames others, or still queued max_delay_ms after it was, is dropped.
@@ -50,11 +51,11 @@ class Mac:
     frame's backoffs draw. After run(): start_us[f] (NaN: dropped), end_us[f]."""
 
     def __init__(self, sender: np.ndarray, enqueue_us: np.ndarray, airtime_us: np.ndarray,
-                 backoff: Callable[[int, int], float], radios: Radios, *, slot_us: float, difs_us: float, cw: int,
-                 queue_frames: int, max_delay_us: float) -> None:
+                 backoff: Callable[[int, int], float], radios: Radios, *, slot_us: float, difs_us: float,
+                 eifs_us: float, cw: int, queue_frames: int, max_delay_us: float) -> None:
         self.sender, self.enqueue, self.airtime, self.backoff = sender, enqueue_us, airtime_us, backoff
         self.radios = radios
-        self.slot, self.difs, self.cw = slot_us, difs_us, cw
+        self.slot, self.difs, self.eifs, self.cw = slot_us, difs_us, eifs_us, cw
         self.queue_frames, self.max_delay = queue_frames, max_delay_us
         self.stations = [Access() for _ in range(radios.energy.size)]
         self.start_us = np.full(sender.size, np.nan)
@@ -87,9 +88,16 @@ class Mac:
     def _push(self, t: float, kind: int, a: int, version: int = 0) -> None:
         heapq.heappush(self._events, (t, kind, a, version))
 
-    def _count(self, station: Access, t: float) -> None:
+    def _begin(self, s: int) -> float:
+        """When station s counts down from: DIFS after the medium went idle, EIFS after a reception
+        it could not decode, never before its backoff start."""
+        station = self.stations[s]
+        return max(station.count_from, station.idle_since + self.difs, self.radios.failed_at[s] + self.eifs)
+
+    def _count(self, s: int, t: float) -> None:
         """Take the whole slots the station has counted down by t (it has been idle since idle_since)."""
-        begin = max(station.count_from, station.idle_since + self.difs)
+        station = self.stations[s]
+        begin = self._begin(s)
         if t > begin and station.slots:
             done = min(station.slots, int((t - begin) / self.slot + _EPS))
             station.slots -= done
@@ -100,13 +108,12 @@ class Mac:
         station = self.stations[s]
         station.version += 1
         if station.queue and not station.sending and station.idle_since < math.inf:
-            begin = max(station.count_from, station.idle_since + self.difs)
-            self._push(begin + station.slots * self.slot, _ACCESS, s, station.version)
+            self._push(self._begin(s) + station.slots * self.slot, _ACCESS, s, station.version)
 
     def _turned(self, s: int, t: float, busy: bool) -> None:
         station = self.stations[s]
         if busy:
-            self._count(station, t)
+            self._count(s, t)
             station.idle_since = math.inf
             station.version += 1
         else:
@@ -120,7 +127,7 @@ class Mac:
             return  # dropped: start_us stays NaN
         idle = station.idle_since <= t
         if idle:
-            self._count(station, t)
+            self._count(s, t)
         first = not station.queue and not station.sending
         station.queue.append(f)
         if first and station.slots == 0:
@@ -149,7 +156,7 @@ class Mac:
         self._push(t + self.airtime[f], _END, f)
 
     def _end(self, f: int, t: float) -> None:
-        self.radios.end(f)
+        self.radios.end(f, self.start_us, self.end_us)
         s = int(self.sender[f])
         station = self.stations[s]
         station.sending = False

@@ -28,8 +28,10 @@ class Radios:
     it is locked on, the energy it hears, whether it transmits; and what became of each frame at
     each station. rx_dbm[f, s]: frame f's power at station s (its sender's own: -inf)."""
 
-    def __init__(self, channel: Channel, rx_dbm: np.ndarray, noise_dbm: float) -> None:
+    def __init__(self, channel: Channel, rx_dbm: np.ndarray, noise_dbm: float, decoder: Decoder,
+                 u: np.ndarray) -> None:
         self.rx = mw(rx_dbm)
+        self.decoder, self.u = decoder, u
         frames, stations = self.rx.shape
         self.noise = float(mw(noise_dbm))
         detecting = channel.preamble_detection  # without, ns-3 syncs on whatever reaches its sensitivity
@@ -44,6 +46,7 @@ class Radios:
         self.fate = np.full((frames, stations), _UNDECIDED, dtype=np.int8)
         self.by = np.full((frames, stations), -1)  # the frame that cost it the receiver
         self.on_air: list[int] = []
+        self.failed_at = np.full(stations, -np.inf)  # when its last reception ended, if it failed (EIFS)
 
     def busy(self) -> np.ndarray:
         return self.transmitting | (self.locked >= 0) | (self.energy >= self.energy_busy)
@@ -92,44 +95,46 @@ class Radios:
         self.fate[frames[stations], stations] = COLLIDED
         self.by[frames[stations], stations] = by if isinstance(by, int) else by[stations]
 
-    def end(self, f: int) -> None:
-        """Frame f leaves the air."""
+    def end(self, f: int, start: np.ndarray, end: np.ndarray) -> None:
+        """Frame f leaves the air: the stations locked on it decode it or not (start and end: every
+        frame's on the air so far, NaN for those not yet sent)."""
+        locked = np.flatnonzero(self.locked == f)
+        if locked.size:
+            self._decode(f, locked, start, end)
         self.energy -= self.rx[f]
         np.maximum(self.energy, 0.0, out=self.energy)
-        self.locked[self.locked == f] = -1
+        self.locked[locked] = -1
         self.candidate[self.candidate == f] = -1
         self.on_air.remove(f)
 
-
-def verdicts(radios: Radios, start: np.ndarray, end: np.ndarray, mean_dbm: np.ndarray, decoder: Decoder,
-             u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Each (frame, station) pair's cause (CAUSES) and the frame that cost it (-1: none), once the
-    MAC has run. A locked frame is decoded if u[f, s] falls below its chance (decoding: the product
-    over its chunks of the decoder's curve at each chunk's SINR); if not, it collided with the
-    strongest frame that overlapped it, unless it would have been lost to noise alone (too weak). A
-    frame never sent overflowed."""
-    fate, by = radios.fate.copy(), radios.by.copy()
-    fate[(fate == WEAK) & (mean_dbm >= 10 * np.log10(radios.preamble))] = FADED
-    sent = np.flatnonzero(~np.isnan(start))
-    fate[np.isnan(start)] = OVERFLOW
-    for f in sent:
-        locked = np.flatnonzero(fate[f] == _LOCKED)
-        if locked.size == 0:
-            continue
-        overlap = sent[(start[sent] < end[f]) & (end[sent] > start[f]) & (sent != f)]
-        signal = radios.rx[f, locked]
-        alone = decoder.success(10 * np.log10(signal / radios.noise))
-        chance = alone if overlap.size == 0 else _chance(radios, decoder, int(f), overlap, locked, start, end)
-        ok, quiet = u[f, locked] < chance, u[f, locked] < alone
-        fate[f, locked] = np.where(ok, DELIVERED, np.where(quiet, COLLIDED, WEAK))
+    def _decode(self, f: int, locked: np.ndarray, start: np.ndarray, end: np.ndarray) -> None:
+        """A locked frame is decoded if u[f, s] falls below its chance (decoding: the product over its
+        chunks of the curve at each chunk's SINR); if not, it collided with the strongest frame that
+        overlapped it, unless noise alone would have lost it (too weak). A station whose reception
+        failed waits EIFS, not DIFS, before it counts down (as ns-3's ChannelAccessManager does)."""
+        overlap = np.flatnonzero((start < end[f]) & (end > start[f]))
+        overlap = overlap[overlap != f]
+        alone = self.decoder.success(10 * np.log10(self.rx[f, locked] / self.noise))
+        chance = alone if overlap.size == 0 else _chance(self, f, overlap, locked, start, end)
+        ok, quiet = self.u[f, locked] < chance, self.u[f, locked] < alone
+        self.fate[f, locked] = np.where(ok, DELIVERED, np.where(quiet, COLLIDED, WEAK))
         if overlap.size:
             hit = ~ok & quiet
-            by[f, locked[hit]] = overlap[np.argmax(radios.rx[np.ix_(overlap, locked[hit])], axis=0)]
+            self.by[f, locked[hit]] = overlap[np.argmax(self.rx[np.ix_(overlap, locked[hit])], axis=0)]
+        self.failed_at[locked] = np.where(ok, -np.inf, end[f])
+
+
+def verdicts(radios: Radios, start: np.ndarray, mean_dbm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each (frame, station) pair's cause (CAUSES) and the frame that cost it (-1: none), once the
+    MAC has run: a frame too weak by its mean as well as faded is too weak; one never sent overflowed."""
+    fate = radios.fate.copy()
+    fate[(fate == WEAK) & (mean_dbm >= 10 * np.log10(radios.preamble))] = FADED
+    fate[np.isnan(start)] = OVERFLOW
     fate[fate == _UNDECIDED] = WEAK  # never reached (a station that is no receiver of it)
-    return fate, by
+    return fate, radios.by.copy()
 
 
-def _chance(radios: Radios, decoder: Decoder, f: int, overlap: np.ndarray, locked: np.ndarray, start: np.ndarray,
+def _chance(radios: Radios, f: int, overlap: np.ndarray, locked: np.ndarray, start: np.ndarray,
             end: np.ndarray) -> np.ndarray:
     """Frame f's chance at each locked station, chunk by chunk against the frames that overlap it."""
     edges = np.concatenate((start[overlap], end[overlap]))
@@ -138,5 +143,5 @@ def _chance(radios: Radios, decoder: Decoder, f: int, overlap: np.ndarray, locke
     active = (start[overlap][None, :] <= instants[:, None]) & (end[overlap][None, :] > instants[:, None])
     interference = active.astype(float) @ radios.rx[np.ix_(overlap, locked)]  # chunks x stations
     sinr = radios.rx[f, locked][None, :] / (radios.noise + interference)
-    success = decoder.success(10 * np.log10(sinr))
+    success = radios.decoder.success(10 * np.log10(sinr))
     return np.exp((share[:, None] * np.log(np.maximum(success, 1e-300))).sum(axis=0))

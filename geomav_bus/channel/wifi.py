@@ -22,6 +22,7 @@ from geomav.bus.medium import Listener, Transmission
 
 CHANNEL = 0xC4A77E1  # the stream of the medium's draws: fading and backoffs
 _FADE, _BACKOFF, _DECODE = 0, 1, 2
+ACK_BYTES = 14  # what EIFS leaves time for: SIFS and an ACK, after a frame a station could not decode
 MAX_MSDU = 2304  # the largest frame an 802.11 station sends, for the horizon
 
 
@@ -36,6 +37,14 @@ class Air:
         self.cause, self.by, self.delivered_s = cause, by, delivered_s
         self.start_s, self.end_s, self.airtime_us = start_s, end_s, airtime
         self.busy_s = _union(start_s, end_s)
+
+    def reordered(self, order: np.ndarray) -> Air:
+        """This air of frames taken in order (frame i here is order[i] of the caller's), as the caller
+        gave them."""
+        back = np.argsort(order)
+        by = np.where(self.by >= 0, order[self.by.clip(0)], -1)
+        return Air(self.cause[back], by[back], self.delivered_s[back], self.start_s[back], self.end_s[back],
+                   self.airtime_us[back])
 
     def causes(self, mask: np.ndarray) -> dict[str, float]:
         """The share of the pairs in mask by cause, every cause named."""
@@ -60,16 +69,23 @@ class WifiMedium:
         self.channel, self.seed = channel.check(), seed
         self.phy: Phy = PHYS[channel.standard]
         self.decoder = decoder(channel.rate_mbps, self.phy.rates[channel.rate_mbps], channel.sinr_db)
+        ack = airtime_us(self.phy, min(self.phy.rates), ACK_BYTES, 0)  # at the lowest basic rate
+        self.eifs_us = self.phy.difs_us(channel.aifsn) + self.phy.sifs_us + ack
         self.horizon_s = (channel.max_delay_ms * 1e3 + self.airtime_us(MAX_MSDU)) / 1e6
 
     def airtime_us(self, size: int) -> float:
         return airtime_us(self.phy, self.channel.rate_mbps, size, self.channel.overhead_bytes)
 
     def air(self, sent: Sequence[Transmission], to: Sequence[Listener]) -> Air:
-        """Run the medium over these transmissions: each one's fate at each listener."""
+        """Run the medium over these transmissions: each one's fate at each listener. The order they
+        are given in changes nothing: the medium takes them by instant, sender, step and ident."""
         if any(t.at is None or t.pos is None for t in sent) or any(lst.pos is None for lst in to):
             raise ValueError("the wifi medium needs when and where each transmission went and where each "
                              "listener is")
+        order = sorted(range(len(sent)), key=lambda f: (sent[f].at, sent[f].sender, sent[f].step, sent[f].ident))
+        return self._air([sent[f] for f in order], to).reordered(np.asarray(order, dtype=np.int64))
+
+    def _air(self, sent: list[Transmission], to: Sequence[Listener]) -> Air:
         ids = sorted({t.sender for t in sent} | {lst.agent for lst in to})
         station = {a: i for i, a in enumerate(ids)}
         where = {t.sender: t.pos for t in reversed(sent)} | {lst.agent: lst.pos for lst in to}
@@ -78,19 +94,17 @@ class WifiMedium:
         origin = np.array([t.pos for t in sent], dtype=float).reshape(len(sent), 2)
         d = np.linalg.norm(origin[:, None, :] - positions[None, :, :], axis=2)
         keys = draws.words([draws.hash64(self.seed, CHANNEL, t.sender, t.step, *t.ident) for t in sent])
-        fade = draws.extend(keys[:, None], _FADE, draws.words(ids)[None, :])
-        mean, rx = received_dbm(self.channel, self.phy.frequency_hz, d, fade)
+        mean, rx = received_dbm(self.channel, self.phy.frequency_hz, d,
+                                draws.extend(keys[:, None], _FADE, draws.words(ids)[None, :]))
         own = sender[:, None] == np.arange(len(ids))[None, :]
         rx[own] = mean[own] = -np.inf
         t0 = min((t.at for t in sent if t.at is not None), default=0.0)
         enqueue = np.array([(t.at or 0.0) - t0 for t in sent]) * 1e6
         airtime = np.array([self.airtime_us(t.size) for t in sent])
-        radios = Radios(self.channel, rx, noise_dbm(self.phy, self.channel.noise_figure_db))
-        mac = Mac(sender, enqueue, airtime, lambda f, p: float(draws.to_unit(draws.extend(int(keys[f]), _BACKOFF, p))),
-                  radios, slot_us=self.phy.slot_us, difs_us=self.phy.difs_us(self.channel.aifsn), cw=self.channel.cw,
-                  queue_frames=self.channel.queue_frames, max_delay_us=self.channel.max_delay_ms * 1e3).run()
         u = draws.to_unit(draws.extend(keys[:, None], _DECODE, draws.words(ids)[None, :]))
-        cause, by = verdicts(radios, mac.start_us, mac.end_us, mean, self.decoder, u)
+        radios = Radios(self.channel, rx, noise_dbm(self.phy, self.channel.noise_figure_db), self.decoder, u)
+        mac = self._mac(sender, enqueue, airtime, keys, radios)
+        cause, by = verdicts(radios, mac.start_us, mean)
         cause[own] = DELIVERED
         listeners = [station[lst.agent] for lst in to]
         arrive = t0 + (mac.end_us[:, None] + d / SPEED_OF_LIGHT_M_S * 1e6) / 1e6
@@ -98,6 +112,14 @@ class WifiMedium:
         delivered[own[:, listeners]] = np.array([t.at for t in sent])[:, None].repeat(len(to), 1)[own[:, listeners]]
         return Air(cause[:, listeners], by[:, listeners], delivered, t0 + mac.start_us / 1e6, t0 + mac.end_us / 1e6,
                    airtime)
+
+    def _mac(self, sender: np.ndarray, enqueue: np.ndarray, airtime: np.ndarray, keys: np.ndarray,
+             radios: Radios) -> Mac:
+        """The MAC run over the frames, each backoff drawn from its frame's key."""
+        channel = self.channel
+        return Mac(sender, enqueue, airtime, lambda f, p: float(draws.to_unit(draws.extend(int(keys[f]), _BACKOFF, p))),
+                   radios, slot_us=self.phy.slot_us, difs_us=self.phy.difs_us(channel.aifsn), eifs_us=self.eifs_us,
+                   cw=channel.cw, queue_frames=channel.queue_frames, max_delay_us=channel.max_delay_ms * 1e3).run()
 
     def fates(self, sent: Sequence[Transmission], to: Sequence[Listener]) -> list[list[Passage]]:
         """Per transmission, per listener, what becomes of it there (OWN at its own sender)."""
