@@ -6,9 +6,9 @@ A frame queued at a station whose queue was empty and whose backoff counter is 0
 medium is idle: DIFS later, if the medium stays idle that long (immediate access). Otherwise the
 station draws a backoff uniform in {0, ..., CW} slots; it counts them down while the medium has been
 idle for DIFS (EIFS after a frame it locked on but could not decode), frozen while it is busy, and
-sends when it reaches 0. After each transmission it
-draws a new backoff (post-backoff), which counts down whether it has frames or not. Each station
-senses the medium through its own receiver (reception.Radios), PREAMBLE_US after a frame starts.
+sends when it reaches 0. After each transmission it draws a new backoff (post-backoff), which counts
+down whether it has frames or not. Each station senses the medium through its own receiver
+(reception.Radios): by energy as a frame starts, by its preamble PREAMBLE_US later.
 A frame queued behind queue_frames others, or still queued max_delay_ms after it was, is dropped.
 """
 
@@ -23,7 +23,7 @@ import numpy as np
 
 from geomav.bus.channel.reception import Radios
 
-PREAMBLE_US = 4.0  # ns-3's preamble detection duration: when a receiver senses a frame
+PREAMBLE_US = 4.0  # ns-3's preamble detection duration: when a receiver locks on a frame
 # at one instant: frames leave, are queued, are sent, then reach the others (no station senses a
 # frame that starts at the instant it starts its own), and end their preamble detection windows
 _END, _ENQUEUE, _ACCESS, _ARRIVE, _DETECT = range(5)
