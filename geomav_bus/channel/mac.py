@@ -34,13 +34,12 @@ ON_ENQUEUE, AFTER_SENDING = 0, 1  # the two backoffs a frame may draw
 class Access:
     """A station's channel access: its queue, its backoff counter and where its count starts."""
 
-    __slots__ = ("count_from", "idle_since", "queue", "sending", "slots", "version")
+    __slots__ = ("count_from", "queue", "sending", "slots", "version")
 
     def __init__(self) -> None:
         self.queue: deque[int] = deque()
         self.slots = 0
         self.count_from = -math.inf  # the backoff start (ns-3's), never before DIFS of idle
-        self.idle_since = -math.inf
         self.sending = False
         self.version = 0  # bumped whenever its next access time changes
 
@@ -58,6 +57,8 @@ class Mac:
         self.slot, self.difs, self.eifs, self.cw = slot_us, difs_us, eifs_us, cw
         self.queue_frames, self.max_delay = queue_frames, max_delay_us
         self.stations = [Access() for _ in range(radios.energy.size)]
+        self.idle_since = np.full(radios.energy.size, -math.inf)  # inf while the medium is busy to it
+        self.active = np.zeros(radios.energy.size, dtype=bool)  # queued, sending or counting a backoff
         self.start_us = np.full(sender.size, np.nan)
         self.end_us = np.full(sender.size, np.nan)
         self._events: list[tuple[float, int, int, int]] = []
@@ -80,8 +81,8 @@ class Mac:
             else:
                 self._end(a, t)
             now = self.radios.busy()
-            for s in np.flatnonzero(now != busy):
-                self._turned(int(s), t, bool(now[s]))
+            if (now != busy).any():
+                self._turned(t, busy, now)
             busy = now
         return self
 
@@ -92,7 +93,7 @@ class Mac:
         """When station s counts down from: DIFS after the medium went idle, EIFS after a reception
         it could not decode, never before its backoff start."""
         station = self.stations[s]
-        return max(station.count_from, station.idle_since + self.difs, self.radios.failed_at[s] + self.eifs)
+        return max(station.count_from, self.idle_since[s] + self.difs, self.radios.failed_at[s] + self.eifs)
 
     def _count(self, s: int, t: float) -> None:
         """Take the whole slots the station has counted down by t (it has been idle since idle_since)."""
@@ -102,22 +103,29 @@ class Mac:
             done = min(station.slots, int((t - begin) / self.slot + _EPS))
             station.slots -= done
             station.count_from = begin + done * self.slot
+            self._mark(s)
+
+    def _mark(self, s: int) -> None:
+        station = self.stations[s]
+        self.active[s] = bool(station.queue) or station.sending or station.slots > 0
 
     def _schedule(self, s: int) -> None:
         """The station's next access, if it has a frame and the medium is idle to it."""
         station = self.stations[s]
         station.version += 1
-        if station.queue and not station.sending and station.idle_since < math.inf:
+        if station.queue and not station.sending and self.idle_since[s] < math.inf:
             self._push(self._begin(s) + station.slots * self.slot, _ACCESS, s, station.version)
 
-    def _turned(self, s: int, t: float, busy: bool) -> None:
-        station = self.stations[s]
-        if busy:
+    def _turned(self, t: float, before: np.ndarray, now: np.ndarray) -> None:
+        """The stations the medium turned busy to count what they had counted down and wait; those it
+        turned idle to, once DIFS has passed, count on (only stations with something to count matter)."""
+        busy, idle = now & ~before, before & ~now
+        for s in np.flatnonzero(busy & self.active).tolist():
             self._count(s, t)
-            station.idle_since = math.inf
-            station.version += 1
-        else:
-            station.idle_since = t
+            self.stations[s].version += 1
+        self.idle_since[busy] = math.inf
+        self.idle_since[idle] = t
+        for s in np.flatnonzero(idle & self.active).tolist():
             self._schedule(s)
 
     def _enqueue(self, f: int, t: float) -> None:
@@ -125,11 +133,12 @@ class Mac:
         station = self.stations[s]
         if len(station.queue) >= self.queue_frames:
             return  # dropped: start_us stays NaN
-        idle = station.idle_since <= t
+        idle = self.idle_since[s] <= t
         if idle:
             self._count(s, t)
         first = not station.queue and not station.sending
         station.queue.append(f)
+        self.active[s] = True
         if first and station.slots == 0:
             if idle:
                 station.count_from = max(station.count_from, t + self.difs)
@@ -146,6 +155,7 @@ class Mac:
         while station.queue and t - self.enqueue[station.queue[0]] > self.max_delay:
             station.queue.popleft()  # expired: dropped
         if not station.queue:
+            self._mark(s)
             return
         f = station.queue.popleft()
         station.slots, station.sending = 0, True
@@ -163,3 +173,4 @@ class Mac:
         self.radios.transmitting[s] = False
         station.slots = self._draw(f, AFTER_SENDING)
         station.count_from = t
+        self._mark(s)
