@@ -17,7 +17,7 @@ holds its arrivals that long; the link model decides each as it comes (horizon 0
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 import msgspec
 
@@ -25,7 +25,7 @@ from geomav import draws
 from geomav.bus.links import OWN, Blake2bLinkModel, Faults, LinkModel, Passage
 
 Vec = tuple[float, float]  # local metres east and north of the world's origin
-__all__ = ["OWN", "Listener", "Medium", "Passage", "Transmission", "decide", "medium_of"]
+__all__ = ["OWN", "Listener", "Medium", "Passage", "Timed", "Transmission", "decide", "medium_of"]
 
 
 class Transmission(msgspec.Struct, frozen=True, gc=False):
@@ -59,6 +59,15 @@ class Medium(Protocol):
 
     def fates(self, sent: Sequence[Transmission], to: Sequence[Listener]) -> list[list[Passage]]:
         """Per transmission, per listener, what becomes of it there (OWN at its own sender)."""
+
+
+@runtime_checkable
+class Timed(Protocol):
+    """A medium whose fates depend on when within a round each transmission goes (a shared channel):
+    it says when a MAV hands each one to its radio, seconds after the instant it is due (its jitter).
+    The link model is not one: it keys its fates on the round, and a copy's offset adds to its delay."""
+
+    def launch_s(self, sender: int, step: int, ident: tuple[int, ...]) -> float: ...
 
 
 def medium_of(faults: Faults, seed: int, copies: int = 1, *, stream: int = draws.LINKS,

@@ -291,3 +291,50 @@ def test_transmissions_at_one_instant_have_the_same_fates_in_any_order():
     first, again = (WifiMedium(Channel(), 2).air(order, to) for order in (sent, sent[::-1]))
     assert np.array_equal(first.cause, again.cause[::-1])
     assert np.array_equal(first.by, np.where(again.by[::-1] >= 0, 2 - again.by[::-1], -1))
+
+
+# -- the engine on the shared channel ------------------------------------------------------------
+
+
+def _engine(**table):
+    from geomav import default_indicators, generate
+    from geomav.core.algorithms import algorithm
+    from geomav.sim.engine import fly
+
+    world = generate(1, 10, 4, default_indicators(3, p=0.0, q=1.0))
+    return fly(world, algorithm(2), 1, channel=channel_of(table))
+
+
+def test_the_engine_flies_on_the_channel_and_synchronised_rounds_lose_what_jitter_saves():
+    jittered = _engine(preset="uav")
+    assert jittered.success and all(s.correct == 10 for s in jittered.steps)
+    synchronised = _engine(preset="uav", send_jitter_ms=0)  # every MAV hands its point over at once: all lost
+    assert not synchronised.success and synchronised.steps[0].correct == 0
+    assert not _engine().success  # ns-3's defaults: heard to 51 m, and the MAVs' places lie further apart
+
+
+def test_the_channel_replaces_the_link_model_and_says_so(capsys):
+    from geomav import Faults, Link, default_indicators, generate
+    from geomav.core.algorithms import algorithm
+    from geomav.errors import InputError
+    from geomav.sim.engine import fly
+
+    world = generate(1, 5, 3, default_indicators(3))
+    with pytest.raises(InputError, match="replaces the link model"):
+        fly(world, algorithm(2), 1, Faults(Link(loss=0.2)), channel=Channel())
+    code, out, err = cli(capsys, "montecarlo", "--n", "5", "--iterations", "2", "--jobs", "1", "--channel", "wifi",
+                         "--loss", "0.2", "--json")
+    assert code == 2 and "give no --loss" in err and json.loads(out)["exit_code"] == 2
+    code, _, err = cli(capsys, "montecarlo", "--n", "5", "--iterations", "2", "--jobs", "1", "--channel-config",
+                       "/nonexistent.toml")
+    assert code == 2 and "--channel wifi" in err
+
+
+def test_a_montecarlo_study_on_the_channel_reports_its_missions(capsys, tmp_path):
+    config = tmp_path / "uav.toml"
+    config.write_text('[channel]\npreset = "uav"\n')
+    code, out, _ = cli(capsys, "montecarlo", "--algorithms", "2", "--n", "6", "--iterations", "3", "--jobs", "1",
+                       "--channel", "wifi", "--channel-config", config, "-o", tmp_path / "mc.png", "--json")
+    report = json.loads(out)
+    assert code == 0 and report["setup"]["channel"]["exponent"] == 2.0
+    assert [p["n"] for p in report["points"]] == [6] and 0 <= report["points"][0]["success"] <= 1

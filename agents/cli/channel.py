@@ -5,11 +5,8 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-import msgspec
-
 from geomav.bus.channel.settings import ChannelError, channel_of
-from geomav.cli.args import add_json, floats, positive
-from geomav.errors import read_file
+from geomav.cli.args import add_json, channel_table, floats, positive
 from geomav.output import dumps
 
 # the flags named like the [channel] keys they set
@@ -44,16 +41,7 @@ def add(sub: argparse._SubParsersAction) -> None:
 
 def _table(args: argparse.Namespace) -> dict[str, Any]:
     """The channel's table: the --config file's [channel], then the flags."""
-    table: dict[str, Any] = {}
-    if args.config is not None:
-        data = read_file(args.config, "channel config", ChannelError)
-        try:
-            decoded = (msgspec.json.decode(data) if args.config.endswith(".json") else msgspec.toml.decode(data))
-        except msgspec.DecodeError as exc:
-            raise ChannelError(f"{args.config}: {exc}") from None
-        if not isinstance(decoded, dict) or not isinstance(decoded.get("channel", {}), dict):
-            raise ChannelError(f"{args.config}: its channel must be a table")
-        table = dict(decoded.get("channel", {}))
+    table = {} if args.config is None else channel_table(args.config)
     for _, key, _ in _SETTINGS:
         if getattr(args, key) is not None:
             table[key] = getattr(args, key)

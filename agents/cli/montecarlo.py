@@ -9,7 +9,7 @@ from pathlib import Path
 
 import msgspec
 
-from geomav.cli.args import add_json, floats, ids, names, recoveries, writable
+from geomav.cli.args import add_channel, add_json, channel_from, floats, ids, names, recoveries, writable
 from geomav.cli.where import add_where, cluster
 from geomav.core.algorithms import VOTE_POLICIES
 from geomav.errors import InputError
@@ -55,6 +55,7 @@ def add(sub: argparse._SubParsersAction) -> None:
     add_where(p, os.cpu_count() or 1, "worker processes of the embedded Dask cluster (default: one per core, "
               f"{os.cpu_count() or 1} here; 1: no cluster, in this process)",
               "run the cells on a running Dask scheduler's workers instead (geomav of this version)")
+    add_channel(p)
     p.add_argument("-o", "--out", default="fig7.png", help="figure file; .csv and .json beside it")
     add_json(p)
     p.set_defaults(verb=run)
@@ -75,7 +76,8 @@ def run(args: argparse.Namespace) -> int:
     strategies = tuple(dict.fromkeys(r.label for r in args.recovery or ()))
     setup = Setup(tuple(args.algorithms), tuple(args.n), tuple(args.loss), args.iterations, args.m, args.k, args.p,
                   args.q, args.decoys, None, args.seed, vote=args.vote, recoveries=strategies or ("none",),
-                  burst=args.burst, liars=tuple(args.liars), liar_strategy=args.liar_strategy, defences=args.defences)
+                  burst=args.burst, liars=tuple(args.liars), liar_strategy=args.liar_strategy, defences=args.defences,
+                  channel=channel_from(args))
     if args.figure == 7:
         setup = msgspec.structs.replace(setup, **FIGURE7)
     setup = setup.check()
@@ -97,6 +99,7 @@ def run(args: argparse.Namespace) -> int:
     qs = f" ({', '.join(f'algorithm {a}: q={q:.3f}' for a, q in own_q)})" if own_q else ""
     caption = (f"{what}, q={setup.q}{qs}, k={args.k}, {args.decoys} decoys, vote {args.vote}"
                + (f", loss bursts of {args.burst:g}" if args.burst else "")
+               + ("" if setup.channel is None else f", on one shared {setup.channel.standard} channel")
                + f", {args.iterations} missions per point (95 % intervals)")
     if len(setup.liars) > 1:
         liars_figure(points, out, f"engine, {caption}")

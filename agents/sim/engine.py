@@ -15,8 +15,10 @@ from collections.abc import Sequence
 
 import msgspec
 
+from geomav.bus.channel.settings import Channel
+from geomav.bus.channel.wifi import WifiMedium
 from geomav.bus.links import PERFECT, Faults
-from geomav.bus.medium import medium_of
+from geomav.bus.medium import Medium, medium_of
 from geomav.bus.messages import SHARE, VOTE, Abstain, Estimate, Message, RefPoint, Vote
 from geomav.bus.nemesis import liars, plan
 from geomav.core.algorithms import Algorithm, OwnDecision, cap, points_per_mav, queried, share, voter
@@ -217,15 +219,25 @@ def _sense(world: World, seed: int, step: int, areas: Sequence[Vec],
     return [found[u] for u in range(len(views))]
 
 
+def _medium(faults: Faults, seed: int, recovery: Recovery, channel: Channel | None) -> Medium | None:
+    """The mission's medium: the shared channel, which replaces the link model, or the link model."""
+    if channel is None:
+        return None if faults.perfect else medium_of(faults, seed, recovery.copies)
+    if not msgspec.structs.replace(faults, nemesis=[]).perfect:
+        raise InputError("the shared channel replaces the link model: no loss, latency, partition or range with it")
+    return WifiMedium(channel, seed)
+
+
 def fly(world: World, alg: Algorithm, seed: int, faults: Faults = PERFECT, deadline_ms: float = 1000.0,
         run: str = "engine", speed: float = SPEED_M_S, time_scale: float = TIME_SCALE,
-        recovery: Recovery = NONE) -> Flight:
+        recovery: Recovery = NONE, channel: Channel | None = None) -> Flight:
     """One mission of world under alg, on the perfect network unless faults say otherwise, with the
     recovery strategy and the faults' liars; InputError if alg does not fit the world, or the faults
-    strike processes (the engine has none: fly those with the swarm). reached and success count
-    the honest MAVs: more than half of them reached the destination."""
+    strike processes (the engine has none: fly those with the swarm). channel: on that shared 802.11
+    channel instead of the link model. reached and success count the honest MAVs: more than half of
+    them reached the destination."""
     alg, n, clues, recovery = alg.check(world.n, world.m), world.n, world.clues(), in_logical_time(recovery)
-    medium = None if faults.perfect else medium_of(faults, seed, recovery.copies)
+    medium = _medium(faults, seed, recovery, channel)
     rules = RoundSettings(clues=clues, m=world.m, medium=medium,
                           sched=schedule(clues, deadline_ms / 1000, speed, time_scale),
                           recovery=recovery, run=run, liars=engine_lies(faults, n, seed, world), configured=alg)

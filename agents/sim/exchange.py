@@ -13,7 +13,7 @@ from collections.abc import Sequence
 import msgspec
 
 from geomav.bus.links import query_id, reply_id, transmission_id
-from geomav.bus.medium import Listener, Medium, Passage, Transmission, decide
+from geomav.bus.medium import Listener, Medium, Passage, Timed, Transmission, decide
 from geomav.bus.messages import PULLED, SHARE, Message, Request, encode, msg_id
 from geomav.core.algorithms import Algorithm
 from geomav.core.geometry import Sampler, counter_triples
@@ -66,8 +66,13 @@ class _Round:
         self.listeners = [Listener(v, place) for v, place in enumerate(places)]
         self.arrival = [[math.inf] * len(messages) for _ in places]
         self.first = [[math.inf] * len(messages) for _ in places]
-        sent = [Transmission(msg.sender, step, transmission_id(msg.seq, c), self.elapsed_s, places[msg.sender],
-                             sizes[i], (msg.seq, c, 0)) for i, msg in enumerate(messages) for c in range(len(copies))]
+        timed = medium if isinstance(medium, Timed) else None  # on a shared channel, each at its instant
+        offsets = [copies[c] + (0.0 if timed is None else timed.launch_s(msg.sender, step, transmission_id(msg.seq, c)))
+                   for msg in messages for c in range(len(copies))]
+        sent = [Transmission(msg.sender, step, transmission_id(msg.seq, c),
+                             self.elapsed_s + (0.0 if timed is None else offsets[i * len(copies) + c]),
+                             places[msg.sender], sizes[i], (msg.seq, c, 0))
+                for i, msg in enumerate(messages) for c in range(len(copies))]
         fates = medium.fates(sent, self.listeners)
         for t, transmission in enumerate(sent):
             i, c = divmod(t, len(copies))
@@ -75,7 +80,7 @@ class _Round:
                 if v == transmission.sender:
                     self.arrival[v][i] = self.first[v][i] = 0.0
                 elif fate.dropped is None:
-                    at = copies[c] * 1000 + fate.delays_ms[0]
+                    at = offsets[t] * 1000 + fate.delays_ms[0]
                     self.arrival[v][i] = min(self.arrival[v][i], at)
                     if c == 0:
                         self.first[v][i] = at

@@ -22,6 +22,7 @@ import msgspec
 from geomav import draws
 from geomav.analysis.stats import wilson
 from geomav.analysis.theory import exact_error, paper_error, voting_q
+from geomav.bus.channel.settings import Channel
 from geomav.bus.links import Faults, Link
 from geomav.core.algorithms import algorithm, default_threshold
 from geomav.core.recovery import in_logical_time, recovery
@@ -61,6 +62,7 @@ class Setup(msgspec.Struct, frozen=True):
     liars: tuple[int, ...] = (0,)  # every mission flies with each number of colluding liars
     liar_strategy: str = "fake-circle"
     defences: tuple[str, ...] = ("caps",)  # and under each defence (see studies.liars)
+    channel: Channel | None = None  # on this shared 802.11 channel instead of the link model (loss 0)
 
     def m_of(self, index: int) -> int:
         return self.m if self.ms is None else self.ms[index]
@@ -77,6 +79,8 @@ class Setup(msgspec.Struct, frozen=True):
                 raise InputError(f"{len(values)} values of {name} for {len(self.algorithms)} algorithms")
         for loss in self.losses:
             Faults(Link(loss=loss, burst=self.burst)).check()
+        if self.channel is not None and (any(self.losses) or self.burst is not None):
+            raise InputError("--channel wifi replaces the link model: its loss emerges; give no --loss or --burst")
         for text in self.recoveries:
             in_logical_time(recovery(text))
         liars.check(self.liars, self.liar_strategy, self.defences, max(self.ns))
@@ -167,7 +171,7 @@ def _block(setup: Setup, n: int, start: int, stop: int) -> Counts:
                     continue
                 faults = liars.with_liars(Faults(Link(loss=loss, burst=setup.burst)), count, setup.liar_strategy)
                 mission = fly(world, liars.defended(alg, defence), seed, faults, setup.deadline_ms,
-                              recovery=strategies[strategy])
+                              recovery=strategies[strategy], channel=setup.channel)
                 row = counts.setdefault((alg.number, n, loss, strategy, count, defence), [0.0] * ROW)
                 row[0] += 1
                 row[1] += mission.success

@@ -56,6 +56,7 @@ class Channel(msgspec.Struct, frozen=True, forbid_unknown_fields=True, omit_defa
     overhead_bytes: int = OVERHEAD_BYTES
     queue_frames: int = 500  # ns-3's WifiMacQueue MaxSize
     max_delay_ms: float = 500.0  # ns-3's WifiMacQueue MaxDelay: a frame older than this is dropped
+    send_jitter_ms: float = 10.0  # a MAV hands each broadcast to its radio U[0, this] late (RFC 5148); 0: at once
 
     @property
     def cw(self) -> int:
@@ -78,6 +79,8 @@ class Channel(msgspec.Struct, frozen=True, forbid_unknown_fields=True, omit_defa
         for name, value in positive.items():
             if value <= 0:
                 raise ChannelError(f"channel: {name} must be positive, got {value}")
+        if self.send_jitter_ms < 0:
+            raise ChannelError(f"channel: send_jitter_ms must be >= 0, got {self.send_jitter_ms}")
         if self.exponent < 1:
             raise ChannelError(f"channel: exponent must be >= 1, got {self.exponent}")
         if min(self.nakagami_m) < 0.5:

@@ -21,7 +21,7 @@ from geomav.bus.links import OWN, Passage
 from geomav.bus.medium import Listener, Transmission
 
 CHANNEL = 0xC4A77E1  # the stream of the medium's draws: fading and backoffs
-_FADE, _BACKOFF, _DECODE = 0, 1, 2
+_FADE, _BACKOFF, _DECODE, _JITTER = 0, 1, 2, 3
 ACK_BYTES = 14  # what EIFS leaves time for: SIFS and an ACK, after a frame a station could not decode
 MAX_MSDU = 2304  # the largest frame an 802.11 station sends, for the horizon
 
@@ -72,6 +72,10 @@ class WifiMedium:
         ack = airtime_us(self.phy, min(self.phy.rates), ACK_BYTES, 0)  # at the lowest basic rate
         self.eifs_us = self.phy.difs_us(channel.aifsn) + self.phy.sifs_us + ack
         self.horizon_s = (channel.max_delay_ms * 1e3 + self.airtime_us(MAX_MSDU)) / 1e6
+
+    def launch_s(self, sender: int, step: int, ident: tuple[int, ...]) -> float:
+        """When the MAV hands this transmission to its radio, after it is due: U[0, send_jitter]."""
+        return self.channel.send_jitter_ms / 1e3 * draws.uniform(self.seed, CHANNEL, _JITTER, sender, step, *ident)
 
     def airtime_us(self, size: int) -> float:
         return airtime_us(self.phy, self.channel.rate_mbps, size, self.channel.overhead_bytes)
