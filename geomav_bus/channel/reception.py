@@ -2,10 +2,11 @@
 transmitting, not locked on another frame) locks on a frame whose preamble it detects (power at
 least preamble_dbm, SNR against noise and what else is on the air at least preamble_snr_db); it
 senses the medium busy while it transmits, while it is locked, or while the energy it hears reaches
-energy_dbm; a locked frame is decoded if its SINR stays at least the rate's threshold for its whole
-length. No capture by default: a stronger frame arriving later is lost, as the locked one is if
-the later one is too strong to decode it beside; with capture, a frame capture_margin_db stronger
-takes the receiver over (ns-3's SimpleFrameCaptureModel)."""
+energy_dbm; a locked frame is decoded, as it ends, with the chance its SINR gives it chunk by chunk
+(decoding), and a receiver that could not decode it waits EIFS. No capture by default: a stronger
+frame arriving later is lost, as the locked one is if the later one is too strong to decode it
+beside; with capture, a frame capture_margin_db stronger takes the receiver over (ns-3's
+SimpleFrameCaptureModel)."""
 
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ from geomav.bus.channel.settings import Channel
 DELIVERED, WEAK, FADED, COLLIDED, TRANSMITTING, OVERFLOW = range(6)
 CAUSES = ("delivered", "too weak", "faded", "collided", "receiver transmitting", "queue overflow")
 _LOCKED, _UNDECIDED = -2, -1
+
 
 def mw(dbm: np.ndarray | float) -> np.ndarray:
     return np.power(10.0, np.asarray(dbm, dtype=float) / 10)
