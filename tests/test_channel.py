@@ -152,8 +152,7 @@ def _disc_burst(n: int, seed: int, jitter_s: float = 0.005) -> float:
     pos = [(float(x), float(y)) for x, y in zip(r * np.cos(a), r * np.sin(a), strict=True)]
     at = 1.0 + jitter_s * rng.random(n)
     sent = [Transmission(i, 0, (0,), float(at[i]), pos[i], 200) for i in range(n)]
-    air = WifiMedium(Channel(), seed).air(sent, [Listener(i, pos[i]) for i in range(n)])
-    return pdr(air, list(range(n)))
+    return WifiMedium(Channel(), seed).air(sent, [Listener(i, pos[i]) for i in range(n)]).pdr()
 
 
 @pytest.mark.parametrize(("n", "ns3"), [(10, 0.954), (20, 0.775), (30, 0.584), (60, 0.300)])

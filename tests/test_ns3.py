@@ -12,7 +12,6 @@ import pytest
 sys.path.insert(0, str(Path(__file__).with_name("benchmarks")))
 from _ns3 import as_run, ns3_python, run  # noqa: E402
 
-from geomav.bus.channel.reception import DELIVERED  # noqa: E402
 from geomav.bus.channel.settings import channel_of  # noqa: E402
 from geomav.bus.channel.wifi import WifiMedium  # noqa: E402
 from geomav.bus.medium import Listener, Transmission  # noqa: E402
@@ -23,17 +22,12 @@ pytestmark = [pytest.mark.ns3, pytest.mark.alone,  # ns-3 loads the host
               pytest.mark.skipif(PYTHON is None, reason="no interpreter with the ns3 wheel")]
 
 
-def _pdr(air, sent, to) -> float:
-    others = np.array([t.sender for t in sent])[:, None] != np.array([lst.agent for lst in to])[None, :]
-    return float(((air.cause == DELIVERED) & others).sum() / others.sum())
-
-
 # not yet at 1 ms, where every station defers: geomav is more optimistic there (docs/channel.md)
 @pytest.mark.parametrize(("n", "jitter_ms"), [(10, 5.0), (30, 5.0), (30, 10.0)])
 def test_jittered_bursts_agree_with_ns3_on_the_same_positions_and_instants(n, jitter_ms):
     medium = WifiMedium(channel_of({}), 1)
     scenarios = [burst(n, 200, jitter_ms / 1e3, 10.0, 1, b) for b in range(30)]
-    ours = np.mean([_pdr(medium.air(sent, to), sent, to) for sent, to in scenarios])
+    ours = np.mean([medium.air(sent, to).pdr() for sent, to in scenarios])
     theirs = np.mean(run(PYTHON, {}, [as_run(sent, to, b + 1) for b, (sent, to) in enumerate(scenarios)]))
     assert ours == pytest.approx(theirs, abs=0.04)
 
@@ -46,6 +40,6 @@ def test_the_distance_step_and_the_faded_curve_agree_with_ns3():
         for i, d in enumerate(distances):
             sent = [Transmission(0, i, (k,), 1.0 + 0.01 * k, (0.0, 0.0), 200) for k in range(400)]
             to = [Listener(0, (0.0, 0.0)), Listener(1, (d, 0.0))]
-            ours.append(_pdr(medium.air(sent, to), sent, to))
+            ours.append(medium.air(sent, to).pdr())
             runs.append(as_run(sent, to, i + 1))
         assert ours == pytest.approx(run(PYTHON, {"fading": fading}, runs), abs=tolerance)

@@ -44,11 +44,6 @@ class ChannelReport(Output, frozen=True, tag="channel"):
     curve: list[CurvePoint] | None = None
 
 
-def _pairs(air: Air, senders: list[int], listeners: list[int]) -> np.ndarray:
-    """The (frame, listener) pairs that count: every listener but the frame's sender."""
-    return np.asarray(senders)[:, None] != np.asarray(listeners)[None, :]
-
-
 def burst(n: int, size: int, window_s: float, radius_m: float, seed: int,
           index: int) -> tuple[list[Transmission], list[Listener]]:
     """Burst index of a probe: n senders uniform in a disc, each sending once at 1 s + U[0, window_s]."""
@@ -61,18 +56,11 @@ def burst(n: int, size: int, window_s: float, radius_m: float, seed: int,
         [Listener(i, pos[i]) for i in range(n)]
 
 
-def _burst(medium: WifiMedium, n: int, size: int, window_s: float, radius_m: float, seed: int,
-           index: int) -> tuple[Air, np.ndarray]:
-    sent, to = burst(n, size, window_s, radius_m, seed, index)
-    air = medium.air(sent, to)
-    return air, _pairs(air, list(range(n)), list(range(n)))
-
-
 def bursts(channel: Channel, n: int, size: int, jitter_s: float, radius_m: float, count: int,
            seed: int) -> ChannelReport:
     """count bursts of n senders in a disc of radius_m, each sending once in [0, jitter_s]."""
     medium = WifiMedium(channel, seed)
-    runs = [_burst(medium, n, size, jitter_s, radius_m, seed, b) for b in range(count)]
+    runs = [medium.air(*burst(n, size, jitter_s, radius_m, seed, b)) for b in range(count)]
     return _report(medium, size, runs, None)
 
 
@@ -83,16 +71,15 @@ def curve(channel: Channel, distances_m: list[float], size: int, count: int, see
     for i, d in enumerate(distances_m):
         sent = [Transmission(0, i, (k,), CURVE_PERIOD_S * k, (0.0, 0.0), size) for k in range(count)]
         air = medium.air(sent, [Listener(1, (float(d), 0.0))])
-        runs.append((air, np.ones(air.cause.shape, dtype=bool)))
+        runs.append(air)
         points.append(CurvePoint(float(d), float((air.cause == DELIVERED).mean())))
     return _report(medium, size, runs, points)
 
 
-def _report(medium: WifiMedium, size: int, runs: list[tuple[Air, np.ndarray]],
-            points: list[CurvePoint] | None) -> ChannelReport:
-    pairs = sum(int(mask.sum()) for _, mask in runs)
-    counts = [sum(int(((air.cause == i) & mask).sum()) for air, mask in runs) for i in range(len(CAUSES))]
-    by_cause = {name: c / max(1, pairs) for name, c in zip(CAUSES, counts, strict=True)}
-    frames = sum(air.cause.shape[0] for air, _ in runs)
+def _report(medium: WifiMedium, size: int, runs: list[Air], points: list[CurvePoint] | None) -> ChannelReport:
+    pairs = sum(int(air.others.sum()) for air in runs)
+    counts = np.sum([air.counts() for air in runs], axis=0)
+    by_cause = {name: int(c) / max(1, pairs) for name, c in zip(CAUSES, counts, strict=True)}
+    frames = sum(air.cause.shape[0] for air in runs)
     return ChannelReport(msgspec.structs.asdict(medium.channel), medium.seed, size, frames, by_cause["delivered"],
-                         by_cause, medium.airtime_us(size), math.fsum(air.busy_s for air, _ in runs), points)
+                         by_cause, medium.airtime_us(size), math.fsum(air.busy_s for air in runs), points)

@@ -30,12 +30,14 @@ class Air:
     """What the medium made of a set of transmissions (frames) at its listeners: cause[f, l] (an
     index into CAUSES; own frames: delivered), by[f, l] the frame that cost it (-1: none),
     delivered_s[f, l] (model seconds; NaN if lost), each frame's start_s and end_s on the air (NaN:
-    never sent) and airtime_us, and the time the medium was busy, busy_s."""
+    never sent) and airtime_us, the frames' senders and the listeners (agent ids), and the time the
+    medium was busy, busy_s."""
 
     def __init__(self, cause: np.ndarray, by: np.ndarray, delivered_s: np.ndarray, start_s: np.ndarray,
-                 end_s: np.ndarray, airtime: np.ndarray) -> None:
+                 end_s: np.ndarray, airtime: np.ndarray, senders: np.ndarray, listeners: np.ndarray) -> None:
         self.cause, self.by, self.delivered_s = cause, by, delivered_s
         self.start_s, self.end_s, self.airtime_us = start_s, end_s, airtime
+        self.senders, self.listeners = senders, listeners
         self.busy_s = _union(start_s, end_s)
 
     def reordered(self, order: np.ndarray) -> Air:
@@ -44,12 +46,21 @@ class Air:
         back = np.argsort(order)
         by = np.where(self.by >= 0, order[self.by.clip(0)], -1)
         return Air(self.cause[back], by[back], self.delivered_s[back], self.start_s[back], self.end_s[back],
-                   self.airtime_us[back])
+                   self.airtime_us[back], self.senders[back], self.listeners)
 
-    def causes(self, mask: np.ndarray) -> dict[str, float]:
-        """The share of the pairs in mask by cause, every cause named."""
-        total = max(1, int(mask.sum()))
-        return {name: int(((self.cause == i) & mask).sum()) / total for i, name in enumerate(CAUSES)}
+    @property
+    def others(self) -> np.ndarray:
+        """The (frame, listener) pairs that count: every listener but the frame's sender."""
+        return self.senders[:, None] != self.listeners[None, :]
+
+    def counts(self) -> list[int]:
+        """Of the pairs that count, how many ended by each cause (CAUSES)."""
+        others = self.others
+        return [int(((self.cause == i) & others).sum()) for i in range(len(CAUSES))]
+
+    def pdr(self) -> float:
+        """The share of the pairs that count delivered."""
+        return self.counts()[DELIVERED] / max(1, int(self.others.sum()))
 
 
 def _union(start: np.ndarray, end: np.ndarray) -> float:
@@ -115,7 +126,7 @@ class WifiMedium:
         delivered = np.where(cause == DELIVERED, arrive, np.nan)[:, listeners]
         delivered[own[:, listeners]] = np.array([t.at for t in sent])[:, None].repeat(len(to), 1)[own[:, listeners]]
         return Air(cause[:, listeners], by[:, listeners], delivered, t0 + mac.start_us / 1e6, t0 + mac.end_us / 1e6,
-                   airtime)
+                   airtime, np.array([t.sender for t in sent]), np.array([lst.agent for lst in to]))
 
     def _mac(self, sender: np.ndarray, enqueue: np.ndarray, airtime: np.ndarray, keys: np.ndarray,
              radios: Radios) -> Mac:

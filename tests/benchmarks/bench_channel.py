@@ -37,9 +37,8 @@ def main() -> None:
         started = time.perf_counter()
         air = medium.air(sent, to)
         elapsed += time.perf_counter() - started
-        others = np.array([t.sender for t in sent])[:, None] != np.arange(args.n)[None, :]
-        delivered += int(((air.cause == DELIVERED) & others).sum())
-        pairs += int(others.sum())
+        delivered += air.counts()[DELIVERED]
+        pairs += int(air.others.sum())
     frames = args.n * args.points
     print(f"one share round, n = {args.n}, {frames} frames of 180 B in {args.window_ms:g} ms: "
           f"{elapsed / args.rounds * 1e3:.1f} ms to decide ({frames * (args.n - 1)} pairs), "

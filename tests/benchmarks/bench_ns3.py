@@ -19,7 +19,6 @@ import numpy as np
 from _ns3 import as_run, ns3_python, run
 from _smoke import check, parse
 
-from geomav.bus.channel.reception import DELIVERED
 from geomav.bus.channel.settings import channel_of
 from geomav.bus.channel.wifi import WifiMedium
 from geomav.bus.medium import Listener, Transmission
@@ -27,12 +26,6 @@ from geomav.cli.args import floats
 from geomav.sim.probe import burst
 
 SEED = 1
-
-
-def _pdr(medium: WifiMedium, sent: list[Transmission], to: list[Listener]) -> float:
-    air = medium.air(sent, to)
-    others = np.array([t.sender for t in sent])[:, None] != np.array([lst.agent for lst in to])[None, :]
-    return float(((air.cause == DELIVERED) & others).sum() / others.sum())
 
 
 def _crossing(distances: list[float], pdrs: list[float]) -> float | None:
@@ -52,7 +45,7 @@ def bursts(args: argparse.Namespace, python: Path | None) -> list[float]:
     print("| n | jitter (ms) | geomav | ns-3 | difference |\n|---|---|---|---|---|")
     gaps = []
     for i, (n, jitter, scenarios) in enumerate(cells):
-        ours = float(np.mean([_pdr(medium, sent, to) for sent, to in scenarios]))
+        ours = float(np.mean([medium.air(sent, to).pdr() for sent, to in scenarios]))
         theirs = None if pdrs is None else float(np.mean(pdrs[i * args.bursts:(i + 1) * args.bursts]))
         gap = None if theirs is None else ours - theirs
         gaps += [] if gap is None else [abs(gap)]
@@ -68,7 +61,7 @@ def distance(args: argparse.Namespace, python: Path | None, fading: str) -> None
     for i, d in enumerate(args.distances):
         sent = [Transmission(0, i, (k,), 1.0 + 0.01 * k, (0.0, 0.0), 200) for k in range(args.broadcasts)]
         to = [Listener(0, (0.0, 0.0)), Listener(1, (float(d), 0.0))]
-        ours.append(_pdr(medium, sent, to))
+        ours.append(medium.air(sent, to).pdr())
         runs.append(as_run(sent, to, i + 1))
     theirs = None if python is None else run(python, {"fading": fading}, runs)
     print(f"\nPDR against distance, fading {fading}: " + ", ".join(
