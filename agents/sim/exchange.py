@@ -66,13 +66,7 @@ class _Round:
         self.listeners = [Listener(v, place) for v, place in enumerate(places)]
         self.arrival = [[math.inf] * len(messages) for _ in places]
         self.first = [[math.inf] * len(messages) for _ in places]
-        timed = medium if isinstance(medium, Timed) else None  # on a shared channel, each at its instant
-        offsets = [copies[c] + (0.0 if timed is None else timed.launch_s(msg.sender, step, transmission_id(msg.seq, c)))
-                   for msg in messages for c in range(len(copies))]
-        sent = [Transmission(msg.sender, step, transmission_id(msg.seq, c),
-                             self.elapsed_s + (0.0 if timed is None else offsets[i * len(copies) + c]),
-                             places[msg.sender], sizes[i], (msg.seq, c, 0))
-                for i, msg in enumerate(messages) for c in range(len(copies))]
+        sent, offsets = self._transmissions(copies)
         fates = medium.fates(sent, self.listeners)
         for t, transmission in enumerate(sent):
             i, c = divmod(t, len(copies))
@@ -84,6 +78,21 @@ class _Round:
                     self.arrival[v][i] = min(self.arrival[v][i], at)
                     if c == 0:
                         self.first[v][i] = at
+
+    def _transmissions(self, copies: Sequence[float]) -> tuple[list[Transmission], list[float]]:
+        """Every copy of every message as it meets the medium, and when (seconds into the round) each
+        goes: at its copy's offset, and on a shared channel (Timed) that much later again as its MAV
+        hands it to the radio, at that instant; the link model meets them all at the round's start."""
+        timed = self.medium if isinstance(self.medium, Timed) else None
+        sent, offsets = [], []
+        for i, msg in enumerate(self.messages):
+            for c, copy_s in enumerate(copies):
+                ident = transmission_id(msg.seq, c)
+                offsets.append(copy_s + (0.0 if timed is None else timed.launch_s(msg.sender, self.step, ident)))
+                at = self.elapsed_s if timed is None else self.elapsed_s + offsets[-1]
+                sent.append(Transmission(msg.sender, self.step, ident, at, self.places[msg.sender], self.sizes[i],
+                                         (msg.seq, c, 0)))
+        return sent, offsets
 
     def _exchange(self, sender: int, receiver: int, ident: tuple[int, ...], size: int) -> Passage:
         """A pull's query or reply on the medium, from sender's place to receiver's."""
