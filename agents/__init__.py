@@ -17,7 +17,7 @@ imported alone without the rest.
 
 import importlib
 
-__version__ = "0.13.0"
+__version__ = "0.14.0"
 
 _API = {
     "geomav.analysis.audit": ("AuditReport", "audit"),

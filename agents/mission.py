@@ -15,11 +15,13 @@ from typing import Literal
 
 import msgspec
 
+from geomav.bus.channel.settings import CHANNEL_ALONE, Channel
 from geomav.bus.io.recording import RecordingError
 from geomav.bus.io.security import Identities
 from geomav.bus.io.topology import DEFAULT_ROUTERS, survivable
 from geomav.bus.keys import check_run_id
 from geomav.bus.links import PERFECT, Faults, check_transport
+from geomav.bus.nemesis import liars
 from geomav.bus.records import RECORDS_VERSION
 from geomav.core.algorithms import Algorithm
 from geomav.core.flight import SPEED_M_S, TIME_SCALE
@@ -45,7 +47,9 @@ class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     topology); whether the agents sign what they send and authenticate
     their Zenoh sessions (see security); whether each sends its points of a step in one message
     (before records version 8: one message a point); how many times slower than the wall clock the
-    mission's clock ran (time dilation, before records version 10: 1; see runtime.clock)."""
+    mission's clock ran (time dilation, before records version 10: 1; see runtime.clock); the shared
+    802.11 channel the MAVs talk on, which replaces the link model (from records version 14; None:
+    the link model)."""
 
     run: str
     seed: int
@@ -63,6 +67,7 @@ class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     batch: bool = False
     dilation: float = 1.0
     routers: int | None = None
+    channel: Channel | None = None
 
     @property
     def app_faults(self) -> Faults:
@@ -83,6 +88,7 @@ class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise InputError(f"recovery {self.recovery.strategy} takes no copies ({self.recovery.copies} given)")
         for action in self.faults.nemesis:
             action.check(world.n, len(world.steps), self.routers)
+        self._check_channel(world)
         if self.routers is None:  # the hub, unless the loss acts below Zenoh on every link of the circulant
             return msgspec.structs.replace(self, routers=0 if self.loss_layer == "transport" else DEFAULT_ROUTERS
                                            ).check(world)
@@ -108,6 +114,20 @@ class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise InputError("--batch cannot go with --recovery pull, which asks for a share's points by their seqs "
                              "(use repeat:R or zenoh)")
         return msgspec.structs.replace(self, algorithm=self.algorithm.check(world.n, world.m))
+
+    def _check_channel(self, world: World) -> None:
+        """The shared channel, and what it cannot go with (one line each)."""
+        if self.channel is None:
+            return
+        self.channel.check()
+        if not msgspec.structs.replace(self.faults, nemesis=[]).perfect:
+            raise InputError(CHANNEL_ALONE)
+        if self.loss_layer == "transport":
+            raise InputError("--channel wifi is decided by each receiver above Zenoh, from what every MAV sends: "
+                             "it cannot go with --loss-layer transport, which drops datagrams between routers")
+        if liars(self.faults.nemesis, world.n, self.seed):
+            raise InputError("liars put frames on the air that no round expects: they cannot fly on the shared "
+                             "channel yet")
 
     def schedule(self, world: World) -> Schedule:
         return schedule(world.clues(), self.deadline, self.speed, self.time_scale)

@@ -10,8 +10,9 @@ partitions, range; each link on its own) is its first implementation, and is bui
 place, for all of them.
 
 A medium may need to know every transmission that could overlap one before it can decide it (a
-shared radio channel): its horizon, in model seconds past a transmission's instant. A receiver
-holds its arrivals that long; the link model decides each as it comes (horizon 0).
+shared radio channel): its horizon, the longest a transmission can take to be decided after its
+instant (model seconds). A receiver on a shared channel holds its arrivals until it knows enough
+(geomav.core.air); the link model decides each as it comes (horizon 0).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from typing import Protocol, runtime_checkable
 import msgspec
 
 from geomav import draws
+from geomav.bus.channel.settings import Channel
 from geomav.bus.links import OWN, Blake2bLinkModel, Faults, LinkModel, Passage
 
 Vec = tuple[float, float]  # local metres east and north of the world's origin
@@ -71,10 +73,15 @@ class Timed(Protocol):
 
 
 def medium_of(faults: Faults, seed: int, copies: int = 1, *, stream: int = draws.LINKS,
-              blake2b: bool = False) -> Medium:
-    """The medium of a run: its link model on the faults, drawn from stream (the relays draw their
-    datagrams' fates from a stream of their own), by the counter-based draws or (blake2b) by those
-    of records versions 1 and 2, so that a what-if of those recordings drops what their runs did."""
+              blake2b: bool = False, channel: Channel | None = None) -> Medium:
+    """The medium of a run: the shared 802.11 channel (channel), or its link model on the faults,
+    drawn from stream (the relays draw their datagrams' fates from a stream of their own), by the
+    counter-based draws or (blake2b) by those of records versions 1 and 2, so that a what-if of those
+    recordings drops what their runs did."""
+    if channel is not None:
+        from geomav.bus.channel.wifi import WifiMedium  # which imports this module's Transmission
+
+        return WifiMedium(channel, seed)  # type: ignore[return-value]  # mypy: the import cycle hides that it is one
     return (Blake2bLinkModel if blake2b else LinkModel)(faults, seed, copies, stream)
 
 

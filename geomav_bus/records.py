@@ -18,7 +18,7 @@ from geomav.bus.messages import Estimate, Message, MsgId
 # The version of the records and their schemas, written in each recording's run metadata. What
 # each version changed, and its golden recording, is the table in docs/recordings.md ("Records
 # versions"); what a reader can ask of a recording of each is geomav.analysis.history.Capabilities.
-RECORDS_VERSION = 13
+RECORDS_VERSION = 14
 JSON_SCHEMA_DRAFT = "https://json-schema.org/draft/2020-12/schema"
 
 
@@ -110,9 +110,13 @@ class Pull(msgspec.Struct, frozen=True, gc=False):
     reason: str = ""
 
 
+ON_AIR: Final = "channel"  # the Missed source of frames heard too late on a shared channel
+
+
 class Missed(msgspec.Struct, frozen=True, gc=False):
     """Samples a Zenoh advanced subscriber reported lost for good (the zenoh strategy): count of
-    them from source, the publishing Zenoh entity."""
+    them from source, the publishing Zenoh entity; or (from version 14, source ON_AIR) frames a
+    receiver on the shared channel heard after it had decided past their instant."""
 
     agent: int
     source: str

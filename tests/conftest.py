@@ -264,3 +264,27 @@ def two_hosts():
     finally:
         for name in names:  # the veth pair goes with them
             subprocess.run(["ip", "netns", "del", name], capture_output=True, timeout=10)
+
+
+def tamper(src: Path, dst: Path, change, topic: str = "/geomav/decision", kind: type | None = None) -> bool:
+    """A copy of a recording with the first record of topic (a Decision unless kind says) that
+    change() alters (returning the record altered, or None) altered."""
+    import msgspec
+
+    from geomav.bus.io import recording
+    from geomav.bus.records import Decision
+
+    contents = recording.read(src)
+    rec = recording.Recorder(dst, chunked=True)
+    rec.metadata(recording.RUN_METADATA, contents.metadata[recording.RUN_METADATA])
+    rec.attach(recording.WORLD_ATTACHMENT, contents.attachments[recording.WORLD_ATTACHMENT], 0)
+    changed = False
+    for r in contents.records:
+        data = r.data
+        if r.topic == topic and not changed:
+            altered = change(msgspec.json.decode(data, type=kind or Decision))
+            if altered is not None:
+                data, changed = msgspec.json.encode(altered), True
+        rec.write_raw(rec.channel(r.topic, r.schema, r.schema_data), data, r.log_time)
+    rec.close()
+    return changed

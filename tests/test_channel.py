@@ -217,7 +217,9 @@ def test_the_medium_is_a_pure_function_of_the_seed_and_the_transmissions():
         for j, passage in enumerate(row):
             if j != f:
                 assert (passage.dropped is None) == (first.cause[f, j] == DELIVERED)
-                assert passage.dropped in (None, *CAUSES)
+                cause = int(first.cause[f, j])
+                named = f" with {sent[first.by[f, j]].sender}" if cause == COLLIDED and first.by[f, j] >= 0 else ""
+                assert passage.dropped is None or passage.dropped == CAUSES[cause] + named
                 if passage.dropped is None:  # queueing, access, airtime and propagation
                     assert passage.delays_ms[0] >= (34 + medium.airtime_us(150)) / 1e3
 

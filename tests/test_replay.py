@@ -4,18 +4,17 @@ import json
 import shutil
 import threading
 from collections import Counter
-from pathlib import Path
 
 import msgspec
 import pytest
 import zenoh
-from conftest import RECORDINGS, cli, faithfully, geomav
+from conftest import RECORDINGS, cli, faithfully, geomav, tamper
 from mcap.reader import make_reader
 
 from geomav.analysis.history import load
 from geomav.bus.io import merge, recording
 from geomav.bus.io.topology import endpoint, free_ports, session_config
-from geomav.bus.records import RECORDS_VERSION, TOPIC_DECISION, Decision
+from geomav.bus.records import RECORDS_VERSION, Decision
 
 
 @pytest.fixture(scope="module")
@@ -43,6 +42,7 @@ def run(tmp_path_factory):
     ("golden-v11.mcap", "golden-v11", 30, 530, 11),  # recovered after its spawner was SIGKILLed midway
     ("golden-v12.mcap", "golden-v12", 15, 266, 12),  # each MAV its own p; algorithm 4's t picked by Eq. 5
     ("golden-v13.mcap", "golden-v13", 25, 431, 13),  # the hub: two routers of the swarm's, one killed at step 3
+    ("golden-v14.mcap", "golden-v14", 18, 923, 14),  # on the shared 802.11 channel (uav), repeat:2
 ])
 @pytest.mark.fast
 def test_golden_recordings_still_read_audit_and_check(capsys, name, run, decisions, records, version):
@@ -55,24 +55,6 @@ def test_golden_recordings_still_read_audit_and_check(capsys, name, run, decisio
     assert info["run"] == run and info["messages"] == records and info["topics"]["/geomav/decision"] == decisions
     assert info["records_version"] == version and bool(info["provenance"]) == (version > 1)
     assert cli(capsys, "replay", RECORDINGS / name)[0] == 0  # replay: the audit's other name
-
-
-def tamper(src: Path, dst: Path, change) -> bool:
-    """A copy of a recording with the first decision that change() alters (a Decision, or None) altered."""
-    contents = recording.read(src)
-    rec = recording.Recorder(dst, chunked=True)
-    rec.metadata(recording.RUN_METADATA, contents.metadata[recording.RUN_METADATA])
-    rec.attach(recording.WORLD_ATTACHMENT, contents.attachments[recording.WORLD_ATTACHMENT], 0)
-    changed = False
-    for r in contents.records:
-        data = r.data
-        if r.topic == TOPIC_DECISION and not changed:
-            altered = change(msgspec.json.decode(data, type=Decision))
-            if altered is not None:
-                data, changed = msgspec.json.encode(altered), True
-        rec.write_raw(rec.channel(r.topic, r.schema, r.schema_data), data, r.log_time)
-    rec.close()
-    return changed
 
 
 def _radius(delta_m: float):

@@ -11,10 +11,12 @@ from scripted import RUN, N
 
 from geomav.bus import keys, messages
 from geomav.bus.bus import Arrival, Asked, Replied
+from geomav.bus.channel.settings import Channel
+from geomav.bus.channel.wifi import WifiMedium
 from geomav.bus.io.recording import Recorder, read
 from geomav.bus.io.recording import decode as decode_record
-from geomav.bus.links import PERFECT, Faults, Link, Passage
-from geomav.bus.medium import OWN, medium_of
+from geomav.bus.links import PERFECT, Faults, Link
+from geomav.bus.medium import medium_of
 from geomav.bus.messages import Envelope, RefPoint, Request, Vote, decode, encode, encode_envelope, kind_of, msg_id
 from geomav.bus.records import (
     TOPIC_DECISION,
@@ -22,12 +24,14 @@ from geomav.bus.records import (
     Decision,
     Lifecycle,
     LocationFix,
+    Missed,
     Pull,
     Received,
     Sent,
     Time,
     fix_topic,
 )
+from geomav.core.air import Rounds
 from geomav.core.algorithms import algorithm
 from geomav.core.inbox import Inbox
 from geomav.core.receive import Rules
@@ -171,37 +175,53 @@ def test_what_is_no_message_is_recorded_and_offered_to_nobody(tmp_path):
     assert not r.receiving.pending and r.handed == []
 
 
-class Collisions:
-    """A medium of horizon 0.5 s in which two transmissions that go within 1 ms of each other are
-    lost at every listener: what a shared channel does, decided only once both are known."""
-
-    horizon_s = 0.5
-
-    def __init__(self) -> None:
-        self.calls: list[int] = []
-
-    def fates(self, sent, to):
-        self.calls.append(len(sent))
-        return [[OWN if listener.agent == t.sender else
-                 Passage("collided") if any(u is not t and abs(u.at - t.at) < 0.001 for u in sent) else
-                 Passage(None, (2.0,)) for listener in to] for t in sent]
-
-
-def test_a_receiver_holds_arrivals_until_the_medium_can_decide_them(tmp_path):
-    r = Rooms(tmp_path)
-    r.receiving.medium = medium = Collisions()
+def _on_air(r: Rooms, **channel: object) -> None:
+    """Agent 0's receive path on one shared channel, in its share round of step 1 (deadline 1 s)."""
+    r.receiving.air = Rounds(WifiMedium(Channel(**channel), 7), r.time.schedule, [0.0], 0)
     r.where.arrive(1, r.where.position)
-    went = r.time.elapsed()
-    r.receiving.arrive(r.arrival(r.point(1, 1), at=went))
+    r.receiving.opened((1, "share"), frozenset(range(N)), r.clock.monotonic() + DEADLINE)
+
+
+def test_on_a_shared_channel_a_receiver_holds_a_rounds_frames_until_it_knows_them_all(tmp_path):
+    r = Rooms(tmp_path)
+    _on_air(r, send_jitter_ms=0.0)  # synchronised: every frame goes at the same instant
+    for sender in (1, 2, 3):
+        r.receiving.arrive(r.arrival(r.point(sender, 1), at=0.0))
     r.spin(0.1)
-    assert medium.calls == [] and r.of(Received) == []  # not decided: another could still overlap it
-    r.receiving.arrive(r.arrival(r.point(2, 1), at=went + 0.0005))  # within a millisecond of the first
-    r.receiving.arrive(r.arrival(r.point(3, 1), at=went + 0.2))
-    r.spin(0.5)
-    assert {tuple(x.id): x.fate for x in r.of(Received)} == {(1, 1): "dropped", (2, 1): "dropped"}
-    assert {x.reason for x in r.of(Received)} == {"collided"}
-    r.spin(0.3)
-    assert {tuple(x.id): x.fate for x in r.of(Received)}[(3, 1)] == "delivered"
+    assert r.of(Received) == []  # 4 is still to be heard from, and its frame could overlap theirs
+    r.receiving.arrive(r.arrival(r.point(4, 1), at=0.0))
+    r.spin(0.01)
+    got = {x.id[0]: x for x in r.of(Received)}
+    assert sorted(got) == [1, 2, 3, 4]  # the nearest (10 m) may capture agent 0's receiver; the others collide
+    assert all(got[s].fate == "dropped" and got[s].reason.startswith("collided with ") for s in (2, 3, 4))
+
+
+def test_on_a_shared_channel_a_silent_member_holds_a_round_back_until_its_deadline(tmp_path):
+    r = Rooms(tmp_path)
+    _on_air(r)  # a 10 ms send jitter: frames apart
+    for sender in (1, 2, 3):
+        r.receiving.arrive(r.arrival(r.point(sender, 1), at=0.0))
+    r.spin(0.9)
+    assert r.of(Received) == []
+    r.spin(0.2)  # the deadline: what it holds is decided with what it knows
+    assert sorted(x.fate for x in r.of(Received)) == ["delivered"] * 3
+    assert r.of(Missed) == []
+    r.receiving.arrive(r.arrival(r.point(4, 1), at=0.0))  # heard after the receiver decided past it
+    r.spin(0.1)
+    assert [(m.source, m.count) for m in r.of(Missed)] == [("channel", 1)]
+    assert len(r.of(Received)) == 4
+
+
+def test_on_a_shared_channel_a_member_gone_is_not_awaited(tmp_path):
+    r = Rooms(tmp_path)
+    _on_air(r)
+    for sender in (1, 2, 3):
+        r.receiving.arrive(r.arrival(r.point(sender, 1), at=0.0))
+    r.spin(0.1)
+    assert r.of(Received) == []
+    r.net.leave(4)
+    r.spin(0.1)
+    assert sorted(x.fate for x in r.of(Received)) == ["delivered"] * 3
 
 
 def test_the_pull_client_asks_at_its_attempts_and_the_server_serves_what_it_holds(tmp_path):

@@ -37,6 +37,7 @@ from geomav.analysis.audit import TOLERANCE_M
 from geomav.analysis.engine import EngineCheck
 from geomav.analysis.fidelity import UNKNOWN, WHY_UNKNOWN, Fidelity, fidelity
 from geomav.analysis.history import History
+from geomav.analysis.onair import recomputed
 from geomav.analysis.results import groups
 from geomav.bus.io.topology import RETRY_MAX_S, lease_s
 from geomav.bus.messages import MsgId, Vote, carried, msg_id
@@ -47,7 +48,8 @@ from geomav.mission import format_ids, ids_of
 from geomav.output import Output
 from geomav.worldgen.frame import to_local
 
-INVARIANTS = ("fidelity", "fates", "used", "termination", "validity", "nemesis")  # the host's lag first: it explains
+# the host's lag first: it explains the rest
+INVARIANTS = ("fidelity", "fates", "used", "termination", "validity", "nemesis", "channel")
 SLACK_S = 0.5  # what the checker allows beyond a deadline or a strike's time: process scheduling
 FINDINGS_SHOWN = 100
 
@@ -322,6 +324,16 @@ class _Checker:
             if quiet:
                 state = "frozen" if n.action == "pause" else "dead"
                 self.find("nemesis", n.agent, n.step, f"sent {len(quiet)} message(s) while {state}")
+
+    def channel(self) -> None:
+        """On a shared channel, every recorded fate of a frame is the medium's, recomputed from the
+        recording alone (see analysis.onair)."""
+        if self.h.params.channel is None:
+            return
+        checked, wrong = recomputed(self.h)
+        self.checked["channel"] += checked
+        for agent, step, what in wrong:
+            self.find("channel", agent, step, what)
 
     def agreement(self) -> dict[int, float | None]:
         h = self.h

@@ -15,7 +15,7 @@ import numpy as np
 
 from geomav.analysis.history import History
 from geomav.bus.messages import round_of
-from geomav.bus.records import DELIVERED, DUPLICATE, LATE, Decision, Received
+from geomav.bus.records import DELIVERED, DUPLICATE, LATE, ON_AIR, Decision, Received
 from geomav.core.timing import SHARE_OF_DEADLINE
 
 FAITHFUL, DEGRADED, UNKNOWN = "faithful", "degraded", "unknown"
@@ -31,7 +31,8 @@ class Fidelity(msgspec.Struct, frozen=True):
     host_late / model_late: late fates by whose doing; host_admitted: deliveries the model has late
     (a round the host let run long); *_deadline_rounds: rounds ended at their deadline, the host's
     if it held back what they waited for; host_skips: steps MAVs skipped, left behind by the host;
-    at_risk: the (agent, step) decisions the host could have changed (or kept from being taken).
+    at_risk: the (agent, step) decisions the host could have changed (or kept from being taken);
+    heard_late: on a shared channel, frames a receiver heard after it had decided past them.
     Where the nemesis paused, crashed or killed an agent, what it saw and sent counts as the
     model's. dilation: how many times slower than the wall clock the run's clock went; a degraded
     run's dilation_needed: the factor likely to make it faithful."""
@@ -50,6 +51,7 @@ class Fidelity(msgspec.Struct, frozen=True):
     model_deadline_rounds: int = 0
     host_skips: int = 0
     at_risk: list[Place] = []
+    heard_late: int = 0
     findings: list[str] = []
 
     def line(self) -> str:
@@ -94,7 +96,7 @@ def fidelity(history: History) -> Fidelity:
     risk = host_skipped | tally.risk | {(agent, step) for agent, step, _ in rounds[True]}
     lags = [r.lag_ms for r in handed if r.lag_ms is not None]
     judged = _verdict(lags, tally.late, tally.admitted, {k: len(v) for k, v in rounds.items()}, len(host_skipped),
-                      sorted(risk))
+                      sorted(risk), sum(m.count for _, m in history.missed if m.source == ON_AIR))
     p = history.params
     if judged.verdict == FAITHFUL:
         return msgspec.structs.replace(judged, dilation=p.dilation)
@@ -164,15 +166,16 @@ def _deadline_rounds(history: History, struck: set[int], held_back: dict[tuple[i
 
 
 def _verdict(lags: list[float], late: dict[bool, int], admitted: int, rounds: dict[bool, int], skips: int,
-             risk: list[Place]) -> Fidelity:
+             risk: list[Place], heard_late: int) -> Fidelity:
     findings = [what for count, what in (
         (late[True], f"{late[True]} deliveries late because of the host"),
         (admitted, f"{admitted} deliveries counted that the model has late"),
         (rounds[True], f"{rounds[True]} rounds ended at their deadline waiting for what the host held back"),
         (skips, f"{skips} steps skipped by MAVs the host left behind"),
+        (heard_late, f"{heard_late} frames heard on the channel after their receiver had decided past them"),
     ) if count]
     p50, p99, top = (float(v) for v in np.percentile(lags, [50, 99, 100])) if lags else (None, None, None)
     return Fidelity(DEGRADED if findings else FAITHFUL, measured=len(lags), lag_p50_ms=p50, lag_p99_ms=p99,
                     lag_max_ms=top, host_late=late[True], model_late=late[False], host_admitted=admitted,
                     host_deadline_rounds=rounds[True], model_deadline_rounds=rounds[False], host_skips=skips,
-                    at_risk=risk, findings=findings)
+                    at_risk=risk, heard_late=heard_late, findings=findings)

@@ -116,8 +116,10 @@ class History(msgspec.Struct, dict=True):  # dict: for the cached capabilities
 
     def medium(self, faults: Faults, copies: int = 1) -> Medium:
         """The medium of this run's seed with the draws its run made (blake2b before counter-based
-        draws), so that the recorded faults drop again what they dropped."""
-        return medium_of(faults, self.params.seed, copies, blake2b=not self.has.counter_draws)
+        draws), so that the recorded faults drop again what they dropped: its shared channel, if it
+        flew on one."""
+        return medium_of(faults, self.params.seed, copies, blake2b=not self.has.counter_draws,
+                         channel=self.params.channel)
 
     @property
     def sampler(self) -> Sampler:

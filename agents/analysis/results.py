@@ -9,9 +9,10 @@ import msgspec
 
 from geomav.analysis.fidelity import Fidelity, fidelity
 from geomav.analysis.history import History
+from geomav.bus.channel.settings import Channel
 from geomav.bus.links import Faults
 from geomav.bus.messages import Vote
-from geomav.bus.records import DELIVERED, DROPPED, DUPLICATE, IGNORED, LATE, MALFORMED, REFUSED, Exit
+from geomav.bus.records import DELIVERED, DROPPED, DUPLICATE, IGNORED, LATE, MALFORMED, ON_AIR, REFUSED, Exit
 from geomav.core.geometry import largest_cluster
 from geomav.core.recognition import TRUE_AREA
 from geomav.mission import RunParams
@@ -86,6 +87,8 @@ class RunResult(Output, frozen=True, tag="run"):
     datagrams: int = 0  # through the transport relays while armed (transport layer)
     datagrams_dropped: int = 0
     missed: int = 0  # samples Zenoh's advanced subscribers reported lost for good (zenoh strategy)
+    channel: Channel | None = None  # the shared 802.11 channel the MAVs talked on (None: the link model)
+    lost_by: dict[str, int] = {}  # on the channel: the (transmission, receiver) pairs it lost, by cause
     survivors: int | None = None
     killed: list[int] = []
     paused: list[int] = []
@@ -153,7 +156,10 @@ def summarize(history: History, wall_s: float | None = None) -> RunResult:
         success=len(reached & honest) > len(honest) / 2, messages=sum(history.topics.values()),
         agents_finished=finished, faults=p.faults, recovery=p.recovery.label,
         loss_layer=p.loss_layer, transport=p.transport, datagrams=sum(r.datagrams for _, r in history.relayed),
-        datagrams_dropped=sum(r.dropped for _, r in history.relayed), missed=sum(m.count for _, m in history.missed),
+        datagrams_dropped=sum(r.dropped for _, r in history.relayed),
+        missed=sum(m.count for _, m in history.missed if m.source != ON_AIR), channel=p.channel,
+        lost_by=dict(Counter(r.reason.split(" with ")[0] for _, r in history.received if r.fate == DROPPED))
+        if p.channel is not None else {},
         survivors=len(survivors), killed=struck("kill"), paused=struck("pause"), restarted=struck("restart"),
         liars=liars, failed=[e for _, e in history.exits if e.code != 0 and not e.scheduled],
         refused=refused, wall_s=wall_s, fidelity=fidelity(history), warning=history.warning,

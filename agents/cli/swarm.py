@@ -12,6 +12,7 @@ import msgspec
 from geomav.bus.io.topology import DEFAULT_ROUTERS
 from geomav.cli.args import (
     add_algorithm,
+    add_channel,
     add_dilation,
     add_faults,
     add_json,
@@ -22,6 +23,7 @@ from geomav.cli.args import (
     add_world,
     add_zenoh,
     algorithm_from,
+    channel_from,
     faults_from,
     id_ranges,
     ids,
@@ -61,6 +63,7 @@ def add(sub: argparse._SubParsersAction) -> None:
                    help="mission seconds of flight per wall second of the mission's clock")
     add_dilation(p)
     add_faults(p)
+    add_channel(p)
     add_nemesis(p)
     add_recovery(p)
     add_layers(p)
@@ -124,7 +127,7 @@ def run(args: argparse.Namespace) -> int:
     run_id = args.run or f"{time.strftime('%Y%m%d-%H%M%S')}-s{args.seed}-a{alg.label}".replace(":", "-")
     params = RunParams(run_id, args.seed, alg, faults_from(args), args.deadline, args.startup_timeout, args.speed,
                        args.time_scale, args.recovery, args.loss_layer, args.transport, args.survive,
-                       args.secure, args.batch, args.dilation or 1.0, args.routers).check(world)
+                       args.secure, args.batch, args.dilation or 1.0, args.routers, channel_from(args)).check(world)
     out = writable(args.out or f"recordings/{run_id}.mcap")
     if args.ids is not None and args.run is None:
         raise InputError("--ids flies a part of a run: give it its --run, the same on every host")

@@ -72,6 +72,10 @@ def print_result(result: RunResult, console: Console | None = None) -> None:
         console.print(f"loss below Zenoh ({result.transport}): {result.datagrams_dropped} of {result.datagrams} "
                       f"{'datagrams' if result.transport == 'udp' else 'IP packets'} dropped"
                       + (f"; {result.missed} samples missed for good" if result.recovery == "zenoh" else ""))
+    if result.channel is not None:
+        lost = ", ".join(f"{count} {cause}" for cause, count in sorted(result.lost_by.items())) or "nothing"
+        console.print(f"channel: 802.11{result.channel.standard[5:]} at {result.channel.rate_mbps:g} Mb/s, send "
+                      f"jitter {result.channel.send_jitter_ms:g} ms; lost {lost}")
     if result.fidelity is not None:
         console.print(("fidelity: " if result.fidelity.verdict != "degraded" else "[red]fidelity:[/] ")
                       + result.fidelity.line())

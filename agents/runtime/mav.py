@@ -20,12 +20,14 @@ import msgspec
 
 from geomav.bus import keys
 from geomav.bus.bus import STOP, Arrival, Asked, Bus, Event, Miss, Replied
+from geomav.bus.channel.wifi import WifiMedium
 from geomav.bus.io.recording import Recorder
 from geomav.bus.io.security import Signer, Verifier
 from geomav.bus.medium import medium_of
-from geomav.bus.messages import SHARE, VOTE, RefPoint, Vote, msg_id
+from geomav.bus.messages import SHARE, VOTE, Message, RefPoint, Vote, msg_id
 from geomav.bus.nemesis import liars
 from geomav.bus.records import DELIVERED, Decision, Fate
+from geomav.core.air import Rounds
 from geomav.core.algorithms import OwnDecision, Share, cap, points_per_mav, queried, share, voter
 from geomav.core.flight import outbound, search_area, start_of, timed
 from geomav.core.inbox import Inbox
@@ -85,19 +87,26 @@ class Mav:
         self.inbox = Inbox(run, world.n, steps, cap(params.algorithm, world.m))
         self.journal = Journal(me, recorder, self.membership, clock)
         self.timers = Timers(clock)
-        medium = medium_of(params.app_faults, params.seed, recovery.copies)
+        medium = medium_of(params.app_faults, params.seed, recovery.copies, channel=params.channel)
+        offsets_s = recovery.copy_offsets_s(params.deadline)
+        air = Rounds[Incoming](medium, self.schedule, offsets_s, me) if isinstance(medium, WifiMedium) else None
         self.pulls = Pulls(me, run, world.n, steps, recovery, params.deadline, self.inbox, self.membership, self.time,
                            self.where, medium, self.journal, self.timers, signer, verifier)
         held = self.pulls.hold if recovery.strategy == "pull" else None
         self.outbox = Outbox(me, run, world.n, incarnation, recovery, params.deadline, self.membership, self.journal,
-                             self.timers, self.time, self.where, self.inbox, signer, held, self.strategy.replays)
+                             self.timers, self.time, self.where, self.inbox, signer, self._sent, self.strategy.replays)
         most_seq = (most_per_step(world.m) + params.batch) * steps  # a batch is numbered too
         self.receiving = Receiving(Rules(run, me, most_seq, recovery.copies, verifier), self.inbox, medium, self.time,
-                                   self.where, self.journal, self.timers, self.membership, steps,
-                                   recovery.copy_offsets_s(params.deadline),
-                                   self._handed if held is not None or self.strategy.replays else None)
+                                   self.where, self.journal, self.timers, self.membership, steps, offsets_s,
+                                   self._handed if held is not None or self.strategy.replays else None, air)
         self.greeting = Greeting(me, world.n, params, clock, self.membership, self.timers)
         self.away = Away(params, steps, clock, self.time, self.membership, self.pulls, self.journal)
+
+    def _sent(self, msg: Message, signature: bytes | None) -> None:
+        """A message this MAV sent: held for pulls, and on a shared channel on the air with the others'."""
+        if self.params.recovery.strategy == "pull":
+            self.pulls.hold(msg, signature)
+        self.receiving.own(msg)
 
     def _handed(self, incoming: Incoming, fate: Fate) -> None:
         """A message from its origin reached the inbox: held for pulls, and a replaying liar's to replay."""
@@ -261,6 +270,7 @@ class Mav:
         votes_too = self.strategy.says_votes(alg, voter(alg, self.me, bool(honest.points)))
         deadline = self.time.deadline(self.schedule.share_end(step))
         self.pulls.start(step, SHARE, deadline)
+        self.receiving.opened((step, SHARE), self.membership.members(step), deadline)
         if self.strategy.replays:
             outbox.replay()
         outbox.share(step, share_fields(shared, origin, votes_too), self.params.batch)
@@ -288,6 +298,7 @@ class Mav:
             return None
         deadline = self.time.deadline(self.schedule.vote_end(step))
         self.pulls.start(step, VOTE, deadline, voters)
+        self.receiving.opened((step, VOTE), voters, deadline)
         origin, outbox = self.clues.origin, self.outbox
         if shared.votes_too:
             mine = self.strategy.vote(step, decision, place)

@@ -37,8 +37,9 @@ Replayed = tuple[str, bytes, Envelope, Message]  # key and data as they went, th
 
 class Outbox:
     """me, run, n, incarnation: this MAV, its run and swarm, its process's restarts; deadline_s: a
-    round's; held: what else becomes of a message this MAV sends (held for pulls; None: nothing);
-    replays: whether this MAV is a replaying liar, which keeps what it was delivered to send again."""
+    round's; held: what else becomes of a message this MAV sends (held for pulls, on the air on a
+    shared channel; None: nothing); replays: whether this MAV is a replaying liar, which keeps what
+    it was delivered to send again."""
 
     def __init__(self, me: int, run: str, n: int, incarnation: int, recovery: Recovery, deadline_s: float,
                  bus: Bus, journal: Journal, timers: Timers, time: MissionTime, where: Whereabouts, inbox: Inbox,
@@ -86,7 +87,7 @@ class Outbox:
 
     def publish(self, msg: Message) -> None:
         """Publish a message, and its further copies at their offsets under the repeat strategy; it
-        counts for this MAV itself, and is held for pulls."""
+        counts for this MAV itself, and goes to held."""
         key = self.key(msg, self.me)
         envelope = self.envelope(msg)
 

@@ -3,9 +3,9 @@
 offered to the inbox; each transmission's fate is recorded.
 
 The medium takes the distance between the sender's and this MAV's places at the message's step,
-so a message of a step whose place this MAV does not know yet waits (early) until it does; a
-medium that must know every transmission that could overlap one before it decides it (its
-horizon) has the arrivals held until the model is that far past them.
+so a message of a step whose place this MAV does not know yet waits (early) until it does. On a
+shared channel (air) every frame of a round this MAV hears, its own too, is held until the round
+is known far enough to decide it (see geomav.core.air).
 """
 
 from __future__ import annotations
@@ -18,9 +18,10 @@ from collections.abc import Callable
 from msgspec.structs import replace
 
 from geomav.bus.bus import Arrival, Bus, Replied
-from geomav.bus.medium import Listener, Medium, Passage, Transmission, decide
-from geomav.bus.messages import round_of
-from geomav.bus.records import DELIVERED, DROPPED, DUPLICATE, LATE, Fate, Recovered
+from geomav.bus.medium import Listener, Medium, Passage, decide
+from geomav.bus.messages import Message, encode, round_of
+from geomav.bus.records import DELIVERED, DROPPED, DUPLICATE, LATE, ON_AIR, Fate, Recovered
+from geomav.core.air import Group, Rounds
 from geomav.core.inbox import Inbox
 from geomav.core.receive import Incoming, Rejected, Rules, admit, admit_reply, repeated, sent, served_back
 from geomav.core.recovery import Ask
@@ -36,18 +37,18 @@ HANDED_OVER = (DELIVERED, DUPLICATE, LATE)  # the fates of a message that reache
 class Receiving:
     """rules: what is admitted; offsets_s: when each copy of a message goes out (repeat); steps: the
     mission's; handed: what else becomes of a message from its origin once it is handed over
-    (delivered, duplicate or late): held for pulls, kept for a replay (None: nothing)."""
+    (delivered, duplicate or late): held for pulls, kept for a replay (None: nothing); air: the
+    rounds on a shared channel, which then decides every message's fate (None: the medium alone)."""
 
     def __init__(self, rules: Rules, inbox: Inbox, medium: Medium, time: MissionTime, where: Whereabouts,
                  journal: Journal, timers: Timers, bus: Bus, steps: int, offsets_s: list[float],
-                 handed: Callable[[Incoming, Fate], None] | None) -> None:
+                 handed: Callable[[Incoming, Fate], None] | None, air: Rounds[Incoming] | None = None) -> None:
         self.rules, self.inbox, self.medium, self.time, self.where = rules, inbox, medium, time, where
         self.journal, self.timers, self.bus, self.steps, self.handed = journal, timers, bus, steps, handed
-        self.offsets_s = offsets_s
+        self.offsets_s, self.air = offsets_s, air
         self.pending: list[Incoming] = []  # deliveries on their way, soonest first
         self.early: dict[int, list[Incoming]] = {}  # arrivals of steps whose place is not known yet
-        self.undecided: list[tuple[Incoming, Transmission]] = []  # held for the medium's horizon
-        self.heard: list[Transmission] = []  # every transmission within a horizon of one still to decide
+        self.heard_late = 0  # frames the air had heard too late, as last recorded
         self.placed: dict[int, float] = {}  # step -> when this MAV knew its place there, on the model's clock
         self.by = -math.inf  # the bound deliver_due was last given: what comes due by it meanwhile goes at once
         self._listeners: dict[int, Listener] = {}  # this MAV where it is at each step it knows its place of
@@ -97,37 +98,37 @@ class Receiving:
 
     def _meet(self, incoming: Incoming) -> None:
         """An admitted message meets the medium, as sent at its stamp (a partition cuts what went
-        during it) or, unstamped, now."""
+        during it) or, unstamped, now; on a shared channel it is held in its round on the air."""
         msg, came = incoming.msg, incoming.came
         if isinstance(came, Arrival) and came.streamed and not self.bus.seen_live(came.data):
             if self.time.clock.time_ns() - came.time_ns < LIVE_GRACE_S * 1e9:  # the plain subscriber may not have run
                 return self.timers.later(LIVE_GRACE_S, lambda: self._meet(incoming))
             incoming.recovered = incoming.recovered or Recovered("zenoh", 0, msg.sender)  # from the sender's cache
+        if self.air is not None:
+            self.air.heard(msg, len(came.data), self.where.local(msg.pos), incoming)
+            return self.decide_due()
         went = self.time.elapsed() if incoming.envelope.at is None else incoming.envelope.at
         transmission = sent(incoming, went, self.where.local(msg.pos))
-        if self.medium.horizon_s > 0:
-            self.undecided.append((incoming, transmission))
-            self.heard.append(transmission)
-            return self.decide_due()
-        self.schedule(incoming, self.medium.fates((transmission,), (self._listener(msg.step),))[0][0])
+        self.schedule(incoming, decide(self.medium, transmission, self._listener(msg.step)))
+
+    def opened(self, group: Group, expected: frozenset[int], deadline: float) -> None:
+        """This MAV entered a round, awaiting frames of expected until its deadline (monotonic)."""
+        if self.air is not None:
+            self.air.opened(group, expected, self.time.model.now(deadline - self.time.at(0.0)))
+
+    def own(self, msg: Message) -> None:
+        """This MAV sent msg: on a shared channel, its frames are on the air with the others'."""
+        if self.air is not None:
+            self.air.heard(msg, len(encode(msg)), self.where.local(msg.pos), None)
 
     def decide_due(self) -> None:
-        """Decide what the medium can decide: the held arrivals the model is a horizon past, each
-        against every transmission this MAV heard that went within a horizon of it."""
-        horizon, now = self.medium.horizon_s, self.time.clock.monotonic()
-        ready = [(i, t) for i, t in self.undecided if t.at is None or self.time.when(t.at + horizon) <= now]
-        if not ready:
-            return
-        for held in ready:
-            self.undecided.remove(held)
-        for incoming, transmission in ready:
-            went = transmission.at
-            near = [t for t in self.heard if t.at is None or went is None or abs(t.at - went) <= horizon]
-            fates = self.medium.fates(near, [self._listener(incoming.msg.step)])
-            self.schedule(incoming, fates[near.index(transmission)][0])
-        # what no transmission still to decide (nor any to come in time) can overlap is forgotten
-        since = min([t.at for _, t in self.undecided if t.at is not None] + [self.time.model_now() or 0.0]) - horizon
-        self.heard = [t for t in self.heard if t.at is None or t.at >= since - horizon]
+        """Schedule what the air can decide now; a frame it heard too late is recorded (the host's lag)."""
+        assert self.air is not None
+        for incoming, passage in self.air.decide(self.time.model_now(), self.bus.alive, self._listener):
+            self.schedule(incoming, passage)
+        if self.air.too_late > self.heard_late:
+            self.journal.missed(ON_AIR, self.air.too_late - self.heard_late, self.time.clock.time_ns())
+            self.heard_late = self.air.too_late
 
     def schedule(self, incoming: Incoming, passage: Passage) -> None:
         """Record a drop now, or deliver each copy the medium gives after its delay from now; when the
@@ -154,7 +155,7 @@ class Receiving:
     def deliver_due(self, by: float) -> None:
         """Offer the inbox what is due, but not what is due after `by` (a round's deadline: what the
         model has come after it is late, however soon the host gets to it)."""
-        if self.undecided:
+        if self.air is not None:
             self.decide_due()
         pending, clock = self.pending, self.time.clock
         self.by = by
@@ -185,16 +186,16 @@ class Receiving:
     def next_due(self) -> float:
         """When the next delivery is due, or a held arrival can be decided (monotonic; inf: none)."""
         due = self.pending[0].due if self.pending else math.inf
-        if self.undecided:
-            soonest = min((t.at for _, t in self.undecided if t.at is not None), default=None)
-            if soonest is not None:
-                due = min(due, self.time.when(soonest + self.medium.horizon_s))
+        if self.air is not None:
+            wake = self.air.wake_s()
+            due = due if math.isinf(wake) else min(due, self.time.when(wake))
         return due
 
     def too_late(self, why: str) -> None:
         """Record every delivery still pending as late: the mission is over."""
         now = self.time.clock.time_ns()
-        for incoming in sorted(self.pending):
+        held = [] if self.air is None else self.air.forget(self.steps)
+        for incoming in sorted(self.pending) + held:
             lag_ms, model_late = self.timing(incoming, LATE)
             self.journal.received(incoming, LATE, why, incoming.delay_ms, now, lag_ms, model_late)
         self.pending.clear()
@@ -202,5 +203,6 @@ class Receiving:
     def skipped(self, step: int) -> None:
         """What came early for a step this MAV skips is late now."""
         self.placed[step] = self.time.model.model_s
-        for incoming in self.early.pop(step, []):
+        held = [] if self.air is None else self.air.forget(step)
+        for incoming in self.early.pop(step, []) + held:
             self.journal.received(incoming, LATE, f"step {step} skipped", time_ns=self.time.clock.time_ns())

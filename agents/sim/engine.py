@@ -15,8 +15,7 @@ from collections.abc import Sequence
 
 import msgspec
 
-from geomav.bus.channel.settings import Channel
-from geomav.bus.channel.wifi import WifiMedium
+from geomav.bus.channel.settings import CHANNEL_ALONE, Channel
 from geomav.bus.links import PERFECT, Faults
 from geomav.bus.medium import Medium, medium_of
 from geomav.bus.messages import SHARE, VOTE, Abstain, Estimate, Message, RefPoint, Vote
@@ -221,11 +220,11 @@ def _sense(world: World, seed: int, step: int, areas: Sequence[Vec],
 
 def _medium(faults: Faults, seed: int, recovery: Recovery, channel: Channel | None) -> Medium | None:
     """The mission's medium: the shared channel, which replaces the link model, or the link model."""
-    if channel is None:
-        return None if faults.perfect else medium_of(faults, seed, recovery.copies)
-    if not msgspec.structs.replace(faults, nemesis=[]).perfect:
-        raise InputError("the shared channel replaces the link model: no loss, latency, partition or range with it")
-    return WifiMedium(channel, seed)
+    if channel is None and faults.perfect:
+        return None
+    if channel is not None and not msgspec.structs.replace(faults, nemesis=[]).perfect:
+        raise InputError(CHANNEL_ALONE)
+    return medium_of(faults, seed, recovery.copies, channel=channel)
 
 
 def fly(world: World, alg: Algorithm, seed: int, faults: Faults = PERFECT, deadline_ms: float = 1000.0,

@@ -14,7 +14,8 @@ import msgspec
 
 from geomav.bus.links import query_id, reply_id, transmission_id
 from geomav.bus.medium import Listener, Medium, Passage, Timed, Transmission, decide
-from geomav.bus.messages import PULLED, SHARE, Message, Request, encode, msg_id
+from geomav.bus.messages import PULLED, Message, Request, encode, msg_id
+from geomav.core.air import frame, round_start
 from geomav.core.algorithms import Algorithm
 from geomav.core.geometry import Sampler, counter_triples
 from geomav.core.liars import Strategy
@@ -61,7 +62,7 @@ class _Round:
         self.rules, self.medium, self.kind = rules, medium, kind
         self.messages, self.step, self.places, self.sizes = messages, step, places, sizes
         self.deadline_ms = rules.sched.deadline_s * 1000
-        self.elapsed_s = rules.sched.share_start(step) if kind == SHARE else rules.sched.vote_start(step)
+        self.elapsed_s = round_start(rules.sched, step, kind)
         self.mine = by_sender(messages)
         self.listeners = [Listener(v, place) for v, place in enumerate(places)]
         self.arrival = [[math.inf] * len(messages) for _ in places]
@@ -81,17 +82,20 @@ class _Round:
 
     def _transmissions(self, copies: Sequence[float]) -> tuple[list[Transmission], list[float]]:
         """Every copy of every message as it meets the medium, and when (seconds into the round) each
-        goes: at its copy's offset, and on a shared channel (Timed) that much later again as its MAV
-        hands it to the radio, at that instant; the link model meets them all at the round's start."""
+        goes: at its copy's offset, and on a shared channel (Timed) as core.air puts it on the air (its
+        send jitter later again), at that instant; the link model meets them all at the round's start."""
         timed = self.medium if isinstance(self.medium, Timed) else None
         sent, offsets = [], []
         for i, msg in enumerate(self.messages):
+            place = self.places[msg.sender]
             for c, copy_s in enumerate(copies):
-                ident = transmission_id(msg.seq, c)
-                offsets.append(copy_s + (0.0 if timed is None else timed.launch_s(msg.sender, self.step, ident)))
-                at = self.elapsed_s if timed is None else self.elapsed_s + offsets[-1]
-                sent.append(Transmission(msg.sender, self.step, ident, at, self.places[msg.sender], self.sizes[i],
-                                         (msg.seq, c, 0)))
+                if timed is None:
+                    sent.append(Transmission(msg.sender, self.step, transmission_id(msg.seq, c), self.elapsed_s, place,
+                                             self.sizes[i], (msg.seq, c, 0)))
+                else:
+                    sent.append(frame(timed, self.rules.sched, copies, msgspec.structs.replace(msg, copy=c),
+                                      self.sizes[i], place))
+                offsets.append(copy_s if timed is None else (sent[-1].at or 0.0) - self.elapsed_s)
         return sent, offsets
 
     def _exchange(self, sender: int, receiver: int, ident: tuple[int, ...], size: int) -> Passage:

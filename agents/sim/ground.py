@@ -44,7 +44,8 @@ def against_engine(history: History) -> EngineCheck:
     if why:
         return EngineCheck(not_modelled=why)
     p, world = history.params, history.world
-    flight = fly(world, p.algorithm, p.seed, p.faults, p.deadline * 1000, p.run, p.speed, p.time_scale, p.recovery)
+    flight = fly(world, p.algorithm, p.seed, p.faults, p.deadline * 1000, p.run, p.speed, p.time_scale, p.recovery,
+                 p.channel)
     honest = set(range(world.n)) - history.liars().keys()
     differences, compared = [], 0
     for _, d in history.decisions:

@@ -17,6 +17,7 @@ from collections import defaultdict
 import msgspec
 
 from geomav.analysis.history import History
+from geomav.bus.channel.settings import CHANNEL_ALONE
 from geomav.bus.links import Faults
 from geomav.bus.messages import Abstain, RefPoint
 from geomav.core.algorithms import Algorithm, algorithm, queried, voter
@@ -74,6 +75,8 @@ def what_if(history: History, alg: Algorithm, faults: Faults, deadline_ms: float
         raise InputError("a recording flown with --batch: the engine sends one message a point, so it cannot "
                          "re-decide what the link model did to batches")
     faults.check(world.n)
+    if history.params.channel is not None and not msgspec.structs.replace(faults, nemesis=[]).perfect:
+        raise InputError(f"a recording flown on the shared channel: {CHANNEL_ALONE}")
     in_logical_time(recovery)
     engine_lies(faults, world.n, history.params.seed, world)  # a nemesis the rounds cannot replay is refused
     if alg != recorded:  # the recorded one ran already (and a plug-in need not be at hand to replay it)
@@ -87,7 +90,8 @@ def what_if(history: History, alg: Algorithm, faults: Faults, deadline_ms: float
     if same_shares or full_flat:
         return _replayed(history, alg, same_shares, faults, deadline_ms, recovery, before, recorded_reached)
     p = history.params
-    mission = fly(world, alg, p.seed, faults, deadline_ms, speed=p.speed, time_scale=p.time_scale, recovery=recovery)
+    mission = fly(world, alg, p.seed, faults, deadline_ms, speed=p.speed, time_scale=p.time_scale, recovery=recovery,
+                  channel=p.channel)
     steps = [WhatIfStep(s.step, before[s.step], s.correct) for s in mission.steps]
     note = (f"the recording (algorithm {recorded.label}) does not hold what algorithm {alg.label} shares; "
             "re-flown on the in-process engine from the recorded world and seed")
@@ -107,7 +111,7 @@ def _replayed(history: History, alg: Algorithm, same_shares: bool, faults: Fault
     for _, s in sorted(history.sent, key=lambda x: (x[1].message.step, x[1].message.sender, x[1].message.seq)):
         if isinstance(s.message, (RefPoint, Abstain)) and s.message.copy == 0:
             shares_by_step[s.message.step].append(s.message)
-    medium = None if faults.perfect else history.medium(faults, recovery.copies)
+    medium = None if faults.perfect and params.channel is None else history.medium(faults, recovery.copies)
     rules = RoundSettings(clues=clues, m=world.m, medium=medium, sched=history.schedule(deadline_ms / 1000),
                           recovery=recovery, run="what-if", sampler=history.sampler)
     places: list[Vec] = [world.waypoints[0]] * n

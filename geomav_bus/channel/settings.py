@@ -22,6 +22,9 @@ Propagation = Literal["log-distance", "free-space", "two-ray"]
 Fading = Literal["none", "nakagami"]
 
 
+CHANNEL_ALONE = "the shared channel replaces the link model: no loss, latency, partition or range with it"
+
+
 class ChannelError(InputError):
     """A `[channel]` table or flag that cannot be used; its message is one line."""
 

@@ -15,7 +15,7 @@ from geomav.bus.channel.decoding import decoder
 from geomav.bus.channel.mac import Mac
 from geomav.bus.channel.phy import PHYS, Phy, airtime_us, noise_dbm
 from geomav.bus.channel.propagation import SPEED_OF_LIGHT_M_S, received_dbm
-from geomav.bus.channel.reception import CAUSES, DELIVERED, Radios, verdicts
+from geomav.bus.channel.reception import CAUSES, COLLIDED, DELIVERED, Radios, verdicts
 from geomav.bus.channel.settings import Channel
 from geomav.bus.links import OWN, Passage
 from geomav.bus.medium import Listener, Transmission
@@ -61,6 +61,19 @@ class Air:
     def pdr(self) -> float:
         """The share of the pairs that count delivered."""
         return self.counts()[DELIVERED] / max(1, int(self.others.sum()))
+
+    def passages(self, handed_s: Sequence[float], listener: int) -> list[Passage]:
+        """Each frame's passage at one listener: why it was lost (a collision names the sender that
+        cost it), or its delay since its sender handed it over (handed_s: model seconds, per frame)."""
+        out = []
+        for f, handed in enumerate(handed_s):
+            cause, by = int(self.cause[f, listener]), int(self.by[f, listener])
+            if cause == DELIVERED:
+                out.append(Passage(None, (float(self.delivered_s[f, listener] - handed) * 1e3,)))
+            else:
+                out.append(Passage(CAUSES[cause] + (f" with {self.senders[by]}" if cause == COLLIDED and by >= 0
+                                                    else "")))
+        return out
 
 
 def _union(start: np.ndarray, end: np.ndarray) -> float:
@@ -138,16 +151,7 @@ class WifiMedium:
 
     def fates(self, sent: Sequence[Transmission], to: Sequence[Listener]) -> list[list[Passage]]:
         """Per transmission, per listener, what becomes of it there (OWN at its own sender)."""
-        air = self.air(sent, to)
-        out = []
-        for f, t in enumerate(sent):
-            row = []
-            for j, lst in enumerate(to):
-                if lst.agent == t.sender:
-                    row.append(OWN)
-                elif air.cause[f, j] == DELIVERED:
-                    row.append(Passage(None, (float(air.delivered_s[f, j] - (t.at or 0.0)) * 1e3,)))
-                else:
-                    row.append(Passage(CAUSES[int(air.cause[f, j])]))
-            out.append(row)
-        return out
+        air, went = self.air(sent, to), [t.at or 0.0 for t in sent]
+        by_listener = [air.passages(went, j) for j in range(len(to))]
+        return [[OWN if lst.agent == t.sender else by_listener[j][f] for j, lst in enumerate(to)]
+                for f, t in enumerate(sent)]

@@ -1,0 +1,75 @@
+"""The process swarm on the shared channel: each receiver decides its frames' fates itself, from
+what it hears, and they all agree with the pure medium, the in-process engine and the checker,
+which recomputes every fate from the recording alone."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import msgspec
+import pytest
+from conftest import RECORDINGS, cli, swarm, tamper
+
+from geomav.analysis.check import check
+from geomav.analysis.history import load
+from geomav.bus.records import TOPIC_RECEIVED, Received
+from geomav.sim.ground import against_engine
+
+GOLDEN = RECORDINGS / "golden-v14.mcap"  # 6 MAVs, algorithm 3, repeat:2, on the uav channel
+
+
+def _uav(tmp_path: Path) -> Path:
+    path = tmp_path / "uav.toml"
+    path.write_text('[channel]\npreset = "uav"\n')
+    return path
+
+
+@pytest.mark.swarm
+def test_a_swarm_on_the_channel_decides_every_fate_as_the_engine_and_the_checker_do(tmp_path):
+    result, history = swarm(tmp_path, "on-air", "--n", "6", "--k", "3", "--m", "3", "--algorithm", "3", "--seed", "2",
+                            "--recovery", "repeat:2", "--deadline", "1", "--channel", "wifi", "--channel-config",
+                            str(_uav(tmp_path)))
+    assert result["success"] and result["channel"]["nakagami_m"] == [1.5, 1.5, 1.5]  # the uav preset
+    assert sum(result["lost_by"].values()) > 0  # the channel lost frames: the agreement below is not vacuous
+    report = check(history)
+    assert report.ok, report.findings
+    assert report.invariants["channel"].checked == sum(r.fate in ("delivered", "dropped", "duplicate")
+                                                       for _, r in history.received)
+    engine = against_engine(history)
+    assert engine.compared == 6 * len(history.world.steps) and engine.ok, engine.differences
+
+
+def _delivered(got: Received) -> Received | None:
+    """A frame the channel lost, recorded as delivered instead."""
+    return msgspec.structs.replace(got, fate="delivered", reason="", delay_ms=1.0) if got.fate == "dropped" else None
+
+
+@pytest.mark.fast
+def test_the_checker_recomputes_the_channels_fates_and_finds_one_recorded_otherwise(tmp_path):
+    golden = check(load(GOLDEN))
+    assert golden.ok and golden.invariants["channel"].checked > 500
+    assert tamper(GOLDEN, tmp_path / "tampered.mcap", _delivered, TOPIC_RECEIVED, Received)
+    report = check(load(tmp_path / "tampered.mcap"))
+    assert not report.ok and report.invariants["channel"].violated == 1
+    [finding] = [f for f in report.findings if f.invariant == "channel"]
+    assert "recorded delivered after 1.0 ms, the channel has it " in finding.what
+
+
+@pytest.mark.fast
+def test_the_engine_and_the_what_if_fly_the_golden_on_its_channel(capsys):
+    engine = against_engine(load(GOLDEN))
+    assert engine.compared == 18 and engine.ok
+    code, out, err = cli(capsys, "whatif", GOLDEN, "--loss", "0.1")
+    assert code == 2 and "shared channel replaces the link model" in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.fast
+@pytest.mark.parametrize("flags, why", [
+    (("--loss", "0.1"), "replaces the link model"),
+    (("--loss-layer", "transport", "--loss", "0"), "cannot go with --loss-layer transport"),
+    (("--liar", "1:mimic"), "liars put frames on the air"),
+])
+def test_what_cannot_fly_on_the_channel_is_refused_before_anything_starts(capsys, tmp_path, flags, why):
+    code, out, err = cli(capsys, "swarm", "--n", "5", "--channel", "wifi", "--out", tmp_path / "x.mcap", *flags)
+    assert code == 2 and why in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "x.mcap").exists()
