@@ -21,6 +21,7 @@ from geomav.bus.io.security import Identities
 from geomav.bus.io.topology import DEFAULT_ROUTERS, survivable
 from geomav.bus.keys import check_run_id
 from geomav.bus.links import PERFECT, Faults, check_transport
+from geomav.bus.messages import Envelope, encode_envelope
 from geomav.bus.nemesis import liars
 from geomav.bus.records import RECORDS_VERSION
 from geomav.core.algorithms import Algorithm
@@ -32,6 +33,8 @@ from geomav.worldgen import World
 from geomav.worldgen.model import validate
 
 MISSION_VERSION = 1
+# what an Ed25519 signature adds to a message's envelope, as the agents send it (--secure)
+SIGNATURE_BYTES = len(encode_envelope(Envelope(bytes(64))) or b"") - len(encode_envelope(Envelope()) or b"")
 MOST_ROUTERS = 16
 
 
@@ -88,7 +91,9 @@ class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise InputError(f"recovery {self.recovery.strategy} takes no copies ({self.recovery.copies} given)")
         for action in self.faults.nemesis:
             action.check(world.n, len(world.steps), self.routers)
-        self._check_channel(world)
+        channel = self._checked_channel(world)
+        if channel != self.channel:
+            return msgspec.structs.replace(self, channel=channel).check(world)
         if self.routers is None:  # the hub, unless the loss acts below Zenoh on every link of the circulant
             return msgspec.structs.replace(self, routers=0 if self.loss_layer == "transport" else DEFAULT_ROUTERS
                                            ).check(world)
@@ -115,10 +120,11 @@ class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
                              "(use repeat:R or zenoh)")
         return msgspec.structs.replace(self, algorithm=self.algorithm.check(world.n, world.m))
 
-    def _check_channel(self, world: World) -> None:
-        """The shared channel, and what it cannot go with (one line each)."""
+    def _checked_channel(self, world: World) -> Channel | None:
+        """The shared channel, once judged with what it cannot go with (one line each); under
+        --secure its frames carry their signatures."""
         if self.channel is None:
-            return
+            return None
         self.channel.check()
         if not msgspec.structs.replace(self.faults, nemesis=[]).perfect:
             raise InputError(CHANNEL_ALONE)
@@ -128,6 +134,7 @@ class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         if liars(self.faults.nemesis, world.n, self.seed):
             raise InputError("liars put frames on the air that no round expects: they cannot fly on the shared "
                              "channel yet")
+        return msgspec.structs.replace(self.channel, signature_bytes=SIGNATURE_BYTES if self.secure else 0)
 
     def schedule(self, world: World) -> Schedule:
         return schedule(world.clues(), self.deadline, self.speed, self.time_scale)

@@ -165,10 +165,11 @@ def decode_faults(data: bytes, name: str) -> Faults:
     """A fault file's bytes, TOML (or JSON, by name's .json suffix), decoded; FaultError (one line,
     naming it) if they are not faults. Faults.check judges its values."""
     try:
-        if name.endswith(".json"):
-            return msgspec.json.decode(data, type=Faults)
-        return msgspec.toml.decode(data, type=Faults)
-    except msgspec.DecodeError as exc:
+        raw = msgspec.json.decode(data) if name.endswith(".json") else msgspec.toml.decode(data)
+        if isinstance(raw, dict):
+            raw.pop("channel", None)  # the shared channel's settings (geomav.cli.medium reads them)
+        return msgspec.convert(raw, Faults)
+    except (msgspec.DecodeError, msgspec.ValidationError) as exc:
         raise FaultError(f"{name}: {exc}") from None
 
 

@@ -23,7 +23,6 @@ from typing import Protocol, runtime_checkable
 import msgspec
 
 from geomav import draws
-from geomav.bus.channel.settings import Channel
 from geomav.bus.links import OWN, Blake2bLinkModel, Faults, LinkModel, Passage
 
 Vec = tuple[float, float]  # local metres east and north of the world's origin
@@ -73,15 +72,11 @@ class Timed(Protocol):
 
 
 def medium_of(faults: Faults, seed: int, copies: int = 1, *, stream: int = draws.LINKS,
-              blake2b: bool = False, channel: Channel | None = None) -> Medium:
-    """The medium of a run: the shared 802.11 channel (channel), or its link model on the faults,
-    drawn from stream (the relays draw their datagrams' fates from a stream of their own), by the
-    counter-based draws or (blake2b) by those of records versions 1 and 2, so that a what-if of those
-    recordings drops what their runs did."""
-    if channel is not None:
-        from geomav.bus.channel.wifi import WifiMedium  # which imports this module's Transmission
-
-        return WifiMedium(channel, seed)  # type: ignore[return-value]  # mypy: the import cycle hides that it is one
+              blake2b: bool = False) -> Medium:
+    """The link model of a run on the faults, drawn from stream (the relays draw their datagrams'
+    fates from a stream of their own), by the counter-based draws or (blake2b) by those of records
+    versions 1 and 2, so that a what-if of those recordings drops what their runs did. (A run on
+    the shared channel: geomav.bus.channel.wifi.run_medium.)"""
     return (Blake2bLinkModel if blake2b else LinkModel)(faults, seed, copies, stream)
 
 

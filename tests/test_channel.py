@@ -311,6 +311,8 @@ def test_the_engine_flies_on_the_channel_and_synchronised_rounds_lose_what_jitte
     assert jittered.success and all(s.correct == 10 for s in jittered.steps)
     synchronised = _engine(preset="uav", send_jitter_ms=0)  # every MAV hands its point over at once: all lost
     assert not synchronised.success and synchronised.steps[0].correct == 0
+    slotted = _engine(preset="uav", send_jitter_ms=0, tdma_slot_ms=1.0)  # or at once, each in its own slot
+    assert slotted.success and all(s.correct == 10 for s in slotted.steps)
     assert not _engine().success  # ns-3's defaults: heard to 51 m, and the MAVs' places lie further apart
 
 
@@ -339,3 +341,10 @@ def test_a_montecarlo_study_on_the_channel_reports_its_missions(capsys, tmp_path
     report = json.loads(out)
     assert code == 0 and report["setup"]["channel"]["exponent"] == 2.0
     assert [p["n"] for p in report["points"]] == [6] and 0 <= report["points"][0]["success"] <= 1
+
+
+def test_a_tdma_slot_puts_each_mav_in_its_own_and_a_signature_costs_airtime():
+    medium = WifiMedium(Channel(send_jitter_ms=0.0, tdma_slot_ms=2.5), 1)
+    assert [medium.launch_s(u, 1, (1,)) for u in range(3)] == pytest.approx([0.0, 0.0025, 0.005])
+    signed = WifiMedium(Channel(signature_bytes=104), 1)
+    assert signed.airtime_us(200) == WifiMedium(Channel(), 1).airtime_us(304)

@@ -73,3 +73,35 @@ def test_what_cannot_fly_on_the_channel_is_refused_before_anything_starts(capsys
     code, out, err = cli(capsys, "swarm", "--n", "5", "--channel", "wifi", "--out", tmp_path / "x.mcap", *flags)
     assert code == 2 and why in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "x.mcap").exists()
+
+
+@pytest.mark.fast
+def test_the_channels_flags_its_fault_file_table_and_secure_frames(tmp_path):
+    from geomav.cli import build_parser as parser
+    from geomav.cli.medium import channel_from
+    from geomav.core.algorithms import algorithm
+    from geomav.mission import SIGNATURE_BYTES, RunParams
+    from geomav.worldgen import default_indicators, generate
+
+    faults = tmp_path / "faults.toml"
+    faults.write_text('[link]\nloss = 0.0\n\n[channel]\npreset = "uav"\nsend_jitter_ms = 4.0\n')
+    args = parser().parse_args(["swarm", "--channel", "wifi", "--faults", str(faults)])
+    assert channel_from(args).send_jitter_ms == 4.0 and channel_from(args).exponent == 2.0
+    args = parser().parse_args(["swarm", "--channel", "wifi", "--faults", str(faults), "--send-jitter", "tdma:1.5"])
+    assert (channel_from(args).tdma_slot_ms, channel_from(args).send_jitter_ms) == (1.5, 0.0)
+    world = generate(1, 5, 3, default_indicators(3))
+    params = RunParams("r", 1, algorithm(2), channel=channel_from(args), secure=True).check(world)
+    assert params.channel.signature_bytes == SIGNATURE_BYTES > 64  # base64 in JSON, as the agents send it
+    assert params.check(world) == params
+
+
+@pytest.mark.fast
+@pytest.mark.parametrize("flags, why", [
+    (("--send-jitter", "tdma:0"), "not a jitter in ms"),
+    (("--send-jitter", "-1"), "not a jitter in ms"),
+    (("--send-jitter", "3", "--channel", "links"), "give --channel wifi with them"),
+])
+def test_bad_channel_flags_are_one_line(capsys, tmp_path, flags, why):
+    code, _, err = cli(capsys, "swarm", "--n", "5", "--out", tmp_path / "x.mcap",
+                       *(flags if "--channel" in flags else ("--channel", "wifi", *flags)))
+    assert code == 2 and why in err and len(err.strip().splitlines()) == 1

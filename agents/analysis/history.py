@@ -15,9 +15,10 @@ from pathlib import Path
 
 import msgspec
 
+from geomav.bus.channel.wifi import run_medium
 from geomav.bus.io import recording
 from geomav.bus.links import Faults
-from geomav.bus.medium import Medium, medium_of
+from geomav.bus.medium import Medium
 from geomav.bus.messages import SCHEMA_VERSION, msg_id, readable
 from geomav.bus.nemesis import liars
 from geomav.bus.records import (
@@ -118,8 +119,7 @@ class History(msgspec.Struct, dict=True):  # dict: for the cached capabilities
         """The medium of this run's seed with the draws its run made (blake2b before counter-based
         draws), so that the recorded faults drop again what they dropped: its shared channel, if it
         flew on one."""
-        return medium_of(faults, self.params.seed, copies, blake2b=not self.has.counter_draws,
-                         channel=self.params.channel)
+        return run_medium(faults, self.params.seed, copies, self.params.channel, blake2b=not self.has.counter_draws)
 
     @property
     def sampler(self) -> Sampler:

@@ -11,11 +11,10 @@ import statistics
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, NamedTuple, NoReturn
+from typing import NamedTuple, NoReturn
 
 import msgspec
 
-from geomav.bus.channel.settings import Channel, ChannelError, channel_of
 from geomav.bus.links import PERFECT, FaultError, Faults, Link, decode_faults, parse_duration_ms
 from geomav.bus.nemesis import STRATEGIES, Action, Kind, NemesisError, parse
 from geomav.core.algorithms import VOTE_POLICIES, Algorithm, algorithm
@@ -338,37 +337,6 @@ def algorithm_from(args: argparse.Namespace, world: World) -> Algorithm:
     t, eps = threshold_of(args.threshold, world.m, mean_q(world))
     return algorithm(args.algorithm, t, chernoff=eps, indicator=args.indicator or 0, vote=args.vote or "paper",
                      quorum=args.quorum, adapt=args.adapt, caps=getattr(args, "caps", True), **options)
-
-
-def channel_table(path: str | Path) -> dict[str, Any]:
-    """The [channel] table of a file (TOML, or JSON by its .json suffix); ChannelError, one line."""
-    data = read_file(path, "channel config", ChannelError)
-    try:
-        decoded = msgspec.json.decode(data) if str(path).endswith(".json") else msgspec.toml.decode(data)
-    except msgspec.DecodeError as exc:
-        raise ChannelError(f"{path}: {exc}") from None
-    if not isinstance(decoded, dict) or not isinstance(decoded.get("channel", {}), dict):
-        raise ChannelError(f"{path}: its channel must be a table")
-    return dict(decoded.get("channel", {}))
-
-
-def channel_from(args: argparse.Namespace) -> Channel | None:
-    """--channel wifi's channel (its --channel-config file's [channel] table, on its preset), else None."""
-    if args.channel == "links":
-        if args.channel_config is not None:
-            raise ChannelError("--channel-config sets the wifi channel: give --channel wifi with it")
-        return None
-    table = {} if args.channel_config is None else channel_table(args.channel_config)
-    return channel_of(table, args.channel_config or "channel")
-
-
-def add_channel(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--channel", choices=("links", "wifi"), default="links",
-                   help="the network: the link model (each link on its own, the default) or one shared 802.11 "
-                        "channel, whose loss emerges (docs/channel.md)")
-    p.add_argument("--channel-config", default=None, metavar="FILE",
-                   help="with --channel wifi: a file whose [channel] table sets the channel (preset, "
-                        "send_jitter_ms, ...)")
 
 
 def load_faults(path: str | Path) -> Faults:

@@ -6,7 +6,8 @@ import argparse
 from typing import Any
 
 from geomav.bus.channel.settings import ChannelError, channel_of
-from geomav.cli.args import add_json, channel_table, floats, positive
+from geomav.cli.args import add_json, floats, positive
+from geomav.cli.medium import channel_table
 from geomav.output import dumps
 
 # the flags named like the [channel] keys they set

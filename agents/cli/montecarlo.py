@@ -9,7 +9,8 @@ from pathlib import Path
 
 import msgspec
 
-from geomav.cli.args import add_channel, add_json, channel_from, floats, ids, names, recoveries, writable
+from geomav.cli.args import add_json, floats, ids, names, recoveries, writable
+from geomav.cli.medium import add_channel, channel_from
 from geomav.cli.where import add_where, cluster
 from geomav.core.algorithms import VOTE_POLICIES
 from geomav.errors import InputError

@@ -12,7 +12,6 @@ import msgspec
 from geomav.bus.io.topology import DEFAULT_ROUTERS
 from geomav.cli.args import (
     add_algorithm,
-    add_channel,
     add_dilation,
     add_faults,
     add_json,
@@ -23,7 +22,6 @@ from geomav.cli.args import (
     add_world,
     add_zenoh,
     algorithm_from,
-    channel_from,
     faults_from,
     id_ranges,
     ids,
@@ -32,6 +30,7 @@ from geomav.cli.args import (
     world_from,
     writable,
 )
+from geomav.cli.medium import add_channel, channel_from
 from geomav.core.flight import SPEED_M_S, TIME_SCALE
 from geomav.errors import InputError
 from geomav.mission import RunParams, format_ids

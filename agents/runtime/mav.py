@@ -20,10 +20,9 @@ import msgspec
 
 from geomav.bus import keys
 from geomav.bus.bus import STOP, Arrival, Asked, Bus, Event, Miss, Replied
-from geomav.bus.channel.wifi import WifiMedium
+from geomav.bus.channel.wifi import WifiMedium, run_medium
 from geomav.bus.io.recording import Recorder
 from geomav.bus.io.security import Signer, Verifier
-from geomav.bus.medium import medium_of
 from geomav.bus.messages import SHARE, VOTE, Message, RefPoint, Vote, msg_id
 from geomav.bus.nemesis import liars
 from geomav.bus.records import DELIVERED, Decision, Fate
@@ -87,7 +86,7 @@ class Mav:
         self.inbox = Inbox(run, world.n, steps, cap(params.algorithm, world.m))
         self.journal = Journal(me, recorder, self.membership, clock)
         self.timers = Timers(clock)
-        medium = medium_of(params.app_faults, params.seed, recovery.copies, channel=params.channel)
+        medium = run_medium(params.app_faults, params.seed, recovery.copies, params.channel)
         offsets_s = recovery.copy_offsets_s(params.deadline)
         air = Rounds[Incoming](medium, self.schedule, offsets_s, me) if isinstance(medium, WifiMedium) else None
         self.pulls = Pulls(me, run, world.n, steps, recovery, params.deadline, self.inbox, self.membership, self.time,

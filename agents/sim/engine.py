@@ -16,8 +16,9 @@ from collections.abc import Sequence
 import msgspec
 
 from geomav.bus.channel.settings import CHANNEL_ALONE, Channel
+from geomav.bus.channel.wifi import run_medium
 from geomav.bus.links import PERFECT, Faults
-from geomav.bus.medium import Medium, medium_of
+from geomav.bus.medium import Medium
 from geomav.bus.messages import SHARE, VOTE, Abstain, Estimate, Message, RefPoint, Vote
 from geomav.bus.nemesis import liars, plan
 from geomav.core.algorithms import Algorithm, OwnDecision, cap, points_per_mav, queried, share, voter
@@ -224,7 +225,7 @@ def _medium(faults: Faults, seed: int, recovery: Recovery, channel: Channel | No
         return None
     if channel is not None and not msgspec.structs.replace(faults, nemesis=[]).perfect:
         raise InputError(CHANNEL_ALONE)
-    return medium_of(faults, seed, recovery.copies, channel=channel)
+    return run_medium(faults, seed, recovery.copies, channel)
 
 
 def fly(world: World, alg: Algorithm, seed: int, faults: Faults = PERFECT, deadline_ms: float = 1000.0,

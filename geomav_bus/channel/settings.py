@@ -60,6 +60,8 @@ class Channel(msgspec.Struct, frozen=True, forbid_unknown_fields=True, omit_defa
     queue_frames: int = 500  # ns-3's WifiMacQueue MaxSize
     max_delay_ms: float = 500.0  # ns-3's WifiMacQueue MaxDelay: a frame older than this is dropped
     send_jitter_ms: float = 10.0  # a MAV hands each broadcast to its radio U[0, this] late (RFC 5148); 0: at once
+    tdma_slot_ms: float | None = None  # each MAV u hands its round's messages over u slots into it (then its jitter)
+    signature_bytes: int = 0  # what a signature adds to each frame (--secure sets it; see RunParams.check)
 
     @property
     def cw(self) -> int:
@@ -84,6 +86,8 @@ class Channel(msgspec.Struct, frozen=True, forbid_unknown_fields=True, omit_defa
                 raise ChannelError(f"channel: {name} must be positive, got {value}")
         if self.send_jitter_ms < 0:
             raise ChannelError(f"channel: send_jitter_ms must be >= 0, got {self.send_jitter_ms}")
+        if self.tdma_slot_ms is not None and not (math.isfinite(self.tdma_slot_ms) and self.tdma_slot_ms > 0):
+            raise ChannelError(f"channel: tdma_slot_ms must be positive, got {self.tdma_slot_ms}")
         if self.exponent < 1:
             raise ChannelError(f"channel: exponent must be >= 1, got {self.exponent}")
         if min(self.nakagami_m) < 0.5:
@@ -91,8 +95,9 @@ class Channel(msgspec.Struct, frozen=True, forbid_unknown_fields=True, omit_defa
         d1, d2 = self.nakagami_distances_m
         if not 0 < d1 <= d2:
             raise ChannelError(f"channel: nakagami_distances_m must be 0 < d1 <= d2, got {d1}, {d2}")
-        if self.cw < 1 or self.aifsn < 1 or self.overhead_bytes < 0 or self.capture_margin_db < 0:
-            raise ChannelError("channel: need cw_min >= 1, aifsn >= 1, overhead_bytes >= 0, capture_margin_db >= 0")
+        if self.cw < 1 or self.aifsn < 1 or min(self.overhead_bytes, self.signature_bytes, self.capture_margin_db) < 0:
+            raise ChannelError("channel: need cw_min >= 1, aifsn >= 1, overhead_bytes, signature_bytes and "
+                               "capture_margin_db >= 0")
         return self
 
 

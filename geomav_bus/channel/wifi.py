@@ -17,8 +17,8 @@ from geomav.bus.channel.phy import PHYS, Phy, airtime_us, noise_dbm
 from geomav.bus.channel.propagation import SPEED_OF_LIGHT_M_S, received_dbm
 from geomav.bus.channel.reception import CAUSES, COLLIDED, DELIVERED, Radios, verdicts
 from geomav.bus.channel.settings import Channel
-from geomav.bus.links import OWN, Passage
-from geomav.bus.medium import Listener, Transmission
+from geomav.bus.links import OWN, Faults, Passage
+from geomav.bus.medium import Listener, Medium, Transmission, medium_of
 
 CHANNEL = 0xC4A77E1  # the stream of the medium's draws: fading and backoffs
 _FADE, _BACKOFF, _DECODE, _JITTER = 0, 1, 2, 3
@@ -98,11 +98,17 @@ class WifiMedium:
         self.horizon_s = (channel.max_delay_ms * 1e3 + self.airtime_us(MAX_MSDU)) / 1e6
 
     def launch_s(self, sender: int, step: int, ident: tuple[int, ...]) -> float:
-        """When the MAV hands this transmission to its radio, after it is due: U[0, send_jitter]."""
-        return self.channel.send_jitter_ms / 1e3 * draws.uniform(self.seed, CHANNEL, _JITTER, sender, step, *ident)
+        """When the MAV hands this transmission to its radio, after it is due: in its TDMA slot (if
+        any), then U[0, send_jitter] later."""
+        slot_s = 0.0 if self.channel.tdma_slot_ms is None else sender * self.channel.tdma_slot_ms / 1e3
+        return slot_s + self.channel.send_jitter_ms / 1e3 * draws.uniform(self.seed, CHANNEL, _JITTER, sender, step,
+                                                                          *ident)
 
     def airtime_us(self, size: int) -> float:
-        return airtime_us(self.phy, self.channel.rate_mbps, size, self.channel.overhead_bytes)
+        """A frame of size bytes of payload (a message), with the MAC's, LLC's, IP's and UDP's
+        overheads and its signature (--secure)."""
+        channel = self.channel
+        return airtime_us(self.phy, channel.rate_mbps, size, channel.overhead_bytes + channel.signature_bytes)
 
     def air(self, sent: Sequence[Transmission], to: Sequence[Listener]) -> Air:
         """Run the medium over these transmissions: each one's fate at each listener. The order they
@@ -155,3 +161,8 @@ class WifiMedium:
         by_listener = [air.passages(went, j) for j in range(len(to))]
         return [[OWN if lst.agent == t.sender else by_listener[j][f] for j, lst in enumerate(to)]
                 for f, t in enumerate(sent)]
+
+
+def run_medium(faults: Faults, seed: int, copies: int, channel: Channel | None, *, blake2b: bool = False) -> Medium:
+    """The medium a run flies on: its shared channel, or else its link model (see medium_of)."""
+    return medium_of(faults, seed, copies, blake2b=blake2b) if channel is None else WifiMedium(channel, seed)
