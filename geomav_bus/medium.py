@@ -26,7 +26,8 @@ from geomav import draws
 from geomav.bus.links import OWN, Blake2bLinkModel, Faults, LinkModel, Passage
 
 Vec = tuple[float, float]  # local metres east and north of the world's origin
-__all__ = ["OWN", "Listener", "Medium", "Passage", "Timed", "Transmission", "decide", "medium_of"]
+__all__ = ["OWN", "Alone", "Listener", "Medium", "Passage", "Timed", "Transmission", "decide", "decide_all",
+           "medium_of"]
 
 
 class Transmission(msgspec.Struct, frozen=True, gc=False):
@@ -65,10 +66,13 @@ class Medium(Protocol):
 @runtime_checkable
 class Timed(Protocol):
     """A medium whose fates depend on when within a round each transmission goes (a shared channel):
-    it says when a MAV hands each one to its radio, seconds after the instant it is due (its jitter).
+    it says when a MAV hands each one to its radio, seconds after the instant it is due (its jitter),
+    and how long a frame of a message of size bytes occupies the air.
     The link model is not one: it keys its fates on the round, and a copy's offset adds to its delay."""
 
     def launch_s(self, sender: int, step: int, ident: tuple[int, ...]) -> float: ...
+
+    def airtime_us(self, size: int) -> float: ...
 
 
 def medium_of(faults: Faults, seed: int, copies: int = 1, *, stream: int = draws.LINKS,
@@ -83,3 +87,17 @@ def medium_of(faults: Faults, seed: int, copies: int = 1, *, stream: int = draws
 def decide(medium: Medium, sent: Transmission, to: Listener) -> Passage:
     """One transmission's fate at one listener (a medium of horizon 0 decides it alone)."""
     return medium.fates((sent,), (to,))[0][0]
+
+
+@runtime_checkable
+class Alone(Protocol):
+    """A medium that decides many lone transmissions at once (the shared channel, idle around each)."""
+
+    def alone(self, pairs: Sequence[tuple[Transmission, Listener]]) -> list[Passage]: ...
+
+
+def decide_all(medium: Medium, pairs: Sequence[tuple[Transmission, Listener]]) -> list[Passage]:
+    """Each transmission's fate at its listener, decided alone (as decide does, at once if it can)."""
+    if isinstance(medium, Alone):
+        return medium.alone(pairs)
+    return [decide(medium, sent, to) for sent, to in pairs]

@@ -348,3 +348,26 @@ def test_a_tdma_slot_puts_each_mav_in_its_own_and_a_signature_costs_airtime():
     assert [medium.launch_s(u, 1, (1,)) for u in range(3)] == pytest.approx([0.0, 0.0025, 0.005])
     signed = WifiMedium(Channel(signature_bytes=104), 1)
     assert signed.airtime_us(200) == WifiMedium(Channel(), 1).airtime_us(304)
+
+
+def test_a_study_on_the_channel_flies_each_send_jitter_and_says_what_the_air_cost(capsys, tmp_path):
+    out, uav = tmp_path / "air.png", tmp_path / "uav.toml"
+    uav.write_text('[channel]\npreset = "uav"\n')
+    code, text, _ = cli(capsys, "montecarlo", "--algorithms", "2", "--n", "6", "--iterations", "3", "--k", "3",
+                        "--m", "3", "--p", "0.2", "--jobs", "1", "--channel", "wifi", "--channel-config", uav,
+                        "--send-jitter", "0,tdma:1",
+                        "--recovery", "none,repeat:2", "-o", out, "--json")
+    assert code == 0 and out.stat().st_size > 10_000
+    points = {(p["recovery"], p["send"]): p for p in json.loads(text)["points"]}
+    assert sorted(points) == [("none", "0"), ("none", "tdma:1"), ("repeat:2", "0"), ("repeat:2", "tdma:1")]
+    at_once, slotted = points[("none", "0")], points[("none", "tdma:1")]
+    assert at_once["share_delivery"] == 0.0 and at_once["success"] == 0.0  # synchronised: every share lost
+    # all at once, every MAV is transmitting when the others' frames come: lost to half-duplex
+    assert at_once["transmitting_per_step"] > 0
+    assert slotted["transmitting_per_step"] == slotted["collided_per_step"] == 0
+    assert slotted["share_delivery"] > 0.8 and slotted["channel_exact"] > at_once["channel_exact"]
+    assert points[("repeat:2", "tdma:1")]["airtime_s_per_step"] == pytest.approx(2 * slotted["airtime_s_per_step"],
+                                                                                  rel=0.1)  # a copy costs its air
+    code, _, err = cli(capsys, "montecarlo", "--n", "5", "--iterations", "2", "--jobs", "1", "--send-jitter", "2",
+                       "-o", tmp_path / "x.png")
+    assert code == 2 and "give --channel wifi" in err

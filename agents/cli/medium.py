@@ -10,7 +10,7 @@ from typing import Any
 
 import msgspec
 
-from geomav.bus.channel.settings import Channel, ChannelError, channel_of
+from geomav.bus.channel.settings import Channel, ChannelError, channel_of, sending
 from geomav.errors import read_file
 
 
@@ -31,38 +31,41 @@ def channel_from(args: argparse.Namespace) -> Channel | None:
     fault file, on its preset, with --send-jitter on top; else None (the link model)."""
     source = args.channel_config or getattr(args, "faults", None)
     if args.channel == "links":
-        if args.channel_config is not None or args.send_jitter is not None or (source and channel_table(source)):
+        jitter = getattr(args, "send_jitter", None) or getattr(args, "send_jitters", None)
+        if args.channel_config is not None or jitter is not None or (source and channel_table(source)):
             raise ChannelError("--channel-config, --send-jitter and a fault file's [channel] table set the wifi "
                                "channel: give --channel wifi with them")
         return None
     table = {} if source is None else channel_table(source)
-    return channel_of({**table, **(args.send_jitter or {})}, source or "channel")
+    return channel_of({**table, **(getattr(args, "send_jitter", None) or {})}, source or "channel")
 
 
 def send_jitter(text: str) -> dict[str, Any]:
-    """--send-jitter MS (uniform in [0, MS]; 0: at once) or tdma:SLOT_MS, as [channel] keys."""
     try:
-        if text.startswith("tdma:"):
-            slot = float(text[5:])
-            if not slot > 0:
-                raise ValueError
-            return {"tdma_slot_ms": slot, "send_jitter_ms": 0.0}
-        jitter = float(text)
-        if not jitter >= 0:
-            raise ValueError
-        return {"send_jitter_ms": jitter, "tdma_slot_ms": None}
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a jitter in ms (>= 0) nor tdma:SLOT_MS (> 0): {text!r}") from None
+        return sending(text)
+    except ChannelError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def add_channel(p: argparse.ArgumentParser) -> None:
+def send_jitters(text: str) -> tuple[str, ...]:
+    """A comma-separated list of --send-jitter settings, each judged."""
+    settings = tuple(x.strip() for x in text.split(",") if x.strip())
+    for setting in settings or (text,):
+        send_jitter(setting)
+    return settings
+
+
+def add_channel(p: argparse.ArgumentParser, sweep: bool = False) -> None:
+    """The network's flags; sweep: --send-jitter takes a list, every mission flown under each."""
     p.add_argument("--channel", choices=("links", "wifi"), default="links",
                    help="the network: the link model (each link on its own, the default) or one shared 802.11 "
                         "channel, whose loss emerges (docs/channel.md)")
     p.add_argument("--channel-config", default=None, metavar="FILE",
                    help="with --channel wifi: a file whose [channel] table sets the channel (preset, "
                         "send_jitter_ms, ...; default: the fault file's, if it has one)")
-    p.add_argument("--send-jitter", type=send_jitter, default=None, metavar="MS|tdma:SLOT_MS",
+    p.add_argument("--send-jitter", type=send_jitters if sweep else send_jitter, default=None,
+                   dest="send_jitters" if sweep else "send_jitter", metavar="MS|tdma:SLOT_MS" + ",..." * sweep,
                    help="with --channel wifi: when each MAV hands a message to its radio, after it is due: uniform "
                         "in [0, MS] (default 10; 0: at once, as synchronised rounds do), or in its own TDMA slot "
-                        "(MAV u at u * SLOT_MS into the round)")
+                        "(MAV u at u * SLOT_MS into the round)" + ("; comma-separated, each flown on every mission"
+                                                                    if sweep else ""))

@@ -56,13 +56,14 @@ def add(sub: argparse._SubParsersAction) -> None:
     add_where(p, os.cpu_count() or 1, "worker processes of the embedded Dask cluster (default: one per core, "
               f"{os.cpu_count() or 1} here; 1: no cluster, in this process)",
               "run the cells on a running Dask scheduler's workers instead (geomav of this version)")
-    add_channel(p)
+    add_channel(p, sweep=True)
     p.add_argument("-o", "--out", default="fig7.png", help="figure file; .csv and .json beside it")
     add_json(p)
     p.set_defaults(verb=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from geomav.present.channel_figure import channel_figure
     from geomav.present.paper_figures import figure7
     from geomav.present.plots import liars_figure, recovery_figure
     from geomav.present.report import progress
@@ -78,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
     setup = Setup(tuple(args.algorithms), tuple(args.n), tuple(args.loss), args.iterations, args.m, args.k, args.p,
                   args.q, args.decoys, None, args.seed, vote=args.vote, recoveries=strategies or ("none",),
                   burst=args.burst, liars=tuple(args.liars), liar_strategy=args.liar_strategy, defences=args.defences,
-                  channel=channel_from(args))
+                  channel=channel_from(args), sends=args.send_jitters or ())
     if args.figure == 7:
         setup = msgspec.structs.replace(setup, **FIGURE7)
     setup = setup.check()
@@ -102,7 +103,9 @@ def run(args: argparse.Namespace) -> int:
                + (f", loss bursts of {args.burst:g}" if args.burst else "")
                + ("" if setup.channel is None else f", on one shared {setup.channel.standard} channel")
                + f", {args.iterations} missions per point (95 % intervals)")
-    if len(setup.liars) > 1:
+    if setup.channel is not None and (len(setup.sends) > 1 or len(setup.recoveries) > 1):
+        channel_figure(points, out, f"engine, {caption}; dotted: the exact model at the delivery measured")
+    elif len(setup.liars) > 1:
         liars_figure(points, out, f"engine, {caption}")
     elif len(setup.recoveries) > 1 or (len(args.loss) > 1 and len(args.n) == 1):
         recovery_figure(points, out, f"engine, {caption}")

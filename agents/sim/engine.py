@@ -10,6 +10,7 @@ Receivers that hold the same messages reach the same decision, so each distinct 
 
 from __future__ import annotations
 
+import itertools
 from collections import defaultdict
 from collections.abc import Sequence
 
@@ -59,6 +60,9 @@ class StepOutcome(msgspec.Struct, frozen=True):
     replies: int = 0  # messages sent back to pulls
     bytes_sent: int = 0  # messages, copies, queries and replies
     rounds_s: float = 0.0  # logical seconds from the share round's start to the end of the vote round
+    airtime_s: float = 0.0  # on a shared channel: the airtime of the messages' frames, copies included
+    lost: tuple[int, ...] = ()  # on a shared channel: (frame, receiver) pairs lost by cause (CAUSES[1:])
+    share_delivery: float = 1.0  # of the (share message, other MAV) pairs, those held by the share deadline
 
 
 class Flight(msgspec.Struct, frozen=True):
@@ -263,11 +267,21 @@ def fly(world: World, alg: Algorithm, seed: int, faults: Faults = PERFECT, deadl
             played.shares.requests + played.votes.requests, played.shares.replies + played.votes.replies,
             played.shares.bytes_sent + played.votes.bytes_sent,
             (played.shares.end_ms + (played.votes.end_ms if alg.vote != "none" else 0.0)) / 1000,
+            (played.shares.airtime_us + played.votes.airtime_us) / 1e6,
+            tuple(a + b for a, b in itertools.zip_longest(played.shares.lost, played.votes.lost, fillvalue=0)),
+            held_share(shares, played.shares.held),
         ))
     final = [start_of(here[u], adopted[u]) for u in range(n)]
     honest = [u for u in range(n) if u not in rules.liars]
     reached = sum(world.is_waypoint(len(world.steps), final[u]) for u in honest)
     return Flight(n, outcomes, final, reached, reached > len(honest) / 2)
+
+
+def held_share(messages: Sequence[Message], held: Sequence[tuple[int, ...]]) -> float:
+    """Of the (message, MAV other than its sender) pairs, the share held (1: none to hold)."""
+    pairs = len(messages) * (len(held) - 1)
+    got = sum(messages[i].sender != v for v, h in enumerate(held) for i in h)
+    return got / pairs if pairs else 1.0
 
 
 def engine_lies(faults: Faults, n: int, seed: int, world: World) -> dict[int, Strategy]:

@@ -12,8 +12,9 @@ from collections.abc import Sequence
 
 import msgspec
 
+from geomav.bus.channel.reception import CAUSES
 from geomav.bus.links import query_id, reply_id, transmission_id
-from geomav.bus.medium import Listener, Medium, Passage, Timed, Transmission, decide
+from geomav.bus.medium import Listener, Medium, Passage, Timed, Transmission, decide_all
 from geomav.bus.messages import PULLED, Message, Request, encode, msg_id
 from geomav.core.air import frame, round_start
 from geomav.core.algorithms import Algorithm
@@ -35,6 +36,8 @@ class Exchange(msgspec.Struct, frozen=True):
     bytes_sent: int  # copies, queries and replies too
     recovered: int  # (message, receiver) pairs held only through a copy or a reply
     end_ms: float  # when the round was over for the last receiver (the deadline if someone still missed something)
+    airtime_us: float = 0.0  # on a shared channel: the messages' frames' airtime, copies included
+    lost: tuple[int, ...] = ()  # on a shared channel: (frame, receiver) pairs lost, by cause (CAUSES[1:])
 
 
 class RoundSettings(msgspec.Struct, frozen=True, kw_only=True):
@@ -69,6 +72,7 @@ class _Round:
         self.first = [[math.inf] * len(messages) for _ in places]
         sent, offsets = self._transmissions(copies)
         fates = medium.fates(sent, self.listeners)
+        self.airtime_us, self.lost = _on_air(medium, sent, fates)
         for t, transmission in enumerate(sent):
             i, c = divmod(t, len(copies))
             for v, fate in enumerate(fates[t]):
@@ -98,41 +102,57 @@ class _Round:
                 offsets.append(copy_s if timed is None else (sent[-1].at or 0.0) - self.elapsed_s)
         return sent, offsets
 
-    def _exchange(self, sender: int, receiver: int, ident: tuple[int, ...], size: int) -> Passage:
-        """A pull's query or reply on the medium, from sender's place to receiver's."""
-        return decide(self.medium, Transmission(sender, self.step, ident, self.elapsed_s, self.places[sender], size),
-                      self.listeners[receiver])
+    def _exchanges(self, sent: Sequence[tuple[int, int, tuple[int, ...], int]]) -> list[Passage]:
+        """Pulls' queries or replies (sender, receiver, ident, size) on the medium, each alone, from
+        its sender's place to its receiver's."""
+        return decide_all(self.medium, [(Transmission(sender, self.step, ident, self.elapsed_s, self.places[sender],
+                                                      size), self.listeners[receiver])
+                                        for sender, receiver, ident, size in sent])
 
     def pulls(self, expected: Sequence[frozenset[int]]) -> tuple[int, int, int]:
-        """The pulls, arrival advanced by their replies; (requests, replies, bytes of both)."""
-        messages, step, n, kind, deadline_ms = self.messages, self.step, len(self.places), self.kind, self.deadline_ms
+        """The pulls, arrival advanced by their replies; (requests, replies, bytes of both). An
+        attempt's queries are all decided at once, then their replies (what a query asks is set by
+        what arrived before the attempt, and a reply arrives after it)."""
+        messages, step, kind, deadline_ms = self.messages, self.step, self.kind, self.deadline_ms
         arrival, mine, index = self.arrival, self.mine, {msg_id(m): i for i, m in enumerate(messages)}
         pushed = [row[:] for row in arrival]
         requests = replies = bytes_sent = 0
         for attempt, at_s in enumerate(self.rules.recovery.attempt_offsets_s(deadline_ms / 1000)):
             at = at_s * 1000
-            for w in range(n):
-                def whole(s: int, w: int = w, at: float = at) -> bool:
-                    return bool(mine.get(s)) and all(arrival[w][i] <= at for i in mine[s])
-                for s in wanted(expected[w], w, whole):
-                    theirs = mine.get(s, [])
-                    have = [msg_id(messages[i]) for i in theirs if arrival[w][i] <= at]
-                    request = Request(run=self.rules.run, step=step, requester=w, origin=s, kind=kind, attempt=attempt,
-                                      have=have, pos=to_geo(self.rules.clues.origin, self.places[w]))
-                    size = len(encode(request))
-                    requests, bytes_sent = requests + 1, bytes_sent + size
-                    for r in responders(attempt, s, w, n):
-                        query = self._exchange(w, r, query_id(s, step, PULLED[kind], attempt), size)
-                        if query.dropped is not None:
-                            continue
-                        reached = at + query.delays_ms[0]
-                        for m in fresh((messages[i] for i in theirs if pushed[r][i] < deadline_ms), have):
-                            i = index[msg_id(m)]  # r serves it once it holds it
-                            bytes_sent, replies = bytes_sent + self.sizes[i], replies + 1
-                            reply = self._exchange(r, w, reply_id(s, m.seq, attempt), self.sizes[i])
-                            if reply.dropped is None:
-                                arrival[w][i] = min(arrival[w][i], max(reached, pushed[r][i]) + reply.delays_ms[0])
+            asked, count, size_sum = self._asked(attempt, at, expected)
+            requests, bytes_sent = requests + count, bytes_sent + size_sum
+            queries = self._exchanges([(w, r, query_id(s, step, PULLED[kind], attempt), size)
+                                       for w, s, _, r, size in asked])
+            served = []  # (requester, message, responder, when the query reached it)
+            for (w, s, have, r, _), query in zip(asked, queries, strict=True):
+                if query.dropped is None:
+                    served += [(w, index[msg_id(m)], r, at + query.delays_ms[0]) for m in fresh(
+                        (messages[i] for i in mine.get(s, []) if pushed[r][i] < deadline_ms), have)]  # once it has it
+            answers = self._exchanges([(r, w, reply_id(messages[i].sender, messages[i].seq, attempt), self.sizes[i])
+                                       for w, i, r, _ in served])
+            replies, bytes_sent = replies + len(served), bytes_sent + sum(self.sizes[i] for _, i, _, _ in served)
+            for (w, i, r, reached), reply in zip(served, answers, strict=True):
+                if reply.dropped is None:
+                    arrival[w][i] = min(arrival[w][i], max(reached, pushed[r][i]) + reply.delays_ms[0])
         return requests, replies, bytes_sent
+
+    def _asked(self, attempt: int, at: float, expected: Sequence[frozenset[int]]
+               ) -> tuple[list[tuple[int, int, list, int, int]], int, int]:
+        """What an attempt at `at` (ms into the round) asks: per (requester, origin) what it holds of
+        the origin's, each query to each responder with its size; the requests, and their bytes."""
+        messages, arrival, mine, n = self.messages, self.arrival, self.mine, len(self.places)
+        asked, count, size_sum = [], 0, 0
+        for w in range(n):
+            def whole(s: int, w: int = w) -> bool:
+                return bool(mine.get(s)) and all(arrival[w][i] <= at for i in mine[s])
+            for s in wanted(expected[w], w, whole):
+                have = [msg_id(messages[i]) for i in mine.get(s, []) if arrival[w][i] <= at]
+                request = Request(run=self.rules.run, step=self.step, requester=w, origin=s, kind=self.kind,
+                                  attempt=attempt, have=have, pos=to_geo(self.rules.clues.origin, self.places[w]))
+                size = len(encode(request))
+                count, size_sum = count + 1, size_sum + size
+                asked += [(w, s, have, r, size) for r in responders(attempt, s, w, n)]
+        return asked, count, size_sum
 
     def holdings(self, expected: Sequence[frozenset[int]]) -> tuple[list[tuple[int, ...]], int, float]:
         """Per receiver the messages it holds by the deadline; the (message, receiver) pairs held only
@@ -163,7 +183,23 @@ def exchange(rules: RoundSettings, kind: str, messages: Sequence[Message], step:
     played = _Round(rules, rules.medium, kind, messages, step, places, copies, sizes)
     requests, replies, pulled_bytes = played.pulls(expected)
     held, recovered, end_ms = played.holdings(expected)
-    return Exchange(held, sent, requests, replies, bytes_sent + pulled_bytes, recovered, end_ms)
+    return Exchange(held, sent, requests, replies, bytes_sent + pulled_bytes, recovered, end_ms, played.airtime_us,
+                    played.lost)
+
+
+def _on_air(medium: Medium, sent: Sequence[Transmission], fates: Sequence[Sequence[Passage]]
+            ) -> tuple[float, tuple[int, ...]]:
+    """On a shared channel (Timed), the frames' airtime and their (frame, receiver) pairs lost by
+    cause; else nothing."""
+    if not isinstance(medium, Timed):
+        return 0.0, ()
+    index = {cause: i for i, cause in enumerate(CAUSES[1:])}
+    lost = [0] * len(index)
+    for row in fates:
+        for passage in row:
+            if passage.dropped is not None:
+                lost[index[passage.dropped.split(" with ")[0]]] += 1
+    return math.fsum(medium.airtime_us(t.size) for t in sent), tuple(lost)
 
 
 def by_sender(messages: Sequence[Message]) -> dict[int, list[int]]:

@@ -22,7 +22,8 @@ import msgspec
 from geomav import draws
 from geomav.analysis.stats import wilson
 from geomav.analysis.theory import exact_error, paper_error, voting_q
-from geomav.bus.channel.settings import Channel
+from geomav.bus.channel.reception import CAUSES
+from geomav.bus.channel.settings import Channel, sending
 from geomav.bus.links import Faults, Link
 from geomav.core.algorithms import algorithm, default_threshold
 from geomav.core.recovery import in_logical_time, recovery
@@ -63,6 +64,13 @@ class Setup(msgspec.Struct, frozen=True):
     liar_strategy: str = "fake-circle"
     defences: tuple[str, ...] = ("caps",)  # and under each defence (see studies.liars)
     channel: Channel | None = None  # on this shared 802.11 channel instead of the link model (loss 0)
+    sends: tuple[str, ...] = ()  # on the channel: every mission flies under each send jitter (MS or tdma:SLOT_MS)
+
+    def channel_for(self, send: str) -> Channel | None:
+        """The channel a mission flies on under a send setting ("": the setup's own)."""
+        if self.channel is None or not send:
+            return self.channel
+        return msgspec.structs.replace(self.channel, **sending(send)).check()
 
     def m_of(self, index: int) -> int:
         return self.m if self.ms is None else self.ms[index]
@@ -81,6 +89,10 @@ class Setup(msgspec.Struct, frozen=True):
             Faults(Link(loss=loss, burst=self.burst)).check()
         if self.channel is not None and (any(self.losses) or self.burst is not None):
             raise InputError("--channel wifi replaces the link model: its loss emerges; give no --loss or --burst")
+        if self.sends and self.channel is None:
+            raise InputError("--send-jitter says when the MAVs hand messages to the radio: give --channel wifi with it")
+        for text in self.sends:
+            self.channel_for(text)
         for text in self.recoveries:
             in_logical_time(recovery(text))
         liars.check(self.liars, self.liar_strategy, self.defences, max(self.ns))
@@ -133,6 +145,15 @@ class Point(msgspec.Struct, frozen=True):
     requests_per_step: float = 0.0
     replies_per_step: float = 0.0
     rounds_s_per_step: float = 0.0  # logical seconds from a step's share round to the end of its vote round
+    send: str = ""  # on the channel: the send jitter flown ("": the channel's own)
+    airtime_s_per_step: float = 0.0  # on the channel: the messages' frames' airtime, copies included
+    share_delivery: float = 1.0  # of the (share message, other MAV) pairs, those held by the deadline
+    weak_per_step: float = 0.0  # on the channel: (frame, receiver) pairs lost, by cause
+    faded_per_step: float = 0.0
+    collided_per_step: float = 0.0
+    transmitting_per_step: float = 0.0
+    overflow_per_step: float = 0.0
+    channel_exact: float | None = None  # the exact model with each point held at the share_delivery measured
 
 
 class MonteCarloReport(Output, frozen=True, tag="montecarlo"):
@@ -147,10 +168,11 @@ class MonteCarloReport(Output, frozen=True, tag="montecarlo"):
     reused: int = 0
 
 
-Key = tuple[int, int, float, str, int, str]  # (alg, n, loss, recovery, liars, defence)
+Key = tuple[int, int, float, str, int, str, str]  # (alg, n, loss, recovery, liars, defence, send)
 Counts = dict[Key, list[float]]  # -> missions, wins, steps, errors,
-# p sum, p count, exact success sum, exact count, steps flown, sent, bytes, requests, replies, rounds seconds
-ROW = 14
+# p sum, p count, exact success sum, exact count, steps flown, sent, bytes, requests, replies, rounds seconds,
+# airtime seconds, share delivery, and the pairs lost by each cause (CAUSES[1:])
+ROW = 21
 
 
 def _block(setup: Setup, n: int, start: int, stop: int) -> Counts:
@@ -165,21 +187,22 @@ def _block(setup: Setup, n: int, start: int, stop: int) -> Counts:
             if (m, q) not in worlds:
                 worlds[m, q] = generate(seed, n, setup.k, indicators_of(setup, m, q, seed), setup.layout)
             world = worlds[m, q]
-            for loss, strategy, count, defence in itertools.product(setup.losses, setup.recoveries, setup.liars,
-                                                                    setup.defences):
+            for loss, strategy, count, defence, send in itertools.product(
+                    setup.losses, setup.recoveries, setup.liars, setup.defences, setup.sends or ("",)):
                 if count >= n:  # more liars than this swarm has MAVs
                     continue
                 faults = liars.with_liars(Faults(Link(loss=loss, burst=setup.burst)), count, setup.liar_strategy)
                 mission = fly(world, liars.defended(alg, defence), seed, faults, setup.deadline_ms,
-                              recovery=strategies[strategy], channel=setup.channel)
-                row = counts.setdefault((alg.number, n, loss, strategy, count, defence), [0.0] * ROW)
+                              recovery=strategies[strategy], channel=setup.channel_for(send))
+                row = counts.setdefault((alg.number, n, loss, strategy, count, defence, send), [0.0] * ROW)
                 row[0] += 1
                 row[1] += mission.success
                 for s in mission.steps:
                     if s.on_course > n / 2:
                         row[2] += 1
                         row[3] += s.correct <= n / 2
-                    for j, x in enumerate((1, s.sent, s.bytes_sent, s.requests, s.replies, s.rounds_s), 8):
+                    flown = (1, s.sent, s.bytes_sent, s.requests, s.replies, s.rounds_s, s.airtime_s, s.share_delivery)
+                    for j, x in enumerate((*flown, *(s.lost or (0,) * len(CAUSES[1:]))), 8):
                         row[j] += x
                 if setup.drawn:
                     row[4] += math.fsum(ind.p for ind in world.indicators)
@@ -215,8 +238,9 @@ def run(setup: Setup, where: Cluster | None = None, on_block: Callable[[int], No
                 acc[j] += x
     strategies = {text: j for j, text in enumerate(setup.recoveries)}
     defences = {text: j for j, text in enumerate(setup.defences)}
+    sends = {text: j for j, text in enumerate(setup.sends or ("",))}
     return [_point(setup, key, totals[key])
-            for key in sorted(totals, key=lambda k: (*k[:3], strategies[k[3]], k[4], defences[k[5]]))]
+            for key in sorted(totals, key=lambda k: (*k[:3], strategies[k[3]], k[4], defences[k[5]], sends[k[6]]))]
 
 
 def _rows(setup: Setup, n: int, start: int, stop: int) -> Rows:
@@ -224,7 +248,7 @@ def _rows(setup: Setup, n: int, start: int, stop: int) -> Rows:
 
 
 def _point(setup: Setup, key: Key, row: Sequence[float]) -> Point:
-    alg, n, loss, strategy, count, defence = key
+    alg, n, loss, strategy, count, defence, send = key
     missions, wins, steps, errors = (int(x) for x in row[:4])
     m = setup.m_of(setup.algorithms.index(alg))
     low, high = wilson(wins, missions)
@@ -239,8 +263,17 @@ def _point(setup: Setup, key: Key, row: Sequence[float]) -> Point:
         if mean_p is not None:
             paper = (1 - paper_error(alg, n, m, mean_p)) ** (setup.k - 1)
     flown = max(1.0, row[8])
+    per_step = [x / flown for x in row[9:ROW]]
+    on_channel = None
+    if setup.channel is not None and count == 0 and setup.layout == "coherent" and not setup.drawn and setup.p:
+        q = setup.q_of(setup.algorithms.index(alg))
+        on_channel = (1 - exact_error(alg, n, [setup.p] * m, (1.0 if q is None else q) * per_step[6],
+                                      threshold=setup.threshold)) ** (setup.k - 1)
+    sent, sent_bytes, requests, replies, rounds_s, airtime_s, delivery, *lost = per_step
+    weak, faded, collided, transmitting, overflow = lost
     return Point(alg, n, loss, strategy, count, defence, missions, wins, wins / missions, low, high, steps, errors,
-                 exact, paper, m, mean_p, *(x / flown for x in row[9:14]))
+                 exact, paper, m, mean_p, sent, sent_bytes, requests, replies, rounds_s, send, airtime_s, delivery,
+                 weak, faded, collided, transmitting, overflow, on_channel)
 
 
 def write(report: MonteCarloReport, out: Path) -> list[Path]:

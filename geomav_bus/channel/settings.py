@@ -118,3 +118,18 @@ def channel_of(table: dict[str, Any], where: str = "channel") -> Channel:
         return msgspec.convert({**PRESETS[preset], **table}, Channel).check()
     except msgspec.ValidationError as exc:
         raise ChannelError(f"{where}: {exc}") from None
+
+
+def sending(text: str) -> dict[str, Any]:
+    """When the MAVs hand their messages to the radio, as a flag says it: MS (uniform in [0, MS];
+    0: at once) or tdma:SLOT_MS (each in its own slot), as [channel] keys; ChannelError if neither."""
+    try:
+        slotted = text.startswith("tdma:")
+        value = float(text[5:] if slotted else text)
+        if not math.isfinite(value) or value < 0 or (slotted and value == 0):
+            raise ValueError
+    except ValueError:
+        raise ChannelError(f"not a jitter in ms (>= 0) nor tdma:SLOT_MS (> 0): {text!r}") from None
+    if slotted:
+        return {"tdma_slot_ms": value, "send_jitter_ms": 0.0}
+    return {"send_jitter_ms": value, "tdma_slot_ms": None}

@@ -6,6 +6,7 @@ transmissions computes the same schedule, so the swarm needs no central medium."
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -15,7 +16,7 @@ from geomav.bus.channel.decoding import decoder
 from geomav.bus.channel.mac import Mac
 from geomav.bus.channel.phy import PHYS, Phy, airtime_us, noise_dbm
 from geomav.bus.channel.propagation import SPEED_OF_LIGHT_M_S, received_dbm
-from geomav.bus.channel.reception import CAUSES, COLLIDED, DELIVERED, Radios, verdicts
+from geomav.bus.channel.reception import CAUSES, COLLIDED, DELIVERED, FADED, WEAK, Radios, verdicts
 from geomav.bus.channel.settings import Channel
 from geomav.bus.links import OWN, Faults, Passage
 from geomav.bus.medium import Listener, Medium, Transmission, medium_of
@@ -155,8 +156,37 @@ class WifiMedium:
                    radios, slot_us=self.phy.slot_us, difs_us=self.phy.difs_us(channel.aifsn), eifs_us=self.eifs_us,
                    cw=channel.cw, queue_frames=channel.queue_frames, max_delay_us=channel.max_delay_ms * 1e3).run()
 
+    def alone(self, pairs: Sequence[tuple[Transmission, Listener]]) -> list[Passage]:
+        """Each frame alone on an idle channel, at its listener: what air() makes of it (on the air
+        after DIFS, detected if strong enough, decoded at its SNR), for many pairs at once."""
+        if any(t.at is None or t.pos is None or lst.pos is None for t, lst in pairs):
+            raise ValueError("the wifi medium needs when and where each transmission went and where each listener is")
+        channel, noise = self.channel, noise_dbm(self.phy, self.channel.noise_figure_db)
+        keys = draws.words([draws.hash64(self.seed, CHANNEL, t.sender, t.step, *t.ident) for t, _ in pairs])
+        agents = draws.words([lst.agent for _, lst in pairs])
+        d = np.array([math.dist(t.pos, lst.pos) for t, lst in pairs])  # type: ignore[arg-type]  # checked above
+        mean, rx = received_dbm(channel, self.phy.frequency_hz, d, draws.extend(keys, _FADE, agents))
+        weakest = channel.preamble_dbm if channel.preamble_detection else channel.sensitivity_dbm
+        lost_preamble = channel.preamble_detection & (rx - noise < channel.preamble_snr_db)
+        decoded = draws.to_unit(draws.extend(keys, _DECODE, agents)) < self.decoder.success(rx - noise)
+        difs = self.phy.difs_us(channel.aifsn)
+        out = []
+        for j, (t, lst) in enumerate(pairs):
+            if lst.agent == t.sender:
+                out.append(OWN)
+            elif rx[j] < weakest or not (lost_preamble[j] or decoded[j]):
+                out.append(Passage(CAUSES[FADED if mean[j] >= weakest else WEAK]))
+            elif lost_preamble[j]:  # its preamble lost in the noise: as ns-3 has it, it collides with itself
+                out.append(Passage(f"{CAUSES[COLLIDED]} with {t.sender}"))
+            else:
+                out.append(Passage(None, ((difs + self.airtime_us(t.size) + d[j] / SPEED_OF_LIGHT_M_S * 1e6) / 1e3,)))
+        return out
+
     def fates(self, sent: Sequence[Transmission], to: Sequence[Listener]) -> list[list[Passage]]:
-        """Per transmission, per listener, what becomes of it there (OWN at its own sender)."""
+        """Per transmission, per listener, what becomes of it there (OWN at its own sender); a lone
+        one as alone() has it (the same, sooner)."""
+        if len(sent) == 1:
+            return [self.alone([(sent[0], lst) for lst in to])]
         air, went = self.air(sent, to), [t.at or 0.0 for t in sent]
         by_listener = [air.passages(went, j) for j in range(len(to))]
         return [[OWN if lst.agent == t.sender else by_listener[j][f] for j, lst in enumerate(to)]
