@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import random
 
 import numpy as np
 import pytest
@@ -356,10 +357,11 @@ def test_a_study_on_the_channel_flies_each_send_jitter_and_says_what_the_air_cos
     code, text, _ = cli(capsys, "montecarlo", "--algorithms", "2", "--n", "6", "--iterations", "3", "--k", "3",
                         "--m", "3", "--p", "0.2", "--jobs", "1", "--channel", "wifi", "--channel-config", uav,
                         "--send-jitter", "0,tdma:1",
-                        "--recovery", "none,repeat:2", "-o", out, "--json")
+                        "--recovery", "none,repeat:2,pull", "-o", out, "--json")
     assert code == 0 and out.stat().st_size > 10_000
     points = {(p["recovery"], p["send"]): p for p in json.loads(text)["points"]}
-    assert sorted(points) == [("none", "0"), ("none", "tdma:1"), ("repeat:2", "0"), ("repeat:2", "tdma:1")]
+    assert sorted(points) == [(r, s) for r in ("none", "pull", "repeat:2") for s in ("0", "tdma:1")]
+    assert points[("pull", "0")]["requests_per_step"] > 0  # what every share lost, asked for again
     at_once, slotted = points[("none", "0")], points[("none", "tdma:1")]
     assert at_once["share_delivery"] == 0.0 and at_once["success"] == 0.0  # synchronised: every share lost
     # all at once, every MAV is transmitting when the others' frames come: lost to half-duplex
@@ -371,3 +373,21 @@ def test_a_study_on_the_channel_flies_each_send_jitter_and_says_what_the_air_cos
     code, _, err = cli(capsys, "montecarlo", "--n", "5", "--iterations", "2", "--jobs", "1", "--send-jitter", "2",
                        "-o", tmp_path / "x.png")
     assert code == 2 and "give --channel wifi" in err
+
+
+def test_a_lone_frame_is_decided_without_the_mac_as_the_mac_decides_it():
+    """WifiMedium.alone (pulls' queries and replies, many at once) against air() on one frame."""
+    rng = random.Random(3)
+    for trial in range(400):
+        standard, rate = rng.choice([("80211a", 6.0), ("80211b", 1.0), ("80211p", 3.0), ("80211g", 54.0)])
+        channel = Channel(standard=standard, rate_mbps=rate, fading=rng.choice(["none", "nakagami"]),
+                          exponent=rng.choice([2.0, 3.0]), preamble_detection=rng.random() < 0.7,
+                          sinr_db=rng.choice([None, 4.0]), preamble_snr_db=rng.choice([4.0, 20.0]))
+        medium = WifiMedium(channel, trial)
+        sent = Transmission(rng.randrange(5), 1, (rng.randrange(9), 1), 10.0, (0.0, 0.0), rng.choice([50, 200, 800]))
+        to = Listener(5 + rng.randrange(5), (rng.uniform(0, 300), rng.uniform(0, 300)))
+        [alone] = medium.alone([(sent, to)])
+        [on_air] = medium.air([sent], [to]).passages([sent.at], 0)
+        assert alone.dropped == on_air.dropped
+        assert alone.delays_ms == pytest.approx(on_air.delays_ms, abs=1e-9)
+        assert all(type(x) is float for x in alone.delays_ms)  # what a study's cells store as JSON

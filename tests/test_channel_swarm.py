@@ -4,6 +4,7 @@ which recomputes every fate from the recording alone."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import msgspec
@@ -61,6 +62,24 @@ def test_the_engine_and_the_what_if_fly_the_golden_on_its_channel(capsys):
     assert engine.compared == 18 and engine.ok
     code, out, err = cli(capsys, "whatif", GOLDEN, "--loss", "0.1")
     assert code == 2 and "shared channel replaces the link model" in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.swarm
+def test_a_sweep_flies_its_swarms_on_the_channel(capsys, tmp_path):
+    code, out, err = cli(capsys, "sweep", "--algorithms", "2", "--loss", "0", "--runs", "1", "--n", "5", "--k", "3",
+                         "--m", "3", "--channel", "wifi", "--channel-config", _uav(tmp_path), "-o", tmp_path / "sweep",
+                         "--json")
+    assert code == 0, err
+    [cell] = json.loads(out)["cells"]
+    assert cell["runs"] == 1 and cell["success"] == 1.0
+    [run] = [p for p in (tmp_path / "sweep").rglob("*.mcap")]
+    assert load(run).params.channel is not None
+
+
+@pytest.mark.fast
+def test_a_sweep_on_the_channel_takes_no_loss(capsys, tmp_path):
+    code, _, err = cli(capsys, "sweep", "--loss", "0,0.1", "--channel", "wifi", "-o", tmp_path / "s")
+    assert code == 2 and "sweep it with --loss 0" in err
 
 
 @pytest.mark.fast

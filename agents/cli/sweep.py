@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from geomav.bus.channel.settings import CHANNEL_ALONE
 from geomav.bus.links import PERFECT, Faults, Link
 from geomav.cli.args import (
     add_dilation,
@@ -21,6 +22,7 @@ from geomav.cli.args import (
     world_from,
     writable_dir,
 )
+from geomav.cli.medium import add_channel, channel_from
 from geomav.cli.where import add_where, cluster
 from geomav.core.algorithms import VOTE_POLICIES, algorithm
 from geomav.core.recovery import NONE
@@ -59,6 +61,7 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--defences", type=names, default=("caps",), metavar="D,...",
                    help="comma-separated defences of the honest MAVs: none, caps, quorum, caps+quorum (quorum 0.5)")
     add_layers(p, several=True)
+    add_channel(p)
     p.add_argument("--runs", type=int, default=5, help="runs per cell (seeds seed..seed+runs-1)")
     add_world(p, defaults=False)
     p.add_argument("--deadline", type=positive, default=1.0, help="seconds a round waits at most")
@@ -87,9 +90,12 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("sweep several --votes or several --recovery strategies and transports, not both at once")
     if args.burst is not None:
         Faults(Link(loss=0.1, burst=args.burst)).check()
+    channel = channel_from(args)
+    if channel is not None and any(args.loss):
+        raise InputError(f"{CHANNEL_ALONE}: sweep it with --loss 0")
     for transport, rec in variants:  # each variant with the layer, judged before anything starts
         RunParams("check", 1, algorithm(2), PERFECT, recovery=rec, loss_layer=args.loss_layer,
-                  transport=transport).check(generate(1, 3, 2, default_indicators(1)))
+                  transport=transport, channel=channel).check(generate(1, 3, 2, default_indicators(1)))
     first = world_from(args)  # checks the world flags once, before anything starts
     check_liars(args.liars, args.liar_strategy, args.defences, first.n)
     algorithms = [algorithm(number, vote=vote).check(first.n, first.m)
@@ -103,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
                              deadline=args.deadline, jobs=1 if args.cluster else args.jobs,  # swarms on one host
                              variants=tuple(variants), burst=args.burst, loss_layer=args.loss_layer,
                              liars=tuple(args.liars), liar_strategy=args.liar_strategy, defences=tuple(args.defences),
-                             dilation=args.dilation)
+                             dilation=args.dilation, channel=channel)
     total, store = len(settings.tasks()), Store(out / "cells")
     with progress(hidden=args.json) as bar:
         task = bar.add_task(f"sweep: {total} swarms of {first.n}", total=total)

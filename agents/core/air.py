@@ -30,7 +30,7 @@ import numpy as np
 
 from geomav.bus.channel.wifi import Air
 from geomav.bus.links import Passage, transmission_id
-from geomav.bus.medium import Listener, Transmission, Vec
+from geomav.bus.medium import Listener, Timed, Transmission, Vec
 from geomav.bus.messages import SHARE, Message, RefPoint, round_of
 from geomav.core.rounds import Schedule
 
@@ -40,18 +40,12 @@ Group = tuple[int, str]  # a round: (step, "share" or "vote")
 Key = tuple[int, tuple[int, ...]]  # a frame: (sender, ident)
 
 
-class Channel(Protocol):
+class Channel(Timed, Protocol):
     """What the rounds need of a shared medium (geomav.bus.channel.wifi.WifiMedium)."""
 
     horizon_s: float
 
-    def launch_s(self, sender: int, step: int, ident: tuple[int, ...]) -> float: ...
-
     def air(self, sent: Sequence[Transmission], to: Sequence[Listener]) -> Air: ...
-
-
-class Launch(Protocol):
-    def launch_s(self, sender: int, step: int, ident: tuple[int, ...]) -> float: ...
 
 
 def round_start(schedule: Schedule, step: int, kind: str) -> float:
@@ -64,7 +58,7 @@ def handed_s(schedule: Schedule, offsets_s: Sequence[float], msg: Message) -> fl
     return round_start(schedule, *round_of(msg)) + offsets_s[msg.copy]
 
 
-def frame(channel: Launch, schedule: Schedule, offsets_s: Sequence[float], msg: Message, size: int,
+def frame(channel: Timed, schedule: Schedule, offsets_s: Sequence[float], msg: Message, size: int,
           pos: Vec | None) -> Transmission:
     """A message's copy on the channel, from pos: handed over, then its sender's send jitter later."""
     ident = transmission_id(msg.seq, msg.copy, msg.incarnation)

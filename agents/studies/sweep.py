@@ -27,6 +27,7 @@ import msgspec
 from geomav.analysis.fidelity import DEGRADED
 from geomav.analysis.results import RunResult
 from geomav.analysis.stats import mean_interval, wilson
+from geomav.bus.channel.settings import Channel
 from geomav.bus.io.pids import gone
 from geomav.bus.links import Faults, Link
 from geomav.core.algorithms import Algorithm
@@ -186,6 +187,7 @@ class SweepSettings(msgspec.Struct, frozen=True, kw_only=True):
     liar_strategy: str = "fake-circle"
     defences: tuple[str, ...] = ("caps",)
     dilation: float | None = None  # None: each run's own --dilation auto, the host shared by `jobs` swarms
+    channel: Channel | None = None  # every swarm on this shared 802.11 channel instead of the link model
 
     def tasks(self) -> list[Task]:
         """Every run of the sweep, cell by cell."""
@@ -254,7 +256,7 @@ def _flown_row(settings: SweepSettings, task: Task, world: World, path: Path) ->
     alg, name = task.algorithm, task.name
     faults = with_liars(Faults(Link(loss=task.loss, burst=settings.burst)), task.liars, settings.liar_strategy)
     params = RunParams(name, task.seed, defended(alg, task.defence), faults, settings.deadline, recovery=task.recovery,
-                       loss_layer=settings.loss_layer, transport=task.transport).check(world)
+                       loss_layer=settings.loss_layer, transport=task.transport, channel=settings.channel).check(world)
     dilation = settings.dilation or auto(world, params, 1, swarms=settings.jobs).factor
     params = msgspec.structs.replace(params, dilation=dilation)
     result = run_swarm(world, params, path)

@@ -179,7 +179,8 @@ class WifiMedium:
             elif lost_preamble[j]:  # its preamble lost in the noise: as ns-3 has it, it collides with itself
                 out.append(Passage(f"{CAUSES[COLLIDED]} with {t.sender}"))
             else:
-                out.append(Passage(None, ((difs + self.airtime_us(t.size) + d[j] / SPEED_OF_LIGHT_M_S * 1e6) / 1e3,)))
+                out.append(Passage(None, ((difs + self.airtime_us(t.size) + float(d[j]) / SPEED_OF_LIGHT_M_S * 1e6)
+                                          / 1e3,)))
         return out
 
     def fates(self, sent: Sequence[Transmission], to: Sequence[Listener]) -> list[list[Passage]]:
