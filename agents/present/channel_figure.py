@@ -4,6 +4,7 @@ the other MAVs by the share deadline, and what it costs on the air; a column per
 
 from __future__ import annotations
 
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -38,7 +39,7 @@ def channel_figure(points: Sequence, path: str | Path, title: str) -> None:
         axes[0][c].set_title(f"recovery {strategy}", fontsize=10)
         axes[-1][c].set_xlabel("MAVs (n)")
     axes[0][0].legend(fontsize=7, title="algorithm, send jitter (ms)", title_fontsize=7)
-    fig.suptitle(title, fontsize=10)
+    fig.suptitle(textwrap.fill(title, 65 * len(recoveries)), fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
