@@ -23,15 +23,15 @@ DELAY_TOLERANCE_MS = 1e-3  # the receivers' floats and the checker's, on other m
 Frame = tuple[int, tuple[int, ...]]  # (sender, ident)
 
 
-Rounds = dict[Group, dict[Frame, tuple[Transmission, float]]]
+RoundFrames = dict[Group, dict[Frame, tuple[Transmission, float]]]  # per round, each frame and when it was handed over
 
 
-def _frames(history: History, medium: WifiMedium) -> tuple[Rounds, dict[tuple[int, int], Vec]]:
+def _frames(history: History, medium: WifiMedium) -> tuple[RoundFrames, dict[tuple[int, int], Vec]]:
     """Per round, every frame sent (its transmission and when it was handed over); per (agent,
     step), where the agent was: where it sent from."""
     p, origin = history.params, history.world.origin
     schedule, offsets = history.schedule(p.deadline), p.recovery.copy_offsets_s(p.deadline)
-    frames: dict[Group, dict[Frame, tuple[Transmission, float]]] = defaultdict(dict)
+    frames: RoundFrames = defaultdict(dict)
     places: dict[tuple[int, int], Vec] = {}
     for _, s in history.sent:
         m = s.message
@@ -53,8 +53,8 @@ def recomputed(history: History) -> tuple[int, list[tuple[int, int, str]]]:
     checked, wrong = 0, []
     for _, r in history.received:
         m = r.message
-        if m is None or r.fate not in (DELIVERED, DROPPED, DUPLICATE) or r.recovered is not None and \
-                r.recovered.strategy == "pull" or (r.agent, m.step) not in places:
+        pulled = r.recovered is not None and r.recovered.strategy == "pull"  # decided alone: not the round's
+        if m is None or r.fate not in (DELIVERED, DROPPED, DUPLICATE) or pulled or (r.agent, m.step) not in places:
             continue
         group, key = round_of(m), (m.sender, transmission_id(m.seq, r.copy, m.incarnation))
         if key not in frames[group]:

@@ -1,4 +1,4 @@
-"""The network's flags, for the verbs that fly missions (swarm, montecarlo): the link model or one
+"""The network's flags, for the verbs that fly missions (swarm, sweep, montecarlo): the link model or one
 shared 802.11 channel (--channel), its settings (--channel-config, or a fault file's [channel]
 table) and when the MAVs hand their messages to the radio (--send-jitter)."""
 
