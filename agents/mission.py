@@ -126,7 +126,7 @@ class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         if self.channel is None:
             return None
         self.channel.check()
-        if not msgspec.structs.replace(self.faults, nemesis=[]).perfect:
+        if not self.faults.perfect:
             raise InputError(CHANNEL_ALONE)
         if self.loss_layer == "transport":
             raise InputError("--channel wifi is decided by each receiver above Zenoh, from what every MAV sends: "

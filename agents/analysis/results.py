@@ -9,6 +9,7 @@ import msgspec
 
 from geomav.analysis.fidelity import Fidelity, fidelity
 from geomav.analysis.history import History
+from geomav.bus.channel.reception import cause_of
 from geomav.bus.channel.settings import Channel
 from geomav.bus.links import Faults
 from geomav.bus.messages import Vote
@@ -158,7 +159,7 @@ def summarize(history: History, wall_s: float | None = None) -> RunResult:
         loss_layer=p.loss_layer, transport=p.transport, datagrams=sum(r.datagrams for _, r in history.relayed),
         datagrams_dropped=sum(r.dropped for _, r in history.relayed),
         missed=sum(m.count for _, m in history.missed if m.source != ON_AIR), channel=p.channel,
-        lost_by=dict(Counter(r.reason.split(" with ")[0] for _, r in history.received if r.fate == DROPPED))
+        lost_by=dict(Counter(cause_of(r.reason) for _, r in history.received if r.fate == DROPPED))
         if p.channel is not None else {},
         survivors=len(survivors), killed=struck("kill"), paused=struck("pause"), restarted=struck("restart"),
         liars=liars, failed=[e for _, e in history.exits if e.code != 0 and not e.scheduled],

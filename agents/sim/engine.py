@@ -16,10 +16,9 @@ from collections.abc import Sequence
 
 import msgspec
 
-from geomav.bus.channel.settings import CHANNEL_ALONE, Channel
+from geomav.bus.channel.settings import Channel
 from geomav.bus.channel.wifi import run_medium
 from geomav.bus.links import PERFECT, Faults
-from geomav.bus.medium import Medium
 from geomav.bus.messages import SHARE, VOTE, Abstain, Estimate, Message, RefPoint, Vote
 from geomav.bus.nemesis import liars, plan
 from geomav.core.algorithms import Algorithm, OwnDecision, cap, points_per_mav, queried, share, voter
@@ -223,15 +222,6 @@ def _sense(world: World, seed: int, step: int, areas: Sequence[Vec],
     return [found[u] for u in range(len(views))]
 
 
-def _medium(faults: Faults, seed: int, recovery: Recovery, channel: Channel | None) -> Medium | None:
-    """The mission's medium: the shared channel, which replaces the link model, or the link model."""
-    if channel is None and faults.perfect:
-        return None
-    if channel is not None and not msgspec.structs.replace(faults, nemesis=[]).perfect:
-        raise InputError(CHANNEL_ALONE)
-    return run_medium(faults, seed, recovery.copies, channel)
-
-
 def fly(world: World, alg: Algorithm, seed: int, faults: Faults = PERFECT, deadline_ms: float = 1000.0,
         run: str = "engine", speed: float = SPEED_M_S, time_scale: float = TIME_SCALE,
         recovery: Recovery = NONE, channel: Channel | None = None) -> Flight:
@@ -241,7 +231,7 @@ def fly(world: World, alg: Algorithm, seed: int, faults: Faults = PERFECT, deadl
     channel instead of the link model. reached and success count the honest MAVs: more than half of
     them reached the destination."""
     alg, n, clues, recovery = alg.check(world.n, world.m), world.n, world.clues(), in_logical_time(recovery)
-    medium = _medium(faults, seed, recovery, channel)
+    medium = None if channel is None and faults.perfect else run_medium(faults, seed, recovery.copies, channel)
     rules = RoundSettings(clues=clues, m=world.m, medium=medium,
                           sched=schedule(clues, deadline_ms / 1000, speed, time_scale),
                           recovery=recovery, run=run, liars=engine_lies(faults, n, seed, world), configured=alg)

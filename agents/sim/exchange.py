@@ -12,7 +12,7 @@ from collections.abc import Sequence
 
 import msgspec
 
-from geomav.bus.channel.reception import CAUSES
+from geomav.bus.channel.reception import CAUSES, cause_of
 from geomav.bus.links import query_id, reply_id, transmission_id
 from geomav.bus.medium import Listener, Medium, Passage, Timed, Transmission, decide_all
 from geomav.bus.messages import PULLED, Message, Request, encode, msg_id
@@ -198,7 +198,7 @@ def _on_air(medium: Medium, sent: Sequence[Transmission], fates: Sequence[Sequen
     for row in fates:
         for passage in row:
             if passage.dropped is not None:
-                lost[index[passage.dropped.split(" with ")[0]]] += 1
+                lost[index[cause_of(passage.dropped)]] += 1
     return math.fsum(medium.airtime_us(t.size) for t in sent), tuple(lost)
 
 

@@ -17,7 +17,6 @@ from collections import defaultdict
 import msgspec
 
 from geomav.analysis.history import History
-from geomav.bus.channel.settings import CHANNEL_ALONE
 from geomav.bus.links import Faults
 from geomav.bus.messages import Abstain, RefPoint
 from geomav.core.algorithms import Algorithm, algorithm, queried, voter
@@ -75,8 +74,6 @@ def what_if(history: History, alg: Algorithm, faults: Faults, deadline_ms: float
         raise InputError("a recording flown with --batch: the engine sends one message a point, so it cannot "
                          "re-decide what the link model did to batches")
     faults.check(world.n)
-    if history.params.channel is not None and not msgspec.structs.replace(faults, nemesis=[]).perfect:
-        raise InputError(f"a recording flown on the shared channel: {CHANNEL_ALONE}")
     in_logical_time(recovery)
     engine_lies(faults, world.n, history.params.seed, world)  # a nemesis the rounds cannot replay is refused
     if alg != recorded:  # the recorded one ran already (and a plug-in need not be at hand to replay it)

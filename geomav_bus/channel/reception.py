@@ -18,6 +18,17 @@ from geomav.bus.channel.settings import Channel
 # why a (frame, receiver) pair ended as it did
 DELIVERED, WEAK, FADED, COLLIDED, TRANSMITTING, OVERFLOW = range(6)
 CAUSES = ("delivered", "too weak", "faded", "collided", "receiver transmitting", "queue overflow")
+_BY = " with "  # a collision's reason names the sender that cost it: "collided with 3"
+
+
+def reason(cause: int, by: int | None = None) -> str:
+    """Why a frame was lost, as a record says it: its cause, and for a collision who cost it."""
+    return CAUSES[cause] + (f"{_BY}{by}" if cause == COLLIDED and by is not None else "")
+
+
+def cause_of(why: str) -> str:
+    """The cause a lost frame's reason names (CAUSES)."""
+    return why.split(_BY)[0]
 _LOCKED, _UNDECIDED = -2, -1
 
 

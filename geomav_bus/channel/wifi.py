@@ -16,8 +16,8 @@ from geomav.bus.channel.decoding import decoder
 from geomav.bus.channel.mac import Mac
 from geomav.bus.channel.phy import PHYS, Phy, airtime_us, noise_dbm
 from geomav.bus.channel.propagation import SPEED_OF_LIGHT_M_S, received_dbm
-from geomav.bus.channel.reception import CAUSES, COLLIDED, DELIVERED, FADED, WEAK, Radios, verdicts
-from geomav.bus.channel.settings import Channel
+from geomav.bus.channel.reception import CAUSES, COLLIDED, DELIVERED, FADED, WEAK, Radios, reason, verdicts
+from geomav.bus.channel.settings import CHANNEL_ALONE, Channel, ChannelError
 from geomav.bus.links import OWN, Faults, Passage
 from geomav.bus.medium import Listener, Medium, Transmission, medium_of
 
@@ -72,8 +72,7 @@ class Air:
             if cause == DELIVERED:
                 out.append(Passage(None, (float(self.delivered_s[f, listener] - handed) * 1e3,)))
             else:
-                out.append(Passage(CAUSES[cause] + (f" with {self.senders[by]}" if cause == COLLIDED and by >= 0
-                                                    else "")))
+                out.append(Passage(reason(cause, int(self.senders[by]) if by >= 0 else None)))
         return out
 
 
@@ -175,9 +174,9 @@ class WifiMedium:
             if lst.agent == t.sender:
                 out.append(OWN)
             elif rx[j] < weakest or not (lost_preamble[j] or decoded[j]):
-                out.append(Passage(CAUSES[FADED if mean[j] >= weakest else WEAK]))
+                out.append(Passage(reason(FADED if mean[j] >= weakest else WEAK)))
             elif lost_preamble[j]:  # its preamble lost in the noise: as ns-3 has it, it collides with itself
-                out.append(Passage(f"{CAUSES[COLLIDED]} with {t.sender}"))
+                out.append(Passage(reason(COLLIDED, t.sender)))
             else:
                 out.append(Passage(None, ((difs + self.airtime_us(t.size) + float(d[j]) / SPEED_OF_LIGHT_M_S * 1e6)
                                           / 1e3,)))
@@ -195,5 +194,10 @@ class WifiMedium:
 
 
 def run_medium(faults: Faults, seed: int, copies: int, channel: Channel | None, *, blake2b: bool = False) -> Medium:
-    """The medium a run flies on: its shared channel, or else its link model (see medium_of)."""
-    return medium_of(faults, seed, copies, blake2b=blake2b) if channel is None else WifiMedium(channel, seed)
+    """The medium a run flies on: its shared channel, which replaces the link model (ChannelError if
+    the faults would have the link lose, delay or cut too), or else its link model (see medium_of)."""
+    if channel is None:
+        return medium_of(faults, seed, copies, blake2b=blake2b)
+    if not faults.perfect:
+        raise ChannelError(CHANNEL_ALONE)
+    return WifiMedium(channel, seed)
