@@ -21,7 +21,7 @@ RECORDINGS = Path(__file__).parent.parent / "recordings"
 # -- tiers -----------------------------------------------------------------------------------------
 # Every case has exactly one (registered in pyproject.toml), so that `pytest -m fast` is the quick loop
 # and a case added later has to choose. Only swarm and netns cases may fly agent processes.
-TIERS = ("fast", "swarm", "netns", "packaging", "ns3")
+TIERS = ("fast", "swarm", "netns", "packaging", "ns3", "browser")
 FLYING = {"swarm", "netns"}
 FLYING_VERBS = {"swarm": "flies agent processes", "agent": "runs an agent process", "sweep": "flies swarms",
                 "router": "opens a Zenoh router"}

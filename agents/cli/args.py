@@ -6,7 +6,10 @@ Every problem here is an InputError: one line, exit code 2.
 from __future__ import annotations
 
 import argparse
+import io
 import math
+import os
+import stat
 import statistics
 import sys
 from collections.abc import Callable
@@ -149,10 +152,13 @@ def probability(name: str, value: float | None) -> None:
 
 
 def writable(path: str | Path) -> Path:
-    """The path, checked to be a file that can be written (its folder made), before any work starts."""
+    """The path, checked to be a file that can be written (its folder made), and not where stdout
+    goes (what the command prints would land in it too), before any work starts."""
     path = Path(path)
     if path.is_dir():
         raise InputError(f"cannot write {path}: it is a directory")
+    if _is_stdout(path):
+        raise InputError(f"cannot write {path}: this command's output is redirected to it; redirect it elsewhere")
     existed = path.exists()
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -166,6 +172,15 @@ def writable(path: str | Path) -> Path:
     if not existed:
         path.unlink()
     return path
+
+
+def _is_stdout(path: Path) -> bool:
+    """Whether path is the very file stdout writes to (a shell's `> path`)."""
+    try:
+        out, there = os.fstat(sys.stdout.fileno()), os.stat(path)
+    except (OSError, ValueError, AttributeError, io.UnsupportedOperation):  # no such file, or no real stdout
+        return False
+    return stat.S_ISREG(out.st_mode) and (out.st_dev, out.st_ino) == (there.st_dev, there.st_ino)
 
 
 def writable_dir(path: str | Path) -> Path:
