@@ -86,6 +86,30 @@ def test_a_run_page_opens_offline_and_shows_what_the_recording_holds(browser, tm
     assert not_blank(opened.page.screenshot(full_page=True)) > 50
 
 
+@pytest.mark.parametrize("version", [1, 5, 6, 11], ids=lambda v: f"v{v}")
+def test_the_oldest_and_the_most_varied_recordings_draw_without_an_error(browser, tmp_path, version):
+    """v1 (no inliers, no flights), v5 (pulls), v6 (the nemesis, --secure), v11 (recovered from its parts)."""
+    history = load(RECORDINGS / f"golden-v{version}.mcap")
+    path = _written(tmp_path, runview.run_view(history), "run.js")
+    opened = Opened(browser, path)
+    opened.offline(path)
+    assert opened.count("decisions") == len(history.decisions)
+    assert opened.drawn("#timeline-plot") == sum(1 for _, r in history.received if r.message is not None)
+
+
+def test_the_map_shows_one_step_at_a_time(browser, tmp_path):
+    history = load(GOLDEN)
+    path = _written(tmp_path, runview.run_view(history), "run.js")
+    opened = Opened(browser, path)
+    everything = opened.drawn("#map")
+    opened.page.select_option("#f-map-step", "2")
+    one = opened.drawn("#map")
+    places = sum(len(s.places) + sum(len(p.decoys) for p in s.places) for s in history.world.steps if s.index == 2)
+    assert places < one < everything
+    opened.page.select_option("#f-map-step", "all")
+    assert opened.drawn("#map") == everything
+
+
 def test_a_filter_redraws_the_timeline(browser, tmp_path):
     history = load(GOLDEN)
     path = _written(tmp_path, runview.run_view(history), "run.js")

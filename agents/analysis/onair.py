@@ -70,6 +70,18 @@ def recomputed(history: History) -> tuple[int, list[tuple[int, int, str]]]:
     return checked, wrong
 
 
+def busy_s(history: History) -> dict[Group, float]:
+    """Per round, how long the channel was busy: the union of its frames' time on the air (the MAC
+    schedules a round's frames alike whoever listens)."""
+    assert history.params.channel is not None
+    medium = WifiMedium(history.params.channel, history.params.seed)
+    out = {}
+    for group, frames in _frames(history, medium)[0].items():
+        sent = [t for t, _ in frames.values()]
+        out[group] = float(medium.air(sent, [Listener(sent[0].sender, sent[0].pos)]).busy_s)
+    return out
+
+
 def _differs(r: Received, expected: Passage) -> str:
     """What the recorded fate says that the channel does not ("": they agree)."""
     recorded = r.reason if r.fate == DROPPED else f"delivered after {r.delay_ms} ms"

@@ -9,7 +9,7 @@ const COLOURS = {
 const LABELS = { true: "#2ca02c", decoy: "#d62728", other: "#ff7f0e", none: "#7f7f7f" };
 const { el, table, section, plot, fmt, count, select } = geomav;
 const DRAWN_AT_ONCE = 20000;  // receptions past which the timeline opens on the first step alone
-const LANE = 0.25;  // a MAV's row: its sends above its receptions and round ends, its decisions below
+const LANE = 0.25;  // a MAV's row: its sends and pulls above its receptions and round ends, its decisions below
 
 function draw(data) {
   header(data);
@@ -34,29 +34,42 @@ function header(data) {
 
 function missionMap(w) {
   const s = section("mission", "The mission: circles, places, decoys, every MAV's track, what each adopted");
+  const steps = w.circles.map((c) => c[0]);
   const div = el("div", { class: "plot", id: "map", style: "height: 640px" });
-  s.append(div);
-  const disc = ([step, x, y, r], dash, colour) => ({ type: "circle", xref: "x", yref: "y", x0: x - r, x1: x + r,
+  s.append(el("div", { class: "controls" }, select("f-map-step", "step", [["all", "all"],
+    ...steps.map((x) => [x, `${x}: its circle, places and what was adopted; the tracks until its decisions`])],
+  () => drawMap(div, w, document.getElementById("f-map-step").value))), div);
+  drawMap(div, w, "all");
+}
+
+function drawMap(div, w, chosen) {
+  const step = chosen === "all" ? null : Number(chosen);
+  const of = (rows) => (step === null ? rows : rows.filter((r) => r[0] === step));
+  const until = step === null ? Infinity : (w.step_ends[step] ?? Infinity);
+  const disc = ([, x, y, r], dash, colour) => ({ type: "circle", xref: "x", yref: "y", x0: x - r, x1: x + r,
     y0: y - r, y1: y + r, line: { color: colour, dash, width: 1.2 } });
-  const shapes = w.circles.map((c) => disc(c, "solid", "#1f77b4")).concat(
-    w.decoy_circles.map((c) => disc(c, "dash", "#d62728")));
+  const shapes = of(w.circles).map((c) => disc(c, "solid", "#1f77b4")).concat(
+    of(w.decoy_circles).map((c) => disc(c, "dash", "#d62728")));
   const pts = (rows, name, marker) => ({ type: "scatter", mode: "markers", name, x: rows.map((r) => r[1]),
     y: rows.map((r) => r[2]), text: rows.map((r) => `step ${r[0]}`), marker });
-  const traces = [pts(w.places, "places", { color: "#1f77b4", size: 6 }),
-    pts(w.decoys, "decoys", { color: "#d62728", symbol: "x", size: 6 }),
+  const traces = [pts(of(w.places), "places", { color: "#1f77b4", size: 6 }),
+    pts(of(w.decoys), "decoys", { color: "#d62728", symbol: "x", size: 6 }),
     { type: "scatter", mode: "lines+markers+text", name: "true path", x: w.waypoints.map((p) => p[0]),
       y: w.waypoints.map((p) => p[1]), text: w.waypoints.map((_, i) => "p" + i), textposition: "top right",
       line: { color: "rgba(0,0,0,0.35)", width: 4 } }];
-  Object.entries(w.tracks).forEach(([mav, fixes], i) => traces.push({ type: "scatter", mode: "lines",
-    name: "tracks", legendgroup: "tracks", showlegend: i === 0, x: fixes.map((f) => f[1]), y: fixes.map((f) => f[2]),
-    text: fixes.map((f) => `MAV ${mav} at ${fmt(f[0], 2)} s`), hoverinfo: "text",
-    line: { width: 1, color: "rgba(44,160,44,0.5)" } }));
+  Object.entries(w.tracks).forEach(([mav, all], i) => {
+    const fixes = all.filter((f) => f[0] <= until);
+    traces.push({ type: "scatter", mode: "lines", name: "tracks", legendgroup: "tracks", showlegend: i === 0,
+      x: fixes.map((f) => f[1]), y: fixes.map((f) => f[2]), text: fixes.map((f) => `MAV ${mav} at ${fmt(f[0], 2)} s`),
+      hoverinfo: "text", line: { width: 1, color: "rgba(44,160,44,0.5)" } });
+  });
   for (const [label, colour] of Object.entries(LABELS)) {
-    const rows = w.adopted.filter((a) => a[4] === label && a[2] !== null);
+    const rows = of(w.adopted).filter((a) => a[4] === label && a[2] !== null);
     if (rows.length) traces.push({ type: "scatter", mode: "markers", name: `adopted: ${label}`, x: rows.map((a) => a[2]),
       y: rows.map((a) => a[3]), text: rows.map((a) => `MAV ${a[1]} adopted at step ${a[0]}`),
       marker: { color: colour, symbol: "star", size: 9 } });
   }
+  div.setAttribute("data-drawn", String(traces.reduce((n, tr) => n + tr.x.length, 0)));
   plot(div, traces, { shapes, xaxis: { title: "east (m)" }, yaxis: { title: "north (m)", scaleanchor: "x" } });
 }
 
@@ -113,6 +126,23 @@ function drawTimeline(div, t, mission, f) {
         (r.delay[i] === null ? "" : ` · delay ${fmt(r.delay[i])} ms`) +
         (r.lag[i] === null ? "" : ` · host lag ${fmt(r.lag[i])} ms`) + ` · at ${fmt(r.t[i], 4)} s`) });
   });
+  traces.push(...events(t, keep, f));
+  const shapes = t.deadlines.filter(([step, kind]) => (f.step === null || step === f.step) &&
+    (f.kind === null || kind === f.kind)).map(([, , , at]) => ({ type: "line", xref: "x", yref: "paper", x0: at, x1: at,
+    y0: 0, y1: 1, line: { color: "#555", dash: "dot", width: 1 } }));
+  const xs = traces.flatMap((tr) => tr.x);
+  const lo = xs.reduce((a, x) => Math.min(a, x), Infinity), hi = xs.reduce((a, x) => Math.max(a, x), -Infinity);
+  const pad = Math.max((hi - lo) * 0.03, 0.005);
+  div.setAttribute("data-drawn", String(drawn));
+  plot(div, traces, { shapes, xaxis: { title: "seconds since the first send (dotted: each round's deadline; " +
+    "double-click to see them all)", range: xs.length ? [lo - pad, hi + pad] : undefined },
+    yaxis: { title: "MAV (▲ sent, ● received, | round ended, ★ adopted)", autorange: "reversed",
+      dtick: mission.n <= 30 ? 1 : undefined } });
+}
+
+function events(t, keep, f) {
+  // What the MAVs did besides receiving: sends and pulls (above a MAV's row), round ends, adoptions (below).
+  const kinds = t.kinds, traces = [];
   const sent = t.sent, si = [];
   for (let i = 0; i < sent.t.length; i++) if (keep(sent.step[i], sent.kind[i], sent.mav[i])) si.push(i);
   traces.push({ type: "scatter", mode: "markers", name: "sent", x: si.map((i) => sent.t[i]),
@@ -120,6 +150,19 @@ function drawTimeline(div, t, mission, f) {
     marker: { symbol: "triangle-up", color: "#444", size: 7 }, hoverinfo: "text", text: si.map((i) =>
       `MAV ${sent.mav[i]} sent · step ${sent.step[i]} ${kinds[sent.kind[i]]} · ${sent.what[i]} · copy ${sent.copy[i]}` +
       ` · ${sent.size[i]} B · at ${fmt(sent.t[i], 4)} s`) });
+  const q = t.pulls, PULLS = { asked: ["diamond-open", "#1f77b4"], served: ["diamond", "#1f77b4"],
+    dropped: ["x-thin-open", "#d62728"], refused: ["x-thin-open", "#9467bd"], malformed: ["x-thin-open", "#000"] };
+  for (const [role, [symbol, colour]] of Object.entries(PULLS)) {
+    const qi = [];
+    for (let i = 0; i < (q.t || []).length; i++) {
+      if (q.role[i] === role && keep(q.step[i], q.kind[i], q.mav[i])) qi.push(i);
+    }
+    if (qi.length) traces.push({ type: "scatter", mode: "markers", name: `pull ${role}`, x: qi.map((i) => q.t[i]),
+      y: qi.map((i) => q.mav[i] - LANE), marker: { symbol, color: colour, size: 8 }, hoverinfo: "text",
+      text: qi.map((i) => `MAV ${q.mav[i]}: pull ${role}, step ${q.step[i]} ${kinds[q.kind[i]]}, attempt ` +
+        `${q.attempt[i]}: ${q.requester[i]} asks ${q.responder[i] === null ? "every holder" : q.responder[i]} for ` +
+        `${q.origin[i]}'s` + (q.reason[i] ? ` (${q.reason[i]})` : "")) });
+  }
   const e = t.ends, ei = [];
   for (let i = 0; i < (e.t || []).length; i++) if (keep(e.step[i], e.kind[i], e.mav[i])) ei.push(i);
   if (ei.length) traces.push({ type: "scatter", mode: "markers", name: "round ended", x: ei.map((i) => e.t[i]),
@@ -135,17 +178,7 @@ function drawTimeline(div, t, mission, f) {
       text: li.map((i) => `MAV ${d.mav[i]} decided step ${d.step[i]}: ${label} waypoint (from ${d.source[i]}, ` +
         `support ${d.support[i]}; share round ${d.share_end[i]}, vote round ${d.vote_end[i]})`) });
   }
-  const shapes = t.deadlines.filter(([step, kind]) => (f.step === null || step === f.step) &&
-    (f.kind === null || kind === f.kind)).map(([, , , at]) => ({ type: "line", xref: "x", yref: "paper", x0: at, x1: at,
-    y0: 0, y1: 1, line: { color: "#555", dash: "dot", width: 1 } }));
-  const xs = traces.flatMap((tr) => tr.x);
-  const lo = xs.reduce((a, x) => Math.min(a, x), Infinity), hi = xs.reduce((a, x) => Math.max(a, x), -Infinity);
-  const pad = Math.max((hi - lo) * 0.03, 0.005);
-  div.setAttribute("data-drawn", String(drawn));
-  plot(div, traces, { shapes, xaxis: { title: "seconds since the first send (dotted: each round's deadline; " +
-    "double-click to see them all)", range: xs.length ? [lo - pad, hi + pad] : undefined },
-    yaxis: { title: "MAV (▲ sent, ● received, | round ended, ★ adopted)", autorange: "reversed",
-      dtick: mission.n <= 30 ? 1 : undefined } });
+  return traces;
 }
 
 function aggregated(s, t) {
@@ -171,10 +204,13 @@ function aggregated(s, t) {
 function result(data) {
   const res = data.result, s = section("result", "The result, step by step, beside the paper's model");
   const byStep = new Map(data.paper.map((p) => [p.step, p]));
+  const busy = res.channel ? ["channel busy, share / vote (ms)"] : [];
   s.append(table(["step", "adopted the true waypoint", "agreement", "exact model", "choices", "delivered", "dropped",
-    "late", "duplicates", "rounds at a deadline"], res.steps.map((st) => [st.step, count(`correct:${st.step}`,
-    st.correct), fmt(st.agreement), fmt(byStep.get(st.step)?.exact), st.choices.map((c) => `${c.agents} ${c.label}`)
-    .join(", "), st.delivered, st.dropped, st.late, st.duplicates, st.deadlines]), { id: "steps" }));
+    "late", "duplicates", "rounds at a deadline", ...busy], res.steps.map((st) => [st.step,
+    count(`correct:${st.step}`, st.correct), fmt(st.agreement), fmt(byStep.get(st.step)?.exact),
+    st.choices.map((c) => `${c.agents} ${c.label}`).join(", "), st.delivered, st.dropped, st.late, st.duplicates,
+    st.deadlines, ...(res.channel ? [(byStep.get(st.step)?.busy_ms || []).map((x) => fmt(x, 1)).join(" / ")] : [])]),
+  { id: "steps" }));
   const div = el("div", { class: "plot", id: "paper-plot", style: "height: 320px" });
   s.append(div);
   plot(div, [{ type: "bar", name: "share of MAVs right", x: data.paper.map((p) => p.step),
@@ -189,7 +225,7 @@ function result(data) {
       ` · ${fid.host_late} late by the host, ${fid.model_late} by the model`),
     el("ul", { class: "findings" }, fid.findings.map((x) => el("li", {}, x))));
   if (res.channel) s.append(el("h3", {}, "The shared channel"), table(["setting", "value"],
-    Object.entries(res.channel).map(([k, v]) => [k, fmt(v)]), { id: "channel" }),
+    Object.entries(data.mission.channel_settings).map(([k, v]) => [k, fmt(v)]), { id: "channel" }),
   table(["lost by", "(frame, receiver) pairs"], Object.entries(res.lost_by).map(([k, v]) => [k, count("lost:" + k, v)])));
   if (res.failure) s.append(el("p", { class: "banner bad" }, "The run failed: " + res.failure));
 }

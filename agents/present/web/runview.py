@@ -9,11 +9,13 @@ a browser keeps drawing a few tens of thousands of markers, not half a million. 
 
 from __future__ import annotations
 
+import math
 from collections import Counter, defaultdict
 from collections.abc import Collection
 
 import msgspec
 
+from geomav.analysis import onair
 from geomav.analysis.check import check
 from geomav.analysis.history import History
 from geomav.analysis.results import RunResult, label_of, summarize
@@ -102,18 +104,22 @@ def _mission(history: History, result: RunResult) -> dict:
     return {"run": p.run, "recording": history.path, "records_version": history.records_version,
             "algorithm": str(p.algorithm.label), "n": w.n, "m": w.m, "k": w.k, "seed": p.seed, "layout": w.layout,
             "recovery": p.recovery.label, "channel": p.channel is not None, "dilation": p.dilation,
+            "channel_settings": None if p.channel is None else msgspec.to_builtins(msgspec.structs.asdict(p.channel)),
             "deadline_s": p.deadline, "reached": result.reached, "success": result.success,
             "decisions": len(history.decisions), "warning": history.warning or "", "provenance": history.provenance}
 
 
 def _world(history: History, t0: int) -> dict:
     """The world in its local frame (metres east, north): circles, places, decoys, the true path,
-    each MAV's track (fixes with their times) and what each adopted at each step."""
+    each MAV's track (fixes with their times), what each adopted at each step and when."""
     w = history.world
     tracks = {str(agent): [[(t - t0) / 1e9, *to_local(w.origin, (f.latitude, f.longitude))] for t, f in fixes]
               for agent, fixes in sorted(history.fixes.items())}
     adopted = [[step, agent, *(point or (None, None)), label_of(w, step, point)]
                for step, chosen in sorted(history.adopted().items()) for agent, point in sorted(chosen.items())]
+    ends: dict[int, float] = {}
+    for t, d in history.decisions:
+        ends[d.step] = max(ends.get(d.step, -math.inf), _s(t, t0))
     return {
         "circles": [[s.index, *s.circle.centre, s.circle.radius] for s in w.steps],
         "decoy_circles": [[s.index, *s.decoy_circle.centre, s.decoy_circle.radius] for s in w.steps
@@ -123,6 +129,7 @@ def _world(history: History, t0: int) -> dict:
         "waypoints": [list(p) for p in w.waypoints],
         "tracks": tracks,
         "adopted": adopted,
+        "step_ends": ends,  # per step, when its last decision was taken
     }
 
 
@@ -227,8 +234,10 @@ def _per_round(kept: list[tuple[int, Received]]) -> dict:
 
 def _paper(history: History, result: RunResult) -> list[dict]:
     """Per step: the share of MAVs that adopted the true waypoint against the exact model's chance
-    that the swarm does (the paper's analysis: every MAV on course, every message delivered)."""
+    that the swarm does (the paper's analysis: every MAV on course, every message delivered); on
+    the shared channel, how long each round kept it busy."""
     alg, w = history.params.algorithm, history.world
+    busy = onair.busy_s(history) if history.params.channel is not None else {}
     out = []
     for s in result.steps:
         try:
@@ -238,7 +247,8 @@ def _paper(history: History, result: RunResult) -> list[dict]:
         except ValueError:
             exact = None
         out.append({"step": s.step, "correct": s.correct, "n": w.n, "share": s.correct / max(w.n, 1),
-                    "agreement": s.agreement, "exact": exact})
+                    "agreement": s.agreement, "exact": exact,
+                    "busy_ms": [round(busy[(s.step, k)] * 1e3, 3) if (s.step, k) in busy else None for k in KINDS]})
     return out
 
 
