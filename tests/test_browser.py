@@ -11,10 +11,11 @@ from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
 
+import msgspec
 import pytest
 
 from geomav.analysis.history import load
-from geomav.present.web import page, runview
+from geomav.present.web import page, runview, studyview
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 pytestmark = [pytest.mark.browser, pytest.mark.skipif(CHROMIUM is None, reason="no chromium on the PATH")]
@@ -135,3 +136,50 @@ def test_a_large_run_is_drawn_per_round_and_says_so(browser, tmp_path, monkeypat
     assert "drawn per round and per MAV" in opened.page.inner_text("#aggregated")
     assert opened.drawn("#timeline-plot") == sum(1 for _, r in history.received if r.message is not None)
     assert opened.page.locator("#timeline-heat .main-svg").count() > 0
+
+
+FIGURES = RECORDINGS / "figures"
+
+
+def _rows(csv_path: Path) -> list[dict]:
+    import csv
+
+    with open(csv_path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _y_title(opened: Opened) -> str:
+    return opened.page.text_content("#study-plot .g-ytitle") or ""
+
+
+def test_a_montecarlo_study_page_opens_offline_and_redraws_another_measure(browser, tmp_path):
+    source = FIGURES / "channel-study.csv"
+    path = _written(tmp_path, studyview.study_view(source), "study.js")
+    opened = Opened(browser, path)
+    opened.offline(path)
+    rows = _rows(source)
+    assert opened.count("points") == len(rows)
+    series = {(r["algorithm"], r["recovery"], r["send"]) for r in rows}
+    assert opened.count("series") == len(series)
+    assert opened.drawn("#study-plot") > len(series)  # the series, then the models beside them
+    assert "success" in _y_title(opened)
+    opened.page.select_option("#f-metric", "airtime_s_per_step")
+    assert "airtime" in _y_title(opened)
+    assert opened.drawn("#study-plot") == len(series)  # the models are of success alone
+    assert opened.errors == [] and not_blank(opened.page.screenshot(full_page=True)) > 50
+
+
+def test_a_sweep_and_the_published_figure_7_open_offline(browser, tmp_path):
+    sweep = FIGURES / "sweep.csv"
+    path = _written(tmp_path, studyview.study_view(sweep), "study.js")
+    opened = Opened(browser, path)
+    opened.offline(path)
+    rows = _rows(sweep)
+    assert opened.count("runs") == len(rows)
+    assert opened.count("cells") == len({(r["algorithm"], r["loss"], r["vote"]) for r in rows})
+    authors = FIGURES / "fig7_authors.json"
+    path = _written(tmp_path, studyview.study_view(authors), "study.js")
+    opened = Opened(browser, path)
+    opened.offline(path)
+    assert opened.count("points") == len(msgspec.json.decode(authors.read_bytes())["points"])
+    assert opened.page.locator("#study-plot .boxlayer .trace").count() > 0  # the published box plots

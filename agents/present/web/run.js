@@ -70,7 +70,8 @@ function drawMap(div, w, chosen) {
       marker: { color: colour, symbol: "star", size: 9 } });
   }
   div.setAttribute("data-drawn", String(traces.reduce((n, tr) => n + tr.x.length, 0)));
-  plot(div, traces, { shapes, xaxis: { title: "east (m)" }, yaxis: { title: "north (m)", scaleanchor: "x" } });
+  plot(div, traces, { shapes, xaxis: { title: { text: "east (m)" } },
+    yaxis: { title: { text: "north (m)" }, scaleanchor: "x" } });
 }
 
 function timeline(t, mission) {
@@ -134,9 +135,9 @@ function drawTimeline(div, t, mission, f) {
   const lo = xs.reduce((a, x) => Math.min(a, x), Infinity), hi = xs.reduce((a, x) => Math.max(a, x), -Infinity);
   const pad = Math.max((hi - lo) * 0.03, 0.005);
   div.setAttribute("data-drawn", String(drawn));
-  plot(div, traces, { shapes, xaxis: { title: "seconds since the first send (dotted: each round's deadline; " +
-    "double-click to see them all)", range: xs.length ? [lo - pad, hi + pad] : undefined },
-    yaxis: { title: "MAV (▲ sent, ● received, | round ended, ★ adopted)", autorange: "reversed",
+  plot(div, traces, { shapes, xaxis: { title: { text: "seconds since the first send (dotted: each " +
+    "round's deadline; double-click to see them all)" }, range: xs.length ? [lo - pad, hi + pad] : undefined },
+    yaxis: { title: { text: "MAV (▲ sent, ● received, | round ended, ★ adopted)" }, autorange: "reversed",
       dtick: mission.n <= 30 ? 1 : undefined } });
 }
 
@@ -190,15 +191,16 @@ function aggregated(s, t) {
   const traces = t.outcomes.map((o, i) => ({ type: "bar", name: o, x: labels, y: t.rounds.counts.map((c) => c[i]),
     marker: { color: COLOURS[o] } })).filter((tr) => tr.y.some((v) => v > 0));
   bars.setAttribute("data-drawn", String(t.kept));
-  plot(bars, traces, { barmode: "stack", xaxis: { title: "round (step, kind)" }, yaxis: { title: "receptions" } });
+  plot(bars, traces, { barmode: "stack", xaxis: { title: { text: "round (step, kind)" } },
+    yaxis: { title: { text: "receptions" } } });
   const z = t.rounds.mavs.map(() => labels.map(() => null));
   const row = new Map(t.rounds.mavs.map((m, i) => [m, i]));
   const col = new Map(t.rounds.groups.map(([a, b], i) => [`${a},${b}`, i]));
   for (const [mav, step, kind, share] of t.rounds.delivered) z[row.get(mav)][col.get(`${step},${kind}`)] = share;
   plot(heat, [{ type: "heatmap", x: labels, y: t.rounds.mavs, z, zmin: 0, zmax: 1,
     colorscale: [[0, "#d62728"], [0.5, "#ffd92f"], [1, "#2ca02c"]],
-    colorbar: { title: "delivered" }, hovertemplate: "MAV %{y}, round %{x}: %{z:.0%} delivered<extra></extra>" }],
-  { xaxis: { title: "round" }, yaxis: { title: "receiving MAV", autorange: "reversed" } });
+    colorbar: { title: { text: "delivered" } }, hovertemplate: "MAV %{y}, round %{x}: %{z:.0%} delivered<extra></extra>" }],
+  { xaxis: { title: { text: "round" } }, yaxis: { title: { text: "receiving MAV" }, autorange: "reversed" } });
 }
 
 function result(data) {
@@ -217,7 +219,7 @@ function result(data) {
     y: data.paper.map((p) => p.share), marker: { color: "#2ca02c" } }, { type: "scatter", mode: "lines+markers",
     name: "exact model: P[the swarm is right] (every message delivered)", x: data.paper.map((p) => p.step),
     y: data.paper.map((p) => p.exact), line: { dash: "dot", color: "#000" } }],
-  { xaxis: { title: "step", dtick: 1 }, yaxis: { title: "share", range: [0, 1.05] } });
+  { xaxis: { title: { text: "step" }, dtick: 1 }, yaxis: { title: { text: "share" }, range: [0, 1.05] } });
   const fid = res.fidelity;
   if (fid) s.append(el("h3", {}, "Fidelity: did the host keep up with the model?"),
     el("p", { class: "banner " + (fid.verdict === "faithful" ? "good" : "bad"), id: "fidelity" }, fid.verdict,
