@@ -155,18 +155,31 @@ def test_a_recording_cut_short_gets_the_page_of_what_it_holds_and_says_what_it_l
     assert 0 < out["summary"]["receptions"] < load(golden).received.__len__()
 
 
-def test_a_page_is_written_whole_or_not_at_all(tmp_path, monkeypatch):
+@pytest.mark.parametrize("stop", [OSError(28, "No space left on device"), KeyboardInterrupt()], ids=["full", "ctrl-c"])
+def test_a_page_is_written_whole_or_not_at_all(tmp_path, monkeypatch, stop):
     target = tmp_path / "run.html"
     target.write_text("the page before")
 
-    def full(*args: object) -> None:
-        raise OSError(28, "No space left on device")
+    def stopped(*args: object) -> None:
+        raise stop
 
-    monkeypatch.setattr(page.os, "fsync", full)
-    with pytest.raises(WriteError, match="No space left"):
+    monkeypatch.setattr(page.os, "fsync", stopped)
+    with pytest.raises(WriteError if isinstance(stop, OSError) else KeyboardInterrupt):
         page.write(target, "<html>the new page</html>")
     assert target.read_text() == "the page before"
     assert [p.name for p in tmp_path.iterdir()] == ["run.html"]
+
+
+def test_a_study_gets_its_page_and_open_opens_it(tmp_path, capsys, monkeypatch):
+    opened: list[str] = []
+    monkeypatch.setattr("webbrowser.open", opened.append)
+    study = RECORDINGS / "figures" / "fig7.csv"
+    code, out = report(capsys, str(study), "-o", str(tmp_path / "fig7.html"), "--open")
+    assert code == 0 and out["page"] == "study" and out["summary"]["kind"] == "montecarlo"
+    assert opened == [(tmp_path / "fig7.html").resolve().as_uri()]
+    assert embedded((tmp_path / "fig7.html").read_text())["rows"] == out["summary"]["rows"] == 36
+    code, out = report(capsys, str(study), "--mav", "1", "-o", str(tmp_path / "no.html"))
+    assert code == 2 and "narrow a run's page" in out["error"]
 
 
 def test_a_verb_will_not_write_the_file_its_stdout_goes_to(tmp_path):

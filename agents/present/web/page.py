@@ -10,6 +10,7 @@ stop midway never leaves a half-written page where a whole one is expected.
 from __future__ import annotations
 
 import base64
+import contextlib
 import functools
 import gzip
 import html
@@ -77,7 +78,10 @@ def write(path: str | Path, page: str) -> int:
             f.flush()
             os.fsync(f.fileno())
         os.replace(part, path)
-    except OSError as exc:
-        part.unlink(missing_ok=True)
-        raise WriteError(f"cannot write {path}: {exc.strerror or exc}") from None
+    except BaseException as exc:  # a full disk, or Ctrl-C: no part left behind
+        with contextlib.suppress(OSError):
+            part.unlink()
+        if isinstance(exc, OSError):
+            raise WriteError(f"cannot write {path}: {exc.strerror or exc}") from None
+        raise
     return len(data)

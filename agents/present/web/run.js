@@ -7,6 +7,7 @@ const COLOURS = {
   "duplicate": "#c7c7c7", "ignored": "#dbdb8d", "refused": "#9467bd", "malformed": "#000000",
 };
 const LABELS = { true: "#2ca02c", decoy: "#d62728", other: "#ff7f0e", none: "#7f7f7f" };
+const VOTED = { true: ": the true waypoint", decoy: ": a decoy's", other: ": another" };
 const { el, table, section, plot, fmt, count, select } = geomav;
 const DRAWN_AT_ONCE = 20000;  // receptions past which the timeline opens on the first step alone
 const LANE = 0.25;  // a MAV's row: its sends and pulls above its receptions and round ends, its decisions below
@@ -146,11 +147,12 @@ function events(t, keep, f) {
   const kinds = t.kinds, traces = [];
   const sent = t.sent, si = [];
   for (let i = 0; i < sent.t.length; i++) if (keep(sent.step[i], sent.kind[i], sent.mav[i])) si.push(i);
-  traces.push({ type: "scatter", mode: "markers", name: "sent", x: si.map((i) => sent.t[i]),
-    y: si.map((i) => sent.mav[i] - LANE),
-    marker: { symbol: "triangle-up", color: "#444", size: 7 }, hoverinfo: "text", text: si.map((i) =>
-      `MAV ${sent.mav[i]} sent · step ${sent.step[i]} ${kinds[sent.kind[i]]} · ${sent.what[i]} · copy ${sent.copy[i]}` +
-      ` · ${sent.size[i]} B · at ${fmt(sent.t[i], 4)} s`) });
+  traces.push({ type: "scatter", mode: "markers", name: "sent (a vote: coloured by what it is for)",
+    x: si.map((i) => sent.t[i]), y: si.map((i) => sent.mav[i] - LANE),
+    marker: { symbol: "triangle-up", size: 7, color: si.map((i) => (sent.vote[i] ? LABELS[sent.vote[i]] : "#444")) },
+    hoverinfo: "text", text: si.map((i) => `MAV ${sent.mav[i]} sent · step ${sent.step[i]} ${kinds[sent.kind[i]]} · ` +
+      `${sent.what[i]}${VOTED[sent.vote[i]] || ""} · copy ${sent.copy[i]} · ` +
+      `${sent.size[i]} B · at ${fmt(sent.t[i], 4)} s`) });
   const q = t.pulls, PULLS = { asked: ["diamond-open", "#1f77b4"], served: ["diamond", "#1f77b4"],
     dropped: ["x-thin-open", "#d62728"], refused: ["x-thin-open", "#9467bd"], malformed: ["x-thin-open", "#000"] };
   for (const [role, [symbol, colour]] of Object.entries(PULLS)) {

@@ -22,7 +22,7 @@ from geomav.analysis.results import RunResult, label_of, summarize
 from geomav.analysis.theory import exact_error
 from geomav.bus.channel.reception import CAUSES, cause_of
 from geomav.bus.messages import Abstain, Message, Points, Vote, round_of
-from geomav.bus.records import DELIVERED, DROPPED, LATE, ON_AIR, Received
+from geomav.bus.records import DELIVERED, DROPPED, DUPLICATE, LATE, ON_AIR, Received
 from geomav.errors import InputError
 from geomav.worldgen.frame import to_local
 
@@ -86,7 +86,7 @@ def run_view(history: History, focus: Focus | None = None) -> dict:
     """Everything the run page draws, from the recording alone (every record, or focus's)."""
     focus = focus or Focus()
     result = summarize(history)
-    t0 = next((t for records in (history.sent, history.received) for t, _ in records[:1]), 0)  # the first send
+    t0 = min((t for t, _ in history.sent), default=min((t for t, _ in history.received), default=0))  # the first send
     return {
         "kind": "run",
         "title": f"geomav run {history.params.run}",
@@ -113,7 +113,7 @@ def _world(history: History, t0: int) -> dict:
     """The world in its local frame (metres east, north): circles, places, decoys, the true path,
     each MAV's track (fixes with their times), what each adopted at each step and when."""
     w = history.world
-    tracks = {str(agent): [[(t - t0) / 1e9, *to_local(w.origin, (f.latitude, f.longitude))] for t, f in fixes]
+    tracks = {str(agent): [[_s(t, t0), *to_local(w.origin, (f.latitude, f.longitude))] for t, f in fixes]
               for agent, fixes in sorted(history.fixes.items())}
     adopted = [[step, agent, *(point or (None, None)), label_of(w, step, point)]
                for step, chosen in sorted(history.adopted().items()) for agent, point in sorted(chosen.items())]
@@ -190,12 +190,15 @@ def _received(kept: list[tuple[int, Received]], t0: int) -> tuple[dict, list[str
 
 
 def _sent(history: History, focus: Focus, t0: int) -> dict:
-    cols = _Columns("t", "mav", "step", "kind", "copy", "size", "what")
+    """What each MAV sent; a vote with what it voted for (true, decoy, other, none: who voted what)."""
+    cols = _Columns("t", "mav", "step", "kind", "copy", "size", "what", "vote")
     for t, s in history.sent:
         msg = s.message
         if focus.keeps(s.agent, msg.step):
             step, kind = round_of(msg)
-            cols.add(_s(t, t0), s.agent, step, KINDS.index(kind), msg.copy, s.size, _what(msg))
+            vote = None if not isinstance(msg, Vote) else _label(
+                history, step, None if msg.estimate is None else (msg.estimate.lat, msg.estimate.lon))
+            cols.add(_s(t, t0), s.agent, step, KINDS.index(kind), msg.copy, s.size, _what(msg), vote)
     return cols.cols
 
 
@@ -224,7 +227,7 @@ def _per_round(kept: list[tuple[int, Received]]) -> dict:
         counts[group][_INDEX[outcome(r)]] += 1
         tally = mine[(r.agent, *group)]
         tally[0] += r.fate == DELIVERED
-        tally[1] += r.fate != "duplicate"
+        tally[1] += r.fate != DUPLICATE
     groups = sorted(counts)
     return {"groups": [list(g) for g in groups],
             "counts": [[counts[g][i] for i in range(len(OUTCOMES))] for g in groups],
