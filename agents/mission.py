@@ -151,12 +151,18 @@ def format_ids(ids: Sequence[int]) -> str:
     return ",".join(str(r[0]) if len(r) == 1 else f"{r[0]}-{r[-1]}" for r in runs)
 
 
+MAX_IDS = 100_000  # more than any swarm holds: a range wider names no MAVs of a mission
+
+
 def ids_of(text: str) -> tuple[int, ...]:
     """Ids as format_ids writes them, or as a user gives them (0-5 or 0,2,4-6); ValueError if not."""
     out: list[int] = []
     for part in filter(None, (x.strip() for x in text.split(","))):
         first, _, last = part.partition("-")
-        out += range(int(first), int(last or first) + 1)
+        ids = range(int(first), int(last or first) + 1)
+        if len(ids) > MAX_IDS:
+            raise ValueError(f"{part}: more than {MAX_IDS:,} ids")
+        out += ids
     return tuple(out)
 
 

@@ -7,6 +7,7 @@ import base64
 import gzip
 import json
 import re
+import sys
 from collections import Counter
 from pathlib import Path
 
@@ -182,17 +183,53 @@ def test_a_study_gets_its_page_and_open_opens_it(tmp_path, capsys, monkeypatch):
     assert code == 2 and "narrow a run's page" in out["error"]
 
 
-def test_a_verb_will_not_write_the_file_its_stdout_goes_to(tmp_path):
-    import subprocess
-    import sys
-
-    out = tmp_path / "fig.json"
+@pytest.mark.parametrize("verb", ["montecarlo", "sweep"])
+def test_a_verb_will_not_write_the_file_its_stdout_goes_to(tmp_path, monkeypatch, verb):
+    """`montecarlo --json -o fig.png > fig.json` (and a sweep's folder): refused before anything runs,
+    which for a sweep means before it flies (the fast tier would fail the case if it flew)."""
+    argv, out = {"montecarlo": (["--n", "5", "--iterations", "2", "-o", str(tmp_path / "fig.png")],
+                                tmp_path / "fig.json"),
+                 "sweep": (["--runs", "1", "-o", str(tmp_path / "sw")], tmp_path / "sw" / "sweep.json")}[verb]
+    out.parent.mkdir(exist_ok=True)
     with open(out, "w") as stdout:
-        code = subprocess.run([sys.executable, "-m", "geomav.cli", "montecarlo", "--n", "5", "--iterations", "2",
-                               "-o", str(tmp_path / "fig.png"), "--json"], stdout=stdout, stderr=subprocess.PIPE,
-                              text=True, timeout=60)
-    assert code.returncode == 2
-    assert "redirected to it" in code.stderr and code.stderr.count("\n") == 1
+        monkeypatch.setattr(sys, "stdout", stdout)
+        code = main([verb, *argv, "--json"])
+    assert code == 2
     error = msgspec.json.decode(out.read_bytes())  # one whole object: the error, not two outputs in one file
-    assert error["kind"] == "error" and error["exit_code"] == 2
-    assert not (tmp_path / "fig.png").exists() and not (tmp_path / "fig.csv").exists()
+    assert error["kind"] == "error" and "redirected to it" in error["error"]
+    assert sorted(p.name for p in out.parent.iterdir()) == [out.name]
+
+
+def test_narrowing_to_nothing_or_to_too_much_is_bad_input(tmp_path, capsys):
+    golden = GOLDENS[-1]
+    for flag, value, said in (("--mav", "3-1", "names none"), ("--step", ",", "names none"),
+                              ("--mav", "0-99999999999", "ids")):
+        code, out = report(capsys, str(golden), flag, value, "-o", str(tmp_path / "p.html"))
+        assert code == 2 and said in out["error"], out
+    assert not (tmp_path / "p.html").exists()
+
+
+def test_an_unreadable_input_is_one_line(tmp_path, capsys, monkeypatch):
+    import builtins
+
+    locked = tmp_path / "locked.mcap"
+    locked.write_bytes(GOLDENS[-1].read_bytes())
+    real = builtins.open
+
+    def refusing(file, *args, **kwargs):  # as chmod 000 does for anyone but root
+        if str(file) == str(locked):
+            raise PermissionError(13, "Permission denied")
+        return real(file, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "open", refusing)
+    code, out = report(capsys, str(locked), "-o", str(tmp_path / "p.html"))
+    assert code == 2 and out["error"] == f"cannot read {locked}: Permission denied"
+
+
+def test_a_page_written_through_a_link_lands_where_it_points(tmp_path, capsys):
+    target, link = tmp_path / "pages" / "run.html", tmp_path / "run.html"
+    target.parent.mkdir()
+    target.write_text("old")
+    link.symlink_to(target)
+    code, _ = report(capsys, str(GOLDENS[-1]), "-o", str(link))
+    assert code == 0 and link.is_symlink() and "geomav-data" in target.read_text()

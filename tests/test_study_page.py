@@ -79,8 +79,9 @@ def test_fig7_is_drawn_against_n_with_each_algorithms_exact_and_paper_model():
 def test_the_measures_are_the_numeric_per_step_columns_that_are_not_all_zero_success_first():
     fig7, channel = study_view(FIGURES / "fig7.csv"), study_view(FIGURES / "channel-study.csv")
     assert fig7["metrics"] == ["success", "sent_per_step", "bytes_per_step"]  # requests, replies, rounds: all 0
-    assert {"airtime_s_per_step", "share_delivery", "collided_per_step", "channel_exact"} <= set(channel["metrics"])
-    assert not {"n", "loss", "low", "high", "missions", "exact_success", "mean_p"} & set(channel["metrics"])
+    assert {"airtime_s_per_step", "share_delivery", "collided_per_step"} <= set(channel["metrics"])
+    assert not {"n", "loss", "low", "high", "missions", "exact_success", "channel_exact", "mean_p"} & set(
+        channel["metrics"])  # a model, drawn beside the emulation, not a measure of it
     rows = rows_of("channel-study")
     by = ["recovery", "send"]
     for s in channel["plots"]["n"]["series"]:
@@ -88,6 +89,15 @@ def test_the_measures_are_the_numeric_per_step_columns_that_are_not_all_zero_suc
         assert s["y"]["airtime_s_per_step"] == [float(r["airtime_s_per_step"]) for r in mine]
         assert s["y"]["share_delivery"] == [float(r["share_delivery"]) for r in mine]
     assert {s["group"]["send"] for s in channel["plots"]["n"]["series"]} == {"0", "10", "tdma:1"}  # text, as in JSON
+
+
+def test_on_the_channel_the_exact_model_at_the_measured_delivery_is_drawn_beside_the_emulation():
+    channel = study_view(FIGURES / "channel-study.csv")
+    models = [m for m in channel["plots"]["n"]["models"] if m["model"] == "exact model at the channel's delivery"]
+    rows = rows_of("channel-study")
+    drawn = {(m["algorithm"], x, y) for m in models for x, y in zip(m["x"], m["y"], strict=True)}
+    assert {(int(r["algorithm"]), int(r["n"]), float(r["channel_exact"])) for r in rows} == drawn
+    assert len(models) < len(channel["plots"]["n"]["series"])  # a curve several series share is drawn once
 
 
 def test_a_study_of_one_n_is_drawn_against_what_it_varies():

@@ -4,6 +4,7 @@ HTML page, to read in a browser offline (geomav.present.web)."""
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 import webbrowser
 from pathlib import Path
@@ -27,7 +28,7 @@ class Report(Output, frozen=True, tag="report"):
     page: str
     bytes: int
     seconds: float
-    plotly: str
+    plotly: str  # the plotly.js the page embeds
     summary: dict[str, Any]
     warning: str | None = None
 
@@ -72,16 +73,19 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(dumps(report))
     else:
-        print(f"wrote {out} ({size / 1e6:.1f} MB, {report.seconds:.1f} s)" + (f"; {warning}" if warning else ""))
-    if args.open:
-        webbrowser.open(out.resolve().as_uri())
+        print(f"wrote {out} ({size / 1e6:.1f} MB, {report.seconds:.1f} s)")  # a warning went to stderr
+    if args.open and not webbrowser.open(out.resolve().as_uri()):
+        print(f"geomav: no browser to open {out} with", file=sys.stderr)
     return 0
 
 
 def _is_recording(path: Path) -> bool:
     """Whether a file is an MCAP recording (by its magic; a .mcap that is not one is said so)."""
-    with open(path, "rb") as f:
-        head = f.read(len(MCAP_MAGIC))
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(MCAP_MAGIC))
+    except OSError as exc:
+        raise InputError(f"cannot read {path}: {exc.strerror or exc}") from None
     if head != MCAP_MAGIC and path.suffix == ".mcap":
         raise InputError(f"{path} is not an MCAP file")
     return head == MCAP_MAGIC

@@ -20,6 +20,7 @@ from geomav.cli.args import (
     probability,
     recoveries,
     world_from,
+    writable,
     writable_dir,
 )
 from geomav.cli.medium import add_channel, channel_from
@@ -105,6 +106,8 @@ def run(args: argparse.Namespace) -> int:
         return world_from(argparse.Namespace(**{**vars(args), "seed": seed}))
 
     out = writable_dir(args.out)
+    for name in ("sweep.csv", "sweep.json", "sweep.png"):  # none of them where stdout goes
+        writable(out / name)
     settings = SweepSettings(algorithms=tuple(algorithms), losses=tuple(args.loss), runs=args.runs, seed=args.seed,
                              deadline=args.deadline, jobs=1 if args.cluster else args.jobs,  # swarms on one host
                              variants=tuple(variants), burst=args.burst, loss_layer=args.loss_layer,

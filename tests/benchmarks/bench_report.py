@@ -25,6 +25,13 @@ from _smoke import check, parse
 
 GOLDEN = Path(__file__).resolve().parents[2] / "recordings" / "golden-v14.mcap"
 SWARMS = {30: ["--k", "8"], 90: ["--m", "5", "--k", "11"]}
+AIMS = {"n30": (5e6, 5.0), "n90": (25e6, 20.0)}  # the flown runs' page: at most these bytes and seconds
+OPEN_AIM_S = 5.0  # to the load event
+
+
+def aim(name: str, value: float, most: float, unit: str) -> str:
+    return f"{value:.2f} {unit} (aim <= {most:g}: {'met' if value <= most else 'NOT MET'})" if name in AIMS \
+        else f"{value:.2f} {unit}"
 
 
 def flown(n: int, where: Path) -> Path:
@@ -74,8 +81,9 @@ def main() -> None:
         for recording in recordings:
             page, took, size = written(recording, where)
             check(size, f"no page written for {recording}")
+            name, (most_bytes, most_s) = recording.stem, AIMS.get(recording.stem, (0, 0))
             print(f"{recording.name}: {recording.stat().st_size / 1e6:.1f} MB recording -> page "
-                  f"{size / 1e6:.2f} MB in {took:.2f} s")
+                  f"{aim(name, size / 1e6, most_bytes / 1e6, 'MB')} in {aim(name, took, most_s, 's')}")
             pages.append(page)
         if chromium is None:
             print("  no chromium on the PATH: the pages were not opened")
@@ -87,7 +95,8 @@ def main() -> None:
             for i, page in enumerate(pages):
                 loaded, drawn, errors = opened(browser, page, args.screenshot if i == 0 else None)
                 check(not errors, f"{page.name} did not draw cleanly: {errors[:3]}")
-                print(f"{page.name}: load event {loaded:.2f} s, drawn {drawn:.2f} s in Chromium")
+                print(f"{page.name}: load event {aim(page.stem, loaded, OPEN_AIM_S, 's')}, drawn {drawn:.2f} s in "
+                      "Chromium")
             browser.close()
 
 

@@ -15,6 +15,7 @@ import functools
 import gzip
 import html
 import os
+import re
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -37,9 +38,11 @@ def _library() -> str:
 
 
 def library_version() -> str:
-    import plotly
+    """The version of the plotly.js a page embeds (its banner says it)."""
+    from plotly.offline import get_plotlyjs
 
-    return str(plotly.__version__)
+    found = re.search(r"plotly\.js v(\S+)", get_plotlyjs()[:1000])
+    return found.group(1) if found else "unknown"
 
 
 def _packed(data: bytes) -> str:
@@ -70,6 +73,7 @@ def render(title: str, script: str, data: Any) -> str:
 def write(path: str | Path, page: str) -> int:
     """Write the page whole, or not at all (WriteError: the path, the cause); its size in bytes."""
     path = Path(path)
+    path = path.resolve() if path.is_symlink() else path  # the page where the link points, the link kept
     data = page.encode("utf-8")
     part = path.with_name(f".{path.name}.part")
     try:

@@ -31,6 +31,9 @@ function header(data) {
       " MAVs reached the destination; ", count("steps", data.result.steps.length), " steps, ",
       count("decisions", m.decisions), " decisions"));
   if (m.warning) document.body.append(el("p", { class: "banner bad", id: "warning" }, "This recording: " + m.warning));
+  const made = Object.entries(m.provenance);
+  if (made.length) document.body.append(el("details", { id: "provenance" }, el("summary", {}, "where it was made"),
+    table(["", ""], made)));
 }
 
 function missionMap(w) {
@@ -66,7 +69,8 @@ function drawMap(div, w, chosen) {
   });
   for (const [label, colour] of Object.entries(LABELS)) {
     const rows = of(w.adopted).filter((a) => a[4] === label && a[2] !== null);
-    if (rows.length) traces.push({ type: "scatter", mode: "markers", name: `adopted: ${label}`, x: rows.map((a) => a[2]),
+    if (rows.length) traces.push({ type: "scatter", mode: "markers", name: `adopted: ${label}`,
+      x: rows.map((a) => a[2]),
       y: rows.map((a) => a[3]), text: rows.map((a) => `MAV ${a[1]} adopted at step ${a[0]}`),
       marker: { color: colour, symbol: "star", size: 9 } });
   }
@@ -83,11 +87,12 @@ function timeline(t, mission) {
     t.heard_late ? ["; ", count("heard-late", t.heard_late), " frames heard too late on the channel (host lag)"] : ""),
   table(["outcome", "receptions"], t.outcomes.map((o, i) => [o, totals[i]]).filter((r) => r[1] > 0)
     .map(([o, c]) => [el("span", {}, el("span", { class: "swatch", style: `background:${COLOURS[o]}` }), o),
-      count("outcome:" + o, c)]), { id: "outcomes" }));
+      count("outcome:" + o, c)]).concat(Object.entries(t.unnamed).map(([o, c]) => [`${o}, naming no message ` +
+      "(not on the timeline)", count("unnamed:" + o, c)])), { id: "outcomes" }));
   if (!t.detail) return aggregated(s, t);
   const ctl = el("div", { class: "controls" });
   const steps = [...new Set(t.received.step)].sort((a, b) => a - b);
-  const mavs = [...new Set(t.received.to)].sort((a, b) => a - b);
+  const mavs = [...Array(mission.n).keys()];
   ctl.append(select("f-step", "step", [["all", "all"], ...steps.map((x) => [x, x])], redraw),
     select("f-kind", "round", [["all", "both"], ["0", "share"], ["1", "vote"]], redraw),
     select("f-mav", "MAV", [["all", "all"], ...mavs.map((x) => [x, x])], redraw));
@@ -150,7 +155,8 @@ function events(t, keep, f) {
   traces.push({ type: "scatter", mode: "markers", name: "sent (a vote: coloured by what it is for)",
     x: si.map((i) => sent.t[i]), y: si.map((i) => sent.mav[i] - LANE),
     marker: { symbol: "triangle-up", size: 7, color: si.map((i) => (sent.vote[i] ? LABELS[sent.vote[i]] : "#444")) },
-    hoverinfo: "text", text: si.map((i) => `MAV ${sent.mav[i]} sent · step ${sent.step[i]} ${kinds[sent.kind[i]]} · ` +
+    hoverinfo: "text", text: si.map((i) => `MAV ${sent.mav[i]} sent · step ${sent.step[i]} ` +
+      `${kinds[sent.kind[i]]} · ` +
       `${sent.what[i]}${VOTED[sent.vote[i]] || ""} · copy ${sent.copy[i]} · ` +
       `${sent.size[i]} B · at ${fmt(sent.t[i], 4)} s`) });
   const q = t.pulls, PULLS = { asked: ["diamond-open", "#1f77b4"], served: ["diamond", "#1f77b4"],
@@ -173,7 +179,9 @@ function events(t, keep, f) {
     text: ei.map((i) => `MAV ${e.mav[i]}: step ${e.step[i]} ${kinds[e.kind[i]]} round ${e.end[i]}, held ` +
       `${e.held[i]} of ${e.awaited[i]} awaited`) });
   const d = t.decisions, di = [];
-  for (let i = 0; i < (d.t || []).length; i++) if (keep(d.step[i], f.kind === null ? 1 : f.kind, d.mav[i])) di.push(i);
+  for (let i = 0; i < (d.t || []).length; i++) {
+    if (keep(d.step[i], f.kind, d.mav[i])) di.push(i);  // adopted at its step, whichever round is shown
+  }
   for (const [label, colour] of Object.entries(LABELS)) {
     const li = di.filter((i) => d.label[i] === label);
     if (li.length) traces.push({ type: "scatter", mode: "markers", name: `adopted: ${label}`, x: li.map((i) => d.t[i]),
@@ -201,7 +209,8 @@ function aggregated(s, t) {
   for (const [mav, step, kind, share] of t.rounds.delivered) z[row.get(mav)][col.get(`${step},${kind}`)] = share;
   plot(heat, [{ type: "heatmap", x: labels, y: t.rounds.mavs, z, zmin: 0, zmax: 1,
     colorscale: [[0, "#d62728"], [0.5, "#ffd92f"], [1, "#2ca02c"]],
-    colorbar: { title: { text: "delivered" } }, hovertemplate: "MAV %{y}, round %{x}: %{z:.0%} delivered<extra></extra>" }],
+    colorbar: { title: { text: "delivered" } },
+    hovertemplate: "MAV %{y}, round %{x}: %{z:.0%} delivered<extra></extra>" }],
   { xaxis: { title: { text: "round" } }, yaxis: { title: { text: "receiving MAV" }, autorange: "reversed" } });
 }
 
@@ -230,7 +239,8 @@ function result(data) {
     el("ul", { class: "findings" }, fid.findings.map((x) => el("li", {}, x))));
   if (res.channel) s.append(el("h3", {}, "The shared channel"), table(["setting", "value"],
     Object.entries(data.mission.channel_settings).map(([k, v]) => [k, fmt(v)]), { id: "channel" }),
-  table(["lost by", "(frame, receiver) pairs"], Object.entries(res.lost_by).map(([k, v]) => [k, count("lost:" + k, v)])));
+  table(["lost by", "(frame, receiver) pairs"],
+    Object.entries(res.lost_by).map(([k, v]) => [k, count("lost:" + k, v)])));
   if (res.failure) s.append(el("p", { class: "banner bad" }, "The run failed: " + res.failure));
 }
 

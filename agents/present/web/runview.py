@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from collections import Counter, defaultdict
 from collections.abc import Collection
+from pathlib import Path
 
 import msgspec
 
@@ -105,7 +106,7 @@ def _mission(history: History, result: RunResult) -> dict:
             "algorithm": str(p.algorithm.label), "n": w.n, "m": w.m, "k": w.k, "seed": p.seed, "layout": w.layout,
             "recovery": p.recovery.label, "channel": p.channel is not None, "dilation": p.dilation,
             "channel_settings": None if p.channel is None else msgspec.to_builtins(msgspec.structs.asdict(p.channel)),
-            "deadline_s": p.deadline, "reached": result.reached, "success": result.success,
+            "reached": result.reached, "success": result.success,
             "decisions": len(history.decisions), "warning": history.warning or "", "provenance": history.provenance}
 
 
@@ -143,8 +144,9 @@ def _timeline(history: History, focus: Focus, t0: int) -> dict:
                  "focus": {"mavs": sorted(focus.mavs or ()), "steps": sorted(focus.steps or ())}}
     out["rounds"] = _per_round(kept)
     if not detail:
+        detail_page = Path(history.path).with_suffix(".detail.html")
         out["note"] = (f"{len(kept):,} receptions: drawn per round and per MAV. For every record, narrow it: "
-                       f"geomav report {history.path} --mav 0,1 --step 2")
+                       f"geomav report {history.path} --mav 0,1 --step 2 -o {detail_page}")
         return out
     out["received"], out["reasons"] = _received(kept, t0)
     out["sent"] = _sent(history, focus, t0)
@@ -266,6 +268,9 @@ def _checked(history: History) -> dict:
 def parse_focus(mavs: Collection[int] | None, steps: Collection[int] | None, history: History) -> Focus:
     """The focus the flags ask for, each MAV and step checked against the mission (InputError)."""
     n, k = history.world.n, len(history.world.steps)
+    for flag, given in (("--mav", mavs), ("--step", steps)):
+        if given is not None and not given:
+            raise InputError(f"{flag} names none: give ids or ranges such as 0-4,7")
     bad = sorted(m for m in mavs or () if not 0 <= m < n)
     if bad:
         raise InputError(f"--mav {bad[0]}: this run has MAVs 0 to {n - 1}")

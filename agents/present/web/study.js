@@ -4,7 +4,8 @@ const { el, table, section, plot, fmt, count, select } = geomav;
 const PALETTE = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f"];
 const SYMBOLS = ["circle", "square", "diamond", "triangle-up", "x", "cross", "star", "triangle-down", "pentagon",
   "hexagon"];
-const MODEL_DASH = { "exact model": "dot", "paper's model": "dash" };
+const MODEL_DASH = { "exact model": "dot", "paper's model": "dash",
+  "exact model at the channel's delivery": "dashdot" };
 // Plotly.js 3 and later read an axis title as { text }: a bare string leaves the axis untitled.
 
 function draw(data) {
@@ -46,7 +47,8 @@ function montecarlo(data) {
   if (axes.length > 1) ctl.append(select("f-x", "against", axes.map((a) => [a, a]), redraw));
   const div = el("div", { class: "plot", id: "study-plot", style: "height: 600px" });
   const points = el("details", { id: "points" });
-  s.append(ctl, el("p", { class: "muted" }, "dotted: the exact model, dashed: the paper's (drawn for success; " +
+  s.append(ctl, el("p", { class: "muted" }, "dotted: the exact model, dashed: the paper's, dash-dot: the exact model at the " +
+    "delivery the shared channel measured (drawn for success; " +
     "a model is drawn once for the series that share it); click a legend entry to hide it, double-click to " +
     "keep it alone"), div, points);
   if (axes.length > 1) document.getElementById("f-x").value = data.x;

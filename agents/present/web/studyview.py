@@ -34,8 +34,10 @@ TEXT = frozenset({"recovery", "defence", "send", "vote", "transport", "run", "fa
                   "layout"})  # columns read as text even where they look like numbers (a send of "10")
 # numeric columns that are no measure to draw: the settings, the counts and bounds behind success, the models
 NOT_MEASURES = frozenset({"algorithm", "n", "loss", "liars", "seed", "missions", "successes", "low", "high",
-                          "steps", "step_errors", "exact_success", "paper_success", "m", "mean_p", "dilation"})
-MODELS = (("exact_success", "exact model"), ("paper_success", "paper's model"))
+                          "steps", "step_errors", "exact_success", "paper_success", "channel_exact", "m", "mean_p",
+                          "dilation"})
+MODELS = (("exact_success", "exact model"), ("paper_success", "paper's model"),
+          ("channel_exact", "exact model at the channel's delivery"))
 
 
 def study_view(path: str | Path) -> dict:
@@ -67,7 +69,7 @@ def _read(path: Path) -> tuple[list[Row], dict, str]:
     if not data.strip():
         raise InputError(f"{path}: the file is empty")
     try:
-        text = data.decode("utf-8")
+        text = data.decode("utf-8-sig")  # a spreadsheet's CSV may begin with a byte-order mark
     except UnicodeDecodeError:
         raise InputError(f"{path}: not text, so no study's {suffix[1:].upper()}") from None
     rows, setup = _csv(path, text) if suffix == ".csv" else _json(path, text)
