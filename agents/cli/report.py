@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
     source = Path(args.input)
     out = Path(args.out) if args.out else source.with_suffix(".html")
     if not source.is_file():
-        raise InputError(f"no such file: {source}")
+        raise InputError(f"{'not a file' if source.exists() else 'no such file'}: {source}")
     if out.resolve() == source.resolve():
         raise InputError(f"the page would overwrite its input {source}: give another -o")
     writable(out)

@@ -2,7 +2,7 @@
 all inside the one file, so that it opens offline, from a mail or an archive, years on.
 
 The library (4.7 MB as plotly.min.js) and the data go in gzip-compressed and base64-encoded, and
-the page unpacks them with the browser's own DecompressionStream: a page is about a third of what
+the page unpacks them with the browser's own DecompressionStream: a page is less than half of what
 the same inlined as text would be. The page is written beside its path and renamed onto it, so a
 stop midway never leaves a half-written page where a whole one is expected.
 """

@@ -49,7 +49,8 @@ def outcome(r: Received) -> str:
     cause where the fate has several (how a delivery was recovered, whose lag made it late, what
     lost it)."""
     if r.fate == DELIVERED:
-        return "delivered" if r.recovered is None else f"by {r.recovered.strategy}"
+        by = "delivered" if r.recovered is None else f"by {r.recovered.strategy}"
+        return by if by in _INDEX else "delivered"
     if r.fate == LATE:
         return "late: host lag" if r.model_late is False else "late"
     if r.fate == DROPPED:
@@ -67,9 +68,6 @@ class _Columns:
     def add(self, *values: object) -> None:
         for col, value in zip(self.cols.values(), values, strict=True):
             col.append(value)
-
-    def __len__(self) -> int:
-        return len(next(iter(self.cols.values()), []))
 
 
 def _what(msg: Message) -> str:
