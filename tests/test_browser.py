@@ -65,6 +65,14 @@ def _written(tmp_path: Path, view: dict, script: str) -> Path:
     return out
 
 
+def shown(browser, tmp_path: Path, view: dict, script: str) -> Opened:
+    """The page of view written and open, having drawn offline: no error, no request but its file."""
+    path = _written(tmp_path, view, script)
+    opened = Opened(browser, path)
+    opened.offline(path)
+    return opened
+
+
 def not_blank(png: bytes) -> int:
     """How many colours a screenshot holds (a blank page: one)."""
     from PIL import Image
@@ -74,9 +82,7 @@ def not_blank(png: bytes) -> int:
 
 def test_a_run_page_opens_offline_and_shows_what_the_recording_holds(browser, tmp_path):
     history = load(GOLDEN)
-    path = _written(tmp_path, runview.run_view(history), "run.js")
-    opened = Opened(browser, path)
-    opened.offline(path)
+    opened = shown(browser, tmp_path, runview.run_view(history), "run.js")
     named = [r for _, r in history.received if r.message is not None]
     assert opened.count("mavs") == history.world.n
     assert opened.count("steps") == len(history.world.steps)
@@ -91,9 +97,7 @@ def test_a_run_page_opens_offline_and_shows_what_the_recording_holds(browser, tm
 def test_the_oldest_and_the_most_varied_recordings_draw_without_an_error(browser, tmp_path, version):
     """v1 (no inliers, no flights), v5 (pulls), v6 (the nemesis, --secure), v11 (recovered from its parts)."""
     history = load(RECORDINGS / f"golden-v{version}.mcap")
-    path = _written(tmp_path, runview.run_view(history), "run.js")
-    opened = Opened(browser, path)
-    opened.offline(path)
+    opened = shown(browser, tmp_path, runview.run_view(history), "run.js")
     assert opened.count("decisions") == len(history.decisions)
     assert opened.drawn("#timeline-plot") == sum(1 for _, r in history.received if r.message is not None)
 
@@ -130,9 +134,7 @@ def test_a_filter_redraws_the_timeline(browser, tmp_path):
 def test_a_large_run_is_drawn_per_round_and_says_so(browser, tmp_path, monkeypatch):
     history = load(GOLDEN)
     monkeypatch.setattr(runview, "DETAIL", 100)
-    path = _written(tmp_path, runview.run_view(history), "run.js")
-    opened = Opened(browser, path)
-    opened.offline(path)
+    opened = shown(browser, tmp_path, runview.run_view(history), "run.js")
     assert "drawn per round and per MAV" in opened.page.inner_text("#aggregated")
     assert opened.drawn("#timeline-plot") == sum(1 for _, r in history.received if r.message is not None)
     assert opened.page.locator("#timeline-heat .main-svg").count() > 0
@@ -154,9 +156,7 @@ def _y_title(opened: Opened) -> str:
 
 def test_a_montecarlo_study_page_opens_offline_and_redraws_another_measure(browser, tmp_path):
     source = FIGURES / "channel-study.csv"
-    path = _written(tmp_path, studyview.study_view(source), "study.js")
-    opened = Opened(browser, path)
-    opened.offline(path)
+    opened = shown(browser, tmp_path, studyview.study_view(source), "study.js")
     rows = _rows(source)
     assert opened.count("points") == len(rows)
     series = {(r["algorithm"], r["recovery"], r["send"]) for r in rows}
@@ -171,15 +171,11 @@ def test_a_montecarlo_study_page_opens_offline_and_redraws_another_measure(brows
 
 def test_a_sweep_and_the_published_figure_7_open_offline(browser, tmp_path):
     sweep = FIGURES / "sweep.csv"
-    path = _written(tmp_path, studyview.study_view(sweep), "study.js")
-    opened = Opened(browser, path)
-    opened.offline(path)
+    opened = shown(browser, tmp_path, studyview.study_view(sweep), "study.js")
     rows = _rows(sweep)
     assert opened.count("runs") == len(rows)
     assert opened.count("cells") == len({(r["algorithm"], r["loss"], r["vote"]) for r in rows})
     authors = FIGURES / "fig7_authors.json"
-    path = _written(tmp_path, studyview.study_view(authors), "study.js")
-    opened = Opened(browser, path)
-    opened.offline(path)
+    opened = shown(browser, tmp_path, studyview.study_view(authors), "study.js")
     assert opened.count("points") == len(msgspec.json.decode(authors.read_bytes())["points"])
     assert opened.page.locator("#study-plot .boxlayer .trace").count() > 0  # the published box plots

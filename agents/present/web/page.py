@@ -30,18 +30,21 @@ FAILED = "data-failed"  # ... or the error that stopped the page from drawing
 
 
 @functools.cache
-def _library() -> str:
-    """Plotly's bundled library, packed (its Python package ships the very file a CDN serves)."""
+def _plotlyjs() -> str:
+    """Plotly's bundled library (its Python package ships the very file a CDN serves), read once."""
     from plotly.offline import get_plotlyjs
 
-    return _packed(get_plotlyjs().encode())
+    return str(get_plotlyjs())
+
+
+@functools.cache
+def _library() -> str:
+    return _packed(_plotlyjs().encode())
 
 
 def library_version() -> str:
     """The version of the plotly.js a page embeds (its banner says it)."""
-    from plotly.offline import get_plotlyjs
-
-    found = re.search(r"plotly\.js v(\S+)", get_plotlyjs()[:1000])
+    found = re.search(r"plotly\.js v(\S+)", _plotlyjs()[:1000])
     return found.group(1) if found else "unknown"
 
 
