@@ -134,6 +134,9 @@ class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         if liars(self.faults.nemesis, world.n, self.seed):
             raise InputError("liars put frames on the air that no round expects: they cannot fly on the shared "
                              "channel yet")
+        if self.recovery.strategy == "pull":
+            raise InputError("--recovery pull on the shared channel flies in the engine only (geomav montecarlo): "
+                             "the agents do not hear each other's queries and replies on the bus yet")
         return msgspec.structs.replace(self.channel, signature_bytes=SIGNATURE_BYTES if self.secure else 0)
 
     def schedule(self, world: World) -> Schedule:

@@ -26,7 +26,7 @@ from geomav import draws
 from geomav.bus.links import OWN, Blake2bLinkModel, Faults, LinkModel, Passage
 
 Vec = tuple[float, float]  # local metres east and north of the world's origin
-__all__ = ["OWN", "Alone", "Listener", "Medium", "Passage", "Timed", "Transmission", "decide", "decide_all",
+__all__ = ["OWN", "Listener", "Medium", "Passage", "Timed", "Transmission", "decide", "decide_all",
            "medium_of"]
 
 
@@ -89,15 +89,6 @@ def decide(medium: Medium, sent: Transmission, to: Listener) -> Passage:
     return medium.fates((sent,), (to,))[0][0]
 
 
-@runtime_checkable
-class Alone(Protocol):
-    """A medium that decides many lone transmissions at once (the shared channel, idle around each)."""
-
-    def alone(self, pairs: Sequence[tuple[Transmission, Listener]]) -> list[Passage]: ...
-
-
 def decide_all(medium: Medium, pairs: Sequence[tuple[Transmission, Listener]]) -> list[Passage]:
-    """Each transmission's fate at its listener, decided alone (as decide does, at once if it can)."""
-    if isinstance(medium, Alone):
-        return medium.alone(pairs)
+    """Each transmission's fate at its listener, decided alone (as decide does)."""
     return [decide(medium, sent, to) for sent, to in pairs]

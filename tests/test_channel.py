@@ -361,7 +361,12 @@ def test_a_study_on_the_channel_flies_each_send_jitter_and_says_what_the_air_cos
     assert code == 0 and out.stat().st_size > 10_000
     points = {(p["recovery"], p["send"]): p for p in json.loads(text)["points"]}
     assert sorted(points) == [(r, s) for r in ("none", "pull", "repeat:2") for s in ("0", "tdma:1")]
-    assert points[("pull", "0")]["requests_per_step"] > 0  # what every share lost, asked for again
+    pulled = points[("pull", "0")]
+    assert pulled["requests_per_step"] > 0  # what every share lost, asked for again
+    # the queries and replies are frames on the air too: they cost airtime, and contend (queued at one
+    # instant, each requester's first query collides with the others')
+    assert pulled["airtime_s_per_step"] > 5 * points[("none", "0")]["airtime_s_per_step"]
+    assert 0 < pulled["share_delivery"] < 1
     at_once, slotted = points[("none", "0")], points[("none", "tdma:1")]
     assert at_once["share_delivery"] == 0.0 and at_once["success"] == 0.0  # synchronised: every share lost
     # all at once, every MAV is transmitting when the others' frames come: lost to half-duplex

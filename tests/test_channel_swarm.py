@@ -5,6 +5,7 @@ which recomputes every fate from the recording alone."""
 from __future__ import annotations
 
 import json
+from collections import Counter
 from pathlib import Path
 
 import msgspec
@@ -13,6 +14,7 @@ from conftest import RECORDINGS, cli, swarm, tamper
 
 from geomav.analysis.check import check
 from geomav.analysis.history import load
+from geomav.bus.channel.reception import CAUSES, LOSSES, cause_of
 from geomav.bus.records import TOPIC_RECEIVED, Received
 from geomav.sim.ground import against_engine
 
@@ -73,7 +75,13 @@ def test_a_sweep_flies_its_swarms_on_the_channel(capsys, tmp_path):
     [cell] = json.loads(out)["cells"]
     assert cell["runs"] == 1 and cell["success"] == 1.0
     [run] = [p for p in (tmp_path / "sweep").rglob("*.mcap")]
-    assert load(run).params.channel is not None
+    history = load(run)
+    assert history.params.channel is not None
+    # the channel's losses by cause, per step, as the recording has them
+    lost = Counter(cause_of(r.reason) for _, r in history.received if r.fate == "dropped")
+    assert sum(lost.values()) > 0
+    for field, cause in zip(LOSSES, CAUSES[1:], strict=True):
+        assert cell[f"{field}_per_step"] == pytest.approx(lost[cause] / len(history.world.steps))
 
 
 @pytest.mark.fast
@@ -87,6 +95,7 @@ def test_a_sweep_on_the_channel_takes_no_loss(capsys, tmp_path):
     (("--loss", "0.1"), "replaces the link model"),
     (("--loss-layer", "transport", "--loss", "0"), "cannot go with --loss-layer transport"),
     (("--liar", "1:mimic"), "liars put frames on the air"),
+    (("--recovery", "pull"), "flies in the engine only"),
 ])
 def test_what_cannot_fly_on_the_channel_is_refused_before_anything_starts(capsys, tmp_path, flags, why):
     code, out, err = cli(capsys, "swarm", "--n", "5", "--channel", "wifi", "--out", tmp_path / "x.mcap", *flags)

@@ -53,7 +53,7 @@ def recomputed(history: History) -> tuple[int, list[tuple[int, int, str]]]:
     checked, wrong = 0, []
     for _, r in history.received:
         m = r.message
-        pulled = r.recovered is not None and r.recovered.strategy == "pull"  # decided alone: not the round's
+        pulled = r.recovered is not None and r.recovered.strategy == "pull"  # (records v14) decided alone
         if m is None or r.fate not in (DELIVERED, DROPPED, DUPLICATE) or pulled or (r.agent, m.step) not in places:
             continue
         group, key = round_of(m), (m.sender, transmission_id(m.seq, r.copy, m.incarnation))

@@ -29,7 +29,7 @@ import msgspec
 import numpy as np
 
 from geomav.bus.channel.wifi import Air
-from geomav.bus.links import Passage, transmission_id
+from geomav.bus.links import REPLY, Passage, transmission_id
 from geomav.bus.medium import Listener, Timed, Transmission, Vec
 from geomav.bus.messages import SHARE, Message, RefPoint, round_of
 from geomav.core.rounds import Schedule
@@ -64,6 +64,20 @@ def frame(channel: Timed, schedule: Schedule, offsets_s: Sequence[float], msg: M
     ident = transmission_id(msg.seq, msg.copy, msg.incarnation)
     at = handed_s(schedule, offsets_s, msg) + channel.launch_s(msg.sender, msg.step, ident)
     return Transmission(msg.sender, msg.step, ident, at, pos, size, (msg.seq, msg.copy, msg.incarnation))
+
+
+def pull_frame(channel: Timed, sender: int, step: int, ident: tuple[int, ...], handed: float, size: int,
+               pos: Vec | None) -> Transmission:
+    """A pull's query or reply on the channel: handed to its sender's radio at handed (mission
+    seconds), on the air its send jitter later. A query is one broadcast, heard by every responder
+    it asks; a reply is the responder's broadcast of one message for one requester."""
+    return Transmission(sender, step, ident, handed + channel.launch_s(sender, step, ident), pos, size)
+
+
+def reply_frame_id(origin: int, seq: int, attempt: int, incarnation: int, requester: int) -> tuple[int, ...]:
+    """A reply's frame on the channel: unlike the link's reply_id it names the requester, so that a
+    holder's replies of one message to two requesters are two frames, drawn apart."""
+    return (REPLY, origin, seq, attempt, incarnation, requester)
 
 
 class _Round(Generic[T]):

@@ -9,14 +9,17 @@ from __future__ import annotations
 import math
 from collections import defaultdict
 from collections.abc import Sequence
+from typing import cast
 
 import msgspec
+import numpy as np
 
 from geomav.bus.channel.reception import CAUSES, cause_of
+from geomav.bus.channel.wifi import Air
 from geomav.bus.links import query_id, reply_id, transmission_id
 from geomav.bus.medium import Listener, Medium, Passage, Timed, Transmission, decide_all
 from geomav.bus.messages import PULLED, Message, Request, encode, msg_id
-from geomav.core.air import frame, round_start
+from geomav.core.air import Channel, frame, pull_frame, reply_frame_id, round_start
 from geomav.core.algorithms import Algorithm
 from geomav.core.geometry import Sampler, counter_triples
 from geomav.core.liars import Strategy
@@ -68,6 +71,7 @@ class _Round:
         self.elapsed_s = round_start(rules.sched, step, kind)
         self.mine = by_sender(messages)
         self.listeners = [Listener(v, place) for v, place in enumerate(places)]
+        self.timed = cast(Channel, medium) if isinstance(medium, Timed) else None  # a shared channel
         self.arrival = [[math.inf] * len(messages) for _ in places]
         self.first = [[math.inf] * len(messages) for _ in places]
         sent, offsets = self._transmissions(copies)
@@ -88,8 +92,7 @@ class _Round:
         """Every copy of every message as it meets the medium, and when (seconds into the round) each
         goes: at its copy's offset, and on a shared channel (Timed) as core.air puts it on the air (its
         send jitter later again), at that instant; the link model meets them all at the round's start."""
-        timed = self.medium if isinstance(self.medium, Timed) else None
-        sent, offsets = [], []
+        timed, sent, offsets = self.timed, [], []
         for i, msg in enumerate(self.messages):
             place = self.places[msg.sender]
             for c, copy_s in enumerate(copies):
@@ -102,39 +105,85 @@ class _Round:
                 offsets.append(copy_s if timed is None else (sent[-1].at or 0.0) - self.elapsed_s)
         return sent, offsets
 
-    def _exchanges(self, sent: Sequence[tuple[int, int, tuple[int, ...], int]]) -> list[Passage]:
-        """Pulls' queries or replies (sender, receiver, ident, size) on the medium, each alone, from
-        its sender's place to its receiver's."""
-        return decide_all(self.medium, [(Transmission(sender, self.step, ident, self.elapsed_s, self.places[sender],
-                                                      size), self.listeners[receiver])
-                                        for sender, receiver, ident, size in sent])
-
     def pulls(self, expected: Sequence[frozenset[int]]) -> tuple[int, int, int]:
         """The pulls, arrival advanced by their replies; (requests, replies, bytes of both). An
         attempt's queries are all decided at once, then their replies (what a query asks is set by
-        what arrived before the attempt, and a reply arrives after it)."""
-        messages, step, kind, deadline_ms = self.messages, self.step, self.kind, self.deadline_ms
-        arrival, mine, index = self.arrival, self.mine, {msg_id(m): i for i, m in enumerate(messages)}
+        what arrived before the attempt, and a reply goes after its query reached its holder)."""
+        messages, deadline_ms, arrival = self.messages, self.deadline_ms, self.arrival
+        mine, index = self.mine, {msg_id(m): i for i, m in enumerate(messages)}
         pushed = [row[:] for row in arrival]
         requests = replies = bytes_sent = 0
         for attempt, at_s in enumerate(self.rules.recovery.attempt_offsets_s(deadline_ms / 1000)):
-            at = at_s * 1000
-            asked, count, size_sum = self._asked(attempt, at, expected)
+            asked, count, size_sum = self._asked(attempt, at_s * 1000, expected)
             requests, bytes_sent = requests + count, bytes_sent + size_sum
-            queries = self._exchanges([(w, r, query_id(s, step, PULLED[kind], attempt), size)
-                                       for w, s, _, r, size in asked])
-            served = []  # (requester, message, responder, when the query reached it)
-            for (w, s, have, r, _), query in zip(asked, queries, strict=True):
-                if query.dropped is None:
-                    served += [(w, index[msg_id(m)], r, at + query.delays_ms[0]) for m in fresh(
+            served = []  # (requester, message, responder, when its query reached the responder: ms into the round)
+            for (w, s, have, r, _), reached in zip(asked, self._queries(asked, attempt, at_s), strict=True):
+                if reached < math.inf:
+                    served += [(w, index[msg_id(m)], r, reached) for m in fresh(
                         (messages[i] for i in mine.get(s, []) if pushed[r][i] < deadline_ms), have)]  # once it has it
-            answers = self._exchanges([(r, w, reply_id(messages[i].sender, messages[i].seq, attempt), self.sizes[i])
-                                       for w, i, r, _ in served])
             replies, bytes_sent = replies + len(served), bytes_sent + sum(self.sizes[i] for _, i, _, _ in served)
-            for (w, i, r, reached), reply in zip(served, answers, strict=True):
-                if reply.dropped is None:
-                    arrival[w][i] = min(arrival[w][i], max(reached, pushed[r][i]) + reply.delays_ms[0])
+            for (w, i, _, _), came in zip(served, self._replies(served, attempt, pushed), strict=True):
+                arrival[w][i] = min(arrival[w][i], came)
         return requests, replies, bytes_sent
+
+    def _queries(self, asked: Sequence[tuple[int, int, list, int, int]], attempt: int, at_s: float) -> list[float]:
+        """When each (requester, origin, have, responder, size) query of an attempt at_s into the
+        round reaches its responder (ms into the round; inf: lost). On the link each meets the link
+        alone; on a shared channel a query is one broadcast, which every query of the attempt
+        contends with."""
+        step, kind, timed = self.step, PULLED[self.kind], self.timed
+        if timed is None:
+            return [at_s * 1000 + p.delays_ms[0] if p.dropped is None else math.inf for p in decide_all(
+                self.medium, [(Transmission(w, step, query_id(s, step, kind, attempt), self.elapsed_s, self.places[w],
+                                            size), self.listeners[r]) for w, s, _, r, size in asked])]
+        frames: dict[tuple[int, int], int] = {}
+        for w, s, _, _, size in asked:
+            frames.setdefault((w, s), size)
+        air = self._on_the_air(timed, [pull_frame(timed, w, step, query_id(s, step, kind, attempt),
+                                                  self.elapsed_s + at_s, size, self.places[w])
+                                       for (w, s), size in frames.items()])
+        order = {ws: f for f, ws in enumerate(frames)}
+        return [self._came(air, order[(w, s)], r) for w, s, _, r, _ in asked]
+
+    def _replies(self, served: Sequence[tuple[int, int, int, float]], attempt: int,
+                 pushed: Sequence[Sequence[float]]) -> list[float]:
+        """When each (requester, message, responder, reached) reply reaches its requester (ms into
+        the round; inf: lost), sent once the responder has both the query and the message. On a
+        shared channel the replies of an attempt contend with each other; one due past the deadline
+        is of no use, and is not sent."""
+        step, timed, messages = self.step, self.timed, self.messages
+        handed = [max(reached, pushed[r][i]) for _, i, r, reached in served]
+        if timed is None:
+            return [h + p.delays_ms[0] if p.dropped is None else math.inf for h, p in zip(handed, decide_all(
+                self.medium, [(Transmission(r, step, reply_id(messages[i].sender, messages[i].seq, attempt),
+                                            self.elapsed_s, self.places[r], self.sizes[i]), self.listeners[w])
+                              for w, i, r, _ in served]), strict=True)]
+        due = [k for k, h in enumerate(handed) if h < self.deadline_ms]
+        frames = []
+        for k in due:
+            w, i, r, _ = served[k]
+            m = messages[i]
+            frames.append(pull_frame(timed, r, step, reply_frame_id(m.sender, m.seq, attempt, m.incarnation, w),
+                                     self.elapsed_s + handed[k] / 1000, self.sizes[i], self.places[r]))
+        air, came = self._on_the_air(timed, frames), [math.inf] * len(served)
+        for f, k in enumerate(due):
+            came[k] = self._came(air, f, served[k][0])
+        return came
+
+    def _on_the_air(self, channel: Channel, frames: list[Transmission]) -> Air | None:
+        """A phase of pulls' frames on the shared channel (on their own: the round's messages are off
+        the air by its first attempt), the airtime of those that went on the air (a frame its queue
+        dropped has none) counted with the round's."""
+        if not frames:
+            return None
+        air = channel.air(frames, self.listeners)
+        self.airtime_us += math.fsum(air.airtime_us[~np.isnan(air.start_s)])
+        return air
+
+    def _came(self, air: Air | None, f: int, listener: int) -> float:
+        """When frame f reached the listener (ms into the round; inf: lost)."""
+        at = math.nan if air is None else float(air.delivered_s[f, listener])
+        return math.inf if math.isnan(at) else (at - self.elapsed_s) * 1000
 
     def _asked(self, attempt: int, at: float, expected: Sequence[frozenset[int]]
                ) -> tuple[list[tuple[int, int, list, int, int]], int, int]:

@@ -31,6 +31,8 @@ def unmodelled(history: History) -> str:
          "latency: the engine's rounds last their deadline from the schedule's latest start, a swarm's from "
          "when it got there"),
         (any(q.start_s is not None or q.end_s is not None for q in p.faults.partitions), "timed partitions"),
+        (p.channel is not None and p.recovery.strategy == "pull",
+         "pulls on the shared channel: the swarm decided each query and reply alone, the engine puts them on the air"),
     ) if cannot]
     try:
         engine_lies(p.faults, history.world.n, p.seed, history.world)

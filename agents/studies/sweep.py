@@ -27,6 +27,7 @@ import msgspec
 from geomav.analysis.fidelity import DEGRADED
 from geomav.analysis.results import RunResult
 from geomav.analysis.stats import mean_interval, wilson
+from geomav.bus.channel.reception import CAUSES, LOSSES
 from geomav.bus.channel.settings import Channel
 from geomav.bus.io.pids import gone
 from geomav.bus.links import Faults, Link
@@ -68,6 +69,11 @@ class RunRow(msgspec.Struct, frozen=True):
     replies_per_step: float = 0.0
     rounds_s_per_step: float = 0.0
     datagrams_per_step: float = 0.0  # datagrams or IP packets on the links (transport layer), Zenoh's own included
+    weak_per_step: float = 0.0  # on the channel: (frame, receiver) pairs lost, by cause (reception.LOSSES)
+    faded_per_step: float = 0.0
+    collided_per_step: float = 0.0
+    transmitting_per_step: float = 0.0
+    overflow_per_step: float = 0.0
     failed: str = ""
     fidelity: str = ""  # faithful or degraded (see analysis.fidelity); "" for a run that failed
     dilation: float = 1.0
@@ -110,6 +116,11 @@ class Cell(msgspec.Struct, frozen=True):
     rounds_s_per_step: float
     datagrams_per_step: float
     delivered_per_step: float = 0.0
+    weak_per_step: float = 0.0  # on the channel: (frame, receiver) pairs lost, by cause
+    faded_per_step: float = 0.0
+    collided_per_step: float = 0.0
+    transmitting_per_step: float = 0.0
+    overflow_per_step: float = 0.0
     degraded: int = 0  # runs of the cell the host degraded: their outcomes are not the model's alone
 
 
@@ -127,6 +138,7 @@ class SweepReport(Output, frozen=True, tag="sweep"):
 def row_of(result: RunResult, vote: str, defence: str, loss: float) -> RunRow:
     steps = result.steps
     count = len(steps)
+    lost = [result.lost_by.get(cause, 0) / count for cause in CAUSES[1:]]  # on the channel, by cause (LOSSES)
     return RunRow(
         algorithm=result.algorithm, vote=vote, transport=result.transport, recovery=result.recovery,
         liars=len(result.liars), defence=defence, loss=loss,
@@ -143,6 +155,8 @@ def row_of(result: RunResult, vote: str, defence: str, loss: float) -> RunRow:
         rounds_s_per_step=sum(s.rounds_s or 0.0 for s in steps) / count, datagrams_per_step=result.datagrams / count,
         fidelity="" if result.fidelity is None else result.fidelity.verdict,
         dilation=1.0 if result.fidelity is None else result.fidelity.dilation,
+        weak_per_step=lost[0], faded_per_step=lost[1], collided_per_step=lost[2], transmitting_per_step=lost[3],
+        overflow_per_step=lost[4],
     )
 
 
@@ -165,7 +179,7 @@ def cells(rows: list[RunRow]) -> list[Cell]:
         sent, slo, shi = mean_interval([r.sent_per_step for r in group])
         costs = {f: sum(getattr(r, f) for r in group) / len(group) for f in
                  ("bytes_per_step", "recovered_per_step", "requests_per_step", "replies_per_step", "rounds_s_per_step",
-                  "datagrams_per_step", "delivered_per_step")}
+                  "datagrams_per_step", "delivered_per_step", *(f"{field}_per_step" for field in LOSSES))}
         out.append(Cell(*key, len(group), wins / max(1, len(group)), lo, hi, agree, alo, ahi, sent, slo, shi, **costs,
                         degraded=sum(r.fidelity == DEGRADED for r in group)))
     return out

@@ -18,6 +18,7 @@ from geomav.bus.channel.settings import Channel
 # why a (frame, receiver) pair ended as it did
 DELIVERED, WEAK, FADED, COLLIDED, TRANSMITTING, OVERFLOW = range(6)
 CAUSES = ("delivered", "too weak", "faded", "collided", "receiver transmitting", "queue overflow")
+LOSSES = ("weak", "faded", "collided", "transmitting", "overflow")  # CAUSES[1:] as a study's columns name them
 _BY = " with "  # a collision's reason names the sender that cost it: "collided with 3"
 
 
