@@ -17,7 +17,7 @@ imported alone without the rest.
 
 import importlib
 
-__version__ = "0.14.0"
+__version__ = "0.15.0"
 
 _API = {
     "geomav.analysis.audit": ("AuditReport", "audit"),

@@ -18,7 +18,7 @@ from geomav.bus.messages import Estimate, Message, MsgId
 # The version of the records and their schemas, written in each recording's run metadata. What
 # each version changed, and its golden recording, is the table in docs/recordings.md ("Records
 # versions"); what a reader can ask of a recording of each is geomav.analysis.history.Capabilities.
-RECORDS_VERSION = 14
+RECORDS_VERSION = 15
 JSON_SCHEMA_DRAFT = "https://json-schema.org/draft/2020-12/schema"
 
 

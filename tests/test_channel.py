@@ -78,16 +78,33 @@ def test_a_burst_on_an_idle_medium_is_lost_whole():
         assert np.allclose(air.start_s, 1.0 + 34e-6)  # immediate access: DIFS later, all at once
 
 
-def test_a_burst_in_which_every_station_defers_survives_with_one_minus_one_over_w_to_the_n_minus_1():
+@pytest.mark.parametrize("access, w", [("dcf", W), ("ac_vo", 4)])
+def test_a_burst_in_which_every_station_defers_survives_with_one_minus_one_over_w_to_the_n_minus_1(access, w):
     # a long frame of station 0 holds the medium while the others queue one frame each: all draw
     for n in (5, 10):
         got = []
         for trial in range(150):
             ats = [1.0 + trial] + [1.0 + trial + 1e-4 * (1 + i) for i in range(n)]
-            air, senders = _colocated(n + 1, ats, [2000] + [200] * n, seed=trial)
+            air, senders = _colocated(n + 1, ats, [2000] + [200] * n, seed=trial, access=access)
             senders[0] = -1  # the long frame is not counted
             got.append(pdr(air, senders))
-        assert np.mean(got) == pytest.approx((1 - 1 / W) ** (n - 1), abs=0.04)
+        assert np.mean(got) == pytest.approx((1 - 1 / w) ** (n - 1), abs=0.04)
+
+
+def test_edcas_access_categories_set_the_contention_window_and_aifs_per_standard():
+    def edca(**settings) -> tuple[int, int]:
+        channel = Channel(**settings).check()
+        return channel.cw, channel.aifs_slots
+    assert [edca(access=a) for a in ("dcf", "ac_bk", "ac_be", "ac_vi", "ac_vo")] == [
+        (15, 2), (15, 7), (15, 3), (7, 2), (3, 2)]  # IEEE 802.11-2016 Table 9-155, OFDM
+    assert [edca(standard="80211p", access=a) for a in ("ac_bk", "ac_be", "ac_vi", "ac_vo")] == [
+        (15, 9), (15, 6), (7, 3), (3, 2)]  # Table 9-156: outside a BSS (802.11p)
+    assert edca(standard="80211b", rate_mbps=1.0, access="ac_vo") == (7, 2)  # aCWmin 31
+    assert edca(access="ac_vo", cw_min=31, aifsn=5) == (31, 5)  # what is set wins
+    air, _ = _colocated(3, [1.0] * 3, access="ac_be")
+    assert np.allclose(air.start_s, 1.0 + 43e-6)  # AIFS[AC_BE] = SIFS + 3 slots, then all at once
+    with pytest.raises(ChannelError, match="access"):
+        channel_of({"access": "ac_xx"})
 
 
 def frozen_dcf(n: int, slots: int = 60_000, seed: int = 0) -> float:

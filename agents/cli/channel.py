@@ -13,7 +13,8 @@ from geomav.output import dumps
 # the flags named like the [channel] keys they set
 _SETTINGS = (("--preset", "preset", str), ("--standard", "standard", str), ("--rate", "rate_mbps", float),
              ("--tx-power", "tx_power_dbm", float), ("--exponent", "exponent", float),
-             ("--propagation", "propagation", str), ("--fading", "fading", str), ("--cw-min", "cw_min", int))
+             ("--propagation", "propagation", str), ("--fading", "fading", str), ("--access", "access", str),
+             ("--cw-min", "cw_min", int), ("--aifsn", "aifsn", int))
 
 
 def add(sub: argparse._SubParsersAction) -> None:

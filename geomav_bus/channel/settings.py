@@ -20,6 +20,12 @@ from geomav.errors import InputError
 
 Propagation = Literal["log-distance", "free-space", "two-ray"]
 Fading = Literal["none", "nakagami"]
+Access = Literal["dcf", "ac_bk", "ac_be", "ac_vi", "ac_vo"]
+# EDCA's default parameter sets (IEEE 802.11-2016, Table 9-155; Table 9-156 for 802.11p, outside a
+# BSS): per access category, CWmin from the PHY's aCWmin (cw + 1 halved or quartered, less one) and
+# AIFSN. A broadcast is never retried, so CWmax and the TXOP limit never act. DCF: CWmin, DIFS.
+_EDCA = {"dcf": (1, 2), "ac_bk": (1, 7), "ac_be": (1, 3), "ac_vi": (2, 2), "ac_vo": (4, 2)}
+_EDCA_OCB = {"dcf": (1, 2), "ac_bk": (1, 9), "ac_be": (1, 6), "ac_vi": (2, 3), "ac_vo": (4, 2)}
 
 
 CHANNEL_ALONE = "the shared channel replaces the link model: no loss, latency, partition or range with it"
@@ -54,8 +60,9 @@ class Channel(msgspec.Struct, frozen=True, forbid_unknown_fields=True, omit_defa
     sinr_db: float | None = None  # a hard SINR threshold for decoding; None: the rate's curve (decoding)
     capture: bool = False
     capture_margin_db: float = 5.0
-    cw_min: int | None = None  # None: the standard's (15 OFDM, 31 DSSS)
-    aifsn: int = 2  # DCF: DIFS = SIFS + 2 slots
+    access: Access = "dcf"  # how a station contends: DCF (non-QoS, ns-3's ad hoc default) or an EDCA category
+    cw_min: int | None = None  # None: the access category's, from the standard's (15 OFDM, 31 DSSS)
+    aifsn: int | None = None  # None: the access category's (DCF: DIFS = SIFS + 2 slots)
     overhead_bytes: int = OVERHEAD_BYTES
     queue_frames: int = 500  # ns-3's WifiMacQueue MaxSize
     max_delay_ms: float = 500.0  # ns-3's WifiMacQueue MaxDelay: a frame older than this is dropped
@@ -65,7 +72,19 @@ class Channel(msgspec.Struct, frozen=True, forbid_unknown_fields=True, omit_defa
 
     @property
     def cw(self) -> int:
-        return PHYS[self.standard].cw_min if self.cw_min is None else self.cw_min
+        """The contention window a broadcast draws its backoff from, {0, ..., cw} slots."""
+        if self.cw_min is not None:
+            return self.cw_min
+        return (PHYS[self.standard].cw_min + 1) // self._edca[0] - 1
+
+    @property
+    def aifs_slots(self) -> int:
+        """The slots after SIFS a station waits idle before it counts down or sends (AIFSN)."""
+        return self._edca[1] if self.aifsn is None else self.aifsn
+
+    @property
+    def _edca(self) -> tuple[int, int]:
+        return (_EDCA_OCB if self.standard == "80211p" else _EDCA)[self.access]
 
     def check(self) -> Channel:
         """Raise ChannelError (one line) on any value that makes no sense."""
@@ -95,7 +114,7 @@ class Channel(msgspec.Struct, frozen=True, forbid_unknown_fields=True, omit_defa
         d1, d2 = self.nakagami_distances_m
         if not 0 < d1 <= d2:
             raise ChannelError(f"channel: nakagami_distances_m must be 0 < d1 <= d2, got {d1}, {d2}")
-        if self.cw < 1 or self.aifsn < 1 or min(self.overhead_bytes, self.signature_bytes, self.capture_margin_db) < 0:
+        if self.cw < 1 or self.aifs_slots < 1 or min(self.overhead_bytes, self.signature_bytes, self.capture_margin_db) < 0:
             raise ChannelError("channel: need cw_min >= 1, aifsn >= 1, overhead_bytes, signature_bytes and "
                                "capture_margin_db >= 0")
         return self

@@ -94,7 +94,7 @@ class WifiMedium:
         self.phy: Phy = PHYS[channel.standard]
         self.decoder = decoder(channel.rate_mbps, self.phy.rates[channel.rate_mbps], channel.sinr_db)
         ack = airtime_us(self.phy, min(self.phy.rates), ACK_BYTES, 0)  # at the lowest basic rate
-        self.eifs_us = self.phy.difs_us(channel.aifsn) + self.phy.sifs_us + ack
+        self.eifs_us = self.phy.difs_us(channel.aifs_slots) + self.phy.sifs_us + ack
         self.horizon_s = (channel.max_delay_ms * 1e3 + self.airtime_us(MAX_MSDU)) / 1e6
 
     def launch_s(self, sender: int, step: int, ident: tuple[int, ...]) -> float:
@@ -152,7 +152,7 @@ class WifiMedium:
         """The MAC run over the frames, each backoff drawn from its frame's key."""
         channel = self.channel
         return Mac(sender, enqueue, airtime, lambda f, p: float(draws.to_unit(draws.extend(int(keys[f]), _BACKOFF, p))),
-                   radios, slot_us=self.phy.slot_us, difs_us=self.phy.difs_us(channel.aifsn), eifs_us=self.eifs_us,
+                   radios, slot_us=self.phy.slot_us, difs_us=self.phy.difs_us(channel.aifs_slots), eifs_us=self.eifs_us,
                    cw=channel.cw, queue_frames=channel.queue_frames, max_delay_us=channel.max_delay_ms * 1e3).run()
 
     def alone(self, pairs: Sequence[tuple[Transmission, Listener]]) -> list[Passage]:
@@ -168,7 +168,7 @@ class WifiMedium:
         weakest = channel.preamble_dbm if channel.preamble_detection else channel.sensitivity_dbm
         lost_preamble = channel.preamble_detection & (rx - noise < channel.preamble_snr_db)
         decoded = draws.to_unit(draws.extend(keys, _DECODE, agents)) < self.decoder.success(rx - noise)
-        difs = self.phy.difs_us(channel.aifsn)
+        difs = self.phy.difs_us(channel.aifs_slots)
         out = []
         for j, (t, lst) in enumerate(pairs):
             if lst.agent == t.sender:
