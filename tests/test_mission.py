@@ -8,6 +8,7 @@ import pytest
 from conftest import RECORDINGS, cli
 
 import geomav as api
+from geomav.bus.channel.settings import channel_of
 from geomav.errors import InputError
 from geomav.mission import AgentSetup, Mission, RunParams, load_mission, save_mission
 
@@ -58,6 +59,9 @@ def test_an_agent_id_outside_the_swarm_is_an_input_error(tmp_path, capsys, missi
     assert code == 2 and "--id takes distinct ids in 0..2" in err
 
 
+_UAV = channel_of({"preset": "uav"})  # golden v14 and v15's channel
+
+
 @pytest.mark.parametrize("name, expected", [
     # the commands in recordings/README.md that made them
     ("golden-v1.mcap", RunParams("golden", 5, api.Algorithm(2, 0, 1, vote="all"), api.Faults(api.Link(loss=0.2)), 0.5)),
@@ -86,6 +90,10 @@ def test_an_agent_id_outside_the_swarm_is_an_input_error(tmp_path, capsys, missi
                                   0.5, survive=2)),
     ("golden-v13.mcap", RunParams("golden-v13", 5, api.Algorithm(2, 0, 1), api.Faults(api.Link(loss=0.2), nemesis=[
         api.Action("kill-router", [0], step=3)]), 0.5, time_scale=100.0, routers=2)),
+    ("golden-v14.mcap", RunParams("golden-v14", 5, api.Algorithm(3, 0, 1), api.Faults(), 1.0,
+                                  recovery=api.Recovery("repeat", 2), routers=2, channel=_UAV)),
+    ("golden-v15.mcap", RunParams("golden-v15", 5, api.Algorithm(2, 0, 1), api.Faults(), 1.0, routers=2,
+                                  channel=msgspec.structs.replace(_UAV, access="ac_vo", send_jitter_ms=5.0))),
 ])
 def test_the_run_parameters_of_every_records_version_read_as_run_params(name, expected):
     history = api.load(RECORDINGS / name)

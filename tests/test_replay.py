@@ -43,6 +43,7 @@ def run(tmp_path_factory):
     ("golden-v12.mcap", "golden-v12", 15, 266, 12),  # each MAV its own p; algorithm 4's t picked by Eq. 5
     ("golden-v13.mcap", "golden-v13", 25, 431, 13),  # the hub: two routers of the swarm's, one killed at step 3
     ("golden-v14.mcap", "golden-v14", 18, 923, 14),  # on the shared 802.11 channel (uav), repeat:2
+    ("golden-v15.mcap", "golden-v15", 18, 359, 15),  # EDCA's voice category on the channel (uav), 5 ms jitter
 ])
 @pytest.mark.fast
 def test_golden_recordings_still_read_audit_and_check(capsys, name, run, decisions, records, version):
