@@ -109,8 +109,18 @@ def test_info_counts_what_the_mcap_file_holds(run, capsys):
             and info["outcome"] == "completed")
     # counted with the mcap library itself, not with geomav's reader
     with open(out, "rb") as f:
-        raw = [(channel.topic, json.loads(message.data)) for _, channel, message in make_reader(f).iter_messages()]
+        read = [(schema.name, channel.topic, message) for schema, channel, message in make_reader(f).iter_messages()]
+    raw = [(topic, json.loads(message.data)) for _, topic, message in read]
     assert info["messages"] == len(raw) and info["topics"] == dict(Counter(topic for topic, _ in raw))
+    # every channel with its schema, its records and when its first and last were logged, as mcap reads them
+    start = min(message.log_time for _, _, message in read)
+    assert info["start_ns"] == start and info["end_ns"] == max(message.log_time for _, _, message in read)
+    assert [c["topic"] for c in info["channels"]] == sorted(info["topics"])
+    for c in info["channels"]:
+        times = [message.log_time for _, topic, message in read if topic == c["topic"]]
+        assert c["records"] == len(times) and {name for name, topic, _ in read if topic == c["topic"]} == {c["schema"]}
+        assert c["first_s"] == pytest.approx((min(times) - start) / 1e9) and c["last_s"] == pytest.approx(
+            (max(times) - start) / 1e9)
     for step in info["steps"]:
         sent = [m for topic, m in raw if topic == "/geomav/sent" and m["message"]["step"] == step["step"]]
         assert step["sent"] == len(sent) and step["bytes_sent"] == sum(m["size"] for m in sent)

@@ -81,6 +81,14 @@ class Capabilities(msgspec.Struct, frozen=True):
                    message_ids=v >= 7, timing=v >= 10, reply_ids=v >= 11)
 
 
+class ChannelSpan(msgspec.Struct, gc=False):
+    """One topic of a recording: its schema, and the log times (ns) of its first and last records."""
+
+    schema: str
+    first_ns: int
+    last_ns: int
+
+
 class History(msgspec.Struct, dict=True):  # dict: for the cached capabilities
     """A recording as read: its run, its world, its records by kind (each with its log time)."""
 
@@ -109,6 +117,7 @@ class History(msgspec.Struct, dict=True):  # dict: for the cached capabilities
     routers: list[tuple[int, Router]] = msgspec.field(default_factory=list)  # from records version 13: the hub's
     part: dict[str, str] = {}  # an unmerged part of a run (11 on): whose (kind, agents, incarnation, recording)
     recovered: dict[str, str] = {}  # a run recovered from its parts (11 on): what its cut left unknown
+    channels: dict[str, ChannelSpan] = {}  # per topic: its schema, and when its first and last records were logged
 
     @functools.cached_property
     def has(self) -> Capabilities:
@@ -218,8 +227,14 @@ def load(path: str | Path) -> History:
                                Lifecycle: out.lifecycle, Pull: out.pulls, Missed: out.missed, Relayed: out.relayed,
                                Nemesis: out.nemesis, Exit: out.exits, Round: out.rounds, Telemetry: out.telemetry,
                                Router: out.routers}
+    channels: dict[str, ChannelSpan] = {}
     for raw in contents.records:
         out.topics[raw.topic] += 1
+        span = channels.get(raw.topic)
+        if span is None:
+            channels[raw.topic] = ChannelSpan(raw.schema, raw.log_time, raw.log_time)
+        else:
+            span.first_ns, span.last_ns = min(span.first_ns, raw.log_time), max(span.last_ns, raw.log_time)
         try:
             record = recording.decode(raw)
         except msgspec.DecodeError as exc:
@@ -228,7 +243,7 @@ def load(path: str | Path) -> History:
             out.fixes[int(raw.topic.split("/")[2])].append((raw.log_time, record))
         elif type(record) in lists:  # the world's GeoJSON is for Foxglove; the world itself is attached
             lists[type(record)].append((raw.log_time, record))
-    out.fixes, out.topics = dict(out.fixes), dict(out.topics)
+    out.fixes, out.topics, out.channels = dict(out.fixes), dict(out.topics), channels
     out.received = _resolved(out.sent, out.received, out.has.message_ids)
     versions = {m.version for m in [s.message for _, s in out.sent] + [r.message for _, r in out.received if r.message]}
     unreadable = sorted(v for v in versions if not readable(v))

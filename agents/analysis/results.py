@@ -233,10 +233,30 @@ class Info(RunResult, kw_only=True, frozen=True, tag="info"):
     agents: list[int] | None = None  # a part of a run: the agents it holds
     part: dict[str, str] = {}  # an unmerged file of a run's parts folder: whose (see runtime.recover)
     recovered: dict[str, str] = {}  # a run recovered from its parts: what the cut left unknown
+    channels: list[ChannelInfo] = []  # per topic (an MCAP channel), sorted: its schema, records and time range
+    start_ns: int | None = None  # the log time of the recording's first record (None: it holds none)
+    end_ns: int | None = None
+
+
+class ChannelInfo(msgspec.Struct, frozen=True):
+    """One topic of a recording, as `mcap info` lists its channels: first_s and last_s are its first
+    and last records' log times, in seconds after the recording's first record."""
+
+    topic: str
+    schema: str
+    records: int
+    first_s: float
+    last_s: float
 
 
 def info(history: History) -> Info:
     result = msgspec.structs.asdict(summarize(history))
+    spans = history.channels
+    start = min((c.first_ns for c in spans.values()), default=None)
+    end = max((c.last_ns for c in spans.values()), default=None)
+    channels = [ChannelInfo(topic, c.schema, history.topics[topic], (c.first_ns - start) / 1e9,
+                            (c.last_ns - start) / 1e9) for topic, c in sorted(spans.items()) if start is not None]
     return Info(**result, params=history.params, outcome=history.outcome, records_version=history.records_version,
                 topology=history.topology, topics=history.topics, provenance=history.provenance,
-                agents=history.agents, part=history.part, recovered=history.recovered)
+                agents=history.agents, part=history.part, recovered=history.recovered, channels=channels,
+                start_ns=start, end_ns=end)

@@ -15,7 +15,7 @@ from rich.progress import Progress
 from rich.table import Table
 
 from geomav.analysis.history import History
-from geomav.analysis.results import RunResult, summarize
+from geomav.analysis.results import RunResult, info, summarize
 
 UNLIMITED = 100_000  # columns of a console that is not a terminal: wider than any table
 
@@ -123,9 +123,9 @@ def print_info(history: History, console: Console | None = None) -> None:
     fates: dict[str, int] = {}
     for _, r in history.received:
         fates[r.fate] = fates.get(r.fate, 0) + 1
-    topics = new_table("topics", ("topic", "records"), left=("topic",))
-    for topic, count in sorted(history.topics.items()):
-        topics.add_row(topic, str(count))
+    topics = new_table("channels", ("topic", "schema", "records", "first s", "last s"), left=("topic", "schema"))
+    for c in info(history).channels:
+        topics.add_row(c.topic, c.schema, str(c.records), f"{c.first_s:.3f}", f"{c.last_s:.3f}")
     show(console, topics)
     console.print(f"sent by kind: {kinds}; received by fate: {fates}")
     print_result(summarize(history), console)
