@@ -221,9 +221,37 @@ def test_bus_republishing_reaches_a_subscriber_in_order(run):
                        "--listen", endpoint(0), "--wait-subscriber", "10")
         assert (votes.returncode == 0
                 and f"republished {sum(k.split('/')[2] == 'vote' for k in expected)}" in votes.stdout)
+        second = geomav("play", str(out), "--rate", "50", "--steps", "2:2", "--connect", endpoint(port),
+                        "--listen", endpoint(0), "--wait-subscriber", "10")
+        assert (second.returncode == 0
+                and f"republished {sum(s.message.step == 2 for _, s in history.sent)}" in second.stdout)
     finally:
         sub.undeclare()
         session.close()
+
+
+@pytest.mark.fast
+def test_play_starts_at_an_offset_and_keeps_the_steps_asked(capsys):
+    from geomav.errors import InputError
+    from geomav.runtime.play import stream
+
+    history = load(RECORDINGS / "golden-v15.mcap")
+    sent = sorted(history.sent, key=lambda x: x[0])
+    assert [t for t, _, _ in stream(history)] == [t for t, _ in sent]
+    assert {s.message.step for t, s in sent if t in {t for t, _, _ in stream(history, steps=(2, 2))}} == {2}
+    assert len(stream(history, steps=(2, None))) == sum(s.message.step >= 2 for _, s in sent)
+    start = min(c.first_ns for c in history.channels.values())
+    middle = sent[len(sent) // 2][0]  # from there on, as geomav info times it
+    assert [t for t, _, _ in stream(history, start_offset_s=(middle - start) / 1e9)] == [
+        t for t, _ in sent if t >= middle]
+    with pytest.raises(InputError, match="past the mission, whose steps are 1 to 3"):
+        stream(history, steps=(4, None))
+    with pytest.raises(InputError, match="no recorded message passes"):
+        stream(history, start_offset_s=3600.0)
+    for flags, why in ((["--steps", "3:1"], "expected steps A:B"), (["--start-offset", "-1"], "expected seconds"),
+                       (["--foxglove", "--steps", "1"], "drop --kind")):
+        code, _, err = cli(capsys, "play", RECORDINGS / "golden-v15.mcap", *flags)
+        assert code == 2 and why in err and len(err.strip().splitlines()) == 1
 
 
 @pytest.mark.swarm

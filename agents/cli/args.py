@@ -50,6 +50,18 @@ def id_ranges(text: str) -> tuple[int, ...]:
         raise argparse.ArgumentTypeError(f"expected ids and ranges such as 0-5,8, got {text!r}") from None
 
 
+def step_range(text: str) -> tuple[int, int | None]:
+    """Steps A:B (both kept), A: (to the last), :B (from the first) or A alone; (first, last or None)."""
+    first, colon, last = text.partition(":")
+    try:
+        lo, hi = int(first) if first.strip() else 1, int(last) if last.strip() else None
+    except ValueError:
+        lo, hi = 0, None
+    if lo < 1 or (hi is not None and hi < lo):
+        raise argparse.ArgumentTypeError(f"expected steps A:B, A:, :B or A (1 <= A <= B), got {text!r}")
+    return lo, (hi if colon else lo)
+
+
 def floats(text: str) -> tuple[float, ...]:
     try:
         return tuple(float(x) for x in text.split(",") if x.strip())

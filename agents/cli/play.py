@@ -4,10 +4,11 @@ over the Foxglove WebSocket protocol (--foxglove), as `swarm --live` serves a ru
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Callable
 
-from geomav.cli.args import add_json, add_live, add_zenoh, live_from, positive
+from geomav.cli.args import add_json, add_live, add_zenoh, live_from, positive, step_range
 from geomav.cli.info import history_of
 from geomav.errors import EXIT_INTERRUPTED, InputError
 from geomav.output import dumps
@@ -25,6 +26,10 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--kind", type=lambda t: set(t.split(",")), default=None,
                    help="only these kinds (refpoint,abstain,vote)")
     p.add_argument("--key", default=None, help="only messages whose key matches this key expression")
+    p.add_argument("--steps", type=step_range, default=None, metavar="A:B",
+                   help="only the messages of these steps (A:B, A:, :B or A)")
+    p.add_argument("--start-offset", type=offset, default=0.0, metavar="S",
+                   help="start S seconds after the recording's first record (as geomav info times it)")
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                    help=f"Zenoh endpoint to listen on (default {LISTEN}, Zenoh's usual port, unless --zenoh-config)")
     p.add_argument("--wait-subscriber", type=float, default=0.0, metavar="S",
@@ -38,19 +43,31 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(verb=run)
 
 
+def offset(text: str) -> float:
+    """A start offset: seconds, finite and not negative."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"expected seconds >= 0, got {text!r}")
+    return value
+
+
 def run(args: argparse.Namespace) -> int:
     from geomav.runtime.play import play, serve, stream
 
     live = live_from(args, args.foxglove, "--foxglove")
     if live is not None:
-        if args.kind is not None or args.key is not None or args.listen or args.connect or args.zenoh_config:
-            raise InputError("--foxglove serves the whole view, not Zenoh: drop --kind, --key, --listen, --connect "
-                             "and --zenoh-config")
+        if (args.kind is not None or args.key is not None or args.steps is not None or args.start_offset
+                or args.listen or args.connect or args.zenoh_config):
+            raise InputError("--foxglove serves the whole view, not Zenoh (the app seeks in it): drop --kind, --key, "
+                             "--steps, --start-offset, --listen, --connect and --zenoh-config")
         history = history_of(args.recording)
         return _report(args, lambda on_sent: serve(history, live, args.rate, args.loop, args.wait_subscriber, on_sent,
                                                    lambda url: print(f"geomav play: {history.path} on {url}",
                                                                      file=sys.stderr)), None)
-    messages = stream(history_of(args.recording), args.kind, args.key)
+    messages = stream(history_of(args.recording), args.kind, args.key, args.steps, args.start_offset)
     listen = args.listen or ([] if args.zenoh_config else [LISTEN])  # a config file is taken as it is
     where = (", ".join(listen or [f"the endpoints of {args.zenoh_config}"])
              + "".join(f", connected to {c}" for c in args.connect))

@@ -20,18 +20,28 @@ from geomav.present.live import told
 from geomav.runtime.live import Player, Server
 
 
-def stream(history: History, kinds: set[str] | None = None, key: str | None = None) -> list[tuple[int, str, bytes]]:
-    """(send time ns, key, payload) of every recorded sent message that passes the filters, in
-    order; InputError for a key that is no key expression, or when no message passes."""
+def stream(history: History, kinds: set[str] | None = None, key: str | None = None,
+           steps: tuple[int, int | None] | None = None, start_offset_s: float = 0.0) -> list[tuple[int, str, bytes]]:
+    """(send time ns, key, payload) of every recorded sent message that passes the filters (its
+    kind, key and step; logged start_offset_s or more after the recording's first record), in
+    order; InputError for a key that is no key expression, steps past the mission, or when no
+    message passes."""
     try:
         pattern = None if key is None else zenoh.KeyExpr(key)
     except zenoh.ZError:
         raise InputError(f"--key {key!r} is not a Zenoh key expression") from None
+    last = len(history.world.steps)
+    if steps is not None and steps[0] > last:
+        raise InputError(f"--steps {steps[0]}: past the mission, whose steps are 1 to {last}")
+    lo, hi = steps or (1, None)
+    start = min((c.first_ns for c in history.channels.values()), default=0) + round(start_offset_s * 1e9)
     out = []
     for t, s in sorted(history.sent, key=lambda x: x[0]):
         if kinds is not None and kind_of(s.message) not in kinds:
             continue
         if pattern is not None and not pattern.intersects(zenoh.KeyExpr(s.key)):
+            continue
+        if t < start or not lo <= s.message.step <= (hi or last):
             continue
         out.append((t, s.key, encode(s.message)))
     if not out:
