@@ -73,6 +73,12 @@ class RunParams(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     channel: Channel | None = None
 
     @property
+    def protocol(self) -> str:
+        """The protocol the links speak: TLS 1.3 with client certificates under --secure (over TCP),
+        else the transport."""
+        return "tls" if self.secure else self.transport
+
+    @property
     def app_faults(self) -> Faults:
         """What the agents' own link model applies: the faults, unless relays apply them below Zenoh."""
         return self.faults if self.loss_layer == "app" else PERFECT

@@ -4,6 +4,7 @@ compromised) gets nothing through the pulls: an unsigned query is refused, a rep
 another origin is refused."""
 
 import json
+import subprocess
 import threading
 import time
 
@@ -36,6 +37,18 @@ def _fly(tmp_path, done: dict) -> threading.Thread:
     return flight
 
 
+def _handshake(tmp_path, endpoint: str, secret, ca: bytes) -> str:
+    """openssl s_client's brief account of a TLS handshake with a router, as a member (its
+    certificate), from outside the swarm."""
+    for name, pem in (("key.pem", secret.key), ("cert.pem", secret.certificate), ("ca.pem", ca)):
+        (tmp_path / name).write_bytes(pem)
+    hostport = endpoint.removeprefix("tls/")
+    done = subprocess.run(["openssl", "s_client", "-connect", hostport, "-tls1_3", "-brief", "-CAfile",
+                           tmp_path / "ca.pem", "-cert", tmp_path / "cert.pem", "-key", tmp_path / "key.pem"],
+                          input=b"", capture_output=True, timeout=20)
+    return done.stdout.decode(errors="replace") + done.stderr.decode(errors="replace")
+
+
 def test_a_compromised_members_queries_and_forged_replies_are_refused_and_outsiders_stay_out(tmp_path):
     done: dict = {}
     flight = _fly(tmp_path, done)
@@ -50,6 +63,8 @@ def test_a_compromised_members_queries_and_forged_replies_are_refused_and_outsid
     with pytest.raises(zenoh.ZError):  # no certificate: no link
         zenoh.open(zenoh.Config.from_json5(json.dumps(plain)))
     stolen = load_secret(mission.setup(3).secret)  # agent 3's certificate and signing key
+    assert "Protocol version: TLSv1.3" in _handshake(tmp_path, mission.routers[0].listen[0], stolen,
+                                                     mission.identities.ca)  # seen from outside
     signer = Signer(stolen.private)
     config = {**plain, "transport": {"link": {"tls": tls_settings(stolen.key, stolen.certificate,
                                                                   mission.identities.ca)}}}
@@ -82,7 +97,9 @@ def test_a_compromised_members_queries_and_forged_replies_are_refused_and_outsid
     flight.join(200)
     result = done["result"]
     assert result.returncode == 0, result.stderr
+    assert json.loads(result.stdout)["transport"] == "tls"  # what the links spoke, not only TCP under them
     history = load(tmp_path / "forge.mcap")
+    assert history.topology.endswith("every link TLS 1.3 with client certificates")
     refused_pulls = [q for _, q in history.pulls if q.role == "refused"]
     assert refused_pulls and {(q.agent, q.requester, q.reason) for q in refused_pulls} == {(0, 1, "unsigned")}
     replies = [r for _, r in history.received if r.message is not None and r.message.seq >= 900]

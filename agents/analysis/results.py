@@ -84,7 +84,7 @@ class RunResult(Output, frozen=True, tag="run"):
     faults: Faults
     recovery: str = "none"
     loss_layer: str = "app"
-    transport: str = "tcp"
+    transport: str = "tcp"  # the protocol the links spoke: tcp, udp, or tls under --secure
     datagrams: int = 0  # through the transport relays while armed (transport layer)
     datagrams_dropped: int = 0
     missed: int = 0  # samples Zenoh's advanced subscribers reported lost for good (zenoh strategy)
@@ -156,7 +156,7 @@ def summarize(history: History, wall_s: float | None = None) -> RunResult:
         recording=history.path, steps=_steps(history), reached=len(reached),
         success=len(reached & honest) > len(honest) / 2, messages=sum(history.topics.values()),
         agents_finished=finished, faults=p.faults, recovery=p.recovery.label,
-        loss_layer=p.loss_layer, transport=p.transport, datagrams=sum(r.datagrams for _, r in history.relayed),
+        loss_layer=p.loss_layer, transport=p.protocol, datagrams=sum(r.datagrams for _, r in history.relayed),
         datagrams_dropped=sum(r.dropped for _, r in history.relayed),
         missed=sum(m.count for _, m in history.missed if m.source != ON_AIR), channel=p.channel,
         lost_by=dict(Counter(cause_of(r.reason) for _, r in history.received if r.fate == DROPPED))

@@ -128,6 +128,8 @@ def topology_of(params: RunParams, groups: list[tuple[int, ...]], n: int, option
     per_process = len(groups[0])
     topology = (between if per_process == 1 else
                 f"{per_process} agents to a process and its session; between processes, {between}")
+    if params.secure:
+        topology += "; every link TLS 1.3 with client certificates"
     if len(here) == n:
         return topology
     listen, connect = options.listen, options.connect
@@ -148,7 +150,7 @@ def mission_of(world: World, params: RunParams, work: Path, groups: list[tuple[i
     and router's secret in its own file in work."""
     if params.routers:
         return _hub(world, params, work, groups, ports, options, epoch_ns, recording)
-    proto, listen = "tls" if params.secure else params.transport, options.listen
+    proto, listen = params.protocol, options.listen
 
     def at(p: int) -> str:
         return endpoint(PORT, address(p)) if params.loss_layer == "transport" and proto == "tcp" else \
@@ -184,7 +186,7 @@ def _identities(params: RunParams, n: int, work: Path, hosts: list[list[str]], o
 def _hub(world: World, params: RunParams, work: Path, groups: list[tuple[int, ...]], ports: list[int],
          options: SwarmOptions, epoch_ns: int, recording: str) -> Mission:
     """The mission of a hub (see mission_of)."""
-    proto, routers = "tls" if params.secure else params.transport, params.routers or 0
+    proto, routers = params.protocol, params.routers or 0
     ends = [endpoint(ports[r], protocol=proto) for r in range(routers)]
     listening = [[ends[r]] + list(options.listen) * (r == 0) for r in range(routers)]
     identities, secrets, routing = _identities(params, world.n, work, [[] for _ in range(world.n)], options.tells,
