@@ -54,6 +54,11 @@ class Radios:
         self.energy_busy = float(mw(channel.energy_dbm))
         self.capture = float(mw(channel.capture_margin_db)) if channel.capture else None
         self.energy = np.zeros(stations)
+        self.heard = np.zeros(stations)
+        import os
+        self._A = os.environ.get("FIXA") == "1"
+        if os.environ.get("FIXB") == "1":
+            self.energy_busy = self.preamble
         self.locked = np.full(stations, -1)
         self.candidate = np.full(stations, -1)  # the frame whose preamble it is detecting
         self.transmitting = np.zeros(stations, dtype=bool)
@@ -63,7 +68,7 @@ class Radios:
         self.failed_at = np.full(stations, -np.inf)  # when its last reception ended, if it failed (EIFS)
 
     def busy(self) -> np.ndarray:
-        return self.transmitting | (self.locked >= 0) | (self.energy >= self.energy_busy)
+        return self.transmitting | (self.locked >= 0) | ((self.heard if self._A else self.energy) >= self.energy_busy)
 
     def arrive(self, f: int) -> None:
         """Frame f reaches every station: its energy adds; an idle receiver starts to detect its
@@ -94,6 +99,7 @@ class Radios:
         its SNR against noise and the other frames on the air reaches preamble_snr_db."""
         mine = self.candidate == f
         p = self.rx[f]
+        self.heard += p
         detected = mine & (p >= self.snr * (self.noise + self.energy - p))
         self.fate[f, detected] = _LOCKED
         self.locked[detected] = f
@@ -117,6 +123,8 @@ class Radios:
             self._decode(f, locked, start, end)
         self.energy -= self.rx[f]
         np.maximum(self.energy, 0.0, out=self.energy)
+        self.heard -= self.rx[f]
+        np.maximum(self.heard, 0.0, out=self.heard)
         self.locked[locked] = -1
         self.candidate[self.candidate == f] = -1
         self.on_air.remove(f)
