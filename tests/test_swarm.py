@@ -13,6 +13,7 @@ import pytest
 from conftest import agents_of, as_from_a_terminal, cli, command, decided, faithfully, geomav, wait_for
 
 import geomav as api
+from geomav.analysis.history import load
 from geomav.bus.io import recording
 from geomav.bus.io.topology import free_ports, release_ports
 from geomav.bus.records import RECORDS_VERSION
@@ -88,6 +89,23 @@ def test_recording_is_one_self_contained_mcap(tmp_path):
     schemas = {r.topic: r.schema for r in contents.records}
     assert schemas["/geomav/sent"] == "geomav.Sent" and schemas["/mav/0/fix"] == "foxglove.LocationFix"
     assert not (tmp_path / ".run.parts").exists()
+
+
+@pytest.mark.swarm
+def test_keep_parts_keeps_every_part_readable_beside_the_merged_recording(tmp_path):
+    result, out = swarm(tmp_path, "--n", "3", "--k", "2", "--run", "kept", "--keep-parts")
+    assert result.returncode == 0, result.stderr
+    folder = tmp_path / ".run.parts"
+    assert f"the parts are kept in {folder}/" in result.stderr
+    parts = sorted(p.name for p in folder.glob("*.mcap"))
+    assert parts == ["mav0.mcap", "mav1.mcap", "mav2.mcap", "spawner.mcap"]
+    whole = load(out)
+    sent = 0
+    for part in parts:
+        contents = recording.read(folder / part)
+        assert contents.warning is None  # each closed whole
+        sent += sum(r.topic == "/geomav/sent" for r in contents.records)
+    assert sent == len(whole.sent) > 0  # the merge took every part's records
 
 
 @pytest.mark.swarm

@@ -92,6 +92,9 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--flush-s", type=positive, default=1.0, metavar="S",
                    help="seconds at most an agent's records wait in its buffer before they reach the OS (besides "
                         "every step's end): what a crash of every process at once may cost each agent (default 1)")
+    p.add_argument("--keep-parts", action="store_true",
+                   help="keep the parts folder (the spawner's and each agent's recording, the mission, the agents' "
+                        "logs) after the merge, for inspection; a failed run always keeps it")
     add_json(p)
     p.set_defaults(verb=run)
 
@@ -118,6 +121,7 @@ def run(args: argparse.Namespace) -> int:
     from geomav.bus.io.topology import session_config
     from geomav.present.report import print_result, progress
     from geomav.runtime.layout import SwarmOptions
+    from geomav.runtime.recover import parts_folder
     from geomav.runtime.swarm import run_swarm
 
     world = world_from(args)
@@ -135,7 +139,8 @@ def run(args: argparse.Namespace) -> int:
                          "drop it with --agents-per-process")
     options = SwarmOptions(timeout=args.timeout, connect=args.connect, listen=args.listen,
                            zenoh_config=args.zenoh_config, agents_per_process=args.agents_per_process, ids=args.ids,
-                           telemetry=args.telemetry, live=live_from(args, args.live, "--live"), flush_s=args.flush_s)
+                           telemetry=args.telemetry, live=live_from(args, args.live, "--live"), flush_s=args.flush_s,
+                           keep_parts=args.keep_parts)
     params, why = _dilated(world, params, options) if args.dilation is None else (params, None)
     with progress(hidden=args.json) as bar:
         task = bar.add_task(f"{world.n} MAVs, algorithm {alg.label}", total=world.n * len(world.steps))
@@ -156,4 +161,6 @@ def run(args: argparse.Namespace) -> int:
     if result.failure is not None:
         print(f"geomav swarm: run failed: {result.failure}", file=sys.stderr)
         return 1
+    if args.keep_parts:
+        print(f"geomav swarm: the parts are kept in {parts_folder(out)}/", file=sys.stderr)
     return 0

@@ -39,6 +39,7 @@ class SwarmOptions(msgspec.Struct, frozen=True, kw_only=True):
     telemetry: bool = False  # the agents tell what they do on the telemetry key space
     live: tuple[str, int] | None = None  # (host, port): and the spawner serves it there over Foxglove's protocol
     flush_s: float = 1.0  # the host's seconds an agent's records may wait in its buffer (--flush-s)
+    keep_parts: bool = False  # keep the parts folder after the merge (--keep-parts; a failed run keeps it anyway)
 
     @property
     def tells(self) -> bool:

@@ -254,7 +254,7 @@ def _fly(swarm: _Prepared, stack: ExitStack, on_progress: Callable[[int, int], N
 
 def _merged(swarm: _Prepared, failure: str | None, wall: float) -> RunResult:
     """The result, from the spawner's and the agents' parts merged (their folder removed unless the
-    run failed)."""
+    run failed or the parts are to be kept)."""
     world, params, out, work = swarm.world, swarm.params, swarm.out, swarm.work
     parts = [work / "spawner.mcap"] + [Path(record_of(swarm.mission.setup(u), p.incarnation))
                                        for p in swarm.chaos.processes for u in p.agents]
@@ -272,10 +272,10 @@ def _merged(swarm: _Prepared, failure: str | None, wall: float) -> RunResult:
     except WriteError as exc:  # the parts are whole: a merge once there is room gives the run
         out.unlink(missing_ok=True)
         raise WriteError(f"{exc}; the parts are kept in {work}: geomav recover {out} merges them") from None
-    if failure is None:
-        shutil.rmtree(work, ignore_errors=True)
-    else:
+    if failure is not None:
         failure = f"{failure} (recording: {out}, agent logs: {work})"
+    elif not swarm.options.keep_parts:
+        shutil.rmtree(work, ignore_errors=True)
     result = summarize(load(out), wall)
     return msgspec.structs.replace(result, warning="; ".join(warnings) or result.warning, failure=failure)
 
