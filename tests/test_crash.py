@@ -90,12 +90,25 @@ def test_a_spawner_killed_midway_is_recovered_with_every_step_it_finished(tmp_pa
     assert info["recovered"]["unknown"] == "how each agent process exited" and not info["part"]
 
 
+def _ended(pids: list[int]) -> list[int]:
+    """Those of pids that have exited (zombies not yet reaped, or gone)."""
+    def state(pid: int) -> str:
+        try:
+            return (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0]
+        except (OSError, IndexError):
+            return "gone"
+    return [pid for pid in pids if state(pid) in ("Z", "X", "gone")]
+
+
 def test_every_process_killed_at_once_loses_at_most_its_flush_interval(tmp_path):
     out, flush_s, slack_s = tmp_path / "all.mcap", 0.5, 0.5
-    spawner = _spawn(out, "--flush-s", str(flush_s))
+    # a mission long enough (about a minute) that no agent ends its own flight before the kill, however
+    # slow the host is to see step 8 decided: an agent that had (its part whole) would not be cut
+    spawner = _spawn(out, "--flush-s", str(flush_s), "--k", "150")
     _midway(out, steps=8)
     everyone = _descendants(spawner.pid)
     assert len(everyone) >= N + 2  # the spawner, its fork server, its agents
+    assert not _ended(everyone), "a process of the run had exited before the kill"
     killed_ns = time.time_ns()
     for pid in reversed(everyone):  # the agents before their parents, whose death would SIGTERM them (PDEATHSIG):
         os.kill(pid, signal.SIGKILL)  # given the CPU in between, they would end their parts, not be cut

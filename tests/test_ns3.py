@@ -22,8 +22,10 @@ pytestmark = [pytest.mark.ns3, pytest.mark.alone,  # ns-3 loads the host
               pytest.mark.skipif(PYTHON is None, reason="no interpreter with the ns3 wheel")]
 
 
-# not yet at 1 ms, where every station defers: geomav is more optimistic there (docs/channel.md)
-@pytest.mark.parametrize(("n", "jitter_ms"), [(10, 5.0), (30, 5.0), (30, 10.0)])
+# at 1 ms every station defers: the cells that hang on ns-3 sensing a frame only 4 us after it starts
+# (reception.py); n = 20 is left out: its first 30 bursts are 0.055 apart, 260 bursts 0.002
+@pytest.mark.parametrize(("n", "jitter_ms"), [(5, 1.0), (10, 1.0), (30, 1.0), (60, 1.0), (10, 5.0), (30, 5.0),
+                                              (30, 10.0)])
 def test_jittered_bursts_agree_with_ns3_on_the_same_positions_and_instants(n, jitter_ms):
     medium = WifiMedium(channel_of({}), 1)
     scenarios = [burst(n, 200, jitter_ms / 1e3, 10.0, 1, b) for b in range(30)]

@@ -8,7 +8,9 @@ station draws a backoff uniform in {0, ..., CW} slots; it counts them down while
 idle for DIFS (EIFS after a frame it locked on but could not decode), frozen while it is busy, and
 sends when it reaches 0. After each transmission it draws a new backoff (post-backoff), which counts
 down whether it has frames or not. Each station senses the medium through its own receiver
-(reception.Radios): by energy as a frame starts, by its preamble PREAMBLE_US later.
+(reception.Radios), a frame only PREAMBLE_US after it reaches it, as ns-3 does: a station whose wait
+ends within those 4 µs of another's start sends too (an EIFS, 60 µs past DIFS, ends 3 µs before a
+DIFS slot boundary: both go).
 A frame queued behind queue_frames others, or still queued max_delay_ms after it was, is dropped.
 """
 

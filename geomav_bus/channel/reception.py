@@ -1,8 +1,11 @@
 """The receivers' side of the medium, as ns-3's PHY judges a frame: a receiver that is idle (not
 transmitting, not locked on another frame) locks on a frame whose preamble it detects (power at
 least preamble_dbm, SNR against noise and what else is on the air at least preamble_snr_db); it
-senses the medium busy while it transmits, while it is locked, or while the energy it hears reaches
-energy_dbm; a locked frame is decoded, as it ends, with the chance its SINR gives it chunk by chunk
+senses the medium busy while it transmits, while it is locked, or while the energy of the frames whose
+preamble detection window has ended there reaches CCA_SENSITIVITY_DBM (or energy_dbm, if lower): ns-3
+flags CCA busy only as that 4 µs window ends, whatever the energy, and from then on for as long as the
+air holds that much (a station whose wait ends inside the window sends, and its reception is lost);
+a locked frame is decoded, as it ends, with the chance its SINR gives it chunk by chunk
 (decoding), and a receiver that could not decode it waits EIFS. No capture by default: a stronger
 frame arriving later is lost, as the locked one is if the later one is too strong to decode it
 beside; with capture, a frame capture_margin_db stronger takes the receiver over (ns-3's
@@ -31,6 +34,9 @@ def cause_of(why: str) -> str:
     """The cause a lost frame's reason names (CAUSES)."""
     return why.split(_BY)[0]
 _LOCKED, _UNDECIDED = -2, -1
+# ns-3's WifiPhy CcaSensitivity: CCA busy, once a preamble detection window has ended, while the air holds
+# this much; ns-3 applies it to every Wi-Fi frame (its CcaEdThreshold, energy_dbm, only to other signals)
+CCA_SENSITIVITY_DBM = -82.0
 
 
 def mw(dbm: np.ndarray | float) -> np.ndarray:
@@ -51,14 +57,10 @@ class Radios:
         detecting = channel.preamble_detection  # without, ns-3 syncs on whatever reaches its sensitivity
         self.preamble = float(mw(channel.preamble_dbm if detecting else channel.sensitivity_dbm))
         self.snr = float(mw(channel.preamble_snr_db)) if detecting else 0.0
-        self.energy_busy = float(mw(channel.energy_dbm))
+        self.energy_busy = float(mw(min(channel.energy_dbm, CCA_SENSITIVITY_DBM)))
         self.capture = float(mw(channel.capture_margin_db)) if channel.capture else None
         self.energy = np.zeros(stations)
-        self.heard = np.zeros(stations)
-        import os
-        self._A = os.environ.get("FIXA") == "1"
-        if os.environ.get("FIXB") == "1":
-            self.energy_busy = self.preamble
+        self.heard = np.zeros(stations)  # the energy of the frames whose detection window has ended there
         self.locked = np.full(stations, -1)
         self.candidate = np.full(stations, -1)  # the frame whose preamble it is detecting
         self.transmitting = np.zeros(stations, dtype=bool)
@@ -68,15 +70,20 @@ class Radios:
         self.failed_at = np.full(stations, -np.inf)  # when its last reception ended, if it failed (EIFS)
 
     def busy(self) -> np.ndarray:
-        return self.transmitting | (self.locked >= 0) | ((self.heard if self._A else self.energy) >= self.energy_busy)
+        return self.transmitting | (self.locked >= 0) | (self.heard >= self.energy_busy)
 
     def arrive(self, f: int) -> None:
         """Frame f reaches every station: its energy adds; an idle receiver starts to detect its
         preamble, or switches to it from a weaker one it had begun to detect (ns-3's preamble
-        detection window); a locked one loses it (or, with capture, is taken over by it)."""
+        detection window); a locked one loses it (or, with capture, is taken over by it). Its sender,
+        which began to send inside the window of a frame it was detecting, loses that one (ns-3's
+        SIGNAL_DETECTION_ABORTED_BY_TX)."""
         p = self.rx[f]
         self.energy += p
         self.fate[f, self.transmitting] = TRANSMITTING
+        aborted = np.flatnonzero(self.transmitting & (self.candidate >= 0))
+        self.fate[self.candidate[aborted], aborted] = TRANSMITTING
+        self.candidate[aborted] = -1
         strong = (p >= self.preamble) & ~self.transmitting
         self.fate[f, ~strong & ~self.transmitting] = WEAK  # FADED, if its mean was strong enough: see verdicts
         held = strong & (self.locked >= 0)
@@ -96,7 +103,8 @@ class Radios:
 
     def detect(self, f: int) -> None:
         """The end of f's preamble detection window: a receiver that was detecting it locks on it if
-        its SNR against noise and the other frames on the air reaches preamble_snr_db."""
+        its SNR against noise and the other frames on the air reaches preamble_snr_db; every station
+        senses its energy from now on (ns-3's PhyEntity::EndPreambleDetectionPeriod)."""
         mine = self.candidate == f
         p = self.rx[f]
         self.heard += p
@@ -122,8 +130,8 @@ class Radios:
         if locked.size:
             self._decode(f, locked, start, end)
         self.energy -= self.rx[f]
-        np.maximum(self.energy, 0.0, out=self.energy)
         self.heard -= self.rx[f]
+        np.maximum(self.energy, 0.0, out=self.energy)
         np.maximum(self.heard, 0.0, out=self.heard)
         self.locked[locked] = -1
         self.candidate[self.candidate == f] = -1
