@@ -283,6 +283,8 @@ def recorded(meta: dict[str, str], path: str | Path) -> Recorded:
             values["algorithm"] = {**values["algorithm"], "vote": "all"}
         if version < 13:  # every agent was a router, in the circulant
             values.setdefault("routers", 0)
+        if version < 15 and values.get("channel") is not None:  # the air sensed busy by energy, from a frame's start
+            values["channel"] = {**values["channel"], "sensing": "energy"}
         params = msgspec.convert({f: values[f] for f in RunParams.__struct_fields__ if f in values}, RunParams)
         agents = values.get("agents")
         if agents is not None and not (isinstance(agents, list) and all(isinstance(u, int) for u in agents)):

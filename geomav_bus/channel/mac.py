@@ -10,7 +10,7 @@ sends when it reaches 0. After each transmission it draws a new backoff (post-ba
 down whether it has frames or not. Each station senses the medium through its own receiver
 (reception.Radios), a frame only PREAMBLE_US after it reaches it, as ns-3 does: a station whose wait
 ends within those 4 µs of another's start sends too (an EIFS, 60 µs past DIFS, ends 3 µs before a
-DIFS slot boundary: both go).
+DIFS slot boundary: both go). (Sensing "energy", before records version 15: a strong frame at once.)
 A frame queued behind queue_frames others, or still queued max_delay_ms after it was, is dropped.
 """
 

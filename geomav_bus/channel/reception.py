@@ -2,10 +2,11 @@
 transmitting, not locked on another frame) locks on a frame whose preamble it detects (power at
 least preamble_dbm, SNR against noise and what else is on the air at least preamble_snr_db); it
 senses the medium busy while it transmits, while it is locked, or while the energy of the frames whose
-preamble detection window has ended there reaches CCA_SENSITIVITY_DBM (or energy_dbm, if lower): ns-3
+preamble detection window has ended there reaches cca_sensitivity_dbm (or energy_dbm, if lower): ns-3
 flags CCA busy only as that 4 µs window ends, whatever the energy, and from then on for as long as the
-air holds that much (a station whose wait ends inside the window sends, and its reception is lost);
-a locked frame is decoded, as it ends, with the chance its SINR gives it chunk by chunk
+air holds that much (a station whose wait ends inside the window sends, and its reception is lost).
+(Sensing "energy", as geomav did before records version 15: busy from a frame's start while the
+energy reaches energy_dbm.) A locked frame is decoded, as it ends, with the chance its SINR gives it chunk by chunk
 (decoding), and a receiver that could not decode it waits EIFS. No capture by default: a stronger
 frame arriving later is lost, as the locked one is if the later one is too strong to decode it
 beside; with capture, a frame capture_margin_db stronger takes the receiver over (ns-3's
@@ -34,9 +35,6 @@ def cause_of(why: str) -> str:
     """The cause a lost frame's reason names (CAUSES)."""
     return why.split(_BY)[0]
 _LOCKED, _UNDECIDED = -2, -1
-# ns-3's WifiPhy CcaSensitivity: CCA busy, once a preamble detection window has ended, while the air holds
-# this much; ns-3 applies it to every Wi-Fi frame (its CcaEdThreshold, energy_dbm, only to other signals)
-CCA_SENSITIVITY_DBM = -82.0
 
 
 def mw(dbm: np.ndarray | float) -> np.ndarray:
@@ -57,7 +55,9 @@ class Radios:
         detecting = channel.preamble_detection  # without, ns-3 syncs on whatever reaches its sensitivity
         self.preamble = float(mw(channel.preamble_dbm if detecting else channel.sensitivity_dbm))
         self.snr = float(mw(channel.preamble_snr_db)) if detecting else 0.0
-        self.energy_busy = float(mw(min(channel.energy_dbm, CCA_SENSITIVITY_DBM)))
+        self.windowed = channel.sensing == "ns3"  # ns-3 applies CcaSensitivity to every Wi-Fi frame it heard
+        self.energy_busy = float(mw(min(channel.energy_dbm, channel.cca_sensitivity_dbm) if self.windowed
+                                    else channel.energy_dbm))
         self.capture = float(mw(channel.capture_margin_db)) if channel.capture else None
         self.energy = np.zeros(stations)
         self.heard = np.zeros(stations)  # the energy of the frames whose detection window has ended there
@@ -70,7 +70,8 @@ class Radios:
         self.failed_at = np.full(stations, -np.inf)  # when its last reception ended, if it failed (EIFS)
 
     def busy(self) -> np.ndarray:
-        return self.transmitting | (self.locked >= 0) | (self.heard >= self.energy_busy)
+        return self.transmitting | (self.locked >= 0) | ((self.heard if self.windowed else self.energy)
+                                                         >= self.energy_busy)
 
     def arrive(self, f: int) -> None:
         """Frame f reaches every station: its energy adds; an idle receiver starts to detect its
@@ -81,9 +82,10 @@ class Radios:
         p = self.rx[f]
         self.energy += p
         self.fate[f, self.transmitting] = TRANSMITTING
-        aborted = np.flatnonzero(self.transmitting & (self.candidate >= 0))
-        self.fate[self.candidate[aborted], aborted] = TRANSMITTING
-        self.candidate[aborted] = -1
+        if self.windowed:
+            aborted = np.flatnonzero(self.transmitting & (self.candidate >= 0))
+            self.fate[self.candidate[aborted], aborted] = TRANSMITTING
+            self.candidate[aborted] = -1
         strong = (p >= self.preamble) & ~self.transmitting
         self.fate[f, ~strong & ~self.transmitting] = WEAK  # FADED, if its mean was strong enough: see verdicts
         held = strong & (self.locked >= 0)

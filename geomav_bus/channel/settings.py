@@ -57,6 +57,12 @@ class Channel(msgspec.Struct, frozen=True, forbid_unknown_fields=True, omit_defa
     preamble_snr_db: float = 4.0
     sensitivity_dbm: float = -101.0  # without preamble detection, the weakest it syncs on (RxSensitivity)
     energy_dbm: float = -62.0  # carrier sense by energy, of what a receiver is not locked on
+    # how a station senses the air busy: "ns3" as ns-3's PHY does, a frame once its 4 µs preamble
+    # detection window has ended there, while the air holds cca_sensitivity_dbm (ns-3's CcaSensitivity;
+    # energy_dbm if lower); "energy": a frame from its start, at energy_dbm (geomav before records
+    # version 15, which those recordings are read back with)
+    sensing: Literal["ns3", "energy"] = "ns3"
+    cca_sensitivity_dbm: float = -82.0
     sinr_db: float | None = None  # a hard SINR threshold for decoding; None: the rate's curve (decoding)
     capture: bool = False
     capture_margin_db: float = 5.0
@@ -114,7 +120,8 @@ class Channel(msgspec.Struct, frozen=True, forbid_unknown_fields=True, omit_defa
         d1, d2 = self.nakagami_distances_m
         if not 0 < d1 <= d2:
             raise ChannelError(f"channel: nakagami_distances_m must be 0 < d1 <= d2, got {d1}, {d2}")
-        if self.cw < 1 or self.aifs_slots < 1 or min(self.overhead_bytes, self.signature_bytes, self.capture_margin_db) < 0:
+        if self.cw < 1 or self.aifs_slots < 1 or min(self.overhead_bytes, self.signature_bytes,
+                                                      self.capture_margin_db) < 0:
             raise ChannelError("channel: need cw_min >= 1, aifsn >= 1, overhead_bytes, signature_bytes and "
                                "capture_margin_db >= 0")
         return self
