@@ -91,7 +91,8 @@ _UAV = channel_of({"preset": "uav"})  # golden v14 and v15's channel
     ("golden-v13.mcap", RunParams("golden-v13", 5, api.Algorithm(2, 0, 1), api.Faults(api.Link(loss=0.2), nemesis=[
         api.Action("kill-router", [0], step=3)]), 0.5, time_scale=100.0, routers=2)),
     ("golden-v14.mcap", RunParams("golden-v14", 5, api.Algorithm(3, 0, 1), api.Faults(), 1.0,
-                                  recovery=api.Recovery("repeat", 2), routers=2, channel=_UAV)),
+                                  recovery=api.Recovery("repeat", 2), routers=2,
+                                  channel=msgspec.structs.replace(_UAV, sensing="energy"))),  # as before v15
     ("golden-v15.mcap", RunParams("golden-v15", 5, api.Algorithm(2, 0, 1), api.Faults(), 1.0, routers=2,
                                   channel=msgspec.structs.replace(_UAV, access="ac_vo", send_jitter_ms=5.0))),
 ])
