@@ -28,13 +28,14 @@ def outputs(tmp_path_factory):
                        ("model", ["model", "--n", "5", "--p", "0.1,0.2,0.3"]), ("error", ["info", "/nonexistent"]),
                        ("channel", ["channel", "--n", "5", "--bursts", "2"]),
                        ("figure3", ["model", "--figure", "3", "--reading", "paper"]),
-                       ("report", ["report", GOLDEN, "-o", tmp / "run.html"])):
+                       ("report", ["report", GOLDEN, "-o", tmp / "run.html"]),
+                       ("filter", ["filter", GOLDEN, "-o", tmp / "cut.mcap", "--steps", "2"])):
         done[kind] = geomav(*args, "--json").stdout
     return tmp, {kind: json.loads(text) for kind, text in done.items()}
 
 
 @pytest.mark.parametrize("kind", ["run", "info", "audit", "check", "whatif", "play", "watch", "sweep", "montecarlo",
-                                  "figure7-authors", "model", "error", "figure3", "channel", "report"])
+                                  "figure7-authors", "model", "error", "figure3", "channel", "report", "filter"])
 @pytest.mark.swarm
 def test_every_json_output_has_a_kind_a_version_and_validates_against_its_schema(outputs, capsys, kind):
     document = outputs[1][kind]
@@ -62,6 +63,7 @@ def test_what_the_json_outputs_say(outputs):
     assert out["model"]["p"] == [0.1, 0.2, 0.3] and out["model"]["paper"] is None
     assert out["report"]["page"] == "run" and out["report"]["summary"]["decisions"] == 8
     assert out["report"]["bytes"] == (tmp / "run.html").stat().st_size
+    assert out["filter"]["of"] == out["info"]["messages"] > out["filter"]["records"] > 0
     assert out["error"] == {"kind": "error", "version": 1, "exit_code": 2,
                             "error": "cannot read /nonexistent: No such file or directory"}
 

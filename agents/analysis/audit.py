@@ -53,6 +53,7 @@ class AuditReport(Output, frozen=True, tag="audit"):
     ok: bool
     tolerance_m: float = TOLERANCE_M
     wall_s: float | None = None
+    undecidable: int = 0  # in a filtered recording (geomav filter): decisions whose inputs the cut left out
 
 
 def holdings(history: History) -> dict[int, dict[MsgId, Message]]:
@@ -137,9 +138,13 @@ def audit(history: History) -> AuditReport:
     decided: dict[tuple[int, tuple[MsgId, ...]], OwnDecision | None] = {}
     views: dict[int, Algorithm] = {}  # each agent's N' and I' as they adapt
     reproduced = 0
+    recorded, undecidable = history.views() if history.filtered else {}, 0  # a cut's first step: its view then
     for d in sorted((d for _, d in history.decisions), key=lambda d: (d.agent, d.step)):
-        mine, view = held.get(d.agent, {}), views.get(d.agent, alg)
+        mine, view = held.get(d.agent, {}), views.get(d.agent, recorded.get((d.agent, d.step), alg))
         missing = [ref for ref in d.points + d.votes + d.abstains if tuple(ref) not in mine]
+        if missing and history.filtered:
+            undecidable += 1
+            continue
         if missing:
             findings.append(Difference(d.agent, d.step, "messages used but not in the recording", None, missing[:5]))
             continue
@@ -163,7 +168,7 @@ def audit(history: History) -> AuditReport:
         views[d.agent] = adapted(view, alg, points, settled.circle, clues, world.n, world.m)
         findings += [Difference(d.agent, d.step, what, was, now) for what, was, now in differences]
         reproduced += not differences
-    return AuditReport(len(history.decisions), reproduced, findings, not findings)
+    return AuditReport(len(history.decisions), reproduced, findings, not findings, undecidable=undecidable)
 
 
 def _adopted(d: Decision, settled: Settled, lacked_points: bool,

@@ -35,6 +35,7 @@ import msgspec
 
 from geomav.analysis.audit import TOLERANCE_M
 from geomav.analysis.engine import EngineCheck
+from geomav.analysis.excerpt import keeps, undecidable
 from geomav.analysis.fidelity import UNKNOWN, WHY_UNKNOWN, Fidelity, fidelity
 from geomav.analysis.history import History
 from geomav.analysis.onair import recomputed
@@ -95,6 +96,7 @@ class _Checker:
         self.frozen = {n.agent: t for t, n in reversed(struck) if n.action == "pause"}  # agent: when it first froze
         self.restarted = {n.agent for _, n in struck if n.action == "restart"}
         self.ended = _ended(history)
+        self.kept = keeps(history.filtered)  # what a filtered recording kept (agent, step)
 
     def find(self, invariant: str, agent: int | None, step: int | None, what: str) -> None:
         self.findings.append(Violation(invariant, agent, step, what))
@@ -247,6 +249,8 @@ class _Checker:
         cut = 0
         for agent in range(h.world.n):
             for step in range(1, min(self.steps, dead_from.get(agent, self.steps + 1) - 1) + 1):
+                if not self.kept(agent, step):
+                    continue
                 t = self.decided.get((agent, step))
                 if t is None and start + (ends(step) + slack) * 1e9 > self.ended.get(agent, math.inf):
                     cut += 1
@@ -373,8 +377,12 @@ def _first(record) -> bool:
 
 def check(history: History) -> CheckReport:
     c = _Checker(history)
+    cut = undecidable(history.filtered) if history.filtered else {}  # a filtered recording: what it leaves out
     for invariant in INVARIANTS:
-        getattr(c, invariant)()
+        if invariant in cut:
+            c.not_checked.append(f"{invariant}: undecidable here: {cut[invariant]}")
+        else:
+            getattr(c, invariant)()
     violated: dict[str, int] = defaultdict(int)
     for f in c.findings:
         violated[f.invariant] += 1

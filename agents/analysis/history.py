@@ -118,6 +118,7 @@ class History(msgspec.Struct, dict=True):  # dict: for the cached capabilities
     part: dict[str, str] = {}  # an unmerged part of a run (11 on): whose (kind, agents, incarnation, recording)
     recovered: dict[str, str] = {}  # a run recovered from its parts (11 on): what its cut left unknown
     channels: dict[str, ChannelSpan] = {}  # per topic: its schema, and when its first and last records were logged
+    filtered: dict[str, str] = {}  # an excerpt (geomav filter, 15 on): the filter applied, and what it kept
 
     @functools.cached_property
     def has(self) -> Capabilities:
@@ -222,7 +223,7 @@ def load(path: str | Path) -> History:
                   defaultdict(list), defaultdict(int), contents.metadata.get(recording.PROVENANCE_METADATA, {}),
                   contents.warning, run.topology, run.agents,
                   part=contents.metadata.get(recording.PART_METADATA, {}),
-                  recovered=recovered)
+                  recovered=recovered, filtered=contents.metadata.get(recording.FILTER_METADATA, {}))
     lists: dict[type, list] = {Sent: out.sent, Received: out.received, Decision: out.decisions,
                                Lifecycle: out.lifecycle, Pull: out.pulls, Missed: out.missed, Relayed: out.relayed,
                                Nemesis: out.nemesis, Exit: out.exits, Round: out.rounds, Telemetry: out.telemetry,

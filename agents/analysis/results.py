@@ -233,6 +233,7 @@ class Info(RunResult, kw_only=True, frozen=True, tag="info"):
     agents: list[int] | None = None  # a part of a run: the agents it holds
     part: dict[str, str] = {}  # an unmerged file of a run's parts folder: whose (see runtime.recover)
     recovered: dict[str, str] = {}  # a run recovered from its parts: what the cut left unknown
+    filtered: dict[str, str] = {}  # an excerpt (geomav filter): the filter, and what it kept of which recording
     channels: list[ChannelInfo] = []  # per topic (an MCAP channel), sorted: its schema, records and time range
     start_ns: int | None = None  # the log time of the recording's first record (None: it holds none)
     end_ns: int | None = None
@@ -258,5 +259,6 @@ def info(history: History) -> Info:
                             (c.last_ns - start) / 1e9) for topic, c in sorted(spans.items()) if start is not None]
     return Info(**result, params=history.params, outcome=history.outcome, records_version=history.records_version,
                 topology=history.topology, topics=history.topics, provenance=history.provenance,
-                agents=history.agents, part=history.part, recovered=history.recovered, channels=channels,
+                agents=history.agents, part=history.part, recovered=history.recovered, filtered=history.filtered,
+                channels=channels,
                 start_ns=start, end_ns=end)

@@ -15,6 +15,7 @@ from geomav.cli import (
     audit,
     channel,
     check,
+    filter,
     info,
     merge,
     model,
@@ -35,8 +36,8 @@ from geomav.cli.args import Parser
 from geomav.errors import EXIT_FAILED, EXIT_INPUT, EXIT_INTERRUPTED, ClusterLost, HostExhausted, InputError, WriteError
 from geomav.output import Error, dumps
 
-VERBS = (swarm, world, info, audit, check, report, whatif, play, watch, plot, merge, recover, router, sweep, montecarlo,
-         model, channel, schema, agent)
+VERBS = (swarm, world, info, filter, audit, check, report, whatif, play, watch, plot, merge, recover, router, sweep,
+         montecarlo, model, channel, schema, agent)
 
 
 def build_parser() -> Parser:

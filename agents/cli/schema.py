@@ -19,6 +19,7 @@ def kinds() -> dict[str, type]:
     from geomav.analysis.figure3 import Figure3
     from geomav.analysis.results import Info, RunResult
     from geomav.analysis.theory import ModelResult
+    from geomav.cli.filter import FilterReport
     from geomav.cli.report import Report
     from geomav.runtime.live import WatchReport
     from geomav.runtime.play import PlayReport
@@ -29,7 +30,7 @@ def kinds() -> dict[str, type]:
     from geomav.studies.sweep import SweepReport
 
     types = (RunResult, Info, AuditReport, CheckReport, WhatIf, PlayReport, WatchReport, SweepReport, MonteCarloReport,
-             AuthorsReport, ModelResult, Figure3, ChannelReport, Report, Error)
+             AuthorsReport, ModelResult, Figure3, ChannelReport, Report, FilterReport, Error)
     return {str(t.__struct_config__.tag): t for t in types}  # each tag is a kind's name
 
 
@@ -37,8 +38,8 @@ def add(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("schema", help="the JSON Schema of a verb's --json output",
                        description=f"The JSON Schema of every --json object (version {OUTPUT_VERSION}), "
                                    "generated from the Structs the verbs print; without a kind, the kinds.")
-    p.add_argument("kind", nargs="?", help="run (swarm), info, audit, check, report, whatif, play, watch, sweep, "
-                                          "montecarlo, figure7-authors, model, figure3, channel or error")
+    p.add_argument("kind", nargs="?", help="run (swarm), info, filter, audit, check, report, whatif, play, watch, "
+                                          "sweep, montecarlo, figure7-authors, model, figure3, channel or error")
     p.set_defaults(verb=run)
 
 

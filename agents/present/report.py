@@ -107,6 +107,11 @@ def print_info(history: History, console: Console | None = None) -> None:
         console.print(f"  part: {part_of(history)}")
     elif history.agents is not None:
         console.print(f"  agents: {len(history.agents)} of {world.n}, a part of the run (geomav merge joins the parts)")
+    if history.filtered:
+        said = history.filtered
+        cut = ", ".join(f"{k} {v}" for k, v in said.items() if k not in ("source", "kept"))
+        console.print(f"  an excerpt (geomav filter {cut}): {said.get('kept', '?')} records of "
+                      f"{said.get('source', '?')}")
     if history.recovered:
         console.print(f"  recovered: agents cut short: {history.recovered.get('cut') or 'none'}; unknown: "
                       f"{history.recovered.get('unknown') or 'nothing'}")

@@ -70,6 +70,9 @@ def what_if(history: History, alg: Algorithm, faults: Faults, deadline_ms: float
     """The recorded mission re-decided under alg, faults and the recovery strategy; InputError if
     they do not fit it."""
     world, recorded = history.world, history.params.algorithm
+    if history.filtered:
+        raise InputError(f"{history.path} is an excerpt (geomav filter): what-if flies the whole mission again; "
+                         f"give it the recording it was cut from, {history.filtered.get('source', '')}")
     if history.params.batch:
         raise InputError("a recording flown with --batch: the engine sends one message a point, so it cannot "
                          "re-decide what the link model did to batches")
