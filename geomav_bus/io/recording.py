@@ -26,7 +26,7 @@ RUN_METADATA = "geomav.run"
 PROVENANCE_METADATA = "geomav.provenance"  # software and machine (version 2 on)
 PART_METADATA = "geomav.part"  # an unmerged part of a run in its parts folder: whose (version 11 on)
 RECOVERED_METADATA = "geomav.recovered"  # a run recovered from its parts: what the cut left unknown (11 on)
-FILTER_METADATA = "geomav.filter"  # an excerpt of a recording (geomav filter): the filter, what it kept (15 on)
+FILTER_METADATA = "geomav.filter"  # an excerpt of a recording (geomav filter): the filter, what it kept
 WORLD_ATTACHMENT = "world.json"
 WORLD_ZSTD_ATTACHMENT = "world.json.zst"  # an agent's part: the world, compressed (it is in every part)
 

@@ -3,8 +3,8 @@ mcap library's own reader and writer making the cut they can make alike (a time 
 
     python tests/benchmarks/bench_filter.py [--recording RUN.mcap] [--n 90] [--k 11] [--smoke]
 
-Without --recording it flies `geomav swarm --n 90 --algorithm 3 --m 5 --k 11` first (a minute or two).
-Aim: 500 000 records a second.
+Without --recording it flies `geomav swarm --n 90 --algorithm 3 --m 5 --k 11` first (a minute or two);
+--smoke filters golden-v15. Aim: 500 000 records a second.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ def with_mcap(path: Path, out: Path, start_s: float, end_s: float) -> tuple[int,
         writer, channels, schemas = Writer(o), {}, {}
         writer.start()
         lo, hi = first + int(start_s * 1e9), first + int(end_s * 1e9)
-        for schema, channel, message in make_reader(f).iter_messages(start_time=lo, end_time=hi + 1):
+        for schema, channel, message in make_reader(f).iter_messages(starting_at=lo, ending_at=hi):
             if schema.id not in schemas:
                 schemas[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
             if channel.id not in channels:
@@ -59,7 +59,7 @@ def main() -> None:
     parser.add_argument("--recording", type=Path)
     parser.add_argument("--n", type=int, default=90, help="MAVs of the swarm flown without --recording")
     parser.add_argument("--k", type=int, default=11, help="waypoints of the swarm flown without --recording")
-    args = parse(parser, n=5, k=3)
+    args = parse(parser, recording=Path(__file__).parents[2] / "recordings" / "golden-v15.mcap")  # smoke: a golden
     with tempfile.TemporaryDirectory() as tmp:
         path = args.recording
         if path is None:
