@@ -175,6 +175,15 @@ def test_what_is_no_message_is_recorded_and_offered_to_nobody(tmp_path):
     assert not r.receiving.pending and r.handed == []
 
 
+def test_what_is_still_queued_when_the_mission_ends_is_recorded_late_never_absent(tmp_path):
+    r = Rooms(tmp_path)
+    r.receiving.let_go(r.arrival(r.point(1, 1)), "mission over: still queued, never handled")
+    r.receiving.let_go(Arrival(keys.message(RUN, "refpoint", 1, 1), b"{", None, 0), "mission over")
+    assert [(x.fate, x.reason, x.id) for x in r.of(Received)] == [
+        ("late", "mission over: still queued, never handled", (1, 1)), ("malformed", "Input data was truncated", None)]
+    assert r.inbox.held(1, "share", 1) == set() and r.handed == []  # recorded, offered to nobody
+
+
 def _on_air(r: Rooms, **channel: object) -> None:
     """Agent 0's receive path on one shared channel, in its share round of step 1 (deadline 1 s)."""
     r.receiving.air = Rounds(WifiMedium(Channel(**channel), 7), r.time.schedule, [0.0], 0)

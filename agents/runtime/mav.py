@@ -151,13 +151,17 @@ class Mav:
 
     def drain(self, bus: Bus, handle: bool) -> None:
         """Empty a bus's events, those that come meanwhile too: its queries end, the rest is handled
-        (handle) or let go."""
+        (handle) or let go, recorded late (a message) or missed."""
         while events := bus.queued():
             for event in events:
                 if isinstance(event, Asked):
                     event.query.drop()
                 elif handle:
                     self.handle(event)
+                elif isinstance(event, Arrival | Replied):
+                    self.receiving.let_go(event, "mission over: still queued, never handled")
+                elif isinstance(event, Miss):
+                    self.journal.missed(event.source, event.count, event.time_ns)
 
     def fly(self, legs: list[Vec], window_s: float) -> None:
         """Fly the legs in the window (handling arrivals meanwhile), a LocationFix at the end of each."""

@@ -200,6 +200,19 @@ class Receiving:
             self.journal.received(incoming, LATE, why, incoming.delay_ms, now, lag_ms, model_late)
         self.pending.clear()
 
+    def let_go(self, event: Arrival | Replied, why: str) -> None:
+        """What came but will not be handled (the mission is over; the bus is drained): judged as any
+        arrival is, and recorded late, so that nothing that reached this MAV is absent from its record."""
+        if isinstance(event, Arrival):
+            got: Incoming | Rejected | tuple[Incoming, int] = admit(event, self.rules)
+        else:
+            assert isinstance(event.tag, Ask)
+            got = admit_reply(event, event.tag, self.rules)
+        if isinstance(got, Rejected):
+            return self.journal.rejected(event, got)
+        incoming = got if isinstance(got, Incoming) else got[0]
+        self.journal.received(incoming, LATE, why, time_ns=self.time.clock.time_ns())
+
     def skipped(self, step: int) -> None:
         """What came early for a step this MAV skips is late now."""
         self.placed[step] = self.time.model.model_s
