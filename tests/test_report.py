@@ -148,7 +148,7 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
 def test_a_recording_cut_short_gets_the_page_of_what_it_holds_and_says_what_it_lost(tmp_path, capsys):
     golden = GOLDENS[-1]
     cut = tmp_path / "cut.mcap"
-    cut.write_bytes(golden.read_bytes()[: golden.stat().st_size * 2 // 3])
+    cut.write_bytes(golden.read_bytes()[: golden.stat().st_size // 2])  # within the receptions' chunks
     code, out = report(capsys, str(cut), "-o", str(tmp_path / "cut.html"))
     assert code == 0 and "truncated" in out["warning"]
     data = embedded((tmp_path / "cut.html").read_text())
