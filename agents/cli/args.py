@@ -62,6 +62,17 @@ def step_range(text: str) -> tuple[int, int | None]:
     return lo, (hi if colon else lo)
 
 
+def seconds(text: str) -> float:
+    """Seconds: finite and not negative."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"expected seconds >= 0, got {text!r}")
+    return value
+
+
 def floats(text: str) -> tuple[float, ...]:
     try:
         return tuple(float(x) for x in text.split(",") if x.strip())

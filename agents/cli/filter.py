@@ -7,14 +7,13 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import math
 import os
 import sys
 import time
 from collections import Counter
 from pathlib import Path
 
-from geomav.cli.args import add_json, id_ranges, names, step_range, writable
+from geomav.cli.args import add_json, id_ranges, names, seconds, step_range, writable
 from geomav.errors import InputError, WriteError
 from geomav.output import Output, dumps
 
@@ -35,16 +34,6 @@ class FilterReport(Output, frozen=True, tag="filter"):
     warning: str | None = None
 
 
-def _seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = -1.0
-    if not (math.isfinite(value) and value >= 0):
-        raise argparse.ArgumentTypeError(f"expected seconds >= 0, got {text!r}")
-    return value
-
-
 def add(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("filter", help="cut a recording to some steps, MAVs, kinds, fates or time",
                        description="Write the records of a recording that pass every filter given as a whole "
@@ -60,8 +49,8 @@ def add(sub: argparse._SubParsersAction) -> None:
                         "nemesis, exit, router, relay, telemetry, world), or the Sent and Received records of these "
                         "messages (refpoint, abstain, vote, points)")
     p.add_argument("--fates", type=names, metavar="FATES", help="receptions of these fates only (dropped,late,...)")
-    p.add_argument("--start", type=_seconds, metavar="S", help="from S seconds after the recording's first record")
-    p.add_argument("--end", type=_seconds, metavar="S", help="to S seconds after the recording's first record")
+    p.add_argument("--start", type=seconds, metavar="S", help="from S seconds after the recording's first record")
+    p.add_argument("--end", type=seconds, metavar="S", help="to S seconds after the recording's first record")
     add_json(p)
     p.set_defaults(verb=run)
 

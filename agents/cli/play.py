@@ -4,11 +4,10 @@ over the Foxglove WebSocket protocol (--foxglove), as `swarm --live` serves a ru
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from collections.abc import Callable
 
-from geomav.cli.args import add_json, add_live, add_zenoh, live_from, positive, step_range
+from geomav.cli.args import add_json, add_live, add_zenoh, live_from, positive, seconds, step_range
 from geomav.cli.info import history_of
 from geomav.errors import EXIT_INTERRUPTED, InputError
 from geomav.output import dumps
@@ -28,7 +27,7 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--key", default=None, help="only messages whose key matches this key expression")
     p.add_argument("--steps", type=step_range, default=None, metavar="A:B",
                    help="only the messages of these steps (A:B, A:, :B or A)")
-    p.add_argument("--start-offset", type=offset, default=0.0, metavar="S",
+    p.add_argument("--start-offset", type=seconds, default=0.0, metavar="S",
                    help="start S seconds after the recording's first record (as geomav info times it)")
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                    help=f"Zenoh endpoint to listen on (default {LISTEN}, Zenoh's usual port, unless --zenoh-config)")
@@ -41,17 +40,6 @@ def add(sub: argparse._SubParsersAction) -> None:
     add_zenoh(p)
     add_json(p)
     p.set_defaults(verb=run)
-
-
-def offset(text: str) -> float:
-    """A start offset: seconds, finite and not negative."""
-    try:
-        value = float(text)
-    except ValueError:
-        value = -1.0
-    if not (math.isfinite(value) and value >= 0):
-        raise argparse.ArgumentTypeError(f"expected seconds >= 0, got {text!r}")
-    return value
 
 
 def run(args: argparse.Namespace) -> int:

@@ -21,3 +21,16 @@ def check(happened: object, what: str) -> None:
     """Exit non-zero, saying what, when the measured thing did not happen: a figure of nothing is none."""
     if not happened:
         raise SystemExit(f"{Path(sys.argv[0]).name}: {what}")
+
+
+def recording(path: Path | None, n: int, k: int, tmp: str) -> Path:
+    """The recording given, or one flown for the benchmark (`geomav swarm --n N --algorithm 3 --m 5
+    --k K`, a minute or two at n = 90) into tmp."""
+    if path is not None:
+        return path
+    import subprocess
+
+    path = Path(tmp) / "run.mcap"
+    subprocess.run([sys.executable, "-m", "geomav.cli", "swarm", "--n", str(n), "--algorithm", "3", "--m", "5",
+                    "--k", str(k), "--out", str(path)], check=True, capture_output=True)
+    return path

@@ -17,7 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _smoke import check, parse
+from _smoke import check, parse, recording
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
@@ -61,11 +61,7 @@ def main() -> None:
     parser.add_argument("--k", type=int, default=11, help="waypoints of the swarm flown without --recording")
     args = parse(parser, recording=Path(__file__).parents[2] / "recordings" / "golden-v15.mcap")  # smoke: a golden
     with tempfile.TemporaryDirectory() as tmp:
-        path = args.recording
-        if path is None:
-            path = Path(tmp) / "run.mcap"
-            subprocess.run([sys.executable, "-m", "geomav.cli", "swarm", "--n", str(args.n), "--algorithm", "3",
-                            "--m", "5", "--k", str(args.k), "--out", str(path)], check=True, capture_output=True)
+        path = recording(args.recording, args.n, args.k, tmp)
         whole = with_geomav(path, Path(tmp) / "all.mcap")
         check(whole["records"] == whole["of"] > 0, f"{path}: the filter that keeps all kept {whole['records']}")
         count = whole["of"]

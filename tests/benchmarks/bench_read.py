@@ -9,13 +9,11 @@ Without --recording it flies `geomav swarm --n 90 --algorithm 3 --m 5 --k 11` fi
 from __future__ import annotations
 
 import argparse
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-from _smoke import check, parse
+from _smoke import check, parse, recording
 from mcap.reader import make_reader
 
 from geomav.analysis.audit import audit
@@ -38,11 +36,7 @@ def main() -> None:
     parser.add_argument("--k", type=int, default=11, help="waypoints of the swarm flown without --recording")
     args = parse(parser, n=5, k=3)
     with tempfile.TemporaryDirectory() as tmp:
-        path = args.recording
-        if path is None:
-            path = Path(tmp) / "run.mcap"
-            subprocess.run([sys.executable, "-m", "geomav.cli", "swarm", "--n", str(args.n), "--algorithm", "3",
-                            "--m", "5", "--k", str(args.k), "--out", str(path)], check=True, capture_output=True)
+        path = recording(args.recording, args.n, args.k, tmp)
         count = sum(1 for _ in Reader(path))
         check(count, f"{path} holds no records")
         print(f"{path}: {count} records, {path.stat().st_size / 2**20:.1f} MiB")
