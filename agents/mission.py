@@ -33,8 +33,9 @@ from geomav.worldgen import World
 from geomav.worldgen.model import validate
 
 MISSION_VERSION = 1
-# what an Ed25519 signature adds to a message's envelope, as the agents send it (--secure)
-SIGNATURE_BYTES = len(encode_envelope(Envelope(bytes(64))) or b"") - len(encode_envelope(Envelope()) or b"")
+# what the two Ed25519 signatures (of the message, of its time) add to its envelope as the agents send it (--secure)
+SIGNATURE_BYTES = (len(encode_envelope(Envelope(bytes(64), timed=bytes(64))) or b"")
+                   - len(encode_envelope(Envelope()) or b""))
 MOST_ROUTERS = 16
 
 

@@ -10,6 +10,7 @@ travels as a Zenoh query's payload.
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Sequence
 from typing import Any
 
@@ -249,21 +250,33 @@ class Envelope(msgspec.Struct, frozen=True, omit_defaults=True):
     the holder's (lat, lon) at the step, so that the requester's link model can take the distance,
     and the holder's own signature of the reply (over `served`'s bytes), and the model time it went
     at (mission seconds of its sender, see geomav.core.timing; from geomav 0.9), which the receiver
-    measures the host's lag against. Position and time are not signed: they decide nothing."""
+    measures the host's lag against and a partition cuts by. Under --secure the time is signed too
+    (from geomav 0.15): by the sender with the transmission (`timed`), on a reply by its holder (in
+    `served`'s bytes), so that a liar cannot move a message in time. The position is not: the
+    receiver's link model only takes a distance from it."""
 
     signature: bytes | None = None
     pos: tuple[float, float] | None = None
     at: float | None = None
     holder: bytes | None = None  # a pull's reply: its holder's signature of it (--secure; schema version 7)
+    timed: bytes | None = None  # the sender's signature of this transmission and its time (--secure; geomav 0.15)
 
 
 _envelope = msgspec.json.Decoder(Envelope)
+_TIME = struct.Struct("<d")  # a time as it is signed: its IEEE 754 double, as it travels in JSON
 
 
-def served(key: str, data: bytes) -> bytes:
-    """The bytes a holder signs as it serves a pull's reply: its key (which names the holder) and
-    payload, so that a reply is the holder's it names, whoever relayed it."""
-    return key.encode() + b"\0" + data
+def served(key: str, data: bytes, at: float | None) -> bytes:
+    """The bytes a holder signs as it serves a pull's reply: its key (which names the holder),
+    payload and time (the envelope's `at`), so that a reply is the holder's it names, whoever
+    relayed it, and went when it says."""
+    return key.encode() + b"\0" + data + (b"" if at is None else b"\0" + _TIME.pack(at))
+
+
+def timed(message: Message, at: float) -> bytes:
+    """The bytes a sender signs with each transmission: the message as it goes (its copy too) and
+    the time it goes at."""
+    return encode(message) + b"\0" + _TIME.pack(at)
 
 
 def signed(message: Message) -> bytes:

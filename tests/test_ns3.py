@@ -34,6 +34,27 @@ def test_jittered_bursts_agree_with_ns3_on_the_same_positions_and_instants(n, ji
     assert ours == pytest.approx(theirs, abs=0.04)
 
 
+# discs where most frames arrive between CcaSensitivity (-82 dBm) and the energy threshold (-62 dBm):
+# ns-3 senses them busy once their 4 us window ends, sensing "energy" never. ns-3's channel: -82 dBm
+# at 51 m, -62 at 11 m; uav's path loss (exponent 2, no fading): -82 dBm at 369 m, -62 at 37 m
+@pytest.mark.parametrize(("preset", "exponent", "radii_m", "ns", "jitters_ms"), [
+    pytest.param("ns3", 3.0, (30.0, 45.0, 60.0), (10, 20, 30), (1.0, 5.0), id="ns3"),
+    pytest.param("uav", 2.0, (150.0, 300.0), (20, 30), (10.0,), id="uav")])
+def test_wide_discs_sensed_down_to_cca_sensitivity_agree_with_ns3(preset, exponent, radii_m, ns, jitters_ms):
+    cells = [[burst(n, 200, jitter_ms / 1e3, r, 1, b) for b in range(30)]
+             for r in radii_m for n in ns for jitter_ms in jitters_ms]
+    theirs = np.reshape(run(PYTHON, {"exponent": exponent}, [as_run(sent, to, b + 1) for scenarios in cells
+                                                              for b, (sent, to) in enumerate(scenarios)]),
+                        (len(cells), 30)).mean(axis=1)
+    gaps = {}
+    for sensing in ("ns3", "energy"):
+        medium = WifiMedium(channel_of({"preset": preset, "fading": "none", "sensing": sensing}), 1)
+        ours = [np.mean([medium.air(sent, to).pdr() for sent, to in scenarios]) for scenarios in cells]
+        gaps[sensing] = np.abs(np.asarray(ours) - theirs)
+    assert gaps["ns3"].max() <= 0.05 and gaps["ns3"].mean() <= 0.02, gaps["ns3"]
+    assert gaps["energy"].mean() >= 0.04, gaps["energy"]  # the regime tells the two sensings apart
+
+
 def test_the_distance_step_and_the_faded_curve_agree_with_ns3():
     distances = [44.0, 48.0, 51.0, 52.0, 56.0]
     for fading, tolerance in (("none", 0.01), ("nakagami", 0.06)):

@@ -297,6 +297,24 @@ def test_the_outbox_numbers_records_and_repeats_what_it_sends(tmp_path):
     assert r.net.published[-1][2] == encode(vote)  # the replaying liar's, as it went
 
 
+def test_under_secure_the_outbox_signs_each_transmission_with_its_time(tmp_path):
+    from geomav.bus.io.security import Signer, Verifier, new_keys
+    from geomav.bus.messages import timed
+
+    r = Rooms(tmp_path, strategy=recovery("repeat:2"))
+    (private, public), = new_keys(1)
+    outbox = Outbox(0, RUN, N, 0, r.params.recovery, DEADLINE, r.membership, r.journal, r.timers, r.time, r.where,
+                    r.inbox, Signer(private), None, replays=True)
+    vote = outbox.message(Vote, 1, estimate=None)
+    outbox.publish(vote)
+    r.spin(DEADLINE)
+    outbox.replay()  # its own message again, later: signed again at its new time
+    verifier = Verifier([public])
+    went = [(decode(data), msgspec.json.decode(a, type=Envelope)) for _, _, data, a in r.net.published]
+    assert [m.copy for m, _ in went] == [0, 1, 0] and len({e.at for _, e in went}) == 3
+    assert all(verifier.check(0, timed(m, e.at), e.timed) is None for m, e in went)
+
+
 def test_membership_carries_on_through_a_reopened_bus(tmp_path):
     r = Rooms(tmp_path)
     membership = r.membership

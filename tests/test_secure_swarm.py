@@ -81,7 +81,7 @@ def test_a_compromised_members_queries_and_forged_replies_are_refused_and_outsid
             point = RefPoint(run=RUN, step=request.step, sender=request.origin, seq=900 + request.step, lat=0.0,
                              lon=0.0, indicator=0, index=0, count=1)
             key, data = keys.held(RUN, 3, "share", request.step, request.origin), encode(point)
-            envelope = Envelope(signer.sign(data), holder=signer.sign(served(key, data)))
+            envelope = Envelope(signer.sign(data), holder=signer.sign(served(key, data, None)))
             query.reply(key, data, attachment=encode_envelope(envelope))
             forged.append(request.requester)
     queryable = session.declare_queryable(keys.held(RUN, 3), answer)

@@ -55,7 +55,7 @@ def test_a_query_is_served_only_if_its_requester_signed_it(s):
     for key, data, attachment in query.replies:  # each reply signed by its origin, and by its holder
         envelope = msgspec.json.decode(attachment, type=Envelope)
         assert s.verifier.check(1, signed(decode(data)), envelope.signature) is None
-        assert s.verifier.check(0, served(key, data), envelope.holder) is None
+        assert s.verifier.check(0, served(key, data, envelope.at), envelope.holder) is None  # its time too
 
 
 def test_a_reply_is_taken_only_if_its_origin_and_its_holder_signed_it(s):
@@ -76,7 +76,7 @@ def test_a_reply_is_taken_only_if_its_origin_and_its_holder_signed_it(s):
                 key = question.key.replace("/held/*/", "/held/3/", 1)
                 for msg, origin_signature, holder in cases:
                     data = encode(msg)
-                    sign = None if holder is None else s.signers[holder].sign(served(key, data))
+                    sign = None if holder is None else s.signers[holder].sign(served(key, data, None))
                     s.net.answer(question, 3, data, encode_envelope(Envelope(origin_signature, holder=sign)))
                 return
         s.net.at(s.clock.monotonic() + 0.05, answer)
@@ -101,3 +101,23 @@ def test_an_origins_two_incarnations_of_a_step_are_asked_and_served_apart(s):
     assert pull([msg_id(m) for m in first]) == []
     served_ids = [tuple(r) for p in s.of(Pull) if p.role == "served" for r in p.replies]
     assert served_ids == [msg_id(m) for m in first]
+
+
+def test_a_message_moved_in_time_is_refused_under_secure(s):
+    from geomav.bus.bus import Arrival
+    from geomav.bus.messages import timed
+    from geomav.core.receive import Incoming, Rejected, Rules, admit
+
+    rules = Rules(RUN, 0, 100, 1, s.verifier)
+    [point] = s.shares(1)[1][:1]
+    key, data = keys.message(RUN, "refpoint", 1, 1), encode(point)
+
+    def arriving(at: float | None, time_signed_at: float | None) -> Incoming | Rejected:
+        stamp = None if time_signed_at is None else s.signers[1].sign(timed(point, time_signed_at))
+        envelope = Envelope(s.signers[1].sign(signed(point)), at=at, timed=stamp)
+        return admit(Arrival(key, data, encode_envelope(envelope), 0), rules)
+
+    assert isinstance(arriving(12.5, 12.5), Incoming)  # its sender's, and when it says
+    moved, unsigned = arriving(14.0, 12.5), arriving(12.5, None)  # a liar's replay stamped anew; no time signed
+    assert isinstance(moved, Rejected) and (moved.fate, moved.reason) == ("refused", "its time: bad signature")
+    assert isinstance(unsigned, Rejected) and unsigned.reason == "its time: unsigned"

@@ -30,6 +30,7 @@ from geomav.bus.messages import (
     pulled_kind,
     served,
     signed,
+    timed,
 )
 from geomav.bus.records import IGNORED, MALFORMED, REFUSED, Fate, Recovered
 from geomav.core.recovery import Ask
@@ -136,9 +137,9 @@ def admit_reply(replied: Replied, ask: Ask, rules: Rules) -> tuple[Incoming, int
         envelope = decode_envelope(replied.attachment)
     except (MalformedMessage, ValueError, IndexError) as exc:
         return Rejected(MALFORMED, str(exc), raw=_raw(replied.data))
-    refused = impostor(msg, None, envelope, rules)
+    refused = impostor(msg, None, envelope, rules, by_holder=True)
     if not refused and rules.verifier is not None:  # and the reply is the holder's its key names
-        why = rules.verifier.check(holder, served(replied.key, replied.data), envelope.holder)
+        why = rules.verifier.check(holder, served(replied.key, replied.data, envelope.at), envelope.holder)
         refused = f"holder {holder}: {why}" if why else ""
     if refused:
         return Rejected(REFUSED, refused, msg)
@@ -146,16 +147,22 @@ def admit_reply(replied: Replied, ask: Ask, rules: Rules) -> tuple[Incoming, int
                     since=ask.since), holder
 
 
-def impostor(msg: Message, author: int | None, envelope: Envelope, rules: Rules) -> str:
+def impostor(msg: Message, author: int | None, envelope: Envelope, rules: Rules, by_holder: bool = False) -> str:
     """Why a message is not its sender's: its key names another sender, it claims to be the
-    receiver's own, or (--secure) it does not bear its sender's signature; "" if it is."""
+    receiver's own, or (--secure) it does not bear its sender's signature, nor, straight from its
+    sender, its sender's signature of when it went (a reply's time is its holder's to sign); "" if
+    it is."""
     if author is not None and author != msg.sender:
         return f"sender {msg.sender} in the payload, {author} in the key"
     if msg.sender == rules.me:
         return f"sender {msg.sender} is this MAV"
     if rules.verifier is None:
         return ""
-    return rules.verifier.check(msg.sender, signed(msg), envelope.signature) or ""
+    why = rules.verifier.check(msg.sender, signed(msg), envelope.signature)
+    if why or by_holder or envelope.at is None:
+        return why or ""
+    why = rules.verifier.check(msg.sender, timed(msg, envelope.at), envelope.timed)
+    return f"its time: {why}" if why else ""
 
 
 def sent(incoming: Incoming, at: float | None, pos: Vec | None) -> Transmission:

@@ -21,6 +21,7 @@ from geomav.bus.messages import (
     encode_envelope,
     kind_of,
     signed,
+    timed,
 )
 from geomav.core.inbox import Inbox
 from geomav.core.liars import FORGED, victim
@@ -57,10 +58,13 @@ class Outbox:
         return keys.stream(self.run, sender) if self.recovery.strategy == "zenoh" else \
             keys.message(self.run, kind_of(msg), msg.step, sender)
 
-    def envelope(self, msg: Message) -> Envelope:
-        """What msg carries beside it: this MAV's signature of it, under --secure, and the model time
-        it goes at."""
-        return Envelope(None if self.signer is None else self.signer.sign(signed(msg)), at=self.time.stamp())
+    def envelope(self, msg: Message, at: float | None) -> Envelope:
+        """What a transmission of msg carries beside it: the model time it goes at and, under
+        --secure, this MAV's signatures of the message and of this transmission at that time."""
+        if self.signer is None:
+            return Envelope(at=at)
+        return Envelope(self.signer.sign(signed(msg)), at=at,
+                        timed=None if at is None else self.signer.sign(timed(msg, at)))
 
     def send(self, key: str, msg: Message, envelope: Envelope = UNSIGNED, data: bytes | None = None) -> None:
         """Record and publish msg (data: its bytes as they were, for a replay)."""
@@ -89,7 +93,7 @@ class Outbox:
         """Publish a message, and its further copies at their offsets under the repeat strategy; it
         counts for this MAV itself, and goes to held."""
         key = self.key(msg, self.me)
-        envelope = self.envelope(msg)
+        envelope = self.envelope(msg, self.time.stamp())
 
         def send_later(copy: Message, envelope: Envelope) -> None:
             self.unsent -= 1
@@ -98,9 +102,9 @@ class Outbox:
         self.send(key, msg, envelope)
         for c, offset_s in enumerate(self.recovery.copy_offsets_s(self.deadline_s)[1:], 1):
             self.unsent += 1
-            self.timers.later(offset_s, functools.partial(send_later, msgspec.structs.replace(msg, copy=c),
-                                                          msgspec.structs.replace(envelope,
-                                                                                  at=self.time.stamp(offset_s))))
+            copy = msgspec.structs.replace(msg, copy=c)
+            self.timers.later(offset_s, functools.partial(send_later, copy,
+                                                          self.envelope(copy, self.time.stamp(offset_s))))
         self.inbox.offer(msg)
         if self.held is not None:
             self.held(msg, envelope.signature)
@@ -118,13 +122,17 @@ class Outbox:
         self.seq += 1
         msg = make(run=self.run, step=step, sender=victim(self.me, self.n), seq=self.seq, incarnation=FORGED,
                    pos=self.where.gps(), **fields)
-        envelope = self.envelope(msg)
+        envelope = self.envelope(msg, self.time.stamp())
         for sender in (self.me, msg.sender):
             self.send(self.key(msg, sender), msg, envelope)
 
     def replay(self) -> None:
         """A replaying liar re-sends, as they were, the messages it sent and was delivered since it
-        last replayed: in the step before (stamped with when they go again: the model replays them too)."""
+        last replayed: in the step before, stamped with when they go again (the model replays them
+        too). Its own it signs again at that time; the others' it cannot, so under --secure their
+        receivers refuse them: their time is not their sender's."""
         replays, self.replays = self.replays, []
         for key, data, envelope, msg in replays:
-            self.send(key, msg, msgspec.structs.replace(envelope, at=self.time.stamp()), data=data)
+            at = self.time.stamp()
+            again = self.envelope(msg, at) if msg.sender == self.me else msgspec.structs.replace(envelope, at=at)
+            self.send(key, msg, again, data=data)

@@ -201,8 +201,9 @@ class Pulls:
         sent = []
         for m in fresh(messages, {tuple(ident) for ident in request.have} | replied):
             data = encode(m)
-            envelope = Envelope(self.signatures.get((m.step, msg_id(m))), where, self.time.stamp(),
-                                None if self.signer is None else self.signer.sign(served(key, data)))
+            at = self.time.stamp()
+            envelope = Envelope(self.signatures.get((m.step, msg_id(m))), where, at,
+                                None if self.signer is None else self.signer.sign(served(key, data, at)))
             if not asked.query.reply(key, data, encode_envelope(envelope)):
                 break  # the requester's query is over: nothing more goes to it
             size += len(data)
