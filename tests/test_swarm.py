@@ -164,11 +164,12 @@ def test_an_exhausted_port_range_is_a_one_line_failure_before_anything_starts(tm
     from geomav.bus.io import topology
 
     monkeypatch.setattr(topology, "_free", lambda port: False)  # every port taken
+    held = dict(topology._held)  # what tests before this one in this process hold
     code, out, err = cli(capsys, "swarm", "--n", "3", "--k", "2", "--dilation", "1", "--out", tmp_path / "r.mcap",
                          "--json")
     assert code == 1 and "could not find" in err and "free loopback ports" in err
     assert len(err.strip().splitlines()) == 1 and json.loads(out)["exit_code"] == 1
-    assert not topology._held and not list(tmp_path.iterdir())  # nothing claimed is kept, nothing written
+    assert topology._held == held and not list(tmp_path.iterdir())  # nothing claimed is kept, nothing written
 
 
 @pytest.mark.swarm
