@@ -103,6 +103,7 @@ def test_an_old_recording_is_cut_too(capsys, tmp_path):
     (("--steps", "4:5"), "past the mission, whose steps are 1 to 3"),
     (("--mavs", "2,9"), "--mavs 9: the mission has MAVs 0 to 5"),
     (("--kinds", "vote,sends"), "--kinds sends: unknown"),
+    (("--fates", "droped"), "--fates droped: unknown (one of delivered, dropped"),
     (("--start", "3", "--end", "1"), "--end 1 is before --start 3"),
     (("--steps", "x"), "expected steps A:B"),
     (("--start", "-2"), "expected seconds"),

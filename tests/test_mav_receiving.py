@@ -100,7 +100,8 @@ def test_the_pull_client_asks_for_a_missing_share_and_takes_the_reply(world, tmp
             request = msgspec.json.decode(question.payload, type=Request)
             if request.origin == 1 and request.kind == "share" and request.attempt == 0:
                 for msg in shares[1]:
-                    s.net.answer(question, 1, encode(msg), encode_envelope(s.mav.outbox.envelope(msg, s.mav.time.stamp())))
+                    envelope = s.mav.outbox.envelope(msg, s.mav.time.stamp())
+                    s.net.answer(question, 1, encode(msg), encode_envelope(envelope))
     s.net.at(s.mission_at(schedule.share_start(1) + 0.3), answer_when_asked)
     s.mav.step(1)
     asked = [p for p in s.of(Pull) if p.role == "asked" and p.origin == 1]

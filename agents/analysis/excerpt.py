@@ -11,6 +11,7 @@ checks that need what it leaves out say so (see `undecidable`).
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from typing import get_args
 
 import msgspec
 
@@ -30,6 +31,7 @@ from geomav.bus.records import (
     TOPIC_SENT,
     TOPIC_TELEMETRY,
     TOPIC_WORLD,
+    Fate,
     Sent,
 )
 from geomav.errors import InputError
@@ -70,6 +72,10 @@ class Filter(msgspec.Struct, frozen=True, kw_only=True):
         unknown = sorted((self.kinds or frozenset()) - set(KINDS))
         if unknown:
             raise InputError(f"--kinds {','.join(unknown)}: unknown (one of {', '.join(KINDS)})")
+        fates = get_args(Fate)
+        unknown = sorted((self.fates or frozenset()) - set(fates))
+        if unknown:
+            raise InputError(f"--fates {','.join(unknown)}: unknown (one of {', '.join(fates)})")
         if self.start_s is not None and self.end_s is not None and self.end_s < self.start_s:
             raise InputError(f"--end {self.end_s:g} is before --start {self.start_s:g}")
 
