@@ -83,7 +83,7 @@ def test_a_plain_install_imports_and_runs(wheel, tmp_path):
 # The layers, top to bottom (docs/architecture.md): a module imports its own layer and those below.
 LAYERS = ("cli", "studies", "runtime", "testing", "sim", "present", "analysis", "mission", "core", "bus.io", "bus",
           "worldgen", "shared")
-SHARED = ("errors", "output", "draws", "plugins")  # shared by all
+SHARED = ("errors", "output", "draws", "plugins", "whole")  # shared by all
 CHANNEL = ("phy", "propagation", "settings", "decoding", "reception", "mac", "wifi")
 PURE_BUS = ("bus", "keys", "links", "medium", "messages", "nemesis", "records",  # geomav.bus's own modules
             "channel", *(f"channel.{m}" for m in CHANNEL))

@@ -14,6 +14,7 @@ from pathlib import Path
 import msgspec
 import pytest
 
+from geomav import whole
 from geomav.analysis.history import load
 from geomav.bus.io import recording
 from geomav.bus.records import Received, Recovered
@@ -164,7 +165,7 @@ def test_a_page_is_written_whole_or_not_at_all(tmp_path, monkeypatch, stop):
     def stopped(*args: object) -> None:
         raise stop
 
-    monkeypatch.setattr(page.os, "fsync", stopped)
+    monkeypatch.setattr(whole.os, "fsync", stopped)  # as the page goes to the disk
     with pytest.raises(WriteError if isinstance(stop, OSError) else KeyboardInterrupt):
         page.write(target, "<html>the new page</html>")
     assert target.read_text() == "the page before"

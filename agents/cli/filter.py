@@ -6,7 +6,6 @@ record is about."""
 from __future__ import annotations
 
 import argparse
-import contextlib
 import os
 import sys
 import time
@@ -14,7 +13,7 @@ from collections import Counter
 from pathlib import Path
 
 from geomav.cli.args import add_json, id_ranges, names, seconds, step_range, writable
-from geomav.errors import InputError, WriteError
+from geomav.errors import InputError
 from geomav.output import Output, dumps
 
 
@@ -96,12 +95,12 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _write(out: Path, records: list, metadata: dict[str, dict[str, str]], world: bytes, log_time: int) -> None:
-    """The excerpt as one chunked, indexed recording, written beside out and renamed onto it: whole,
-    or not at all (a full disk, or Ctrl-C, leaves neither a part nor a damaged out)."""
+    """The excerpt as one chunked, indexed recording, whole or not at all (a full disk, or Ctrl-C,
+    leaves neither a part nor a damaged out)."""
     from geomav.bus.io.recording import WORLD_ATTACHMENT, Recorder
+    from geomav.whole import whole
 
-    part = out.with_name(f".{out.name}.part")
-    try:
+    with whole(out) as part:
         recorder = Recorder(part, chunked=True)
         try:
             for name, data in metadata.items():
@@ -111,12 +110,3 @@ def _write(out: Path, records: list, metadata: dict[str, dict[str, str]], world:
                 recorder.write_raw(recorder.channel(r.topic, r.schema, r.schema_data), r.data, r.log_time)
         finally:
             recorder.close()
-        with open(part, "rb+") as f:
-            os.fsync(f.fileno())
-        os.replace(part, out)
-    except BaseException as exc:
-        with contextlib.suppress(OSError):
-            part.unlink()
-        if isinstance(exc, OSError):
-            raise WriteError(f"cannot write {out}: {exc.strerror or exc}") from None
-        raise

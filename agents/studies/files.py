@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 from collections.abc import Sequence
 from pathlib import Path
 
 import msgspec
+
+from geomav.whole import whole
 
 
 def write_csv(path: Path, rows: Sequence[msgspec.Struct], row_type: type[msgspec.Struct]) -> None:
@@ -24,8 +25,6 @@ def write_json(path: Path, document: dict[str, object]) -> None:
 
 
 def write_whole(path: Path, data: bytes) -> None:
-    """The file whole or not at all (a study stopped midway leaves no half of it): written beside,
-    then renamed."""
-    partial = path.with_name(f".{path.name}.{os.getpid()}.partial")
-    partial.write_bytes(data)
-    partial.replace(path)
+    """The file whole or not at all (a study stopped midway leaves no half of it)."""
+    with whole(path) as part:
+        part.write_bytes(data)

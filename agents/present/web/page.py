@@ -10,11 +10,9 @@ stop midway never leaves a half-written page where a whole one is expected.
 from __future__ import annotations
 
 import base64
-import contextlib
 import functools
 import gzip
 import html
-import os
 import re
 from importlib import resources
 from pathlib import Path
@@ -22,7 +20,7 @@ from typing import Any
 
 import msgspec
 
-from geomav.errors import WriteError
+from geomav.whole import whole
 
 ASSETS = resources.files(__package__)
 READY = "data-ready"  # the body's attribute once everything is drawn (what a test waits for)
@@ -78,17 +76,6 @@ def write(path: str | Path, page: str) -> int:
     path = Path(path)
     path = path.resolve() if path.is_symlink() else path  # the page where the link points, the link kept
     data = page.encode("utf-8")
-    part = path.with_name(f".{path.name}.part")
-    try:
-        with open(part, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(part, path)
-    except BaseException as exc:  # a full disk, or Ctrl-C: no part left behind
-        with contextlib.suppress(OSError):
-            part.unlink()
-        if isinstance(exc, OSError):
-            raise WriteError(f"cannot write {path}: {exc.strerror or exc}") from None
-        raise
+    with whole(path) as part:
+        part.write_bytes(data)
     return len(data)
